@@ -1,0 +1,80 @@
+"""The one clock of the project: real time and lockstep behind one interface.
+
+Nothing else in the code base reads the wall clock. Simulation time (the
+vehicles' ``time_boot_ms``, the manager's tick times, every timestamp that
+lands in a log) comes from a :class:`Clock`; wall time is read only here, for
+timeouts on sockets and for measuring how fast a run went.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Protocol
+
+
+def wall_s() -> float:
+    """Monotonic wall time in seconds, for timeouts and speed measurement only."""
+    return time.monotonic()
+
+
+def wall_sleep_s(duration_s: float) -> None:
+    """Sleep on the wall clock (real-time pacing and bounded retry loops only)."""
+    if duration_s > 0.0:
+        time.sleep(duration_s)
+
+
+def unix_time_s() -> float:
+    """Seconds since the Unix epoch (tlog timestamps, SYSTEM_TIME, run names)."""
+    return time.time()
+
+
+class Clock(Protocol):
+    """Simulation time in seconds since the participant started."""
+
+    def now_s(self) -> float:
+        """Current simulation time in seconds."""
+        ...
+
+
+class WallClock:
+    """Simulation time that follows the wall clock (``--realtime``)."""
+
+    def __init__(self, monotonic: Callable[[], float] = wall_s) -> None:
+        self._monotonic = monotonic
+        self._start_s = monotonic()
+
+    def now_s(self) -> float:
+        """Seconds since this clock was created."""
+        return self._monotonic() - self._start_s
+
+    def sleep_until(self, t_s: float) -> None:
+        """Block until simulation time ``t_s`` (no-op if already past)."""
+        wall_sleep_s(t_s - self.now_s())
+
+
+class LockstepClock:
+    """Simulation time that moves only when told to (``--lockstep``).
+
+    The clock master advances it after every participant has finished its
+    step; it never moves on its own, so a rerun sees the same times exactly.
+    Times are kept as integer milliseconds to make them exact and portable
+    over MAVLink's ``time_boot_ms``.
+    """
+
+    def __init__(self, start_ms: int = 0) -> None:
+        self._now_ms = int(start_ms)
+
+    @property
+    def now_ms(self) -> int:
+        """Current simulation time in whole milliseconds."""
+        return self._now_ms
+
+    def now_s(self) -> float:
+        """Current simulation time in seconds."""
+        return self._now_ms / 1000.0
+
+    def advance_to_ms(self, t_ms: int) -> None:
+        """Move to ``t_ms``; time never goes backwards."""
+        if t_ms > self._now_ms:
+            self._now_ms = int(t_ms)
