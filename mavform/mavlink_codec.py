@@ -1,0 +1,250 @@
+"""MAVLink 2 encode/decode with optional signing: pymavlink used as a codec only.
+
+One :class:`MavlinkCodec` per local MAVLink identity (sysid, compid). It packs
+messages into bytes and parses whole datagrams into messages; it owns no
+socket. The protocol version is MAVLink 2, fixed by importing the v20 common
+dialect directly (never through ``MAVLINK20`` environment variables or
+``mavutil``'s import-time globals). Signing timestamps come from a clock
+function passed in, so that lockstep runs are deterministic.
+
+Bad input is counted, never raised: garbage prefixes, bad CRCs, truncated
+frames and rejected signatures each have a counter in :class:`CodecStats`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mavform.clock import unix_time_s
+
+logger = logging.getLogger(__name__)
+
+MAVLinkMessage = mavlink2.MAVLink_message
+"""The pymavlink message base class (re-exported for typing)."""
+
+SIGNING_EPOCH_UNIX_S = 1_420_070_400.0
+"""MAVLink signing timestamps count 10 us units since 2015-01-01 00:00 UTC."""
+
+AllowUnsignedCallback = Callable[[int], bool]
+"""Decides from a message id whether an unsigned message may pass."""
+
+
+class CodecError(Exception):
+    """A codec was misused (bad key, bad identity); never raised for bad input."""
+
+
+def unix_signing_timestamp() -> int:
+    """The MAVLink signing timestamp of the wall clock (10 us since 2015)."""
+    return int((unix_time_s() - SIGNING_EPOCH_UNIX_S) * 100_000)
+
+
+def signing_timestamp_from_seconds(clock_s: Callable[[], float]) -> Callable[[], int]:
+    """A signing timestamp function from a simulation clock in seconds (lockstep)."""
+
+    def timestamp() -> int:
+        return round(clock_s() * 100_000)
+
+    return timestamp
+
+
+@dataclass
+class CodecStats:
+    """Counters of what a codec received; mutable, read by tests and SYS_STATUS."""
+
+    datagrams: int = 0
+    """Datagrams (or byte chunks) handed to :meth:`MavlinkCodec.decode`."""
+    messages: int = 0
+    """Valid messages decoded."""
+    bad_data: int = 0
+    """Garbage bytes, bad prefixes, truncated or malformed frames."""
+    bad_crc: int = 0
+    """Frames whose checksum did not match."""
+    signature_rejected: int = 0
+    """Unsigned or wrongly signed frames refused while signing is on."""
+    unknown: int = 0
+    """Well-formed frames of message ids outside the common dialect."""
+    parser_errors: int = 0
+    """Exceptions escaping pymavlink's parser (caught; the parser is reset)."""
+
+    @property
+    def rejected(self) -> int:
+        """Every frame or chunk that did not yield a usable message."""
+        refused = self.bad_data + self.bad_crc + self.signature_rejected
+        return refused + self.unknown + self.parser_errors
+
+
+class _CheckedMAVLink(mavlink2.MAVLink):
+    """pymavlink's MAVLink with the signature checked before the replay window moves.
+
+    Upstream records a frame's timestamp before comparing its hash, so one forged
+    frame with a far-future timestamp would lock out the genuine stream.
+    """
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        """Accept a signed frame only if its hash matches and its timestamp is fresh."""
+        key = self.signing.secret_key
+        if key is None:
+            return False
+        digest = hashlib.sha256(bytes(key) + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
+            return False
+        link_id = msgbuf[-13]
+        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        timestamp = tlow + (thigh << 32)
+        stream_key = (link_id, srcSystem, srcComponent)
+        last = self.signing.stream_timestamps.get(stream_key)
+        if last is not None and timestamp <= last:
+            return False
+        if last is None and timestamp + 6_000_000 < self.signing.timestamp:
+            return False  # a new stream more than a minute behind us: a replay
+        self.signing.stream_timestamps[stream_key] = timestamp
+        self.signing.timestamp = max(self.signing.timestamp, timestamp)
+        return True
+
+
+class _NullFile:
+    """A write sink for pymavlink's ``file`` argument: we never let it send."""
+
+    def write(self, data: bytes) -> None:  # pragma: no cover - never called
+        """Discard."""
+
+
+class MavlinkCodec:
+    """MAVLink 2 codec for one (sysid, compid): bytes <-> pymavlink messages.
+
+    ``timestamp_fn`` gives the signing timestamp (10 us units) for outgoing
+    signed frames; the default follows the wall clock, lockstep passes
+    :func:`signing_timestamp_from_seconds` of its simulation clock.
+    """
+
+    def __init__(
+        self,
+        sysid: int,
+        compid: int,
+        *,
+        timestamp_fn: Callable[[], int] | None = None,
+    ) -> None:
+        if not (0 <= sysid <= 255 and 0 <= compid <= 255):
+            raise CodecError(f"sysid/compid out of range: {sysid}/{compid}")
+        self._mav = _CheckedMAVLink(_NullFile(), srcSystem=sysid, srcComponent=compid)
+        self._mav.robust_parsing = True
+        self._timestamp_fn = timestamp_fn or unix_signing_timestamp
+        self.stats = CodecStats()
+
+    @property
+    def sysid(self) -> int:
+        """Our MAVLink system id."""
+        return int(self._mav.srcSystem)
+
+    @property
+    def compid(self) -> int:
+        """Our MAVLink component id."""
+        return int(self._mav.srcComponent)
+
+    @property
+    def mav(self) -> mavlink2.MAVLink:
+        """The underlying pymavlink object, for its ``*_encode`` message builders."""
+        return self._mav
+
+    @property
+    def signing_enabled(self) -> bool:
+        """Whether a signing key is set (incoming frames are then checked)."""
+        return self._mav.signing.secret_key is not None
+
+    def setup_signing(
+        self,
+        key32: bytes,
+        *,
+        sign_outgoing: bool = True,
+        allow_unsigned_callback: AllowUnsignedCallback | None = None,
+        link_id: int = 0,
+    ) -> None:
+        """Turn on MAVLink 2 signing with a 32-byte secret.
+
+        ``allow_unsigned_callback(msgid)`` may let some unsigned messages pass
+        (e.g. HEARTBEAT); without it every unsigned frame is rejected.
+        """
+        if len(key32) != 32:
+            raise CodecError("signing key must be 32 bytes")
+        if not 0 <= link_id <= 255:
+            raise CodecError(f"link id out of range: {link_id}")
+        signing = self._mav.signing
+        signing.secret_key = bytes(key32)
+        signing.sign_outgoing = sign_outgoing
+        signing.link_id = link_id
+        signing.timestamp = max(int(signing.timestamp), self._timestamp_fn())
+        if allow_unsigned_callback is None:
+            signing.allow_unsigned_callback = _refuse_unsigned
+        else:
+            callback = allow_unsigned_callback
+
+            def allow(_mav: object, msgid: int) -> bool:
+                return bool(callback(msgid))
+
+            signing.allow_unsigned_callback = allow
+
+    def encode(self, msg: MAVLinkMessage) -> bytes:
+        """Pack one message with our identity and the next sequence number."""
+        signing = self._mav.signing
+        if signing.sign_outgoing:
+            # Timestamps must strictly increase per stream; pymavlink adds one per frame.
+            signing.timestamp = max(int(signing.timestamp), self._timestamp_fn())
+        data = msg.pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) % 256
+        return bytes(data)
+
+    def decode(self, data: bytes) -> list[MAVLinkMessage]:
+        """Parse one datagram into its valid messages; count everything else.
+
+        Each datagram is parsed on its own: a partial frame at its end is
+        dropped (and counted), never glued to the next datagram.
+        """
+        self.stats.datagrams += 1
+        self._reset_parser()
+        out: list[MAVLinkMessage] = []
+        try:
+            msgs = self._mav.parse_buffer(data) or []
+        except Exception as exc:  # pymavlink may raise on hostile input
+            logger.debug("parser error: %s", exc)
+            self.stats.parser_errors += 1
+            self._reset_parser()
+            return out
+        for msg in msgs:
+            self._classify(msg, out)
+        if self._mav.buf_len() > 0:
+            self.stats.bad_data += 1
+        self._reset_parser()
+        return out
+
+    def _classify(self, msg: MAVLinkMessage, out: list[MAVLinkMessage]) -> None:
+        msg_type = msg.get_type()
+        if msg_type == "BAD_DATA":
+            reason = str(getattr(msg, "reason", ""))
+            if "signature" in reason:
+                self.stats.signature_rejected += 1
+            elif "CRC" in reason:
+                self.stats.bad_crc += 1
+            else:
+                self.stats.bad_data += 1
+        elif msg_type.startswith("UNKNOWN_"):
+            self.stats.unknown += 1
+        else:
+            self.stats.messages += 1
+            out.append(msg)
+
+    def _reset_parser(self) -> None:
+        mav = self._mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
+
+
+def _refuse_unsigned(_mav: object, _msgid: int) -> bool:
+    return False
