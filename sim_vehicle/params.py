@@ -1,0 +1,201 @@
+"""The simulated vehicle's MAVLink parameter table: names, defaults, ranges.
+
+Names follow PX4 where PX4 has the same setting (``FW_R_LIM``,
+``COM_OF_LOSS_T``, ``NAV_LOITER_RAD``, ...), so that a GCS user recognises
+them; the project's own settings use ``FTC_*`` (the MRAC of eq 14-18 and the
+eq 5 stuck value) and ``SR_*`` (stream rates). Every value is a float (sent
+as ``MAV_PARAM_TYPE_REAL32``); a set is checked against the range, and a NaN
+is accepted only where NaN means something (the stuck value: "the surface's
+position at injection"). Pure: no sockets, no clock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+
+MAX_PARAM_NAME_LEN = 16
+"""MAVLink ``param_id`` is a 16-byte field."""
+
+
+class ParamError(ValueError):
+    """Unknown parameter name or a rejected value; the message says why."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: its name, default, allowed range and meaning."""
+
+    name: str
+    """MAVLink ``param_id``, at most 16 characters."""
+    default: float
+    """Value at start."""
+    min_value: float
+    """Smallest accepted value (inclusive)."""
+    max_value: float
+    """Largest accepted value (inclusive)."""
+    description: str
+    """What it does, with its unit."""
+    allow_nan: bool = False
+    """Whether NaN is a meaningful value (else rejected)."""
+    integer: bool = False
+    """Whether only whole numbers are accepted (flags, counts)."""
+
+    def check(self, value: float) -> str | None:
+        """The reason ``value`` is refused, or None when it is acceptable."""
+        if math.isnan(value):
+            return None if self.allow_nan else f"{self.name}: NaN not allowed"
+        if math.isinf(value):
+            return f"{self.name}: infinite value"
+        if not self.min_value <= value <= self.max_value:
+            return f"{self.name}: {value:g} outside [{self.min_value:g}, {self.max_value:g}]"
+        if self.integer and value != round(value):
+            return f"{self.name}: must be a whole number"
+        return None
+
+
+STREAM_PARAMS: dict[str, str] = {
+    "SR_ATT_HZ": "ATTITUDE",
+    "SR_GPOS_HZ": "GLOBAL_POSITION_INT",
+    "SR_LPOS_HZ": "LOCAL_POSITION_NED",
+    "SR_HUD_HZ": "VFR_HUD",
+    "SR_SYS_HZ": "SYS_STATUS",
+    "SR_SERVO_HZ": "SERVO_OUTPUT_RAW",
+    "SR_HOME_HZ": "HOME_POSITION",
+}
+"""Stream-rate parameter -> the telemetry message whose default rate it sets."""
+
+DEFAULT_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec(
+        "FTC_MRAC_EN", 1.0, 0.0, 1.0, "1 = adaptive MRAC (eq 14-18), 0 = fixed gains", integer=True
+    ),
+    ParamSpec("FTC_ADAPT_GAIN", 20.0, 0.0, 1000.0, "MRAC adaptation gain Gamma (eq 16-18)"),
+    ParamSpec(
+        "FTC_STUCK_DEG",
+        math.nan,
+        -45.0,
+        45.0,
+        "stuck value of an injected fault, deg (eq 5); NaN = position at injection",
+        allow_nan=True,
+    ),
+    ParamSpec("FW_R_LIM", 60.0, 5.0, 80.0, "bank command limit, deg"),
+    ParamSpec("FW_AIRSPD_TRIM", 10.0, 3.0, 60.0, "trim airspeed V_trim, m/s"),
+    ParamSpec("FW_AIRSPD_MIN", 5.0, 1.0, 60.0, "lowest commanded airspeed, m/s"),
+    ParamSpec("FW_AIRSPD_MAX", 30.0, 2.0, 120.0, "highest commanded airspeed, m/s"),
+    ParamSpec("FW_SURF_LIM", 25.0, 5.0, 45.0, "control surface deflection limit, deg"),
+    ParamSpec("COM_OF_LOSS_T", 1.0, 0.1, 60.0, "offboard setpoint timeout before LOITER, s"),
+    ParamSpec("NAV_LOITER_RAD", 100.0, 10.0, 5000.0, "loiter circle radius, m"),
+    ParamSpec("SR_ATT_HZ", 10.0, 0.0, 100.0, "ATTITUDE rate, Hz (0 = off)"),
+    ParamSpec("SR_GPOS_HZ", 10.0, 0.0, 100.0, "GLOBAL_POSITION_INT rate, Hz"),
+    ParamSpec("SR_LPOS_HZ", 10.0, 0.0, 100.0, "LOCAL_POSITION_NED rate, Hz"),
+    ParamSpec("SR_HUD_HZ", 4.0, 0.0, 100.0, "VFR_HUD rate, Hz"),
+    ParamSpec("SR_SYS_HZ", 1.0, 0.0, 100.0, "SYS_STATUS rate, Hz"),
+    ParamSpec("SR_SERVO_HZ", 4.0, 0.0, 100.0, "SERVO_OUTPUT_RAW rate, Hz"),
+    ParamSpec("SR_HOME_HZ", 0.2, 0.0, 100.0, "HOME_POSITION rate, Hz"),
+)
+"""The vehicle's parameters, in PARAM_VALUE index order."""
+
+
+class ParamTable:
+    """Current parameter values, checked on every set.
+
+    ``overrides`` (e.g. from ``--config`` or ``--no-ftc``) are checked like a
+    PARAM_SET; cross-parameter rules (``FW_AIRSPD_MIN <= TRIM <= MAX``) are
+    checked on every change.
+    """
+
+    def __init__(
+        self,
+        specs: tuple[ParamSpec, ...] = DEFAULT_SPECS,
+        overrides: Mapping[str, float] | None = None,
+    ) -> None:
+        names = [spec.name for spec in specs]
+        if len(set(names)) != len(names):
+            raise ParamError("duplicate parameter names")
+        for spec in specs:
+            if len(spec.name) > MAX_PARAM_NAME_LEN:
+                raise ParamError(f"parameter name longer than 16 characters: {spec.name}")
+            reason = spec.check(spec.default)
+            if reason is not None:
+                raise ParamError(f"bad default: {reason}")
+        self._specs = {spec.name: spec for spec in specs}
+        self._order = names
+        self._values = {spec.name: float(spec.default) for spec in specs}
+        for name, value in (overrides or {}).items():
+            self.set(name, value)
+
+    def __len__(self) -> int:
+        return len(self._order)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._order)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._specs
+
+    @property
+    def names(self) -> list[str]:
+        """Parameter names in index order."""
+        return list(self._order)
+
+    def spec(self, name: str) -> ParamSpec:
+        """The spec of ``name`` (ParamError if unknown)."""
+        try:
+            return self._specs[name]
+        except KeyError:
+            raise ParamError(f"unknown parameter {name!r}") from None
+
+    def index(self, name: str) -> int:
+        """The PARAM_VALUE ``param_index`` of ``name``."""
+        self.spec(name)
+        return self._order.index(name)
+
+    def name_at(self, index: int) -> str:
+        """The name at ``param_index`` (ParamError if out of range)."""
+        if not 0 <= index < len(self._order):
+            raise ParamError(f"parameter index {index} out of range")
+        return self._order[index]
+
+    def get(self, name: str) -> float:
+        """Current value of ``name``."""
+        self.spec(name)
+        return self._values[name]
+
+    def as_dict(self) -> dict[str, float]:
+        """A copy of every value, by name."""
+        return dict(self._values)
+
+    def check(self, name: str, value: float) -> str | None:
+        """The reason setting ``name`` to ``value`` would be refused, else None."""
+        if name not in self._specs:
+            return f"unknown parameter {name!r}"
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            return f"{name}: not a number"
+        reason = self._specs[name].check(value)
+        if reason is not None:
+            return reason
+        trial = dict(self._values)
+        trial[name] = value
+        speeds = [trial.get(k) for k in ("FW_AIRSPD_MIN", "FW_AIRSPD_TRIM", "FW_AIRSPD_MAX")]
+        lo, trim, hi = speeds
+        if lo is not None and trim is not None and hi is not None and not lo <= trim <= hi:
+            return f"{name}: need FW_AIRSPD_MIN <= FW_AIRSPD_TRIM <= FW_AIRSPD_MAX"
+        return None
+
+    def set(self, name: str, value: float) -> float:
+        """Set ``name`` to ``value`` and return it; ParamError (table unchanged) if refused."""
+        reason = self.check(name, value)
+        if reason is not None:
+            raise ParamError(reason)
+        self._values[name] = float(value)
+        return self._values[name]
+
+
+def decode_param_id(raw: str | bytes) -> str:
+    """A PARAM_* ``param_id`` field as text (NUL padding and bad bytes removed)."""
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", errors="replace")
+    return raw.split("\x00", 1)[0][:MAX_PARAM_NAME_LEN]
