@@ -1,0 +1,236 @@
+"""Run outputs on disk: timeseries.csv, vehicle-<sysid>.tlog, events.jsonl.
+
+Written as the run goes and flushed at least once per second of simulated
+time, so a crash (even ``kill -9``) loses at most the last second and what is
+on disk stays readable. Floats are formatted with fixed decimals so that two
+lockstep runs of the same scenario give byte-identical files.
+
+The tlog is the standard MAVProxy/QGroundControl format: each record is an
+8-byte big-endian microsecond Unix timestamp followed by one raw MAVLink
+frame; pymavlink's ``mavlogdump.py`` reads it. In lockstep the timestamp is a
+fixed epoch plus simulation time, so tlogs are deterministic too.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import struct
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import IO
+
+LOCKSTEP_EPOCH_UNIX_S = 1_735_689_600.0
+"""Fixed tlog epoch of lockstep runs: 2025-01-01 00:00:00 UTC."""
+
+
+class OutputError(Exception):
+    """An output could not be written or read back."""
+
+
+@dataclass(frozen=True)
+class TimeseriesRow:
+    """One manager tick for one vehicle (DESIGN.md "Run outputs": timeseries.csv).
+
+    Formation quantities are None for the leader (it has no slot); they follow
+    EQUATIONS.md: e_f, e_l (eq 2), v*, omega* (eq 8), v_v, omega_v (eq 12-13).
+    """
+
+    time_s: float
+    sysid: int
+    role: str
+    """``leader`` or ``follower``."""
+    north_m: float
+    east_m: float
+    down_m: float
+    heading_rad: float
+    speed_mps: float
+    bank_rad: float
+    turn_rate_rps: float
+    e_f_m: float | None
+    e_l_m: float | None
+    v_star_mps: float | None
+    omega_star_rps: float | None
+    v_v_mps: float | None
+    omega_v_rps: float | None
+    v_cmd_mps: float
+    omega_cmd_rps: float
+    avoiding: int
+    """1 while the avoidance correction acts on this vehicle."""
+    fault: str
+    """Stuck actuator names joined by ``+`` (``aileron``), empty when healthy."""
+    mode: str
+    armed: int
+    link_ok: int
+
+
+TIMESERIES_COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(TimeseriesRow))
+"""The header of timeseries.csv, in order."""
+
+_DECIMALS = {
+    "time_s": 3,
+    "north_m": 3,
+    "east_m": 3,
+    "down_m": 3,
+    "heading_rad": 6,
+    "speed_mps": 4,
+    "bank_rad": 6,
+    "turn_rate_rps": 6,
+    "e_f_m": 4,
+    "e_l_m": 4,
+    "v_star_mps": 4,
+    "omega_star_rps": 6,
+    "v_v_mps": 4,
+    "omega_v_rps": 6,
+    "v_cmd_mps": 4,
+    "omega_cmd_rps": 6,
+}
+
+
+def format_value(name: str, value: object) -> str:
+    """Deterministic text of one cell (fixed decimals, no ``-0``, empty for None/NaN)."""
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            return ""
+        text = f"{value:.{_DECIMALS.get(name, 6)}f}"
+        if text.startswith("-") and float(text) == 0.0:
+            text = text[1:]
+        return text
+    return str(value)
+
+
+def _parse_cell(name: str, text: str) -> object:
+    if name in ("sysid", "avoiding", "armed", "link_ok"):
+        return int(text)
+    if name in ("role", "fault", "mode"):
+        return text
+    return float(text) if text else None
+
+
+class TimeseriesWriter:
+    """Appends :class:`TimeseriesRow` lines to timeseries.csv, flushing once per sim second."""
+
+    def __init__(self, path: Path, flush_period_s: float = 1.0) -> None:
+        self.path = path
+        try:
+            self._file: IO[str] = path.open("w", newline="", encoding="ascii")
+        except OSError as exc:
+            raise OutputError(f"cannot write {path}: {exc}") from exc
+        self._file.write(",".join(TIMESERIES_COLUMNS) + "\n")
+        self._flush_period_s = flush_period_s
+        self._last_flush_s = -math.inf
+        self.rows = 0
+
+    def write(self, row: TimeseriesRow) -> None:
+        """Append one row."""
+        cells = (format_value(name, getattr(row, name)) for name in TIMESERIES_COLUMNS)
+        self._file.write(",".join(cells) + "\n")
+        self.rows += 1
+        if row.time_s - self._last_flush_s >= self._flush_period_s:
+            self._file.flush()
+            self._last_flush_s = row.time_s
+
+    def close(self) -> None:
+        """Flush and close."""
+        if not self._file.closed:
+            self._file.flush()
+            self._file.close()
+
+
+def read_timeseries(path: Path) -> list[dict[str, object]]:
+    """Read timeseries.csv back into dicts keyed by column (None for empty cells)."""
+    try:
+        text = path.read_text(encoding="ascii")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise OutputError(f"cannot read {path}: {exc}") from exc
+    reader = csv.DictReader(io.StringIO(text))
+    if tuple(reader.fieldnames or ()) != TIMESERIES_COLUMNS:
+        raise OutputError(f"{path}: unexpected header {reader.fieldnames}")
+    rows: list[dict[str, object]] = []
+    for line_no, raw in enumerate(reader, start=2):
+        try:
+            rows.append({k: _parse_cell(k, v or "") for k, v in raw.items()})
+        except (ValueError, TypeError) as exc:
+            raise OutputError(f"{path}:{line_no}: bad row: {exc}") from exc
+    return rows
+
+
+class TlogWriter:
+    """Standard tlog: 8-byte big-endian microsecond timestamp + raw MAVLink frame."""
+
+    def __init__(self, path: Path, epoch_unix_s: float, flush_period_s: float = 1.0) -> None:
+        self.path = path
+        try:
+            self._file: IO[bytes] = path.open("wb")
+        except OSError as exc:
+            raise OutputError(f"cannot write {path}: {exc}") from exc
+        self._epoch_us = round(epoch_unix_s * 1e6)
+        self._flush_period_s = flush_period_s
+        self._last_flush_s = -math.inf
+        self.records = 0
+
+    def write(self, time_s: float, frame: bytes) -> None:
+        """Log one frame at simulation time ``time_s``."""
+        stamp = self._epoch_us + round(time_s * 1e6)
+        self._file.write(struct.pack(">Q", stamp) + frame)
+        self.records += 1
+        if time_s - self._last_flush_s >= self._flush_period_s:
+            self._file.flush()
+            self._last_flush_s = time_s
+
+    def close(self) -> None:
+        """Flush and close."""
+        if not self._file.closed:
+            self._file.flush()
+            self._file.close()
+
+
+class EventLog:
+    """events.jsonl: one JSON object per line, sorted keys, flushed per event."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        try:
+            self._file: IO[str] = path.open("w", encoding="utf-8")
+        except OSError as exc:
+            raise OutputError(f"cannot write {path}: {exc}") from exc
+        self.events: list[dict[str, object]] = []
+
+    def write(self, event: Mapping[str, object]) -> None:
+        """Append one event."""
+        record = dict(event)
+        self.events.append(record)
+        self._file.write(json.dumps(record, sort_keys=True, default=str) + "\n")
+        self._file.flush()
+
+    def close(self) -> None:
+        """Close the file."""
+        if not self._file.closed:
+            self._file.close()
+
+
+def write_json(path: Path, data: Mapping[str, object]) -> None:
+    """Write a JSON document atomically (temp file then rename)."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    try:
+        tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n", encoding="utf-8")
+        tmp.replace(path)
+    except OSError as exc:
+        raise OutputError(f"cannot write {path}: {exc}") from exc
+
+
+def close_all(outputs: Iterable[TimeseriesWriter | TlogWriter | EventLog]) -> None:
+    """Close every output, even if one fails."""
+    errors: list[str] = []
+    for out in outputs:
+        try:
+            out.close()
+        except OSError as exc:
+            errors.append(str(exc))
+    if errors:
+        raise OutputError("; ".join(errors))
