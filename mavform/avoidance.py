@@ -1,0 +1,269 @@
+"""Semi-rigid collision avoidance: eq 9-13 of the paper, in NED signs.
+
+Each follower feels a virtual repulsive force from the closest obstacle on
+its left and the closest on its right (eq 10, calibrated by eq 11). The forces
+pass through the inverse mechanical impedance ``1 / (K_I s^2 + K_D s + K_E)``
+(eq 12-13), discretised exactly (zero-order hold of its state-space form), and
+become a speed increment ``v_v >= 0`` and a turn-rate increment ``omega_v``
+that turns the follower AWAY from the nearer side (a right-hand obstacle gives
+``omega_v < 0``). Eq 9 then adds them to the PI commands.
+
+The paper gives no scaling from force to m/s and rad/s; ``output_scale``
+multiplies both increments (a design parameter, see docs/readme/outer-loop.md).
+Arrays carry one entry per follower; obstacles are passed as arrays too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class ImpedanceConfig:
+    """Mechanical impedance ``Phi(s) = K_I s^2 + K_D s + K_E`` (Table I)."""
+
+    k_i: float = 0.1
+    """Inertia term K_I (Table I's "KI")."""
+    k_d: float = 0.2
+    """Damping term K_D (Table I's "KB")."""
+    k_e: float = 1.0
+    """Stiffness term K_E (Table I's "KK")."""
+
+
+@dataclass(frozen=True)
+class AvoidanceConfig:
+    """Parameters of the semi-rigid avoidance (eq 9-13, Table I)."""
+
+    enabled: bool = True
+    """Whether avoidance acts at all (``--no-avoidance`` turns it off)."""
+    alpha: float = 2.0
+    """Exponent of the force law (eq 10)."""
+    d_max_m: float = 100.0
+    """Distance below which an obstacle repels, m (eq 10)."""
+    d_min_m: float = 50.0
+    """Distance at which the force reaches f_max, m (eq 11)."""
+    f_max: float = 2.5
+    """Force at d_min (eq 11)."""
+    impedance: ImpedanceConfig = field(default_factory=ImpedanceConfig)
+    """The impedance filter Phi (eq 12-13)."""
+    output_scale: float = 1.5
+    """Force units -> m/s for v_v and rad/s for omega_v (the paper is silent)."""
+    active_threshold: float = 1e-3
+    """Filtered outputs below this (force units) count as inactive."""
+
+    @property
+    def force_gain(self) -> float:
+        """Calibration ``c = F_max / (d_max - d_min)^alpha`` (eq 11)."""
+        return self.f_max / (self.d_max_m - self.d_min_m) ** self.alpha
+
+
+def repulsive_force(distance_m: ArrayLike, config: AvoidanceConfig) -> FloatArray:
+    """Eq 10: ``F = c (d_max - d)^alpha`` for ``d < d_max``, else 0 (d >= 0)."""
+    d = np.asarray(distance_m, dtype=float)
+    gap = np.clip(config.d_max_m - d, 0.0, None)
+    return np.where(d < config.d_max_m, config.force_gain * gap**config.alpha, 0.0)
+
+
+@dataclass(frozen=True)
+class SideSelection:
+    """Closest obstacle on each side of every follower (eq 10's d_o)."""
+
+    left_m: FloatArray
+    """Distance to the closest left obstacle, m (inf when none)."""
+    left_index: IntArray
+    """Its column in the obstacle arrays (-1 when none)."""
+    right_m: FloatArray
+    """Distance to the closest right obstacle, m (inf when none)."""
+    right_index: IntArray
+    """Its column in the obstacle arrays (-1 when none)."""
+
+
+def closest_left_right(
+    north_m: ArrayLike,
+    east_m: ArrayLike,
+    heading_rad: ArrayLike,
+    obstacle_north_m: ArrayLike,
+    obstacle_east_m: ArrayLike,
+    exclude: ArrayLike | None = None,
+) -> SideSelection:
+    """Closest obstacle left and right of each follower's heading.
+
+    An obstacle is on the right when its bearing relative to the heading is in
+    [0, pi) (NED: clockwise positive), on the left otherwise. ``exclude`` is an
+    (n, m) mask of pairs to ignore (a UAV never avoids itself).
+    """
+    n_x = np.atleast_1d(np.asarray(north_m, dtype=float))
+    e_x = np.atleast_1d(np.asarray(east_m, dtype=float))
+    psi = np.atleast_1d(np.asarray(heading_rad, dtype=float))
+    o_n = np.atleast_1d(np.asarray(obstacle_north_m, dtype=float))
+    o_e = np.atleast_1d(np.asarray(obstacle_east_m, dtype=float))
+    n, m = n_x.size, o_n.size
+    if m == 0:
+        inf = np.full(n, np.inf)
+        none = np.full(n, -1, dtype=np.int64)
+        return SideSelection(inf, none, inf.copy(), none.copy())
+    dn = o_n[None, :] - n_x[:, None]
+    de = o_e[None, :] - e_x[:, None]
+    dist = np.hypot(dn, de)
+    bearing = (np.arctan2(de, dn) - psi[:, None] + np.pi) % (2.0 * np.pi) - np.pi
+    right = bearing >= 0.0
+    valid = np.isfinite(dist)
+    if exclude is not None:
+        valid &= ~np.asarray(exclude, dtype=bool)
+    d_right = np.where(valid & right, dist, np.inf)
+    d_left = np.where(valid & ~right, dist, np.inf)
+    i_right = np.argmin(d_right, axis=1)
+    i_left = np.argmin(d_left, axis=1)
+    rows = np.arange(n)
+    right_m = d_right[rows, i_right]
+    left_m = d_left[rows, i_left]
+    return SideSelection(
+        left_m=left_m,
+        left_index=np.where(np.isfinite(left_m), i_left, -1).astype(np.int64),
+        right_m=right_m,
+        right_index=np.where(np.isfinite(right_m), i_right, -1).astype(np.int64),
+    )
+
+
+def impedance_zoh(impedance: ImpedanceConfig, dt_s: float) -> tuple[FloatArray, FloatArray]:
+    """Exact zero-order-hold ``(Ad, Bd)`` of ``Phi^-1 = 1 / (K_I s^2 + K_D s + K_E)``.
+
+    State ``[y, y']``, output ``y``: ``K_I y'' + K_D y' + K_E y = u``.
+    """
+    a = np.array([[0.0, 1.0], [-impedance.k_e / impedance.k_i, -impedance.k_d / impedance.k_i]])
+    b = np.array([0.0, 1.0 / impedance.k_i])
+    aug = np.zeros((3, 3))
+    aug[:2, :2] = a * dt_s
+    aug[:2, 2] = b * dt_s
+    phi = scipy.linalg.expm(aug)
+    return phi[:2, :2], phi[:2, 2]
+
+
+class ImpedanceFilter:
+    """A bank of ``Phi^-1`` filters, one per entry of ``shape`` (eq 12-13).
+
+    The input sampled at the end of a step is held over that step (exact ZOH),
+    so the output responds in the same tick without an extra sample of delay.
+    """
+
+    def __init__(self, impedance: ImpedanceConfig, shape: int | tuple[int, ...]) -> None:
+        self.impedance = impedance
+        self.state = np.zeros((*np.atleast_1d(shape).tolist(), 2))
+        """Filter states ``[y, y']`` per channel."""
+        self._cache: dict[float, tuple[FloatArray, FloatArray]] = {}
+
+    def reset(self) -> None:
+        """Return every channel to rest."""
+        self.state[:] = 0.0
+
+    @property
+    def output(self) -> FloatArray:
+        """Current outputs ``y`` per channel."""
+        return self.state[..., 0]
+
+    def matrices(self, dt_s: float) -> tuple[FloatArray, FloatArray]:
+        """The ZOH ``(Ad, Bd)`` for ``dt_s`` (cached per step length)."""
+        key = float(dt_s)
+        if key not in self._cache:
+            self._cache[key] = impedance_zoh(self.impedance, key)
+        return self._cache[key]
+
+    def step(self, u: ArrayLike, dt_s: float) -> FloatArray:
+        """Advance by ``dt_s`` with input ``u`` held; return the new outputs."""
+        ad, bd = self.matrices(dt_s)
+        u_arr = np.asarray(u, dtype=float)
+        self.state = self.state @ ad.T + u_arr[..., None] * bd
+        return self.state[..., 0].copy()
+
+
+@dataclass(frozen=True)
+class AvoidanceOutput:
+    """One tick of avoidance for every follower (arrays of shape (n,))."""
+
+    speed_mps: FloatArray
+    """Speed increment v_v >= 0, m/s (eq 12)."""
+    turn_rate_rps: FloatArray
+    """Turn-rate increment omega_v, rad/s, away from the nearer obstacle (eq 13)."""
+    active: BoolArray
+    """A force acts or the filtered increments have not yet died out."""
+    against_index: IntArray
+    """Column of the obstacle avoided (the closer side; last one while fading), -1 none."""
+    closest_m: FloatArray
+    """Distance to the closest obstacle considered, m (inf when none)."""
+    force_left: FloatArray
+    """F_L this tick (eq 10)."""
+    force_right: FloatArray
+    """F_R this tick (eq 10)."""
+
+
+class Avoidance:
+    """Eq 9-13 for ``n`` followers: explicit filter state, a ``step`` per tick."""
+
+    def __init__(self, config: AvoidanceConfig, n: int) -> None:
+        self.config = config
+        self.n = int(n)
+        # channels: psi_cL, psi_cR, v_v, omega_v
+        self.filters = ImpedanceFilter(config.impedance, (self.n, 4))
+
+    def step(
+        self,
+        dt_s: float,
+        north_m: ArrayLike,
+        east_m: ArrayLike,
+        heading_rad: ArrayLike,
+        obstacle_north_m: ArrayLike,
+        obstacle_east_m: ArrayLike,
+        exclude: ArrayLike | None = None,
+    ) -> AvoidanceOutput:
+        """Forces from the obstacles now, filtered, as (v_v, omega_v) increments.
+
+        ``against_index`` is a column of the obstacle arrays of this call, -1
+        when nothing is within d_max (the increments may still be fading out).
+        """
+        cfg = self.config
+        sel = closest_left_right(
+            north_m, east_m, heading_rad, obstacle_north_m, obstacle_east_m, exclude
+        )
+        f_l = repulsive_force(sel.left_m, cfg)
+        f_r = repulsive_force(sel.right_m, cfg)
+        if not cfg.enabled:
+            f_l = np.zeros_like(f_l)
+            f_r = np.zeros_like(f_r)
+        fl = self.filters
+        # eq 12: psi_cL, psi_cR first; they feed v_v through their sines.
+        psi_in = np.stack([f_l, f_r], axis=1)
+        u = np.zeros((self.n, 4))
+        u[:, :2] = psi_in
+        # The v_v input uses psi_c after this step's update (same tick).
+        ad, bd = fl.matrices(dt_s)
+        psi_next = (fl.state[:, :2, :] @ ad.T + psi_in[..., None] * bd)[..., 0]
+        u[:, 2] = f_l * np.sin(psi_next[:, 0]) + f_r * np.sin(psi_next[:, 1])
+        # eq 13 in NED: a left obstacle turns right (+), a right one left (-).
+        u[:, 3] = f_l - f_r
+        y = fl.step(u, dt_s)
+        v_v = cfg.output_scale * np.maximum(y[:, 2], 0.0)
+        w_v = cfg.output_scale * y[:, 3]
+        in_range = (f_l > 0.0) | (f_r > 0.0)
+        active = (
+            in_range | (np.abs(y[:, 3]) > cfg.active_threshold) | (y[:, 2] > cfg.active_threshold)
+        )
+        closer_right = sel.right_m <= sel.left_m
+        nearest = np.where(closer_right, sel.right_index, sel.left_index)
+        closest = np.minimum(sel.left_m, sel.right_m)
+        return AvoidanceOutput(
+            speed_mps=v_v,
+            turn_rate_rps=w_v,
+            active=np.asarray(active, dtype=bool),
+            against_index=np.where(in_range, nearest, -1).astype(np.int64),
+            closest_m=closest,
+            force_left=f_l,
+            force_right=f_r,
+        )
