@@ -1,0 +1,57 @@
+"""Unicycle kinematics with a coordinated turn (eq 1), batched over vehicles.
+
+``x' = v cos psi``, ``y' = v sin psi``, ``psi' = omega`` with
+``v = V_trim + u`` (state 0 of the aircraft model) and the coordinated turn
+``omega = g tan(phi) / v``. Altitude is constant (the formation is 2-D).
+
+Integration over one inner step: the speed and turn rate are taken as the
+mean of their values at the start and end of the step (second order) and the
+position moves along the exact circular arc for that constant pair: chord
+``v dt sinc(omega dt / 2)`` in the direction ``psi + omega dt / 2``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+def turn_rate_rps(
+    speed_mps: NDArray[np.float64],
+    bank_rad: NDArray[np.float64],
+    gravity_mps2: float,
+    min_speed_mps: float,
+) -> NDArray[np.float64]:
+    """Coordinated-turn rate g tan(phi) / v (eq 1); v is floored at ``min_speed_mps``."""
+    return gravity_mps2 * np.tan(bank_rad) / np.maximum(speed_mps, min_speed_mps)
+
+
+def advance_arc(
+    north_m: NDArray[np.float64],
+    east_m: NDArray[np.float64],
+    heading_rad: NDArray[np.float64],
+    speed_mps: NDArray[np.float64],
+    omega_rps: NDArray[np.float64],
+    dt_s: float,
+    moving: NDArray[np.bool_] | None = None,
+) -> None:
+    """Advance positions and headings in place along exact arcs (eq 1).
+
+    ``speed_mps`` and ``omega_rps`` are the step's (mean) speed and turn rate.
+    Vehicles with ``moving`` False stay where they are.
+    """
+    half = 0.5 * omega_rps * dt_s
+    chord = speed_mps * dt_s * np.sinc(half / np.pi)
+    direction = heading_rad + half
+    dn = chord * np.cos(direction)
+    de = chord * np.sin(direction)
+    dpsi = omega_rps * dt_s
+    if moving is not None:
+        dn = np.where(moving, dn, 0.0)
+        de = np.where(moving, de, 0.0)
+        dpsi = np.where(moving, dpsi, 0.0)
+    north_m += dn
+    east_m += de
+    heading_rad += dpsi
+    # Keep heading in [-pi, pi) so that it never loses precision on long runs.
+    np.subtract(np.mod(heading_rad + np.pi, 2.0 * np.pi), np.pi, out=heading_rad)
