@@ -1,29 +1,197 @@
-"""Command line of the formation manager (``mavform``)."""
+"""Command line of the formation manager (``mavform``): run, demo, and supervision tools.
+
+``mavform run SCENARIO`` flies one scenario end to end; ``mavform demo`` runs
+the paper's two scenarios and compares our figures with the paper's.
+``watch``, ``router`` and ``bridge`` come from :mod:`mavform.supervision_cli`
+when it is installed. Bad input gives one line on stderr and exit code 2.
+"""
 
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
+from pathlib import Path
+from typing import Any
 
 from mavform import __version__
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with exit code 2 and one line for bad flags (no usage dump)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        sys.exit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``mavform`` and its subcommands."""
-    parser = argparse.ArgumentParser(prog="mavform", description=__doc__)
+    parser = _Parser(prog="mavform", description=__doc__.split("\n")[0])
     parser.add_argument("--version", action="version", version=f"mavform {__version__}")
-    parser.add_subparsers(dest="command")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
+
+    run = sub.add_parser("run", help="fly one scenario end to end")
+    run.add_argument("scenario", help="SCENARIO.toml or a bundled name (paper-s1, ...)")
+    run.add_argument("--out", type=Path, default=None, help="output directory")
+    clock = run.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", dest="lockstep", action="store_true", default=True)
+    clock.add_argument("--realtime", dest="lockstep", action="store_false")
+    run.add_argument("--no-avoidance", action="store_true", help="outer loop without eq 9-13")
+    run.add_argument("--no-ftc", action="store_true", help="fixed-gain inner loop (no MRAC)")
+    run.add_argument("--profile", choices=("velocity", "attitude"), default="velocity")
+    run.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
+    run.add_argument("--duration-s", type=float, default=None, help=argparse.SUPPRESS)
+    run.add_argument("--no-plots", action="store_true", help=argparse.SUPPRESS)
+
+    demo = sub.add_parser("demo", help="the paper's two scenarios, compared with the paper")
+    demo.add_argument("--runs", type=Path, default=Path("runs"), help="parent of the run dirs")
+
+    traffic = sub.add_parser("traffic", help=argparse.SUPPRESS)
+    traffic.add_argument("rest", nargs=argparse.REMAINDER)
+
+    try:
+        from mavform import supervision_cli  # another engineer's module (issue 4)
+    except ImportError:
+        supervision_cli = None  # type: ignore[assignment]
+    if supervision_cli is not None and hasattr(supervision_cli, "add_subcommands"):
+        supervision_cli.add_subcommands(sub)
     return parser
+
+
+def _fail(message: str) -> int:
+    sys.stderr.write(f"mavform: error: {message}\n")
+    return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    from mavform.runner import RunError, default_out_dir, run_scenario
+    from mavform.scenario import ScenarioError, load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        return _fail(str(exc))
+    if args.duration_s is not None and not (0.0 < args.duration_s):
+        return _fail("--duration-s must be positive")
+    out_dir = args.out if args.out is not None else default_out_dir(scenario.name)
+    try:
+        metrics = run_scenario(
+            scenario,
+            out_dir,
+            lockstep=args.lockstep,
+            avoidance=not args.no_avoidance,
+            ftc=not args.no_ftc,
+            profile=args.profile,
+            force=args.force,
+            duration_s=args.duration_s,
+            make_plots=not args.no_plots,
+        )
+    except RunError as exc:
+        return _fail(str(exc))
+    except KeyboardInterrupt:
+        sys.stderr.write("mavform: interrupted; every process stopped\n")
+        return 130
+    sep = metrics["min_separation_m"]
+    print(
+        f"{scenario.name}: {metrics['duration_s']:.1f} s simulated in {metrics['wall_s']:.2f} s "
+        f"({metrics['realtime_factor']:.0f}x), min separation uav-uav {sep['uav_uav']:.1f} m -> "
+        f"{out_dir}"
+    )
+    return 0
+
+
+def _fmt(value: Any, unit: str = " m") -> str:
+    return "n/a" if value is None else f"{value:.1f}{unit}"
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from mavform.metrics import paper_comparison
+    from mavform.outputs import read_timeseries
+    from mavform.runner import RunError, default_out_dir, run_scenario
+    from mavform.scenario import load_scenario
+
+    results = {}
+    try:
+        for name in ("paper-s1", "paper-s2"):
+            scenario = load_scenario(name)
+            out = default_out_dir(name, args.runs)
+            results[name] = (scenario, out, run_scenario(scenario, out))
+    except RunError as exc:
+        return _fail(str(exc))
+    except KeyboardInterrupt:
+        sys.stderr.write("mavform: interrupted; every process stopped\n")
+        return 130
+    s1, out1, m1 = results["paper-s1"]
+    cmp1 = paper_comparison(read_timeseries(out1 / "timeseries.csv"), s1, sysid=2)
+    s2, out2, m2 = results["paper-s2"]
+    faults = m2["faults"]
+    f2 = faults[0] if faults else {}
+    print(f"{'figure':48s} {'ours':>12s} {'paper':>10s}")
+    print(
+        f"{'S1 Follower-1 max |e_f| during avoidance':48s} "
+        f"{_fmt(cmp1['max_abs_e_f_m']):>12s} {'~2 m':>10s}"
+    )
+    print(
+        f"{'S1 Follower-1 max |e_l| during avoidance':48s} "
+        f"{_fmt(cmp1['max_abs_e_l_m']):>12s} {'~25 m':>10s}"
+    )
+    window = cmp1["window_s"]
+    when = "n/a" if window is None else f"{window[0]:.0f}-{window[1]:.0f} s"
+    print(f"{'S1 avoidance window':48s} {when:>12s} {'~50 s':>10s}")
+    print(
+        f"{'S1 closest approach (obstacle)':48s} "
+        f"{_fmt(m1['min_separation_m']['uav_obstacle']):>12s} {'> d_min':>10s}"
+    )
+    print(
+        f"{'S2 faulty Follower-2 max deviation':48s} "
+        f"{_fmt(f2.get('max_deviation_m')):>12s} {'deviates':>10s}"
+    )
+    print(
+        f"{'S2 faulty Follower-2 recovered at':48s} "
+        f"{_fmt(f2.get('recovered_at_s'), ' s'):>12s} {'> 60 s':>10s}"
+    )
+    print(
+        f"{'S2 min separation uav-uav':48s} "
+        f"{_fmt(m2['min_separation_m']['uav_uav']):>12s} {'> d_min':>10s}"
+    )
+    print()
+    print(
+        "- forward error: the paper's ~2 m comes from its unstated force scaling; ours follows "
+        "from the documented avoidance scaling and the control point D."
+    )
+    print(
+        "- timing: at the paper's 10 m/s the obstacle meets Follower-1 later than t = 50 s "
+        "(the paper's figures fit ~20 m/s)."
+    )
+    print(
+        "- scenario 2: with the MRAC a stuck aileron costs only a few metres, so Follower-2 "
+        "never threatens Follower-1 at 100 m spacing (EQUATIONS.md)."
+    )
+    print(f"runs: {out1} {out2}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the process exit code."""
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 2
-    return 0
+    if args.command == "run":
+        return _run(args)
+    if args.command == "demo":
+        return _demo(args)
+    if args.command == "traffic":
+        from mavform import traffic
+
+        return traffic.main(args.rest)
+    handler = getattr(args, "func", None)
+    if handler is not None:
+        return int(handler(args) or 0)
+    return _fail(f"unknown command {args.command}")
 
 
 if __name__ == "__main__":

@@ -63,6 +63,8 @@ class TrafficTrack:
     """Velocity east, m/s."""
     down_m: float = 0.0
     """Height below home, metres (constant)."""
+    icao_address: int | None = None
+    """24-bit ICAO address (None: ICAO_BASE + index)."""
 
     def position_at(self, t_s: float) -> tuple[float, float]:
         """(north_m, east_m) at time ``t_s``."""
@@ -70,14 +72,21 @@ class TrafficTrack:
 
 
 def parse_track(text: str) -> TrafficTrack:
-    """Parse ``N,E,VN,VE[,DOWN]`` (metres and m/s)."""
+    """Parse ``N,E,VN,VE[,DOWN[,ICAO]]`` (metres, m/s; ICAO as hex or decimal)."""
+    parts = text.split(",")
+    icao: int | None = None
     try:
-        values = [float(x) for x in text.split(",")]
+        if len(parts) == 6:
+            icao = int(parts.pop(), 0)
+        values = [float(x) for x in parts]
     except ValueError:
         raise TrafficError(f"bad obstacle {text!r}: expected N,E,VN,VE numbers") from None
     if len(values) not in (4, 5) or not all(math.isfinite(v) for v in values):
-        raise TrafficError(f"bad obstacle {text!r}: expected 4 or 5 finite numbers")
-    return TrafficTrack(*values)
+        raise TrafficError(f"bad obstacle {text!r}: expected 4 to 6 finite numbers")
+    if icao is not None and not 0 <= icao <= 0xFFFFFF:
+        raise TrafficError(f"bad obstacle {text!r}: ICAO address out of 24 bits")
+    values += [0.0] * (5 - len(values))
+    return TrafficTrack(*values, icao_address=icao)
 
 
 def parse_home(text: str) -> Home:
@@ -99,8 +108,9 @@ def adsb_message(
     lat, lon, alt = frame.to_geodetic(north, east, track.down_m)
     speed = math.hypot(track.north_mps, track.east_mps)
     heading_deg = math.degrees(math.atan2(track.east_mps, track.north_mps)) % 360.0
+    icao = ICAO_BASE + index if track.icao_address is None else track.icao_address
     return codec.mav.adsb_vehicle_encode(
-        ICAO_BASE + index,
+        icao,
         round(lat * 1e7),
         round(lon * 1e7),
         mavlink2.ADSB_ALTITUDE_TYPE_GEOMETRIC,
@@ -204,7 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--listen", default="127.0.0.1:0", help="HOST:PORT to bind")
     parser.add_argument("--home", default="47.397742,8.545594,488.0", help="LAT,LON,ALT")
     parser.add_argument(
-        "--obstacle", action="append", default=[], help="N,E,VN,VE[,DOWN] (repeatable)"
+        "--obstacle", action="append", default=[], help="N,E,VN,VE[,DOWN[,ICAO]] (repeatable)"
     )
     parser.add_argument("--rate-hz", type=float, default=5.0, help="ADSB_VEHICLE rate")
     parser.add_argument("--lockstep", action="store_true", help="advance only on SYSTEM_TIME")
