@@ -72,7 +72,7 @@ def _run(args: argparse.Namespace) -> int:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
         return _fail(str(exc))
-    if args.duration_s is not None and not (0.0 < args.duration_s):
+    if args.duration_s is not None and args.duration_s <= 0.0:
         return _fail("--duration-s must be positive")
     out_dir = args.out if args.out is not None else default_out_dir(scenario.name)
     try:
@@ -124,7 +124,7 @@ def _demo(args: argparse.Namespace) -> int:
         return 130
     s1, out1, m1 = results["paper-s1"]
     cmp1 = paper_comparison(read_timeseries(out1 / "timeseries.csv"), s1, sysid=2)
-    s2, out2, m2 = results["paper-s2"]
+    _s2, out2, m2 = results["paper-s2"]
     faults = m2["faults"]
     f2 = faults[0] if faults else {}
     print(f"{'figure':48s} {'ours':>12s} {'paper':>10s}")
