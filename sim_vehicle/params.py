@@ -82,7 +82,7 @@ DEFAULT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("FW_R_LIM", 60.0, 5.0, 80.0, "bank command limit, deg"),
     ParamSpec("FW_AIRSPD_TRIM", 10.0, 3.0, 60.0, "trim airspeed V_trim, m/s"),
     ParamSpec("FW_AIRSPD_MIN", 5.0, 1.0, 60.0, "lowest commanded airspeed, m/s"),
-    ParamSpec("FW_AIRSPD_MAX", 30.0, 2.0, 120.0, "highest commanded airspeed, m/s"),
+    ParamSpec("FW_AIRSPD_MAX", 20.0, 2.0, 120.0, "highest commanded airspeed, m/s"),
     ParamSpec("FW_SURF_LIM", 25.0, 5.0, 45.0, "control surface deflection limit, deg"),
     ParamSpec("COM_OF_LOSS_T", 1.0, 0.1, 60.0, "offboard setpoint timeout before LOITER, s"),
     ParamSpec("NAV_LOITER_RAD", 100.0, 10.0, 5000.0, "loiter circle radius, m"),
