@@ -252,9 +252,10 @@ class Avoidance:
         v_v = cfg.output_scale * np.maximum(y[:, 2], 0.0)
         w_v = cfg.output_scale * y[:, 3]
         in_range = (f_l > 0.0) | (f_r > 0.0)
-        active = (
-            in_range | (np.abs(y[:, 3]) > cfg.active_threshold) | (y[:, 2] > cfg.active_threshold)
-        )
+        # The tail counts while any filter state (output or its rate) is alive,
+        # so an oscillating output crossing zero does not split an episode.
+        tail = np.max(np.abs(fl.state[:, 2:, :]), axis=(1, 2)) > cfg.active_threshold
+        active = in_range | tail
         closer_right = sel.right_m <= sel.left_m
         nearest = np.where(closer_right, sel.right_index, sel.left_index)
         closest = np.minimum(sel.left_m, sel.right_m)
