@@ -1,0 +1,121 @@
+"""Unit tests of mavform.outputs: deterministic CSV, readable tlog, strict read-back."""
+
+from __future__ import annotations
+
+import math
+import struct
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mavform.outputs import (
+    LOCKSTEP_EPOCH_UNIX_S,
+    TIMESERIES_COLUMNS,
+    OutputError,
+    TimeseriesRow,
+    TimeseriesWriter,
+    TlogWriter,
+    format_value,
+    read_timeseries,
+)
+
+
+def _row(t: float, sysid: int = 2, e_f: float | None = 1.23456789) -> TimeseriesRow:
+    return TimeseriesRow(
+        time_s=t,
+        sysid=sysid,
+        role="follower",
+        north_m=-0.0001,
+        east_m=2.5,
+        down_m=0.0,
+        heading_rad=0.1,
+        speed_mps=10.0,
+        bank_rad=-1e-9,
+        turn_rate_rps=0.0,
+        e_f_m=e_f,
+        e_l_m=math.nan,
+        v_star_mps=10.0,
+        omega_star_rps=0.0,
+        v_v_mps=0.0,
+        omega_v_rps=0.0,
+        v_cmd_mps=10.0,
+        omega_cmd_rps=0.0,
+        avoiding=0,
+        fault="aileron",
+        mode="OFFBOARD",
+        armed=1,
+        link_ok=1,
+    )
+
+
+def test_format_is_fixed_and_never_negative_zero() -> None:
+    assert format_value("north_m", -0.0001) == "0.000"
+    assert format_value("bank_rad", -1e-9) == "0.000000"
+    assert format_value("e_f_m", None) == ""
+    assert format_value("e_f_m", math.inf) == ""
+    assert format_value("north_m", -12.3456) == "-12.346"
+
+
+def test_csv_round_trip_and_identical_bytes(tmp_path: Path) -> None:
+    paths = []
+    for k in range(2):
+        path = tmp_path / f"ts{k}.csv"
+        writer = TimeseriesWriter(path)
+        for i in range(30):
+            writer.write(_row(i * 0.05))
+        writer.close()
+        paths.append(path)
+    assert paths[0].read_bytes() == paths[1].read_bytes()
+    rows = read_timeseries(paths[0])
+    assert len(rows) == 30
+    assert tuple(rows[0]) == TIMESERIES_COLUMNS
+    assert rows[3]["e_f_m"] == pytest.approx(1.2346)
+    assert rows[3]["e_l_m"] is None
+    assert rows[3]["sysid"] == 2 and rows[3]["fault"] == "aileron"
+
+
+def test_csv_flushes_every_simulated_second(tmp_path: Path) -> None:
+    path = tmp_path / "ts.csv"
+    writer = TimeseriesWriter(path)
+    for i in range(41):  # 2 s at 20 Hz: flushed at t = 0, 1, 2
+        writer.write(_row(i * 0.05))
+    on_disk = path.read_text().splitlines()
+    assert len(on_disk) >= 41  # header + rows up to t = 2.0, without close()
+    writer.close()
+
+
+def test_read_rejects_broken_files(tmp_path: Path) -> None:
+    bad_header = tmp_path / "a.csv"
+    bad_header.write_text("x,y\n1,2\n")
+    with pytest.raises(OutputError, match="header"):
+        read_timeseries(bad_header)
+    bad_row = tmp_path / "b.csv"
+    bad_row.write_text(",".join(TIMESERIES_COLUMNS) + "\n" + ",".join(["zz"] * 23) + "\n")
+    with pytest.raises(OutputError, match=":2"):
+        read_timeseries(bad_row)
+    with pytest.raises(OutputError):
+        read_timeseries(tmp_path / "missing.csv")
+
+
+def test_tlog_is_readable_by_pymavlink(tmp_path: Path) -> None:
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    path = tmp_path / "vehicle-1.tlog"
+    tlog = TlogWriter(path, LOCKSTEP_EPOCH_UNIX_S)
+    for i in range(5):
+        frame = mav.attitude_encode(i * 50, 0.1 * i, 0.0, 0.0, 0.0, 0.0, 0.0).pack(mav)
+        tlog.write(i * 0.05, bytes(frame))
+    tlog.close()
+    data = path.read_bytes()
+    (stamp,) = struct.unpack(">Q", data[:8])
+    assert stamp == round(LOCKSTEP_EPOCH_UNIX_S * 1e6)
+    conn = mavutil.mavlink_connection(str(path))
+    msgs = []
+    for _ in range(10):
+        m = conn.recv_match(type="ATTITUDE")
+        if m is None:
+            break
+        msgs.append(m)
+    assert [m.time_boot_ms for m in msgs] == [0, 50, 100, 150, 200]
+    assert msgs[-1]._timestamp == pytest.approx(LOCKSTEP_EPOCH_UNIX_S + 0.2)
