@@ -21,7 +21,7 @@ from __future__ import annotations
 import logging
 import math
 import select
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -34,6 +34,7 @@ from mavform.mavlink_codec import MavlinkCodec
 from mavform.modes import FlightMode
 from mavform.udp import Address, UdpEndpoint
 from sim_vehicle import telemetry
+from sim_vehicle.fleet import VehicleConfig
 from sim_vehicle.params import STREAM_PARAMS, ParamError, ParamTable, decode_param_id
 
 logger = logging.getLogger(__name__)
@@ -255,6 +256,24 @@ class VehicleLink:
                 out.append((frame, addr))
         self.outbox.clear()
         return out
+
+
+def params_for_config(
+    config: VehicleConfig, overrides: Mapping[str, float] | None = None
+) -> ParamTable:
+    """A parameter table whose limits start from the fleet's VehicleConfig, then ``overrides``."""
+    trim = config.trim_speed_mps
+    base: dict[str, float] = {
+        "FW_AIRSPD_TRIM": trim,
+        "FW_AIRSPD_MIN": trim * config.min_speed_factor,
+        "FW_AIRSPD_MAX": trim * config.max_speed_factor,
+        "FW_R_LIM": math.degrees(config.max_bank_rad),
+        "FW_SURF_LIM": math.degrees(config.surface_limit_rad),
+        "FTC_MRAC_EN": 1.0 if config.adaptive else 0.0,
+        "FTC_ADAPT_GAIN": config.mrac_gamma,
+    }
+    base.update(overrides or {})
+    return ParamTable(overrides=base)
 
 
 def flat_earth_geodetic(lat0_deg: float, lon0_deg: float, alt0_m: float) -> GeodeticFn:

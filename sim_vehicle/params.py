@@ -122,8 +122,16 @@ class ParamTable:
         self._specs = {spec.name: spec for spec in specs}
         self._order = names
         self._values = {spec.name: float(spec.default) for spec in specs}
+        # Check each override alone, then the cross-parameter rules on the result,
+        # so that the order of overrides does not matter.
         for name, value in (overrides or {}).items():
-            self.set(name, value)
+            reason = self.spec(name).check(_as_float(name, value))
+            if reason is not None:
+                raise ParamError(reason)
+            self._values[name] = float(value)
+        reason = self._cross_check(self._values, "overrides")
+        if reason is not None:
+            raise ParamError(reason)
 
     def __len__(self) -> int:
         return len(self._order)
@@ -179,10 +187,13 @@ class ParamTable:
             return reason
         trial = dict(self._values)
         trial[name] = value
-        speeds = [trial.get(k) for k in ("FW_AIRSPD_MIN", "FW_AIRSPD_TRIM", "FW_AIRSPD_MAX")]
-        lo, trim, hi = speeds
+        return self._cross_check(trial, name)
+
+    @staticmethod
+    def _cross_check(values: Mapping[str, float], what: str) -> str | None:
+        lo, trim, hi = (values.get(k) for k in ("FW_AIRSPD_MIN", "FW_AIRSPD_TRIM", "FW_AIRSPD_MAX"))
         if lo is not None and trim is not None and hi is not None and not lo <= trim <= hi:
-            return f"{name}: need FW_AIRSPD_MIN <= FW_AIRSPD_TRIM <= FW_AIRSPD_MAX"
+            return f"{what}: need FW_AIRSPD_MIN <= FW_AIRSPD_TRIM <= FW_AIRSPD_MAX"
         return None
 
     def set(self, name: str, value: float) -> float:
@@ -192,6 +203,12 @@ class ParamTable:
             raise ParamError(reason)
         self._values[name] = float(value)
         return self._values[name]
+
+
+def _as_float(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ParamError(f"{name}: not a number: {value!r}")
+    return float(value)
 
 
 def decode_param_id(raw: str | bytes) -> str:
