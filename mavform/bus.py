@@ -40,7 +40,7 @@ from mavform.bus_schema import (
     encode_payload,
     with_schema,
 )
-from mavform.clock import unix_time_s, wall_s
+from mavform.clock import unix_time_s, wall_s, wall_sleep_s
 from mavform.commands import (
     CommandAuthenticator,
     CommandError,
@@ -92,6 +92,11 @@ class BusConfig:
             raise BusError("publish_rate_hz must be positive")
 
 
+def connecting(endpoints: Sequence[str], **fields: Any) -> BusConfig:
+    """A peer that listens nowhere and connects to ``endpoints`` (watch, operator, bridge)."""
+    return BusConfig(mode="peer", listen=(), connect=tuple(endpoints), **fields)
+
+
 def zenoh_config(config: BusConfig) -> zenoh.Config:
     """Build the :class:`zenoh.Config` for ``config``; raise :class:`BusError` on a bad one."""
     try:
@@ -109,6 +114,14 @@ def zenoh_config(config: BusConfig) -> zenoh.Config:
             zc.insert_json5("listen/endpoints", json.dumps(list(listen)))
         if config.connect or config.config_file is None:
             zc.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
+        if config.mode == "peer" and config.connect:
+            # Keep retrying in the background: a watcher or bridge may start
+            # before the manager it connects to (a client fails at once).
+            zc.insert_json5("connect/exit_on_failure", "false")
+            zc.insert_json5(
+                "connect/retry",
+                "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 1.5}",
+            )
     except (zenoh.ZError, OSError, ValueError) as exc:
         raise BusError(f"bad zenoh configuration: {exc}") from exc
     return zc
@@ -121,6 +134,18 @@ def open_session(config: BusConfig) -> zenoh.Session:
         return zenoh.open(zc)
     except zenoh.ZError as exc:
         raise BusError(f"cannot open zenoh session: {exc}") from exc
+
+
+def wait_connected(session: zenoh.Session, timeout_s: float) -> bool:
+    """Wait (bounded) until ``session`` has a peer or router; True if it has."""
+    deadline = wall_s() + timeout_s
+    while True:
+        info = session.info
+        if list(info.peers_zid()) or list(info.routers_zid()):
+            return True
+        if wall_s() >= deadline:
+            return False
+        wall_sleep_s(0.02)
 
 
 def fleet_prefix(fleet: str) -> str:
