@@ -45,7 +45,12 @@ from sim_vehicle.guidance import (
 )
 from sim_vehicle.kinematics import advance_arc, turn_rate_rps
 from sim_vehicle.mrac import BatchedMrac, MracConfig
-from sim_vehicle.nominal import BRYSON_MAX_INPUTS, BRYSON_MAX_STATES, design_nominal
+from sim_vehicle.nominal import (
+    BRYSON_MAX_INPUTS,
+    BRYSON_MAX_STATES,
+    LYAPUNOV_Q_IDENTITY,
+    design_nominal,
+)
 
 _DEG = math.pi / 180.0
 
@@ -80,6 +85,10 @@ class VehicleConfig:
     """Whether vehicles start with the MRAC on (else the fixed-gain baseline)."""
     mrac_gamma: float = 20.0
     """MRAC adaptation gain (normalised gradient)."""
+    mrac_gamma_reference: float | None = None
+    """MRAC adaptation gain of the feedforward Kad1 (None = mrac_gamma)."""
+    mrac_gamma_bias: float | None = None
+    """MRAC adaptation gain of the bias Kad2 (None = mrac_gamma)."""
     mrac_max_deviation: float = 4.0
     """MRAC projection bound on |Theta - Theta0|_F."""
     mrac_dead_zone: float = 1e-3
@@ -88,6 +97,8 @@ class VehicleConfig:
     """Bryson maximum states for the nominal LQR."""
     lqr_max_inputs: tuple[float, ...] = BRYSON_MAX_INPUTS
     """Bryson maximum inputs for the nominal LQR."""
+    mrac_lyapunov_q: tuple[float, ...] = LYAPUNOV_Q_IDENTITY
+    """Diagonal of Q in the Lyapunov equation for P (eq 18)."""
     departure_angle_rad: float = 80.0 * _DEG
     """Bank or pitch beyond this leaves the linear model's envelope."""
     departure_aero_angle_rad: float = 30.0 * _DEG
@@ -157,7 +168,11 @@ class Fleet:
             trim_speed_mps=config.trim_speed_mps, gravity_mps2=config.gravity_mps2
         )
         self._design = design_nominal(
-            self._model, self.dt_s, config.lqr_max_states, config.lqr_max_inputs
+            self._model,
+            self.dt_s,
+            config.lqr_max_states,
+            config.lqr_max_inputs,
+            config.mrac_lyapunov_q,
         )
         self._guidance = GuidanceLimits(
             trim_speed_mps=config.trim_speed_mps,
@@ -202,6 +217,8 @@ class Fleet:
             self._design,
             MracConfig(
                 gamma=config.mrac_gamma,
+                gamma_reference=config.mrac_gamma_reference,
+                gamma_bias=config.mrac_gamma_bias,
                 max_deviation=config.mrac_max_deviation,
                 dead_zone=config.mrac_dead_zone,
             ),

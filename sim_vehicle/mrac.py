@@ -25,9 +25,12 @@ Robust modifications, and why:
 - normalisation by ``1 + x^T x + r^T r``: the plain gradient law grows with
   the square of the signals and blows up numerically for large references
   (a 2 m/s speed step); normalised, the step is bounded for any signal;
-- parameter projection onto a Frobenius ball of radius ``max_deviation``
-  around ``Theta0``: under a stuck actuator exact matching (eq 15) is
-  impossible (rank 3 vs 4) and the error never reaches zero, so a pure
+- parameter projection of each actuator's row of ``Theta`` onto a ball of
+  radius ``max_deviation`` around its nominal row (per row, so that the
+  row of a stuck actuator, whose gains adapt without effect and drift to
+  the bound, does not shrink the rows of the healthy ones): under a stuck
+  actuator exact matching (eq 15) is impossible (rank 3 vs 4) and the
+  error never reaches zero, so a pure
   gradient would drift without bound; projection bounds the gains
   unconditionally without biasing them while inside (sigma-modification
   would pull them back even when the larger gains are needed);
@@ -57,15 +60,21 @@ class MracConfig:
     """Adaptation settings of the MRAC (the paper gives none of them)."""
 
     gamma: float = 20.0
-    """Adaptation gain (Gamma_s = Gamma_ad1 = gamma_ad2 = gamma I), normalised law."""
+    """Adaptation gain of the state gains Ks (Gamma_s = gamma I), normalised law."""
+    gamma_reference: float | None = None
+    """Adaptation gain of the feedforward Kad1 (Gamma_ad1); None = ``gamma``."""
+    gamma_bias: float | None = None
+    """Adaptation gain of the bias Kad2 (gamma_ad2); None = ``gamma``."""
     max_deviation: float = 4.0
-    """Projection radius: Frobenius norm bound of Theta - Theta0."""
+    """Projection radius: norm bound of each row of Theta - Theta0 (one row per actuator)."""
     dead_zone: float = 1e-3
     """Dead zone e0 on the Euclidean norm of the tracking error e."""
 
     def __post_init__(self) -> None:
-        for name in ("gamma", "max_deviation", "dead_zone"):
+        for name in ("gamma", "gamma_reference", "gamma_bias", "max_deviation", "dead_zone"):
             value = getattr(self, name)
+            if value is None:
+                continue
             if not (np.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
 
@@ -92,7 +101,14 @@ class BatchedMrac:
         self._pb = design.p @ design.bd  # (8, 4): e @ PB = (Bd^T P e)^T
         self._am_t = design.am.T.copy()
         self._bm_t = design.bm.T.copy()
-        self._rate = config.gamma * design.dt_s
+        g_r = config.gamma if config.gamma_reference is None else config.gamma_reference
+        g_c = config.gamma if config.gamma_bias is None else config.gamma_bias
+        rates = np.empty(N_REGRESSORS)
+        rates[:N_STATES] = config.gamma
+        rates[N_STATES : N_STATES + N_INPUTS] = g_r
+        rates[-1] = g_c
+        self._rates = rates * design.dt_s
+        self._rate = float(self._rates.max())
         # Scratch buffers: the step allocates as little as possible.
         self._w = np.zeros((n, N_REGRESSORS))
         self._w[:, -1] = 1.0
@@ -137,17 +153,18 @@ class BatchedMrac:
         e_norm = np.sqrt(np.einsum("ij,ij->i", e, e))
         dead = np.maximum(0.0, 1.0 - cfg.dead_zone / np.maximum(e_norm, 1e-300))
         wp = self.w_prev
-        scale = self._rate * dead * self.adaptive / np.einsum("ij,ij->i", wp, wp)
-        np.multiply(self._s[:, :, None], wp[:, None, :], out=self._dtheta)
+        scale = dead * self.adaptive / np.einsum("ij,ij->i", wp, wp)
+        np.multiply(self._s[:, :, None], (wp * self._rates)[:, None, :], out=self._dtheta)
         self._dtheta *= scale[:, None, None]
         self.theta -= self._dtheta
-        # Projection onto the ball |Theta - Theta0|_F <= max_deviation.
+        # Projection, per actuator row: |Theta_j - Theta0_j| <= max_deviation.
         dev = self.theta - self.theta0
-        dev_norm = np.sqrt(np.einsum("ijk,ijk->i", dev, dev))
+        dev_norm = np.sqrt(np.einsum("ijk,ijk->ij", dev, dev))
         over = dev_norm > cfg.max_deviation
         if over.any():
-            shrink = cfg.max_deviation / dev_norm[over]
-            self.theta[over] = self.theta0 + dev[over] * shrink[:, None, None]
+            shrink = np.where(over, cfg.max_deviation / np.maximum(dev_norm, 1e-300), 1.0)
+            np.multiply(dev, shrink[:, :, None], out=dev)
+            np.add(self.theta0, dev, out=self.theta)
 
     def gain_norm(self) -> NDArray[np.float64]:
         """Frobenius norm of each vehicle's Theta_hat (n,)."""

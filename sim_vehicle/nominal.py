@@ -12,7 +12,8 @@ about 2.3). The design is therefore done in discrete time at the inner rate:
 - ``N`` gives unit DC gain from ``r = [u_ref, theta_ref, beta_ref, phi_ref]``
   to the states ``[u, theta, beta, phi]``;
 - ``P`` solves the discrete Lyapunov equation ``Am^T P Am - P = -Q``
-  (the discrete counterpart of ``Am^T P + P Am = -Q`` below eq 18), ``Q = I``.
+  (the discrete counterpart of ``Am^T P + P Am = -Q`` below eq 18), ``Q``
+  diagonal, ``I`` by default.
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ BRYSON_MAX_STATES: tuple[float, ...] = (1.0, 0.1, 0.5, 0.1, 0.05, 0.5, 0.5, 0.05
 """Bryson's rule maximum state excursions (EQUATIONS.md, independent study)."""
 BRYSON_MAX_INPUTS: tuple[float, ...] = (0.35, 0.5, 0.35, 0.35)
 """Bryson's rule maximum inputs (EQUATIONS.md, independent study)."""
+LYAPUNOV_Q_IDENTITY: tuple[float, ...] = (1.0,) * 8
+"""Q = I, the standard choice for the Lyapunov equation below eq 18."""
 
 
 @dataclass(frozen=True)
@@ -64,6 +67,7 @@ def design_nominal(
     dt_s: float,
     max_states: tuple[float, ...] = BRYSON_MAX_STATES,
     max_inputs: tuple[float, ...] = BRYSON_MAX_INPUTS,
+    lyapunov_q: tuple[float, ...] = LYAPUNOV_Q_IDENTITY,
 ) -> NominalDesign:
     """Discrete LQR with Bryson weights at step ``dt_s``; see the module docstring."""
     xs = np.asarray(max_states, dtype=float)
@@ -87,7 +91,10 @@ def design_nominal(
     dc = c @ np.linalg.solve(np.eye(N_STATES) - am, bd)
     n = np.linalg.inv(dc)
     bm = bd @ n
-    p = scipy.linalg.solve_discrete_lyapunov(am.T, np.eye(N_STATES))
+    qd = np.asarray(lyapunov_q, dtype=float)
+    if qd.shape != (N_STATES,) or not (np.all(np.isfinite(qd)) and np.all(qd > 0)):
+        raise ValueError("lyapunov_q needs 8 positive finite weights")
+    p = scipy.linalg.solve_discrete_lyapunov(am.T, np.diag(qd))
     for arr in (ad, bd, k, n, am, bm, p):
         arr.setflags(write=False)
     return NominalDesign(dt_s=dt_s, ad=ad, bd=bd, k=k, n=n, am=am, bm=bm, p=p)
