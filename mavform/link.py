@@ -254,8 +254,8 @@ class _Telemetry:
     course_rad: float = 0.0
     speed_mps: float = 0.0
     bank_rad: float = 0.0
-    turn_rate_rps: float = 0.0
     yaw_rad: float = 0.0
+    pitch_rad: float = 0.0
     have_position: bool = False
     have_attitude: bool = False
     raw: dict[str, float] = field(default_factory=dict)
@@ -395,6 +395,10 @@ class VehicleLink:
             return
         if self._frame_sink is not None:
             self._frame_sink(now_s, bytes(msg.get_msgbuf()))
+        if not self.ever_connected and msg.get_srcComponent() == 1:
+            # First contact on any frame of the autopilot; loss is judged on HEARTBEAT.
+            self.last_heartbeat_s = now_s
+            self._connect()
         if msg_id == mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME:
             if msg.time_unix_usec == 0:
                 self.done_ms = int(msg.time_boot_ms)
@@ -434,12 +438,10 @@ class VehicleLink:
         t = self._telemetry
         t.bank_rad = roll
         t.yaw_rad = yaw
-        # Heading rate from body rates (Euler kinematics): psi' = (q sin phi + r cos phi)/cos theta.
-        cos_theta = math.cos(pitch)
-        if abs(cos_theta) > 1e-3:
-            t.turn_rate_rps = (q * math.sin(roll) + r * math.cos(roll)) / cos_theta
-        else:
-            t.turn_rate_rps = r
+        # Body rates are perturbations of the inner-loop model and need not match the
+        # kinematics; the turn rate is taken from the coordinated turn instead (eq 1:
+        # psi' = g tan(phi) / v), which holds for the sim and for a coordinated real turn.
+        t.pitch_rad = pitch
         t.have_attitude = True
 
     def _on_heartbeat(self, msg: mavlink2.MAVLink_heartbeat_message, now_s: float) -> None:
@@ -448,17 +450,20 @@ class VehicleLink:
         self.armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
         self.mode = FlightMode.from_custom_mode(int(msg.custom_mode))
         if not self.link_ok:
-            self.link_ok = True
-            if self.ever_connected:
-                self.counters.regains += 1
-                self._event("link_regained")
-            self.ever_connected = True
-            self._streams_requested = False
+            self._connect()
         if self.phase is Phase.FLYING and not (self.armed and self.mode is FlightMode.OFFBOARD):
             # Failsafe (loiter) or a disarm: bring it back.
             self._event("left_offboard", mode=self.mode.name if self.mode else "unknown")
             self.phase = Phase.ARMING if not self.armed else Phase.OFFBOARD
             self._pending = None
+
+    def _connect(self) -> None:
+        self.link_ok = True
+        if self.ever_connected:
+            self.counters.regains += 1
+            self._event("link_regained")
+        self.ever_connected = True
+        self._streams_requested = False
 
     def _on_ack(self, msg: mavlink2.MAVLink_command_ack_message) -> None:
         self.acks.append((int(msg.command), int(msg.result)))
@@ -511,7 +516,7 @@ class VehicleLink:
             down_m=t.down_m,
             heading_rad=t.course_rad,
             speed_mps=t.speed_mps,
-            turn_rate_rps=t.turn_rate_rps,
+            turn_rate_rps=GRAVITY_MPS2 * math.tan(t.bank_rad) / max(t.speed_mps, 1.0),
             bank_rad=t.bank_rad,
         )
 

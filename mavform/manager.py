@@ -225,7 +225,8 @@ class Manager:
         start = wall_s()
         pending = {sid: link for sid, link in participants}
         while pending:
-            for sid in [s for s, link in pending.items() if (link.done_ms or -1) >= t_ms]:
+            done = [s for s, lk in pending.items() if lk.done_ms is not None and lk.done_ms >= t_ms]
+            for sid in done:
                 del pending[sid]
                 self._lagging.discard(sid)
             if not pending:

@@ -103,7 +103,7 @@ def _drain(stream: IO[str]) -> None:
         pass
 
 
-def _start(name: str, argv: Sequence[str], log_dir: Path, timeout_s: float) -> Process:
+def _spawn(name: str, argv: Sequence[str], log_dir: Path) -> tuple[subprocess.Popen[str], Path]:
     stderr_path = log_dir / f"{name}.stderr.log"
     with stderr_path.open("w", encoding="utf-8") as err:
         try:
@@ -117,11 +117,16 @@ def _start(name: str, argv: Sequence[str], log_dir: Path, timeout_s: float) -> P
             )
         except OSError as exc:
             raise RunError(f"cannot start {name}: {exc}") from exc
+    return popen, stderr_path
+
+
+def _read_port(
+    name: str, popen: subprocess.Popen[str], stderr_path: Path, deadline_s: float
+) -> Process:
     assert popen.stdout is not None
-    deadline = wall_s() + timeout_s
     line = ""
-    while wall_s() < deadline:
-        readable, _, _ = select.select([popen.stdout], [], [], max(0.0, deadline - wall_s()))
+    while wall_s() < deadline_s:
+        readable, _, _ = select.select([popen.stdout], [], [], max(0.0, deadline_s - wall_s()))
         if readable:
             line = popen.stdout.readline()
             break
@@ -133,6 +138,31 @@ def _start(name: str, argv: Sequence[str], log_dir: Path, timeout_s: float) -> P
         raise RunError(f"{name} did not report its port: {hint}")
     threading.Thread(target=_drain, args=(popen.stdout,), daemon=True).start()
     return Process(name, popen, m.group(1), int(m.group(2)), stderr_path)
+
+
+def start_processes(
+    commands: Sequence[tuple[str, Sequence[str]]],
+    log_dir: Path,
+    handle: RunHandle,
+    timeout_s: float,
+) -> list[Process]:
+    """Start every command at once (their imports overlap), then read each one's port line.
+
+    Every process started is recorded in ``handle`` before anything can fail,
+    so the caller's ``stop_all`` reaches all of them.
+    """
+    spawned: list[tuple[str, subprocess.Popen[str], Path]] = []
+    for name, argv in commands:
+        popen, stderr_path = _spawn(name, argv, log_dir)
+        handle.processes.append(Process(name, popen, "", 0, stderr_path))
+        spawned.append((name, popen, stderr_path))
+    deadline = wall_s() + timeout_s
+    out: list[Process] = []
+    for k, (name, popen, stderr_path) in enumerate(spawned):
+        proc = _read_port(name, popen, stderr_path, deadline)
+        handle.processes[len(handle.processes) - len(spawned) + k] = proc
+        out.append(proc)
+    return out
 
 
 def _stop_one(popen: subprocess.Popen[str], timeout_s: float = 3.0) -> None:
@@ -161,13 +191,15 @@ def stop_all(handle: RunHandle, timeout_s: float = 3.0) -> None:
             p.popen.stdout.close()
 
 
-def vehicle_argv(scenario: Scenario, sysid: int, lockstep: bool) -> list[str]:
-    """The ``sim-vehicle`` command line of vehicle ``sysid``."""
+def vehicle_argv(
+    scenario: Scenario, sysid: int, lockstep: bool, command: Sequence[str] | None = None
+) -> list[str]:
+    """The ``sim-vehicle`` command line of vehicle ``sysid`` (``command``: the program)."""
     start = scenario.start_of(sysid)
     speed = start.speed_mps if start.speed_mps is not None else scenario.leader.speed_mps
     home = scenario.home
     argv = [
-        *_sim_vehicle_command(),
+        *(command or _sim_vehicle_command()),
         "--sysid",
         str(sysid),
         "--listen",
@@ -226,6 +258,7 @@ def run_scenario(
     should_stop: Callable[[], bool] = lambda: False,
     make_plots: bool = True,
     startup_timeout_s: float = 20.0,
+    vehicle_command: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Fly ``scenario`` end to end over MAVLink/UDP and return its metrics (metrics.json)."""
     prepare_out_dir(out_dir, force)
@@ -233,24 +266,17 @@ def run_scenario(
     scenario = scenario.with_avoidance(avoidance).with_mrac(ftc)
     start_wall = wall_s()
     try:
-        for sysid in scenario.sysids:
-            handle.processes.append(
-                _start(
-                    f"vehicle-{sysid}",
-                    vehicle_argv(scenario, sysid, lockstep),
-                    out_dir,
-                    startup_timeout_s,
-                )
-            )
-        traffic = None
+        commands: list[tuple[str, Sequence[str]]] = [
+            (f"vehicle-{sysid}", vehicle_argv(scenario, sysid, lockstep, vehicle_command))
+            for sysid in scenario.sysids
+        ]
         if scenario.obstacles:
-            p = _start("traffic", traffic_argv(scenario, lockstep), out_dir, startup_timeout_s)
-            handle.processes.append(p)
-            traffic = (p.host, p.port)
+            commands.append(("traffic", traffic_argv(scenario, lockstep)))
+        procs = start_processes(commands, out_dir, handle, startup_timeout_s)
         vehicles = {
-            sysid: (p.host, p.port)
-            for sysid, p in zip(scenario.sysids, handle.processes, strict=False)
+            sysid: (p.host, p.port) for sysid, p in zip(scenario.sysids, procs, strict=False)
         }
+        traffic = (procs[-1].host, procs[-1].port) if scenario.obstacles else None
         manager = Manager(
             scenario,
             vehicles,
@@ -267,7 +293,9 @@ def run_scenario(
             bus=bus,
             filter_factory=filter_factory,
         )
+        loop_start = wall_s()
         result = manager.run(should_stop)
+        log.info("manager loop: %.3f s wall for %d ticks", wall_s() - loop_start, result.ticks)
     finally:
         stop_all(handle)
     wall = wall_s() - start_wall
