@@ -466,6 +466,7 @@ class VehicleHost:
             if not link.armed:
                 link.armed = True
                 self._text(link, mavlink2.MAV_SEVERITY_INFO, "Armed")
+                self._announce_state(link)
             return mavlink2.MAV_RESULT_ACCEPTED
         if p[0] == 0.0:
             if link.armed:
@@ -473,6 +474,7 @@ class VehicleHost:
                 if link.mode is FlightMode.OFFBOARD:
                     self._set_mode(link, FlightMode.MANUAL, "disarmed")
                 self._text(link, mavlink2.MAV_SEVERITY_INFO, "Disarmed")
+                self._announce_state(link)
             return mavlink2.MAV_RESULT_ACCEPTED
         return mavlink2.MAV_RESULT_DENIED
 
@@ -726,6 +728,7 @@ class VehicleHost:
             return
         link.mode = mode
         self._text(link, mavlink2.MAV_SEVERITY_INFO, f"Mode {mode.name} ({why})")
+        self._announce_state(link)
         self._command_for_mode(link)
 
     def _check_setpoint_timeout(self, link: VehicleLink, now_ms: int) -> None:
@@ -736,6 +739,7 @@ class VehicleHost:
             link.counters.failsafes += 1
             link.mode = FlightMode.LOITER
             self._text(link, mavlink2.MAV_SEVERITY_WARNING, "Failsafe: offboard lost, LOITER")
+            self._announce_state(link)
             self._command_for_mode(link)
 
     def _command_for_mode(self, link: VehicleLink) -> None:
@@ -783,6 +787,10 @@ class VehicleHost:
             if not fault.done and now_ms >= fault.at_ms:
                 fault.done = True
                 self._inject(link, fault.actuator, fault.stuck_deg)
+
+    def _announce_state(self, link: VehicleLink) -> None:
+        """An extra HEARTBEAT right after a mode or arming change, so a GCS sees it at once."""
+        link.send(telemetry.heartbeat(link.mode, link.armed))
 
     def _text(
         self, link: VehicleLink, severity: int, text: str, addr: Address | None = None
