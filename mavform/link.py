@@ -278,6 +278,11 @@ class VehicleLink:
         self.counters = LinkCounters()
         self._tx_filter = tx_filter
         self._rx_filter = rx_filter
+        # With no impairment filter, frames of one tick share one datagram (MAVLink
+        # allows several frames per datagram): half the sends and wake-ups in lockstep.
+        # A filter sees one frame per datagram, so it can judge each (e.g. SYSTEM_TIME).
+        self.batching = tx_filter is identity_filter
+        self._batch: list[bytes] = []
         self._frame_sink = frame_sink
         self._event_sink = event_sink
         self._frame = LocalFrame(config.home)
@@ -325,6 +330,9 @@ class VehicleLink:
         frame = self.codec.encode(msg)
         if self._frame_sink is not None:
             self._frame_sink(self._now_s, frame)
+        if self.batching:
+            self._batch.append(frame)
+            return
         delivered = 0
         for datagram in self._tx_filter(frame):
             # A refused send (nothing listens yet: ICMP on loopback) is not fatal.
@@ -349,6 +357,12 @@ class VehicleLink:
                 self.counters.rx_datagrams += 1
                 self._decode(datagram, now_s)
         return count
+
+    def flush(self) -> None:
+        """Send the frames batched since the last flush as one datagram."""
+        if self._batch:
+            self._raw_send(b"".join(self._batch))
+            self._batch.clear()
 
     def poll_filters(self, now_s: float) -> None:
         """Release what delaying filters hold (filters with a ``poll()`` method)."""
@@ -536,8 +550,12 @@ class VehicleLink:
         self._command = command
 
     def send_system_time(self, t_ms: int) -> None:
-        """Lockstep clock master: ask the vehicle to step to ``t_ms`` (time_unix_usec 0)."""
+        """Lockstep clock master: ask the vehicle to step to ``t_ms`` (time_unix_usec 0).
+
+        Sent last, after every frame batched this tick, then flushed.
+        """
         self._send(self._mav.system_time_encode(0, int(t_ms)))
+        self.flush()
 
     def send_heartbeat(self) -> None:
         """One GCS HEARTBEAT."""

@@ -480,12 +480,15 @@ class Manager:
             if self.traffic_link is not None:
                 self.traffic_link.update(self._now_s)
             self._tick()
+            for _sid, link in self._participants():
+                link.flush()
             ticks += 1
         return ticks
 
     def close(self) -> None:
         """Close links and outputs (idempotent)."""
         for _sid, link in self._participants():
+            link.flush()
             link.close()
         self.timeseries.close()
         for tlog in self.tlogs.values():
