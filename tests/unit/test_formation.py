@@ -1,4 +1,4 @@
-"""Eq 8 PI law: exact error dynamics, convergence (1, 2, 5 followers, a chain), limits, anti-windup."""
+"""Eq 8 PI law: error dynamics, convergence (1, 2, 5 followers, chain), limits, anti-windup."""
 
 from __future__ import annotations
 

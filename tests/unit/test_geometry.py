@@ -1,4 +1,4 @@
-"""Eq 2 (corrected) distances/errors and the eq 3/7 error dynamics against a numerical derivative."""
+"""Eq 2 (corrected) distances and errors; eq 3/7 error dynamics vs a numerical derivative."""
 
 from __future__ import annotations
 
