@@ -1,0 +1,117 @@
+"""`mavform watch` in a real terminal (tmux): renders the fleet, stays live, exits 0 on Ctrl-C."""
+
+from __future__ import annotations
+
+import contextlib
+import re
+import shutil
+import subprocess
+import sys
+import uuid
+
+import pytest
+from bus_support import free_tcp_port, publisher
+
+from mavform.clock import wall_s, wall_sleep_s
+
+pytestmark = [
+    pytest.mark.timeout(60),
+    pytest.mark.skipif(
+        shutil.which("tmux") is None, reason="tmux not installed (.ci/run installs it)"
+    ),
+]
+
+
+def _tmux(sock: str, *args: str) -> str:
+    out = subprocess.run(["tmux", "-L", sock, *args], capture_output=True, text=True, timeout=10)
+    return out.stdout
+
+
+def _screen_until(sock: str, predicate, timeout_s: float = 20.0) -> str:
+    deadline = wall_s() + timeout_s
+    screen = ""
+    while wall_s() < deadline:
+        screen = _tmux(sock, "capture-pane", "-p", "-t", "w")
+        if predicate(screen):
+            return screen
+        wall_sleep_s(0.1)
+    raise AssertionError(f"screen never matched; last screen:\n{screen}")
+
+
+def _times(screen: str, fleet: str) -> list[float]:
+    # The vehicles table rows: "│ fleet │ sysid │ role │ mode │ armed │ link │ fault │ t_s │"
+    out = []
+    for line in screen.splitlines():
+        cells = [c.strip() for c in re.split(r"[│|]", line)]
+        if len(cells) > 9 and cells[1] == fleet and cells[2] in ("1", "2", "3"):
+            with contextlib.suppress(ValueError):
+                out.append(float(cells[8]))
+    return out
+
+
+def test_watch_renders_fleet_live_and_exits_zero_on_ctrl_c() -> None:
+    port, fleet = free_tcp_port(), "tmuxfleet"
+    sock = f"mavform-test-{uuid.uuid4().hex[:8]}"
+    cmd = (
+        f"COLUMNS=200 LINES=60 {sys.executable} -m mavform.supervision_cli watch --fleet {fleet} "
+        f"--connect tcp/127.0.0.1:{port} --refresh-hz 10; echo WATCH-EXIT=$?; sleep 30"
+    )
+    with publisher(port, fleet, "--forever"):
+        try:
+            _tmux(sock, "new-session", "-d", "-s", "w", "-x", "200", "-y", "60", cmd)
+            first = _screen_until(
+                sock, lambda s: "AVOID uav-3" in s and "aileron" in s and "fault_injected" in s
+            )
+            for sysid in ("1", "2", "3"):
+                assert re.search(rf"│ {fleet}\s*│ {sysid}\s*│", first), f"vehicle {sysid} missing"
+            assert "OFFBOARD" in first and "LOST" not in first
+            t0 = max(_times(first, fleet))
+            # Live: simulation time on screen moves on without any input.
+            later = _screen_until(sock, lambda s: max(_times(s, fleet) or [0.0]) >= t0 + 0.5)
+            assert "follower" in later and "leader" in later
+            _tmux(sock, "send-keys", "-t", "w", "C-c")
+            done = _screen_until(sock, lambda s: "WATCH-EXIT=" in s)
+            assert "WATCH-EXIT=0" in done, done
+            assert "Traceback" not in done
+        finally:
+            _tmux(sock, "kill-server")
+
+
+def test_watch_once_prints_one_frame_and_exits() -> None:
+    port, fleet = free_tcp_port(), "oncefleet"
+    with publisher(port, fleet, "--forever"):
+        out = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "mavform.supervision_cli",
+                "watch",
+                "--fleet",
+                fleet,
+                "--connect",
+                f"tcp/127.0.0.1:{port}",
+                "--once",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            env={"COLUMNS": "200", **_env()},
+        )
+    assert out.returncode == 0, out.stderr
+    assert "3 vehicles" in out.stdout and "followers" in out.stdout
+
+
+def test_watch_bad_endpoint_is_one_line_error() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "mavform.supervision_cli", "watch", "--connect", "nonsense"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert out.returncode == 1 and "error" in out.stderr and "Traceback" not in out.stderr
+
+
+def _env() -> dict[str, str]:
+    import os
+
+    return dict(os.environ)
