@@ -1015,12 +1015,18 @@ def _watchdog_installed() -> Iterator[bool]:
     if not usable:
         yield False
         return
+    # Keep an outer timer (pytest-timeout uses SIGALRM too) and give it back after.
+    outer_delay_s, _ = signal.getitimer(signal.ITIMER_REAL)
+    started_s = wall_s()
     old = signal.signal(signal.SIGALRM, _on_alarm)
     try:
         yield True
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0.0)
         signal.signal(signal.SIGALRM, old)
+        if outer_delay_s > 0.0:
+            left_s = max(outer_delay_s - (wall_s() - started_s), 1e-3)
+            signal.setitimer(signal.ITIMER_REAL, left_s)
 
 
 def run_target(

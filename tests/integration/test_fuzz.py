@@ -1,0 +1,80 @@
+"""tools/fuzz.py, socket share: the manager link and the traffic source over loopback."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SHARE = 2000
+
+
+def _load_fuzz() -> ModuleType:
+    if "mavform_fuzz_tool" in sys.modules:
+        return sys.modules["mavform_fuzz_tool"]
+    spec = importlib.util.spec_from_file_location("mavform_fuzz_tool", ROOT / "tools" / "fuzz.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["mavform_fuzz_tool"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+fuzz = _load_fuzz()
+
+
+@pytest.mark.parametrize("name", ["link", "traffic"])
+def test_bounded_share_survives(name: str) -> None:
+    report = fuzz.run_target(name, SHARE, seed=1)
+    assert report.inputs == SHARE
+    assert report.crashes == 0, report.failures
+    assert report.hangs == 0, report.failures
+    assert report.invariant_failures == 0, report.failures
+    assert report.accepted > SHARE // 5
+    assert report.rejected > SHARE // 5
+
+
+def test_link_keeps_a_finite_state_under_fuzz() -> None:
+    target = fuzz.LinkTarget()
+    try:
+        gen = fuzz.Generator(2, 5, target.profile, 1)
+        for _ in range(1500):
+            target.feed(gen.next()[1])
+            assert target.check() is None
+        # plenty of valid telemetry got through, and some of it was refused
+        assert target.link.counters.rx_messages > 100
+        assert target.link.counters.rx_bad > 100
+    finally:
+        target.close()
+
+
+@pytest.mark.xfail(
+    reason="TrafficSource.advance_to_ms follows any SYSTEM_TIME(0, T): T far ahead loops for "
+    "minutes, then ADSB encoding overflows int32 lat (reported to the traffic owner)",
+    strict=False,
+)
+def test_traffic_survives_hostile_clock() -> None:
+    report = fuzz.run_target("traffic", 10, seed=0, clock_probe=True, watchdog_s=0.5, max_hangs=1)
+    assert report.hangs == 0 and report.crashes == 0
+
+
+def test_cli_writes_results(tmp_path: Path) -> None:
+    out = tmp_path / "fuzz.json"
+    cmd = [sys.executable, str(ROOT / "tools" / "fuzz.py"), "--target", "codec"]
+    proc = subprocess.run(
+        [*cmd, "--count", "300", "--seed", "4", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(out.read_text())
+    assert result["targets"]["codec"]["inputs"] == 300
+    assert result["crashes"] == 0
+    assert "codec" in proc.stdout
