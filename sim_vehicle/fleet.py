@@ -43,7 +43,7 @@ from sim_vehicle.guidance import (
     prefilter_coefficient,
     velocity_reference,
 )
-from sim_vehicle.kinematics import advance_arc, turn_rate_rps
+from sim_vehicle.kinematics import advance_arc, turn_rate_rps, wrap_heading
 from sim_vehicle.mrac import BatchedMrac, MracConfig
 from sim_vehicle.nominal import (
     BRYSON_MAX_INPUTS,
@@ -203,7 +203,7 @@ class Fleet:
         self._east = np.array([s0.east_m for s0 in initial], dtype=float)
         self._down = np.array([s0.down_m for s0 in initial], dtype=float)
         self._heading = np.array([s0.heading_rad for s0 in initial], dtype=float)
-        np.subtract(np.mod(self._heading + np.pi, 2 * np.pi), np.pi, out=self._heading)
+        wrap_heading(self._heading)
         speeds = np.array(
             [config.trim_speed_mps if s0.speed_mps is None else s0.speed_mps for s0 in initial]
         )
@@ -355,8 +355,8 @@ class Fleet:
             self._actuator,
         )
         # Exact ZOH plant, eq 6: x[k+1] = Ad x[k] + Bd u[k].
-        np.matmul(self._x, self._ad_t, out=self._x_next)
-        self._x_next += self._actuator @ self._bd_t
+        np.einsum("ij,jk->ik", self._x, self._ad_t, out=self._x_next)
+        self._x_next += np.einsum("ij,jk->ik", self._actuator, self._bd_t)
         speed0 = self._speed
         turn0 = self._turn
         if self._departed.any() or self._leaves_envelope(self._x_next):

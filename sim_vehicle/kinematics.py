@@ -53,5 +53,13 @@ def advance_arc(
     north_m += dn
     east_m += de
     heading_rad += dpsi
-    # Keep heading in [-pi, pi) so that it never loses precision on long runs.
-    np.subtract(np.mod(heading_rad + np.pi, 2.0 * np.pi), np.pi, out=heading_rad)
+    # Keep heading in [-pi, pi) (no precision loss on long runs); only values
+    # that left the interval are touched, so the others stay bit-exact.
+    wrap_heading(heading_rad)
+
+
+def wrap_heading(heading_rad: NDArray[np.float64]) -> None:
+    """Wrap headings into [-pi, pi) in place, touching only values outside it."""
+    outside = (heading_rad >= np.pi) | (heading_rad < -np.pi)
+    if outside.any():
+        heading_rad[outside] = np.mod(heading_rad[outside] + np.pi, 2.0 * np.pi) - np.pi

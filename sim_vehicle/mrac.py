@@ -115,7 +115,7 @@ class BatchedMrac:
         self._s = np.zeros((n, N_INPUTS))
         self._dtheta = np.zeros((n, N_INPUTS, N_REGRESSORS))
         self._xm_tmp = np.zeros((n, N_STATES))
-        self._v = np.zeros((n, N_INPUTS, 1))
+        self._v = np.zeros((n, N_INPUTS))
 
     def reset(self, i: int, x: NDArray[np.float64], r: NDArray[np.float64]) -> None:
         """Vehicle ``i``: nominal gains, reference model on the current state."""
@@ -138,18 +138,18 @@ class BatchedMrac:
         w = self._w
         w[:, :N_STATES] = x
         w[:, N_STATES : N_STATES + N_INPUTS] = r
-        np.matmul(self.theta, w[:, :, None], out=self._v)
+        np.einsum("ijk,ik->ij", self.theta, w, out=self._v)
         # Reference model, eq 14: xm[k+1] = Am xm[k] + Bm r[k].
-        np.matmul(self.xm, self._am_t, out=self._xm_tmp)
-        self._xm_tmp += r @ self._bm_t
+        np.einsum("ij,jk->ik", self.xm, self._am_t, out=self._xm_tmp)
+        self._xm_tmp += np.einsum("ij,jk->ik", r, self._bm_t)
         self.xm, self._xm_tmp = self._xm_tmp, self.xm
         self.w_prev, self._w = self._w, self.w_prev
-        return self._v[:, :, 0]
+        return self._v
 
     def _adapt(self) -> None:
         e = self.error
         cfg = self.config
-        np.matmul(e, self._pb, out=self._s)
+        np.einsum("ij,jk->ik", e, self._pb, out=self._s)
         e_norm = np.sqrt(np.einsum("ij,ij->i", e, e))
         dead = np.maximum(0.0, 1.0 - cfg.dead_zone / np.maximum(e_norm, 1e-300))
         wp = self.w_prev
