@@ -8,7 +8,8 @@ Run as a separate process::
 Prints ``ready`` once its session listens, ``publishing`` once told ``go`` on
 stdin (the test's subscriber is then in place), one JSON line
 ``{"command": ...}`` per command polled, ``done`` after the last tick; then
-keeps serving until stdin closes (or, with ``--forever``, until SIGINT/SIGTERM).
+keeps serving until stdin closes or SIGINT/SIGTERM (``--forever`` publishes
+without waiting for ``go`` and without a tick limit).
 """
 
 from __future__ import annotations
@@ -81,15 +82,14 @@ def main() -> int:
     go = threading.Event()
     if args.forever:
         go.set()
-    else:
 
-        def read_stdin() -> None:
-            for line in sys.stdin:
-                if line.strip() == "go":
-                    go.set()
-            stop.set()
+    def read_stdin() -> None:
+        for line in sys.stdin:
+            if line.strip() == "go":
+                go.set()
+        stop.set()
 
-        threading.Thread(target=read_stdin, daemon=True).start()
+    threading.Thread(target=read_stdin, daemon=True).start()
     deadline = wall_s() + 20.0
     while not go.is_set() and wall_s() < deadline and not stop.is_set():
         wall_sleep_s(0.01)
@@ -129,7 +129,7 @@ def main() -> int:
                 for s in slots
             )
             bus.publish_formation(FormationMsg(t_s, 1, followers).to_dict())
-            if k == 5:
+            if k % 20 == 5:  # repeated so that a late watcher sees one too
                 bus.publish_event(EventMsg(t_s, "fault_injected", 3, "aileron stuck").to_dict())
             k += 1
             if k == args.ticks and not args.forever:
