@@ -338,6 +338,34 @@ def is_lockstep_control(datagram: bytes) -> bool:
     return time_unix_usec == 0
 
 
+_MAX_FRAMES_WALKED = 64
+
+
+def holds_lockstep_control(datagram: bytes) -> bool:
+    """True if any frame of a (possibly batched) datagram is a lockstep control message.
+
+    Walks the frames by their header lengths (MAVLink 2: 12 + payload, plus 13
+    when signed; MAVLink 1: 8 + payload), at most 64 frames; stops at the
+    first byte that is not a magic.
+    """
+    offset = 0
+    n = len(datagram)
+    for _ in range(_MAX_FRAMES_WALKED):
+        if offset >= n:
+            return False
+        view = datagram[offset:]
+        if is_lockstep_control(view):
+            return True
+        magic = view[0]
+        if magic == MAVLINK2_MAGIC and len(view) >= 3:
+            offset += _MAVLINK2_HEADER_LEN + view[1] + 2 + (13 if view[2] & 1 else 0)
+        elif magic == MAVLINK1_MAGIC and len(view) >= 2:
+            offset += _MAVLINK1_HEADER_LEN + view[1] + 2
+        else:
+            return False
+    return False
+
+
 class ImpairmentFilter:
     """A link hook: ``filter(datagram) -> datagrams to pass on now``.
 
@@ -363,7 +391,7 @@ class ImpairmentFilter:
         """Filter one datagram; returns what is to be sent/processed now, in order."""
         t_s = self._now_s()
         out = self._impairment.release(t_s)
-        if is_lockstep_control(datagram):
+        if holds_lockstep_control(datagram):
             self._bypassed += 1
             out.append(datagram)
         else:
@@ -403,3 +431,25 @@ def make_link_filters(
         now_s,
     )
     return tx, rx
+
+
+FilterPair = tuple[ImpairmentFilter, ImpairmentFilter]
+
+
+def make_filter_factory(
+    uplink: ImpairmentConfig,
+    downlink: ImpairmentConfig | None = None,
+    *,
+    seed: int,
+) -> Callable[[int, Callable[[], float]], FilterPair]:
+    """A ``(sysid, now_s) -> (tx_filter, rx_filter)`` factory for the manager.
+
+    Matches ``mavform.manager.FilterFactory``: every vehicle link gets its own
+    pair, both directions impaired (``downlink`` defaults to ``uplink``).
+    """
+    down = uplink if downlink is None else downlink
+
+    def factory(sysid: int, now_s: Callable[[], float]) -> FilterPair:
+        return make_link_filters(uplink, down, seed=seed, sysid=sysid, now_s=now_s)
+
+    return factory

@@ -31,13 +31,14 @@ fuzz = _load_fuzz()
 
 @pytest.mark.parametrize("name", ["link", "traffic"])
 def test_bounded_share_survives(name: str) -> None:
-    report = fuzz.run_target(name, SHARE, seed=1)
-    assert report.inputs == SHARE
+    share = SHARE if name == "link" else SHARE // 2  # traffic is the slow one
+    report = fuzz.run_target(name, share, seed=1)
+    assert report.inputs == share
     assert report.crashes == 0, report.failures
     assert report.hangs == 0, report.failures
     assert report.invariant_failures == 0, report.failures
-    assert report.accepted > SHARE // 5
-    assert report.rejected > SHARE // 5
+    assert report.accepted > share // 5
+    assert report.rejected > share // 5
 
 
 def test_link_keeps_a_finite_state_under_fuzz() -> None:

@@ -16,7 +16,9 @@ from mavform.impairment import (
     LinkImpairment,
     add_impairment_arguments,
     config_from_arguments,
+    holds_lockstep_control,
     is_lockstep_control,
+    make_filter_factory,
     make_link_filters,
     stream_id_for,
 )
@@ -231,3 +233,28 @@ def test_stream_ids_distinct() -> None:
     assert len(ids) == 98
     with pytest.raises(ImpairmentError):
         stream_id_for(1, "sideways")  # type: ignore[arg-type]
+
+
+def test_batched_datagram_with_lockstep_frame_bypasses() -> None:
+    hb = _frame(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+    step = _frame(mavlink2.MAVLink_system_time_message(0, 20))
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    mav.signing.secret_key = bytes(32)
+    mav.signing.sign_outgoing = True
+    signed_hb = bytes(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav))
+    assert holds_lockstep_control(hb + signed_hb + step)
+    assert not holds_lockstep_control(hb + signed_hb + hb)
+    assert not holds_lockstep_control(hb + b"junk" + step)  # walk stops at junk
+    now = [0.0]
+    f = ImpairmentFilter(LinkImpairment(ImpairmentConfig(loss=1.0), seed=0), lambda: now[0])
+    assert f(hb + step) == [hb + step]
+
+
+def test_filter_factory_gives_independent_pairs_per_vehicle() -> None:
+    factory = make_filter_factory(ImpairmentConfig(loss=0.5), seed=3)
+    now = [0.0]
+    pairs = {sysid: factory(sysid, lambda: now[0]) for sysid in (1, 2)}
+    kept = {sysid: [len(tx(_tag(i))) for i in range(200)] for sysid, (tx, _rx) in pairs.items()}
+    assert kept[1] != kept[2]
+    again = make_filter_factory(ImpairmentConfig(loss=0.5), seed=3)(1, lambda: now[0])[0]
+    assert [len(again(_tag(i))) for i in range(200)] == kept[1]
