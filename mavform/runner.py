@@ -192,7 +192,11 @@ def stop_all(handle: RunHandle, timeout_s: float = 3.0) -> None:
 
 
 def vehicle_argv(
-    scenario: Scenario, sysid: int, lockstep: bool, command: Sequence[str] | None = None
+    scenario: Scenario,
+    sysid: int,
+    lockstep: bool,
+    command: Sequence[str] | None = None,
+    ftc: bool = True,
 ) -> list[str]:
     """The ``sim-vehicle`` command line of vehicle ``sysid`` (``command``: the program)."""
     start = scenario.start_of(sysid)
@@ -217,6 +221,8 @@ def vehicle_argv(
     ]
     if lockstep:
         argv.append("--lockstep")
+    if not ftc:
+        argv.append("--no-ftc")
     return argv
 
 
@@ -267,7 +273,7 @@ def run_scenario(
     start_wall = wall_s()
     try:
         commands: list[tuple[str, Sequence[str]]] = [
-            (f"vehicle-{sysid}", vehicle_argv(scenario, sysid, lockstep, vehicle_command))
+            (f"vehicle-{sysid}", vehicle_argv(scenario, sysid, lockstep, vehicle_command, ftc))
             for sysid in scenario.sysids
         ]
         if scenario.obstacles:

@@ -1,0 +1,208 @@
+"""Integration: `mavform run` end to end over loopback (sim-vehicle processes, traffic, manager)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from mavform.clock import wall_s, wall_sleep_s
+from mavform.outputs import read_timeseries
+from mavform.runner import RunError, run_scenario
+from mavform.scenario import load_scenario
+
+D_MIN_M = 50.0
+DESIGN_KEYS = {
+    "scenario",
+    "duration_s",
+    "wall_s",
+    "realtime_factor",
+    "min_separation_m",
+    "followers",
+    "avoidance",
+    "faults",
+    "vehicles_lost",
+}
+FOLLOWER_KEYS = {
+    "max_abs_e_f_m",
+    "max_abs_e_l_m",
+    "final_e_f_m",
+    "final_e_l_m",
+    "rms_e_last_50s_m",
+}
+
+
+@pytest.fixture(scope="module")
+def s1_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("s1") / "run"
+    metrics = run_scenario(load_scenario("paper-s1"), out)
+    return out, metrics
+
+
+def test_paper_s1_whole_meets_invariants(s1_run: tuple[Path, dict]) -> None:
+    out, m = s1_run
+    assert m["duration_s"] == pytest.approx(200.0)
+    assert m["min_separation_m"]["uav_uav"] >= D_MIN_M
+    assert m["min_separation_m"]["uav_obstacle"] >= D_MIN_M
+    for f in m["followers"].values():
+        assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < 2.0
+    assert any(a["against"].startswith("traffic-") for a in m["avoidance"]), m["avoidance"]
+    assert m["vehicles_lost"] == []
+    for name in ("trajectory.png", "distances.png", "speed_bank.png", "timeseries.csv"):
+        assert (out / name).stat().st_size > 0
+
+
+def test_metrics_json_has_exactly_the_design_keys(s1_run: tuple[Path, dict]) -> None:
+    out, _ = s1_run
+    doc = json.loads((out / "metrics.json").read_text())
+    assert set(doc) == DESIGN_KEYS
+    assert set(doc["min_separation_m"]) == {"uav_uav", "uav_obstacle"}
+    assert set(doc["followers"]) == {"2", "3"}
+    for f in doc["followers"].values():
+        assert set(f) == FOLLOWER_KEYS
+
+
+def test_tlog_is_readable_by_pymavlink(s1_run: tuple[Path, dict]) -> None:
+    out, _ = s1_run
+    conn = mavutil.mavlink_connection(str(out / "vehicle-2.tlog"))
+    types: dict[str, int] = {}
+    last_t = -1.0
+    for _ in range(200_000):
+        msg = conn.recv_match()
+        if msg is None:
+            break
+        types[msg.get_type()] = types.get(msg.get_type(), 0) + 1
+        assert msg._timestamp >= last_t  # monotonic timestamps
+        last_t = msg._timestamp
+    assert types.get("GLOBAL_POSITION_INT", 0) > 1000
+    assert types.get("SET_POSITION_TARGET_LOCAL_NED", 0) > 1000
+    assert types.get("HEARTBEAT", 0) > 100
+
+
+def test_lockstep_reruns_are_byte_identical(tmp_path: Path) -> None:
+    scenario = load_scenario("paper-s1")
+    for k in range(2):
+        run_scenario(scenario, tmp_path / f"r{k}", duration_s=15.0, make_plots=False)
+    a = (tmp_path / "r0" / "timeseries.csv").read_bytes()
+    b = (tmp_path / "r1" / "timeseries.csv").read_bytes()
+    assert len(a) > 10_000
+    assert a == b
+    assert (tmp_path / "r0" / "vehicle-1.tlog").read_bytes() == (
+        tmp_path / "r1" / "vehicle-1.tlog"
+    ).read_bytes()
+
+
+def test_realtime_agrees_with_lockstep(tmp_path: Path) -> None:
+    scenario = load_scenario("paper-s1")
+    lock = run_scenario(scenario, tmp_path / "lock", duration_s=8.0, make_plots=False)
+    real = run_scenario(
+        scenario, tmp_path / "real", lockstep=False, duration_s=8.0, make_plots=False
+    )
+    # Tolerance: the real-time vehicles fly ~0.1-0.5 s before the manager's t = 0
+    # (process start) and telemetry is sampled with jitter; 1 m and 1.5 m cover that.
+    assert real["min_separation_m"]["uav_uav"] == pytest.approx(
+        lock["min_separation_m"]["uav_uav"], abs=1.5
+    )
+    for sysid, f in lock["followers"].items():
+        g = real["followers"][sysid]
+        assert g["final_e_l_m"] == pytest.approx(f["final_e_l_m"], abs=1.0)
+        assert g["max_abs_e_f_m"] == pytest.approx(f["max_abs_e_f_m"], abs=1.5)
+
+
+def test_refuses_non_empty_out_dir(tmp_path: Path) -> None:
+    (tmp_path / "old.txt").write_text("earlier run")
+    with pytest.raises(RunError, match="not empty"):
+        run_scenario(load_scenario("paper-s1"), tmp_path, duration_s=1.0)
+    assert (tmp_path / "old.txt").read_text() == "earlier run"
+
+
+def test_unknown_key_exits_2_naming_the_key(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    text = (
+        Path(load_scenario.__code__.co_filename)
+        .parent.joinpath("scenarios", "paper-s1.toml")
+        .read_text()
+    )
+    bad.write_text(text.replace("seed = 0", "seed = 0\nbogus_key = 1"))
+    proc = subprocess.run(
+        [sys.executable, "-m", "mavform.cli", "run", str(bad), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "bogus_key" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    proc = subprocess.run(
+        [sys.executable, "-m", "mavform.cli", "run", "paper-s1", "--bogus-flag"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+
+
+def _children(pid: int) -> set[int]:
+    out: set[int] = set()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        if ppid == pid:
+            out.add(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mavform.cli", "run", "paper-s1", "--out", str(tmp_path / "o")],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        kids: set[int] = set()
+        deadline = wall_s() + 30.0
+        while wall_s() < deadline and len(kids) < 4:  # 3 vehicles + traffic
+            kids |= _children(proc.pid)
+            wall_sleep_s(0.05)
+        assert len(kids) >= 4, "children did not start"
+        csv_path = tmp_path / "o" / "timeseries.csv"
+        deadline = wall_s() + 30.0
+        while wall_s() < deadline and (
+            not csv_path.exists() or len(csv_path.read_bytes().splitlines()) < 4
+        ):
+            wall_sleep_s(0.05)  # until the manager loop has flown a little
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(timeout=20)
+        assert rc == 130
+        deadline = wall_s() + 5.0
+        while wall_s() < deadline and any(_alive(k) for k in kids):
+            wall_sleep_s(0.05)
+        assert not any(_alive(k) for k in kids)
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
+    rows = read_timeseries(tmp_path / "o" / "timeseries.csv")
+    assert rows  # what was flown before Ctrl-C is on disk and readable
