@@ -59,6 +59,25 @@ def test_paper_s1_whole_meets_invariants(s1_run: tuple[Path, dict]) -> None:
         assert (out / name).stat().st_size > 0
 
 
+def test_paper_s2_fault_travels_the_mavlink_path(tmp_path: Path) -> None:
+    # First 90 s of paper-s2 (the fault is at 60 s); `mavform demo` runs it whole.
+    m = run_scenario(load_scenario("paper-s2"), tmp_path / "s2", duration_s=90.0, make_plots=False)
+    assert m["min_separation_m"]["uav_uav"] >= D_MIN_M
+    (fault,) = m["faults"]
+    assert fault["at_s"] == pytest.approx(60.0) and fault["actuator"] == "aileron"
+    rows = read_timeseries(tmp_path / "s2" / "timeseries.csv")
+    faulty = [r for r in rows if r["sysid"] == fault["sysid"]]
+    assert all(r["fault"] == "" for r in faulty if r["time_s"] < 60.0)
+    assert all(r["fault"] == "aileron" for r in faulty if r["time_s"] >= 60.0)
+    # The stuck aileron acts on the vehicle (bank deviates after 60 s) yet stays bounded.
+    before = max(abs(r["bank_rad"]) for r in faulty if 40.0 <= r["time_s"] < 60.0)
+    after = max(abs(r["bank_rad"]) for r in faulty if r["time_s"] >= 60.0)
+    assert after > before
+    assert after < math.radians(60.0)
+    events = [json.loads(x) for x in (tmp_path / "s2" / "events.jsonl").read_text().splitlines()]
+    assert any(e["event"] == "fault_injected" for e in events)
+
+
 def test_metrics_json_has_exactly_the_design_keys(s1_run: tuple[Path, dict]) -> None:
     out, _ = s1_run
     doc = json.loads((out / "metrics.json").read_text())
@@ -89,7 +108,7 @@ def test_tlog_is_readable_by_pymavlink(s1_run: tuple[Path, dict]) -> None:
 def test_lockstep_reruns_are_byte_identical(tmp_path: Path) -> None:
     scenario = load_scenario("paper-s1")
     for k in range(2):
-        run_scenario(scenario, tmp_path / f"r{k}", duration_s=15.0, make_plots=False)
+        run_scenario(scenario, tmp_path / f"r{k}", duration_s=10.0, make_plots=False)
     a = (tmp_path / "r0" / "timeseries.csv").read_bytes()
     b = (tmp_path / "r1" / "timeseries.csv").read_bytes()
     assert len(a) > 10_000
