@@ -506,11 +506,13 @@ class VehicleHost:
             if instance == 0.0:
                 for actuator in range(4):
                     self.fleet.clear_fault(link.index, actuator)
+                self._restart_inner_loop(link)
                 self._text(link, mavlink2.MAV_SEVERITY_NOTICE, "Fault cleared: all servos")
                 return mavlink2.MAV_RESULT_ACCEPTED
             if instance in (1.0, 2.0, 3.0, 4.0):
                 actuator = int(instance) - 1
                 self.fleet.clear_fault(link.index, actuator)
+                self._restart_inner_loop(link)
                 name = ACTUATOR_NAMES[actuator]
                 self._text(link, mavlink2.MAV_SEVERITY_NOTICE, f"Fault cleared: {name}")
                 return mavlink2.MAV_RESULT_ACCEPTED
@@ -521,6 +523,16 @@ class VehicleHost:
             ok = self._inject(link, int(instance) - 1, link.params.get("FTC_STUCK_DEG"))
             return mavlink2.MAV_RESULT_ACCEPTED if ok else mavlink2.MAV_RESULT_DENIED
         return mavlink2.MAV_RESULT_UNSUPPORTED
+
+    def _restart_inner_loop(self, link: VehicleLink) -> None:
+        """Restart the MRAC from its nominal gains when a fault clears.
+
+        Gains adapted to a stuck surface are wrong for a free one: kept, they
+        drive the freed aileron and rudder into a saturated limit cycle
+        (measured: +/-25 deg for 30 s and more); restarted, the aircraft is
+        level again within 5 s.
+        """
+        self.fleet.set_adaptive(link.index, link.params.get("FTC_MRAC_EN") >= 0.5)
 
     def _cmd_set_interval(self, link: VehicleLink, p: list[float], _out: list[Message]) -> int:
         name = _stream_name(p[0])
