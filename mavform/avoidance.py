@@ -15,6 +15,7 @@ Arrays carry one entry per follower; obstacles are passed as arrays too.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -254,7 +255,11 @@ class Avoidance:
         in_range = (f_l > 0.0) | (f_r > 0.0)
         # The tail counts while any filter state (output or its rate) is alive,
         # so an oscillating output crossing zero does not split an episode.
-        tail = np.max(np.abs(fl.state[:, 2:, :]), axis=(1, 2)) > cfg.active_threshold
+        imp = cfg.impedance
+        omega_n = math.sqrt(imp.k_e / imp.k_i)
+        st = fl.state[:, 2:, :]
+        amplitude = np.sqrt(st[..., 0] ** 2 + (st[..., 1] / omega_n) ** 2)
+        tail = np.max(amplitude, axis=1) > cfg.active_threshold
         active = in_range | tail
         closer_right = sel.right_m <= sel.left_m
         nearest = np.where(closer_right, sel.right_index, sel.left_index)

@@ -10,7 +10,8 @@ Definitions where DESIGN.md is silent:
   t = 0) does not mask what happens in flight.
 - ``rms_e_last_50s_m`` is the RMS of the error norm ``sqrt(e_f^2 + e_l^2)``
   over the last 50 s.
-- An avoidance episode is a run of consecutive ticks with ``avoiding = 1``;
+- An avoidance episode is a run of ticks with ``avoiding = 1`` (gaps up to
+  0.5 s merged);
   ``closest_m`` is the smallest distance from the follower to any other UAV or
   obstacle during it, ``against`` the ident (``uav-<sysid>``,
   ``traffic-<icao>``) of the one at that distance.
@@ -43,6 +44,9 @@ RMS_WINDOW_S = 50.0
 
 PAPER_S1_ERRORS_M = {"e_f": 2.0, "e_l": 25.0}
 """The paper's Follower-1 formation errors during the Scenario 1 manoeuvre (Sec. IV)."""
+
+EPISODE_GAP_S = 0.5
+"""Avoidance episodes closer than this are merged into one, s."""
 
 COMPARISON_TAIL_S = 10.0
 """Time after an avoidance episode still counted as "during the manoeuvre", s."""
@@ -154,8 +158,11 @@ def avoidance_episodes(
                 i += 1
                 continue
             j = i
-            while j + 1 < len(tr.t) and tr.avoiding[j + 1]:
-                j += 1
+            k = i + 1
+            while k < len(tr.t) and tr.t[k] - tr.t[j] <= EPISODE_GAP_S + 1e-9:
+                if tr.avoiding[k]:
+                    j = k
+                k += 1
             best, who = math.inf, None
             for k in range(i, j + 1):
                 d, w = _closest_at(tr.t[k], sysid, by_time, scenario)

@@ -119,7 +119,7 @@ class InnerLoopConfig:
     actuator_limit_deg: float = 25.0
     """Surface deflection limit, deg."""
     dt_s: float = 0.01
-    """Inner-loop (physics and MRAC) step, s."""
+    """Inner-loop (physics and MRAC) step, s (at most 0.01: the vehicle runs >= 100 Hz)."""
 
 
 @dataclass(frozen=True)
@@ -170,7 +170,10 @@ class FaultConfig:
     actuator: str
     """``elevator``, ``throttle``, ``aileron`` or ``rudder``."""
     stuck_deg: float | None = None
-    """Stuck position, deg (None: where the surface is at injection)."""
+    """Stuck position, deg, within +/-45 (None: where the surface is at injection).
+
+    For the throttle the value is taken in the model's units times 180/pi.
+    """
     clear_s: float | None = None
     """Time the fault clears, s (None: never)."""
 
@@ -443,9 +446,9 @@ def _inner_loop(t: _Table | None) -> InnerLoopConfig:
         mrac=t.boolean("mrac", d.mrac),
         adaptation_gain=t.number("adaptation_gain", d.adaptation_gain, minimum=0.0),
         actuator_limit_deg=t.number(
-            "actuator_limit_deg", d.actuator_limit_deg, exclusive_minimum=0.0, maximum=90.0
+            "actuator_limit_deg", d.actuator_limit_deg, exclusive_minimum=0.0, maximum=45.0
         ),
-        dt_s=t.number("dt_s", d.dt_s, exclusive_minimum=0.0, maximum=0.1),
+        dt_s=t.number("dt_s", d.dt_s, exclusive_minimum=0.0, maximum=0.01),
     )
     t.finish()
     return cfg
@@ -492,7 +495,7 @@ def _fault(t: _Table, sysids: tuple[int, ...]) -> FaultConfig:
         sysid=sysid,
         at_s=t.number("at_s", minimum=0.0),
         actuator=actuator,
-        stuck_deg=t.number("stuck_deg", None, minimum=-90.0, maximum=90.0),
+        stuck_deg=t.number("stuck_deg", None, minimum=-45.0, maximum=45.0),
         clear_s=t.number("clear_s", None, minimum=0.0),
     )
     t.finish()

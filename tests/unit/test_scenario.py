@@ -1,0 +1,182 @@
+"""The strict scenario loader: bundled names, defaults, and one error per rejection class."""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from mavform.scenario import (
+    ScenarioError,
+    list_bundled,
+    load_scenario,
+    parse_scenario,
+    scenario_from_dict,
+)
+
+BASE: dict[str, Any] = {
+    "scenario": {"name": "t", "duration_s": 100.0},
+    "leader": {
+        "sysid": 1,
+        "start": {"north_m": 0.0, "east_m": 0.0},
+        "speed_mps": 10.0,
+        "turn_rate_dps": 0.5,
+    },
+    "follower": [
+        {
+            "sysid": 2,
+            "start": {"north_m": -100.0, "east_m": -100.0},
+            "slot": {"forward_m": -100.0, "lateral_m": -100.0},
+        },
+        {
+            "sysid": 3,
+            "leader": 2,
+            "start": {"north_m": -200.0, "east_m": -100.0},
+            "slot": {"forward_m": -100.0, "lateral_m": 0.0},
+        },
+    ],
+}
+
+
+def with_(path: str, value: Any) -> dict[str, Any]:
+    """BASE with the dotted ``path`` set (``follower.0.sysid``); value DELETE removes it."""
+    data = copy.deepcopy(BASE)
+    *parents, last = path.split(".")
+    node: Any = data
+    for p in parents:
+        node = node[int(p)] if isinstance(node, list) else node.setdefault(p, {})
+    if value is DELETE:
+        del node[last]
+    elif isinstance(node, list):
+        node[int(last)] = value
+    else:
+        node[last] = value
+    return data
+
+
+DELETE = object()
+
+
+def test_bundled_scenarios_load() -> None:
+    names = list_bundled()
+    assert {"paper-s1", "paper-s2", "threat-obstacle", "threat-fault"} <= set(names)
+    for name in names:
+        s = load_scenario(name)
+        assert s.name == name and s.info.duration_s > 0
+
+
+def test_paper_scenarios_carry_the_paper_data() -> None:
+    s1, s2 = load_scenario("paper-s1"), load_scenario("paper-s2")
+    assert s1.leader.speed_mps == 10.0 and s1.leader.turn_rate_dps == 0.5
+    assert [(f.slot.forward_m, f.slot.lateral_m) for f in s1.followers] == [
+        (-100.0, -100.0),
+        (-100.0, 100.0),
+    ]
+    ob = s1.obstacles[0]
+    assert ob.position_m(10.0) == pytest.approx((2070.0 - 200.0, 368.0 - 50.0))
+    (fault,) = s2.faults
+    assert (fault.sysid, fault.at_s, fault.actuator, fault.stuck_deg) == (3, 60.0, "aileron", 20.0)
+
+
+def test_defaults_and_chains() -> None:
+    s = scenario_from_dict(BASE)
+    assert s.avoidance.d_max_m == 100.0 and s.avoidance.force_gain == pytest.approx(1e-3)
+    assert s.outer_loop.control_point_m == 10.0 and s.inner_loop.mrac
+    assert [f.leader for f in s.followers] == [1, 2]
+    assert s.sysids == (1, 2, 3)
+    assert not s.with_avoidance(False).avoidance.enabled and s.avoidance.enabled
+    assert not s.with_mrac(False).inner_loop.mrac
+
+
+def test_load_from_a_file(tmp_path: Path) -> None:
+    path = tmp_path / "x.toml"
+    path.write_text(
+        "[scenario]\nname='x'\nduration_s=5\n[leader]\nsysid=1\nspeed_mps=10\n"
+        "start={north_m=0, east_m=0}\n[[follower]]\nsysid=2\n"
+        "start={north_m=-10, east_m=0}\nslot={forward_m=-10, lateral_m=0}\n"
+        "[avoidance]\nd_max_m=80\nimpedance={k_i=0.2}\n"
+    )
+    s = load_scenario(path)
+    assert s.info.duration_s == 5.0 and s.avoidance.d_max_m == 80.0
+    assert s.avoidance.impedance.k_i == 0.2 and s.leader.turn_rate_dps == 0.0
+
+
+REJECTIONS = [
+    ("unknown top key", with_("extra", {}), "extra: unknown key"),
+    ("unknown nested", with_("avoidance.d_maxx_m", 3.0), "avoidance.d_maxx_m: unknown key"),
+    ("unknown in start", with_("leader.start.alt", 1.0), "leader.start.alt: unknown key"),
+    ("unknown impedance", with_("avoidance.impedance.k_x", 1.0), "avoidance.impedance.k_x"),
+    ("wrong type", with_("leader.speed_mps", "fast"), "leader.speed_mps: expected a number"),
+    ("bool as number", with_("scenario.duration_s", True), "scenario.duration_s: expected"),
+    ("bool as int", with_("leader.sysid", True), "leader.sysid: expected an integer"),
+    ("wrong bool", with_("avoidance.enabled", 1), "avoidance.enabled: expected true or false"),
+    ("negative distance", with_("avoidance.d_max_m", -5.0), "avoidance.d_max_m: must be greater"),
+    (
+        "d_min >= d_max",
+        with_("avoidance.d_min_m", 120.0),
+        "avoidance.d_min_m: must be less than avoidance.d_max_m (100.0)",
+    ),
+    ("zero D", with_("outer_loop.control_point_m", 0.0), "outer_loop.control_point_m"),
+    ("NaN", with_("follower.0.slot.forward_m", math.nan), "follower[0].slot.forward_m: must be"),
+    ("inf", with_("leader.start.north_m", math.inf), "leader.start.north_m: must be finite"),
+    ("duplicate sysid", with_("follower.1.sysid", 2), "follower[1].sysid: duplicate sysid 2"),
+    ("sysid of leader", with_("follower.0.sysid", 1), "follower[0].sysid: duplicate sysid 1"),
+    ("reserved sysid", with_("follower.0.sysid", 255), "follower[0].sysid: must be at most"),
+    ("no such leader", with_("follower.0.leader", 9), "follower[0].leader: no vehicle"),
+    ("self leader", with_("follower.0.leader", 2), "follower[0].leader: a follower cannot"),
+    ("cycle", with_("follower.0.leader", 3), "leader chain from sysid 2 forms a cycle"),
+    ("missing section", with_("leader", DELETE), "leader: missing"),
+    ("missing key", with_("follower.0.slot.lateral_m", DELETE), "follower[0].slot.lateral_m"),
+    ("no followers", with_("follower", []), "follower: at least one"),
+    (
+        "fault on unknown sysid",
+        with_("fault", [{"sysid": 7, "at_s": 1.0, "actuator": "rudder"}]),
+        "fault[0].sysid: no vehicle with sysid 7",
+    ),
+    (
+        "unknown actuator",
+        with_("fault", [{"sysid": 2, "at_s": 1.0, "actuator": "flap"}]),
+        "fault[0].actuator: unknown actuator 'flap'",
+    ),
+    (
+        "negative fault time",
+        with_("fault", [{"sysid": 2, "at_s": -1.0, "actuator": "rudder"}]),
+        "fault[0].at_s: must be at least 0.0",
+    ),
+    ("obstacle not a table", with_("obstacle", [3]), "obstacle[0]: expected a table"),
+    ("zero duration", with_("scenario.duration_s", 0.0), "scenario.duration_s"),
+    ("speed band", with_("outer_loop.speed_max_ratio", 0.4), "outer_loop.speed_max_ratio"),
+]
+
+
+@pytest.mark.parametrize(("case", "data", "message"), REJECTIONS, ids=[r[0] for r in REJECTIONS])
+def test_rejections_name_the_key(case: str, data: dict[str, Any], message: str) -> None:
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict(data)
+    assert message in str(info.value)
+
+
+def test_bad_toml_and_missing_files(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        parse_scenario("[scenario\nname=", "broken.toml")
+    with pytest.raises(ScenarioError, match="cannot read"):
+        load_scenario(tmp_path / "nope.toml")
+    with pytest.raises(ScenarioError, match="no such scenario"):
+        load_scenario("paper-s9")
+    binary = tmp_path / "bin.toml"
+    binary.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(ScenarioError):
+        load_scenario(binary)
+
+
+def test_nan_in_toml_text_is_rejected() -> None:
+    text = (
+        "[scenario]\nname='x'\nduration_s=5\n[leader]\nsysid=1\nspeed_mps=nan\n"
+        "start={north_m=0, east_m=0}\n[[follower]]\nsysid=2\n"
+        "start={north_m=-10, east_m=0}\nslot={forward_m=-10, lateral_m=0}\n"
+    )
+    with pytest.raises(ScenarioError, match="leader.speed_mps: must be finite"):
+        parse_scenario(text)
