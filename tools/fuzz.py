@@ -914,7 +914,20 @@ class VehicleTarget:
             if signed:
                 codec.setup_signing(FUZZ_KEY, allow_unsigned_callback=lambda msgid: msgid == 0)
             ident = endpoint.VehicleIdentity(VEHICLE_SYSID, 47.397742, 8.545594, 488.0)
-            self.hosts.append(endpoint.VehicleHost(fleet, [ident], codecs=[codec]))
+            cfg = fleet.config
+            self.hosts.append(
+                endpoint.VehicleHost(
+                    fleet,
+                    [ident],
+                    codecs=[codec],
+                    # the bounds sim-vehicle's CLI passes
+                    speed_bounds_mps=(
+                        cfg.min_speed_factor * cfg.trim_speed_mps,
+                        cfg.max_speed_factor * cfg.trim_speed_mps,
+                    ),
+                    max_bank_rad=cfg.max_bank_rad,
+                )
+            )
         self._n = 0
         self._addr = ("127.0.0.1", 14550)
         self._bad = ""
@@ -966,11 +979,49 @@ class VehicleTarget:
         pass
 
 
+class BridgeTarget:
+    """The bridge's frame splitter and target reader (``FrameSplitter``, ``TargetReader``)."""
+
+    def __init__(self) -> None:
+        bridge = _require("mavform.bridge")
+        self.profile = Profile(
+            VEHICLE_SYSID, GCS_SYSID, GCS_COMPID, VEHICLE_TEMPLATES + MANAGER_TEMPLATES
+        )
+        self._bridge = bridge
+        self.splitter = bridge.FrameSplitter()
+        self.reader = bridge.TargetReader()
+        self._bad = ""
+
+    def feed(self, data: bytes) -> bool:
+        frames = self.splitter.split(data)
+        pos = 0
+        for frame in frames:
+            found = data.find(frame, pos)
+            if found < 0:
+                self._bad = "a split frame is not a byte-exact slice of its datagram"
+            pos = max(pos, found + len(frame))
+            self._bridge.frame_source(frame)
+            target = self.reader.target_system(frame)
+            if target is not None and not 0 <= target <= 255:
+                self._bad = f"target_system {target} out of range"
+        return bool(frames)
+
+    def check(self) -> str | None:
+        return self._bad or None
+
+    def rejected(self) -> int:
+        return self.splitter.skipped_bytes + self.splitter.truncated + self.reader.rejected
+
+    def close(self) -> None:
+        pass
+
+
 TARGET_FACTORIES: dict[str, Callable[[], FuzzTarget]] = {
     "codec": CodecTarget,
     "vehicle": VehicleTarget,
     "link": LinkTarget,
     "traffic": TrafficTarget,
+    "bridge": BridgeTarget,
 }
 """Adding a target: a class with feed/check/rejected/close and one line here."""
 

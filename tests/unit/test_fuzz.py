@@ -84,7 +84,7 @@ def test_frames_are_real_mavlink_signed_and_unsigned() -> None:
     assert len(MavlinkCodec(1, 1).decode(plain)) == 1
 
 
-@pytest.mark.parametrize("name", ["codec", "vehicle"])
+@pytest.mark.parametrize("name", ["codec", "vehicle", "bridge"])
 def test_bounded_share_survives(name: str) -> None:
     report = fuzz.run_target(name, SHARE, seed=0)
     assert report.inputs == SHARE
