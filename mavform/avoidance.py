@@ -172,7 +172,7 @@ class ImpedanceFilter:
 
     def matrices(self, dt_s: float) -> tuple[FloatArray, FloatArray]:
         """The ZOH ``(Ad, Bd)`` for ``dt_s`` (cached per step length)."""
-        key = float(dt_s)
+        key = round(float(dt_s), 9)  # tick times differ by float rounding only
         if key not in self._cache:
             self._cache[key] = impedance_zoh(self.impedance, key)
         return self._cache[key]

@@ -157,7 +157,8 @@ def make_vehicles(scenario: Scenario, kind: Literal["fleet", "unicycle"] = "flee
     """The scenario's vehicles, in ``scenario.sysids`` order."""
     starts = _initial(scenario)
     if kind == "unicycle":
-        return UnicycleFleet([s[:4] for s in starts], dt_s=scenario.inner_loop.dt_s)
+        # Exact arcs: one step per manager tick loses nothing for a unicycle.
+        return UnicycleFleet([s[:4] for s in starts], dt_s=1.0 / scenario.outer_loop.rate_hz)
     if kind != "fleet":
         raise InProcessError(f"unknown vehicle model {kind!r} (fleet | unicycle)")
     from sim_vehicle.fleet import Fleet, InitialState

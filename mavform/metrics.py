@@ -159,7 +159,8 @@ def avoidance_episodes(
                 continue
             j = i
             k = i + 1
-            while k < len(tr.t) and tr.t[k] - tr.t[j] <= EPISODE_GAP_S + 1e-9:
+            # Extend over consecutive avoiding ticks and over short inactive gaps.
+            while k < len(tr.t) and (tr.avoiding[k] or tr.t[k] - tr.t[j] <= EPISODE_GAP_S + 1e-9):
                 if tr.avoiding[k]:
                     j = k
                 k += 1

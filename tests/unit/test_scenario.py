@@ -178,5 +178,5 @@ def test_nan_in_toml_text_is_rejected() -> None:
         "start={north_m=0, east_m=0}\n[[follower]]\nsysid=2\n"
         "start={north_m=-10, east_m=0}\nslot={forward_m=-10, lateral_m=0}\n"
     )
-    with pytest.raises(ScenarioError, match="leader.speed_mps: must be finite"):
+    with pytest.raises(ScenarioError, match=r"leader\.speed_mps: must be finite"):
         parse_scenario(text)

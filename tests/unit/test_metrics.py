@@ -1,0 +1,110 @@
+"""metrics.json keys and definitions on synthetic time series."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+
+from mavform.metrics import compute_metrics, paper_comparison
+from mavform.scenario import scenario_from_dict
+
+SCENARIO = scenario_from_dict(
+    {
+        "scenario": {"name": "m", "duration_s": 100.0},
+        "leader": {"sysid": 1, "start": {"north_m": 0, "east_m": 0}, "speed_mps": 10.0},
+        "follower": [
+            {
+                "sysid": 2,
+                "start": {"north_m": -100, "east_m": 0},
+                "slot": {"forward_m": -100, "lateral_m": 0},
+            }
+        ],
+        "obstacle": [{"start": {"north_m": 0.0, "east_m": 500.0}}],
+        "fault": [{"sysid": 2, "at_s": 40.0, "actuator": "rudder", "stuck_deg": 5.0}],
+    }
+)
+
+
+def rows(err_of_t, avoiding_of_t=lambda t: 0, gap_of_t=lambda t: 100.0) -> list[dict[str, Any]]:
+    out = []
+    for k in range(101):
+        t = float(k)
+        out.append({"time_s": t, "sysid": 1, "north_m": 10 * t, "east_m": 0.0, "e_f_m": None})
+        e = err_of_t(t)
+        out.append(
+            {
+                "time_s": t,
+                "sysid": 2,
+                "north_m": 10 * t - gap_of_t(t),
+                "east_m": 0.0,
+                "e_f_m": e,
+                "e_l_m": -e / 2,
+                "avoiding": avoiding_of_t(t),
+            }
+        )
+    return out
+
+
+def test_keys_and_separations() -> None:
+    m = compute_metrics(
+        rows(lambda t: 0.0, gap_of_t=lambda t: 100 - abs(t - 50)), SCENARIO, wall_s=2.0
+    )
+    assert list(m) == [
+        "scenario",
+        "duration_s",
+        "wall_s",
+        "realtime_factor",
+        "min_separation_m",
+        "followers",
+        "avoidance",
+        "faults",
+        "vehicles_lost",
+    ]
+    assert m["duration_s"] == 100.0 and m["realtime_factor"] == 50.0
+    assert m["min_separation_m"]["uav_uav"] == pytest.approx(50.0)
+    # The obstacle sits at (0, 500): closest when the follower passes north = 0.
+    assert m["min_separation_m"]["uav_obstacle"] == pytest.approx(500.0)
+    assert set(m["followers"]) == {"2"}
+
+
+def test_fault_recovery_definition() -> None:
+    # Error 10 m from 40 s, decaying below 2 m at 60 s and staying there.
+    def err(t: float) -> float:
+        return 0.0 if t < 40 else (10.0 if t < 50 else (3.0 if t < 60 else 1.0))
+
+    m = compute_metrics(rows(err), SCENARIO, wall_s=1.0)
+    (f,) = m["faults"]
+    assert f["max_deviation_m"] == pytest.approx(math.hypot(10, 5))
+    assert f["recovered_at_s"] == 60.0
+    never = compute_metrics(rows(lambda t: 0.0 if t < 40 else 5.0), SCENARIO, wall_s=1.0)
+    assert never["faults"][0]["recovered_at_s"] is None
+    fine = compute_metrics(rows(lambda t: 0.5), SCENARIO, wall_s=1.0)
+    assert fine["faults"][0]["recovered_at_s"] == 40.0
+
+
+def test_follower_errors_and_episodes() -> None:
+    def err(t: float) -> float:
+        return 20.0 if t < 10 else (8.0 if 50 <= t <= 60 else 0.4)
+
+    def avoid(t: float) -> int:
+        return int(45 <= t <= 55)
+
+    r = rows(err, avoid, gap_of_t=lambda t: 100 - 30 * (45 <= t <= 55))
+    m = compute_metrics(r, SCENARIO, wall_s=1.0)
+    f = m["followers"]["2"]
+    assert f["max_abs_e_f_m"] == 8.0 and f["max_abs_e_l_m"] == 4.0  # start transient excluded
+    assert f["final_e_f_m"] == 0.4
+    assert f["rms_e_last_50s_m"] < 8.0
+    (ep,) = m["avoidance"]
+    assert (ep["sysid"], ep["start_s"], ep["end_s"]) == (2, 45.0, 55.0)
+    assert ep["closest_m"] == pytest.approx(70.0) and ep["against"] == "uav-1"
+    cmp = paper_comparison(r, SCENARIO, sysid=2)
+    assert cmp["max_abs_e_f_m"] == 8.0 and cmp["window_s"] == [45.0, 65.0]
+
+
+def test_empty_and_garbage_rows_do_not_crash() -> None:
+    m = compute_metrics([{"time_s": "x"}, {"sysid": 2}], SCENARIO, wall_s=0.0)
+    assert m["realtime_factor"] is None and m["min_separation_m"]["uav_uav"] is None
+    assert m["followers"]["2"]["final_e_f_m"] is None
