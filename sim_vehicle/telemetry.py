@@ -59,9 +59,15 @@ def clamp_int(value: float, lo: int, hi: int) -> int:
     return round(value)
 
 
+FLOAT32_MAX = 3.4028234e38
+"""Largest float a MAVLink ``float`` field can carry."""
+
+
 def finite(value: float) -> float:
-    """``value`` if finite, else 0.0 (floats on the wire may be NaN, but we do not send it)."""
-    return float(value) if math.isfinite(value) else 0.0
+    """``value`` clamped into float32 range; NaN and inf become 0.0 (never sent)."""
+    if not math.isfinite(value):
+        return 0.0
+    return min(max(float(value), -FLOAT32_MAX), FLOAT32_MAX)
 
 
 def wrap_2pi(angle_rad: float) -> float:
