@@ -1,0 +1,77 @@
+"""VehicleHost.handle_datagram under hostile input, with the real Fleet (no sockets)."""
+
+from __future__ import annotations
+
+import math
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mavform.mavlink_codec import MavlinkCodec
+from sim_vehicle.endpoint import VehicleHost, VehicleIdentity, params_for_config
+from sim_vehicle.fleet import Fleet, InitialState, VehicleConfig
+
+ADDR = ("127.0.0.1", 40000)
+CONFIG = VehicleConfig()
+
+
+def _host(n: int = 1) -> VehicleHost:
+    fleet = Fleet(CONFIG, [InitialState(east_m=100.0 * i) for i in range(n)])
+    idents = [VehicleIdentity(10 + i, 47.0, 8.0, 400.0) for i in range(n)]
+    return VehicleHost(fleet, idents, params=[params_for_config(CONFIG) for _ in range(n)])
+
+
+FIELDS = st.floats(allow_nan=True, allow_infinity=True, width=32)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.sampled_from([84, 82, 76, 23, 2]), FIELDS, FIELDS, st.integers(0, 4095)),
+        max_size=8,
+    ),
+    st.binary(max_size=64),
+)
+def test_hostile_messages_never_crash_and_vehicle_keeps_flying(ops, junk) -> None:  # type: ignore[no-untyped-def]
+    host = _host()
+    gcs = MavlinkCodec(255, 190)
+    for kind, a, b, mask in ops:
+        if kind == 84:
+            msg = gcs.mav.set_position_target_local_ned_encode(
+                0, 10, 1, 8, mask, 0, 0, 0, a, 0, 0, 0, 0, 0, 0, b
+            )
+        elif kind == 82:
+            msg = gcs.mav.set_attitude_target_encode(0, 10, 1, mask & 255, [a, b, 0, 0], 0, 0, 0, 0)
+        elif kind == 76:
+            msg = gcs.mav.command_long_encode(10, 1, mask, 0, a, b, a, b, a, b, a)
+        elif kind == 23:
+            msg = gcs.mav.param_set_encode(10, 1, b"FW_R_LIM", a, 9)
+        else:
+            msg = gcs.mav.system_time_encode(0, mask)
+        host.handle_datagram(gcs.encode(msg), ADDR)
+        host.handle_datagram(junk, ADDR)
+    host.finish_lockstep()
+    host.step_to_ms(host.time_ms + 500)
+    f = host.fleet
+    assert math.isfinite(float(f.north_m[0])) and math.isfinite(float(f.airspeed_mps[0]))
+    assert 1.0 <= float(f.airspeed_mps[0]) <= 30.0
+    assert host.links[0].outbox, "it still talks"
+
+
+def test_many_vehicles_each_answer_for_their_own_sysid() -> None:
+    host = _host(3)
+    gcs = MavlinkCodec(255, 190)
+    rx = MavlinkCodec(255, 190)
+    for i in range(3):
+        cmd = gcs.mav.command_long_encode(10 + i, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        host.handle_datagram(gcs.encode(cmd), ADDR, vehicle=i)
+        wrong = gcs.mav.command_long_encode(99, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        host.handle_datagram(gcs.encode(wrong), ADDR, vehicle=i)
+    for i, link in enumerate(host.links):
+        acks = [
+            x for f, _ in link.take_outbox() for x in rx.decode(f) if x.get_type() == "COMMAND_ACK"
+        ]
+        assert len(acks) == 1 and acks[0].get_srcSystem() == 10 + i
+        assert link.armed and link.counters.not_for_us == 1
+    host.step_to_ms(2000)
+    assert len({round(float(e)) for e in host.fleet.east_m}) == 3
