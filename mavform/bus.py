@@ -84,6 +84,8 @@ class BusConfig:
     """Replay window: commands whose timestamp is further off are refused."""
     answer_timeout_s: float = 5.0
     """A command not answered by the manager within this is answered ``failed``."""
+    connect_wait_s: float = 30.0
+    """Client mode: how long to keep retrying while no endpoint answers yet."""
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
@@ -93,8 +95,13 @@ class BusConfig:
 
 
 def connecting(endpoints: Sequence[str], **fields: Any) -> BusConfig:
-    """A peer that listens nowhere and connects to ``endpoints`` (watch, operator, bridge)."""
-    return BusConfig(mode="peer", listen=(), connect=tuple(endpoints), **fields)
+    """A client of ``endpoints`` (watch, operator, bridge).
+
+    Client, not peer: a zenoh 1.x router forwards between its clients and
+    peers but not between two peers (it expects them to meet directly), so
+    anything that reaches the fleet through ``mavform router`` is a client.
+    """
+    return BusConfig(mode="client", listen=(), connect=tuple(endpoints), **fields)
 
 
 def zenoh_config(config: BusConfig) -> zenoh.Config:
@@ -129,11 +136,16 @@ def zenoh_config(config: BusConfig) -> zenoh.Config:
 
 def open_session(config: BusConfig) -> zenoh.Session:
     """Open a zenoh session; raise :class:`BusError` (e.g. the port is taken)."""
-    zc = zenoh_config(config)
-    try:
-        return zenoh.open(zc)
-    except zenoh.ZError as exc:
-        raise BusError(f"cannot open zenoh session: {exc}") from exc
+    deadline = wall_s() + (config.connect_wait_s if config.mode == "client" else 0.0)
+    while True:
+        try:
+            return zenoh.open(zenoh_config(config))
+        except zenoh.ZError as exc:
+            # A client fails at once when nothing listens yet; the manager or
+            # router may still be starting, so retry for a bounded time.
+            if wall_s() >= deadline:
+                raise BusError(f"cannot open zenoh session: {exc}") from exc
+        wall_sleep_s(0.2)
 
 
 def wait_connected(session: zenoh.Session, timeout_s: float) -> bool:

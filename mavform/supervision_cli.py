@@ -63,7 +63,9 @@ def bus_config_from_args(args: argparse.Namespace, **fields: Any) -> BusConfig:
 def _connect_config(args: argparse.Namespace) -> BusConfig:
     eps = endpoints(args.connect) or (DEFAULT_ENDPOINT,)
     if args.zenoh_config:
-        return BusConfig(listen=(), connect=eps, config_file=config_file_exists(args.zenoh_config))
+        return BusConfig(
+            mode="client", listen=(), connect=eps, config_file=config_file_exists(args.zenoh_config)
+        )
     return connecting(eps)
 
 

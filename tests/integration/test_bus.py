@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import threading
+from collections.abc import Iterator
 
 import pytest
+import zenoh
 from bus_support import KEY, free_tcp_port, publisher, start_publishing
 
 from mavform.bus import connecting, open_session, query_json, send_command, wait_connected
@@ -14,6 +17,16 @@ from mavform.clock import unix_time_s, wall_s, wall_sleep_s
 from mavform.commands import make_command
 
 pytestmark = pytest.mark.timeout(60)
+
+
+@contextlib.contextmanager
+def client(port: int) -> Iterator[zenoh.Session]:
+    """A client session of the publisher on ``port`` (closed on exit)."""
+    session = open_session(connecting([f"tcp/127.0.0.1:{port}"]))
+    try:
+        yield session
+    finally:
+        session.close()
 
 
 def _collect(session, fleet: str, until: threading.Event):
@@ -42,18 +55,14 @@ def _collect(session, fleet: str, until: threading.Event):
 def test_subscriber_receives_every_state_and_formation_without_gaps(realtime: bool) -> None:
     port, fleet, n, ticks = free_tcp_port(), "gapcheck", 3, 20 if realtime else 200
     extra = ["--vehicles", str(n), "--ticks", str(ticks)] + (["--realtime"] if realtime else [])
-    session = open_session(connecting([f"tcp/127.0.0.1:{port}"]))
-    try:
-        with publisher(port, fleet, *extra) as pub:
-            done = threading.Event()
-            done.target_t_s = round((ticks - 1) * 0.1, 6)  # type: ignore[attr-defined]
-            got, sub = _collect(session, fleet, done)
-            start_publishing(pub, session, fleet)
-            pub.wait_line(lambda s: s == "done")
-            assert done.wait(10.0), "last formation never arrived"
-            sub.undeclare()
-    finally:
-        session.close()
+    with publisher(port, fleet, *extra) as pub, client(port) as session:
+        done = threading.Event()
+        done.target_t_s = round((ticks - 1) * 0.1, 6)  # type: ignore[attr-defined]
+        got, sub = _collect(session, fleet, done)
+        start_publishing(pub, session, fleet)
+        pub.wait_line(lambda s: s == "done")
+        assert done.wait(10.0), "last formation never arrived"
+        sub.undeclare()
     expected = [round(k * 0.1, 6) for k in range(ticks)]
     assert not got["bad"]
     for sysid in range(1, n + 1):
@@ -99,15 +108,11 @@ def test_subscriber_receives_every_state_and_formation_without_gaps(realtime: bo
 
 def test_queryables_answer_config_and_metrics() -> None:
     port, fleet = free_tcp_port(), "queries"
-    session = open_session(connecting([f"tcp/127.0.0.1:{port}"]))
-    try:
-        with publisher(port, fleet, "--ticks", "5"):
-            assert wait_connected(session, 10.0)
-            cfg = query_json(session, f"mavform/{fleet}/config")
-            met = query_json(session, f"mavform/{fleet}/metrics")
-            missing = query_json(session, "mavform/other-fleet/config", timeout_s=0.5)
-    finally:
-        session.close()
+    with publisher(port, fleet, "--ticks", "5"), client(port) as session:
+        assert wait_connected(session, 10.0)
+        cfg = query_json(session, f"mavform/{fleet}/config")
+        met = query_json(session, f"mavform/{fleet}/metrics")
+        missing = query_json(session, "mavform/other-fleet/config", timeout_s=0.5)
     assert cfg is not None and cfg["schema"] == "mavform.config/1"
     assert cfg["scenario"]["name"] == fleet and cfg["vehicles"] == 3
     assert met is not None and met["schema"] == "mavform.metrics/1" and "followers" in met
@@ -116,32 +121,27 @@ def test_queryables_answer_config_and_metrics() -> None:
 
 def test_commands_refused_without_or_with_wrong_key_and_delivered_with_it() -> None:
     port, fleet = free_tcp_port(), "cmds"
-    session = open_session(connecting([f"tcp/127.0.0.1:{port}"]))
     events: list[dict] = []
-    sub = session.declare_subscriber(
-        f"mavform/{fleet}/events", lambda s: events.append(json.loads(s.payload.to_bytes()))
-    )
-    try:
-        with publisher(
-            port, fleet, "--ticks", "1000000", "--realtime", "--key-hex", KEY.hex()
-        ) as p:
-            start_publishing(p, session, fleet)
+    extra = ("--ticks", "1000000", "--realtime", "--key-hex", KEY.hex())
+    with publisher(port, fleet, *extra) as p, client(port) as session:
+        sub = session.declare_subscriber(
+            f"mavform/{fleet}/events", lambda s: events.append(json.loads(s.payload.to_bytes()))
+        )
+        start_publishing(p, session, fleet)
 
-            def slot(**kw):
-                return make_command("set_slot", fleet, unix_time_s(), sysid=3, **kw)
+        def slot(**kw):
+            return make_command("set_slot", fleet, unix_time_s(), sysid=3, **kw)
 
-            unauth = send_command(session, slot(forward_m=-10.0, lateral_m=20.0), None)
-            wrong = send_command(session, slot(forward_m=-10.0, lateral_m=20.0), bytes(32))
-            good_cmd = slot(forward_m=-60.0, lateral_m=80.0)
-            good = send_command(session, good_cmd, KEY)
-            replay = send_command(session, good_cmd, KEY)
-            line = p.wait_line(lambda s: s.startswith("{"))
-            deadline = wall_s() + 5.0
-            while wall_s() < deadline and sum(e["kind"] == "command_refused" for e in events) < 3:
-                wall_sleep_s(0.02)
-    finally:
+        unauth = send_command(session, slot(forward_m=-10.0, lateral_m=20.0), None)
+        wrong = send_command(session, slot(forward_m=-10.0, lateral_m=20.0), bytes(32))
+        good_cmd = slot(forward_m=-60.0, lateral_m=80.0)
+        good = send_command(session, good_cmd, KEY)
+        replay = send_command(session, good_cmd, KEY)
+        line = p.wait_line(lambda s: s.startswith("{"))
+        deadline = wall_s() + 5.0
+        while wall_s() < deadline and sum(e["kind"] == "command_refused" for e in events) < 3:
+            wall_sleep_s(0.02)
         sub.undeclare()
-        session.close()
     assert unauth.status == "refused" and "unauthenticated" in unauth.detail
     assert wrong.status == "refused" and "MAC" in wrong.detail
     assert replay.status == "refused" and "replay" in replay.detail
