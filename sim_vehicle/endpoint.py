@@ -363,7 +363,6 @@ class VehicleHost:
         for link in self.links:
             self._run_timed_faults(link, now)
             self._check_setpoint_timeout(link, now)
-            self._command_for_mode(link)
         self.fleet.step()
         self.time_ms = now + self.dt_ms
         for link in self.links:
@@ -585,6 +584,7 @@ class VehicleHost:
         link.target_speed_mps = speed
         if link.setpoint is not None and link.setpoint.kind == "attitude":
             link.setpoint.speed_mps = speed
+        self._command_for_mode(link)
         return mavlink2.MAV_RESULT_ACCEPTED
 
     # ------------------------------------------------------------ setpoints
@@ -605,6 +605,8 @@ class VehicleHost:
             return
         link.setpoint = Setpoint("velocity", speed, turn_rate_rps=rate, time_ms=self.time_ms)
         link.counters.setpoints_accepted += 1
+        if link.mode is FlightMode.OFFBOARD:
+            self._command_for_mode(link)
 
     def _on_attitude_target(self, link: VehicleLink, msg: Message, _addr: Address) -> None:
         if int(msg.type_mask) & mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
@@ -624,6 +626,8 @@ class VehicleHost:
             speed = link.params.get("FW_AIRSPD_TRIM")
         link.setpoint = Setpoint("attitude", speed, bank_rad=bank, time_ms=self.time_ms)
         link.counters.setpoints_accepted += 1
+        if link.mode is FlightMode.OFFBOARD:
+            self._command_for_mode(link)
 
     def _setpoint_fields_ok(self, link: VehicleLink, speed: float, rate: float) -> bool:
         max_speed = MAX_SETPOINT_SPEED_FACTOR * link.params.get("FW_AIRSPD_MAX")
@@ -673,6 +677,7 @@ class VehicleHost:
                 return
         else:
             self._apply_param(link, name)
+            self._command_for_mode(link)  # limits, loiter radius
         count = len(link.params)
         idx = link.params.index(name)
         link.send(telemetry.param_value(name, link.params.get(name), count, idx), addr)
