@@ -38,6 +38,7 @@ from mavform.bus_schema import (
     BusSchemaError,
     check_fleet_name,
     encode_payload,
+    normalise,
     with_schema,
 )
 from mavform.clock import unix_time_s, wall_s, wall_sleep_s
@@ -281,12 +282,12 @@ class FleetBus:
         if self._closed:
             return
         try:
-            data = encode_payload(with_schema(payload, schema))
+            data = encode_payload(normalise(payload, schema))
         except BusSchemaError as exc:
             self.rejected_payloads += 1
             log.warning("bus payload rejected: %s", exc)
             return
-        t_s = payload.get("t_s")
+        t_s = payload.get("t_s", payload.get("time_s"))
         if isinstance(t_s, int | float):
             self._last_t_s = float(t_s)
         pub.put(data)

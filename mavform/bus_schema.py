@@ -311,3 +311,51 @@ def with_schema(payload: dict[str, Any], schema: str) -> dict[str, Any]:
     if payload.get("schema") == schema:
         return payload
     return {"schema": schema, **payload}
+
+
+def normalise(payload: dict[str, Any], schema: str) -> dict[str, Any]:
+    """``payload`` in the documented shape of ``schema`` (a copy only if it changes).
+
+    Accepts the manager's compact spelling too: ``time_s`` for ``t_s``;
+    state ``fault`` (list), ``link_ok`` (bool), ``mrac`` (bool); formation
+    ``followers`` keyed by sysid with ``against``; event ``event`` for ``kind``.
+    """
+    out = payload
+    changed = False
+
+    def edit() -> dict[str, Any]:
+        nonlocal out, changed
+        if not changed:
+            out, changed = dict(payload), True
+        return out
+
+    if out.get("schema") != schema:
+        edit()["schema"] = schema
+    if "t_s" not in out and "time_s" in out:
+        edit()["t_s"] = out["time_s"]
+    if schema == SCHEMA_STATE:
+        if "faults" not in out and "fault" in out:
+            fault = out["fault"]
+            edit()["faults"] = list(fault) if isinstance(fault, list | tuple) else []
+        if "link" not in out and "link_ok" in out:
+            edit()["link"] = {"ok": bool(out["link_ok"])}
+        if isinstance(out.get("mrac"), bool):
+            edit()["mrac"] = {"enabled": out["mrac"]}
+    elif schema == SCHEMA_FORMATION and isinstance(out.get("followers"), dict):
+        followers = []
+        for key, f in out["followers"].items():
+            f2 = dict(f) if isinstance(f, dict) else {}
+            f2.setdefault("sysid", int(key) if str(key).isdigit() else key)
+            if "avoidance_against" not in f2 and "against" in f2:
+                against = f2["against"]
+                f2["avoidance_against"] = (
+                    list(against) if isinstance(against, list | tuple) else [against]
+                )
+            followers.append(f2)
+        edit()["followers"] = followers
+    elif schema == SCHEMA_EVENT:
+        if "kind" not in out and isinstance(out.get("event"), str):
+            edit()["kind"] = out["event"]
+        if "detail" not in out:
+            edit()["detail"] = str(out.get("message", ""))
+    return out

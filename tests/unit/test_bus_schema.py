@@ -133,3 +133,25 @@ def test_with_schema_does_not_copy_when_present() -> None:
 def test_any_float_encodes_to_strict_json(x: float, t_s: float) -> None:
     obj = json.loads(encode_payload({"schema": SCHEMA_EVENT, "t_s": t_s, "kind": "info", "v": [x]}))
     assert obj["v"][0] == (x if math.isfinite(x) else None)
+
+
+def test_normalise_accepts_the_managers_compact_spelling() -> None:
+    from mavform.bus_schema import normalise
+
+    st = normalise(
+        {"time_s": 1.5, "sysid": 2, "fault": ["aileron"], "link_ok": False, "mrac": True},
+        SCHEMA_STATE,
+    )
+    assert decode_payload(encode_payload(st), SCHEMA_STATE)["t_s"] == 1.5
+    assert st["faults"] == ["aileron"] and st["link"] == {"ok": False}
+    assert st["mrac"] == {"enabled": True}
+    form = normalise(
+        {"time_s": 2.0, "followers": {"3": {"e_f_m": None, "against": ["uav-2"]}}},
+        SCHEMA_FORMATION,
+    )
+    assert decode_payload(encode_payload(form), SCHEMA_FORMATION)["followers"][0]["sysid"] == 3
+    assert form["followers"][0]["avoidance_against"] == ["uav-2"]
+    ev = normalise({"time_s": 3.0, "event": "link_lost", "sysid": 2}, SCHEMA_EVENT)
+    assert decode_payload(encode_payload(ev), SCHEMA_EVENT)["kind"] == "link_lost"
+    full = _state().to_dict()
+    assert normalise(full, SCHEMA_STATE) is full  # documented shape: no copy
