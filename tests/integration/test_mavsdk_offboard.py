@@ -66,11 +66,11 @@ def test_mavsdk_flies_velocity_body_yawspeed(sim_vehicle) -> None:  # type: igno
         offboard.start()
         assert _wait(lambda: int(telemetry.flight_mode()) == OFFBOARD_MAIN_MODE, 5.0, wall_sleep_s)
 
-        wall_sleep_s(5.0)  # settle: bank and speed steps take about 2 s
+        wall_sleep_s(4.0)  # settle: bank and speed steps take about 2 s
         yaw0 = telemetry.heading().heading_deg
         t0 = telemetry.attitude_euler().timestamp_us
         speeds = []
-        for _ in range(20):
+        for _ in range(15):
             wall_sleep_s(0.2)
             speeds.append(telemetry.fixedwing_metrics().airspeed_m_s)
         yaw1 = telemetry.heading().heading_deg

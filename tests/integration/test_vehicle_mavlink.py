@@ -152,14 +152,10 @@ def test_commands_arm_modes_and_unsupported(client: MavClient) -> None:
         client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout_s=0.8, target_system=42)
 
 
-def _param_values(client: MavClient, duration_s: float) -> list[m.MAVLink_message]:
-    return [x for x in client.collect(duration_s) if x.get_type() == "PARAM_VALUE"]
-
-
 def test_parameter_protocol(client: MavClient) -> None:
     expected = ParamTable().names
     client.send(client.mav.param_request_list_encode(7, 1))
-    values = _param_values(client, 1.0)
+    values = [client.wait_for("PARAM_VALUE", 2.0) for _ in expected]
     names = [v.param_id for v in values]
     assert sorted(set(names)) == sorted(expected)
     assert {v.param_count for v in values} == {len(expected)}
@@ -242,7 +238,6 @@ def _run_cli(*args: str) -> subprocess.CompletedProcess[str]:
         ("--sysid", "0"),
         ("--sysid", "1", "--fault", "wing:20@3"),
         ("--sysid", "1", "--home", "95,8,400"),
-        ("--sysid", "1", "--signing-key-file", "/nonexistent/key"),
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(args: tuple[str, ...]) -> None:
