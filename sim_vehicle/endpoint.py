@@ -35,6 +35,7 @@ from mavform.modes import FlightMode
 from mavform.udp import Address, UdpEndpoint
 from sim_vehicle import telemetry
 from sim_vehicle.fleet import VehicleConfig
+from sim_vehicle.geodesy import LocalFrame
 from sim_vehicle.params import STREAM_PARAMS, ParamError, ParamTable, decode_param_id
 
 logger = logging.getLogger(__name__)
@@ -276,6 +277,17 @@ def params_for_config(
     return ParamTable(overrides=base)
 
 
+def wgs84_geodetic(lat0_deg: float, lon0_deg: float, alt0_m: float) -> GeodeticFn:
+    """Exact NED -> WGS-84 around a home (sim_vehicle.geodesy, the default)."""
+    frame = LocalFrame(lat0_deg, lon0_deg, alt0_m)
+
+    def to_geodetic(north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
+        lat, lon, alt = frame.to_geodetic(north_m, east_m, down_m)
+        return float(lat), float(lon), float(alt)
+
+    return to_geodetic
+
+
 def flat_earth_geodetic(lat0_deg: float, lon0_deg: float, alt0_m: float) -> GeodeticFn:
     """A local tangent-plane approximation of NED -> WGS-84 around a home (tests, fallback)."""
     radius_m = 6_378_137.0
@@ -324,13 +336,14 @@ class VehicleHost:
         """The airframe's bank command limit (FW_R_LIM may only tighten it)."""
         self.time_ms = 0
         self._lockstep_target_ms: int | None = None
+        self._snapshots: dict[int, telemetry.Snapshot] = {}
         self.links: list[VehicleLink] = []
         for i, ident in enumerate(identities):
             table = params[i] if params is not None else ParamTable()
             geo = (
                 geodetic[i]
                 if geodetic is not None
-                else flat_earth_geodetic(ident.home_lat_deg, ident.home_lon_deg, ident.home_alt_m)
+                else wgs84_geodetic(ident.home_lat_deg, ident.home_lon_deg, ident.home_alt_m)
             )
             codec = codecs[i] if codecs is not None else MavlinkCodec(ident.sysid, VEHICLE_COMPID)
             link = VehicleLink(i, ident, codec, table, geo)
@@ -816,7 +829,15 @@ class VehicleHost:
         link.send(telemetry.statustext(severity, text), addr)
 
     def snapshot(self, i: int) -> telemetry.Snapshot:
-        """Vehicle i's telemetry state now."""
+        """Vehicle i's telemetry state now (built once per vehicle and inner step)."""
+        cached = self._snapshots.get(i)
+        if cached is not None and cached.time_boot_ms == self.time_ms:
+            return cached
+        snap = self._make_snapshot(i)
+        self._snapshots[i] = snap
+        return snap
+
+    def _make_snapshot(self, i: int) -> telemetry.Snapshot:
         f = self.fleet
         link = self.links[i]
         north, east, down = float(f.north_m[i]), float(f.east_m[i]), float(f.down_m[i])
