@@ -43,12 +43,17 @@ def apply_limits_and_faults(
     stuck: NDArray[np.float64],
     out_limited: NDArray[np.float64],
     out_actual: NDArray[np.float64],
+    faulted: bool = True,
 ) -> None:
     """Write the limited command and the actual input u (eq 5) into the out arrays.
 
     ``v``, ``fault_mask``, ``stuck`` and both outputs are (n, 4). With sigma in
-    {0, 1}, ``np.where`` is eq 5 evaluated exactly.
+    {0, 1}, a masked copy is eq 5 evaluated exactly. ``faulted`` False promises
+    that ``fault_mask`` is all False (the masked copy is skipped). The limit is
+    ``min(max(v, lower), upper)``, what ``np.clip`` computes, in fewer calls.
     """
-    np.clip(v, lower, upper, out=out_limited)
+    np.maximum(v, lower, out=out_limited)
+    np.minimum(out_limited, upper, out=out_limited)
     np.copyto(out_actual, out_limited)
-    np.copyto(out_actual, stuck, where=fault_mask)
+    if faulted:
+        np.copyto(out_actual, stuck, where=fault_mask)

@@ -9,7 +9,14 @@ One inner step (``dt_s``, default 100 Hz) per call of :meth:`Fleet.step`:
 5. the kinematics (kinematics.py, eq 1) advance position and heading.
 
 All of it is vectorised over the vehicle axis; see docs/CONTRACTS.md for the
-API. A vehicle whose linear state leaves the model's validity envelope
+API. For speed on small fleets (numpy's per-call overhead dominates at n = 1)
+the state of each vehicle is one stacked row ``[xm, x, r, 1, u]`` (25): the
+MRAC regressor ``w = [x, r, 1]`` is a view of it and one stacked product (a
+BLAS gemv per vehicle, so results do not depend on n) advances the reference
+model and the plant together, ``[xm, x][k+1] = [xm, x, r, 1, u][k] M``.
+Fleets of up to ``SCALAR_MAX_N`` vehicles do the kinematics on Python floats.
+
+A vehicle whose linear state leaves the model's validity envelope
 (``departure_*`` settings; e.g. a stuck elevator) is latched ``departed``:
 its state and position are frozen from then on, so numbers stay finite.
 """
@@ -33,6 +40,7 @@ from sim_vehicle.aircraft import (
     IDX_THETA,
     IDX_U,
     N_INPUTS,
+    N_STATES,
     STANDARD_GRAVITY_MPS2,
     AircraftModel,
 )
@@ -43,8 +51,14 @@ from sim_vehicle.guidance import (
     prefilter_coefficient,
     velocity_reference,
 )
-from sim_vehicle.kinematics import advance_arc, turn_rate_rps, wrap_heading
-from sim_vehicle.mrac import BatchedMrac, MracConfig
+from sim_vehicle.kinematics import (
+    advance_arc,
+    advance_arc_scalar,
+    turn_rate_rps,
+    turn_rate_scalar,
+    wrap_heading,
+)
+from sim_vehicle.mrac import SCALAR_MAX_N, BatchedMrac, MracConfig, vec_mat
 from sim_vehicle.nominal import (
     BRYSON_MAX_INPUTS,
     BRYSON_MAX_STATES,
@@ -53,6 +67,15 @@ from sim_vehicle.nominal import (
 )
 
 _DEG = math.pi / 180.0
+# Columns of the stacked per-vehicle row [xm, x, r, 1, u].
+_XM = slice(0, N_STATES)
+_X = slice(N_STATES, 2 * N_STATES)
+_R = slice(2 * N_STATES, 2 * N_STATES + 4)
+_ONE = 2 * N_STATES + 4
+_U = slice(_ONE + 1, _ONE + 1 + N_INPUTS)
+_W = slice(N_STATES, _ONE + 1)
+_ROW = _ONE + 1 + N_INPUTS
+_NEXT = 2 * N_STATES
 
 
 @dataclass(frozen=True)
@@ -188,8 +211,6 @@ class Fleet:
         self._lower = np.asarray(self._limits.lower)
         self._upper = np.asarray(self._limits.upper)
         self._prefilter_a = prefilter_coefficient(config.prefilter_s, self.dt_s)
-        self._ad_t = self._design.ad.T.copy()
-        self._bd_t = self._design.bd.T.copy()
         self._min_speed = 0.1 * config.trim_speed_mps
         n = self.n
 
@@ -199,22 +220,56 @@ class Fleet:
                 s0.speed_mps is not None and not math.isfinite(s0.speed_mps)
             ):
                 raise ValueError(f"initial state {k} has non-finite values: {s0}")
-        self._north = np.array([s0.north_m for s0 in initial], dtype=float)
-        self._east = np.array([s0.east_m for s0 in initial], dtype=float)
+        # Kinematic state, one row each: north, east, heading, speed, turn rate.
+        self._kin = np.zeros((5, n))
+        self._north, self._east, self._heading, self._speed, self._turn = self._kin
+        self._north[:] = [s0.north_m for s0 in initial]
+        self._east[:] = [s0.east_m for s0 in initial]
         self._down = np.array([s0.down_m for s0 in initial], dtype=float)
-        self._heading = np.array([s0.heading_rad for s0 in initial], dtype=float)
+        self._heading[:] = [s0.heading_rad for s0 in initial]
         wrap_heading(self._heading)
         speeds = np.array(
             [config.trim_speed_mps if s0.speed_mps is None else s0.speed_mps for s0 in initial]
         )
         banks = np.array([s0.bank_rad for s0 in initial])
+
+        # Stacked per-vehicle rows [xm, x, r, 1, u] and the fused update matrix M:
+        # xm[k+1] = Am xm + Bm r (eq 14), x[k+1] = Ad x + Bd u (eq 6).
+        d = self._design
+        self._rows = np.zeros((n, _ROW))
+        self._rows[:, _ONE] = 1.0
+        self._xm = self._rows[:, _XM]
+        self._x = self._rows[:, _X]
+        self._r = self._rows[:, _R]
+        self._actuator = self._rows[:, _U]
+        self._w = self._rows[:, _W]
+        self._state_next = self._rows[:, :_NEXT]
+        self._fused = np.zeros((_ROW, _NEXT))
+        self._fused[_XM, _XM] = d.am.T
+        self._fused[_R, _XM] = d.bm.T
+        self._fused[_X, _X] = d.ad.T
+        self._fused[_U, _X] = d.bd.T
+        self._next = np.zeros((n, _NEXT))
+        self._x_next = self._next[:, _X]
+        # Departure envelope per state (|x_j| <= limit; NaN fails too).
+        env = np.empty(N_STATES)
+        env[[IDX_THETA, IDX_PHI]] = config.departure_angle_rad
+        env[[IDX_ALPHA, IDX_BETA]] = config.departure_aero_angle_rad
+        env[[IDX_P, IDX_Q, IDX_R]] = config.departure_rate_rps
+        env[IDX_U] = (config.max_speed_factor + 1.0) * config.trim_speed_mps
+        self._envelope = env
+        self._abs_next = np.zeros((n, N_STATES))
+        self._inside = np.zeros((n, N_STATES), dtype=bool)
+        self._small = n <= SCALAR_MAX_N
+
         self._r_cmd = attitude_reference(self._guidance, banks, speeds)
-        self._r = self._r_cmd.copy()
-        self._x = self._design.equilibrium(self._r)
-        self._x_next = np.zeros_like(self._x)
+        self._r_cmd_in = np.zeros_like(self._r_cmd)  # (1 - a) r_cmd, the prefilter's input
+        self._update_prefilter_input()
+        self._r[:] = self._r_cmd
+        self._x[:] = d.equilibrium(self._r)
 
         self._mrac = BatchedMrac(
-            self._design,
+            d,
             MracConfig(
                 gamma=config.mrac_gamma,
                 gamma_reference=config.mrac_gamma_reference,
@@ -223,6 +278,7 @@ class Fleet:
                 dead_zone=config.mrac_dead_zone,
             ),
             n,
+            xm_buffer=self._xm,
         )
         self._mrac.adaptive[:] = config.adaptive
         for i in range(n):
@@ -231,10 +287,11 @@ class Fleet:
         self._fault_mask = np.zeros((n, N_INPUTS), dtype=bool)
         self._stuck = np.zeros((n, N_INPUTS))
         self._command = np.zeros((n, N_INPUTS))
-        self._actuator = np.zeros((n, N_INPUTS))
         self._departed = np.zeros(n, dtype=bool)
+        self._any_departed = False
+        self._faulted = False
         # Initial command = the nominal control at the initial equilibrium.
-        v0 = self._x @ self._design.k.T + self._r @ self._design.n.T
+        v0 = self._x @ d.k.T + self._r @ d.n.T
         apply_limits_and_faults(
             v0,
             self._lower,
@@ -244,9 +301,15 @@ class Fleet:
             self._command,
             self._actuator,
         )
-        self._speed = np.zeros(n)
-        self._turn = np.zeros(n)
         self._update_kinematic_outputs()
+
+    def _update_prefilter_input(self, i: int | None = None) -> None:
+        rows = slice(None) if i is None else i
+        a = self._prefilter_a
+        if a:
+            self._r_cmd_in[rows] = (1.0 - a) * self._r_cmd[rows]
+        else:
+            self._r_cmd_in[rows] = self._r_cmd[rows]
 
     # -- commands -------------------------------------------------------------------------------
 
@@ -260,11 +323,15 @@ class Fleet:
 
         Raises ValueError on non-finite values; the previous command stays.
         """
-        self._r_cmd[self._index(i)] = velocity_reference(self._guidance, speed_mps, turn_rate_rps)
+        i = self._index(i)
+        self._r_cmd[i] = velocity_reference(self._guidance, speed_mps, turn_rate_rps)
+        self._update_prefilter_input(i)
 
     def command_attitude(self, i: int, bank_rad: float, speed_mps: float) -> None:
         """Porting profile: bank and speed setpoints (both limited). ValueError on NaN/inf."""
-        self._r_cmd[self._index(i)] = attitude_reference(self._guidance, bank_rad, speed_mps)
+        i = self._index(i)
+        self._r_cmd[i] = attitude_reference(self._guidance, bank_rad, speed_mps)
+        self._update_prefilter_input(i)
 
     def command_velocity_all(
         self, speed_mps: NDArray[np.float64], turn_rate_rps: NDArray[np.float64]
@@ -275,6 +342,7 @@ class Fleet:
         if speed.shape != (self.n,) or omega.shape != (self.n,):
             raise ValueError(f"need ({self.n},) arrays, got {speed.shape} and {omega.shape}")
         self._r_cmd[:] = velocity_reference(self._guidance, speed, omega)
+        self._update_prefilter_input()
 
     def inject_fault(self, i: int, actuator: int, stuck_rad: float | None = None) -> None:
         """Stick ``actuator`` (0..3 = e, T, a, r) of vehicle ``i`` (eq 5).
@@ -296,6 +364,7 @@ class Fleet:
             )
         self._stuck[i, j] = value
         self._fault_mask[i, j] = True
+        self._faulted = True
 
     def clear_fault(self, i: int, actuator: int) -> None:
         """Free ``actuator`` of vehicle ``i`` again."""
@@ -303,6 +372,7 @@ class Fleet:
         j = self._actuator_index(actuator)
         self._fault_mask[i, j] = False
         self._stuck[i, j] = 0.0
+        self._faulted = bool(self._fault_mask.any())
 
     @staticmethod
     def _actuator_index(actuator: int) -> int:
@@ -338,13 +408,17 @@ class Fleet:
 
     def step(self) -> None:
         """Advance every vehicle by ``dt_s``."""
-        a = self._prefilter_a
-        if a:
-            self._r *= a
-            self._r += (1.0 - a) * self._r_cmd
+        # Reference prefilter: r = a r + (1 - a) r_cmd.
+        if self._prefilter_a:
+            np.multiply(self._r, self._prefilter_a, out=self._r)
+            np.add(self._r, self._r_cmd_in, out=self._r)
         else:
-            self._r[:] = self._r_cmd
-        v = self._mrac.step(self._x, self._r)
+            np.copyto(self._r, self._r_cmd_in)
+        # MRAC (eq 16-18): adapt on e = x - xm with w_prev, then v = Theta w.
+        mrac = self._mrac
+        np.subtract(self._x, self._xm, out=mrac.error)
+        mrac.adapt()
+        v = mrac.command(self._w)
         apply_limits_and_faults(
             v,
             self._lower,
@@ -353,61 +427,70 @@ class Fleet:
             self._stuck,
             self._command,
             self._actuator,
+            self._faulted,
         )
-        # Exact ZOH plant, eq 6: x[k+1] = Ad x[k] + Bd u[k].
-        np.einsum("ij,jk->ik", self._x, self._ad_t, out=self._x_next)
-        self._x_next += np.einsum("ij,jk->ik", self._actuator, self._bd_t)
-        speed0 = self._speed
-        turn0 = self._turn
-        if self._departed.any() or self._leaves_envelope(self._x_next):
+        # Reference model (eq 14) and exact ZOH plant (eq 6) in one product.
+        vec_mat(self._rows, self._fused, self._next)
+        if self._any_departed or self._leaves_envelope(self._x_next):
             self._latch_departures()
-        self._x, self._x_next = self._x_next, self._x
+        np.copyto(mrac.w_prev, self._w)
+        np.copyto(self._state_next, self._next)
+        if self._small:
+            self._advance_kinematics_scalar()
+        else:
+            self._advance_kinematics()
+        self._steps += 1
+
+    def _advance_kinematics(self) -> None:
         speed1 = self._model.trim_speed_mps + self._x[:, IDX_U]
         turn1 = turn_rate_rps(
             speed1, self._x[:, IDX_PHI], self._model.gravity_mps2, self._min_speed
         )
-        moving = None if not self._departed.any() else ~self._departed
         advance_arc(
             self._north,
             self._east,
             self._heading,
-            0.5 * (speed0 + speed1),
-            0.5 * (turn0 + turn1),
+            0.5 * (self._speed + speed1),
+            0.5 * (self._turn + turn1),
             self.dt_s,
-            moving,
+            ~self._departed if self._any_departed else None,
         )
-        self._speed = speed1
-        self._turn = turn1
-        self._steps += 1
+        self._speed[:] = speed1
+        self._turn[:] = turn1
+
+    def _advance_kinematics_scalar(self) -> None:
+        """Same as :meth:`_advance_kinematics`, one vehicle at a time on floats."""
+        trim = self._model.trim_speed_mps
+        g = self._model.gravity_mps2
+        kin = self._kin.tolist()
+        departed = self._departed.tolist()
+        for i, x in enumerate(self._x.tolist()):
+            speed1 = trim + x[IDX_U]
+            turn1 = turn_rate_scalar(speed1, x[IDX_PHI], g, self._min_speed)
+            north, east, heading, speed0, turn0 = (row[i] for row in kin)
+            if not departed[i]:
+                north, east, heading = advance_arc_scalar(
+                    north, east, heading, 0.5 * (speed0 + speed1), 0.5 * (turn0 + turn1), self.dt_s
+                )
+            self._kin[:, i] = (north, east, heading, speed1, turn1)
 
     def _leaves_envelope(self, x: NDArray[np.float64]) -> bool:
-        c = self.config
-        return bool(
-            np.any(np.abs(x[:, (IDX_THETA, IDX_PHI)]) > c.departure_angle_rad)
-            or np.any(np.abs(x[:, (IDX_ALPHA, IDX_BETA)]) > c.departure_aero_angle_rad)
-            or np.any(np.abs(x[:, (IDX_P, IDX_Q, IDX_R)]) > c.departure_rate_rps)
-            or np.any(np.abs(x[:, IDX_U]) > (c.max_speed_factor + 1.0) * c.trim_speed_mps)
-            or not np.all(np.isfinite(x))
-        )
+        np.absolute(x, out=self._abs_next)
+        np.less_equal(self._abs_next, self._envelope, out=self._inside)
+        return not self._inside.all()
 
     def _latch_departures(self) -> None:
-        c = self.config
         x = self._x_next
-        out = (
-            np.any(np.abs(x[:, (IDX_THETA, IDX_PHI)]) > c.departure_angle_rad, axis=1)
-            | np.any(np.abs(x[:, (IDX_ALPHA, IDX_BETA)]) > c.departure_aero_angle_rad, axis=1)
-            | np.any(np.abs(x[:, (IDX_P, IDX_Q, IDX_R)]) > c.departure_rate_rps, axis=1)
-            | (np.abs(x[:, IDX_U]) > (c.max_speed_factor + 1.0) * c.trim_speed_mps)
-            | ~np.all(np.isfinite(x), axis=1)
-        )
+        out = ~np.all(np.abs(x) <= self._envelope, axis=1)
         self._departed |= out
+        self._any_departed = bool(self._departed.any())
         # Departed vehicles keep their last in-envelope state.
         x[self._departed] = self._x[self._departed]
         self._mrac.adaptive[self._departed] = False
 
     def _update_kinematic_outputs(self) -> None:
-        self._speed = self._model.trim_speed_mps + self._x[:, IDX_U]
-        self._turn = turn_rate_rps(
+        self._speed[:] = self._model.trim_speed_mps + self._x[:, IDX_U]
+        self._turn[:] = turn_rate_rps(
             self._speed, self._x[:, IDX_PHI], self._model.gravity_mps2, self._min_speed
         )
 

@@ -8,9 +8,16 @@ Integration over one inner step: the speed and turn rate are taken as the
 mean of their values at the start and end of the step (second order) and the
 position moves along the exact circular arc for that constant pair: chord
 ``v dt sinc(omega dt / 2)`` in the direction ``psi + omega dt / 2``.
+
+The ``*_scalar`` functions are the same formulas on Python floats, for small
+fleets where numpy's per-call overhead dominates; they evaluate the same
+operations in the same order (``np.sinc`` included), so they agree with the
+array forms to the last bit or two of the libm sin/cos/tan.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,6 +31,13 @@ def turn_rate_rps(
 ) -> NDArray[np.float64]:
     """Coordinated-turn rate g tan(phi) / v (eq 1); v is floored at ``min_speed_mps``."""
     return gravity_mps2 * np.tan(bank_rad) / np.maximum(speed_mps, min_speed_mps)
+
+
+def turn_rate_scalar(
+    speed_mps: float, bank_rad: float, gravity_mps2: float, min_speed_mps: float
+) -> float:
+    """:func:`turn_rate_rps` for one vehicle, on floats."""
+    return gravity_mps2 * math.tan(bank_rad) / max(speed_mps, min_speed_mps)
 
 
 def advance_arc(
@@ -63,3 +77,24 @@ def wrap_heading(heading_rad: NDArray[np.float64]) -> None:
     outside = (heading_rad >= np.pi) | (heading_rad < -np.pi)
     if outside.any():
         heading_rad[outside] = np.mod(heading_rad[outside] + np.pi, 2.0 * np.pi) - np.pi
+
+
+def advance_arc_scalar(
+    north_m: float,
+    east_m: float,
+    heading_rad: float,
+    speed_mps: float,
+    omega_rps: float,
+    dt_s: float,
+) -> tuple[float, float, float]:
+    """:func:`advance_arc` for one moving vehicle: new (north_m, east_m, heading_rad)."""
+    half = 0.5 * omega_rps * dt_s
+    # np.sinc(x) = sin(pi x) / (pi x), with x = 0 replaced by 1e-20.
+    x = half / math.pi
+    y = math.pi * (x if x != 0.0 else 1.0e-20)
+    chord = speed_mps * dt_s * (math.sin(y) / y)
+    direction = heading_rad + half
+    heading = heading_rad + omega_rps * dt_s
+    if not -math.pi <= heading < math.pi:
+        heading = (heading + math.pi) % (2.0 * math.pi) - math.pi
+    return north_m + chord * math.cos(direction), east_m + chord * math.sin(direction), heading
