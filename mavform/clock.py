@@ -78,3 +78,17 @@ class LockstepClock:
         """Move to ``t_ms``; time never goes backwards."""
         if t_ms > self._now_ms:
             self._now_ms = int(t_ms)
+
+
+LOCKSTEP_MAX_JUMP_MS = 10_000
+"""The furthest a lockstep step request may move a participant's clock at once.
+
+A manager never asks for more than one tick (tens of milliseconds); a request
+further ahead is a forged or corrupted SYSTEM_TIME and would make the
+participant compute hours of physics for one datagram.
+"""
+
+
+def lockstep_target_ok(now_ms: int, target_ms: int) -> bool:
+    """Whether a lockstep step request from ``now_ms`` to ``target_ms`` is acceptable."""
+    return target_ms - now_ms <= LOCKSTEP_MAX_JUMP_MS

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.clock import WallClock, wall_s
+from mavform.clock import WallClock, lockstep_target_ok, wall_s
 from mavform.link import Home, LocalFrame
 from mavform.mavlink_codec import MavlinkCodec
 from mavform.udp import UdpEndpoint, UdpError, parse_host_port
@@ -102,10 +102,19 @@ def parse_home(text: str) -> Home:
 
 def adsb_message(
     codec: MavlinkCodec, frame: LocalFrame, index: int, track: TrafficTrack, t_s: float
-) -> mavlink2.MAVLink_adsb_vehicle_message:
-    """The ADSB_VEHICLE report of obstacle ``index`` at time ``t_s``."""
+) -> mavlink2.MAVLink_adsb_vehicle_message | None:
+    """The ADSB_VEHICLE report of obstacle ``index`` at time ``t_s``.
+
+    None when the track has left what ADSB_VEHICLE can carry (a latitude
+    outside +/-90 deg or an altitude beyond int32 millimetres).
+    """
     north, east = track.position_at(t_s)
     lat, lon, alt = frame.to_geodetic(north, east, track.down_m)
+    if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90.0):
+        return None
+    if not (math.isfinite(alt) and abs(alt) < 2.0e6):
+        return None
+    lon = (lon + 180.0) % 360.0 - 180.0
     speed = math.hypot(track.north_mps, track.east_mps)
     heading_deg = math.degrees(math.atan2(track.east_mps, track.north_mps)) % 360.0
     icao = ICAO_BASE + index if track.icao_address is None else track.icao_address
@@ -174,7 +183,11 @@ class TrafficSource:
                 self._next_heartbeat_ms += 1000
             if due == self._next_report_ms:
                 for i, track in enumerate(self.tracks):
-                    self._broadcast(adsb_message(self.codec, self.frame, i, track, due * 1e-3))
+                    msg = adsb_message(self.codec, self.frame, i, track, due * 1e-3)
+                    if msg is None:
+                        self.rejected += 1
+                        continue
+                    self._broadcast(msg)
                     self.sent += 1
                 self._next_report_ms += self.period_ms
         self.time_ms = max(self.time_ms, t_ms)
@@ -194,10 +207,21 @@ class TrafficSource:
             for data, _addr in self.endpoint.receive(timeout_s=0.5):
                 last_s = wall_s()
                 t_ms = self.handle(data)
-                if t_ms is None:
-                    continue
-                self.advance_to_ms(t_ms)
-                self._broadcast(self.codec.mav.system_time_encode(0, t_ms))
+                if t_ms is not None:
+                    self.serve_step(t_ms)
+
+    def serve_step(self, t_ms: int) -> bool:
+        """Answer a lockstep step request: advance to ``t_ms``, then say "done at T".
+
+        A request further ahead than the lockstep limit is forged or corrupted:
+        it is refused and counted, and the clock stays where it is.
+        """
+        if not lockstep_target_ok(self.time_ms, t_ms):
+            self.rejected += 1
+            return False
+        self.advance_to_ms(t_ms)
+        self._broadcast(self.codec.mav.system_time_encode(0, t_ms))
+        return True
 
     def run_realtime(self, duration_s: float | None = None) -> None:
         """Send at the wall clock's pace (for ``duration_s`` or forever)."""

@@ -874,9 +874,7 @@ class TrafficTarget:
         if self._n % 2:
             return self.link.feed(data)
         t_ms = self.source.handle(data)
-        if t_ms is not None:
-            self.source.advance_to_ms(t_ms)
-        return t_ms is not None
+        return t_ms is not None and self.source.serve_step(t_ms)
 
     def check(self) -> str | None:
         return self.link.check()

@@ -55,11 +55,6 @@ def test_link_keeps_a_finite_state_under_fuzz() -> None:
         target.close()
 
 
-@pytest.mark.xfail(
-    reason="TrafficSource.advance_to_ms follows any SYSTEM_TIME(0, T): T far ahead loops for "
-    "minutes, then ADSB encoding overflows int32 lat (reported to the traffic owner)",
-    strict=False,
-)
 def test_traffic_survives_hostile_clock() -> None:
     report = fuzz.run_target("traffic", 10, seed=0, clock_probe=True, watchdog_s=0.5, max_hangs=1)
     assert report.hangs == 0 and report.crashes == 0
