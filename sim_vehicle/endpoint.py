@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.clock import WallClock, wall_s
+from mavform.clock import WallClock, lockstep_target_ok, wall_s
 from mavform.mavlink_codec import MavlinkCodec
 from mavform.modes import FlightMode
 from mavform.udp import Address, UdpEndpoint
@@ -148,6 +148,8 @@ class LinkCounters:
     """Setpoint-timeout failsafes to LOITER."""
     lockstep_steps: int = 0
     """SYSTEM_TIME lockstep requests answered."""
+    lockstep_refused: int = 0
+    """Lockstep requests too far ahead (``mavform.clock.lockstep_target_ok``): never followed."""
 
 
 @dataclass
@@ -233,8 +235,9 @@ class VehicleLink:
 
     @property
     def rejected(self) -> int:
-        """Datagrams/frames the codec refused plus setpoints with bad fields."""
-        return self.codec.stats.rejected + self.counters.setpoints_rejected
+        """Datagrams/frames the codec refused, setpoints with bad fields, forged clock jumps."""
+        c = self.counters
+        return self.codec.stats.rejected + c.setpoints_rejected + c.lockstep_refused
 
     def send(self, msg: Message, addr: Address | None = None) -> None:
         """Queue one message to ``addr`` (None = every peer)."""
@@ -726,6 +729,11 @@ class VehicleHost:
             link.counters.ignored_messages += 1  # an ordinary GCS time message
             return
         target = int(msg.time_boot_ms)
+        if not lockstep_target_ok(self.time_ms, target):
+            # Forged or corrupt: following it would compute hours of physics.
+            link.counters.lockstep_refused += 1
+            logger.debug("vehicle %d: lockstep request to %d ms refused", link.sysid, target)
+            return
         if self._lockstep_target_ms is None or target > self._lockstep_target_ms:
             self._lockstep_target_ms = target
         if addr not in link.lockstep_replies:

@@ -75,3 +75,18 @@ def test_many_vehicles_each_answer_for_their_own_sysid() -> None:
         assert link.armed and link.counters.not_for_us == 1
     host.step_to_ms(2000)
     assert len({round(float(e)) for e in host.fleet.east_m}) == 3
+
+
+def test_lockstep_request_far_ahead_is_refused_and_counted() -> None:
+    host = _host()
+    gcs = MavlinkCodec(255, 190)
+    link = host.links[0]
+    hours_ms = 3 * 3600 * 1000
+    host.handle_datagram(gcs.encode(gcs.mav.system_time_encode(0, hours_ms)), ADDR)
+    assert host.pending_lockstep_ms() is None
+    assert host.finish_lockstep() is None and host.time_ms == 0
+    assert link.counters.lockstep_refused == 1 and link.rejected >= 1
+    # an honest step right after is still followed
+    host.handle_datagram(gcs.encode(gcs.mav.system_time_encode(0, 50)), ADDR)
+    assert host.finish_lockstep() == 50 and host.time_ms == 50
+    assert link.counters.lockstep_steps == 1

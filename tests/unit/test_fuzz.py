@@ -155,11 +155,6 @@ _CODEC = fuzz.CodecTarget()
 _VEHICLE = fuzz.VehicleTarget()
 
 
-@pytest.mark.xfail(
-    reason="a lockstep SYSTEM_TIME(0, T) far ahead makes VehicleHost step for minutes "
-    "(unbounded clock jump; reported to the vehicle owner)",
-    strict=False,
-)
 def test_vehicle_survives_hostile_clock() -> None:
     report = fuzz.run_target("vehicle", 10, seed=0, clock_probe=True, watchdog_s=0.5, max_hangs=1)
     assert report.hangs == 0 and report.crashes == 0
