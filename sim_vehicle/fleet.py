@@ -258,6 +258,7 @@ class Fleet:
         env[[IDX_P, IDX_Q, IDX_R]] = config.departure_rate_rps
         env[IDX_U] = (config.max_speed_factor + 1.0) * config.trim_speed_mps
         self._envelope = env
+        self._envelope_list = env.tolist()
         self._abs_next = np.zeros((n, N_STATES))
         self._inside = np.zeros((n, N_STATES), dtype=bool)
         self._small = n <= SCALAR_MAX_N
@@ -431,12 +432,17 @@ class Fleet:
         )
         # Reference model (eq 14) and exact ZOH plant (eq 6) in one product.
         vec_mat(self._rows, self._fused, self._next)
-        if self._any_departed or self._leaves_envelope(self._x_next):
+        if self._small:
+            x_next = self._x_next.tolist()
+            if self._any_departed or self._leaves_envelope_scalar(x_next):
+                self._latch_departures()
+                x_next = self._x_next.tolist()
+        elif self._any_departed or self._leaves_envelope(self._x_next):
             self._latch_departures()
         np.copyto(mrac.w_prev, self._w)
         np.copyto(self._state_next, self._next)
         if self._small:
-            self._advance_kinematics_scalar()
+            self._advance_kinematics_scalar(x_next)
         else:
             self._advance_kinematics()
         self._steps += 1
@@ -458,21 +464,30 @@ class Fleet:
         self._speed[:] = speed1
         self._turn[:] = turn1
 
-    def _advance_kinematics_scalar(self) -> None:
-        """Same as :meth:`_advance_kinematics`, one vehicle at a time on floats."""
+    def _advance_kinematics_scalar(self, x_new: list[list[float]]) -> None:
+        """Same as :meth:`_advance_kinematics` on floats, one vehicle at a time."""
         trim = self._model.trim_speed_mps
         g = self._model.gravity_mps2
-        kin = self._kin.tolist()
-        departed = self._departed.tolist()
-        for i, x in enumerate(self._x.tolist()):
+        dt = self.dt_s
+        north, east, heading, speed, turn = self._kin.tolist()
+        departed = self._departed.tolist() if self._any_departed else None
+        for i, x in enumerate(x_new):
             speed1 = trim + x[IDX_U]
             turn1 = turn_rate_scalar(speed1, x[IDX_PHI], g, self._min_speed)
-            north, east, heading, speed0, turn0 = (row[i] for row in kin)
-            if not departed[i]:
-                north, east, heading = advance_arc_scalar(
-                    north, east, heading, 0.5 * (speed0 + speed1), 0.5 * (turn0 + turn1), self.dt_s
+            n_i, e_i, psi_i = north[i], east[i], heading[i]
+            if departed is None or not departed[i]:
+                n_i, e_i, psi_i = advance_arc_scalar(
+                    n_i, e_i, psi_i, 0.5 * (speed[i] + speed1), 0.5 * (turn[i] + turn1), dt
                 )
-            self._kin[:, i] = (north, east, heading, speed1, turn1)
+            self._kin[:, i] = (n_i, e_i, psi_i, speed1, turn1)
+
+    def _leaves_envelope_scalar(self, x: list[list[float]]) -> bool:
+        envelope = self._envelope_list
+        for row in x:
+            for value, limit in zip(row, envelope, strict=True):
+                if not abs(value) <= limit:  # NaN fails too
+                    return True
+        return False
 
     def _leaves_envelope(self, x: NDArray[np.float64]) -> bool:
         np.absolute(x, out=self._abs_next)

@@ -180,6 +180,8 @@ class BatchedMrac:
         self._dev = np.zeros((n, N_INPUTS, N_REGRESSORS))
         self._norms = np.zeros((n, 2))
         self._scale = np.zeros((n, 1))
+        self._scale_flat = self._scale.reshape(-1)
+        self._scale_list = [0.0] * n
         self._s = np.zeros((n, N_INPUTS))
         self._s_col = self._s[:, :, None]
         self._wr = np.zeros((n, N_REGRESSORS))
@@ -258,7 +260,8 @@ class BatchedMrac:
                 active = active or scale != 0.0
             scales.append(scale)
         if active:
-            self._scale[:, 0] = scales
+            self._scale_flat[:] = scales
+            self._scale_list = scales
         return active
 
     def _dead_zone_batch(self) -> bool:
@@ -274,7 +277,7 @@ class BatchedMrac:
         bound = self.config.max_deviation
         over_any = False
         factors = []
-        for sq_row, scale in zip(self._dev_sq.tolist(), self._scale[:, 0].tolist(), strict=True):
+        for sq_row, scale in zip(self._dev_sq.tolist(), self._scale_list, strict=True):
             for sq in sq_row:
                 norm = math.sqrt(sq)
                 if scale != 0.0 and norm > bound:

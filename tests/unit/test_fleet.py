@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from sim_vehicle import mrac as mrac_module
 from sim_vehicle.fleet import Fleet, InitialState, VehicleConfig
 
 
@@ -55,27 +56,73 @@ def test_coordinated_turn_is_flown() -> None:
     assert fleet.time_s == pytest.approx(15.0)
 
 
-def test_batch_equals_single_vehicle_steps() -> None:
-    starts = [InitialState(north_m=10.0 * i, heading_rad=0.3 * i) for i in range(4)]
+@pytest.mark.parametrize("n", [4, 7])
+def test_batch_equals_single_vehicle_steps(n: int) -> None:
+    """A vehicle flies the same in any batch: n = 4 takes the small-fleet (Python float)
+    paths, n = 7 the array paths, the single vehicles the n = 1 path.
+
+    The dynamics use one BLAS gemv per vehicle (stacked products), never a gemm
+    over the batch, so they agree to round-off whatever n; positions differ at
+    most by the last bit of libm vs numpy sin/cos. Vehicle 2's elevator sticks
+    and it departs (latched and frozen) the same way in both.
+    """
+    starts = [InitialState(north_m=10.0 * i, heading_rad=0.3 * i) for i in range(n)]
     batch = Fleet(VehicleConfig(), starts)
     singles = [Fleet(VehicleConfig(), [s]) for s in starts]
-    cmds = [(12.0, 0.05), (8.0, -0.1), (10.0, 0.0), (15.0, 0.2)]
-    for i, (v, w) in enumerate(cmds):
+    cmds = [
+        (12.0, 0.05),
+        (8.0, -0.1),
+        (10.0, 0.0),
+        (15.0, 0.2),
+        (11.0, 0.3),
+        (9.0, -0.3),
+        (14.0, 0.0),
+    ]
+    for i in range(n):
+        v, w = cmds[i]
         batch.command_velocity(i, v, w)
         singles[i].command_velocity(0, v, w)
-    batch.inject_fault(1, 2, math.radians(20.0))
-    singles[1].inject_fault(0, 2, math.radians(20.0))
+    faults = {1: (2, 20.0), 2: (0, 5.0), 5: (3, 13.0)}
+    for i, (act, deg) in faults.items():
+        if i < n:
+            batch.inject_fault(i, act, math.radians(deg))
+            singles[i].inject_fault(0, act, math.radians(deg))
     batch.set_adaptive(3, False)
     singles[3].set_adaptive(0, False)
     for _ in range(500):
         batch.step()
         for s in singles:
             s.step()
+    assert batch.departed[2] and not batch.departed[0]
     for i, s in enumerate(singles):
+        assert batch.departed[i] == s.departed[0]
         for name in ("north_m", "east_m", "heading_rad", "bank_rad", "airspeed_mps"):
             assert getattr(batch, name)[i] == pytest.approx(getattr(s, name)[0], abs=1e-12)
         np.testing.assert_allclose(batch.state[i], s.state[0], atol=1e-12)
         np.testing.assert_allclose(batch.actuator_rad[i], s.actuator_rad[0], atol=1e-12)
+        assert batch.mrac_gain_norm[i] == pytest.approx(s.mrac_gain_norm[0], abs=1e-12)
+
+
+def test_gufunc_fallback_flies_the_same(monkeypatch: pytest.MonkeyPatch) -> None:
+    """numpy < 2.2 (no matvec/vecmat/vecdot) takes stacked matmul/einsum: same flight.
+
+    The sums run in another order (einsum vs BLAS dot), and the faulted vehicle's
+    adaptation amplifies round-off (about 1e-9 relative after 4 s), hence 1e-6.
+    """
+
+    def run() -> np.ndarray:
+        fleet = Fleet(VehicleConfig(), [InitialState(), InitialState(east_m=30.0)])
+        fleet.command_velocity(0, 12.0, 0.1)
+        fleet.inject_fault(1, 2, math.radians(20.0))
+        for _ in range(400):
+            fleet.step()
+        return np.concatenate([fleet.state.ravel(), fleet.north_m, fleet.mrac_gain_norm])
+
+    fast = run()
+    monkeypatch.setattr(mrac_module, "HAS_GUFUNCS", False)
+    slow = run()
+    assert np.any(fast[-2:] > 0.1)  # the faulted vehicle adapted
+    np.testing.assert_allclose(slow, fast, rtol=1e-6, atol=1e-6)
 
 
 def test_reruns_are_identical() -> None:
