@@ -1,0 +1,151 @@
+"""Benchmark: FormationController CPU cost per manager tick for 2 to 100 followers.
+
+Each case flies a synthetic formation closed-loop on the in-process unicycle
+model (mavform.inprocess.UnicycleFleet, one step per 20 Hz tick): the leader
+on its arc, followers in a grid behind it (rows follow the row ahead, so
+chains are exercised), starting a few metres off their slots, and one
+traffic obstacle crossing the formation so that avoidance acts. Only
+``FormationController.step`` is timed (mavform.clock.wall_s around each
+call). ``paper-s1`` is the bundled scenario itself (3 vehicles). Each
+case runs with the automatic kernel choice and with each kernel forced.
+
+Writes tools/results/bench_controller.json and prints a table. Targets:
+<= 80 us per tick for the 3-vehicle paper formation, <= 2 ms for 100 followers.
+
+    python tools/bench_controller.py [--ticks 1000] [--sizes 3,10,100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import statistics
+from pathlib import Path
+
+import numpy as np
+
+from mavform.clock import wall_s
+from mavform.controller import FormationController
+from mavform.inprocess import UnicycleFleet, traffic_at
+from mavform.scenario import (
+    FollowerConfig,
+    LeaderConfig,
+    ObstacleConfig,
+    Scenario,
+    ScenarioInfo,
+    Slot,
+    Start,
+    load_scenario,
+)
+from mavform.types import VehicleState
+
+RESULTS = Path(__file__).resolve().parent / "results" / "bench_controller.json"
+SPACING_M = 120.0
+"""Slot spacing, m (above d_max: the formation alone does not trigger avoidance)."""
+
+
+def grid_scenario(n_followers: int) -> Scenario:
+    """Leader plus ``n_followers`` in rows of up to 10 behind it, one crossing obstacle."""
+    cols = min(n_followers, 10)
+    followers = []
+    for k in range(n_followers):
+        row, col = divmod(k, cols)
+        lateral = (col - (cols - 1) / 2.0) * SPACING_M
+        sysid = 2 + k
+        # Row 0 follows the leader, later rows the follower ahead (chains).
+        leader = 1 if row == 0 else sysid - cols
+        lat_rel = lateral if row == 0 else 0.0
+        start = Start(
+            north_m=-SPACING_M * (row + 1) + 7.0 * math.sin(k),
+            east_m=lateral + 5.0 * math.cos(k),
+        )
+        followers.append(FollowerConfig(sysid, leader, start, Slot(-SPACING_M, lat_rel)))
+    obstacle = ObstacleConfig(north_m=400.0, east_m=-800.0, north_mps=-2.0, east_mps=18.0)
+    return Scenario(
+        info=ScenarioInfo(name=f"bench-{n_followers}", duration_s=50.0),
+        leader=LeaderConfig(1, Start(0.0, 0.0), speed_mps=10.0, turn_rate_dps=0.5),
+        followers=tuple(followers),
+        obstacles=(obstacle,),
+    )
+
+
+def measure(scenario: Scenario, ticks: int, kernel: str) -> dict[str, float]:
+    """Fly ``ticks`` manager ticks closed-loop; per-tick controller cost in us."""
+    ctl = FormationController(scenario, kernel=kernel)  # type: ignore[arg-type]
+    sysids = scenario.sysids
+    starts = []
+    for sid in sysids:
+        st = scenario.start_of(sid)
+        starts.append((st.north_m, st.east_m, math.radians(st.heading_deg), 10.0))
+    dt = ctl.nominal_dt_s
+    fleet = UnicycleFleet(starts, dt_s=dt)
+    costs = []
+    active = 0
+    for k in range(ticks):
+        t = k * dt
+        n, e, h = fleet.north_m, fleet.east_m, fleet.heading_rad
+        v, w = fleet.airspeed_mps, fleet.turn_rate_rps
+        states = {
+            sid: VehicleState(
+                sid, t, float(n[i]), float(e[i]), 0.0, float(h[i]), float(v[i]), float(w[i]), 0.0
+            )
+            for i, sid in enumerate(sysids)
+        }
+        traffic = traffic_at(scenario, t)
+        t0 = wall_s()
+        out = ctl.step(t, states, traffic)
+        costs.append(wall_s() - t0)
+        active += sum(d.avoidance_active for d in out.diagnostics.values())
+        fleet.command_velocity_all(
+            np.array([out.commands[s].speed_mps for s in sysids]),
+            np.array([out.commands[s].turn_rate_rps for s in sysids]),
+        )
+        fleet.step()
+    us = [c * 1e6 for c in costs[ticks // 10 :]]  # drop the warm-up tenth
+    return {
+        "mean_us": statistics.fmean(us),
+        "median_us": statistics.median(us),
+        "p99_us": sorted(us)[int(0.99 * (len(us) - 1))],
+        "avoiding_follower_ticks": active,
+    }
+
+
+def main() -> None:
+    """Run the cases, write the JSON, print the table."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ticks", type=int, default=1000)
+    ap.add_argument("--sizes", default="3,10,100", help="follower counts, comma separated")
+    args = ap.parse_args()
+    cases: list[tuple[str, Scenario]] = [("paper-s1", load_scenario("paper-s1"))]
+    cases += [(f"grid-{n}", grid_scenario(n)) for n in map(int, args.sizes.split(","))]
+    results = []
+    for name, sc in cases:
+        for kernel in ("auto", "scalar", "vector"):
+            r = measure(sc, args.ticks, kernel)
+            results.append(
+                {"case": name, "followers": len(sc.followers), "kernel": kernel, **r}
+            )
+    payload = {
+        "benchmark": "bench_controller",
+        "ticks": args.ticks,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "machine": platform.machine(),
+        "targets_us": {"paper-s1": 80.0, "grid-100": 2000.0},
+        "results": results,
+    }
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(payload, indent=2) + "\n", encoding="utf-8")
+    print(f"{'case':<10} {'followers':>9} {'kernel':<7} {'mean us':>9} {'median':>9} {'p99':>9}")
+    for r in results:
+        print(
+            f"{r['case']:<10} {r['followers']:>9} {r['kernel']:<7} {r['mean_us']:>9.1f} "
+            f"{r['median_us']:>9.1f} {r['p99_us']:>9.1f}"
+        )
+    print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()
