@@ -176,6 +176,8 @@ class Bus(Protocol):
     def serve_metrics(self, get: Callable[[], dict[str, Any]]) -> None: ...
     def poll_commands(self) -> list[OperatorCommand]: ...
     def answer(self, command: OperatorCommand, result: CommandResult) -> None: ...
+    def take_refused(self) -> list[dict[str, Any]]: ...
+    def wait_subscribers(self, timeout_s: float) -> bool: ...
     def close(self) -> None: ...
 
 
@@ -206,6 +208,14 @@ class NullBus:
 
     def answer(self, command: OperatorCommand, result: CommandResult) -> None:
         """Do nothing."""
+
+    def take_refused(self) -> list[dict[str, Any]]:
+        """No refusals, ever."""
+        return []
+
+    def wait_subscribers(self, timeout_s: float) -> bool:
+        """Nobody can subscribe: False at once."""
+        return False
 
     def close(self) -> None:
         """Do nothing."""
@@ -244,7 +254,7 @@ class FleetBus:
         self._session = session if session is not None else open_session(config)
         self._now_unix_s = now_unix_s
         self._now_wall_s = now_wall_s
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # _refuse may run with it held
         self._commands: deque[OperatorCommand] = deque()
         self._pending: dict[str, _Pending] = {}
         self._auth = CommandAuthenticator(fleet, config.command_key, config.command_max_age_s)
@@ -256,6 +266,7 @@ class FleetBus:
         """Payloads that could not be encoded (counted, not sent)."""
         self.refused_commands = 0
         """Commands refused (malformed, unauthenticated, replayed)."""
+        self._refused: list[dict[str, Any]] = []
         self._state_pubs: dict[int, zenoh.Publisher] = {}
         self._formation_pub = self._declare_pub("formation")
         self._event_pub = self._declare_pub("events", zenoh.Priority.INTERACTIVE_HIGH)
@@ -353,6 +364,8 @@ class FleetBus:
         self.refused_commands += 1
         log.warning("operator command refused: %s", reason)
         result = CommandResult(command_id, "refused", reason)
+        with self._lock:
+            self._refused.append({"command_id": command_id, "reason": reason})
         self._reply(query, result)
         self.publish_event(
             {
@@ -391,6 +404,25 @@ class FleetBus:
         for cid, p in zip(stale, expired, strict=True):
             self._reply(p.query, CommandResult(cid, "failed", "not answered in time"))
         return out
+
+    def take_refused(self) -> list[dict[str, Any]]:
+        """Refusals (``command_id``, ``reason``) since the last call, oldest first.
+
+        The bus has already answered and published them; the manager takes
+        them to log them in events.jsonl too.
+        """
+        with self._lock:
+            out, self._refused = self._refused, []
+        return out
+
+    def wait_subscribers(self, timeout_s: float) -> bool:
+        """Wait (bounded) until someone subscribes to ``formation``; True if someone does."""
+        deadline = self._now_wall_s() + timeout_s
+        while not self._formation_pub.matching_status.matching:
+            if self._now_wall_s() >= deadline:
+                return False
+            wall_sleep_s(0.02)
+        return True
 
     def answer(self, command: OperatorCommand, result: CommandResult) -> None:
         """Reply to ``command``'s operator with ``result`` (once; later calls are ignored)."""

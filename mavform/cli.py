@@ -4,6 +4,12 @@
 the paper's two scenarios and compares our figures with the paper's.
 ``watch``, ``router`` and ``bridge`` come from :mod:`mavform.supervision_cli`
 when it is installed. Bad input gives one line on stderr and exit code 2.
+
+``run`` and ``demo`` publish on the zenoh bus by default (a peer listening
+on ``tcp/127.0.0.1:7447``, loopback only). When that default port is taken
+(another run), the run goes on without the bus after a one-line warning; an
+explicit ``--zenoh-listen/--zenoh-connect/--zenoh-config`` that cannot be
+opened is an error. ``--no-bus`` switches publishing off.
 """
 
 from __future__ import annotations
@@ -25,6 +31,91 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(2)
 
 
+def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
+    """The zenoh publishing flags of ``run`` and ``demo``."""
+    g = p.add_argument_group("zenoh bus")
+    g.add_argument("--no-bus", action="store_true", help="do not publish on zenoh")
+    g.add_argument(
+        "--zenoh-listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="zenoh endpoint to listen on (default tcp/127.0.0.1:7447; repeatable)",
+    )
+    g.add_argument(
+        "--zenoh-connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="zenoh endpoint to connect to, e.g. a router (repeatable)",
+    )
+    g.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 configuration file")
+    g.add_argument("--bus-rate-hz", type=float, default=10.0, help="state/formation rate, Hz")
+    g.add_argument(
+        "--command-key-file",
+        metavar="FILE",
+        help="operator command key (64 hex characters, mode 600): commands need its HMAC",
+    )
+    g.add_argument(
+        "--bus-wait-s",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="wait up to S seconds for a subscriber before starting",
+    )
+
+
+class _BusFlagError(Exception):
+    """The bus flags are bad (one line for the user)."""
+
+
+def _open_bus(args: argparse.Namespace, fleet: str) -> Any | None:
+    """The run's :class:`mavform.bus.FleetBus`, or None (``--no-bus``, or default port taken)."""
+    if args.no_bus:
+        return None
+    from mavform.bus import (
+        DEFAULT_ENDPOINT,
+        BusConfig,
+        BusError,
+        FleetBus,
+        config_file_exists,
+        endpoints,
+    )
+    from mavform.bus_schema import BusSchemaError, check_fleet_name
+    from mavform.commands import CommandError, read_key_file
+
+    if not args.bus_rate_hz > 0.0:
+        raise _BusFlagError("--bus-rate-hz must be positive")
+    explicit = bool(args.zenoh_listen or args.zenoh_connect or args.zenoh_config)
+    try:
+        check_fleet_name(fleet)
+        key = read_key_file(args.command_key_file) if args.command_key_file else None
+        cfg = BusConfig(
+            listen=endpoints(args.zenoh_listen),
+            connect=endpoints(args.zenoh_connect) or (),
+            config_file=config_file_exists(args.zenoh_config),
+            publish_rate_hz=args.bus_rate_hz,
+            command_key=key,
+        )
+    except (BusError, BusSchemaError, CommandError, ValueError) as exc:
+        raise _BusFlagError(str(exc)) from exc
+    try:
+        bus = FleetBus(fleet, cfg)
+    except BusError as exc:
+        if explicit:
+            raise _BusFlagError(str(exc)) from exc
+        sys.stderr.write(
+            f"mavform: warning: zenoh bus off ({exc}); another run on the default port? "
+            "Use --zenoh-listen tcp/127.0.0.1:PORT, or --no-bus\n"
+        )
+        return None
+    if cfg.listen is None:
+        where = DEFAULT_ENDPOINT if cfg.config_file is None else cfg.config_file
+    else:
+        where = ", ".join(cfg.listen + cfg.connect)
+    auth = "HMAC-authenticated commands" if key is not None else "unauthenticated commands"
+    sys.stderr.write(f"mavform: fleet {fleet} on zenoh {where} ({auth})\n")
+    return bus
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``mavform`` and its subcommands."""
     parser = _Parser(prog="mavform", description=__doc__.split("\n")[0])
@@ -43,9 +134,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
     run.add_argument("--duration-s", type=float, default=None, help=argparse.SUPPRESS)
     run.add_argument("--no-plots", action="store_true", help=argparse.SUPPRESS)
+    run.add_argument("--fleet", default=None, help="zenoh fleet name (default: scenario name)")
+    _add_bus_arguments(run)
 
     demo = sub.add_parser("demo", help="the paper's two scenarios, compared with the paper")
     demo.add_argument("--runs", type=Path, default=Path("runs"), help="parent of the run dirs")
+    _add_bus_arguments(demo)
 
     traffic = sub.add_parser("traffic", help=argparse.SUPPRESS)
     traffic.add_argument("rest", nargs=argparse.REMAINDER)
@@ -75,6 +169,12 @@ def _run(args: argparse.Namespace) -> int:
     if args.duration_s is not None and args.duration_s <= 0.0:
         return _fail("--duration-s must be positive")
     out_dir = args.out if args.out is not None else default_out_dir(scenario.name)
+    from mavform.bus_schema import fleet_from_scenario_name
+
+    try:
+        bus = _open_bus(args, args.fleet or fleet_from_scenario_name(scenario.name))
+    except _BusFlagError as exc:
+        return _fail(str(exc))
     try:
         metrics = run_scenario(
             scenario,
@@ -86,12 +186,18 @@ def _run(args: argparse.Namespace) -> int:
             force=args.force,
             duration_s=args.duration_s,
             make_plots=not args.no_plots,
+            bus=bus,
+            publish_hz=args.bus_rate_hz,
+            bus_wait_s=args.bus_wait_s,
         )
     except RunError as exc:
         return _fail(str(exc))
     except KeyboardInterrupt:
         sys.stderr.write("mavform: interrupted; every process stopped\n")
         return 130
+    finally:
+        if bus is not None:
+            bus.close()
     sep = metrics["min_separation_m"]
     print(
         f"{scenario.name}: {metrics['duration_s']:.1f} s simulated in {metrics['wall_s']:.2f} s "
@@ -116,7 +222,21 @@ def _demo(args: argparse.Namespace) -> int:
         for name in ("paper-s1", "paper-s2"):
             scenario = load_scenario(name)
             out = default_out_dir(name, args.runs)
-            results[name] = (scenario, out, run_scenario(scenario, out))
+            bus = _open_bus(args, name)
+            try:
+                metrics = run_scenario(
+                    scenario,
+                    out,
+                    bus=bus,
+                    publish_hz=args.bus_rate_hz,
+                    bus_wait_s=args.bus_wait_s,
+                )
+            finally:
+                if bus is not None:
+                    bus.close()
+            results[name] = (scenario, out, metrics)
+    except _BusFlagError as exc:
+        return _fail(str(exc))
     except RunError as exc:
         return _fail(str(exc))
     except KeyboardInterrupt:

@@ -10,8 +10,10 @@ time: the same tick on :class:`mavform.clock.WallClock`.
 
 Scheduled ``[[fault]]`` entries travel the real path: PARAM_SET of
 ``FTC_STUCK_DEG`` then ``MAV_CMD_INJECT_FAILURE`` at ``at_s``. A ``bus``
-(``publish_state``, ``publish_formation``, ``publish_event``; default no-op)
-is the hook for the zenoh supervision side.
+(:class:`mavform.bus.FleetBus`; default none) is driven through
+:class:`mavform.supervision.Supervisor`: state and formation at
+``publish_hz``, events as they happen, operator commands applied at the
+start of a tick (a lockstep run without commands is unchanged).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from mavform.outputs import (
     TlogWriter,
 )
 from mavform.scenario import Scenario
+from mavform.supervision import Supervisor
 from mavform.types import Obstacle
 
 log = logging.getLogger(__name__)
@@ -138,6 +141,7 @@ class Manager:
         if self.tick_ms <= 0:
             raise ManagerError(f"tick rate too high: {cfg.tick_hz} Hz")
         self.bus: Bus = bus or NoBus()
+        self.fleet = getattr(bus, "fleet", None) or scenario.name
         self.out_dir = out_dir
         self.controller = controller or FormationController(scenario, avoidance=cfg.avoidance)
         self.lockstep_clock = LockstepClock()
@@ -181,7 +185,8 @@ class Manager:
         self._traffic: dict[int, TrafficReport] = {}
         self._faults_done: set[int] = set()
         self._clears_done: set[int] = set()
-        self._active_faults: dict[int, set[str]] = {}
+        self.active_faults: dict[int, set[str]] = {}
+        """Actuators stuck per vehicle (scheduled and operator faults)."""
         self._lagging: set[int] = set()
         self.missed_steps: dict[int, int] = {}
         self._was_lost: set[int] = set()
@@ -189,6 +194,7 @@ class Manager:
         self._avoiding: dict[int, bool] = {}
         self._next_publish_s = 0.0
         self.last_output: ControllerOutput | None = None
+        self.supervisor = Supervisor(self, bus)
 
     # --- time --------------------------------------------------------------
 
@@ -198,7 +204,16 @@ class Manager:
 
     # --- events ------------------------------------------------------------
 
-    def _event(self, event: dict[str, object]) -> None:
+    @property
+    def vehicles_lost(self) -> set[int]:
+        """Vehicles whose link was lost at some point so far."""
+        return self._was_lost
+
+    def record_event(self, event: Mapping[str, object], *, publish: bool = True) -> None:
+        """Log one event in events.jsonl (and publish it on the bus unless ``publish`` is False)."""
+        self._event(dict(event), publish=publish)
+
+    def _event(self, event: dict[str, object], publish: bool = True) -> None:
         event = dict(event)
         event.setdefault("time_s", round(self._now_s, 3))
         event["time_s"] = round(float(event["time_s"]), 3)  # type: ignore[arg-type]
@@ -209,7 +224,8 @@ class Manager:
             if sysid in self.controller.follower_sysids:
                 self.controller.reset_follower(sysid)
         self.events.write(event)
-        self.bus.publish_event(event)
+        if publish:
+            self.supervisor.publish_event(event)
 
     # --- participants ------------------------------------------------------
 
@@ -277,18 +293,7 @@ class Manager:
                 continue
             if k not in self._faults_done and now >= fault.at_s - 1e-9:
                 self._faults_done.add(k)
-                stuck = math.nan if fault.stuck_deg is None else fault.stuck_deg
-                link.send_param_set("FTC_STUCK_DEG", stuck)
-                link.inject_failure(fault.actuator_index + 1, stuck=True)
-                self._active_faults.setdefault(fault.sysid, set()).add(fault.actuator)
-                self._event(
-                    {
-                        "event": "fault_injected",
-                        "sysid": fault.sysid,
-                        "actuator": fault.actuator,
-                        "stuck_deg": fault.stuck_deg,
-                    }
-                )
+                self.send_fault(fault.sysid, fault.actuator, fault.stuck_deg)
             if (
                 fault.clear_s is not None
                 and k in self._faults_done
@@ -296,14 +301,34 @@ class Manager:
                 and now >= fault.clear_s - 1e-9
             ):
                 self._clears_done.add(k)
-                link.inject_failure(fault.actuator_index + 1, stuck=False)
-                self._active_faults.get(fault.sysid, set()).discard(fault.actuator)
-                self._event(
-                    {"event": "fault_cleared", "sysid": fault.sysid, "actuator": fault.actuator}
-                )
+                self.send_fault_clear(fault.sysid, fault.actuator)
+
+    def send_fault(self, sysid: int, actuator: str, stuck_deg: float | None) -> None:
+        """Stick ``actuator`` of vehicle ``sysid`` over MAVLink (eq 5; None: where it is)."""
+        link = self.links[sysid]
+        stuck = math.nan if stuck_deg is None else stuck_deg
+        link.send_param_set("FTC_STUCK_DEG", stuck)
+        link.inject_failure(ACTUATOR_NAMES.index(actuator) + 1, stuck=True)
+        self.active_faults.setdefault(sysid, set()).add(actuator)
+        self._event(
+            {
+                "event": "fault_injected",
+                "sysid": sysid,
+                "actuator": actuator,
+                "stuck_deg": stuck_deg,
+            }
+        )
+
+    def send_fault_clear(self, sysid: int, actuator: str) -> None:
+        """Release ``actuator`` of vehicle ``sysid`` over MAVLink."""
+        self.links[sysid].inject_failure(ACTUATOR_NAMES.index(actuator) + 1, stuck=False)
+        self.active_faults.get(sysid, set()).discard(actuator)
+        self._event({"event": "fault_cleared", "sysid": sysid, "actuator": actuator})
 
     def _tick(self) -> None:
         now = self._now_s
+        self.supervisor.before_tick()  # operator commands only at tick boundaries
+        held = self.supervisor.held
         obstacles = self._collect_traffic()
         states = {sid: s for sid, link in self.links.items() if (s := link.state) is not None}
         output = self.controller.step(now, states, obstacles)
@@ -313,7 +338,7 @@ class Manager:
                 link.send_param_set("FTC_MRAC_EN", 0.0)
                 self._ftc_sent.add(sid)
             cmd = output.commands.get(sid)
-            link.set_command(cmd if sid in states else None)
+            link.set_command(cmd if sid in states and not held else None)
             link.update(now)
         self._inject_faults()
         for sid, diag in output.diagnostics.items():
@@ -331,8 +356,8 @@ class Manager:
                     }
                 )
         self._log_rows(output, states)
-        if now >= self._next_publish_s - 1e-9:
-            self._publish(output, states)
+        if self.supervisor.active and now >= self._next_publish_s - 1e-9:
+            self.supervisor.publish(output, states)
             self._next_publish_s = now + 1.0 / self.config.publish_hz
 
     def _log_rows(self, output: ControllerOutput, states: Mapping[int, Any]) -> None:
@@ -364,51 +389,12 @@ class Manager:
                     v_cmd_mps=cmd.speed_mps if cmd is not None else math.nan,
                     omega_cmd_rps=cmd.turn_rate_rps if cmd is not None else math.nan,
                     avoiding=int(diag is not None and diag.avoidance_active),
-                    fault="+".join(sorted(self._active_faults.get(sid, ()))),
+                    fault="+".join(sorted(self.active_faults.get(sid, ()))),
                     mode=link.mode.name if link.mode is not None else "",
                     armed=int(link.armed),
                     link_ok=int(link.link_ok),
                 )
             )
-
-    def _publish(self, output: ControllerOutput, states: Mapping[int, Any]) -> None:
-        now = self._now_s
-        for sid, link in self.links.items():
-            state = states.get(sid)
-            payload: dict[str, Any] = {
-                "time_s": now,
-                "sysid": sid,
-                "mode": link.mode.name if link.mode else None,
-                "armed": link.armed,
-                "link_ok": link.link_ok,
-                "fault": sorted(self._active_faults.get(sid, ())),
-                "mrac": self.config.ftc,
-            }
-            if state is not None:
-                payload.update(
-                    north_m=state.north_m,
-                    east_m=state.east_m,
-                    down_m=state.down_m,
-                    heading_rad=state.heading_rad,
-                    speed_mps=state.speed_mps,
-                    bank_rad=state.bank_rad,
-                )
-            self.bus.publish_state(sid, payload)
-        followers = {}
-        for sid, d in output.diagnostics.items():
-            followers[str(sid)] = {
-                "leader": d.leader,
-                "status": d.status,
-                "e_f_m": d.e_f_m if math.isfinite(d.e_f_m) else None,
-                "e_l_m": d.e_l_m if math.isfinite(d.e_l_m) else None,
-                "v_star_mps": d.v_star_mps,
-                "omega_star_rps": d.omega_star_rps,
-                "v_v_mps": d.v_v_mps,
-                "omega_v_rps": d.omega_v_rps,
-                "avoidance_active": d.avoidance_active,
-                "against": d.against,
-            }
-        self.bus.publish_formation({"time_s": now, "followers": followers})
 
     # --- the loop ----------------------------------------------------------
 
@@ -419,6 +405,7 @@ class Manager:
         start_wall = wall_s()
         ticks = 0
         try:
+            self.supervisor.start()
             if self.config.lockstep:
                 ticks = self._run_lockstep(n_ticks, should_stop)
             else:
@@ -487,6 +474,7 @@ class Manager:
 
     def close(self) -> None:
         """Close links and outputs (idempotent)."""
+        self.supervisor.close()
         for _sid, link in self._participants():
             link.flush()
             link.close()

@@ -4,8 +4,12 @@
 127.0.0.1:0``; the port is read from the first stdout line, docs/CONTRACTS.md
 "Ports and processes"), a traffic source when the scenario has obstacles,
 then runs :class:`mavform.manager.Manager` and writes metrics.json and the
-plots. Every process it started is stopped on normal exit, on error and on
-KeyboardInterrupt (SIGINT): terminate, a bounded wait, then kill.
+plots. With a ``bus`` (:class:`mavform.bus.FleetBus`) the manager publishes
+the fleet at ``publish_hz`` and obeys operator commands; ``bus_wait_s`` waits
+(bounded) for a subscriber before the vehicles start, so that a recording
+subscriber sees the run from t = 0. Every process it started is stopped on
+normal exit, on error and on KeyboardInterrupt (SIGINT): terminate, a
+bounded wait, then kill.
 
 A run never silently overwrites an earlier one: an existing non-empty
 ``out_dir`` is refused unless ``force``; :func:`default_out_dir` picks
@@ -259,6 +263,8 @@ def run_scenario(
     force: bool = False,
     duration_s: float | None = None,
     bus: Bus | None = None,
+    publish_hz: float = 10.0,
+    bus_wait_s: float = 0.0,
     filter_factory: FilterFactory | None = None,
     handle: RunHandle | None = None,
     should_stop: Callable[[], bool] = lambda: False,
@@ -270,6 +276,10 @@ def run_scenario(
     prepare_out_dir(out_dir, force)
     handle = handle if handle is not None else RunHandle()
     scenario = scenario.with_avoidance(avoidance).with_mrac(ftc)
+    if bus is not None and bus_wait_s > 0.0:
+        wait = getattr(bus, "wait_subscribers", None)
+        if wait is not None and not wait(bus_wait_s):
+            log.warning("no bus subscriber after %.1f s; starting anyway", bus_wait_s)
     start_wall = wall_s()
     try:
         commands: list[tuple[str, Sequence[str]]] = [
@@ -295,6 +305,7 @@ def run_scenario(
                 ftc=ftc,
                 duration_s=duration_s,
                 tick_hz=scenario.outer_loop.rate_hz,
+                publish_hz=min(publish_hz, scenario.outer_loop.rate_hz),
             ),
             bus=bus,
             filter_factory=filter_factory,
