@@ -85,6 +85,8 @@ class SideSelection:
     """Distance to the closest right obstacle, m (inf when none)."""
     right_index: IntArray
     """Its column in the obstacle arrays (-1 when none)."""
+    closest_m: FloatArray
+    """Distance to the closest obstacle on either side, m (inf when none)."""
 
 
 def closest_left_right(
@@ -94,12 +96,17 @@ def closest_left_right(
     obstacle_north_m: ArrayLike,
     obstacle_east_m: ArrayLike,
     exclude: ArrayLike | None = None,
+    within_m: float | None = None,
 ) -> SideSelection:
     """Closest obstacle left and right of each follower's heading.
 
     An obstacle is on the right when its bearing relative to the heading is in
     [0, pi) (NED: clockwise positive), on the left otherwise. ``exclude`` is an
-    (n, m) mask of pairs to ignore (a UAV never avoids itself).
+    (n, m) mask of pairs to ignore (a UAV never avoids itself). With
+    ``within_m`` only obstacles closer than that get a side (farther ones count
+    as none; ``closest_m`` still covers all): the bearings, the costly part,
+    are then computed for the near pairs only. Avoidance passes d_max, beyond
+    which eq 10 gives no force.
     """
     n_x = np.atleast_1d(np.asarray(north_m, dtype=float))
     e_x = np.atleast_1d(np.asarray(east_m, dtype=float))
@@ -110,17 +117,29 @@ def closest_left_right(
     if m == 0:
         inf = np.full(n, np.inf)
         none = np.full(n, -1, dtype=np.int64)
-        return SideSelection(inf, none, inf.copy(), none.copy())
+        return SideSelection(inf, none, inf.copy(), none.copy(), inf.copy())
     dn = o_n[None, :] - n_x[:, None]
     de = o_e[None, :] - e_x[:, None]
     dist = np.hypot(dn, de)
-    bearing = (np.arctan2(de, dn) - psi[:, None] + np.pi) % (2.0 * np.pi) - np.pi
-    right = bearing >= 0.0
     valid = np.isfinite(dist)
     if exclude is not None:
         valid &= ~np.asarray(exclude, dtype=bool)
-    d_right = np.where(valid & right, dist, np.inf)
-    d_left = np.where(valid & ~right, dist, np.inf)
+    if within_m is None:
+        bearing = (np.arctan2(de, dn) - psi[:, None] + np.pi) % (2.0 * np.pi) - np.pi
+        right = bearing >= 0.0
+        d_right = np.where(valid & right, dist, np.inf)
+        d_left = np.where(valid & ~right, dist, np.inf)
+        closest = np.minimum(d_right, d_left).min(axis=1)
+    else:
+        closest = np.where(valid, dist, np.inf).min(axis=1)
+        r, c = np.nonzero(valid & (dist < within_m))
+        d_near = dist[r, c]
+        bearing = (np.arctan2(de[r, c], dn[r, c]) - psi[r] + np.pi) % (2.0 * np.pi) - np.pi
+        right = bearing >= 0.0
+        d_right = np.full((n, m), np.inf)
+        d_left = np.full((n, m), np.inf)
+        d_right[r[right], c[right]] = d_near[right]
+        d_left[r[~right], c[~right]] = d_near[~right]
     i_right = np.argmin(d_right, axis=1)
     i_left = np.argmin(d_left, axis=1)
     rows = np.arange(n)
@@ -131,6 +150,7 @@ def closest_left_right(
         left_index=np.where(np.isfinite(left_m), i_left, -1).astype(np.int64),
         right_m=right_m,
         right_index=np.where(np.isfinite(right_m), i_right, -1).astype(np.int64),
+        closest_m=closest,
     )
 
 
@@ -231,7 +251,7 @@ class Avoidance:
         """
         cfg = self.config
         sel = closest_left_right(
-            north_m, east_m, heading_rad, obstacle_north_m, obstacle_east_m, exclude
+            north_m, east_m, heading_rad, obstacle_north_m, obstacle_east_m, exclude, cfg.d_max_m
         )
         f_l = repulsive_force(sel.left_m, cfg)
         f_r = repulsive_force(sel.right_m, cfg)
@@ -261,9 +281,10 @@ class Avoidance:
         amplitude = np.sqrt(st[..., 0] ** 2 + (st[..., 1] / omega_n) ** 2)
         tail = np.max(amplitude, axis=1) > cfg.active_threshold
         active = in_range | tail
+        # Sides are known within d_max only; the nearer one is in range when any is.
         closer_right = sel.right_m <= sel.left_m
         nearest = np.where(closer_right, sel.right_index, sel.left_index)
-        closest = np.minimum(sel.left_m, sel.right_m)
+        closest = sel.closest_m
         return AvoidanceOutput(
             speed_mps=v_v,
             turn_rate_rps=w_v,

@@ -347,6 +347,7 @@ class _ScalarKernel:
         v_lo, v_hi = c.speed_band
         g_tan = GRAVITY_MPS2 * math.tan(c.bank_rad)
         dm = c.d_m
+        d_max = self.d_max
         out = _Laws([], [], [], [], [], [], [], [], [], [], [], [])
         for i in range(c.n):
             own, lead = tick.own[i], tick.lead[i]
@@ -373,8 +374,9 @@ class _ScalarKernel:
             else:
                 e_f = e_l = e_psi = 0.0
 
-            # eq 10: closest obstacle on each side (first index wins ties).
-            best_l = best_r = inf
+            # eq 10: closest obstacle on each side within d_max (first index
+            # wins ties; beyond d_max there is no force and no side needed).
+            best_l = best_r = closest = inf
             i_l = i_r = -1
             own_col = tick.self_column[i]
             for j in range(m):
@@ -382,7 +384,9 @@ class _ScalarKernel:
                     continue
                 dn, de = o_n[j] - n, o_e[j] - e
                 d = hypot(dn, de)
-                if not (d < best_l or d < best_r):  # also drops NaN and inf
+                if d < closest:  # never NaN or inf
+                    closest = d
+                if not (d < d_max and (d < best_l or d < best_r)):
                     continue
                 if (atan2(de, dn) - psi + pi_) % tau - pi_ >= 0.0:
                     if d < best_r:
@@ -414,7 +418,6 @@ class _ScalarKernel:
             if have_own:
                 v_v = self.scale * max(y2, 0.0)
                 w_v = self.scale * y3
-                closest = min(best_l, best_r)
             else:
                 v_v = w_v = 0.0
                 closest = inf
@@ -573,19 +576,19 @@ class FormationController:
                     f"uav-{uav_ids[idx]}" if idx < n_uav else traffic[idx - n_uav].ident
                 )
             commands[s] = VelocityCommand(s, r.v_cmd_mps[i], r.omega_cmd_rps[i])
-            diagnostics[s] = FollowerDiagnostics(
-                sysid=s,
-                leader=self._leaders[i],
-                status="ok" if ok else ("no_state" if not have_own else "no_leader"),
-                e_f_m=r.e_f_m[i] if ok else math.nan,
-                e_l_m=r.e_l_m[i] if ok else math.nan,
-                v_star_mps=r.v_star_mps[i],
-                omega_star_rps=r.omega_star_rps[i],
-                v_v_mps=r.v_v_mps[i],
-                omega_v_rps=r.omega_v_rps[i],
-                avoidance_active=r.active[i],
-                against=self._against[i],
-                closest_m=r.closest_m[i],
-                saturated=r.saturated[i],
+            diagnostics[s] = FollowerDiagnostics(  # positional: cheaper per follower
+                s,
+                self._leaders[i],
+                "ok" if ok else ("no_state" if not have_own else "no_leader"),
+                r.e_f_m[i] if ok else math.nan,
+                r.e_l_m[i] if ok else math.nan,
+                r.v_star_mps[i],
+                r.omega_star_rps[i],
+                r.v_v_mps[i],
+                r.omega_v_rps[i],
+                r.active[i],
+                self._against[i],
+                r.closest_m[i],
+                r.saturated[i],
             )
         return ControllerOutput(t_s, commands, diagnostics)
