@@ -102,3 +102,24 @@ def test_activity_fades_after_the_obstacle_leaves() -> None:
     assert tail[0].active[0] and tail[0].against_index[0] == -1  # still fading, nothing in range
     assert not tail[-1].active[0]
     assert abs(tail[-1].turn_rate_rps[0]) < 1e-3
+
+
+def test_sides_within_a_radius_match_the_full_selection() -> None:
+    rng = np.random.default_rng(3)
+    n_x, e_x = rng.uniform(-300, 300, 40), rng.uniform(-300, 300, 40)
+    psi = rng.uniform(-math.pi, math.pi, 40)
+    o_n, o_e = rng.uniform(-300, 300, 45), rng.uniform(-300, 300, 45)
+    o_n[3] = math.nan
+    exclude = rng.random((40, 45)) < 0.1
+    full = closest_left_right(n_x, e_x, psi, o_n, o_e, exclude)
+    near = closest_left_right(n_x, e_x, psi, o_n, o_e, exclude, within_m=100.0)
+    for side in ("left", "right"):
+        d_full, d_near = getattr(full, f"{side}_m"), getattr(near, f"{side}_m")
+        i_full, i_near = getattr(full, f"{side}_index"), getattr(near, f"{side}_index")
+        inside = d_full < 100.0
+        assert inside.any() and (~inside).any()
+        assert np.array_equal(d_near[inside], d_full[inside])
+        assert np.array_equal(i_near[inside], i_full[inside])
+        assert np.all(np.isinf(d_near[~inside])) and np.all(i_near[~inside] == -1)
+    assert np.array_equal(near.closest_m, np.minimum(full.left_m, full.right_m))
+    assert np.array_equal(full.closest_m, near.closest_m)

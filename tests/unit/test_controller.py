@@ -85,3 +85,113 @@ def test_dead_reckon_is_consistent_along_the_arc() -> None:
     straight = dead_reckon(VehicleState(7, 0.0, 0.0, 0.0, 0.0, math.pi / 2, 10.0, 0.0, 0.0), 3.0)
     assert (straight.north_m, straight.east_m) == pytest.approx((0.0, 30.0), abs=1e-9)
     assert dead_reckon(s, 1.0) is s
+
+
+def _fly(c: FormationController, s, seconds: float, t0: float = 0.0, fleet=None, traffic=()):
+    """Close the loop on exact unicycles; return the last output and the fleet."""
+    from mavform.inprocess import UnicycleFleet
+
+    sysids = s.sysids
+    if fleet is None:
+        starts = []
+        for sid in sysids:
+            st = s.start_of(sid)
+            starts.append((st.north_m, st.east_m, math.radians(st.heading_deg), 10.0))
+        fleet = UnicycleFleet(starts, dt_s=c.nominal_dt_s)
+    out = None
+    for k in range(round(seconds / c.nominal_dt_s)):
+        t = t0 + k * c.nominal_dt_s
+        states = {
+            sid: VehicleState(
+                sid,
+                t,
+                float(fleet.north_m[i]),
+                float(fleet.east_m[i]),
+                0.0,
+                float(fleet.heading_rad[i]),
+                float(fleet.airspeed_mps[i]),
+                float(fleet.turn_rate_rps[i]),
+                0.0,
+            )
+            for i, sid in enumerate(sysids)
+        }
+        out = c.step(t, states, traffic)
+        fleet.command_velocity_all(
+            [out.commands[x].speed_mps for x in sysids],
+            [out.commands[x].turn_rate_rps for x in sysids],
+        )
+        fleet.step()
+    return out, fleet
+
+
+@pytest.mark.parametrize("kernel", ["scalar", "vector"])
+def test_set_slot_moves_the_follower_to_its_new_slot(kernel: str) -> None:
+    s = load_scenario("paper-s1").with_avoidance(False)
+    c = FormationController(s, kernel=kernel)
+    out, fleet = _fly(c, s, 60.0)
+    assert abs(out.diagnostics[2].e_f_m) < 1.0 and abs(out.diagnostics[2].e_l_m) < 1.0
+    c.set_slot(2, -60.0, -150.0)
+    assert c.slot_of(2) == (-60.0, -150.0) and c.slot_of(3) == (-100.0, 100.0)
+    out, _ = _fly(c, s, 1.0, t0=60.0, fleet=fleet)
+    first = math.hypot(out.diagnostics[2].e_f_m, out.diagnostics[2].e_l_m)
+    assert first > 30.0  # the errors are now relative to the new slot
+    out, _ = _fly(c, s, 80.0, t0=61.0, fleet=fleet)
+    d2, d3 = out.diagnostics[2], out.diagnostics[3]
+    assert math.hypot(d2.e_f_m, d2.e_l_m) < 0.05 * first
+    assert abs(d3.e_f_m) < 1.0 and abs(d3.e_l_m) < 1.0  # the other follower is unaffected
+
+
+def test_set_slot_validates_and_resets_the_integrators() -> None:
+    s = load_scenario("paper-s1").with_avoidance(False)
+    c = FormationController(s, kernel="scalar")
+    for bad in [(9, -50.0, 0.0), (1, -50.0, 0.0), (2, math.nan, 0.0), (2, 0.0, math.inf)]:
+        with pytest.raises(ValueError):
+            c.set_slot(*bad)
+    with pytest.raises(ValueError):
+        c.set_slot(2, "far", 0.0)  # type: ignore[arg-type]
+    assert c.slot_of(2) == (-100.0, -100.0)  # a refused change changes nothing
+    # Integrators wound up on a constant error: a slot change zeroes them, so the
+    # command right after equals that of a fresh controller given the same slot.
+    states = {1: state(1, 0, 0), 2: state(2, -130, -90), 3: state(3, -100, 100)}
+    for k in range(40):
+        c.step(0.05 * k, states)
+    c.set_slot(2, -120.0, -95.0)
+    fresh = FormationController(s, kernel="scalar")
+    fresh.set_slot(2, -120.0, -95.0)
+    a, b = c.step(2.0, states), fresh.step(2.0, states)
+    assert a.commands[2] == b.commands[2]
+    assert a.commands[3] != b.commands[3]  # follower 3 kept its integrators
+
+
+def test_scalar_and_vector_kernels_agree() -> None:
+    s = load_scenario("threat-obstacle")
+    runs = {}
+    for kernel in ("scalar", "vector"):
+        c = FormationController(s, kernel=kernel)
+        traffic = [Obstacle("traffic-x", "traffic", 300.0, 80.0)]
+        out, fleet = _fly(c, s, 40.0, traffic=traffic)
+        states = {1: state(1, 0, 0), 3: state(3, -100, 100)}  # 2 lost, 3's leader is 1
+        missing = c.step(40.05, states, traffic)
+        runs[kernel] = (out, fleet.north_m.copy(), missing)
+    (a, na, ma), (b, nb, mb) = runs["scalar"], runs["vector"]
+    assert any(d.avoidance_active for d in a.diagnostics.values())
+    assert na == pytest.approx(nb, abs=1e-6)
+    for out_a, out_b in ((a, b), (ma, mb)):
+        for sid in out_a.commands:
+            assert out_a.commands[sid].speed_mps == pytest.approx(out_b.commands[sid].speed_mps)
+            ta, tb = out_a.commands[sid].turn_rate_rps, out_b.commands[sid].turn_rate_rps
+            assert ta == pytest.approx(tb, abs=1e-12)
+        for sid, da in out_a.diagnostics.items():
+            db = out_b.diagnostics[sid]
+            assert (da.status, da.against, da.avoidance_active, da.saturated) == (
+                db.status,
+                db.against,
+                db.avoidance_active,
+                db.saturated,
+            )
+            assert da.closest_m == pytest.approx(db.closest_m)
+
+
+def test_unknown_kernel_is_refused() -> None:
+    with pytest.raises(ValueError):
+        FormationController(load_scenario("paper-s1"), kernel="gpu")  # type: ignore[arg-type]
