@@ -124,9 +124,7 @@ def main() -> None:
     for name, sc in cases:
         for kernel in ("auto", "scalar", "vector"):
             r = measure(sc, args.ticks, kernel)
-            results.append(
-                {"case": name, "followers": len(sc.followers), "kernel": kernel, **r}
-            )
+            results.append({"case": name, "followers": len(sc.followers), "kernel": kernel, **r})
     payload = {
         "benchmark": "bench_controller",
         "ticks": args.ticks,
