@@ -217,7 +217,7 @@ class BatchedMrac:
         w[:, N_STATES : N_STATES + N_INPUTS] = r
         v = self.command(w)
         # Reference model, eq 14: xm[k+1] = Am xm[k] + Bm r[k].
-        self.xm[...] = np.hstack([self.xm, r]) @ self._ref_model
+        vec_mat(np.hstack([self.xm, r]), self._ref_model, self.xm)
         np.copyto(self.w_prev, w)
         return v
 
