@@ -9,6 +9,11 @@ function passed in, so that lockstep runs are deterministic.
 
 Bad input is counted, never raised: garbage prefixes, bad CRCs, truncated
 frames and rejected signatures each have a counter in :class:`CodecStats`.
+
+Hot telemetry can skip pymavlink's message objects: :meth:`MavlinkCodec.encode_fields`
+packs a message class's fields straight into a MAVLink 2 frame with a cached
+``struct`` layout (byte-identical to pymavlink's ``pack``, about ten times
+cheaper). With signing on it falls back to pymavlink, which signs.
 """
 
 from __future__ import annotations
@@ -16,8 +21,10 @@ from __future__ import annotations
 import hashlib
 import hmac
 import logging
-from collections.abc import Callable
+import struct
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -37,6 +44,54 @@ AllowUnsignedCallback = Callable[[int], bool]
 
 class CodecError(Exception):
     """A codec was misused (bad key, bad identity); never raised for bad input."""
+
+
+MAVLINK2_STX = 0xFD
+"""MAVLink 2 start-of-frame marker."""
+_HEADER = struct.Struct("<BBBBBBBHB")
+"""STX, payload length, incompat flags, compat flags, seq, sysid, compid, msgid (24 bit)."""
+_CRC = struct.Struct("<H")
+
+
+def _crc16_slow(data: bytes) -> int:
+    return int(mavlink2.x25crc(data).crc)
+
+
+_crc16_mcrf4xx: Callable[[bytes], int] = (
+    _crc16_slow if mavlink2.mcrf4xx is None else lambda data: mavlink2.mcrf4xx(data, 0xFFFF)
+)
+"""X.25 / MCRF4XX CRC from 0xFFFF: pymavlink's, through fastcrc (its dependency) when present."""
+
+
+@dataclass(frozen=True)
+class FastLayout:
+    """How one message class is packed: id, CRC extra, wire struct, field order."""
+
+    msg_id: int
+    crc_extra: bytes
+    """The one CRC-extra byte appended to the checksummed data."""
+    packer: struct.Struct
+    order: tuple[int, ...]
+    """Wire position k takes constructor field ``order[k]`` (MAVLink sorts by size)."""
+    n_fields: int
+
+    @classmethod
+    def of(cls, msg_class: type[Any]) -> FastLayout:
+        """The layout of a pymavlink message class; CodecError if it has numeric arrays."""
+        names = list(msg_class.fieldnames)
+        types = dict(zip(names, msg_class.fieldtypes, strict=True))
+        wire = msg_class.ordered_fieldnames
+        for name, length in zip(wire, msg_class.array_lengths, strict=True):
+            if length and types[name] != "char":
+                raise CodecError(f"{msg_class.msgname}: numeric array fields are not supported")
+        order = tuple(names.index(name) for name in wire)
+        return cls(
+            int(msg_class.id),
+            bytes([msg_class.crc_extra]),
+            msg_class.unpacker,
+            order,
+            len(names),
+        )
 
 
 def unix_signing_timestamp() -> int:
@@ -135,6 +190,7 @@ class MavlinkCodec:
         self._mav = _CheckedMAVLink(_NullFile(), srcSystem=sysid, srcComponent=compid)
         self._mav.robust_parsing = True
         self._timestamp_fn = timestamp_fn or unix_signing_timestamp
+        self._layouts: dict[type[Any], FastLayout] = {}
         self.stats = CodecStats()
 
     @property
@@ -199,6 +255,40 @@ class MavlinkCodec:
         self._mav.seq = (self._mav.seq + 1) % 256
         return bytes(data)
 
+    def encode_fields(self, msg_class: type[Any], fields: Sequence[Any]) -> bytes:
+        """Pack ``msg_class(*fields)`` without building the message object.
+
+        ``fields`` are in the class's constructor order, every field given
+        (char arrays as bytes). The frame is exactly what :meth:`encode` would
+        produce; with outgoing signing on this *is* :meth:`encode`.
+        """
+        mav = self._mav
+        if mav.signing.sign_outgoing:
+            return self.encode(msg_class(*fields))
+        layout = self._layouts.get(msg_class)
+        if layout is None:
+            layout = self._layouts[msg_class] = FastLayout.of(msg_class)
+        if len(fields) != layout.n_fields:
+            raise CodecError(f"{msg_class.msgname}: {layout.n_fields} fields expected")
+        payload = layout.packer.pack(*[fields[k] for k in layout.order]).rstrip(b"\0") or b"\0"
+        msg_id = layout.msg_id
+        seq = mav.seq
+        header = _HEADER.pack(
+            MAVLINK2_STX,
+            len(payload),
+            0,
+            0,
+            seq,
+            mav.srcSystem,
+            mav.srcComponent,
+            msg_id & 0xFFFF,
+            msg_id >> 16,
+        )
+        body = header + payload
+        crc = _crc16_mcrf4xx(body[1:] + layout.crc_extra)
+        mav.seq = (seq + 1) % 256
+        return body + _CRC.pack(crc)
+
     def decode(self, data: bytes) -> list[MAVLinkMessage]:
         """Parse one datagram into its valid messages; count everything else.
 
@@ -206,6 +296,9 @@ class MavlinkCodec:
         dropped (and counted), never glued to the next datagram.
         """
         self.stats.datagrams += 1
+        frames = split_frames(data)
+        if frames is not None:
+            return self._decode_frames(frames)
         self._reset_parser()
         out: list[MAVLinkMessage] = []
         try:
@@ -220,6 +313,33 @@ class MavlinkCodec:
         if self._mav.buf_len() > 0:
             self.stats.bad_data += 1
         self._reset_parser()
+        return out
+
+    def _decode_frames(self, frames: list[bytearray]) -> list[MAVLinkMessage]:
+        """Decode well-delimited frames one by one (pymavlink's ``decode``: CRC, signature)."""
+        out: list[MAVLinkMessage] = []
+        decode = self._mav.decode
+        stats = self.stats
+        for frame in frames:
+            if frame[0] == MAVLINK2_STX and frame[2] & ~mavlink2.MAVLINK_IFLAG_SIGNED:
+                stats.bad_data += 1  # incompatible flags we cannot honour
+                continue
+            try:
+                msg = decode(frame)
+            except mavlink2.MAVError as exc:
+                reason = str(exc)
+                if "signature" in reason:
+                    stats.signature_rejected += 1
+                elif "CRC" in reason:
+                    stats.bad_crc += 1
+                else:
+                    stats.bad_data += 1
+                continue
+            except Exception as exc:  # pymavlink may raise on hostile input
+                logger.debug("parser error: %s", exc)
+                stats.parser_errors += 1
+                continue
+            self._classify(msg, out)
         return out
 
     def _classify(self, msg: MAVLinkMessage, out: list[MAVLinkMessage]) -> None:
@@ -244,6 +364,39 @@ class MavlinkCodec:
         mav.buf_index = 0
         mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
         mav.have_prefix_error = False
+
+
+MAX_FRAMES_PER_DATAGRAM = 256
+"""More frames than this in one datagram go through pymavlink's byte parser."""
+
+
+def split_frames(data: bytes) -> list[bytearray] | None:
+    """Cut a datagram into MAVLink frames by their headers, or None if it is not clean.
+
+    Clean means: frame after frame, each starting with a MAVLink 1 or 2
+    marker, the last ending exactly at the datagram's end. Anything else
+    (garbage, a truncated tail) returns None and takes pymavlink's robust
+    byte-by-byte parser, which resynchronises and counts it. The checks of
+    each frame (CRC, signature, payload) stay with pymavlink's ``decode``.
+    """
+    n = len(data)
+    frames: list[bytearray] = []
+    pos = 0
+    while pos < n:
+        if len(frames) >= MAX_FRAMES_PER_DATAGRAM or n - pos < 3:
+            return None
+        magic = data[pos]
+        if magic == MAVLINK2_STX:
+            end = pos + 12 + data[pos + 1] + (13 if data[pos + 2] & 1 else 0)
+        elif magic == mavlink2.PROTOCOL_MARKER_V1:
+            end = pos + 8 + data[pos + 1]
+        else:
+            return None
+        if end > n:
+            return None
+        frames.append(bytearray(data[pos:end]))
+        pos = end
+    return frames if frames else None
 
 
 def _refuse_unsigned(_mav: object, _msgid: int) -> bool:

@@ -78,6 +78,9 @@ class UdpEndpoint:
         self._allow_remote = allow_remote
         self._max_peers = max_peers
         self._peers: list[Address] = []
+        self._peer_set: set[Address] = set()
+        self._allowed_hosts: dict[str, bool] = {}
+        """Host -> may we talk to it; parsing an address costs more than a send."""
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.setblocking(False)
@@ -103,19 +106,28 @@ class UdpEndpoint:
         """The socket's descriptor (for an outer ``select``)."""
         return self._sock.fileno()
 
+    def _host_allowed(self, host: str) -> bool:
+        allowed = self._allowed_hosts.get(host)
+        if allowed is None:
+            allowed = self._allow_remote or is_loopback(host)
+            if len(self._allowed_hosts) < 1024:  # bounded memo
+                self._allowed_hosts[host] = allowed
+        return allowed
+
     def add_peer(self, addr: Address) -> None:
         """Remember ``addr`` as a peer (as if we had heard from it)."""
-        if addr in self._peers:
+        if addr in self._peer_set:
             return
-        if not self._allow_remote and not is_loopback(addr[0]):
+        if not self._host_allowed(addr[0]):
             raise UdpError(f"refusing non-loopback peer {addr[0]}")
         self._peers.append(addr)
+        self._peer_set.add(addr)
         if len(self._peers) > self._max_peers:
-            self._peers.pop(0)
+            self._peer_set.discard(self._peers.pop(0))
 
     def send_to(self, data: bytes, addr: Address) -> bool:
         """Send one datagram; False (and counted) if the OS refused it."""
-        if not self._allow_remote and not is_loopback(addr[0]):
+        if not self._host_allowed(addr[0]):
             raise UdpError(f"refusing to send to non-loopback {addr[0]}")
         try:
             self._sock.sendto(data, addr)
@@ -150,9 +162,19 @@ class UdpEndpoint:
                 break
         if not readable:
             return out
+        return self.receive_ready(max_datagrams)
+
+    def receive_ready(self, max_datagrams: int = 256) -> list[tuple[bytes, Address]]:
+        """Read what is already queued, without waiting (no ``select``).
+
+        For callers that did their own ``select`` on :meth:`fileno`. Datagrams
+        from hosts we may not talk to are dropped; senders become peers.
+        """
+        out: list[tuple[bytes, Address]] = []
+        recvfrom = self._sock.recvfrom
         for _ in range(max_datagrams):
             try:
-                data, addr = self._sock.recvfrom(MAX_DATAGRAM_BYTES)
+                data, addr = recvfrom(MAX_DATAGRAM_BYTES)
             except BlockingIOError:
                 break
             except OSError as exc:
@@ -161,8 +183,9 @@ class UdpEndpoint:
                     continue
                 raise UdpError(f"receive failed: {exc}") from exc
             peer = (str(addr[0]), int(addr[1]))
-            if self._allow_remote or is_loopback(peer[0]):
-                self.add_peer(peer)
+            if self._host_allowed(peer[0]):
+                if peer not in self._peer_set:
+                    self.add_peer(peer)
                 out.append((data, peer))
         return out
 

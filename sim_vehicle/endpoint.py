@@ -79,6 +79,16 @@ STREAM_IDS: dict[str, int] = {
 }
 """Streamable telemetry by name -> message id."""
 
+HOT_SNAPSHOT_IDS = frozenset(
+    (
+        mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+        mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        mavlink2.MAVLINK_MSG_ID_VFR_HUD,
+    )
+)
+"""Streams built from the per-step :class:`~sim_vehicle.telemetry.Snapshot`."""
+
 ONE_OFF_IDS = {
     mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
     mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
@@ -221,6 +231,8 @@ class VehicleLink:
     setpoint: Setpoint | None = None
     streams: dict[str, Stream] = field(default_factory=dict)
     next_heartbeat_ms: int = 0
+    next_stream_ms: int = 0
+    """The earliest ``Stream.next_ms``; 0 = rescan (set whenever a stream changes)."""
     peers: list[Address] = field(default_factory=list)
     outbox: list[tuple[bytes, Address | None]] = field(default_factory=list)
     counters: LinkCounters = field(default_factory=LinkCounters)
@@ -243,6 +255,10 @@ class VehicleLink:
         """Queue one message to ``addr`` (None = every peer)."""
         self.outbox.append((self.codec.encode(msg), addr))
 
+    def send_fields(self, fields: telemetry.Fields, addr: Address | None = None) -> None:
+        """Queue one message given as ``(class, values)``: the cheap path for telemetry."""
+        self.outbox.append((self.codec.encode_fields(*fields), addr))
+
     def add_peer(self, addr: Address, max_peers: int = 16) -> None:
         """Stream telemetry to ``addr`` from now on (bounded list)."""
         if addr not in self.peers:
@@ -259,6 +275,36 @@ class VehicleLink:
             else:
                 out.append((frame, addr))
         self.outbox.clear()
+        return out
+
+    def take_datagrams(self, max_bytes: int = 1400) -> list[tuple[bytes, Address]]:
+        """Drain the outbox as datagrams: each peer's frames concatenated, in order.
+
+        MAVLink 2 frames are self-delimiting, so a receiver (pymavlink,
+        MAVSDK, QGroundControl, the manager) splits them again; a lockstep
+        step's telemetry and its "done" then travel as one datagram. A
+        datagram is closed before it would exceed ``max_bytes`` (one frame
+        is at most 280 bytes).
+        """
+        chunks: dict[Address, list[bytes]] = {}
+        sizes: dict[Address, int] = {}
+        out: list[tuple[bytes, Address]] = []
+        peers = self.peers
+        for frame, addr in self.outbox:
+            for dest in peers if addr is None else (addr,):
+                pending = chunks.get(dest)
+                if pending is None:
+                    chunks[dest] = [frame]
+                    sizes[dest] = len(frame)
+                elif sizes[dest] + len(frame) > max_bytes:
+                    out.append((b"".join(pending), dest))
+                    chunks[dest] = [frame]
+                    sizes[dest] = len(frame)
+                else:
+                    pending.append(frame)
+                    sizes[dest] += len(frame)
+        self.outbox.clear()
+        out.extend((b"".join(frames), dest) for dest, frames in chunks.items())
         return out
 
 
@@ -289,6 +335,53 @@ def wgs84_geodetic(lat0_deg: float, lon0_deg: float, alt0_m: float) -> GeodeticF
         return float(lat), float(lon), float(alt)
 
     return to_geodetic
+
+
+class LinearisedGeodetic:
+    """An exact :data:`GeodeticFn`, re-linearised every ``radius_m`` of travel.
+
+    pyproj costs about 15 us a call, once per telemetry snapshot. This
+    evaluates ``exact`` at a reference point plus its Jacobian (forward
+    differences over ``step_m``) and answers within ``radius_m`` of that
+    point to first order. The neglected second-order terms are at most
+    ``radius_m**2 / (2 R)``, 0.2 mm at 50 m: fifty times finer than
+    GLOBAL_POSITION_INT's 1e-7 deg (1.1 cm). Travelling at 10-20 m/s, it
+    re-linearises (four exact calls) every 2.5-5 s.
+    """
+
+    def __init__(self, exact: GeodeticFn, radius_m: float = 50.0, step_m: float = 1.0) -> None:
+        self._exact = exact
+        self._radius2 = radius_m * radius_m
+        self._step_m = step_m
+        self._ref: tuple[float, float, float] | None = None
+        self._base = (0.0, 0.0, 0.0)
+        self._jac: tuple[tuple[float, float, float], ...] = ()
+        self.relinearisations = 0
+        """How many times the reference point moved (four exact calls each)."""
+
+    def __call__(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
+        """(lat_deg, lon_deg, alt_amsl_m) of a NED point around home."""
+        ref = self._ref
+        if ref is not None:
+            dn, de, dd = north_m - ref[0], east_m - ref[1], down_m - ref[2]
+            if dn * dn + de * de + dd * dd <= self._radius2:
+                b, (jn, je, jd) = self._base, self._jac
+                return (
+                    b[0] + jn[0] * dn + je[0] * de + jd[0] * dd,
+                    b[1] + jn[1] * dn + je[1] * de + jd[1] * dd,
+                    b[2] + jn[2] * dn + je[2] * de + jd[2] * dd,
+                )
+        base = self._exact(north_m, east_m, down_m)
+        if not all(math.isfinite(v) for v in (north_m, east_m, down_m, *base)):
+            return base  # never linearise around a diverged state
+        h = self._step_m
+        cols = []
+        for dn, de, dd in ((h, 0.0, 0.0), (0.0, h, 0.0), (0.0, 0.0, h)):
+            moved = self._exact(north_m + dn, east_m + de, down_m + dd)
+            cols.append(tuple((m - b) / h for m, b in zip(moved, base, strict=True)))
+        self._ref, self._base, self._jac = (north_m, east_m, down_m), base, tuple(cols)
+        self.relinearisations += 1
+        return base
 
 
 def flat_earth_geodetic(lat0_deg: float, lon0_deg: float, alt0_m: float) -> GeodeticFn:
@@ -346,7 +439,9 @@ class VehicleHost:
             geo = (
                 geodetic[i]
                 if geodetic is not None
-                else wgs84_geodetic(ident.home_lat_deg, ident.home_lon_deg, ident.home_alt_m)
+                else LinearisedGeodetic(
+                    wgs84_geodetic(ident.home_lat_deg, ident.home_lon_deg, ident.home_alt_m)
+                )
             )
             codec = codecs[i] if codecs is not None else MavlinkCodec(ident.sysid, VEHICLE_COMPID)
             link = VehicleLink(i, ident, codec, table, geo)
@@ -426,7 +521,7 @@ class VehicleHost:
         done_ms = max(target, self.time_ms)
         for link in self.links:
             for addr in link.lockstep_replies:
-                link.send(telemetry.system_time_done(done_ms), addr)
+                link.send_fields(telemetry.system_time_done_fields(done_ms), addr)
                 link.counters.lockstep_steps += 1
             link.lockstep_replies.clear()
         return done_ms
@@ -565,6 +660,7 @@ class VehicleHost:
         else:
             return mavlink2.MAV_RESULT_DENIED
         stream.next_ms = self.time_ms + stream.interval_ms
+        link.next_stream_ms = 0  # rescan the streams at the next step
         return mavlink2.MAV_RESULT_ACCEPTED
 
     def _cmd_get_interval(self, link: VehicleLink, p: list[float], out: list[Message]) -> int:
@@ -721,6 +817,7 @@ class VehicleHost:
             stream = link.streams[STREAM_PARAMS[name]]
             stream.interval_ms = _interval_ms(value)
             stream.next_ms = self.time_ms + stream.interval_ms
+            link.next_stream_ms = 0  # rescan the streams at the next step
 
     # ------------------------------------------------------ lockstep / misc
 
@@ -755,6 +852,7 @@ class VehicleHost:
             on = int(msg.start_stop) != 0 and rate_hz > 0
             stream.interval_ms = max(self.dt_ms, round(1000.0 / rate_hz)) if on else 0
             stream.next_ms = self.time_ms + stream.interval_ms
+            link.next_stream_ms = 0  # rescan the streams at the next step
 
     # ------------------------------------------------------------ internals
 
@@ -828,7 +926,7 @@ class VehicleHost:
 
     def _announce_state(self, link: VehicleLink) -> None:
         """An extra HEARTBEAT right after a mode or arming change, so a GCS sees it at once."""
-        link.send(telemetry.heartbeat(link.mode, link.armed))
+        link.send_fields(telemetry.heartbeat_fields(link.mode, link.armed))
 
     def _text(
         self, link: VehicleLink, severity: int, text: str, addr: Address | None = None
@@ -870,49 +968,70 @@ class VehicleHost:
 
     def _build(self, link: VehicleLink, msg_id: int) -> Message | None:
         """Build message ``msg_id`` for ``link`` now; None if we cannot produce it."""
-        i = link.index
         ident = link.identity
-        if msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
-            return telemetry.heartbeat(link.mode, link.armed)
         if msg_id == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return telemetry.autopilot_version(link.sysid)
         if msg_id == mavlink2.MAVLINK_MSG_ID_HOME_POSITION:
             return telemetry.home_position(
                 ident.home_lat_deg, ident.home_lon_deg, ident.home_alt_m, self.time_ms
             )
+        fields = self._build_fields(link, msg_id)
+        if fields is None:
+            return None
+        return telemetry.build(fields)
+
+    def _build_fields(self, link: VehicleLink, msg_id: int) -> telemetry.Fields | None:
+        """The hot messages as ``(class, values)``; None for the others."""
+        i = link.index
+        if msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
+            return telemetry.heartbeat_fields(link.mode, link.armed)
         if msg_id == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
-            faulted = bool(np.any(self.fleet.fault_mask[i]))
-            return telemetry.sys_status(rejected=link.rejected, faulted=faulted)
+            fault_mask = self.fleet.fault_mask[i]
+            faulted = bool(fault_mask.any())
+            return telemetry.sys_status_fields(rejected=link.rejected, faulted=faulted)
         if msg_id == mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
-            act = self.fleet.actuator_rad[i]
+            e, t, a, r = self.fleet.actuator_rad[i].tolist()
             limit = math.radians(link.params.get("FW_SURF_LIM"))
-            deflections = (float(act[0]), float(act[1]), float(act[2]), float(act[3]))
-            return telemetry.servo_output_raw(self.time_ms, deflections, limit, THROTTLE_PWM_LIMIT)
-        if msg_id not in STREAM_IDS.values():
+            return telemetry.servo_output_raw_fields(
+                self.time_ms, (e, t, a, r), limit, THROTTLE_PWM_LIMIT
+            )
+        if msg_id not in HOT_SNAPSHOT_IDS:
             return None
         snap = self.snapshot(i)
         if msg_id == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
-            return telemetry.attitude(snap)
+            return telemetry.attitude_fields(snap)
         if msg_id == mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            return telemetry.global_position_int(snap, ident.home_alt_m)
+            return telemetry.global_position_int_fields(snap, link.identity.home_alt_m)
         if msg_id == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return telemetry.local_position_ned(snap)
+            return telemetry.local_position_ned_fields(snap)
         throttle = 0.5 + 0.5 * float(self.fleet.actuator_rad[i][1]) / THROTTLE_PWM_LIMIT
-        return telemetry.vfr_hud(snap, min(max(throttle, 0.0), 1.0))
+        return telemetry.vfr_hud_fields(snap, min(max(throttle, 0.0), 1.0))
 
     def _emit_due(self, link: VehicleLink, now_ms: int) -> None:
         if now_ms >= link.next_heartbeat_ms:
-            link.send(telemetry.heartbeat(link.mode, link.armed))
+            link.send_fields(telemetry.heartbeat_fields(link.mode, link.armed))
             link.next_heartbeat_ms = now_ms + HEARTBEAT_INTERVAL_MS
+        if now_ms < link.next_stream_ms:
+            return  # nothing due: most inner steps end here
+        next_ms = now_ms + 10**9
         for name, stream in link.streams.items():
-            if stream.interval_ms > 0 and now_ms >= stream.next_ms:
-                msg = self._build(link, STREAM_IDS[name])
-                if msg is not None:
-                    link.send(msg)
+            if stream.interval_ms <= 0:
+                continue
+            if now_ms >= stream.next_ms:
+                msg_id = STREAM_IDS[name]
+                fields = self._build_fields(link, msg_id)
+                if fields is not None:
+                    link.send_fields(fields)
+                else:
+                    msg = self._build(link, msg_id)
+                    if msg is not None:
+                        link.send(msg)
                 # Keep the phase; if we fell far behind, restart from now.
                 stream.next_ms += stream.interval_ms
                 if stream.next_ms <= now_ms:
                     stream.next_ms = now_ms + stream.interval_ms
+            next_ms = min(next_ms, stream.next_ms)
+        link.next_stream_ms = next_ms
 
 
 _HANDLERS: dict[str, Callable[[VehicleHost, VehicleLink, Message, Address], None]] = {
@@ -957,35 +1076,39 @@ def _stream_name(msg_id: float) -> str | None:
 
 
 def flush(host: VehicleHost, sockets: Sequence[UdpEndpoint]) -> int:
-    """Send every queued frame of every link through its socket; returns frames sent."""
+    """Send every link's queued frames, each peer's batched into datagrams; returns datagrams.
+
+    A step's telemetry (and in lockstep its "done at T", queued last) goes
+    to a peer as one datagram of concatenated MAVLink 2 frames, in queue
+    order (:meth:`VehicleLink.take_datagrams`).
+    """
     sent = 0
     for link, sock in zip(host.links, sockets, strict=True):
-        for frame, addr in link.take_outbox():
-            sent += int(sock.send_to(frame, addr))
+        if link.outbox:
+            for datagram, addr in link.take_datagrams():
+                sent += int(sock.send_to(datagram, addr))
     return sent
 
 
-def _receive_all(
-    host: VehicleHost, sockets: Sequence[UdpEndpoint], timeout_s: float, max_rounds: int = 64
-) -> int:
-    """Wait up to ``timeout_s`` for any socket, then drain and handle all of them."""
+def _drain(host: VehicleHost, sockets: Sequence[UdpEndpoint]) -> int:
+    """Handle every datagram already queued on any socket (no waiting, one pass)."""
     handled = 0
+    for i, sock in enumerate(sockets):
+        for data, addr in sock.receive_ready():
+            host.handle_datagram(data, addr, vehicle=i)
+            handled += 1
+    return handled
+
+
+def _receive_all(host: VehicleHost, sockets: Sequence[UdpEndpoint], timeout_s: float) -> int:
+    """Wait up to ``timeout_s`` for any socket, then drain and handle all of them."""
     try:
-        readable, _, _ = select.select(list(sockets), [], [], max(0.0, timeout_s))
+        readable, _, _ = select.select(sockets, [], [], max(0.0, timeout_s))
     except InterruptedError:
         return 0
     if not readable:
         return 0
-    for _ in range(max_rounds):
-        got = 0
-        for i, sock in enumerate(sockets):
-            for data, addr in sock.receive(0.0):
-                host.handle_datagram(data, addr, vehicle=i)
-                got += 1
-        handled += got
-        if got == 0:
-            break
-    return handled
+    return _drain(host, sockets)
 
 
 def run_realtime(
@@ -1033,9 +1156,10 @@ def run_lockstep(
 ) -> None:
     """Advance only on SYSTEM_TIME(time_unix_usec = 0) requests (docs/CONTRACTS.md).
 
-    Everything that arrived before the request is applied first (a final
-    non-blocking drain of every socket), then the host steps to T, queues the
-    telemetry of each inner step and "done at T". ``idle_timeout_s`` ends the
+    Everything that arrived before the request is applied first (every
+    socket is drained until empty), then the host steps to T, queues the
+    telemetry of each inner step and "done at T", and sends them to each
+    peer as one datagram. ``idle_timeout_s`` ends the
     loop after that long without any datagram (wall time), None = never.
     """
     host.emit_initial()
@@ -1046,7 +1170,6 @@ def run_lockstep(
         if got:
             last_rx_s = wall_s()
         if host.pending_lockstep_ms() is not None:
-            _receive_all(host, sockets, 0.0)
             host.finish_lockstep()
         flush(host, sockets)
         if idle_timeout_s is not None and wall_s() - last_rx_s > idle_timeout_s:

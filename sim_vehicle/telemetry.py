@@ -9,18 +9,33 @@ SERVO_OUTPUT_RAW channel order is ArduPilot/PX4 fixed-wing "AETR":
 servo1 aileron, servo2 elevator, servo3 throttle, servo4 rudder; PWM is
 ``1500 + 500 * deflection / limit`` clamped to 1000..2000, so a surface stuck
 at 20 deg with a 25 deg limit reads 1900 us.
+
+The hot messages also come as ``*_fields`` builders returning
+``(message class, field values)`` (:data:`Fields`), which
+:meth:`mavform.mavlink_codec.MavlinkCodec.encode_fields` packs without
+building a pymavlink object; the plain builders are ``build(*_fields(...))``.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.modes import FlightMode
 
 MAVLinkMessage = mavlink2.MAVLink_message
+Fields = tuple[type[Any], tuple[Any, ...]]
+"""A message class and its field values in constructor order (every field)."""
+
+
+def build(fields: Fields) -> MAVLinkMessage:
+    """The pymavlink message of a ``*_fields`` result."""
+    msg_class, values = fields
+    return msg_class(*values)  # type: ignore[no-any-return]
+
 
 PWM_CENTER_US = 1500
 """Servo PWM at zero deflection, microseconds."""
@@ -130,6 +145,11 @@ class Snapshot:
 
 def heartbeat(mode: FlightMode, armed: bool) -> MAVLinkMessage:
     """HEARTBEAT of a PX4 fixed-wing in ``mode`` (custom mode enabled, armed flag)."""
+    return build(heartbeat_fields(mode, armed))
+
+
+def heartbeat_fields(mode: FlightMode, armed: bool) -> Fields:
+    """:func:`heartbeat` as fields."""
     base_mode = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if armed:
         base_mode |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
@@ -142,7 +162,7 @@ def heartbeat(mode: FlightMode, armed: bool) -> MAVLinkMessage:
         if mode is FlightMode.LOITER:
             base_mode |= mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
     state = mavlink2.MAV_STATE_ACTIVE if armed else mavlink2.MAV_STATE_STANDBY
-    return mavlink2.MAVLink_heartbeat_message(
+    return mavlink2.MAVLink_heartbeat_message, (
         mavlink2.MAV_TYPE_FIXED_WING,
         mavlink2.MAV_AUTOPILOT_PX4,
         base_mode,
@@ -154,7 +174,12 @@ def heartbeat(mode: FlightMode, armed: bool) -> MAVLinkMessage:
 
 def attitude(s: Snapshot) -> MAVLinkMessage:
     """ATTITUDE: roll = bank, pitch, yaw = heading (no sideslip in the kinematics)."""
-    return mavlink2.MAVLink_attitude_message(
+    return build(attitude_fields(s))
+
+
+def attitude_fields(s: Snapshot) -> Fields:
+    """:func:`attitude` as fields."""
+    return mavlink2.MAVLink_attitude_message, (
         s.time_boot_ms,
         finite(s.bank_rad),
         finite(s.pitch_rad),
@@ -167,9 +192,14 @@ def attitude(s: Snapshot) -> MAVLinkMessage:
 
 def global_position_int(s: Snapshot, home_alt_m: float) -> MAVLinkMessage:
     """GLOBAL_POSITION_INT: degE7, mm, cm/s, cdeg heading."""
+    return build(global_position_int_fields(s, home_alt_m))
+
+
+def global_position_int_fields(s: Snapshot, home_alt_m: float) -> Fields:
+    """:func:`global_position_int` as fields."""
     i32 = (-(2**31), 2**31 - 1)
     i16 = (-(2**15), 2**15 - 1)
-    return mavlink2.MAVLink_global_position_int_message(
+    return mavlink2.MAVLink_global_position_int_message, (
         s.time_boot_ms,
         clamp_int(s.lat_deg * 1e7, *i32),
         clamp_int(s.lon_deg * 1e7, *i32),
@@ -184,7 +214,12 @@ def global_position_int(s: Snapshot, home_alt_m: float) -> MAVLinkMessage:
 
 def local_position_ned(s: Snapshot) -> MAVLinkMessage:
     """LOCAL_POSITION_NED around home, metres and m/s."""
-    return mavlink2.MAVLink_local_position_ned_message(
+    return build(local_position_ned_fields(s))
+
+
+def local_position_ned_fields(s: Snapshot) -> Fields:
+    """:func:`local_position_ned` as fields."""
+    return mavlink2.MAVLink_local_position_ned_message, (
         s.time_boot_ms,
         finite(s.north_m),
         finite(s.east_m),
@@ -197,7 +232,12 @@ def local_position_ned(s: Snapshot) -> MAVLinkMessage:
 
 def vfr_hud(s: Snapshot, throttle_frac: float) -> MAVLinkMessage:
     """VFR_HUD: airspeed, ground speed, heading (deg), throttle (%), altitude, climb."""
-    return mavlink2.MAVLink_vfr_hud_message(
+    return build(vfr_hud_fields(s, throttle_frac))
+
+
+def vfr_hud_fields(s: Snapshot, throttle_frac: float) -> Fields:
+    """:func:`vfr_hud` as fields."""
+    return mavlink2.MAVLink_vfr_hud_message, (
         finite(s.airspeed_mps),
         finite(s.airspeed_mps),
         clamp_int(math.degrees(wrap_2pi(s.heading_rad)), 0, 359),
@@ -207,14 +247,40 @@ def vfr_hud(s: Snapshot, throttle_frac: float) -> MAVLinkMessage:
     )
 
 
-def sys_status(*, rejected: int, faulted: bool, load_frac: float = 0.0) -> MAVLinkMessage:
+DEPARTED_UNHEALTHY = (
+    mavlink2.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink2.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+)
+"""Health bits cleared once the vehicle has left the linear model's envelope (latched)."""
+
+
+def sys_status(
+    *, rejected: int, faulted: bool, load_frac: float = 0.0, departed: bool = False
+) -> MAVLinkMessage:
     """SYS_STATUS: ``errors_comm`` carries the rejected-datagram count (saturating).
 
-    A fault clears the motor-outputs health bit, so a GCS shows it red.
+    A fault clears the motor-outputs health bit, so a GCS shows it red; a
+    departure from the linear model's envelope clears the rate, attitude and
+    position control bits (:data:`DEPARTED_UNHEALTHY`).
     """
+    return build(
+        sys_status_fields(
+            rejected=rejected, faulted=faulted, load_frac=load_frac, departed=departed
+        )
+    )
+
+
+def sys_status_fields(
+    *, rejected: int, faulted: bool, load_frac: float = 0.0, departed: bool = False
+) -> Fields:
+    """:func:`sys_status` as fields (every field, extensions zero)."""
     health = SENSORS & ~mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS if faulted else SENSORS
+    if departed:
+        health &= ~DEPARTED_UNHEALTHY
     u16 = (0, 65_535)
-    return mavlink2.MAVLink_sys_status_message(
+    errors = clamp_int(rejected, *u16)
+    return mavlink2.MAVLink_sys_status_message, (
         SENSORS,
         SENSORS,
         health,
@@ -223,8 +289,11 @@ def sys_status(*, rejected: int, faulted: bool, load_frac: float = 0.0) -> MAVLi
         -1,
         -1,
         0,
-        clamp_int(rejected, *u16),
-        clamp_int(rejected, *u16),
+        errors,
+        errors,
+        0,
+        0,
+        0,
         0,
         0,
         0,
@@ -245,8 +314,20 @@ def servo_output_raw(
     throttle_limit: float,
 ) -> MAVLinkMessage:
     """SERVO_OUTPUT_RAW of the actual (post-fault) deflections (e, T, a, r) in AETR order."""
+    return build(
+        servo_output_raw_fields(time_boot_ms, actuator_rad, surface_limit_rad, throttle_limit)
+    )
+
+
+def servo_output_raw_fields(
+    time_boot_ms: int,
+    actuator_rad: tuple[float, float, float, float],
+    surface_limit_rad: float,
+    throttle_limit: float,
+) -> Fields:
+    """:func:`servo_output_raw` as fields (every field, extension servos 9..16 zero)."""
     elevator, throttle, aileron, rudder = actuator_rad
-    return mavlink2.MAVLink_servo_output_raw_message(
+    return mavlink2.MAVLink_servo_output_raw_message, (
         clamp_int(time_boot_ms * 1000.0, 0, 2**32 - 1),
         0,
         pwm_us(aileron, surface_limit_rad),
@@ -257,6 +338,7 @@ def servo_output_raw(
         0,
         0,
         0,
+        *([0] * 8),
     )
 
 
@@ -313,4 +395,23 @@ def param_value(name: str, value: float, count: int, index: int) -> MAVLinkMessa
 
 def system_time_done(time_boot_ms: int) -> MAVLinkMessage:
     """The lockstep "done at T" marker: SYSTEM_TIME with ``time_unix_usec = 0``."""
-    return mavlink2.MAVLink_system_time_message(0, clamp_int(time_boot_ms, 0, 2**32 - 1))
+    return build(system_time_done_fields(time_boot_ms))
+
+
+def system_time_done_fields(time_boot_ms: int) -> Fields:
+    """:func:`system_time_done` as fields."""
+    return mavlink2.MAVLink_system_time_message, (0, clamp_int(time_boot_ms, 0, 2**32 - 1))
+
+
+def named_value_float_fields(time_boot_ms: int, name: str, value: float) -> Fields:
+    """NAMED_VALUE_FLOAT ``name`` (at most 10 ASCII characters) = ``value`` (float32-safe)."""
+    return mavlink2.MAVLink_named_value_float_message, (
+        clamp_int(time_boot_ms, 0, 2**32 - 1),
+        name.encode("ascii", errors="replace")[:10],
+        finite(value),
+    )
+
+
+def named_value_float(time_boot_ms: int, name: str, value: float) -> MAVLinkMessage:
+    """:func:`named_value_float_fields` as a message."""
+    return build(named_value_float_fields(time_boot_ms, name, value))

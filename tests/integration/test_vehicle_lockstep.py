@@ -15,6 +15,7 @@ import pytest
 from pymavlink.dialects.v20 import common as m
 from vehicle_support import MavClient, VehicleProcess, start_sim_vehicle
 
+from mavform.clock import wall_s
 from mavform.modes import FlightMode
 
 SYSID = 5
@@ -200,3 +201,35 @@ def test_two_lockstep_runs_are_identical() -> None:
     assert len(first) > 200
     assert first == second
     assert any(t == "STATUSTEXT" and b"stuck" in b for t, b in first)
+
+
+def _raw_step(client: MavClient, t_ms: int, timeout_s: float = 5.0) -> list[bytes]:
+    """Send a step request; the datagrams received up to the one holding "done at T"."""
+    client.send(client.mav.system_time_encode(0, t_ms))
+    deadline = wall_s() + timeout_s
+    got: list[bytes] = []
+    while wall_s() < deadline:
+        for data, _ in client.udp.receive(min(0.05, max(0.0, deadline - wall_s()))):
+            got.append(data)
+            msgs = client.codec.decode(data)
+            if any(x.get_type() == "SYSTEM_TIME" and x.time_boot_ms >= t_ms for x in msgs):
+                return got
+    raise TimeoutError(f"no done at {t_ms} ms")
+
+
+def test_step_reply_is_one_datagram_and_far_jumps_are_refused(lockstep_vehicle) -> None:  # type: ignore[no-untyped-def]
+    _, client = lockstep_vehicle
+    for t in (100, 200, 300, 400):
+        _setpoint(client, 11.0, 0.02)
+        datagrams = _raw_step(client, t)
+        assert len(datagrams) == 1, "a step's telemetry and its done travel as one datagram"
+        msgs = client.codec.decode(datagrams[0])
+        assert msgs[-1].get_type() == "SYSTEM_TIME" and msgs[-1].time_boot_ms == t
+        assert _of(msgs, "ATTITUDE") or t % 200 != 0
+    # A forged request hours ahead is refused: no done, the clock stays, SYS_STATUS counts it.
+    client.send(client.mav.system_time_encode(0, 3 * 3600 * 1000))
+    assert not _of(client.collect(0.3), "SYSTEM_TIME")
+    msgs = client.lockstep_to(1500)
+    assert [x.time_boot_ms for x in _of(msgs, "ATTITUDE")][-1] == 1500
+    status = _of(msgs, "SYS_STATUS")
+    assert status and status[-1].errors_comm >= 1

@@ -8,7 +8,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mavform.mavlink_codec import MavlinkCodec
-from sim_vehicle.endpoint import VehicleHost, VehicleIdentity, params_for_config
+from sim_vehicle import telemetry
+from sim_vehicle.endpoint import (
+    LinearisedGeodetic,
+    VehicleHost,
+    VehicleIdentity,
+    params_for_config,
+    wgs84_geodetic,
+)
 from sim_vehicle.fleet import Fleet, InitialState, VehicleConfig
 
 ADDR = ("127.0.0.1", 40000)
@@ -90,3 +97,60 @@ def test_lockstep_request_far_ahead_is_refused_and_counted() -> None:
     host.handle_datagram(gcs.encode(gcs.mav.system_time_encode(0, 50)), ADDR)
     assert host.finish_lockstep() == 50 and host.time_ms == 50
     assert link.counters.lockstep_steps == 1
+
+
+def test_lockstep_step_answers_with_one_datagram_ending_in_done() -> None:
+    host = _host()
+    gcs = MavlinkCodec(255, 190)
+    rx = MavlinkCodec(255, 190)
+    link = host.links[0]
+    host.emit_initial()
+    link.take_outbox()
+    other = ("127.0.0.1", 40001)
+    link.add_peer(other)
+    for t_ms in (50, 100, 150, 200):
+        setpoint = gcs.mav.set_position_target_local_ned_encode(
+            t_ms, 10, 1, 8, 1479, 0, 0, 0, 11.0, 0, 0, 0, 0, 0, 0, 0.02
+        )
+        step = gcs.mav.system_time_encode(0, t_ms)
+        host.handle_datagram(gcs.encode(setpoint) + gcs.encode(step), ADDR)
+        host.finish_lockstep()
+        datagrams = link.take_datagrams()
+        to_manager = [d for d, a in datagrams if a == ADDR]
+        assert len(to_manager) == 1, "telemetry and done travel together"
+        msgs = rx.decode(to_manager[0])
+        assert msgs[-1].get_type() == "SYSTEM_TIME" and msgs[-1].time_boot_ms == t_ms
+        assert all(m.get_type() != "SYSTEM_TIME" for m in msgs[:-1])
+        to_other = [rx.decode(d) for d, a in datagrams if a == other]
+        assert all(m.get_type() != "SYSTEM_TIME" for ms in to_other for m in ms)
+    assert link.counters.setpoints_accepted == 4
+
+
+def test_take_datagrams_keeps_order_and_size_bound() -> None:
+    host = _host()
+    link = host.links[0]
+    rx = MavlinkCodec(255, 190)
+    for k in range(40):
+        link.send(telemetry.statustext(6, f"message {k:02d} " + "x" * 30), ADDR)
+    datagrams = link.take_datagrams(max_bytes=300)
+    assert len(datagrams) > 1 and all(len(d) <= 300 for d, _ in datagrams)
+    texts = [m.text for d, _ in datagrams for m in rx.decode(d)]
+    assert texts == [f"message {k:02d} " + "x" * 30 for k in range(40)]
+    assert not link.outbox
+
+
+def test_linearised_geodetic_stays_within_a_centimetre_of_exact() -> None:
+    exact = wgs84_geodetic(47.397742, 8.545594, 488.0)
+    fast = LinearisedGeodetic(exact)
+    worst = [0.0, 0.0, 0.0]
+    for k in range(600):
+        t = k * 0.5
+        north, east = 3000.0 * math.sin(t / 60.0) + 12.0 * t, 2000.0 * math.cos(t / 45.0)
+        down = -20.0 - 5.0 * math.sin(t)
+        a, b = exact(north, east, down), fast(north, east, down)
+        worst = [max(w, abs(x - y)) for w, x, y in zip(worst, a, b, strict=True)]
+    assert worst[0] * 1e7 < 0.5 and worst[1] * 1e7 < 0.5  # below GLOBAL_POSITION_INT's 1e-7 deg
+    assert worst[2] < 0.005
+    assert fast.relinearisations < 600, "the cache is used"
+    nan = fast(math.nan, 0.0, 0.0)
+    assert not math.isfinite(nan[0])

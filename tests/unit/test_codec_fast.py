@@ -1,0 +1,89 @@
+"""Fast paths of the codec: field packing and frame splitting agree with pymavlink."""
+
+from __future__ import annotations
+
+import math
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mavform.mavlink_codec import MavlinkCodec, split_frames
+from sim_vehicle import telemetry
+
+KEY = bytes(range(32))
+F32 = st.floats(allow_nan=False, allow_infinity=False, width=32)
+I32 = st.integers(-(2**31), 2**31 - 1)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 2**32 - 1), st.lists(F32, min_size=6, max_size=6), I32, I32)
+def test_encode_fields_is_byte_identical_to_pymavlink(t_ms, floats, lat, lon) -> None:  # type: ignore[no-untyped-def]
+    slow, fast = MavlinkCodec(7, 1), MavlinkCodec(7, 1)
+    cases = [
+        (mavlink2.MAVLink_attitude_message, (t_ms, *floats)),
+        (mavlink2.MAVLink_global_position_int_message, (t_ms, lat, lon, lat, lon, 5, -5, 0, 359)),
+        (mavlink2.MAVLink_local_position_ned_message, (t_ms, *floats)),
+        (mavlink2.MAVLink_named_value_float_message, (t_ms, b"MRAC_DEV", floats[0])),
+        (mavlink2.MAVLink_system_time_message, (0, t_ms)),
+    ]
+    for cls, values in cases:
+        assert fast.encode_fields(cls, values) == slow.encode(cls(*values))
+    assert fast.mav.seq == slow.mav.seq == len(cases)
+
+
+def test_encode_fields_signs_when_signing_is_on() -> None:
+    tx, rx = MavlinkCodec(7, 1), MavlinkCodec(255, 190)
+    tx.setup_signing(KEY)
+    rx.setup_signing(KEY)
+    frame = tx.encode_fields(*telemetry.system_time_done_fields(500))
+    assert frame[2] & mavlink2.MAVLINK_IFLAG_SIGNED
+    (msg,) = rx.decode(frame)
+    assert msg.time_boot_ms == 500 and rx.stats.signature_rejected == 0
+    wrong = MavlinkCodec(255, 190)
+    wrong.setup_signing(bytes(32))
+    assert wrong.decode(frame) == [] and wrong.stats.signature_rejected == 1
+
+
+def test_concatenated_frames_split_and_decode_in_order() -> None:
+    tx, rx = MavlinkCodec(7, 1), MavlinkCodec(255, 190)
+    frames = [tx.encode_fields(*telemetry.system_time_done_fields(t)) for t in (10, 20, 30)]
+    frames.insert(1, tx.encode(telemetry.statustext(4, "hello")))
+    datagram = b"".join(frames)
+    split = split_frames(datagram)
+    assert split is not None and [bytes(f) for f in split] == frames
+    msgs = rx.decode(datagram)
+    assert [m.get_type() for m in msgs] == [
+        "SYSTEM_TIME",
+        "STATUSTEXT",
+        "SYSTEM_TIME",
+        "SYSTEM_TIME",
+    ]
+    assert [m.time_boot_ms for m in msgs if m.get_type() == "SYSTEM_TIME"] == [10, 20, 30]
+
+
+def test_unclean_datagrams_take_the_robust_parser_and_are_counted() -> None:
+    tx, rx = MavlinkCodec(7, 1), MavlinkCodec(255, 190)
+    good = tx.encode_fields(*telemetry.system_time_done_fields(10))
+    assert split_frames(b"\x00junk" + good) is None
+    assert split_frames(good + good[:-3]) is None
+    msgs = rx.decode(b"\x00junk" + good)
+    assert len(msgs) == 1 and rx.stats.bad_data == 1
+    msgs = rx.decode(good + good[:-3])
+    assert len(msgs) == 1 and rx.stats.bad_data == 2
+    corrupt = bytearray(good)
+    corrupt[-1] ^= 0xFF
+    assert rx.decode(bytes(corrupt) + good) and rx.stats.bad_crc == 1
+    flags = bytearray(good)
+    flags[2] = 0x80  # an incompatibility flag we do not know
+    assert rx.decode(bytes(flags)) == [] and rx.stats.bad_data == 3
+
+
+def test_named_value_float_is_float32_safe() -> None:
+    rx = MavlinkCodec(255, 190)
+    for value in (math.nan, math.inf, -1e300, 0.25):
+        frame = MavlinkCodec(7, 1).encode_fields(
+            *telemetry.named_value_float_fields(5, "MRAC_ERR", value)
+        )
+        (msg,) = rx.decode(frame)
+        assert msg.name == "MRAC_ERR" and math.isfinite(msg.value)
