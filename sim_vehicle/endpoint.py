@@ -76,8 +76,16 @@ STREAM_IDS: dict[str, int] = {
     "SYS_STATUS": mavlink2.MAVLINK_MSG_ID_SYS_STATUS,
     "SERVO_OUTPUT_RAW": mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
     "HOME_POSITION": mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
+    "NAMED_VALUE_FLOAT": mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
 }
-"""Streamable telemetry by name -> message id."""
+"""Streamable telemetry by name -> message id (NAMED_VALUE_FLOAT = the MRAC status pair)."""
+
+MRAC_DEVIATION_NAME = "MRAC_DEV"
+"""NAMED_VALUE_FLOAT: |Theta_hat - Theta0|_F, the adaptive gains' distance from nominal."""
+MRAC_ERROR_NAME = "MRAC_ERR"
+"""NAMED_VALUE_FLOAT: |x - xm|, the reference-model tracking error (eq 14)."""
+DEPARTED_TEXT = "departed: outside the linear model's envelope"
+"""STATUSTEXT (CRITICAL) sent once when the fleet latches a vehicle as departed."""
 
 HOT_SNAPSHOT_IDS = frozenset(
     (
@@ -127,6 +135,9 @@ class FleetLike(Protocol):
     turn_rate_rps: NDArray[np.float64]
     actuator_rad: NDArray[np.float64]
     fault_mask: NDArray[Any]
+    departed: NDArray[np.bool_]
+    mrac_gain_norm: NDArray[np.float64]
+    mrac_error_norm: NDArray[np.float64]
 
     def command_velocity(self, i: int, speed_mps: float, turn_rate_rps: float) -> None: ...
     def command_attitude(self, i: int, bank_rad: float, speed_mps: float) -> None: ...
@@ -158,6 +169,8 @@ class LinkCounters:
     """Setpoint-timeout failsafes to LOITER."""
     lockstep_steps: int = 0
     """SYSTEM_TIME lockstep requests answered."""
+    departures: int = 0
+    """1 once the fleet latched this vehicle as departed (announced once)."""
     lockstep_refused: int = 0
     """Lockstep requests too far ahead (``mavform.clock.lockstep_target_ok``): never followed."""
 
@@ -463,7 +476,26 @@ class VehicleHost:
         while self.time_ms + self.dt_ms <= t_ms:
             self._step_once()
             steps += 1
+        if steps:
+            self._check_departures()
         return steps
+
+    def _check_departures(self) -> None:
+        """Announce a newly latched departure: STATUSTEXT CRITICAL, then SYS_STATUS.
+
+        Checked once per :meth:`step_to_ms` (one lockstep tick, one real-time
+        loop), not per inner step: the latch keeps it, so nothing is missed.
+        """
+        departed = self.fleet.departed
+        if not departed.any():
+            return
+        for link in self.links:
+            if departed[link.index] and not link.counters.departures:
+                link.counters.departures = 1
+                self._text(link, mavlink2.MAV_SEVERITY_CRITICAL, DEPARTED_TEXT)
+                fields = self._build_fields(link, mavlink2.MAVLINK_MSG_ID_SYS_STATUS)
+                if fields is not None:
+                    link.send_fields(fields)
 
     def step_to(self, t_s: float) -> int:
         """:meth:`step_to_ms` with a time in seconds (floored to whole ms)."""
@@ -676,6 +708,9 @@ class VehicleHost:
         if not math.isfinite(p[0]):
             return mavlink2.MAV_RESULT_DENIED
         msg_id = int(p[0])
+        if msg_id == mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+            out.extend(telemetry.build(f) for f in self._mrac_fields(link))
+            return mavlink2.MAV_RESULT_ACCEPTED
         msg = self._build(link, msg_id)
         if msg is None:
             return mavlink2.MAV_RESULT_DENIED
@@ -986,9 +1021,11 @@ class VehicleHost:
         if msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             return telemetry.heartbeat_fields(link.mode, link.armed)
         if msg_id == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
-            fault_mask = self.fleet.fault_mask[i]
-            faulted = bool(fault_mask.any())
-            return telemetry.sys_status_fields(rejected=link.rejected, faulted=faulted)
+            faulted = bool(self.fleet.fault_mask[i].any())
+            departed = bool(link.counters.departures)
+            return telemetry.sys_status_fields(
+                rejected=link.rejected, faulted=faulted, departed=departed
+            )
         if msg_id == mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
             e, t, a, r = self.fleet.actuator_rad[i].tolist()
             limit = math.radians(link.params.get("FW_SURF_LIM"))
@@ -1007,6 +1044,18 @@ class VehicleHost:
         throttle = 0.5 + 0.5 * float(self.fleet.actuator_rad[i][1]) / THROTTLE_PWM_LIMIT
         return telemetry.vfr_hud_fields(snap, min(max(throttle, 0.0), 1.0))
 
+    def _mrac_fields(self, link: VehicleLink) -> tuple[telemetry.Fields, telemetry.Fields]:
+        """The MRAC status pair: MRAC_DEV (gains from nominal) and MRAC_ERR (eq 14 error)."""
+        i = link.index
+        return (
+            telemetry.named_value_float_fields(
+                self.time_ms, MRAC_DEVIATION_NAME, float(self.fleet.mrac_gain_norm[i])
+            ),
+            telemetry.named_value_float_fields(
+                self.time_ms, MRAC_ERROR_NAME, float(self.fleet.mrac_error_norm[i])
+            ),
+        )
+
     def _emit_due(self, link: VehicleLink, now_ms: int) -> None:
         if now_ms >= link.next_heartbeat_ms:
             link.send_fields(telemetry.heartbeat_fields(link.mode, link.armed))
@@ -1019,13 +1068,13 @@ class VehicleHost:
                 continue
             if now_ms >= stream.next_ms:
                 msg_id = STREAM_IDS[name]
-                fields = self._build_fields(link, msg_id)
-                if fields is not None:
+                if msg_id == mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+                    for pair in self._mrac_fields(link):
+                        link.send_fields(pair)
+                elif (fields := self._build_fields(link, msg_id)) is not None:
                     link.send_fields(fields)
-                else:
-                    msg = self._build(link, msg_id)
-                    if msg is not None:
-                        link.send(msg)
+                elif (msg := self._build(link, msg_id)) is not None:
+                    link.send(msg)
                 # Keep the phase; if we fell far behind, restart from now.
                 stream.next_ms += stream.interval_ms
                 if stream.next_ms <= now_ms:

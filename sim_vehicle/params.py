@@ -63,6 +63,7 @@ STREAM_PARAMS: dict[str, str] = {
     "SR_SYS_HZ": "SYS_STATUS",
     "SR_SERVO_HZ": "SERVO_OUTPUT_RAW",
     "SR_HOME_HZ": "HOME_POSITION",
+    "SR_MRAC_HZ": "NAMED_VALUE_FLOAT",
 }
 """Stream-rate parameter -> the telemetry message whose default rate it sets."""
 
@@ -93,6 +94,9 @@ DEFAULT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("SR_SYS_HZ", 1.0, 0.0, 100.0, "SYS_STATUS rate, Hz"),
     ParamSpec("SR_SERVO_HZ", 4.0, 0.0, 100.0, "SERVO_OUTPUT_RAW rate, Hz"),
     ParamSpec("SR_HOME_HZ", 0.2, 0.0, 100.0, "HOME_POSITION rate, Hz"),
+    ParamSpec(
+        "SR_MRAC_HZ", 2.0, 0.0, 100.0, "MRAC status rate (NAMED_VALUE_FLOAT MRAC_DEV/ERR), Hz"
+    ),
 )
 """The vehicle's parameters, in PARAM_VALUE index order."""
 

@@ -154,3 +154,61 @@ def test_linearised_geodetic_stays_within_a_centimetre_of_exact() -> None:
     assert fast.relinearisations < 600, "the cache is used"
     nan = fast(math.nan, 0.0, 0.0)
     assert not math.isfinite(nan[0])
+
+
+def _messages(host: VehicleHost, rx: MavlinkCodec) -> list:  # type: ignore[type-arg]
+    return [m for f, _ in host.links[0].take_outbox() for m in rx.decode(f)]
+
+
+def _named(msgs: list, name: str) -> list[float]:  # type: ignore[type-arg]
+    return [m.value for m in msgs if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == name]
+
+
+def test_mrac_status_streams_at_2_hz_and_shows_adaptation_after_a_fault() -> None:
+    host = _host()
+    link = host.links[0]
+    link.add_peer(ADDR)
+    rx = MavlinkCodec(255, 190)
+    host.step_to_ms(2000)
+    msgs = _messages(host, rx)
+    dev, err = _named(msgs, "MRAC_DEV"), _named(msgs, "MRAC_ERR")
+    assert len(dev) == len(err) == 5  # 2 Hz over 2 s, from the first step
+    assert all(math.isfinite(v) and v >= 0.0 for v in dev + err)
+    assert max(dev) < 1e-6, "a healthy trimmed vehicle stays on its nominal gains"
+    host.schedule_fault(0, 2, 20.0, 2.0)  # aileron stuck at 20 deg (eq 5)
+    host.step_to_ms(12_000)
+    msgs = _messages(host, rx)
+    dev = _named(msgs, "MRAC_DEV")
+    assert len(dev) == 20 and dev[-1] > 1e-3, "the MRAC adapts away from nominal"
+    gcs = MavlinkCodec(255, 190)
+    set_10hz = gcs.mav.command_long_encode(10, 1, 511, 0, 251, 100_000, 0, 0, 0, 0, 0)
+    host.handle_datagram(gcs.encode(set_10hz), ADDR)
+    host.step_to_ms(13_000)
+    assert len(_named(_messages(host, rx), "MRAC_ERR")) == 10
+    off = gcs.mav.command_long_encode(10, 1, 511, 0, 251, -1, 0, 0, 0, 0, 0)
+    host.handle_datagram(gcs.encode(off), ADDR)
+    host.step_to_ms(14_000)
+    assert not _named(_messages(host, rx), "MRAC_ERR")
+
+
+def test_departure_is_announced_once_and_clears_control_health_bits() -> None:
+    config = VehicleConfig(departure_rate_rps=0.05)
+    fleet = Fleet(config, [InitialState()])
+    host = VehicleHost(fleet, [VehicleIdentity(10, 47.0, 8.0, 400.0)])
+    link = host.links[0]
+    link.add_peer(ADDR)
+    rx = MavlinkCodec(255, 190)
+    host.schedule_fault(0, 0, 10.0, 0.1)  # elevator stuck: the rates leave the small envelope
+    texts, status = [], []
+    for t_ms in range(50, 10_001, 50):
+        host.step_to_ms(t_ms)
+        msgs = _messages(host, rx)
+        texts += [m.text for m in msgs if m.get_type() == "STATUSTEXT" and m.severity == 2]
+        status += [m for m in msgs if m.get_type() == "SYS_STATUS"]
+    assert bool(fleet.departed[0])
+    assert texts.count("departed: outside the linear model's envelope") == 1
+    assert link.counters.departures == 1
+    last = status[-1]
+    assert not last.onboard_control_sensors_health & telemetry.DEPARTED_UNHEALTHY
+    assert last.onboard_control_sensors_present & telemetry.DEPARTED_UNHEALTHY
+    assert status[0].onboard_control_sensors_health & telemetry.DEPARTED_UNHEALTHY
