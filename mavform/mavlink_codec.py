@@ -121,7 +121,13 @@ class CodecStats:
     bad_crc: int = 0
     """Frames whose checksum did not match."""
     signature_rejected: int = 0
-    """Unsigned or wrongly signed frames refused while signing is on."""
+    """Frames refused by signing (the sum of the three kinds below)."""
+    unsigned_rejected: int = 0
+    """Unsigned frames refused while signing is on (HEARTBEAT may be let through)."""
+    bad_signature: int = 0
+    """Signed frames whose signature does not match our key."""
+    replayed: int = 0
+    """Correctly signed frames whose timestamp is not newer than the last of their stream."""
     unknown: int = 0
     """Well-formed frames of message ids outside the common dialect."""
     parser_errors: int = 0
@@ -139,16 +145,22 @@ class _CheckedMAVLink(mavlink2.MAVLink):
 
     Upstream records a frame's timestamp before comparing its hash, so one forged
     frame with a far-future timestamp would lock out the genuine stream.
+    ``last_refusal`` tells why the last check failed ("bad_signature" or
+    "replayed"), so that the codec counts the kinds apart.
     """
+
+    last_refusal = ""
 
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
         """Accept a signed frame only if its hash matches and its timestamp is fresh."""
         key = self.signing.secret_key
+        self.last_refusal = "bad_signature"
         if key is None:
             return False
         digest = hashlib.sha256(bytes(key) + bytes(msgbuf[:-6])).digest()[:6]
         if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
             return False
+        self.last_refusal = "replayed"
         link_id = msgbuf[-13]
         tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
         timestamp = tlow + (thigh << 32)
@@ -158,6 +170,7 @@ class _CheckedMAVLink(mavlink2.MAVLink):
             return False
         if last is None and timestamp + 6_000_000 < self.signing.timestamp:
             return False  # a new stream more than a minute behind us: a replay
+        self.last_refusal = ""
         self.signing.stream_timestamps[stream_key] = timestamp
         self.signing.timestamp = max(self.signing.timestamp, timestamp)
         return True
@@ -329,7 +342,7 @@ class MavlinkCodec:
             except mavlink2.MAVError as exc:
                 reason = str(exc)
                 if "signature" in reason:
-                    stats.signature_rejected += 1
+                    self._count_refusal(frame)
                 elif "CRC" in reason:
                     stats.bad_crc += 1
                 else:
@@ -347,7 +360,7 @@ class MavlinkCodec:
         if msg_type == "BAD_DATA":
             reason = str(getattr(msg, "reason", ""))
             if "signature" in reason:
-                self.stats.signature_rejected += 1
+                self._count_refusal(bytes(getattr(msg, "data", b"")))
             elif "CRC" in reason:
                 self.stats.bad_crc += 1
             else:
@@ -357,6 +370,18 @@ class MavlinkCodec:
         else:
             self.stats.messages += 1
             out.append(msg)
+
+    def _count_refusal(self, frame: bytes | bytearray) -> None:
+        """Count a frame refused by signing by its kind: unsigned, bad signature, replay."""
+        stats = self.stats
+        stats.signature_rejected += 1
+        signed = len(frame) > 2 and frame[0] == MAVLINK2_STX and frame[2] & 1
+        if not signed:
+            stats.unsigned_rejected += 1
+        elif self._mav.last_refusal == "replayed":
+            stats.replayed += 1
+        else:
+            stats.bad_signature += 1
 
     def _reset_parser(self) -> None:
         mav = self._mav

@@ -47,6 +47,8 @@ GeodeticFn = Callable[[float, float, float], tuple[float, float, float]]
 VEHICLE_COMPID = mavlink2.MAV_COMP_ID_AUTOPILOT1
 GRAVITY_MPS2 = 9.80665
 HEARTBEAT_INTERVAL_MS = 1000
+SIGNING_TEXT_INTERVAL_MS = 5000
+"""At most one STATUSTEXT about refused signatures per this much simulation time."""
 MAX_SETPOINT_SPEED_FACTOR = 3.0
 """Setpoint speeds above this times FW_AIRSPD_MAX are refused, not clamped."""
 MAX_SETPOINT_TURN_RATE_RPS = math.pi
@@ -252,6 +254,9 @@ class VehicleLink:
     faults: list[TimedFault] = field(default_factory=list)
     lockstep_replies: list[Address] = field(default_factory=list)
     _last_reject_text_ms: int = -10_000
+    _last_signing_text_ms: int = -(10**9)
+    signing_report_due: bool = False
+    """Frames were refused by signing since the last STATUSTEXT about it."""
 
     @property
     def sysid(self) -> int:
@@ -478,7 +483,22 @@ class VehicleHost:
             steps += 1
         if steps:
             self._check_departures()
+            for link in self.links:
+                if link.signing_report_due:
+                    self._report_signing(link)
         return steps
+
+    def _report_signing(self, link: VehicleLink) -> None:
+        """A rate-limited STATUSTEXT with the signing refusals so far, by kind."""
+        if self.time_ms - link._last_signing_text_ms < SIGNING_TEXT_INTERVAL_MS:
+            return  # stays due; sent once the interval has passed
+        link._last_signing_text_ms = self.time_ms
+        link.signing_report_due = False
+        s = link.codec.stats
+        text = (
+            f"Sig refused: unsigned {s.unsigned_rejected} bad {s.bad_signature} replay {s.replayed}"
+        )
+        self._text(link, mavlink2.MAV_SEVERITY_WARNING, text)
 
     def _check_departures(self) -> None:
         """Announce a newly latched departure: STATUSTEXT CRITICAL, then SYS_STATUS.
@@ -526,7 +546,13 @@ class VehicleHost:
         :meth:`finish_lockstep` steps and answers it.
         """
         link = self.links[vehicle]
-        for msg in link.codec.decode(data):
+        stats = link.codec.stats
+        refused = stats.signature_rejected
+        msgs = link.codec.decode(data)
+        if stats.signature_rejected != refused:
+            link.signing_report_due = True
+            self._report_signing(link)
+        for msg in msgs:
             try:
                 self._handle_message(link, msg, addr)
             except Exception:  # a handler bug must not kill the vehicle

@@ -12,6 +12,7 @@ from pymavlink.dialects.v20 import common as m
 from vehicle_support import MavClient, start_sim_vehicle
 
 from mavform.mavlink_codec import MavlinkCodec
+from mavform.modes import FlightMode
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
@@ -87,3 +88,63 @@ def test_key_file_readable_by_others_is_refused(tmp_path: Path) -> None:
     assert result.returncode == 2
     assert "too open" in result.stderr and KEY.hex() not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+def _position_target(client: MavClient, speed_mps: float, turn_rps: float) -> m.MAVLink_message:
+    return client.mav.set_position_target_local_ned_encode(
+        0, 4, 1, m.MAV_FRAME_BODY_NED, 1479, 0, 0, 0, speed_mps, 0, 0, 0, 0, 0, 0, turn_rps
+    )
+
+
+def _refusal_counts(text: str) -> tuple[int, int, int]:
+    """(unsigned, bad signature, replayed) from "Sig refused: unsigned U bad B replay R"."""
+    words = text.split()
+    return (
+        int(words[words.index("unsigned") + 1]),
+        int(words[words.index("bad") + 1]),
+        int(words[words.index("replay") + 1]),
+    )
+
+
+def test_signed_setpoints_flown_while_forged_ones_are_refused_by_kind(tmp_path: Path) -> None:
+    """Lockstep over UDP: per tick a signed setpoint (13 m/s, straight), then an unsigned,
+    a wrongly signed and a replayed one (7 m/s, turning). Only the signed one is flown;
+    each kind is counted apart and reported at most once per 5 s of simulated time."""
+    key_file = _key_file(tmp_path, KEY, 0o600)
+    vp = start_sim_vehicle("--sysid", "4", "--lockstep", "--signing-key-file", str(key_file))
+    good = _signed_client(vp.address, KEY)
+    plain = MavClient(vp.address)
+    wrong = _signed_client(vp.address, OTHER_KEY)
+    try:
+        good.heartbeat()
+        good.lockstep_to(0)
+        good.send(_position_target(good, 7.0, 0.1))
+        old_frame = good.codec.encode(_position_target(good, 7.0, 0.1))  # genuine, then replayed
+        good.send_raw(old_frame)
+        good.lockstep_to(100)
+        assert good.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == m.MAV_RESULT_ACCEPTED
+        custom = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        ack = good.command(m.MAV_CMD_DO_SET_MODE, custom, 6, 0)  # OFFBOARD
+        assert ack.result == m.MAV_RESULT_ACCEPTED
+        ticks, texts, hud, beats = 0, [], [], []
+        for t_ms in range(200, 20_001, 100):
+            good.send(_position_target(good, 13.0, 0.0))
+            if t_ms <= 15_000:  # the attack, then 5 s of quiet for the last report
+                plain.send(_position_target(plain, 7.0, 0.1))
+                wrong.send(_position_target(wrong, 7.0, 0.1))
+                good.send_raw(old_frame)
+                ticks += 1
+            msgs = good.lockstep_to(t_ms)
+            texts += [x.text for x in msgs if x.get_type() == "STATUSTEXT" and "Sig" in x.text]
+            hud += [x for x in msgs if x.get_type() == "VFR_HUD"]
+            beats += [x for x in msgs if x.get_type() == "HEARTBEAT"]
+        assert 1 <= len(texts) <= 20_000 // 5000 + 1, "rate-limited to one per 5 s"
+        counts = [_refusal_counts(t) for t in texts]
+        assert counts == sorted(counts)
+        assert counts[-1] == (ticks, ticks, ticks)
+        assert abs(hud[-1].airspeed - 13.0) < 0.3, "the signed setpoint is the one flown"
+        assert FlightMode.from_custom_mode(beats[-1].custom_mode) is FlightMode.OFFBOARD
+    finally:
+        for c in (good, plain, wrong):
+            c.close()
+        vp.stop()

@@ -70,6 +70,12 @@ def test_signing_accepts_good_refuses_unsigned_wrong_and_replayed() -> None:
         == []
     )
     assert rx.stats.signature_rejected == 3  # replay, unsigned, wrong key
+    assert (rx.stats.replayed, rx.stats.unsigned_rejected, rx.stats.bad_signature) == (1, 1, 1)
+    older = MavlinkCodec(3, 1, timestamp_fn=lambda: 1)  # same stream, a timestamp from the past
+    older.setup_signing(KEY)
+    old_cmd = older.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert rx.decode(older.encode(old_cmd)) == []
+    assert rx.stats.replayed == 2 and rx.stats.bad_signature == 1
 
 
 def test_forged_future_timestamp_does_not_lock_out_the_stream() -> None:
