@@ -4,6 +4,7 @@ Usable alone with MAVProxy, MAVSDK or QGroundControl::
 
     sim-vehicle --sysid 1 --out 127.0.0.1:14550          # stream to a GCS, as PX4 SITL
     sim-vehicle --sysid 2 --listen 127.0.0.1:0 --lockstep # a lockstep participant
+    sim-vehicle --sysid 1 --listen 0.0.0.0:14540 --allow-remote  # QGroundControl elsewhere
 
 ``--listen`` binds a port and answers whoever talks to it; the first line on
 stdout is always ``sim-vehicle <sysid> listening on HOST:PORT``. Bad
@@ -29,7 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.keyfile import KeyFileError, load_key_file
 from mavform.mavlink_codec import MavlinkCodec, signing_timestamp_from_seconds
-from mavform.udp import Address, UdpEndpoint, UdpError, parse_host_port
+from mavform.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
 from sim_vehicle import __version__
 from sim_vehicle.endpoint import (
     ACTUATOR_NAMES,
@@ -77,6 +78,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sysid", type=int, required=True, help="MAVLink system id, 1..250")
     p.add_argument("--listen", default="127.0.0.1:0", help="HOST:PORT to bind (port 0 = free)")
     p.add_argument("--out", action="append", default=[], help="HOST:PORT of a GCS (repeatable)")
+    p.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow non-loopback --listen/--out and remote GCS peers (default: loopback only)",
+    )
     p.add_argument("--home", default=None, help="LAT,LON,ALT of the local origin (deg, deg, m)")
     p.add_argument("--north", type=float, default=0.0, help="start north of home, m")
     p.add_argument("--east", type=float, default=0.0, help="start east of home, m")
@@ -204,6 +210,10 @@ def _setup(args: argparse.Namespace) -> tuple[VehicleHost, UdpEndpoint, list[Add
         outs = [parse_host_port(o) for o in args.out]
     except UdpError as exc:
         raise UsageError(str(exc)) from None
+    if not args.allow_remote:
+        for name, (addr_host, _port) in [("--listen", listen)] + [("--out", o) for o in outs]:
+            if not is_loopback(addr_host):
+                raise UsageError(f"{name} {addr_host} is not loopback (add --allow-remote)")
     faults = [parse_fault(f) for f in args.fault]
     file_cfg = load_config(args.config) if args.config else FileConfig({}, {}, ())
     try:
@@ -273,7 +283,7 @@ def _setup(args: argparse.Namespace) -> tuple[VehicleHost, UdpEndpoint, list[Add
     for fault in [*file_cfg.faults, *faults]:
         host.schedule_fault(0, fault.actuator, fault.stuck_deg, fault.at_s)
     try:
-        sock = UdpEndpoint(*listen)
+        sock = UdpEndpoint(*listen, allow_remote=args.allow_remote)
     except UdpError as exc:
         raise UsageError(str(exc)) from None
     for out in outs:
@@ -303,6 +313,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, stop.handle)
     host_addr, port = sock.address
     print(f"sim-vehicle {args.sysid} listening on {host_addr}:{port}", flush=True)
+    if args.allow_remote:
+        logger.warning("--allow-remote: accepting MAVLink from any host that reaches %s", port)
     try:
         if args.lockstep:
             end_ms = None if args.duration is None else round(args.duration * 1000.0)

@@ -238,6 +238,8 @@ def _run_cli(*args: str) -> subprocess.CompletedProcess[str]:
         ("--sysid", "0"),
         ("--sysid", "1", "--fault", "wing:20@3"),
         ("--sysid", "1", "--home", "95,8,400"),
+        ("--sysid", "1", "--listen", "0.0.0.0:0"),  # not loopback without --allow-remote
+        ("--sysid", "1", "--out", "192.0.2.1:14550"),
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(args: tuple[str, ...]) -> None:
@@ -265,3 +267,19 @@ def test_out_streams_to_a_listening_gcs_and_sigint_exits_0() -> None:
             vp.stop()
     finally:
         gcs.close()
+
+
+def test_allow_remote_still_serves_loopback() -> None:
+    """``--allow-remote`` only widens who may talk to it; tests stay on 127.0.0.1."""
+    vp = start_sim_vehicle("--sysid", "6", "--allow-remote", "--listen", "127.0.0.1:0")
+    client = MavClient(vp.address)
+    try:
+        client.heartbeat()
+        assert client.wait_for("HEARTBEAT", 5.0).get_srcSystem() == 6
+        ack = client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack.result == m.MAV_RESULT_ACCEPTED
+    finally:
+        client.close()
+        code = vp.stop()
+    assert code == 0
+    assert "--allow-remote" in vp.stderr_text(), "the wider exposure is announced"
