@@ -377,7 +377,7 @@ class Supervisor:
                     "omega_v_rps": d.omega_v_rps,
                     "avoidance_active": d.avoidance_active,
                     "avoidance_against": [d.against] if d.against else [],
-                    "closest_m": d.closest_m,
+                    "closest_m": d.closest_m if math.isfinite(d.closest_m) else None,
                 }
             )
             errors[sid] = (d.e_f_m, d.e_l_m)

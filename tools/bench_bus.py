@@ -6,10 +6,16 @@ formation, as the manager does); a child subscribes and records, for each
 sample, the wall time it arrived minus the send time carried in the payload
 (both read from ``time.monotonic`` via :mod:`mavform.clock`, same machine).
 The publisher's CPU cost is its process CPU time spent inside the publish
-calls per second of run. Writes ``tools/results/bench_bus.json`` and prints a
+calls per second of run.
+
+``--scenario NAME`` also flies that scenario in real time through the real
+manager (:func:`mavform.runner.run_scenario` with a :class:`FleetBus`): each
+payload is stamped just before it is put, and the manager's CPU time inside
+:meth:`mavform.supervision.Supervisor.publish` (building the payloads and
+putting them) is summed. Writes ``tools/results/bench_bus.json`` and prints a
 table.
 
-    python tools/bench_bus.py [--seconds 5] [--vehicles 3 100]
+    python tools/bench_bus.py [--seconds 5] [--vehicles 3 100] [--scenario paper-s1]
 """
 
 from __future__ import annotations
@@ -20,8 +26,10 @@ import socket
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from mavform.bus import BusConfig, FleetBus, connecting, open_session, query_json
 from mavform.bus_schema import (
@@ -34,6 +42,7 @@ from mavform.bus_schema import (
 from mavform.clock import wall_s, wall_sleep_s
 
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_bus.json"
+SCENARIO_FLEET = "benchrun"
 
 
 def _free_port() -> int:
@@ -49,12 +58,13 @@ def subscriber(port: int, fleet: str, seconds: float) -> None:
 
     def on_sample(sample) -> None:  # type: ignore[no-untyped-def]
         obj = json.loads(sample.payload.to_bytes())
-        lat.append(wall_s() - obj["sent_wall_s"])
+        if "sent_wall_s" in obj:  # events carry no stamp
+            lat.append(wall_s() - obj["sent_wall_s"])
 
     sub = session.declare_subscriber(f"mavform/{fleet}/**", on_sample)
     query_json(session, f"mavform/{fleet}/config", timeout_s=10.0)  # declarations are through
     print("ready", flush=True)
-    wall_sleep_s(seconds + 2.0)
+    wall_sleep_s(seconds + (12.0 if fleet == SCENARIO_FLEET else 2.0))
     sub.undeclare()
     session.close()
     print(json.dumps(lat), flush=True)
@@ -137,6 +147,87 @@ def run(n_vehicles: int, seconds: float, rate_hz: float = 10.0) -> dict:
     }
 
 
+class _Stamping:
+    """A FleetBus that stamps ``sent_wall_s`` into each state/formation just before the put."""
+
+    def __init__(self, bus: FleetBus) -> None:
+        self.bus = bus
+        self.fleet = bus.fleet
+
+    def publish_state(self, sysid: int, payload: dict[str, Any]) -> None:
+        payload["sent_wall_s"] = wall_s()
+        self.bus.publish_state(sysid, payload)
+
+    def publish_formation(self, payload: dict[str, Any]) -> None:
+        payload["sent_wall_s"] = wall_s()
+        self.bus.publish_formation(payload)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.bus, name)
+
+
+def run_with_scenario(name: str, seconds: float) -> dict:
+    """Latency and publishing CPU while the real manager flies ``name`` in real time."""
+    from mavform import supervision
+    from mavform.runner import run_scenario
+    from mavform.scenario import load_scenario
+
+    port = _free_port()
+    inner = FleetBus(SCENARIO_FLEET, BusConfig(listen=(f"tcp/127.0.0.1:{port}",)))
+    inner.serve_config(lambda: {"bench": True})
+    child = subprocess.Popen(
+        [sys.executable, __file__, "--child", str(port), SCENARIO_FLEET, str(seconds)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    original = supervision.Supervisor.publish
+    cpu = {"s": 0.0, "calls": 0}
+
+    def timed(self, output, states) -> None:  # type: ignore[no-untyped-def]
+        c0 = time.process_time()
+        original(self, output, states)
+        cpu["s"] += time.process_time() - c0
+        cpu["calls"] += 1
+
+    supervision.Supervisor.publish = timed  # type: ignore[method-assign]
+    try:
+        assert child.stdout is not None
+        assert child.stdout.readline().strip() == "ready"
+        scenario = load_scenario(name)
+        with tempfile.TemporaryDirectory() as tmp:
+            start = wall_s()
+            metrics = run_scenario(
+                scenario,
+                Path(tmp) / "run",
+                lockstep=False,
+                duration_s=seconds,
+                bus=_Stamping(inner),  # type: ignore[arg-type]
+                make_plots=False,
+            )
+            elapsed = wall_s() - start
+        out, _ = child.communicate(timeout=seconds + 40.0)
+        lat = sorted(json.loads(out.strip().splitlines()[-1]))
+    finally:
+        supervision.Supervisor.publish = original  # type: ignore[method-assign]
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+        inner.close()
+    n = len(scenario.sysids)
+    return {
+        "scenario": name,
+        "vehicles": n,
+        "rate_hz": 10.0,
+        "simulated_s": metrics["duration_s"],
+        "messages_sent": cpu["calls"] * (n + 1),
+        "messages_received": len(lat),
+        "latency_median_ms": 1e3 * statistics.median(lat) if lat else None,
+        "latency_p99_ms": 1e3 * lat[min(len(lat) - 1, int(0.99 * len(lat)))] if lat else None,
+        "publish_cpu_ms_per_s": 1e3 * cpu["s"] / elapsed,
+        "publish_us_per_tick": 1e6 * cpu["s"] / max(cpu["calls"], 1),
+    }
+
+
 def main() -> int:
     """Run the benchmark; write JSON and print a table."""
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
@@ -145,11 +236,18 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--vehicles", type=int, nargs="+", default=[3, 100])
+    ap.add_argument(
+        "--scenario", default="paper-s1", help="scenario flown in real time ('' = none)"
+    )
     args = ap.parse_args()
     rows = [run(n, args.seconds) for n in args.vehicles]
+    live = [run_with_scenario(args.scenario, args.seconds)] if args.scenario else []
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(
-        json.dumps({"bench": "bus", "seconds": args.seconds, "runs": rows}, indent=2)
+        json.dumps(
+            {"bench": "bus", "seconds": args.seconds, "runs": rows, "scenario_runs": live},
+            indent=2,
+        )
     )
     print(
         f"{'vehicles':>8} {'sent':>6} {'recv':>6} {'median_ms':>9} {'p99_ms':>7} "
@@ -160,6 +258,14 @@ def main() -> int:
             f"{r['vehicles']:>8} {r['messages_sent']:>6} {r['messages_received']:>6} "
             f"{r['latency_median_ms']:>9.3f} {r['latency_p99_ms']:>7.3f} "
             f"{r['publish_cpu_ms_per_s']:>8.2f} {r['publish_us_per_message']:>7.1f}"
+        )
+    for r in live:
+        print(
+            f"{r['scenario']} live ({r['vehicles']} vehicles, real time): "
+            f"{r['messages_received']}/{r['messages_sent']} received, "
+            f"median {r['latency_median_ms']:.3f} ms, p99 {r['latency_p99_ms']:.3f} ms, "
+            f"publish {r['publish_cpu_ms_per_s']:.2f} ms CPU/s "
+            f"({r['publish_us_per_tick']:.0f} us/tick)"
         )
     print(f"wrote {RESULTS}")
     return 0
