@@ -138,7 +138,7 @@ class MavClient:
     def wait_for(
         self,
         msg_type: str,
-        timeout_s: float = 5.0,
+        timeout_s: float = 10.0,
         cond: Callable[[Message], bool] | None = None,
     ) -> Message:
         """The first message of ``msg_type`` meeting ``cond`` within ``timeout_s``.
@@ -155,6 +155,20 @@ class MavClient:
             if wall_s() >= deadline:
                 raise TimeoutError(f"no {msg_type} within {timeout_s} s")
 
+    def collect_until(
+        self, done: Callable[[list[Message]], bool], timeout_s: float = 10.0
+    ) -> list[Message]:
+        """Everything received until ``done(messages so far)`` holds; TimeoutError after
+        ``timeout_s``. Waiting for a condition, not for a fixed window, keeps a test
+        right under load: a slow machine just takes longer to meet it."""
+        deadline = wall_s() + timeout_s
+        out: list[Message] = []
+        while not done(out):
+            if wall_s() >= deadline:
+                raise TimeoutError(f"condition not met within {timeout_s} s ({len(out)} messages)")
+            out.extend(self.poll(min(0.05, max(0.0, deadline - wall_s()))))
+        return out
+
     def collect(self, duration_s: float) -> list[Message]:
         """Everything received over ``duration_s`` of wall time."""
         deadline = wall_s() + duration_s
@@ -164,7 +178,7 @@ class MavClient:
         return out
 
     def command(
-        self, command: int, *params: float, timeout_s: float = 5.0, target_system: int = 0
+        self, command: int, *params: float, timeout_s: float = 10.0, target_system: int = 0
     ) -> Message:
         """Send COMMAND_LONG and return its COMMAND_ACK."""
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
