@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mavform.mavlink_codec import MavlinkCodec
@@ -64,11 +64,20 @@ def test_servo_pwm_shows_a_stuck_surface_in_aetr_order() -> None:
     assert (s.servo1_raw, s.servo2_raw, s.servo3_raw, s.servo4_raw) == (1900, 1500, 1500, 1000)
 
 
-@settings(max_examples=100, deadline=None)
-@given(
-    st.floats(allow_nan=True, allow_infinity=True), st.floats(allow_nan=True, allow_infinity=True)
+ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True)  # 64-bit: beyond float32 too
+
+
+@settings(
+    max_examples=100,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow],
 )
+@given(ANY_FLOAT, ANY_FLOAT)
 def test_any_float_state_still_packs(x: float, y: float) -> None:
+    """Bounded (100 fixed examples, no deadline): NaN, inf and 1e308 never raise (e.g. the
+    OverflowError of packing a double beyond float32 range) and decode to finite numbers."""
     snap = _snap(
         north_m=x,
         east_m=y,
@@ -79,14 +88,25 @@ def test_any_float_state_still_packs(x: float, y: float) -> None:
         alt_amsl_m=x,
         bank_rad=y,
     )
-    for msg in (
-        telemetry.global_position_int(snap, 0.0),
-        telemetry.local_position_ned(snap),
-        telemetry.attitude(snap),
-        telemetry.vfr_hud(snap, y),
-        telemetry.servo_output_raw(0, (x, y, x, y), 0.4, 0.5),
-    ):
-        assert _round_trip(msg) is not None
+    fields = (
+        telemetry.global_position_int_fields(snap, 0.0),
+        telemetry.local_position_ned_fields(snap),
+        telemetry.attitude_fields(snap),
+        telemetry.vfr_hud_fields(snap, y),
+        telemetry.servo_output_raw_fields(0, (x, y, x, y), 0.4, 0.5),
+        telemetry.sys_status_fields(rejected=10**9, faulted=True, departed=True),
+        telemetry.named_value_float_fields(0, "MRAC_DEV", x),
+    )
+    rx = MavlinkCodec(255, 190)
+    fast = MavlinkCodec(1, 1)
+    for f in fields:
+        slow = _round_trip(telemetry.build(f))
+        (decoded,) = rx.decode(fast.encode_fields(*f))
+        for name in decoded.get_fieldnames():
+            value = getattr(decoded, name)
+            if isinstance(value, float):
+                assert math.isfinite(value), name
+            assert value == getattr(slow, name), name  # the fast path packs the same bytes
 
 
 def test_statustext_and_done_marker() -> None:
