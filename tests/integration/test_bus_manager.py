@@ -266,7 +266,6 @@ def test_operator_commands_in_flight(tmp_path: Path) -> None:
         assert met is not None and met["commands"]["refused"] == 1
         c.sub.undeclare()
     assert t_settled - t_change <= 150.0
-    print(f"slot change settled in {t_settled - t_change:.1f} s sim")
     kinds = [json.loads(x)["event"] for x in (out / "events.jsonl").read_text().splitlines()]
     for kind in ("command_refused", "slot_changed", "hold", "resume", "fault_injected"):
         assert kind in kinds, kind
