@@ -24,7 +24,19 @@ stream does not depend on the configuration or on earlier outcomes):
 Lockstep control messages (``SYSTEM_TIME`` with ``time_unix_usec == 0``, see
 docs/CONTRACTS.md "Lockstep over MAVLink") are the simulation's clock, not
 radio traffic: :class:`ImpairmentFilter` passes them straight through, after
-releasing whatever is due, and never drops, delays or duplicates them.
+releasing whatever is due, and never drops, delays or duplicates them. In
+lockstep a datagram usually *batches* radio traffic with the clock (a vehicle
+sends a step's telemetry plus its "done" in one datagram, the manager its
+setpoint, commands and the next SYSTEM_TIME): the filter cuts such a
+datagram at its control frames (:func:`partition_control`) and impairs the
+other frames together, as the one datagram the radio would have carried
+(one loss draw per batch, so a lost batch loses the step's telemetry, as a
+lost UDP datagram does).
+
+A scheduled *outage* (:class:`Outage`, ``--link-outage SYSID:START_S-END_S``)
+is total loss of one vehicle's link in both directions during a window of
+simulation time: nothing but the lockstep clock gets through, including
+datagrams that were already in flight when it began.
 """
 
 from __future__ import annotations
@@ -34,7 +46,7 @@ import heapq
 import math
 import struct
 import zlib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from typing import Literal
 
@@ -179,6 +191,8 @@ class ImpairmentStats:
     """Lockstep control datagrams passed straight through (filters only)."""
     pending: int
     """Datagrams still in flight."""
+    outage_dropped: int = 0
+    """Datagrams (or batches) lost to a scheduled outage (filters only)."""
 
 
 def stream_id_for(sysid: int, direction: Direction) -> int:
@@ -263,6 +277,13 @@ class LinkImpairment:
             self._push(due_s, held)
         self._held.clear()
 
+    def discard(self, t_s: float) -> None:
+        """Count a datagram lost to an outage; draws like :meth:`submit` (stream stays aligned)."""
+        self._check_time(t_s)
+        self._rng.random(4)
+        self._submitted += 1
+        self._dropped += 1
+
     def release(self, t_s: float) -> list[bytes]:
         """Datagrams due at or before ``t_s``, in delivery order."""
         self._check_time(t_s)
@@ -290,9 +311,10 @@ class LinkImpairment:
         """Datagrams in flight (queued or held for reordering)."""
         return len(self._queue) + len(self._held)
 
-    def stats(self, bypassed: int = 0) -> ImpairmentStats:
+    def stats(self, bypassed: int = 0, outage_dropped: int = 0) -> ImpairmentStats:
         """A snapshot of the counters."""
         return ImpairmentStats(
+            outage_dropped=outage_dropped,
             submitted=self._submitted,
             dropped=self._dropped,
             duplicated=self._duplicated,
@@ -338,74 +360,212 @@ def is_lockstep_control(datagram: bytes) -> bool:
     return time_unix_usec == 0
 
 
-_MAX_FRAMES_WALKED = 64
+_MAX_FRAMES_WALKED = 256
+_SIGNATURE_LEN = 13
+
+
+def _frame_length(datagram: bytes, offset: int) -> int | None:
+    """Length of the frame starting at ``offset`` from its header, or None (not a frame).
+
+    MAVLink 2: 10-byte header + payload + 2 CRC, plus a 13-byte signature when
+    ``incompat_flags & 1``; MAVLink 1: 6 + payload + 2. A frame that would run
+    past the end of the datagram is not a frame.
+    """
+    n = len(datagram)
+    if n - offset < 3:
+        return None
+    magic = datagram[offset]
+    if magic == MAVLINK2_MAGIC:
+        length = _MAVLINK2_HEADER_LEN + datagram[offset + 1] + 2
+        if datagram[offset + 2] & 1:
+            length += _SIGNATURE_LEN
+    elif magic == MAVLINK1_MAGIC:
+        length = _MAVLINK1_HEADER_LEN + datagram[offset + 1] + 2
+    else:
+        return None
+    return length if offset + length <= n else None
+
+
+def partition_control(datagram: bytes) -> list[tuple[bool, bytes]]:
+    """Cut a (possibly batched) datagram into ``(is_control, bytes)`` segments, in order.
+
+    Lockstep control frames (:func:`is_lockstep_control`) become segments of
+    their own; runs of other frames are joined into one segment. The walk
+    follows the header lengths (at most 256 frames); from the first byte that
+    does not start a whole frame, the rest of the datagram joins the current
+    non-control segment unchanged. A datagram without a control frame is one
+    segment ``[(False, datagram)]``; joining the segments gives back the datagram.
+    """
+    segments: list[tuple[bool, bytes]] = []
+    offset = 0
+    run_start = 0
+    n = len(datagram)
+    for _ in range(_MAX_FRAMES_WALKED):
+        if offset >= n:
+            break
+        length = _frame_length(datagram, offset)
+        if length is None:
+            break
+        frame = datagram[offset : offset + length]
+        if is_lockstep_control(frame):
+            if run_start < offset:
+                segments.append((False, bytes(datagram[run_start:offset])))
+            segments.append((True, bytes(frame)))
+            run_start = offset + length
+        offset += length
+    if run_start < n:
+        segments.append((False, bytes(datagram[run_start:])))
+    return segments
 
 
 def holds_lockstep_control(datagram: bytes) -> bool:
     """True if any frame of a (possibly batched) datagram is a lockstep control message.
 
     Walks the frames by their header lengths (MAVLink 2: 12 + payload, plus 13
-    when signed; MAVLink 1: 8 + payload), at most 64 frames; stops at the
-    first byte that is not a magic.
+    when signed; MAVLink 1: 8 + payload), at most 256 frames; stops at the
+    first byte that does not start a whole frame.
     """
-    offset = 0
-    n = len(datagram)
-    for _ in range(_MAX_FRAMES_WALKED):
-        if offset >= n:
-            return False
-        view = datagram[offset:]
-        if is_lockstep_control(view):
-            return True
-        magic = view[0]
-        if magic == MAVLINK2_MAGIC and len(view) >= 3:
-            offset += _MAVLINK2_HEADER_LEN + view[1] + 2 + (13 if view[2] & 1 else 0)
-        elif magic == MAVLINK1_MAGIC and len(view) >= 2:
-            offset += _MAVLINK1_HEADER_LEN + view[1] + 2
-        else:
-            return False
-    return False
+    return any(is_control for is_control, _ in partition_control(datagram))
+
+
+@dataclass(frozen=True)
+class Outage:
+    """Total loss of vehicle ``sysid``'s link, both directions, for ``start_s <= t < end_s``."""
+
+    sysid: int
+    """The vehicle whose link goes dark."""
+    start_s: float
+    """Simulation time the outage begins, s."""
+    end_s: float
+    """Simulation time the link returns, s."""
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.sysid <= 255:
+            raise ImpairmentError(f"outage sysid must be 1..255, got {self.sysid}")
+        if not (math.isfinite(self.start_s) and math.isfinite(self.end_s)):
+            raise ImpairmentError("outage times must be finite")
+        if not 0.0 <= self.start_s < self.end_s:
+            raise ImpairmentError(
+                f"outage window must satisfy 0 <= start < end, got {self.start_s}-{self.end_s}"
+            )
+
+    def covers(self, t_s: float) -> bool:
+        """True while the link is dark at simulation time ``t_s``."""
+        return self.start_s <= t_s < self.end_s
+
+    @classmethod
+    def parse(cls, spec: str) -> Outage:
+        """Parse ``"SYSID:START_S-END_S"``, e.g. ``"3:60-75"`` (seconds of simulation time)."""
+        sysid_text, sep, window = spec.strip().partition(":")
+        start_text, dash, end_text = window.partition("-")
+        if not sep or not dash:
+            raise ImpairmentError(f"{spec!r}: expected SYSID:START_S-END_S, e.g. 3:60-75")
+        try:
+            sysid = int(sysid_text)
+            start_s, end_s = float(start_text), float(end_text)
+        except ValueError:
+            raise ImpairmentError(f"{spec!r}: expected SYSID:START_S-END_S, e.g. 3:60-75") from None
+        return cls(sysid, start_s, end_s)
+
+
+def add_outage_argument(parser: argparse.ArgumentParser, flag: str = "--link-outage") -> None:
+    """Add the repeatable ``--link-outage SYSID:START_S-END_S`` flag (parsed to :class:`Outage`)."""
+
+    def parse(text: str) -> Outage:
+        try:
+            return Outage.parse(text)
+        except ImpairmentError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parser.add_argument(
+        flag,
+        action="append",
+        type=parse,
+        default=[],
+        metavar="SYSID:START_S-END_S",
+        help="total loss of one vehicle's link, both directions, in this window "
+        "of simulation time (repeatable)",
+    )
 
 
 class ImpairmentFilter:
     """A link hook: ``filter(datagram) -> datagrams to pass on now``.
 
     Wraps a :class:`LinkImpairment` and a simulation-time source (a
-    ``Clock.now_s``). Each call first releases whatever has fallen due, then
-    either passes a lockstep control datagram straight through (after the
-    released ones, so setpoints due before a step are applied before it) or
-    submits the datagram to the impaired link. Call :meth:`poll` once per tick
-    so delayed datagrams come out even when nothing new flows.
+    ``Clock.now_s``). Each call first releases whatever has fallen due. A
+    datagram without lockstep control frames is submitted to the impaired
+    link whole. A datagram that holds control frames is cut at them
+    (:func:`partition_control`): each run of other frames is submitted as one
+    datagram (one loss/delay draw for the batch), and each control frame is
+    passed straight through after releasing what is due, so telemetry or
+    setpoints due before a step are applied before it. ``outages`` (windows
+    of simulation time) drop everything but control frames, in flight or
+    new. Call :meth:`poll` once per tick so delayed datagrams come out even
+    when nothing new flows.
     """
 
-    def __init__(self, impairment: LinkImpairment, now_s: Callable[[], float]) -> None:
+    def __init__(
+        self,
+        impairment: LinkImpairment,
+        now_s: Callable[[], float],
+        outages: Sequence[Outage] = (),
+    ) -> None:
         self._impairment = impairment
         self._now_s = now_s
+        self._outages = tuple(outages)
         self._bypassed = 0
+        self._outage_dropped = 0
 
     @property
     def impairment(self) -> LinkImpairment:
         """The underlying model."""
         return self._impairment
 
+    @property
+    def outages(self) -> tuple[Outage, ...]:
+        """The scheduled outages of this link."""
+        return self._outages
+
+    def in_outage(self, t_s: float) -> bool:
+        """True while a scheduled outage covers ``t_s``."""
+        return any(o.covers(t_s) for o in self._outages)
+
+    def _release(self, t_s: float) -> list[bytes]:
+        out = self._impairment.release(t_s)
+        if out and self._outages and self.in_outage(t_s):
+            self._outage_dropped += len(out)
+            return []
+        return out
+
+    def _submit(self, t_s: float, datagram: bytes) -> None:
+        if self._outages and self.in_outage(t_s):
+            self._impairment.discard(t_s)
+            self._outage_dropped += 1
+        else:
+            self._impairment.submit(t_s, datagram)
+
     def __call__(self, datagram: bytes) -> list[bytes]:
         """Filter one datagram; returns what is to be sent/processed now, in order."""
         t_s = self._now_s()
-        out = self._impairment.release(t_s)
-        if holds_lockstep_control(datagram):
-            self._bypassed += 1
-            out.append(datagram)
-        else:
-            self._impairment.submit(t_s, datagram)
-            out.extend(self._impairment.release(t_s))
+        out = self._release(t_s)
+        segments = partition_control(datagram)
+        for is_control, segment in segments:
+            if is_control:
+                out.extend(self._release(t_s))
+                self._bypassed += 1
+                out.append(segment)
+            else:
+                self._submit(t_s, segment)
+        out.extend(self._release(t_s))
         return out
 
     def poll(self) -> list[bytes]:
         """Datagrams that have fallen due since the last call."""
-        return self._impairment.release(self._now_s())
+        return self._release(self._now_s())
 
     def stats(self) -> ImpairmentStats:
-        """Counters, including lockstep datagrams that bypassed the model."""
-        return self._impairment.stats(bypassed=self._bypassed)
+        """Counters, including lockstep frames that bypassed the model and outage losses."""
+        return self._impairment.stats(bypassed=self._bypassed, outage_dropped=self._outage_dropped)
 
 
 def make_link_filters(
@@ -415,20 +575,24 @@ def make_link_filters(
     seed: int,
     sysid: int,
     now_s: Callable[[], float],
+    outages: Sequence[Outage] = (),
 ) -> tuple[ImpairmentFilter, ImpairmentFilter]:
     """The ``(tx_filter, rx_filter)`` pair for the manager's link to vehicle ``sysid``.
 
     ``tx_filter`` impairs manager -> vehicle (uplink), ``rx_filter`` vehicle ->
     manager (downlink); their random streams are independent and fixed by
-    ``(seed, sysid, direction)``.
+    ``(seed, sysid, direction)``. The ``outages`` of this ``sysid`` apply to both.
     """
+    mine = tuple(o for o in outages if o.sysid == sysid)
     tx = ImpairmentFilter(
         LinkImpairment(uplink, seed, stream_id_for(sysid, "uplink")),
         now_s,
+        mine,
     )
     rx = ImpairmentFilter(
         LinkImpairment(downlink, seed, stream_id_for(sysid, "downlink")),
         now_s,
+        mine,
     )
     return tx, rx
 
@@ -441,15 +605,18 @@ def make_filter_factory(
     downlink: ImpairmentConfig | None = None,
     *,
     seed: int,
+    outages: Sequence[Outage] = (),
 ) -> Callable[[int, Callable[[], float]], FilterPair]:
     """A ``(sysid, now_s) -> (tx_filter, rx_filter)`` factory for the manager.
 
     Matches ``mavform.manager.FilterFactory``: every vehicle link gets its own
-    pair, both directions impaired (``downlink`` defaults to ``uplink``).
+    pair, both directions impaired (``downlink`` defaults to ``uplink``), and
+    each vehicle's :class:`Outage` windows apply to its own pair.
     """
     down = uplink if downlink is None else downlink
+    windows = tuple(outages)
 
     def factory(sysid: int, now_s: Callable[[], float]) -> FilterPair:
-        return make_link_filters(uplink, down, seed=seed, sysid=sysid, now_s=now_s)
+        return make_link_filters(uplink, down, seed=seed, sysid=sysid, now_s=now_s, outages=windows)
 
     return factory

@@ -247,7 +247,8 @@ def test_batched_datagram_with_lockstep_frame_bypasses() -> None:
     assert not holds_lockstep_control(hb + b"junk" + step)  # walk stops at junk
     now = [0.0]
     f = ImpairmentFilter(LinkImpairment(ImpairmentConfig(loss=1.0), seed=0), lambda: now[0])
-    assert f(hb + step) == [hb + step]
+    # the batch around the clock is radio traffic: lost; only the clock frame passes
+    assert f(hb + step) == [step]
 
 
 def test_filter_factory_gives_independent_pairs_per_vehicle() -> None:
