@@ -96,6 +96,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--config", default=None, help="TOML: [vehicle], [params], [[fault]]")
     p.add_argument("--duration", type=float, default=None, help="stop after S simulated s")
+    p.add_argument(
+        "--orphan-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="exit 0 after S s of wall time without any GCS datagram (default: never)",
+    )
     p.add_argument("-v", "--verbose", action="count", default=0, help="log more (repeatable)")
     return p
 
@@ -204,6 +211,9 @@ class _Stop:
 def _setup(args: argparse.Namespace) -> tuple[VehicleHost, UdpEndpoint, list[Address]]:
     if not 1 <= args.sysid <= 250:
         raise UsageError("--sysid must be in 1..250")
+    orphan = args.orphan_timeout
+    if orphan is not None and not (math.isfinite(orphan) and orphan > 0.0):
+        raise UsageError("--orphan-timeout must be a positive number of seconds")
     home = parse_home(args.home) if args.home else DEFAULT_HOME
     try:
         listen = parse_host_port(args.listen)
@@ -278,6 +288,7 @@ def _setup(args: argparse.Namespace) -> tuple[VehicleHost, UdpEndpoint, list[Add
         codecs=[codec],
         speed_bounds_mps=(lo * config.trim_speed_mps, hi * config.trim_speed_mps),
         max_bank_rad=config.max_bank_rad,
+        adopt_first_lockstep=True,  # a restarted vehicle rejoins its run at the run's time
     )
     host_holder.append(host)
     for fault in [*file_cfg.faults, *faults]:
@@ -322,9 +333,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             def done() -> bool:
                 return stop() or (end_ms is not None and host.time_ms >= end_ms)
 
-            run_lockstep(host, [sock], should_stop=done)
+            run_lockstep(host, [sock], should_stop=done, idle_timeout_s=args.orphan_timeout)
         else:
-            run_realtime(host, [sock], should_stop=stop, duration_s=args.duration)
+            run_realtime(
+                host,
+                [sock],
+                should_stop=stop,
+                duration_s=args.duration,
+                idle_timeout_s=args.orphan_timeout,
+            )
+        if args.orphan_timeout is not None and args.duration is None and not stop():
+            logger.warning(
+                "no GCS traffic for %.1f s: exiting (orphan timeout)", args.orphan_timeout
+            )
     except OSError as exc:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)
         return 1

@@ -22,7 +22,7 @@ import logging
 import math
 import select
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -48,6 +48,11 @@ VEHICLE_COMPID = mavlink2.MAV_COMP_ID_AUTOPILOT1
 GRAVITY_MPS2 = 9.80665
 HEARTBEAT_INTERVAL_MS = 1000
 SIGNING_TEXT_INTERVAL_MS = 5000
+LOCKSTEP_ADOPT_MAX_MS = 2**31
+"""Largest first lockstep time a fresh participant adopts as its start (~24.8 days).
+
+Beyond it, ``time_boot_ms`` (uint32) would soon overflow; such a request goes
+through the ordinary 10 s jump rule instead (and is refused)."""
 """At most one STATUSTEXT about refused signatures per this much simulation time."""
 MAX_SETPOINT_SPEED_FACTOR = 3.0
 """Setpoint speeds above this times FW_AIRSPD_MAX are refused, not clamped."""
@@ -433,6 +438,7 @@ class VehicleHost:
         codecs: Sequence[MavlinkCodec] | None = None,
         speed_bounds_mps: tuple[float, float] = (0.0, math.inf),
         max_bank_rad: float = math.radians(80.0),
+        adopt_first_lockstep: bool = False,
     ) -> None:
         if len(identities) != fleet.n or fleet.n < 1:
             raise EndpointError("one identity per fleet vehicle is needed")
@@ -449,6 +455,12 @@ class VehicleHost:
         self.max_bank_rad = max_bank_rad
         """The airframe's bank command limit (FW_R_LIM may only tighten it)."""
         self.time_ms = 0
+        self.started = False
+        """True once the physics has advanced or a lockstep request was accepted."""
+        self.adopt_first_lockstep = adopt_first_lockstep
+        """Join a running lockstep simulation: the first request's T becomes our start
+        (no physics for the gap); later requests keep the 10 s jump limit. ``sim-vehicle``
+        turns it on, so a restarted vehicle process rejoins its run."""
         self._lockstep_target_ms: int | None = None
         self._snapshots: dict[int, telemetry.Snapshot] = {}
         self.links: list[VehicleLink] = []
@@ -482,6 +494,7 @@ class VehicleHost:
             self._step_once()
             steps += 1
         if steps:
+            self.started = True
             self._check_departures()
             for link in self.links:
                 if link.signing_report_due:
@@ -516,6 +529,35 @@ class VehicleHost:
                 fields = self._build_fields(link, mavlink2.MAVLINK_MSG_ID_SYS_STATUS)
                 if fields is not None:
                     link.send_fields(fields)
+
+    def adopt_start_ms(self, t_ms: int) -> None:
+        """Start the clock at ``t_ms`` (floored to the inner step) without computing physics.
+
+        For a lockstep participant that has never been stepped: the state it
+        was started with is its state at ``t_ms``. Every schedule kept in
+        simulation time (heartbeat, streams, text rate limits, the last
+        setpoint's arrival) moves along; timed faults keep their absolute
+        times. Raises :class:`EndpointError` once the physics has advanced.
+        """
+        if self.started:
+            raise EndpointError("the start time can only be set before the first step")
+        start = t_ms - t_ms % self.dt_ms
+        shift = start - self.time_ms
+        if shift <= 0:
+            return
+        self.time_ms = start
+        self.started = True
+        self._snapshots.clear()
+        for link in self.links:
+            link.next_heartbeat_ms += shift
+            link.next_stream_ms = 0
+            for stream in link.streams.values():
+                stream.next_ms += shift
+            link._last_reject_text_ms += shift
+            link._last_signing_text_ms += shift
+            if link.setpoint is not None:
+                link.setpoint = replace(link.setpoint, time_ms=link.setpoint.time_ms + shift)
+        logger.info("lockstep start adopted at %d ms", start)
 
     def step_to(self, t_s: float) -> int:
         """:meth:`step_to_ms` with a time in seconds (floored to whole ms)."""
@@ -887,11 +929,20 @@ class VehicleHost:
             link.counters.ignored_messages += 1  # an ordinary GCS time message
             return
         target = int(msg.time_boot_ms)
-        if not lockstep_target_ok(self.time_ms, target):
+        if (
+            self.adopt_first_lockstep
+            and not self.started
+            and self.time_ms < target <= LOCKSTEP_ADOPT_MAX_MS
+        ):
+            # A participant started into a running simulation (a restarted vehicle):
+            # its first step request is where it joins, not a gap to fly through.
+            self.adopt_start_ms(target)
+        elif not lockstep_target_ok(self.time_ms, target):
             # Forged or corrupt: following it would compute hours of physics.
             link.counters.lockstep_refused += 1
             logger.debug("vehicle %d: lockstep request to %d ms refused", link.sysid, target)
             return
+        self.started = True
         if self._lockstep_target_ms is None or target > self._lockstep_target_ms:
             self._lockstep_target_ms = target
         if addr not in link.lockstep_replies:
@@ -1194,17 +1245,23 @@ def run_realtime(
     duration_s: float | None = None,
     clock: WallClock | None = None,
     max_catch_up_steps: int = 200,
+    idle_timeout_s: float | None = None,
 ) -> None:
     """Step ``host`` on the wall clock at its inner rate, answering datagrams between steps.
 
     Waiting happens only inside ``select`` (bounded by the next step time),
     so a datagram is handled within one inner step of its arrival.
+    ``idle_timeout_s`` ends the loop after that long (wall time) without any
+    datagram received, None = never (``sim-vehicle --orphan-timeout``).
     """
     clock = clock or WallClock()
     host.emit_initial()
     flush(host, sockets)
     end_ms = None if duration_s is None else round(duration_s * 1000.0)
+    last_rx_s = wall_s()
     while not should_stop():
+        if idle_timeout_s is not None and wall_s() - last_rx_s > idle_timeout_s:
+            break
         now_ms = math.floor(clock.now_s() * 1000.0)
         target_ms = now_ms if end_ms is None else min(now_ms, end_ms)
         # Bounded catch-up: after a stall we skip ahead rather than spin forever.
@@ -1217,7 +1274,8 @@ def run_realtime(
         if end_ms is not None and host.time_ms + host.dt_ms > end_ms:
             break
         wait_s = (host.time_ms + host.dt_ms) / 1000.0 - clock.now_s()
-        _receive_all(host, sockets, min(max(wait_s, 0.0), 0.1))
+        if _receive_all(host, sockets, min(max(wait_s, 0.0), 0.1)):
+            last_rx_s = wall_s()
         flush(host, sockets)
 
 
