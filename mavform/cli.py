@@ -63,6 +63,52 @@ def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_reliability_arguments(p: argparse.ArgumentParser) -> None:
+    """Link impairment, outages, signing and crash-recovery flags of ``run`` (issue 5)."""
+    from mavform.impairment import add_impairment_arguments, add_outage_argument
+
+    g = p.add_argument_group("links and crashes")
+    add_impairment_arguments(g)  # type: ignore[arg-type]
+    add_outage_argument(g)  # type: ignore[arg-type]
+    g.add_argument(
+        "--signing-key-file",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing key (64 hex characters, mode 600) for vehicles and manager",
+    )
+    g.add_argument(
+        "--respawn-lost",
+        action="store_true",
+        help="restart a vehicle whose process died, once lost, at its dead-reckoned state",
+    )
+    g.add_argument(
+        "--attach",
+        action="append",
+        default=[],
+        metavar="SYSID=HOST:PORT",
+        help="fly vehicles that already run (a restarted manager; needs --realtime; repeatable)",
+    )
+    g.add_argument(
+        "--orphan-timeout-s",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="vehicles exit after S s of wall time without this manager (0: never)",
+    )
+
+
+def _filter_factory(args: argparse.Namespace, seed: int) -> Any | None:
+    """The impairment filter factory of the ``--link-*`` flags (None: perfect links)."""
+    from mavform.impairment import config_from_arguments, make_filter_factory
+
+    config = config_from_arguments(args)
+    outages = list(args.link_outage)
+    if config.is_perfect and not outages:
+        return None
+    return make_filter_factory(config, seed=seed, outages=outages)
+
+
 class _BusFlagError(Exception):
     """The bus flags are bad (one line for the user)."""
 
@@ -136,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-plots", action="store_true", help=argparse.SUPPRESS)
     run.add_argument("--fleet", default=None, help="zenoh fleet name (default: scenario name)")
     _add_bus_arguments(run)
+    _add_reliability_arguments(run)
 
     demo = sub.add_parser("demo", help="the paper's two scenarios, compared with the paper")
     demo.add_argument("--runs", type=Path, default=Path("runs"), help="parent of the run dirs")
@@ -168,6 +215,20 @@ def _run(args: argparse.Namespace) -> int:
         return _fail(str(exc))
     if args.duration_s is not None and args.duration_s <= 0.0:
         return _fail("--duration-s must be positive")
+    from mavform.impairment import ImpairmentError
+    from mavform.runner import parse_attach
+
+    try:
+        filter_factory = _filter_factory(args, scenario.info.seed)
+        attach = dict(parse_attach(a) for a in args.attach) if args.attach else None
+    except (ImpairmentError, RunError) as exc:
+        return _fail(str(exc))
+    unknown = sorted({o.sysid for o in args.link_outage} - set(scenario.sysids))
+    if unknown:
+        return _fail(f"--link-outage: no vehicle {unknown} in {scenario.name}")
+    orphan = args.orphan_timeout_s
+    if not orphan >= 0.0:
+        return _fail("--orphan-timeout-s must be >= 0")
     out_dir = args.out if args.out is not None else default_out_dir(scenario.name)
     from mavform.bus_schema import fleet_from_scenario_name
 
@@ -189,6 +250,11 @@ def _run(args: argparse.Namespace) -> int:
             bus=bus,
             publish_hz=args.bus_rate_hz,
             bus_wait_s=args.bus_wait_s,
+            filter_factory=filter_factory,
+            signing_key_file=args.signing_key_file,
+            orphan_timeout_s=orphan if orphan > 0.0 else None,
+            respawn_lost=args.respawn_lost,
+            attach=attach,
         )
     except RunError as exc:
         return _fail(str(exc))

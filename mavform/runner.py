@@ -14,18 +14,31 @@ bounded wait, then kill.
 A run never silently overwrites an earlier one: an existing non-empty
 ``out_dir`` is refused unless ``force``; :func:`default_out_dir` picks
 ``runs/<scenario>-<N>`` with a fresh N.
+
+Reliability (issue 5): ``filter_factory`` impairs every link
+(:mod:`mavform.impairment`); ``signing_key_file`` is handed to every
+``sim-vehicle`` (its path only: the key never enters an argv or a log) and
+the manager signs everything it sends; ``orphan_timeout_s`` makes the
+vehicles exit on their own when this runner dies (``sim-vehicle
+--orphan-timeout``); ``respawn_lost`` restarts a vehicle whose process died,
+on the same port, at its dead-reckoned state, once the manager has declared
+it lost; ``attach`` flies vehicles that are already running (a manager
+restarted after a crash picks its fleet up) instead of starting them. The
+endpoints of the processes started are written to ``processes.json`` in the
+run directory, so that a new manager can be attached after a crash.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import re
 import select
 import shutil
 import subprocess
 import sys
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Literal
@@ -33,6 +46,8 @@ from typing import IO, Any, Literal
 from mavform import metrics as metrics_mod
 from mavform import plots
 from mavform.clock import wall_s
+from mavform.controller import dead_reckon
+from mavform.keyfile import KeyFileError, SecretKey, load_key_file
 from mavform.manager import Bus, FilterFactory, Manager, ManagerConfig, ManagerResult
 from mavform.outputs import read_timeseries, write_json
 from mavform.scenario import Scenario
@@ -195,23 +210,45 @@ def stop_all(handle: RunHandle, timeout_s: float = 3.0) -> None:
             p.popen.stdout.close()
 
 
+@dataclass(frozen=True)
+class StartState:
+    """Where a (re)started vehicle begins: NED position around home, heading, speed."""
+
+    north_m: float
+    east_m: float
+    heading_deg: float
+    speed_mps: float
+
+
 def vehicle_argv(
     scenario: Scenario,
     sysid: int,
     lockstep: bool,
     command: Sequence[str] | None = None,
     ftc: bool = True,
+    *,
+    port: int = 0,
+    start: StartState | None = None,
+    signing_key_file: Path | None = None,
+    orphan_timeout_s: float | None = None,
 ) -> list[str]:
-    """The ``sim-vehicle`` command line of vehicle ``sysid`` (``command``: the program)."""
-    start = scenario.start_of(sysid)
-    speed = start.speed_mps if start.speed_mps is not None else scenario.leader.speed_mps
+    """The ``sim-vehicle`` command line of vehicle ``sysid`` (``command``: the program).
+
+    ``start`` overrides the scenario's start (a respawn), ``port`` fixes the
+    listening port (0 = a free one). Only the key file's *path* goes on the
+    command line (visible in ``ps``), never the key.
+    """
+    if start is None:
+        s = scenario.start_of(sysid)
+        speed = s.speed_mps if s.speed_mps is not None else scenario.leader.speed_mps
+        start = StartState(s.north_m, s.east_m, s.heading_deg, speed)
     home = scenario.home
     argv = [
         *(command or _sim_vehicle_command()),
         "--sysid",
         str(sysid),
         "--listen",
-        "127.0.0.1:0",
+        f"127.0.0.1:{int(port)}",
         "--home",
         f"{home.lat_deg!r},{home.lon_deg!r},{home.alt_m!r}",
         "--north",
@@ -221,12 +258,16 @@ def vehicle_argv(
         "--heading",
         repr(start.heading_deg),
         "--speed",
-        repr(speed),
+        repr(start.speed_mps),
     ]
     if lockstep:
         argv.append("--lockstep")
     if not ftc:
         argv.append("--no-ftc")
+    if signing_key_file is not None:
+        argv += ["--signing-key-file", str(signing_key_file)]
+    if orphan_timeout_s is not None:
+        argv += ["--orphan-timeout", repr(float(orphan_timeout_s))]
     return argv
 
 
@@ -252,6 +293,143 @@ def traffic_argv(scenario: Scenario, lockstep: bool) -> list[str]:
     return argv
 
 
+def load_signing_key(path: Path | None) -> SecretKey | None:
+    """The run's MAVLink signing key (checked: 64 hex characters, owner-only file), or None."""
+    if path is None:
+        return None
+    try:
+        return load_key_file(path)
+    except KeyFileError as exc:
+        raise RunError(str(exc)) from exc
+
+
+def write_processes(out_dir: Path, entries: Sequence[Mapping[str, object]]) -> None:
+    """``processes.json``: name, sysid, pid, host, port of every process the run started."""
+    write_json(out_dir / "processes.json", {"processes": [dict(e) for e in entries]})
+
+
+def _respawn_speed(speed_mps: float) -> float:
+    """A dead-reckoned speed clamped into the airframe's start range (sim-vehicle --speed)."""
+    from sim_vehicle.fleet import VehicleConfig
+
+    cfg = VehicleConfig()
+    lo, hi = cfg.min_speed_factor * cfg.trim_speed_mps, cfg.max_speed_factor * cfg.trim_speed_mps
+    if not math.isfinite(speed_mps):
+        return cfg.trim_speed_mps
+    return min(max(speed_mps, lo * 1.001), hi * 0.999)
+
+
+class Respawner:
+    """Restarts a vehicle whose process died, once the manager has declared it lost.
+
+    Called once per manager tick (through ``should_stop``). The new process
+    listens on the dead one's port (the manager's link keeps its socket) and
+    starts at the vehicle's last state dead-reckoned to the manager's time
+    (eq 1 arc, :func:`mavform.controller.dead_reckon`); in lockstep it adopts
+    the manager's next step time as its start. At most ``max_respawns`` per
+    vehicle (a vehicle that keeps crashing stays lost).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        procs: Mapping[int, Process],
+        handle: RunHandle,
+        out_dir: Path,
+        argv_for: Callable[[int, int, StartState | None], list[str]],
+        *,
+        enabled: bool,
+        max_respawns: int = 3,
+        startup_timeout_s: float = 20.0,
+    ) -> None:
+        self.scenario = scenario
+        self.procs = dict(procs)
+        self.handle = handle
+        self.out_dir = out_dir
+        self.argv_for = argv_for
+        self.enabled = enabled
+        self.max_respawns = max_respawns
+        self.startup_timeout_s = startup_timeout_s
+        self.manager: Manager | None = None
+        self.respawns: dict[int, int] = {}
+        self._reported_dead: set[int] = set()
+
+    def check(self) -> None:
+        """Report dead vehicle processes; restart the lost ones (if enabled)."""
+        manager = self.manager
+        if manager is None:
+            return
+        for sysid, proc in list(self.procs.items()):
+            code = proc.popen.poll()
+            if code is None:
+                continue
+            if sysid not in self._reported_dead:
+                self._reported_dead.add(sysid)
+                manager.record_event(
+                    {"event": "process_exited", "sysid": sysid, "returncode": code}
+                )
+            link = manager.links.get(sysid)
+            if (
+                not self.enabled
+                or link is None
+                or link.link_ok
+                or sysid not in manager.vehicles_lost
+                or self.respawns.get(sysid, 0) >= self.max_respawns
+            ):
+                continue
+            self._respawn(manager, sysid, proc, link.state)
+
+    def _respawn(self, manager: Manager, sysid: int, proc: Process, state: Any) -> None:
+        start = None  # no state ever heard: the scenario's start
+        if state is not None:
+            s = dead_reckon(state, manager.now_s())
+            start = StartState(
+                s.north_m, s.east_m, math.degrees(s.heading_rad), _respawn_speed(s.speed_mps)
+            )
+        n = self.respawns.get(sysid, 0) + 1
+        self.respawns[sysid] = n
+        name = f"vehicle-{sysid}-respawn{n}"
+        try:
+            (new,) = start_processes(
+                [(name, self.argv_for(sysid, proc.port, start))],
+                self.out_dir,
+                self.handle,
+                self.startup_timeout_s,
+            )
+        except RunError as exc:
+            manager.record_event({"event": "respawn_failed", "sysid": sysid, "error": str(exc)})
+            return
+        self.procs[sysid] = new
+        self._reported_dead.discard(sysid)
+        event: dict[str, object] = {
+            "event": "vehicle_respawned",
+            "sysid": sysid,
+            "pid": new.popen.pid,
+            "port": new.port,
+        }
+        if start is not None:
+            event.update(
+                north_m=round(start.north_m, 3),
+                east_m=round(start.east_m, 3),
+                heading_deg=round(start.heading_deg, 3),
+            )
+        manager.record_event(event)
+
+
+def parse_attach(spec: str) -> tuple[int, tuple[str, int]]:
+    """Parse ``SYSID=HOST:PORT`` (``--attach``)."""
+    sysid_text, sep, where = spec.partition("=")
+    host, colon, port_text = where.rpartition(":")
+    try:
+        sysid = int(sysid_text)
+        port = int(port_text)
+    except ValueError:
+        raise RunError(f"--attach {spec!r}: expected SYSID=HOST:PORT") from None
+    if not sep or not colon or not host or not 1 <= sysid <= 250 or not 0 < port < 65536:
+        raise RunError(f"--attach {spec!r}: expected SYSID=HOST:PORT")
+    return sysid, (host, port)
+
+
 def run_scenario(
     scenario: Scenario,
     out_dir: Path,
@@ -271,8 +449,24 @@ def run_scenario(
     make_plots: bool = True,
     startup_timeout_s: float = 20.0,
     vehicle_command: Sequence[str] | None = None,
+    signing_key_file: Path | None = None,
+    orphan_timeout_s: float | None = None,
+    respawn_lost: bool = False,
+    attach: Mapping[int, tuple[str, int]] | None = None,
 ) -> dict[str, Any]:
-    """Fly ``scenario`` end to end over MAVLink/UDP and return its metrics (metrics.json)."""
+    """Fly ``scenario`` end to end over MAVLink/UDP and return its metrics (metrics.json).
+
+    ``attach`` (sysid -> (host, port) of every vehicle) flies vehicles that
+    are already running, in real time only; nothing is started for them and
+    nothing of theirs is stopped at the end.
+    """
+    if attach is not None:
+        if lockstep:
+            raise RunError("--attach needs --realtime (running vehicles keep their own clock)")
+        missing = set(scenario.sysids) - set(attach)
+        if missing:
+            raise RunError(f"--attach: no endpoint for vehicles {sorted(missing)}")
+    key = load_signing_key(signing_key_file)
     prepare_out_dir(out_dir, force)
     handle = handle if handle is not None else RunHandle()
     scenario = scenario.with_avoidance(avoidance).with_mrac(ftc)
@@ -281,18 +475,59 @@ def run_scenario(
         if wait is not None and not wait(bus_wait_s):
             log.warning("no bus subscriber after %.1f s; starting anyway", bus_wait_s)
     start_wall = wall_s()
+
+    def argv_for(sysid: int, port: int = 0, start: StartState | None = None) -> list[str]:
+        return vehicle_argv(
+            scenario,
+            sysid,
+            lockstep,
+            vehicle_command,
+            ftc,
+            port=port,
+            start=start,
+            signing_key_file=signing_key_file,
+            orphan_timeout_s=orphan_timeout_s,
+        )
+
     try:
-        commands: list[tuple[str, Sequence[str]]] = [
-            (f"vehicle-{sysid}", vehicle_argv(scenario, sysid, lockstep, vehicle_command, ftc))
-            for sysid in scenario.sysids
-        ]
+        commands: list[tuple[str, Sequence[str]]] = []
+        if attach is None:
+            commands = [(f"vehicle-{sysid}", argv_for(sysid)) for sysid in scenario.sysids]
         if scenario.obstacles:
             commands.append(("traffic", traffic_argv(scenario, lockstep)))
         procs = start_processes(commands, out_dir, handle, startup_timeout_s)
-        vehicles = {
-            sysid: (p.host, p.port) for sysid, p in zip(scenario.sysids, procs, strict=False)
-        }
+        if attach is None:
+            vehicle_procs = dict(zip(scenario.sysids, procs, strict=False))
+            vehicles = {sysid: (p.host, p.port) for sysid, p in vehicle_procs.items()}
+        else:
+            vehicle_procs = {}
+            vehicles = {sysid: attach[sysid] for sysid in scenario.sysids}
+        write_processes(
+            out_dir,
+            [
+                {
+                    "name": p.name,
+                    "sysid": next((s for s, q in vehicle_procs.items() if q is p), None),
+                    "pid": p.popen.pid,
+                    "host": p.host,
+                    "port": p.port,
+                }
+                for p in procs
+            ],
+        )
         traffic = (procs[-1].host, procs[-1].port) if scenario.obstacles else None
+        respawner = Respawner(
+            scenario,
+            vehicle_procs,
+            handle,
+            out_dir,
+            argv_for,
+            enabled=respawn_lost,
+            startup_timeout_s=startup_timeout_s,
+        )
+        manager_kwargs: dict[str, Any] = {}
+        if key is not None:
+            manager_kwargs["signing_key"] = key
         manager = Manager(
             scenario,
             vehicles,
@@ -309,9 +544,18 @@ def run_scenario(
             ),
             bus=bus,
             filter_factory=filter_factory,
+            **manager_kwargs,
         )
+        respawner.manager = manager
+
+        def tick_hook() -> bool:
+            if should_stop():
+                return True
+            respawner.check()
+            return False
+
         loop_start = wall_s()
-        result = manager.run(should_stop)
+        result = manager.run(tick_hook)
         log.info("manager loop: %.3f s wall for %d ticks", wall_s() - loop_start, result.ticks)
     finally:
         stop_all(handle)
