@@ -25,11 +25,19 @@ import math
 import socket
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Literal
+from operator import attrgetter, itemgetter
+from typing import Any, Literal
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.mavlink_codec import MavlinkCodec
+from mavform.mavlink_codec import (
+    MAVLINK2_STX,
+    MavlinkCodec,
+    split_frames,
+)
+from mavform.mavlink_codec import (
+    _crc16_mcrf4xx as crc16_mcrf4xx,  # the codec's fast CRC (fastcrc when present)
+)
 from mavform.modes import FlightMode
 from mavform.types import Obstacle, VehicleState, VelocityCommand
 
@@ -57,6 +65,86 @@ def identity_filter(datagram: bytes) -> tuple[bytes, ...]:
 
 class LinkError(Exception):
     """A link could not be set up (bad address, socket failure)."""
+
+
+SIGNING_TEXT_PREFIX = "Sig refused"
+"""STATUSTEXT of a vehicle refusing wrongly signed frames (sim_vehicle.endpoint)."""
+DEPARTED_TEXT_PREFIX = "departed"
+"""STATUSTEXT of a vehicle latched outside its linear model's envelope."""
+MRAC_DEVIATION_NAME = "MRAC_DEV"
+"""NAMED_VALUE_FLOAT: distance of the adaptive gains from the nominal ones (eq 15-16)."""
+MRAC_ERROR_NAME = "MRAC_ERR"
+"""NAMED_VALUE_FLOAT: reference-model tracking error |x - xm| (eq 14)."""
+
+_HANDLED_FIELDS: dict[int, tuple[str, ...]] = {
+    mavlink2.MAVLINK_MSG_ID_HEARTBEAT: ("type", "base_mode", "custom_mode"),
+    mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME: ("time_unix_usec", "time_boot_ms"),
+    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: (
+        "time_boot_ms",
+        "lat",
+        "lon",
+        "alt",
+        "vx",
+        "vy",
+        "hdg",
+    ),
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE: (
+        "roll",
+        "pitch",
+        "yaw",
+        "rollspeed",
+        "pitchspeed",
+        "yawspeed",
+    ),
+    mavlink2.MAVLINK_MSG_ID_COMMAND_ACK: ("command", "result"),
+    mavlink2.MAVLINK_MSG_ID_ADSB_VEHICLE: (
+        "ICAO_address",
+        "lat",
+        "lon",
+        "altitude",
+        "heading",
+        "hor_velocity",
+        "flags",
+    ),
+    mavlink2.MAVLINK_MSG_ID_STATUSTEXT: ("severity", "text"),
+    mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: ("name", "value"),
+}
+"""The messages the manager reads, and the fields it reads of each (handler order)."""
+
+
+@dataclass(frozen=True)
+class _FastSpec:
+    """How the fast receive path checks and (for handled ids) unpacks one message id."""
+
+    size: int
+    """Full payload size; MAVLink 2 trims trailing zeros, so shorter payloads are padded."""
+    crc_extra: bytes
+    unpack: Callable[[Any], tuple[Any, ...]] | None
+    """The message's wire ``struct`` unpack, or None: checked and logged, not decoded."""
+    pick: Callable[[tuple[Any, ...]], tuple[Any, ...]] | None
+    """Wire-order values -> the handled fields, in :data:`_HANDLED_FIELDS` order."""
+
+
+def _fast_spec(msg_id: int) -> _FastSpec | None:
+    """The fast-path spec of ``msg_id``; None for ids outside the dialect or with arrays."""
+    cls = mavlink2.mavlink_map.get(msg_id)
+    if cls is None:
+        return None
+    names = _HANDLED_FIELDS.get(msg_id)
+    extra = bytes([cls.crc_extra])
+    if names is None:
+        return _FastSpec(cls.unpacker.size, extra, None, None)
+    wire = list(cls.ordered_fieldnames)
+    return _FastSpec(
+        cls.unpacker.size, extra, cls.unpacker.unpack, itemgetter(*(wire.index(n) for n in names))
+    )
+
+
+def _text_of(raw: object) -> str:
+    """A MAVLink char array as text (pymavlink gives str, the fast path NUL-padded bytes)."""
+    if isinstance(raw, bytes | bytearray):
+        return raw.split(b"\0", 1)[0].decode("ascii", "replace")
+    return str(raw)
 
 
 # --- WGS-84 local frame -----------------------------------------------------
@@ -258,6 +346,10 @@ class _Telemetry:
     pitch_rad: float = 0.0
     have_position: bool = False
     have_attitude: bool = False
+    mrac_gain_norm: float | None = None
+    """Latest NAMED_VALUE_FLOAT MRAC_DEV (None until one arrives)."""
+    mrac_error_norm: float | None = None
+    """Latest NAMED_VALUE_FLOAT MRAC_ERR (None until one arrives)."""
     raw: dict[str, float] = field(default_factory=dict)
 
 
@@ -278,6 +370,7 @@ class VehicleLink:
         self.counters = LinkCounters()
         self._tx_filter = tx_filter
         self._rx_filter = rx_filter
+        self._rx_identity = rx_filter is identity_filter
         # With no impairment filter, frames of one tick share one datagram (MAVLink
         # allows several frames per datagram): half the sends and wake-ups in lockstep.
         # A filter sees one frame per datagram, so it can judge each (e.g. SYSTEM_TIME).
@@ -296,6 +389,17 @@ class VehicleLink:
         except OSError as exc:
             raise LinkError(f"cannot open link to {config.host}:{config.port}: {exc}") from exc
         self._telemetry = _Telemetry()
+        self._state: VehicleState | None = None
+        self._specs: dict[int, _FastSpec | None] = {}
+        self._handlers: dict[int, Callable[..., None]] = {
+            mavlink2.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
+            mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME: self._on_system_time,
+            mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._on_position,
+            mavlink2.MAVLINK_MSG_ID_ATTITUDE: self._on_attitude,
+            mavlink2.MAVLINK_MSG_ID_COMMAND_ACK: self._on_ack,
+            mavlink2.MAVLINK_MSG_ID_STATUSTEXT: self._on_statustext,
+            mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: self._on_named_value,
+        }
         self.phase = Phase.WAITING
         self.link_ok = False
         self.ever_connected = False
@@ -327,7 +431,13 @@ class VehicleLink:
         self._sock.close()
 
     def _send(self, msg: mavlink2.MAVLink_message) -> None:
-        frame = self.codec.encode(msg)
+        self._send_frame(self.codec.encode(msg))
+
+    def _send_fields(self, msg_class: type[Any], *fields: Any) -> None:
+        """Send ``msg_class(*fields)`` packed by the codec's struct path (same bytes)."""
+        self._send_frame(self.codec.encode_fields(msg_class, fields))
+
+    def _send_frame(self, frame: bytes) -> None:
         if self._frame_sink is not None:
             self._frame_sink(self._now_s, frame)
         if self.batching:
@@ -341,18 +451,27 @@ class VehicleLink:
             self.counters.tx_filtered_out += 1
 
     def receive(self, now_s: float, max_datagrams: int = 1000) -> int:
-        """Read and decode every datagram waiting; returns how many were read."""
+        """Read and decode up to ``max_datagrams`` waiting datagrams; returns how many were read.
+
+        ``max_datagrams = 1`` after a ``select`` said readable costs one system call
+        (no extra ``recv`` to learn that the queue is empty).
+        """
         self._now_s = now_s
         count = 0
+        recv = self._sock.recv
         while count < max_datagrams:
             try:
-                data = self._sock.recv(65535)
+                data = recv(65535)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
                 # ECONNREFUSED from an earlier send to a port nobody holds.
                 continue
             count += 1
+            if self._rx_identity:
+                self.counters.rx_datagrams += 1
+                self._decode(data, now_s)
+                continue
             for datagram in self._rx_filter(data):
                 self.counters.rx_datagrams += 1
                 self._decode(datagram, now_s)
@@ -386,83 +505,172 @@ class VehicleLink:
         return True
 
     def _decode(self, datagram: bytes, now_s: float) -> None:
-        bad_before = self.codec.stats.rejected
-        msgs = self.codec.decode(datagram)
-        self.counters.rx_bad += self.codec.stats.rejected - bad_before
-        for msg in msgs:
+        stats = self.codec.stats
+        bad_before = stats.rejected
+        frames = None if self.codec.signing_enabled else split_frames(datagram)
+        if frames is None:
+            # Signed frames, garbage or a truncated tail: pymavlink's checked parser.
+            self._decode_slow(datagram, now_s)
+        else:
+            stats.datagrams += 1
+            for frame in frames:
+                self._decode_frame(frame, now_s)
+        self.counters.rx_bad += stats.rejected - bad_before
+
+    def _decode_slow(self, data: bytes, now_s: float) -> None:
+        for msg in self.codec.decode(data):
             self.counters.rx_messages += 1
             try:
                 self.handle_message(msg, now_s)
             except (ValueError, OverflowError, AttributeError, TypeError):
                 self.counters.rx_rejected += 1
 
+    def _decode_frame(self, frame: bytearray, now_s: float) -> None:
+        """Fast path for one unsigned MAVLink 2 frame: CRC, then unpack only what is read.
+
+        The checks are pymavlink's (CRC with the message's CRC extra, payloads
+        trimmed of trailing zeros padded back, longer ones cut); frames this path
+        does not cover (MAVLink 1, incompatibility flags, unknown ids) take it.
+        """
+        if frame[0] != MAVLINK2_STX or frame[2]:
+            self._decode_slow(bytes(frame), now_s)
+            return
+        msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
+        specs = self._specs
+        if msg_id in specs:
+            spec = specs[msg_id]
+        else:
+            spec = specs[msg_id] = _fast_spec(msg_id)
+        if spec is None:
+            self._decode_slow(bytes(frame), now_s)
+            return
+        end = 10 + frame[1]
+        stats = self.codec.stats
+        if crc16_mcrf4xx(frame[1:end] + spec.crc_extra) != frame[end] | frame[end + 1] << 8:
+            stats.bad_crc += 1
+            return
+        stats.messages += 1
+        self.counters.rx_messages += 1
+        args: tuple[Any, ...] | None = None
+        try:
+            if spec.unpack is not None and spec.pick is not None:
+                payload = frame[10:end]
+                missing = spec.size - len(payload)
+                if missing > 0:
+                    payload += bytes(missing)
+                elif missing < 0:
+                    del payload[spec.size :]
+                args = spec.pick(spec.unpack(payload))
+            self._dispatch(msg_id, frame[5], frame[6], args, frame, now_s)
+        except (ValueError, OverflowError, AttributeError, TypeError):
+            self.counters.rx_rejected += 1
+
     # --- decoding -----------------------------------------------------------
 
     def handle_message(self, msg: mavlink2.MAVLink_message, now_s: float) -> None:
-        """Apply one decoded message to the link's view of the vehicle."""
+        """Apply one decoded (pymavlink) message to the link's view of the vehicle."""
         msg_id = msg.get_msgId()
+        names = _HANDLED_FIELDS.get(msg_id)
+        args = attrgetter(*names)(msg) if names is not None else None
+        self._dispatch(
+            msg_id, msg.get_srcSystem(), msg.get_srcComponent(), args, msg.get_msgbuf(), now_s
+        )
+
+    def _dispatch(
+        self,
+        msg_id: int,
+        src_system: int,
+        src_component: int,
+        args: tuple[Any, ...] | None,
+        frame: bytes | bytearray,
+        now_s: float,
+    ) -> None:
+        """One checked message: traffic from anyone, the rest only from our vehicle."""
         if msg_id == mavlink2.MAVLINK_MSG_ID_ADSB_VEHICLE:
-            self._on_adsb(msg, now_s)
+            if args is not None:
+                self._on_adsb(now_s, *args)
             return
-        if msg.get_srcSystem() != self.config.sysid:
+        if src_system != self.config.sysid:
             self.counters.rx_foreign += 1
             return
         if self._frame_sink is not None:
-            self._frame_sink(now_s, bytes(msg.get_msgbuf()))
-        if not self.ever_connected and msg.get_srcComponent() == 1:
+            self._frame_sink(now_s, bytes(frame))
+        if not self.ever_connected and src_component == 1:
             # First contact on any frame of the autopilot; loss is judged on HEARTBEAT.
             self.last_heartbeat_s = now_s
             self._connect()
-        if msg_id == mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME:
-            if msg.time_unix_usec == 0:
-                self.done_ms = int(msg.time_boot_ms)
-        elif msg_id == mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            self._on_position(msg)
-        elif msg_id == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
-            self._on_attitude(msg)
-        elif msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
-            if msg.get_srcComponent() == 1 or msg.type != mavlink2.MAV_TYPE_GCS:
-                self._on_heartbeat(msg, now_s)
-        elif msg_id == mavlink2.MAVLINK_MSG_ID_COMMAND_ACK:
-            self._on_ack(msg)
+        if args is not None:
+            handler = self._handlers.get(msg_id)
+            if handler is not None:
+                handler(now_s, src_component, *args)
 
-    def _on_position(self, msg: mavlink2.MAVLink_global_position_int_message) -> None:
-        north, east, down = self._frame.to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
-        vn, ve = msg.vx * 0.01, msg.vy * 0.01
+    def _on_system_time(
+        self, _now_s: float, _component: int, time_unix_usec: int, time_boot_ms: int
+    ) -> None:
+        if time_unix_usec == 0:
+            self.done_ms = int(time_boot_ms)
+
+    def _on_position(
+        self,
+        _now_s: float,
+        _component: int,
+        time_boot_ms: int,
+        lat_e7: int,
+        lon_e7: int,
+        alt_mm: int,
+        vx_cmps: int,
+        vy_cmps: int,
+        hdg_cdeg: int,
+    ) -> None:
+        north, east, down = self._frame.to_ned(lat_e7 * 1e-7, lon_e7 * 1e-7, alt_mm * 1e-3)
+        vn, ve = vx_cmps * 0.01, vy_cmps * 0.01
         speed = math.hypot(vn, ve)
-        values = (north, east, down, speed)
-        if not all(math.isfinite(v) for v in values):
+        if not math.isfinite(north + east + down):
             raise ValueError("non-finite position")
         t = self._telemetry
-        t.time_s = msg.time_boot_ms * 1e-3
-        t.north_m, t.east_m, t.down_m, t.speed_mps = values
+        t.time_s = time_boot_ms * 1e-3
+        t.north_m, t.east_m, t.down_m, t.speed_mps = north, east, down, speed
         if speed > 0.5:
             t.course_rad = math.atan2(ve, vn)
-        elif msg.hdg != 65535:
-            t.course_rad = math.radians(msg.hdg * 0.01)
+        elif hdg_cdeg != 65535:
+            t.course_rad = math.radians(hdg_cdeg * 0.01)
         else:
             t.course_rad = t.yaw_rad
         t.have_position = True
+        self._state = None
 
-    def _on_attitude(self, msg: mavlink2.MAVLink_attitude_message) -> None:
-        roll, pitch, yaw = float(msg.roll), float(msg.pitch), float(msg.yaw)
-        p, q, r = float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)
-        if not all(math.isfinite(v) for v in (roll, pitch, yaw, p, q, r)):
+    def _on_attitude(
+        self,
+        _now_s: float,
+        _component: int,
+        roll: float,
+        pitch: float,
+        yaw: float,
+        p: float,
+        q: float,
+        r: float,
+    ) -> None:
+        if not math.isfinite(roll + pitch + yaw + p + q + r):
             raise ValueError("non-finite attitude")
         t = self._telemetry
-        t.bank_rad = roll
-        t.yaw_rad = yaw
+        t.bank_rad = float(roll)
+        t.yaw_rad = float(yaw)
         # Body rates are perturbations of the inner-loop model and need not match the
         # kinematics; the turn rate is taken from the coordinated turn instead (eq 1:
         # psi' = g tan(phi) / v), which holds for the sim and for a coordinated real turn.
-        t.pitch_rad = pitch
+        t.pitch_rad = float(pitch)
         t.have_attitude = True
+        self._state = None
 
-    def _on_heartbeat(self, msg: mavlink2.MAVLink_heartbeat_message, now_s: float) -> None:
+    def _on_heartbeat(
+        self, now_s: float, component: int, mav_type: int, base_mode: int, custom_mode: int
+    ) -> None:
+        if component != 1 and mav_type == mavlink2.MAV_TYPE_GCS:
+            return  # another GCS component of the vehicle's system, not its autopilot
         self.counters.heartbeats += 1
         self.last_heartbeat_s = now_s
-        self.armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
-        self.mode = FlightMode.from_custom_mode(int(msg.custom_mode))
+        self.armed = bool(base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.mode = FlightMode.from_custom_mode(int(custom_mode))
         if not self.link_ok:
             self._connect()
         if self.phase is Phase.FLYING and not (self.armed and self.mode is FlightMode.OFFBOARD):
@@ -470,6 +678,27 @@ class VehicleLink:
             self._event("left_offboard", mode=self.mode.name if self.mode else "unknown")
             self.phase = Phase.ARMING if not self.armed else Phase.OFFBOARD
             self._pending = None
+
+    def _on_statustext(self, _now_s: float, _component: int, severity: int, raw: object) -> None:
+        """Forward the vehicle's signing-refusal and departure texts as events."""
+        text = _text_of(raw)
+        if text.startswith(SIGNING_TEXT_PREFIX):
+            self._event("signing_refused", text=text, severity=int(severity))
+        elif text.startswith(DEPARTED_TEXT_PREFIX):
+            self._event("departed", text=text, severity=int(severity))
+
+    def _on_named_value(self, _now_s: float, _component: int, raw: object, value: float) -> None:
+        """MRAC status (NAMED_VALUE_FLOAT MRAC_DEV, MRAC_ERR); non-finite values are rejected."""
+        name = _text_of(raw)
+        if name not in (MRAC_DEVIATION_NAME, MRAC_ERROR_NAME):
+            return
+        value = float(value)
+        if not math.isfinite(value) or value < 0.0:
+            raise ValueError(f"bad {name} {value!r}")
+        if name == MRAC_DEVIATION_NAME:
+            self._telemetry.mrac_gain_norm = value
+        else:
+            self._telemetry.mrac_error_norm = value
 
     def _connect(self) -> None:
         self.link_ok = True
@@ -479,13 +708,13 @@ class VehicleLink:
         self.ever_connected = True
         self._streams_requested = False
 
-    def _on_ack(self, msg: mavlink2.MAVLink_command_ack_message) -> None:
-        self.acks.append((int(msg.command), int(msg.result)))
+    def _on_ack(self, _now_s: float, _component: int, command: int, result: int) -> None:
+        self.acks.append((int(command), int(result)))
         pending = self._pending
-        if pending is None or int(msg.command) != pending.command:
+        if pending is None or int(command) != pending.command:
             return
         self._pending = None
-        if msg.result == mavlink2.MAV_RESULT_ACCEPTED:
+        if result == mavlink2.MAV_RESULT_ACCEPTED:
             self.counters.commands_acked += 1
             if pending.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
                 self.armed = True
@@ -494,35 +723,45 @@ class VehicleLink:
                 self.mode = FlightMode.OFFBOARD
                 self.phase = Phase.FLYING
                 self._event("offboard")
-        elif msg.result != mavlink2.MAV_RESULT_IN_PROGRESS:
+        elif result != mavlink2.MAV_RESULT_IN_PROGRESS:
             self.counters.commands_refused += 1
 
-    def _on_adsb(self, msg: mavlink2.MAVLink_adsb_vehicle_message, now_s: float) -> None:
-        if not msg.flags & mavlink2.ADSB_FLAGS_VALID_COORDS:
+    def _on_adsb(
+        self,
+        now_s: float,
+        icao: int,
+        lat_e7: int,
+        lon_e7: int,
+        altitude_mm: int,
+        heading_cdeg: int,
+        hor_velocity_cmps: int,
+        flags: int,
+    ) -> None:
+        if not flags & mavlink2.ADSB_FLAGS_VALID_COORDS:
             return
-        north, east, down = self._frame.to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.altitude * 1e-3)
+        north, east, down = self._frame.to_ned(lat_e7 * 1e-7, lon_e7 * 1e-7, altitude_mm * 1e-3)
         vn = ve = 0.0
-        if msg.flags & mavlink2.ADSB_FLAGS_VALID_VELOCITY and msg.flags & (
-            mavlink2.ADSB_FLAGS_VALID_HEADING
-        ):
-            speed = msg.hor_velocity * 0.01
-            heading = math.radians(msg.heading * 0.01)
+        if flags & mavlink2.ADSB_FLAGS_VALID_VELOCITY and flags & mavlink2.ADSB_FLAGS_VALID_HEADING:
+            speed = hor_velocity_cmps * 0.01
+            heading = math.radians(heading_cdeg * 0.01)
             vn, ve = speed * math.cos(heading), speed * math.sin(heading)
         values = (north, east, down, vn, ve)
         if not all(math.isfinite(v) for v in values):
             raise ValueError("non-finite traffic")
         self.counters.adsb += 1
-        self.traffic.append(TrafficReport(int(msg.ICAO_address), now_s, *values))
+        self.traffic.append(TrafficReport(int(icao), now_s, *values))
 
     # --- the vehicle as the manager sees it ---------------------------------
 
     @property
     def state(self) -> VehicleState | None:
         """The latest decoded state, or None before position and attitude arrived."""
+        if self._state is not None:
+            return self._state
         t = self._telemetry
         if not (t.have_position and t.have_attitude):
             return None
-        return VehicleState(
+        self._state = VehicleState(
             sysid=self.config.sysid,
             time_s=t.time_s,
             north_m=t.north_m,
@@ -533,6 +772,17 @@ class VehicleLink:
             turn_rate_rps=GRAVITY_MPS2 * math.tan(t.bank_rad) / max(t.speed_mps, 1.0),
             bank_rad=t.bank_rad,
         )
+        return self._state
+
+    @property
+    def mrac_gain_norm(self) -> float | None:
+        """The vehicle's latest MRAC_DEV (adaptive gains' distance from nominal), or None."""
+        return self._telemetry.mrac_gain_norm
+
+    @property
+    def mrac_error_norm(self) -> float | None:
+        """The vehicle's latest MRAC_ERR (reference-model tracking error, eq 14), or None."""
+        return self._telemetry.mrac_error_norm
 
     @property
     def flying(self) -> bool:
@@ -552,21 +802,22 @@ class VehicleLink:
     def send_system_time(self, t_ms: int) -> None:
         """Lockstep clock master: ask the vehicle to step to ``t_ms`` (time_unix_usec 0).
 
-        Sent last, after every frame batched this tick, then flushed.
+        Sent last, after every frame batched this tick, then flushed; logged at T.
         """
-        self._send(self._mav.system_time_encode(0, int(t_ms)))
+        self._now_s = t_ms / 1000.0
+        self._send_fields(mavlink2.MAVLink_system_time_message, 0, int(t_ms))
         self.flush()
 
     def send_heartbeat(self) -> None:
         """One GCS HEARTBEAT."""
-        self._send(
-            self._mav.heartbeat_encode(
-                mavlink2.MAV_TYPE_GCS,
-                mavlink2.MAV_AUTOPILOT_INVALID,
-                0,
-                0,
-                mavlink2.MAV_STATE_ACTIVE,
-            )
+        self._send_fields(
+            mavlink2.MAVLink_heartbeat_message,
+            mavlink2.MAV_TYPE_GCS,
+            mavlink2.MAV_AUTOPILOT_INVALID,
+            0,
+            0,
+            mavlink2.MAV_STATE_ACTIVE,
+            3,  # mavlink_version, as pymavlink's heartbeat_encode
         )
 
     def send_param_set(self, name: str, value: float) -> None:
@@ -608,7 +859,8 @@ class VehicleLink:
             return
         t_ms = round(now_s * 1000.0)
         if self.config.profile == "velocity":
-            msg = self._mav.set_position_target_local_ned_encode(
+            self._send_fields(
+                mavlink2.MAVLink_set_position_target_local_ned_message,
                 t_ms,
                 self.config.sysid,
                 1,
@@ -626,7 +878,6 @@ class VehicleLink:
                 0.0,
                 cmd.turn_rate_rps,
             )
-            self._send(msg)
         else:
             bank = coordinated_bank_rad(cmd.speed_mps, cmd.turn_rate_rps)
             q = _quaternion_from_euler(bank, 0.0, 0.0)

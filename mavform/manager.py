@@ -32,7 +32,6 @@ from mavform.link import DatagramFilter, Home, LinkConfig, TrafficReport, Vehicl
 from mavform.outputs import (
     LOCKSTEP_EPOCH_UNIX_S,
     EventLog,
-    TimeseriesRow,
     TimeseriesWriter,
     TlogWriter,
 )
@@ -153,6 +152,8 @@ class Manager:
         epoch = LOCKSTEP_EPOCH_UNIX_S if cfg.lockstep else unix_time_s()
         self.tlogs: dict[int, TlogWriter] = {}
         self.links: dict[int, VehicleLink] = {}
+        self._link_events: list[dict[str, object]] = []
+        """Link events since the last tick, logged in sysid order (arrival order varies)."""
         for sysid in scenario.sysids:
             host, port = vehicles[sysid]
             sink = None
@@ -173,7 +174,7 @@ class Manager:
                     sysid, host, port, home, profile=cfg.profile, setpoint_rate_hz=cfg.tick_hz
                 ),
                 frame_sink=sink,
-                event_sink=self._event,
+                event_sink=self._link_events.append,
                 **kwargs,
             )
         self.traffic_link: VehicleLink | None = None
@@ -194,6 +195,16 @@ class Manager:
         self._avoiding: dict[int, bool] = {}
         self._next_publish_s = 0.0
         self.last_output: ControllerOutput | None = None
+        self._pending_rows: list[list[object]] = []
+        """This tick's timeseries rows, formatted while the participants step (lockstep)."""
+        self._plist: list[tuple[int, VehicleLink]] = list(self.links.items())
+        if self.traffic_link is not None:
+            self._plist.append((254, self.traffic_link))
+        self._polled = [
+            link
+            for _sid, link in self._plist
+            if hasattr(link._tx_filter, "poll") or hasattr(link._rx_filter, "poll")
+        ]
         self.supervisor = Supervisor(self, bus)
 
     # --- time --------------------------------------------------------------
@@ -227,45 +238,58 @@ class Manager:
         if publish:
             self.supervisor.publish_event(event)
 
+    def _flush_link_events(self) -> None:
+        """Log the links' events in sysid order (stable), so lockstep logs are reproducible."""
+        events = self._link_events
+        if events:
+            batch = sorted(events, key=lambda e: int(e.get("sysid", 0)))  # type: ignore[call-overload]
+            events.clear()
+            for event in batch:
+                self._event(event)
+
     # --- participants ------------------------------------------------------
 
     def _participants(self) -> list[tuple[int, VehicleLink]]:
-        out = list(self.links.items())
-        if self.traffic_link is not None:
-            out.append((254, self.traffic_link))
-        return out
+        return self._plist
 
     def _wait_done(self, t_ms: int) -> None:
-        """Read until every participant said "done at t_ms" (bounded wall wait)."""
-        participants = self._participants()
+        """Read until every participant said "done at t_ms" (bounded wall wait).
+
+        One ``select`` over every participant still pending, one ``recv`` per
+        readable socket (no polling, no sleeps): the manager sleeps in the
+        kernel while the participants step.
+        """
+        now_s = self._now_s
+        pending = [link for _sid, link in self._plist if (link.done_ms or -1) < t_ms]
+        if not pending:
+            self._lagging.clear()
+            return
+        for _sid, link in self._plist:
+            if link not in pending:
+                self._lagging.discard(link.config.sysid)
         start = wall_s()
-        pending = {sid: link for sid, link in participants}
+        limit = self.config.step_timeout_s
         while pending:
-            done = [s for s, lk in pending.items() if lk.done_ms is not None and lk.done_ms >= t_ms]
-            for sid in done:
-                del pending[sid]
-                self._lagging.discard(sid)
-            if not pending:
-                break
-            limit = (
-                self.config.lagging_timeout_s
-                if set(pending) <= self._lagging
-                else self.config.step_timeout_s
-            )
+            if all(link.config.sysid in self._lagging for link in pending):
+                limit = self.config.lagging_timeout_s
             remaining = limit - (wall_s() - start)
             if remaining <= 0.0:
-                for sid in pending:
+                for link in pending:
+                    sid = link.config.sysid
                     self.missed_steps[sid] = self.missed_steps.get(sid, 0) + 1
                     if sid not in self._lagging:
                         self._lagging.add(sid)
                         self._event({"event": "missed_step", "sysid": sid, "t_ms": t_ms})
-                break
+                return
             try:
-                readable, _, _ = select.select(list(pending.values()), [], [], remaining)
+                readable, _, _ = select.select(pending, [], [], remaining)
             except InterruptedError:
                 continue
             for link in readable:
-                link.receive(self._now_s)
+                link.receive(now_s, max_datagrams=1)
+                if link.done_ms is not None and link.done_ms >= t_ms:
+                    pending.remove(link)
+                    self._lagging.discard(link.config.sysid)
 
     def _receive_all(self) -> None:
         for _sid, link in self._participants():
@@ -327,6 +351,7 @@ class Manager:
 
     def _tick(self) -> None:
         now = self._now_s
+        self._flush_link_events()
         self.supervisor.before_tick()  # operator commands only at tick boundaries
         held = self.supervisor.held
         obstacles = self._collect_traffic()
@@ -340,6 +365,7 @@ class Manager:
             cmd = output.commands.get(sid)
             link.set_command(cmd if sid in states and not held else None)
             link.update(now)
+        self._flush_link_events()
         self._inject_faults()
         for sid, diag in output.diagnostics.items():
             was = self._avoiding.get(sid, False)
@@ -361,40 +387,59 @@ class Manager:
             self._next_publish_s = now + 1.0 / self.config.publish_hz
 
     def _log_rows(self, output: ControllerOutput, states: Mapping[int, Any]) -> None:
+        """This tick's timeseries rows (values now; formatted by :meth:`_write_rows`)."""
         now = self._now_s
+        rows = self._pending_rows
+        diagnostics = output.diagnostics
+        commands = output.commands
+        nan = math.nan
         for sid, link in self.links.items():
             state = states.get(sid)
             if state is None:
                 continue
-            diag = output.diagnostics.get(sid)
-            cmd = output.commands.get(sid)
-            self.timeseries.write(
-                TimeseriesRow(
-                    time_s=now,
-                    sysid=sid,
-                    role="leader" if diag is None else "follower",
-                    north_m=state.north_m,
-                    east_m=state.east_m,
-                    down_m=state.down_m,
-                    heading_rad=state.heading_rad,
-                    speed_mps=state.speed_mps,
-                    bank_rad=state.bank_rad,
-                    turn_rate_rps=state.turn_rate_rps,
-                    e_f_m=None if diag is None else diag.e_f_m,
-                    e_l_m=None if diag is None else diag.e_l_m,
-                    v_star_mps=None if diag is None else diag.v_star_mps,
-                    omega_star_rps=None if diag is None else diag.omega_star_rps,
-                    v_v_mps=None if diag is None else diag.v_v_mps,
-                    omega_v_rps=None if diag is None else diag.omega_v_rps,
-                    v_cmd_mps=cmd.speed_mps if cmd is not None else math.nan,
-                    omega_cmd_rps=cmd.turn_rate_rps if cmd is not None else math.nan,
-                    avoiding=int(diag is not None and diag.avoidance_active),
-                    fault="+".join(sorted(self.active_faults.get(sid, ()))),
-                    mode=link.mode.name if link.mode is not None else "",
-                    armed=int(link.armed),
-                    link_ok=int(link.link_ok),
+            diag = diagnostics.get(sid)
+            cmd = commands.get(sid)
+            faults = self.active_faults.get(sid)
+            head: list[object] = [
+                now,
+                sid,
+                "leader" if diag is None else "follower",
+                state.north_m,
+                state.east_m,
+                state.down_m,
+                state.heading_rad,
+                state.speed_mps,
+                state.bank_rad,
+                state.turn_rate_rps,
+            ]
+            if diag is None:
+                head += (None, None, None, None, None, None)
+            else:
+                head += (
+                    diag.e_f_m,
+                    diag.e_l_m,
+                    diag.v_star_mps,
+                    diag.omega_star_rps,
+                    diag.v_v_mps,
+                    diag.omega_v_rps,
                 )
+            head += (
+                cmd.speed_mps if cmd is not None else nan,
+                cmd.turn_rate_rps if cmd is not None else nan,
+                int(diag is not None and diag.avoidance_active),
+                "+".join(sorted(faults)) if faults else "",
+                link.mode.name if link.mode is not None else "",
+                int(link.armed),
+                int(link.link_ok),
             )
+            rows.append(head)
+
+    def _write_rows(self) -> None:
+        """Format and buffer the rows logged by the last tick."""
+        write = self.timeseries.write_values
+        for values in self._pending_rows:
+            write(values)
+        self._pending_rows.clear()
 
     # --- the loop ----------------------------------------------------------
 
@@ -425,18 +470,24 @@ class Manager:
 
     def _run_lockstep(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
         ticks = 0
+        participants = self._plist
+        polled = self._polled
         for k in range(n_ticks + 1):
             if should_stop():
                 break
             t_ms = k * self.tick_ms
             self.lockstep_clock.advance_to_ms(t_ms)
-            self._now_s = self.lockstep_clock.now_s()
-            for _sid, link in self._participants():
-                link.poll_filters(self._now_s)
+            now_s = self._now_s = self.lockstep_clock.now_s()
+            for link in polled:
+                link.poll_filters(now_s)
+            for _sid, link in participants:
                 link.send_system_time(t_ms)
+            # The last tick's rows are formatted while the participants step.
+            self._write_rows()
             self._wait_done(t_ms)
             self._tick()
             ticks += 1
+        self._write_rows()
         return ticks
 
     def _run_realtime(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
@@ -469,12 +520,16 @@ class Manager:
             self._tick()
             for _sid, link in self._participants():
                 link.flush()
+            self._write_rows()
             ticks += 1
         return ticks
 
     def close(self) -> None:
         """Close links and outputs (idempotent)."""
+        self._flush_link_events()
         self.supervisor.close()
+        if not self.timeseries.closed:
+            self._write_rows()
         for _sid, link in self._participants():
             link.flush()
             link.close()

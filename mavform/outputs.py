@@ -18,13 +18,14 @@ import io
 import json
 import math
 import struct
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import IO
 
 LOCKSTEP_EPOCH_UNIX_S = 1_735_689_600.0
 """Fixed tlog epoch of lockstep runs: 2025-01-01 00:00:00 UTC."""
+_TLOG_STAMP = struct.Struct(">Q")
 
 
 class OutputError(Exception):
@@ -92,16 +93,43 @@ _DECIMALS = {
 
 def format_value(name: str, value: object) -> str:
     """Deterministic text of one cell (fixed decimals, no ``-0``, empty for None/NaN)."""
-    if value is None:
-        return ""
-    if isinstance(value, float):
-        if not math.isfinite(value):
+    return _CELL_FORMATTERS.get(name, _format_float_6)(value)
+
+
+def _float_formatter(decimals: int) -> Callable[[object], str]:
+    """A cell formatter: ``%.<decimals>f`` for floats (same digits as ``f"{x:.nf}"``)."""
+    spec = f"%.{decimals}f"
+
+    def cell(value: object) -> str:
+        if value is None:
             return ""
-        text = f"{value:.{_DECIMALS.get(name, 6)}f}"
-        if text.startswith("-") and float(text) == 0.0:
-            text = text[1:]
-        return text
-    return str(value)
+        if isinstance(value, float):
+            if not math.isfinite(value):
+                return ""
+            text = spec % value
+            if text[0] == "-" and float(text) == 0.0:
+                text = text[1:]
+            return text
+        return str(value)
+
+    return cell
+
+
+_format_float_6 = _float_formatter(6)
+_CELL_FORMATTERS: dict[str, Callable[[object], str]] = {
+    name: _float_formatter(decimals) for name, decimals in _DECIMALS.items()
+}
+_COLUMN_FORMATTERS: tuple[Callable[[object], str], ...] = tuple(
+    _CELL_FORMATTERS.get(name, _format_float_6) for name in TIMESERIES_COLUMNS
+)
+"""One formatter per column, in TIMESERIES_COLUMNS order."""
+
+
+def format_row(values: Sequence[object]) -> str:
+    """One CSV line (with newline) from the values in TIMESERIES_COLUMNS order."""
+    if len(values) != len(_COLUMN_FORMATTERS):
+        raise OutputError(f"{len(values)} values for {len(_COLUMN_FORMATTERS)} columns")
+    return ",".join([f(v) for f, v in zip(_COLUMN_FORMATTERS, values, strict=True)]) + "\n"
 
 
 def _parse_cell(name: str, text: str) -> object:
@@ -113,7 +141,7 @@ def _parse_cell(name: str, text: str) -> object:
 
 
 class TimeseriesWriter:
-    """Appends :class:`TimeseriesRow` lines to timeseries.csv, flushing once per sim second."""
+    """Appends rows to timeseries.csv in memory, written and flushed once per sim second."""
 
     def __init__(self, path: Path, flush_period_s: float = 1.0) -> None:
         self.path = path
@@ -124,21 +152,38 @@ class TimeseriesWriter:
         self._file.write(",".join(TIMESERIES_COLUMNS) + "\n")
         self._flush_period_s = flush_period_s
         self._last_flush_s = -math.inf
+        self._lines: list[str] = []
         self.rows = 0
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` was called."""
+        return self._file.closed
 
     def write(self, row: TimeseriesRow) -> None:
         """Append one row."""
-        cells = (format_value(name, getattr(row, name)) for name in TIMESERIES_COLUMNS)
-        self._file.write(",".join(cells) + "\n")
+        self.write_values([getattr(row, name) for name in TIMESERIES_COLUMNS])
+
+    def write_values(self, values: Sequence[object]) -> None:
+        """Append one row given as values in TIMESERIES_COLUMNS order (``values[0]`` = time_s)."""
+        self._lines.append(format_row(values))
         self.rows += 1
-        if row.time_s - self._last_flush_s >= self._flush_period_s:
-            self._file.flush()
-            self._last_flush_s = row.time_s
+        time_s = float(values[0])  # type: ignore[arg-type]
+        if time_s - self._last_flush_s >= self._flush_period_s:
+            self.flush()
+            self._last_flush_s = time_s
+
+    def flush(self) -> None:
+        """Write the buffered rows and flush them to the OS."""
+        if self._lines:
+            self._file.write("".join(self._lines))
+            self._lines.clear()
+        self._file.flush()
 
     def close(self) -> None:
         """Flush and close."""
         if not self._file.closed:
-            self._file.flush()
+            self.flush()
             self._file.close()
 
 
@@ -161,7 +206,11 @@ def read_timeseries(path: Path) -> list[dict[str, object]]:
 
 
 class TlogWriter:
-    """Standard tlog: 8-byte big-endian microsecond timestamp + raw MAVLink frame."""
+    """Standard tlog: 8-byte big-endian microsecond timestamp + raw MAVLink frame.
+
+    Records are gathered in memory and written (and flushed) once per
+    ``flush_period_s`` of simulation time, in the order they were logged.
+    """
 
     def __init__(self, path: Path, epoch_unix_s: float, flush_period_s: float = 1.0) -> None:
         self.path = path
@@ -172,21 +221,35 @@ class TlogWriter:
         self._epoch_us = round(epoch_unix_s * 1e6)
         self._flush_period_s = flush_period_s
         self._last_flush_s = -math.inf
+        self._parts: list[bytes] = []
+        self._stamp_time_s = math.nan
+        self._stamp = b""
         self.records = 0
 
     def write(self, time_s: float, frame: bytes) -> None:
         """Log one frame at simulation time ``time_s``."""
-        stamp = self._epoch_us + round(time_s * 1e6)
-        self._file.write(struct.pack(">Q", stamp) + frame)
+        if time_s != self._stamp_time_s:  # frames of one tick share their stamp
+            self._stamp_time_s = time_s
+            self._stamp = _TLOG_STAMP.pack(self._epoch_us + round(time_s * 1e6))
+        parts = self._parts
+        parts.append(self._stamp)
+        parts.append(frame)
         self.records += 1
         if time_s - self._last_flush_s >= self._flush_period_s:
-            self._file.flush()
+            self.flush()
             self._last_flush_s = time_s
+
+    def flush(self) -> None:
+        """Write the buffered records and flush them to the OS."""
+        if self._parts:
+            self._file.write(b"".join(self._parts))
+            self._parts.clear()
+        self._file.flush()
 
     def close(self) -> None:
         """Flush and close."""
         if not self._file.closed:
-            self._file.flush()
+            self.flush()
             self._file.close()
 
 
