@@ -505,6 +505,7 @@ class VehicleLink:
         return True
 
     def _decode(self, datagram: bytes, now_s: float) -> None:
+        self._now_s = now_s
         stats = self.codec.stats
         bad_before = stats.rejected
         frames = None if self.codec.signing_enabled else split_frames(datagram)

@@ -100,6 +100,14 @@ class ManagerConfig:
     """Stop after this much simulated time (None: the scenario's duration)."""
     tlogs: bool = True
     """Write vehicle-<sysid>.tlog files."""
+    traffic_step_ms: int = 200
+    """Lockstep: step the traffic source only at multiples of this (0: every tick).
+
+    200 ms is mavform.traffic's ADSB_VEHICLE period (5 Hz, reports at multiples of
+    it): every report still arrives at the tick it falls due, with the same
+    content, while the source sleeps through the ticks in between. A
+    non-multiple of the tick is rounded up to one.
+    """
 
 
 @dataclass
@@ -195,11 +203,15 @@ class Manager:
         self._avoiding: dict[int, bool] = {}
         self._next_publish_s = 0.0
         self.last_output: ControllerOutput | None = None
+        self._to_record: tuple[float, ControllerOutput, dict[int, Any]] | None = None
         self._pending_rows: list[list[object]] = []
         """This tick's timeseries rows, formatted while the participants step (lockstep)."""
-        self._plist: list[tuple[int, VehicleLink]] = list(self.links.items())
+        self._vehicle_plist: list[tuple[int, VehicleLink]] = list(self.links.items())
+        self._plist = list(self._vehicle_plist)
         if self.traffic_link is not None:
             self._plist.append((254, self.traffic_link))
+        step = max(0, cfg.traffic_step_ms)
+        self._traffic_every_ms = -(-step // self.tick_ms) * self.tick_ms if step else 0
         self._polled = [
             link
             for _sid, link in self._plist
@@ -252,7 +264,16 @@ class Manager:
     def _participants(self) -> list[tuple[int, VehicleLink]]:
         return self._plist
 
-    def _wait_done(self, t_ms: int) -> None:
+    def _stepped(self, t_ms: int) -> list[tuple[int, VehicleLink]]:
+        """The participants stepped at ``t_ms``: every vehicle; the traffic source at its rate."""
+        every = self._traffic_every_ms
+        if self.traffic_link is None or every <= 0 or t_ms % every == 0:
+            return self._plist
+        return self._vehicle_plist
+
+    def _wait_done(
+        self, t_ms: int, participants: list[tuple[int, VehicleLink]] | None = None
+    ) -> None:
         """Read until every participant said "done at t_ms" (bounded wall wait).
 
         One ``select`` over every participant still pending, one ``recv`` per
@@ -260,11 +281,9 @@ class Manager:
         kernel while the participants step.
         """
         now_s = self._now_s
-        pending = [link for _sid, link in self._plist if (link.done_ms or -1) < t_ms]
-        if not pending:
-            self._lagging.clear()
-            return
-        for _sid, link in self._plist:
+        stepped = self._plist if participants is None else participants
+        pending = [link for _sid, link in stepped if (link.done_ms or -1) < t_ms]
+        for _sid, link in stepped:
             if link not in pending:
                 self._lagging.discard(link.config.sysid)
         start = wall_s()
@@ -367,6 +386,26 @@ class Manager:
             link.update(now)
         self._flush_link_events()
         self._inject_faults()
+        self._to_record = (now, output, states)
+
+    def _record(self) -> None:
+        """The last tick's avoidance events, timeseries rows and bus publishing.
+
+        In lockstep this runs right after the next SYSTEM_TIME went out, while the
+        participants step; nothing it reads changes before the next wait.
+        """
+        if self._to_record is None:
+            return
+        now, output, states = self._to_record
+        self._to_record = None
+        current = self._now_s
+        self._now_s = now  # events, rows and payloads carry the tick's own time
+        try:
+            self._record_tick(now, output, states)
+        finally:
+            self._now_s = current
+
+    def _record_tick(self, now: float, output: ControllerOutput, states: Mapping[int, Any]) -> None:
         for sid, diag in output.diagnostics.items():
             was = self._avoiding.get(sid, False)
             if diag.avoidance_active != was:
@@ -470,7 +509,6 @@ class Manager:
 
     def _run_lockstep(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
         ticks = 0
-        participants = self._plist
         polled = self._polled
         for k in range(n_ticks + 1):
             if should_stop():
@@ -480,13 +518,16 @@ class Manager:
             now_s = self._now_s = self.lockstep_clock.now_s()
             for link in polled:
                 link.poll_filters(now_s)
-            for _sid, link in participants:
+            stepped = self._stepped(t_ms)
+            for _sid, link in stepped:
                 link.send_system_time(t_ms)
-            # The last tick's rows are formatted while the participants step.
+            # The last tick's records are written while the participants step.
+            self._record()
             self._write_rows()
-            self._wait_done(t_ms)
+            self._wait_done(t_ms, stepped)
             self._tick()
             ticks += 1
+        self._record()
         self._write_rows()
         return ticks
 
@@ -520,6 +561,7 @@ class Manager:
             self._tick()
             for _sid, link in self._participants():
                 link.flush()
+            self._record()
             self._write_rows()
             ticks += 1
         return ticks
@@ -527,9 +569,10 @@ class Manager:
     def close(self) -> None:
         """Close links and outputs (idempotent)."""
         self._flush_link_events()
-        self.supervisor.close()
         if not self.timeseries.closed:
+            self._record()
             self._write_rows()
+        self.supervisor.close()
         for _sid, link in self._participants():
             link.flush()
             link.close()

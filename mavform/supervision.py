@@ -39,6 +39,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mavform.bus_schema import SCHEMA_EVENT, SCHEMA_FORMATION, SCHEMA_STATE
 from mavform.clock import wall_s
 from mavform.commands import CommandKind, CommandResult, OperatorCommand
+from mavform.controller import ControllerError
 from mavform.link import Home, LocalFrame
 from mavform.metrics import SETTLE_S
 from mavform.modes import FlightMode
@@ -68,25 +69,16 @@ class SupervisionError(Exception):
 def set_follower_slot(
     controller: FormationController, sysid: int, forward_m: float, lateral_m: float
 ) -> None:
-    """Give follower ``sysid`` the slot (d_f, d_l) of eq 2 and zero its integrators (eq 8).
+    """Give follower ``sysid`` the slot (d_f, d_l) of eq 2; its integrators (eq 8) are zeroed.
 
-    Uses ``controller.set_slot`` when the controller offers it; otherwise
-    writes the controller's slot arrays (``_slot_f``, ``_slot_l``, one entry
-    per follower in ``follower_sysids`` order), the controller's only slot
-    state. Raises :class:`SupervisionError` when neither is available.
+    ``FormationController.set_slot`` validates and zeroes the integrators; its
+    ControllerError (unknown follower, non-finite value) becomes a
+    :class:`SupervisionError`, and nothing changes then.
     """
-    setter = getattr(controller, "set_slot", None)
-    if callable(setter):
-        setter(sysid, forward_m, lateral_m)
-    else:
-        slot_f = getattr(controller, "_slot_f", None)
-        slot_l = getattr(controller, "_slot_l", None)
-        if not (isinstance(slot_f, np.ndarray) and isinstance(slot_l, np.ndarray)):
-            raise SupervisionError("this controller offers no way to change a slot")
-        i = controller.follower_sysids.index(sysid)
-        slot_f[i] = forward_m
-        slot_l[i] = lateral_m
-    controller.reset_follower(sysid)
+    try:
+        controller.set_slot(sysid, forward_m, lateral_m)
+    except ControllerError as exc:
+        raise SupervisionError(str(exc)) from exc
 
 
 def scenario_json(scenario: Scenario) -> dict[str, Any]:
@@ -336,8 +328,8 @@ class Supervisor:
                     "rejected": c.rx_bad + c.rx_rejected,
                     "losses": c.losses,
                 },
-                # The vehicle reports no adaptive-gain telemetry: gain_norm stays null.
-                "mrac": {"enabled": ftc, "gain_norm": None},
+                # NAMED_VALUE_FLOAT MRAC_DEV (2 Hz): null until the vehicle sent one.
+                "mrac": {"enabled": ftc, "gain_norm": link.mrac_gain_norm},
                 "role": "leader" if sid == leader else "follower",
                 "faults": sorted(m.active_faults.get(sid, ())),
             }

@@ -6,7 +6,11 @@ more than 3x the in-process time. Figures reported:
 
 - ``e2e_total_s``: run_scenario wall time (process start, loop, metrics; no plots);
 - ``e2e_loop_s``: the manager loop alone (the lockstep path itself);
-- ``inprocess_s``: mavform.inprocess.run_inprocess flight loop (no MAVLink).
+- ``inprocess_s``: mavform.inprocess.run_inprocess flight loop (no MAVLink);
+- ``loop_ms_per_tick``: the manager loop per 50 ms tick;
+- ``manager_cpu_s`` / ``participants_cpu_s``: CPU time (user + system) of the
+  manager process and of its children (3 sim-vehicles + traffic, start-up
+  included) over the fastest run.
 
 Usage: python tools/bench_e2e.py [--scenario paper-s1] [--repeat 1]
 """
@@ -17,6 +21,7 @@ import argparse
 import json
 import logging
 import os
+import resource
 import tempfile
 from pathlib import Path
 
@@ -32,10 +37,17 @@ class _LoopTimer(logging.Handler):
     def __init__(self) -> None:
         super().__init__()
         self.loop_s: list[float] = []
+        self.ticks: list[int] = []
 
     def emit(self, record: logging.LogRecord) -> None:
         if record.getMessage().startswith("manager loop:"):
             self.loop_s.append(float(record.args[0]))  # type: ignore[index]
+            self.ticks.append(int(record.args[1]))  # type: ignore[index]
+
+
+def _cpu_s(who: int) -> float:
+    usage = resource.getrusage(who)
+    return usage.ru_utime + usage.ru_stime
 
 
 def main() -> int:
@@ -50,16 +62,26 @@ def main() -> int:
     runner_log.addHandler(timer)
 
     totals: list[float] = []
+    cpu: list[tuple[float, float]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(max(1, args.repeat)):
+            self0, kids0 = _cpu_s(resource.RUSAGE_SELF), _cpu_s(resource.RUSAGE_CHILDREN)
             t0 = wall_s()
             run_scenario(scenario, Path(tmp) / f"run{k}", make_plots=False)
             totals.append(wall_s() - t0)
+            cpu.append(
+                (
+                    _cpu_s(resource.RUSAGE_SELF) - self0,
+                    _cpu_s(resource.RUSAGE_CHILDREN) - kids0,
+                )
+            )
     inproc = [run_inprocess(scenario).wall_s for _ in range(max(1, args.repeat))]
 
     duration = scenario.info.duration_s
     e2e_total = min(totals)
     e2e_loop = min(timer.loop_s) if timer.loop_s else float("nan")
+    ticks = timer.ticks[timer.loop_s.index(e2e_loop)] if timer.loop_s else 0
+    best_cpu = cpu[totals.index(e2e_total)]
     inp = min(inproc)
     result = {
         "scenario": scenario.name,
@@ -68,6 +90,10 @@ def main() -> int:
         "e2e_total_s": e2e_total,
         "e2e_loop_s": e2e_loop,
         "inprocess_s": inp,
+        "ticks": ticks,
+        "loop_ms_per_tick": 1e3 * e2e_loop / ticks if ticks else None,
+        "manager_cpu_s": best_cpu[0],
+        "participants_cpu_s": best_cpu[1],
         "e2e_realtime_factor": duration / e2e_total,
         "e2e_loop_realtime_factor": duration / e2e_loop,
         "inprocess_realtime_factor": duration / inp,
@@ -83,6 +109,9 @@ def main() -> int:
     print(f"{'end to end (total)':34s} {e2e_total:8.2f} {duration / e2e_total:12.1f}")
     print(f"{'end to end (manager loop only)':34s} {e2e_loop:8.2f} {duration / e2e_loop:12.1f}")
     print(f"{'in-process (no MAVLink)':34s} {inp:8.2f} {duration / inp:12.1f}")
+    if ticks:
+        print(f"manager loop per tick: {1e3 * e2e_loop / ticks:.3f} ms ({ticks} ticks)")
+    print(f"CPU: manager {best_cpu[0]:.2f} s, participants {best_cpu[1]:.2f} s (start-up included)")
     print(f"end to end / in-process: {e2e_total / inp:.2f}x (goal <= 3x); written {out}")
     return 0
 

@@ -118,21 +118,52 @@ def test_lockstep_reruns_are_byte_identical(tmp_path: Path) -> None:
     ).read_bytes()
 
 
+def _after(rows: list[dict], t0_s: float, sysid: int) -> list[dict]:
+    return [r for r in rows if r["sysid"] == sysid and r["time_s"] >= t0_s]
+
+
 def test_realtime_agrees_with_lockstep(tmp_path: Path) -> None:
+    """Real time and lockstep fly the same formation, within the real-time jitter.
+
+    Measured (5 real-time runs of 8 s against lockstep, loaded 2-core machine):
+    the vehicles' own clocks start with their processes, up to ~0.3 s apart, and
+    the first setpoints land up to a tick late, so the followers settle on a
+    slightly different transient: final e_l differed by up to 1.6 m, min
+    separation by up to 1.0 m, max |e_l| after bring-up (t >= 4 s) was up to
+    3.4 m above lockstep's. Tolerances are about twice that (3 m, i.e. 0.3 s of
+    flight at 10 m/s; max |e| within 6 m). What must agree tightly is what the
+    setpoints fly: the leader's turn from t = 2 to 8 s (0.05 rad at 0.5 deg/s;
+    flown in OFFBOARD in both modes) within 0.01 rad, and OFFBOARD held.
+    """
     scenario = load_scenario("paper-s1")
     lock = run_scenario(scenario, tmp_path / "lock", duration_s=8.0, make_plots=False)
     real = run_scenario(
         scenario, tmp_path / "real", lockstep=False, duration_s=8.0, make_plots=False
     )
-    # Tolerance: the real-time vehicles fly ~0.1-0.5 s before the manager's t = 0
-    # (process start) and telemetry is sampled with jitter; 1 m and 1.5 m cover that.
+    lock_rows = read_timeseries(tmp_path / "lock" / "timeseries.csv")
+    real_rows = read_timeseries(tmp_path / "real" / "timeseries.csv")
+    assert real["min_separation_m"]["uav_uav"] >= D_MIN_M
     assert real["min_separation_m"]["uav_uav"] == pytest.approx(
-        lock["min_separation_m"]["uav_uav"], abs=1.5
+        lock["min_separation_m"]["uav_uav"], abs=3.0
     )
     for sysid, f in lock["followers"].items():
         g = real["followers"][sysid]
-        assert g["final_e_l_m"] == pytest.approx(f["final_e_l_m"], abs=1.0)
-        assert g["max_abs_e_f_m"] == pytest.approx(f["max_abs_e_f_m"], abs=1.5)
+        assert g["final_e_f_m"] == pytest.approx(f["final_e_f_m"], abs=3.0)
+        assert g["final_e_l_m"] == pytest.approx(f["final_e_l_m"], abs=3.0)
+        for name in ("e_f_m", "e_l_m"):
+            worst = [
+                max(abs(r[name]) for r in _after(rows, 4.0, int(sysid)))
+                for rows in (lock_rows, real_rows)
+            ]
+            assert worst[1] <= worst[0] + 6.0, (sysid, name, worst)
+    leader = scenario.leader.sysid
+    turns = []
+    for rows in (lock_rows, real_rows):
+        track = _after(rows, 2.0, leader)
+        assert all(r["mode"] == "OFFBOARD" for r in track)
+        turns.append(track[-1]["heading_rad"] - track[0]["heading_rad"])
+    assert turns[0] == pytest.approx(math.radians(0.5) * 6.0, abs=0.01)
+    assert turns[1] == pytest.approx(turns[0], abs=0.01)
 
 
 def test_refuses_non_empty_out_dir(tmp_path: Path) -> None:
@@ -151,7 +182,16 @@ def test_unknown_key_exits_2_naming_the_key(tmp_path: Path) -> None:
     )
     bad.write_text(text.replace("seed = 0", "seed = 0\nbogus_key = 1"))
     proc = subprocess.run(
-        [sys.executable, "-m", "mavform.cli", "run", str(bad), "--out", str(tmp_path / "o")],
+        [
+            sys.executable,
+            "-m",
+            "mavform.cli",
+            "run",
+            str(bad),
+            "--out",
+            str(tmp_path / "o"),
+            "--no-bus",
+        ],
         capture_output=True,
         text=True,
         timeout=60,
@@ -161,7 +201,7 @@ def test_unknown_key_exits_2_naming_the_key(tmp_path: Path) -> None:
     assert "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     proc = subprocess.run(
-        [sys.executable, "-m", "mavform.cli", "run", "paper-s1", "--bogus-flag"],
+        [sys.executable, "-m", "mavform.cli", "run", "paper-s1", "--no-bus", "--bogus-flag"],
         capture_output=True,
         text=True,
         timeout=60,
@@ -194,7 +234,16 @@ def _alive(pid: int) -> bool:
 
 def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "mavform.cli", "run", "paper-s1", "--out", str(tmp_path / "o")],
+        [
+            sys.executable,
+            "-m",
+            "mavform.cli",
+            "run",
+            "paper-s1",
+            "--out",
+            str(tmp_path / "o"),
+            "--no-bus",
+        ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,

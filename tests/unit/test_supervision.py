@@ -10,7 +10,13 @@ import pytest
 from mavform.bus_schema import SCHEMA_EVENT, decode_payload, encode_payload
 from mavform.controller import FormationController
 from mavform.scenario import load_scenario
-from mavform.supervision import LiveMetrics, event_payload, scenario_json, set_follower_slot
+from mavform.supervision import (
+    LiveMetrics,
+    SupervisionError,
+    event_payload,
+    scenario_json,
+    set_follower_slot,
+)
 from mavform.types import VehicleState
 
 
@@ -33,10 +39,15 @@ def test_set_slot_changes_the_error_the_controller_sees() -> None:
     )  # the other follower is untouched
 
 
-def test_set_slot_of_a_non_follower_raises() -> None:
+def test_set_slot_of_a_non_follower_or_non_finite_raises_and_changes_nothing() -> None:
     ctl = FormationController(load_scenario("paper-s1"))
-    with pytest.raises((ValueError, KeyError)):
+    before = ctl.step(0.0, _states(0.0, 100.0)).diagnostics[3]
+    with pytest.raises(SupervisionError, match=r"follower|sysid|unknown"):
         set_follower_slot(ctl, 1, 0.0, 100.0)
+    with pytest.raises(SupervisionError, match="finite"):
+        set_follower_slot(ctl, 3, math.nan, 200.0)
+    after = ctl.step(0.05, _states(0.05, 100.0)).diagnostics[3]
+    assert after.e_l_m == pytest.approx(before.e_l_m, abs=1.0)  # slot unchanged
 
 
 def test_event_payload_is_a_valid_event_and_names_failsafes() -> None:

@@ -1,0 +1,94 @@
+"""Integration (one loopback socket, no traffic): the link's fast receive path.
+
+The fast path (frame split, CRC, unpack only the handled fields) must see
+exactly what pymavlink's checked parser sees; MRAC status and the vehicle's
+signing/departure texts reach the link's state and events.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mavform.link import Home, LinkConfig, VehicleLink
+from mavform.mavlink_codec import MavlinkCodec
+
+HOME = Home(47.397742, 8.545594, 488.0)
+
+
+@pytest.fixture
+def link_and_events() -> Iterator[tuple[VehicleLink, list[dict[str, object]]]]:
+    events: list[dict[str, object]] = []
+    link = VehicleLink(LinkConfig(2, "127.0.0.1", 9, HOME), event_sink=events.append)
+    try:
+        yield link, events
+    finally:
+        link.close()
+
+
+def _telemetry(codec: MavlinkCodec, t_ms: int) -> bytes:
+    msgs = [
+        mavlink2.MAVLink_heartbeat_message(1, 12, 129, 6 << 16, 4, 3),
+        mavlink2.MAVLink_global_position_int_message(
+            t_ms, 473977420 + t_ms, 85455940, 588000, 100000, 1000, -20, 0, 9000
+        ),
+        mavlink2.MAVLink_attitude_message(t_ms, 0.1, 0.02, 0.5, 0.01, 0.0, -0.01),
+        mavlink2.MAVLink_named_value_float_message(t_ms, b"MRAC_DEV", 0.31),
+        mavlink2.MAVLink_named_value_float_message(t_ms, b"MRAC_ERR", 0.02),
+        mavlink2.MAVLink_command_ack_message(400, 0, 0, 0, 255, 190),
+        mavlink2.MAVLink_system_time_message(0, t_ms),
+    ]
+    return b"".join(codec.encode(m) for m in msgs)
+
+
+def test_fast_path_matches_pymavlink_path(link_and_events) -> None:
+    link, _ = link_and_events
+    events: list[dict[str, object]] = []
+    slow = VehicleLink(LinkConfig(2, "127.0.0.1", 9, HOME), event_sink=events.append)
+    try:
+        codec = MavlinkCodec(2, 1)
+        data = _telemetry(codec, 1500)
+        link._decode(data, 1.5)
+        for msg in slow.codec.decode(data):  # pymavlink's parser, message objects
+            slow.handle_message(msg, 1.5)
+        assert link.state == slow.state and link.state is not None
+        assert (link.done_ms, link.armed, link.mode) == (slow.done_ms, slow.armed, slow.mode)
+        assert link.acks == slow.acks == [(400, 0)]
+        assert link.mrac_gain_norm == pytest.approx(0.31)
+        assert slow.mrac_gain_norm == pytest.approx(0.31)
+        assert link.mrac_error_norm == pytest.approx(0.02)
+        assert link.counters.rx_messages == 7 and link.counters.rx_bad == 0
+    finally:
+        slow.close()
+
+
+def test_bad_crc_and_garbage_are_counted_not_applied(link_and_events) -> None:
+    link, _ = link_and_events
+    codec = MavlinkCodec(2, 1)
+    frame = bytearray(codec.encode(mavlink2.MAVLink_system_time_message(0, 500)))
+    frame[12] ^= 0xFF  # payload byte flipped: CRC mismatch
+    link._decode(bytes(frame), 0.5)
+    assert link.done_ms is None and link.counters.rx_bad == 1
+    link._decode(b"\xfd\x09garbage", 0.5)
+    assert link.counters.rx_bad == 2
+    nan = codec.encode(mavlink2.MAVLink_named_value_float_message(1, b"MRAC_DEV", float("nan")))
+    link._decode(nan, 0.5)
+    assert link.mrac_gain_norm is None and link.counters.rx_rejected == 1
+
+
+def test_signing_and_departure_texts_become_events(link_and_events) -> None:
+    link, events = link_and_events
+    codec = MavlinkCodec(2, 1)
+    texts = [
+        (4, b"Sig refused: unsigned 3 bad 1 replay 0"),
+        (2, b"departed: outside the linear model's envelope"),
+        (6, b"an ordinary message"),
+    ]
+    data = b"".join(codec.encode(mavlink2.MAVLink_statustext_message(s, t)) for s, t in texts)
+    link._decode(data, 2.0)
+    forwarded = [e for e in events if e["event"] in ("signing_refused", "departed")]
+    assert [e["event"] for e in forwarded] == ["signing_refused", "departed"]
+    assert "unsigned 3" in str(forwarded[0]["text"])
+    assert all(e["sysid"] == 2 and e["time_s"] == 2.0 for e in forwarded)
