@@ -256,6 +256,11 @@ class LinkConfig:
     """Streams switched off (interval -1) to keep the lockstep path lean."""
     fly: bool = True
     """Arm and enter OFFBOARD (False: only listen, e.g. for the traffic source)."""
+    map_vehicle_clock: bool = False
+    """Express state times in the manager's clock (real time): ``time_boot_ms`` plus the
+    smallest (receive time - vehicle time) seen since the link (re)connected. A vehicle
+    started long before this manager (``--attach``) then dead-reckons correctly. False
+    (lockstep): the vehicle's time *is* the manager's."""
 
 
 @dataclass
@@ -389,6 +394,8 @@ class VehicleLink:
         except OSError as exc:
             raise LinkError(f"cannot open link to {config.host}:{config.port}: {exc}") from exc
         self._telemetry = _Telemetry()
+        self._clock_offset_s: float | None = None
+        """Manager time minus vehicle time (``map_vehicle_clock``), smallest seen."""
         self._state: VehicleState | None = None
         self._specs: dict[int, _FastSpec | None] = {}
         self._handlers: dict[int, Callable[..., None]] = {
@@ -613,7 +620,7 @@ class VehicleLink:
 
     def _on_position(
         self,
-        _now_s: float,
+        now_s: float,
         _component: int,
         time_boot_ms: int,
         lat_e7: int,
@@ -630,6 +637,12 @@ class VehicleLink:
             raise ValueError("non-finite position")
         t = self._telemetry
         t.time_s = time_boot_ms * 1e-3
+        if self.config.map_vehicle_clock:
+            sample = now_s - t.time_s
+            offset = self._clock_offset_s
+            if offset is None or sample < offset or sample > offset + self.config.link_timeout_s:
+                offset = self._clock_offset_s = sample  # first, faster, or a restarted clock
+            t.time_s += offset
         t.north_m, t.east_m, t.down_m, t.speed_mps = north, east, down, speed
         if speed > 0.5:
             t.course_rad = math.atan2(ve, vn)
@@ -703,6 +716,7 @@ class VehicleLink:
 
     def _connect(self) -> None:
         self.link_ok = True
+        self._clock_offset_s = None  # the vehicle may have restarted its clock
         if self.ever_connected:
             self.counters.regains += 1
             self._event("link_regained")

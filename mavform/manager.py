@@ -26,9 +26,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
+from pymavlink.dialects.v20 import common as mavlink2
+
 from mavform.clock import LockstepClock, WallClock, unix_time_s, wall_s
 from mavform.controller import ControllerOutput, FormationController
-from mavform.link import DatagramFilter, Home, LinkConfig, TrafficReport, VehicleLink
+from mavform.keyfile import SecretKey
+from mavform.link import (
+    GCS_COMPID,
+    GCS_SYSID,
+    DatagramFilter,
+    Home,
+    LinkConfig,
+    TrafficReport,
+    VehicleLink,
+)
+from mavform.mavlink_codec import MavlinkCodec, signing_timestamp_from_seconds
 from mavform.outputs import (
     LOCKSTEP_EPOCH_UNIX_S,
     EventLog,
@@ -137,6 +149,7 @@ class Manager:
         bus: Bus | None = None,
         filter_factory: FilterFactory | None = None,
         controller: FormationController | None = None,
+        signing_key: SecretKey | None = None,
     ) -> None:
         self.scenario = scenario
         self.config = config or ManagerConfig()
@@ -177,9 +190,17 @@ class Manager:
                 kwargs["tx_filter"] = tx
             if rx is not None:
                 kwargs["rx_filter"] = rx
+            if signing_key is not None:
+                kwargs["codec"] = self._signing_codec(signing_key)
             self.links[sysid] = VehicleLink(
                 LinkConfig(
-                    sysid, host, port, home, profile=cfg.profile, setpoint_rate_hz=cfg.tick_hz
+                    sysid,
+                    host,
+                    port,
+                    home,
+                    profile=cfg.profile,
+                    setpoint_rate_hz=cfg.tick_hz,
+                    map_vehicle_clock=not cfg.lockstep,
                 ),
                 frame_sink=sink,
                 event_sink=self._link_events.append,
@@ -218,6 +239,24 @@ class Manager:
             if hasattr(link._tx_filter, "poll") or hasattr(link._rx_filter, "poll")
         ]
         self.supervisor = Supervisor(self, bus)
+
+    # --- signing -----------------------------------------------------------
+
+    def _signing_codec(self, key: SecretKey) -> MavlinkCodec:
+        """A GCS codec that signs everything it sends and refuses unsigned input but HEARTBEAT.
+
+        Signing timestamps come from simulation time in lockstep (deterministic
+        runs), from the wall clock in real time. The traffic source's link stays
+        unsigned (a local process without the key).
+        """
+        stamp = signing_timestamp_from_seconds(self.now_s) if self.config.lockstep else None
+        codec = MavlinkCodec(GCS_SYSID, GCS_COMPID, timestamp_fn=stamp)
+        codec.setup_signing(
+            key.reveal(),
+            sign_outgoing=True,
+            allow_unsigned_callback=lambda msgid: msgid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+        )
+        return codec
 
     # --- time --------------------------------------------------------------
 
@@ -291,8 +330,19 @@ class Manager:
         while pending:
             if all(link.config.sysid in self._lagging for link in pending):
                 limit = self.config.lagging_timeout_s
+                if all(link.ever_connected and not link.link_ok for link in pending):
+                    limit = 0.0  # declared lost: never waited for again until it is back
             remaining = limit - (wall_s() - start)
             if remaining <= 0.0:
+                # One last look without waiting: a lost or restarted participant is read
+                # (and can come back) without being waited for.
+                try:
+                    readable, _, _ = select.select(pending, [], [], 0.0)
+                except InterruptedError:
+                    readable = []
+                for link in readable:
+                    link.receive(now_s)
+                pending = [lk for lk in pending if (lk.done_ms or -1) < t_ms]
                 for link in pending:
                     sid = link.config.sysid
                     self.missed_steps[sid] = self.missed_steps.get(sid, 0) + 1

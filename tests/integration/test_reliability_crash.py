@@ -171,10 +171,6 @@ def _first_modes(tlog: Path, sysid: int, n: int) -> list[str]:
     return modes
 
 
-@pytest.mark.xfail(
-    reason="link.py stamps states with the vehicle's clock; an attached manager's differs",
-    strict=False,
-)
 def test_kill_9_of_the_manager_vehicles_loiter_attached_manager_resumes(
     tmp_path: Path, cleanup: list
 ) -> None:
