@@ -140,16 +140,42 @@ def _parse_cell(name: str, text: str) -> object:
     return float(text) if text else None
 
 
+def _open_raw(path: Path) -> IO[bytes]:
+    """An unbuffered binary file: every :func:`_write_whole` goes straight to the OS."""
+    try:
+        return path.open("wb", buffering=0)
+    except OSError as exc:
+        raise OutputError(f"cannot write {path}: {exc}") from exc
+
+
+def _write_whole(file: IO[bytes], data: bytes) -> None:
+    """Write ``data`` with as few ``write`` calls as the OS allows (normally one).
+
+    A chunk always ends on a record boundary (a whole CSV line, a whole tlog
+    record), so a ``kill -9`` between chunks leaves only whole records on disk.
+    """
+    view = memoryview(data)
+    for _ in range(1_000_000):
+        if not view:
+            return
+        written = file.write(view)
+        if written is None or written <= 0:
+            raise OutputError(f"cannot write {getattr(file, 'name', 'output')}: short write")
+        view = view[written:]
+    raise OutputError("write did not complete")
+
+
 class TimeseriesWriter:
-    """Appends rows to timeseries.csv in memory, written and flushed once per sim second."""
+    """Appends rows to timeseries.csv in memory, written once per sim second in whole lines.
+
+    Each flush is one ``write`` to an unbuffered file of whole lines, so a
+    ``kill -9`` loses at most the last second and never leaves half a line.
+    """
 
     def __init__(self, path: Path, flush_period_s: float = 1.0) -> None:
         self.path = path
-        try:
-            self._file: IO[str] = path.open("w", newline="", encoding="ascii")
-        except OSError as exc:
-            raise OutputError(f"cannot write {path}: {exc}") from exc
-        self._file.write(",".join(TIMESERIES_COLUMNS) + "\n")
+        self._file: IO[bytes] = _open_raw(path)
+        _write_whole(self._file, (",".join(TIMESERIES_COLUMNS) + "\n").encode("ascii"))
         self._flush_period_s = flush_period_s
         self._last_flush_s = -math.inf
         self._lines: list[str] = []
@@ -174,11 +200,10 @@ class TimeseriesWriter:
             self._last_flush_s = time_s
 
     def flush(self) -> None:
-        """Write the buffered rows and flush them to the OS."""
+        """Write the buffered rows to the OS (one write of whole lines)."""
         if self._lines:
-            self._file.write("".join(self._lines))
+            _write_whole(self._file, "".join(self._lines).encode("ascii"))
             self._lines.clear()
-        self._file.flush()
 
     def close(self) -> None:
         """Flush and close."""
@@ -188,11 +213,17 @@ class TimeseriesWriter:
 
 
 def read_timeseries(path: Path) -> list[dict[str, object]]:
-    """Read timeseries.csv back into dicts keyed by column (None for empty cells)."""
+    """Read timeseries.csv back into dicts keyed by column (None for empty cells).
+
+    A last line without its newline (a file cut by a crash mid-write) is
+    dropped, not parsed.
+    """
     try:
         text = path.read_text(encoding="ascii")
     except (OSError, UnicodeDecodeError) as exc:
         raise OutputError(f"cannot read {path}: {exc}") from exc
+    if text and not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]
     reader = csv.DictReader(io.StringIO(text))
     if tuple(reader.fieldnames or ()) != TIMESERIES_COLUMNS:
         raise OutputError(f"{path}: unexpected header {reader.fieldnames}")
@@ -208,16 +239,14 @@ def read_timeseries(path: Path) -> list[dict[str, object]]:
 class TlogWriter:
     """Standard tlog: 8-byte big-endian microsecond timestamp + raw MAVLink frame.
 
-    Records are gathered in memory and written (and flushed) once per
-    ``flush_period_s`` of simulation time, in the order they were logged.
+    Records are gathered in memory and written once per ``flush_period_s`` of
+    simulation time, in the order they were logged, as one ``write`` of whole
+    records to an unbuffered file (a ``kill -9`` never leaves half a record).
     """
 
     def __init__(self, path: Path, epoch_unix_s: float, flush_period_s: float = 1.0) -> None:
         self.path = path
-        try:
-            self._file: IO[bytes] = path.open("wb")
-        except OSError as exc:
-            raise OutputError(f"cannot write {path}: {exc}") from exc
+        self._file: IO[bytes] = _open_raw(path)
         self._epoch_us = round(epoch_unix_s * 1e6)
         self._flush_period_s = flush_period_s
         self._last_flush_s = -math.inf
@@ -240,11 +269,10 @@ class TlogWriter:
             self._last_flush_s = time_s
 
     def flush(self) -> None:
-        """Write the buffered records and flush them to the OS."""
+        """Write the buffered records to the OS (one write of whole records)."""
         if self._parts:
-            self._file.write(b"".join(self._parts))
+            _write_whole(self._file, b"".join(self._parts))
             self._parts.clear()
-        self._file.flush()
 
     def close(self) -> None:
         """Flush and close."""

@@ -1,0 +1,50 @@
+"""timeseries.csv and tlogs as a crash leaves them: whole records on disk, a cut tail ignored."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mavform.outputs import TIMESERIES_COLUMNS, TimeseriesWriter, TlogWriter, read_timeseries
+
+
+def _values(t: float, sysid: int) -> list[object]:
+    row: dict[str, object] = {name: 0.0 for name in TIMESERIES_COLUMNS}
+    row.update(time_s=t, sysid=sysid, role="leader", fault="", mode="OFFBOARD")
+    row.update(avoiding=0, armed=1, link_ok=1, e_f_m=None, e_l_m=None)
+    return [row[name] for name in TIMESERIES_COLUMNS]
+
+
+def test_unflushed_rows_are_at_most_one_second_and_disk_has_whole_lines(tmp_path: Path) -> None:
+    path = tmp_path / "timeseries.csv"
+    w = TimeseriesWriter(path)
+    for k in range(101):  # 5 s at 20 Hz, never closed (as after kill -9)
+        w.write_values(_values(k * 0.05, 1))
+        text = path.read_text(encoding="ascii")
+        assert text.endswith("\n")
+        on_disk = text.splitlines()[1:]
+        assert all(len(line.split(",")) == len(TIMESERIES_COLUMNS) for line in on_disk)
+        last = float(on_disk[-1].split(",")[0]) if on_disk else 0.0
+        assert k * 0.05 - last <= 1.0 + 1e-9
+
+
+def test_reader_drops_a_cut_last_line(tmp_path: Path) -> None:
+    path = tmp_path / "timeseries.csv"
+    w = TimeseriesWriter(path)
+    for k in range(3):
+        w.write_values(_values(k * 1.0, 1))
+    w.close()
+    whole = path.read_bytes()
+    path.write_bytes(whole + b"3.000,1,lea")
+    rows = read_timeseries(path)
+    assert [r["time_s"] for r in rows] == [0.0, 1.0, 2.0]
+
+
+def test_tlog_is_written_in_whole_records(tmp_path: Path) -> None:
+    path = tmp_path / "v.tlog"
+    t = TlogWriter(path, 1_735_689_600.0)
+    frame = bytes([0xFD, 9, 0, 0, 0, 1, 1, 0, 0, 0]) + bytes(9) + b"\x00\x00"
+    for k in range(60):
+        t.write(k * 0.05, frame)
+        size = path.stat().st_size
+        assert size % (8 + len(frame)) == 0
+    assert path.stat().st_size >= (8 + len(frame)) * 40  # at most ~1 s behind
