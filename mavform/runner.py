@@ -249,16 +249,11 @@ def vehicle_argv(
         str(sysid),
         "--listen",
         f"127.0.0.1:{int(port)}",
-        "--home",
-        f"{home.lat_deg!r},{home.lon_deg!r},{home.alt_m!r}",
-        "--north",
-        repr(start.north_m),
-        "--east",
-        repr(start.east_m),
-        "--heading",
-        repr(start.heading_deg),
-        "--speed",
-        repr(start.speed_mps),
+        f"--home={home.lat_deg!r},{home.lon_deg!r},{home.alt_m!r}",
+        f"--north={start.north_m!r}",
+        f"--east={start.east_m!r}",
+        f"--heading={start.heading_deg!r}",
+        f"--speed={start.speed_mps!r}",
     ]
     if lockstep:
         argv.append("--lockstep")
@@ -280,14 +275,15 @@ def traffic_argv(scenario: Scenario, lockstep: bool) -> list[str]:
         "mavform.traffic",
         "--listen",
         "127.0.0.1:0",
-        "--home",
-        f"{home.lat_deg!r},{home.lon_deg!r},{home.alt_m!r}",
+        # "--flag=value": a value starting with "-" (a south-west obstacle,
+        # a southern home) must not read as an option.
+        f"--home={home.lat_deg!r},{home.lon_deg!r},{home.alt_m!r}",
     ]
     for ob in scenario.obstacles:
-        argv += [
-            "--obstacle",
-            f"{ob.north_m!r},{ob.east_m!r},{ob.north_mps!r},{ob.east_mps!r},0.0,{ob.icao_address}",
-        ]
+        argv.append(
+            f"--obstacle={ob.north_m!r},{ob.east_m!r},{ob.north_mps!r},{ob.east_mps!r},0.0,"
+            f"{ob.icao_address}"
+        )
     if lockstep:
         argv.append("--lockstep")
     return argv

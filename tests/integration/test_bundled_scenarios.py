@@ -1,0 +1,65 @@
+"""Integration: every bundled scenario end to end in lockstep, over MAVLink/UDP processes.
+
+Issue 3's invariants, checked on the real path (sim-vehicle processes, the
+traffic source, the manager): with avoidance on no separation falls below
+d_min in any bundled scenario; every follower whose fault (if any) the MRAC
+accommodates ends within 2 m of its slot; a fault it cannot accommodate is
+named as such in the metrics (``recovered_at_s`` null) while the others keep
+formation around it. For the two threat scenarios the other side is shown
+too: with ``--no-avoidance`` the separation does fall below d_min.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from mavform.runner import run_scenario
+from mavform.scenario import list_bundled, load_scenario
+
+D_MIN_M = 50.0
+FINAL_ERROR_M = 2.0
+
+
+def _min_separation_m(metrics: dict[str, Any]) -> float:
+    sep = metrics["min_separation_m"]
+    values = [sep["uav_uav"]]
+    if sep["uav_obstacle"] is not None:
+        values.append(sep["uav_obstacle"])
+    return min(values)
+
+
+def _run(name: str, out: Path, *, avoidance: bool = True) -> dict[str, Any]:
+    return run_scenario(load_scenario(name), out, avoidance=avoidance, make_plots=False)
+
+
+def test_every_bundled_scenario_is_covered() -> None:
+    assert set(list_bundled()) == {"paper-s1", "paper-s2", "threat-obstacle", "threat-fault"}
+
+
+@pytest.mark.parametrize("name", ["paper-s2", "threat-obstacle", "threat-fault"])
+def test_bundled_scenario_keeps_d_min_and_formation(name: str, tmp_path: Path) -> None:
+    # paper-s1 is checked whole in test_run.py (shared fixture with its other tests).
+    m = _run(name, tmp_path / "run")
+    assert _min_separation_m(m) >= D_MIN_M, m["min_separation_m"]
+    unaccommodated = {str(f["sysid"]) for f in m["faults"] if f["recovered_at_s"] is None}
+    for sysid, f in m["followers"].items():
+        if sysid in unaccommodated:
+            continue
+        assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < FINAL_ERROR_M, (sysid, f)
+    if name == "threat-fault":
+        # The stuck rudder is beyond the MRAC: the metrics must say so.
+        assert unaccommodated, m["faults"]
+    else:
+        assert not unaccommodated, m["faults"]
+    assert m["vehicles_lost"] == []
+
+
+@pytest.mark.parametrize("name", ["threat-obstacle", "threat-fault"])
+def test_threat_is_real_without_avoidance(name: str, tmp_path: Path) -> None:
+    m = _run(name, tmp_path / "run", avoidance=False)
+    assert _min_separation_m(m) < D_MIN_M, m["min_separation_m"]
+    assert m["avoidance"] == []
