@@ -182,6 +182,26 @@ def add_subcommands(subparsers: Any) -> None:
     )
     _add_connect(b)
     b.add_argument("--listen", action="append", metavar="ENDPOINT", help="zenoh listen endpoint")
+    b.add_argument(
+        "--signing-key-file",
+        metavar="FILE",
+        help="MAVLink 2 signing key (64 hex, mode 600): the vehicle side drops unsigned, "
+        "wrongly signed and replayed tx frames; the far side signs unsigned client frames",
+    )
+    b.add_argument(
+        "--signing-link-id",
+        type=int,
+        default=0,
+        metavar="N",
+        help="far side: signing link id 0..255 (give each far-side bridge its own)",
+    )
+    b.add_argument(
+        "--stats-interval-s",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="log the frame counters every S s (a WARNING when frames were refused)",
+    )
     b.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S s")
     b.set_defaults(func=_cmd_bridge)
 
