@@ -9,6 +9,13 @@ time_boot_ms=T)`` and answers "done at T" (docs/CONTRACTS.md), so the manager
 sees the same obstacle positions on every rerun. Because the manager takes
 obstacles from ADSB_VEHICLE on any link, a real ADS-B receiver works as well.
 
+With ``--signing-key-file F`` everything it sends (ADSB_VEHICLE, HEARTBEAT,
+the lockstep "done") is MAVLink 2 signed, with signing timestamps from
+simulation time in lockstep (reruns stay byte-identical) and from the wall
+clock in real time; unsigned, wrongly signed and replayed input is refused
+and counted (only HEARTBEAT may arrive unsigned), so an unsigned or forged
+step request never moves its clock.
+
 Run it as ``python -m mavform.traffic --obstacle N,E,VN,VE ...``.
 """
 
@@ -24,8 +31,9 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.clock import WallClock, lockstep_target_ok, wall_s
+from mavform.keyfile import KeyFileError, SecretKey, load_key_file
 from mavform.link import Home, LocalFrame
-from mavform.mavlink_codec import MavlinkCodec
+from mavform.mavlink_codec import MavlinkCodec, signing_timestamp_from_seconds, split_frames
 from mavform.udp import UdpEndpoint, UdpError, parse_host_port
 
 log = logging.getLogger(__name__)
@@ -43,6 +51,14 @@ ADSB_VALID_FLAGS = (
     | mavlink2.ADSB_FLAGS_VALID_VELOCITY
     | mavlink2.ADSB_FLAGS_VALID_CALLSIGN
 )
+SIGNING_LOG_INTERVAL_S = 5.0
+"""At most one warning about refused signatures per this much wall time."""
+
+
+def _frame_msgid(frame: bytes | bytearray) -> int:
+    if frame[0] == mavlink2.PROTOCOL_MARKER_V1:
+        return frame[5]
+    return frame[7] | frame[8] << 8 | frame[9] << 16
 
 
 class TrafficError(Exception):
@@ -146,12 +162,27 @@ class TrafficSource:
         *,
         rate_hz: float = 5.0,
         step_ms: int = 10,
+        signing_key: SecretKey | None = None,
+        lockstep: bool = False,
     ) -> None:
         if rate_hz <= 0.0 or step_ms <= 0:
             raise TrafficError("rate and step must be positive")
         self.tracks = tuple(tracks)
         self.endpoint = endpoint
-        self.codec = MavlinkCodec(TRAFFIC_SYSID, TRAFFIC_COMPID)
+        self._sign_ms = 0
+        stamp = signing_timestamp_from_seconds(lambda: self._sign_ms * 1e-3) if lockstep else None
+        self.codec = MavlinkCodec(TRAFFIC_SYSID, TRAFFIC_COMPID, timestamp_fn=stamp)
+        if signing_key is not None:
+            self.codec.setup_signing(
+                signing_key.reveal(),
+                sign_outgoing=True,
+                allow_unsigned_callback=lambda msgid: msgid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+            )
+            log.info("signing on, key %s", signing_key.fingerprint)
+        self.steps_refused = 0
+        """SYSTEM_TIME frames (lockstep step requests) refused by signing."""
+        self._signing_logged = 0
+        self._signing_log_s = -SIGNING_LOG_INTERVAL_S
         self.frame = LocalFrame(home)
         self.period_ms = max(step_ms, round(1000.0 / rate_hz))
         self.step_ms = step_ms
@@ -170,6 +201,7 @@ class TrafficSource:
             due = min(self._next_report_ms, self._next_heartbeat_ms)
             if due > t_ms:
                 break
+            self._sign_ms = max(self._sign_ms, due)
             if due == self._next_heartbeat_ms:
                 self._broadcast(
                     self.codec.mav.heartbeat_encode(
@@ -191,14 +223,53 @@ class TrafficSource:
                     self.sent += 1
                 self._next_report_ms += self.period_ms
         self.time_ms = max(self.time_ms, t_ms)
+        self._sign_ms = max(self._sign_ms, self.time_ms)
 
     def handle(self, data: bytes) -> int | None:
         """Process one datagram; returns T of a lockstep SYSTEM_TIME(0, T) if it held one."""
         lockstep_t: int | None = None
-        for msg in self.codec.decode(data):
+        for msg in self._decode(data):
             if msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME and msg.time_unix_usec == 0:
                 lockstep_t = int(msg.time_boot_ms)
         return lockstep_t
+
+    def _decode(self, data: bytes) -> list[mavlink2.MAVLink_message]:
+        """Decode a datagram; with signing, frame by frame to count refused step requests."""
+        codec = self.codec
+        if not codec.signing_enabled:
+            return codec.decode(data)
+        frames = split_frames(data)
+        if frames is None:  # not clean: the robust parser, refusals counted by the codec
+            msgs = codec.decode(data)
+        else:
+            msgs = []
+            for frame in frames:
+                refused = codec.stats.signature_rejected
+                msgs += codec.decode(bytes(frame))
+                if codec.stats.signature_rejected > refused and (
+                    _frame_msgid(frame) == mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME
+                ):
+                    self.steps_refused += 1
+        self._log_refusals()
+        return msgs
+
+    def _log_refusals(self) -> None:
+        """A rate-limited warning when signing refused frames since the last one."""
+        stats = self.codec.stats
+        if stats.signature_rejected == self._signing_logged:
+            return
+        now_s = wall_s()
+        if now_s - self._signing_log_s < SIGNING_LOG_INTERVAL_S:
+            return
+        self._signing_log_s = now_s
+        self._signing_logged = stats.signature_rejected
+        log.warning(
+            "signing refused: unsigned %d bad %d replay %d (step requests %d)",
+            stats.unsigned_rejected,
+            stats.bad_signature,
+            stats.replayed,
+            self.steps_refused,
+        )
 
     def run_lockstep(self, idle_timeout_s: float = 30.0) -> None:
         """Serve the clock master until it goes quiet for ``idle_timeout_s`` (wall)."""
@@ -244,6 +315,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--lockstep", action="store_true", help="advance only on SYSTEM_TIME")
     parser.add_argument("--idle-timeout-s", type=float, default=30.0)
     parser.add_argument("--duration-s", type=float, default=None)
+    parser.add_argument(
+        "--signing-key-file",
+        metavar="FILE",
+        help="MAVLink 2 signing key (64 hex, mode 600): sign all output, refuse unsigned input",
+    )
     return parser
 
 
@@ -254,14 +330,22 @@ def main(argv: list[str] | None = None) -> int:
         tracks = [parse_track(t) for t in args.obstacle]
         home = parse_home(args.home)
         host, port = parse_host_port(args.listen)
+        key = load_key_file(args.signing_key_file) if args.signing_key_file else None
         endpoint = UdpEndpoint(host, port)
-    except (TrafficError, UdpError) as exc:
+    except (TrafficError, UdpError, KeyFileError) as exc:
         print(f"mavform traffic: error: {exc}", file=sys.stderr)
         return 2
     with endpoint:
         bound_host, bound_port = endpoint.address
         print(f"traffic listening on {bound_host}:{bound_port}", flush=True)
-        source = TrafficSource(tracks, home, endpoint, rate_hz=args.rate_hz)
+        source = TrafficSource(
+            tracks,
+            home,
+            endpoint,
+            rate_hz=args.rate_hz,
+            signing_key=key,
+            lockstep=args.lockstep,
+        )
         try:
             if args.lockstep:
                 source.run_lockstep(args.idle_timeout_s)
