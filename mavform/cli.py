@@ -181,6 +181,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration-s", type=float, default=None, help=argparse.SUPPRESS)
     run.add_argument("--no-plots", action="store_true", help=argparse.SUPPRESS)
     run.add_argument("--fleet", default=None, help="zenoh fleet name (default: scenario name)")
+    run.add_argument(
+        "--vehicles-per-process",
+        type=int,
+        default=1,
+        metavar="K",
+        help="UAVs hosted per sim-vehicle process (1: one process each; 0: all in one)",
+    )
     _add_bus_arguments(run)
     _add_reliability_arguments(run)
 
@@ -229,6 +236,10 @@ def _run(args: argparse.Namespace) -> int:
     orphan = args.orphan_timeout_s
     if not orphan >= 0.0:
         return _fail("--orphan-timeout-s must be >= 0")
+    if args.vehicles_per_process < 0:
+        return _fail("--vehicles-per-process must be >= 0 (0: all in one process)")
+    if args.respawn_lost and args.vehicles_per_process != 1 and len(scenario.sysids) > 1:
+        return _fail("--respawn-lost needs --vehicles-per-process 1 (one process per vehicle)")
     out_dir = args.out if args.out is not None else default_out_dir(scenario.name)
     from mavform.bus_schema import fleet_from_scenario_name
 
@@ -255,6 +266,7 @@ def _run(args: argparse.Namespace) -> int:
             orphan_timeout_s=orphan if orphan > 0.0 else None,
             respawn_lost=args.respawn_lost,
             attach=attach,
+            vehicles_per_process=args.vehicles_per_process,
         )
     except RunError as exc:
         return _fail(str(exc))

@@ -2,7 +2,10 @@
 
 :func:`run_scenario` starts one ``sim-vehicle`` process per UAV (``--listen
 127.0.0.1:0``; the port is read from the first stdout line, docs/CONTRACTS.md
-"Ports and processes"), a traffic source when the scenario has obstacles,
+"Ports and processes"), or with ``vehicles_per_process`` K > 1 (0 = all)
+``ceil(n / K)`` processes each hosting K vehicles on one batched fleet
+(``sim-vehicle --vehicle ...``, one port line per vehicle), a traffic source
+when the scenario has obstacles,
 then runs :class:`mavform.manager.Manager` and writes metrics.json and the
 plots. With a ``bus`` (:class:`mavform.bus.FleetBus`) the manager publishes
 the fleet at ``publish_hz`` and obeys operator commands; ``bus_wait_s`` waits
@@ -22,8 +25,9 @@ the manager signs everything it sends; ``orphan_timeout_s`` makes the
 vehicles exit on their own when this runner dies (``sim-vehicle
 --orphan-timeout``); ``respawn_lost`` restarts a vehicle whose process died,
 on the same port, at its dead-reckoned state, once the manager has declared
-it lost; ``attach`` flies vehicles that are already running (a manager
-restarted after a crash picks its fleet up) instead of starting them. The
+it lost (one process per vehicle only); ``attach`` flies vehicles that are
+already running (a manager restarted after a crash picks its fleet up)
+instead of starting them. The
 endpoints of the processes started are written to ``processes.json`` in the
 run directory, so that a new manager can be attached after a crash.
 """
@@ -32,6 +36,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import re
 import select
 import shutil
@@ -63,13 +68,15 @@ class RunError(Exception):
 
 @dataclass
 class Process:
-    """A child process the runner started, with its endpoint."""
+    """A child process the runner started, with its endpoint(s)."""
 
     name: str
     popen: subprocess.Popen[str]
     host: str
     port: int
     stderr_path: Path
+    endpoints: tuple[tuple[str, int], ...] = ()
+    """Every endpoint it reported, in order (one per hosted vehicle); host/port = the first."""
 
 
 @dataclass
@@ -122,6 +129,17 @@ def _drain(stream: IO[str]) -> None:
         pass
 
 
+def child_env() -> dict[str, str]:
+    """The children's environment: ours, with single-threaded BLAS unless set otherwise.
+
+    The children's matrices are tiny (a few by a few); OpenBLAS's thread pool
+    only costs its start (measured: 0.68 -> 0.45 s CPU per sim-vehicle start).
+    """
+    env = dict(os.environ)
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
+    return env
+
+
 def _spawn(name: str, argv: Sequence[str], log_dir: Path) -> tuple[subprocess.Popen[str], Path]:
     stderr_path = log_dir / f"{name}.stderr.log"
     with stderr_path.open("w", encoding="utf-8") as err:
@@ -132,6 +150,7 @@ def _spawn(name: str, argv: Sequence[str], log_dir: Path) -> tuple[subprocess.Po
                 stdout=subprocess.PIPE,
                 stderr=err,
                 text=True,
+                env=child_env(),
                 start_new_session=True,  # Ctrl-C reaches us; we stop the children in order
             )
         except OSError as exc:
@@ -140,23 +159,44 @@ def _spawn(name: str, argv: Sequence[str], log_dir: Path) -> tuple[subprocess.Po
 
 
 def _read_port(
-    name: str, popen: subprocess.Popen[str], stderr_path: Path, deadline_s: float
+    name: str,
+    popen: subprocess.Popen[str],
+    stderr_path: Path,
+    deadline_s: float,
+    count: int = 1,
 ) -> Process:
+    """Read ``count`` "listening on HOST:PORT" lines (bounded by ``deadline_s``)."""
     assert popen.stdout is not None
+    # Raw reads on the descriptor: several lines may come in one read, and a
+    # text wrapper's buffer would hide them from select.
+    fd = popen.stdout.fileno()
+    endpoints: list[tuple[str, int]] = []
+    buffer = b""
     line = ""
-    while wall_s() < deadline_s:
-        readable, _, _ = select.select([popen.stdout], [], [], max(0.0, deadline_s - wall_s()))
-        if readable:
-            line = popen.stdout.readline()
+    while len(endpoints) < count and wall_s() < deadline_s:
+        if b"\n" not in buffer:
+            readable, _, _ = select.select([fd], [], [], max(0.0, deadline_s - wall_s()))
+            if not readable:
+                continue
+            chunk = os.read(fd, 4096)
+            if not chunk:
+                break  # the child closed stdout (it exited)
+            buffer += chunk
+            continue
+        raw, buffer = buffer.split(b"\n", 1)
+        line = raw.decode("utf-8", errors="replace")
+        m = _PORT_LINE.search(line)
+        if m is None:
             break
-    m = _PORT_LINE.search(line)
-    if m is None:
+        endpoints.append((m.group(1), int(m.group(2))))
+    if len(endpoints) < count:
         _stop_one(popen)
         detail = stderr_path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
         hint = detail[-1] if detail else (line.strip() or "no output")
         raise RunError(f"{name} did not report its port: {hint}")
     threading.Thread(target=_drain, args=(popen.stdout,), daemon=True).start()
-    return Process(name, popen, m.group(1), int(m.group(2)), stderr_path)
+    host, port = endpoints[0]
+    return Process(name, popen, host, port, stderr_path, tuple(endpoints))
 
 
 def start_processes(
@@ -164,11 +204,13 @@ def start_processes(
     log_dir: Path,
     handle: RunHandle,
     timeout_s: float,
+    counts: Sequence[int] | None = None,
 ) -> list[Process]:
-    """Start every command at once (their imports overlap), then read each one's port line.
+    """Start every command at once (their imports overlap), then read each one's port lines.
 
-    Every process started is recorded in ``handle`` before anything can fail,
-    so the caller's ``stop_all`` reaches all of them.
+    ``counts[k]``: how many endpoints command k reports (one per hosted
+    vehicle; default 1). Every process started is recorded in ``handle``
+    before anything can fail, so the caller's ``stop_all`` reaches all of them.
     """
     spawned: list[tuple[str, subprocess.Popen[str], Path]] = []
     for name, argv in commands:
@@ -178,7 +220,8 @@ def start_processes(
     deadline = wall_s() + timeout_s
     out: list[Process] = []
     for k, (name, popen, stderr_path) in enumerate(spawned):
-        proc = _read_port(name, popen, stderr_path, deadline)
+        count = 1 if counts is None else counts[k]
+        proc = _read_port(name, popen, stderr_path, deadline, count)
         handle.processes[len(handle.processes) - len(spawned) + k] = proc
         out.append(proc)
     return out
@@ -196,13 +239,19 @@ def _stop_one(popen: subprocess.Popen[str], timeout_s: float = 3.0) -> None:
 
 
 def stop_all(handle: RunHandle, timeout_s: float = 3.0) -> None:
-    """Terminate every process of ``handle``, wait (bounded), kill what is left."""
+    """Terminate every process of ``handle``, wait (bounded), kill what is left.
+
+    All are signalled first and then waited for against one shared deadline
+    (``Popen.wait`` returns as soon as the child exits), so the whole stop
+    takes as long as the slowest child, at most ``timeout_s`` before kill.
+    """
     for p in handle.processes:
         if p.popen.poll() is None:
             p.popen.terminate()
+    deadline = wall_s() + timeout_s
     for p in handle.processes:
         try:
-            p.popen.wait(timeout=timeout_s)
+            p.popen.wait(timeout=max(0.0, deadline - wall_s()))
         except subprocess.TimeoutExpired:
             p.popen.kill()
             p.popen.wait(timeout=timeout_s)
@@ -264,6 +313,52 @@ def vehicle_argv(
     if orphan_timeout_s is not None:
         argv += ["--orphan-timeout", repr(float(orphan_timeout_s))]
     return argv
+
+
+def host_argv(
+    scenario: Scenario,
+    sysids: Sequence[int],
+    lockstep: bool,
+    command: Sequence[str] | None = None,
+    ftc: bool = True,
+    *,
+    signing_key_file: Path | None = None,
+    orphan_timeout_s: float | None = None,
+) -> list[str]:
+    """One ``sim-vehicle`` hosting ``sysids`` (``--vehicle SYSID:N,E,HDG,SPEED`` each).
+
+    Each vehicle gets its own free port on 127.0.0.1 and reports it on its
+    own stdout line, in ``sysids`` order.
+    """
+    home = scenario.home
+    argv = [
+        *(command or _sim_vehicle_command()),
+        "--listen",
+        "127.0.0.1:0",
+        f"--home={home.lat_deg!r},{home.lon_deg!r},{home.alt_m!r}",
+    ]
+    for sysid in sysids:
+        s = scenario.start_of(sysid)
+        speed = s.speed_mps if s.speed_mps is not None else scenario.leader.speed_mps
+        argv.append(f"--vehicle={sysid}:{s.north_m!r},{s.east_m!r},{s.heading_deg!r},{speed!r}")
+    if lockstep:
+        argv.append("--lockstep")
+    if not ftc:
+        argv.append("--no-ftc")
+    if signing_key_file is not None:
+        argv += ["--signing-key-file", str(signing_key_file)]
+    if orphan_timeout_s is not None:
+        argv += ["--orphan-timeout", repr(float(orphan_timeout_s))]
+    return argv
+
+
+def vehicle_groups(sysids: Sequence[int], vehicles_per_process: int) -> list[list[int]]:
+    """``sysids`` cut into processes of ``vehicles_per_process`` (0 = all in one)."""
+    if vehicles_per_process < 0:
+        raise RunError("--vehicles-per-process must be >= 0 (0 = all in one process)")
+    k = len(sysids) if vehicles_per_process == 0 else vehicles_per_process
+    k = max(k, 1)
+    return [list(sysids[i : i + k]) for i in range(0, len(sysids), k)]
 
 
 def traffic_argv(scenario: Scenario, lockstep: bool) -> list[str]:
@@ -449,13 +544,22 @@ def run_scenario(
     orphan_timeout_s: float | None = None,
     respawn_lost: bool = False,
     attach: Mapping[int, tuple[str, int]] | None = None,
+    vehicles_per_process: int = 1,
 ) -> dict[str, Any]:
     """Fly ``scenario`` end to end over MAVLink/UDP and return its metrics (metrics.json).
 
     ``attach`` (sysid -> (host, port) of every vehicle) flies vehicles that
     are already running, in real time only; nothing is started for them and
-    nothing of theirs is stopped at the end.
+    nothing of theirs is stopped at the end. ``vehicles_per_process`` K
+    hosts K vehicles per ``sim-vehicle`` (0 = all in one); ``respawn_lost``
+    needs K = 1 (a respawn restarts one vehicle's process, not its hosts').
     """
+    groups = vehicle_groups(scenario.sysids, vehicles_per_process)
+    if respawn_lost and any(len(g) > 1 for g in groups):
+        raise RunError(
+            "--respawn-lost needs --vehicles-per-process 1 (a respawn restarts one vehicle's "
+            "process; a host process carries several)"
+        )
     if attach is not None:
         if lockstep:
             raise RunError("--attach needs --realtime (running vehicles keep their own clock)")
@@ -487,30 +591,48 @@ def run_scenario(
 
     try:
         commands: list[tuple[str, Sequence[str]]] = []
+        counts: list[int] = []
         if attach is None:
-            commands = [(f"vehicle-{sysid}", argv_for(sysid)) for sysid in scenario.sysids]
+            for group in groups:
+                if len(group) == 1:
+                    commands.append((f"vehicle-{group[0]}", argv_for(group[0])))
+                else:
+                    name = "vehicles-" + "-".join(str(s) for s in group)
+                    argv = host_argv(
+                        scenario,
+                        group,
+                        lockstep,
+                        vehicle_command,
+                        ftc,
+                        signing_key_file=signing_key_file,
+                        orphan_timeout_s=orphan_timeout_s,
+                    )
+                    commands.append((name, argv))
+                counts.append(len(group))
         if scenario.obstacles:
             commands.append(("traffic", traffic_argv(scenario, lockstep)))
-        procs = start_processes(commands, out_dir, handle, startup_timeout_s)
+            counts.append(1)
+        procs = start_processes(commands, out_dir, handle, startup_timeout_s, counts)
+        vehicle_procs: dict[int, Process] = {}
+        vehicles: dict[int, tuple[str, int]] = {}
         if attach is None:
-            vehicle_procs = dict(zip(scenario.sysids, procs, strict=False))
-            vehicles = {sysid: (p.host, p.port) for sysid, p in vehicle_procs.items()}
+            for group, proc in zip(groups, procs, strict=False):
+                for sysid, endpoint in zip(group, proc.endpoints, strict=True):
+                    vehicle_procs[sysid] = proc
+                    vehicles[sysid] = endpoint
         else:
-            vehicle_procs = {}
             vehicles = {sysid: attach[sysid] for sysid in scenario.sysids}
-        write_processes(
-            out_dir,
-            [
-                {
-                    "name": p.name,
-                    "sysid": next((s for s, q in vehicle_procs.items() if q is p), None),
-                    "pid": p.popen.pid,
-                    "host": p.host,
-                    "port": p.port,
-                }
-                for p in procs
-            ],
-        )
+        entries: list[dict[str, object]] = [
+            {"name": p.name, "sysid": sysid, "pid": p.popen.pid, "host": h, "port": port}
+            for sysid, p in vehicle_procs.items()
+            for h, port in [vehicles[sysid]]
+        ]
+        if scenario.obstacles:
+            t = procs[-1]
+            entries.append(
+                {"name": t.name, "sysid": None, "pid": t.popen.pid, "host": t.host, "port": t.port}
+            )
+        write_processes(out_dir, entries)
         traffic = (procs[-1].host, procs[-1].port) if scenario.obstacles else None
         respawner = Respawner(
             scenario,
@@ -554,7 +676,9 @@ def run_scenario(
         result = manager.run(tick_hook)
         log.info("manager loop: %.3f s wall for %d ticks", wall_s() - loop_start, result.ticks)
     finally:
+        stop_start = wall_s()
         stop_all(handle)
+        log.info("processes stopped: %.3f s wall", wall_s() - stop_start)
     wall = wall_s() - start_wall
     return finish_run(scenario, out_dir, result, wall, make_plots=make_plots)
 

@@ -1,14 +1,18 @@
-"""``sim-vehicle``: one simulated fixed-wing UAV speaking MAVLink 2 over UDP.
+"""``sim-vehicle``: simulated fixed-wing UAVs speaking MAVLink 2 over UDP.
 
 Usable alone with MAVProxy, MAVSDK or QGroundControl::
 
     sim-vehicle --sysid 1 --out 127.0.0.1:14550          # stream to a GCS, as PX4 SITL
     sim-vehicle --sysid 2 --listen 127.0.0.1:0 --lockstep # a lockstep participant
     sim-vehicle --sysid 1 --listen 0.0.0.0:14540 --allow-remote  # QGroundControl elsewhere
+    sim-vehicle --vehicle 1:0,0,0 --vehicle 2:-100,-100,0 --lockstep  # two in one process
 
 ``--listen`` binds a port and answers whoever talks to it; the first line on
-stdout is always ``sim-vehicle <sysid> listening on HOST:PORT``. Bad
-arguments give one line on stderr and exit code 2; SIGINT/SIGTERM end it
+stdout is always ``sim-vehicle <sysid> listening on HOST:PORT``. With
+repeated ``--vehicle SYSID:NORTH,EAST,HEADING_DEG[,SPEED]`` one process hosts
+several vehicles on one batched fleet, each with its own socket, params,
+mode and failsafe; one "listening" line per vehicle comes first, in order.
+Bad arguments give one line on stderr and exit code 2; SIGINT/SIGTERM end it
 cleanly with exit code 0.
 """
 
@@ -34,6 +38,7 @@ from mavform.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_
 from sim_vehicle import __version__
 from sim_vehicle.endpoint import (
     ACTUATOR_NAMES,
+    LOCKSTEP_WAIT_S,
     VEHICLE_COMPID,
     VehicleHost,
     VehicleIdentity,
@@ -56,7 +61,7 @@ class UsageError(Exception):
 
 @dataclass(frozen=True)
 class FaultSpec:
-    """A timed stuck-actuator fault (eq 5): ``ACTUATOR:STUCK_DEG@T_S``."""
+    """A timed stuck-actuator fault (eq 5): ``[SYSID=]ACTUATOR:STUCK_DEG@T_S``."""
 
     actuator: int
     """0..3 = elevator, throttle, aileron, rudder."""
@@ -64,6 +69,24 @@ class FaultSpec:
     """Stuck value, degrees; NaN = the surface's position at injection."""
     at_s: float
     """Simulation time of injection, s."""
+    sysid: int | None = None
+    """The hosted vehicle it applies to (None: the only one)."""
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """One hosted vehicle: ``SYSID:NORTH,EAST,HEADING_DEG[,SPEED]``."""
+
+    sysid: int
+    """MAVLink system id, 1..250."""
+    north_m: float
+    """Start north of home, m."""
+    east_m: float
+    """Start east of home, m."""
+    heading_deg: float
+    """Start heading, degrees."""
+    speed_mps: float | None = None
+    """Start airspeed, m/s (None: trim)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -75,8 +98,20 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``sim-vehicle`` argument parser."""
     p = _Parser(prog="sim-vehicle", description=__doc__.splitlines()[0])
     p.add_argument("--version", action="version", version=f"sim-vehicle {__version__}")
-    p.add_argument("--sysid", type=int, required=True, help="MAVLink system id, 1..250")
-    p.add_argument("--listen", default="127.0.0.1:0", help="HOST:PORT to bind (port 0 = free)")
+    p.add_argument("--sysid", type=int, default=None, help="MAVLink system id, 1..250")
+    p.add_argument(
+        "--vehicle",
+        action="append",
+        default=[],
+        metavar="SYSID:NORTH,EAST,HEADING_DEG[,SPEED]",
+        help="host this vehicle (repeatable; instead of --sysid/--north/--east/--heading/--speed)",
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        help="HOST:PORT to bind (port 0 = free; once for all vehicles, or once per --vehicle)",
+    )
     p.add_argument("--out", action="append", default=[], help="HOST:PORT of a GCS (repeatable)")
     p.add_argument(
         "--allow-remote",
@@ -92,7 +127,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--signing-key-file", default=None, help="64-hex-char key file (mode 600)")
     p.add_argument("--no-ftc", action="store_true", help="fixed-gain baseline, MRAC off")
     p.add_argument(
-        "--fault", action="append", default=[], help="ACTUATOR:STUCK_DEG@T_S, e.g. aileron:20@60"
+        "--fault",
+        action="append",
+        default=[],
+        help="[SYSID=]ACTUATOR:STUCK_DEG@T_S, e.g. aileron:20@60 (SYSID= needed with --vehicle)",
+    )
+    p.add_argument(
+        "--lockstep-wait",
+        type=float,
+        default=LOCKSTEP_WAIT_S,
+        metavar="S",
+        help="hosting several: step without a vehicle whose GCS is silent this long (wall s)",
     )
     p.add_argument("--config", default=None, help="TOML: [vehicle], [params], [[fault]]")
     p.add_argument("--duration", type=float, default=None, help="stop after S simulated s")
@@ -108,13 +153,40 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def parse_fault(text: str) -> FaultSpec:
-    """Parse ``ACTUATOR:STUCK_DEG@T_S``; STUCK_DEG may be ``current`` (= NaN)."""
+    """Parse ``[SYSID=]ACTUATOR:STUCK_DEG@T_S``; STUCK_DEG may be ``current`` (= NaN)."""
+    sysid: int | None = None
+    body = text
+    if "=" in text:
+        sysid_text, body = text.split("=", 1)
+        try:
+            sysid = int(sysid_text)
+        except ValueError:
+            raise UsageError(f"--fault {text!r}: expected SYSID=ACTUATOR:STUCK_DEG@T_S") from None
     try:
-        name, rest = text.split(":", 1)
+        name, rest = body.split(":", 1)
         stuck_text, at_text = rest.split("@", 1)
     except ValueError:
         raise UsageError(f"--fault {text!r}: expected ACTUATOR:STUCK_DEG@T_S") from None
-    return _fault(name.strip().lower(), stuck_text.strip(), at_text.strip(), f"--fault {text!r}")
+    spec = _fault(name.strip().lower(), stuck_text.strip(), at_text.strip(), f"--fault {text!r}")
+    return replace(spec, sysid=sysid)
+
+
+def parse_vehicle(text: str) -> VehicleSpec:
+    """Parse ``SYSID:NORTH,EAST,HEADING_DEG[,SPEED]`` (``--vehicle``)."""
+    where = f"--vehicle {text!r}"
+    sysid_text, sep, rest = text.partition(":")
+    values = rest.split(",")
+    if not sep or len(values) not in (3, 4):
+        raise UsageError(f"{where}: expected SYSID:NORTH,EAST,HEADING_DEG[,SPEED]")
+    try:
+        sysid = int(sysid_text)
+        north, east, heading = (float(v) for v in values[:3])
+        speed = float(values[3]) if len(values) == 4 else None
+    except ValueError:
+        raise UsageError(f"{where}: sysid must be an integer, the rest numbers") from None
+    if not all(math.isfinite(v) for v in (north, east, heading)):
+        raise UsageError(f"{where}: start values must be finite")
+    return VehicleSpec(sysid, north, east, heading, speed)
 
 
 def _fault(name: str, stuck: object, at: object, where: str) -> FaultSpec:
@@ -190,10 +262,14 @@ def load_config(path: str) -> FileConfig:
     faults = []
     for k, entry in enumerate(data.get("fault", [])):
         where = f"--config {path}: fault[{k}]"
-        if not isinstance(entry, dict) or set(entry) - {"actuator", "stuck_deg", "at_s"}:
-            raise UsageError(f"{where}: keys are actuator, stuck_deg, at_s")
+        if not isinstance(entry, dict) or set(entry) - {"actuator", "stuck_deg", "at_s", "sysid"}:
+            raise UsageError(f"{where}: keys are actuator, stuck_deg, at_s, sysid")
         stuck = entry.get("stuck_deg", "current")
-        faults.append(_fault(str(entry.get("actuator", "")), stuck, entry.get("at_s"), where))
+        spec = _fault(str(entry.get("actuator", "")), stuck, entry.get("at_s"), where)
+        sysid = entry.get("sysid")
+        if sysid is not None and (isinstance(sysid, bool) or not isinstance(sysid, int)):
+            raise UsageError(f"{where}: sysid must be an integer")
+        faults.append(replace(spec, sysid=sysid))
     return FileConfig(dict(vehicle), {k: float(v) for k, v in params.items()}, tuple(faults))
 
 
@@ -208,54 +284,114 @@ class _Stop:
         self.requested = True
 
 
-def _setup(args: argparse.Namespace) -> tuple[VehicleHost, UdpEndpoint, list[Address]]:
-    if not 1 <= args.sysid <= 250:
+def _vehicle_specs(args: argparse.Namespace) -> list[VehicleSpec]:
+    """The hosted vehicles: ``--vehicle`` entries, or the single-vehicle flags."""
+    if not args.vehicle:
+        if args.sysid is None:
+            raise UsageError("one of --sysid or --vehicle is required")
+        for name, value in (
+            ("--north", args.north),
+            ("--east", args.east),
+            ("--heading", args.heading),
+        ):
+            if not math.isfinite(value):
+                raise UsageError(f"{name} must be finite")
+        return [VehicleSpec(args.sysid, args.north, args.east, args.heading, args.speed)]
+    single = [
+        flag
+        for flag, value, default in (
+            ("--sysid", args.sysid, None),
+            ("--north", args.north, 0.0),
+            ("--east", args.east, 0.0),
+            ("--heading", args.heading, 0.0),
+            ("--speed", args.speed, None),
+        )
+        if value != default
+    ]
+    if single:
+        raise UsageError(f"--vehicle replaces {', '.join(single)} (give each start in --vehicle)")
+    specs = [parse_vehicle(v) for v in args.vehicle]
+    sysids = [v.sysid for v in specs]
+    if len(set(sysids)) != len(sysids):
+        raise UsageError(f"--vehicle: sysids must be unique, got {sysids}")
+    return specs
+
+
+def _listen_addresses(args: argparse.Namespace, n: int) -> list[Address]:
+    """One bind address per vehicle: one ``--listen`` with port 0 serves all."""
+    texts = args.listen or ["127.0.0.1:0"]
+    try:
+        addrs = [parse_host_port(t) for t in texts]
+    except UdpError as exc:
+        raise UsageError(str(exc)) from None
+    if len(addrs) == 1 and n > 1:
+        if addrs[0][1] != 0:
+            raise UsageError("with several vehicles give one --listen per vehicle, or port 0")
+        addrs = addrs * n
+    if len(addrs) != n:
+        raise UsageError(f"{len(addrs)} --listen for {n} vehicles (give one, or one each)")
+    return addrs
+
+
+def _setup(
+    args: argparse.Namespace,
+) -> tuple[VehicleHost, list[UdpEndpoint], list[int]]:
+    specs = _vehicle_specs(args)
+    sysids = [v.sysid for v in specs]
+    if not all(1 <= sid <= 250 for sid in sysids):
         raise UsageError("--sysid must be in 1..250")
     orphan = args.orphan_timeout
     if orphan is not None and not (math.isfinite(orphan) and orphan > 0.0):
         raise UsageError("--orphan-timeout must be a positive number of seconds")
+    if not (math.isfinite(args.lockstep_wait) and args.lockstep_wait > 0.0):
+        raise UsageError("--lockstep-wait must be a positive number of seconds")
     home = parse_home(args.home) if args.home else DEFAULT_HOME
+    listens = _listen_addresses(args, len(specs))
     try:
-        listen = parse_host_port(args.listen)
         outs = [parse_host_port(o) for o in args.out]
     except UdpError as exc:
         raise UsageError(str(exc)) from None
     if not args.allow_remote:
-        for name, (addr_host, _port) in [("--listen", listen)] + [("--out", o) for o in outs]:
+        named = [("--listen", a) for a in listens] + [("--out", o) for o in outs]
+        for name, (addr_host, _port) in named:
             if not is_loopback(addr_host):
                 raise UsageError(f"{name} {addr_host} is not loopback (add --allow-remote)")
     faults = [parse_fault(f) for f in args.fault]
     file_cfg = load_config(args.config) if args.config else FileConfig({}, {}, ())
+    all_faults = [*file_cfg.faults, *faults]
+    for fault in all_faults:
+        if fault.sysid is None and len(specs) > 1:
+            raise UsageError("with several vehicles each fault needs its SYSID= (or sysid key)")
+        if fault.sysid is not None and fault.sysid not in sysids:
+            raise UsageError(f"fault for sysid {fault.sysid}: no such hosted vehicle")
     try:
         config = replace(VehicleConfig(), **file_cfg.vehicle)
         if args.no_ftc:
             config = replace(config, adaptive=False)
     except (TypeError, ValueError) as exc:
         raise UsageError(f"vehicle config: {exc}") from None
-    for name, value in (
-        ("--north", args.north),
-        ("--east", args.east),
-        ("--heading", args.heading),
-    ):
-        if not math.isfinite(value):
-            raise UsageError(f"{name} must be finite")
     lo, hi = config.min_speed_factor, config.max_speed_factor
-    if args.speed is not None and not (
-        lo * config.trim_speed_mps <= args.speed <= hi * config.trim_speed_mps
-    ):
-        raise UsageError(f"--speed must be within the airframe's {lo:g}..{hi:g} x trim speed")
-    initial = InitialState(
-        north_m=args.north,
-        east_m=args.east,
-        heading_rad=math.radians(args.heading),
-        speed_mps=args.speed,
-    )
+    for spec in specs:
+        if spec.speed_mps is not None and not (
+            lo * config.trim_speed_mps <= spec.speed_mps <= hi * config.trim_speed_mps
+        ):
+            raise UsageError(f"--speed must be within the airframe's {lo:g}..{hi:g} x trim speed")
+    initial = [
+        InitialState(
+            north_m=v.north_m,
+            east_m=v.east_m,
+            heading_rad=math.radians(v.heading_deg),
+            speed_mps=v.speed_mps,
+        )
+        for v in specs
+    ]
     overrides = dict(file_cfg.params)
     if args.no_ftc:
         overrides["FTC_MRAC_EN"] = 0.0
     try:
-        params = params_for_config(config, overrides)
-        fleet = Fleet(config, [initial])
+        # One table per vehicle: params, modes and failsafes stay per vehicle.
+        params = [params_for_config(config, overrides) for _ in specs]
+        fleet = Fleet(config, initial)
     except (ParamError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     host_holder: list[VehicleHost] = []
@@ -263,43 +399,53 @@ def _setup(args: argparse.Namespace) -> tuple[VehicleHost, UdpEndpoint, list[Add
     def sim_seconds() -> float:
         return host_holder[0].time_ms / 1000.0 if host_holder else 0.0
 
-    codec = MavlinkCodec(
-        args.sysid,
-        VEHICLE_COMPID,
-        timestamp_fn=signing_timestamp_from_seconds(sim_seconds) if args.lockstep else None,
-    )
+    key = None
     if args.signing_key_file:
         try:
             key = load_key_file(args.signing_key_file)
         except KeyFileError as exc:
             raise UsageError(str(exc)) from None
-        # DESIGN.md: heartbeats may pass unsigned; everything else must be signed.
-        codec.setup_signing(
-            key.reveal(),
-            sign_outgoing=True,
-            allow_unsigned_callback=lambda msgid: msgid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
-        )
         logger.info("signing on, key %s", key.fingerprint)
-    ident = VehicleIdentity(args.sysid, *home)
+    codecs = []
+    for sysid in sysids:
+        codec = MavlinkCodec(
+            sysid,
+            VEHICLE_COMPID,
+            timestamp_fn=signing_timestamp_from_seconds(sim_seconds) if args.lockstep else None,
+        )
+        if key is not None:
+            # DESIGN.md: heartbeats may pass unsigned; everything else must be signed.
+            codec.setup_signing(
+                key.reveal(),
+                sign_outgoing=True,
+                allow_unsigned_callback=lambda msgid: msgid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+            )
+        codecs.append(codec)
     host = VehicleHost(
         fleet,
-        [ident],
-        params=[params],
-        codecs=[codec],
+        [VehicleIdentity(sysid, *home) for sysid in sysids],
+        params=params,
+        codecs=codecs,
         speed_bounds_mps=(lo * config.trim_speed_mps, hi * config.trim_speed_mps),
         max_bank_rad=config.max_bank_rad,
         adopt_first_lockstep=True,  # a restarted vehicle rejoins its run at the run's time
     )
     host_holder.append(host)
-    for fault in [*file_cfg.faults, *faults]:
-        host.schedule_fault(0, fault.actuator, fault.stuck_deg, fault.at_s)
+    for fault in all_faults:
+        index = 0 if fault.sysid is None else sysids.index(fault.sysid)
+        host.schedule_fault(index, fault.actuator, fault.stuck_deg, fault.at_s)
+    sockets: list[UdpEndpoint] = []
     try:
-        sock = UdpEndpoint(*listen, allow_remote=args.allow_remote)
+        for listen in listens:
+            sockets.append(UdpEndpoint(*listen, allow_remote=args.allow_remote))
     except UdpError as exc:
+        for sock in sockets:
+            sock.close()
         raise UsageError(str(exc)) from None
-    for out in outs:
-        host.links[0].add_peer(out)
-    return host, sock, outs
+    for link in host.links:
+        for out in outs:
+            link.add_peer(out)
+    return host, sockets, sysids
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -315,17 +461,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         stream=sys.stderr,
     )
     try:
-        host, sock, _outs = _setup(args)
+        host, sockets, sysids = _setup(args)
     except UsageError as exc:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)
         return 2
     stop = _Stop()
     signal.signal(signal.SIGINT, stop.handle)
     signal.signal(signal.SIGTERM, stop.handle)
-    host_addr, port = sock.address
-    print(f"sim-vehicle {args.sysid} listening on {host_addr}:{port}", flush=True)
+    lines = []
+    for sysid, sock in zip(sysids, sockets, strict=True):
+        host_addr, port = sock.address
+        lines.append(f"sim-vehicle {sysid} listening on {host_addr}:{port}\n")
+    sys.stdout.write("".join(lines))
+    sys.stdout.flush()
     if args.allow_remote:
-        logger.warning("--allow-remote: accepting MAVLink from any host that reaches %s", port)
+        ports = ", ".join(str(sock.address[1]) for sock in sockets)
+        logger.warning("--allow-remote: accepting MAVLink from any host that reaches %s", ports)
     try:
         if args.lockstep:
             end_ms = None if args.duration is None else round(args.duration * 1000.0)
@@ -333,11 +484,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             def done() -> bool:
                 return stop() or (end_ms is not None and host.time_ms >= end_ms)
 
-            run_lockstep(host, [sock], should_stop=done, idle_timeout_s=args.orphan_timeout)
+            run_lockstep(
+                host,
+                sockets,
+                should_stop=done,
+                idle_timeout_s=args.orphan_timeout,
+                wait_s=args.lockstep_wait,
+            )
         else:
             run_realtime(
                 host,
-                [sock],
+                sockets,
                 should_stop=stop,
                 duration_s=args.duration,
                 idle_timeout_s=args.orphan_timeout,
@@ -350,7 +507,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)
         return 1
     finally:
-        sock.close()
+        for sock in sockets:
+            sock.close()
     return 0
 
 

@@ -48,12 +48,15 @@ VEHICLE_COMPID = mavlink2.MAV_COMP_ID_AUTOPILOT1
 GRAVITY_MPS2 = 9.80665
 HEARTBEAT_INTERVAL_MS = 1000
 SIGNING_TEXT_INTERVAL_MS = 5000
+"""At most one STATUSTEXT about refused signatures per this much simulation time."""
 LOCKSTEP_ADOPT_MAX_MS = 2**31
 """Largest first lockstep time a fresh participant adopts as its start (~24.8 days).
 
 Beyond it, ``time_boot_ms`` (uint32) would soon overflow; such a request goes
 through the ordinary 10 s jump rule instead (and is refused)."""
-"""At most one STATUSTEXT about refused signatures per this much simulation time."""
+LOCKSTEP_WAIT_S = 0.5
+"""Wall time a multi-vehicle host waits for every vehicle's step request before stepping
+without the silent ones (the manager itself waits 2 s for a "done")."""
 MAX_SETPOINT_SPEED_FACTOR = 3.0
 """Setpoint speeds above this times FW_AIRSPD_MAX are refused, not clamped."""
 MAX_SETPOINT_TURN_RATE_RPS = math.pi
@@ -180,6 +183,8 @@ class LinkCounters:
     """1 once the fleet latched this vehicle as departed (announced once)."""
     lockstep_refused: int = 0
     """Lockstep requests too far ahead (``mavform.clock.lockstep_target_ok``): never followed."""
+    lockstep_not_waited: int = 0
+    """Host steps taken without this vehicle's request (its GCS fell silent past the wait)."""
 
 
 @dataclass
@@ -258,6 +263,10 @@ class VehicleLink:
     counters: LinkCounters = field(default_factory=LinkCounters)
     faults: list[TimedFault] = field(default_factory=list)
     lockstep_replies: list[Address] = field(default_factory=list)
+    lockstep_target_ms: int | None = None
+    """The latest lockstep time this vehicle's GCS requested since its last "done"."""
+    lockstep_silent: bool = False
+    """Its GCS missed a host step (wall wait passed): not waited for until it asks again."""
     _last_reject_text_ms: int = -10_000
     _last_signing_text_ms: int = -(10**9)
     signing_report_due: bool = False
@@ -461,7 +470,6 @@ class VehicleHost:
         """Join a running lockstep simulation: the first request's T becomes our start
         (no physics for the gap); later requests keep the 10 s jump limit. ``sim-vehicle``
         turns it on, so a restarted vehicle process rejoins its run."""
-        self._lockstep_target_ms: int | None = None
         self._snapshots: dict[int, telemetry.Snapshot] = {}
         self.links: list[VehicleLink] = []
         for i, ident in enumerate(identities):
@@ -602,29 +610,76 @@ class VehicleHost:
                 link.counters.ignored_messages += 1
 
     def pending_lockstep_ms(self) -> int | None:
-        """The latest lockstep time requested since the last answer, if any."""
-        return self._lockstep_target_ms
+        """The latest lockstep time requested (by any vehicle) since its answer, if any."""
+        targets = [lk.lockstep_target_ms for lk in self.links if lk.lockstep_target_ms is not None]
+        return max(targets) if targets else None
 
     def discard_lockstep(self) -> None:
         """Forget lockstep requests (a real-time vehicle does not follow them)."""
-        self._lockstep_target_ms = None
         for link in self.links:
+            link.lockstep_target_ms = None
             link.lockstep_replies.clear()
 
-    def finish_lockstep(self) -> int | None:
-        """Step to the requested lockstep time and queue every "done at T"; returns T."""
-        target = self._lockstep_target_ms
-        if target is None:
-            return None
-        self._lockstep_target_ms = None
-        self.step_to_ms(target)
-        done_ms = max(target, self.time_ms)
+    def lockstep_ready(self) -> bool:
+        """True when :meth:`finish_lockstep` can answer without waiting for anyone.
+
+        That is: some vehicle has a request pending and either every hosted
+        vehicle that is not silent has one too (the fleet may step: every
+        vehicle's setpoints for the tick are in), or a pending request needs
+        no physics (its time is not past the host's next inner step).
+        """
+        pending = False
+        missing = False
+        next_ms = self.time_ms + self.dt_ms
         for link in self.links:
+            target = link.lockstep_target_ms
+            if target is None:
+                missing = missing or not link.lockstep_silent
+            elif target < next_ms:
+                return True
+            else:
+                pending = True
+        return pending and not missing
+
+    def finish_lockstep(self, *, force: bool = True) -> int | None:
+        """Step to the earliest requested lockstep time and queue each "done at T"; returns T.
+
+        The batched fleet has one clock, so it steps only once every hosted,
+        non-silent vehicle has asked (:meth:`lockstep_ready`): every
+        vehicle's setpoints for the tick are applied before the physics
+        moves, whichever datagram came first. ``force`` (the run loop's wall
+        wait passed) steps without the vehicles that did not ask; they are
+        marked silent (counted in ``lockstep_not_waited``) and not waited for
+        again until their next request. A vehicle is answered, on its own
+        link, once the host's time reaches its request; a later request
+        stays pending. With one vehicle this is the plain protocol.
+        """
+        pending = [lk for lk in self.links if lk.lockstep_target_ms is not None]
+        if not pending:
+            return None
+        missing = [
+            lk for lk in self.links if lk.lockstep_target_ms is None and not lk.lockstep_silent
+        ]
+        if not missing or force:
+            for link in missing:
+                link.lockstep_silent = True
+                link.counters.lockstep_not_waited += 1
+                logger.warning("vehicle %d: no lockstep request; stepping without it", link.sysid)
+            self.step_to_ms(min(lk.lockstep_target_ms or 0 for lk in pending))
+        next_ms = self.time_ms + self.dt_ms
+        answered: int | None = None
+        for link in pending:
+            target = link.lockstep_target_ms
+            if target is None or target >= next_ms:
+                continue
+            done_ms = max(target, self.time_ms)
+            link.lockstep_target_ms = None
             for addr in link.lockstep_replies:
                 link.send_fields(telemetry.system_time_done_fields(done_ms), addr)
                 link.counters.lockstep_steps += 1
             link.lockstep_replies.clear()
-        return done_ms
+            answered = done_ms if answered is None else max(answered, done_ms)
+        return answered
 
     def _handle_message(self, link: VehicleLink, msg: Message, addr: Address) -> None:
         msg_type = msg.get_type()
@@ -943,8 +998,9 @@ class VehicleHost:
             logger.debug("vehicle %d: lockstep request to %d ms refused", link.sysid, target)
             return
         self.started = True
-        if self._lockstep_target_ms is None or target > self._lockstep_target_ms:
-            self._lockstep_target_ms = target
+        link.lockstep_silent = False
+        if link.lockstep_target_ms is None or target > link.lockstep_target_ms:
+            link.lockstep_target_ms = target
         if addr not in link.lockstep_replies:
             link.lockstep_replies.append(addr)
 
@@ -1286,24 +1342,42 @@ def run_lockstep(
     should_stop: Callable[[], bool],
     idle_timeout_s: float | None = None,
     poll_s: float = 0.1,
+    wait_s: float = LOCKSTEP_WAIT_S,
 ) -> None:
     """Advance only on SYSTEM_TIME(time_unix_usec = 0) requests (docs/CONTRACTS.md).
 
     Everything that arrived before the request is applied first (every
-    socket is drained until empty), then the host steps to T, queues the
-    telemetry of each inner step and "done at T", and sends them to each
-    peer as one datagram. ``idle_timeout_s`` ends the
-    loop after that long without any datagram (wall time), None = never.
+    socket is drained until empty). The host steps to T once every hosted
+    vehicle asked for T (:meth:`VehicleHost.lockstep_ready`), so each
+    vehicle's setpoints for the tick are in, or once ``wait_s`` of wall
+    time passed since a request first needed a step (a vehicle whose GCS
+    fell silent is then stepped without and not waited for again until it
+    asks). It queues the telemetry of each inner step and each vehicle's
+    "done at T", and sends them to each peer, per vehicle socket, as one
+    datagram. ``idle_timeout_s`` ends the loop after that long without any
+    datagram (wall time), None = never.
     """
     host.emit_initial()
     flush(host, sockets)
     last_rx_s = wall_s()
+    waiting_since: float | None = None
     while not should_stop():
-        got = _receive_all(host, sockets, poll_s)
+        timeout = poll_s
+        if waiting_since is not None:
+            timeout = min(poll_s, max(0.0, waiting_since + wait_s - wall_s()))
+        got = _receive_all(host, sockets, timeout)
         if got:
             last_rx_s = wall_s()
-        if host.pending_lockstep_ms() is not None:
-            host.finish_lockstep()
+        if host.lockstep_ready():
+            host.finish_lockstep(force=False)
+            waiting_since = None
+        elif host.pending_lockstep_ms() is not None:
+            now = wall_s()
+            if waiting_since is None:
+                waiting_since = now
+            elif now - waiting_since >= wait_s:
+                host.finish_lockstep(force=True)
+                waiting_since = None
         flush(host, sockets)
         if idle_timeout_s is not None and wall_s() - last_rx_s > idle_timeout_s:
             break
