@@ -104,9 +104,14 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
 
 def _cmd_bridge(args: argparse.Namespace) -> int:
-    from mavform.bridge import run_bridge_from_args
+    from mavform.bridge import BridgeError, run_bridge_from_args
+    from mavform.keyfile import KeyFileError
 
-    return run_bridge_from_args(args)
+    try:
+        return run_bridge_from_args(args)
+    except (BridgeError, KeyFileError) as exc:  # a usage error: one line, exit 2
+        print(f"mavform bridge: error: {exc}", file=sys.stderr)
+        return 2
 
 
 def _cmd_command(args: argparse.Namespace) -> int:

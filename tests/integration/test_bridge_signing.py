@@ -368,3 +368,19 @@ def test_vehicle_side_drops_forged_tx_and_far_side_signs_exactly() -> None:
             s.close()
         b.close()
         a.close()
+
+
+def test_bridge_refuses_an_open_key_file_naming_it(tmp_path: Path) -> None:
+    import subprocess
+
+    path = _key_file(tmp_path)
+    os.chmod(path, 0o644)
+    result = subprocess.run(
+        [*CLI, "bridge", "--fleet", "f", "--udp", "127.0.0.1:0", "--signing-key-file", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert result.returncode == 2
+    assert str(path) in result.stderr and "chmod 600" in result.stderr
+    assert KEY.hex() not in result.stderr + result.stdout
