@@ -612,7 +612,9 @@ def run_scenario(
         if scenario.obstacles:
             commands.append(("traffic", traffic_argv(scenario, lockstep)))
             counts.append(1)
+        spawn_start = wall_s()
         procs = start_processes(commands, out_dir, handle, startup_timeout_s, counts)
+        log.info("processes started: %.3f s wall for %d", wall_s() - spawn_start, len(procs))
         vehicle_procs: dict[int, Process] = {}
         vehicles: dict[int, tuple[str, int]] = {}
         if attach is None:

@@ -273,15 +273,28 @@ def load_config(path: str) -> FileConfig:
     return FileConfig(dict(vehicle), {k: float(v) for k, v in params.items()}, tuple(faults))
 
 
+class _StopRequestedError(Exception):
+    """SIGINT/SIGTERM arrived: leave the run loop at once (raised by :class:`_Stop`)."""
+
+
 @dataclass
 class _Stop:
+    """The stop request; the signal handler also breaks out of a waiting ``select``.
+
+    Without the raise, Python retries the interrupted ``select`` (PEP 475)
+    and the vehicle would exit only when its poll interval ran out.
+    """
+
     requested: bool = False
 
     def __call__(self) -> bool:
         return self.requested
 
     def handle(self, _signum: int, _frame: FrameType | None) -> None:
+        if self.requested:
+            return
         self.requested = True
+        raise _StopRequestedError
 
 
 def _vehicle_specs(args: argparse.Namespace) -> list[VehicleSpec]:
@@ -468,6 +481,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     stop = _Stop()
     signal.signal(signal.SIGINT, stop.handle)
     signal.signal(signal.SIGTERM, stop.handle)
+    try:
+        return _serve(args, host, sockets, sysids, stop)
+    except _StopRequestedError:
+        return 0
+    finally:
+        for sock in sockets:
+            sock.close()
+
+
+def _serve(
+    args: argparse.Namespace,
+    host: VehicleHost,
+    sockets: list[UdpEndpoint],
+    sysids: list[int],
+    stop: _Stop,
+) -> int:
+    """Print the port lines, then run the lockstep or real-time loop until told to stop."""
     lines = []
     for sysid, sock in zip(sysids, sockets, strict=True):
         host_addr, port = sock.address
@@ -506,9 +536,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)
         return 1
-    finally:
-        for sock in sockets:
-            sock.close()
     return 0
 
 

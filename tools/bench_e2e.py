@@ -1,18 +1,23 @@
 """Benchmark: paper-s1 end to end in lockstep (processes, MAVLink over UDP) vs in-process.
 
+Runs the scenario in two configurations: one ``sim-vehicle`` process per UAV
+(``vehicles_per_process=1``, the default) and every UAV hosted in one process
+(``vehicles_per_process=0``); the traffic source is its own process in both.
 Writes tools/results/bench_e2e.json and prints a table. Goal (issue 3): end to
 end at least 50x real time (200 s of flight in under 4 s of wall time) and no
-more than 3x the in-process time. Figures reported:
+more than 3x the in-process time. Figures per configuration (min over the
+repeats, each figure on its own):
 
-- ``e2e_total_s``: run_scenario wall time (process start, loop, metrics; no plots);
-- ``e2e_loop_s``: the manager loop alone (the lockstep path itself);
-- ``inprocess_s``: mavform.inprocess.run_inprocess flight loop (no MAVLink);
-- ``loop_ms_per_tick``: the manager loop per 50 ms tick;
-- ``manager_cpu_s`` / ``participants_cpu_s``: CPU time (user + system) of the
-  manager process and of its children (3 sim-vehicles + traffic, start-up
-  included) over the fastest run.
+- ``total_s``: run_scenario wall time (process start, loop, stop, metrics; no plots);
+- ``start_s``: starting the processes until every port line was read;
+- ``loop_s``: the manager loop alone (the lockstep path itself), ``ms_per_tick``;
+- ``stop_s``: stopping every process (``stop_all``);
+- ``manager_cpu_s`` / ``children_cpu_s``: CPU time (user + system) of this
+  process and of its children (start-up included) over the fastest run;
+- ``over_inprocess``: total / in-process, against ``inprocess_s``
+  (mavform.inprocess.run_inprocess flight loop, no MAVLink).
 
-Usage: python tools/bench_e2e.py [--scenario paper-s1] [--repeat 1]
+Usage: python tools/bench_e2e.py [--scenario paper-s1] [--repeat 3]
 """
 
 from __future__ import annotations
@@ -24,25 +29,43 @@ import os
 import resource
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from mavform.clock import wall_s
 from mavform.inprocess import run_inprocess
 from mavform.runner import run_scenario
-from mavform.scenario import load_scenario
+from mavform.scenario import Scenario, load_scenario
+
+CONFIGS = (("one process per vehicle", 1), ("all vehicles in one host", 0))
+"""(label, vehicles_per_process) of the configurations measured."""
 
 
-class _LoopTimer(logging.Handler):
-    """Picks the manager-loop wall time out of the runner's log line."""
+class _RunnerTimes(logging.Handler):
+    """Picks the start, loop and stop wall times out of the runner's log lines."""
 
     def __init__(self) -> None:
         super().__init__()
+        self.start_s: list[float] = []
         self.loop_s: list[float] = []
         self.ticks: list[int] = []
+        self.stop_s: list[float] = []
 
     def emit(self, record: logging.LogRecord) -> None:
-        if record.getMessage().startswith("manager loop:"):
-            self.loop_s.append(float(record.args[0]))  # type: ignore[index]
-            self.ticks.append(int(record.args[1]))  # type: ignore[index]
+        msg = record.getMessage()
+        args = record.args or ()
+        if msg.startswith("manager loop:"):
+            self.loop_s.append(float(args[0]))  # type: ignore[index]
+            self.ticks.append(int(args[1]))  # type: ignore[index]
+        elif msg.startswith("processes started:"):
+            self.start_s.append(float(args[0]))  # type: ignore[index]
+        elif msg.startswith("processes stopped:"):
+            self.stop_s.append(float(args[0]))  # type: ignore[index]
+
+    def clear(self) -> None:
+        self.start_s.clear()
+        self.loop_s.clear()
+        self.ticks.clear()
+        self.stop_s.clear()
 
 
 def _cpu_s(who: int) -> float:
@@ -50,69 +73,93 @@ def _cpu_s(who: int) -> float:
     return usage.ru_utime + usage.ru_stime
 
 
+def _measure(
+    scenario: Scenario, per_process: int, repeat: int, times: _RunnerTimes, tmp: Path
+) -> dict[str, Any]:
+    """``repeat`` end-to-end runs with ``vehicles_per_process=per_process``."""
+    times.clear()
+    totals: list[float] = []
+    cpu: list[tuple[float, float]] = []
+    for k in range(repeat):
+        self0, kids0 = _cpu_s(resource.RUSAGE_SELF), _cpu_s(resource.RUSAGE_CHILDREN)
+        t0 = wall_s()
+        run_scenario(
+            scenario,
+            tmp / f"k{per_process}-run{k}",
+            make_plots=False,
+            vehicles_per_process=per_process,
+        )
+        totals.append(wall_s() - t0)
+        cpu.append((_cpu_s(resource.RUSAGE_SELF) - self0, _cpu_s(resource.RUSAGE_CHILDREN) - kids0))
+    total = min(totals)
+    loop = min(times.loop_s)
+    ticks = times.ticks[times.loop_s.index(loop)]
+    best_cpu = cpu[totals.index(total)]
+    return {
+        "vehicles_per_process": per_process,
+        "totals_s": totals,
+        "total_s": total,
+        "start_s": min(times.start_s),
+        "loop_s": loop,
+        "stop_s": min(times.stop_s),
+        "ticks": ticks,
+        "ms_per_tick": 1e3 * loop / ticks,
+        "manager_cpu_s": best_cpu[0],
+        "children_cpu_s": best_cpu[1],
+        "realtime_factor": scenario.info.duration_s / total,
+        "loop_realtime_factor": scenario.info.duration_s / loop,
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--scenario", default="paper-s1")
-    parser.add_argument("--repeat", type=int, default=1)
+    parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
+    repeat = max(1, args.repeat)
     scenario = load_scenario(args.scenario)
-    timer = _LoopTimer()
+    times = _RunnerTimes()
     runner_log = logging.getLogger("mavform.runner")
     runner_log.setLevel(logging.INFO)
-    runner_log.addHandler(timer)
+    runner_log.addHandler(times)
 
-    totals: list[float] = []
-    cpu: list[tuple[float, float]] = []
+    configs: dict[str, dict[str, Any]] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for k in range(max(1, args.repeat)):
-            self0, kids0 = _cpu_s(resource.RUSAGE_SELF), _cpu_s(resource.RUSAGE_CHILDREN)
-            t0 = wall_s()
-            run_scenario(scenario, Path(tmp) / f"run{k}", make_plots=False)
-            totals.append(wall_s() - t0)
-            cpu.append(
-                (
-                    _cpu_s(resource.RUSAGE_SELF) - self0,
-                    _cpu_s(resource.RUSAGE_CHILDREN) - kids0,
-                )
-            )
-    inproc = [run_inprocess(scenario).wall_s for _ in range(max(1, args.repeat))]
-
+        for label, per_process in CONFIGS:
+            configs[label] = _measure(scenario, per_process, repeat, times, Path(tmp))
+    inproc = min(run_inprocess(scenario).wall_s for _ in range(repeat))
     duration = scenario.info.duration_s
-    e2e_total = min(totals)
-    e2e_loop = min(timer.loop_s) if timer.loop_s else float("nan")
-    ticks = timer.ticks[timer.loop_s.index(e2e_loop)] if timer.loop_s else 0
-    best_cpu = cpu[totals.index(e2e_total)]
-    inp = min(inproc)
+    for figures in configs.values():
+        figures["over_inprocess"] = figures["total_s"] / inproc
+        figures["loop_over_inprocess"] = figures["loop_s"] / inproc
+        figures["meets_realtime_goal"] = figures["realtime_factor"] >= 50.0
+        figures["meets_inprocess_goal"] = figures["over_inprocess"] <= 3.0
     result = {
         "scenario": scenario.name,
         "duration_s": duration,
         "cpus": os.cpu_count(),
-        "e2e_total_s": e2e_total,
-        "e2e_loop_s": e2e_loop,
-        "inprocess_s": inp,
-        "ticks": ticks,
-        "loop_ms_per_tick": 1e3 * e2e_loop / ticks if ticks else None,
-        "manager_cpu_s": best_cpu[0],
-        "participants_cpu_s": best_cpu[1],
-        "e2e_realtime_factor": duration / e2e_total,
-        "e2e_loop_realtime_factor": duration / e2e_loop,
-        "inprocess_realtime_factor": duration / inp,
-        "e2e_over_inprocess": e2e_total / inp,
-        "e2e_loop_over_inprocess": e2e_loop / inp,
+        "load_avg_1min": os.getloadavg()[0],
+        "repeat": repeat,
+        "inprocess_s": inproc,
+        "inprocess_realtime_factor": duration / inproc,
         "goal_realtime_factor": 50.0,
         "goal_over_inprocess": 3.0,
+        "configurations": configs,
     }
     out = Path(__file__).resolve().parent / "results" / "bench_e2e.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"{'path':34s} {'wall s':>8s} {'x real time':>12s}")
-    print(f"{'end to end (total)':34s} {e2e_total:8.2f} {duration / e2e_total:12.1f}")
-    print(f"{'end to end (manager loop only)':34s} {e2e_loop:8.2f} {duration / e2e_loop:12.1f}")
-    print(f"{'in-process (no MAVLink)':34s} {inp:8.2f} {duration / inp:12.1f}")
-    if ticks:
-        print(f"manager loop per tick: {1e3 * e2e_loop / ticks:.3f} ms ({ticks} ticks)")
-    print(f"CPU: manager {best_cpu[0]:.2f} s, participants {best_cpu[1]:.2f} s (start-up included)")
-    print(f"end to end / in-process: {e2e_total / inp:.2f}x (goal <= 3x); written {out}")
+    head = f"{'configuration':26s} {'total s':>8s} {'x rt':>6s} {'start s':>8s} {'loop s':>7s}"
+    print(f"{head} {'ms/tick':>8s} {'stop s':>7s} {'/inproc':>8s} {'child CPU s':>12s}")
+    for label, f in configs.items():
+        print(
+            f"{label:26s} {f['total_s']:8.2f} {f['realtime_factor']:6.1f} {f['start_s']:8.2f} "
+            f"{f['loop_s']:7.2f} {f['ms_per_tick']:8.3f} {f['stop_s']:7.3f} "
+            f"{f['over_inprocess']:7.2f}x {f['children_cpu_s']:12.2f}"
+        )
+    print(f"{'in-process (no MAVLink)':26s} {inproc:8.2f} {duration / inproc:6.1f}")
+    print(f"goals: >= 50x real time, <= 3x in-process; load {result['load_avg_1min']:.1f}")
+    print(f"written {out}")
     return 0
 
 
