@@ -208,9 +208,14 @@ class Manager:
             )
         self.traffic_link: VehicleLink | None = None
         if traffic is not None:
+            traffic_kwargs: dict[str, Any] = {}
+            if signing_key is not None:
+                # The traffic source signs too (and refuses unsigned step requests).
+                traffic_kwargs["codec"] = self._signing_codec(signing_key)
             self.traffic_link = VehicleLink(
                 LinkConfig(254, traffic[0], traffic[1], home, fly=False),
                 event_sink=None,
+                **traffic_kwargs,
             )
         self._traffic: dict[int, TrafficReport] = {}
         self._faults_done: set[int] = set()
@@ -246,8 +251,8 @@ class Manager:
         """A GCS codec that signs everything it sends and refuses unsigned input but HEARTBEAT.
 
         Signing timestamps come from simulation time in lockstep (deterministic
-        runs), from the wall clock in real time. The traffic source's link stays
-        unsigned (a local process without the key).
+        runs), from the wall clock in real time. The traffic source's link signs
+        with the same key.
         """
         stamp = signing_timestamp_from_seconds(self.now_s) if self.config.lockstep else None
         codec = MavlinkCodec(GCS_SYSID, GCS_COMPID, timestamp_fn=stamp)

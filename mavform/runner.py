@@ -361,7 +361,9 @@ def vehicle_groups(sysids: Sequence[int], vehicles_per_process: int) -> list[lis
     return [list(sysids[i : i + k]) for i in range(0, len(sysids), k)]
 
 
-def traffic_argv(scenario: Scenario, lockstep: bool) -> list[str]:
+def traffic_argv(
+    scenario: Scenario, lockstep: bool, signing_key_file: Path | None = None
+) -> list[str]:
     """The traffic source's command line for the scenario's obstacles."""
     home = scenario.home
     argv = [
@@ -381,6 +383,8 @@ def traffic_argv(scenario: Scenario, lockstep: bool) -> list[str]:
         )
     if lockstep:
         argv.append("--lockstep")
+    if signing_key_file is not None:
+        argv.append(f"--signing-key-file={signing_key_file}")
     return argv
 
 
@@ -610,7 +614,7 @@ def run_scenario(
                     commands.append((name, argv))
                 counts.append(len(group))
         if scenario.obstacles:
-            commands.append(("traffic", traffic_argv(scenario, lockstep)))
+            commands.append(("traffic", traffic_argv(scenario, lockstep, signing_key_file)))
             counts.append(1)
         spawn_start = wall_s()
         procs = start_processes(commands, out_dir, handle, startup_timeout_s, counts)

@@ -123,6 +123,8 @@ def test_forged_setpoints_refused_counted_formation_kept(tmp_path: Path) -> None
             assert match, e
             last[e["sysid"]] = tuple(int(g) for g in match.groups())  # type: ignore[assignment]
     assert sorted(last) == [1, 2, 3]
+    # every participant, the signed traffic source included, answered every step
+    assert not [e for e in events if e["event"] == "missed_step"]
     per_vehicle = {k: v // 3 for k, v in sent.items()}
     for sysid, (unsigned, bad, replay) in last.items():
         # reports are rate-limited (5 s): the last one covers all but the final seconds
