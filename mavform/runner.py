@@ -269,6 +269,56 @@ class StartState:
     speed_mps: float
 
 
+VEHICLE_CONFIG_KEYS = (
+    "trim_speed_mps",
+    "inner_rate_hz",
+    "max_bank_rad",
+    "surface_limit_rad",
+    "adaptive",
+    "mrac_gamma",
+)
+"""The VehicleConfig fields a scenario sets ([inner_loop], the leader's speed, the bank limit)."""
+
+
+def vehicle_config_toml(scenario: Scenario) -> str:
+    """``sim-vehicle --config`` text that gives the vehicles the scenario's inner loop.
+
+    The same mapping as the in-process runner (:func:`mavform.inprocess.vehicle_config`),
+    so a scenario's ``[inner_loop]`` means the same on both paths.
+    """
+    from mavform.inprocess import vehicle_config
+
+    cfg = vehicle_config(scenario)
+    lines = ["# written by mavform run from the scenario's [inner_loop]", "[vehicle]"]
+    for key in VEHICLE_CONFIG_KEYS:
+        value = getattr(cfg, key)
+        text = ("true" if value else "false") if isinstance(value, bool) else repr(float(value))
+        lines.append(f"{key} = {text}")
+    return "\n".join(lines) + "\n"
+
+
+def _vehicle_flags(
+    lockstep: bool,
+    ftc: bool,
+    signing_key_file: Path | None,
+    orphan_timeout_s: float | None,
+    config_file: Path | None,
+) -> list[str]:
+    """The flags every ``sim-vehicle`` of a run gets, hosted or not."""
+    flags: list[str] = []
+    if lockstep:
+        flags.append("--lockstep")
+    if not ftc:
+        flags.append("--no-ftc")
+    if signing_key_file is not None:
+        flags += ["--signing-key-file", str(signing_key_file)]
+    if orphan_timeout_s is not None:
+        flags += ["--orphan-timeout", repr(float(orphan_timeout_s))]
+    if config_file is not None:
+        flags.append(f"--config={config_file}")
+    return flags
+
+
 def vehicle_argv(
     scenario: Scenario,
     sysid: int,
@@ -280,6 +330,7 @@ def vehicle_argv(
     start: StartState | None = None,
     signing_key_file: Path | None = None,
     orphan_timeout_s: float | None = None,
+    config_file: Path | None = None,
 ) -> list[str]:
     """The ``sim-vehicle`` command line of vehicle ``sysid`` (``command``: the program).
 
@@ -304,15 +355,7 @@ def vehicle_argv(
         f"--heading={start.heading_deg!r}",
         f"--speed={start.speed_mps!r}",
     ]
-    if lockstep:
-        argv.append("--lockstep")
-    if not ftc:
-        argv.append("--no-ftc")
-    if signing_key_file is not None:
-        argv += ["--signing-key-file", str(signing_key_file)]
-    if orphan_timeout_s is not None:
-        argv += ["--orphan-timeout", repr(float(orphan_timeout_s))]
-    return argv
+    return argv + _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file)
 
 
 def host_argv(
@@ -324,6 +367,7 @@ def host_argv(
     *,
     signing_key_file: Path | None = None,
     orphan_timeout_s: float | None = None,
+    config_file: Path | None = None,
 ) -> list[str]:
     """One ``sim-vehicle`` hosting ``sysids`` (``--vehicle SYSID:N,E,HDG,SPEED`` each).
 
@@ -341,15 +385,7 @@ def host_argv(
         s = scenario.start_of(sysid)
         speed = s.speed_mps if s.speed_mps is not None else scenario.leader.speed_mps
         argv.append(f"--vehicle={sysid}:{s.north_m!r},{s.east_m!r},{s.heading_deg!r},{speed!r}")
-    if lockstep:
-        argv.append("--lockstep")
-    if not ftc:
-        argv.append("--no-ftc")
-    if signing_key_file is not None:
-        argv += ["--signing-key-file", str(signing_key_file)]
-    if orphan_timeout_s is not None:
-        argv += ["--orphan-timeout", repr(float(orphan_timeout_s))]
-    return argv
+    return argv + _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file)
 
 
 def vehicle_groups(sysids: Sequence[int], vehicles_per_process: int) -> list[list[int]]:
@@ -579,6 +615,8 @@ def run_scenario(
         if wait is not None and not wait(bus_wait_s):
             log.warning("no bus subscriber after %.1f s; starting anyway", bus_wait_s)
     start_wall = wall_s()
+    config_file = out_dir / "vehicle-config.toml"
+    config_file.write_text(vehicle_config_toml(scenario), encoding="utf-8")
 
     def argv_for(sysid: int, port: int = 0, start: StartState | None = None) -> list[str]:
         return vehicle_argv(
@@ -591,6 +629,7 @@ def run_scenario(
             start=start,
             signing_key_file=signing_key_file,
             orphan_timeout_s=orphan_timeout_s,
+            config_file=config_file,
         )
 
     try:
@@ -610,6 +649,7 @@ def run_scenario(
                         ftc,
                         signing_key_file=signing_key_file,
                         orphan_timeout_s=orphan_timeout_s,
+                        config_file=config_file,
                     )
                     commands.append((name, argv))
                 counts.append(len(group))
