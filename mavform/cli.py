@@ -2,8 +2,8 @@
 
 ``mavform run SCENARIO`` flies one scenario end to end; ``mavform demo`` runs
 the paper's two scenarios and compares our figures with the paper's.
-``watch``, ``router`` and ``bridge`` come from :mod:`mavform.supervision_cli`
-when it is installed. Bad input gives one line on stderr and exit code 2.
+``watch``, ``router``, ``bridge`` and ``command`` come from
+:mod:`mavform.supervision_cli`. Bad input gives one line on stderr and exit code 2.
 
 ``run`` and ``demo`` publish on the zenoh bus by default (a peer listening
 on ``tcp/127.0.0.1:7447``, loopback only). When that default port is taken
@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from mavform import __version__
+from mavform import __version__, supervision_cli
 
 
 class _Parser(argparse.ArgumentParser):
@@ -195,15 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--runs", type=Path, default=Path("runs"), help="parent of the run dirs")
     _add_bus_arguments(demo)
 
-    traffic = sub.add_parser("traffic", help=argparse.SUPPRESS)
-    traffic.add_argument("rest", nargs=argparse.REMAINDER)
-
-    try:
-        from mavform import supervision_cli  # another engineer's module (issue 4)
-    except ImportError:
-        supervision_cli = None  # type: ignore[assignment]
-    if supervision_cli is not None and hasattr(supervision_cli, "add_subcommands"):
-        supervision_cli.add_subcommands(sub)
+    supervision_cli.add_subcommands(sub)
     return parser
 
 
@@ -285,94 +277,47 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _fmt(value: Any, unit: str = " m") -> str:
-    return "n/a" if value is None else f"{value:.1f}{unit}"
-
-
 def _demo(args: argparse.Namespace) -> int:
-    from mavform.metrics import paper_comparison
-    from mavform.outputs import read_timeseries
-    from mavform.runner import RunError, default_out_dir, run_scenario
-    from mavform.scenario import load_scenario
+    from mavform.demo import format_table, run_demo
+    from mavform.runner import RunError, run_scenario
+    from mavform.scenario import Scenario
 
-    results = {}
+    def fly(scenario: Scenario, out: Path) -> dict[str, Any]:
+        bus = _open_bus(args, scenario.name)
+        try:
+            return run_scenario(
+                scenario,
+                out,
+                bus=bus,
+                publish_hz=args.bus_rate_hz,
+                bus_wait_s=args.bus_wait_s,
+            )
+        finally:
+            if bus is not None:
+                bus.close()
+
     try:
-        for name in ("paper-s1", "paper-s2"):
-            scenario = load_scenario(name)
-            out = default_out_dir(name, args.runs)
-            bus = _open_bus(args, name)
-            try:
-                metrics = run_scenario(
-                    scenario,
-                    out,
-                    bus=bus,
-                    publish_hz=args.bus_rate_hz,
-                    bus_wait_s=args.bus_wait_s,
-                )
-            finally:
-                if bus is not None:
-                    bus.close()
-            results[name] = (scenario, out, metrics)
-    except _BusFlagError as exc:
-        return _fail(str(exc))
-    except RunError as exc:
+        result = run_demo(args.runs, run=fly)
+    except (_BusFlagError, RunError) as exc:
         return _fail(str(exc))
     except KeyboardInterrupt:
         sys.stderr.write("mavform: interrupted; every process stopped\n")
         return 130
-    s1, out1, m1 = results["paper-s1"]
-    cmp1 = paper_comparison(read_timeseries(out1 / "timeseries.csv"), s1, sysid=2)
-    _s2, out2, m2 = results["paper-s2"]
-    faults = m2["faults"]
-    f2 = faults[0] if faults else {}
-    print(f"{'figure':48s} {'ours':>12s} {'paper':>10s}")
-    print(
-        f"{'S1 Follower-1 max |e_f| during avoidance':48s} "
-        f"{_fmt(cmp1['max_abs_e_f_m']):>12s} {'~2 m':>10s}"
-    )
-    print(
-        f"{'S1 Follower-1 max |e_l| during avoidance':48s} "
-        f"{_fmt(cmp1['max_abs_e_l_m']):>12s} {'~25 m':>10s}"
-    )
-    window = cmp1["window_s"]
-    when = "n/a" if window is None else f"{window[0]:.0f}-{window[1]:.0f} s"
-    print(f"{'S1 avoidance window':48s} {when:>12s} {'~50 s':>10s}")
-    print(
-        f"{'S1 closest approach (obstacle)':48s} "
-        f"{_fmt(m1['min_separation_m']['uav_obstacle']):>12s} {'> d_min':>10s}"
-    )
-    print(
-        f"{'S2 faulty Follower-2 max deviation':48s} "
-        f"{_fmt(f2.get('max_deviation_m')):>12s} {'deviates':>10s}"
-    )
-    print(
-        f"{'S2 faulty Follower-2 recovered at':48s} "
-        f"{_fmt(f2.get('recovered_at_s'), ' s'):>12s} {'> 60 s':>10s}"
-    )
-    print(
-        f"{'S2 min separation uav-uav':48s} "
-        f"{_fmt(m2['min_separation_m']['uav_uav']):>12s} {'> d_min':>10s}"
-    )
-    print()
-    print(
-        "- forward error: the paper's ~2 m comes from its unstated force scaling; ours follows "
-        "from the documented avoidance scaling and the control point D."
-    )
-    print(
-        "- timing: at the paper's 10 m/s the obstacle meets Follower-1 later than t = 50 s "
-        "(the paper's figures fit ~20 m/s)."
-    )
-    print(
-        "- scenario 2: with the MRAC a stuck aileron costs only a few metres, so Follower-2 "
-        "never threatens Follower-1 at 100 m spacing (EQUATIONS.md)."
-    )
-    print(f"runs: {out1} {out2}")
+    print(format_table(result.rows))
+    print("runs: " + " ".join(str(p) for p in result.run_dirs.values()))
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the process exit code."""
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["traffic"]:
+        # The traffic source the runner starts (python -m mavform.traffic); not
+        # listed in the help, its own parser reads its arguments.
+        from mavform import traffic
+
+        return traffic.main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
@@ -382,10 +327,6 @@ def main(argv: list[str] | None = None) -> int:
         return _run(args)
     if args.command == "demo":
         return _demo(args)
-    if args.command == "traffic":
-        from mavform import traffic
-
-        return traffic.main(args.rest)
     handler = getattr(args, "func", None)
     if handler is not None:
         return int(handler(args) or 0)
