@@ -43,8 +43,17 @@ def _series(rows: Sequence[Row]) -> dict[int, dict[str, list[float]]]:
     return by_sysid
 
 
-def _label(sysid: int, s: Mapping[str, list[float]]) -> str:
-    return f"Follower {sysid}" if any(s["_role_follower"]) else f"Leader {sysid}"
+def _labels(series: Mapping[int, Mapping[str, list[float]]]) -> dict[int, str]:
+    """The paper's names: "Leader", "Follower-1", "Follower-2", ... (followers in sysid order)."""
+    labels: dict[int, str] = {}
+    k = 0
+    for sysid in sorted(series):
+        if any(series[sysid]["_role_follower"]):
+            k += 1
+            labels[sysid] = f"Follower-{k} (sysid {sysid})"
+        else:
+            labels[sysid] = f"Leader (sysid {sysid})"
+    return labels
 
 
 def write_plots(
@@ -63,12 +72,13 @@ def write_plots(
     if not rows:
         raise PlotError("no time series rows to plot")
     data = _series(rows)
+    labels = _labels(data)
     slots = slots or {}
     written: list[Path] = []
     try:
         fig, ax = plt.subplots(figsize=(7, 6))
         for sysid, s in sorted(data.items()):
-            ax.plot(s["east_m"], s["north_m"], label=_label(sysid, s), linewidth=1.2)
+            ax.plot(s["east_m"], s["north_m"], label=labels[sysid], linewidth=1.2)
         for k, track in enumerate(obstacle_tracks):
             if track:
                 ax.plot(
@@ -91,8 +101,8 @@ def write_plots(
             if not any(s["_role_follower"]):
                 continue
             fwd, lat = slots.get(sysid, (0.0, 0.0))
-            ax_f.plot(s["time_s"], [e + fwd for e in s["e_f_m"]], label=_label(sysid, s))
-            ax_l.plot(s["time_s"], [e + lat for e in s["e_l_m"]], label=_label(sysid, s))
+            ax_f.plot(s["time_s"], [e + fwd for e in s["e_f_m"]], label=labels[sysid])
+            ax_l.plot(s["time_s"], [e + lat for e in s["e_l_m"]], label=labels[sysid])
         what = "distance" if slots else "error"
         ax_f.set_ylabel(f"forward {what} (m)")
         ax_l.set_ylabel(f"lateral {what} (m)")
@@ -105,8 +115,8 @@ def write_plots(
 
         fig, (ax_v, ax_b) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
         for sysid, s in sorted(data.items()):
-            ax_v.plot(s["time_s"], s["speed_mps"], label=_label(sysid, s))
-            ax_b.plot(s["time_s"], [math.degrees(b) for b in s["bank_rad"]], label=_label(sysid, s))
+            ax_v.plot(s["time_s"], s["speed_mps"], label=labels[sysid])
+            ax_b.plot(s["time_s"], [math.degrees(b) for b in s["bank_rad"]], label=labels[sysid])
         ax_v.set_ylabel("speed (m/s)")
         ax_b.set_ylabel("bank (deg)")
         ax_b.set_xlabel("time (s)")
