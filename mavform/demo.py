@@ -173,8 +173,14 @@ def format_table(rows: Sequence[DemoRow]) -> str:
 
 def format_markdown(rows: Sequence[DemoRow]) -> str:
     """The comparison as a Markdown table (for the README)."""
-    lines = ["| figure | ours | paper | why |", "| --- | --- | --- | --- |"]
-    lines += [f"| {r.figure} | {r.ours} | {r.paper} | {r.why} |" for r in rows]
+
+    def cell(text: str) -> str:
+        return text.replace("|", "\\|")
+
+    lines = ["| figure | ours | paper | why (measured) |", "| --- | --- | --- | --- |"]
+    lines += [
+        f"| {cell(r.figure)} | {cell(r.ours)} | {cell(r.paper)} | {cell(r.why)} |" for r in rows
+    ]
     return "\n".join(lines)
 
 
