@@ -9,7 +9,7 @@ that turns the follower AWAY from the nearer side (a right-hand obstacle gives
 ``omega_v < 0``). Eq 9 then adds them to the PI commands.
 
 The paper gives no scaling from force to m/s and rad/s; ``output_scale``
-multiplies both increments (a design parameter, see docs/readme/outer-loop.md).
+multiplies both increments (a design parameter, see README.md, "Outer loop").
 Arrays carry one entry per follower; obstacles are passed as arrays too.
 """
 

@@ -15,7 +15,7 @@ loop over followers and obstacles), cheapest for small formations, and a
 vectorised one (numpy arrays over followers, the public functions of
 geometry/formation/avoidance), cheapest for large ones. ``kernel="auto"``
 picks by follower count (:data:`SCALAR_MAX_FOLLOWERS`); they agree to
-rounding (tests/unit/test_controller.py). Figures: docs/readme/outer-loop.md.
+rounding (tests/unit/test_controller.py). Figures: README.md ("Outer loop").
 """
 
 from __future__ import annotations

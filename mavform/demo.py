@@ -133,9 +133,10 @@ def comparison_rows(
             "S1 closest approach of the obstacle",
             _m(sep1["uav_obstacle"]),
             "avoided",
-            f"without avoidance {_m(evidence.s1_closest_without_avoidance_m)}: at 10 m/s the "
-            f"paper's obstacle is no threat (at 20 m/s: {_m(evidence.s1_fast_closest_m)} with "
-            "avoidance); threat-obstacle is the scenario where it is",
+            f"without avoidance {_m(evidence.s1_closest_without_avoidance_m)} (in-process): "
+            "at 10 m/s the paper's obstacle is no threat (at 20 m/s: "
+            f"{_m(evidence.s1_fast_closest_m)} with avoidance); threat-obstacle is the "
+            "scenario where it is",
         ),
         DemoRow(
             "S2 faulty Follower-2 max deviation",

@@ -3,7 +3,7 @@
 Rate cases have a stuck aileron on vehicle 0 (so the MRAC adapts and projects
 every step, the expensive path); ``n=1 healthy`` has none (dead zone: no
 adaptation). Also records the inner-loop figures quoted in
-docs/readme/inner-loop.md (stuck-actuator survey at trim 10 m/s, MRAC vs
+README.md ("The vehicle's numerical core") (stuck-actuator survey at trim 10 m/s, MRAC vs
 fixed-gain baseline), each case run twice, the second time from a 1e-12 rad
 initial bank: where the two differ the case is chaotic and its figures are
 only meaningful to that spread. Writes tools/results/bench_physics.json and
