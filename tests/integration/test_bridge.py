@@ -10,39 +10,26 @@ VelocityBodyYawspeed setpoint. A second test checks, in-process, that frames
 from __future__ import annotations
 
 import contextlib
-import math
 import socket
 import sys
 
 import pytest
 from bus_support import Proc, free_tcp_port
+from mavsdk_support import flown_turn_dps, recv_burst, start_offboard
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.bridge import FarSideBridge, VehicleSideBridge
 from mavform.bus import BusConfig, connecting, open_session, wait_connected
-from mavform.clock import wall_s, wall_sleep_s
+from mavform.clock import wall_s
 
 CLI = [sys.executable, "-m", "mavform.supervision_cli"]
 SPEED_MPS = 12.0
 TURN_DPS = 3.0
-OFFBOARD_MAIN_MODE = 7  # mavsdk Telemetry.FlightMode.OFFBOARD
-
-
-def _wait(cond, timeout_s: float) -> bool:  # type: ignore[no-untyped-def]
-    deadline = wall_s() + timeout_s
-    while wall_s() < deadline:
-        if cond():
-            return True
-        wall_sleep_s(0.1)
-    return bool(cond())
 
 
 @pytest.mark.timeout(120)
 def test_mavsdk_through_two_bridges_and_a_router(sim_vehicle) -> None:  # type: ignore[no-untyped-def]
     mavsdk = pytest.importorskip("mavsdk")
-    from mavsdk.plugins.action import Action
-    from mavsdk.plugins.offboard import Offboard, VelocityBodyYawspeed
-    from mavsdk.plugins.telemetry import Telemetry
 
     zport, fleet = free_tcp_port(), "bridged"
     zep = f"tcp/127.0.0.1:{zport}"
@@ -69,24 +56,8 @@ def test_mavsdk_through_two_bridges_and_a_router(sim_vehicle) -> None:  # type: 
         assert int(drone.add_any_connection(f"udpout://127.0.0.1:{far_port}")) in (0, 1)
         system = drone.first_autopilot(30.0)
         assert system is not None, "MAVSDK did not discover the vehicle through the bridges"
-        telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
-        assert _wait(lambda: math.isfinite(telemetry.position().latitude_deg), 15.0)
-        assert abs(telemetry.position().latitude_deg - 47.397742) < 0.01
-
-        action.arm()
-        assert _wait(lambda: telemetry.armed(), 10.0)
-        offboard.set_velocity_body(VelocityBodyYawspeed(SPEED_MPS, 0.0, 0.0, TURN_DPS))
-        offboard.start()
-        assert _wait(lambda: int(telemetry.flight_mode()) == OFFBOARD_MAIN_MODE, 10.0)
-        wall_sleep_s(4.0)  # bank and speed steps settle in about 2 s
-        yaw0 = telemetry.heading().heading_deg
-        t0 = telemetry.attitude_euler().timestamp_us
-        wall_sleep_s(3.0)
-        yaw1 = telemetry.heading().heading_deg
-        t1 = telemetry.attitude_euler().timestamp_us
-        dt_s = (t1 - t0) / 1e6  # simulation time, from the vehicle's time_boot_ms
-        assert dt_s > 1.5
-        turn_dps = ((yaw1 - yaw0 + 180.0) % 360.0 - 180.0) / dt_s
+        telemetry, offboard = start_offboard(system, SPEED_MPS, TURN_DPS)
+        turn_dps, _speeds = flown_turn_dps(telemetry, settle_s=4.0, window_s=3.0)
         assert abs(turn_dps - TURN_DPS) < 0.5, turn_dps
         assert abs(telemetry.fixedwing_metrics().airspeed_m_s - SPEED_MPS) < 0.5
         offboard.stop()
@@ -106,19 +77,6 @@ def _frame(msg, sysid: int, key: bytes | None = None) -> bytes:
         mav.signing.timestamp = 1
         mav.signing.sign_outgoing = True
     return bytes(msg.pack(mav))
-
-
-def _recv(sock: socket.socket, timeout_s: float = 5.0) -> list[bytes]:
-    sock.settimeout(timeout_s)
-    out = []
-    try:
-        out.append(sock.recv(65535))
-        sock.settimeout(0.3)
-        while True:
-            out.append(sock.recv(65535))
-    except TimeoutError:
-        pass
-    return out
 
 
 @pytest.mark.timeout(60)
@@ -168,7 +126,7 @@ def test_frames_cross_unchanged_and_are_routed_by_target() -> None:
         )
         gcs.sendto(cmd, far.address)
         pump()
-        assert _recv(v2) == [cmd]
+        assert recv_burst(v2, first_timeout_s=5.0) == [cmd]
         v1.settimeout(0.3)
         with pytest.raises(TimeoutError):
             v1.recv(65535)

@@ -16,7 +16,6 @@
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import socket
 import sys
@@ -25,6 +24,13 @@ from pathlib import Path
 
 import pytest
 from bus_support import Proc, free_tcp_port
+from mavsdk_support import (
+    OFFBOARD_MAIN_MODE,
+    flown_turn_dps,
+    recv_burst,
+    start_offboard,
+    wait_until,
+)
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.bridge import FarSideBridge, FrameSigner, VehicleSideBridge
@@ -38,17 +44,7 @@ KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
 SPEED_MPS = 12.0
 TURN_DPS = 3.0
-OFFBOARD_MAIN_MODE = 7  # mavsdk Telemetry.FlightMode.OFFBOARD
 BODY_NED = mavlink2.MAV_FRAME_BODY_NED
-
-
-def _wait(cond, timeout_s: float) -> bool:  # type: ignore[no-untyped-def]
-    deadline = wall_s() + timeout_s
-    while wall_s() < deadline:
-        if cond():
-            return True
-        wall_sleep_s(0.1)
-    return bool(cond())
 
 
 def _key_file(tmp_path: Path) -> Path:
@@ -157,9 +153,6 @@ def test_unsigned_mavsdk_flies_a_signed_vehicle_through_signing_bridges(  # type
     sim_vehicle, tmp_path: Path
 ) -> None:
     mavsdk = pytest.importorskip("mavsdk")
-    from mavsdk.plugins.action import Action
-    from mavsdk.plugins.offboard import Offboard, VelocityBodyYawspeed
-    from mavsdk.plugins.telemetry import Telemetry
 
     key_file = str(_key_file(tmp_path))
     zport, fleet = free_tcp_port(), "signedfleet"
@@ -214,42 +207,29 @@ def test_unsigned_mavsdk_flies_a_signed_vehicle_through_signing_bridges(  # type
         assert int(drone.add_any_connection(f"udpout://127.0.0.1:{far_port}")) in (0, 1)
         system = drone.first_autopilot(30.0)
         assert system is not None, "MAVSDK did not discover the signed vehicle through the bridges"
-        telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
-        assert _wait(lambda: math.isfinite(telemetry.position().latitude_deg), 15.0)
-        assert abs(telemetry.position().latitude_deg - 47.397742) < 0.01
-
-        action.arm()  # refused by the signed vehicle unless the far bridge signed it
-        assert _wait(lambda: telemetry.armed(), 10.0)
-        offboard.set_velocity_body(VelocityBodyYawspeed(SPEED_MPS, 0.0, 0.0, TURN_DPS))
-        offboard.start()
-        assert _wait(lambda: int(telemetry.flight_mode()) == OFFBOARD_MAIN_MODE, 10.0)
+        # arming is refused by the signed vehicle unless the far bridge signed it
+        telemetry, offboard = start_offboard(system, SPEED_MPS, TURN_DPS)
 
         watcher = SysStatusWatcher(far_port)
-        assert _wait(lambda: watcher.statuses >= 2, 10.0), "no SYS_STATUS through the far bridge"
+        assert wait_until(lambda: watcher.statuses >= 2, 10.0), (
+            "no SYS_STATUS through the far bridge"
+        )
         errors_before = watcher.errors_comm
         attacker = Attacker(zep, fleet)
-        assert _wait(lambda: any(f[2] & 1 for f in attacker.captured), 10.0)
+        assert wait_until(lambda: any(f[2] & 1 for f in attacker.captured), 10.0)
         attacker.start()
 
-        wall_sleep_s(3.0)  # bank and speed steps settle in about 2 s
-        yaw0 = telemetry.heading().heading_deg
-        t0 = telemetry.attitude_euler().timestamp_us
-        wall_sleep_s(3.0)
-        yaw1 = telemetry.heading().heading_deg
-        t1 = telemetry.attitude_euler().timestamp_us
-        dt_s = (t1 - t0) / 1e6  # simulation time, from the vehicle's time_boot_ms
-        assert dt_s > 1.5
-        turn_dps = ((yaw1 - yaw0 + 180.0) % 360.0 - 180.0) / dt_s
+        turn_dps, _speeds = flown_turn_dps(telemetry, settle_s=3.0, window_s=3.0)
         assert abs(turn_dps - TURN_DPS) < 0.5, turn_dps  # forged: -17 deg/s
         assert abs(telemetry.fixedwing_metrics().airspeed_m_s - SPEED_MPS) < 0.5
         assert int(telemetry.flight_mode()) == OFFBOARD_MAIN_MODE
 
         statuses = watcher.statuses
-        assert _wait(lambda: watcher.statuses >= statuses + 2, 5.0)
+        assert wait_until(lambda: watcher.statuses >= statuses + 2, 5.0)
         assert all(n >= 20 for n in attacker.sent.values()), attacker.sent
         # The vehicle never saw a forged frame: its refusal count did not move.
         assert watcher.errors_comm == errors_before, (errors_before, watcher.errors_comm)
-        assert _wait(
+        assert wait_until(
             lambda: any("WARNING" in ln and "refused:" in ln for ln in vside.stderr_lines), 5.0
         ), "".join(vside.stderr_lines)[-2000:]
         report = [ln for ln in vside.stderr_lines if "refused:" in ln][-1]
@@ -268,19 +248,6 @@ def test_unsigned_mavsdk_flies_a_signed_vehicle_through_signing_bridges(  # type
         for p in reversed(procs):
             p.p.terminate()
             p.stop()
-
-
-def _recv_all(sock: socket.socket, first_timeout_s: float = 3.0) -> list[bytes]:
-    sock.settimeout(first_timeout_s)
-    out = []
-    try:
-        out.append(sock.recv(65535))
-        sock.settimeout(0.3)
-        while True:
-            out.append(sock.recv(65535))
-    except TimeoutError:
-        pass
-    return out
 
 
 @pytest.mark.timeout(60)
@@ -315,7 +282,7 @@ def test_vehicle_side_drops_forged_tx_and_far_side_signs_exactly() -> None:
         for frame in forged:
             b.put(tx, frame)
         b.put(f"mavform/{fleet}/mavlink/0/tx", forged[0] + forged[1])  # broadcast, two frames
-        assert _recv_all(v1) == [genuine, plain_hb]
+        assert recv_burst(v1) == [genuine, plain_hb]
         st = vside.stats
         assert (st.unsigned_rejected, st.bad_signature, st.replayed, st.unverifiable) == (
             2,
@@ -341,7 +308,7 @@ def test_vehicle_side_drops_forged_tx_and_far_side_signs_exactly() -> None:
         gcs.sendto(unsigned_cmd, far.address)
         gcs.sendto(presigned, far.address)
         pump()
-        got = _recv_all(v1)
+        got = recv_burst(v1)
         assert len(got) == 2 and got[1] == presigned
         resigned = got[0]
         assert resigned[2] & 1 and resigned[-13] == 4

@@ -1,0 +1,93 @@
+"""Shared steps of the tests where unmodified MAVSDK-Python flies our vehicles.
+
+MAVSDK 4.1 is an in-process binding: ``Mavsdk``, ``add_any_connection``,
+``first_autopilot``. It discovers HEARTBEATs from component 1 only, and
+offboard ``start()`` needs a COMMAND_ACK (ACCEPTED) to DO_SET_MODE.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+from collections.abc import Callable
+from typing import Any
+
+from mavform.clock import wall_s, wall_sleep_s
+
+OFFBOARD_MAIN_MODE = 7
+"""mavsdk Telemetry.FlightMode.OFFBOARD."""
+HOME_LAT_DEG = 47.397742
+"""The vehicles' default home (PX4 SITL's)."""
+
+
+def wait_until(cond: Callable[[], Any], timeout_s: float, poll_s: float = 0.1) -> bool:
+    """Poll ``cond`` until it holds or ``timeout_s`` of wall time passed (bounded)."""
+    deadline = wall_s() + timeout_s
+    while wall_s() < deadline:
+        if cond():
+            return True
+        wall_sleep_s(poll_s)
+    return bool(cond())
+
+
+def recv_burst(sock: socket.socket, first_timeout_s: float = 3.0) -> list[bytes]:
+    """Datagrams of one burst: wait for the first, then take what follows within 0.3 s."""
+    sock.settimeout(first_timeout_s)
+    out: list[bytes] = []
+    try:
+        out.append(sock.recv(65535))
+        sock.settimeout(0.3)
+        while True:
+            out.append(sock.recv(65535))
+    except TimeoutError:
+        pass
+    return out
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def start_offboard(system: Any, speed_mps: float, turn_dps: float) -> tuple[Any, Any]:
+    """Check position, arm, set a VelocityBodyYawspeed setpoint, enter offboard.
+
+    Returns (telemetry, offboard) plugins; asserts each step on the way.
+    """
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.offboard import Offboard, VelocityBodyYawspeed
+    from mavsdk.plugins.telemetry import Telemetry
+
+    telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
+    assert wait_until(lambda: math.isfinite(telemetry.position().latitude_deg), 15.0)
+    assert abs(telemetry.position().latitude_deg - HOME_LAT_DEG) < 0.01
+    attitude = telemetry.attitude_euler()
+    assert math.isfinite(attitude.roll_deg) and math.isfinite(attitude.yaw_deg)
+    action.arm()
+    assert wait_until(lambda: telemetry.armed(), 10.0)
+    offboard.set_velocity_body(VelocityBodyYawspeed(speed_mps, 0.0, 0.0, turn_dps))
+    offboard.start()
+    assert wait_until(lambda: int(telemetry.flight_mode()) == OFFBOARD_MAIN_MODE, 10.0)
+    return telemetry, offboard
+
+
+def flown_turn_dps(telemetry: Any, settle_s: float, window_s: float) -> tuple[float, list[float]]:
+    """The turn rate flown over ``window_s`` after ``settle_s``, and the airspeeds seen.
+
+    The rate is timed by the vehicle's own clock (ATTITUDE time_boot_ms), so
+    the wall clock's jitter under load does not enter it.
+    """
+    wall_sleep_s(settle_s)
+    yaw0 = telemetry.heading().heading_deg
+    t0 = telemetry.attitude_euler().timestamp_us
+    speeds = []
+    for _ in range(max(1, round(window_s / 0.2))):
+        wall_sleep_s(0.2)
+        speeds.append(telemetry.fixedwing_metrics().airspeed_m_s)
+    yaw1 = telemetry.heading().heading_deg
+    t1 = telemetry.attitude_euler().timestamp_us
+    dt_s = (t1 - t0) / 1e6
+    assert dt_s > 0.5 * window_s, dt_s
+    return ((yaw1 - yaw0 + 180.0) % 360.0 - 180.0) / dt_s, speeds
