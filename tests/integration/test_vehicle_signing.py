@@ -138,7 +138,7 @@ def test_signed_setpoints_flown_while_forged_ones_are_refused_by_kind(tmp_path: 
             texts += [x.text for x in msgs if x.get_type() == "STATUSTEXT" and "Sig" in x.text]
             hud += [x for x in msgs if x.get_type() == "VFR_HUD"]
             beats += [x for x in msgs if x.get_type() == "HEARTBEAT"]
-        assert 1 <= len(texts) <= 20_000 // 5000 + 1, "rate-limited to one per 5 s"
+        assert 0 < len(texts) <= 20_000 // 5000 + 1, "rate-limited to one per 5 s"
         counts = [_refusal_counts(t) for t in texts]
         assert counts == sorted(counts)
         assert counts[-1] == (ticks, ticks, ticks)

@@ -61,7 +61,8 @@ def test_hostile_messages_never_crash_and_vehicle_keeps_flying(ops, junk) -> Non
     host.step_to_ms(host.time_ms + 500)
     f = host.fleet
     assert math.isfinite(float(f.north_m[0])) and math.isfinite(float(f.airspeed_mps[0]))
-    assert 1.0 <= float(f.airspeed_mps[0]) <= 30.0
+    airspeed_mps = float(f.airspeed_mps[0])
+    assert airspeed_mps >= 1.0 and airspeed_mps <= 30.0
     assert host.links[0].outbox, "it still talks"
 
 

@@ -65,7 +65,8 @@ def test_bundled_scenarios_load() -> None:
     assert {"paper-s1", "paper-s2", "threat-obstacle", "threat-fault"} <= set(names)
     for name in names:
         s = load_scenario(name)
-        assert s.name == name and s.info.duration_s > 0
+        assert s.name == name
+        assert s.info.duration_s in (150.0, 200.0)  # 200 s as in the paper; threat-obstacle 150 s
 
 
 def test_paper_scenarios_carry_the_paper_data() -> None:

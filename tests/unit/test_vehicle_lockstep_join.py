@@ -84,7 +84,7 @@ def test_adoption_moves_schedules_along() -> None:
         _step(host, gcs, 60_000 + 50 * k)
         for frame, _ in link.take_outbox():
             beats += sum(m.get_type() == "HEARTBEAT" for m in rx.decode(frame))
-    assert 1 <= beats <= 3
+    assert 0 < beats <= 3
 
 
 def test_a_vehicle_that_started_at_zero_keeps_the_jump_limit() -> None:
