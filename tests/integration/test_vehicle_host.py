@@ -217,10 +217,16 @@ def test_each_vehicle_flies_its_own_setpoints(two_runs: tuple[Gcs, Gcs]) -> None
 def test_two_runs_in_different_arrival_orders_are_byte_identical(
     two_runs: tuple[Gcs, Gcs],
 ) -> None:
+    # The byte stream each vehicle sends (every frame, in order) is identical.
+    # Where datagrams are cut is not: a command's ACK leaves at once when the
+    # host woke up with only that vehicle's request (it then waits for the
+    # others), and rides with the step's telemetry otherwise; the manager
+    # reads whole datagrams before it computes, so that never reaches its logs.
     a, b = two_runs
     for i in range(len(SYSIDS)):
-        assert sum(len(d) for d in a.received[i]) > 10_000
-        assert a.received[i] == b.received[i], f"vehicle {SYSIDS[i]} differs"
+        stream_a, stream_b = b"".join(a.received[i]), b"".join(b.received[i])
+        assert len(stream_a) > 10_000
+        assert stream_a == stream_b, f"vehicle {SYSIDS[i]} differs"
 
 
 def test_a_silent_vehicle_is_stepped_without_after_the_wait() -> None:
