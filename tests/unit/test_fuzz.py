@@ -2,11 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
-from types import ModuleType
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -15,22 +11,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.mavlink_codec import MavlinkCodec
 
-ROOT = Path(__file__).resolve().parents[2]
 SHARE = 2000
 
-
-def _load_fuzz() -> ModuleType:
-    if "mavform_fuzz_tool" in sys.modules:
-        return sys.modules["mavform_fuzz_tool"]
-    spec = importlib.util.spec_from_file_location("mavform_fuzz_tool", ROOT / "tools" / "fuzz.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["mavform_fuzz_tool"] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-fuzz = _load_fuzz()
+import mavform_fuzz_tool as fuzz  # noqa: E402  (loaded by tests/conftest.py)
 
 
 def _profile() -> object:
