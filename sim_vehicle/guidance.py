@@ -61,13 +61,8 @@ def velocity_reference(
     _check_finite("speed_mps", speed)
     _check_finite("turn_rate_rps", omega)
     v = np.clip(speed, limits.min_speed_mps, limits.max_speed_mps)
-    bank = np.clip(
-        np.arctan(v * omega / limits.gravity_mps2), -limits.max_bank_rad, limits.max_bank_rad
-    )
-    r = np.zeros((*np.broadcast(v, bank).shape, 4))
-    r[..., 0] = v - limits.trim_speed_mps
-    r[..., 3] = bank
-    return r
+    # The coordinated turn at the speed that will be flown, then the porting profile's limits.
+    return attitude_reference(limits, np.arctan(v * omega / limits.gravity_mps2), v)
 
 
 def attitude_reference(
