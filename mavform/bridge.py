@@ -45,13 +45,18 @@ from mavform.bus import DEFAULT_ENDPOINT, BusConfig, endpoints, open_session
 from mavform.bus_schema import check_fleet_name
 from mavform.clock import wall_s
 from mavform.keyfile import SecretKey, load_key_file
-from mavform.mavlink_codec import CodecStats, MavlinkCodec, unix_signing_timestamp
+from mavform.mavlink_codec import (
+    MAVLINK2_STX,
+    CodecStats,
+    MavlinkCodec,
+    frame_length,
+    unix_signing_timestamp,
+)
 from mavform.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
 
 log = logging.getLogger(__name__)
 
-_V1, _V2 = 0xFE, 0xFD
-_SIGNATURE_LEN = 13
+_V2 = MAVLINK2_STX
 BROADCAST_SYSID = 0
 """The ``tx`` key chunk meaning "every vehicle"."""
 
@@ -77,15 +82,8 @@ class FrameSplitter:
         frames: list[bytes] = []
         i, n = 0, len(data)
         while i < n:
-            magic = data[i]
-            if magic == _V2 and i + 10 <= n:
-                length = 12 + data[i + 1] + (_SIGNATURE_LEN if data[i + 2] & 0x01 else 0)
-            elif magic == _V1 and i + 6 <= n:
-                length = 8 + data[i + 1]
-            elif magic in (_V1, _V2):
-                self.truncated += 1
-                break
-            else:
+            length = frame_length(data, i)
+            if length is None:
                 self.skipped_bytes += 1
                 i += 1
                 continue

@@ -52,6 +52,8 @@ from typing import Literal
 
 import numpy as np
 
+from mavform.mavlink_codec import frame_length
+
 MAVLINK2_MAGIC = 0xFD
 MAVLINK1_MAGIC = 0xFE
 MSG_ID_SYSTEM_TIME = 2
@@ -361,29 +363,12 @@ def is_lockstep_control(datagram: bytes) -> bool:
 
 
 _MAX_FRAMES_WALKED = 256
-_SIGNATURE_LEN = 13
 
 
 def _frame_length(datagram: bytes, offset: int) -> int | None:
-    """Length of the frame starting at ``offset`` from its header, or None (not a frame).
-
-    MAVLink 2: 10-byte header + payload + 2 CRC, plus a 13-byte signature when
-    ``incompat_flags & 1``; MAVLink 1: 6 + payload + 2. A frame that would run
-    past the end of the datagram is not a frame.
-    """
-    n = len(datagram)
-    if n - offset < 3:
-        return None
-    magic = datagram[offset]
-    if magic == MAVLINK2_MAGIC:
-        length = _MAVLINK2_HEADER_LEN + datagram[offset + 1] + 2
-        if datagram[offset + 2] & 1:
-            length += _SIGNATURE_LEN
-    elif magic == MAVLINK1_MAGIC:
-        length = _MAVLINK1_HEADER_LEN + datagram[offset + 1] + 2
-    else:
-        return None
-    return length if offset + length <= n else None
+    """Length of the whole frame starting at ``offset``, or None (not a whole frame)."""
+    length = frame_length(datagram, offset)
+    return length if length is not None and offset + length <= len(datagram) else None
 
 
 def partition_control(datagram: bytes) -> list[tuple[bool, bytes]]:

@@ -395,6 +395,35 @@ MAX_FRAMES_PER_DATAGRAM = 256
 """More frames than this in one datagram go through pymavlink's byte parser."""
 
 
+MAVLINK1_STX = mavlink2.PROTOCOL_MARKER_V1
+"""MAVLink 1 start marker (0xFE)."""
+SIGNATURE_LEN = 13
+"""Bytes a MAVLink 2 signature adds (incompat_flags bit 0)."""
+
+
+def frame_length(data: bytes, offset: int) -> int | None:
+    """Whole length of the frame whose start marker is at ``offset``, read from its header.
+
+    MAVLink 2: 10-byte header + payload + 2 CRC (+ 13 signature bytes when
+    ``incompat_flags & 1``); MAVLink 1: 6 + payload + 2. None when
+    ``data[offset]`` is no start marker. The length may run past the end of
+    ``data`` (a truncated frame): callers check; a header cut before its
+    length bytes gives the shortest frame, which then runs past the end.
+    """
+    if offset >= len(data):
+        return None
+    magic = data[offset]
+    if magic == MAVLINK2_STX:
+        if len(data) - offset < 3:
+            return 12
+        return 12 + data[offset + 1] + (SIGNATURE_LEN if data[offset + 2] & 1 else 0)
+    if magic == MAVLINK1_STX:
+        if len(data) - offset < 2:
+            return 8
+        return 8 + data[offset + 1]
+    return None
+
+
 def split_frames(data: bytes) -> list[bytearray] | None:
     """Cut a datagram into MAVLink frames by their headers, or None if it is not clean.
 
@@ -408,17 +437,12 @@ def split_frames(data: bytes) -> list[bytearray] | None:
     frames: list[bytearray] = []
     pos = 0
     while pos < n:
-        if len(frames) >= MAX_FRAMES_PER_DATAGRAM or n - pos < 3:
+        if len(frames) >= MAX_FRAMES_PER_DATAGRAM:
             return None
-        magic = data[pos]
-        if magic == MAVLINK2_STX:
-            end = pos + 12 + data[pos + 1] + (13 if data[pos + 2] & 1 else 0)
-        elif magic == mavlink2.PROTOCOL_MARKER_V1:
-            end = pos + 8 + data[pos + 1]
-        else:
+        length = frame_length(data, pos)
+        if length is None or pos + length > n:
             return None
-        if end > n:
-            return None
+        end = pos + length
         frames.append(bytearray(data[pos:end]))
         pos = end
     return frames if frames else None
