@@ -237,9 +237,9 @@ class FollowerFormation:
     omega_star_rps: float
     """Formation-keeping turn-rate command omega* (eq 8), rad/s."""
     v_v_mps: float
-    """Speed actually commanded after avoidance v_v (eq 11), m/s."""
+    """Avoidance speed increment v_v (eq 13; commanded v_i = v* + v_v, eq 9), m/s."""
     omega_v_rps: float
-    """Turn rate actually commanded after avoidance omega_v (eq 11), rad/s."""
+    """Avoidance turn-rate increment omega_v (eq 13; omega_i = omega* + omega_v), rad/s."""
     avoidance_active: bool = False
     """True while the avoidance term is non-zero."""
     avoidance_against: tuple[str, ...] = ()
