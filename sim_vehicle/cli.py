@@ -32,11 +32,12 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.keyfile import KeyFileError, load_key_file
-from mavform.mavlink_codec import MavlinkCodec, signing_timestamp_from_seconds
-from mavform.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
+from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
+from mavlayer.keyfile import KeyFileError, load_key_file
+from mavlayer.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
 from sim_vehicle import __version__
-from sim_vehicle.endpoint import (
+from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
+from sim_vehicle.endpoint.host import (
     ACTUATOR_NAMES,
     LOCKSTEP_WAIT_S,
     VEHICLE_COMPID,
@@ -46,8 +47,7 @@ from sim_vehicle.endpoint import (
     run_lockstep,
     run_realtime,
 )
-from sim_vehicle.fleet import Fleet, InitialState, VehicleConfig
-from sim_vehicle.params import ParamError
+from sim_vehicle.endpoint.params import ParamError
 
 logger = logging.getLogger("sim_vehicle")
 

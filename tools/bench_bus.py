@@ -1,17 +1,17 @@
 """Benchmark of the zenoh bus: cross-process latency and the publisher's CPU cost.
 
 Two processes on loopback: this one publishes a synthetic fleet through
-:class:`mavform.bus.FleetBus` at 10 Hz (states of every vehicle + the
+:class:`mavform.supervision.bus.FleetBus` at 10 Hz (states of every vehicle + the
 formation, as the manager does); a child subscribes and records, for each
 sample, the wall time it arrived minus the send time carried in the payload
-(both read from ``time.monotonic`` via :mod:`mavform.clock`, same machine).
+(both read from ``time.monotonic`` via :mod:`mavlayer.clock`, same machine).
 The publisher's CPU cost is its process CPU time spent inside the publish
 calls per second of run.
 
 ``--scenario NAME`` also flies that scenario in real time through the real
-manager (:func:`mavform.runner.run_scenario` with a :class:`FleetBus`): each
+manager (:func:`mavform.running.runner.run_scenario` with a :class:`FleetBus`): each
 payload is stamped just before it is put, and the manager's CPU time inside
-:meth:`mavform.supervision.Supervisor.publish` (building the payloads and
+:meth:`mavform.supervision.supervisor.Supervisor.publish` (building the payloads and
 putting them) is summed. Writes ``tools/results/bench_bus.json`` and prints a
 table.
 
@@ -31,15 +31,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-from mavform.bus import BusConfig, FleetBus, connecting, open_session, query_json
-from mavform.bus_schema import (
+from mavform.supervision.bus import BusConfig, FleetBus, connecting, open_session, query_json
+from mavform.supervision.schema import (
     FollowerFormation,
     FormationMsg,
     LinkHealth,
     MracStatus,
     VehicleStateMsg,
 )
-from mavform.clock import wall_s, wall_sleep_s
+from mavlayer.clock import wall_s, wall_sleep_s
 
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_bus.json"
 SCENARIO_FLEET = "benchrun"
@@ -168,9 +168,9 @@ class _Stamping:
 
 def run_with_scenario(name: str, seconds: float) -> dict:
     """Latency and publishing CPU while the real manager flies ``name`` in real time."""
-    from mavform import supervision
-    from mavform.runner import run_scenario
-    from mavform.scenario import load_scenario
+    from mavform.running.runner import run_scenario
+    from mavform.scenario.loader import load_scenario
+    from mavform.supervision import supervisor as supervision
 
     port = _free_port()
     inner = FleetBus(SCENARIO_FLEET, BusConfig(listen=(f"tcp/127.0.0.1:{port}",)))

@@ -1,11 +1,11 @@
 """Benchmark: FormationController CPU cost per manager tick for 2 to 100 followers.
 
 Each case flies a synthetic formation closed-loop on the in-process unicycle
-model (mavform.inprocess.UnicycleFleet, one step per 20 Hz tick): the leader
+model (mavform.running.inprocess.UnicycleFleet, one step per 20 Hz tick): the leader
 on its arc, followers in a grid behind it (rows follow the row ahead, so
 chains are exercised), starting a few metres off their slots, and one
 traffic obstacle crossing the formation so that avoidance acts. Only
-``FormationController.step`` is timed (mavform.clock.wall_s around each
+``FormationController.step`` is timed (mavlayer.clock.wall_s around each
 call). ``paper-s1`` is the bundled scenario itself (3 vehicles). Each
 case runs with the automatic kernel choice and with each kernel forced.
 
@@ -26,10 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mavform.clock import wall_s
-from mavform.controller import FormationController
-from mavform.inprocess import UnicycleFleet, traffic_at
-from mavform.scenario import (
+from mavform.laws.controller import FormationController
+from mavform.laws.signals import VehicleState
+from mavform.running.inprocess import UnicycleFleet, traffic_at
+from mavform.scenario.loader import (
     FollowerConfig,
     LeaderConfig,
     ObstacleConfig,
@@ -39,7 +39,7 @@ from mavform.scenario import (
     Start,
     load_scenario,
 )
-from mavform.types import VehicleState
+from mavlayer.clock import wall_s
 
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_controller.json"
 SPACING_M = 120.0

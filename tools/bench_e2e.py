@@ -15,7 +15,7 @@ repeats, each figure on its own):
 - ``manager_cpu_s`` / ``children_cpu_s``: CPU time (user + system) of this
   process and of its children (start-up included) over the fastest run;
 - ``over_inprocess``: total / in-process, against ``inprocess_s``
-  (mavform.inprocess.run_inprocess flight loop, no MAVLink).
+  (mavform.running.inprocess.run_inprocess flight loop, no MAVLink).
 
 Usage: python tools/bench_e2e.py [--scenario paper-s1] [--repeat 3]
 """
@@ -31,10 +31,10 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from mavform.clock import wall_s
-from mavform.inprocess import run_inprocess
-from mavform.runner import run_scenario
-from mavform.scenario import Scenario, load_scenario
+from mavform.running.inprocess import run_inprocess
+from mavform.running.runner import run_scenario
+from mavform.scenario.loader import Scenario, load_scenario
+from mavlayer.clock import wall_s
 
 CONFIGS = (("one process per vehicle", 1), ("all vehicles in one host", 0))
 """(label, vehicles_per_process) of the configurations measured."""
@@ -119,7 +119,7 @@ def main() -> int:
     repeat = max(1, args.repeat)
     scenario = load_scenario(args.scenario)
     times = _RunnerTimes()
-    runner_log = logging.getLogger("mavform.runner")
+    runner_log = logging.getLogger("mavform.running.runner")
     runner_log.setLevel(logging.INFO)
     runner_log.addHandler(times)
 

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mavform.clock import wall_s
-from sim_vehicle.fleet import Fleet, InitialState, VehicleConfig
+from mavlayer.clock import wall_s
+from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
 
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_physics.json"
 

@@ -32,9 +32,9 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from mavform.clock import wall_s
-from mavform.mavlink_codec import MavlinkCodec
-from mavform.udp import UdpEndpoint
+from mavlayer.clock import wall_s
+from mavlayer.codec import MavlinkCodec
+from mavlayer.udp import UdpEndpoint
 
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_vehicle.json"
 LOCKSTEP_RESULTS = RESULTS.with_name("bench_vehicle_lockstep.json")

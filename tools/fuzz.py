@@ -50,7 +50,7 @@ from typing import Any, Protocol
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.clock import wall_s
+from mavlayer.clock import wall_s
 
 RESULTS_PATH = Path(__file__).resolve().parent / "results" / "fuzz.json"
 FUZZ_KEY = bytes(range(32))
@@ -755,7 +755,7 @@ class CodecTarget:
     """``MavlinkCodec.decode`` with signing on (accept only FUZZ_KEY) and off, alternately."""
 
     def __init__(self) -> None:
-        codec_mod = _require("mavform.mavlink_codec")
+        codec_mod = _require("mavlayer.codec")
         self.profile = Profile(
             VEHICLE_SYSID, GCS_SYSID, GCS_COMPID, VEHICLE_TEMPLATES + MANAGER_TEMPLATES
         )
@@ -793,7 +793,7 @@ class LinkTarget:
     """``VehicleLink.receive``: datagrams sent to the link's socket over loopback."""
 
     def __init__(self, templates: tuple[str, ...] = MANAGER_TEMPLATES) -> None:
-        link_mod = _require("mavform.link")
+        link_mod = _require("mavform.link.vehicle_link")
         self.profile = Profile(GCS_SYSID, 2, 1, templates)
         self._peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._peer.bind(("127.0.0.1", 0))
@@ -856,9 +856,9 @@ class TrafficTarget:
     and the manager's ADS-B decode (a link fed ADS-B-heavy input)."""
 
     def __init__(self) -> None:
-        traffic = _require("mavform.traffic")
-        udp = _require("mavform.udp")
-        link_mod = _require("mavform.link")
+        traffic = _require("sim_vehicle.traffic")
+        udp = _require("mavlayer.udp")
+        link_mod = _require("mavform.link.vehicle_link")
         self.profile = Profile(
             TRAFFIC_SYSID, GCS_SYSID, GCS_COMPID, ("adsb", "adsb", "adsb", "system_time")
         )
@@ -898,10 +898,10 @@ class VehicleTarget:
     base_timestamp = 1
 
     def __init__(self) -> None:
-        endpoint = _require("sim_vehicle.endpoint")
-        fleet_mod = _require("sim_vehicle.fleet")
-        codec_mod = _require("mavform.mavlink_codec")
-        params = _require("sim_vehicle.params")
+        endpoint = _require("sim_vehicle.endpoint.host")
+        fleet_mod = _require("sim_vehicle.dynamics.fleet")
+        codec_mod = _require("mavlayer.codec")
+        params = _require("sim_vehicle.endpoint.params")
         names = getattr(params.ParamTable(), "names", None)
         param_names = tuple(names()) if callable(names) else ()
         self.profile = Profile(VEHICLE_SYSID, GCS_SYSID, GCS_COMPID, VEHICLE_TEMPLATES, param_names)
@@ -981,7 +981,7 @@ class BridgeTarget:
     """The bridge's frame splitter and target reader (``FrameSplitter``, ``TargetReader``)."""
 
     def __init__(self) -> None:
-        bridge = _require("mavform.bridge")
+        bridge = _require("mavform.supervision.bridge")
         self.profile = Profile(
             VEHICLE_SYSID, GCS_SYSID, GCS_COMPID, VEHICLE_TEMPLATES + MANAGER_TEMPLATES
         )

@@ -6,7 +6,7 @@
 A GCS (or the manager) talks to ``--listen``; the proxy forwards to
 ``--target`` (a ``sim-vehicle``) and the replies back to the last client
 address it heard from. Both directions are impaired with the same settings
-and independent random streams (mavform.impairment, stream ids 0 = client ->
+and independent random streams (mavform.link.impairment, stream ids 0 = client ->
 target, 1 = target -> client), in real time: simulation time here is the
 wall clock since start. Lockstep control datagrams bypass the impairment.
 
@@ -26,14 +26,14 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-from mavform.clock import WallClock
-from mavform.impairment import (
+from mavform.link.impairment import (
     ImpairmentConfig,
     ImpairmentError,
     LinkImpairment,
     is_lockstep_control,
 )
-from mavform.udp import Address, UdpError, parse_host_port
+from mavlayer.clock import WallClock
+from mavlayer.udp import Address, UdpError, parse_host_port
 
 MAX_DATAGRAM_BYTES = 65_535
 POLL_S = 0.05

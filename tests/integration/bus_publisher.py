@@ -21,8 +21,9 @@ import signal
 import sys
 import threading
 
-from mavform.bus import BusConfig, FleetBus
-from mavform.bus_schema import (
+from mavform.supervision.bus import BusConfig, FleetBus
+from mavform.supervision.commands import CommandKind, CommandResult
+from mavform.supervision.schema import (
     EventMsg,
     FollowerFormation,
     FormationMsg,
@@ -30,8 +31,7 @@ from mavform.bus_schema import (
     MracStatus,
     VehicleStateMsg,
 )
-from mavform.clock import wall_s, wall_sleep_s
-from mavform.commands import CommandKind, CommandResult
+from mavlayer.clock import wall_s, wall_sleep_s
 
 
 def state(sysid: int, t_s: float, fault: bool) -> dict:

@@ -122,7 +122,7 @@ def start_publishing(proc: Proc, session, fleet: str) -> None:
     A query answered over the same link proves the subscriber declarations
     sent before it have been processed by the publisher.
     """
-    from mavform.bus import query_json, wait_connected
+    from mavform.supervision.bus import query_json, wait_connected
 
     assert wait_connected(session, 10.0), "no zenoh connection to the publisher"
     assert query_json(session, f"mavform/{fleet}/config", timeout_s=10.0) is not None

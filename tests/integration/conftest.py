@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterator
 import pytest
 from vehicle_support import START_TIMEOUT_S, MavClient, VehicleProcess, start_sim_vehicle
 
-from mavform.udp import Address
+from mavlayer.udp import Address
 
 
 @pytest.fixture

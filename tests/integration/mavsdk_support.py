@@ -12,7 +12,7 @@ import socket
 from collections.abc import Callable
 from typing import Any
 
-from mavform.clock import wall_s, wall_sleep_s
+from mavlayer.clock import wall_s, wall_sleep_s
 
 OFFBOARD_MAIN_MODE = 7
 """mavsdk Telemetry.FlightMode.OFFBOARD."""

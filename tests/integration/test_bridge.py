@@ -18,11 +18,11 @@ from bus_support import Proc, free_tcp_port
 from mavsdk_support import flown_turn_dps, recv_burst, start_offboard
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.bridge import FarSideBridge, VehicleSideBridge
-from mavform.bus import BusConfig, connecting, open_session, wait_connected
-from mavform.clock import wall_s
+from mavform.supervision.bridge import FarSideBridge, VehicleSideBridge
+from mavform.supervision.bus import BusConfig, connecting, open_session, wait_connected
+from mavlayer.clock import wall_s
 
-CLI = [sys.executable, "-m", "mavform.supervision_cli"]
+CLI = [sys.executable, "-m", "mavform.cli.supervision"]
 SPEED_MPS = 12.0
 TURN_DPS = 3.0
 

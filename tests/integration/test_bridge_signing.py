@@ -33,13 +33,13 @@ from mavsdk_support import (
 )
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.bridge import FarSideBridge, FrameSigner, VehicleSideBridge
-from mavform.bus import BusConfig, connecting, open_session, wait_connected
-from mavform.clock import wall_s, wall_sleep_s
-from mavform.keyfile import SecretKey
-from mavform.mavlink_codec import MavlinkCodec
+from mavform.supervision.bridge import FarSideBridge, FrameSigner, VehicleSideBridge
+from mavform.supervision.bus import BusConfig, connecting, open_session, wait_connected
+from mavlayer.clock import wall_s, wall_sleep_s
+from mavlayer.codec import MavlinkCodec
+from mavlayer.keyfile import SecretKey
 
-CLI = [sys.executable, "-m", "mavform.supervision_cli"]
+CLI = [sys.executable, "-m", "mavform.cli.supervision"]
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
 SPEED_MPS = 12.0

@@ -17,8 +17,8 @@ from typing import Any
 
 import pytest
 
-from mavform.runner import run_scenario
-from mavform.scenario import list_bundled, load_scenario
+from mavform.running.runner import run_scenario
+from mavform.scenario.loader import list_bundled, load_scenario
 
 D_MIN_M = 50.0
 FINAL_ERROR_M = 2.0

@@ -11,10 +11,16 @@ import pytest
 import zenoh
 from bus_support import KEY, free_tcp_port, publisher, start_publishing
 
-from mavform.bus import connecting, open_session, query_json, send_command, wait_connected
-from mavform.bus_schema import decode_payload
-from mavform.clock import unix_time_s, wall_s, wall_sleep_s
-from mavform.commands import make_command
+from mavform.supervision.bus import (
+    connecting,
+    open_session,
+    query_json,
+    send_command,
+    wait_connected,
+)
+from mavform.supervision.commands import make_command
+from mavform.supervision.schema import decode_payload
+from mavlayer.clock import unix_time_s, wall_s, wall_sleep_s
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -115,7 +121,7 @@ def test_queryables_answer_config_and_metrics() -> None:
         missing = query_json(session, "mavform/other-fleet/config", timeout_s=0.5)
     assert cfg is not None and cfg["schema"] == "mavform.config/1"
     assert cfg["scenario"]["name"] == fleet and cfg["vehicles"] == 3
-    assert met is not None and met["schema"] == "mavform.metrics/1" and "followers" in met
+    assert met is not None and met["schema"] == "mavform.outputs.metrics/1" and "followers" in met
     assert missing is None
 
 

@@ -21,11 +21,11 @@ import pytest
 import zenoh
 from bus_support import KEY, Proc, free_tcp_port
 
-from mavform.bus import connecting, open_session, query_json, send_command
-from mavform.bus_schema import decode_payload
-from mavform.clock import unix_time_s, wall_s, wall_sleep_s
-from mavform.commands import make_command
-from mavform.scenario import load_scenario
+from mavform.scenario.loader import load_scenario
+from mavform.supervision.bus import connecting, open_session, query_json, send_command
+from mavform.supervision.commands import make_command
+from mavform.supervision.schema import decode_payload
+from mavlayer.clock import unix_time_s, wall_s, wall_sleep_s
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -173,7 +173,7 @@ def test_subscriber_sees_every_vehicle_and_the_formation_without_gaps(
     assert cfg is not None and cfg["schema"] == "mavform.config/1"
     assert cfg["fleet"] == FLEET and cfg["scenario"]["name"] == FLEET
     assert cfg["lockstep"] is (not realtime) and cfg["vehicles"] == 3
-    assert met is not None and met["schema"] == "mavform.metrics/1"
+    assert met is not None and met["schema"] == "mavform.outputs.metrics/1"
     assert set(met["followers"]) == {"2", "3"} and met["t_s"] >= 1.0
     assert (out / "metrics.json").is_file()
 

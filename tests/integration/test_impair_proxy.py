@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from mavform.clock import wall_s, wall_sleep_s
+from mavlayer.clock import wall_s, wall_sleep_s
 
 ROOT = Path(__file__).resolve().parents[2]
 PROXY = ROOT / "tools" / "impair_proxy.py"

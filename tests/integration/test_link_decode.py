@@ -12,8 +12,8 @@ from collections.abc import Iterator
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.link import Home, LinkConfig, VehicleLink
-from mavform.mavlink_codec import MavlinkCodec
+from mavform.link.vehicle_link import Home, LinkConfig, VehicleLink
+from mavlayer.codec import MavlinkCodec
 
 HOME = Home(47.397742, 8.545594, 488.0)
 

@@ -24,9 +24,9 @@ import pytest
 from pymavlink import mavutil
 from vehicle_support import MavClient
 
-from mavform.clock import wall_s, wall_sleep_s
-from mavform.modes import FlightMode
-from mavform.outputs import TIMESERIES_COLUMNS, read_timeseries
+from mavform.outputs.files import TIMESERIES_COLUMNS, read_timeseries
+from mavlayer.clock import wall_s, wall_sleep_s
+from mavlayer.modes import FlightMode
 
 D_MIN_M = 50.0
 MAVFORM = [sys.executable, "-m", "mavform.cli"]

@@ -2,7 +2,7 @@
 
 Real sim-vehicle processes, the traffic source and the manager over loopback
 UDP, in lockstep (deterministic from the scenario's seed). Every link is
-impaired in both directions by mavform.impairment, which passes only the
+impaired in both directions by mavform.link.impairment, which passes only the
 lockstep clock frames untouched.
 """
 
@@ -15,11 +15,11 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from mavform.impairment import ImpairmentConfig, Outage, make_filter_factory
-from mavform.modes import FlightMode
-from mavform.outputs import read_timeseries
-from mavform.runner import run_scenario
-from mavform.scenario import load_scenario
+from mavform.link.impairment import ImpairmentConfig, Outage, make_filter_factory
+from mavform.outputs.files import read_timeseries
+from mavform.running.runner import run_scenario
+from mavform.scenario.loader import load_scenario
+from mavlayer.modes import FlightMode
 
 D_MIN_M = 50.0
 LOSSY = ImpairmentConfig(loss=0.2, delay_ms=100.0)

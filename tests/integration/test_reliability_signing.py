@@ -19,10 +19,10 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.keyfile import generate_key_file, load_key_file
-from mavform.outputs import TIMESERIES_COLUMNS
-from mavform.runner import run_scenario
-from mavform.scenario import load_scenario
+from mavform.outputs.files import TIMESERIES_COLUMNS
+from mavform.running.runner import run_scenario
+from mavform.scenario.loader import load_scenario
+from mavlayer.keyfile import generate_key_file, load_key_file
 
 D_MIN_M = 50.0
 DURATION_S = 40.0

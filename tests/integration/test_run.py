@@ -13,10 +13,10 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from mavform.clock import wall_s, wall_sleep_s
-from mavform.outputs import read_timeseries
-from mavform.runner import RunError, run_scenario
-from mavform.scenario import load_scenario
+from mavform.outputs.files import read_timeseries
+from mavform.running.runner import RunError, run_scenario
+from mavform.scenario.loader import load_scenario
+from mavlayer.clock import wall_s, wall_sleep_s
 
 D_MIN_M = 50.0
 DESIGN_KEYS = {

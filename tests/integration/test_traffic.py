@@ -9,8 +9,8 @@ from collections.abc import Iterator
 
 import pytest
 
-from mavform.clock import wall_s
-from mavform.link import Home, LinkConfig, VehicleLink
+from mavform.link.vehicle_link import Home, LinkConfig, VehicleLink
+from mavlayer.clock import wall_s
 
 HOME = Home(47.397742, 8.545594, 488.0)
 
@@ -21,7 +21,7 @@ def traffic_port() -> Iterator[int]:
         [
             sys.executable,
             "-m",
-            "mavform.traffic",
+            "sim_vehicle.traffic",
             "--lockstep",
             "--idle-timeout-s",
             "20",

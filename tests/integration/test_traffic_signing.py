@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.clock import wall_s
-from mavform.mavlink_codec import MavlinkCodec, split_frames
+from mavlayer.clock import wall_s
+from mavlayer.codec import MavlinkCodec, split_frames
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
@@ -41,7 +41,7 @@ class Traffic:
             [
                 sys.executable,
                 "-m",
-                "mavform.traffic",
+                "sim_vehicle.traffic",
                 "--lockstep",
                 "--idle-timeout-s",
                 "20",
@@ -179,7 +179,7 @@ def test_bad_key_file_is_a_usage_error(tmp_path: Path) -> None:
     path = _key_file(tmp_path)
     os.chmod(path, 0o644)
     result = subprocess.run(
-        [sys.executable, "-m", "mavform.traffic", "--signing-key-file", str(path)],
+        [sys.executable, "-m", "sim_vehicle.traffic", "--signing-key-file", str(path)],
         capture_output=True,
         text=True,
         timeout=30,

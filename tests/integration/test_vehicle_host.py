@@ -25,9 +25,9 @@ from dataclasses import dataclass
 import pytest
 from pymavlink.dialects.v20 import common as m
 
-from mavform.clock import wall_s, wall_sleep_s
-from mavform.mavlink_codec import MavlinkCodec
-from mavform.udp import Address, UdpEndpoint
+from mavlayer.clock import wall_s, wall_sleep_s
+from mavlayer.codec import MavlinkCodec
+from mavlayer.udp import Address, UdpEndpoint
 
 SYSIDS = (1, 2, 3)
 STARTS = ("1:0,0,0", "2:-100,-100,0", "3:-100,100,0")

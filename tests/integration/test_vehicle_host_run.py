@@ -3,7 +3,7 @@
 paper-s1 (200 s, three UAVs and the traffic source) is flown once with one
 ``sim-vehicle`` per UAV and once with all three hosted in one process. The
 batched fleet steps each vehicle with the same IEEE operations as a fleet of
-one (sim_vehicle.mrac: stacked matrix-vector products, no gemm), and the
+one (sim_vehicle.dynamics.mrac: stacked matrix-vector products, no gemm), and the
 host steps only once every vehicle's setpoints are in, so the time series
 and every vehicle's tlog are byte-identical; the hosted run meets the same
 invariants as tests/integration/test_run.py.
@@ -19,9 +19,9 @@ from pathlib import Path
 
 import pytest
 
-from mavform.outputs import read_timeseries
-from mavform.runner import RunError, run_scenario
-from mavform.scenario import load_scenario
+from mavform.outputs.files import read_timeseries
+from mavform.running.runner import RunError, run_scenario
+from mavform.scenario.loader import load_scenario
 
 D_MIN_M = 50.0
 

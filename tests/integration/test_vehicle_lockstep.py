@@ -15,8 +15,8 @@ import pytest
 from pymavlink.dialects.v20 import common as m
 from vehicle_support import MavClient, VehicleProcess, start_sim_vehicle
 
-from mavform.clock import wall_s
-from mavform.modes import FlightMode
+from mavlayer.clock import wall_s
+from mavlayer.modes import FlightMode
 
 SYSID = 5
 CUSTOM = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED

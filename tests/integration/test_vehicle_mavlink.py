@@ -20,8 +20,8 @@ import pytest
 from pymavlink.dialects.v20 import common as m
 from vehicle_support import MavClient, VehicleProcess, start_sim_vehicle
 
-from mavform.modes import FlightMode
-from sim_vehicle.params import ParamTable
+from mavlayer.modes import FlightMode
+from sim_vehicle.endpoint.params import ParamTable
 
 STREAMS = (
     "ATTITUDE",

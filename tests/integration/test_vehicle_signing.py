@@ -11,8 +11,8 @@ import pytest
 from pymavlink.dialects.v20 import common as m
 from vehicle_support import MavClient, start_sim_vehicle
 
-from mavform.mavlink_codec import MavlinkCodec
-from mavform.modes import FlightMode
+from mavlayer.codec import MavlinkCodec
+from mavlayer.modes import FlightMode
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))

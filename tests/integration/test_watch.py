@@ -12,7 +12,7 @@ import uuid
 import pytest
 from bus_support import free_tcp_port, publisher
 
-from mavform.clock import wall_s, wall_sleep_s
+from mavlayer.clock import wall_s, wall_sleep_s
 
 pytestmark = [
     pytest.mark.timeout(60),
@@ -53,7 +53,7 @@ def test_watch_renders_fleet_live_and_exits_zero_on_ctrl_c() -> None:
     port, fleet = free_tcp_port(), "tmuxfleet"
     sock = f"mavform-test-{uuid.uuid4().hex[:8]}"
     cmd = (
-        f"COLUMNS=200 LINES=60 {sys.executable} -m mavform.supervision_cli watch --fleet {fleet} "
+        f"COLUMNS=200 LINES=60 {sys.executable} -m mavform.cli.supervision watch --fleet {fleet} "
         f"--connect tcp/127.0.0.1:{port} --refresh-hz 10; echo WATCH-EXIT=$?; sleep 30"
     )
     with publisher(port, fleet, "--forever"):
@@ -84,7 +84,7 @@ def test_watch_once_prints_one_frame_and_exits() -> None:
             [
                 sys.executable,
                 "-m",
-                "mavform.supervision_cli",
+                "mavform.cli.supervision",
                 "watch",
                 "--fleet",
                 fleet,
@@ -103,7 +103,7 @@ def test_watch_once_prints_one_frame_and_exits() -> None:
 
 def test_watch_bad_endpoint_is_one_line_error() -> None:
     out = subprocess.run(
-        [sys.executable, "-m", "mavform.supervision_cli", "watch", "--connect", "nonsense"],
+        [sys.executable, "-m", "mavform.cli.supervision", "watch", "--connect", "nonsense"],
         capture_output=True,
         text=True,
         timeout=30,

@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.clock import wall_s
-from mavform.mavlink_codec import MavlinkCodec
-from mavform.udp import Address, UdpEndpoint
+from mavlayer.clock import wall_s
+from mavlayer.codec import MavlinkCodec
+from mavlayer.udp import Address, UdpEndpoint
 
 Message = mavlink2.MAVLink_message
 START_TIMEOUT_S = 15.0

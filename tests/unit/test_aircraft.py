@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim_vehicle.aircraft import (
+from sim_vehicle.dynamics.aircraft import (
     IDX_AILERON,
     IDX_P,
     IDX_PHI,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from mavform.avoidance import (
+from mavform.laws.avoidance import (
     Avoidance,
     AvoidanceConfig,
     ImpedanceConfig,

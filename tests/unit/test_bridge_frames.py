@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v10 import common as mavlink1
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.bridge import (
+from mavform.supervision.bridge import (
     BridgeError,
     BridgeStats,
     FrameSigner,
@@ -21,8 +21,8 @@ from mavform.bridge import (
     frame_source,
     parse_vehicle,
 )
-from mavform.keyfile import SecretKey
-from mavform.mavlink_codec import MavlinkCodec
+from mavlayer.codec import MavlinkCodec
+from mavlayer.keyfile import SecretKey
 
 
 def _v2(msg, sysid: int = 1, key: bytes | None = None) -> bytes:

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from mavform.bus_schema import (
+from mavform.supervision.schema import (
     SCHEMA_EVENT,
     SCHEMA_FORMATION,
     SCHEMA_STATE,
@@ -87,7 +87,7 @@ def test_non_finite_floats_become_null() -> None:
         b'{"schema":"mavform.state/1","t_s":"x","sysid":1}',
         b'{"schema":"mavform.state/1","t_s":1.0}',
         b'{"schema":"mavform.state/1","t_s":NaN,"sysid":1}',
-        b'{"schema":"mavform.formation/1","t_s":1.0,"followers":{}}',
+        b'{"schema":"mavform.laws.formation/1","t_s":1.0,"followers":{}}',
         b'{"schema":"mavform.event/1","t_s":1.0,"kind":"Bad Kind"}',
     ],
 )
@@ -136,7 +136,7 @@ def test_any_float_encodes_to_strict_json(x: float, t_s: float) -> None:
 
 
 def test_normalise_accepts_the_managers_compact_spelling() -> None:
-    from mavform.bus_schema import normalise
+    from mavform.supervision.schema import normalise
 
     st = normalise(
         {"time_s": 1.5, "sysid": 2, "fault": ["aileron"], "link_ok": False, "mrac": True},

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavform.mavlink_codec import (
+from mavlayer.codec import (
     CodecError,
     MavlinkCodec,
     signing_timestamp_from_seconds,

@@ -8,8 +8,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.mavlink_codec import MavlinkCodec, split_frames
-from sim_vehicle import telemetry
+from mavlayer.codec import MavlinkCodec, split_frames
+from sim_vehicle.endpoint import telemetry
 
 KEY = bytes(range(32))
 F32 = st.floats(allow_nan=False, allow_infinity=False, width=32)

@@ -7,16 +7,16 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavform.mavlink_codec import MavlinkCodec
-from sim_vehicle import telemetry
-from sim_vehicle.endpoint import (
+from mavlayer.codec import MavlinkCodec
+from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
+from sim_vehicle.endpoint import telemetry
+from sim_vehicle.endpoint.host import (
     LinearisedGeodetic,
     VehicleHost,
     VehicleIdentity,
     params_for_config,
     wgs84_geodetic,
 )
-from sim_vehicle.fleet import Fleet, InitialState, VehicleConfig
 
 ADDR = ("127.0.0.1", 40000)
 CONFIG = VehicleConfig()

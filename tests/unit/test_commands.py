@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from mavform.commands import (
+from mavform.supervision.commands import (
     CommandAuthenticator,
     CommandError,
     CommandKind,

@@ -6,9 +6,9 @@ import math
 
 import pytest
 
-from mavform.controller import FormationController, dead_reckon
-from mavform.scenario import load_scenario
-from mavform.types import Obstacle, VehicleState
+from mavform.laws.controller import FormationController, dead_reckon
+from mavform.laws.signals import Obstacle, VehicleState
+from mavform.scenario.loader import load_scenario
 
 
 def state(sysid: int, n: float, e: float, psi: float = 0.0, v: float = 10.0, w: float = 0.0):
@@ -89,7 +89,7 @@ def test_dead_reckon_is_consistent_along_the_arc() -> None:
 
 def _fly(c: FormationController, s, seconds: float, t0: float = 0.0, fleet=None, traffic=()):
     """Close the loop on exact unicycles; return the last output and the fleet."""
-    from mavform.inprocess import UnicycleFleet
+    from mavform.running.inprocess import UnicycleFleet
 
     sysids = s.sysids
     if fleet is None:

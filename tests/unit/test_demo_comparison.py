@@ -6,10 +6,10 @@ import math
 
 import pytest
 
-from mavform.demo import comparison_rows, format_markdown, format_table, gather_evidence
-from mavform.inprocess import run_inprocess
-from mavform.metrics import paper_comparison
-from mavform.scenario import load_scenario
+from mavform.outputs.metrics import paper_comparison
+from mavform.running.demo import comparison_rows, format_markdown, format_table, gather_evidence
+from mavform.running.inprocess import run_inprocess
+from mavform.scenario.loader import load_scenario
 
 
 @pytest.fixture(scope="module")

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from sim_vehicle.aircraft import AircraftModel
-from sim_vehicle.discretize import zoh
-from sim_vehicle.nominal import design_nominal
+from sim_vehicle.dynamics.aircraft import AircraftModel
+from sim_vehicle.dynamics.discretize import zoh
+from sim_vehicle.dynamics.nominal import design_nominal
 
 
 def test_zoh_matches_continuous_integration_of_the_stiff_closed_loop() -> None:

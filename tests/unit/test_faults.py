@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim_vehicle.faults import ActuatorLimits, apply_limits_and_faults
+from sim_vehicle.dynamics.faults import ActuatorLimits, apply_limits_and_faults
 
 
 def test_limits_then_eq5() -> None:

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from sim_vehicle import mrac as mrac_module
-from sim_vehicle.fleet import Fleet, InitialState, VehicleConfig
+from sim_vehicle.dynamics import mrac as mrac_module
+from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
 
 
 def _step_response(kind: str, seconds: float = 10.0) -> tuple[float, float]:

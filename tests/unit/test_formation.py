@@ -8,10 +8,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from mavform.formation import FormationLaw, FormationLawError, OuterLoopConfig, pi_command
-from mavform.geometry import error_rates
-from mavform.inprocess import run_inprocess
-from mavform.scenario import Scenario, scenario_from_dict
+from mavform.laws.formation import FormationLaw, FormationLawError, OuterLoopConfig, pi_command
+from mavform.laws.geometry import error_rates
+from mavform.running.inprocess import run_inprocess
+from mavform.scenario.loader import Scenario, scenario_from_dict
 
 
 def formation(

@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.mavlink_codec import MavlinkCodec
+from mavlayer.codec import MavlinkCodec
 
 SHARE = 2000
 

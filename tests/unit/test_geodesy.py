@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim_vehicle.geodesy import LocalFrame
+from mavlayer.geodesy import LocalFrame
 
 
 def test_round_trip_to_a_millimetre() -> None:

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from mavform.geometry import error_rates, formation_distances, formation_errors, wrap_angle_rad
+from mavform.laws.geometry import error_rates, formation_distances, formation_errors, wrap_angle_rad
 
 D = 10.0
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim_vehicle.guidance import (
+from sim_vehicle.dynamics.guidance import (
     GuidanceLimits,
     attitude_reference,
     prefilter_coefficient,

@@ -1,4 +1,4 @@
-"""Unit tests of mavform.impairment: the deterministic link impairment model."""
+"""Unit tests of mavform.link.impairment: the deterministic link impairment model."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import math
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.impairment import (
+from mavform.link.impairment import (
     ImpairmentConfig,
     ImpairmentError,
     ImpairmentFilter,

@@ -1,4 +1,4 @@
-"""Unit tests of mavform.impairment on batched lockstep datagrams and scheduled outages.
+"""Unit tests of mavform.link.impairment on batched lockstep datagrams and scheduled outages.
 
 In lockstep a vehicle sends one step's telemetry plus its "done" SYSTEM_TIME(0, T)
 in one datagram, and the manager its setpoint, commands and the next
@@ -13,7 +13,7 @@ import argparse
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.impairment import (
+from mavform.link.impairment import (
     ImpairmentConfig,
     ImpairmentError,
     ImpairmentFilter,

@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from mavform.inprocess import InProcessError, run_inprocess
-from mavform.scenario import Scenario, load_scenario
+from mavform.running.inprocess import InProcessError, run_inprocess
+from mavform.scenario.loader import Scenario, load_scenario
 
 D_MIN_M = 50.0
 

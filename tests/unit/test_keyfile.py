@@ -1,4 +1,4 @@
-"""Unit tests of mavform.keyfile: signing key files and secret redaction."""
+"""Unit tests of mavlayer.keyfile: signing key files and secret redaction."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from mavform.keyfile import (
+from mavlayer.keyfile import (
     KeyFileError,
     SecretKey,
     generate_key_file,

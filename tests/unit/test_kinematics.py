@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from sim_vehicle.kinematics import (
+from sim_vehicle.dynamics.kinematics import (
     advance_arc,
     advance_arc_scalar,
     turn_rate_rps,

@@ -7,8 +7,8 @@ from typing import Any
 
 import pytest
 
-from mavform.metrics import compute_metrics, paper_comparison
-from mavform.scenario import scenario_from_dict
+from mavform.outputs.metrics import compute_metrics, paper_comparison
+from mavform.scenario.loader import scenario_from_dict
 
 SCENARIO = scenario_from_dict(
     {

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from sim_vehicle.aircraft import AircraftModel
-from sim_vehicle.fleet import Fleet, InitialState, VehicleConfig
-from sim_vehicle.mrac import BatchedMrac, MracConfig
-from sim_vehicle.nominal import design_nominal
+from sim_vehicle.dynamics.aircraft import AircraftModel
+from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
+from sim_vehicle.dynamics.mrac import BatchedMrac, MracConfig
+from sim_vehicle.dynamics.nominal import design_nominal
 
 
 def _stuck_run(adaptive: bool, actuator: int, stuck_deg: float, seconds: float = 60.0):

@@ -1,4 +1,4 @@
-"""Unit tests of mavform.outputs: deterministic CSV, readable tlog, strict read-back."""
+"""Unit tests of mavform.outputs.files: deterministic CSV, readable tlog, strict read-back."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.outputs import (
+from mavform.outputs.files import (
     LOCKSTEP_EPOCH_UNIX_S,
     TIMESERIES_COLUMNS,
     OutputError,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mavform.outputs import TIMESERIES_COLUMNS, TimeseriesWriter, TlogWriter, read_timeseries
+from mavform.outputs.files import TIMESERIES_COLUMNS, TimeseriesWriter, TlogWriter, read_timeseries
 
 
 def _values(t: float, sysid: int) -> list[object]:

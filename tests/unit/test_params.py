@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from sim_vehicle.params import DEFAULT_SPECS, ParamError, ParamTable, decode_param_id
+from sim_vehicle.endpoint.params import DEFAULT_SPECS, ParamError, ParamTable, decode_param_id
 
 
 def test_names_fit_mavlink_and_defaults_are_valid() -> None:

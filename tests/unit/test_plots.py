@@ -1,4 +1,4 @@
-"""Unit tests of mavform.plots: the three figures are written and bad input is refused."""
+"""Unit tests of mavform.outputs.plots: the three figures are written and bad input is refused."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from mavform.plots import PLOT_NAMES, PlotError, write_plots
+from mavform.outputs.plots import PLOT_NAMES, PlotError, write_plots
 
 
 def _rows() -> list[dict[str, object]]:

@@ -5,11 +5,11 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from mavform.inprocess import vehicle_config
-from mavform.runner import vehicle_argv, vehicle_config_toml
-from mavform.scenario import load_scenario
+from mavform.running.inprocess import vehicle_config
+from mavform.running.runner import vehicle_argv, vehicle_config_toml
+from mavform.scenario.loader import load_scenario
 from sim_vehicle.cli import load_config
-from sim_vehicle.fleet import VehicleConfig
+from sim_vehicle.dynamics.fleet import VehicleConfig
 
 
 def test_vehicle_config_file_round_trips_the_scenario(tmp_path: Path) -> None:

@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from mavform.scenario import (
+from mavform.scenario.loader import (
     ScenarioError,
     list_bundled,
     load_scenario,

@@ -7,17 +7,17 @@ import math
 
 import pytest
 
-from mavform.bus_schema import SCHEMA_EVENT, decode_payload, encode_payload
-from mavform.controller import FormationController
-from mavform.scenario import load_scenario
-from mavform.supervision import (
+from mavform.laws.controller import FormationController
+from mavform.laws.signals import VehicleState
+from mavform.scenario.loader import load_scenario
+from mavform.supervision.schema import SCHEMA_EVENT, decode_payload, encode_payload
+from mavform.supervision.supervisor import (
     LiveMetrics,
     SupervisionError,
     event_payload,
     scenario_json,
     set_follower_slot,
 )
-from mavform.types import VehicleState
 
 
 def _states(t_s: float, lateral_3_m: float) -> dict[int, VehicleState]:

@@ -7,9 +7,9 @@ import math
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mavform.mavlink_codec import MavlinkCodec
-from mavform.modes import FlightMode
-from sim_vehicle import telemetry
+from mavlayer.codec import MavlinkCodec
+from mavlayer.modes import FlightMode
+from sim_vehicle.endpoint import telemetry
 
 
 def _snap(**kw: float) -> telemetry.Snapshot:

@@ -2,23 +2,23 @@
 
 A restarted vehicle process receives SYSTEM_TIME(0, T) with T far ahead of its
 own 0: it adopts T as its start (no physics for the gap); later requests keep
-the 10 s jump limit of mavform.clock.lockstep_target_ok.
+the 10 s jump limit of mavlayer.clock.lockstep_target_ok.
 """
 
 from __future__ import annotations
 
 import pytest
 
-from mavform.clock import LOCKSTEP_MAX_JUMP_MS
-from mavform.mavlink_codec import MavlinkCodec
-from sim_vehicle.endpoint import (
+from mavlayer.clock import LOCKSTEP_MAX_JUMP_MS
+from mavlayer.codec import MavlinkCodec
+from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
+from sim_vehicle.endpoint.host import (
     LOCKSTEP_ADOPT_MAX_MS,
     EndpointError,
     VehicleHost,
     VehicleIdentity,
     params_for_config,
 )
-from sim_vehicle.fleet import Fleet, InitialState, VehicleConfig
 
 ADDR = ("127.0.0.1", 40000)
 CONFIG = VehicleConfig()

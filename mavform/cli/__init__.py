@@ -1,0 +1,1 @@
+"""The ``mavform`` command lines: they turn errors into one line and an exit code."""

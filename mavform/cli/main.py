@@ -1,0 +1,338 @@
+"""Command line of the formation manager (``mavform``): run, demo, and supervision tools.
+
+``mavform run SCENARIO`` flies one scenario end to end; ``mavform demo`` runs
+the paper's two scenarios and compares our figures with the paper's.
+``watch``, ``router``, ``bridge`` and ``command`` come from
+:mod:`mavform.cli.supervision`. Bad input gives one line on stderr and exit code 2.
+
+``run`` and ``demo`` publish on the zenoh bus by default (a peer listening
+on ``tcp/127.0.0.1:7447``, loopback only). When that default port is taken
+(another run), the run goes on without the bus after a one-line warning; an
+explicit ``--zenoh-listen/--zenoh-connect/--zenoh-config`` that cannot be
+opened is an error. ``--no-bus`` switches publishing off.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+from mavform import __version__
+from mavform.cli import supervision as supervision_cli
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with exit code 2 and one line for bad flags (no usage dump)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        sys.exit(2)
+
+
+def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
+    """The zenoh publishing flags of ``run`` and ``demo``."""
+    g = p.add_argument_group("zenoh bus")
+    g.add_argument("--no-bus", action="store_true", help="do not publish on zenoh")
+    g.add_argument(
+        "--zenoh-listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="zenoh endpoint to listen on (default tcp/127.0.0.1:7447; repeatable)",
+    )
+    g.add_argument(
+        "--zenoh-connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="zenoh endpoint to connect to, e.g. a router (repeatable)",
+    )
+    g.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 configuration file")
+    g.add_argument("--bus-rate-hz", type=float, default=10.0, help="state/formation rate, Hz")
+    g.add_argument(
+        "--command-key-file",
+        metavar="FILE",
+        help="operator command key (64 hex characters, mode 600): commands need its HMAC",
+    )
+    g.add_argument(
+        "--bus-wait-s",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="wait up to S seconds for a subscriber before starting",
+    )
+
+
+def _add_reliability_arguments(p: argparse.ArgumentParser) -> None:
+    """Link impairment, outages, signing and crash-recovery flags of ``run`` (issue 5)."""
+    from mavform.link.impairment import add_impairment_arguments, add_outage_argument
+
+    g = p.add_argument_group("links and crashes")
+    add_impairment_arguments(g)  # type: ignore[arg-type]
+    add_outage_argument(g)  # type: ignore[arg-type]
+    g.add_argument(
+        "--signing-key-file",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing key (64 hex characters, mode 600) for vehicles and manager",
+    )
+    g.add_argument(
+        "--respawn-lost",
+        action="store_true",
+        help="restart a vehicle whose process died, once lost, at its dead-reckoned state",
+    )
+    g.add_argument(
+        "--attach",
+        action="append",
+        default=[],
+        metavar="SYSID=HOST:PORT",
+        help="fly vehicles that already run (a restarted manager; needs --realtime; repeatable)",
+    )
+    g.add_argument(
+        "--orphan-timeout-s",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="vehicles exit after S s of wall time without this manager (0: never)",
+    )
+
+
+def _filter_factory(args: argparse.Namespace, seed: int) -> Any | None:
+    """The impairment filter factory of the ``--link-*`` flags (None: perfect links)."""
+    from mavform.link.impairment import config_from_arguments, make_filter_factory
+
+    config = config_from_arguments(args)
+    outages = list(args.link_outage)
+    if config.is_perfect and not outages:
+        return None
+    return make_filter_factory(config, seed=seed, outages=outages)
+
+
+class _BusFlagError(Exception):
+    """The bus flags are bad (one line for the user)."""
+
+
+def _open_bus(args: argparse.Namespace, fleet: str) -> Any | None:
+    """The run's :class:`~mavform.supervision.bus.FleetBus`; None: ``--no-bus`` or port taken."""
+    if args.no_bus:
+        return None
+    from mavform.supervision.bus import (
+        DEFAULT_ENDPOINT,
+        BusConfig,
+        BusError,
+        FleetBus,
+        config_file_exists,
+        endpoints,
+    )
+    from mavform.supervision.commands import CommandError, read_key_file
+    from mavform.supervision.schema import BusSchemaError, check_fleet_name
+
+    if not args.bus_rate_hz > 0.0:
+        raise _BusFlagError("--bus-rate-hz must be positive")
+    explicit = bool(args.zenoh_listen or args.zenoh_connect or args.zenoh_config)
+    try:
+        check_fleet_name(fleet)
+        key = read_key_file(args.command_key_file) if args.command_key_file else None
+        cfg = BusConfig(
+            listen=endpoints(args.zenoh_listen),
+            connect=endpoints(args.zenoh_connect) or (),
+            config_file=config_file_exists(args.zenoh_config),
+            publish_rate_hz=args.bus_rate_hz,
+            command_key=key,
+        )
+    except (BusError, BusSchemaError, CommandError, ValueError) as exc:
+        raise _BusFlagError(str(exc)) from exc
+    try:
+        bus = FleetBus(fleet, cfg)
+    except BusError as exc:
+        if explicit:
+            raise _BusFlagError(str(exc)) from exc
+        sys.stderr.write(
+            f"mavform: warning: zenoh bus off ({exc}); another run on the default port? "
+            "Use --zenoh-listen tcp/127.0.0.1:PORT, or --no-bus\n"
+        )
+        return None
+    if cfg.listen is None:
+        where = DEFAULT_ENDPOINT if cfg.config_file is None else cfg.config_file
+    else:
+        where = ", ".join(cfg.listen + cfg.connect)
+    auth = "HMAC-authenticated commands" if key is not None else "unauthenticated commands"
+    sys.stderr.write(f"mavform: fleet {fleet} on zenoh {where} ({auth})\n")
+    return bus
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``mavform`` and its subcommands."""
+    parser = _Parser(prog="mavform", description=__doc__.split("\n")[0])
+    parser.add_argument("--version", action="version", version=f"mavform {__version__}")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
+
+    run = sub.add_parser("run", help="fly one scenario end to end")
+    run.add_argument("scenario", help="SCENARIO.toml or a bundled name (paper-s1, ...)")
+    run.add_argument("--out", type=Path, default=None, help="output directory")
+    clock = run.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", dest="lockstep", action="store_true", default=True)
+    clock.add_argument("--realtime", dest="lockstep", action="store_false")
+    run.add_argument("--no-avoidance", action="store_true", help="outer loop without eq 9-13")
+    run.add_argument("--no-ftc", action="store_true", help="fixed-gain inner loop (no MRAC)")
+    run.add_argument("--profile", choices=("velocity", "attitude"), default="velocity")
+    run.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
+    run.add_argument("--duration-s", type=float, default=None, help=argparse.SUPPRESS)
+    run.add_argument("--no-plots", action="store_true", help=argparse.SUPPRESS)
+    run.add_argument("--fleet", default=None, help="zenoh fleet name (default: scenario name)")
+    run.add_argument(
+        "--vehicles-per-process",
+        type=int,
+        default=1,
+        metavar="K",
+        help="UAVs hosted per sim-vehicle process (1: one process each; 0: all in one)",
+    )
+    _add_bus_arguments(run)
+    _add_reliability_arguments(run)
+
+    demo = sub.add_parser("demo", help="the paper's two scenarios, compared with the paper")
+    demo.add_argument("--runs", type=Path, default=Path("runs"), help="parent of the run dirs")
+    _add_bus_arguments(demo)
+
+    supervision_cli.add_subcommands(sub)
+    return parser
+
+
+def _fail(message: str) -> int:
+    sys.stderr.write(f"mavform: error: {message}\n")
+    return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    from mavform.running.runner import RunError, default_out_dir, run_scenario
+    from mavform.scenario.loader import ScenarioError, load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        return _fail(str(exc))
+    if args.duration_s is not None and args.duration_s <= 0.0:
+        return _fail("--duration-s must be positive")
+    from mavform.link.impairment import ImpairmentError
+    from mavform.running.runner import parse_attach
+
+    try:
+        filter_factory = _filter_factory(args, scenario.info.seed)
+        attach = dict(parse_attach(a) for a in args.attach) if args.attach else None
+    except (ImpairmentError, RunError) as exc:
+        return _fail(str(exc))
+    unknown = sorted({o.sysid for o in args.link_outage} - set(scenario.sysids))
+    if unknown:
+        return _fail(f"--link-outage: no vehicle {unknown} in {scenario.name}")
+    orphan = args.orphan_timeout_s
+    if not orphan >= 0.0:
+        return _fail("--orphan-timeout-s must be >= 0")
+    if args.vehicles_per_process < 0:
+        return _fail("--vehicles-per-process must be >= 0 (0: all in one process)")
+    if args.respawn_lost and args.vehicles_per_process != 1 and len(scenario.sysids) > 1:
+        return _fail("--respawn-lost needs --vehicles-per-process 1 (one process per vehicle)")
+    out_dir = args.out if args.out is not None else default_out_dir(scenario.name)
+    from mavform.supervision.schema import fleet_from_scenario_name
+
+    try:
+        bus = _open_bus(args, args.fleet or fleet_from_scenario_name(scenario.name))
+    except _BusFlagError as exc:
+        return _fail(str(exc))
+    try:
+        metrics = run_scenario(
+            scenario,
+            out_dir,
+            lockstep=args.lockstep,
+            avoidance=not args.no_avoidance,
+            ftc=not args.no_ftc,
+            profile=args.profile,
+            force=args.force,
+            duration_s=args.duration_s,
+            make_plots=not args.no_plots,
+            bus=bus,
+            publish_hz=args.bus_rate_hz,
+            bus_wait_s=args.bus_wait_s,
+            filter_factory=filter_factory,
+            signing_key_file=args.signing_key_file,
+            orphan_timeout_s=orphan if orphan > 0.0 else None,
+            respawn_lost=args.respawn_lost,
+            attach=attach,
+            vehicles_per_process=args.vehicles_per_process,
+        )
+    except RunError as exc:
+        return _fail(str(exc))
+    except KeyboardInterrupt:
+        sys.stderr.write("mavform: interrupted; every process stopped\n")
+        return 130
+    finally:
+        if bus is not None:
+            bus.close()
+    sep = metrics["min_separation_m"]
+    print(
+        f"{scenario.name}: {metrics['duration_s']:.1f} s simulated in {metrics['wall_s']:.2f} s "
+        f"({metrics['realtime_factor']:.0f}x), min separation uav-uav {sep['uav_uav']:.1f} m -> "
+        f"{out_dir}"
+    )
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from mavform.running.demo import format_table, run_demo
+    from mavform.running.runner import RunError, run_scenario
+    from mavform.scenario.loader import Scenario
+
+    def fly(scenario: Scenario, out: Path) -> dict[str, Any]:
+        bus = _open_bus(args, scenario.name)
+        try:
+            return run_scenario(
+                scenario,
+                out,
+                bus=bus,
+                publish_hz=args.bus_rate_hz,
+                bus_wait_s=args.bus_wait_s,
+            )
+        finally:
+            if bus is not None:
+                bus.close()
+
+    try:
+        result = run_demo(args.runs, run=fly)
+    except (_BusFlagError, RunError) as exc:
+        return _fail(str(exc))
+    except KeyboardInterrupt:
+        sys.stderr.write("mavform: interrupted; every process stopped\n")
+        return 130
+    print(format_table(result.rows))
+    print("runs: " + " ".join(str(p) for p in result.run_dirs.values()))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the process exit code."""
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["traffic"]:
+        # The traffic source the runner starts (python -m sim_vehicle.traffic); not
+        # listed in the help, its own parser reads its arguments.
+        from sim_vehicle import traffic
+
+        return traffic.main(argv[1:])
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    if args.command == "run":
+        return _run(args)
+    if args.command == "demo":
+        return _demo(args)
+    handler = getattr(args, "func", None)
+    if handler is not None:
+        return int(handler(args) or 0)
+    return _fail(f"unknown command {args.command}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

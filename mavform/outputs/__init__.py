@@ -1,0 +1,1 @@
+"""What a run leaves on disk: time series, tlogs, events, metrics.json and the figures."""

@@ -1,0 +1,331 @@
+"""metrics.json from a run's time series (DESIGN.md "Run outputs").
+
+Input rows are the columns of timeseries.csv (:data:`mavform.outputs.files.TIMESERIES_COLUMNS`),
+as dicts (``read_timeseries``) or :class:`mavform.outputs.files.TimeseriesRow`
+objects; obstacle positions come from the scenario's straight-line tracks.
+Definitions where DESIGN.md is silent:
+
+- ``followers.*.max_abs_e_*_m`` are taken after ``settle_s`` (default 30 s),
+  so the initial convergence from the start positions (an e_f of D = 10 m at
+  t = 0) does not mask what happens in flight.
+- ``rms_e_last_50s_m`` is the RMS of the error norm ``sqrt(e_f^2 + e_l^2)``
+  over the last 50 s.
+- An avoidance episode is a run of ticks with ``avoiding = 1`` (gaps up to
+  0.5 s merged);
+  ``closest_m`` is the smallest distance from the follower to any other UAV or
+  obstacle during it, ``against`` the ident (``uav-<sysid>``,
+  ``traffic-<icao>``) of the one at that distance.
+- ``faults.*.max_deviation_m``: the largest formation error norm of the faulty
+  follower from ``at_s`` to the end (for a faulty leader: the largest distance
+  from the arc it would have flown from its state at ``at_s``).
+  ``recovered_at_s``: the first time from which that error norm stays below
+  :data:`RECOVERY_THRESHOLD_M` (2 m) to the end of the run; ``at_s`` if it
+  never left; null if it never comes back (a fault the MRAC does not
+  accommodate) and always null for a leader (no slot to regain).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+from mavform.scenario.loader import Scenario
+
+RECOVERY_THRESHOLD_M = 2.0
+"""Formation error norm under which a faulty follower counts as recovered, m."""
+
+SETTLE_S = 30.0
+"""Initial convergence window excluded from the max formation errors, s."""
+
+RMS_WINDOW_S = 50.0
+"""Window of ``rms_e_last_50s_m``, s."""
+
+PAPER_S1_ERRORS_M = {"e_f": 2.0, "e_l": 25.0}
+"""The paper's Follower-1 formation errors during the Scenario 1 manoeuvre (Sec. IV)."""
+
+EPISODE_GAP_S = 0.5
+"""Avoidance episodes closer than this are merged into one, s."""
+
+COMPARISON_TAIL_S = 10.0
+"""Time after an avoidance episode still counted as "during the manoeuvre", s."""
+
+
+def _get(row: Any, name: str) -> Any:
+    if isinstance(row, Mapping):
+        return row.get(name)
+    return getattr(row, name, None)
+
+
+def _num(value: Any) -> float:
+    if value is None:
+        return math.nan
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+class _Track:
+    """One vehicle's series, sorted by time."""
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.north: list[float] = []
+        self.east: list[float] = []
+        self.heading: list[float] = []
+        self.speed: list[float] = []
+        self.turn: list[float] = []
+        self.e_f: list[float] = []
+        self.e_l: list[float] = []
+        self.avoiding: list[bool] = []
+
+    def err_norm(self, i: int) -> float:
+        return math.hypot(self.e_f[i], self.e_l[i])
+
+
+def _tracks(rows: Iterable[Any]) -> tuple[dict[int, _Track], dict[float, dict[int, tuple]]]:
+    tracks: dict[int, _Track] = defaultdict(_Track)
+    by_time: dict[float, dict[int, tuple[float, float]]] = defaultdict(dict)
+    for row in rows:
+        t = _num(_get(row, "time_s"))
+        sysid = _get(row, "sysid")
+        n, e = _num(_get(row, "north_m")), _num(_get(row, "east_m"))
+        if not math.isfinite(t) or sysid is None:
+            continue
+        sysid = int(sysid)
+        tr = tracks[sysid]
+        tr.t.append(t)
+        tr.north.append(n)
+        tr.east.append(e)
+        tr.heading.append(_num(_get(row, "heading_rad")))
+        tr.speed.append(_num(_get(row, "speed_mps")))
+        tr.turn.append(_num(_get(row, "turn_rate_rps")))
+        tr.e_f.append(_num(_get(row, "e_f_m")))
+        tr.e_l.append(_num(_get(row, "e_l_m")))
+        tr.avoiding.append(bool(int(_get(row, "avoiding") or 0)))
+        if math.isfinite(n) and math.isfinite(e):
+            by_time[t][sysid] = (n, e)
+    return dict(tracks), dict(by_time)
+
+
+def _closest_at(
+    t: float,
+    sysid: int,
+    by_time: Mapping[float, Mapping[int, tuple[float, float]]],
+    scenario: Scenario,
+) -> tuple[float, str | None]:
+    here = by_time.get(t, {})
+    if sysid not in here:
+        return math.inf, None
+    n, e = here[sysid]
+    best, who = math.inf, None
+    for other, (on, oe) in here.items():
+        if other != sysid:
+            d = math.hypot(on - n, oe - e)
+            if d < best:
+                best, who = d, f"uav-{other}"
+    for ob in scenario.obstacles:
+        on, oe = ob.position_m(t)
+        d = math.hypot(on - n, oe - e)
+        if d < best:
+            best, who = d, ob.ident
+    return best, who
+
+
+def _finite_max(values: Iterable[float]) -> float | None:
+    vals = [abs(v) for v in values if math.isfinite(v)]
+    return max(vals) if vals else None
+
+
+def _opt(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+def avoidance_episodes(
+    tracks: Mapping[int, _Track],
+    by_time: Mapping[float, Mapping[int, tuple[float, float]]],
+    scenario: Scenario,
+) -> list[dict[str, Any]]:
+    """Runs of consecutive avoiding ticks per vehicle, in time order."""
+    episodes: list[dict[str, Any]] = []
+    for sysid in sorted(tracks):
+        tr = tracks[sysid]
+        i = 0
+        while i < len(tr.t):
+            if not tr.avoiding[i]:
+                i += 1
+                continue
+            j = i
+            k = i + 1
+            # Extend over consecutive avoiding ticks and over short inactive gaps.
+            while k < len(tr.t) and (tr.avoiding[k] or tr.t[k] - tr.t[j] <= EPISODE_GAP_S + 1e-9):
+                if tr.avoiding[k]:
+                    j = k
+                k += 1
+            best, who = math.inf, None
+            for k in range(i, j + 1):
+                d, w = _closest_at(tr.t[k], sysid, by_time, scenario)
+                if d < best:
+                    best, who = d, w
+            episodes.append(
+                {
+                    "sysid": sysid,
+                    "start_s": tr.t[i],
+                    "end_s": tr.t[j],
+                    "closest_m": _opt(best),
+                    "against": who,
+                }
+            )
+            i = j + 1
+    episodes.sort(key=lambda ep: (ep["start_s"], ep["sysid"]))
+    return episodes
+
+
+def _arc_distance(tr: _Track, i0: int, i: int) -> float:
+    """Distance at sample ``i`` from the arc flown from sample ``i0`` (constant v, omega)."""
+    dt = tr.t[i] - tr.t[i0]
+    v, w, psi0 = tr.speed[i0], tr.turn[i0], tr.heading[i0]
+    if not all(math.isfinite(x) for x in (v, w, psi0)):
+        return math.nan
+    if abs(w * dt) > 1e-9:
+        dn = v / w * (math.sin(psi0 + w * dt) - math.sin(psi0))
+        de = v / w * (math.cos(psi0) - math.cos(psi0 + w * dt))
+    else:
+        dn, de = v * dt * math.cos(psi0), v * dt * math.sin(psi0)
+    return math.hypot(tr.north[i] - tr.north[i0] - dn, tr.east[i] - tr.east[i0] - de)
+
+
+def fault_metrics(tracks: Mapping[int, _Track], scenario: Scenario) -> list[dict[str, Any]]:
+    """``faults`` entries: deviation after the fault and time of recovery (module doc)."""
+    out: list[dict[str, Any]] = []
+    for fault in scenario.faults:
+        entry: dict[str, Any] = {
+            "sysid": fault.sysid,
+            "at_s": fault.at_s,
+            "actuator": fault.actuator,
+            "stuck_deg": fault.stuck_deg,
+            "max_deviation_m": None,
+            "recovered_at_s": None,
+        }
+        tr = tracks.get(fault.sysid)
+        idx = [i for i, t in enumerate(tr.t) if t >= fault.at_s] if tr else []
+        if tr is not None and idx:
+            if fault.sysid == scenario.leader.sysid:
+                devs = [_arc_distance(tr, idx[0], i) for i in idx]
+                entry["max_deviation_m"] = _finite_max(devs)
+            else:
+                norms = [tr.err_norm(i) for i in idx]
+                entry["max_deviation_m"] = _finite_max(norms)
+                recovered: float | None = None
+                for i, norm in zip(idx, norms, strict=True):
+                    if not (math.isfinite(norm) and norm < RECOVERY_THRESHOLD_M):
+                        recovered = None
+                    elif recovered is None:
+                        recovered = tr.t[i]
+                if recovered is not None:
+                    recovered = max(recovered, fault.at_s)
+                entry["recovered_at_s"] = recovered
+        out.append(entry)
+    return out
+
+
+def compute_metrics(
+    rows: Iterable[Any],
+    scenario: Scenario,
+    *,
+    wall_s: float,
+    vehicles_lost: Sequence[int] = (),
+    settle_s: float = SETTLE_S,
+) -> dict[str, Any]:
+    """The metrics.json document of DESIGN.md, keys exactly as listed there."""
+    tracks, by_time = _tracks(rows)
+    times = sorted(by_time)
+    duration_s = times[-1] if times else 0.0
+
+    uav_uav = math.inf
+    uav_obs = math.inf
+    for t in times:
+        pos = list(by_time[t].values())
+        for a in range(len(pos)):
+            for b in range(a + 1, len(pos)):
+                uav_uav = min(uav_uav, math.hypot(pos[a][0] - pos[b][0], pos[a][1] - pos[b][1]))
+        for ob in scenario.obstacles:
+            on, oe = ob.position_m(t)
+            for n, e in pos:
+                uav_obs = min(uav_obs, math.hypot(on - n, oe - e))
+
+    followers: dict[str, dict[str, float | None]] = {}
+    for f in scenario.followers:
+        tr = tracks.get(f.sysid)
+        if tr is None or not tr.t:
+            followers[str(f.sysid)] = {
+                "max_abs_e_f_m": None,
+                "max_abs_e_l_m": None,
+                "final_e_f_m": None,
+                "final_e_l_m": None,
+                "rms_e_last_50s_m": None,
+            }
+            continue
+        after = [i for i, t in enumerate(tr.t) if t >= settle_s] or list(range(len(tr.t)))
+        last = [i for i, t in enumerate(tr.t) if t >= tr.t[-1] - RMS_WINDOW_S]
+        sq = [tr.err_norm(i) ** 2 for i in last if math.isfinite(tr.err_norm(i))]
+        followers[str(f.sysid)] = {
+            "max_abs_e_f_m": _finite_max(tr.e_f[i] for i in after),
+            "max_abs_e_l_m": _finite_max(tr.e_l[i] for i in after),
+            "final_e_f_m": _opt(tr.e_f[-1]),
+            "final_e_l_m": _opt(tr.e_l[-1]),
+            "rms_e_last_50s_m": math.sqrt(sum(sq) / len(sq)) if sq else None,
+        }
+
+    return {
+        "scenario": scenario.name,
+        "duration_s": duration_s,
+        "wall_s": wall_s,
+        "realtime_factor": duration_s / wall_s if wall_s > 0.0 else None,
+        "min_separation_m": {
+            "uav_uav": _opt(uav_uav),
+            "uav_obstacle": _opt(uav_obs) if scenario.obstacles else None,
+        },
+        "followers": followers,
+        "avoidance": avoidance_episodes(tracks, by_time, scenario),
+        "faults": fault_metrics(tracks, scenario),
+        "vehicles_lost": sorted(int(s) for s in vehicles_lost),
+    }
+
+
+def paper_comparison(
+    rows: Iterable[Any], scenario: Scenario, sysid: int = 2, tail_s: float = COMPARISON_TAIL_S
+) -> dict[str, Any]:
+    """Follower ``sysid``'s max |e_f|, |e_l| during its first avoidance manoeuvre.
+
+    The window runs from the start of the follower's first avoidance episode
+    against traffic (any episode if there is none) to ``tail_s`` after its end;
+    the paper reports about 2 m forward and 25 m lateral around t = 50 s.
+    """
+    tracks, by_time = _tracks(rows)
+    eps = [e for e in avoidance_episodes(tracks, by_time, scenario) if e["sysid"] == sysid]
+    traffic = [e for e in eps if str(e["against"] or "").startswith("traffic-")]
+    chosen = (traffic or eps or [None])[0]
+    result: dict[str, Any] = {
+        "sysid": sysid,
+        "window_s": None,
+        "max_abs_e_f_m": None,
+        "max_abs_e_l_m": None,
+        "closest_m": None,
+        "paper_e_f_m": PAPER_S1_ERRORS_M["e_f"],
+        "paper_e_l_m": PAPER_S1_ERRORS_M["e_l"],
+    }
+    tr = tracks.get(sysid)
+    if chosen is None or tr is None:
+        return result
+    t0, t1 = chosen["start_s"], chosen["end_s"] + tail_s
+    idx = [i for i, t in enumerate(tr.t) if t0 <= t <= t1]
+    result.update(
+        window_s=[t0, t1],
+        max_abs_e_f_m=_finite_max(tr.e_f[i] for i in idx),
+        max_abs_e_l_m=_finite_max(tr.e_l[i] for i in idx),
+        closest_m=chosen["closest_m"],
+    )
+    return result

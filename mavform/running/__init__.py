@@ -1,0 +1,1 @@
+"""Running scenarios: the ground loop, process orchestration, the in-process runner, the demo."""

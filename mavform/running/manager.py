@@ -1,0 +1,648 @@
+"""The ground loop: links -> FormationController -> links, outputs as it goes.
+
+Lockstep (default): the manager is the clock master of docs/CONTRACTS.md
+"Lockstep over MAVLink". Per tick (default 20 Hz) it sends SYSTEM_TIME(T) to
+every participant (vehicles and traffic source), waits for each one's "done
+at T" (bounded wall timeout; a participant that misses it is reported and
+then waited for only briefly), runs the outer loop (eq 2-13) on the latest
+telemetry, sends setpoints and logs one timeseries row per vehicle. Real
+time: the same tick on :class:`mavlayer.clock.WallClock`.
+
+Scheduled ``[[fault]]`` entries travel the real path: PARAM_SET of
+``FTC_STUCK_DEG`` then ``MAV_CMD_INJECT_FAILURE`` at ``at_s``. A ``bus``
+(:class:`mavform.supervision.bus.FleetBus`; default none) is driven through
+:class:`mavform.supervision.supervisor.Supervisor`: state and formation at
+``publish_hz``, events as they happen, operator commands applied at the
+start of a tick (a lockstep run without commands is unchanged).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Protocol
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mavform.laws.controller import ControllerOutput, FormationController
+from mavform.laws.signals import Obstacle
+from mavform.link.vehicle_link import (
+    GCS_COMPID,
+    GCS_SYSID,
+    DatagramFilter,
+    Home,
+    LinkConfig,
+    TrafficReport,
+    VehicleLink,
+)
+from mavform.outputs.files import (
+    LOCKSTEP_EPOCH_UNIX_S,
+    EventLog,
+    TimeseriesWriter,
+    TlogWriter,
+)
+from mavform.scenario.loader import Scenario
+from mavform.supervision.supervisor import Supervisor
+from mavlayer.clock import LockstepClock, WallClock, unix_time_s, wall_s
+from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
+from mavlayer.keyfile import SecretKey
+
+log = logging.getLogger(__name__)
+
+ACTUATOR_NAMES = ("elevator", "throttle", "aileron", "rudder")
+"""MAV_CMD_INJECT_FAILURE instance k + 1 is actuator k (DESIGN.md)."""
+
+
+class ManagerError(Exception):
+    """The ground loop cannot start or continue."""
+
+
+class Bus(Protocol):
+    """What the manager publishes to (mavform.supervision.bus.FleetBus, or nothing)."""
+
+    def publish_state(self, sysid: int, payload: dict[str, Any]) -> None: ...
+    def publish_formation(self, payload: dict[str, Any]) -> None: ...
+    def publish_event(self, payload: dict[str, Any]) -> None: ...
+
+
+class NoBus:
+    """A bus that publishes nothing (the default)."""
+
+    def publish_state(self, sysid: int, payload: dict[str, Any]) -> None:
+        """Do nothing."""
+
+    def publish_formation(self, payload: dict[str, Any]) -> None:
+        """Do nothing."""
+
+    def publish_event(self, payload: dict[str, Any]) -> None:
+        """Do nothing."""
+
+
+FilterFactory = Callable[[int, Callable[[], float]], tuple[DatagramFilter, DatagramFilter]]
+"""(sysid, now_s) -> (tx_filter, rx_filter) for one link (impairment hook)."""
+
+
+@dataclass(frozen=True)
+class ManagerConfig:
+    """How the ground loop runs."""
+
+    lockstep: bool = True
+    """Clock master of the lockstep protocol (False: wall clock)."""
+    tick_hz: float = 20.0
+    """Manager tick and setpoint rate, Hz (a multiple of the vehicles' inner step)."""
+    profile: Literal["velocity", "attitude"] = "velocity"
+    """Setpoint profile of every link."""
+    avoidance: bool = True
+    """Semi-rigid avoidance on (``--no-avoidance``: off)."""
+    ftc: bool = True
+    """Vehicles run the MRAC (``--no-ftc``: fixed-gain baseline via FTC_MRAC_EN = 0)."""
+    step_timeout_s: float = 2.0
+    """Wall time to wait for a participant's "done at T" before reporting it."""
+    lagging_timeout_s: float = 0.02
+    """Wall time to wait for a participant that already missed a step."""
+    publish_hz: float = 10.0
+    """Bus publishing rate, Hz."""
+    traffic_stale_s: float = 10.0
+    """Traffic not heard from for this long (simulation time) is forgotten."""
+    duration_s: float | None = None
+    """Stop after this much simulated time (None: the scenario's duration)."""
+    tlogs: bool = True
+    """Write vehicle-<sysid>.tlog files."""
+    traffic_step_ms: int = 200
+    """Lockstep: step the traffic source only at multiples of this (0: every tick).
+
+    200 ms is sim_vehicle.traffic's ADSB_VEHICLE period (5 Hz, reports at multiples of
+    it): every report still arrives at the tick it falls due, with the same
+    content, while the source sleeps through the ticks in between. A
+    non-multiple of the tick is rounded up to one.
+    """
+
+
+@dataclass
+class ManagerResult:
+    """What a finished ground loop hands back."""
+
+    ticks: int
+    time_s: float
+    wall_s: float
+    events: list[dict[str, object]]
+    vehicles_lost: list[int]
+    missed_steps: dict[int, int]
+    counters: dict[int, dict[str, int]] = field(default_factory=dict)
+
+
+class Manager:
+    """One scenario's ground loop over MAVLink links to its participants."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        vehicles: Mapping[int, tuple[str, int]],
+        out_dir: Path,
+        *,
+        traffic: tuple[str, int] | None = None,
+        config: ManagerConfig | None = None,
+        bus: Bus | None = None,
+        filter_factory: FilterFactory | None = None,
+        controller: FormationController | None = None,
+        signing_key: SecretKey | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.config = config or ManagerConfig()
+        cfg = self.config
+        missing = set(scenario.sysids) - set(vehicles)
+        if missing:
+            raise ManagerError(f"no endpoint for vehicles {sorted(missing)}")
+        self.tick_ms = round(1000.0 / cfg.tick_hz)
+        if self.tick_ms <= 0:
+            raise ManagerError(f"tick rate too high: {cfg.tick_hz} Hz")
+        self.bus: Bus = bus or NoBus()
+        self.fleet = getattr(bus, "fleet", None) or scenario.name
+        self.out_dir = out_dir
+        self.controller = controller or FormationController(scenario, avoidance=cfg.avoidance)
+        self.lockstep_clock = LockstepClock()
+        self.wall_clock: WallClock | None = None
+        self._now_s = 0.0
+        home = Home(scenario.home.lat_deg, scenario.home.lon_deg, scenario.home.alt_m)
+        self.events = EventLog(out_dir / "events.jsonl")
+        self.timeseries = TimeseriesWriter(out_dir / "timeseries.csv")
+        epoch = LOCKSTEP_EPOCH_UNIX_S if cfg.lockstep else unix_time_s()
+        self.tlogs: dict[int, TlogWriter] = {}
+        self.links: dict[int, VehicleLink] = {}
+        self._link_events: list[dict[str, object]] = []
+        """Link events since the last tick, logged in sysid order (arrival order varies)."""
+        for sysid in scenario.sysids:
+            host, port = vehicles[sysid]
+            sink = None
+            if cfg.tlogs:
+                tlog = TlogWriter(out_dir / f"vehicle-{sysid}.tlog", epoch)
+                self.tlogs[sysid] = tlog
+                sink = tlog.write
+            tx, rx = (None, None)
+            if filter_factory is not None:
+                tx, rx = filter_factory(sysid, self.now_s)
+            kwargs: dict[str, Any] = {}
+            if tx is not None:
+                kwargs["tx_filter"] = tx
+            if rx is not None:
+                kwargs["rx_filter"] = rx
+            if signing_key is not None:
+                kwargs["codec"] = self._signing_codec(signing_key)
+            self.links[sysid] = VehicleLink(
+                LinkConfig(
+                    sysid,
+                    host,
+                    port,
+                    home,
+                    profile=cfg.profile,
+                    setpoint_rate_hz=cfg.tick_hz,
+                    map_vehicle_clock=not cfg.lockstep,
+                ),
+                frame_sink=sink,
+                event_sink=self._link_events.append,
+                **kwargs,
+            )
+        self.traffic_link: VehicleLink | None = None
+        if traffic is not None:
+            traffic_kwargs: dict[str, Any] = {}
+            if signing_key is not None:
+                # The traffic source signs too (and refuses unsigned step requests).
+                traffic_kwargs["codec"] = self._signing_codec(signing_key)
+            self.traffic_link = VehicleLink(
+                LinkConfig(254, traffic[0], traffic[1], home, fly=False),
+                event_sink=None,
+                **traffic_kwargs,
+            )
+        self._traffic: dict[int, TrafficReport] = {}
+        self._faults_done: set[int] = set()
+        self._clears_done: set[int] = set()
+        self.active_faults: dict[int, set[str]] = {}
+        """Actuators stuck per vehicle (scheduled and operator faults)."""
+        self._lagging: set[int] = set()
+        self.missed_steps: dict[int, int] = {}
+        self._was_lost: set[int] = set()
+        self._ftc_sent: set[int] = set()
+        self._avoiding: dict[int, bool] = {}
+        self._next_publish_s = 0.0
+        self.last_output: ControllerOutput | None = None
+        self._to_record: tuple[float, ControllerOutput, dict[int, Any]] | None = None
+        self._pending_rows: list[list[object]] = []
+        """This tick's timeseries rows, formatted while the participants step (lockstep)."""
+        self._vehicle_plist: list[tuple[int, VehicleLink]] = list(self.links.items())
+        self._plist = list(self._vehicle_plist)
+        if self.traffic_link is not None:
+            self._plist.append((254, self.traffic_link))
+        step = max(0, cfg.traffic_step_ms)
+        self._traffic_every_ms = -(-step // self.tick_ms) * self.tick_ms if step else 0
+        self._polled = [
+            link
+            for _sid, link in self._plist
+            if hasattr(link._tx_filter, "poll") or hasattr(link._rx_filter, "poll")
+        ]
+        self.supervisor = Supervisor(self, bus)
+
+    # --- signing -----------------------------------------------------------
+
+    def _signing_codec(self, key: SecretKey) -> MavlinkCodec:
+        """A GCS codec that signs everything it sends and refuses unsigned input but HEARTBEAT.
+
+        Signing timestamps come from simulation time in lockstep (deterministic
+        runs), from the wall clock in real time. The traffic source's link signs
+        with the same key.
+        """
+        stamp = signing_timestamp_from_seconds(self.now_s) if self.config.lockstep else None
+        codec = MavlinkCodec(GCS_SYSID, GCS_COMPID, timestamp_fn=stamp)
+        codec.setup_signing(
+            key.reveal(),
+            sign_outgoing=True,
+            allow_unsigned_callback=lambda msgid: msgid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+        )
+        return codec
+
+    # --- time --------------------------------------------------------------
+
+    def now_s(self) -> float:
+        """The manager's simulation time, s."""
+        return self._now_s
+
+    # --- events ------------------------------------------------------------
+
+    @property
+    def vehicles_lost(self) -> set[int]:
+        """Vehicles whose link was lost at some point so far."""
+        return self._was_lost
+
+    def record_event(self, event: Mapping[str, object], *, publish: bool = True) -> None:
+        """Log one event in events.jsonl (and publish it on the bus unless ``publish`` is False)."""
+        self._event(dict(event), publish=publish)
+
+    def _event(self, event: dict[str, object], publish: bool = True) -> None:
+        event = dict(event)
+        event.setdefault("time_s", round(self._now_s, 3))
+        event["time_s"] = round(float(event["time_s"]), 3)  # type: ignore[arg-type]
+        if event.get("event") == "link_lost":
+            self._was_lost.add(int(event["sysid"]))  # type: ignore[call-overload]
+        if event.get("event") == "link_regained":
+            sysid = int(event["sysid"])  # type: ignore[call-overload]
+            if sysid in self.controller.follower_sysids:
+                self.controller.reset_follower(sysid)
+        self.events.write(event)
+        if publish:
+            self.supervisor.publish_event(event)
+
+    def _flush_link_events(self) -> None:
+        """Log the links' events in sysid order (stable), so lockstep logs are reproducible."""
+        events = self._link_events
+        if events:
+            batch = sorted(events, key=lambda e: int(e.get("sysid", 0)))  # type: ignore[call-overload]
+            events.clear()
+            for event in batch:
+                self._event(event)
+
+    # --- participants ------------------------------------------------------
+
+    def _participants(self) -> list[tuple[int, VehicleLink]]:
+        return self._plist
+
+    def _stepped(self, t_ms: int) -> list[tuple[int, VehicleLink]]:
+        """The participants stepped at ``t_ms``: every vehicle; the traffic source at its rate."""
+        every = self._traffic_every_ms
+        if self.traffic_link is None or every <= 0 or t_ms % every == 0:
+            return self._plist
+        return self._vehicle_plist
+
+    def _wait_done(
+        self, t_ms: int, participants: list[tuple[int, VehicleLink]] | None = None
+    ) -> None:
+        """Read until every participant said "done at t_ms" (bounded wall wait).
+
+        One ``select`` over every participant still pending, one ``recv`` per
+        readable socket (no polling, no sleeps): the manager sleeps in the
+        kernel while the participants step.
+        """
+        now_s = self._now_s
+        stepped = self._plist if participants is None else participants
+        pending = [link for _sid, link in stepped if (link.done_ms or -1) < t_ms]
+        for _sid, link in stepped:
+            if link not in pending:
+                self._lagging.discard(link.config.sysid)
+        start = wall_s()
+        limit = self.config.step_timeout_s
+        while pending:
+            if all(link.config.sysid in self._lagging for link in pending):
+                limit = self.config.lagging_timeout_s
+                if all(link.ever_connected and not link.link_ok for link in pending):
+                    limit = 0.0  # declared lost: never waited for again until it is back
+            remaining = limit - (wall_s() - start)
+            if remaining <= 0.0:
+                # One last look without waiting: a lost or restarted participant is read
+                # (and can come back) without being waited for.
+                try:
+                    readable, _, _ = select.select(pending, [], [], 0.0)
+                except InterruptedError:
+                    readable = []
+                for link in readable:
+                    link.receive(now_s)
+                pending = [lk for lk in pending if (lk.done_ms or -1) < t_ms]
+                for link in pending:
+                    sid = link.config.sysid
+                    self.missed_steps[sid] = self.missed_steps.get(sid, 0) + 1
+                    if sid not in self._lagging:
+                        self._lagging.add(sid)
+                        self._event({"event": "missed_step", "sysid": sid, "t_ms": t_ms})
+                return
+            try:
+                readable, _, _ = select.select(pending, [], [], remaining)
+            except InterruptedError:
+                continue
+            for link in readable:
+                link.receive(now_s, max_datagrams=1)
+                if link.done_ms is not None and link.done_ms >= t_ms:
+                    pending.remove(link)
+                    self._lagging.discard(link.config.sysid)
+
+    def _receive_all(self) -> None:
+        for _sid, link in self._participants():
+            link.receive(self._now_s)
+
+    # --- one tick ----------------------------------------------------------
+
+    def _collect_traffic(self) -> list[Obstacle]:
+        for _sid, link in self._participants():
+            for report in link.traffic:
+                self._traffic[report.icao] = report
+            link.traffic.clear()
+        now = self._now_s
+        for icao in [
+            i for i, r in self._traffic.items() if now - r.time_s > self.config.traffic_stale_s
+        ]:
+            del self._traffic[icao]
+        return [r.obstacle_at(now) for _i, r in sorted(self._traffic.items())]
+
+    def _inject_faults(self) -> None:
+        now = self._now_s
+        for k, fault in enumerate(self.scenario.faults):
+            link = self.links.get(fault.sysid)
+            if link is None:
+                continue
+            if k not in self._faults_done and now >= fault.at_s - 1e-9:
+                self._faults_done.add(k)
+                self.send_fault(fault.sysid, fault.actuator, fault.stuck_deg)
+            if (
+                fault.clear_s is not None
+                and k in self._faults_done
+                and k not in self._clears_done
+                and now >= fault.clear_s - 1e-9
+            ):
+                self._clears_done.add(k)
+                self.send_fault_clear(fault.sysid, fault.actuator)
+
+    def send_fault(self, sysid: int, actuator: str, stuck_deg: float | None) -> None:
+        """Stick ``actuator`` of vehicle ``sysid`` over MAVLink (eq 5; None: where it is)."""
+        link = self.links[sysid]
+        stuck = math.nan if stuck_deg is None else stuck_deg
+        link.send_param_set("FTC_STUCK_DEG", stuck)
+        link.inject_failure(ACTUATOR_NAMES.index(actuator) + 1, stuck=True)
+        self.active_faults.setdefault(sysid, set()).add(actuator)
+        self._event(
+            {
+                "event": "fault_injected",
+                "sysid": sysid,
+                "actuator": actuator,
+                "stuck_deg": stuck_deg,
+            }
+        )
+
+    def send_fault_clear(self, sysid: int, actuator: str) -> None:
+        """Release ``actuator`` of vehicle ``sysid`` over MAVLink."""
+        self.links[sysid].inject_failure(ACTUATOR_NAMES.index(actuator) + 1, stuck=False)
+        self.active_faults.get(sysid, set()).discard(actuator)
+        self._event({"event": "fault_cleared", "sysid": sysid, "actuator": actuator})
+
+    def _tick(self) -> None:
+        now = self._now_s
+        self._flush_link_events()
+        self.supervisor.before_tick()  # operator commands only at tick boundaries
+        held = self.supervisor.held
+        obstacles = self._collect_traffic()
+        states = {sid: s for sid, link in self.links.items() if (s := link.state) is not None}
+        output = self.controller.step(now, states, obstacles)
+        self.last_output = output
+        for sid, link in self.links.items():
+            if not self.config.ftc and sid not in self._ftc_sent and link.link_ok:
+                link.send_param_set("FTC_MRAC_EN", 0.0)
+                self._ftc_sent.add(sid)
+            cmd = output.commands.get(sid)
+            link.set_command(cmd if sid in states and not held else None)
+            link.update(now)
+        self._flush_link_events()
+        self._inject_faults()
+        self._to_record = (now, output, states)
+
+    def _record(self) -> None:
+        """The last tick's avoidance events, timeseries rows and bus publishing.
+
+        In lockstep this runs right after the next SYSTEM_TIME went out, while the
+        participants step; nothing it reads changes before the next wait.
+        """
+        if self._to_record is None:
+            return
+        now, output, states = self._to_record
+        self._to_record = None
+        current = self._now_s
+        self._now_s = now  # events, rows and payloads carry the tick's own time
+        try:
+            self._record_tick(now, output, states)
+        finally:
+            self._now_s = current
+
+    def _record_tick(self, now: float, output: ControllerOutput, states: Mapping[int, Any]) -> None:
+        for sid, diag in output.diagnostics.items():
+            was = self._avoiding.get(sid, False)
+            if diag.avoidance_active != was:
+                self._avoiding[sid] = diag.avoidance_active
+                self._event(
+                    {
+                        "event": "avoidance_start" if diag.avoidance_active else "avoidance_end",
+                        "sysid": sid,
+                        "against": diag.against,
+                        "closest_m": round(diag.closest_m, 3)
+                        if math.isfinite(diag.closest_m)
+                        else None,
+                    }
+                )
+        self._log_rows(output, states)
+        if self.supervisor.active and now >= self._next_publish_s - 1e-9:
+            self.supervisor.publish(output, states)
+            self._next_publish_s = now + 1.0 / self.config.publish_hz
+
+    def _log_rows(self, output: ControllerOutput, states: Mapping[int, Any]) -> None:
+        """This tick's timeseries rows (values now; formatted by :meth:`_write_rows`)."""
+        now = self._now_s
+        rows = self._pending_rows
+        diagnostics = output.diagnostics
+        commands = output.commands
+        nan = math.nan
+        for sid, link in self.links.items():
+            state = states.get(sid)
+            if state is None:
+                continue
+            diag = diagnostics.get(sid)
+            cmd = commands.get(sid)
+            faults = self.active_faults.get(sid)
+            head: list[object] = [
+                now,
+                sid,
+                "leader" if diag is None else "follower",
+                state.north_m,
+                state.east_m,
+                state.down_m,
+                state.heading_rad,
+                state.speed_mps,
+                state.bank_rad,
+                state.turn_rate_rps,
+            ]
+            if diag is None:
+                head += (None, None, None, None, None, None)
+            else:
+                head += (
+                    diag.e_f_m,
+                    diag.e_l_m,
+                    diag.v_star_mps,
+                    diag.omega_star_rps,
+                    diag.v_v_mps,
+                    diag.omega_v_rps,
+                )
+            head += (
+                cmd.speed_mps if cmd is not None else nan,
+                cmd.turn_rate_rps if cmd is not None else nan,
+                int(diag is not None and diag.avoidance_active),
+                "+".join(sorted(faults)) if faults else "",
+                link.mode.name if link.mode is not None else "",
+                int(link.armed),
+                int(link.link_ok),
+            )
+            rows.append(head)
+
+    def _write_rows(self) -> None:
+        """Format and buffer the rows logged by the last tick."""
+        write = self.timeseries.write_values
+        for values in self._pending_rows:
+            write(values)
+        self._pending_rows.clear()
+
+    # --- the loop ----------------------------------------------------------
+
+    def run(self, should_stop: Callable[[], bool] = lambda: False) -> ManagerResult:
+        """Fly the scenario to its duration (or until ``should_stop()``); close outputs."""
+        duration_s = self.config.duration_s or self.scenario.info.duration_s
+        n_ticks = round(duration_s * 1000.0 / self.tick_ms)
+        start_wall = wall_s()
+        ticks = 0
+        try:
+            self.supervisor.start()
+            if self.config.lockstep:
+                ticks = self._run_lockstep(n_ticks, should_stop)
+            else:
+                ticks = self._run_realtime(n_ticks, should_stop)
+        finally:
+            self.close()
+        lost = sorted(self._was_lost)
+        return ManagerResult(
+            ticks=ticks,
+            time_s=self._now_s,
+            wall_s=wall_s() - start_wall,
+            events=self.events.events,
+            vehicles_lost=lost,
+            missed_steps=dict(self.missed_steps),
+            counters={sid: link.counters.as_dict() for sid, link in self.links.items()},
+        )
+
+    def _run_lockstep(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
+        ticks = 0
+        polled = self._polled
+        for k in range(n_ticks + 1):
+            if should_stop():
+                break
+            t_ms = k * self.tick_ms
+            self.lockstep_clock.advance_to_ms(t_ms)
+            now_s = self._now_s = self.lockstep_clock.now_s()
+            for link in polled:
+                link.poll_filters(now_s)
+            stepped = self._stepped(t_ms)
+            for _sid, link in stepped:
+                link.send_system_time(t_ms)
+            # The last tick's records are written while the participants step.
+            self._record()
+            self._write_rows()
+            self._wait_done(t_ms, stepped)
+            self._tick()
+            ticks += 1
+        self._record()
+        self._write_rows()
+        return ticks
+
+    def _run_realtime(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
+        clock = WallClock()
+        self.wall_clock = clock
+        ticks = 0
+        fds = [link for _sid, link in self._participants()]
+        for k in range(n_ticks + 1):
+            if should_stop():
+                break
+            due_s = k * self.tick_ms / 1000.0
+            # Read telemetry as it comes until the tick is due (bounded by the tick period).
+            while True:
+                remaining = due_s - clock.now_s()
+                if remaining <= 0.0:
+                    break
+                try:
+                    readable, _, _ = select.select(fds, [], [], remaining)
+                except InterruptedError:
+                    continue
+                self._now_s = clock.now_s()
+                for link in readable:
+                    link.receive(self._now_s)
+            self._now_s = due_s
+            for _sid, link in self._participants():
+                link.poll_filters(self._now_s)
+            self._receive_all()
+            if self.traffic_link is not None:
+                self.traffic_link.update(self._now_s)
+            self._tick()
+            for _sid, link in self._participants():
+                link.flush()
+            self._record()
+            self._write_rows()
+            ticks += 1
+        return ticks
+
+    def close(self) -> None:
+        """Close links and outputs (idempotent)."""
+        self._flush_link_events()
+        if not self.timeseries.closed:
+            self._record()
+            self._write_rows()
+        self.supervisor.close()
+        for _sid, link in self._participants():
+            link.flush()
+            link.close()
+        self.timeseries.close()
+        for tlog in self.tlogs.values():
+            tlog.close()
+        self.events.close()
+
+
+__all__ = [
+    "ACTUATOR_NAMES",
+    "Bus",
+    "Manager",
+    "ManagerConfig",
+    "ManagerError",
+    "ManagerResult",
+    "NoBus",
+]

@@ -1,0 +1,1 @@
+"""Scenario files: the TOML format, its strict loader, and the bundled scenarios."""

@@ -1,0 +1,1 @@
+"""Supervision over zenoh: the bus, its payload schemas, operator commands, watch, bridge."""

@@ -1,0 +1,505 @@
+"""The zenoh bus of a fleet: publishers, queryables and operator commands.
+
+Keys (DESIGN.md "Zenoh bus"), under ``mavform/<fleet>/``:
+
+- ``vehicle/<sysid>/state``, ``formation``, ``events``: JSON payloads of
+  :mod:`mavform.supervision.schema`, published by the manager;
+- ``config``, ``metrics``: queryables answering the running scenario and the
+  metrics so far;
+- ``command``: a queryable; an operator's ``get`` carries a
+  :mod:`mavform.supervision.commands` command as its payload and receives one
+  :class:`~mavform.supervision.commands.CommandResult` as the reply. The query is held
+  until the manager calls :meth:`FleetBus.answer` (or refused at once).
+- ``mavlink/<sysid>/rx`` and ``.../tx``: raw MAVLink frames (:mod:`mavform.supervision.bridge`).
+
+Embedded default: a peer session listening on ``tcp/127.0.0.1:7447`` with
+multicast and gossip scouting off, so nothing leaves loopback.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import zenoh
+
+from mavform.supervision.commands import (
+    CommandAuthenticator,
+    CommandError,
+    CommandRefused,
+    CommandResult,
+    OperatorCommand,
+    encode_command,
+    peek_command_id,
+)
+from mavform.supervision.schema import (
+    SCHEMA_CONFIG,
+    SCHEMA_EVENT,
+    SCHEMA_FORMATION,
+    SCHEMA_METRICS,
+    SCHEMA_STATE,
+    BusSchemaError,
+    check_fleet_name,
+    encode_payload,
+    normalise,
+    with_schema,
+)
+from mavlayer.clock import unix_time_s, wall_s, wall_sleep_s
+
+log = logging.getLogger(__name__)
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+"""Where the embedded default peer listens and where clients connect."""
+_JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+class BusError(RuntimeError):
+    """The zenoh session could not be opened or configured."""
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """How to open the zenoh session (``--zenoh-listen/-connect/-config``)."""
+
+    mode: str = "peer"
+    """Zenoh mode: ``peer``, ``client`` or ``router``."""
+    listen: tuple[str, ...] | None = None
+    """Endpoints to listen on; None = :data:`DEFAULT_ENDPOINT` (unless a config file is given)."""
+    connect: tuple[str, ...] = ()
+    """Endpoints to connect to (a router, another peer)."""
+    config_file: str | None = None
+    """A zenoh JSON5 config file, applied first; the fields above override it."""
+    multicast_scouting: bool = False
+    """Zenoh multicast scouting; off by default so nothing leaves loopback."""
+    publish_rate_hz: float = 10.0
+    """Rate at which the manager publishes state and formation."""
+    command_key: bytes | None = None
+    """The manager's 32-byte key; with it, every command needs a valid HMAC."""
+    command_max_age_s: float = 30.0
+    """Replay window: commands whose timestamp is further off are refused."""
+    answer_timeout_s: float = 5.0
+    """A command not answered by the manager within this is answered ``failed``."""
+    connect_wait_s: float = 30.0
+    """Client mode: how long to keep retrying while no endpoint answers yet."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("peer", "client", "router"):
+            raise BusError(f"zenoh mode must be peer, client or router, not {self.mode!r}")
+        if not self.publish_rate_hz > 0.0:
+            raise BusError("publish_rate_hz must be positive")
+
+
+def connecting(endpoints: Sequence[str], **fields: Any) -> BusConfig:
+    """A client of ``endpoints`` (watch, operator, bridge).
+
+    Client, not peer: a zenoh 1.x router forwards between its clients and
+    peers but not between two peers (it expects them to meet directly), so
+    anything that reaches the fleet through ``mavform router`` is a client.
+    """
+    return BusConfig(mode="client", listen=(), connect=tuple(endpoints), **fields)
+
+
+def zenoh_config(config: BusConfig) -> zenoh.Config:
+    """Build the :class:`zenoh.Config` for ``config``; raise :class:`BusError` on a bad one."""
+    try:
+        if config.config_file is not None:
+            zc = zenoh.Config.from_file(config.config_file)
+        else:
+            zc = zenoh.Config()
+        zc.insert_json5("mode", json.dumps(config.mode))
+        zc.insert_json5("scouting/multicast/enabled", json.dumps(config.multicast_scouting))
+        zc.insert_json5("scouting/gossip/enabled", "false")
+        listen = config.listen
+        if listen is None and config.config_file is None:
+            listen = (DEFAULT_ENDPOINT,) if config.mode != "client" else ()
+        if listen is not None:
+            zc.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        if config.connect or config.config_file is None:
+            zc.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
+        if config.mode == "peer" and config.connect:
+            # Keep retrying in the background: a watcher or bridge may start
+            # before the manager it connects to (a client fails at once).
+            zc.insert_json5("connect/exit_on_failure", "false")
+            zc.insert_json5(
+                "connect/retry",
+                "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 1.5}",
+            )
+    except (zenoh.ZError, OSError, ValueError) as exc:
+        raise BusError(f"bad zenoh configuration: {exc}") from exc
+    return zc
+
+
+def open_session(config: BusConfig) -> zenoh.Session:
+    """Open a zenoh session; raise :class:`BusError` (e.g. the port is taken)."""
+    deadline = wall_s() + (config.connect_wait_s if config.mode == "client" else 0.0)
+    while True:
+        try:
+            return zenoh.open(zenoh_config(config))
+        except zenoh.ZError as exc:
+            # A client fails at once when nothing listens yet; the manager or
+            # router may still be starting, so retry for a bounded time.
+            if wall_s() >= deadline:
+                raise BusError(f"cannot open zenoh session: {exc}") from exc
+        wall_sleep_s(0.2)
+
+
+def wait_connected(session: zenoh.Session, timeout_s: float) -> bool:
+    """Wait (bounded) until ``session`` has a peer or router; True if it has."""
+    deadline = wall_s() + timeout_s
+    while True:
+        info = session.info
+        if list(info.peers_zid()) or list(info.routers_zid()):
+            return True
+        if wall_s() >= deadline:
+            return False
+        wall_sleep_s(0.02)
+
+
+def fleet_prefix(fleet: str) -> str:
+    """``mavform/<fleet>`` after checking the name."""
+    return f"mavform/{check_fleet_name(fleet)}"
+
+
+class Bus(Protocol):
+    """What the manager needs of a bus (:class:`FleetBus` or :class:`NullBus`)."""
+
+    def publish_state(self, sysid: int, payload: dict[str, Any]) -> None: ...
+    def publish_formation(self, payload: dict[str, Any]) -> None: ...
+    def publish_event(self, payload: dict[str, Any]) -> None: ...
+    def serve_config(self, get: Callable[[], dict[str, Any]]) -> None: ...
+    def serve_metrics(self, get: Callable[[], dict[str, Any]]) -> None: ...
+    def poll_commands(self) -> list[OperatorCommand]: ...
+    def answer(self, command: OperatorCommand, result: CommandResult) -> None: ...
+    def take_refused(self) -> list[dict[str, Any]]: ...
+    def wait_subscribers(self, timeout_s: float) -> bool: ...
+    def close(self) -> None: ...
+
+
+class NullBus:
+    """A bus that publishes nothing and receives no commands (no zenoh)."""
+
+    def __init__(self, fleet: str = "", config: BusConfig | None = None) -> None:
+        self.fleet = fleet
+
+    def publish_state(self, sysid: int, payload: dict[str, Any]) -> None:
+        """Do nothing."""
+
+    def publish_formation(self, payload: dict[str, Any]) -> None:
+        """Do nothing."""
+
+    def publish_event(self, payload: dict[str, Any]) -> None:
+        """Do nothing."""
+
+    def serve_config(self, get: Callable[[], dict[str, Any]]) -> None:
+        """Do nothing."""
+
+    def serve_metrics(self, get: Callable[[], dict[str, Any]]) -> None:
+        """Do nothing."""
+
+    def poll_commands(self) -> list[OperatorCommand]:
+        """No commands, ever."""
+        return []
+
+    def answer(self, command: OperatorCommand, result: CommandResult) -> None:
+        """Do nothing."""
+
+    def take_refused(self) -> list[dict[str, Any]]:
+        """No refusals, ever."""
+        return []
+
+    def wait_subscribers(self, timeout_s: float) -> bool:
+        """Nobody can subscribe: False at once."""
+        return False
+
+    def close(self) -> None:
+        """Do nothing."""
+
+
+@dataclass
+class _Pending:
+    query: zenoh.Query
+    received_wall_s: float
+
+
+class FleetBus:
+    """The manager's side of the bus for one fleet.
+
+    ``publish_*`` encode each payload once and put it without blocking
+    (congestion control DROP: a stalled subscriber never stalls the loop).
+    Commands arrive on a zenoh thread, are checked by a
+    :class:`~mavform.supervision.commands.CommandAuthenticator` there, and wait in a
+    locked queue for :meth:`poll_commands`; refused ones are answered at
+    once and published as ``command_refused`` events.
+    """
+
+    def __init__(
+        self,
+        fleet: str,
+        config: BusConfig,
+        *,
+        session: zenoh.Session | None = None,
+        now_unix_s: Callable[[], float] = unix_time_s,
+        now_wall_s: Callable[[], float] = wall_s,
+    ) -> None:
+        self.fleet = check_fleet_name(fleet)
+        self.config = config
+        self._prefix = fleet_prefix(fleet)
+        self._owns_session = session is None
+        self._session = session if session is not None else open_session(config)
+        self._now_unix_s = now_unix_s
+        self._now_wall_s = now_wall_s
+        self._lock = threading.RLock()  # _refuse may run with it held
+        self._commands: deque[OperatorCommand] = deque()
+        self._pending: dict[str, _Pending] = {}
+        self._auth = CommandAuthenticator(fleet, config.command_key, config.command_max_age_s)
+        self._last_t_s = 0.0
+        self._closed = False
+        self.published = 0
+        """Payloads put on the bus so far."""
+        self.rejected_payloads = 0
+        """Payloads that could not be encoded (counted, not sent)."""
+        self.refused_commands = 0
+        """Commands refused (malformed, unauthenticated, replayed)."""
+        self._refused: list[dict[str, Any]] = []
+        self._state_pubs: dict[int, zenoh.Publisher] = {}
+        self._formation_pub = self._declare_pub("formation")
+        self._event_pub = self._declare_pub("events", zenoh.Priority.INTERACTIVE_HIGH)
+        self._queryables: list[zenoh.Queryable[None]] = [
+            self._session.declare_queryable(f"{self._prefix}/command", self._on_command)
+        ]
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The underlying zenoh session (for a bridge sharing it)."""
+        return self._session
+
+    def _declare_pub(
+        self, suffix: str, priority: zenoh.Priority = zenoh.Priority.DATA
+    ) -> zenoh.Publisher:
+        return self._session.declare_publisher(
+            f"{self._prefix}/{suffix}",
+            encoding=_JSON,
+            congestion_control=zenoh.CongestionControl.DROP,
+            priority=priority,
+        )
+
+    def _put(self, pub: zenoh.Publisher, payload: dict[str, Any], schema: str) -> None:
+        if self._closed:
+            return
+        try:
+            data = encode_payload(normalise(payload, schema))
+        except BusSchemaError as exc:
+            self.rejected_payloads += 1
+            log.warning("bus payload rejected: %s", exc)
+            return
+        t_s = payload.get("t_s", payload.get("time_s"))
+        if isinstance(t_s, int | float):
+            self._last_t_s = float(t_s)
+        pub.put(data)
+        self.published += 1
+
+    def publish_state(self, sysid: int, payload: dict[str, Any]) -> None:
+        """Put one vehicle's state on ``vehicle/<sysid>/state``."""
+        pub = self._state_pubs.get(sysid)
+        if pub is None:
+            if self._closed:
+                return
+            pub = self._declare_pub(f"vehicle/{int(sysid)}/state")
+            self._state_pubs[sysid] = pub
+        self._put(pub, payload, SCHEMA_STATE)
+
+    def publish_formation(self, payload: dict[str, Any]) -> None:
+        """Put the formation on ``formation``."""
+        self._put(self._formation_pub, payload, SCHEMA_FORMATION)
+
+    def publish_event(self, payload: dict[str, Any]) -> None:
+        """Put one event on ``events``."""
+        self._put(self._event_pub, payload, SCHEMA_EVENT)
+
+    def _serve(self, suffix: str, schema: str, get: Callable[[], dict[str, Any]]) -> None:
+        key = f"{self._prefix}/{suffix}"
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                data = encode_payload(with_schema(get(), schema))
+            except Exception as exc:  # a failing provider must not kill zenoh's thread
+                log.warning("queryable %s failed: %s", key, exc)
+                query.reply_err(str(exc))
+                return
+            query.reply(key, data, encoding=_JSON)
+
+        self._queryables.append(self._session.declare_queryable(key, on_query))
+
+    def serve_config(self, get: Callable[[], dict[str, Any]]) -> None:
+        """Answer ``config`` queries with ``get()`` (the running scenario)."""
+        self._serve("config", SCHEMA_CONFIG, get)
+
+    def serve_metrics(self, get: Callable[[], dict[str, Any]]) -> None:
+        """Answer ``metrics`` queries with ``get()`` (the metrics so far)."""
+        self._serve("metrics", SCHEMA_METRICS, get)
+
+    def _on_command(self, query: zenoh.Query) -> None:
+        data = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            with self._lock:
+                command = self._auth.check(data, self._now_unix_s())
+        except (CommandError, CommandRefused) as exc:
+            cid = getattr(exc, "command_id", None) or peek_command_id(data) or ""
+            self._refuse(query, cid, str(exc))
+            return
+        with self._lock:
+            if command.command_id in self._pending:
+                self._refuse(query, command.command_id, "duplicate command id")
+                return
+            self._pending[command.command_id] = _Pending(query, self._now_wall_s())
+            self._commands.append(command)
+
+    def _refuse(self, query: zenoh.Query, command_id: str, reason: str) -> None:
+        self.refused_commands += 1
+        log.warning("operator command refused: %s", reason)
+        result = CommandResult(command_id, "refused", reason)
+        with self._lock:
+            self._refused.append({"command_id": command_id, "reason": reason})
+        self._reply(query, result)
+        self.publish_event(
+            {
+                "t_s": self._last_t_s,
+                "kind": "command_refused",
+                "sysid": None,
+                "detail": f"command refused: {reason}",
+                "data": {"command_id": command_id, "reason": reason},
+            }
+        )
+
+    def _reply(self, query: zenoh.Query, result: CommandResult) -> None:
+        try:
+            query.reply(f"{self._prefix}/command", encode_payload(result.to_dict()), encoding=_JSON)
+        except zenoh.ZError as exc:  # the operator gave up waiting
+            log.info("command answer not delivered: %s", exc)
+        finally:
+            query.drop()
+
+    def poll_commands(self) -> list[OperatorCommand]:
+        """Commands accepted since the last poll, oldest first (thread-safe).
+
+        Also answers ``failed`` to commands left unanswered longer than
+        ``answer_timeout_s``, so an operator never waits forever.
+        """
+        now = self._now_wall_s()
+        with self._lock:
+            out = list(self._commands)
+            self._commands.clear()
+            stale = [
+                cid
+                for cid, p in self._pending.items()
+                if now - p.received_wall_s > self.config.answer_timeout_s
+            ]
+            expired = [self._pending.pop(cid) for cid in stale]
+        for cid, p in zip(stale, expired, strict=True):
+            self._reply(p.query, CommandResult(cid, "failed", "not answered in time"))
+        return out
+
+    def take_refused(self) -> list[dict[str, Any]]:
+        """Refusals (``command_id``, ``reason``) since the last call, oldest first.
+
+        The bus has already answered and published them; the manager takes
+        them to log them in events.jsonl too.
+        """
+        with self._lock:
+            out, self._refused = self._refused, []
+        return out
+
+    def wait_subscribers(self, timeout_s: float) -> bool:
+        """Wait (bounded) until someone subscribes to ``formation``; True if someone does."""
+        deadline = self._now_wall_s() + timeout_s
+        while not self._formation_pub.matching_status.matching:
+            if self._now_wall_s() >= deadline:
+                return False
+            wall_sleep_s(0.02)
+        return True
+
+    def answer(self, command: OperatorCommand, result: CommandResult) -> None:
+        """Reply to ``command``'s operator with ``result`` (once; later calls are ignored)."""
+        with self._lock:
+            pending = self._pending.pop(command.command_id, None)
+        if pending is not None:
+            self._reply(pending.query, result)
+
+    def close(self) -> None:
+        """Answer what is pending, undeclare everything and close the session."""
+        if self._closed:
+            return
+        with self._lock:
+            pending = list(self._pending.items())
+            self._pending.clear()
+        for cid, p in pending:
+            self._reply(p.query, CommandResult(cid, "failed", "manager shutting down"))
+        self._closed = True
+        for q in self._queryables:
+            q.undeclare()
+        for pub in [self._formation_pub, self._event_pub, *self._state_pubs.values()]:
+            pub.undeclare()
+        if self._owns_session:
+            self._session.close()
+
+
+def send_command(
+    session: zenoh.Session,
+    command: OperatorCommand,
+    key: bytes | None,
+    timeout_s: float = 5.0,
+) -> CommandResult:
+    """Send ``command`` to its fleet's manager and wait for the answer.
+
+    Returns a ``failed`` result when nobody answers within ``timeout_s``.
+    """
+    data = encode_command(command, key)
+    selector = f"{fleet_prefix(command.fleet)}/command"
+    for reply in session.get(selector, payload=data, encoding=_JSON, timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        try:
+            return CommandResult.from_dict(json.loads(reply.ok.payload.to_bytes()))
+        except (ValueError, CommandError) as exc:
+            return CommandResult(command.command_id, "failed", f"bad answer: {exc}")
+    return CommandResult(command.command_id, "failed", "no answer (is the manager running?)")
+
+
+def query_json(session: zenoh.Session, key: str, timeout_s: float = 3.0) -> dict[str, Any] | None:
+    """The first JSON object answering a query on ``key``, or None."""
+    for reply in session.get(key, timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        try:
+            obj = json.loads(reply.ok.payload.to_bytes())
+        except ValueError:
+            continue
+        if isinstance(obj, dict):
+            return obj
+    return None
+
+
+def endpoints(values: Sequence[str] | None) -> tuple[str, ...] | None:
+    """Normalise repeated ``--zenoh-listen`` / ``--connect`` values (None stays None)."""
+    if values is None:
+        return None
+    out = []
+    for v in values:
+        v = v.strip()
+        if "/" not in v:
+            raise BusError(f"zenoh endpoint {v!r} must look like tcp/HOST:PORT")
+        out.append(v)
+    return tuple(out)
+
+
+def config_file_exists(path: str | None) -> str | None:
+    """Check ``--zenoh-config FILE`` early for a clear error."""
+    if path is not None and not Path(path).is_file():
+        raise BusError(f"zenoh config file {path} not found")
+    return path

@@ -1,0 +1,595 @@
+"""Supervision glue: the manager's state as bus payloads, operator commands as manager actions.
+
+:class:`Supervisor` sits between :class:`mavform.running.manager.Manager` and a bus
+(:class:`mavform.supervision.bus.FleetBus`, or anything with ``publish_state``,
+``publish_formation`` and ``publish_event``). It
+
+- builds the documented payloads of :mod:`mavform.supervision.schema`
+  (``mavform.state/1``, ``mavform.laws.formation/1``, ``mavform.event/1``) from the
+  links, the controller's diagnostics (e_f, e_l of eq 2, v*, omega* of eq 8,
+  v_v, omega_v of eq 11-13) and the active faults;
+- answers the ``config`` (running scenario, current slots) and ``metrics``
+  (live running metrics, rebuilt at most once per wall second) queryables;
+- polls operator commands at the start of every manager tick (so a lockstep
+  run without commands is unchanged) and carries them out: ``set_slot``
+  changes a follower's slot (d_f, d_l of eq 2) at once; ``inject_fault`` /
+  ``clear_fault`` travel over MAVLink like scheduled faults and are answered
+  on the vehicle's COMMAND_ACK; ``hold`` stops the setpoints and sends every
+  vehicle ``DO_SET_MODE`` LOITER, answered when all report LOITER; ``resume``
+  zeroes the PI integrators (eq 8) and lets the links bring every vehicle
+  back to OFFBOARD, answered when all fly OFFBOARD again.
+
+Refused commands (authentication, replay) are answered and published by the
+bus; the supervisor logs them in events.jsonl too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import threading
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mavform.laws.controller import ControllerError
+from mavform.link.vehicle_link import Home, LocalFrame
+from mavform.outputs.metrics import SETTLE_S
+from mavform.supervision.commands import CommandKind, CommandResult, OperatorCommand
+from mavform.supervision.schema import SCHEMA_EVENT, SCHEMA_FORMATION, SCHEMA_STATE
+from mavlayer.clock import wall_s
+from mavlayer.modes import FlightMode
+
+if TYPE_CHECKING:
+    from mavform.laws.controller import ControllerOutput, FormationController
+    from mavform.laws.signals import VehicleState
+    from mavform.running.manager import Manager
+    from mavform.scenario.loader import Scenario
+
+log = logging.getLogger(__name__)
+
+MAX_SLOT_OFFSET_M = 5000.0
+"""Largest |d_f| or |d_l| an operator may ask for, m."""
+ACK_WAIT_S = 3.0
+"""Simulation time to wait for the vehicles' answer to a hold or a fault, s."""
+RESUME_WAIT_S = 5.0
+"""Simulation time to wait for every vehicle to fly OFFBOARD again, s."""
+METRICS_CACHE_S = 1.0
+"""The metrics queryable's answer is rebuilt at most this often (wall time), s."""
+
+
+class SupervisionError(Exception):
+    """An operator command that cannot be carried out (answered ``failed``)."""
+
+
+def set_follower_slot(
+    controller: FormationController, sysid: int, forward_m: float, lateral_m: float
+) -> None:
+    """Give follower ``sysid`` the slot (d_f, d_l) of eq 2; its integrators (eq 8) are zeroed.
+
+    ``FormationController.set_slot`` validates and zeroes the integrators; its
+    ControllerError (unknown follower, non-finite value) becomes a
+    :class:`SupervisionError`, and nothing changes then.
+    """
+    try:
+        controller.set_slot(sysid, forward_m, lateral_m)
+    except ControllerError as exc:
+        raise SupervisionError(str(exc)) from exc
+
+
+def scenario_json(scenario: Scenario) -> dict[str, Any]:
+    """The scenario as a JSON-ready dict (``name`` first, then every section)."""
+    return {"name": scenario.name, **dataclasses.asdict(scenario)}
+
+
+def event_payload(event: Mapping[str, Any], held: bool = False) -> dict[str, Any]:
+    """A manager/link event dict (``event``, ``time_s``, ``sysid``, ...) as ``mavform.event/1``.
+
+    ``left_offboard`` is the vehicle's setpoint-timeout failsafe (to LOITER)
+    unless an operator hold asked for it: ``failsafe`` or ``mode_changed``.
+    """
+    kind = str(event.get("event", "info"))
+    data = {k: v for k, v in event.items() if k not in ("event", "time_s", "sysid")}
+    if kind == "left_offboard":
+        kind = "failsafe" if (not held and data.get("mode") == "LOITER") else "mode_changed"
+    sysid = event.get("sysid")
+    who = f"vehicle {sysid}: " if sysid is not None else ""
+    fields = ", ".join(f"{k}={v}" for k, v in sorted(data.items()) if v is not None)
+    return {
+        "schema": SCHEMA_EVENT,
+        "t_s": float(event.get("time_s", 0.0)),  # type: ignore[arg-type]
+        "kind": kind,
+        "sysid": sysid,
+        "detail": f"{who}{kind.replace('_', ' ')}" + (f" ({fields})" if fields else ""),
+        "data": data,
+    }
+
+
+class LiveMetrics:
+    """Running metrics of a flight so far, updated at the publish rate (cheap, incremental).
+
+    Same names as metrics.json (``min_separation_m``, per follower
+    ``max_abs_e_f_m`` ... after the settling time); metrics.json written at
+    the end of the run from the whole time series stays authoritative.
+    """
+
+    def __init__(self, scenario: Scenario, settle_s: float = SETTLE_S) -> None:
+        self.scenario = scenario
+        self.settle_s = settle_s
+        self.t_s = 0.0
+        self.uav_uav_m = math.inf
+        self.uav_obstacle_m = math.inf
+        self.followers: dict[int, dict[str, float | None]] = {
+            f.sysid: {
+                "max_abs_e_f_m": None,
+                "max_abs_e_l_m": None,
+                "final_e_f_m": None,
+                "final_e_l_m": None,
+            }
+            for f in scenario.followers
+        }
+
+    def update(
+        self,
+        t_s: float,
+        positions: Mapping[int, tuple[float, float]],
+        errors: Mapping[int, tuple[float, float]],
+    ) -> None:
+        """Fold in one sample: every vehicle's (north_m, east_m) and followers' (e_f, e_l)."""
+        self.t_s = t_s
+        if len(positions) >= 2:
+            p = np.array(list(positions.values()))
+            d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
+            d[np.diag_indices(len(p))] = math.inf
+            self.uav_uav_m = min(self.uav_uav_m, float(d.min()))
+        if positions and self.scenario.obstacles:
+            p = np.array(list(positions.values()))
+            for ob in self.scenario.obstacles:
+                on, oe = ob.position_m(t_s)
+                dist = float(np.hypot(p[:, 0] - on, p[:, 1] - oe).min())
+                self.uav_obstacle_m = min(self.uav_obstacle_m, dist)
+        for sid, (e_f, e_l) in errors.items():
+            rec = self.followers.get(sid)
+            if rec is None or not (math.isfinite(e_f) and math.isfinite(e_l)):
+                continue
+            rec["final_e_f_m"], rec["final_e_l_m"] = e_f, e_l
+            if t_s >= self.settle_s:
+                for name, value in (("max_abs_e_f_m", e_f), ("max_abs_e_l_m", e_l)):
+                    old = rec[name]
+                    rec[name] = abs(value) if old is None else max(old, abs(value))
+
+    def snapshot(self) -> dict[str, Any]:
+        """The metrics so far as a JSON-ready dict."""
+
+        def finite(x: float) -> float | None:
+            return x if math.isfinite(x) else None
+
+        return {
+            "scenario": self.scenario.name,
+            "final": False,
+            "t_s": self.t_s,
+            "duration_s": self.t_s,
+            "min_separation_m": {
+                "uav_uav": finite(self.uav_uav_m),
+                "uav_obstacle": finite(self.uav_obstacle_m),
+            },
+            "followers": {str(s): dict(r) for s, r in self.followers.items()},
+        }
+
+
+@dataclass
+class _Waiting:
+    """An accepted command whose answer waits on the vehicles."""
+
+    command: OperatorCommand
+    check: Callable[[], tuple[str, str] | None]
+    """None while undecided, else (status, detail)."""
+    deadline_s: float
+    """Simulation time after which it is answered ``failed``."""
+    timeout_detail: str
+
+
+def _ack_after(acks: list[tuple[int, int]], start: int, mav_cmd: int) -> tuple[bool, int] | None:
+    """(accepted, result) of the first final ACK of ``mav_cmd`` at index >= ``start``."""
+    for cmd, result in acks[start:]:
+        if cmd == mav_cmd and result != mavlink2.MAV_RESULT_IN_PROGRESS:
+            return result == mavlink2.MAV_RESULT_ACCEPTED, result
+    return None
+
+
+class Supervisor:
+    """The manager's supervision side (publishing, queryables, operator commands)."""
+
+    def __init__(self, manager: Manager, bus: Any | None, fleet: str | None = None) -> None:
+        self.manager = manager
+        self.bus = bus
+        self.active = bus is not None
+        """False: nothing is built or published (no bus configured)."""
+        scenario = manager.scenario
+        self.fleet = fleet or getattr(bus, "fleet", None) or scenario.name
+        self.held = False
+        """True between an operator's hold and resume."""
+        self.slots: dict[int, tuple[float, float]] = {
+            f.sysid: (f.slot.forward_m, f.slot.lateral_m) for f in scenario.followers
+        }
+        """Current slot (d_f, d_l) of every follower, m (replaced, never mutated: read by zenoh)."""
+        self._leader_of = {f.sysid: f.leader for f in scenario.followers}
+        home = scenario.home
+        self._frame = LocalFrame(Home(home.lat_deg, home.lon_deg, home.alt_m))
+        self._waiting: list[_Waiting] = []
+        self._lock = threading.Lock()
+        self.live = LiveMetrics(scenario)
+        self._metrics_cache: tuple[float, dict[str, Any]] | None = None
+        self.accepted = 0
+        """Operator commands accepted (carried out or not)."""
+        self.refused = 0
+        """Operator commands refused by the bus and logged here."""
+        cfg = manager.config
+        self._config_static = {
+            "fleet": self.fleet,
+            "scenario": scenario_json(scenario),
+            "vehicles": len(scenario.sysids),
+            "leader": scenario.leader.sysid,
+            "lockstep": cfg.lockstep,
+            "tick_hz": cfg.tick_hz,
+            "publish_hz": cfg.publish_hz,
+            "profile": cfg.profile,
+            "avoidance": cfg.avoidance,
+            "ftc": cfg.ftc,
+        }
+
+    # --- queryables ---------------------------------------------------------
+
+    def start(self) -> None:
+        """Serve the ``config`` and ``metrics`` queryables (if the bus has them)."""
+        if not self.active:
+            return
+        for name, getter in (
+            ("serve_config", self.config_now),
+            ("serve_metrics", self.metrics_now),
+        ):
+            serve = getattr(self.bus, name, None)
+            if serve is not None:
+                serve(getter)
+
+    def config_now(self) -> dict[str, Any]:
+        """The running scenario, its current slots and hold state (zenoh thread)."""
+        slots = self.slots
+        return {
+            **self._config_static,
+            "hold": self.held,
+            "slots": {str(s): {"forward_m": f, "lateral_m": lat} for s, (f, lat) in slots.items()},
+        }
+
+    def metrics_now(self) -> dict[str, Any]:
+        """The metrics so far, rebuilt at most once per :data:`METRICS_CACHE_S` (zenoh thread)."""
+        now = wall_s()
+        with self._lock:
+            cache = self._metrics_cache
+            if cache is not None and now - cache[0] < METRICS_CACHE_S:
+                return cache[1]
+            snap = self.live.snapshot()
+            snap["vehicles_lost"] = sorted(self.manager.vehicles_lost)
+            snap["faults_active"] = {
+                str(s): sorted(a) for s, a in self.manager.active_faults.items() if a
+            }
+            snap["hold"] = self.held
+            snap["commands"] = {"accepted": self.accepted, "refused": self.refused}
+            self._metrics_cache = (now, snap)
+            return snap
+
+    # --- events -------------------------------------------------------------
+
+    def publish_event(self, event: Mapping[str, Any]) -> None:
+        """Put one manager/link event on the bus as ``mavform.event/1``."""
+        if self.active:
+            self.bus.publish_event(event_payload(event, self.held))  # type: ignore[union-attr]
+
+    # --- publishing ---------------------------------------------------------
+
+    def publish(self, output: ControllerOutput, states: Mapping[int, VehicleState]) -> None:
+        """Every vehicle's state and the formation at the manager's time (documented schemas)."""
+        if not self.active:
+            return
+        m = self.manager
+        bus = self.bus
+        t_s = round(m.now_s(), 3)
+        ftc = m.config.ftc
+        leader = m.scenario.leader.sysid
+        positions: dict[int, tuple[float, float]] = {}
+        for sid, link in m.links.items():
+            st = states.get(sid)
+            hb = link.last_heartbeat_s
+            c = link.counters
+            payload: dict[str, Any] = {
+                "schema": SCHEMA_STATE,
+                "sysid": sid,
+                "t_s": t_s,
+                "north_m": None,
+                "east_m": None,
+                "down_m": None,
+                "lat_deg": None,
+                "lon_deg": None,
+                "alt_m": None,
+                "speed_mps": None,
+                "heading_rad": None,
+                "bank_rad": None,
+                "turn_rate_rps": None,
+                "mode": link.mode.name if link.mode is not None else "unknown",
+                "armed": link.armed,
+                "link": {
+                    "ok": link.link_ok,
+                    "last_rx_age_s": None if hb is None else round(t_s - hb, 3),
+                    "rx_messages": c.rx_messages,
+                    "rejected": c.rx_bad + c.rx_rejected,
+                    "losses": c.losses,
+                },
+                # NAMED_VALUE_FLOAT MRAC_DEV (2 Hz): null until the vehicle sent one.
+                "mrac": {"enabled": ftc, "gain_norm": link.mrac_gain_norm},
+                "role": "leader" if sid == leader else "follower",
+                "faults": sorted(m.active_faults.get(sid, ())),
+            }
+            if st is not None:
+                lat, lon, alt = self._frame.to_geodetic(st.north_m, st.east_m, st.down_m)
+                payload.update(
+                    north_m=st.north_m,
+                    east_m=st.east_m,
+                    down_m=st.down_m,
+                    lat_deg=lat,
+                    lon_deg=lon,
+                    alt_m=alt,
+                    speed_mps=st.speed_mps,
+                    heading_rad=st.heading_rad,
+                    bank_rad=st.bank_rad,
+                    turn_rate_rps=st.turn_rate_rps,
+                )
+                positions[sid] = (st.north_m, st.east_m)
+            bus.publish_state(sid, payload)  # type: ignore[union-attr]
+        followers = []
+        errors: dict[int, tuple[float, float]] = {}
+        slots = self.slots
+        for sid, d in output.diagnostics.items():
+            fwd, lat = slots.get(sid, (math.nan, math.nan))
+            followers.append(
+                {
+                    "sysid": sid,
+                    "leader": d.leader,
+                    "status": d.status,
+                    "slot_forward_m": fwd,
+                    "slot_lateral_m": lat,
+                    "e_f_m": d.e_f_m,
+                    "e_l_m": d.e_l_m,
+                    "v_star_mps": d.v_star_mps,
+                    "omega_star_rps": d.omega_star_rps,
+                    "v_v_mps": d.v_v_mps,
+                    "omega_v_rps": d.omega_v_rps,
+                    "avoidance_active": d.avoidance_active,
+                    "avoidance_against": [d.against] if d.against else [],
+                    "closest_m": d.closest_m if math.isfinite(d.closest_m) else None,
+                }
+            )
+            errors[sid] = (d.e_f_m, d.e_l_m)
+        bus.publish_formation(  # type: ignore[union-attr]
+            {
+                "schema": SCHEMA_FORMATION,
+                "t_s": t_s,
+                "leader": leader,
+                "hold": self.held,
+                "followers": followers,
+            }
+        )
+        with self._lock:
+            self.live.update(t_s, positions, errors)
+
+    # --- operator commands --------------------------------------------------
+
+    def before_tick(self) -> None:
+        """At a tick boundary: log refusals, carry out new commands, answer finished ones."""
+        if not self.active:
+            return
+        take = getattr(self.bus, "take_refused", None)
+        if take is not None:
+            for r in take():
+                self.refused += 1
+                self.manager.record_event({"event": "command_refused", **r}, publish=False)
+        poll = getattr(self.bus, "poll_commands", None)
+        if poll is not None:
+            for command in poll():
+                self._execute(command)
+        self._check_waiting()
+
+    def _answer(self, command: OperatorCommand, status: str, detail: str) -> None:
+        self.manager.record_event(
+            {
+                "event": "command_result",
+                "command_id": command.command_id,
+                "kind": command.kind.value,
+                "status": status,
+                "detail": detail,
+            }
+        )
+        answer = getattr(self.bus, "answer", None)
+        if answer is not None:
+            answer(command, CommandResult(command.command_id, status, detail))
+
+    def _execute(self, command: OperatorCommand) -> None:
+        self.accepted += 1
+        self.manager.record_event(
+            {
+                "event": "command_accepted",
+                "sysid": command.sysid,
+                "command_id": command.command_id,
+                "kind": command.kind.value,
+                "operator": command.operator,
+                "authenticated": command.authenticated,
+            }
+        )
+        handlers = {
+            CommandKind.SET_SLOT: self._set_slot,
+            CommandKind.INJECT_FAULT: self._inject_fault,
+            CommandKind.CLEAR_FAULT: self._clear_fault,
+            CommandKind.HOLD: self._hold,
+            CommandKind.RESUME: self._resume,
+        }
+        try:
+            detail = handlers[command.kind](command)
+        except (SupervisionError, ValueError) as exc:
+            self._answer(command, "failed", str(exc))
+            return
+        if detail is not None:
+            self._answer(command, "done", detail)
+
+    def _wait(
+        self, command: OperatorCommand, check: Callable[[], tuple[str, str] | None], wait_s: float
+    ) -> None:
+        self._waiting.append(
+            _Waiting(command, check, self.manager.now_s() + wait_s, f"no answer within {wait_s} s")
+        )
+
+    def _check_waiting(self) -> None:
+        now = self.manager.now_s()
+        still: list[_Waiting] = []
+        for w in self._waiting:
+            verdict = w.check()
+            if verdict is None and now > w.deadline_s:
+                verdict = ("failed", w.timeout_detail)
+            if verdict is None:
+                still.append(w)
+            else:
+                self._answer(w.command, *verdict)
+        self._waiting = still
+
+    def _set_slot(self, command: OperatorCommand) -> str:
+        sid, fwd, lat = command.sysid, command.forward_m, command.lateral_m
+        assert sid is not None and fwd is not None and lat is not None  # parsed set_slot
+        if sid not in self.slots:
+            raise SupervisionError(f"vehicle {sid} is not a follower")
+        if max(abs(fwd), abs(lat)) > MAX_SLOT_OFFSET_M:
+            raise SupervisionError(f"slot offsets must be within +-{MAX_SLOT_OFFSET_M:.0f} m")
+        d_min = self.manager.scenario.avoidance.d_min_m
+        leader = self._leader_of[sid]
+        siblings = [(0.0, 0.0, f"leader {leader}")] + [
+            (f, lt, f"follower {s}")
+            for s, (f, lt) in self.slots.items()
+            if s != sid and self._leader_of[s] == leader
+        ]
+        for f, lt, who in siblings:
+            if math.hypot(fwd - f, lat - lt) < d_min:
+                raise SupervisionError(f"slot within d_min = {d_min:.0f} m of {who}'s")
+        old = self.slots[sid]
+        set_follower_slot(self.manager.controller, sid, fwd, lat)
+        self.slots = {**self.slots, sid: (fwd, lat)}
+        self.manager.record_event(
+            {
+                "event": "slot_changed",
+                "sysid": sid,
+                "forward_m": fwd,
+                "lateral_m": lat,
+                "previous": list(old),
+            }
+        )
+        return f"follower {sid} slot ({fwd:g}, {lat:g}) m, was ({old[0]:g}, {old[1]:g})"
+
+    def _link(self, sysid: int | None) -> Any:
+        link = self.manager.links.get(sysid) if sysid is not None else None
+        if link is None:
+            raise SupervisionError(f"no vehicle {sysid} in this fleet")
+        return link
+
+    def _fault_ack(self, command: OperatorCommand, start: int, done: str) -> None:
+        link = self._link(command.sysid)
+
+        def check() -> tuple[str, str] | None:
+            ack = _ack_after(link.acks, start, mavlink2.MAV_CMD_INJECT_FAILURE)
+            if ack is None:
+                return None
+            if ack[0]:
+                return ("done", done)
+            return ("failed", f"vehicle {command.sysid} refused (MAV_RESULT {ack[1]})")
+
+        self._wait(command, check, ACK_WAIT_S)
+
+    def _inject_fault(self, command: OperatorCommand) -> None:
+        link = self._link(command.sysid)
+        assert command.sysid is not None and command.actuator is not None
+        start = len(link.acks)
+        self.manager.send_fault(command.sysid, command.actuator, command.stuck_deg)
+        at = "where it is" if command.stuck_deg is None else f"{command.stuck_deg:g} deg"
+        self._fault_ack(command, start, f"vehicle {command.sysid} {command.actuator} stuck at {at}")
+
+    def _clear_fault(self, command: OperatorCommand) -> None:
+        link = self._link(command.sysid)
+        assert command.sysid is not None and command.actuator is not None
+        start = len(link.acks)
+        self.manager.send_fault_clear(command.sysid, command.actuator)
+        self._fault_ack(command, start, f"vehicle {command.sysid} {command.actuator} released")
+
+    def _hold(self, command: OperatorCommand) -> str | None:
+        if self.held:
+            return "already holding"
+        self.held = True
+        main, sub = FlightMode.LOITER.value
+        starts: dict[int, int] = {}
+        for sid, link in self.manager.links.items():
+            link.set_command(None)  # no setpoints: the link's bring-up stays quiet
+            if link.link_ok:
+                starts[sid] = len(link.acks)
+                link.send_command_long(
+                    mavlink2.MAV_CMD_DO_SET_MODE,
+                    float(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                    float(main),
+                    float(sub),
+                )
+        self.manager.record_event({"event": "hold", "vehicles": sorted(starts)})
+        links = self.manager.links
+
+        def check() -> tuple[str, str] | None:
+            for sid, start in starts.items():
+                ack = _ack_after(links[sid].acks, start, mavlink2.MAV_CMD_DO_SET_MODE)
+                if ack is not None and not ack[0]:
+                    return ("failed", f"vehicle {sid} refused LOITER (MAV_RESULT {ack[1]})")
+            if all(links[s].mode is FlightMode.LOITER for s in starts):
+                return ("done", f"vehicles {sorted(starts)} in LOITER")
+            return None
+
+        self._wait(command, check, ACK_WAIT_S)
+        return None
+
+    def _resume(self, command: OperatorCommand) -> str | None:
+        if not self.held:
+            return "not holding"
+        self.held = False
+        controller = self.manager.controller
+        for sid in controller.follower_sysids:
+            controller.reset_follower(sid)
+        self.manager.record_event({"event": "resume"})
+        links = self.manager.links
+        up = [s for s, lk in links.items() if lk.link_ok]
+
+        def check() -> tuple[str, str] | None:
+            if all(links[s].flying and links[s].mode is FlightMode.OFFBOARD for s in up):
+                return ("done", f"vehicles {up} back in OFFBOARD")
+            return None
+
+        self._wait(command, check, RESUME_WAIT_S)
+        return None
+
+    def close(self) -> None:
+        """Answer every command still waiting (the run is over)."""
+        for w in self._waiting:
+            self._answer(w.command, "failed", "the run ended before the vehicles confirmed")
+        self._waiting = []
+
+
+__all__ = [
+    "LiveMetrics",
+    "SupervisionError",
+    "Supervisor",
+    "event_payload",
+    "scenario_json",
+    "set_follower_slot",
+]

@@ -1,0 +1,452 @@
+"""MAVLink 2 encode/decode with optional signing: pymavlink used as a codec only.
+
+One :class:`MavlinkCodec` per local MAVLink identity (sysid, compid). It packs
+messages into bytes and parses whole datagrams into messages; it owns no
+socket. The protocol version is MAVLink 2, fixed by importing the v20 common
+dialect directly (never through ``MAVLINK20`` environment variables or
+``mavutil``'s import-time globals). Signing timestamps come from a clock
+function passed in, so that lockstep runs are deterministic.
+
+Bad input is counted, never raised: garbage prefixes, bad CRCs, truncated
+frames and rejected signatures each have a counter in :class:`CodecStats`.
+
+Hot telemetry can skip pymavlink's message objects: :meth:`MavlinkCodec.encode_fields`
+packs a message class's fields straight into a MAVLink 2 frame with a cached
+``struct`` layout (byte-identical to pymavlink's ``pack``, about ten times
+cheaper). With signing on it falls back to pymavlink, which signs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import logging
+import struct
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mavlayer.clock import unix_time_s
+
+logger = logging.getLogger(__name__)
+
+MAVLinkMessage = mavlink2.MAVLink_message
+"""The pymavlink message base class (re-exported for typing)."""
+
+SIGNING_EPOCH_UNIX_S = 1_420_070_400.0
+"""MAVLink signing timestamps count 10 us units since 2015-01-01 00:00 UTC."""
+
+AllowUnsignedCallback = Callable[[int], bool]
+"""Decides from a message id whether an unsigned message may pass."""
+
+
+class CodecError(Exception):
+    """A codec was misused (bad key, bad identity); never raised for bad input."""
+
+
+MAVLINK2_STX = 0xFD
+"""MAVLink 2 start-of-frame marker."""
+_HEADER = struct.Struct("<BBBBBBBHB")
+"""STX, payload length, incompat flags, compat flags, seq, sysid, compid, msgid (24 bit)."""
+_CRC = struct.Struct("<H")
+
+
+def _crc16_slow(data: bytes) -> int:
+    return int(mavlink2.x25crc(data).crc)
+
+
+_crc16_mcrf4xx: Callable[[bytes], int] = (
+    _crc16_slow if mavlink2.mcrf4xx is None else lambda data: mavlink2.mcrf4xx(data, 0xFFFF)
+)
+"""X.25 / MCRF4XX CRC from 0xFFFF: pymavlink's, through fastcrc (its dependency) when present."""
+
+
+@dataclass(frozen=True)
+class FastLayout:
+    """How one message class is packed: id, CRC extra, wire struct, field order."""
+
+    msg_id: int
+    crc_extra: bytes
+    """The one CRC-extra byte appended to the checksummed data."""
+    packer: struct.Struct
+    order: tuple[int, ...]
+    """Wire position k takes constructor field ``order[k]`` (MAVLink sorts by size)."""
+    n_fields: int
+
+    @classmethod
+    def of(cls, msg_class: type[Any]) -> FastLayout:
+        """The layout of a pymavlink message class; CodecError if it has numeric arrays."""
+        names = list(msg_class.fieldnames)
+        types = dict(zip(names, msg_class.fieldtypes, strict=True))
+        wire = msg_class.ordered_fieldnames
+        for name, length in zip(wire, msg_class.array_lengths, strict=True):
+            if length and types[name] != "char":
+                raise CodecError(f"{msg_class.msgname}: numeric array fields are not supported")
+        order = tuple(names.index(name) for name in wire)
+        return cls(
+            int(msg_class.id),
+            bytes([msg_class.crc_extra]),
+            msg_class.unpacker,
+            order,
+            len(names),
+        )
+
+
+def unix_signing_timestamp() -> int:
+    """The MAVLink signing timestamp of the wall clock (10 us since 2015)."""
+    return int((unix_time_s() - SIGNING_EPOCH_UNIX_S) * 100_000)
+
+
+def signing_timestamp_from_seconds(clock_s: Callable[[], float]) -> Callable[[], int]:
+    """A signing timestamp function from a simulation clock in seconds (lockstep)."""
+
+    def timestamp() -> int:
+        return round(clock_s() * 100_000)
+
+    return timestamp
+
+
+@dataclass
+class CodecStats:
+    """Counters of what a codec received; mutable, read by tests and SYS_STATUS."""
+
+    datagrams: int = 0
+    """Datagrams (or byte chunks) handed to :meth:`MavlinkCodec.decode`."""
+    messages: int = 0
+    """Valid messages decoded."""
+    bad_data: int = 0
+    """Garbage bytes, bad prefixes, truncated or malformed frames."""
+    bad_crc: int = 0
+    """Frames whose checksum did not match."""
+    signature_rejected: int = 0
+    """Frames refused by signing (the sum of the three kinds below)."""
+    unsigned_rejected: int = 0
+    """Unsigned frames refused while signing is on (HEARTBEAT may be let through)."""
+    bad_signature: int = 0
+    """Signed frames whose signature does not match our key."""
+    replayed: int = 0
+    """Correctly signed frames whose timestamp is not newer than the last of their stream."""
+    unknown: int = 0
+    """Well-formed frames of message ids outside the common dialect."""
+    parser_errors: int = 0
+    """Exceptions escaping pymavlink's parser (caught; the parser is reset)."""
+
+    @property
+    def rejected(self) -> int:
+        """Every frame or chunk that did not yield a usable message."""
+        refused = self.bad_data + self.bad_crc + self.signature_rejected
+        return refused + self.unknown + self.parser_errors
+
+
+class _CheckedMAVLink(mavlink2.MAVLink):
+    """pymavlink's MAVLink with the signature checked before the replay window moves.
+
+    Upstream records a frame's timestamp before comparing its hash, so one forged
+    frame with a far-future timestamp would lock out the genuine stream.
+    ``last_refusal`` tells why the last check failed ("bad_signature" or
+    "replayed"), so that the codec counts the kinds apart.
+    """
+
+    last_refusal = ""
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        """Accept a signed frame only if its hash matches and its timestamp is fresh."""
+        key = self.signing.secret_key
+        self.last_refusal = "bad_signature"
+        if key is None:
+            return False
+        digest = hashlib.sha256(bytes(key) + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
+            return False
+        self.last_refusal = "replayed"
+        link_id = msgbuf[-13]
+        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        timestamp = tlow + (thigh << 32)
+        stream_key = (link_id, srcSystem, srcComponent)
+        last = self.signing.stream_timestamps.get(stream_key)
+        if last is not None and timestamp <= last:
+            return False
+        if last is None and timestamp + 6_000_000 < self.signing.timestamp:
+            return False  # a new stream more than a minute behind us: a replay
+        self.last_refusal = ""
+        self.signing.stream_timestamps[stream_key] = timestamp
+        self.signing.timestamp = max(self.signing.timestamp, timestamp)
+        return True
+
+
+class _NullFile:
+    """A write sink for pymavlink's ``file`` argument: we never let it send."""
+
+    def write(self, data: bytes) -> None:  # pragma: no cover - never called
+        """Discard."""
+
+
+class MavlinkCodec:
+    """MAVLink 2 codec for one (sysid, compid): bytes <-> pymavlink messages.
+
+    ``timestamp_fn`` gives the signing timestamp (10 us units) for outgoing
+    signed frames; the default follows the wall clock, lockstep passes
+    :func:`signing_timestamp_from_seconds` of its simulation clock.
+    """
+
+    def __init__(
+        self,
+        sysid: int,
+        compid: int,
+        *,
+        timestamp_fn: Callable[[], int] | None = None,
+    ) -> None:
+        if not (0 <= sysid <= 255 and 0 <= compid <= 255):
+            raise CodecError(f"sysid/compid out of range: {sysid}/{compid}")
+        self._mav = _CheckedMAVLink(_NullFile(), srcSystem=sysid, srcComponent=compid)
+        self._mav.robust_parsing = True
+        self._timestamp_fn = timestamp_fn or unix_signing_timestamp
+        self._layouts: dict[type[Any], FastLayout] = {}
+        self.stats = CodecStats()
+
+    @property
+    def sysid(self) -> int:
+        """Our MAVLink system id."""
+        return int(self._mav.srcSystem)
+
+    @property
+    def compid(self) -> int:
+        """Our MAVLink component id."""
+        return int(self._mav.srcComponent)
+
+    @property
+    def mav(self) -> mavlink2.MAVLink:
+        """The underlying pymavlink object, for its ``*_encode`` message builders."""
+        return self._mav
+
+    @property
+    def signing_enabled(self) -> bool:
+        """Whether a signing key is set (incoming frames are then checked)."""
+        return self._mav.signing.secret_key is not None
+
+    def setup_signing(
+        self,
+        key32: bytes,
+        *,
+        sign_outgoing: bool = True,
+        allow_unsigned_callback: AllowUnsignedCallback | None = None,
+        link_id: int = 0,
+    ) -> None:
+        """Turn on MAVLink 2 signing with a 32-byte secret.
+
+        ``allow_unsigned_callback(msgid)`` may let some unsigned messages pass
+        (e.g. HEARTBEAT); without it every unsigned frame is rejected.
+        """
+        if len(key32) != 32:
+            raise CodecError("signing key must be 32 bytes")
+        if not 0 <= link_id <= 255:
+            raise CodecError(f"link id out of range: {link_id}")
+        signing = self._mav.signing
+        signing.secret_key = bytes(key32)
+        signing.sign_outgoing = sign_outgoing
+        signing.link_id = link_id
+        signing.timestamp = max(int(signing.timestamp), self._timestamp_fn())
+        if allow_unsigned_callback is None:
+            signing.allow_unsigned_callback = _refuse_unsigned
+        else:
+            callback = allow_unsigned_callback
+
+            def allow(_mav: object, msgid: int) -> bool:
+                return bool(callback(msgid))
+
+            signing.allow_unsigned_callback = allow
+
+    def encode(self, msg: MAVLinkMessage) -> bytes:
+        """Pack one message with our identity and the next sequence number."""
+        signing = self._mav.signing
+        if signing.sign_outgoing:
+            # Timestamps must strictly increase per stream; pymavlink adds one per frame.
+            signing.timestamp = max(int(signing.timestamp), self._timestamp_fn())
+        data = msg.pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) % 256
+        return bytes(data)
+
+    def encode_fields(self, msg_class: type[Any], fields: Sequence[Any]) -> bytes:
+        """Pack ``msg_class(*fields)`` without building the message object.
+
+        ``fields`` are in the class's constructor order, every field given
+        (char arrays as bytes). The frame is exactly what :meth:`encode` would
+        produce; with outgoing signing on this *is* :meth:`encode`.
+        """
+        mav = self._mav
+        if mav.signing.sign_outgoing:
+            return self.encode(msg_class(*fields))
+        layout = self._layouts.get(msg_class)
+        if layout is None:
+            layout = self._layouts[msg_class] = FastLayout.of(msg_class)
+        if len(fields) != layout.n_fields:
+            raise CodecError(f"{msg_class.msgname}: {layout.n_fields} fields expected")
+        payload = layout.packer.pack(*[fields[k] for k in layout.order]).rstrip(b"\0") or b"\0"
+        msg_id = layout.msg_id
+        seq = mav.seq
+        header = _HEADER.pack(
+            MAVLINK2_STX,
+            len(payload),
+            0,
+            0,
+            seq,
+            mav.srcSystem,
+            mav.srcComponent,
+            msg_id & 0xFFFF,
+            msg_id >> 16,
+        )
+        body = header + payload
+        crc = _crc16_mcrf4xx(body[1:] + layout.crc_extra)
+        mav.seq = (seq + 1) % 256
+        return body + _CRC.pack(crc)
+
+    def decode(self, data: bytes) -> list[MAVLinkMessage]:
+        """Parse one datagram into its valid messages; count everything else.
+
+        Each datagram is parsed on its own: a partial frame at its end is
+        dropped (and counted), never glued to the next datagram.
+        """
+        self.stats.datagrams += 1
+        frames = split_frames(data)
+        if frames is not None:
+            return self._decode_frames(frames)
+        self._reset_parser()
+        out: list[MAVLinkMessage] = []
+        try:
+            msgs = self._mav.parse_buffer(data) or []
+        except Exception as exc:  # pymavlink may raise on hostile input
+            logger.debug("parser error: %s", exc)
+            self.stats.parser_errors += 1
+            self._reset_parser()
+            return out
+        for msg in msgs:
+            self._classify(msg, out)
+        if self._mav.buf_len() > 0:
+            self.stats.bad_data += 1
+        self._reset_parser()
+        return out
+
+    def _decode_frames(self, frames: list[bytearray]) -> list[MAVLinkMessage]:
+        """Decode well-delimited frames one by one (pymavlink's ``decode``: CRC, signature)."""
+        out: list[MAVLinkMessage] = []
+        decode = self._mav.decode
+        stats = self.stats
+        for frame in frames:
+            if frame[0] == MAVLINK2_STX and frame[2] & ~mavlink2.MAVLINK_IFLAG_SIGNED:
+                stats.bad_data += 1  # incompatible flags we cannot honour
+                continue
+            try:
+                msg = decode(frame)
+            except mavlink2.MAVError as exc:
+                reason = str(exc)
+                if "signature" in reason:
+                    self._count_refusal(frame)
+                elif "CRC" in reason:
+                    stats.bad_crc += 1
+                else:
+                    stats.bad_data += 1
+                continue
+            except Exception as exc:  # pymavlink may raise on hostile input
+                logger.debug("parser error: %s", exc)
+                stats.parser_errors += 1
+                continue
+            self._classify(msg, out)
+        return out
+
+    def _classify(self, msg: MAVLinkMessage, out: list[MAVLinkMessage]) -> None:
+        msg_type = msg.get_type()
+        if msg_type == "BAD_DATA":
+            reason = str(getattr(msg, "reason", ""))
+            if "signature" in reason:
+                self._count_refusal(bytes(getattr(msg, "data", b"")))
+            elif "CRC" in reason:
+                self.stats.bad_crc += 1
+            else:
+                self.stats.bad_data += 1
+        elif msg_type.startswith("UNKNOWN_"):
+            self.stats.unknown += 1
+        else:
+            self.stats.messages += 1
+            out.append(msg)
+
+    def _count_refusal(self, frame: bytes | bytearray) -> None:
+        """Count a frame refused by signing by its kind: unsigned, bad signature, replay."""
+        stats = self.stats
+        stats.signature_rejected += 1
+        signed = len(frame) > 2 and frame[0] == MAVLINK2_STX and frame[2] & 1
+        if not signed:
+            stats.unsigned_rejected += 1
+        elif self._mav.last_refusal == "replayed":
+            stats.replayed += 1
+        else:
+            stats.bad_signature += 1
+
+    def _reset_parser(self) -> None:
+        mav = self._mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
+
+
+MAX_FRAMES_PER_DATAGRAM = 256
+"""More frames than this in one datagram go through pymavlink's byte parser."""
+
+
+MAVLINK1_STX = mavlink2.PROTOCOL_MARKER_V1
+"""MAVLink 1 start marker (0xFE)."""
+SIGNATURE_LEN = 13
+"""Bytes a MAVLink 2 signature adds (incompat_flags bit 0)."""
+
+
+def frame_length(data: bytes, offset: int) -> int | None:
+    """Whole length of the frame whose start marker is at ``offset``, read from its header.
+
+    MAVLink 2: 10-byte header + payload + 2 CRC (+ 13 signature bytes when
+    ``incompat_flags & 1``); MAVLink 1: 6 + payload + 2. None when
+    ``data[offset]`` is no start marker. The length may run past the end of
+    ``data`` (a truncated frame): callers check; a header cut before its
+    length bytes gives the shortest frame, which then runs past the end.
+    """
+    if offset >= len(data):
+        return None
+    magic = data[offset]
+    if magic == MAVLINK2_STX:
+        if len(data) - offset < 3:
+            return 12
+        return 12 + data[offset + 1] + (SIGNATURE_LEN if data[offset + 2] & 1 else 0)
+    if magic == MAVLINK1_STX:
+        if len(data) - offset < 2:
+            return 8
+        return 8 + data[offset + 1]
+    return None
+
+
+def split_frames(data: bytes) -> list[bytearray] | None:
+    """Cut a datagram into MAVLink frames by their headers, or None if it is not clean.
+
+    Clean means: frame after frame, each starting with a MAVLink 1 or 2
+    marker, the last ending exactly at the datagram's end. Anything else
+    (garbage, a truncated tail) returns None and takes pymavlink's robust
+    byte-by-byte parser, which resynchronises and counts it. The checks of
+    each frame (CRC, signature, payload) stay with pymavlink's ``decode``.
+    """
+    n = len(data)
+    frames: list[bytearray] = []
+    pos = 0
+    while pos < n:
+        if len(frames) >= MAX_FRAMES_PER_DATAGRAM:
+            return None
+        length = frame_length(data, pos)
+        if length is None or pos + length > n:
+            return None
+        end = pos + length
+        frames.append(bytearray(data[pos:end]))
+        pos = end
+    return frames if frames else None
+
+
+def _refuse_unsigned(_mav: object, _msgid: int) -> bool:
+    return False

@@ -1,0 +1,1 @@
+"""The vehicles' MAVLink 2 endpoint: telemetry, commands, parameters, setpoints, lockstep."""
