@@ -29,6 +29,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavlayer.clock import unix_time_s
+from mavlayer.errors import MavformError
 
 logger = logging.getLogger(__name__)
 
@@ -42,7 +43,7 @@ AllowUnsignedCallback = Callable[[int], bool]
 """Decides from a message id whether an unsigned message may pass."""
 
 
-class CodecError(Exception):
+class CodecError(MavformError):
     """A codec was misused (bad key, bad identity); never raised for bad input."""
 
 

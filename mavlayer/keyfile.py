@@ -18,6 +18,8 @@ import secrets
 import stat
 from pathlib import Path
 
+from mavlayer.errors import MavformError
+
 KEY_LEN_BYTES = 32
 KEY_LEN_HEX = 2 * KEY_LEN_BYTES
 _HEX_DIGITS = frozenset("0123456789abcdefABCDEF")
@@ -25,7 +27,7 @@ _MAX_FILE_BYTES = 4096
 REDACTED = "<redacted>"
 
 
-class KeyFileError(ValueError):
+class KeyFileError(MavformError, ValueError):
     """A key file is missing, unreadable, too open, or does not hold a 32-byte hex key."""
 
 

@@ -16,6 +16,7 @@ import socket
 from collections.abc import Iterable
 
 from mavlayer.clock import wall_s
+from mavlayer.errors import MavformError
 
 logger = logging.getLogger(__name__)
 
@@ -26,7 +27,7 @@ MAX_DATAGRAM_BYTES = 65_535
 """Largest UDP payload we read in one go."""
 
 
-class UdpError(Exception):
+class UdpError(MavformError):
     """Binding failed, or a non-loopback address was used without permission."""
 
 

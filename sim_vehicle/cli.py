@@ -33,6 +33,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
+from mavlayer.errors import MavformError
 from mavlayer.keyfile import KeyFileError, load_key_file
 from mavlayer.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
 from sim_vehicle import __version__
@@ -55,7 +56,7 @@ DEFAULT_HOME = (47.397742, 8.545594, 488.0)
 """PX4 SITL's default home (Zurich), lat deg, lon deg, alt m AMSL."""
 
 
-class UsageError(Exception):
+class UsageError(MavformError):
     """A bad command line or config file; the message is the one line printed."""
 
 

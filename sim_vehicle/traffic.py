@@ -33,6 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mavform.link.vehicle_link import Home, LocalFrame
 from mavlayer.clock import WallClock, lockstep_target_ok, wall_s
 from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds, split_frames
+from mavlayer.errors import MavformError
 from mavlayer.keyfile import KeyFileError, SecretKey, load_key_file
 from mavlayer.udp import UdpEndpoint, UdpError, parse_host_port
 
@@ -61,7 +62,7 @@ def _frame_msgid(frame: bytes | bytearray) -> int:
     return frame[7] | frame[8] << 8 | frame[9] << 16
 
 
-class TrafficError(Exception):
+class TrafficError(MavformError):
     """Bad traffic configuration."""
 
 

@@ -22,6 +22,7 @@ from typing import Any
 
 from mavform import __version__
 from mavform.cli import supervision as supervision_cli
+from mavlayer.errors import MavformError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -110,7 +111,7 @@ def _filter_factory(args: argparse.Namespace, seed: int) -> Any | None:
     return make_filter_factory(config, seed=seed, outages=outages)
 
 
-class _BusFlagError(Exception):
+class _BusFlagError(MavformError):
     """The bus flags are bad (one line for the user)."""
 
 

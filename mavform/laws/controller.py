@@ -28,10 +28,12 @@ from typing import Literal
 import numpy as np
 
 from mavform.laws.avoidance import Avoidance
-from mavform.laws.formation import GRAVITY_MPS2, FormationLaw, max_turn_rate_rps
+from mavform.laws.formation import FormationLaw, max_turn_rate_rps
 from mavform.laws.geometry import formation_distances, formation_errors, wrap_angle_rad
 from mavform.laws.signals import Obstacle, VehicleState, VelocityCommand
 from mavform.scenario.loader import Scenario
+from mavlayer.errors import MavformError
+from mavlayer.flight import coordinated_turn_rate_rps_scalar
 
 MAX_TICK_S = 1.0
 """Longest step the laws integrate over in one tick (after a pause), s."""
@@ -46,7 +48,7 @@ Kernel = Literal["auto", "scalar", "vector"]
 _TAU = 2.0 * math.pi
 
 
-class ControllerError(ValueError):
+class ControllerError(MavformError, ValueError):
     """Raised for a bad controller request (unknown follower, non-finite slot)."""
 
 
@@ -345,7 +347,7 @@ class _ScalarKernel:
         o_n, o_e = tick.obstacle_north_m, tick.obstacle_east_m
         m = len(o_n)
         v_lo, v_hi = c.speed_band
-        g_tan = GRAVITY_MPS2 * math.tan(c.bank_rad)
+        bank_limit = c.bank_rad
         dm = c.d_m
         d_max = self.d_max
         out = _Laws([], [], [], [], [], [], [], [], [], [], [], [])
@@ -431,7 +433,7 @@ class _ScalarKernel:
             v_raw = ce * a + se * b
             w_raw = (-se * a + ce * b) / dm
             speed_for_limit = spd if have_own else c.lead_speed
-            w_max = g_tan / max(speed_for_limit, 0.1)
+            w_max = coordinated_turn_rate_rps_scalar(speed_for_limit, bank_limit, min_speed_mps=0.1)
             v_pi = min(max(v_raw, v_lo), v_hi)
             w_pi = min(max(w_raw, -w_max), w_max)
             saturated = v_pi != v_raw or w_pi != w_raw

@@ -21,14 +21,16 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from mavlayer.errors import MavformError
+from mavlayer.flight import coordinated_turn_rate_rps_scalar
+
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-GRAVITY_MPS2 = 9.80665
 """Standard gravity, m/s^2 (coordinated turn)."""
 
 
-class FormationLawError(ValueError):
+class FormationLawError(MavformError, ValueError):
     """Raised for an impossible outer-loop configuration."""
 
 
@@ -78,8 +80,8 @@ class OuterLoopConfig:
 
 def max_turn_rate_rps(speed_mps: ArrayLike, bank_limit_rad: float) -> FloatArray:
     """Turn rate a coordinated turn at ``bank_limit_rad`` gives at ``speed_mps``."""
-    v = np.maximum(np.asarray(speed_mps, dtype=float), 0.1)
-    return GRAVITY_MPS2 * math.tan(bank_limit_rad) / v
+    v = np.asarray(speed_mps, dtype=float)
+    return np.asarray(coordinated_turn_rate_rps_scalar(v, bank_limit_rad, min_speed_mps=0.1))
 
 
 def pi_command(

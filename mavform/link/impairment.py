@@ -53,6 +53,7 @@ from typing import Literal
 import numpy as np
 
 from mavlayer.codec import frame_length
+from mavlayer.errors import MavformError
 
 MAVLINK2_MAGIC = 0xFD
 MAVLINK1_MAGIC = 0xFE
@@ -64,7 +65,7 @@ Direction = Literal["uplink", "downlink"]
 """``uplink``: manager -> vehicle (tx on the manager's link); ``downlink``: the reverse."""
 
 
-class ImpairmentError(ValueError):
+class ImpairmentError(MavformError, ValueError):
     """An impairment setting is out of range or cannot be parsed."""
 
 

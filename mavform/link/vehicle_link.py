@@ -39,6 +39,8 @@ from mavlayer.codec import (
 from mavlayer.codec import (
     _crc16_mcrf4xx as crc16_mcrf4xx,  # the codec's fast CRC (fastcrc when present)
 )
+from mavlayer.errors import MavformError
+from mavlayer.flight import coordinated_bank_rad_scalar, coordinated_turn_rate_rps_scalar
 from mavlayer.modes import FlightMode
 
 log = logging.getLogger(__name__)
@@ -47,8 +49,6 @@ GCS_SYSID = 255
 """The manager's MAVLink system id (a GCS)."""
 GCS_COMPID = 190
 """The manager's MAVLink component id (MAV_COMP_ID_MISSIONPLANNER)."""
-GRAVITY_MPS2 = 9.80665
-"""Standard gravity for the coordinated turn phi = atan(v omega / g)."""
 VELOCITY_YAWRATE_MASK = 1479
 """SET_POSITION_TARGET_LOCAL_NED type mask: use vx, vy, vz and yaw_rate only."""
 ATTITUDE_MASK_IGNORE_RATES = 0b0000_0111
@@ -63,7 +63,7 @@ def identity_filter(datagram: bytes) -> tuple[bytes, ...]:
     return (datagram,)
 
 
-class LinkError(Exception):
+class LinkError(MavformError):
     """A link could not be set up (bad address, socket failure)."""
 
 
@@ -784,7 +784,9 @@ class VehicleLink:
             down_m=t.down_m,
             heading_rad=t.course_rad,
             speed_mps=t.speed_mps,
-            turn_rate_rps=GRAVITY_MPS2 * math.tan(t.bank_rad) / max(t.speed_mps, 1.0),
+            turn_rate_rps=coordinated_turn_rate_rps_scalar(
+                t.speed_mps, t.bank_rad, min_speed_mps=1.0
+            ),
             bank_rad=t.bank_rad,
         )
         return self._state
@@ -894,7 +896,7 @@ class VehicleLink:
                 cmd.turn_rate_rps,
             )
         else:
-            bank = coordinated_bank_rad(cmd.speed_mps, cmd.turn_rate_rps)
+            bank = coordinated_bank_rad_scalar(cmd.speed_mps, cmd.turn_rate_rps)
             q = _quaternion_from_euler(bank, 0.0, 0.0)
             # Speed first (DO_CHANGE_SPEED airspeed), then the attitude target.
             self._send(
@@ -998,11 +1000,6 @@ class VehicleLink:
             self._event_sink(
                 {"time_s": self._now_s, "sysid": self.config.sysid, "event": kind, **fields}
             )
-
-
-def coordinated_bank_rad(speed_mps: float, turn_rate_rps: float) -> float:
-    """Bank of the coordinated turn, phi = atan(v omega / g) (EQUATIONS.md, inner-loop coupling)."""
-    return math.atan(speed_mps * turn_rate_rps / GRAVITY_MPS2)
 
 
 def _quaternion_from_euler(roll: float, pitch: float, yaw: float) -> list[float]:

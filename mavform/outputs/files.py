@@ -23,12 +23,14 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import IO
 
+from mavlayer.errors import MavformError
+
 LOCKSTEP_EPOCH_UNIX_S = 1_735_689_600.0
 """Fixed tlog epoch of lockstep runs: 2025-01-01 00:00:00 UTC."""
 _TLOG_STAMP = struct.Struct(">Q")
 
 
-class OutputError(Exception):
+class OutputError(MavformError):
     """An output could not be written or read back."""
 
 

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import matplotlib
 
+from mavlayer.errors import MavformError
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # the backend is chosen above, before this import
 
@@ -22,7 +24,7 @@ PLOT_NAMES = ("trajectory.png", "distances.png", "speed_bank.png")
 """The files :func:`write_plots` produces."""
 
 
-class PlotError(Exception):
+class PlotError(MavformError):
     """A plot could not be drawn or saved."""
 
 

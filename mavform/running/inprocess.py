@@ -23,17 +23,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mavform.laws.controller import ControllerOutput, FormationController
-from mavform.laws.formation import GRAVITY_MPS2
 from mavform.laws.signals import Obstacle, VehicleState
 from mavform.outputs.files import TimeseriesRow
 from mavform.outputs.metrics import compute_metrics
 from mavform.scenario.loader import ACTUATORS, Scenario
 from mavlayer.clock import wall_s
+from mavlayer.errors import MavformError
+from mavlayer.flight import coordinated_bank_rad
 
 FloatArray = NDArray[np.float64]
 
 
-class InProcessError(RuntimeError):
+class InProcessError(MavformError, RuntimeError):
     """A scenario that cannot be flown in-process (e.g. rates that do not divide)."""
 
 
@@ -125,7 +126,7 @@ class UnicycleFleet:
     heading_rad = property(lambda self: self._heading)
     airspeed_mps = property(lambda self: self._speed)
     turn_rate_rps = property(lambda self: self._turn)
-    bank_rad = property(lambda self: np.arctan(self._speed * self._turn / GRAVITY_MPS2))
+    bank_rad = property(lambda self: coordinated_bank_rad(self._speed, self._turn))
     fault_mask = property(lambda self: self._faults)
 
 

@@ -49,6 +49,7 @@ from mavform.scenario.loader import Scenario
 from mavform.supervision.supervisor import Supervisor
 from mavlayer.clock import LockstepClock, WallClock, unix_time_s, wall_s
 from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
+from mavlayer.errors import MavformError
 from mavlayer.keyfile import SecretKey
 
 log = logging.getLogger(__name__)
@@ -57,7 +58,7 @@ ACTUATOR_NAMES = ("elevator", "throttle", "aileron", "rudder")
 """MAV_CMD_INJECT_FAILURE instance k + 1 is actuator k (DESIGN.md)."""
 
 
-class ManagerError(Exception):
+class ManagerError(MavformError):
     """The ground loop cannot start or continue."""
 
 

@@ -55,6 +55,7 @@ from mavform.outputs.files import read_timeseries, write_json
 from mavform.running.manager import Bus, FilterFactory, Manager, ManagerConfig, ManagerResult
 from mavform.scenario.loader import Scenario
 from mavlayer.clock import wall_s
+from mavlayer.errors import MavformError
 from mavlayer.keyfile import KeyFileError, SecretKey, load_key_file
 
 log = logging.getLogger(__name__)
@@ -62,7 +63,7 @@ log = logging.getLogger(__name__)
 _PORT_LINE = re.compile(r"listening on ([0-9.]+):(\d+)")
 
 
-class RunError(Exception):
+class RunError(MavformError):
     """A run could not be started or did not finish."""
 
 

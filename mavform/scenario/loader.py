@@ -23,6 +23,7 @@ from typing import Any
 
 from mavform.laws.avoidance import AvoidanceConfig, ImpedanceConfig
 from mavform.laws.formation import OuterLoopConfig
+from mavlayer.errors import MavformError
 
 ACTUATORS: tuple[str, ...] = ("elevator", "throttle", "aileron", "rudder")
 """Actuator names in the order of the input vector (index 0..3, MAVLink instance 1..4)."""
@@ -31,7 +32,7 @@ RESERVED_SYSIDS: tuple[int, ...] = (254, 255)
 """System ids taken by the traffic source (254) and the manager (255)."""
 
 
-class ScenarioError(ValueError):
+class ScenarioError(MavformError, ValueError):
     """A scenario file or name that cannot be used; the message names the key."""
 
 

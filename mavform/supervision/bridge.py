@@ -51,6 +51,7 @@ from mavlayer.codec import (
     frame_length,
     unix_signing_timestamp,
 )
+from mavlayer.errors import MavformError
 from mavlayer.keyfile import SecretKey, load_key_file
 from mavlayer.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
 
@@ -61,7 +62,7 @@ BROADCAST_SYSID = 0
 """The ``tx`` key chunk meaning "every vehicle"."""
 
 
-class BridgeError(ValueError):
+class BridgeError(MavformError, ValueError):
     """A bad bridge configuration (address, sysid)."""
 
 

@@ -51,6 +51,7 @@ from mavform.supervision.schema import (
     with_schema,
 )
 from mavlayer.clock import unix_time_s, wall_s, wall_sleep_s
+from mavlayer.errors import MavformError
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +60,7 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 _JSON = zenoh.Encoding.APPLICATION_JSON
 
 
-class BusError(RuntimeError):
+class BusError(MavformError, RuntimeError):
     """The zenoh session could not be opened or configured."""
 
 

@@ -36,6 +36,8 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from mavlayer.errors import MavformError
+
 SCHEMA_COMMAND = "mavform.command/1"
 """Schema name of a command on ``mavform/<fleet>/command``."""
 SCHEMA_COMMAND_RESULT = "mavform.command_result/1"
@@ -46,11 +48,11 @@ ACTUATORS = ("elevator", "throttle", "aileron", "rudder")
 """Actuator names in the order of MAV_CMD_INJECT_FAILURE instances 1..4."""
 
 
-class CommandError(ValueError):
+class CommandError(MavformError, ValueError):
     """A command that is malformed (bad JSON, missing or wrong-typed field)."""
 
 
-class CommandRefused(Exception):  # noqa: N818 - a refusal is an outcome, not a bug
+class CommandRefused(MavformError):  # noqa: N818 - a refusal is an outcome, not a bug
     """A well-formed command refused by authentication or replay protection."""
 
     def __init__(self, reason: str, command_id: str | None = None) -> None:

@@ -19,6 +19,8 @@ import re
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from mavlayer.errors import MavformError
+
 SCHEMA_STATE = "mavform.state/1"
 """Schema name of ``mavform/<fleet>/vehicle/<sysid>/state``."""
 SCHEMA_FORMATION = "mavform.laws.formation/1"
@@ -58,7 +60,7 @@ _EVENT_KIND_RE = re.compile(r"^[a-z][a-z0-9_]{0,63}$")
 _FLEET_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 
-class BusSchemaError(ValueError):
+class BusSchemaError(MavformError, ValueError):
     """A payload that is not valid JSON or does not follow its schema."""
 
 

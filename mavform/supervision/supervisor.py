@@ -42,6 +42,7 @@ from mavform.outputs.metrics import SETTLE_S
 from mavform.supervision.commands import CommandKind, CommandResult, OperatorCommand
 from mavform.supervision.schema import SCHEMA_EVENT, SCHEMA_FORMATION, SCHEMA_STATE
 from mavlayer.clock import wall_s
+from mavlayer.errors import MavformError
 from mavlayer.modes import FlightMode
 
 if TYPE_CHECKING:
@@ -62,7 +63,7 @@ METRICS_CACHE_S = 1.0
 """The metrics queryable's answer is rebuilt at most this often (wall time), s."""
 
 
-class SupervisionError(Exception):
+class SupervisionError(MavformError):
     """An operator command that cannot be carried out (answered ``failed``)."""
 
 

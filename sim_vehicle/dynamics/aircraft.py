@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from mavlayer.flight import GRAVITY_MPS2
+
 STATE_NAMES: tuple[str, ...] = ("u", "alpha", "q", "theta", "beta", "p", "r", "phi")
 """Names of the 8 states, in order (perturbations from trim)."""
 INPUT_NAMES: tuple[str, ...] = ("elevator", "throttle", "aileron", "rudder")
@@ -32,7 +34,6 @@ IDX_ELEVATOR, IDX_THROTTLE, IDX_AILERON, IDX_RUDDER = range(4)
 TRACKED_STATES: tuple[int, ...] = (IDX_U, IDX_THETA, IDX_BETA, IDX_PHI)
 """States tracked by the reference r = [u_ref, theta_ref, beta_ref, phi_ref]."""
 
-STANDARD_GRAVITY_MPS2 = 9.80665
 
 _AF = (
     (-0.0334, -2.977, 0.0, -9.81),
@@ -84,7 +85,7 @@ class AircraftModel:
 
     trim_speed_mps: float = 10.0
     """Trim airspeed V_trim, m/s: the airspeed is V_trim + u (paper scenario: 10 m/s)."""
-    gravity_mps2: float = STANDARD_GRAVITY_MPS2
+    gravity_mps2: float = GRAVITY_MPS2
     """Gravity g used by the coordinated turn psi' = g tan(phi) / v (eq 1)."""
     a: NDArray[np.float64] = field(default_factory=paper_state_matrix, repr=False)
     """State matrix A (8 x 8)."""

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from mavlayer.flight import GRAVITY_MPS2
 from sim_vehicle.dynamics.aircraft import (
     IDX_ALPHA,
     IDX_BETA,
@@ -41,7 +42,6 @@ from sim_vehicle.dynamics.aircraft import (
     IDX_U,
     N_INPUTS,
     N_STATES,
-    STANDARD_GRAVITY_MPS2,
     AircraftModel,
 )
 from sim_vehicle.dynamics.faults import ActuatorLimits, apply_limits_and_faults
@@ -86,7 +86,7 @@ class VehicleConfig:
     """Trim airspeed V_trim, m/s (paper scenario: 10 m/s)."""
     inner_rate_hz: float = 100.0
     """Inner-loop (physics + MRAC) rate, Hz; at least 100."""
-    gravity_mps2: float = STANDARD_GRAVITY_MPS2
+    gravity_mps2: float = GRAVITY_MPS2
     """Gravity, m/s^2."""
     min_speed_factor: float = 0.5
     """Lowest speed command as a multiple of trim."""

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from mavlayer.flight import coordinated_bank_rad
+
 
 @dataclass(frozen=True)
 class GuidanceLimits:
@@ -62,7 +64,8 @@ def velocity_reference(
     _check_finite("turn_rate_rps", omega)
     v = np.clip(speed, limits.min_speed_mps, limits.max_speed_mps)
     # The coordinated turn at the speed that will be flown, then the porting profile's limits.
-    return attitude_reference(limits, np.arctan(v * omega / limits.gravity_mps2), v)
+    bank = coordinated_bank_rad(v, omega, gravity_mps2=limits.gravity_mps2)
+    return attitude_reference(limits, bank, v)
 
 
 def attitude_reference(

@@ -22,6 +22,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from mavlayer.flight import coordinated_turn_rate_rps, coordinated_turn_rate_rps_scalar
+
 
 def turn_rate_rps(
     speed_mps: NDArray[np.float64],
@@ -30,14 +32,20 @@ def turn_rate_rps(
     min_speed_mps: float,
 ) -> NDArray[np.float64]:
     """Coordinated-turn rate g tan(phi) / v (eq 1); v is floored at ``min_speed_mps``."""
-    return gravity_mps2 * np.tan(bank_rad) / np.maximum(speed_mps, min_speed_mps)
+    return coordinated_turn_rate_rps(
+        speed_mps, bank_rad, min_speed_mps=min_speed_mps, gravity_mps2=gravity_mps2
+    )
 
 
 def turn_rate_scalar(
     speed_mps: float, bank_rad: float, gravity_mps2: float, min_speed_mps: float
 ) -> float:
     """:func:`turn_rate_rps` for one vehicle, on floats."""
-    return gravity_mps2 * math.tan(bank_rad) / max(speed_mps, min_speed_mps)
+    return float(
+        coordinated_turn_rate_rps_scalar(
+            speed_mps, bank_rad, min_speed_mps=min_speed_mps, gravity_mps2=gravity_mps2
+        )
+    )
 
 
 def advance_arc(

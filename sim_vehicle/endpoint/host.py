@@ -31,6 +31,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavlayer.clock import WallClock, lockstep_target_ok, wall_s
 from mavlayer.codec import MavlinkCodec
+from mavlayer.errors import MavformError
+from mavlayer.flight import coordinated_turn_rate_rps_scalar
 from mavlayer.geodesy import LocalFrame
 from mavlayer.modes import FlightMode
 from mavlayer.udp import Address, UdpEndpoint
@@ -45,7 +47,6 @@ GeodeticFn = Callable[[float, float, float], tuple[float, float, float]]
 """(north_m, east_m, down_m) -> (lat_deg, lon_deg, alt_amsl_m) around a home."""
 
 VEHICLE_COMPID = mavlink2.MAV_COMP_ID_AUTOPILOT1
-GRAVITY_MPS2 = 9.80665
 HEARTBEAT_INTERVAL_MS = 1000
 SIGNING_TEXT_INTERVAL_MS = 5000
 """At most one STATUSTEXT about refused signatures per this much simulation time."""
@@ -123,7 +124,7 @@ LEGACY_STREAMS: dict[int, tuple[str, ...]] = {
 """REQUEST_DATA_STREAM groups (ArduPilot's grouping) -> our streams."""
 
 
-class EndpointError(Exception):
+class EndpointError(MavformError):
     """The host was configured wrongly (sysids, sizes); never raised for bad input."""
 
 
@@ -1057,7 +1058,7 @@ class VehicleHost:
                 self.fleet.command_attitude(i, sp.bank_rad, speed)
                 return
             max_bank = math.radians(link.params.get("FW_R_LIM"))
-            max_rate = GRAVITY_MPS2 * math.tan(max_bank) / speed
+            max_rate = coordinated_turn_rate_rps_scalar(speed, max_bank)
             self.fleet.command_velocity(i, speed, min(max(sp.turn_rate_rps, -max_rate), max_rate))
         elif link.mode is FlightMode.LOITER:
             # A right-hand circle of NAV_LOITER_RAD at trim speed, from where it is.

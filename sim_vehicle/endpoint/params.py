@@ -15,11 +15,13 @@ import math
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
+from mavlayer.errors import MavformError
+
 MAX_PARAM_NAME_LEN = 16
 """MAVLink ``param_id`` is a 16-byte field."""
 
 
-class ParamError(ValueError):
+class ParamError(MavformError, ValueError):
     """Unknown parameter name or a rejected value; the message says why."""
 
 

@@ -34,7 +34,7 @@ FLEET = "bus-test"
 
 def _scenario_toml(tmp_path: Path, duration_s: float) -> Path:
     """paper-s1 without its obstacle (no traffic process), under another name."""
-    src = Path(load_scenario.__code__.co_filename).parent / "scenarios" / "paper-s1.toml"
+    src = Path(load_scenario.__code__.co_filename).parent / "bundled" / "paper-s1.toml"
     text = src.read_text().split("[[obstacle]]")[0]
     text = text.replace('name = "paper-s1"', f'name = "{FLEET}"')
     text = text.replace("duration_s = 200.0", f"duration_s = {duration_s!r}")

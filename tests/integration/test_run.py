@@ -177,7 +177,7 @@ def test_unknown_key_exits_2_naming_the_key(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     text = (
         Path(load_scenario.__code__.co_filename)
-        .parent.joinpath("scenarios", "paper-s1.toml")
+        .parent.joinpath("bundled", "paper-s1.toml")
         .read_text()
     )
     bad.write_text(text.replace("seed = 0", "seed = 0\nbogus_key = 1"))
