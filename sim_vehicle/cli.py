@@ -35,13 +35,12 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
 from mavlayer.errors import MavformError
 from mavlayer.keyfile import KeyFileError, load_key_file
+from mavlayer.profile import ACTUATOR_NAMES, VEHICLE_COMPID
 from mavlayer.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
 from sim_vehicle import __version__
 from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
 from sim_vehicle.endpoint.host import (
-    ACTUATOR_NAMES,
     LOCKSTEP_WAIT_S,
-    VEHICLE_COMPID,
     VehicleHost,
     VehicleIdentity,
     params_for_config,

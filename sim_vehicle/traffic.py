@@ -35,14 +35,11 @@ from mavlayer.clock import WallClock, lockstep_target_ok, wall_s
 from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds, split_frames
 from mavlayer.errors import MavformError
 from mavlayer.keyfile import KeyFileError, SecretKey, load_key_file
+from mavlayer.profile import TRAFFIC_COMPID, TRAFFIC_SYSID
 from mavlayer.udp import UdpEndpoint, UdpError, parse_host_port
 
 log = logging.getLogger(__name__)
 
-TRAFFIC_SYSID = 254
-"""MAVLink system id of the traffic source (docs/CONTRACTS.md)."""
-TRAFFIC_COMPID = 156
-"""MAV_COMP_ID_ADSB."""
 ICAO_BASE = 0xA00000
 """ICAO address of obstacle 0; obstacle k gets ICAO_BASE + k."""
 ADSB_VALID_FLAGS = (

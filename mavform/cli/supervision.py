@@ -29,6 +29,7 @@ from mavform.supervision.bus import (
 from mavform.supervision.commands import CommandError, make_command, read_key_file
 from mavform.supervision.schema import BusSchemaError
 from mavlayer.clock import unix_time_s, wall_s, wall_sleep_s
+from mavlayer.profile import ACTUATOR_NAMES
 
 log = logging.getLogger(__name__)
 
@@ -224,7 +225,7 @@ def add_subcommands(subparsers: Any) -> None:
     for name in ("inject-fault", "clear-fault"):
         f = actions.add_parser(name, help=f"{name.replace('-', ' ')} on a vehicle")
         f.add_argument("sysid", type=int)
-        f.add_argument("actuator", choices=("elevator", "throttle", "aileron", "rudder"))
+        f.add_argument("actuator", choices=ACTUATOR_NAMES)
         if name == "inject-fault":
             f.add_argument("stuck_deg", type=float, nargs="?", default=None)
     actions.add_parser("hold", help="every vehicle loiters")

@@ -42,17 +42,19 @@ from mavlayer.codec import (
 from mavlayer.errors import MavformError
 from mavlayer.flight import coordinated_bank_rad_scalar, coordinated_turn_rate_rps_scalar
 from mavlayer.modes import FlightMode
+from mavlayer.profile import (
+    ATTITUDE_MASK_IGNORE_RATES,
+    DEPARTED_TEXT_PREFIX,
+    GCS_COMPID,
+    GCS_SYSID,
+    MRAC_DEVIATION_NAME,
+    MRAC_ERROR_NAME,
+    SIGNING_TEXT_PREFIX,
+    VELOCITY_YAWRATE_MASK,
+)
 
 log = logging.getLogger(__name__)
 
-GCS_SYSID = 255
-"""The manager's MAVLink system id (a GCS)."""
-GCS_COMPID = 190
-"""The manager's MAVLink component id (MAV_COMP_ID_MISSIONPLANNER)."""
-VELOCITY_YAWRATE_MASK = 1479
-"""SET_POSITION_TARGET_LOCAL_NED type mask: use vx, vy, vz and yaw_rate only."""
-ATTITUDE_MASK_IGNORE_RATES = 0b0000_0111
-"""SET_ATTITUDE_TARGET type mask: ignore body rates, use q and thrust."""
 
 DatagramFilter = Callable[[bytes], Iterable[bytes]]
 """Maps one datagram to the datagrams to deliver now (drop: none; duplicate: two)."""
@@ -66,15 +68,6 @@ def identity_filter(datagram: bytes) -> tuple[bytes, ...]:
 class LinkError(MavformError):
     """A link could not be set up (bad address, socket failure)."""
 
-
-SIGNING_TEXT_PREFIX = "Sig refused"
-"""STATUSTEXT of a vehicle refusing wrongly signed frames (sim_vehicle.endpoint.host)."""
-DEPARTED_TEXT_PREFIX = "departed"
-"""STATUSTEXT of a vehicle latched outside its linear model's envelope."""
-MRAC_DEVIATION_NAME = "MRAC_DEV"
-"""NAMED_VALUE_FLOAT: distance of the adaptive gains from the nominal ones (eq 15-16)."""
-MRAC_ERROR_NAME = "MRAC_ERR"
-"""NAMED_VALUE_FLOAT: reference-model tracking error |x - xm| (eq 14)."""
 
 _HANDLED_FIELDS: dict[int, tuple[str, ...]] = {
     mavlink2.MAVLINK_MSG_ID_HEARTBEAT: ("type", "base_mode", "custom_mode"),

@@ -26,10 +26,11 @@ from mavform.laws.controller import ControllerOutput, FormationController
 from mavform.laws.signals import Obstacle, VehicleState
 from mavform.outputs.files import TimeseriesRow
 from mavform.outputs.metrics import compute_metrics
-from mavform.scenario.loader import ACTUATORS, Scenario
+from mavform.scenario.loader import Scenario
 from mavlayer.clock import wall_s
 from mavlayer.errors import MavformError
 from mavlayer.flight import coordinated_bank_rad
+from mavlayer.profile import ACTUATOR_NAMES
 
 FloatArray = NDArray[np.float64]
 
@@ -223,7 +224,7 @@ def _rows(
         st = states[sid]
         cmd = out.commands[sid]
         dg = out.diagnostics.get(sid)
-        fault = "+".join(ACTUATORS[j] for j in range(4) if fault_mask[i, j])
+        fault = "+".join(ACTUATOR_NAMES[j] for j in range(4) if fault_mask[i, j])
 
         def val(x: float) -> float | None:
             return x if math.isfinite(x) else None

@@ -31,8 +31,6 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mavform.laws.controller import ControllerOutput, FormationController
 from mavform.laws.signals import Obstacle
 from mavform.link.vehicle_link import (
-    GCS_COMPID,
-    GCS_SYSID,
     DatagramFilter,
     Home,
     LinkConfig,
@@ -51,11 +49,9 @@ from mavlayer.clock import LockstepClock, WallClock, unix_time_s, wall_s
 from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
 from mavlayer.errors import MavformError
 from mavlayer.keyfile import SecretKey
+from mavlayer.profile import GCS_COMPID, GCS_SYSID, TRAFFIC_SYSID, actuator_instance
 
 log = logging.getLogger(__name__)
-
-ACTUATOR_NAMES = ("elevator", "throttle", "aileron", "rudder")
-"""MAV_CMD_INJECT_FAILURE instance k + 1 is actuator k (DESIGN.md)."""
 
 
 class ManagerError(MavformError):
@@ -214,7 +210,7 @@ class Manager:
                 # The traffic source signs too (and refuses unsigned step requests).
                 traffic_kwargs["codec"] = self._signing_codec(signing_key)
             self.traffic_link = VehicleLink(
-                LinkConfig(254, traffic[0], traffic[1], home, fly=False),
+                LinkConfig(TRAFFIC_SYSID, traffic[0], traffic[1], home, fly=False),
                 event_sink=None,
                 **traffic_kwargs,
             )
@@ -236,7 +232,7 @@ class Manager:
         self._vehicle_plist: list[tuple[int, VehicleLink]] = list(self.links.items())
         self._plist = list(self._vehicle_plist)
         if self.traffic_link is not None:
-            self._plist.append((254, self.traffic_link))
+            self._plist.append((TRAFFIC_SYSID, self.traffic_link))
         step = max(0, cfg.traffic_step_ms)
         self._traffic_every_ms = -(-step // self.tick_ms) * self.tick_ms if step else 0
         self._polled = [
@@ -407,7 +403,7 @@ class Manager:
         link = self.links[sysid]
         stuck = math.nan if stuck_deg is None else stuck_deg
         link.send_param_set("FTC_STUCK_DEG", stuck)
-        link.inject_failure(ACTUATOR_NAMES.index(actuator) + 1, stuck=True)
+        link.inject_failure(actuator_instance(actuator), stuck=True)
         self.active_faults.setdefault(sysid, set()).add(actuator)
         self._event(
             {
@@ -420,7 +416,7 @@ class Manager:
 
     def send_fault_clear(self, sysid: int, actuator: str) -> None:
         """Release ``actuator`` of vehicle ``sysid`` over MAVLink."""
-        self.links[sysid].inject_failure(ACTUATOR_NAMES.index(actuator) + 1, stuck=False)
+        self.links[sysid].inject_failure(actuator_instance(actuator), stuck=False)
         self.active_faults.get(sysid, set()).discard(actuator)
         self._event({"event": "fault_cleared", "sysid": sysid, "actuator": actuator})
 
@@ -639,7 +635,6 @@ class Manager:
 
 
 __all__ = [
-    "ACTUATOR_NAMES",
     "Bus",
     "Manager",
     "ManagerConfig",

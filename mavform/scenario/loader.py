@@ -24,9 +24,7 @@ from typing import Any
 from mavform.laws.avoidance import AvoidanceConfig, ImpedanceConfig
 from mavform.laws.formation import OuterLoopConfig
 from mavlayer.errors import MavformError
-
-ACTUATORS: tuple[str, ...] = ("elevator", "throttle", "aileron", "rudder")
-"""Actuator names in the order of the input vector (index 0..3, MAVLink instance 1..4)."""
+from mavlayer.profile import ACTUATOR_NAMES
 
 RESERVED_SYSIDS: tuple[int, ...] = (254, 255)
 """System ids taken by the traffic source (254) and the manager (255)."""
@@ -181,7 +179,7 @@ class FaultConfig:
     @property
     def actuator_index(self) -> int:
         """Index 0..3 in the input vector (MAVLink instance is this + 1)."""
-        return ACTUATORS.index(self.actuator)
+        return ACTUATOR_NAMES.index(self.actuator)
 
 
 @dataclass(frozen=True)
@@ -490,8 +488,10 @@ def _fault(t: _Table, sysids: tuple[int, ...]) -> FaultConfig:
     if sysid not in sysids:
         raise t.fail("sysid", f"no vehicle with sysid {sysid} (vehicles: {list(sysids)})")
     actuator = t.string("actuator")
-    if actuator not in ACTUATORS:
-        raise t.fail("actuator", f"unknown actuator {actuator!r} (expected one of {ACTUATORS})")
+    if actuator not in ACTUATOR_NAMES:
+        raise t.fail(
+            "actuator", f"unknown actuator {actuator!r} (expected one of {ACTUATOR_NAMES})"
+        )
     cfg = FaultConfig(
         sysid=sysid,
         at_s=t.number("at_s", minimum=0.0),

@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from mavlayer.errors import MavformError
+from mavlayer.profile import ACTUATOR_NAMES
 
 SCHEMA_COMMAND = "mavform.command/1"
 """Schema name of a command on ``mavform/<fleet>/command``."""
@@ -44,8 +45,6 @@ SCHEMA_COMMAND_RESULT = "mavform.command_result/1"
 """Schema name of the answer to a command."""
 MAC_ALG = "HMAC-SHA256"
 """The only MAC algorithm accepted."""
-ACTUATORS = ("elevator", "throttle", "aileron", "rudder")
-"""Actuator names in the order of MAV_CMD_INJECT_FAILURE instances 1..4."""
 
 
 class CommandError(MavformError, ValueError):
@@ -97,7 +96,7 @@ class OperatorCommand:
     lateral_m: float | None = None
     """New cross-track slot offset d_l, metres (set_slot)."""
     actuator: str | None = None
-    """Actuator name from :data:`ACTUATORS` (inject_fault, clear_fault)."""
+    """Actuator name from :data:`ACTUATOR_NAMES` (inject_fault, clear_fault)."""
     stuck_deg: float | None = None
     """Stuck deflection, degrees; None = where the surface is (inject_fault)."""
     operator: str = ""
@@ -244,8 +243,10 @@ def _parse_body(body: Any) -> OperatorCommand:
     actuator = body.get("actuator")
     stuck = _number(body, "stuck_deg", False)
     if kind in (CommandKind.INJECT_FAULT, CommandKind.CLEAR_FAULT):
-        if actuator not in ACTUATORS:
-            raise CommandError(f"command field 'actuator' must be one of {', '.join(ACTUATORS)}")
+        if actuator not in ACTUATOR_NAMES:
+            raise CommandError(
+                f"command field 'actuator' must be one of {', '.join(ACTUATOR_NAMES)}"
+            )
         if stuck is not None and abs(stuck) > 90.0:
             raise CommandError("command field 'stuck_deg' must be within +-90 degrees")
     elif actuator is not None:

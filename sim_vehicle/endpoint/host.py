@@ -35,6 +35,20 @@ from mavlayer.errors import MavformError
 from mavlayer.flight import coordinated_turn_rate_rps_scalar
 from mavlayer.geodesy import LocalFrame
 from mavlayer.modes import FlightMode
+from mavlayer.profile import (
+    ACCELERATION_IGNORE,
+    ACTUATOR_NAMES,
+    BODY_FRAMES,
+    DEPARTED_TEXT,
+    MRAC_DEVIATION_NAME,
+    MRAC_ERROR_NAME,
+    POSITION_IGNORE,
+    SIGNING_TEXT_PREFIX,
+    STREAM_IDS,
+    VEHICLE_COMPID,
+    VELOCITY_IGNORE,
+    YAW_RATE_IGNORE,
+)
 from mavlayer.udp import Address, UdpEndpoint
 from sim_vehicle.dynamics.fleet import VehicleConfig
 from sim_vehicle.endpoint import telemetry
@@ -46,7 +60,6 @@ Message = mavlink2.MAVLink_message
 GeodeticFn = Callable[[float, float, float], tuple[float, float, float]]
 """(north_m, east_m, down_m) -> (lat_deg, lon_deg, alt_amsl_m) around a home."""
 
-VEHICLE_COMPID = mavlink2.MAV_COMP_ID_AUTOPILOT1
 HEARTBEAT_INTERVAL_MS = 1000
 SIGNING_TEXT_INTERVAL_MS = 5000
 """At most one STATUSTEXT about refused signatures per this much simulation time."""
@@ -66,37 +79,7 @@ THROTTLE_PWM_LIMIT = 0.5
 """Throttle perturbation shown as full PWM swing in SERVO_OUTPUT_RAW."""
 STARTUP_ONLY_PARAMS = ("FTC_ADAPT_GAIN", "FW_AIRSPD_TRIM", "FW_SURF_LIM")
 """Parameters baked into the fleet's VehicleConfig: readable, not settable while running."""
-ACTUATOR_NAMES = ("elevator", "throttle", "aileron", "rudder")
-"""Actuator index 0..3 (MAV_CMD_INJECT_FAILURE instance 1..4)."""
 
-# SET_POSITION_TARGET_LOCAL_NED: position and acceleration and yaw ignored,
-# velocity and yaw rate used (MAVSDK's set_velocity_body sends exactly 1479).
-POS_IGNORE = 0b111
-VEL_IGNORE = 0b111000
-ACC_IGNORE = 0b111000000
-YAW_IGNORE = 1024
-YAW_RATE_IGNORE = 2048
-VELOCITY_YAWRATE_MASK = POS_IGNORE | ACC_IGNORE | YAW_IGNORE  # = 1479
-BODY_FRAMES = (mavlink2.MAV_FRAME_BODY_NED, mavlink2.MAV_FRAME_BODY_OFFSET_NED)
-
-STREAM_IDS: dict[str, int] = {
-    "ATTITUDE": mavlink2.MAVLINK_MSG_ID_ATTITUDE,
-    "GLOBAL_POSITION_INT": mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    "LOCAL_POSITION_NED": mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    "VFR_HUD": mavlink2.MAVLINK_MSG_ID_VFR_HUD,
-    "SYS_STATUS": mavlink2.MAVLINK_MSG_ID_SYS_STATUS,
-    "SERVO_OUTPUT_RAW": mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
-    "HOME_POSITION": mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
-    "NAMED_VALUE_FLOAT": mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
-}
-"""Streamable telemetry by name -> message id (NAMED_VALUE_FLOAT = the MRAC status pair)."""
-
-MRAC_DEVIATION_NAME = "MRAC_DEV"
-"""NAMED_VALUE_FLOAT: |Theta_hat - Theta0|_F, the adaptive gains' distance from nominal."""
-MRAC_ERROR_NAME = "MRAC_ERR"
-"""NAMED_VALUE_FLOAT: |x - xm|, the reference-model tracking error (eq 14)."""
-DEPARTED_TEXT = "departed: outside the linear model's envelope"
-"""STATUSTEXT (CRITICAL) sent once when the fleet latches a vehicle as departed."""
 
 HOT_SNAPSHOT_IDS = frozenset(
     (
@@ -517,9 +500,8 @@ class VehicleHost:
         link._last_signing_text_ms = self.time_ms
         link.signing_report_due = False
         s = link.codec.stats
-        text = (
-            f"Sig refused: unsigned {s.unsigned_rejected} bad {s.bad_signature} replay {s.replayed}"
-        )
+        counts = f"unsigned {s.unsigned_rejected} bad {s.bad_signature} replay {s.replayed}"
+        text = f"{SIGNING_TEXT_PREFIX}: {counts}"
         self._text(link, mavlink2.MAV_SEVERITY_WARNING, text)
 
     def _check_departures(self) -> None:
@@ -864,8 +846,9 @@ class VehicleHost:
         mask = int(msg.type_mask)
         frame = int(msg.coordinate_frame)
         uses_vel_rate = (
-            mask & (POS_IGNORE | ACC_IGNORE) == (POS_IGNORE | ACC_IGNORE)
-            and mask & (VEL_IGNORE | YAW_RATE_IGNORE) == 0
+            mask & (POSITION_IGNORE | ACCELERATION_IGNORE)
+            == (POSITION_IGNORE | ACCELERATION_IGNORE)
+            and mask & (VELOCITY_IGNORE | YAW_RATE_IGNORE) == 0
         )
         if not uses_vel_rate or frame not in (*BODY_FRAMES, mavlink2.MAV_FRAME_LOCAL_NED):
             self._reject_setpoint(link, f"unsupported setpoint mask {mask} frame {frame}")
