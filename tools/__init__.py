@@ -1,1 +1,1 @@
-"""Benchmarks, the fuzzer and maintenance tools; importable from the repository root (``tools.*``)."""
+"""Benchmarks, the fuzzer and maintenance tools, importable from the repository root."""

@@ -16,7 +16,7 @@ agree instead, and says so.
 
 Usage:
     python tools/golden.py            # run, compare with the recorded hashes, print a table
-    python tools/golden.py --record   # run and record (after a deliberate change; say why in the commit)
+    python tools/golden.py --record   # run and record (a deliberate change: say why)
 """
 
 from __future__ import annotations
@@ -90,7 +90,7 @@ def load_golden(path: Path = GOLDEN_PATH) -> dict[str, Any]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run every bundled scenario; compare with (or ``--record``) the golden hashes."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--record", action="store_true", help="write tests/data/golden-lockstep.json")
+    parser.add_argument("--record", action="store_true", help=f"write {GOLDEN_PATH.name}")
     parser.add_argument("--scenario", action="append", help="only these bundled scenarios")
     args = parser.parse_args(argv)
     names = args.scenario or list_bundled()
@@ -108,7 +108,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.record:
         recorded = {"fingerprint": fingerprint(), "scenarios": {**golden["scenarios"], **got}}
         GOLDEN_PATH.parent.mkdir(parents=True, exist_ok=True)
-        GOLDEN_PATH.write_text(json.dumps(recorded, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        text = json.dumps(recorded, indent=2, sort_keys=True) + "\n"
+        GOLDEN_PATH.write_text(text, encoding="utf-8")
         print(f"recorded {GOLDEN_PATH.relative_to(ROOT)}")
         return 0
     same_platform = golden.get("fingerprint") == fingerprint()
