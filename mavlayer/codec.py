@@ -24,7 +24,7 @@ import logging
 import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeAlias
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -33,8 +33,8 @@ from mavlayer.errors import MavformError
 
 logger = logging.getLogger(__name__)
 
-MAVLinkMessage = mavlink2.MAVLink_message
-"""The pymavlink message base class (re-exported for typing)."""
+MAVLinkMessage: TypeAlias = Any
+"""A pymavlink message (``mavlink2.MAVLink_message``): pymavlink ships no type hints."""
 
 SIGNING_EPOCH_UNIX_S = 1_420_070_400.0
 """MAVLink signing timestamps count 10 us units since 2015-01-01 00:00 UTC."""

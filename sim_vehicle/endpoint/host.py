@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavlayer.clock import WallClock, lockstep_target_ok, wall_s
-from mavlayer.codec import MavlinkCodec
+from mavlayer.codec import MavlinkCodec, MAVLinkMessage
 from mavlayer.errors import MavformError
 from mavlayer.flight import coordinated_turn_rate_rps_scalar
 from mavlayer.geodesy import LocalFrame
@@ -56,7 +56,7 @@ from sim_vehicle.endpoint.params import STREAM_PARAMS, ParamError, ParamTable, d
 
 logger = logging.getLogger(__name__)
 
-Message = mavlink2.MAVLink_message
+Message = MAVLinkMessage
 GeodeticFn = Callable[[float, float, float], tuple[float, float, float]]
 """(north_m, east_m, down_m) -> (lat_deg, lon_deg, alt_amsl_m) around a home."""
 

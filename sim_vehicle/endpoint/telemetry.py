@@ -24,9 +24,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavlayer.codec import MAVLinkMessage
 from mavlayer.modes import FlightMode
 
-MAVLinkMessage = mavlink2.MAVLink_message
 Fields = tuple[type[Any], tuple[Any, ...]]
 """A message class and its field values in constructor order (every field)."""
 
