@@ -1,7 +1,7 @@
 """Payload schemas of the zenoh bus and their JSON encoding (pure).
 
 Every payload is one JSON object with a ``schema`` field naming its kind and
-version (``mavform.state/1``, ``mavform.laws.formation/1``, ``mavform.event/1``) and
+version (``mavform.state/1``, ``mavform.formation/1``, ``mavform.event/1``) and
 the simulation time ``t_s`` it describes. Field names carry SI units (the
 paper's symbols where it has them: e_f, e_l of eq 2, v* and omega* of eq 8,
 v_v and omega_v of eq 11). Non-finite floats are not valid JSON; they are sent
@@ -23,13 +23,13 @@ from mavlayer.errors import MavformError
 
 SCHEMA_STATE = "mavform.state/1"
 """Schema name of ``mavform/<fleet>/vehicle/<sysid>/state``."""
-SCHEMA_FORMATION = "mavform.laws.formation/1"
+SCHEMA_FORMATION = "mavform.formation/1"
 """Schema name of ``mavform/<fleet>/formation``."""
 SCHEMA_EVENT = "mavform.event/1"
 """Schema name of ``mavform/<fleet>/events``."""
 SCHEMA_CONFIG = "mavform.config/1"
 """Schema name of the ``mavform/<fleet>/config`` queryable's answer."""
-SCHEMA_METRICS = "mavform.outputs.metrics/1"
+SCHEMA_METRICS = "mavform.metrics/1"
 """Schema name of the ``mavform/<fleet>/metrics`` queryable's answer."""
 
 KNOWN_SCHEMAS = frozenset(

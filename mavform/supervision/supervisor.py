@@ -5,7 +5,7 @@
 ``publish_formation`` and ``publish_event``). It
 
 - builds the documented payloads of :mod:`mavform.supervision.schema`
-  (``mavform.state/1``, ``mavform.laws.formation/1``, ``mavform.event/1``) from the
+  (``mavform.state/1``, ``mavform.formation/1``, ``mavform.event/1``) from the
   links, the controller's diagnostics (e_f, e_l of eq 2, v*, omega* of eq 8,
   v_v, omega_v of eq 11-13) and the active faults;
 - answers the ``config`` (running scenario, current slots) and ``metrics``

@@ -121,7 +121,7 @@ def test_queryables_answer_config_and_metrics() -> None:
         missing = query_json(session, "mavform/other-fleet/config", timeout_s=0.5)
     assert cfg is not None and cfg["schema"] == "mavform.config/1"
     assert cfg["scenario"]["name"] == fleet and cfg["vehicles"] == 3
-    assert met is not None and met["schema"] == "mavform.outputs.metrics/1" and "followers" in met
+    assert met is not None and met["schema"] == "mavform.metrics/1" and "followers" in met
     assert missing is None
 
 

@@ -173,7 +173,7 @@ def test_subscriber_sees_every_vehicle_and_the_formation_without_gaps(
     assert cfg is not None and cfg["schema"] == "mavform.config/1"
     assert cfg["fleet"] == FLEET and cfg["scenario"]["name"] == FLEET
     assert cfg["lockstep"] is (not realtime) and cfg["vehicles"] == 3
-    assert met is not None and met["schema"] == "mavform.outputs.metrics/1"
+    assert met is not None and met["schema"] == "mavform.metrics/1"
     assert set(met["followers"]) == {"2", "3"} and met["t_s"] >= 1.0
     assert (out / "metrics.json").is_file()
 

@@ -87,7 +87,7 @@ def test_non_finite_floats_become_null() -> None:
         b'{"schema":"mavform.state/1","t_s":"x","sysid":1}',
         b'{"schema":"mavform.state/1","t_s":1.0}',
         b'{"schema":"mavform.state/1","t_s":NaN,"sysid":1}',
-        b'{"schema":"mavform.laws.formation/1","t_s":1.0,"followers":{}}',
+        b'{"schema":"mavform.formation/1","t_s":1.0,"followers":{}}',
         b'{"schema":"mavform.event/1","t_s":1.0,"kind":"Bad Kind"}',
     ],
 )
