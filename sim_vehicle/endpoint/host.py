@@ -33,7 +33,7 @@ from mavlayer.clock import WallClock, lockstep_target_ok, wall_s
 from mavlayer.codec import MavlinkCodec, MAVLinkMessage
 from mavlayer.errors import MavformError
 from mavlayer.flight import coordinated_turn_rate_rps_scalar
-from mavlayer.geodesy import LocalFrame
+from mavlayer.geodesy import GeodeticFn, LinearisedGeodetic, wgs84_geodetic
 from mavlayer.modes import FlightMode
 from mavlayer.profile import (
     ACCELERATION_IGNORE,
@@ -57,8 +57,6 @@ from sim_vehicle.endpoint.params import STREAM_PARAMS, ParamError, ParamTable, d
 logger = logging.getLogger(__name__)
 
 Message = MAVLinkMessage
-GeodeticFn = Callable[[float, float, float], tuple[float, float, float]]
-"""(north_m, east_m, down_m) -> (lat_deg, lon_deg, alt_amsl_m) around a home."""
 
 HEARTBEAT_INTERVAL_MS = 1000
 SIGNING_TEXT_INTERVAL_MS = 5000
@@ -340,77 +338,6 @@ def params_for_config(
     }
     base.update(overrides or {})
     return ParamTable(overrides=base)
-
-
-def wgs84_geodetic(lat0_deg: float, lon0_deg: float, alt0_m: float) -> GeodeticFn:
-    """Exact NED -> WGS-84 around a home (mavlayer.geodesy, the default)."""
-    frame = LocalFrame(lat0_deg, lon0_deg, alt0_m)
-
-    def to_geodetic(north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
-        lat, lon, alt = frame.to_geodetic(north_m, east_m, down_m)
-        return float(lat), float(lon), float(alt)
-
-    return to_geodetic
-
-
-class LinearisedGeodetic:
-    """An exact :data:`GeodeticFn`, re-linearised every ``radius_m`` of travel.
-
-    pyproj costs about 15 us a call, once per telemetry snapshot. This
-    evaluates ``exact`` at a reference point plus its Jacobian (forward
-    differences over ``step_m``) and answers within ``radius_m`` of that
-    point to first order. The neglected second-order terms are at most
-    ``radius_m**2 / (2 R)``, 0.2 mm at 50 m: fifty times finer than
-    GLOBAL_POSITION_INT's 1e-7 deg (1.1 cm). Travelling at 10-20 m/s, it
-    re-linearises (four exact calls) every 2.5-5 s.
-    """
-
-    def __init__(self, exact: GeodeticFn, radius_m: float = 50.0, step_m: float = 1.0) -> None:
-        self._exact = exact
-        self._radius2 = radius_m * radius_m
-        self._step_m = step_m
-        self._ref: tuple[float, float, float] | None = None
-        self._base = (0.0, 0.0, 0.0)
-        self._jac: tuple[tuple[float, float, float], ...] = ()
-        self.relinearisations = 0
-        """How many times the reference point moved (four exact calls each)."""
-
-    def __call__(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
-        """(lat_deg, lon_deg, alt_amsl_m) of a NED point around home."""
-        ref = self._ref
-        if ref is not None:
-            dn, de, dd = north_m - ref[0], east_m - ref[1], down_m - ref[2]
-            if dn * dn + de * de + dd * dd <= self._radius2:
-                b, (jn, je, jd) = self._base, self._jac
-                return (
-                    b[0] + jn[0] * dn + je[0] * de + jd[0] * dd,
-                    b[1] + jn[1] * dn + je[1] * de + jd[1] * dd,
-                    b[2] + jn[2] * dn + je[2] * de + jd[2] * dd,
-                )
-        base = self._exact(north_m, east_m, down_m)
-        if not all(math.isfinite(v) for v in (north_m, east_m, down_m, *base)):
-            return base  # never linearise around a diverged state
-        h = self._step_m
-        cols = []
-        for dn, de, dd in ((h, 0.0, 0.0), (0.0, h, 0.0), (0.0, 0.0, h)):
-            moved = self._exact(north_m + dn, east_m + de, down_m + dd)
-            cols.append(tuple((m - b) / h for m, b in zip(moved, base, strict=True)))
-        self._ref, self._base, self._jac = (north_m, east_m, down_m), base, tuple(cols)
-        self.relinearisations += 1
-        return base
-
-
-def flat_earth_geodetic(lat0_deg: float, lon0_deg: float, alt0_m: float) -> GeodeticFn:
-    """A local tangent-plane approximation of NED -> WGS-84 around a home (tests, fallback)."""
-    radius_m = 6_378_137.0
-    cos_lat = math.cos(math.radians(lat0_deg))
-
-    def to_geodetic(north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
-        lat = lat0_deg + math.degrees(north_m / radius_m)
-        lon = lon0_deg + math.degrees(east_m / (radius_m * max(cos_lat, 1e-9)))
-        return lat, lon, alt0_m - down_m
-
-    return to_geodetic
 
 
 class VehicleHost:

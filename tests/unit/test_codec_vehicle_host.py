@@ -10,13 +10,7 @@ from hypothesis import strategies as st
 from mavlayer.codec import MavlinkCodec
 from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
 from sim_vehicle.endpoint import telemetry
-from sim_vehicle.endpoint.host import (
-    LinearisedGeodetic,
-    VehicleHost,
-    VehicleIdentity,
-    params_for_config,
-    wgs84_geodetic,
-)
+from sim_vehicle.endpoint.host import VehicleHost, VehicleIdentity, params_for_config
 
 ADDR = ("127.0.0.1", 40000)
 CONFIG = VehicleConfig()
@@ -138,23 +132,6 @@ def test_take_datagrams_keeps_order_and_size_bound() -> None:
     texts = [m.text for d, _ in datagrams for m in rx.decode(d)]
     assert texts == [f"message {k:02d} " + "x" * 30 for k in range(40)]
     assert not link.outbox
-
-
-def test_linearised_geodetic_stays_within_a_centimetre_of_exact() -> None:
-    exact = wgs84_geodetic(47.397742, 8.545594, 488.0)
-    fast = LinearisedGeodetic(exact)
-    worst = [0.0, 0.0, 0.0]
-    for k in range(600):
-        t = k * 0.5
-        north, east = 3000.0 * math.sin(t / 60.0) + 12.0 * t, 2000.0 * math.cos(t / 45.0)
-        down = -20.0 - 5.0 * math.sin(t)
-        a, b = exact(north, east, down), fast(north, east, down)
-        worst = [max(w, abs(x - y)) for w, x, y in zip(worst, a, b, strict=True)]
-    assert worst[0] * 1e7 < 0.5 and worst[1] * 1e7 < 0.5  # below GLOBAL_POSITION_INT's 1e-7 deg
-    assert worst[2] < 0.005
-    assert fast.relinearisations < 600, "the cache is used"
-    nan = fast(math.nan, 0.0, 0.0)
-    assert not math.isfinite(nan[0])
 
 
 def _messages(host: VehicleHost, rx: MavlinkCodec) -> list:  # type: ignore[type-arg]

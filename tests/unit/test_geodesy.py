@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
-from mavlayer.geodesy import LocalFrame
+from mavlayer.geodesy import LinearisedGeodetic, LocalFrame, flat_earth_geodetic, wgs84_geodetic
 
 
 def test_round_trip_to_a_millimetre() -> None:
@@ -37,3 +39,33 @@ def test_bad_home_rejected() -> None:
         LocalFrame(float("nan"), 0.0, 0.0)
     with pytest.raises(ValueError):
         LocalFrame(91.0, 0.0, 0.0)
+
+
+def test_linearised_geodetic_stays_within_a_centimetre_of_exact() -> None:
+    exact = wgs84_geodetic(47.397742, 8.545594, 488.0)
+    fast = LinearisedGeodetic(exact)
+    worst = [0.0, 0.0, 0.0]
+    for k in range(600):
+        t = k * 0.5
+        north, east = 3000.0 * math.sin(t / 60.0) + 12.0 * t, 2000.0 * math.cos(t / 45.0)
+        down = -20.0 - 5.0 * math.sin(t)
+        a, b = exact(north, east, down), fast(north, east, down)
+        worst = [max(w, abs(x - y)) for w, x, y in zip(worst, a, b, strict=True)]
+    assert worst[0] * 1e7 < 0.5 and worst[1] * 1e7 < 0.5  # below GLOBAL_POSITION_INT's 1e-7 deg
+    assert worst[2] < 0.005
+    assert fast.relinearisations < 600, "the cache is used"
+    nan = fast(math.nan, 0.0, 0.0)
+    assert not math.isfinite(nan[0])
+
+
+def test_scalar_functions_agree_with_the_frame() -> None:
+    frame = LocalFrame(47.397742, 8.545594, 488.0)
+    exact = wgs84_geodetic(47.397742, 8.545594, 488.0)
+    point = (1234.5, -678.9, -55.0)
+    lat, lon, alt = frame.to_geodetic(*point)
+    assert exact(*point) == (float(lat), float(lon), float(alt))  # the same numbers, as floats
+    flat = flat_earth_geodetic(47.397742, 8.545594, 488.0)
+    lat_f, lon_f, alt_f = flat(*point)
+    # Measured: 1.4 m north, 1.1 m east, 0.16 m up at 1.4 km from home (spherical, first order).
+    assert abs(lat_f - float(lat)) * 111_000 < 4.0 and abs(lon_f - float(lon)) * 75_000 < 3.5
+    assert alt_f == pytest.approx(float(alt), abs=0.5)
