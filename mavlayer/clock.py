@@ -37,8 +37,29 @@ class Clock(Protocol):
         ...
 
 
+class MonotonicClock(Protocol):
+    """Wall time for timeouts and rate limits only: seconds from an arbitrary origin.
+
+    Passed in to whatever waits on the wall clock (run loops, idle timeouts,
+    log rate limits), so that only this module reads it and tests can drive
+    time by hand.
+    """
+
+    def monotonic_s(self) -> float:
+        """Seconds from an arbitrary origin, never decreasing."""
+        ...
+
+
+class SystemClock:
+    """The process's monotonic clock as a :class:`MonotonicClock`."""
+
+    def monotonic_s(self) -> float:
+        """:func:`wall_s`."""
+        return wall_s()
+
+
 class WallClock:
-    """Simulation time that follows the wall clock (``--realtime``)."""
+    """Simulation time that follows the wall clock (``--realtime``); also a MonotonicClock."""
 
     def __init__(self, monotonic: Callable[[], float] = wall_s) -> None:
         self._monotonic = monotonic
@@ -47,6 +68,10 @@ class WallClock:
     def now_s(self) -> float:
         """Seconds since this clock was created."""
         return self._monotonic() - self._start_s
+
+    def monotonic_s(self) -> float:
+        """The underlying monotonic time, seconds (for timeouts beside the pacing)."""
+        return self._monotonic()
 
     def sleep_until(self, t_s: float) -> None:
         """Block until simulation time ``t_s`` (no-op if already past)."""

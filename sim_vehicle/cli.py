@@ -32,6 +32,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavlayer.clock import SystemClock, WallClock
 from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
 from mavlayer.errors import MavformError
 from mavlayer.keyfile import KeyFileError, load_key_file
@@ -39,15 +40,12 @@ from mavlayer.profile import ACTUATOR_NAMES, VEHICLE_COMPID
 from mavlayer.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
 from sim_vehicle import __version__
 from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
-from sim_vehicle.endpoint.host import (
-    LOCKSTEP_WAIT_S,
-    VehicleHost,
-    VehicleIdentity,
-    params_for_config,
-    run_lockstep,
-    run_realtime,
-)
+from sim_vehicle.endpoint.host import VehicleHost
+from sim_vehicle.endpoint.lockstep import LOCKSTEP_WAIT_S
+from sim_vehicle.endpoint.loops import run_lockstep, run_realtime
+from sim_vehicle.endpoint.param_protocol import params_for_config
 from sim_vehicle.endpoint.params import ParamError
+from sim_vehicle.endpoint.vehicle_endpoint import VehicleIdentity
 
 logger = logging.getLogger("sim_vehicle")
 
@@ -455,9 +453,9 @@ def _setup(
         for sock in sockets:
             sock.close()
         raise UsageError(str(exc)) from None
-    for link in host.links:
+    for ep in host.endpoints:
         for out in outs:
-            link.add_peer(out)
+            ep.add_peer(out)
     return host, sockets, sysids
 
 
@@ -518,6 +516,7 @@ def _serve(
                 host,
                 sockets,
                 should_stop=done,
+                wall=SystemClock(),
                 idle_timeout_s=args.orphan_timeout,
                 wait_s=args.lockstep_wait,
             )
@@ -526,6 +525,7 @@ def _serve(
                 host,
                 sockets,
                 should_stop=stop,
+                clock=WallClock(),  # simulation time 0 = now
                 duration_s=args.duration,
                 idle_timeout_s=args.orphan_timeout,
             )

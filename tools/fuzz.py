@@ -1,7 +1,7 @@
 """Fuzz every parser that faces the network (issue 5, "Hostile input").
 
 Targets: the codec's ``decode`` (mavform/mavlink_codec.py), the vehicle's
-``handle_datagram`` (sim_vehicle/endpoint.py), the manager link's receive path
+``handle_datagram`` (sim_vehicle/endpoint/dispatch.py), the manager link's receive path
 (mavform/link.py, over a real loopback socket), the traffic source's receive
 path and the manager's ADS-B decode, and the bridge's frame splitter
 (mavform/bridge.py). A target whose module does not exist yet is skipped with
@@ -899,6 +899,7 @@ class VehicleTarget:
 
     def __init__(self) -> None:
         endpoint = _require("sim_vehicle.endpoint.host")
+        vehicle_endpoint = _require("sim_vehicle.endpoint.vehicle_endpoint")
         fleet_mod = _require("sim_vehicle.dynamics.fleet")
         codec_mod = _require("mavlayer.codec")
         params = _require("sim_vehicle.endpoint.params")
@@ -911,7 +912,7 @@ class VehicleTarget:
             codec = codec_mod.MavlinkCodec(VEHICLE_SYSID, 1, timestamp_fn=lambda: 0)
             if signed:
                 codec.setup_signing(FUZZ_KEY, allow_unsigned_callback=lambda msgid: msgid == 0)
-            ident = endpoint.VehicleIdentity(VEHICLE_SYSID, 47.397742, 8.545594, 488.0)
+            ident = vehicle_endpoint.VehicleIdentity(VEHICLE_SYSID, 47.397742, 8.545594, 488.0)
             cfg = fleet.config
             self.hosts.append(
                 endpoint.VehicleHost(
@@ -933,7 +934,7 @@ class VehicleTarget:
     def feed(self, data: bytes) -> bool:
         self._n += 1
         host = self.hosts[self._n % 2]
-        link = host.links[0]
+        link = host.endpoints[0]
         before = link.codec.stats.messages
         host.handle_datagram(data, self._addr)
         if host.pending_lockstep_ms() is not None:
@@ -971,7 +972,7 @@ class VehicleTarget:
         return None
 
     def rejected(self) -> int:
-        return sum(h.links[0].rejected for h in self.hosts)
+        return sum(h.endpoints[0].rejected for h in self.hosts)
 
     def close(self) -> None:
         pass

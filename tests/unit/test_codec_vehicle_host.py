@@ -10,7 +10,9 @@ from hypothesis import strategies as st
 from mavlayer.codec import MavlinkCodec
 from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
 from sim_vehicle.endpoint import telemetry
-from sim_vehicle.endpoint.host import VehicleHost, VehicleIdentity, params_for_config
+from sim_vehicle.endpoint.host import VehicleHost
+from sim_vehicle.endpoint.param_protocol import params_for_config
+from sim_vehicle.endpoint.vehicle_endpoint import VehicleIdentity
 
 ADDR = ("127.0.0.1", 40000)
 CONFIG = VehicleConfig()
@@ -57,7 +59,7 @@ def test_hostile_messages_never_crash_and_vehicle_keeps_flying(ops, junk) -> Non
     assert math.isfinite(float(f.north_m[0])) and math.isfinite(float(f.airspeed_mps[0]))
     airspeed_mps = float(f.airspeed_mps[0])
     assert airspeed_mps >= 1.0 and airspeed_mps <= 30.0
-    assert host.links[0].outbox, "it still talks"
+    assert host.endpoints[0].outbox, "it still talks"
 
 
 def test_many_vehicles_each_answer_for_their_own_sysid() -> None:
@@ -69,7 +71,7 @@ def test_many_vehicles_each_answer_for_their_own_sysid() -> None:
         host.handle_datagram(gcs.encode(cmd), ADDR, vehicle=i)
         wrong = gcs.mav.command_long_encode(99, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
         host.handle_datagram(gcs.encode(wrong), ADDR, vehicle=i)
-    for i, link in enumerate(host.links):
+    for i, link in enumerate(host.endpoints):
         acks = [
             x for f, _ in link.take_outbox() for x in rx.decode(f) if x.get_type() == "COMMAND_ACK"
         ]
@@ -82,7 +84,7 @@ def test_many_vehicles_each_answer_for_their_own_sysid() -> None:
 def test_lockstep_request_far_ahead_is_refused_and_counted() -> None:
     host = _host()
     gcs = MavlinkCodec(255, 190)
-    link = host.links[0]
+    link = host.endpoints[0]
     hours_ms = 3 * 3600 * 1000
     host.handle_datagram(gcs.encode(gcs.mav.system_time_encode(0, hours_ms)), ADDR)
     assert host.pending_lockstep_ms() is None
@@ -98,7 +100,7 @@ def test_lockstep_step_answers_with_one_datagram_ending_in_done() -> None:
     host = _host()
     gcs = MavlinkCodec(255, 190)
     rx = MavlinkCodec(255, 190)
-    link = host.links[0]
+    link = host.endpoints[0]
     host.emit_initial()
     link.take_outbox()
     other = ("127.0.0.1", 40001)
@@ -123,7 +125,7 @@ def test_lockstep_step_answers_with_one_datagram_ending_in_done() -> None:
 
 def test_take_datagrams_keeps_order_and_size_bound() -> None:
     host = _host()
-    link = host.links[0]
+    link = host.endpoints[0]
     rx = MavlinkCodec(255, 190)
     for k in range(40):
         link.send(telemetry.statustext(6, f"message {k:02d} " + "x" * 30), ADDR)
@@ -135,7 +137,7 @@ def test_take_datagrams_keeps_order_and_size_bound() -> None:
 
 
 def _messages(host: VehicleHost, rx: MavlinkCodec) -> list:  # type: ignore[type-arg]
-    return [m for f, _ in host.links[0].take_outbox() for m in rx.decode(f)]
+    return [m for f, _ in host.endpoints[0].take_outbox() for m in rx.decode(f)]
 
 
 def _named(msgs: list, name: str) -> list[float]:  # type: ignore[type-arg]
@@ -144,7 +146,7 @@ def _named(msgs: list, name: str) -> list[float]:  # type: ignore[type-arg]
 
 def test_mrac_status_streams_at_2_hz_and_shows_adaptation_after_a_fault() -> None:
     host = _host()
-    link = host.links[0]
+    link = host.endpoints[0]
     link.add_peer(ADDR)
     rx = MavlinkCodec(255, 190)
     host.step_to_ms(2000)
@@ -173,7 +175,7 @@ def test_departure_is_announced_once_and_clears_control_health_bits() -> None:
     config = VehicleConfig(departure_rate_rps=0.05)
     fleet = Fleet(config, [InitialState()])
     host = VehicleHost(fleet, [VehicleIdentity(10, 47.0, 8.0, 400.0)])
-    link = host.links[0]
+    link = host.endpoints[0]
     link.add_peer(ADDR)
     rx = MavlinkCodec(255, 190)
     host.schedule_fault(0, 0, 10.0, 0.1)  # elevator stuck: the rates leave the small envelope

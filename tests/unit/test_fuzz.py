@@ -86,9 +86,9 @@ def test_vehicle_refuses_forged_and_keeps_flying() -> None:
     for _ in range(600):
         target.feed(gen.next()[1])
         assert target.check() is None
-    signed_host = target.hosts[0] if target.hosts[0].links[0].codec.signing_enabled else None
+    signed_host = target.hosts[0] if target.hosts[0].endpoints[0].codec.signing_enabled else None
     assert signed_host is not None
-    assert signed_host.links[0].codec.stats.signature_rejected > 0
+    assert signed_host.endpoints[0].codec.stats.signature_rejected > 0
     assert all(h.time_ms > s for h, s in zip(target.hosts, start_ms, strict=True))
 
 

@@ -12,13 +12,11 @@ import pytest
 from mavlayer.clock import LOCKSTEP_MAX_JUMP_MS
 from mavlayer.codec import MavlinkCodec
 from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
-from sim_vehicle.endpoint.host import (
-    LOCKSTEP_ADOPT_MAX_MS,
-    EndpointError,
-    VehicleHost,
-    VehicleIdentity,
-    params_for_config,
-)
+from sim_vehicle.endpoint.errors import EndpointError
+from sim_vehicle.endpoint.host import VehicleHost
+from sim_vehicle.endpoint.lockstep import LOCKSTEP_ADOPT_MAX_MS
+from sim_vehicle.endpoint.param_protocol import params_for_config
+from sim_vehicle.endpoint.vehicle_endpoint import VehicleIdentity
 
 ADDR = ("127.0.0.1", 40000)
 CONFIG = VehicleConfig()
@@ -42,7 +40,7 @@ def _step(host: VehicleHost, gcs: MavlinkCodec, t_ms: int) -> int | None:
 def _done_times(host: VehicleHost) -> list[int]:
     rx = MavlinkCodec(255, 190)
     out = []
-    for frame, _addr in host.links[0].take_outbox():
+    for frame, _addr in host.endpoints[0].take_outbox():
         for msg in rx.decode(frame):
             if msg.get_type() == "SYSTEM_TIME" and msg.time_unix_usec == 0:
                 out.append(int(msg.time_boot_ms))
@@ -52,7 +50,7 @@ def _done_times(host: VehicleHost) -> list[int]:
 def test_first_request_far_ahead_is_adopted_without_physics() -> None:
     host = _host()
     gcs = MavlinkCodec(255, 190)
-    host.links[0].take_outbox()
+    host.endpoints[0].take_outbox()
     t_join = 95_050  # 95 s into the run, far beyond the 10 s jump limit
     assert t_join > LOCKSTEP_MAX_JUMP_MS
     assert _step(host, gcs, t_join) == t_join
@@ -65,14 +63,14 @@ def test_first_request_far_ahead_is_adopted_without_physics() -> None:
     assert _done_times(host) == [t_join + 50]
     # later requests keep the jump limit
     assert _step(host, gcs, t_join + 50 + LOCKSTEP_MAX_JUMP_MS + 1000) is None
-    assert host.links[0].counters.lockstep_refused == 1
+    assert host.endpoints[0].counters.lockstep_refused == 1
     assert host.time_ms == t_join + 50
 
 
 def test_adoption_moves_schedules_along() -> None:
     host = _host()
     gcs = MavlinkCodec(255, 190)
-    link = host.links[0]
+    link = host.endpoints[0]
     _step(host, gcs, 60_000)
     assert link.next_heartbeat_ms >= 60_000
     assert all(s.next_ms >= 60_000 for s in link.streams.values() if s.interval_ms)
@@ -92,7 +90,7 @@ def test_a_vehicle_that_started_at_zero_keeps_the_jump_limit() -> None:
     gcs = MavlinkCodec(255, 190)
     assert _step(host, gcs, 0) == 0  # an ordinary run's first request
     assert _step(host, gcs, 3 * 3600 * 1000) is None
-    assert host.links[0].counters.lockstep_refused == 1 and host.time_ms == 0
+    assert host.endpoints[0].counters.lockstep_refused == 1 and host.time_ms == 0
     assert _step(host, gcs, 50) == 50 and host.fleet.steps == 50 // host.dt_ms
 
 
@@ -102,7 +100,7 @@ def test_library_default_refuses_and_absurd_times_are_never_adopted() -> None:
     assert _step(host, gcs, 95_000) is None and host.time_ms == 0
     host = _host()
     assert _step(host, gcs, LOCKSTEP_ADOPT_MAX_MS + 1000) is None and host.time_ms == 0
-    assert host.links[0].counters.lockstep_refused == 1
+    assert host.endpoints[0].counters.lockstep_refused == 1
     # a non-zero time_unix_usec (an ordinary GCS time message) never moves the clock
     host.handle_datagram(gcs.encode(gcs.mav.system_time_encode(1, 95_000)), ADDR)
     assert host.finish_lockstep() is None and host.time_ms == 0

@@ -1,0 +1,147 @@
+"""The thin transport: run a :class:`~sim_vehicle.endpoint.host.VehicleHost` over UDP.
+
+One :class:`~mavlayer.udp.UdpEndpoint` per hosted vehicle. The loops only
+move bytes and decide when to step: :func:`run_realtime` steps on a wall
+clock at the fleet's inner rate, :func:`run_lockstep` only on SYSTEM_TIME
+step requests (docs/lockstep.md). Waiting happens only inside ``select``.
+The clocks are passed in (:mod:`mavlayer.clock` is the only module that
+reads the wall clock), so the host itself never sees wall time.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+from collections.abc import Callable, Sequence
+
+from mavlayer.clock import Clock, MonotonicClock
+from mavlayer.udp import UdpEndpoint
+from sim_vehicle.endpoint.host import VehicleHost
+from sim_vehicle.endpoint.lockstep import LOCKSTEP_WAIT_S
+
+
+def flush(host: VehicleHost, sockets: Sequence[UdpEndpoint]) -> int:
+    """Send every endpoint's queued frames, each peer's batched into datagrams; returns datagrams.
+
+    A step's telemetry (and in lockstep its "done at T", queued last) goes
+    to a peer as one datagram of concatenated MAVLink 2 frames, in queue
+    order (:meth:`~sim_vehicle.endpoint.vehicle_endpoint.VehicleEndpoint.take_datagrams`).
+    """
+    sent = 0
+    for ep, sock in zip(host.endpoints, sockets, strict=True):
+        if ep.outbox:
+            for datagram, addr in ep.take_datagrams():
+                sent += int(sock.send_to(datagram, addr))
+    return sent
+
+
+def _drain(host: VehicleHost, sockets: Sequence[UdpEndpoint]) -> int:
+    """Handle every datagram already queued on any socket (no waiting, one pass)."""
+    handled = 0
+    for i, sock in enumerate(sockets):
+        for data, addr in sock.receive_ready():
+            host.handle_datagram(data, addr, vehicle=i)
+            handled += 1
+    return handled
+
+
+def _receive_all(host: VehicleHost, sockets: Sequence[UdpEndpoint], timeout_s: float) -> int:
+    """Wait up to ``timeout_s`` for any socket, then drain and handle all of them."""
+    try:
+        readable, _, _ = select.select(sockets, [], [], max(0.0, timeout_s))
+    except InterruptedError:
+        return 0
+    if not readable:
+        return 0
+    return _drain(host, sockets)
+
+
+def run_realtime(
+    host: VehicleHost,
+    sockets: Sequence[UdpEndpoint],
+    *,
+    should_stop: Callable[[], bool],
+    clock: Clock,
+    duration_s: float | None = None,
+    max_catch_up_steps: int = 200,
+    idle_timeout_s: float | None = None,
+) -> None:
+    """Step ``host`` on ``clock`` (a :class:`~mavlayer.clock.WallClock`) at its inner rate.
+
+    Datagrams are answered between steps; waiting happens only inside
+    ``select`` (bounded by the next step time), so a datagram is handled
+    within one inner step of its arrival. ``idle_timeout_s`` ends the loop
+    after that long (on ``clock``) without any datagram received, None =
+    never (``sim-vehicle --orphan-timeout``).
+    """
+    host.emit_initial()
+    flush(host, sockets)
+    end_ms = None if duration_s is None else round(duration_s * 1000.0)
+    last_rx_s = clock.now_s()
+    while not should_stop():
+        if idle_timeout_s is not None and clock.now_s() - last_rx_s > idle_timeout_s:
+            break
+        now_ms = math.floor(clock.now_s() * 1000.0)
+        target_ms = now_ms if end_ms is None else min(now_ms, end_ms)
+        # Bounded catch-up: after a stall we skip ahead rather than spin forever.
+        if target_ms - host.time_ms > max_catch_up_steps * host.dt_ms:
+            host.step_to_ms(host.time_ms + max_catch_up_steps * host.dt_ms)
+        else:
+            host.step_to_ms(target_ms)
+        host.discard_lockstep()
+        flush(host, sockets)
+        if end_ms is not None and host.time_ms + host.dt_ms > end_ms:
+            break
+        wait_s = (host.time_ms + host.dt_ms) / 1000.0 - clock.now_s()
+        if _receive_all(host, sockets, min(max(wait_s, 0.0), 0.1)):
+            last_rx_s = clock.now_s()
+        flush(host, sockets)
+
+
+def run_lockstep(
+    host: VehicleHost,
+    sockets: Sequence[UdpEndpoint],
+    *,
+    should_stop: Callable[[], bool],
+    wall: MonotonicClock,
+    idle_timeout_s: float | None = None,
+    poll_s: float = 0.1,
+    wait_s: float = LOCKSTEP_WAIT_S,
+) -> None:
+    """Advance only on SYSTEM_TIME(time_unix_usec = 0) requests (docs/lockstep.md).
+
+    Everything that arrived before the request is applied first (every
+    socket is drained until empty). The host steps to T once every hosted
+    vehicle asked for T (:meth:`VehicleHost.lockstep_ready`), so each
+    vehicle's setpoints for the tick are in, or once ``wait_s`` of wall
+    time (on ``wall``) passed since a request first needed a step (a
+    vehicle whose GCS fell silent is then stepped without and not waited for
+    again until it asks). It queues the telemetry of each inner step and
+    each vehicle's "done at T", and sends them to each peer, per vehicle
+    socket, as one datagram. ``idle_timeout_s`` ends the loop after that
+    long without any datagram (wall time), None = never.
+    """
+    host.emit_initial()
+    flush(host, sockets)
+    last_rx_s = wall.monotonic_s()
+    waiting_since: float | None = None
+    while not should_stop():
+        timeout = poll_s
+        if waiting_since is not None:
+            timeout = min(poll_s, max(0.0, waiting_since + wait_s - wall.monotonic_s()))
+        got = _receive_all(host, sockets, timeout)
+        if got:
+            last_rx_s = wall.monotonic_s()
+        if host.lockstep_ready():
+            host.finish_lockstep(force=False)
+            waiting_since = None
+        elif host.pending_lockstep_ms() is not None:
+            now = wall.monotonic_s()
+            if waiting_since is None:
+                waiting_since = now
+            elif now - waiting_since >= wait_s:
+                host.finish_lockstep(force=True)
+                waiting_since = None
+        flush(host, sockets)
+        if idle_timeout_s is not None and wall.monotonic_s() - last_rx_s > idle_timeout_s:
+            break

@@ -1,0 +1,284 @@
+"""Telemetry streams: the schedule, message intervals, REQUEST_DATA_STREAM, REQUEST_MESSAGE.
+
+Each vehicle streams the messages of :data:`mavlayer.profile.STREAM_IDS` at
+the rates of its ``SR_*`` parameters (docs/mavlink-profile.md), plus a
+HEARTBEAT every second. A GCS changes a rate with
+MAV_CMD_SET_MESSAGE_INTERVAL (or the legacy REQUEST_DATA_STREAM, grouped as
+ArduPilot does) and asks for one message with MAV_CMD_REQUEST_MESSAGE. The
+messages themselves are built by :mod:`sim_vehicle.endpoint.telemetry` from
+a per-step :class:`~sim_vehicle.endpoint.telemetry.Snapshot` of the fleet;
+this module decides when, and for whom. Pure: simulation time only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mavlayer.profile import MRAC_DEVIATION_NAME, MRAC_ERROR_NAME, STREAM_IDS
+from mavlayer.udp import Address
+from sim_vehicle.endpoint import telemetry
+from sim_vehicle.endpoint.params import STREAM_PARAMS
+from sim_vehicle.endpoint.ports import ACCEPTED, DENIED, HostView
+from sim_vehicle.endpoint.vehicle_endpoint import Message, Stream, VehicleEndpoint
+
+HEARTBEAT_INTERVAL_MS = 1000
+"""A HEARTBEAT per second of simulation time, whatever the streams."""
+THROTTLE_PWM_LIMIT = 0.5
+"""Throttle perturbation shown as full PWM swing in SERVO_OUTPUT_RAW."""
+
+HOT_SNAPSHOT_IDS = frozenset(
+    (
+        mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+        mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        mavlink2.MAVLINK_MSG_ID_VFR_HUD,
+    )
+)
+"""Streams built from the per-step :class:`~sim_vehicle.endpoint.telemetry.Snapshot`."""
+
+LEGACY_STREAMS: dict[int, tuple[str, ...]] = {
+    mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS",),
+    mavlink2.MAV_DATA_STREAM_RC_CHANNELS: ("SERVO_OUTPUT_RAW",),
+    mavlink2.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
+    mavlink2.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
+    mavlink2.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
+}
+"""REQUEST_DATA_STREAM groups (ArduPilot's grouping) -> our streams."""
+
+
+def interval_ms(rate_hz: float) -> int:
+    """A stream's interval for a rate in Hz; 0 (off) for a rate that is not positive."""
+    if not (math.isfinite(rate_hz) and rate_hz > 0.0):
+        return 0
+    return max(1, round(1000.0 / rate_hz))
+
+
+def stream_name(msg_id: float) -> str | None:
+    """The stream of message id ``msg_id`` (a command parameter), None if not streamable."""
+    if not math.isfinite(msg_id):
+        return None
+    for name, mid in STREAM_IDS.items():
+        if mid == int(msg_id):
+            return name
+    return None
+
+
+def default_streams(ep: VehicleEndpoint) -> None:
+    """Give ``ep`` every stream at the rate of its ``SR_*`` parameter."""
+    for pname, msg_name in STREAM_PARAMS.items():
+        ep.streams[msg_name] = Stream(interval_ms(ep.params.get(pname)))
+
+
+class Streams:
+    """Builds each vehicle's telemetry and queues what falls due at every inner step."""
+
+    def __init__(self, host: HostView, endpoints: Sequence[VehicleEndpoint]) -> None:
+        self._host = host
+        self._endpoints = endpoints
+        self._snapshots: dict[int, telemetry.Snapshot] = {}
+
+    # ------------------------------------------------------------ building
+
+    def clear_snapshots(self) -> None:
+        """Forget the cached snapshots (the clock jumped)."""
+        self._snapshots.clear()
+
+    def snapshot(self, i: int) -> telemetry.Snapshot:
+        """Vehicle i's telemetry state now (built once per vehicle and inner step)."""
+        cached = self._snapshots.get(i)
+        if cached is not None and cached.time_boot_ms == self._host.time_ms:
+            return cached
+        snap = self._make_snapshot(i)
+        self._snapshots[i] = snap
+        return snap
+
+    def _make_snapshot(self, i: int) -> telemetry.Snapshot:
+        f = self._host.fleet
+        ep = self._endpoints[i]
+        north, east, down = float(f.north_m[i]), float(f.east_m[i]), float(f.down_m[i])
+        lat, lon, alt = ep.to_geodetic(north, east, down)
+        return telemetry.Snapshot(
+            time_boot_ms=self._host.time_ms,
+            north_m=north,
+            east_m=east,
+            down_m=down,
+            lat_deg=lat,
+            lon_deg=lon,
+            alt_amsl_m=alt,
+            heading_rad=float(f.heading_rad[i]),
+            airspeed_mps=float(f.airspeed_mps[i]),
+            bank_rad=float(f.bank_rad[i]),
+            pitch_rad=float(f.pitch_rad[i]),
+            roll_rate_rps=float(f.roll_rate_rps[i]),
+            pitch_rate_rps=float(f.pitch_rate_rps[i]),
+            yaw_rate_rps=float(f.yaw_rate_rps[i]),
+            turn_rate_rps=float(f.turn_rate_rps[i]),
+        )
+
+    def build(self, ep: VehicleEndpoint, msg_id: int) -> Message | None:
+        """Build message ``msg_id`` for ``ep`` now; None if we cannot produce it."""
+        ident = ep.identity
+        if msg_id == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return telemetry.autopilot_version(ep.sysid)
+        if msg_id == mavlink2.MAVLINK_MSG_ID_HOME_POSITION:
+            return telemetry.home_position(
+                ident.home_lat_deg, ident.home_lon_deg, ident.home_alt_m, self._host.time_ms
+            )
+        fields = self.build_fields(ep, msg_id)
+        if fields is None:
+            return None
+        return telemetry.build(fields)
+
+    def build_fields(self, ep: VehicleEndpoint, msg_id: int) -> telemetry.Fields | None:
+        """The hot messages as ``(class, values)``; None for the others."""
+        i = ep.index
+        fleet = self._host.fleet
+        if msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
+            return telemetry.heartbeat_fields(ep.mode, ep.armed)
+        if msg_id == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
+            faulted = bool(fleet.fault_mask[i].any())
+            departed = bool(ep.counters.departures)
+            return telemetry.sys_status_fields(
+                rejected=ep.rejected, faulted=faulted, departed=departed
+            )
+        if msg_id == mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
+            e, t, a, r = fleet.actuator_rad[i].tolist()
+            limit = math.radians(ep.params.get("FW_SURF_LIM"))
+            return telemetry.servo_output_raw_fields(
+                self._host.time_ms, (e, t, a, r), limit, THROTTLE_PWM_LIMIT
+            )
+        if msg_id not in HOT_SNAPSHOT_IDS:
+            return None
+        snap = self.snapshot(i)
+        if msg_id == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
+            return telemetry.attitude_fields(snap)
+        if msg_id == mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            return telemetry.global_position_int_fields(snap, ep.identity.home_alt_m)
+        if msg_id == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return telemetry.local_position_ned_fields(snap)
+        throttle = 0.5 + 0.5 * float(fleet.actuator_rad[i][1]) / THROTTLE_PWM_LIMIT
+        return telemetry.vfr_hud_fields(snap, min(max(throttle, 0.0), 1.0))
+
+    def mrac_fields(self, ep: VehicleEndpoint) -> tuple[telemetry.Fields, telemetry.Fields]:
+        """The MRAC status pair: MRAC_DEV (gains from nominal) and MRAC_ERR (eq 14 error)."""
+        i = ep.index
+        fleet, now_ms = self._host.fleet, self._host.time_ms
+        return (
+            telemetry.named_value_float_fields(
+                now_ms, MRAC_DEVIATION_NAME, float(fleet.mrac_gain_norm[i])
+            ),
+            telemetry.named_value_float_fields(
+                now_ms, MRAC_ERROR_NAME, float(fleet.mrac_error_norm[i])
+            ),
+        )
+
+    # ---------------------------------------------------------- scheduling
+
+    def emit_due(self, ep: VehicleEndpoint, now_ms: int) -> None:
+        """Queue the HEARTBEAT and every stream that fell due at ``now_ms``."""
+        if now_ms >= ep.next_heartbeat_ms:
+            ep.send_fields(telemetry.heartbeat_fields(ep.mode, ep.armed))
+            ep.next_heartbeat_ms = now_ms + HEARTBEAT_INTERVAL_MS
+        if now_ms < ep.next_stream_ms:
+            return  # nothing due: most inner steps end here
+        next_ms = now_ms + 10**9
+        for name, stream in ep.streams.items():
+            if stream.interval_ms <= 0:
+                continue
+            if now_ms >= stream.next_ms:
+                msg_id = STREAM_IDS[name]
+                if msg_id == mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+                    for pair in self.mrac_fields(ep):
+                        ep.send_fields(pair)
+                elif (fields := self.build_fields(ep, msg_id)) is not None:
+                    ep.send_fields(fields)
+                elif (msg := self.build(ep, msg_id)) is not None:
+                    ep.send(msg)
+                # Keep the phase; if we fell far behind, restart from now.
+                stream.next_ms += stream.interval_ms
+                if stream.next_ms <= now_ms:
+                    stream.next_ms = now_ms + stream.interval_ms
+            next_ms = min(next_ms, stream.next_ms)
+        ep.next_stream_ms = next_ms
+
+    def set_rate_param(self, ep: VehicleEndpoint, name: str) -> None:
+        """Restart the stream of ``SR_*`` parameter ``name`` at its (new) rate."""
+        stream = ep.streams[STREAM_PARAMS[name]]
+        stream.interval_ms = interval_ms(ep.params.get(name))
+        stream.next_ms = self._host.time_ms + stream.interval_ms
+        ep.next_stream_ms = 0  # rescan the streams at the next step
+
+    # ------------------------------------------------------------ messages
+
+    def on_request_data_stream(self, ep: VehicleEndpoint, msg: Message, _addr: Address) -> None:
+        """REQUEST_DATA_STREAM: start or stop a legacy group (or all) at a rate."""
+        stream_id = int(msg.req_stream_id)
+        rate_hz = float(msg.req_message_rate)
+        names: tuple[str, ...]
+        if stream_id == mavlink2.MAV_DATA_STREAM_ALL:
+            names = tuple(ep.streams)
+        else:
+            names = LEGACY_STREAMS.get(stream_id, ())
+        if not names:
+            ep.counters.ignored_messages += 1
+            return
+        for name in names:
+            stream = ep.streams[name]
+            on = int(msg.start_stop) != 0 and rate_hz > 0
+            stream.interval_ms = max(self._host.dt_ms, round(1000.0 / rate_hz)) if on else 0
+            stream.next_ms = self._host.time_ms + stream.interval_ms
+            ep.next_stream_ms = 0  # rescan the streams at the next step
+
+    # ------------------------------------------------------------ commands
+
+    def cmd_set_interval(self, ep: VehicleEndpoint, p: list[float], _out: list[Message]) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: param1 message id, param2 us (-1 off, 0 default)."""
+        name = stream_name(p[0])
+        if name is None or not math.isfinite(p[1]):
+            return DENIED
+        interval_us = p[1]
+        stream = ep.streams[name]
+        if interval_us == -1.0:
+            stream.interval_ms = 0
+        elif interval_us == 0.0:
+            pname = next(k for k, v in STREAM_PARAMS.items() if v == name)
+            stream.interval_ms = interval_ms(ep.params.get(pname))
+        elif interval_us > 0.0:
+            stream.interval_ms = max(self._host.dt_ms, round(interval_us / 1000.0))
+        else:
+            return DENIED
+        stream.next_ms = self._host.time_ms + stream.interval_ms
+        ep.next_stream_ms = 0  # rescan the streams at the next step
+        return ACCEPTED
+
+    def cmd_get_interval(self, ep: VehicleEndpoint, p: list[float], out: list[Message]) -> int:
+        """MAV_CMD_GET_MESSAGE_INTERVAL: answered with MESSAGE_INTERVAL (-1 us = off)."""
+        name = stream_name(p[0])
+        if name is None:
+            return DENIED
+        interval = ep.streams[name].interval_ms
+        interval_us = interval * 1000 if interval > 0 else -1
+        out.append(mavlink2.MAVLink_message_interval_message(STREAM_IDS[name], interval_us))
+        return ACCEPTED
+
+    def cmd_request_message(self, ep: VehicleEndpoint, p: list[float], out: list[Message]) -> int:
+        """MAV_CMD_REQUEST_MESSAGE: one message now (NAMED_VALUE_FLOAT = the MRAC pair)."""
+        if not math.isfinite(p[0]):
+            return DENIED
+        msg_id = int(p[0])
+        if msg_id == mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+            out.extend(telemetry.build(f) for f in self.mrac_fields(ep))
+            return ACCEPTED
+        msg = self.build(ep, msg_id)
+        if msg is None:
+            return DENIED
+        out.append(msg)
+        return ACCEPTED
+
+    def cmd_capabilities(self, ep: VehicleEndpoint, _p: list[float], out: list[Message]) -> int:
+        """MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: answered with AUTOPILOT_VERSION."""
+        out.append(telemetry.autopilot_version(ep.sysid))
+        return ACCEPTED
