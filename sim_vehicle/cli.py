@@ -35,8 +35,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mavlayer.clock import SystemClock, WallClock
 from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
 from mavlayer.errors import MavformError
+from mavlayer.geodesy import Home
 from mavlayer.keyfile import KeyFileError, load_key_file
-from mavlayer.profile import ACTUATOR_NAMES, VEHICLE_COMPID
+from mavlayer.profile import ACTUATOR_NAMES, MAX_VEHICLE_SYSID, VEHICLE_COMPID
 from mavlayer.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
 from sim_vehicle import __version__
 from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
@@ -46,45 +47,13 @@ from sim_vehicle.endpoint.loops import run_lockstep, run_realtime
 from sim_vehicle.endpoint.param_protocol import params_for_config
 from sim_vehicle.endpoint.params import ParamError
 from sim_vehicle.endpoint.vehicle_endpoint import VehicleIdentity
+from sim_vehicle.launch import DEFAULT_HOME, DEFAULT_LISTEN, FaultSpec, VehicleLaunch, VehicleStart
 
 logger = logging.getLogger("sim_vehicle")
-
-DEFAULT_HOME = (47.397742, 8.545594, 488.0)
-"""PX4 SITL's default home (Zurich), lat deg, lon deg, alt m AMSL."""
 
 
 class UsageError(MavformError):
     """A bad command line or config file; the message is the one line printed."""
-
-
-@dataclass(frozen=True)
-class FaultSpec:
-    """A timed stuck-actuator fault (eq 5): ``[SYSID=]ACTUATOR:STUCK_DEG@T_S``."""
-
-    actuator: int
-    """0..3 = elevator, throttle, aileron, rudder."""
-    stuck_deg: float
-    """Stuck value, degrees; NaN = the surface's position at injection."""
-    at_s: float
-    """Simulation time of injection, s."""
-    sysid: int | None = None
-    """The hosted vehicle it applies to (None: the only one)."""
-
-
-@dataclass(frozen=True)
-class VehicleSpec:
-    """One hosted vehicle: ``SYSID:NORTH,EAST,HEADING_DEG[,SPEED]``."""
-
-    sysid: int
-    """MAVLink system id, 1..250."""
-    north_m: float
-    """Start north of home, m."""
-    east_m: float
-    """Start east of home, m."""
-    heading_deg: float
-    """Start heading, degrees."""
-    speed_mps: float | None = None
-    """Start airspeed, m/s (None: trim)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -169,7 +138,7 @@ def parse_fault(text: str) -> FaultSpec:
     return replace(spec, sysid=sysid)
 
 
-def parse_vehicle(text: str) -> VehicleSpec:
+def parse_vehicle(text: str) -> VehicleStart:
     """Parse ``SYSID:NORTH,EAST,HEADING_DEG[,SPEED]`` (``--vehicle``)."""
     where = f"--vehicle {text!r}"
     sysid_text, sep, rest = text.partition(":")
@@ -184,7 +153,7 @@ def parse_vehicle(text: str) -> VehicleSpec:
         raise UsageError(f"{where}: sysid must be an integer, the rest numbers") from None
     if not all(math.isfinite(v) for v in (north, east, heading)):
         raise UsageError(f"{where}: start values must be finite")
-    return VehicleSpec(sysid, north, east, heading, speed)
+    return VehicleStart(sysid, north, east, heading, speed)
 
 
 def _fault(name: str, stuck: object, at: object, where: str) -> FaultSpec:
@@ -202,7 +171,7 @@ def _fault(name: str, stuck: object, at: object, where: str) -> FaultSpec:
     return FaultSpec(ACTUATOR_NAMES.index(name), stuck_deg, at_s)
 
 
-def parse_home(text: str) -> tuple[float, float, float]:
+def parse_home(text: str) -> Home:
     """Parse ``LAT,LON,ALT`` (degrees, degrees, metres)."""
     parts = text.split(",")
     try:
@@ -211,7 +180,7 @@ def parse_home(text: str) -> tuple[float, float, float]:
         raise UsageError(f"--home {text!r}: expected LAT,LON,ALT") from None
     if not (-90.0 < lat < 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
         raise UsageError(f"--home {text!r}: latitude/longitude out of range")
-    return lat, lon, alt
+    return Home(lat, lon, alt)
 
 
 @dataclass(frozen=True)
@@ -295,7 +264,7 @@ class _Stop:
         raise _StopRequestedError
 
 
-def _vehicle_specs(args: argparse.Namespace) -> list[VehicleSpec]:
+def _vehicle_specs(args: argparse.Namespace) -> list[VehicleStart]:
     """The hosted vehicles: ``--vehicle`` entries, or the single-vehicle flags."""
     if not args.vehicle:
         if args.sysid is None:
@@ -307,7 +276,7 @@ def _vehicle_specs(args: argparse.Namespace) -> list[VehicleSpec]:
         ):
             if not math.isfinite(value):
                 raise UsageError(f"{name} must be finite")
-        return [VehicleSpec(args.sysid, args.north, args.east, args.heading, args.speed)]
+        return [VehicleStart(args.sysid, args.north, args.east, args.heading, args.speed)]
     single = [
         flag
         for flag, value, default in (
@@ -328,29 +297,41 @@ def _vehicle_specs(args: argparse.Namespace) -> list[VehicleSpec]:
     return specs
 
 
-def _listen_addresses(args: argparse.Namespace, n: int) -> list[Address]:
-    """One bind address per vehicle: one ``--listen`` with port 0 serves all."""
-    texts = args.listen or ["127.0.0.1:0"]
+def _listen_addresses(args: argparse.Namespace, n: int) -> tuple[Address, ...]:
+    """The ``--listen`` addresses as given, checked: one with port 0 serves all, else one each."""
+    texts = args.listen or [f"{DEFAULT_LISTEN[0]}:{DEFAULT_LISTEN[1]}"]
     try:
-        addrs = [parse_host_port(t) for t in texts]
+        addrs = tuple(parse_host_port(t) for t in texts)
     except UdpError as exc:
         raise UsageError(str(exc)) from None
-    if len(addrs) == 1 and n > 1:
-        if addrs[0][1] != 0:
-            raise UsageError("with several vehicles give one --listen per vehicle, or port 0")
-        addrs = addrs * n
-    if len(addrs) != n:
-        raise UsageError(f"{len(addrs)} --listen for {n} vehicles (give one, or one each)")
+    _expand_listen(addrs, n)
     return addrs
 
 
-def _setup(
-    args: argparse.Namespace,
-) -> tuple[VehicleHost, list[UdpEndpoint], list[int]]:
+def _expand_listen(addrs: Sequence[Address], n: int) -> list[Address]:
+    """One bind address per vehicle: one ``--listen`` with port 0 serves all."""
+    out = list(addrs)
+    if len(out) == 1 and n > 1:
+        if out[0][1] != 0:
+            raise UsageError("with several vehicles give one --listen per vehicle, or port 0")
+        out = out * n
+    if len(out) != n:
+        raise UsageError(f"{len(out)} --listen for {n} vehicles (give one, or one each)")
+    return out
+
+
+def parse_launch(argv: Sequence[str] | None = None) -> VehicleLaunch:
+    """Parse and check a ``sim-vehicle`` command line into its launch description.
+
+    The inverse of :func:`sim_vehicle.launch.vehicle_argv`. Raises
+    :class:`UsageError` (its message is the one line printed) for anything
+    wrong that can be seen without opening a file; the config and key files
+    are read by :func:`_setup`.
+    """
+    args = build_parser().parse_args(argv)
     specs = _vehicle_specs(args)
-    sysids = [v.sysid for v in specs]
-    if not all(1 <= sid <= 250 for sid in sysids):
-        raise UsageError("--sysid must be in 1..250")
+    if not all(1 <= v.sysid <= MAX_VEHICLE_SYSID for v in specs):
+        raise UsageError(f"--sysid must be in 1..{MAX_VEHICLE_SYSID}")
     orphan = args.orphan_timeout
     if orphan is not None and not (math.isfinite(orphan) and orphan > 0.0):
         raise UsageError("--orphan-timeout must be a positive number of seconds")
@@ -359,7 +340,7 @@ def _setup(
     home = parse_home(args.home) if args.home else DEFAULT_HOME
     listens = _listen_addresses(args, len(specs))
     try:
-        outs = [parse_host_port(o) for o in args.out]
+        outs = tuple(parse_host_port(o) for o in args.out)
     except UdpError as exc:
         raise UsageError(str(exc)) from None
     if not args.allow_remote:
@@ -367,9 +348,36 @@ def _setup(
         for name, (addr_host, _port) in named:
             if not is_loopback(addr_host):
                 raise UsageError(f"{name} {addr_host} is not loopback (add --allow-remote)")
-    faults = [parse_fault(f) for f in args.fault]
-    file_cfg = load_config(args.config) if args.config else FileConfig({}, {}, ())
-    all_faults = [*file_cfg.faults, *faults]
+    faults = tuple(parse_fault(f) for f in args.fault)
+    return VehicleLaunch(
+        vehicles=tuple(specs),
+        home=home,
+        listen=listens,
+        outs=outs,
+        allow_remote=args.allow_remote,
+        lockstep=args.lockstep,
+        ftc=not args.no_ftc,
+        signing_key_file=Path(args.signing_key_file) if args.signing_key_file else None,
+        faults=faults,
+        lockstep_wait_s=args.lockstep_wait,
+        config_file=Path(args.config) if args.config else None,
+        duration_s=args.duration,
+        orphan_timeout_s=orphan,
+        verbose=args.verbose,
+    )
+
+
+def _setup(launch: VehicleLaunch) -> tuple[VehicleHost, list[UdpEndpoint]]:
+    """The host and its sockets for ``launch``: config file, fleet, codecs, bound ports."""
+    specs = launch.vehicles
+    sysids = [v.sysid for v in specs]
+    listens = _expand_listen(launch.listen, len(specs))
+    file_cfg = (
+        load_config(str(launch.config_file))
+        if launch.config_file is not None
+        else FileConfig({}, {}, ())
+    )
+    all_faults = [*file_cfg.faults, *launch.faults]
     for fault in all_faults:
         if fault.sysid is None and len(specs) > 1:
             raise UsageError("with several vehicles each fault needs its SYSID= (or sysid key)")
@@ -377,7 +385,7 @@ def _setup(
             raise UsageError(f"fault for sysid {fault.sysid}: no such hosted vehicle")
     try:
         config = replace(VehicleConfig(), **file_cfg.vehicle)
-        if args.no_ftc:
+        if not launch.ftc:
             config = replace(config, adaptive=False)
     except (TypeError, ValueError) as exc:
         raise UsageError(f"vehicle config: {exc}") from None
@@ -397,7 +405,7 @@ def _setup(
         for v in specs
     ]
     overrides = dict(file_cfg.params)
-    if args.no_ftc:
+    if not launch.ftc:
         overrides["FTC_MRAC_EN"] = 0.0
     try:
         # One table per vehicle: params, modes and failsafes stay per vehicle.
@@ -411,9 +419,9 @@ def _setup(
         return host_holder[0].time_ms / 1000.0 if host_holder else 0.0
 
     key = None
-    if args.signing_key_file:
+    if launch.signing_key_file is not None:
         try:
-            key = load_key_file(args.signing_key_file)
+            key = load_key_file(launch.signing_key_file)
         except KeyFileError as exc:
             raise UsageError(str(exc)) from None
         logger.info("signing on, key %s", key.fingerprint)
@@ -422,19 +430,20 @@ def _setup(
         codec = MavlinkCodec(
             sysid,
             VEHICLE_COMPID,
-            timestamp_fn=signing_timestamp_from_seconds(sim_seconds) if args.lockstep else None,
+            timestamp_fn=signing_timestamp_from_seconds(sim_seconds) if launch.lockstep else None,
         )
         if key is not None:
-            # DESIGN.md: heartbeats may pass unsigned; everything else must be signed.
+            # docs/mavlink-profile.md: heartbeats may pass unsigned; all else must be signed.
             codec.setup_signing(
                 key.reveal(),
                 sign_outgoing=True,
                 allow_unsigned_callback=lambda msgid: msgid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
             )
         codecs.append(codec)
+    home = launch.home
     host = VehicleHost(
         fleet,
-        [VehicleIdentity(sysid, *home) for sysid in sysids],
+        [VehicleIdentity(sysid, home.lat_deg, home.lon_deg, home.alt_m) for sysid in sysids],
         params=params,
         codecs=codecs,
         speed_bounds_mps=(lo * config.trim_speed_mps, hi * config.trim_speed_mps),
@@ -448,31 +457,31 @@ def _setup(
     sockets: list[UdpEndpoint] = []
     try:
         for listen in listens:
-            sockets.append(UdpEndpoint(*listen, allow_remote=args.allow_remote))
+            sockets.append(UdpEndpoint(*listen, allow_remote=launch.allow_remote))
     except UdpError as exc:
         for sock in sockets:
             sock.close()
         raise UsageError(str(exc)) from None
     for ep in host.endpoints:
-        for out in outs:
+        for out in launch.outs:
             ep.add_peer(out)
-    return host, sockets, sysids
+    return host, sockets
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit code (0 ok, 2 bad usage, 1 runtime failure)."""
     try:
-        args = build_parser().parse_args(argv)
+        launch = parse_launch(argv)
     except UsageError as exc:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)
         return 2
     logging.basicConfig(
-        level=logging.WARNING - 10 * min(args.verbose, 2),
+        level=logging.WARNING - 10 * min(launch.verbose, 2),
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
         stream=sys.stderr,
     )
     try:
-        host, sockets, sysids = _setup(args)
+        host, sockets = _setup(launch)
     except UsageError as exc:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)
         return 2
@@ -480,7 +489,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, stop.handle)
     signal.signal(signal.SIGTERM, stop.handle)
     try:
-        return _serve(args, host, sockets, sysids, stop)
+        return _serve(launch, host, sockets, stop)
     except _StopRequestedError:
         return 0
     finally:
@@ -489,25 +498,24 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _serve(
-    args: argparse.Namespace,
+    launch: VehicleLaunch,
     host: VehicleHost,
     sockets: list[UdpEndpoint],
-    sysids: list[int],
     stop: _Stop,
 ) -> int:
     """Print the port lines, then run the lockstep or real-time loop until told to stop."""
     lines = []
-    for sysid, sock in zip(sysids, sockets, strict=True):
+    for spec, sock in zip(launch.vehicles, sockets, strict=True):
         host_addr, port = sock.address
-        lines.append(f"sim-vehicle {sysid} listening on {host_addr}:{port}\n")
+        lines.append(f"sim-vehicle {spec.sysid} listening on {host_addr}:{port}\n")
     sys.stdout.write("".join(lines))
     sys.stdout.flush()
-    if args.allow_remote:
+    if launch.allow_remote:
         ports = ", ".join(str(sock.address[1]) for sock in sockets)
         logger.warning("--allow-remote: accepting MAVLink from any host that reaches %s", ports)
     try:
-        if args.lockstep:
-            end_ms = None if args.duration is None else round(args.duration * 1000.0)
+        if launch.lockstep:
+            end_ms = None if launch.duration_s is None else round(launch.duration_s * 1000.0)
 
             def done() -> bool:
                 return stop() or (end_ms is not None and host.time_ms >= end_ms)
@@ -517,8 +525,8 @@ def _serve(
                 sockets,
                 should_stop=done,
                 wall=SystemClock(),
-                idle_timeout_s=args.orphan_timeout,
-                wait_s=args.lockstep_wait,
+                idle_timeout_s=launch.orphan_timeout_s,
+                wait_s=launch.lockstep_wait_s,
             )
         else:
             run_realtime(
@@ -526,12 +534,12 @@ def _serve(
                 sockets,
                 should_stop=stop,
                 clock=WallClock(),  # simulation time 0 = now
-                duration_s=args.duration,
-                idle_timeout_s=args.orphan_timeout,
+                duration_s=launch.duration_s,
+                idle_timeout_s=launch.orphan_timeout_s,
             )
-        if args.orphan_timeout is not None and args.duration is None and not stop():
+        if launch.orphan_timeout_s is not None and launch.duration_s is None and not stop():
             logger.warning(
-                "no GCS traffic for %.1f s: exiting (orphan timeout)", args.orphan_timeout
+                "no GCS traffic for %.1f s: exiting (orphan timeout)", launch.orphan_timeout_s
             )
     except OSError as exc:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)

@@ -5,7 +5,7 @@ A participant like a vehicle (sysid 254): it binds a UDP port, prints one line
 messages (ICAO address, lat/lon degE7, altitude mm, heading cdeg,
 hor_velocity cm/s, validity flags) to whoever talked to it. In lockstep it
 advances only on the clock master's ``SYSTEM_TIME(time_unix_usec=0,
-time_boot_ms=T)`` and answers "done at T" (docs/CONTRACTS.md), so the manager
+time_boot_ms=T)`` and answers "done at T" (docs/lockstep.md), so the manager
 sees the same obstacle positions on every rerun. Because the manager takes
 obstacles from ADSB_VEHICLE on any link, a real ADS-B receiver works as well.
 
@@ -16,7 +16,11 @@ clock in real time; unsigned, wrongly signed and replayed input is refused
 and counted (only HEARTBEAT may arrive unsigned), so an unsigned or forged
 step request never moves its clock.
 
-Run it as ``python -m sim_vehicle.traffic --obstacle N,E,VN,VE ...``.
+Run it as ``python -m sim_vehicle.traffic --obstacle N,E,VN,VE ...``; its
+command line is built from a :class:`sim_vehicle.launch.TrafficLaunch` by
+:func:`sim_vehicle.launch.traffic_argv` and parsed back by :func:`parse_launch`.
+The library never prints or exits and reads the wall clock only through the
+clocks passed in; :func:`main` turns an error into one line and exit code 2.
 """
 
 from __future__ import annotations
@@ -26,17 +30,26 @@ import logging
 import math
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.link.vehicle_link import Home, LocalFrame
-from mavlayer.clock import WallClock, lockstep_target_ok, wall_s
+from mavlayer.clock import Clock, MonotonicClock, SystemClock, WallClock, lockstep_target_ok
 from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds, split_frames
 from mavlayer.errors import MavformError
+from mavlayer.geodesy import Home, LocalFrame
 from mavlayer.keyfile import KeyFileError, SecretKey, load_key_file
-from mavlayer.profile import TRAFFIC_COMPID, TRAFFIC_SYSID
+from mavlayer.profile import LOCKSTEP_UNIX_USEC, TRAFFIC_COMPID, TRAFFIC_SYSID
 from mavlayer.udp import UdpEndpoint, UdpError, parse_host_port
+from sim_vehicle.launch import (
+    DEFAULT_HOME,
+    DEFAULT_LISTEN,
+    DEFAULT_TRAFFIC_IDLE_TIMEOUT_S,
+    DEFAULT_TRAFFIC_RATE_HZ,
+    TrafficLaunch,
+    TrafficTrack,
+)
 
 log = logging.getLogger(__name__)
 
@@ -60,29 +73,26 @@ def _frame_msgid(frame: bytes | bytearray) -> int:
 
 
 class TrafficError(MavformError):
-    """Bad traffic configuration."""
+    """Bad traffic configuration or command line; the message is the one line printed."""
 
 
-@dataclass(frozen=True)
-class TrafficTrack:
-    """One obstacle flying at constant velocity in the scenario's NED frame."""
+class HomeLike(Protocol):
+    """A local frame's origin (:class:`mavlayer.geodesy.Home` or any with the same fields)."""
 
-    north_m: float
-    """Position north of home at t = 0, metres."""
-    east_m: float
-    """Position east of home at t = 0, metres."""
-    north_mps: float
-    """Velocity north, m/s."""
-    east_mps: float
-    """Velocity east, m/s."""
-    down_m: float = 0.0
-    """Height below home, metres (constant)."""
-    icao_address: int | None = None
-    """24-bit ICAO address (None: ICAO_BASE + index)."""
+    @property
+    def lat_deg(self) -> float:
+        """Latitude, degrees."""
+        ...
 
-    def position_at(self, t_s: float) -> tuple[float, float]:
-        """(north_m, east_m) at time ``t_s``."""
-        return self.north_m + self.north_mps * t_s, self.east_m + self.east_mps * t_s
+    @property
+    def lon_deg(self) -> float:
+        """Longitude, degrees."""
+        ...
+
+    @property
+    def alt_m(self) -> float:
+        """Altitude, metres."""
+        ...
 
 
 def parse_track(text: str) -> TrafficTrack:
@@ -100,7 +110,8 @@ def parse_track(text: str) -> TrafficTrack:
     if icao is not None and not 0 <= icao <= 0xFFFFFF:
         raise TrafficError(f"bad obstacle {text!r}: ICAO address out of 24 bits")
     values += [0.0] * (5 - len(values))
-    return TrafficTrack(*values, icao_address=icao)
+    north, east, north_mps, east_mps, down = values
+    return TrafficTrack(north, east, north_mps, east_mps, down, icao_address=icao)
 
 
 def parse_home(text: str) -> Home:
@@ -123,7 +134,8 @@ def adsb_message(
     outside +/-90 deg or an altitude beyond int32 millimetres).
     """
     north, east = track.position_at(t_s)
-    lat, lon, alt = frame.to_geodetic(north, east, track.down_m)
+    lat_a, lon_a, alt_a = frame.to_geodetic(north, east, track.down_m)
+    lat, lon, alt = float(lat_a), float(lon_a), float(alt_a)
     if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90.0):
         return None
     if not (math.isfinite(alt) and abs(alt) < 2.0e6):
@@ -155,16 +167,20 @@ class TrafficSource:
     def __init__(
         self,
         tracks: Sequence[TrafficTrack],
-        home: Home,
+        home: HomeLike,
         endpoint: UdpEndpoint,
         *,
-        rate_hz: float = 5.0,
+        rate_hz: float = DEFAULT_TRAFFIC_RATE_HZ,
         step_ms: int = 10,
         signing_key: SecretKey | None = None,
         lockstep: bool = False,
+        wall: MonotonicClock | None = None,
     ) -> None:
+        """``wall`` rate-limits the signing warnings and times the lockstep idle timeout
+        (default: the system's monotonic clock)."""
         if rate_hz <= 0.0 or step_ms <= 0:
             raise TrafficError("rate and step must be positive")
+        self._wall: MonotonicClock = wall if wall is not None else SystemClock()
         self.tracks = tuple(tracks)
         self.endpoint = endpoint
         self._sign_ms = 0
@@ -181,7 +197,7 @@ class TrafficSource:
         """SYSTEM_TIME frames (lockstep step requests) refused by signing."""
         self._signing_logged = 0
         self._signing_log_s = -SIGNING_LOG_INTERVAL_S
-        self.frame = LocalFrame(home)
+        self.frame = LocalFrame(home.lat_deg, home.lon_deg, home.alt_m)
         self.period_ms = max(step_ms, round(1000.0 / rate_hz))
         self.step_ms = step_ms
         self.time_ms = 0
@@ -227,7 +243,10 @@ class TrafficSource:
         """Process one datagram; returns T of a lockstep SYSTEM_TIME(0, T) if it held one."""
         lockstep_t: int | None = None
         for msg in self._decode(data):
-            if msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME and msg.time_unix_usec == 0:
+            if (
+                msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME
+                and msg.time_unix_usec == LOCKSTEP_UNIX_USEC
+            ):
                 lockstep_t = int(msg.time_boot_ms)
         return lockstep_t
 
@@ -256,7 +275,7 @@ class TrafficSource:
         stats = self.codec.stats
         if stats.signature_rejected == self._signing_logged:
             return
-        now_s = wall_s()
+        now_s = self._wall.monotonic_s()
         if now_s - self._signing_log_s < SIGNING_LOG_INTERVAL_S:
             return
         self._signing_log_s = now_s
@@ -269,12 +288,13 @@ class TrafficSource:
             self.steps_refused,
         )
 
-    def run_lockstep(self, idle_timeout_s: float = 30.0) -> None:
+    def run_lockstep(self, idle_timeout_s: float = DEFAULT_TRAFFIC_IDLE_TIMEOUT_S) -> None:
         """Serve the clock master until it goes quiet for ``idle_timeout_s`` (wall)."""
-        last_s = wall_s()
-        while wall_s() - last_s < idle_timeout_s:
+        wall = self._wall
+        last_s = wall.monotonic_s()
+        while wall.monotonic_s() - last_s < idle_timeout_s:
             for data, _addr in self.endpoint.receive(timeout_s=0.5):
-                last_s = wall_s()
+                last_s = wall.monotonic_s()
                 t_ms = self.handle(data)
                 if t_ms is not None:
                     self.serve_step(t_ms)
@@ -292,26 +312,38 @@ class TrafficSource:
         self._broadcast(self.codec.mav.system_time_encode(0, t_ms))
         return True
 
-    def run_realtime(self, duration_s: float | None = None) -> None:
-        """Send at the wall clock's pace (for ``duration_s`` or forever)."""
-        clock = WallClock()
+    def run_realtime(self, clock: Clock, duration_s: float | None = None) -> None:
+        """Send at ``clock``'s pace (a WallClock), for ``duration_s`` or forever."""
         while duration_s is None or clock.now_s() < duration_s:
             for data, _addr in self.endpoint.receive(timeout_s=self.step_ms * 1e-3):
                 self.handle(data)
             self.advance_to_ms(int(clock.now_s() * 1000.0))
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> Any:  # one line, no usage dump
+        raise TrafficError(message)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Arguments of the traffic source."""
-    parser = argparse.ArgumentParser(prog="mavform traffic", description=__doc__.split("\n")[0])
-    parser.add_argument("--listen", default="127.0.0.1:0", help="HOST:PORT to bind")
-    parser.add_argument("--home", default="47.397742,8.545594,488.0", help="LAT,LON,ALT")
+    parser = _Parser(prog="mavform traffic", description=__doc__.split("\n")[0])
+    parser.add_argument(
+        "--listen", default=f"{DEFAULT_LISTEN[0]}:{DEFAULT_LISTEN[1]}", help="HOST:PORT to bind"
+    )
+    parser.add_argument(
+        "--home",
+        default=f"{DEFAULT_HOME.lat_deg!r},{DEFAULT_HOME.lon_deg!r},{DEFAULT_HOME.alt_m!r}",
+        help="LAT,LON,ALT",
+    )
     parser.add_argument(
         "--obstacle", action="append", default=[], help="N,E,VN,VE[,DOWN[,ICAO]] (repeatable)"
     )
-    parser.add_argument("--rate-hz", type=float, default=5.0, help="ADSB_VEHICLE rate")
+    parser.add_argument(
+        "--rate-hz", type=float, default=DEFAULT_TRAFFIC_RATE_HZ, help="ADSB_VEHICLE rate"
+    )
     parser.add_argument("--lockstep", action="store_true", help="advance only on SYSTEM_TIME")
-    parser.add_argument("--idle-timeout-s", type=float, default=30.0)
+    parser.add_argument("--idle-timeout-s", type=float, default=DEFAULT_TRAFFIC_IDLE_TIMEOUT_S)
     parser.add_argument("--duration-s", type=float, default=None)
     parser.add_argument(
         "--signing-key-file",
@@ -321,36 +353,67 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the traffic source process."""
+def parse_launch(argv: Sequence[str] | None = None) -> TrafficLaunch:
+    """Parse a traffic-source command line (the inverse of :func:`sim_vehicle.launch.traffic_argv`).
+
+    Raises :class:`TrafficError` (its message is the one line printed).
+    """
     args = build_parser().parse_args(argv)
+    tracks = tuple(parse_track(t) for t in args.obstacle)
+    home = parse_home(args.home)
     try:
-        tracks = [parse_track(t) for t in args.obstacle]
-        home = parse_home(args.home)
-        host, port = parse_host_port(args.listen)
-        key = load_key_file(args.signing_key_file) if args.signing_key_file else None
-        endpoint = UdpEndpoint(host, port)
-    except (TrafficError, UdpError, KeyFileError) as exc:
+        listen = parse_host_port(args.listen)
+    except UdpError as exc:
+        raise TrafficError(str(exc)) from None
+    return TrafficLaunch(
+        tracks=tracks,
+        home=home,
+        listen=listen,
+        rate_hz=args.rate_hz,
+        lockstep=args.lockstep,
+        idle_timeout_s=args.idle_timeout_s,
+        duration_s=args.duration_s,
+        signing_key_file=Path(args.signing_key_file) if args.signing_key_file else None,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the traffic source process: 0 done, 2 bad usage or failure (one line)."""
+    try:
+        return _serve(parse_launch(argv))
+    except (MavformError, OSError) as exc:
         print(f"mavform traffic: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        return 0
+
+
+def _serve(launch: TrafficLaunch) -> int:
+    """Bind, print the port line, then fly the tracks until the run ends."""
+    try:
+        key = load_key_file(launch.signing_key_file) if launch.signing_key_file else None
+    except KeyFileError as exc:
+        raise TrafficError(str(exc)) from None
+    try:
+        endpoint = UdpEndpoint(*launch.listen)
+    except UdpError as exc:
+        raise TrafficError(str(exc)) from None
     with endpoint:
         bound_host, bound_port = endpoint.address
         print(f"traffic listening on {bound_host}:{bound_port}", flush=True)
         source = TrafficSource(
-            tracks,
-            home,
+            launch.tracks,
+            launch.home,
             endpoint,
-            rate_hz=args.rate_hz,
+            rate_hz=launch.rate_hz,
             signing_key=key,
-            lockstep=args.lockstep,
+            lockstep=launch.lockstep,
+            wall=SystemClock(),
         )
-        try:
-            if args.lockstep:
-                source.run_lockstep(args.idle_timeout_s)
-            else:
-                source.run_realtime(args.duration_s)
-        except KeyboardInterrupt:
-            return 0
+        if launch.lockstep:
+            source.run_lockstep(launch.idle_timeout_s)
+        else:
+            source.run_realtime(WallClock(), launch.duration_s)
     return 0
 
 

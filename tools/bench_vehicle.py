@@ -35,10 +35,12 @@ from pathlib import Path
 from mavlayer.clock import wall_s
 from mavlayer.codec import MavlinkCodec
 from mavlayer.udp import UdpEndpoint
+from sim_vehicle.launch import VehicleLaunch, VehicleStart, vehicle_argv
 
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_vehicle.json"
 LOCKSTEP_RESULTS = RESULTS.with_name("bench_vehicle_lockstep.json")
 TICK_TIMEOUT_S = 5.0
+SIM_VEHICLE = [sys.executable, "-m", "sim_vehicle.cli"]
 """A tick whose "done" has not come back after this long fails the benchmark."""
 
 
@@ -55,7 +57,7 @@ def measure(seconds: float) -> dict[str, object]:
     codec = MavlinkCodec(255, 190)
     host, port = gcs.address
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_vehicle.cli", "--sysid", "1", "--out", f"{host}:{port}"],
+        vehicle_argv(VehicleLaunch((VehicleStart(1),), outs=((host, port),)), SIM_VEHICLE),
         stdout=subprocess.PIPE,
         text=True,
     )
@@ -101,7 +103,7 @@ def measure_lockstep(ticks: int, tick_ms: int) -> dict[str, object]:
     codec = MavlinkCodec(255, 190)
     mav = codec.mav
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_vehicle.cli", "--sysid", "1", "--lockstep"],
+        vehicle_argv(VehicleLaunch((VehicleStart(1),), lockstep=True), SIM_VEHICLE),
         stdout=subprocess.PIPE,
         text=True,
     )

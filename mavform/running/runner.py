@@ -34,14 +34,13 @@ run directory, so that a new manager can be attached after a crash.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
 import re
 import select
-import shutil
 import subprocess
-import sys
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -56,7 +55,9 @@ from mavform.running.manager import Bus, FilterFactory, Manager, ManagerConfig, 
 from mavform.scenario.loader import Scenario
 from mavlayer.clock import wall_s
 from mavlayer.errors import MavformError
+from mavlayer.geodesy import Home
 from mavlayer.keyfile import KeyFileError, SecretKey, load_key_file
+from sim_vehicle import launch
 
 log = logging.getLogger(__name__)
 
@@ -118,10 +119,7 @@ def prepare_out_dir(out_dir: Path, force: bool) -> None:
 
 
 def _sim_vehicle_command() -> list[str]:
-    exe = shutil.which("sim-vehicle")
-    if exe is not None:
-        return [exe]
-    return [sys.executable, "-m", "sim_vehicle.cli"]
+    return launch.sim_vehicle_command()
 
 
 def _drain(stream: IO[str]) -> None:
@@ -304,20 +302,30 @@ def _vehicle_flags(
     signing_key_file: Path | None,
     orphan_timeout_s: float | None,
     config_file: Path | None,
-) -> list[str]:
-    """The flags every ``sim-vehicle`` of a run gets, hosted or not."""
-    flags: list[str] = []
-    if lockstep:
-        flags.append("--lockstep")
-    if not ftc:
-        flags.append("--no-ftc")
-    if signing_key_file is not None:
-        flags += ["--signing-key-file", str(signing_key_file)]
-    if orphan_timeout_s is not None:
-        flags += ["--orphan-timeout", repr(float(orphan_timeout_s))]
-    if config_file is not None:
-        flags.append(f"--config={config_file}")
-    return flags
+) -> launch.VehicleLaunch:
+    """The launch settings every ``sim-vehicle`` of a run gets, hosted or not.
+
+    Its vehicles, home and port are filled in by :func:`vehicle_argv` and :func:`host_argv`.
+    """
+    return launch.VehicleLaunch(
+        vehicles=(),
+        lockstep=lockstep,
+        ftc=ftc,
+        signing_key_file=signing_key_file,
+        orphan_timeout_s=None if orphan_timeout_s is None else float(orphan_timeout_s),
+        config_file=config_file,
+    )
+
+
+def _home(scenario: Scenario) -> Home:
+    home = scenario.home
+    return Home(home.lat_deg, home.lon_deg, home.alt_m)
+
+
+def _start(scenario: Scenario, sysid: int) -> launch.VehicleStart:
+    s = scenario.start_of(sysid)
+    speed = s.speed_mps if s.speed_mps is not None else scenario.leader.speed_mps
+    return launch.VehicleStart(sysid, s.north_m, s.east_m, s.heading_deg, speed)
 
 
 def vehicle_argv(
@@ -337,26 +345,23 @@ def vehicle_argv(
 
     ``start`` overrides the scenario's start (a respawn), ``port`` fixes the
     listening port (0 = a free one). Only the key file's *path* goes on the
-    command line (visible in ``ps``), never the key.
+    command line (visible in ``ps``), never the key. Built by
+    :func:`sim_vehicle.launch.vehicle_argv` from a :class:`sim_vehicle.launch.VehicleLaunch`.
     """
-    if start is None:
-        s = scenario.start_of(sysid)
-        speed = s.speed_mps if s.speed_mps is not None else scenario.leader.speed_mps
-        start = StartState(s.north_m, s.east_m, s.heading_deg, speed)
-    home = scenario.home
-    argv = [
-        *(command or _sim_vehicle_command()),
-        "--sysid",
-        str(sysid),
-        "--listen",
-        f"127.0.0.1:{int(port)}",
-        f"--home={home.lat_deg!r},{home.lon_deg!r},{home.alt_m!r}",
-        f"--north={start.north_m!r}",
-        f"--east={start.east_m!r}",
-        f"--heading={start.heading_deg!r}",
-        f"--speed={start.speed_mps!r}",
-    ]
-    return argv + _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file)
+    vehicle = (
+        _start(scenario, sysid)
+        if start is None
+        else launch.VehicleStart(
+            sysid, start.north_m, start.east_m, start.heading_deg, start.speed_mps
+        )
+    )
+    description = dataclasses.replace(
+        _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file),
+        vehicles=(vehicle,),
+        home=_home(scenario),
+        listen=(("127.0.0.1", int(port)),),
+    )
+    return launch.vehicle_argv(description, command)
 
 
 def host_argv(
@@ -375,18 +380,13 @@ def host_argv(
     Each vehicle gets its own free port on 127.0.0.1 and reports it on its
     own stdout line, in ``sysids`` order.
     """
-    home = scenario.home
-    argv = [
-        *(command or _sim_vehicle_command()),
-        "--listen",
-        "127.0.0.1:0",
-        f"--home={home.lat_deg!r},{home.lon_deg!r},{home.alt_m!r}",
-    ]
-    for sysid in sysids:
-        s = scenario.start_of(sysid)
-        speed = s.speed_mps if s.speed_mps is not None else scenario.leader.speed_mps
-        argv.append(f"--vehicle={sysid}:{s.north_m!r},{s.east_m!r},{s.heading_deg!r},{speed!r}")
-    return argv + _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file)
+    description = dataclasses.replace(
+        _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file),
+        vehicles=tuple(_start(scenario, sysid) for sysid in sysids),
+        home=_home(scenario),
+        listen=(("127.0.0.1", 0),),
+    )
+    return launch.vehicle_argv(description, command)
 
 
 def vehicle_groups(sysids: Sequence[int], vehicles_per_process: int) -> list[list[int]]:
@@ -402,27 +402,19 @@ def traffic_argv(
     scenario: Scenario, lockstep: bool, signing_key_file: Path | None = None
 ) -> list[str]:
     """The traffic source's command line for the scenario's obstacles."""
-    home = scenario.home
-    argv = [
-        sys.executable,
-        "-m",
-        "sim_vehicle.traffic",
-        "--listen",
-        "127.0.0.1:0",
-        # "--flag=value": a value starting with "-" (a south-west obstacle,
-        # a southern home) must not read as an option.
-        f"--home={home.lat_deg!r},{home.lon_deg!r},{home.alt_m!r}",
-    ]
-    for ob in scenario.obstacles:
-        argv.append(
-            f"--obstacle={ob.north_m!r},{ob.east_m!r},{ob.north_mps!r},{ob.east_mps!r},0.0,"
-            f"{ob.icao_address}"
-        )
-    if lockstep:
-        argv.append("--lockstep")
-    if signing_key_file is not None:
-        argv.append(f"--signing-key-file={signing_key_file}")
-    return argv
+    description = launch.TrafficLaunch(
+        tracks=tuple(
+            launch.TrafficTrack(
+                ob.north_m, ob.east_m, ob.north_mps, ob.east_mps, 0.0, ob.icao_address
+            )
+            for ob in scenario.obstacles
+        ),
+        home=_home(scenario),
+        listen=("127.0.0.1", 0),
+        lockstep=lockstep,
+        signing_key_file=signing_key_file,
+    )
+    return launch.traffic_argv(description)
 
 
 def load_signing_key(path: Path | None) -> SecretKey | None:
