@@ -174,13 +174,12 @@ class TrafficSource:
         step_ms: int = 10,
         signing_key: SecretKey | None = None,
         lockstep: bool = False,
-        wall: MonotonicClock | None = None,
+        wall: MonotonicClock,
     ) -> None:
-        """``wall`` rate-limits the signing warnings and times the lockstep idle timeout
-        (default: the system's monotonic clock)."""
+        """``wall`` rate-limits the signing warnings and times the lockstep idle timeout."""
         if rate_hz <= 0.0 or step_ms <= 0:
             raise TrafficError("rate and step must be positive")
-        self._wall: MonotonicClock = wall if wall is not None else SystemClock()
+        self._wall = wall
         self.tracks = tuple(tracks)
         self.endpoint = endpoint
         self._sign_ms = 0

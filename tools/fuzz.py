@@ -865,7 +865,10 @@ class TrafficTarget:
         self._endpoint = udp.UdpEndpoint("127.0.0.1", 0)
         home = link_mod.Home(47.397742, 8.545594, 488.0)
         track = traffic.parse_track("2070,368,-20,-5") if hasattr(traffic, "parse_track") else None
-        self.source = traffic.TrafficSource([track] if track else [], home, self._endpoint)
+        clock = _require("mavlayer.clock")
+        self.source = traffic.TrafficSource(
+            [track] if track else [], home, self._endpoint, wall=clock.SystemClock()
+        )
         self.link = LinkTarget(templates=("adsb",))
         self._n = 0
 
