@@ -16,6 +16,7 @@ always used; that keeps lockstep runs byte-identical.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -38,8 +39,9 @@ def coordinated_turn_rate_rps(
     ``min_speed_mps`` floors the speed (a near-stalled vehicle would otherwise
     turn infinitely fast).
     """
-    v = np.maximum(speed_mps, min_speed_mps) if min_speed_mps is not None else speed_mps
-    return gravity_mps2 * np.tan(bank_rad) / v  # type: ignore[no-any-return]
+    v: Any = np.maximum(speed_mps, min_speed_mps) if min_speed_mps is not None else speed_mps
+    rate: FloatArray = gravity_mps2 * np.tan(bank_rad) / v
+    return rate
 
 
 def coordinated_turn_rate_rps_scalar(

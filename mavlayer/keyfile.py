@@ -17,6 +17,7 @@ import re
 import secrets
 import stat
 from pathlib import Path
+from typing import NoReturn
 
 from mavlayer.errors import MavformError
 
@@ -67,7 +68,7 @@ class SecretKey:
     def __hash__(self) -> int:
         return hash(self.fingerprint)
 
-    def __reduce__(self) -> object:
+    def __reduce__(self) -> NoReturn:
         # Never pickle the secret (multiprocessing, caches): pass the file path instead.
         raise TypeError("SecretKey is not picklable; pass the key file path instead")
 

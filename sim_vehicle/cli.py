@@ -65,7 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``sim-vehicle`` argument parser."""
     p = _Parser(prog="sim-vehicle", description=__doc__.splitlines()[0])
     p.add_argument("--version", action="version", version=f"sim-vehicle {__version__}")
-    p.add_argument("--sysid", type=int, default=None, help="MAVLink system id, 1..250")
+    p.add_argument(
+        "--sysid", type=int, default=None, help=f"MAVLink system id, 1..{MAX_VEHICLE_SYSID}"
+    )
     p.add_argument(
         "--vehicle",
         action="append",

@@ -1,9 +1,9 @@
 """Traffic source: the scenario's obstacles flown at constant velocity, sent as ADSB_VEHICLE.
 
-A participant like a vehicle (sysid 254): it binds a UDP port, prints one line
-``traffic listening on 127.0.0.1:<port>`` and streams standard ADSB_VEHICLE
-messages (ICAO address, lat/lon degE7, altitude mm, heading cdeg,
-hor_velocity cm/s, validity flags) to whoever talked to it. In lockstep it
+A participant like a vehicle (sysid 254, ``mavlayer.profile.TRAFFIC_SYSID``): it
+binds a UDP port, prints one line ``traffic listening on 127.0.0.1:<port>`` and
+streams standard ADSB_VEHICLE messages (ICAO address, lat/lon degE7, altitude
+mm, heading cdeg, hor_velocity cm/s, validity flags) to whoever talked to it. In lockstep it
 advances only on the clock master's ``SYSTEM_TIME(time_unix_usec=0,
 time_boot_ms=T)`` and answers "done at T" (docs/lockstep.md), so the manager
 sees the same obstacle positions on every rerun. Because the manager takes
@@ -308,7 +308,7 @@ class TrafficSource:
             self.rejected += 1
             return False
         self.advance_to_ms(t_ms)
-        self._broadcast(self.codec.mav.system_time_encode(0, t_ms))
+        self._broadcast(self.codec.mav.system_time_encode(LOCKSTEP_UNIX_USEC, t_ms))
         return True
 
     def run_realtime(self, clock: Clock, duration_s: float | None = None) -> None:

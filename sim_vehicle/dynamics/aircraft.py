@@ -21,15 +21,14 @@ from mavlayer.flight import GRAVITY_MPS2
 
 STATE_NAMES: tuple[str, ...] = ("u", "alpha", "q", "theta", "beta", "p", "r", "phi")
 """Names of the 8 states, in order (perturbations from trim)."""
-INPUT_NAMES: tuple[str, ...] = ("elevator", "throttle", "aileron", "rudder")
-"""Names of the 4 inputs, in order (MAV_CMD_INJECT_FAILURE instances 1..4)."""
 
 N_STATES = 8
 N_INPUTS = 4
 
 # State indices, for readable code elsewhere.
 IDX_U, IDX_ALPHA, IDX_Q, IDX_THETA, IDX_BETA, IDX_P, IDX_R, IDX_PHI = range(8)
-# Input indices.
+# Input indices, in the paper's order; their names (and MAV_CMD_INJECT_FAILURE instances
+# 1..4) are mavlayer.profile.ACTUATOR_NAMES, kept there with the MAVLink profile.
 IDX_ELEVATOR, IDX_THROTTLE, IDX_AILERON, IDX_RUDDER = range(4)
 TRACKED_STATES: tuple[int, ...] = (IDX_U, IDX_THETA, IDX_BETA, IDX_PHI)
 """States tracked by the reference r = [u_ref, theta_ref, beta_ref, phi_ref]."""

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -67,6 +68,7 @@ from sim_vehicle.dynamics.nominal import (
 )
 
 _DEG = math.pi / 180.0
+_T = TypeVar("_T", bound=np.generic)
 # Columns of the stacked per-vehicle row [xm, x, r, 1, u].
 _XM = slice(0, N_STATES)
 _X = slice(N_STATES, 2 * N_STATES)
@@ -512,7 +514,7 @@ class Fleet:
     # -- read-only views ------------------------------------------------------------------------
 
     @staticmethod
-    def _ro(a: NDArray[np.generic]) -> NDArray[np.generic]:
+    def _ro(a: NDArray[_T]) -> NDArray[_T]:
         view = a.view()
         view.setflags(write=False)
         return view

@@ -300,12 +300,15 @@ class BatchedMrac:
 
     def gain_norm(self) -> NDArray[np.float64]:
         """Frobenius norm of each vehicle's Theta_hat (n,)."""
-        return np.sqrt(np.einsum("ijk,ijk->i", self.theta, self.theta))
+        norm: NDArray[np.float64] = np.sqrt(np.einsum("ijk,ijk->i", self.theta, self.theta))
+        return norm
 
     def gain_deviation(self) -> NDArray[np.float64]:
         """Frobenius norm of Theta_hat - Theta0 (n,): 0 for the fixed-gain baseline."""
-        return np.sqrt(np.einsum("ijk,ijk->i", self._dev, self._dev))
+        norm: NDArray[np.float64] = np.sqrt(np.einsum("ijk,ijk->i", self._dev, self._dev))
+        return norm
 
     def error_norm(self) -> NDArray[np.float64]:
         """Euclidean norm of the tracking error e = x - xm (n,)."""
-        return np.sqrt(np.einsum("ij,ij->i", self.error, self.error))
+        norm: NDArray[np.float64] = np.sqrt(np.einsum("ij,ij->i", self.error, self.error))
+        return norm

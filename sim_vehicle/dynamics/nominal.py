@@ -19,6 +19,7 @@ about 2.3). The design is therefore done in discrete time at the inner rate:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import scipy.linalg
@@ -59,7 +60,8 @@ class NominalDesign:
     def equilibrium(self, r: NDArray[np.float64]) -> NDArray[np.float64]:
         """Steady state of the reference model for a constant reference ``r`` (..., 4)."""
         gain = np.linalg.solve(np.eye(N_STATES) - self.am, self.bm)
-        return np.asarray(r, dtype=float) @ gain.T
+        xm: NDArray[np.float64] = np.asarray(r, dtype=float) @ gain.T
+        return xm
 
 
 def design_nominal(
@@ -97,4 +99,13 @@ def design_nominal(
     p = scipy.linalg.solve_discrete_lyapunov(am.T, np.diag(qd))
     for arr in (ad, bd, k, n, am, bm, p):
         arr.setflags(write=False)
-    return NominalDesign(dt_s=dt_s, ad=ad, bd=bd, k=k, n=n, am=am, bm=bm, p=p)
+    return NominalDesign(
+        dt_s=dt_s,
+        ad=ad,
+        bd=bd,
+        k=cast(NDArray[np.float64], k),
+        n=n,
+        am=am,
+        bm=bm,
+        p=cast(NDArray[np.float64], p),
+    )

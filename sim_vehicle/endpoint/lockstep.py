@@ -19,6 +19,7 @@ import logging
 from collections.abc import Sequence
 
 from mavlayer.clock import lockstep_target_ok
+from mavlayer.profile import LOCKSTEP_UNIX_USEC
 from mavlayer.udp import Address
 from sim_vehicle.endpoint import telemetry
 from sim_vehicle.endpoint.ports import SteppedHost
@@ -55,7 +56,7 @@ class Lockstep:
 
     def on_system_time(self, ep: VehicleEndpoint, msg: Message, addr: Address) -> None:
         """SYSTEM_TIME: with ``time_unix_usec`` 0 a step request to ``time_boot_ms``, noted."""
-        if int(msg.time_unix_usec) != 0:
+        if int(msg.time_unix_usec) != LOCKSTEP_UNIX_USEC:
             ep.counters.ignored_messages += 1  # an ordinary GCS time message
             return
         host = self._host

@@ -26,6 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavlayer.codec import MAVLinkMessage
 from mavlayer.modes import FlightMode
+from mavlayer.profile import LOCKSTEP_UNIX_USEC
 
 Fields = tuple[type[Any], tuple[Any, ...]]
 """A message class and its field values in constructor order (every field)."""
@@ -34,7 +35,7 @@ Fields = tuple[type[Any], tuple[Any, ...]]
 def build(fields: Fields) -> MAVLinkMessage:
     """The pymavlink message of a ``*_fields`` result."""
     msg_class, values = fields
-    return msg_class(*values)  # type: ignore[no-any-return]
+    return msg_class(*values)
 
 
 PWM_CENTER_US = 1500
@@ -400,7 +401,10 @@ def system_time_done(time_boot_ms: int) -> MAVLinkMessage:
 
 def system_time_done_fields(time_boot_ms: int) -> Fields:
     """:func:`system_time_done` as fields."""
-    return mavlink2.MAVLink_system_time_message, (0, clamp_int(time_boot_ms, 0, 2**32 - 1))
+    return mavlink2.MAVLink_system_time_message, (
+        LOCKSTEP_UNIX_USEC,
+        clamp_int(time_boot_ms, 0, 2**32 - 1),
+    )
 
 
 def named_value_float_fields(time_boot_ms: int, name: str, value: float) -> Fields:

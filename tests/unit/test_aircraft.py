@@ -5,12 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mavlayer.profile import ACTUATOR_NAMES
 from sim_vehicle.dynamics.aircraft import (
     IDX_AILERON,
+    IDX_ELEVATOR,
     IDX_P,
     IDX_PHI,
     IDX_RUDDER,
-    INPUT_NAMES,
+    IDX_THROTTLE,
     STATE_NAMES,
     AircraftModel,
     paper_input_matrix,
@@ -21,7 +23,15 @@ from sim_vehicle.dynamics.aircraft import (
 def test_shapes_names_and_block_structure() -> None:
     a, b = paper_state_matrix(), paper_input_matrix()
     assert a.shape == (8, 8) and b.shape == (8, 4)
-    assert len(STATE_NAMES) == 8 and len(INPUT_NAMES) == 4
+    assert len(STATE_NAMES) == 8 and len(ACTUATOR_NAMES) == b.shape[1]
+    # The MAVLink profile names the model's inputs in the model's order.
+    names = ("elevator", "throttle", "aileron", "rudder")
+    assert [ACTUATOR_NAMES.index(n) for n in names] == [
+        IDX_ELEVATOR,
+        IDX_THROTTLE,
+        IDX_AILERON,
+        IDX_RUDDER,
+    ]
     # Longitudinal and lateral blocks are decoupled.
     assert np.all(a[:4, 4:] == 0) and np.all(a[4:, :4] == 0)
     assert np.all(b[:4, 2:] == 0) and np.all(b[4:, :2] == 0)
