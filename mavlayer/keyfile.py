@@ -1,6 +1,6 @@
 """MAVLink 2 signing key files: load, generate, and keep the secret out of logs.
 
-DESIGN.md "MAVLink profile": a key file holds the 32-byte signing secret as
+docs/mavlink-profile.md (signing): a key file holds the 32-byte signing secret as
 64 hexadecimal characters on one line and must be readable by its owner
 only, as ssh insists for private keys. :func:`load_key_file` enforces both
 and raises :class:`KeyFileError` naming the file; :class:`SecretKey` carries

@@ -894,7 +894,7 @@ class VehicleTarget:
     """``VehicleHost.handle_datagram`` then, as ``run_lockstep`` does, ``finish_lockstep``.
 
     Two hosts take the inputs alternately: one verifies signatures (FUZZ_KEY,
-    unsigned HEARTBEAT allowed, as DESIGN.md permits) and one does not. Each
+    unsigned HEARTBEAT allowed, as docs/mavlink-profile.md permits) and one does not. Each
     input also moves time one inner step, so the vehicles keep flying.
     """
 

@@ -6,7 +6,7 @@ roll rate rad/s, yaw rate rad/s, bank rad), input
 ``[delta_e, delta_T, delta_a, delta_r]`` (elevator rad, throttle, aileron rad,
 rudder rad). ``A = blockdiag(Af, Al)``, ``B = blockdiag(Bf, Bl)`` with the
 printed values, except the lateral row 4, printed ``[0 0 1 0]`` (phi' = r) and
-corrected to ``phi' = p`` as EQUATIONS.md requires. The printed ``C`` is not
+corrected to ``phi' = p`` (docs/equations.md). The printed ``C`` is not
 needed by the state-feedback controller and is not reproduced.
 """
 
@@ -44,7 +44,7 @@ _AL = (
     (-0.732, -0.0143, -0.996, 0.0706),
     (-893.0, -9.059, 2.044, 0.0),
     (101.673, 0.0186, -1.283, 0.0),
-    # Printed [0 0 1 0]; corrected (EQUATIONS.md): phi' = p.
+    # Printed [0 0 1 0]; corrected (docs/equations.md): phi' = p.
     (0.0, 1.0, 0.0, 0.0),
 )
 _BF = (

@@ -1,7 +1,7 @@
 """Exact zero-order-hold discretisation of x' = A x + B u.
 
 The paper's plant is stiff under feedback (closed-loop poles near -300 rad/s,
-EQUATIONS.md), so explicit integrators need tiny steps. With the input held
+docs/equations.md), so explicit integrators need tiny steps. With the input held
 over a step (a sampled controller), the exact discrete plant is
 ``x[k+1] = Ad x[k] + Bd u[k]`` with ``[[Ad, Bd], [0, I]] = expm([[A, B], [0, 0]] dt)``.
 """

@@ -8,7 +8,7 @@ One inner step (``dt_s``, default 100 Hz) per call of :meth:`Fleet.step`:
 4. the exact ZOH plant (discretize.py) advances the 8 states (eq 4/6);
 5. the kinematics (kinematics.py, eq 1) advance position and heading.
 
-All of it is vectorised over the vehicle axis; see docs/CONTRACTS.md for the
+All of it is vectorised over the vehicle axis; see docs/architecture.md for the
 API. For speed on small fleets (numpy's per-call overhead dominates at n = 1)
 the state of each vehicle is one stacked row ``[xm, x, r, 1, u]`` (25): the
 MRAC regressor ``w = [x, r, 1]`` is a view of it and one stacked product (a
@@ -180,7 +180,7 @@ class MracStatus:
 
 
 class Fleet:
-    """n vehicles as arrays (docs/CONTRACTS.md). Not thread-safe."""
+    """n vehicles as arrays (docs/architecture.md). Not thread-safe."""
 
     def __init__(self, config: VehicleConfig, initial: Sequence[InitialState]) -> None:
         if len(initial) < 1:

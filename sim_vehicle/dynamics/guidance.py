@@ -1,4 +1,4 @@
-"""Onboard guidance: setpoints to the inner-loop reference r (EQUATIONS.md).
+"""Onboard guidance: setpoints to the inner-loop reference r (docs/equations.md).
 
 ``r = [u_ref, theta_ref, beta_ref, phi_ref]``: airspeed perturbation from
 trim, pitch, sideslip and bank. A velocity setpoint (speed, turn rate) uses

@@ -18,7 +18,7 @@ direct law: its Lyapunov argument needs the plant's input direction, and
 (``1 + x^T x + r^T r = w^T w`` of ``w_{k-1}``). With the discrete ``P``
 (about the continuous one divided by dt) and ``Bd`` (about ``B dt``),
 ``Bd^T P`` is close to the continuous ``B^T P``, so ``gamma`` keeps its
-continuous meaning (EQUATIONS.md's study used 20).
+continuous meaning (the study in docs/equations.md used 20).
 
 Robust modifications, and why:
 

@@ -1,8 +1,8 @@
 """Nominal inner-loop design: discrete LQR, reference model and Lyapunov P.
 
-The continuous LQR on the paper's plant (Bryson weights of EQUATIONS.md's
-"independent study") puts closed-loop poles near -325 rad/s. Computed at
-100 Hz and held (ZOH), that continuous gain is unstable (spectral radius
+The continuous LQR on the paper's plant (Bryson weights of the "independent
+study" in docs/equations.md) puts closed-loop poles near -325 rad/s. Computed
+at 100 Hz and held (ZOH), that continuous gain is unstable (spectral radius
 about 2.3). The design is therefore done in discrete time at the inner rate:
 
 - ``K`` from ``scipy.linalg.solve_discrete_are`` on the exact ZOH model
@@ -29,9 +29,9 @@ from sim_vehicle.dynamics.aircraft import N_INPUTS, N_STATES, TRACKED_STATES, Ai
 from sim_vehicle.dynamics.discretize import zoh
 
 BRYSON_MAX_STATES: tuple[float, ...] = (1.0, 0.1, 0.5, 0.1, 0.05, 0.5, 0.5, 0.05)
-"""Bryson's rule maximum state excursions (EQUATIONS.md, independent study)."""
+"""Bryson's rule maximum state excursions (docs/equations.md, independent study)."""
 BRYSON_MAX_INPUTS: tuple[float, ...] = (0.35, 0.5, 0.35, 0.35)
-"""Bryson's rule maximum inputs (EQUATIONS.md, independent study)."""
+"""Bryson's rule maximum inputs (docs/equations.md, independent study)."""
 LYAPUNOV_Q_IDENTITY: tuple[float, ...] = (1.0,) * 8
 """Q = I, the standard choice for the Lyapunov equation below eq 18."""
 

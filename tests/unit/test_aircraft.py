@@ -1,4 +1,4 @@
-"""The paper's aircraft model (Sec. IV) with EQUATIONS.md's correction."""
+"""The paper's aircraft model (Sec. IV) with the correction of docs/equations.md."""
 
 from __future__ import annotations
 
