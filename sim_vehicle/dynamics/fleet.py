@@ -180,7 +180,16 @@ class MracStatus:
 
 
 class Fleet:
-    """n vehicles as arrays (docs/architecture.md). Not thread-safe."""
+    """n vehicles as arrays (docs/architecture.md). Not thread-safe.
+
+    About 40 members, on purpose: 20 methods (the commands, faults and MRAC
+    switch per vehicle, :meth:`step` and its private stages) and 21 read-only
+    properties that are views of the state arrays (``north_m``,
+    ``bank_rad``, ...). The views are one job, reading the fleet, and stay on
+    the class (not a separate state object) because the endpoint reads them
+    for every vehicle at every telemetry step: a split would add an
+    attribute hop to that path without separating two jobs.
+    """
 
     def __init__(self, config: VehicleConfig, initial: Sequence[InitialState]) -> None:
         if len(initial) < 1:

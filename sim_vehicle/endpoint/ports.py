@@ -23,7 +23,11 @@ from sim_vehicle.endpoint.vehicle_endpoint import Message, VehicleEndpoint
 
 
 class FleetLike(Protocol):
-    """What the endpoint uses of :class:`sim_vehicle.dynamics.fleet.Fleet`."""
+    """What the endpoint uses of :class:`sim_vehicle.dynamics.fleet.Fleet`.
+
+    24 members because it mirrors the Fleet's read-only views one for one:
+    the telemetry reads each of them; the six methods are the commands.
+    """
 
     @property
     def n(self) -> int:
