@@ -1,7 +1,7 @@
 """Fuzz every parser that faces the network (issue 5, "Hostile input").
 
 Targets: the codec's ``decode`` (mavform/mavlink_codec.py), the vehicle's
-``handle_datagram`` (sim_vehicle/endpoint.py), the manager link's receive path
+``handle_datagram`` (sim_vehicle/endpoint/dispatch.py), the manager link's receive path
 (mavform/link.py, over a real loopback socket), the traffic source's receive
 path and the manager's ADS-B decode, and the bridge's frame splitter
 (mavform/bridge.py). A target whose module does not exist yet is skipped with
@@ -865,7 +865,10 @@ class TrafficTarget:
         self._endpoint = udp.UdpEndpoint("127.0.0.1", 0)
         home = link_mod.Home(47.397742, 8.545594, 488.0)
         track = traffic.parse_track("2070,368,-20,-5") if hasattr(traffic, "parse_track") else None
-        self.source = traffic.TrafficSource([track] if track else [], home, self._endpoint)
+        clock = _require("mavlayer.clock")
+        self.source = traffic.TrafficSource(
+            [track] if track else [], home, self._endpoint, wall=clock.SystemClock()
+        )
         self.link = LinkTarget(templates=("adsb",))
         self._n = 0
 
@@ -891,7 +894,7 @@ class VehicleTarget:
     """``VehicleHost.handle_datagram`` then, as ``run_lockstep`` does, ``finish_lockstep``.
 
     Two hosts take the inputs alternately: one verifies signatures (FUZZ_KEY,
-    unsigned HEARTBEAT allowed, as DESIGN.md permits) and one does not. Each
+    unsigned HEARTBEAT allowed, as docs/mavlink-profile.md permits) and one does not. Each
     input also moves time one inner step, so the vehicles keep flying.
     """
 
@@ -899,6 +902,7 @@ class VehicleTarget:
 
     def __init__(self) -> None:
         endpoint = _require("sim_vehicle.endpoint.host")
+        vehicle_endpoint = _require("sim_vehicle.endpoint.vehicle_endpoint")
         fleet_mod = _require("sim_vehicle.dynamics.fleet")
         codec_mod = _require("mavlayer.codec")
         params = _require("sim_vehicle.endpoint.params")
@@ -911,7 +915,7 @@ class VehicleTarget:
             codec = codec_mod.MavlinkCodec(VEHICLE_SYSID, 1, timestamp_fn=lambda: 0)
             if signed:
                 codec.setup_signing(FUZZ_KEY, allow_unsigned_callback=lambda msgid: msgid == 0)
-            ident = endpoint.VehicleIdentity(VEHICLE_SYSID, 47.397742, 8.545594, 488.0)
+            ident = vehicle_endpoint.VehicleIdentity(VEHICLE_SYSID, 47.397742, 8.545594, 488.0)
             cfg = fleet.config
             self.hosts.append(
                 endpoint.VehicleHost(
@@ -933,7 +937,7 @@ class VehicleTarget:
     def feed(self, data: bytes) -> bool:
         self._n += 1
         host = self.hosts[self._n % 2]
-        link = host.links[0]
+        link = host.endpoints[0]
         before = link.codec.stats.messages
         host.handle_datagram(data, self._addr)
         if host.pending_lockstep_ms() is not None:
@@ -971,7 +975,7 @@ class VehicleTarget:
         return None
 
     def rejected(self) -> int:
-        return sum(h.links[0].rejected for h in self.hosts)
+        return sum(h.endpoints[0].rejected for h in self.hosts)
 
     def close(self) -> None:
         pass
