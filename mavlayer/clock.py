@@ -3,7 +3,9 @@
 Nothing else in the code base reads the wall clock. Simulation time (the
 vehicles' ``time_boot_ms``, the manager's tick times, every timestamp that
 lands in a log) comes from a :class:`Clock`; wall time is read only here, for
-timeouts on sockets and for measuring how fast a run went.
+timeouts on sockets and for measuring how fast a run went, and reaches the
+rest of the code as a :class:`HostClock` passed in (:data:`SYSTEM_CLOCK` by
+default).
 """
 
 from __future__ import annotations
@@ -27,6 +29,47 @@ def wall_sleep_s(duration_s: float) -> None:
 def unix_time_s() -> float:
     """Seconds since the Unix epoch (tlog timestamps, SYSTEM_TIME, run names)."""
     return time.time()
+
+
+class HostClock(Protocol):
+    """The host's real clocks, handed to whatever needs them (constructors, arguments).
+
+    Timeouts, deadlines, speed measurements, run names and signing
+    timestamps read the host through one of these, so that only this module
+    reads the wall clock and a test can pass a fake that never sleeps.
+    """
+
+    def now_s(self) -> float:
+        """Monotonic wall time in seconds from an arbitrary origin (timeouts, speed)."""
+        ...
+
+    def unix_s(self) -> float:
+        """Seconds since the Unix epoch (tlog stamps, command timestamps, signing)."""
+        ...
+
+    def sleep_s(self, duration_s: float) -> None:
+        """Block for ``duration_s`` of wall time (no-op when not positive)."""
+        ...
+
+
+class SystemClock:
+    """The real :class:`HostClock`: :func:`wall_s`, :func:`unix_time_s`, :func:`wall_sleep_s`."""
+
+    def now_s(self) -> float:
+        """Monotonic wall time, seconds."""
+        return wall_s()
+
+    def unix_s(self) -> float:
+        """Seconds since the Unix epoch."""
+        return unix_time_s()
+
+    def sleep_s(self, duration_s: float) -> None:
+        """Sleep on the wall clock."""
+        wall_sleep_s(duration_s)
+
+
+SYSTEM_CLOCK: HostClock = SystemClock()
+"""The host's clocks; the default of every constructor that takes a :class:`HostClock`."""
 
 
 class Clock(Protocol):

@@ -10,10 +10,15 @@ function passed in, so that lockstep runs are deterministic.
 Bad input is counted, never raised: garbage prefixes, bad CRCs, truncated
 frames and rejected signatures each have a counter in :class:`CodecStats`.
 
-Hot telemetry can skip pymavlink's message objects: :meth:`MavlinkCodec.encode_fields`
-packs a message class's fields straight into a MAVLink 2 frame with a cached
-``struct`` layout (byte-identical to pymavlink's ``pack``, about ten times
-cheaper). With signing on it falls back to pymavlink, which signs.
+Hot telemetry can skip pymavlink's message objects both ways.
+:meth:`MavlinkCodec.encode_fields` packs a message class's fields straight
+into a MAVLink 2 frame with a cached ``struct`` layout (byte-identical to
+pymavlink's ``pack``, about ten times cheaper); with signing on it falls back
+to pymavlink, which signs. :class:`FieldDecoder` is the receive side: it
+checks each unsigned MAVLink 2 frame's CRC and unpacks only the fields its
+reader asked for, and hands everything else (signed frames, MAVLink 1,
+garbage, unknown ids) to pymavlink's checked parser, so that both paths give
+the reader the same values and the codec's counters stay the same.
 """
 
 from __future__ import annotations
@@ -22,13 +27,14 @@ import hashlib
 import hmac
 import logging
 import struct
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from operator import attrgetter, itemgetter
 from typing import Any, TypeAlias
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavlayer.clock import unix_time_s
+from mavlayer.clock import SYSTEM_CLOCK
 from mavlayer.errors import MavformError
 
 logger = logging.getLogger(__name__)
@@ -54,11 +60,11 @@ _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 
 
-def _crc16_slow(data: bytes) -> int:
+def _crc16_slow(data: bytes | bytearray) -> int:
     return int(mavlink2.x25crc(data).crc)
 
 
-_crc16_mcrf4xx: Callable[[bytes], int] = (
+_crc16_mcrf4xx: Callable[[bytes | bytearray], int] = (
     _crc16_slow if mavlink2.mcrf4xx is None else lambda data: mavlink2.mcrf4xx(data, 0xFFFF)
 )
 """X.25 / MCRF4XX CRC from 0xFFFF: pymavlink's, through fastcrc (its dependency) when present."""
@@ -95,9 +101,13 @@ class FastLayout:
         )
 
 
-def unix_signing_timestamp() -> int:
-    """The MAVLink signing timestamp of the wall clock (10 us since 2015)."""
-    return int((unix_time_s() - SIGNING_EPOCH_UNIX_S) * 100_000)
+def signing_timestamp_from_unix(unix_s: Callable[[], float]) -> Callable[[], int]:
+    """A signing timestamp function (10 us since 2015) from a Unix-time clock (real time)."""
+
+    def timestamp() -> int:
+        return int((unix_s() - SIGNING_EPOCH_UNIX_S) * 100_000)
+
+    return timestamp
 
 
 def signing_timestamp_from_seconds(clock_s: Callable[[], float]) -> Callable[[], int]:
@@ -188,8 +198,9 @@ class MavlinkCodec:
     """MAVLink 2 codec for one (sysid, compid): bytes <-> pymavlink messages.
 
     ``timestamp_fn`` gives the signing timestamp (10 us units) for outgoing
-    signed frames; the default follows the wall clock, lockstep passes
-    :func:`signing_timestamp_from_seconds` of its simulation clock.
+    signed frames; the default follows the host's Unix time
+    (:func:`signing_timestamp_from_unix` of :data:`mavlayer.clock.SYSTEM_CLOCK`),
+    lockstep passes :func:`signing_timestamp_from_seconds` of its simulation clock.
     """
 
     def __init__(
@@ -203,7 +214,7 @@ class MavlinkCodec:
             raise CodecError(f"sysid/compid out of range: {sysid}/{compid}")
         self._mav = _CheckedMAVLink(_NullFile(), srcSystem=sysid, srcComponent=compid)
         self._mav.robust_parsing = True
-        self._timestamp_fn = timestamp_fn or unix_signing_timestamp
+        self._timestamp_fn = timestamp_fn or signing_timestamp_from_unix(SYSTEM_CLOCK.unix_s)
         self._layouts: dict[type[Any], FastLayout] = {}
         self.stats = CodecStats()
 
@@ -451,3 +462,149 @@ def split_frames(data: bytes) -> list[bytearray] | None:
 
 def _refuse_unsigned(_mav: object, _msgid: int) -> bool:
     return False
+
+
+MessageHandler = Callable[[int, int, int, "tuple[Any, ...] | None", "bytes | bytearray"], None]
+"""Called once per valid message: (msg id, source system, source component, the values of
+the fields asked for (in the order asked; char arrays as ``str``) or None for a message
+whose fields were not asked for, the whole frame as received)."""
+
+
+@dataclass(frozen=True)
+class _FieldSpec:
+    """How the fast path checks and (for selected ids) unpacks one message id."""
+
+    size: int
+    """Full payload size; MAVLink 2 trims trailing zeros, so shorter payloads are padded."""
+    crc_extra: bytes
+    unpack: Callable[[Any], tuple[Any, ...]] | None
+    """The message's wire ``struct`` unpack, or None: checked and counted, not decoded."""
+    pick: Callable[[tuple[Any, ...]], tuple[Any, ...]] | None
+    """Wire-order values -> the selected fields, in the order they were asked for."""
+    texts: tuple[int, ...]
+    """Positions (in the selected order) of char arrays, turned into ``str`` as pymavlink does."""
+
+
+def _tuple_getter(get: Callable[[Any], Any], n: int) -> Callable[[Any], tuple[Any, ...]]:
+    """``get`` (an item/attr getter of ``n`` names) made to return a tuple even when n == 1."""
+    if n > 1:
+        return get
+
+    def one(obj: Any) -> tuple[Any, ...]:
+        return (get(obj),)
+
+    return one
+
+
+def _text_of(raw: bytes | bytearray) -> str:
+    """A NUL-padded MAVLink char array as text, exactly as pymavlink decodes it."""
+    return bytes(raw).split(b"\0", 1)[0].decode("ascii", "replace")
+
+
+class FieldDecoder:
+    """The receive fast path: CRC-check each frame, then unpack only the fields a reader uses.
+
+    ``fields`` maps each message id the reader handles to the field names it
+    reads. :meth:`decode` calls ``handler`` once per valid message of a
+    datagram, in order. Unsigned MAVLink 2 frames of the common dialect are
+    checked here as pymavlink checks them (CRC with the message's CRC extra,
+    payloads trimmed of trailing zeros padded back, longer ones cut) without
+    building message objects; anything else (signing on, MAVLink 1,
+    incompatibility flags, unknown ids, garbage, a truncated tail) goes
+    through :meth:`MavlinkCodec.decode`. Both paths give the same values and
+    count into the same :class:`CodecStats`.
+    """
+
+    def __init__(self, codec: MavlinkCodec, fields: Mapping[int, Sequence[str]]) -> None:
+        self._codec = codec
+        self._fields = {int(msg_id): tuple(names) for msg_id, names in fields.items()}
+        for msg_id, names in self._fields.items():
+            if not names:
+                raise CodecError(f"message {msg_id}: no fields selected")
+        self._getters = {
+            msg_id: _tuple_getter(attrgetter(*names), len(names))
+            for msg_id, names in self._fields.items()
+        }
+        self._specs: dict[int, _FieldSpec | None] = {}
+
+    @property
+    def codec(self) -> MavlinkCodec:
+        """The codec whose parser, identity and counters this decoder uses."""
+        return self._codec
+
+    def _spec(self, msg_id: int) -> _FieldSpec | None:
+        """The fast-path spec of ``msg_id`` (cached); None for ids outside the dialect."""
+        specs = self._specs
+        if msg_id in specs:
+            return specs[msg_id]
+        cls = mavlink2.mavlink_map.get(msg_id)
+        spec: _FieldSpec | None = None
+        if cls is not None:
+            extra = bytes([cls.crc_extra])
+            names = self._fields.get(msg_id)
+            if names is None:
+                spec = _FieldSpec(cls.unpacker.size, extra, None, None, ())
+            else:
+                wire = list(cls.ordered_fieldnames)
+                types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+                pick = _tuple_getter(itemgetter(*(wire.index(n) for n in names)), len(names))
+                texts = tuple(k for k, n in enumerate(names) if types[n] == "char")
+                spec = _FieldSpec(cls.unpacker.size, extra, cls.unpacker.unpack, pick, texts)
+        specs[msg_id] = spec
+        return spec
+
+    def decode(self, datagram: bytes | bytearray, handler: MessageHandler) -> None:
+        """Decode one datagram, calling ``handler`` for each valid message in it.
+
+        ``handler`` must not raise: an exception would drop the rest of the
+        datagram (readers count and swallow their own rejections).
+        """
+        codec = self._codec
+        frames = None if codec.signing_enabled else split_frames(bytes(datagram))
+        if frames is None:
+            # Signed frames, garbage or a truncated tail: pymavlink's checked parser.
+            self._decode_checked(bytes(datagram), handler)
+            return
+        codec.stats.datagrams += 1
+        for frame in frames:
+            self._decode_frame(frame, handler)
+
+    def _decode_checked(self, data: bytes, handler: MessageHandler) -> None:
+        getters = self._getters
+        for msg in self._codec.decode(data):
+            msg_id = msg.get_msgId()
+            getter = getters.get(msg_id)
+            values = getter(msg) if getter is not None else None
+            handler(msg_id, msg.get_srcSystem(), msg.get_srcComponent(), values, msg.get_msgbuf())
+
+    def _decode_frame(self, frame: bytearray, handler: MessageHandler) -> None:
+        """One whole frame of a clean datagram: fast when it can, checked parser otherwise."""
+        if frame[0] != MAVLINK2_STX or frame[2]:
+            self._decode_checked(bytes(frame), handler)
+            return
+        msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
+        spec = self._spec(msg_id)
+        if spec is None:
+            self._decode_checked(bytes(frame), handler)
+            return
+        end = 10 + frame[1]
+        stats = self._codec.stats
+        if _crc16_mcrf4xx(frame[1:end] + spec.crc_extra) != frame[end] | frame[end + 1] << 8:
+            stats.bad_crc += 1
+            return
+        stats.messages += 1
+        values: tuple[Any, ...] | None = None
+        if spec.unpack is not None and spec.pick is not None:
+            payload = frame[10:end]
+            missing = spec.size - len(payload)
+            if missing > 0:
+                payload += bytes(missing)
+            elif missing < 0:
+                del payload[spec.size :]
+            values = spec.pick(spec.unpack(payload))
+            if spec.texts:
+                picked = list(values)
+                for k in spec.texts:
+                    picked[k] = _text_of(picked[k])
+                values = tuple(picked)
+        handler(msg_id, frame[5], frame[6], values, frame)

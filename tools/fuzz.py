@@ -790,26 +790,29 @@ class CodecTarget:
 
 
 class LinkTarget:
-    """``VehicleLink.receive``: datagrams sent to the link's socket over loopback."""
+    """``VehicleConnection.receive``: datagrams sent to the manager's socket over loopback."""
 
     def __init__(self, templates: tuple[str, ...] = MANAGER_TEMPLATES) -> None:
-        link_mod = _require("mavform.link.vehicle_link")
+        connection = _require("mavform.link.connection")
+        session_mod = _require("mavform.link.session")
+        frame_mod = _require("mavform.link.local_frame")
         self.profile = Profile(GCS_SYSID, 2, 1, templates)
         self._peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._peer.bind(("127.0.0.1", 0))
         self._peer.setblocking(False)
         port = self._peer.getsockname()[1]
-        home = link_mod.Home(47.397742, 8.545594, 488.0)
-        cfg = link_mod.LinkConfig(sysid=2, host="127.0.0.1", port=port, home=home)
-        self.link = link_mod.VehicleLink(cfg)
-        self._addr = self.link._sock.getsockname()
+        home = frame_mod.Home(47.397742, 8.545594, 488.0)
+        cfg = session_mod.SessionConfig(sysid=2, home=home)
+        self.connection = connection.open_udp_connection(cfg, "127.0.0.1", port)
+        self.link = self.connection.session
+        self._addr = self.connection.transport.local_address
         self._now_s = 0.0
         self._bad = ""
 
     def feed(self, data: bytes) -> bool:
         before = self.link.counters.rx_messages
         self._peer.sendto(data, self._addr)
-        self.link.receive(self._now_s)
+        self.connection.receive(self._now_s)
         self._now_s += 0.01
         self.link.update(self._now_s)
         with contextlib.suppress(BlockingIOError):
@@ -847,7 +850,7 @@ class LinkTarget:
         return c.rx_bad + c.rx_rejected + c.rx_foreign
 
     def close(self) -> None:
-        self.link.close()
+        self.connection.close()
         self._peer.close()
 
 
@@ -858,12 +861,12 @@ class TrafficTarget:
     def __init__(self) -> None:
         traffic = _require("sim_vehicle.traffic")
         udp = _require("mavlayer.udp")
-        link_mod = _require("mavform.link.vehicle_link")
+        frame_mod = _require("mavform.link.local_frame")
         self.profile = Profile(
             TRAFFIC_SYSID, GCS_SYSID, GCS_COMPID, ("adsb", "adsb", "adsb", "system_time")
         )
         self._endpoint = udp.UdpEndpoint("127.0.0.1", 0)
-        home = link_mod.Home(47.397742, 8.545594, 488.0)
+        home = frame_mod.Home(47.397742, 8.545594, 488.0)
         track = traffic.parse_track("2070,368,-20,-5") if hasattr(traffic, "parse_track") else None
         self.source = traffic.TrafficSource([track] if track else [], home, self._endpoint)
         self.link = LinkTarget(templates=("adsb",))

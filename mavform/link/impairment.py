@@ -360,7 +360,7 @@ def is_lockstep_control(datagram: bytes) -> bool:
         return False
     head = bytes(datagram[start : start + min(length, 8)]).ljust(8, b"\x00")
     (time_unix_usec,) = struct.unpack("<Q", head)
-    return time_unix_usec == 0
+    return bool(time_unix_usec == 0)
 
 
 _MAX_FRAMES_WALKED = 256

@@ -30,13 +30,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.laws.controller import ControllerOutput, FormationController
 from mavform.laws.signals import Obstacle
-from mavform.link.vehicle_link import (
-    DatagramFilter,
-    Home,
-    LinkConfig,
-    TrafficReport,
-    VehicleLink,
-)
+from mavform.link.connection import VehicleConnection, open_udp_connection
+from mavform.link.local_frame import Home, LocalFrame
+from mavform.link.messages import TrafficReport
+from mavform.link.session import DatagramFilter, SessionConfig, VehicleSession
 from mavform.outputs.files import (
     LOCKSTEP_EPOCH_UNIX_S,
     EventLog,
@@ -165,11 +162,14 @@ class Manager:
         self.wall_clock: WallClock | None = None
         self._now_s = 0.0
         home = Home(scenario.home.lat_deg, scenario.home.lon_deg, scenario.home.alt_m)
+        frame = LocalFrame(home)
         self.events = EventLog(out_dir / "events.jsonl")
         self.timeseries = TimeseriesWriter(out_dir / "timeseries.csv")
         epoch = LOCKSTEP_EPOCH_UNIX_S if cfg.lockstep else unix_time_s()
         self.tlogs: dict[int, TlogWriter] = {}
-        self.links: dict[int, VehicleLink] = {}
+        self.sessions: dict[int, VehicleSession] = {}
+        """The MAVLink session with each vehicle, by sysid."""
+        connections: dict[int, VehicleConnection] = {}
         self._link_events: list[dict[str, object]] = []
         """Link events since the last tick, logged in sysid order (arrival order varies)."""
         for sysid in scenario.sysids:
@@ -189,31 +189,39 @@ class Manager:
                 kwargs["rx_filter"] = rx
             if signing_key is not None:
                 kwargs["codec"] = self._signing_codec(signing_key)
-            self.links[sysid] = VehicleLink(
-                LinkConfig(
+            conn = open_udp_connection(
+                SessionConfig(
                     sysid,
-                    host,
-                    port,
                     home,
                     profile=cfg.profile,
                     setpoint_rate_hz=cfg.tick_hz,
                     map_vehicle_clock=not cfg.lockstep,
                 ),
+                host,
+                port,
                 frame_sink=sink,
                 event_sink=self._link_events.append,
+                frame=frame,
                 **kwargs,
             )
-        self.traffic_link: VehicleLink | None = None
+            connections[sysid] = conn
+            self.sessions[sysid] = conn.session
+        self.traffic_session: VehicleSession | None = None
+        traffic_conn: VehicleConnection | None = None
         if traffic is not None:
             traffic_kwargs: dict[str, Any] = {}
             if signing_key is not None:
                 # The traffic source signs too (and refuses unsigned step requests).
                 traffic_kwargs["codec"] = self._signing_codec(signing_key)
-            self.traffic_link = VehicleLink(
-                LinkConfig(TRAFFIC_SYSID, traffic[0], traffic[1], home, fly=False),
+            traffic_conn = open_udp_connection(
+                SessionConfig(TRAFFIC_SYSID, home, fly=False),
+                traffic[0],
+                traffic[1],
                 event_sink=None,
+                frame=frame,
                 **traffic_kwargs,
             )
+            self.traffic_session = traffic_conn.session
         self._traffic: dict[int, TrafficReport] = {}
         self._faults_done: set[int] = set()
         self._clears_done: set[int] = set()
@@ -229,17 +237,13 @@ class Manager:
         self._to_record: tuple[float, ControllerOutput, dict[int, Any]] | None = None
         self._pending_rows: list[list[object]] = []
         """This tick's timeseries rows, formatted while the participants step (lockstep)."""
-        self._vehicle_plist: list[tuple[int, VehicleLink]] = list(self.links.items())
+        self._vehicle_plist: list[tuple[int, VehicleConnection]] = list(connections.items())
         self._plist = list(self._vehicle_plist)
-        if self.traffic_link is not None:
-            self._plist.append((TRAFFIC_SYSID, self.traffic_link))
+        if traffic_conn is not None:
+            self._plist.append((TRAFFIC_SYSID, traffic_conn))
         step = max(0, cfg.traffic_step_ms)
         self._traffic_every_ms = -(-step // self.tick_ms) * self.tick_ms if step else 0
-        self._polled = [
-            link
-            for _sid, link in self._plist
-            if hasattr(link._tx_filter, "poll") or hasattr(link._rx_filter, "poll")
-        ]
+        self._polled = [conn.session for _sid, conn in self._plist if conn.session.delays]
         self.supervisor = Supervisor(self, bus)
 
     # --- signing -----------------------------------------------------------
@@ -302,18 +306,18 @@ class Manager:
 
     # --- participants ------------------------------------------------------
 
-    def _participants(self) -> list[tuple[int, VehicleLink]]:
+    def _participants(self) -> list[tuple[int, VehicleConnection]]:
         return self._plist
 
-    def _stepped(self, t_ms: int) -> list[tuple[int, VehicleLink]]:
+    def _stepped(self, t_ms: int) -> list[tuple[int, VehicleConnection]]:
         """The participants stepped at ``t_ms``: every vehicle; the traffic source at its rate."""
         every = self._traffic_every_ms
-        if self.traffic_link is None or every <= 0 or t_ms % every == 0:
+        if self.traffic_session is None or every <= 0 or t_ms % every == 0:
             return self._plist
         return self._vehicle_plist
 
     def _wait_done(
-        self, t_ms: int, participants: list[tuple[int, VehicleLink]] | None = None
+        self, t_ms: int, participants: list[tuple[int, VehicleConnection]] | None = None
     ) -> None:
         """Read until every participant said "done at t_ms" (bounded wall wait).
 
@@ -323,16 +327,16 @@ class Manager:
         """
         now_s = self._now_s
         stepped = self._plist if participants is None else participants
-        pending = [link for _sid, link in stepped if (link.done_ms or -1) < t_ms]
-        for _sid, link in stepped:
-            if link not in pending:
-                self._lagging.discard(link.config.sysid)
+        pending = [conn for _sid, conn in stepped if (conn.session.done_ms or -1) < t_ms]
+        for sid, conn in stepped:
+            if conn not in pending:
+                self._lagging.discard(sid)
         start = wall_s()
         limit = self.config.step_timeout_s
         while pending:
-            if all(link.config.sysid in self._lagging for link in pending):
+            if all(conn.session.sysid in self._lagging for conn in pending):
                 limit = self.config.lagging_timeout_s
-                if all(link.ever_connected and not link.link_ok for link in pending):
+                if all(c.session.ever_connected and not c.session.link_ok for c in pending):
                     limit = 0.0  # declared lost: never waited for again until it is back
             remaining = limit - (wall_s() - start)
             if remaining <= 0.0:
@@ -342,11 +346,11 @@ class Manager:
                     readable, _, _ = select.select(pending, [], [], 0.0)
                 except InterruptedError:
                     readable = []
-                for link in readable:
-                    link.receive(now_s)
-                pending = [lk for lk in pending if (lk.done_ms or -1) < t_ms]
-                for link in pending:
-                    sid = link.config.sysid
+                for conn in readable:
+                    conn.receive(now_s)
+                pending = [c for c in pending if (c.session.done_ms or -1) < t_ms]
+                for conn in pending:
+                    sid = conn.session.sysid
                     self.missed_steps[sid] = self.missed_steps.get(sid, 0) + 1
                     if sid not in self._lagging:
                         self._lagging.add(sid)
@@ -356,23 +360,25 @@ class Manager:
                 readable, _, _ = select.select(pending, [], [], remaining)
             except InterruptedError:
                 continue
-            for link in readable:
-                link.receive(now_s, max_datagrams=1)
-                if link.done_ms is not None and link.done_ms >= t_ms:
-                    pending.remove(link)
-                    self._lagging.discard(link.config.sysid)
+            for conn in readable:
+                conn.receive(now_s, max_datagrams=1)
+                done_ms = conn.session.done_ms
+                if done_ms is not None and done_ms >= t_ms:
+                    pending.remove(conn)
+                    self._lagging.discard(conn.session.sysid)
 
     def _receive_all(self) -> None:
-        for _sid, link in self._participants():
-            link.receive(self._now_s)
+        for _sid, conn in self._participants():
+            conn.receive(self._now_s)
 
     # --- one tick ----------------------------------------------------------
 
     def _collect_traffic(self) -> list[Obstacle]:
-        for _sid, link in self._participants():
-            for report in link.traffic:
+        for _sid, conn in self._participants():
+            traffic = conn.session.traffic
+            for report in traffic:
                 self._traffic[report.icao] = report
-            link.traffic.clear()
+            traffic.clear()
         now = self._now_s
         for icao in [
             i for i, r in self._traffic.items() if now - r.time_s > self.config.traffic_stale_s
@@ -383,8 +389,7 @@ class Manager:
     def _inject_faults(self) -> None:
         now = self._now_s
         for k, fault in enumerate(self.scenario.faults):
-            link = self.links.get(fault.sysid)
-            if link is None:
+            if fault.sysid not in self.sessions:
                 continue
             if k not in self._faults_done and now >= fault.at_s - 1e-9:
                 self._faults_done.add(k)
@@ -400,7 +405,7 @@ class Manager:
 
     def send_fault(self, sysid: int, actuator: str, stuck_deg: float | None) -> None:
         """Stick ``actuator`` of vehicle ``sysid`` over MAVLink (eq 5; None: where it is)."""
-        link = self.links[sysid]
+        link = self.sessions[sysid]
         stuck = math.nan if stuck_deg is None else stuck_deg
         link.send_param_set("FTC_STUCK_DEG", stuck)
         link.inject_failure(actuator_instance(actuator), stuck=True)
@@ -416,7 +421,7 @@ class Manager:
 
     def send_fault_clear(self, sysid: int, actuator: str) -> None:
         """Release ``actuator`` of vehicle ``sysid`` over MAVLink."""
-        self.links[sysid].inject_failure(actuator_instance(actuator), stuck=False)
+        self.sessions[sysid].inject_failure(actuator_instance(actuator), stuck=False)
         self.active_faults.get(sysid, set()).discard(actuator)
         self._event({"event": "fault_cleared", "sysid": sysid, "actuator": actuator})
 
@@ -426,10 +431,10 @@ class Manager:
         self.supervisor.before_tick()  # operator commands only at tick boundaries
         held = self.supervisor.held
         obstacles = self._collect_traffic()
-        states = {sid: s for sid, link in self.links.items() if (s := link.state) is not None}
+        states = {sid: s for sid, link in self.sessions.items() if (s := link.state) is not None}
         output = self.controller.step(now, states, obstacles)
         self.last_output = output
-        for sid, link in self.links.items():
+        for sid, link in self.sessions.items():
             if not self.config.ftc and sid not in self._ftc_sent and link.link_ok:
                 link.send_param_set("FTC_MRAC_EN", 0.0)
                 self._ftc_sent.add(sid)
@@ -484,7 +489,7 @@ class Manager:
         diagnostics = output.diagnostics
         commands = output.commands
         nan = math.nan
-        for sid, link in self.links.items():
+        for sid, link in self.sessions.items():
             state = states.get(sid)
             if state is None:
                 continue
@@ -556,7 +561,7 @@ class Manager:
             events=self.events.events,
             vehicles_lost=lost,
             missed_steps=dict(self.missed_steps),
-            counters={sid: link.counters.as_dict() for sid, link in self.links.items()},
+            counters={sid: s.counters.as_dict() for sid, s in self.sessions.items()},
         )
 
     def _run_lockstep(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
@@ -571,8 +576,8 @@ class Manager:
             for link in polled:
                 link.poll_filters(now_s)
             stepped = self._stepped(t_ms)
-            for _sid, link in stepped:
-                link.send_system_time(t_ms)
+            for _sid, conn in stepped:
+                conn.session.send_system_time(t_ms)
             # The last tick's records are written while the participants step.
             self._record()
             self._write_rows()
@@ -587,7 +592,7 @@ class Manager:
         clock = WallClock()
         self.wall_clock = clock
         ticks = 0
-        fds = [link for _sid, link in self._participants()]
+        fds = [conn for _sid, conn in self._participants()]
         for k in range(n_ticks + 1):
             if should_stop():
                 break
@@ -602,17 +607,17 @@ class Manager:
                 except InterruptedError:
                     continue
                 self._now_s = clock.now_s()
-                for link in readable:
-                    link.receive(self._now_s)
+                for conn in readable:
+                    conn.receive(self._now_s)
             self._now_s = due_s
-            for _sid, link in self._participants():
-                link.poll_filters(self._now_s)
+            for _sid, conn in self._participants():
+                conn.session.poll_filters(self._now_s)
             self._receive_all()
-            if self.traffic_link is not None:
-                self.traffic_link.update(self._now_s)
+            if self.traffic_session is not None:
+                self.traffic_session.update(self._now_s)
             self._tick()
-            for _sid, link in self._participants():
-                link.flush()
+            for _sid, conn in self._participants():
+                conn.session.flush()
             self._record()
             self._write_rows()
             ticks += 1
@@ -625,9 +630,9 @@ class Manager:
             self._record()
             self._write_rows()
         self.supervisor.close()
-        for _sid, link in self._participants():
-            link.flush()
-            link.close()
+        for _sid, conn in self._participants():
+            conn.session.flush()
+            conn.close()
         self.timeseries.close()
         for tlog in self.tlogs.values():
             tlog.close()

@@ -500,7 +500,7 @@ class Respawner:
                 manager.record_event(
                     {"event": "process_exited", "sysid": sysid, "returncode": code}
                 )
-            link = manager.links.get(sysid)
+            link = manager.sessions.get(sysid)
             if (
                 not self.enabled
                 or link is None

@@ -43,13 +43,13 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.supervision.bus import DEFAULT_ENDPOINT, BusConfig, endpoints, open_session
 from mavform.supervision.schema import check_fleet_name
-from mavlayer.clock import wall_s
+from mavlayer.clock import SYSTEM_CLOCK, HostClock, wall_s
 from mavlayer.codec import (
     MAVLINK2_STX,
     CodecStats,
     MavlinkCodec,
     frame_length,
-    unix_signing_timestamp,
+    signing_timestamp_from_unix,
 )
 from mavlayer.errors import MavformError
 from mavlayer.keyfile import SecretKey, load_key_file
@@ -186,8 +186,8 @@ class FrameSigner:
 
     The frame's message is re-packed by the codec with the frame's own
     sysid, compid and sequence number, signed with ``link_id`` and a
-    timestamp from ``timestamp_fn`` (default: the wall clock, through
-    :mod:`mavlayer.clock`); the codec keeps timestamps strictly increasing
+    timestamp from ``timestamp_fn`` (default: ``clock``'s Unix time, the
+    host's unless a test passes its own); the codec keeps timestamps strictly increasing
     whatever the clock does, so they are monotonic per link id. A MAVLink 1
     frame becomes MAVLink 2 (signing needs it).
     """
@@ -197,11 +197,13 @@ class FrameSigner:
         key: SecretKey,
         *,
         link_id: int = 0,
-        timestamp_fn: Callable[[], int] = unix_signing_timestamp,
+        timestamp_fn: Callable[[], int] | None = None,
+        clock: HostClock = SYSTEM_CLOCK,
     ) -> None:
         if not 0 <= link_id <= 255:
             raise BridgeError(f"signing link id must be 0..255, got {link_id}")
-        self._codec = MavlinkCodec(0, 0, timestamp_fn=timestamp_fn)
+        stamp = timestamp_fn or signing_timestamp_from_unix(clock.unix_s)
+        self._codec = MavlinkCodec(0, 0, timestamp_fn=stamp)
         self._codec.setup_signing(key.reveal(), sign_outgoing=True, link_id=link_id)
         self._lock = threading.Lock()
 

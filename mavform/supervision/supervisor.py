@@ -37,7 +37,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.laws.controller import ControllerError
-from mavform.link.vehicle_link import Home, LocalFrame
+from mavform.link.local_frame import Home, LocalFrame
 from mavform.outputs.metrics import SETTLE_S
 from mavform.supervision.commands import CommandKind, CommandResult, OperatorCommand
 from mavform.supervision.schema import SCHEMA_EVENT, SCHEMA_FORMATION, SCHEMA_STATE
@@ -302,7 +302,7 @@ class Supervisor:
         ftc = m.config.ftc
         leader = m.scenario.leader.sysid
         positions: dict[int, tuple[float, float]] = {}
-        for sid, link in m.links.items():
+        for sid, link in m.sessions.items():
             st = states.get(sid)
             hb = link.last_heartbeat_s
             c = link.counters
@@ -496,7 +496,7 @@ class Supervisor:
         return f"follower {sid} slot ({fwd:g}, {lat:g}) m, was ({old[0]:g}, {old[1]:g})"
 
     def _link(self, sysid: int | None) -> Any:
-        link = self.manager.links.get(sysid) if sysid is not None else None
+        link = self.manager.sessions.get(sysid) if sysid is not None else None
         if link is None:
             raise SupervisionError(f"no vehicle {sysid} in this fleet")
         return link
@@ -535,7 +535,7 @@ class Supervisor:
         self.held = True
         main, sub = FlightMode.LOITER.value
         starts: dict[int, int] = {}
-        for sid, link in self.manager.links.items():
+        for sid, link in self.manager.sessions.items():
             link.set_command(None)  # no setpoints: the link's bring-up stays quiet
             if link.link_ok:
                 starts[sid] = len(link.acks)
@@ -546,7 +546,7 @@ class Supervisor:
                     float(sub),
                 )
         self.manager.record_event({"event": "hold", "vehicles": sorted(starts)})
-        links = self.manager.links
+        links = self.manager.sessions
 
         def check() -> tuple[str, str] | None:
             for sid, start in starts.items():
@@ -568,7 +568,7 @@ class Supervisor:
         for sid in controller.follower_sysids:
             controller.reset_follower(sid)
         self.manager.record_event({"event": "resume"})
-        links = self.manager.links
+        links = self.manager.sessions
         up = [s for s, lk in links.items() if lk.link_ok]
 
         def check() -> tuple[str, str] | None:

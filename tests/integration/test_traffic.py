@@ -1,4 +1,4 @@
-"""Integration: the traffic source process over loopback UDP, in lockstep, read by a VehicleLink."""
+"""Integration: the traffic source process over loopback UDP, in lockstep, read by a session."""
 
 from __future__ import annotations
 
@@ -9,7 +9,9 @@ from collections.abc import Iterator
 
 import pytest
 
-from mavform.link.vehicle_link import Home, LinkConfig, VehicleLink
+from mavform.link.connection import VehicleConnection, open_udp_connection
+from mavform.link.local_frame import Home
+from mavform.link.session import SessionConfig
 from mavlayer.clock import wall_s
 
 HOME = Home(47.397742, 8.545594, 488.0)
@@ -51,21 +53,27 @@ def traffic_port() -> Iterator[int]:
             proc.wait(timeout=5)
 
 
-def _step(link: VehicleLink, t_ms: int) -> None:
+def _connect(port: int) -> VehicleConnection:
+    return open_udp_connection(SessionConfig(254, HOME, fly=False), "127.0.0.1", port)
+
+
+def _step(conn: VehicleConnection, t_ms: int) -> None:
+    link = conn.session
     link.send_system_time(t_ms)
     deadline = wall_s() + 5.0
     while (link.done_ms or -1) < t_ms and wall_s() < deadline:
-        select.select([link], [], [], 0.2)
-        link.receive(t_ms / 1000.0)
+        select.select([conn], [], [], 0.2)
+        conn.receive(t_ms / 1000.0)
     assert link.done_ms == t_ms, "no done-at-T from the traffic source"
 
 
 def test_lockstep_adsb_tracks_match_constant_velocity(traffic_port: int) -> None:
-    link = VehicleLink(LinkConfig(254, "127.0.0.1", traffic_port, HOME, fly=False))
+    conn = _connect(traffic_port)
+    link = conn.session
     try:
         seen: dict[int, list] = {}
         for k in range(0, 21):
-            _step(link, k * 500)
+            _step(conn, k * 500)
             for r in link.traffic:
                 seen.setdefault(r.icao, []).append(r)
             link.traffic.clear()
@@ -84,17 +92,18 @@ def test_lockstep_adsb_tracks_match_constant_velocity(traffic_port: int) -> None
         assert obs.north_m == pytest.approx(1830.0, abs=0.1)
         assert link.counters.rx_bad == 0
     finally:
-        link.close()
+        conn.close()
 
 
 def test_garbage_is_counted_not_fatal(traffic_port: int) -> None:
-    link = VehicleLink(LinkConfig(254, "127.0.0.1", traffic_port, HOME, fly=False))
+    conn = _connect(traffic_port)
+    link = conn.session
     try:
-        link._sock.send(b"\xfd\x09garbage-not-mavlink")  # the traffic source must survive this
-        _step(link, 100)
-        link._decode(b"\xfe\x05\x00\x00\x00\x00junkjunk", 0.1)
-        link._decode(b"", 0.1)
+        conn.transport.send(b"\xfd\x09garbage-not-mavlink")  # the traffic source must survive it
+        _step(conn, 100)
+        link.receive_datagram(b"\xfe\x05\x00\x00\x00\x00junkjunk", 0.1)
+        link.receive_datagram(b"", 0.1)
         assert link.counters.rx_bad >= 1
-        _step(link, 200)
+        _step(conn, 200)
     finally:
-        link.close()
+        conn.close()

@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavlayer.codec import MavlinkCodec, split_frames
+from mavlayer.codec import FieldDecoder, MavlinkCodec, split_frames
 from sim_vehicle.endpoint import telemetry
 
 KEY = bytes(range(32))
@@ -87,3 +87,66 @@ def test_named_value_float_is_float32_safe() -> None:
         )
         (msg,) = rx.decode(frame)
         assert msg.name == "MRAC_ERR" and math.isfinite(msg.value)
+
+
+FIELDS = {
+    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: ("time_boot_ms", "lat", "lon", "hdg"),
+    mavlink2.MAVLINK_MSG_ID_STATUSTEXT: ("severity", "text"),
+    mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME: ("time_boot_ms",),
+}
+
+
+def _collect(decoder: FieldDecoder, data: bytes) -> list[tuple[object, ...]]:
+    out: list[tuple[object, ...]] = []
+    decoder.decode(data, lambda *record: out.append(record[:4]))
+    return out
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 2**32 - 1), I32, I32, st.integers(0, 65535), st.text("abc \0", max_size=50))
+def test_field_decoder_gives_what_pymavlink_gives(t_ms, lat, lon, hdg, text) -> None:  # type: ignore[no-untyped-def]
+    tx = MavlinkCodec(7, 1)
+    msgs = [
+        mavlink2.MAVLink_global_position_int_message(t_ms, lat, lon, 0, 0, 0, 0, 0, hdg),
+        mavlink2.MAVLink_statustext_message(4, text.encode()),
+        mavlink2.MAVLink_system_time_message(0, t_ms),  # trailing zeros trimmed on the wire
+        mavlink2.MAVLink_attitude_message(t_ms, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0),  # not selected
+    ]
+    data = b"".join(tx.encode(m) for m in msgs)
+    fast = FieldDecoder(MavlinkCodec(255, 190), FIELDS)
+    got = _collect(fast, data)
+    expected = [
+        (
+            m.get_msgId(),
+            7,
+            1,
+            tuple(getattr(m, n) for n in FIELDS[m.get_msgId()])
+            if m.get_msgId() in FIELDS
+            else None,
+        )
+        for m in MavlinkCodec(255, 190).decode(data)
+    ]
+    assert got == expected
+    assert fast.codec.stats.messages == 4 and fast.codec.stats.rejected == 0
+
+
+def test_field_decoder_counts_bad_frames_and_takes_the_checked_path_when_signing() -> None:
+    tx = MavlinkCodec(7, 1)
+    good = tx.encode(mavlink2.MAVLink_system_time_message(0, 42))
+    bad = bytearray(good)
+    bad[11] ^= 0xFF
+    rx = MavlinkCodec(255, 190)
+    decoder = FieldDecoder(rx, FIELDS)
+    assert _collect(decoder, bytes(bad) + good) == [(2, 7, 1, (42,))]
+    assert rx.stats.bad_crc == 1 and rx.stats.datagrams == 1
+    assert _collect(decoder, b"junk" + good) == [(2, 7, 1, (42,))]  # the robust parser
+    assert rx.stats.bad_data == 1
+    signer, checker = MavlinkCodec(7, 1), MavlinkCodec(255, 190)
+    signer.setup_signing(KEY)
+    checker.setup_signing(KEY)
+    signed = FieldDecoder(checker, FIELDS)
+    unsigned = tx.encode(mavlink2.MAVLink_system_time_message(0, 43))
+    assert _collect(signed, signer.encode(mavlink2.MAVLink_system_time_message(0, 44))) == [
+        (2, 7, 1, (44,))
+    ]
+    assert _collect(signed, unsigned) == [] and checker.stats.unsigned_rejected == 1

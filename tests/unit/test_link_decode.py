@@ -1,8 +1,8 @@
-"""Integration (one loopback socket, no traffic): the link's fast receive path.
+"""The manager's session decoding datagrams (no socket): the codec's fast receive path.
 
 The fast path (frame split, CRC, unpack only the handled fields) must see
 exactly what pymavlink's checked parser sees; MRAC status and the vehicle's
-signing/departure texts reach the link's state and events.
+signing/departure texts reach the session's state and events.
 """
 
 from __future__ import annotations
@@ -12,20 +12,21 @@ from collections.abc import Iterator
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.link.vehicle_link import Home, LinkConfig, VehicleLink
+from mavform.link.local_frame import Home
+from mavform.link.session import SessionConfig, VehicleSession
 from mavlayer.codec import MavlinkCodec
 
 HOME = Home(47.397742, 8.545594, 488.0)
 
 
+def _session(events: list[dict[str, object]]) -> VehicleSession:
+    return VehicleSession(SessionConfig(2, HOME), lambda _datagram: True, event_sink=events.append)
+
+
 @pytest.fixture
-def link_and_events() -> Iterator[tuple[VehicleLink, list[dict[str, object]]]]:
+def link_and_events() -> Iterator[tuple[VehicleSession, list[dict[str, object]]]]:
     events: list[dict[str, object]] = []
-    link = VehicleLink(LinkConfig(2, "127.0.0.1", 9, HOME), event_sink=events.append)
-    try:
-        yield link, events
-    finally:
-        link.close()
+    yield _session(events), events
 
 
 def _telemetry(codec: MavlinkCodec, t_ms: int) -> bytes:
@@ -46,22 +47,19 @@ def _telemetry(codec: MavlinkCodec, t_ms: int) -> bytes:
 def test_fast_path_matches_pymavlink_path(link_and_events) -> None:
     link, _ = link_and_events
     events: list[dict[str, object]] = []
-    slow = VehicleLink(LinkConfig(2, "127.0.0.1", 9, HOME), event_sink=events.append)
-    try:
-        codec = MavlinkCodec(2, 1)
-        data = _telemetry(codec, 1500)
-        link._decode(data, 1.5)
-        for msg in slow.codec.decode(data):  # pymavlink's parser, message objects
-            slow.handle_message(msg, 1.5)
-        assert link.state == slow.state and link.state is not None
-        assert (link.done_ms, link.armed, link.mode) == (slow.done_ms, slow.armed, slow.mode)
-        assert link.acks == slow.acks == [(400, 0)]
-        assert link.mrac_gain_norm == pytest.approx(0.31)
-        assert slow.mrac_gain_norm == pytest.approx(0.31)
-        assert link.mrac_error_norm == pytest.approx(0.02)
-        assert link.counters.rx_messages == 7 and link.counters.rx_bad == 0
-    finally:
-        slow.close()
+    slow = _session(events)
+    codec = MavlinkCodec(2, 1)
+    data = _telemetry(codec, 1500)
+    link.receive_datagram(data, 1.5)
+    for msg in slow.codec.decode(data):  # pymavlink's parser, message objects
+        slow.handle_message(msg, 1.5)
+    assert link.state == slow.state and link.state is not None
+    assert (link.done_ms, link.armed, link.mode) == (slow.done_ms, slow.armed, slow.mode)
+    assert link.acks == slow.acks == [(400, 0)]
+    assert link.mrac_gain_norm == pytest.approx(0.31)
+    assert slow.mrac_gain_norm == pytest.approx(0.31)
+    assert link.mrac_error_norm == pytest.approx(0.02)
+    assert link.counters.rx_messages == 7 and link.counters.rx_bad == 0
 
 
 def test_bad_crc_and_garbage_are_counted_not_applied(link_and_events) -> None:
@@ -69,12 +67,12 @@ def test_bad_crc_and_garbage_are_counted_not_applied(link_and_events) -> None:
     codec = MavlinkCodec(2, 1)
     frame = bytearray(codec.encode(mavlink2.MAVLink_system_time_message(0, 500)))
     frame[12] ^= 0xFF  # payload byte flipped: CRC mismatch
-    link._decode(bytes(frame), 0.5)
+    link.receive_datagram(bytes(frame), 0.5)
     assert link.done_ms is None and link.counters.rx_bad == 1
-    link._decode(b"\xfd\x09garbage", 0.5)
+    link.receive_datagram(b"\xfd\x09garbage", 0.5)
     assert link.counters.rx_bad == 2
     nan = codec.encode(mavlink2.MAVLink_named_value_float_message(1, b"MRAC_DEV", float("nan")))
-    link._decode(nan, 0.5)
+    link.receive_datagram(nan, 0.5)
     assert link.mrac_gain_norm is None and link.counters.rx_rejected == 1
 
 
@@ -87,7 +85,7 @@ def test_signing_and_departure_texts_become_events(link_and_events) -> None:
         (6, b"an ordinary message"),
     ]
     data = b"".join(codec.encode(mavlink2.MAVLink_statustext_message(s, t)) for s, t in texts)
-    link._decode(data, 2.0)
+    link.receive_datagram(data, 2.0)
     forwarded = [e for e in events if e["event"] in ("signing_refused", "departed")]
     assert [e["event"] for e in forwarded] == ["signing_refused", "departed"]
     assert "unsigned 3" in str(forwarded[0]["text"])

@@ -1,0 +1,543 @@
+"""The manager's MAVLink 2 session with one vehicle, without a socket (pure).
+
+The manager is a GCS (sysid 255, component 190). A :class:`VehicleSession`
+takes the datagrams its transport received (:meth:`VehicleSession.receive_datagram`)
+and keeps, from the telemetry it decodes, the vehicle's state, mode and
+lockstep progress (:mod:`mavform.link.messages`), its MRAC status and the
+ADS-B traffic it relays; it turns the outer loop's (v, omega) (eq 9's v_i,
+omega_i) and the manager's commands into datagrams handed to ``send`` (its
+transport's send). Each :meth:`VehicleSession.update` sends the GCS heartbeat,
+declares the link lost after ``link_timeout_s`` of simulation time without
+HEARTBEAT (and regained when one returns), streams setpoints and drives the
+bring-up (:mod:`mavform.link.bring_up`). docs/mavlink-profile.md.
+
+Every outgoing datagram passes through ``tx_filter`` and every incoming one
+through ``rx_filter`` (identity by default): the seam for link impairment
+(:mod:`mavform.link.impairment`). All timing is simulation time handed in by
+the caller (``now_s``); this module never reads a clock and owns no socket
+(:mod:`mavform.link.connection` puts a session on a transport).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any, Literal, Protocol
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mavform.laws.signals import VehicleState, VelocityCommand
+from mavform.link import messages
+from mavform.link.bring_up import AckOutcome, BringUp, Phase
+from mavform.link.local_frame import Home, LocalFrame
+from mavform.link.messages import (
+    AUTOPILOT_COMPID,
+    DEFAULT_QUIET_STREAMS,
+    HANDLED_FIELDS,
+    GeodeticToLocal,
+    TrafficReport,
+    VehicleTelemetry,
+)
+from mavlayer.codec import FieldDecoder, MavlinkCodec, MAVLinkMessage
+from mavlayer.modes import FlightMode
+from mavlayer.profile import GCS_COMPID, GCS_SYSID
+
+log = logging.getLogger(__name__)
+
+
+DatagramFilter = Callable[[bytes], Iterable[bytes]]
+"""Maps one datagram to the datagrams to deliver now (drop: none; duplicate: two)."""
+
+DatagramSend = Callable[[bytes], bool]
+"""Puts one datagram on the wire; False when the transport refused it."""
+
+EventSink = Callable[[dict[str, object]], None]
+"""Receives the session's events (``time_s``, ``sysid``, ``event``, fields)."""
+
+FrameSink = Callable[[float, bytes], None]
+"""Receives every frame sent to and accepted from the vehicle, with its time (the tlog)."""
+
+
+def identity_filter(datagram: bytes) -> tuple[bytes, ...]:
+    """The default filter: deliver every datagram unchanged."""
+    return (datagram,)
+
+
+class DelayingFilter(Protocol):
+    """A filter that holds datagrams back and releases them when polled (impairment delay)."""
+
+    def __call__(self, datagram: bytes) -> Iterable[bytes]: ...
+    def poll(self) -> Iterable[bytes]: ...
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """How the manager talks to one vehicle (the transport's address is not part of it)."""
+
+    sysid: int
+    """The vehicle's MAVLink system id."""
+    home: Home
+    """Origin of the scenario's NED frame."""
+    profile: Literal["velocity", "attitude"] = "velocity"
+    """Setpoint profile: velocity + yaw rate, or attitude + speed (porting profile)."""
+    setpoint_rate_hz: float = 20.0
+    """How often setpoints are sent, Hz."""
+    heartbeat_period_s: float = 1.0
+    """GCS heartbeat period, seconds."""
+    link_timeout_s: float = 3.0
+    """No HEARTBEAT for this long (simulation time): the link is lost."""
+    command_retry_s: float = 0.5
+    """Wait this long for a COMMAND_ACK before resending."""
+    command_attempts: int = 6
+    """Attempts per command before giving up (then the sequence restarts later)."""
+    telemetry_rate_hz: float = 20.0
+    """Requested rate of GLOBAL_POSITION_INT and ATTITUDE, Hz."""
+    quiet_streams: tuple[int, ...] = DEFAULT_QUIET_STREAMS
+    """Streams switched off (interval -1) to keep the lockstep path lean."""
+    fly: bool = True
+    """Arm and enter OFFBOARD (False: only listen, e.g. for the traffic source)."""
+    map_vehicle_clock: bool = False
+    """Express state times in the manager's clock (real time): ``time_boot_ms`` plus the
+    smallest (receive time - vehicle time) seen since the link (re)connected. A vehicle
+    started long before this manager (``--attach``) then dead-reckons correctly. False
+    (lockstep): the vehicle's time *is* the manager's."""
+
+
+@dataclass
+class LinkCounters:
+    """Per-link traffic and health counters."""
+
+    tx_datagrams: int = 0
+    tx_filtered_out: int = 0
+    rx_datagrams: int = 0
+    rx_messages: int = 0
+    rx_bad: int = 0
+    rx_rejected: int = 0
+    rx_foreign: int = 0
+    heartbeats: int = 0
+    setpoints: int = 0
+    commands_sent: int = 0
+    commands_acked: int = 0
+    commands_refused: int = 0
+    commands_timed_out: int = 0
+    losses: int = 0
+    regains: int = 0
+    adsb: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        """The counters as a plain dict (for metrics, the bus and logs)."""
+        return dict(self.__dict__)
+
+
+_REJECTED = (ValueError, OverflowError, AttributeError, TypeError)
+"""What a message handler raises for a message it cannot use (counted, not fatal)."""
+
+
+class VehicleSession:
+    """The manager's MAVLink session with one vehicle: datagrams in and out, no socket.
+
+    About 25 public members, one job: they are the link's state as the manager,
+    supervision and the tests read it (state, mode, armed, link_ok, acks,
+    traffic, counters, ...) and the few things sent on it. Decoding into state
+    is :class:`mavform.link.messages.VehicleTelemetry`'s, the bring-up
+    decisions are :class:`mavform.link.bring_up.BringUp`'s.
+    """
+
+    def __init__(
+        self,
+        config: SessionConfig,
+        send: DatagramSend,
+        *,
+        tx_filter: DatagramFilter = identity_filter,
+        rx_filter: DatagramFilter = identity_filter,
+        frame_sink: FrameSink | None = None,
+        event_sink: EventSink | None = None,
+        codec: MavlinkCodec | None = None,
+        frame: GeodeticToLocal | None = None,
+    ) -> None:
+        self.config = config
+        self.frame = frame if frame is not None else LocalFrame(config.home)
+        """The scenario's NED frame (geodetic -> local); one may be shared by every session."""
+        self.counters = LinkCounters()
+        self._wire_send = send
+        self._tx_filter = tx_filter
+        self._rx_filter = rx_filter
+        self._rx_identity = rx_filter is identity_filter
+        # With no impairment filter, frames of one tick share one datagram (MAVLink
+        # allows several frames per datagram): half the sends and wake-ups in lockstep.
+        # A filter sees one frame per datagram, so it can judge each (e.g. SYSTEM_TIME).
+        self.batching = tx_filter is identity_filter
+        self._batch: list[bytes] = []
+        self._frame_sink = frame_sink
+        self._event_sink = event_sink
+        self.codec = codec or MavlinkCodec(GCS_SYSID, GCS_COMPID)
+        self._decoder = FieldDecoder(self.codec, HANDLED_FIELDS)
+        self.telemetry = VehicleTelemetry(
+            config.sysid,
+            self.frame,
+            map_vehicle_clock=config.map_vehicle_clock,
+            clock_jump_s=config.link_timeout_s,
+        )
+        self.bring_up = BringUp(config.command_retry_s, config.command_attempts)
+        self._handlers: dict[int, Callable[..., None]] = {
+            mavlink2.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
+            mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME: self._on_system_time,
+            mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._on_position,
+            mavlink2.MAVLINK_MSG_ID_ATTITUDE: self._on_attitude,
+            mavlink2.MAVLINK_MSG_ID_COMMAND_ACK: self._on_ack,
+            mavlink2.MAVLINK_MSG_ID_STATUSTEXT: self._on_statustext,
+            mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: self._on_named_value,
+        }
+        self.link_ok = False
+        self.ever_connected = False
+        self.armed = False
+        self.mode: FlightMode | None = None
+        self.last_heartbeat_s: float | None = None
+        self._last_heartbeat_tx_s: float | None = None
+        self._last_setpoint_s: float | None = None
+        self._streams_requested = False
+        self._command: VelocityCommand | None = None
+        self._now_s = 0.0
+        self.acks: list[tuple[int, int]] = []
+        """(command, result) of every COMMAND_ACK received, in order."""
+        self.traffic: list[TrafficReport] = []
+        """ADSB_VEHICLE reports received since the caller last cleared this list."""
+
+    # --- the vehicle as the manager sees it ---------------------------------
+
+    @property
+    def sysid(self) -> int:
+        """The vehicle's system id."""
+        return self.config.sysid
+
+    @property
+    def phase(self) -> Phase:
+        """Where the bring-up sequence stands."""
+        return self.bring_up.phase
+
+    @property
+    def done_ms(self) -> int | None:
+        """Time of the vehicle's last lockstep "done at T", ms (None before the first)."""
+        return self.telemetry.done_ms
+
+    @property
+    def state(self) -> VehicleState | None:
+        """The latest decoded state, or None before position and attitude arrived."""
+        return self.telemetry.state
+
+    @property
+    def mrac_gain_norm(self) -> float | None:
+        """The vehicle's latest MRAC_DEV (adaptive gains' distance from nominal), or None."""
+        return self.telemetry.mrac_gain_norm
+
+    @property
+    def mrac_error_norm(self) -> float | None:
+        """The vehicle's latest MRAC_ERR (reference-model tracking error, eq 14), or None."""
+        return self.telemetry.mrac_error_norm
+
+    @property
+    def flying(self) -> bool:
+        """Armed, in OFFBOARD, link up."""
+        return self.link_ok and self.bring_up.phase is Phase.FLYING
+
+    @property
+    def delays(self) -> bool:
+        """Whether a filter holds datagrams back (then :meth:`poll_filters` every tick)."""
+        return hasattr(self._tx_filter, "poll") or hasattr(self._rx_filter, "poll")
+
+    # --- receiving ----------------------------------------------------------
+
+    def set_now(self, now_s: float) -> None:
+        """The caller's simulation time is ``now_s``: what is sent or logged next carries it."""
+        self._now_s = now_s
+
+    def receive_datagram(self, datagram: bytes, now_s: float) -> None:
+        """One datagram from the transport, through ``rx_filter``, decoded at ``now_s``."""
+        if self._rx_identity:
+            self.counters.rx_datagrams += 1
+            self._decode(datagram, now_s)
+            return
+        for delivered in self._rx_filter(datagram):
+            self.counters.rx_datagrams += 1
+            self._decode(delivered, now_s)
+
+    def poll_filters(self, now_s: float) -> None:
+        """Release what delaying filters hold (filters with a ``poll()`` method)."""
+        self._now_s = now_s
+        tx_poll = getattr(self._tx_filter, "poll", None)
+        if tx_poll is not None:
+            for datagram in tx_poll():
+                self._put(datagram)
+        rx_poll = getattr(self._rx_filter, "poll", None)
+        if rx_poll is not None:
+            for datagram in rx_poll():
+                self.counters.rx_datagrams += 1
+                self._decode(datagram, now_s)
+
+    def _decode(self, datagram: bytes, now_s: float) -> None:
+        self._now_s = now_s
+        stats = self.codec.stats
+        bad_before = stats.rejected
+        self._decoder.decode(datagram, self._on_message)
+        self.counters.rx_bad += stats.rejected - bad_before
+
+    def _on_message(
+        self,
+        msg_id: int,
+        src_system: int,
+        src_component: int,
+        values: tuple[Any, ...] | None,
+        frame: bytes | bytearray,
+    ) -> None:
+        """One checked message (the decoder's handler): counted, applied, rejections counted."""
+        self.counters.rx_messages += 1
+        try:
+            self._dispatch(msg_id, src_system, src_component, values, frame, self._now_s)
+        except _REJECTED:
+            self.counters.rx_rejected += 1
+
+    def handle_message(self, msg: MAVLinkMessage, now_s: float) -> None:
+        """Apply one decoded (pymavlink) message to the session's view of the vehicle."""
+        msg_id = msg.get_msgId()
+        names = HANDLED_FIELDS.get(msg_id)
+        values = tuple(getattr(msg, n) for n in names) if names is not None else None
+        self._now_s = now_s
+        self._dispatch(
+            msg_id, msg.get_srcSystem(), msg.get_srcComponent(), values, msg.get_msgbuf(), now_s
+        )
+
+    def _dispatch(
+        self,
+        msg_id: int,
+        src_system: int,
+        src_component: int,
+        values: tuple[Any, ...] | None,
+        frame: bytes | bytearray,
+        now_s: float,
+    ) -> None:
+        """One checked message: traffic from anyone, the rest only from our vehicle."""
+        if msg_id == mavlink2.MAVLINK_MSG_ID_ADSB_VEHICLE:
+            if values is not None:
+                report = messages.traffic_report(self.frame, now_s, *values)
+                if report is not None:
+                    self.counters.adsb += 1
+                    self.traffic.append(report)
+            return
+        if src_system != self.config.sysid:
+            self.counters.rx_foreign += 1
+            return
+        if self._frame_sink is not None:
+            self._frame_sink(now_s, bytes(frame))
+        if not self.ever_connected and src_component == AUTOPILOT_COMPID:
+            # First contact on any frame of the autopilot; loss is judged on HEARTBEAT.
+            self.last_heartbeat_s = now_s
+            self._connect()
+        if values is not None:
+            handler = self._handlers.get(msg_id)
+            if handler is not None:
+                handler(now_s, src_component, *values)
+
+    def _on_system_time(
+        self, _now_s: float, _component: int, time_unix_usec: int, time_boot_ms: int
+    ) -> None:
+        self.telemetry.on_system_time(time_unix_usec, time_boot_ms)
+
+    def _on_position(self, now_s: float, _component: int, *fields: int) -> None:
+        self.telemetry.on_position(now_s, *fields)
+
+    def _on_attitude(self, _now_s: float, _component: int, *fields: float) -> None:
+        self.telemetry.on_attitude(*fields)
+
+    def _on_named_value(self, _now_s: float, _component: int, name: str, value: float) -> None:
+        self.telemetry.on_named_value(str(name), value)
+
+    def _on_statustext(self, _now_s: float, _component: int, severity: int, text: str) -> None:
+        """Forward the vehicle's signing-refusal and departure texts as events."""
+        text = str(text)
+        kind = messages.statustext_event(text)
+        if kind is not None:
+            self._event(kind, text=text, severity=int(severity))
+
+    def _on_heartbeat(
+        self, now_s: float, component: int, mav_type: int, base_mode: int, custom_mode: int
+    ) -> None:
+        if component != AUTOPILOT_COMPID and mav_type == mavlink2.MAV_TYPE_GCS:
+            return  # another GCS component of the vehicle's system, not its autopilot
+        self.counters.heartbeats += 1
+        self.last_heartbeat_s = now_s
+        self.armed = bool(base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.mode = FlightMode.from_custom_mode(int(custom_mode))
+        if not self.link_ok:
+            self._connect()
+        if self.bring_up.on_heartbeat(self.armed, self.mode is FlightMode.OFFBOARD):
+            # Failsafe (loiter) or a disarm: bring it back.
+            self._event("left_offboard", mode=self.mode.name if self.mode else "unknown")
+
+    def _on_ack(self, _now_s: float, _component: int, command: int, result: int) -> None:
+        self.acks.append((int(command), int(result)))
+        outcome = self.bring_up.on_ack(int(command), int(result))
+        if outcome is None or outcome is AckOutcome.IN_PROGRESS:
+            return
+        if outcome is AckOutcome.REFUSED:
+            self.counters.commands_refused += 1
+            return
+        self.counters.commands_acked += 1
+        if outcome is AckOutcome.ARMED:
+            self.armed = True
+        elif outcome is AckOutcome.OFFBOARD:
+            self.mode = FlightMode.OFFBOARD
+            self._event("offboard")
+
+    def _connect(self) -> None:
+        self.link_ok = True
+        self.telemetry.restart_clock()  # the vehicle may have restarted its clock
+        if self.ever_connected:
+            self.counters.regains += 1
+            self._event("link_regained")
+        self.ever_connected = True
+        self._streams_requested = False
+
+    # --- sending ------------------------------------------------------------
+
+    def set_command(self, command: VelocityCommand | None) -> None:
+        """The setpoint to stream from now on (None: stop streaming)."""
+        if command is not None and not (
+            math.isfinite(command.speed_mps) and math.isfinite(command.turn_rate_rps)
+        ):
+            raise ValueError(f"non-finite command for sysid {command.sysid}")
+        self._command = command
+
+    def send_system_time(self, t_ms: int) -> None:
+        """Lockstep clock master: ask the vehicle to step to ``t_ms`` (time_unix_usec 0).
+
+        Sent last, after every frame batched this tick, then flushed; logged at T.
+        """
+        self._now_s = t_ms / 1000.0
+        self._send_fields(mavlink2.MAVLink_system_time_message, 0, int(t_ms))
+        self.flush()
+
+    def send_heartbeat(self) -> None:
+        """One GCS HEARTBEAT."""
+        self._send_fields(mavlink2.MAVLink_heartbeat_message, *messages.GCS_HEARTBEAT_FIELDS)
+
+    def send_param_set(self, name: str, value: float) -> None:
+        """PARAM_SET of a REAL32 parameter on the vehicle's autopilot component."""
+        self._send(messages.param_set(self.config.sysid, name, value))
+
+    def send_command_long(self, command: int, *params: float) -> None:
+        """A fire-and-forget COMMAND_LONG (its ACK lands in :attr:`acks`)."""
+        self.counters.commands_sent += 1
+        self._send(messages.command_long(self.config.sysid, command, params))
+
+    def inject_failure(self, instance: int, stuck: bool) -> None:
+        """Servo MAV_CMD_INJECT_FAILURE; instance 1..4 = elevator, throttle, aileron, rudder."""
+        self.send_command_long(
+            mavlink2.MAV_CMD_INJECT_FAILURE, *messages.inject_failure_params(instance, stuck)
+        )
+
+    def flush(self) -> None:
+        """Send the frames batched since the last flush as one datagram."""
+        if self._batch:
+            self._put(b"".join(self._batch))
+            self._batch.clear()
+
+    def _send(self, msg: MAVLinkMessage) -> None:
+        self._send_frame(self.codec.encode(msg))
+
+    def _send_fields(self, msg_class: type[Any], *fields: Any) -> None:
+        """Send ``msg_class(*fields)`` packed by the codec's struct path (same bytes)."""
+        self._send_frame(self.codec.encode_fields(msg_class, fields))
+
+    def _send_frame(self, frame: bytes) -> None:
+        if self._frame_sink is not None:
+            self._frame_sink(self._now_s, frame)
+        if self.batching:
+            self._batch.append(frame)
+            return
+        delivered = 0
+        for datagram in self._tx_filter(frame):
+            # A refused send (nothing listens yet: ICMP on loopback) is not fatal.
+            delivered += self._put(datagram)
+        if delivered == 0:
+            self.counters.tx_filtered_out += 1
+
+    def _put(self, datagram: bytes) -> bool:
+        if not self._wire_send(datagram):
+            return False
+        self.counters.tx_datagrams += 1
+        return True
+
+    def _send_setpoint(self, now_s: float) -> None:
+        cmd = self._command
+        if cmd is None:
+            return
+        t_ms = round(now_s * 1000.0)
+        if self.config.profile == "velocity":
+            self._send_fields(
+                mavlink2.MAVLink_set_position_target_local_ned_message,
+                *messages.velocity_setpoint_fields(t_ms, self.config.sysid, cmd),
+            )
+        else:
+            # Speed first (DO_CHANGE_SPEED airspeed), then the attitude target.
+            for msg in messages.attitude_setpoint(t_ms, self.config.sysid, cmd):
+                self._send(msg)
+        self.counters.setpoints += 1
+
+    def _request_streams(self) -> None:
+        cfg = self.config
+        for msg_id, interval_us in messages.stream_requests(
+            cfg.telemetry_rate_hz, cfg.quiet_streams
+        ):
+            self.send_command_long(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+        self._streams_requested = True
+
+    # --- the per-tick state machine ----------------------------------------
+
+    def update(self, now_s: float) -> None:
+        """Heartbeat, loss detection, bring-up sequence and setpoints at ``now_s``."""
+        self._now_s = now_s
+        cfg = self.config
+        if (
+            self._last_heartbeat_tx_s is None
+            or now_s - self._last_heartbeat_tx_s >= cfg.heartbeat_period_s - 1e-9
+        ):
+            self.send_heartbeat()
+            self._last_heartbeat_tx_s = now_s
+        if (
+            self.link_ok
+            and self.last_heartbeat_s is not None
+            and now_s - self.last_heartbeat_s > cfg.link_timeout_s
+        ):
+            self.link_ok = False
+            self.counters.losses += 1
+            self.bring_up.lost()
+            self._event("link_lost")
+        if not self.link_ok:
+            return
+        if not self._streams_requested:
+            self._request_streams()
+        if not cfg.fly:
+            return
+        self.bring_up.begin(self.armed)
+        # Setpoints flow before OFFBOARD is asked for (PX4 needs them first).
+        period = 1.0 / cfg.setpoint_rate_hz
+        if self._last_setpoint_s is None or now_s - self._last_setpoint_s >= period - 1e-9:
+            self._send_setpoint(now_s)
+            self._last_setpoint_s = now_s
+        step = self.bring_up.next_step(now_s, streaming=self._command is not None)
+        if step is None:
+            return
+        if step.give_up:
+            self.counters.commands_timed_out += 1
+            self._event("command_failed", command=step.command)
+        else:
+            self.send_command_long(step.command, *step.params)
+
+    def _event(self, kind: str, **fields: object) -> None:
+        log.info("vehicle %d: %s %s", self.config.sysid, kind, fields or "")
+        if self._event_sink is not None:
+            self._event_sink(
+                {"time_s": self._now_s, "sysid": self.config.sysid, "event": kind, **fields}
+            )
