@@ -24,7 +24,7 @@ import select
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import Any, Literal
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -41,6 +41,8 @@ from mavform.outputs.files import (
     TlogWriter,
 )
 from mavform.scenario.loader import Scenario
+from mavform.supervision.bus import Bus
+from mavform.supervision.ports import LoopSettings
 from mavform.supervision.supervisor import Supervisor
 from mavlayer.clock import LockstepClock, WallClock, unix_time_s, wall_s
 from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
@@ -53,27 +55,6 @@ log = logging.getLogger(__name__)
 
 class ManagerError(MavformError):
     """The ground loop cannot start or continue."""
-
-
-class Bus(Protocol):
-    """What the manager publishes to (mavform.supervision.bus.FleetBus, or nothing)."""
-
-    def publish_state(self, sysid: int, payload: dict[str, Any]) -> None: ...
-    def publish_formation(self, payload: dict[str, Any]) -> None: ...
-    def publish_event(self, payload: dict[str, Any]) -> None: ...
-
-
-class NoBus:
-    """A bus that publishes nothing (the default)."""
-
-    def publish_state(self, sysid: int, payload: dict[str, Any]) -> None:
-        """Do nothing."""
-
-    def publish_formation(self, payload: dict[str, Any]) -> None:
-        """Do nothing."""
-
-    def publish_event(self, payload: dict[str, Any]) -> None:
-        """Do nothing."""
 
 
 FilterFactory = Callable[[int, Callable[[], float]], tuple[DatagramFilter, DatagramFilter]]
@@ -154,8 +135,6 @@ class Manager:
         self.tick_ms = round(1000.0 / cfg.tick_hz)
         if self.tick_ms <= 0:
             raise ManagerError(f"tick rate too high: {cfg.tick_hz} Hz")
-        self.bus: Bus = bus or NoBus()
-        self.fleet = getattr(bus, "fleet", None) or scenario.name
         self.out_dir = out_dir
         self.controller = controller or FormationController(scenario, avoidance=cfg.avoidance)
         self.lockstep_clock = LockstepClock()
@@ -244,7 +223,18 @@ class Manager:
         step = max(0, cfg.traffic_step_ms)
         self._traffic_every_ms = -(-step // self.tick_ms) * self.tick_ms if step else 0
         self._polled = [conn.session for _sid, conn in self._plist if conn.session.delays]
-        self.supervisor = Supervisor(self, bus)
+        self.supervisor = Supervisor(
+            self,
+            bus,
+            LoopSettings(
+                lockstep=cfg.lockstep,
+                tick_hz=cfg.tick_hz,
+                publish_hz=cfg.publish_hz,
+                profile=cfg.profile,
+                avoidance=cfg.avoidance,
+                ftc=cfg.ftc,
+            ),
+        )
 
     # --- signing -----------------------------------------------------------
 
@@ -640,10 +630,8 @@ class Manager:
 
 
 __all__ = [
-    "Bus",
     "Manager",
     "ManagerConfig",
     "ManagerError",
     "ManagerResult",
-    "NoBus",
 ]

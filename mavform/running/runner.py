@@ -52,8 +52,9 @@ from mavform.laws.controller import dead_reckon
 from mavform.outputs import metrics as metrics_mod
 from mavform.outputs import plots
 from mavform.outputs.files import read_timeseries, write_json
-from mavform.running.manager import Bus, FilterFactory, Manager, ManagerConfig, ManagerResult
+from mavform.running.manager import FilterFactory, Manager, ManagerConfig, ManagerResult
 from mavform.scenario.loader import Scenario
+from mavform.supervision.bus import Bus
 from mavlayer.clock import wall_s
 from mavlayer.errors import MavformError
 from mavlayer.keyfile import KeyFileError, SecretKey, load_key_file
@@ -611,10 +612,8 @@ def run_scenario(
     prepare_out_dir(out_dir, force)
     handle = handle if handle is not None else RunHandle()
     scenario = scenario.with_avoidance(avoidance).with_mrac(ftc)
-    if bus is not None and bus_wait_s > 0.0:
-        wait = getattr(bus, "wait_subscribers", None)
-        if wait is not None and not wait(bus_wait_s):
-            log.warning("no bus subscriber after %.1f s; starting anyway", bus_wait_s)
+    if bus is not None and bus_wait_s > 0.0 and not bus.wait_subscribers(bus_wait_s):
+        log.warning("no bus subscriber after %.1f s; starting anyway", bus_wait_s)
     start_wall = wall_s()
     config_file = out_dir / "vehicle-config.toml"
     config_file.write_text(vehicle_config_toml(scenario), encoding="utf-8")

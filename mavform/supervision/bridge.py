@@ -135,7 +135,7 @@ class TargetReader:
 
 
 def _allow_heartbeat(msgid: int) -> bool:
-    return msgid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT
+    return bool(msgid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT)
 
 
 def frame_is_signed(frame: bytes) -> bool:

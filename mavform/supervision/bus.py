@@ -168,7 +168,16 @@ def fleet_prefix(fleet: str) -> str:
 
 
 class Bus(Protocol):
-    """What the manager needs of a bus (:class:`FleetBus` or :class:`NullBus`)."""
+    """The one bus interface: what the manager and its supervisor use of a bus.
+
+    :class:`FleetBus` (zenoh) and :class:`NullBus` (nothing) implement it;
+    a manager given no bus at all builds no payloads.
+    """
+
+    @property
+    def fleet(self) -> str:
+        """The fleet's name (the ``mavform/<fleet>/`` key chunk)."""
+        ...
 
     def publish_state(self, sysid: int, payload: dict[str, Any]) -> None: ...
     def publish_formation(self, payload: dict[str, Any]) -> None: ...
@@ -419,11 +428,16 @@ class FleetBus:
     def wait_subscribers(self, timeout_s: float) -> bool:
         """Wait (bounded) until someone subscribes to ``formation``; True if someone does."""
         deadline = self._now_wall_s() + timeout_s
-        while not self._formation_pub.matching_status.matching:
+        while not self._has_subscriber():
             if self._now_wall_s() >= deadline:
                 return False
             wall_sleep_s(0.02)
         return True
+
+    def _has_subscriber(self) -> bool:
+        # zenoh's stub types matching_status as bool; it is a MatchingStatus object.
+        status: Any = self._formation_pub.matching_status
+        return bool(status.matching)
 
     def answer(self, command: OperatorCommand, result: CommandResult) -> None:
         """Reply to ``command``'s operator with ``result`` (once; later calls are ignored)."""

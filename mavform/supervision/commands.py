@@ -220,10 +220,13 @@ def _parse_body(body: Any) -> OperatorCommand:
     unknown = set(body) - _FIELDS
     if unknown:
         raise CommandError(f"unknown command field(s): {', '.join(sorted(unknown))}")
+    raw_kind = body.get("kind")
     try:
-        kind = CommandKind(body.get("kind"))
+        if not isinstance(raw_kind, str):
+            raise ValueError(raw_kind)
+        kind = CommandKind(raw_kind)
     except ValueError as exc:
-        raise CommandError(f"unknown command kind {body.get('kind')!r}") from exc
+        raise CommandError(f"unknown command kind {raw_kind!r}") from exc
     fleet, cid = body.get("fleet"), body.get("command_id")
     if not isinstance(fleet, str) or not fleet:
         raise CommandError("command field 'fleet' must be a non-empty string")
@@ -317,7 +320,8 @@ class CommandAuthenticator:
         if not isinstance(wire, dict) or wire.get("schema") != SCHEMA_COMMAND:
             raise CommandError(f"command schema must be {SCHEMA_COMMAND!r}")
         body = wire.get("command")
-        command = _parse_body(body)
+        command = _parse_body(body)  # a dict from here on
+        assert isinstance(body, dict)
         cid = command.command_id
         authenticated = False
         if self._key is not None:

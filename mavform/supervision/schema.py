@@ -4,11 +4,13 @@ Every payload is one JSON object with a ``schema`` field naming its kind and
 version (``mavform.state/1``, ``mavform.laws.formation/1``, ``mavform.event/1``) and
 the simulation time ``t_s`` it describes. Field names carry SI units (the
 paper's symbols where it has them: e_f, e_l of eq 2, v* and omega* of eq 8,
-v_v and omega_v of eq 11). Non-finite floats are not valid JSON; they are sent
-as ``null`` so that a NaN from a broken sensor never breaks a subscriber.
+the avoidance increments v_v and omega_v of eq 13). Non-finite floats are not
+valid JSON; they are sent as ``null`` so that a NaN from a broken sensor never breaks a subscriber.
 
-The dataclasses are a typed way to build payloads; the bus itself accepts
-plain dicts (the manager's fast path) and encodes each message once.
+The dataclasses below are the payloads' one definition: the manager's
+supervisor builds every payload from them (``to_dict`` gives the documented
+JSON object, keys in a fixed order), and the bus encodes each message once.
+docs/supervision.md.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 from mavlayer.errors import MavformError
@@ -159,6 +161,16 @@ class LinkHealth:
     losses: int = 0
     """How many times the link was declared lost."""
 
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON object (``link`` of a state payload)."""
+        return {
+            "ok": self.ok,
+            "last_rx_age_s": self.last_rx_age_s,
+            "rx_messages": self.rx_messages,
+            "rejected": self.rejected,
+            "losses": self.losses,
+        }
+
 
 @dataclass(frozen=True)
 class MracStatus:
@@ -167,22 +179,31 @@ class MracStatus:
     enabled: bool
     """True when the MRAC is on, False for the fixed-gain baseline."""
     gain_norm: float | None = None
-    """Frobenius norm of the adaptive gains, when the vehicle reports it."""
+    """Distance of the adaptive gains from nominal (NAMED_VALUE_FLOAT MRAC_DEV), when
+    the vehicle reports it."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON object (``mrac`` of a state payload)."""
+        return {"enabled": self.enabled, "gain_norm": self.gain_norm}
 
 
 @dataclass(frozen=True)
 class VehicleStateMsg:
-    """Decoded telemetry of one vehicle (key ``vehicle/<sysid>/state``)."""
+    """Decoded telemetry of one vehicle (key ``vehicle/<sysid>/state``).
+
+    The kinematic fields are None (JSON null) until the manager has the
+    vehicle's position and attitude.
+    """
 
     sysid: int
     """MAVLink system id."""
     t_s: float
     """Simulation time of the sample, seconds."""
-    north_m: float
+    north_m: float | None
     """Position north of home, metres."""
-    east_m: float
+    east_m: float | None
     """Position east of home, metres."""
-    down_m: float
+    down_m: float | None
     """Position below home, metres."""
     lat_deg: float | None
     """WGS-84 latitude, degrees."""
@@ -190,11 +211,11 @@ class VehicleStateMsg:
     """WGS-84 longitude, degrees."""
     alt_m: float | None
     """Altitude above mean sea level, metres."""
-    speed_mps: float
+    speed_mps: float | None
     """Forward speed v, m/s (eq 1)."""
-    heading_rad: float
+    heading_rad: float | None
     """Heading psi, radians from north toward east (eq 1)."""
-    bank_rad: float
+    bank_rad: float | None
     """Bank angle phi, radians, positive right wing down."""
     mode: str
     """Flight mode name (MANUAL, OFFBOARD, LOITER) or ``unknown``."""
@@ -213,14 +234,32 @@ class VehicleStateMsg:
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object sent on the bus."""
-        out = asdict(self)
-        out["faults"] = list(self.faults)
-        return {"schema": SCHEMA_STATE, **out}
+        return {
+            "schema": SCHEMA_STATE,
+            "sysid": self.sysid,
+            "t_s": self.t_s,
+            "north_m": self.north_m,
+            "east_m": self.east_m,
+            "down_m": self.down_m,
+            "lat_deg": self.lat_deg,
+            "lon_deg": self.lon_deg,
+            "alt_m": self.alt_m,
+            "speed_mps": self.speed_mps,
+            "heading_rad": self.heading_rad,
+            "bank_rad": self.bank_rad,
+            "turn_rate_rps": self.turn_rate_rps,
+            "mode": self.mode,
+            "armed": self.armed,
+            "link": self.link.to_dict(),
+            "mrac": self.mrac.to_dict(),
+            "role": self.role,
+            "faults": list(self.faults),
+        }
 
 
 @dataclass(frozen=True)
 class FollowerFormation:
-    """One follower's formation-keeping state (eq 2, 8, 11)."""
+    """One follower's formation-keeping state (eq 2, 8, 9-13)."""
 
     sysid: int
     """Follower's system id."""
@@ -246,6 +285,29 @@ class FollowerFormation:
     """True while the avoidance term is non-zero."""
     avoidance_against: tuple[str, ...] = ()
     """Idents (``uav-<sysid>``, ``traffic-<icao>``) the vehicle is avoiding."""
+    status: str = "ok"
+    """``ok``; ``no_state`` (its own state missing); ``no_leader`` (its leader's missing)."""
+    closest_m: float | None = None
+    """Distance to the closest obstacle, metres (None: none in range)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON object (one entry of a formation payload's ``followers``)."""
+        return {
+            "sysid": self.sysid,
+            "leader": self.leader,
+            "status": self.status,
+            "slot_forward_m": self.slot_forward_m,
+            "slot_lateral_m": self.slot_lateral_m,
+            "e_f_m": self.e_f_m,
+            "e_l_m": self.e_l_m,
+            "v_star_mps": self.v_star_mps,
+            "omega_star_rps": self.omega_star_rps,
+            "v_v_mps": self.v_v_mps,
+            "omega_v_rps": self.omega_v_rps,
+            "avoidance_active": self.avoidance_active,
+            "avoidance_against": list(self.avoidance_against),
+            "closest_m": self.closest_m,
+        }
 
 
 @dataclass(frozen=True)
@@ -263,17 +325,12 @@ class FormationMsg:
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object sent on the bus."""
-        followers = []
-        for f in self.followers:
-            d = asdict(f)
-            d["avoidance_against"] = list(f.avoidance_against)
-            followers.append(d)
         return {
             "schema": SCHEMA_FORMATION,
             "t_s": self.t_s,
             "leader": self.leader,
             "hold": self.hold,
-            "followers": followers,
+            "followers": [f.to_dict() for f in self.followers],
         }
 
 
@@ -318,7 +375,7 @@ def with_schema(payload: dict[str, Any], schema: str) -> dict[str, Any]:
 def normalise(payload: dict[str, Any], schema: str) -> dict[str, Any]:
     """``payload`` in the documented shape of ``schema`` (a copy only if it changes).
 
-    Accepts the manager's compact spelling too: ``time_s`` for ``t_s``;
+    Accepts a compact spelling too (other publishers): ``time_s`` for ``t_s``;
     state ``fault`` (list), ``link_ok`` (bool), ``mrac`` (bool); formation
     ``followers`` keyed by sysid with ``against``; event ``event`` for ``kind``.
     """

@@ -1,13 +1,14 @@
 """Supervision glue: the manager's state as bus payloads, operator commands as manager actions.
 
-:class:`Supervisor` sits between :class:`mavform.running.manager.Manager` and a bus
-(:class:`mavform.supervision.bus.FleetBus`, or anything with ``publish_state``,
-``publish_formation`` and ``publish_event``). It
+:class:`Supervisor` sits between the ground loop (anything that implements
+:class:`mavform.supervision.ports.GroundLoop`: the manager) and a bus
+(:class:`mavform.supervision.bus.Bus`: a :class:`~mavform.supervision.bus.FleetBus`). It
 
-- builds the documented payloads of :mod:`mavform.supervision.schema`
-  (``mavform.state/1``, ``mavform.laws.formation/1``, ``mavform.event/1``) from the
-  links, the controller's diagnostics (e_f, e_l of eq 2, v*, omega* of eq 8,
-  v_v, omega_v of eq 11-13) and the active faults;
+- builds the documented payloads from the dataclasses of
+  :mod:`mavform.supervision.schema` (``mavform.state/1``,
+  ``mavform.laws.formation/1``, ``mavform.event/1``) from the vehicles' links,
+  the controller's diagnostics (e_f, e_l of eq 2, v*, omega* of eq 8, the
+  avoidance increments v_v, omega_v of eq 13) and the active faults;
 - answers the ``config`` (running scenario, current slots) and ``metrics``
   (live running metrics, rebuilt at most once per wall second) queryables;
 - polls operator commands at the start of every manager tick (so a lockstep
@@ -20,7 +21,7 @@
   back to OFFBOARD, answered when all fly OFFBOARD again.
 
 Refused commands (authentication, replay) are answered and published by the
-bus; the supervisor logs them in events.jsonl too.
+bus; the supervisor logs them in events.jsonl too. docs/supervision.md.
 """
 
 from __future__ import annotations
@@ -29,27 +30,33 @@ import dataclasses
 import logging
 import math
 import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.laws.controller import ControllerError
+from mavform.laws.controller import ControllerError, ControllerOutput
+from mavform.laws.signals import VehicleState
 from mavform.link.local_frame import Home, LocalFrame
+from mavform.link.messages import set_mode_params
 from mavform.outputs.metrics import SETTLE_S
+from mavform.scenario.loader import Scenario
+from mavform.supervision.bus import Bus
 from mavform.supervision.commands import CommandKind, CommandResult, OperatorCommand
-from mavform.supervision.schema import SCHEMA_EVENT, SCHEMA_FORMATION, SCHEMA_STATE
-from mavlayer.clock import wall_s
+from mavform.supervision.ports import GroundLoop, LoopSettings, SlotControl, SupervisedVehicle
+from mavform.supervision.schema import (
+    EventMsg,
+    FollowerFormation,
+    FormationMsg,
+    LinkHealth,
+    MracStatus,
+    VehicleStateMsg,
+)
+from mavlayer.clock import SYSTEM_CLOCK, HostClock
 from mavlayer.errors import MavformError
 from mavlayer.modes import FlightMode
-
-if TYPE_CHECKING:
-    from mavform.laws.controller import ControllerOutput, FormationController
-    from mavform.laws.signals import VehicleState
-    from mavform.running.manager import Manager
-    from mavform.scenario.loader import Scenario
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +75,7 @@ class SupervisionError(MavformError):
 
 
 def set_follower_slot(
-    controller: FormationController, sysid: int, forward_m: float, lateral_m: float
+    controller: SlotControl, sysid: int, forward_m: float, lateral_m: float
 ) -> None:
     """Give follower ``sysid`` the slot (d_f, d_l) of eq 2; its integrators (eq 8) are zeroed.
 
@@ -87,7 +94,7 @@ def scenario_json(scenario: Scenario) -> dict[str, Any]:
     return {"name": scenario.name, **dataclasses.asdict(scenario)}
 
 
-def event_payload(event: Mapping[str, Any], held: bool = False) -> dict[str, Any]:
+def event_payload(event: Mapping[str, Any], held: bool = False) -> EventMsg:
     """A manager/link event dict (``event``, ``time_s``, ``sysid``, ...) as ``mavform.event/1``.
 
     ``left_offboard`` is the vehicle's setpoint-timeout failsafe (to LOITER)
@@ -100,14 +107,13 @@ def event_payload(event: Mapping[str, Any], held: bool = False) -> dict[str, Any
     sysid = event.get("sysid")
     who = f"vehicle {sysid}: " if sysid is not None else ""
     fields = ", ".join(f"{k}={v}" for k, v in sorted(data.items()) if v is not None)
-    return {
-        "schema": SCHEMA_EVENT,
-        "t_s": float(event.get("time_s", 0.0)),  # type: ignore[arg-type]
-        "kind": kind,
-        "sysid": sysid,
-        "detail": f"{who}{kind.replace('_', ' ')}" + (f" ({fields})" if fields else ""),
-        "data": data,
-    }
+    return EventMsg(
+        t_s=float(event.get("time_s", 0.0)),
+        kind=kind,
+        sysid=sysid,
+        detail=f"{who}{kind.replace('_', ' ')}" + (f" ({fields})" if fields else ""),
+        data=data,
+    )
 
 
 class LiveMetrics:
@@ -194,7 +200,9 @@ class _Waiting:
     timeout_detail: str
 
 
-def _ack_after(acks: list[tuple[int, int]], start: int, mav_cmd: int) -> tuple[bool, int] | None:
+def _ack_after(
+    acks: Sequence[tuple[int, int]], start: int, mav_cmd: int
+) -> tuple[bool, int] | None:
     """(accepted, result) of the first final ACK of ``mav_cmd`` at index >= ``start``."""
     for cmd, result in acks[start:]:
         if cmd == mav_cmd and result != mavlink2.MAV_RESULT_IN_PROGRESS:
@@ -203,15 +211,28 @@ def _ack_after(acks: list[tuple[int, int]], start: int, mav_cmd: int) -> tuple[b
 
 
 class Supervisor:
-    """The manager's supervision side (publishing, queryables, operator commands)."""
+    """The ground loop's supervision side (publishing, queryables, operator commands).
 
-    def __init__(self, manager: Manager, bus: Any | None, fleet: str | None = None) -> None:
-        self.manager = manager
+    ``clock`` is the host's (wall) clock; it only paces the ``metrics``
+    queryable's cache, never anything a lockstep run logs.
+    """
+
+    def __init__(
+        self,
+        loop: GroundLoop,
+        bus: Bus | None,
+        settings: LoopSettings,
+        *,
+        fleet: str | None = None,
+        clock: HostClock = SYSTEM_CLOCK,
+    ) -> None:
+        self.loop = loop
         self.bus = bus
         self.active = bus is not None
         """False: nothing is built or published (no bus configured)."""
-        scenario = manager.scenario
-        self.fleet = fleet or getattr(bus, "fleet", None) or scenario.name
+        self._clock = clock
+        scenario = loop.scenario
+        self.fleet = fleet or (bus.fleet if bus is not None else None) or scenario.name
         self.held = False
         """True between an operator's hold and resume."""
         self.slots: dict[int, tuple[float, float]] = {
@@ -229,33 +250,28 @@ class Supervisor:
         """Operator commands accepted (carried out or not)."""
         self.refused = 0
         """Operator commands refused by the bus and logged here."""
-        cfg = manager.config
         self._config_static = {
             "fleet": self.fleet,
             "scenario": scenario_json(scenario),
             "vehicles": len(scenario.sysids),
             "leader": scenario.leader.sysid,
-            "lockstep": cfg.lockstep,
-            "tick_hz": cfg.tick_hz,
-            "publish_hz": cfg.publish_hz,
-            "profile": cfg.profile,
-            "avoidance": cfg.avoidance,
-            "ftc": cfg.ftc,
+            "lockstep": settings.lockstep,
+            "tick_hz": settings.tick_hz,
+            "publish_hz": settings.publish_hz,
+            "profile": settings.profile,
+            "avoidance": settings.avoidance,
+            "ftc": settings.ftc,
         }
+        self._ftc = settings.ftc
 
     # --- queryables ---------------------------------------------------------
 
     def start(self) -> None:
-        """Serve the ``config`` and ``metrics`` queryables (if the bus has them)."""
-        if not self.active:
+        """Serve the ``config`` and ``metrics`` queryables."""
+        if self.bus is None:
             return
-        for name, getter in (
-            ("serve_config", self.config_now),
-            ("serve_metrics", self.metrics_now),
-        ):
-            serve = getattr(self.bus, name, None)
-            if serve is not None:
-                serve(getter)
+        self.bus.serve_config(self.config_now)
+        self.bus.serve_metrics(self.metrics_now)
 
     def config_now(self) -> dict[str, Any]:
         """The running scenario, its current slots and hold state (zenoh thread)."""
@@ -268,15 +284,15 @@ class Supervisor:
 
     def metrics_now(self) -> dict[str, Any]:
         """The metrics so far, rebuilt at most once per :data:`METRICS_CACHE_S` (zenoh thread)."""
-        now = wall_s()
+        now = self._clock.now_s()
         with self._lock:
             cache = self._metrics_cache
             if cache is not None and now - cache[0] < METRICS_CACHE_S:
                 return cache[1]
             snap = self.live.snapshot()
-            snap["vehicles_lost"] = sorted(self.manager.vehicles_lost)
+            snap["vehicles_lost"] = sorted(self.loop.vehicles_lost)
             snap["faults_active"] = {
-                str(s): sorted(a) for s, a in self.manager.active_faults.items() if a
+                str(s): sorted(a) for s, a in self.loop.active_faults.items() if a
             }
             snap["hold"] = self.held
             snap["commands"] = {"accepted": self.accepted, "refused": self.refused}
@@ -287,124 +303,118 @@ class Supervisor:
 
     def publish_event(self, event: Mapping[str, Any]) -> None:
         """Put one manager/link event on the bus as ``mavform.event/1``."""
-        if self.active:
-            self.bus.publish_event(event_payload(event, self.held))  # type: ignore[union-attr]
+        if self.bus is not None:
+            self.bus.publish_event(event_payload(event, self.held).to_dict())
 
     # --- publishing ---------------------------------------------------------
 
     def publish(self, output: ControllerOutput, states: Mapping[int, VehicleState]) -> None:
-        """Every vehicle's state and the formation at the manager's time (documented schemas)."""
-        if not self.active:
-            return
-        m = self.manager
+        """Every vehicle's state and the formation at the loop's time (documented schemas)."""
         bus = self.bus
-        t_s = round(m.now_s(), 3)
-        ftc = m.config.ftc
-        leader = m.scenario.leader.sysid
+        if bus is None:
+            return
+        loop = self.loop
+        t_s = round(loop.now_s(), 3)
+        leader = loop.scenario.leader.sysid
         positions: dict[int, tuple[float, float]] = {}
-        for sid, link in m.sessions.items():
+        for sid, link in loop.sessions.items():
             st = states.get(sid)
-            hb = link.last_heartbeat_s
-            c = link.counters
-            payload: dict[str, Any] = {
-                "schema": SCHEMA_STATE,
-                "sysid": sid,
-                "t_s": t_s,
-                "north_m": None,
-                "east_m": None,
-                "down_m": None,
-                "lat_deg": None,
-                "lon_deg": None,
-                "alt_m": None,
-                "speed_mps": None,
-                "heading_rad": None,
-                "bank_rad": None,
-                "turn_rate_rps": None,
-                "mode": link.mode.name if link.mode is not None else "unknown",
-                "armed": link.armed,
-                "link": {
-                    "ok": link.link_ok,
-                    "last_rx_age_s": None if hb is None else round(t_s - hb, 3),
-                    "rx_messages": c.rx_messages,
-                    "rejected": c.rx_bad + c.rx_rejected,
-                    "losses": c.losses,
-                },
-                # NAMED_VALUE_FLOAT MRAC_DEV (2 Hz): null until the vehicle sent one.
-                "mrac": {"enabled": ftc, "gain_norm": link.mrac_gain_norm},
-                "role": "leader" if sid == leader else "follower",
-                "faults": sorted(m.active_faults.get(sid, ())),
-            }
+            bus.publish_state(sid, self._state_msg(sid, link, st, t_s, leader).to_dict())
             if st is not None:
-                lat, lon, alt = self._frame.to_geodetic(st.north_m, st.east_m, st.down_m)
-                payload.update(
-                    north_m=st.north_m,
-                    east_m=st.east_m,
-                    down_m=st.down_m,
-                    lat_deg=lat,
-                    lon_deg=lon,
-                    alt_m=alt,
-                    speed_mps=st.speed_mps,
-                    heading_rad=st.heading_rad,
-                    bank_rad=st.bank_rad,
-                    turn_rate_rps=st.turn_rate_rps,
-                )
                 positions[sid] = (st.north_m, st.east_m)
-            bus.publish_state(sid, payload)  # type: ignore[union-attr]
         followers = []
         errors: dict[int, tuple[float, float]] = {}
         slots = self.slots
         for sid, d in output.diagnostics.items():
             fwd, lat = slots.get(sid, (math.nan, math.nan))
             followers.append(
-                {
-                    "sysid": sid,
-                    "leader": d.leader,
-                    "status": d.status,
-                    "slot_forward_m": fwd,
-                    "slot_lateral_m": lat,
-                    "e_f_m": d.e_f_m,
-                    "e_l_m": d.e_l_m,
-                    "v_star_mps": d.v_star_mps,
-                    "omega_star_rps": d.omega_star_rps,
-                    "v_v_mps": d.v_v_mps,
-                    "omega_v_rps": d.omega_v_rps,
-                    "avoidance_active": d.avoidance_active,
-                    "avoidance_against": [d.against] if d.against else [],
-                    "closest_m": d.closest_m if math.isfinite(d.closest_m) else None,
-                }
+                FollowerFormation(
+                    sysid=sid,
+                    leader=d.leader,
+                    status=d.status,
+                    slot_forward_m=fwd,
+                    slot_lateral_m=lat,
+                    e_f_m=d.e_f_m,
+                    e_l_m=d.e_l_m,
+                    v_star_mps=d.v_star_mps,
+                    omega_star_rps=d.omega_star_rps,
+                    v_v_mps=d.v_v_mps,
+                    omega_v_rps=d.omega_v_rps,
+                    avoidance_active=d.avoidance_active,
+                    avoidance_against=(d.against,) if d.against else (),
+                    closest_m=d.closest_m if math.isfinite(d.closest_m) else None,
+                )
             )
             errors[sid] = (d.e_f_m, d.e_l_m)
-        bus.publish_formation(  # type: ignore[union-attr]
-            {
-                "schema": SCHEMA_FORMATION,
-                "t_s": t_s,
-                "leader": leader,
-                "hold": self.held,
-                "followers": followers,
-            }
-        )
+        bus.publish_formation(FormationMsg(t_s, leader, tuple(followers), self.held).to_dict())
         with self._lock:
             self.live.update(t_s, positions, errors)
+
+    def _state_msg(
+        self,
+        sid: int,
+        link: SupervisedVehicle,
+        st: VehicleState | None,
+        t_s: float,
+        leader: int,
+    ) -> VehicleStateMsg:
+        """One vehicle's ``mavform.state/1`` (positions null until its state is known)."""
+        hb = link.last_heartbeat_s
+        c = link.counters
+        health = LinkHealth(
+            ok=link.link_ok,
+            last_rx_age_s=None if hb is None else round(t_s - hb, 3),
+            rx_messages=c.rx_messages,
+            rejected=c.rx_bad + c.rx_rejected,
+            losses=c.losses,
+        )
+        mrac = MracStatus(enabled=self._ftc, gain_norm=link.mrac_gain_norm)
+        mode = link.mode.name if link.mode is not None else "unknown"
+        role = "leader" if sid == leader else "follower"
+        faults = tuple(sorted(self.loop.active_faults.get(sid, ())))
+        north = east = down = lat = lon = alt = speed = heading = bank = turn = None
+        if st is not None:
+            lat, lon, alt = self._frame.to_geodetic(st.north_m, st.east_m, st.down_m)
+            north, east, down = st.north_m, st.east_m, st.down_m
+            speed, heading, bank, turn = st.speed_mps, st.heading_rad, st.bank_rad, st.turn_rate_rps
+        return VehicleStateMsg(
+            sysid=sid,
+            t_s=t_s,
+            north_m=north,
+            east_m=east,
+            down_m=down,
+            lat_deg=lat,
+            lon_deg=lon,
+            alt_m=alt,
+            speed_mps=speed,
+            heading_rad=heading,
+            bank_rad=bank,
+            mode=mode,
+            armed=link.armed,
+            link=health,
+            # NAMED_VALUE_FLOAT MRAC_DEV (2 Hz): null until the vehicle sent one.
+            mrac=mrac,
+            role=role,
+            faults=faults,
+            turn_rate_rps=turn,
+        )
 
     # --- operator commands --------------------------------------------------
 
     def before_tick(self) -> None:
         """At a tick boundary: log refusals, carry out new commands, answer finished ones."""
-        if not self.active:
+        bus = self.bus
+        if bus is None:
             return
-        take = getattr(self.bus, "take_refused", None)
-        if take is not None:
-            for r in take():
-                self.refused += 1
-                self.manager.record_event({"event": "command_refused", **r}, publish=False)
-        poll = getattr(self.bus, "poll_commands", None)
-        if poll is not None:
-            for command in poll():
-                self._execute(command)
+        for r in bus.take_refused():
+            self.refused += 1
+            self.loop.record_event({"event": "command_refused", **r}, publish=False)
+        for command in bus.poll_commands():
+            self._execute(command)
         self._check_waiting()
 
     def _answer(self, command: OperatorCommand, status: str, detail: str) -> None:
-        self.manager.record_event(
+        self.loop.record_event(
             {
                 "event": "command_result",
                 "command_id": command.command_id,
@@ -413,13 +423,12 @@ class Supervisor:
                 "detail": detail,
             }
         )
-        answer = getattr(self.bus, "answer", None)
-        if answer is not None:
-            answer(command, CommandResult(command.command_id, status, detail))
+        if self.bus is not None:
+            self.bus.answer(command, CommandResult(command.command_id, status, detail))
 
     def _execute(self, command: OperatorCommand) -> None:
         self.accepted += 1
-        self.manager.record_event(
+        self.loop.record_event(
             {
                 "event": "command_accepted",
                 "sysid": command.sysid,
@@ -448,11 +457,11 @@ class Supervisor:
         self, command: OperatorCommand, check: Callable[[], tuple[str, str] | None], wait_s: float
     ) -> None:
         self._waiting.append(
-            _Waiting(command, check, self.manager.now_s() + wait_s, f"no answer within {wait_s} s")
+            _Waiting(command, check, self.loop.now_s() + wait_s, f"no answer within {wait_s} s")
         )
 
     def _check_waiting(self) -> None:
-        now = self.manager.now_s()
+        now = self.loop.now_s()
         still: list[_Waiting] = []
         for w in self._waiting:
             verdict = w.check()
@@ -471,7 +480,7 @@ class Supervisor:
             raise SupervisionError(f"vehicle {sid} is not a follower")
         if max(abs(fwd), abs(lat)) > MAX_SLOT_OFFSET_M:
             raise SupervisionError(f"slot offsets must be within +-{MAX_SLOT_OFFSET_M:.0f} m")
-        d_min = self.manager.scenario.avoidance.d_min_m
+        d_min = self.loop.scenario.avoidance.d_min_m
         leader = self._leader_of[sid]
         siblings = [(0.0, 0.0, f"leader {leader}")] + [
             (f, lt, f"follower {s}")
@@ -482,9 +491,9 @@ class Supervisor:
             if math.hypot(fwd - f, lat - lt) < d_min:
                 raise SupervisionError(f"slot within d_min = {d_min:.0f} m of {who}'s")
         old = self.slots[sid]
-        set_follower_slot(self.manager.controller, sid, fwd, lat)
+        set_follower_slot(self.loop.controller, sid, fwd, lat)
         self.slots = {**self.slots, sid: (fwd, lat)}
-        self.manager.record_event(
+        self.loop.record_event(
             {
                 "event": "slot_changed",
                 "sysid": sid,
@@ -495,8 +504,8 @@ class Supervisor:
         )
         return f"follower {sid} slot ({fwd:g}, {lat:g}) m, was ({old[0]:g}, {old[1]:g})"
 
-    def _link(self, sysid: int | None) -> Any:
-        link = self.manager.sessions.get(sysid) if sysid is not None else None
+    def _link(self, sysid: int | None) -> SupervisedVehicle:
+        link = self.loop.sessions.get(sysid) if sysid is not None else None
         if link is None:
             raise SupervisionError(f"no vehicle {sysid} in this fleet")
         return link
@@ -518,7 +527,7 @@ class Supervisor:
         link = self._link(command.sysid)
         assert command.sysid is not None and command.actuator is not None
         start = len(link.acks)
-        self.manager.send_fault(command.sysid, command.actuator, command.stuck_deg)
+        self.loop.send_fault(command.sysid, command.actuator, command.stuck_deg)
         at = "where it is" if command.stuck_deg is None else f"{command.stuck_deg:g} deg"
         self._fault_ack(command, start, f"vehicle {command.sysid} {command.actuator} stuck at {at}")
 
@@ -526,27 +535,23 @@ class Supervisor:
         link = self._link(command.sysid)
         assert command.sysid is not None and command.actuator is not None
         start = len(link.acks)
-        self.manager.send_fault_clear(command.sysid, command.actuator)
+        self.loop.send_fault_clear(command.sysid, command.actuator)
         self._fault_ack(command, start, f"vehicle {command.sysid} {command.actuator} released")
 
     def _hold(self, command: OperatorCommand) -> str | None:
         if self.held:
             return "already holding"
         self.held = True
-        main, sub = FlightMode.LOITER.value
         starts: dict[int, int] = {}
-        for sid, link in self.manager.sessions.items():
+        for sid, link in self.loop.sessions.items():
             link.set_command(None)  # no setpoints: the link's bring-up stays quiet
             if link.link_ok:
                 starts[sid] = len(link.acks)
                 link.send_command_long(
-                    mavlink2.MAV_CMD_DO_SET_MODE,
-                    float(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
-                    float(main),
-                    float(sub),
+                    mavlink2.MAV_CMD_DO_SET_MODE, *set_mode_params(FlightMode.LOITER)
                 )
-        self.manager.record_event({"event": "hold", "vehicles": sorted(starts)})
-        links = self.manager.sessions
+        self.loop.record_event({"event": "hold", "vehicles": sorted(starts)})
+        links = self.loop.sessions
 
         def check() -> tuple[str, str] | None:
             for sid, start in starts.items():
@@ -564,11 +569,11 @@ class Supervisor:
         if not self.held:
             return "not holding"
         self.held = False
-        controller = self.manager.controller
+        controller = self.loop.controller
         for sid in controller.follower_sysids:
             controller.reset_follower(sid)
-        self.manager.record_event({"event": "resume"})
-        links = self.manager.sessions
+        self.loop.record_event({"event": "resume"})
+        links = self.loop.sessions
         up = [s for s, lk in links.items() if lk.link_ok]
 
         def check() -> tuple[str, str] | None:

@@ -4,20 +4,35 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
+from typing import Any
 
 import pytest
+from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.laws.controller import FormationController
 from mavform.laws.signals import VehicleState
+from mavform.link.session import LinkCounters
 from mavform.scenario.loader import load_scenario
-from mavform.supervision.schema import SCHEMA_EVENT, decode_payload, encode_payload
+from mavform.supervision.bus import NullBus
+from mavform.supervision.commands import CommandResult, OperatorCommand, make_command
+from mavform.supervision.ports import LoopSettings
+from mavform.supervision.schema import (
+    SCHEMA_EVENT,
+    SCHEMA_FORMATION,
+    SCHEMA_STATE,
+    decode_payload,
+    encode_payload,
+)
 from mavform.supervision.supervisor import (
     LiveMetrics,
     SupervisionError,
+    Supervisor,
     event_payload,
     scenario_json,
     set_follower_slot,
 )
+from mavlayer.modes import FlightMode
 
 
 def _states(t_s: float, lateral_3_m: float) -> dict[int, VehicleState]:
@@ -52,12 +67,12 @@ def test_set_slot_of_a_non_follower_or_non_finite_raises_and_changes_nothing() -
 
 def test_event_payload_is_a_valid_event_and_names_failsafes() -> None:
     ev = {"event": "left_offboard", "time_s": 12.5, "sysid": 2, "mode": "LOITER"}
-    p = decode_payload(encode_payload(event_payload(ev)), SCHEMA_EVENT)
+    p = decode_payload(encode_payload(event_payload(ev).to_dict()), SCHEMA_EVENT)
     assert p["kind"] == "failsafe" and p["sysid"] == 2 and p["t_s"] == 12.5
     assert p["data"] == {"mode": "LOITER"}
-    assert event_payload(ev, held=True)["kind"] == "mode_changed"
+    assert event_payload(ev, held=True).kind == "mode_changed"
     nan = event_payload({"event": "avoidance_start", "time_s": 1.0, "closest_m": math.nan})
-    assert json.loads(encode_payload(nan))["data"]["closest_m"] is None
+    assert json.loads(encode_payload(nan.to_dict()))["data"]["closest_m"] is None
 
 
 def test_live_metrics_track_minimum_separation_and_errors() -> None:
@@ -78,3 +93,121 @@ def test_scenario_json_round_trips_through_the_bus_encoding() -> None:
     doc = json.loads(encode_payload(scenario_json(load_scenario("paper-s2"))))
     assert doc["name"] == "paper-s2"
     assert doc["faults"][0]["actuator"] == "aileron"
+
+
+class FakeVehicle:
+    """A vehicle link as the supervisor sees it (ports.SupervisedVehicle)."""
+
+    def __init__(self) -> None:
+        self.link_ok = True
+        self.armed = True
+        self.mode: FlightMode | None = FlightMode.OFFBOARD
+        self.flying = True
+        self.last_heartbeat_s: float | None = 0.9
+        self.mrac_gain_norm: float | None = None
+        self.acks: list[tuple[int, int]] = []
+        self.counters = LinkCounters(rx_messages=40, rx_bad=1, rx_rejected=2)
+        self.command: object = "streaming"
+        self.sent: list[tuple[int, tuple[float, ...]]] = []
+
+    def set_command(self, command: object) -> None:
+        self.command = command
+
+    def send_command_long(self, command: int, *params: float) -> None:
+        self.sent.append((command, params))
+
+
+class FakeLoop:
+    """The ground loop as the supervisor sees it (ports.GroundLoop), without a manager."""
+
+    def __init__(self) -> None:
+        self.scenario = load_scenario("paper-s1")
+        self.sessions = {s: FakeVehicle() for s in self.scenario.sysids}
+        self.controller = FormationController(self.scenario)
+        self.vehicles_lost: set[int] = set()
+        self.active_faults: dict[int, set[str]] = {3: {"aileron"}}
+        self.events: list[dict[str, object]] = []
+        self.t_s = 1.0
+
+    def now_s(self) -> float:
+        return self.t_s
+
+    def record_event(self, event: Mapping[str, object], *, publish: bool = True) -> None:
+        self.events.append(dict(event))
+
+    def send_fault(self, sysid: int, actuator: str, stuck_deg: float | None) -> None:
+        raise AssertionError("not used")
+
+    def send_fault_clear(self, sysid: int, actuator: str) -> None:
+        raise AssertionError("not used")
+
+
+class FakeBus(NullBus):
+    """Keeps what is published; hands out queued commands."""
+
+    def __init__(self) -> None:
+        super().__init__("paper-s1")
+        self.states: list[dict[str, Any]] = []
+        self.formations: list[dict[str, Any]] = []
+        self.commands: list[OperatorCommand] = []
+        self.answers: list[CommandResult] = []
+
+    def publish_state(self, sysid: int, payload: dict[str, Any]) -> None:
+        self.states.append(payload)
+
+    def publish_formation(self, payload: dict[str, Any]) -> None:
+        self.formations.append(payload)
+
+    def poll_commands(self) -> list[OperatorCommand]:
+        out, self.commands = self.commands, []
+        return out
+
+    def answer(self, command: OperatorCommand, result: CommandResult) -> None:
+        self.answers.append(result)
+
+
+def test_supervisor_publishes_schema_payloads_through_the_ground_loop_interface() -> None:
+    loop, bus = FakeLoop(), FakeBus()
+    sup = Supervisor(loop, bus, LoopSettings())
+    states = _states(1.0, 100.0)
+    del states[2]  # no state yet for follower 2: its kinematics are null
+    output = loop.controller.step(1.0, states)
+    sup.publish(output, states)
+    by_sysid = {p["sysid"]: decode_payload(encode_payload(p), SCHEMA_STATE) for p in bus.states}
+    assert set(by_sysid) == {1, 2, 3}
+    assert by_sysid[2]["north_m"] is None and by_sysid[2]["lat_deg"] is None
+    assert by_sysid[3]["lat_deg"] == pytest.approx(loop.scenario.home.lat_deg - 0.0009, abs=1e-4)
+    assert by_sysid[3]["faults"] == ["aileron"] and by_sysid[1]["role"] == "leader"
+    assert by_sysid[3]["link"] == {
+        "ok": True,
+        "last_rx_age_s": 0.1,
+        "rx_messages": 40,
+        "rejected": 3,
+        "losses": 0,
+    }
+    (formation,) = [decode_payload(encode_payload(f), SCHEMA_FORMATION) for f in bus.formations]
+    f2, f3 = sorted(formation["followers"], key=lambda f: f["sysid"])
+    assert f2["status"] == "no_state" and f3["status"] == "ok"
+    assert f3["slot_lateral_m"] == 100.0 and formation["hold"] is False
+
+
+def test_hold_is_sent_to_every_vehicle_and_answered_when_all_loiter() -> None:
+    loop, bus = FakeLoop(), FakeBus()
+    sup = Supervisor(loop, bus, LoopSettings())
+    loop.sessions[3].link_ok = False  # a lost vehicle is not asked
+    bus.commands.append(make_command("hold", "paper-s1", 0.0))
+    sup.before_tick()
+    assert sup.held and all(v.command is None for v in loop.sessions.values())
+    set_mode = mavlink2.MAV_CMD_DO_SET_MODE
+    assert [c for c, _p in loop.sessions[1].sent] == [set_mode] and not loop.sessions[3].sent
+    assert FlightMode.from_main_sub(*map(int, loop.sessions[1].sent[0][1][1:])) is (
+        FlightMode.LOITER
+    )
+    assert bus.answers == []  # waits for the vehicles
+    for sid in (1, 2):
+        loop.sessions[sid].mode = FlightMode.LOITER
+    loop.t_s = 1.5
+    sup.before_tick()
+    (answer,) = bus.answers
+    assert answer.status == "done" and "[1, 2]" in answer.detail
+    assert [e["event"] for e in loop.events] == ["command_accepted", "hold", "command_result"]
