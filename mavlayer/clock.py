@@ -31,47 +31,6 @@ def unix_time_s() -> float:
     return time.time()
 
 
-class HostClock(Protocol):
-    """The host's real clocks, handed to whatever needs them (constructors, arguments).
-
-    Timeouts, deadlines, speed measurements, run names and signing
-    timestamps read the host through one of these, so that only this module
-    reads the wall clock and a test can pass a fake that never sleeps.
-    """
-
-    def now_s(self) -> float:
-        """Monotonic wall time in seconds from an arbitrary origin (timeouts, speed)."""
-        ...
-
-    def unix_s(self) -> float:
-        """Seconds since the Unix epoch (tlog stamps, command timestamps, signing)."""
-        ...
-
-    def sleep_s(self, duration_s: float) -> None:
-        """Block for ``duration_s`` of wall time (no-op when not positive)."""
-        ...
-
-
-class SystemClock:
-    """The real :class:`HostClock`: :func:`wall_s`, :func:`unix_time_s`, :func:`wall_sleep_s`."""
-
-    def now_s(self) -> float:
-        """Monotonic wall time, seconds."""
-        return wall_s()
-
-    def unix_s(self) -> float:
-        """Seconds since the Unix epoch."""
-        return unix_time_s()
-
-    def sleep_s(self, duration_s: float) -> None:
-        """Sleep on the wall clock."""
-        wall_sleep_s(duration_s)
-
-
-SYSTEM_CLOCK: HostClock = SystemClock()
-"""The host's clocks; the default of every constructor that takes a :class:`HostClock`."""
-
-
 class Clock(Protocol):
     """Simulation time in seconds since the participant started."""
 
@@ -93,12 +52,42 @@ class MonotonicClock(Protocol):
         ...
 
 
+class HostClock(MonotonicClock, Protocol):
+    """The host's real clocks: monotonic wall time, Unix time and sleeping.
+
+    Handed to whatever waits on, measures or stamps real time (deadlines,
+    speed figures, run names, command and signing timestamps) so that only
+    this module reads the wall clock and a test can pass a fake that never
+    sleeps.
+    """
+
+    def unix_s(self) -> float:
+        """Seconds since the Unix epoch (tlog stamps, command timestamps, signing)."""
+        ...
+
+    def sleep_s(self, duration_s: float) -> None:
+        """Block for ``duration_s`` of wall time (no-op when not positive)."""
+        ...
+
+
 class SystemClock:
-    """The process's monotonic clock as a :class:`MonotonicClock`."""
+    """The process's clocks as a :class:`HostClock` (and so a :class:`MonotonicClock`)."""
 
     def monotonic_s(self) -> float:
         """:func:`wall_s`."""
         return wall_s()
+
+    def unix_s(self) -> float:
+        """:func:`unix_time_s`."""
+        return unix_time_s()
+
+    def sleep_s(self, duration_s: float) -> None:
+        """:func:`wall_sleep_s`."""
+        wall_sleep_s(duration_s)
+
+
+SYSTEM_CLOCK: HostClock = SystemClock()
+"""The host's clocks; the default of every constructor that takes a clock."""
 
 
 class WallClock:

@@ -284,7 +284,7 @@ class Supervisor:
 
     def metrics_now(self) -> dict[str, Any]:
         """The metrics so far, rebuilt at most once per :data:`METRICS_CACHE_S` (zenoh thread)."""
-        now = self._clock.now_s()
+        now = self._clock.monotonic_s()
         with self._lock:
             cache = self._metrics_cache
             if cache is not None and now - cache[0] < METRICS_CACHE_S:
