@@ -48,7 +48,7 @@ SCENARIO_FLEET = "benchrun"
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        return int(s.getsockname()[1])
 
 
 def subscriber(port: int, fleet: str, seconds: float) -> None:
@@ -168,6 +168,7 @@ class _Stamping:
 
 def run_with_scenario(name: str, seconds: float) -> dict:
     """Latency and publishing CPU while the real manager flies ``name`` in real time."""
+    from mavform.running.options import RunOptions
     from mavform.running.runner import run_scenario
     from mavform.scenario.loader import load_scenario
     from mavform.supervision import supervisor as supervision
@@ -199,10 +200,8 @@ def run_with_scenario(name: str, seconds: float) -> dict:
             metrics = run_scenario(
                 scenario,
                 Path(tmp) / "run",
-                lockstep=False,
-                duration_s=seconds,
-                bus=_Stamping(inner),  # type: ignore[arg-type]
-                make_plots=False,
+                RunOptions(lockstep=False, duration_s=seconds, make_plots=False),
+                bus=_Stamping(inner),
             )
             elapsed = wall_s() - start
         out, _ = child.communicate(timeout=seconds + 40.0)

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from mavform.running.inprocess import run_inprocess
+from mavform.running.options import RunOptions
 from mavform.running.runner import run_scenario
 from mavform.scenario.loader import Scenario, load_scenario
 from mavlayer.clock import wall_s
@@ -52,14 +53,14 @@ class _RunnerTimes(logging.Handler):
 
     def emit(self, record: logging.LogRecord) -> None:
         msg = record.getMessage()
-        args = record.args or ()
+        args: tuple[Any, ...] = record.args if isinstance(record.args, tuple) else ()
         if msg.startswith("manager loop:"):
-            self.loop_s.append(float(args[0]))  # type: ignore[index]
-            self.ticks.append(int(args[1]))  # type: ignore[index]
+            self.loop_s.append(float(args[0]))
+            self.ticks.append(int(args[1]))
         elif msg.startswith("processes started:"):
-            self.start_s.append(float(args[0]))  # type: ignore[index]
+            self.start_s.append(float(args[0]))
         elif msg.startswith("processes stopped:"):
-            self.stop_s.append(float(args[0]))  # type: ignore[index]
+            self.stop_s.append(float(args[0]))
 
     def clear(self) -> None:
         self.start_s.clear()
@@ -86,8 +87,7 @@ def _measure(
         run_scenario(
             scenario,
             tmp / f"k{per_process}-run{k}",
-            make_plots=False,
-            vehicles_per_process=per_process,
+            RunOptions(make_plots=False, vehicles_per_process=per_process),
         )
         totals.append(wall_s() - t0)
         cpu.append((_cpu_s(resource.RUSAGE_SELF) - self0, _cpu_s(resource.RUSAGE_CHILDREN) - kids0))

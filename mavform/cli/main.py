@@ -22,6 +22,7 @@ from typing import Any
 
 from mavform import __version__
 from mavform.cli import supervision as supervision_cli
+from mavform.running.options import RunOptions
 from mavlayer.errors import MavformError
 
 
@@ -206,6 +207,29 @@ def _fail(message: str) -> int:
     return 2
 
 
+def run_options(
+    args: argparse.Namespace, attach: tuple[tuple[int, tuple[str, int]], ...] | None = None
+) -> RunOptions:
+    """The :class:`~mavform.running.options.RunOptions` of ``mavform run``'s flags."""
+    orphan = args.orphan_timeout_s
+    return RunOptions(
+        lockstep=args.lockstep,
+        avoidance=not args.no_avoidance,
+        ftc=not args.no_ftc,
+        profile=args.profile,
+        force=args.force,
+        duration_s=args.duration_s,
+        make_plots=not args.no_plots,
+        publish_hz=args.bus_rate_hz,
+        bus_wait_s=args.bus_wait_s,
+        signing_key_file=args.signing_key_file,
+        orphan_timeout_s=orphan if orphan > 0.0 else None,
+        respawn_lost=args.respawn_lost,
+        attach=attach,
+        vehicles_per_process=args.vehicles_per_process,
+    )
+
+
 def _run(args: argparse.Namespace) -> int:
     from mavform.running.runner import RunError, default_out_dir, run_scenario
     from mavform.scenario.loader import ScenarioError, load_scenario
@@ -221,14 +245,13 @@ def _run(args: argparse.Namespace) -> int:
 
     try:
         filter_factory = _filter_factory(args, scenario.info.seed)
-        attach = dict(parse_attach(a) for a in args.attach) if args.attach else None
+        attach = tuple(parse_attach(a) for a in args.attach) if args.attach else None
     except (ImpairmentError, RunError) as exc:
         return _fail(str(exc))
     unknown = sorted({o.sysid for o in args.link_outage} - set(scenario.sysids))
     if unknown:
         return _fail(f"--link-outage: no vehicle {unknown} in {scenario.name}")
-    orphan = args.orphan_timeout_s
-    if not orphan >= 0.0:
+    if not args.orphan_timeout_s >= 0.0:
         return _fail("--orphan-timeout-s must be >= 0")
     if args.vehicles_per_process < 0:
         return _fail("--vehicles-per-process must be >= 0 (0: all in one process)")
@@ -243,24 +266,7 @@ def _run(args: argparse.Namespace) -> int:
         return _fail(str(exc))
     try:
         metrics = run_scenario(
-            scenario,
-            out_dir,
-            lockstep=args.lockstep,
-            avoidance=not args.no_avoidance,
-            ftc=not args.no_ftc,
-            profile=args.profile,
-            force=args.force,
-            duration_s=args.duration_s,
-            make_plots=not args.no_plots,
-            bus=bus,
-            publish_hz=args.bus_rate_hz,
-            bus_wait_s=args.bus_wait_s,
-            filter_factory=filter_factory,
-            signing_key_file=args.signing_key_file,
-            orphan_timeout_s=orphan if orphan > 0.0 else None,
-            respawn_lost=args.respawn_lost,
-            attach=attach,
-            vehicles_per_process=args.vehicles_per_process,
+            scenario, out_dir, run_options(args, attach), bus=bus, filter_factory=filter_factory
         )
     except RunError as exc:
         return _fail(str(exc))
@@ -286,14 +292,9 @@ def _demo(args: argparse.Namespace) -> int:
 
     def fly(scenario: Scenario, out: Path) -> dict[str, Any]:
         bus = _open_bus(args, scenario.name)
+        options = RunOptions(publish_hz=args.bus_rate_hz, bus_wait_s=args.bus_wait_s)
         try:
-            return run_scenario(
-                scenario,
-                out,
-                bus=bus,
-                publish_hz=args.bus_rate_hz,
-                bus_wait_s=args.bus_wait_s,
-            )
+            return run_scenario(scenario, out, options, bus=bus)
         finally:
             if bus is not None:
                 bus.close()

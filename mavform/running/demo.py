@@ -24,6 +24,7 @@ from typing import Any
 from mavform.outputs.files import read_timeseries
 from mavform.outputs.metrics import paper_comparison
 from mavform.running.inprocess import run_inprocess
+from mavform.running.options import RunOptions
 from mavform.running.runner import default_out_dir, run_scenario
 from mavform.scenario.loader import Scenario, load_scenario
 
@@ -195,6 +196,10 @@ class DemoResult:
     """Run directory of each scenario."""
 
 
+def _fly_default(scenario: Scenario, out_dir: Path) -> dict[str, Any]:
+    return run_scenario(scenario, out_dir, RunOptions())
+
+
 def run_demo(
     runs_root: Path,
     run: Callable[[Scenario, Path], dict[str, Any]] | None = None,
@@ -202,10 +207,11 @@ def run_demo(
     """Fly paper-s1 and paper-s2 end to end under ``runs_root`` and compare with the paper.
 
     ``run(scenario, out_dir) -> metrics`` flies one scenario (default:
-    :func:`mavform.running.runner.run_scenario` with its defaults); the CLI passes one
+    :func:`mavform.running.runner.run_scenario` with the default
+    :class:`~mavform.running.options.RunOptions`); the CLI passes one
     that publishes on the bus.
     """
-    fly = run if run is not None else run_scenario
+    fly = run if run is not None else _fly_default
     s1, s2 = load_scenario("paper-s1"), load_scenario("paper-s2")
     out1 = default_out_dir(s1.name, runs_root)
     m1 = fly(s1, out1)

@@ -26,8 +26,9 @@ from mavform.laws.controller import ControllerOutput, FormationController
 from mavform.laws.signals import Obstacle, VehicleState
 from mavform.outputs.files import TimeseriesRow
 from mavform.outputs.metrics import compute_metrics
+from mavform.running.vehicles import vehicle_config
 from mavform.scenario.loader import Scenario
-from mavlayer.clock import wall_s
+from mavlayer.clock import SYSTEM_CLOCK, MonotonicClock
 from mavlayer.errors import MavformError
 from mavlayer.flight import coordinated_bank_rad
 from mavlayer.profile import ACTUATOR_NAMES
@@ -40,7 +41,7 @@ class InProcessError(MavformError, RuntimeError):
 
 
 class Vehicles(Protocol):
-    """The part of the Fleet API (docs/CONTRACTS.md) this runner uses."""
+    """The part of the Fleet API (:class:`sim_vehicle.dynamics.fleet.Fleet`) this runner uses."""
 
     n: int
     dt_s: float
@@ -131,21 +132,6 @@ class UnicycleFleet:
     fault_mask = property(lambda self: self._faults)
 
 
-def vehicle_config(scenario: Scenario) -> Any:
-    """The :class:`sim_vehicle.dynamics.fleet.VehicleConfig` a scenario's vehicles fly with."""
-    from sim_vehicle.dynamics.fleet import VehicleConfig
-
-    inner = scenario.inner_loop
-    return VehicleConfig(
-        trim_speed_mps=scenario.leader.speed_mps,
-        inner_rate_hz=1.0 / inner.dt_s,
-        max_bank_rad=math.radians(scenario.outer_loop.bank_limit_deg),
-        surface_limit_rad=math.radians(inner.actuator_limit_deg),
-        adaptive=inner.mrac,
-        mrac_gamma=inner.adaptation_gain,
-    )
-
-
 def _initial(scenario: Scenario) -> list[tuple[float, float, float, float, float]]:
     out = []
     for sid in scenario.sysids:
@@ -179,7 +165,7 @@ class InProcessResult:
     rows: list[TimeseriesRow]
     """One row per manager tick and vehicle (timeseries.csv columns)."""
     metrics: dict[str, Any]
-    """metrics.json of DESIGN.md."""
+    """metrics.json (docs/architecture.md "Outputs")."""
     wall_s: float
     """Wall time of the flight loop, s."""
 
@@ -265,8 +251,12 @@ def run_inprocess(
     avoidance: bool | None = None,
     mrac: bool | None = None,
     vehicles: Literal["fleet", "unicycle"] = "fleet",
+    clock: MonotonicClock = SYSTEM_CLOCK,
 ) -> InProcessResult:
-    """Fly ``scenario`` for its ``duration_s``; ``avoidance``/``mrac`` override the file."""
+    """Fly ``scenario`` for its ``duration_s``; ``avoidance``/``mrac`` override the file.
+
+    ``clock`` only times the flight loop (:attr:`InProcessResult.wall_s`).
+    """
     if avoidance is not None:
         scenario = scenario.with_avoidance(avoidance)
     if mrac is not None:
@@ -290,7 +280,7 @@ def run_inprocess(
     )
     ev = 0
     rows: list[TimeseriesRow] = []
-    start = wall_s()
+    start = clock.monotonic_s()
     step_count = 0
     for k in range(n_ticks + 1):
         t = k * tick_s
@@ -316,6 +306,6 @@ def run_inprocess(
                 ev += 1
             fleet.step()
             step_count += 1
-    elapsed = wall_s() - start
+    elapsed = clock.monotonic_s() - start
     metrics = compute_metrics(rows, scenario, wall_s=elapsed)
     return InProcessResult(rows=rows, metrics=metrics, wall_s=elapsed)

@@ -1,19 +1,24 @@
 """The ground loop: links -> FormationController -> links, outputs as it goes.
 
-Lockstep (default): the manager is the clock master of docs/CONTRACTS.md
-"Lockstep over MAVLink". Per tick (default 20 Hz) it sends SYSTEM_TIME(T) to
-every participant (vehicles and traffic source), waits for each one's "done
-at T" (bounded wall timeout; a participant that misses it is reported and
-then waited for only briefly), runs the outer loop (eq 2-13) on the latest
-telemetry, sends setpoints and logs one timeseries row per vehicle. Real
-time: the same tick on :class:`mavlayer.clock.WallClock`.
+Lockstep (default): the manager is the clock master (docs/lockstep.md). Per
+tick (default 20 Hz) it sends SYSTEM_TIME(T) to every participant (vehicles
+and traffic source), waits for each one's "done at T"
+(:class:`mavform.running.lockstep.StepBarrier`: bounded wall timeout; a
+participant that misses it is reported and then waited for only briefly),
+runs the outer loop (eq 2-13) on the latest telemetry, sends setpoints and
+logs one timeseries row per vehicle (:class:`mavform.running.recording.TickRecorder`).
+Real time: the same tick on :class:`mavlayer.clock.WallClock`.
 
 Scheduled ``[[fault]]`` entries travel the real path: PARAM_SET of
 ``FTC_STUCK_DEG`` then ``MAV_CMD_INJECT_FAILURE`` at ``at_s``. A ``bus``
-(:class:`mavform.supervision.bus.FleetBus`; default none) is driven through
-:class:`mavform.supervision.supervisor.Supervisor`: state and formation at
+(:class:`mavform.supervision.bus.Bus`; default none) is driven through
+:class:`mavform.supervision.supervisor.Supervisor`, for which the manager is
+the :class:`mavform.supervision.ports.GroundLoop`: state and formation at
 ``publish_hz``, events as they happen, operator commands applied at the
 start of a tick (a lockstep run without commands is unchanged).
+
+Wall time (step timeouts, the real-time pacing, tlog stamps of a real-time
+run, the run's wall duration) comes from the ``clock`` passed in.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ from typing import Any, Literal
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.laws.controller import ControllerOutput, FormationController
-from mavform.laws.signals import Obstacle
+from mavform.laws.signals import Obstacle, VehicleState
 from mavform.link.connection import VehicleConnection, open_udp_connection
 from mavform.link.local_frame import Home, LocalFrame
 from mavform.link.messages import TrafficReport
@@ -40,12 +45,18 @@ from mavform.outputs.files import (
     TimeseriesWriter,
     TlogWriter,
 )
+from mavform.running.lockstep import StepBarrier
+from mavform.running.recording import TickRecorder
 from mavform.scenario.loader import Scenario
 from mavform.supervision.bus import Bus
 from mavform.supervision.ports import LoopSettings
 from mavform.supervision.supervisor import Supervisor
-from mavlayer.clock import LockstepClock, WallClock, unix_time_s, wall_s
-from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
+from mavlayer.clock import SYSTEM_CLOCK, HostClock, LockstepClock, WallClock
+from mavlayer.codec import (
+    MavlinkCodec,
+    signing_timestamp_from_seconds,
+    signing_timestamp_from_unix,
+)
 from mavlayer.errors import MavformError
 from mavlayer.keyfile import SecretKey
 from mavlayer.profile import GCS_COMPID, GCS_SYSID, TRAFFIC_SYSID, actuator_instance
@@ -111,7 +122,14 @@ class ManagerResult:
 
 
 class Manager:
-    """One scenario's ground loop over MAVLink links to its participants."""
+    """One scenario's ground loop over MAVLink links to its participants.
+
+    About twenty members, one job (the tick): waiting for the participants is
+    :class:`~mavform.running.lockstep.StepBarrier`'s, the records
+    :class:`~mavform.running.recording.TickRecorder`'s, supervision the
+    :class:`~mavform.supervision.supervisor.Supervisor`'s; the public members
+    left are the :class:`~mavform.supervision.ports.GroundLoop` interface.
+    """
 
     def __init__(
         self,
@@ -125,6 +143,7 @@ class Manager:
         filter_factory: FilterFactory | None = None,
         controller: FormationController | None = None,
         signing_key: SecretKey | None = None,
+        clock: HostClock = SYSTEM_CLOCK,
     ) -> None:
         self.scenario = scenario
         self.config = config or ManagerConfig()
@@ -136,6 +155,7 @@ class Manager:
         if self.tick_ms <= 0:
             raise ManagerError(f"tick rate too high: {cfg.tick_hz} Hz")
         self.out_dir = out_dir
+        self._clock = clock
         self.controller = controller or FormationController(scenario, avoidance=cfg.avoidance)
         self.lockstep_clock = LockstepClock()
         self.wall_clock: WallClock | None = None
@@ -144,7 +164,7 @@ class Manager:
         frame = LocalFrame(home)
         self.events = EventLog(out_dir / "events.jsonl")
         self.timeseries = TimeseriesWriter(out_dir / "timeseries.csv")
-        epoch = LOCKSTEP_EPOCH_UNIX_S if cfg.lockstep else unix_time_s()
+        epoch = LOCKSTEP_EPOCH_UNIX_S if cfg.lockstep else clock.unix_s()
         self.tlogs: dict[int, TlogWriter] = {}
         self.sessions: dict[int, VehicleSession] = {}
         """The MAVLink session with each vehicle, by sysid."""
@@ -158,14 +178,9 @@ class Manager:
                 tlog = TlogWriter(out_dir / f"vehicle-{sysid}.tlog", epoch)
                 self.tlogs[sysid] = tlog
                 sink = tlog.write
-            tx, rx = (None, None)
-            if filter_factory is not None:
-                tx, rx = filter_factory(sysid, self.now_s)
             kwargs: dict[str, Any] = {}
-            if tx is not None:
-                kwargs["tx_filter"] = tx
-            if rx is not None:
-                kwargs["rx_filter"] = rx
+            if filter_factory is not None:
+                kwargs["tx_filter"], kwargs["rx_filter"] = filter_factory(sysid, self.now_s)
             if signing_key is not None:
                 kwargs["codec"] = self._signing_codec(signing_key)
             conn = open_udp_connection(
@@ -206,16 +221,20 @@ class Manager:
         self._clears_done: set[int] = set()
         self.active_faults: dict[int, set[str]] = {}
         """Actuators stuck per vehicle (scheduled and operator faults)."""
-        self._lagging: set[int] = set()
-        self.missed_steps: dict[int, int] = {}
         self._was_lost: set[int] = set()
         self._ftc_sent: set[int] = set()
-        self._avoiding: dict[int, bool] = {}
         self._next_publish_s = 0.0
         self.last_output: ControllerOutput | None = None
-        self._to_record: tuple[float, ControllerOutput, dict[int, Any]] | None = None
-        self._pending_rows: list[list[object]] = []
-        """This tick's timeseries rows, formatted while the participants step (lockstep)."""
+        self._to_record: tuple[float, ControllerOutput, dict[int, VehicleState]] | None = None
+        self._recorder = TickRecorder(
+            self.timeseries, self.sessions, self.active_faults, self._event
+        )
+        self._barrier = StepBarrier(
+            cfg.step_timeout_s,
+            cfg.lagging_timeout_s,
+            clock,
+            lambda sid, t_ms: self._event({"event": "missed_step", "sysid": sid, "t_ms": t_ms}),
+        )
         self._vehicle_plist: list[tuple[int, VehicleConnection]] = list(connections.items())
         self._plist = list(self._vehicle_plist)
         if traffic_conn is not None:
@@ -234,6 +253,7 @@ class Manager:
                 avoidance=cfg.avoidance,
                 ftc=cfg.ftc,
             ),
+            clock=clock,
         )
 
     # --- signing -----------------------------------------------------------
@@ -242,10 +262,13 @@ class Manager:
         """A GCS codec that signs everything it sends and refuses unsigned input but HEARTBEAT.
 
         Signing timestamps come from simulation time in lockstep (deterministic
-        runs), from the wall clock in real time. The traffic source's link signs
-        with the same key.
+        runs), from the host's Unix time in real time. The traffic source's link
+        signs with the same key.
         """
-        stamp = signing_timestamp_from_seconds(self.now_s) if self.config.lockstep else None
+        if self.config.lockstep:
+            stamp = signing_timestamp_from_seconds(self.now_s)
+        else:
+            stamp = signing_timestamp_from_unix(self._clock.unix_s)
         codec = MavlinkCodec(GCS_SYSID, GCS_COMPID, timestamp_fn=stamp)
         codec.setup_signing(
             key.reveal(),
@@ -254,22 +277,49 @@ class Manager:
         )
         return codec
 
-    # --- time --------------------------------------------------------------
+    # --- the ground loop as supervision sees it ------------------------------
 
     def now_s(self) -> float:
         """The manager's simulation time, s."""
         return self._now_s
-
-    # --- events ------------------------------------------------------------
 
     @property
     def vehicles_lost(self) -> set[int]:
         """Vehicles whose link was lost at some point so far."""
         return self._was_lost
 
+    @property
+    def missed_steps(self) -> dict[int, int]:
+        """Lockstep steps each participant missed so far, by sysid."""
+        return self._barrier.missed_steps
+
     def record_event(self, event: Mapping[str, object], *, publish: bool = True) -> None:
         """Log one event in events.jsonl (and publish it on the bus unless ``publish`` is False)."""
         self._event(dict(event), publish=publish)
+
+    def send_fault(self, sysid: int, actuator: str, stuck_deg: float | None) -> None:
+        """Stick ``actuator`` of vehicle ``sysid`` over MAVLink (eq 5; None: where it is)."""
+        link = self.sessions[sysid]
+        stuck = math.nan if stuck_deg is None else stuck_deg
+        link.send_param_set("FTC_STUCK_DEG", stuck)
+        link.inject_failure(actuator_instance(actuator), stuck=True)
+        self.active_faults.setdefault(sysid, set()).add(actuator)
+        self._event(
+            {
+                "event": "fault_injected",
+                "sysid": sysid,
+                "actuator": actuator,
+                "stuck_deg": stuck_deg,
+            }
+        )
+
+    def send_fault_clear(self, sysid: int, actuator: str) -> None:
+        """Release ``actuator`` of vehicle ``sysid`` over MAVLink."""
+        self.sessions[sysid].inject_failure(actuator_instance(actuator), stuck=False)
+        self.active_faults.get(sysid, set()).discard(actuator)
+        self._event({"event": "fault_cleared", "sysid": sysid, "actuator": actuator})
+
+    # --- events ------------------------------------------------------------
 
     def _event(self, event: dict[str, object], publish: bool = True) -> None:
         event = dict(event)
@@ -294,10 +344,7 @@ class Manager:
             for event in batch:
                 self._event(event)
 
-    # --- participants ------------------------------------------------------
-
-    def _participants(self) -> list[tuple[int, VehicleConnection]]:
-        return self._plist
+    # --- one tick ----------------------------------------------------------
 
     def _stepped(self, t_ms: int) -> list[tuple[int, VehicleConnection]]:
         """The participants stepped at ``t_ms``: every vehicle; the traffic source at its rate."""
@@ -306,65 +353,8 @@ class Manager:
             return self._plist
         return self._vehicle_plist
 
-    def _wait_done(
-        self, t_ms: int, participants: list[tuple[int, VehicleConnection]] | None = None
-    ) -> None:
-        """Read until every participant said "done at t_ms" (bounded wall wait).
-
-        One ``select`` over every participant still pending, one ``recv`` per
-        readable socket (no polling, no sleeps): the manager sleeps in the
-        kernel while the participants step.
-        """
-        now_s = self._now_s
-        stepped = self._plist if participants is None else participants
-        pending = [conn for _sid, conn in stepped if (conn.session.done_ms or -1) < t_ms]
-        for sid, conn in stepped:
-            if conn not in pending:
-                self._lagging.discard(sid)
-        start = wall_s()
-        limit = self.config.step_timeout_s
-        while pending:
-            if all(conn.session.sysid in self._lagging for conn in pending):
-                limit = self.config.lagging_timeout_s
-                if all(c.session.ever_connected and not c.session.link_ok for c in pending):
-                    limit = 0.0  # declared lost: never waited for again until it is back
-            remaining = limit - (wall_s() - start)
-            if remaining <= 0.0:
-                # One last look without waiting: a lost or restarted participant is read
-                # (and can come back) without being waited for.
-                try:
-                    readable, _, _ = select.select(pending, [], [], 0.0)
-                except InterruptedError:
-                    readable = []
-                for conn in readable:
-                    conn.receive(now_s)
-                pending = [c for c in pending if (c.session.done_ms or -1) < t_ms]
-                for conn in pending:
-                    sid = conn.session.sysid
-                    self.missed_steps[sid] = self.missed_steps.get(sid, 0) + 1
-                    if sid not in self._lagging:
-                        self._lagging.add(sid)
-                        self._event({"event": "missed_step", "sysid": sid, "t_ms": t_ms})
-                return
-            try:
-                readable, _, _ = select.select(pending, [], [], remaining)
-            except InterruptedError:
-                continue
-            for conn in readable:
-                conn.receive(now_s, max_datagrams=1)
-                done_ms = conn.session.done_ms
-                if done_ms is not None and done_ms >= t_ms:
-                    pending.remove(conn)
-                    self._lagging.discard(conn.session.sysid)
-
-    def _receive_all(self) -> None:
-        for _sid, conn in self._participants():
-            conn.receive(self._now_s)
-
-    # --- one tick ----------------------------------------------------------
-
     def _collect_traffic(self) -> list[Obstacle]:
-        for _sid, conn in self._participants():
+        for _sid, conn in self._plist:
             traffic = conn.session.traffic
             for report in traffic:
                 self._traffic[report.icao] = report
@@ -392,28 +382,6 @@ class Manager:
             ):
                 self._clears_done.add(k)
                 self.send_fault_clear(fault.sysid, fault.actuator)
-
-    def send_fault(self, sysid: int, actuator: str, stuck_deg: float | None) -> None:
-        """Stick ``actuator`` of vehicle ``sysid`` over MAVLink (eq 5; None: where it is)."""
-        link = self.sessions[sysid]
-        stuck = math.nan if stuck_deg is None else stuck_deg
-        link.send_param_set("FTC_STUCK_DEG", stuck)
-        link.inject_failure(actuator_instance(actuator), stuck=True)
-        self.active_faults.setdefault(sysid, set()).add(actuator)
-        self._event(
-            {
-                "event": "fault_injected",
-                "sysid": sysid,
-                "actuator": actuator,
-                "stuck_deg": stuck_deg,
-            }
-        )
-
-    def send_fault_clear(self, sysid: int, actuator: str) -> None:
-        """Release ``actuator`` of vehicle ``sysid`` over MAVLink."""
-        self.sessions[sysid].inject_failure(actuator_instance(actuator), stuck=False)
-        self.active_faults.get(sysid, set()).discard(actuator)
-        self._event({"event": "fault_cleared", "sysid": sysid, "actuator": actuator})
 
     def _tick(self) -> None:
         now = self._now_s
@@ -448,84 +416,12 @@ class Manager:
         current = self._now_s
         self._now_s = now  # events, rows and payloads carry the tick's own time
         try:
-            self._record_tick(now, output, states)
+            self._recorder.record(now, output, states)
+            if self.supervisor.active and now >= self._next_publish_s - 1e-9:
+                self.supervisor.publish(output, states)
+                self._next_publish_s = now + 1.0 / self.config.publish_hz
         finally:
             self._now_s = current
-
-    def _record_tick(self, now: float, output: ControllerOutput, states: Mapping[int, Any]) -> None:
-        for sid, diag in output.diagnostics.items():
-            was = self._avoiding.get(sid, False)
-            if diag.avoidance_active != was:
-                self._avoiding[sid] = diag.avoidance_active
-                self._event(
-                    {
-                        "event": "avoidance_start" if diag.avoidance_active else "avoidance_end",
-                        "sysid": sid,
-                        "against": diag.against,
-                        "closest_m": round(diag.closest_m, 3)
-                        if math.isfinite(diag.closest_m)
-                        else None,
-                    }
-                )
-        self._log_rows(output, states)
-        if self.supervisor.active and now >= self._next_publish_s - 1e-9:
-            self.supervisor.publish(output, states)
-            self._next_publish_s = now + 1.0 / self.config.publish_hz
-
-    def _log_rows(self, output: ControllerOutput, states: Mapping[int, Any]) -> None:
-        """This tick's timeseries rows (values now; formatted by :meth:`_write_rows`)."""
-        now = self._now_s
-        rows = self._pending_rows
-        diagnostics = output.diagnostics
-        commands = output.commands
-        nan = math.nan
-        for sid, link in self.sessions.items():
-            state = states.get(sid)
-            if state is None:
-                continue
-            diag = diagnostics.get(sid)
-            cmd = commands.get(sid)
-            faults = self.active_faults.get(sid)
-            head: list[object] = [
-                now,
-                sid,
-                "leader" if diag is None else "follower",
-                state.north_m,
-                state.east_m,
-                state.down_m,
-                state.heading_rad,
-                state.speed_mps,
-                state.bank_rad,
-                state.turn_rate_rps,
-            ]
-            if diag is None:
-                head += (None, None, None, None, None, None)
-            else:
-                head += (
-                    diag.e_f_m,
-                    diag.e_l_m,
-                    diag.v_star_mps,
-                    diag.omega_star_rps,
-                    diag.v_v_mps,
-                    diag.omega_v_rps,
-                )
-            head += (
-                cmd.speed_mps if cmd is not None else nan,
-                cmd.turn_rate_rps if cmd is not None else nan,
-                int(diag is not None and diag.avoidance_active),
-                "+".join(sorted(faults)) if faults else "",
-                link.mode.name if link.mode is not None else "",
-                int(link.armed),
-                int(link.link_ok),
-            )
-            rows.append(head)
-
-    def _write_rows(self) -> None:
-        """Format and buffer the rows logged by the last tick."""
-        write = self.timeseries.write_values
-        for values in self._pending_rows:
-            write(values)
-        self._pending_rows.clear()
 
     # --- the loop ----------------------------------------------------------
 
@@ -533,7 +429,7 @@ class Manager:
         """Fly the scenario to its duration (or until ``should_stop()``); close outputs."""
         duration_s = self.config.duration_s or self.scenario.info.duration_s
         n_ticks = round(duration_s * 1000.0 / self.tick_ms)
-        start_wall = wall_s()
+        start_wall = self._clock.monotonic_s()
         ticks = 0
         try:
             self.supervisor.start()
@@ -547,7 +443,7 @@ class Manager:
         return ManagerResult(
             ticks=ticks,
             time_s=self._now_s,
-            wall_s=wall_s() - start_wall,
+            wall_s=self._clock.monotonic_s() - start_wall,
             events=self.events.events,
             vehicles_lost=lost,
             missed_steps=dict(self.missed_steps),
@@ -570,19 +466,19 @@ class Manager:
                 conn.session.send_system_time(t_ms)
             # The last tick's records are written while the participants step.
             self._record()
-            self._write_rows()
-            self._wait_done(t_ms, stepped)
+            self._recorder.write_rows()
+            self._barrier.wait(t_ms, stepped, now_s)
             self._tick()
             ticks += 1
         self._record()
-        self._write_rows()
+        self._recorder.write_rows()
         return ticks
 
     def _run_realtime(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
-        clock = WallClock()
+        clock = WallClock(self._clock.monotonic_s)
         self.wall_clock = clock
         ticks = 0
-        fds = [conn for _sid, conn in self._participants()]
+        fds = [conn for _sid, conn in self._plist]
         for k in range(n_ticks + 1):
             if should_stop():
                 break
@@ -600,16 +496,17 @@ class Manager:
                 for conn in readable:
                     conn.receive(self._now_s)
             self._now_s = due_s
-            for _sid, conn in self._participants():
+            for _sid, conn in self._plist:
                 conn.session.poll_filters(self._now_s)
-            self._receive_all()
+            for _sid, conn in self._plist:
+                conn.receive(self._now_s)
             if self.traffic_session is not None:
                 self.traffic_session.update(self._now_s)
             self._tick()
-            for _sid, conn in self._participants():
+            for _sid, conn in self._plist:
                 conn.session.flush()
             self._record()
-            self._write_rows()
+            self._recorder.write_rows()
             ticks += 1
         return ticks
 
@@ -618,9 +515,9 @@ class Manager:
         self._flush_link_events()
         if not self.timeseries.closed:
             self._record()
-            self._write_rows()
+            self._recorder.write_rows()
         self.supervisor.close()
-        for _sid, conn in self._participants():
+        for _sid, conn in self._plist:
             conn.session.flush()
             conn.close()
         self.timeseries.close()

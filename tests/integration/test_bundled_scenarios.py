@@ -17,6 +17,7 @@ from typing import Any
 
 import pytest
 
+from mavform.running.options import RunOptions
 from mavform.running.runner import run_scenario
 from mavform.scenario.loader import list_bundled, load_scenario
 
@@ -33,7 +34,7 @@ def _min_separation_m(metrics: dict[str, Any]) -> float:
 
 
 def _run(name: str, out: Path, *, avoidance: bool = True) -> dict[str, Any]:
-    return run_scenario(load_scenario(name), out, avoidance=avoidance, make_plots=False)
+    return run_scenario(load_scenario(name), out, RunOptions(avoidance=avoidance, make_plots=False))
 
 
 def test_every_bundled_scenario_is_covered() -> None:

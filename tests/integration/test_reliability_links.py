@@ -17,6 +17,7 @@ from pymavlink import mavutil
 
 from mavform.link.impairment import ImpairmentConfig, Outage, make_filter_factory
 from mavform.outputs.files import read_timeseries
+from mavform.running.options import RunOptions
 from mavform.running.runner import run_scenario
 from mavform.scenario.loader import load_scenario
 from mavlayer.modes import FlightMode
@@ -34,7 +35,7 @@ OUTAGE_RECOVERY_BOUND_M = 4.0
 def _lossy_run(name: str, out: Path) -> dict:
     scenario = load_scenario(name)
     factory = make_filter_factory(LOSSY, seed=scenario.info.seed)
-    return run_scenario(scenario, out, filter_factory=factory, make_plots=False)
+    return run_scenario(scenario, out, RunOptions(make_plots=False), filter_factory=factory)
 
 
 @pytest.mark.parametrize("name", ["paper-s1", "paper-s2"])
@@ -86,7 +87,9 @@ def test_total_outage_of_one_vehicle_loiter_lost_rejoin(tmp_path: Path) -> None:
         ImpairmentConfig(), seed=scenario.info.seed, outages=[Outage(3, start_s, end_s)]
     )
     out = tmp_path / "run"
-    m = run_scenario(scenario, out, duration_s=90.0, filter_factory=factory, make_plots=False)
+    m = run_scenario(
+        scenario, out, RunOptions(duration_s=90.0, make_plots=False), filter_factory=factory
+    )
     assert m["vehicles_lost"] == [3]
     events = _events(out)
     lost = [e for e in events if e["event"] == "link_lost"]
@@ -153,7 +156,9 @@ def test_tlog_record_framing_is_whole(tmp_path: Path) -> None:
     scenario = load_scenario("paper-s1")
     factory = make_filter_factory(LOSSY, seed=1)
     out = tmp_path / "run"
-    run_scenario(scenario, out, duration_s=5.0, filter_factory=factory, make_plots=False)
+    run_scenario(
+        scenario, out, RunOptions(duration_s=5.0, make_plots=False), filter_factory=factory
+    )
     data = (out / "vehicle-2.tlog").read_bytes()
     pos = 0
     records = 0

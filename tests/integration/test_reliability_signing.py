@@ -20,6 +20,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.outputs.files import TIMESERIES_COLUMNS
+from mavform.running.options import RunOptions
 from mavform.running.runner import run_scenario
 from mavform.scenario.loader import load_scenario
 from mavlayer.keyfile import generate_key_file, load_key_file
@@ -101,10 +102,8 @@ def test_forged_setpoints_refused_counted_formation_kept(tmp_path: Path) -> None
         m = run_scenario(
             load_scenario("paper-s1"),
             out,
-            duration_s=DURATION_S,
-            signing_key_file=key_path,
+            RunOptions(duration_s=DURATION_S, signing_key_file=key_path, make_plots=False),
             should_stop=attack,
-            make_plots=False,
         )
     finally:
         attacker.close()

@@ -14,6 +14,7 @@ import pytest
 from pymavlink import mavutil
 
 from mavform.outputs.files import read_timeseries
+from mavform.running.options import RunOptions
 from mavform.running.runner import RunError, run_scenario
 from mavform.scenario.loader import load_scenario
 from mavlayer.clock import wall_s, wall_sleep_s
@@ -61,7 +62,9 @@ def test_paper_s1_whole_meets_invariants(s1_run: tuple[Path, dict]) -> None:
 
 def test_paper_s2_fault_travels_the_mavlink_path(tmp_path: Path) -> None:
     # First 90 s of paper-s2 (the fault is at 60 s); `mavform demo` runs it whole.
-    m = run_scenario(load_scenario("paper-s2"), tmp_path / "s2", duration_s=90.0, make_plots=False)
+    m = run_scenario(
+        load_scenario("paper-s2"), tmp_path / "s2", RunOptions(duration_s=90.0, make_plots=False)
+    )
     assert m["min_separation_m"]["uav_uav"] >= D_MIN_M
     (fault,) = m["faults"]
     assert fault["at_s"] == pytest.approx(60.0) and fault["actuator"] == "aileron"
@@ -108,7 +111,7 @@ def test_tlog_is_readable_by_pymavlink(s1_run: tuple[Path, dict]) -> None:
 def test_lockstep_reruns_are_byte_identical(tmp_path: Path) -> None:
     scenario = load_scenario("paper-s1")
     for k in range(2):
-        run_scenario(scenario, tmp_path / f"r{k}", duration_s=10.0, make_plots=False)
+        run_scenario(scenario, tmp_path / f"r{k}", RunOptions(duration_s=10.0, make_plots=False))
     a = (tmp_path / "r0" / "timeseries.csv").read_bytes()
     b = (tmp_path / "r1" / "timeseries.csv").read_bytes()
     assert len(a) > 10_000
@@ -136,9 +139,9 @@ def test_realtime_agrees_with_lockstep(tmp_path: Path) -> None:
     flown in OFFBOARD in both modes) within 0.01 rad, and OFFBOARD held.
     """
     scenario = load_scenario("paper-s1")
-    lock = run_scenario(scenario, tmp_path / "lock", duration_s=8.0, make_plots=False)
+    lock = run_scenario(scenario, tmp_path / "lock", RunOptions(duration_s=8.0, make_plots=False))
     real = run_scenario(
-        scenario, tmp_path / "real", lockstep=False, duration_s=8.0, make_plots=False
+        scenario, tmp_path / "real", RunOptions(lockstep=False, duration_s=8.0, make_plots=False)
     )
     lock_rows = read_timeseries(tmp_path / "lock" / "timeseries.csv")
     real_rows = read_timeseries(tmp_path / "real" / "timeseries.csv")
@@ -169,7 +172,7 @@ def test_realtime_agrees_with_lockstep(tmp_path: Path) -> None:
 def test_refuses_non_empty_out_dir(tmp_path: Path) -> None:
     (tmp_path / "old.txt").write_text("earlier run")
     with pytest.raises(RunError, match="not empty"):
-        run_scenario(load_scenario("paper-s1"), tmp_path, duration_s=1.0)
+        run_scenario(load_scenario("paper-s1"), tmp_path, RunOptions(duration_s=1.0))
     assert (tmp_path / "old.txt").read_text() == "earlier run"
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from mavform.outputs.files import read_timeseries
+from mavform.running.options import RunOptions
 from mavform.running.runner import RunError, run_scenario
 from mavform.scenario.loader import load_scenario
 
@@ -32,7 +33,9 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[int, tuple[Path, dict
     out: dict[int, tuple[Path, dict]] = {}
     for k in (1, 0):
         run_dir = tmp_path_factory.mktemp(f"k{k}") / "run"
-        metrics = run_scenario(scenario, run_dir, make_plots=False, vehicles_per_process=k)
+        metrics = run_scenario(
+            scenario, run_dir, RunOptions(make_plots=False, vehicles_per_process=k)
+        )
         out[k] = (run_dir, metrics)
     return out
 
@@ -84,8 +87,7 @@ def test_respawn_lost_is_refused_with_hosted_vehicles(tmp_path: Path) -> None:
         run_scenario(
             load_scenario("paper-s1"),
             tmp_path / "r",
-            respawn_lost=True,
-            vehicles_per_process=0,
+            RunOptions(respawn_lost=True, vehicles_per_process=0),
         )
     assert not (tmp_path / "r").exists()
     argv = ["run", "paper-s1", "--no-bus", "--out", str(tmp_path / "c")]

@@ -5,8 +5,8 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from mavform.running.inprocess import vehicle_config
-from mavform.running.runner import vehicle_argv, vehicle_config_toml
+from mavform.running.runner import vehicle_argv
+from mavform.running.vehicles import vehicle_config, vehicle_config_toml
 from mavform.scenario.loader import load_scenario
 from sim_vehicle.cli import load_config
 from sim_vehicle.dynamics.fleet import VehicleConfig

@@ -1,0 +1,53 @@
+"""How one run is flown: :class:`RunOptions`, one frozen record instead of many parameters.
+
+Built by the command line (``mavform run`` flags, :mod:`mavform.cli.main`), the
+demo, the benchmarks and the tests, and handed to
+:func:`mavform.running.runner.run_scenario`. The collaborators a run talks to
+(a bus, impairment filters, a stop callback) are not options: they are passed
+beside it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Every setting of one end-to-end run (defaults: ``mavform run SCENARIO``)."""
+
+    lockstep: bool = True
+    """Clock master of the lockstep protocol (False: ``--realtime``, the wall clock)."""
+    avoidance: bool = True
+    """Semi-rigid avoidance on (eq 9-13; ``--no-avoidance``: off)."""
+    ftc: bool = True
+    """Vehicles run the MRAC (``--no-ftc``: the fixed-gain baseline)."""
+    profile: Literal["velocity", "attitude"] = "velocity"
+    """Setpoint profile of every link (docs/mavlink-profile.md)."""
+    force: bool = False
+    """Overwrite a non-empty output directory."""
+    duration_s: float | None = None
+    """Stop after this much simulated time (None: the scenario's duration)."""
+    publish_hz: float = 10.0
+    """Bus publishing rate, Hz (capped at the manager's tick rate)."""
+    bus_wait_s: float = 0.0
+    """Wait (bounded) this long for a bus subscriber before the vehicles start."""
+    make_plots: bool = True
+    """Write the plots after metrics.json."""
+    startup_timeout_s: float = 20.0
+    """Wall time for every started process to report its port(s)."""
+    vehicle_command: tuple[str, ...] | None = None
+    """The ``sim-vehicle`` program and leading arguments (None: the installed one)."""
+    signing_key_file: Path | None = None
+    """MAVLink 2 signing key file for every vehicle and the manager (its path only)."""
+    orphan_timeout_s: float | None = None
+    """Vehicles exit after this much wall time without the manager (None: never)."""
+    respawn_lost: bool = False
+    """Restart a vehicle whose process died, once lost (one vehicle per process only)."""
+    attach: tuple[tuple[int, tuple[str, int]], ...] | None = None
+    """(sysid, (host, port)) of every vehicle already running (``--attach``, real time);
+    nothing is started for them and nothing of theirs is stopped."""
+    vehicles_per_process: int = 1
+    """UAVs hosted per ``sim-vehicle`` process (0: all in one)."""
