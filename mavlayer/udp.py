@@ -2,8 +2,8 @@
 
 Binds ``host:port`` (port 0 picks a free port), receives with a bounded
 ``select`` timeout, sends to any address and remembers the peers it heard
-from. Timeouts are measured with :func:`mavlayer.clock.wall_s`; nothing here
-sleeps on its own.
+from. Timeouts are measured on the :class:`mavlayer.clock.MonotonicClock`
+passed in (the host's by default); nothing here sleeps on its own.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import select
 import socket
 from collections.abc import Iterable
 
-from mavlayer.clock import wall_s
+from mavlayer.clock import SYSTEM_CLOCK, MonotonicClock
 from mavlayer.errors import MavformError
 
 logger = logging.getLogger(__name__)
@@ -73,10 +73,12 @@ class UdpEndpoint:
         *,
         allow_remote: bool = False,
         max_peers: int = 64,
+        clock: MonotonicClock = SYSTEM_CLOCK,
     ) -> None:
         if not allow_remote and not is_loopback(host):
             raise UdpError(f"refusing to bind non-loopback address {host}")
         self._allow_remote = allow_remote
+        self._clock = clock
         self._max_peers = max_peers
         self._peers: list[Address] = []
         self._peer_set: set[Address] = set()
@@ -152,9 +154,9 @@ class UdpEndpoint:
         on timeout. Senders are remembered as peers.
         """
         out: list[tuple[bytes, Address]] = []
-        deadline_s = wall_s() + max(0.0, timeout_s)
+        deadline_s = self._clock.monotonic_s() + max(0.0, timeout_s)
         while True:
-            remaining_s = max(0.0, deadline_s - wall_s())
+            remaining_s = max(0.0, deadline_s - self._clock.monotonic_s())
             try:
                 readable, _, _ = select.select([self._sock], [], [], remaining_s)
             except InterruptedError:

@@ -10,10 +10,13 @@ offered to other subcommands through :func:`add_zenoh_arguments` and
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import sys
 import threading
 from typing import Any
+
+from rich.console import Console
 
 from mavform.supervision.bus import (
     DEFAULT_ENDPOINT,
@@ -28,7 +31,8 @@ from mavform.supervision.bus import (
 )
 from mavform.supervision.commands import CommandError, make_command, read_key_file
 from mavform.supervision.schema import BusSchemaError
-from mavlayer.clock import unix_time_s, wall_s, wall_sleep_s
+from mavform.supervision.watch import WatchOptions
+from mavlayer.clock import SYSTEM_CLOCK, HostClock
 from mavlayer.profile import ACTUATOR_NAMES
 
 log = logging.getLogger(__name__)
@@ -70,9 +74,54 @@ def _connect_config(args: argparse.Namespace) -> BusConfig:
     return connecting(eps)
 
 
-def _cmd_watch(args: argparse.Namespace) -> int:
-    from mavform.supervision.watch import WatchOptions, run_watch
+def run_watch(
+    config: BusConfig,
+    options: WatchOptions,
+    console: Console | None = None,
+    clock: HostClock = SYSTEM_CLOCK,
+) -> int:
+    """Show the fleet until Ctrl-C (or ``duration_s``); returns the exit code 0.
 
+    Raises :class:`~mavform.supervision.bus.BusError` when the session cannot be opened.
+    """
+    from rich.live import Live
+
+    from mavform.supervision.watch import FleetView, render, subscribe
+
+    if options.refresh_hz < 5.0:
+        raise ValueError("refresh_hz must be at least 5")
+    console = console or Console()
+    view = FleetView(options.events_shown)
+    session = open_session(config, clock=clock)
+    subs = []
+    try:
+        subs = subscribe(session, options.fleet, view)
+        start = clock.monotonic_s()
+        if options.once:
+            deadline = start + options.wait_s
+            while not view.states and clock.monotonic_s() < deadline:
+                clock.sleep_s(0.05)
+            clock.sleep_s(0.3)  # let formation and events of the same tick arrive
+            console.print(render(view))
+            return 0
+        period_s = 1.0 / options.refresh_hz
+        try:
+            with Live(render(view), console=console, refresh_per_second=options.refresh_hz) as live:
+                while (
+                    options.duration_s is None or clock.monotonic_s() - start < options.duration_s
+                ):
+                    clock.sleep_s(period_s)
+                    live.update(render(view))
+        except KeyboardInterrupt:
+            pass
+        return 0
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        session.close()
+
+
+def _cmd_watch(args: argparse.Namespace) -> int:
     options = WatchOptions(
         fleet=args.fleet,
         refresh_hz=args.refresh_hz,
@@ -82,7 +131,7 @@ def _cmd_watch(args: argparse.Namespace) -> int:
     return run_watch(_connect_config(args), options)
 
 
-def _cmd_router(args: argparse.Namespace) -> int:
+def _cmd_router(args: argparse.Namespace, clock: HostClock = SYSTEM_CLOCK) -> int:
     listen = endpoints(args.listen) or (DEFAULT_ENDPOINT,)
     cfg = BusConfig(
         mode="router",
@@ -90,13 +139,15 @@ def _cmd_router(args: argparse.Namespace) -> int:
         connect=endpoints(args.connect) or (),
         config_file=config_file_exists(args.zenoh_config),
     )
-    session = open_session(cfg)
+    session = open_session(cfg, clock=clock)
     print(f"mavform router listening on {', '.join(listen)}", flush=True)
     stop = threading.Event()
     try:
-        start = wall_s()
-        while not stop.is_set() and (args.duration is None or wall_s() - start < args.duration):
-            wall_sleep_s(0.2)
+        start = clock.monotonic_s()
+        while not stop.is_set() and (
+            args.duration is None or clock.monotonic_s() - start < args.duration
+        ):
+            clock.sleep_s(0.2)
     except KeyboardInterrupt:
         pass
     finally:
@@ -104,18 +155,66 @@ def _cmd_router(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_bridge(args: argparse.Namespace) -> int:
-    from mavform.supervision.bridge import BridgeError, run_bridge_from_args
-    from mavlayer.keyfile import KeyFileError
+def _cmd_bridge(args: argparse.Namespace, clock: HostClock = SYSTEM_CLOCK) -> int:
+    """``mavform bridge``: runs until Ctrl-C or ``--duration``; a usage error is exit 2."""
+    from mavform.supervision.bridge import (
+        BridgeError,
+        StatsReporter,
+        VehicleSideBridge,
+        open_bridge,
+        parse_vehicle,
+        run_bridge,
+    )
+    from mavlayer.keyfile import KeyFileError, load_key_file
 
     try:
-        return run_bridge_from_args(args)
+        vehicles = [parse_vehicle(v) for v in args.vehicle]
+        if bool(vehicles) == bool(args.udp):
+            raise BridgeError("give either --vehicle SYSID=HOST:PORT ... or --udp HOST:PORT")
+        key = load_key_file(args.signing_key_file) if args.signing_key_file else None
+        reporter_interval_s = args.stats_interval_s
+        connect = endpoints(args.connect) or (DEFAULT_ENDPOINT,)
+        listen = endpoints(args.listen) or ()
+        # A client reaches the other bridge through a router (see bus.connecting);
+        # with --listen it is a peer that others can reach directly.
+        mode = "peer" if listen else "client"
+        cfg = BusConfig(mode=mode, listen=listen, connect=connect, config_file=args.zenoh_config)
+        session = open_session(cfg, clock=clock)
+        try:
+            bridge = open_bridge(
+                session,
+                args.fleet,
+                vehicles=vehicles,
+                udp=args.udp,
+                udp_out=args.udp_out,
+                signing_key=key,
+                signing_link_id=args.signing_link_id,
+                clock=clock,
+            )
+            try:
+                reporter = StatsReporter(bridge.stats, reporter_interval_s, clock=clock)
+            except BridgeError:
+                bridge.close()
+                raise
+            if isinstance(bridge, VehicleSideBridge):
+                print(f"mavform bridge {args.fleet}: vehicles {bridge.ports}", flush=True)
+            else:
+                host, port = bridge.address
+                print(f"mavform bridge {args.fleet}: udp on {host}:{port}", flush=True)
+            if key is not None:
+                side = "verifying tx" if vehicles else "signing client frames"
+                log.info("signing on (%s), key %s", side, key.fingerprint)
+            with contextlib.suppress(KeyboardInterrupt):
+                run_bridge(bridge, reporter, args.duration, clock=clock)
+        finally:
+            session.close()
     except (BridgeError, KeyFileError) as exc:  # a usage error: one line, exit 2
         print(f"mavform bridge: error: {exc}", file=sys.stderr)
         return 2
+    return 0
 
 
-def _cmd_command(args: argparse.Namespace) -> int:
+def _cmd_command(args: argparse.Namespace, clock: HostClock = SYSTEM_CLOCK) -> int:
     key = read_key_file(args.key_file) if args.key_file else None
     fields: dict[str, Any] = {"operator": args.operator}
     kind = args.action.replace("-", "_")
@@ -125,10 +224,10 @@ def _cmd_command(args: argparse.Namespace) -> int:
         fields.update(sysid=args.sysid, actuator=args.actuator)
         if kind == "inject_fault" and args.stuck_deg is not None:
             fields["stuck_deg"] = args.stuck_deg
-    command = make_command(kind, args.fleet, unix_time_s(), **fields)
-    session = open_session(_connect_config(args))
+    command = make_command(kind, args.fleet, clock.unix_s(), **fields)
+    session = open_session(_connect_config(args), clock=clock)
     try:
-        if not wait_connected(session, args.timeout):
+        if not wait_connected(session, args.timeout, clock=clock):
             print(f"mavform command: no zenoh peer reachable at {args.connect}", file=sys.stderr)
             return 1
         result = send_command(session, command, key, args.timeout)

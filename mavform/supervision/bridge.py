@@ -26,11 +26,14 @@ with a key is a signing proxy (:class:`FrameSigner`): frames from its UDP
 clients that arrive unsigned are signed with wall-clock timestamps
 (monotonic per link id), already signed ones pass unchanged, and frames to
 the clients are never touched. Everything else stays byte for byte.
+
+This module raises (:class:`BridgeError`) and logs, never prints or exits:
+``mavform bridge`` (:mod:`mavform.cli.supervision`) opens the zenoh session,
+prints where the bridge listens and turns errors into one line.
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 import select
 import struct
@@ -41,9 +44,8 @@ from dataclasses import dataclass, field
 import zenoh
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.supervision.bus import DEFAULT_ENDPOINT, BusConfig, endpoints, open_session
 from mavform.supervision.schema import check_fleet_name
-from mavlayer.clock import SYSTEM_CLOCK, HostClock, wall_s
+from mavlayer.clock import SYSTEM_CLOCK, HostClock, MonotonicClock
 from mavlayer.codec import (
     MAVLINK2_STX,
     CodecStats,
@@ -52,7 +54,7 @@ from mavlayer.codec import (
     signing_timestamp_from_unix,
 )
 from mavlayer.errors import MavformError
-from mavlayer.keyfile import SecretKey, load_key_file
+from mavlayer.keyfile import SecretKey
 from mavlayer.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
 
 log = logging.getLogger(__name__)
@@ -395,12 +397,14 @@ class FarSideBridge:
         udp: Address,
         udp_out: Sequence[Address] = (),
         client_timeout_s: float = 10.0,
-        now_s: Callable[[], float] = wall_s,
         signing_key: SecretKey | None = None,
         signing_link_id: int = 0,
+        clock: HostClock = SYSTEM_CLOCK,
     ) -> None:
         self._signer = (
-            FrameSigner(signing_key, link_id=signing_link_id) if signing_key is not None else None
+            FrameSigner(signing_key, link_id=signing_link_id, clock=clock)
+            if signing_key is not None
+            else None
         )
         self._prefix = f"mavform/{check_fleet_name(fleet)}/mavlink"
         self._session = session
@@ -409,7 +413,7 @@ class FarSideBridge:
         self._fixed = list(udp_out)
         self._clients: dict[Address, float] = {}
         self._lock = threading.Lock()
-        self._now_s = now_s
+        self._now_s = clock.monotonic_s
         self._client_timeout_s = client_timeout_s
         self._splitter = FrameSplitter()
         self._targets = TargetReader()
@@ -482,18 +486,20 @@ class FarSideBridge:
 class StatsReporter:
     """The bridge's periodic stats line: INFO, WARNING when frames were refused since the last."""
 
-    def __init__(self, stats: BridgeStats, interval_s: float) -> None:
+    def __init__(
+        self, stats: BridgeStats, interval_s: float, *, clock: MonotonicClock = SYSTEM_CLOCK
+    ) -> None:
         if not interval_s > 0.0:
             raise BridgeError(f"--stats-interval-s must be positive, got {interval_s}")
         self._stats = stats
         self._interval_s = interval_s
-        self._next_s = wall_s() + interval_s
+        self._next_s = clock.monotonic_s() + interval_s
         self._refused = 0
         self.lines = 0
         """Lines logged so far."""
 
     def poll(self, now_s: float) -> None:
-        """Log the line if the interval has passed."""
+        """Log the line if the interval has passed (``now_s``: the same clock's time)."""
         if now_s >= self._next_s:
             self._next_s = now_s + self._interval_s
             self.report()
@@ -507,54 +513,62 @@ class StatsReporter:
         self.lines += 1
 
 
-def run_bridge_from_args(args: argparse.Namespace) -> int:
-    """``mavform bridge``: runs until Ctrl-C or ``--duration``; returns the exit code."""
-    vehicles = [parse_vehicle(v) for v in args.vehicle]
-    if bool(vehicles) == bool(args.udp):
+Bridge = VehicleSideBridge | FarSideBridge
+"""Either side of the bridge (both have ``stats``, ``step(timeout_s)`` and ``close()``)."""
+
+
+def open_bridge(
+    session: zenoh.Session,
+    fleet: str,
+    *,
+    vehicles: Sequence[tuple[int, Address]] = (),
+    udp: str | None = None,
+    udp_out: Sequence[str] = (),
+    signing_key: SecretKey | None = None,
+    signing_link_id: int = 0,
+    clock: HostClock = SYSTEM_CLOCK,
+) -> Bridge:
+    """The vehicle side (``vehicles``) or the far side (``udp`` HOST:PORT) on ``session``.
+
+    Exactly one of the two must be given; a bad address or a bind that fails
+    raises :class:`BridgeError`.
+    """
+    if bool(vehicles) == bool(udp):
         raise BridgeError("give either --vehicle SYSID=HOST:PORT ... or --udp HOST:PORT")
-    key_file = getattr(args, "signing_key_file", None)
-    key = load_key_file(key_file) if key_file else None  # KeyFileError names the file
-    connect = endpoints(args.connect) or (DEFAULT_ENDPOINT,)
-    listen = endpoints(getattr(args, "listen", None)) or ()
-    # A client reaches the other bridge through a router (see bus.connecting);
-    # with --listen it is a peer that others can reach directly.
-    mode = "peer" if listen else "client"
-    cfg = BusConfig(mode=mode, listen=listen, connect=connect, config_file=args.zenoh_config)
-    session = open_session(cfg)
-    bridge: VehicleSideBridge | FarSideBridge
     try:
-        try:
-            if vehicles:
-                bridge = VehicleSideBridge(session, args.fleet, vehicles, signing_key=key)
-                print(f"mavform bridge {args.fleet}: vehicles {bridge.ports}", flush=True)
-            else:
-                udp_out = [parse_host_port(a) for a in args.udp_out]
-                bridge = FarSideBridge(
-                    session,
-                    args.fleet,
-                    parse_host_port(args.udp),
-                    udp_out,
-                    signing_key=key,
-                    signing_link_id=getattr(args, "signing_link_id", 0),
-                )
-                host, port = bridge.address
-                print(f"mavform bridge {args.fleet}: udp on {host}:{port}", flush=True)
-        except UdpError as exc:
-            raise BridgeError(str(exc)) from exc
-        if key is not None:
-            side = "verifying tx" if vehicles else "signing client frames"
-            log.info("signing on (%s), key %s", side, key.fingerprint)
-        reporter = StatsReporter(bridge.stats, getattr(args, "stats_interval_s", 10.0))
-        start = wall_s()
-        try:
-            while args.duration is None or wall_s() - start < args.duration:
-                bridge.step(0.1)
-                reporter.poll(wall_s())
-        except KeyboardInterrupt:
-            pass
-        finally:
-            reporter.report()
-            bridge.close()
+        if vehicles:
+            return VehicleSideBridge(session, fleet, vehicles, signing_key=signing_key)
+        assert udp is not None
+        return FarSideBridge(
+            session,
+            fleet,
+            parse_host_port(udp),
+            [parse_host_port(a) for a in udp_out],
+            signing_key=signing_key,
+            signing_link_id=signing_link_id,
+            clock=clock,
+        )
+    except UdpError as exc:
+        raise BridgeError(str(exc)) from exc
+
+
+def run_bridge(
+    bridge: Bridge,
+    reporter: StatsReporter,
+    duration_s: float | None,
+    *,
+    clock: MonotonicClock = SYSTEM_CLOCK,
+) -> None:
+    """Forward frames until ``duration_s`` of wall time passed (None: until interrupted).
+
+    Logs the stats line every interval and once at the end; closes the bridge
+    (not its session) on the way out, KeyboardInterrupt included.
+    """
+    start = clock.monotonic_s()
+    try:
+        while duration_s is None or clock.monotonic_s() - start < duration_s:
+            bridge.step(0.1)
+            reporter.poll(clock.monotonic_s())
     finally:
-        session.close()
-    return 0
+        reporter.report()
+        bridge.close()

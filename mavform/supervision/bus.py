@@ -1,6 +1,6 @@
 """The zenoh bus of a fleet: publishers, queryables and operator commands.
 
-Keys (DESIGN.md "Zenoh bus"), under ``mavform/<fleet>/``:
+Keys (docs/supervision.md), under ``mavform/<fleet>/``:
 
 - ``vehicle/<sysid>/state``, ``formation``, ``events``: JSON payloads of
   :mod:`mavform.supervision.schema`, published by the manager;
@@ -50,7 +50,7 @@ from mavform.supervision.schema import (
     normalise,
     with_schema,
 )
-from mavlayer.clock import unix_time_s, wall_s, wall_sleep_s
+from mavlayer.clock import SYSTEM_CLOCK, HostClock
 from mavlayer.errors import MavformError
 
 log = logging.getLogger(__name__)
@@ -136,30 +136,35 @@ def zenoh_config(config: BusConfig) -> zenoh.Config:
     return zc
 
 
-def open_session(config: BusConfig) -> zenoh.Session:
-    """Open a zenoh session; raise :class:`BusError` (e.g. the port is taken)."""
-    deadline = wall_s() + (config.connect_wait_s if config.mode == "client" else 0.0)
+def open_session(config: BusConfig, *, clock: HostClock = SYSTEM_CLOCK) -> zenoh.Session:
+    """Open a zenoh session; raise :class:`BusError` (e.g. the port is taken).
+
+    A client retries for ``connect_wait_s`` of ``clock``'s wall time.
+    """
+    deadline = clock.monotonic_s() + (config.connect_wait_s if config.mode == "client" else 0.0)
     while True:
         try:
             return zenoh.open(zenoh_config(config))
         except zenoh.ZError as exc:
             # A client fails at once when nothing listens yet; the manager or
             # router may still be starting, so retry for a bounded time.
-            if wall_s() >= deadline:
+            if clock.monotonic_s() >= deadline:
                 raise BusError(f"cannot open zenoh session: {exc}") from exc
-        wall_sleep_s(0.2)
+        clock.sleep_s(0.2)
 
 
-def wait_connected(session: zenoh.Session, timeout_s: float) -> bool:
-    """Wait (bounded) until ``session`` has a peer or router; True if it has."""
-    deadline = wall_s() + timeout_s
+def wait_connected(
+    session: zenoh.Session, timeout_s: float, *, clock: HostClock = SYSTEM_CLOCK
+) -> bool:
+    """Wait (bounded, ``clock``'s wall time) until ``session`` has a peer or router."""
+    deadline = clock.monotonic_s() + timeout_s
     while True:
         info = session.info
         if list(info.peers_zid()) or list(info.routers_zid()):
             return True
-        if wall_s() >= deadline:
+        if clock.monotonic_s() >= deadline:
             return False
-        wall_sleep_s(0.02)
+        clock.sleep_s(0.02)
 
 
 def fleet_prefix(fleet: str) -> str:
@@ -245,7 +250,8 @@ class FleetBus:
     Commands arrive on a zenoh thread, are checked by a
     :class:`~mavform.supervision.commands.CommandAuthenticator` there, and wait in a
     locked queue for :meth:`poll_commands`; refused ones are answered at
-    once and published as ``command_refused`` events.
+    once and published as ``command_refused`` events. ``clock`` gives the
+    Unix time of the replay window and the wall time of answer timeouts.
     """
 
     def __init__(
@@ -254,16 +260,14 @@ class FleetBus:
         config: BusConfig,
         *,
         session: zenoh.Session | None = None,
-        now_unix_s: Callable[[], float] = unix_time_s,
-        now_wall_s: Callable[[], float] = wall_s,
+        clock: HostClock = SYSTEM_CLOCK,
     ) -> None:
         self.fleet = check_fleet_name(fleet)
         self.config = config
         self._prefix = fleet_prefix(fleet)
         self._owns_session = session is None
-        self._session = session if session is not None else open_session(config)
-        self._now_unix_s = now_unix_s
-        self._now_wall_s = now_wall_s
+        self._clock = clock
+        self._session = session if session is not None else open_session(config, clock=clock)
         self._lock = threading.RLock()  # _refuse may run with it held
         self._commands: deque[OperatorCommand] = deque()
         self._pending: dict[str, _Pending] = {}
@@ -358,7 +362,7 @@ class FleetBus:
         data = query.payload.to_bytes() if query.payload is not None else b""
         try:
             with self._lock:
-                command = self._auth.check(data, self._now_unix_s())
+                command = self._auth.check(data, self._clock.unix_s())
         except (CommandError, CommandRefused) as exc:
             cid = getattr(exc, "command_id", None) or peek_command_id(data) or ""
             self._refuse(query, cid, str(exc))
@@ -367,7 +371,7 @@ class FleetBus:
             if command.command_id in self._pending:
                 self._refuse(query, command.command_id, "duplicate command id")
                 return
-            self._pending[command.command_id] = _Pending(query, self._now_wall_s())
+            self._pending[command.command_id] = _Pending(query, self._clock.monotonic_s())
             self._commands.append(command)
 
     def _refuse(self, query: zenoh.Query, command_id: str, reason: str) -> None:
@@ -401,7 +405,7 @@ class FleetBus:
         Also answers ``failed`` to commands left unanswered longer than
         ``answer_timeout_s``, so an operator never waits forever.
         """
-        now = self._now_wall_s()
+        now = self._clock.monotonic_s()
         with self._lock:
             out = list(self._commands)
             self._commands.clear()
@@ -427,11 +431,11 @@ class FleetBus:
 
     def wait_subscribers(self, timeout_s: float) -> bool:
         """Wait (bounded) until someone subscribes to ``formation``; True if someone does."""
-        deadline = self._now_wall_s() + timeout_s
+        deadline = self._clock.monotonic_s() + timeout_s
         while not self._has_subscriber():
-            if self._now_wall_s() >= deadline:
+            if self._clock.monotonic_s() >= deadline:
                 return False
-            wall_sleep_s(0.02)
+            self._clock.sleep_s(0.02)
         return True
 
     def _has_subscriber(self) -> bool:

@@ -15,14 +15,12 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
-from rich.console import Console, Group
-from rich.live import Live
+import zenoh
+from rich.console import Group
 from rich.table import Table
 from rich.text import Text
 
-from mavform.supervision.bus import BusConfig, open_session
 from mavform.supervision.schema import BusSchemaError, decode_payload
-from mavlayer.clock import wall_s, wall_sleep_s
 
 log = logging.getLogger(__name__)
 
@@ -188,43 +186,12 @@ def render(view: FleetView, title: str = "mavform watch") -> Group:
     return Group(vt, ft, et, footer)
 
 
-def run_watch(config: BusConfig, options: WatchOptions, console: Console | None = None) -> int:
-    """Show the fleet until Ctrl-C (or ``duration_s``); returns the exit code 0.
-
-    Raises :class:`~mavform.supervision.bus.BusError` when the session cannot be opened.
-    """
-    if options.refresh_hz < 5.0:
-        raise ValueError("refresh_hz must be at least 5")
-    console = console or Console()
-    view = FleetView(options.events_shown)
-    session = open_session(config)
-    subs = []
-    try:
-        for suffix in ("vehicle/*/state", "formation", "events"):
-            subs.append(
-                session.declare_subscriber(
-                    f"mavform/{options.fleet}/{suffix}",
-                    lambda s: view.ingest(str(s.key_expr), s.payload.to_bytes()),
-                )
-            )
-        start = wall_s()
-        if options.once:
-            deadline = start + options.wait_s
-            while not view.states and wall_s() < deadline:
-                wall_sleep_s(0.05)
-            wall_sleep_s(0.3)  # let formation and events of the same tick arrive
-            console.print(render(view))
-            return 0
-        period_s = 1.0 / options.refresh_hz
-        try:
-            with Live(render(view), console=console, refresh_per_second=options.refresh_hz) as live:
-                while options.duration_s is None or wall_s() - start < options.duration_s:
-                    wall_sleep_s(period_s)
-                    live.update(render(view))
-        except KeyboardInterrupt:
-            pass
-        return 0
-    finally:
-        for sub in subs:
-            sub.undeclare()
-        session.close()
+def subscribe(session: zenoh.Session, fleet: str, view: FleetView) -> list[zenoh.Subscriber[None]]:
+    """Feed ``view`` from ``fleet``'s state, formation and event keys (``*``: every fleet)."""
+    return [
+        session.declare_subscriber(
+            f"mavform/{fleet}/{suffix}",
+            lambda s: view.ingest(str(s.key_expr), s.payload.to_bytes()),
+        )
+        for suffix in ("vehicle/*/state", "formation", "events")
+    ]
