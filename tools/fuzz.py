@@ -861,14 +861,17 @@ class TrafficTarget:
     def __init__(self) -> None:
         traffic = _require("sim_vehicle.traffic")
         udp = _require("mavlayer.udp")
-        frame_mod = _require("mavform.link.local_frame")
+        geodesy = _require("mavlayer.geodesy")
         self.profile = Profile(
             TRAFFIC_SYSID, GCS_SYSID, GCS_COMPID, ("adsb", "adsb", "adsb", "system_time")
         )
         self._endpoint = udp.UdpEndpoint("127.0.0.1", 0)
-        home = frame_mod.Home(47.397742, 8.545594, 488.0)
+        home = geodesy.Home(47.397742, 8.545594, 488.0)
         track = traffic.parse_track("2070,368,-20,-5") if hasattr(traffic, "parse_track") else None
-        self.source = traffic.TrafficSource([track] if track else [], home, self._endpoint)
+        clock = _require("mavlayer.clock")
+        self.source = traffic.TrafficSource(
+            [track] if track else [], home, self._endpoint, wall=clock.SystemClock()
+        )
         self.link = LinkTarget(templates=("adsb",))
         self._n = 0
 
@@ -894,7 +897,7 @@ class VehicleTarget:
     """``VehicleHost.handle_datagram`` then, as ``run_lockstep`` does, ``finish_lockstep``.
 
     Two hosts take the inputs alternately: one verifies signatures (FUZZ_KEY,
-    unsigned HEARTBEAT allowed, as DESIGN.md permits) and one does not. Each
+    unsigned HEARTBEAT allowed, as docs/mavlink-profile.md permits) and one does not. Each
     input also moves time one inner step, so the vehicles keep flying.
     """
 

@@ -6,7 +6,7 @@ roll rate rad/s, yaw rate rad/s, bank rad), input
 ``[delta_e, delta_T, delta_a, delta_r]`` (elevator rad, throttle, aileron rad,
 rudder rad). ``A = blockdiag(Af, Al)``, ``B = blockdiag(Bf, Bl)`` with the
 printed values, except the lateral row 4, printed ``[0 0 1 0]`` (phi' = r) and
-corrected to ``phi' = p`` as EQUATIONS.md requires. The printed ``C`` is not
+corrected to ``phi' = p`` (docs/equations.md). The printed ``C`` is not
 needed by the state-feedback controller and is not reproduced.
 """
 
@@ -21,15 +21,14 @@ from mavlayer.flight import GRAVITY_MPS2
 
 STATE_NAMES: tuple[str, ...] = ("u", "alpha", "q", "theta", "beta", "p", "r", "phi")
 """Names of the 8 states, in order (perturbations from trim)."""
-INPUT_NAMES: tuple[str, ...] = ("elevator", "throttle", "aileron", "rudder")
-"""Names of the 4 inputs, in order (MAV_CMD_INJECT_FAILURE instances 1..4)."""
 
 N_STATES = 8
 N_INPUTS = 4
 
 # State indices, for readable code elsewhere.
 IDX_U, IDX_ALPHA, IDX_Q, IDX_THETA, IDX_BETA, IDX_P, IDX_R, IDX_PHI = range(8)
-# Input indices.
+# Input indices, in the paper's order; their names (and MAV_CMD_INJECT_FAILURE instances
+# 1..4) are mavlayer.profile.ACTUATOR_NAMES, kept there with the MAVLink profile.
 IDX_ELEVATOR, IDX_THROTTLE, IDX_AILERON, IDX_RUDDER = range(4)
 TRACKED_STATES: tuple[int, ...] = (IDX_U, IDX_THETA, IDX_BETA, IDX_PHI)
 """States tracked by the reference r = [u_ref, theta_ref, beta_ref, phi_ref]."""
@@ -45,7 +44,7 @@ _AL = (
     (-0.732, -0.0143, -0.996, 0.0706),
     (-893.0, -9.059, 2.044, 0.0),
     (101.673, 0.0186, -1.283, 0.0),
-    # Printed [0 0 1 0]; corrected (EQUATIONS.md): phi' = p.
+    # Printed [0 0 1 0]; corrected (docs/equations.md): phi' = p.
     (0.0, 1.0, 0.0, 0.0),
 )
 _BF = (

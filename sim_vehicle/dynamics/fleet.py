@@ -8,7 +8,7 @@ One inner step (``dt_s``, default 100 Hz) per call of :meth:`Fleet.step`:
 4. the exact ZOH plant (discretize.py) advances the 8 states (eq 4/6);
 5. the kinematics (kinematics.py, eq 1) advance position and heading.
 
-All of it is vectorised over the vehicle axis; see docs/CONTRACTS.md for the
+All of it is vectorised over the vehicle axis; see docs/architecture.md for the
 API. For speed on small fleets (numpy's per-call overhead dominates at n = 1)
 the state of each vehicle is one stacked row ``[xm, x, r, 1, u]`` (25): the
 MRAC regressor ``w = [x, r, 1]`` is a view of it and one stacked product (a
@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -67,6 +68,7 @@ from sim_vehicle.dynamics.nominal import (
 )
 
 _DEG = math.pi / 180.0
+_T = TypeVar("_T", bound=np.generic)
 # Columns of the stacked per-vehicle row [xm, x, r, 1, u].
 _XM = slice(0, N_STATES)
 _X = slice(N_STATES, 2 * N_STATES)
@@ -178,7 +180,16 @@ class MracStatus:
 
 
 class Fleet:
-    """n vehicles as arrays (docs/CONTRACTS.md). Not thread-safe."""
+    """n vehicles as arrays (docs/architecture.md). Not thread-safe.
+
+    About 40 members, on purpose: 20 methods (the commands, faults and MRAC
+    switch per vehicle, :meth:`step` and its private stages) and 21 read-only
+    properties that are views of the state arrays (``north_m``,
+    ``bank_rad``, ...). The views are one job, reading the fleet, and stay on
+    the class (not a separate state object) because the endpoint reads them
+    for every vehicle at every telemetry step: a split would add an
+    attribute hop to that path without separating two jobs.
+    """
 
     def __init__(self, config: VehicleConfig, initial: Sequence[InitialState]) -> None:
         if len(initial) < 1:
@@ -512,7 +523,7 @@ class Fleet:
     # -- read-only views ------------------------------------------------------------------------
 
     @staticmethod
-    def _ro(a: NDArray[np.generic]) -> NDArray[np.generic]:
+    def _ro(a: NDArray[_T]) -> NDArray[_T]:
         view = a.view()
         view.setflags(write=False)
         return view
