@@ -795,13 +795,13 @@ class LinkTarget:
     def __init__(self, templates: tuple[str, ...] = MANAGER_TEMPLATES) -> None:
         connection = _require("mavform.link.connection")
         session_mod = _require("mavform.link.session")
-        frame_mod = _require("mavform.link.local_frame")
+        geodesy = _require("mavlayer.geodesy")
         self.profile = Profile(GCS_SYSID, 2, 1, templates)
         self._peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._peer.bind(("127.0.0.1", 0))
         self._peer.setblocking(False)
         port = self._peer.getsockname()[1]
-        home = frame_mod.Home(47.397742, 8.545594, 488.0)
+        home = geodesy.Home(47.397742, 8.545594, 488.0)
         cfg = session_mod.SessionConfig(sysid=2, home=home)
         self.connection = connection.open_udp_connection(cfg, "127.0.0.1", port)
         self.link = self.connection.session

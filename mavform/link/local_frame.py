@@ -1,34 +1,29 @@
-"""The scenario's local NED frame around its home: exact WGS-84 <-> ECEF <-> NED (pure).
+"""The scenario's NED frame one point at a time: exact WGS-84 <-> ECEF <-> NED (pure).
 
-Kept as written for the manager's link while the ground side moves to
-:mod:`mavlayer.geodesy` (pyproj): the two agree to well under a millimetre
-but not to the last bit, and the lockstep outputs are compared byte for byte.
+The manager reads one GLOBAL_POSITION_INT or ADSB_VEHICLE at a time and
+publishes one state at a time; :class:`ScenarioFrame` converts around the
+scenario's :class:`mavlayer.geodesy.Home` on plain floats. The conversion is
+written out here (ECEF, then the local tangent plane) rather than taken from
+:class:`mavlayer.geodesy.LocalFrame` (pyproj): the two agree to within 5e-13 m
+on every bundled scenario, but not to the last bit, and the lockstep outputs
+are compared byte for byte (the swap is a separate, deliberate change).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+
+from mavlayer.geodesy import Home
+
+__all__ = ["Home", "ScenarioFrame"]
 
 _WGS84_A_M = 6378137.0
 _WGS84_F = 1.0 / 298.257223563
 _WGS84_E2 = _WGS84_F * (2.0 - _WGS84_F)
 
 
-@dataclass(frozen=True)
-class Home:
-    """The scenario's home: origin of the local NED frame."""
-
-    lat_deg: float
-    """Latitude, degrees (WGS-84)."""
-    lon_deg: float
-    """Longitude, degrees (WGS-84)."""
-    alt_m: float
-    """Altitude above mean sea level, metres."""
-
-
-class LocalFrame:
-    """Exact WGS-84 geodetic <-> local tangent-plane NED conversion around a home."""
+class ScenarioFrame:
+    """Geodetic <-> local NED (north, east, down metres) around ``home``, on floats."""
 
     def __init__(self, home: Home) -> None:
         self.home = home

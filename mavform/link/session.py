@@ -31,7 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mavform.laws.signals import VehicleState, VelocityCommand
 from mavform.link import messages
 from mavform.link.bring_up import AckOutcome, BringUp, Phase
-from mavform.link.local_frame import Home, LocalFrame
+from mavform.link.local_frame import ScenarioFrame
 from mavform.link.messages import (
     AUTOPILOT_COMPID,
     DEFAULT_QUIET_STREAMS,
@@ -41,6 +41,7 @@ from mavform.link.messages import (
     VehicleTelemetry,
 )
 from mavlayer.codec import FieldDecoder, MavlinkCodec, MAVLinkMessage
+from mavlayer.geodesy import Home
 from mavlayer.modes import FlightMode
 from mavlayer.profile import GCS_COMPID, GCS_SYSID
 
@@ -158,7 +159,7 @@ class VehicleSession:
         frame: GeodeticToLocal | None = None,
     ) -> None:
         self.config = config
-        self.frame = frame if frame is not None else LocalFrame(config.home)
+        self.frame = frame if frame is not None else ScenarioFrame(config.home)
         """The scenario's NED frame (geodetic -> local); one may be shared by every session."""
         self.counters = LinkCounters()
         self._wire_send = send

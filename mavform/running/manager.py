@@ -36,7 +36,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mavform.laws.controller import ControllerOutput, FormationController
 from mavform.laws.signals import Obstacle, VehicleState
 from mavform.link.connection import VehicleConnection, open_udp_connection
-from mavform.link.local_frame import Home, LocalFrame
+from mavform.link.local_frame import ScenarioFrame
 from mavform.link.messages import TrafficReport
 from mavform.link.session import DatagramFilter, SessionConfig, VehicleSession
 from mavform.outputs.files import (
@@ -58,6 +58,7 @@ from mavlayer.codec import (
     signing_timestamp_from_unix,
 )
 from mavlayer.errors import MavformError
+from mavlayer.geodesy import Home
 from mavlayer.keyfile import SecretKey
 from mavlayer.profile import GCS_COMPID, GCS_SYSID, TRAFFIC_SYSID, actuator_instance
 
@@ -161,7 +162,7 @@ class Manager:
         self.wall_clock: WallClock | None = None
         self._now_s = 0.0
         home = Home(scenario.home.lat_deg, scenario.home.lon_deg, scenario.home.alt_m)
-        frame = LocalFrame(home)
+        frame = ScenarioFrame(home)
         self.events = EventLog(out_dir / "events.jsonl")
         self.timeseries = TimeseriesWriter(out_dir / "timeseries.csv")
         epoch = LOCKSTEP_EPOCH_UNIX_S if cfg.lockstep else clock.unix_s()

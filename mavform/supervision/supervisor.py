@@ -39,7 +39,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.laws.controller import ControllerError, ControllerOutput
 from mavform.laws.signals import VehicleState
-from mavform.link.local_frame import Home, LocalFrame
+from mavform.link.local_frame import ScenarioFrame
 from mavform.link.messages import set_mode_params
 from mavform.outputs.metrics import SETTLE_S
 from mavform.scenario.loader import Scenario
@@ -56,6 +56,7 @@ from mavform.supervision.schema import (
 )
 from mavlayer.clock import SYSTEM_CLOCK, HostClock
 from mavlayer.errors import MavformError
+from mavlayer.geodesy import Home
 from mavlayer.modes import FlightMode
 
 log = logging.getLogger(__name__)
@@ -241,7 +242,7 @@ class Supervisor:
         """Current slot (d_f, d_l) of every follower, m (replaced, never mutated: read by zenoh)."""
         self._leader_of = {f.sysid: f.leader for f in scenario.followers}
         home = scenario.home
-        self._frame = LocalFrame(Home(home.lat_deg, home.lon_deg, home.alt_m))
+        self._frame = ScenarioFrame(Home(home.lat_deg, home.lon_deg, home.alt_m))
         self._waiting: list[_Waiting] = []
         self._lock = threading.Lock()
         self.live = LiveMetrics(scenario)

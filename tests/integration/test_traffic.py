@@ -10,9 +10,9 @@ from collections.abc import Iterator
 import pytest
 
 from mavform.link.connection import VehicleConnection, open_udp_connection
-from mavform.link.local_frame import Home
 from mavform.link.session import SessionConfig
 from mavlayer.clock import wall_s
+from mavlayer.geodesy import Home
 
 HOME = Home(47.397742, 8.545594, 488.0)
 

@@ -12,9 +12,9 @@ from collections.abc import Iterator
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.link.local_frame import Home
 from mavform.link.session import SessionConfig, VehicleSession
 from mavlayer.codec import MavlinkCodec
+from mavlayer.geodesy import Home
 
 HOME = Home(47.397742, 8.545594, 488.0)
 

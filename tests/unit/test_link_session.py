@@ -15,10 +15,11 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.laws.signals import VelocityCommand
 from mavform.link.bring_up import Phase
-from mavform.link.local_frame import Home, LocalFrame
+from mavform.link.local_frame import ScenarioFrame
 from mavform.link.session import SessionConfig, VehicleSession
 from mavlayer.codec import MavlinkCodec, MAVLinkMessage
 from mavlayer.flight import GRAVITY_MPS2
+from mavlayer.geodesy import Home
 from mavlayer.modes import FlightMode
 from mavlayer.profile import VELOCITY_YAWRATE_MASK
 
@@ -291,7 +292,7 @@ def test_filters_see_one_frame_per_datagram_and_drops_are_counted() -> None:
 def test_adsb_traffic_from_any_system_lands_in_the_local_frame() -> None:
     session, _, _ = make_session()
     traffic = Vehicle(sysid=254)
-    frame = LocalFrame(HOME)
+    frame = ScenarioFrame(HOME)
     lat, lon, _alt = frame.to_geodetic(300.0, -200.0, 0.0)
     valid = (
         mavlink2.ADSB_FLAGS_VALID_COORDS
