@@ -3,7 +3,7 @@
 Runs the scenario in two configurations: one ``sim-vehicle`` process per UAV
 (``vehicles_per_process=1``, the default) and every UAV hosted in one process
 (``vehicles_per_process=0``); the traffic source is its own process in both.
-Writes tools/results/bench_e2e.json and prints a table. Goal (issue 3): end to
+Writes tools/results/bench_e2e.json and prints a table. Goal: end to
 end at least 50x real time (200 s of flight in under 4 s of wall time) and no
 more than 3x the in-process time. Figures per configuration (min over the
 repeats, each figure on its own):

@@ -67,7 +67,7 @@ def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _add_reliability_arguments(p: argparse.ArgumentParser) -> None:
-    """Link impairment, outages, signing and crash-recovery flags of ``run`` (issue 5)."""
+    """Link impairment, outages, signing and crash-recovery flags of ``run``."""
     from mavform.link.impairment import add_impairment_arguments, add_outage_argument
 
     g = p.add_argument_group("links and crashes")

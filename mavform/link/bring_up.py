@@ -6,7 +6,7 @@ are flowing (PX4 wants them before OFFBOARD), answered by COMMAND_ACK, resent
 every ``retry_s`` of simulation time and given up after ``max_attempts`` (the
 sequence restarts at the next step). A vehicle that leaves OFFBOARD or
 disarms while flying (its setpoint-timeout failsafe, an operator's mode
-change) is walked back. docs/mavlink-profile.md "Bring-up".
+change) is walked back. docs/mavlink-profile.md.
 
 This module decides; :class:`mavform.link.session.VehicleSession` sends what it
 decides and counts the outcomes. Times are simulation seconds handed in.

@@ -1,6 +1,6 @@
 """Deterministic radio-link impairment: loss, delay, jitter, duplication, reordering.
 
-A pure model of one direction of one vehicle link (issue 5, "Link faults").
+A pure model of one direction of one vehicle link (link faults, docs/architecture.md).
 The paper (Liu et al., ICUAS 2015) assumes perfect communication between the
 leader, the followers and the ground; this module is how the tests and users
 take that assumption away. It knows nothing of sockets or wall time:
@@ -22,7 +22,7 @@ stream does not depend on the configuration or on earlier outcomes):
 4. with probability ``duplicate`` a second copy is delivered right after it.
 
 Lockstep control messages (``SYSTEM_TIME`` with ``time_unix_usec == 0``, see
-docs/CONTRACTS.md "Lockstep over MAVLink") are the simulation's clock, not
+docs/lockstep.md) are the simulation's clock, not
 radio traffic: :class:`ImpairmentFilter` passes them straight through, after
 releasing whatever is due, and never drops, delays or duplicates them. In
 lockstep a datagram usually *batches* radio traffic with the clock (a vehicle
@@ -150,7 +150,7 @@ _CLI_FIELDS = (
 
 
 def add_impairment_arguments(parser: argparse.ArgumentParser, prefix: str = "link-") -> None:
-    """Add ``--<prefix>loss``, ``--<prefix>delay-ms``, ... (issue 5's ``--link-*`` flags)."""
+    """Add ``--<prefix>loss``, ``--<prefix>delay-ms``, ... (the ``--link-*`` flags)."""
     for name, help_text in _CLI_FIELDS:
         parser.add_argument(f"--{prefix}{name}", type=float, default=None, help=help_text)
 

@@ -12,19 +12,20 @@ HEARTBEAT (and regained when one returns), streams setpoints and drives the
 bring-up (:mod:`mavform.link.bring_up`). docs/mavlink-profile.md.
 
 Every outgoing datagram passes through ``tx_filter`` and every incoming one
-through ``rx_filter`` (identity by default): the seam for link impairment
-(:mod:`mavform.link.impairment`). All timing is simulation time handed in by
-the caller (``now_s``); this module never reads a clock and owns no socket
-(:mod:`mavform.link.connection` puts a session on a transport).
+through ``rx_filter`` (identity by default; :mod:`mavform.link.wire`): the
+seam for link impairment (:mod:`mavform.link.impairment`). All timing is
+simulation time handed in by the caller (``now_s``); this module never reads
+a clock and owns no socket (:mod:`mavform.link.connection` puts a session on
+a transport).
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal, Protocol
+from typing import Any, Literal
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -40,6 +41,13 @@ from mavform.link.messages import (
     TrafficReport,
     VehicleTelemetry,
 )
+from mavform.link.wire import (
+    DatagramFilter,
+    DatagramSend,
+    LinkCounters,
+    Outbox,
+    identity_filter,
+)
 from mavlayer.codec import FieldDecoder, MavlinkCodec, MAVLinkMessage
 from mavlayer.geodesy import Home
 from mavlayer.modes import FlightMode
@@ -48,29 +56,11 @@ from mavlayer.profile import GCS_COMPID, GCS_SYSID
 log = logging.getLogger(__name__)
 
 
-DatagramFilter = Callable[[bytes], Iterable[bytes]]
-"""Maps one datagram to the datagrams to deliver now (drop: none; duplicate: two)."""
-
-DatagramSend = Callable[[bytes], bool]
-"""Puts one datagram on the wire; False when the transport refused it."""
-
 EventSink = Callable[[dict[str, object]], None]
 """Receives the session's events (``time_s``, ``sysid``, ``event``, fields)."""
 
 FrameSink = Callable[[float, bytes], None]
 """Receives every frame sent to and accepted from the vehicle, with its time (the tlog)."""
-
-
-def identity_filter(datagram: bytes) -> tuple[bytes, ...]:
-    """The default filter: deliver every datagram unchanged."""
-    return (datagram,)
-
-
-class DelayingFilter(Protocol):
-    """A filter that holds datagrams back and releases them when polled (impairment delay)."""
-
-    def __call__(self, datagram: bytes) -> Iterable[bytes]: ...
-    def poll(self) -> Iterable[bytes]: ...
 
 
 @dataclass(frozen=True)
@@ -106,31 +96,8 @@ class SessionConfig:
     (lockstep): the vehicle's time *is* the manager's."""
 
 
-@dataclass
-class LinkCounters:
-    """Per-link traffic and health counters."""
-
-    tx_datagrams: int = 0
-    tx_filtered_out: int = 0
-    rx_datagrams: int = 0
-    rx_messages: int = 0
-    rx_bad: int = 0
-    rx_rejected: int = 0
-    rx_foreign: int = 0
-    heartbeats: int = 0
-    setpoints: int = 0
-    commands_sent: int = 0
-    commands_acked: int = 0
-    commands_refused: int = 0
-    commands_timed_out: int = 0
-    losses: int = 0
-    regains: int = 0
-    adsb: int = 0
-
-    def as_dict(self) -> dict[str, int]:
-        """The counters as a plain dict (for metrics, the bus and logs)."""
-        return dict(self.__dict__)
-
+Handler = Callable[[float, int, tuple[Any, ...]], None]
+"""(now_s, source component, the handled fields' values in HANDLED_FIELDS order)."""
 
 _REJECTED = (ValueError, OverflowError, AttributeError, TypeError)
 """What a message handler raises for a message it cannot use (counted, not fatal)."""
@@ -139,11 +106,18 @@ _REJECTED = (ValueError, OverflowError, AttributeError, TypeError)
 class VehicleSession:
     """The manager's MAVLink session with one vehicle: datagrams in and out, no socket.
 
-    About 25 public members, one job: they are the link's state as the manager,
-    supervision and the tests read it (state, mode, armed, link_ok, acks,
-    traffic, counters, ...) and the few things sent on it. Decoding into state
-    is :class:`mavform.link.messages.VehicleTelemetry`'s, the bring-up
-    decisions are :class:`mavform.link.bring_up.BringUp`'s.
+    Why 34 methods in one class: it holds one piece of state, the link as the
+    manager and supervision see it (link up, armed, mode, last heartbeat,
+    acks, traffic), and every method reads or moves that state: 8 read-only
+    properties, 6 on the receive side (datagram -> dispatch -> heartbeat, ack,
+    text handlers), 10 on the send side (the six commands the manager sends
+    and the frame path under them), the per-tick :meth:`update` and its
+    event. The jobs beside it are cut out: the message mapping and telemetry
+    (:class:`mavform.link.messages.VehicleTelemetry`), the bring-up decisions
+    (:class:`mavform.link.bring_up.BringUp`), frames to datagrams
+    (:class:`mavform.link.wire.Outbox`), the codec's fast decode
+    (:class:`mavlayer.codec.FieldDecoder`) and the socket
+    (:mod:`mavform.link.transport`).
     """
 
     def __init__(
@@ -162,15 +136,10 @@ class VehicleSession:
         self.frame = frame if frame is not None else ScenarioFrame(config.home)
         """The scenario's NED frame (geodetic -> local); one may be shared by every session."""
         self.counters = LinkCounters()
-        self._wire_send = send
-        self._tx_filter = tx_filter
+        self.outbox = Outbox(send, self.counters, tx_filter)
+        """Frames to datagrams: batched per tick, or one per frame through ``tx_filter``."""
         self._rx_filter = rx_filter
         self._rx_identity = rx_filter is identity_filter
-        # With no impairment filter, frames of one tick share one datagram (MAVLink
-        # allows several frames per datagram): half the sends and wake-ups in lockstep.
-        # A filter sees one frame per datagram, so it can judge each (e.g. SYSTEM_TIME).
-        self.batching = tx_filter is identity_filter
-        self._batch: list[bytes] = []
         self._frame_sink = frame_sink
         self._event_sink = event_sink
         self.codec = codec or MavlinkCodec(GCS_SYSID, GCS_COMPID)
@@ -182,15 +151,19 @@ class VehicleSession:
             clock_jump_s=config.link_timeout_s,
         )
         self.bring_up = BringUp(config.command_retry_s, config.command_attempts)
-        self._handlers: dict[int, Callable[..., None]] = {
+        t = self.telemetry
+        self._handlers: dict[int, Handler] = {
             mavlink2.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
-            mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME: self._on_system_time,
-            mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._on_position,
-            mavlink2.MAVLINK_MSG_ID_ATTITUDE: self._on_attitude,
+            mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME: lambda _t, _c, v: t.on_system_time(*v),
+            mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: lambda now, _c, v: t.on_position(now, *v),
+            mavlink2.MAVLINK_MSG_ID_ATTITUDE: lambda _t, _c, v: t.on_attitude(*v),
             mavlink2.MAVLINK_MSG_ID_COMMAND_ACK: self._on_ack,
             mavlink2.MAVLINK_MSG_ID_STATUSTEXT: self._on_statustext,
-            mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: self._on_named_value,
+            mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: lambda _t, _c, v: t.on_named_value(
+                str(v[0]), v[1]
+            ),
         }
+        """Message id -> handler(now_s, source component, the handled fields' values)."""
         self.link_ok = False
         self.ever_connected = False
         self.armed = False
@@ -246,7 +219,7 @@ class VehicleSession:
     @property
     def delays(self) -> bool:
         """Whether a filter holds datagrams back (then :meth:`poll_filters` every tick)."""
-        return hasattr(self._tx_filter, "poll") or hasattr(self._rx_filter, "poll")
+        return self.outbox.delays or hasattr(self._rx_filter, "poll")
 
     # --- receiving ----------------------------------------------------------
 
@@ -267,10 +240,7 @@ class VehicleSession:
     def poll_filters(self, now_s: float) -> None:
         """Release what delaying filters hold (filters with a ``poll()`` method)."""
         self._now_s = now_s
-        tx_poll = getattr(self._tx_filter, "poll", None)
-        if tx_poll is not None:
-            for datagram in tx_poll():
-                self._put(datagram)
+        self.outbox.release()
         rx_poll = getattr(self._rx_filter, "poll", None)
         if rx_poll is not None:
             for datagram in rx_poll():
@@ -338,32 +308,17 @@ class VehicleSession:
         if values is not None:
             handler = self._handlers.get(msg_id)
             if handler is not None:
-                handler(now_s, src_component, *values)
+                handler(now_s, src_component, values)
 
-    def _on_system_time(
-        self, _now_s: float, _component: int, time_unix_usec: int, time_boot_ms: int
-    ) -> None:
-        self.telemetry.on_system_time(time_unix_usec, time_boot_ms)
-
-    def _on_position(self, now_s: float, _component: int, *fields: int) -> None:
-        self.telemetry.on_position(now_s, *fields)
-
-    def _on_attitude(self, _now_s: float, _component: int, *fields: float) -> None:
-        self.telemetry.on_attitude(*fields)
-
-    def _on_named_value(self, _now_s: float, _component: int, name: str, value: float) -> None:
-        self.telemetry.on_named_value(str(name), value)
-
-    def _on_statustext(self, _now_s: float, _component: int, severity: int, text: str) -> None:
+    def _on_statustext(self, _now_s: float, _component: int, values: tuple[Any, ...]) -> None:
         """Forward the vehicle's signing-refusal and departure texts as events."""
-        text = str(text)
+        severity, text = values[0], str(values[1])
         kind = messages.statustext_event(text)
         if kind is not None:
             self._event(kind, text=text, severity=int(severity))
 
-    def _on_heartbeat(
-        self, now_s: float, component: int, mav_type: int, base_mode: int, custom_mode: int
-    ) -> None:
+    def _on_heartbeat(self, now_s: float, component: int, values: tuple[Any, ...]) -> None:
+        mav_type, base_mode, custom_mode = values
         if component != AUTOPILOT_COMPID and mav_type == mavlink2.MAV_TYPE_GCS:
             return  # another GCS component of the vehicle's system, not its autopilot
         self.counters.heartbeats += 1
@@ -376,7 +331,8 @@ class VehicleSession:
             # Failsafe (loiter) or a disarm: bring it back.
             self._event("left_offboard", mode=self.mode.name if self.mode else "unknown")
 
-    def _on_ack(self, _now_s: float, _component: int, command: int, result: int) -> None:
+    def _on_ack(self, _now_s: float, _component: int, values: tuple[Any, ...]) -> None:
+        command, result = values
         self.acks.append((int(command), int(result)))
         outcome = self.bring_up.on_ack(int(command), int(result))
         if outcome is None or outcome is AckOutcome.IN_PROGRESS:
@@ -440,9 +396,7 @@ class VehicleSession:
 
     def flush(self) -> None:
         """Send the frames batched since the last flush as one datagram."""
-        if self._batch:
-            self._put(b"".join(self._batch))
-            self._batch.clear()
+        self.outbox.flush()
 
     def _send(self, msg: MAVLinkMessage) -> None:
         self._send_frame(self.codec.encode(msg))
@@ -454,21 +408,7 @@ class VehicleSession:
     def _send_frame(self, frame: bytes) -> None:
         if self._frame_sink is not None:
             self._frame_sink(self._now_s, frame)
-        if self.batching:
-            self._batch.append(frame)
-            return
-        delivered = 0
-        for datagram in self._tx_filter(frame):
-            # A refused send (nothing listens yet: ICMP on loopback) is not fatal.
-            delivered += self._put(datagram)
-        if delivered == 0:
-            self.counters.tx_filtered_out += 1
-
-    def _put(self, datagram: bytes) -> bool:
-        if not self._wire_send(datagram):
-            return False
-        self.counters.tx_datagrams += 1
-        return True
+        self.outbox.put(frame)
 
     def _send_setpoint(self, now_s: float) -> None:
         cmd = self._command

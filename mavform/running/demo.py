@@ -6,7 +6,7 @@ paper comes with its cause, and the cause is measured, not asserted: three
 in-process variants (no MAVLink, about a second each) isolate it:
 
 - paper-s1 without avoidance: how close the paper's obstacle comes at all
-  (at the text's 10 m/s it is no threat, EQUATIONS.md);
+  (at the text's 10 m/s it is no threat, docs/equations.md);
 - paper-s1 at 20 m/s: the speed the paper's figures fit, which moves the
   manoeuvre to the paper's t = 50 s;
 - paper-s2 with the fixed-gain baseline (``--no-ftc``): what the stuck
@@ -33,7 +33,7 @@ FOLLOWER_1 = 2
 FOLLOWER_2 = 3
 """The paper's Follower-2, the faulty one in scenario 2."""
 PAPER_FIGURE_SPEED_MPS = 20.0
-"""The speed the paper's figures fit (about 3000 m in 200 s, EQUATIONS.md)."""
+"""The speed the paper's figures fit (about 3000 m in 200 s, docs/equations.md)."""
 
 
 @dataclass(frozen=True)

@@ -165,7 +165,7 @@ class InProcessResult:
     rows: list[TimeseriesRow]
     """One row per manager tick and vehicle (timeseries.csv columns)."""
     metrics: dict[str, Any]
-    """metrics.json (docs/architecture.md "Outputs")."""
+    """metrics.json (:func:`mavform.outputs.metrics.compute_metrics`)."""
     wall_s: float
     """Wall time of the flight loop, s."""
 

@@ -38,7 +38,8 @@ from mavform.laws.signals import Obstacle, VehicleState
 from mavform.link.connection import VehicleConnection, open_udp_connection
 from mavform.link.local_frame import ScenarioFrame
 from mavform.link.messages import TrafficReport
-from mavform.link.session import DatagramFilter, SessionConfig, VehicleSession
+from mavform.link.session import SessionConfig, VehicleSession
+from mavform.link.wire import DatagramFilter
 from mavform.outputs.files import (
     LOCKSTEP_EPOCH_UNIX_S,
     EventLog,

@@ -2,7 +2,7 @@
 
 Every participant (``sim-vehicle``, the traffic source) is started with
 ``--listen 127.0.0.1:0`` and prints one ``listening on HOST:PORT`` line per
-endpoint on its stdout (docs/architecture.md "Ports and processes");
+endpoint on its stdout (docs/architecture.md);
 :func:`start_processes` starts them all at once (their imports overlap) and
 then reads each one's lines against one shared deadline. :func:`stop_all`
 terminates, waits (bounded) and kills. Deadlines are wall time, read from

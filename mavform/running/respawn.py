@@ -5,8 +5,7 @@ on the dead one's port (the manager's connection keeps its socket) and
 starts at the vehicle's last state dead-reckoned to the manager's time
 (eq 1 arc, :func:`mavform.laws.controller.dead_reckon`); in lockstep it adopts
 the manager's next step time as its start. At most ``max_respawns`` per
-vehicle: a vehicle that keeps crashing stays lost. docs/architecture.md
-"Crash recovery".
+vehicle: a vehicle that keeps crashing stays lost. docs/architecture.md.
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ client go to the ``tx`` key of their target system.
 Frames are never re-encoded, so MAVLink 2 signatures pass through intact;
 the codec is used only to find frame boundaries and the target system.
 
-Signing (``--signing-key-file``, issue 5). The vehicle-side bridge with a
+Signing (``--signing-key-file``). The vehicle-side bridge with a
 key checks every frame that arrives on a ``tx`` key (:class:`FrameVerifier`)
 and drops, counts and reports unsigned, wrongly signed and replayed ones
 before they reach the vehicle (anyone on the zenoh bus can put on ``tx``);

@@ -360,8 +360,8 @@ class CommandAuthenticator:
 def read_key_file(path: str | Path) -> bytes:
     """Read a 32-byte key stored as 64 hex characters on one line.
 
-    The file must be readable by its owner only (as the MAVLink signing key
-    of DESIGN.md); raises :class:`CommandError` otherwise.
+    The file must be readable by its owner only (as the MAVLink signing key,
+    :func:`mavlayer.keyfile.load_key_file`); raises :class:`CommandError` otherwise.
     """
     p = Path(path)
     try:

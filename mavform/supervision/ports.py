@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import Literal, Protocol
 
 from mavform.laws.signals import VelocityCommand
-from mavform.link.session import LinkCounters
+from mavform.link.wire import LinkCounters
 from mavform.scenario.loader import Scenario
 from mavlayer.modes import FlightMode
 

@@ -277,7 +277,7 @@ def test_filters_see_one_frame_per_datagram_and_drops_are_counted() -> None:
         return ()
 
     session = VehicleSession(SessionConfig(SYSID, HOME), wire, tx_filter=drop_all)
-    assert not session.batching
+    assert not session.outbox.batching
     session.update(0.0)
     session.send_system_time(50)
     assert len(seen) == 2 and wire.datagrams == []  # HEARTBEAT and SYSTEM_TIME, each alone

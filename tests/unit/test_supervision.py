@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.laws.controller import FormationController
 from mavform.laws.signals import VehicleState
-from mavform.link.session import LinkCounters
+from mavform.link.wire import LinkCounters
 from mavform.scenario.loader import load_scenario
 from mavform.supervision.bus import NullBus
 from mavform.supervision.commands import CommandResult, OperatorCommand, make_command
