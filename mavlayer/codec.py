@@ -34,7 +34,7 @@ from typing import Any, TypeAlias
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavlayer.clock import SYSTEM_CLOCK
+from mavlayer.clock import SYSTEM_CLOCK, HostClock
 from mavlayer.errors import MavformError
 
 logger = logging.getLogger(__name__)
@@ -198,9 +198,10 @@ class MavlinkCodec:
     """MAVLink 2 codec for one (sysid, compid): bytes <-> pymavlink messages.
 
     ``timestamp_fn`` gives the signing timestamp (10 us units) for outgoing
-    signed frames; the default follows the host's Unix time
-    (:func:`signing_timestamp_from_unix` of :data:`mavlayer.clock.SYSTEM_CLOCK`),
-    lockstep passes :func:`signing_timestamp_from_seconds` of its simulation clock.
+    signed frames; the default follows ``clock``'s Unix time
+    (:func:`signing_timestamp_from_unix`; the host's unless a test passes its
+    own), lockstep passes :func:`signing_timestamp_from_seconds` of its
+    simulation clock.
     """
 
     def __init__(
@@ -209,12 +210,13 @@ class MavlinkCodec:
         compid: int,
         *,
         timestamp_fn: Callable[[], int] | None = None,
+        clock: HostClock = SYSTEM_CLOCK,
     ) -> None:
         if not (0 <= sysid <= 255 and 0 <= compid <= 255):
             raise CodecError(f"sysid/compid out of range: {sysid}/{compid}")
         self._mav = _CheckedMAVLink(_NullFile(), srcSystem=sysid, srcComponent=compid)
         self._mav.robust_parsing = True
-        self._timestamp_fn = timestamp_fn or signing_timestamp_from_unix(SYSTEM_CLOCK.unix_s)
+        self._timestamp_fn = timestamp_fn or signing_timestamp_from_unix(clock.unix_s)
         self._layouts: dict[type[Any], FastLayout] = {}
         self.stats = CodecStats()
 

@@ -129,3 +129,23 @@ def test_bit_flips_in_a_valid_frame_never_raise(pos: int, flip: int) -> None:
         assert len(msgs) == 1 and msgs[0].param_id == "FW_R_LIM"
     else:  # CRC-16 catches every single-byte error; a bad magic is bad data
         assert msgs == [] and rx.stats.rejected >= 1
+
+
+def test_signing_timestamps_follow_the_clock_passed_in() -> None:
+    class Clock:
+        unix = 1_420_070_400.0 + 10.0  # 10 s after the signing epoch
+
+        def monotonic_s(self) -> float:
+            return 0.0
+
+        def unix_s(self) -> float:
+            return self.unix
+
+        def sleep_s(self, duration_s: float) -> None:
+            raise AssertionError("never sleeps")
+
+    tx = MavlinkCodec(3, 1, clock=Clock())
+    tx.setup_signing(bytes(range(32)))
+    frame = _hb(tx)
+    stamp = int.from_bytes(frame[-12:-6], "little")
+    assert stamp == 10 * 100_000  # 10 us units since 2015-01-01
