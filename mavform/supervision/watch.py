@@ -1,4 +1,4 @@
-"""``mavform watch``: a live terminal view of a fleet from the zenoh bus.
+"""``mavform watch``'s view of a fleet: latest states, formation and events, as tables.
 
 :class:`FleetView` keeps the latest state of every vehicle, the latest
 formation and the last events (fed from zenoh's thread, read from the
