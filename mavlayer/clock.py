@@ -3,7 +3,9 @@
 Nothing else in the code base reads the wall clock. Simulation time (the
 vehicles' ``time_boot_ms``, the manager's tick times, every timestamp that
 lands in a log) comes from a :class:`Clock`; wall time is read only here, for
-timeouts on sockets and for measuring how fast a run went.
+timeouts on sockets and for measuring how fast a run went, and reaches the
+rest of the code as a :class:`HostClock` passed in (:data:`SYSTEM_CLOCK` by
+default).
 """
 
 from __future__ import annotations
@@ -50,12 +52,42 @@ class MonotonicClock(Protocol):
         ...
 
 
+class HostClock(MonotonicClock, Protocol):
+    """The host's real clocks: monotonic wall time, Unix time and sleeping.
+
+    Handed to whatever waits on, measures or stamps real time (deadlines,
+    speed figures, run names, command and signing timestamps) so that only
+    this module reads the wall clock and a test can pass a fake that never
+    sleeps.
+    """
+
+    def unix_s(self) -> float:
+        """Seconds since the Unix epoch (tlog stamps, command timestamps, signing)."""
+        ...
+
+    def sleep_s(self, duration_s: float) -> None:
+        """Block for ``duration_s`` of wall time (no-op when not positive)."""
+        ...
+
+
 class SystemClock:
-    """The process's monotonic clock as a :class:`MonotonicClock`."""
+    """The process's clocks as a :class:`HostClock` (and so a :class:`MonotonicClock`)."""
 
     def monotonic_s(self) -> float:
         """:func:`wall_s`."""
         return wall_s()
+
+    def unix_s(self) -> float:
+        """:func:`unix_time_s`."""
+        return unix_time_s()
+
+    def sleep_s(self, duration_s: float) -> None:
+        """:func:`wall_sleep_s`."""
+        wall_sleep_s(duration_s)
+
+
+SYSTEM_CLOCK: HostClock = SystemClock()
+"""The host's clocks; the default of every constructor that takes a clock."""
 
 
 class WallClock:

@@ -6,7 +6,7 @@ paper comes with its cause, and the cause is measured, not asserted: three
 in-process variants (no MAVLink, about a second each) isolate it:
 
 - paper-s1 without avoidance: how close the paper's obstacle comes at all
-  (at the text's 10 m/s it is no threat, EQUATIONS.md);
+  (at the text's 10 m/s it is no threat, docs/equations.md);
 - paper-s1 at 20 m/s: the speed the paper's figures fit, which moves the
   manoeuvre to the paper's t = 50 s;
 - paper-s2 with the fixed-gain baseline (``--no-ftc``): what the stuck
@@ -24,6 +24,7 @@ from typing import Any
 from mavform.outputs.files import read_timeseries
 from mavform.outputs.metrics import paper_comparison
 from mavform.running.inprocess import run_inprocess
+from mavform.running.options import RunOptions
 from mavform.running.runner import default_out_dir, run_scenario
 from mavform.scenario.loader import Scenario, load_scenario
 
@@ -32,7 +33,7 @@ FOLLOWER_1 = 2
 FOLLOWER_2 = 3
 """The paper's Follower-2, the faulty one in scenario 2."""
 PAPER_FIGURE_SPEED_MPS = 20.0
-"""The speed the paper's figures fit (about 3000 m in 200 s, EQUATIONS.md)."""
+"""The speed the paper's figures fit (about 3000 m in 200 s, docs/equations.md)."""
 
 
 @dataclass(frozen=True)
@@ -195,6 +196,10 @@ class DemoResult:
     """Run directory of each scenario."""
 
 
+def _fly_default(scenario: Scenario, out_dir: Path) -> dict[str, Any]:
+    return run_scenario(scenario, out_dir, RunOptions())
+
+
 def run_demo(
     runs_root: Path,
     run: Callable[[Scenario, Path], dict[str, Any]] | None = None,
@@ -202,10 +207,11 @@ def run_demo(
     """Fly paper-s1 and paper-s2 end to end under ``runs_root`` and compare with the paper.
 
     ``run(scenario, out_dir) -> metrics`` flies one scenario (default:
-    :func:`mavform.running.runner.run_scenario` with its defaults); the CLI passes one
+    :func:`mavform.running.runner.run_scenario` with the default
+    :class:`~mavform.running.options.RunOptions`); the CLI passes one
     that publishes on the bus.
     """
-    fly = run if run is not None else run_scenario
+    fly = run if run is not None else _fly_default
     s1, s2 = load_scenario("paper-s1"), load_scenario("paper-s2")
     out1 = default_out_dir(s1.name, runs_root)
     m1 = fly(s1, out1)
