@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -67,6 +68,7 @@ from sim_vehicle.dynamics.nominal import (
 )
 
 _DEG = math.pi / 180.0
+_G = TypeVar("_G", bound=np.generic)
 # Columns of the stacked per-vehicle row [xm, x, r, 1, u].
 _XM = slice(0, N_STATES)
 _X = slice(N_STATES, 2 * N_STATES)
@@ -187,9 +189,7 @@ class Fleet:
         self.n = len(initial)
         self.dt_s = 1.0 / config.inner_rate_hz
         self._steps = 0
-        self._model = AircraftModel(
-            trim_speed_mps=config.trim_speed_mps, gravity_mps2=config.gravity_mps2
-        )
+        self._model = self._design_model()
         self._design = design_nominal(
             self._model,
             self.dt_s,
@@ -197,17 +197,8 @@ class Fleet:
             config.lqr_max_inputs,
             config.mrac_lyapunov_q,
         )
-        self._guidance = GuidanceLimits(
-            trim_speed_mps=config.trim_speed_mps,
-            gravity_mps2=config.gravity_mps2,
-            min_speed_mps=config.min_speed_factor * config.trim_speed_mps,
-            max_speed_mps=config.max_speed_factor * config.trim_speed_mps,
-            max_bank_rad=config.max_bank_rad,
-        )
-        s = config.surface_limit_rad
-        self._limits = ActuatorLimits(
-            lower=(-s, config.throttle_min, -s, -s), upper=(s, config.throttle_max, s, s)
-        )
+        self._guidance = self._guidance_limits()
+        self._limits = self._actuator_limits()
         self._lower = np.asarray(self._limits.lower)
         self._upper = np.asarray(self._limits.upper)
         self._prefilter_a = prefilter_coefficient(config.prefilter_s, self.dt_s)
@@ -303,6 +294,33 @@ class Fleet:
             self._actuator,
         )
         self._update_kinematic_outputs()
+
+    # -- airframe hooks (the JSBSim airframe overrides them) ------------------------------------
+
+    def _design_model(self) -> AircraftModel:
+        """The linear model the nominal design is made on (and, here, the plant too)."""
+        return AircraftModel(
+            trim_speed_mps=self.config.trim_speed_mps, gravity_mps2=self.config.gravity_mps2
+        )
+
+    def _guidance_limits(self) -> GuidanceLimits:
+        """Speed and bank limits of the setpoints."""
+        config = self.config
+        return GuidanceLimits(
+            trim_speed_mps=config.trim_speed_mps,
+            gravity_mps2=config.gravity_mps2,
+            min_speed_mps=config.min_speed_factor * config.trim_speed_mps,
+            max_speed_mps=config.max_speed_factor * config.trim_speed_mps,
+            max_bank_rad=config.max_bank_rad,
+        )
+
+    def _actuator_limits(self) -> ActuatorLimits:
+        """Command limits of the perturbation inputs u = [e, T, a, r]."""
+        config = self.config
+        s = config.surface_limit_rad
+        return ActuatorLimits(
+            lower=(-s, config.throttle_min, -s, -s), upper=(s, config.throttle_max, s, s)
+        )
 
     def _update_prefilter_input(self, i: int | None = None) -> None:
         rows = slice(None) if i is None else i
@@ -409,6 +427,26 @@ class Fleet:
 
     def step(self) -> None:
         """Advance every vehicle by ``dt_s``."""
+        self._inner_command()
+        # Reference model (eq 14) and exact ZOH plant (eq 6) in one product.
+        vec_mat(self._rows, self._fused, self._next)
+        if self._small:
+            x_next = self._x_next.tolist()
+            if self._any_departed or self._leaves_envelope_scalar(x_next):
+                self._latch_departures()
+                x_next = self._x_next.tolist()
+        elif self._any_departed or self._leaves_envelope(self._x_next):
+            self._latch_departures()
+        np.copyto(self._mrac.w_prev, self._w)
+        np.copyto(self._state_next, self._next)
+        if self._small:
+            self._advance_kinematics_scalar(x_next)
+        else:
+            self._advance_kinematics()
+        self._steps += 1
+
+    def _inner_command(self) -> None:
+        """Prefilter r, adapt and command (eq 16-18), limits and faults (eq 5): u in the rows."""
         # Reference prefilter: r = a r + (1 - a) r_cmd.
         if self._prefilter_a:
             np.multiply(self._r, self._prefilter_a, out=self._r)
@@ -430,22 +468,6 @@ class Fleet:
             self._actuator,
             self._faulted,
         )
-        # Reference model (eq 14) and exact ZOH plant (eq 6) in one product.
-        vec_mat(self._rows, self._fused, self._next)
-        if self._small:
-            x_next = self._x_next.tolist()
-            if self._any_departed or self._leaves_envelope_scalar(x_next):
-                self._latch_departures()
-                x_next = self._x_next.tolist()
-        elif self._any_departed or self._leaves_envelope(self._x_next):
-            self._latch_departures()
-        np.copyto(mrac.w_prev, self._w)
-        np.copyto(self._state_next, self._next)
-        if self._small:
-            self._advance_kinematics_scalar(x_next)
-        else:
-            self._advance_kinematics()
-        self._steps += 1
 
     def _advance_kinematics(self) -> None:
         speed1 = self._model.trim_speed_mps + self._x[:, IDX_U]
@@ -512,7 +534,7 @@ class Fleet:
     # -- read-only views ------------------------------------------------------------------------
 
     @staticmethod
-    def _ro(a: NDArray[np.generic]) -> NDArray[np.generic]:
+    def _ro(a: NDArray[_G]) -> NDArray[_G]:
         view = a.view()
         view.setflags(write=False)
         return view
@@ -616,6 +638,36 @@ class Fleet:
     def departed(self) -> NDArray[np.bool_]:
         """(n,) True once a vehicle left the linear model's envelope (latched, frozen)."""
         return self._ro(self._departed)
+
+    @property
+    def crashed(self) -> NDArray[np.bool_]:
+        """(n,) True once a vehicle reached the ground (latched; never on the linear airframe)."""
+        return self._ro(np.zeros(self.n, dtype=bool))
+
+    @property
+    def airframe(self) -> str:
+        """The airframe name: "linear" (the paper's model) or "jsbsim:MODEL"."""
+        return "linear"
+
+    @property
+    def yaw_rad(self) -> NDArray[np.float64]:
+        """(n,) body yaw (attitude psi) in [-pi, pi): the course, no sideslip in eq 1."""
+        return self.heading_rad
+
+    @property
+    def velocity_north_mps(self) -> NDArray[np.float64]:
+        """(n,) ground velocity north, m/s (eq 1: v cos psi)."""
+        return self._ro(self._speed * np.cos(self._heading))
+
+    @property
+    def velocity_east_mps(self) -> NDArray[np.float64]:
+        """(n,) ground velocity east, m/s (eq 1: v sin psi)."""
+        return self._ro(self._speed * np.sin(self._heading))
+
+    @property
+    def climb_mps(self) -> NDArray[np.float64]:
+        """(n,) rate of climb, m/s (0: the linear airframe flies at constant altitude)."""
+        return self._ro(np.zeros(self.n))
 
     @property
     def mrac_gain_norm(self) -> NDArray[np.float64]:
