@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.random import default_rng
@@ -86,6 +86,13 @@ class JsbsimOptions:
     """Altitude hold: integral gain."""
     max_pitch_ref_rad: float = 15.0 * _DEG
     """Altitude hold: limit of the pitch reference (perturbation from trim)."""
+    mrac_gamma: float | None = 5.0
+    """MRAC adaptation gain on this airframe (None = the VehicleConfig's, 20). At 20 the
+    unmodelled propeller lag (RPM time constant about 0.4 s, residualised in the design
+    model) turns a 2 m/s speed step into a throttle limit cycle between its stops."""
+    mrac_dead_zone: float | None = 0.01
+    """MRAC dead zone on |e| on this airframe (None = the VehicleConfig's, 1e-3): above the
+    round-off of the trim, below the errors a fault makes."""
     speed_range_mps: tuple[float, float] | None = None
     """Speed commands' range, m/s; None = the trimmable range (lowest x 1.2 .. highest)
     intersected with the VehicleConfig factors."""
@@ -107,6 +114,10 @@ class JsbsimOptions:
                 raise ValueError(f"{name} must be finite and >= 0")
         if not 0.0 < self.max_pitch_ref_rad < math.pi / 2:
             raise ValueError("max_pitch_ref_rad must be in (0, pi/2)")
+        for name in ("mrac_gamma", "mrac_dead_zone"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, or None")
         if self.speed_range_mps is not None:
             lo, hi = self.speed_range_mps
             if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= hi):
@@ -176,6 +187,11 @@ class JsbsimFleet(Fleet):
         if not z_alpha < 0.0:
             raise AirframeError(f"{model}: no lift-curve slope at trim (Z_alpha = {z_alpha:g})")
         self._alpha_per_load = config.gravity_mps2 / config.trim_speed_mps / -z_alpha
+        o = self.options
+        if o.mrac_gamma is not None:
+            config = replace(config, mrac_gamma=o.mrac_gamma)
+        if o.mrac_dead_zone is not None:
+            config = replace(config, mrac_dead_zone=o.mrac_dead_zone)
         super().__init__(config, initial)
         tp = self._design_trim
         n = self.n

@@ -333,6 +333,45 @@ class Linearisation:
     """Largest zeroed cross-block entry relative to the largest kept entry of its row."""
 
 
+def settle_engine(fdm: jsbsim.FGFDMExec, from_rest: bool, max_steps: int = 4000) -> None:
+    """Bring the engine (propeller RPM) to equilibrium at the initial condition of ``fdm``.
+
+    The engine alone is marched in time: every step is followed by ``run_ic``,
+    which puts the airframe back at the initial condition and keeps the RPM.
+    From rest the throttle is ramped up over 100 steps of the real step (a
+    propeller at 0 RPM sees an infinite torque otherwise), then steps of 0.1 s
+    (stable for rotor time constants above 0.05 s) until the thrust is still.
+    """
+    fdm.run_ic()
+    if from_rest:
+        target = fdm[THROTTLE_CMD]
+        for k in range(100):
+            fdm[THROTTLE_CMD] = target * (k + 1) / 100.0
+            fdm.run()
+            fdm.run_ic()
+    dt = fdm.get_delta_t()
+    fdm.set_dt(0.1)
+    try:
+        last = fdm["forces/fbx-prop-lbs"]
+        still = 0
+        for _ in range(max_steps):
+            fdm.run()
+            fdm.run_ic()
+            thrust = fdm["forces/fbx-prop-lbs"]
+            if not math.isfinite(thrust):
+                raise AirframeError(f"{fdm.get_model_name()}: engine diverged at start-up")
+            if abs(thrust - last) <= 1e-11 * max(1.0, abs(thrust)):
+                still += 1
+                if still >= 3:
+                    break
+            else:
+                still = 0
+            last = thrust
+    finally:
+        fdm.set_dt(dt)
+    fdm.run_ic()
+
+
 class _Condition:
     """A dedicated FGFDMExec that evaluates body accelerations at given flight conditions."""
 
@@ -346,7 +385,7 @@ class _Condition:
         fdm["propulsion/set-running"] = -1
         fdm.run_ic()
         self.maps = probe_surfaces(fdm)
-        self._last_controls: tuple[float, ...] | None = None
+        self._settled = False
 
     def set_state(self, z: Sequence[float] | NDArray[np.float64], psi_rad: float = 0.0) -> None:
         """Initial condition from z = [Vt m/s, alpha, q, theta, beta, p, r, phi]."""
@@ -373,38 +412,10 @@ class _Condition:
         fdm["fcs/aileron-cmd-norm"] = a
         fdm["fcs/rudder-cmd-norm"] = r
 
-    def settle_engine(self, max_steps: int = 4000) -> None:
+    def settle_engine(self) -> None:
         """March the engine alone to equilibrium at the current condition (airframe reset)."""
-        fdm = self.fdm
-        fdm.run_ic()
-        last = fdm["forces/fbx-prop-lbs"]
-        if self._last_controls is None:
-            # From rest: a gentle start at the real step, then coarser.
-            target = fdm[THROTTLE_CMD]
-            for k in range(100):
-                fdm[THROTTLE_CMD] = target * (k + 1) / 100.0
-                fdm.run()
-                fdm.run_ic()
-        dt = fdm.get_delta_t()
-        fdm.set_dt(0.1)
-        try:
-            still = 0
-            for _ in range(max_steps):
-                fdm.run()
-                fdm.run_ic()
-                thrust = fdm["forces/fbx-prop-lbs"]
-                if not math.isfinite(thrust):
-                    raise AirframeError(f"{self.fdm.get_model_name()}: engine diverged")
-                if abs(thrust - last) <= 1e-11 * max(1.0, abs(thrust)):
-                    still += 1
-                    if still >= 3:
-                        break
-                else:
-                    still = 0
-                last = thrust
-        finally:
-            fdm.set_dt(dt)
-        self._last_controls = (0.0,)
+        settle_engine(self.fdm, from_rest=not self._settled)
+        self._settled = True
 
     def derivatives(
         self, z: Sequence[float] | NDArray[np.float64], norm: Sequence[float] | NDArray[np.float64]
@@ -621,6 +632,13 @@ def trim_range(
     return out
 
 
+def _ned_to_body(theta_rad: float, psi_rad: float) -> NDArray[np.float64]:
+    """Direction cosines local NED -> body for wings level (phi = 0)."""
+    ct, st = math.cos(theta_rad), math.sin(theta_rad)
+    cp, sp = math.cos(psi_rad), math.sin(psi_rad)
+    return np.array([[ct * cp, ct * sp, -st], [-sp, cp, 0.0], [st * cp, st * sp, ct]])
+
+
 class JsbsimAircraft:
     """One vehicle's FGFDMExec, stepped by the fleet: commands in, outputs out."""
 
@@ -642,8 +660,12 @@ class JsbsimAircraft:
         fdm["propulsion/set-running"] = -1
         self.maps = surface_maps(model)
         self._wind_ned_fps: NDArray[np.float64] | None = None
+        self._weather = weather
+        self._turbulence_seed = turbulence_seed
         if weather is not None:
-            self._apply_weather(weather, turbulence_seed)
+            wind = np.array([weather.wind_north_mps, weather.wind_east_mps, weather.wind_down_mps])
+            if np.any(wind != 0.0):
+                self._wind_ned_fps = wind / FT_M
         pm = fdm.get_property_manager()
 
         def node(name: str) -> object:
@@ -663,17 +685,18 @@ class JsbsimAircraft:
         self._linear = [m.linear() for m in self.maps]
         self._run = fdm.run
 
-    def _apply_weather(self, weather: Weather, seed: int) -> None:
+    def _apply_weather(self) -> None:
+        """Wind and turbulence on, from now (``run_ic`` resets the wind to the IC's: none)."""
+        weather = self._weather
+        if weather is None:
+            return
         fdm = self.fdm
-        fdm["atmosphere/randomseed"] = float(seed)
         fdm["atmosphere/wind-north-fps"] = weather.wind_north_mps / FT_M
         fdm["atmosphere/wind-east-fps"] = weather.wind_east_mps / FT_M
         fdm["atmosphere/wind-down-fps"] = weather.wind_down_mps / FT_M
-        wind = np.array([weather.wind_north_mps, weather.wind_east_mps, weather.wind_down_mps])
-        if np.any(wind != 0.0):
-            self._wind_ned_fps = wind / FT_M
         kind = TURBULENCE_MODELS[weather.turbulence]
         if kind and weather.turbulence_wind_20ft_mps > 0.0:
+            fdm["atmosphere/randomseed"] = float(self._turbulence_seed)
             fdm["atmosphere/turb-type"] = float(kind)
             fdm["atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps"] = (
                 weather.turbulence_wind_20ft_mps / FT_M
@@ -706,31 +729,19 @@ class JsbsimAircraft:
         fdm[THROTTLE_CMD] = t
         if not fdm.run_ic():
             raise AirframeError(f"{self.model}: JSBSim refused the initial condition")
+        # The engine from rest to its trim RPM, in still air at the trim airspeed.
+        settle_engine(fdm, from_rest=True)
         if self._wind_ned_fps is not None:
             # ic/u,v,w are ground-relative: add the wind in body axes so the air sees the trim.
-            tl2b = np.asarray(fdm.get_propagate().get_Tl2b())
-            uvw = np.array([u, v, w]) + tl2b @ self._wind_ned_fps
+            uvw = np.array([u, v, w]) + _ned_to_body(tp.theta_rad, heading_rad) @ self._wind_ned_fps
             fdm["ic/u-fps"], fdm["ic/v-fps"], fdm["ic/w-fps"] = (float(c) for c in uvw)
-            fdm.run_ic()
-        # The engine from rest to its trim RPM: march it alone, the airframe held at the IC.
-        for k in range(100):
-            fdm[THROTTLE_CMD] = t * (k + 1) / 100.0
+            fdm.run_ic()  # the RPM stays
+        if self._weather is not None:
+            self._apply_weather()  # after the last run_ic, which resets the wind
+            # One pass of the models without integration: outputs now see the wind.
+            fdm.suspend_integration()
             fdm.run()
-            fdm.run_ic()
-        dt = fdm.get_delta_t()
-        fdm.set_dt(0.1)
-        try:
-            last = fdm["forces/fbx-prop-lbs"]
-            for _ in range(4000):
-                fdm.run()
-                fdm.run_ic()
-                thrust = fdm["forces/fbx-prop-lbs"]
-                if abs(thrust - last) <= 1e-11 * max(1.0, abs(thrust)):
-                    break
-                last = thrust
-        finally:
-            fdm.set_dt(dt)
-        fdm.run_ic()
+            fdm.resume_integration()
 
     def command_norm(self, surface: int, rad: float) -> float:
         """FCS command for surface 0, 1, 2 (elevator, aileron, rudder) at ``rad``."""
