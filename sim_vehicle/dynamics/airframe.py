@@ -28,6 +28,7 @@ from mavlayer.errors import MavformError
 if TYPE_CHECKING:
     from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
     from sim_vehicle.dynamics.jsbsim_fleet import JsbsimOptions
+    from sim_vehicle.dynamics.mixed_fleet import MixedFleet
     from sim_vehicle.dynamics.weather import Weather
 
 LINEAR = "linear"
@@ -88,25 +89,53 @@ def check_airframe(name: str) -> AirframeSpec:
 def make_fleet(
     config: VehicleConfig,
     initial: Sequence[InitialState],
-    airframe: str = LINEAR,
+    airframe: str | Sequence[str] = LINEAR,
     *,
     weather: Weather | None = None,
     jsbsim: JsbsimOptions | None = None,
-) -> Fleet:
-    """The fleet of ``initial`` vehicles on ``airframe`` (all the same airframe).
+) -> Fleet | MixedFleet:
+    """The fleet of ``initial`` vehicles on ``airframe``: one name for all, or one per vehicle.
 
-    ``weather`` and ``jsbsim`` apply to JSBSim airframes only; passing them
-    with the linear airframe is an AirframeError (the linear model has no
+    Vehicles on the same airframe form one batched fleet; several airframes
+    give a :class:`~sim_vehicle.dynamics.mixed_fleet.MixedFleet` over them.
+    ``weather`` and ``jsbsim`` apply to JSBSim airframes only; with only the
+    linear airframe they are an AirframeError (the linear model has no
     atmosphere), so that a misconfiguration is not silently ignored.
     """
-    from sim_vehicle.dynamics.fleet import Fleet
-
-    spec = check_airframe(airframe)
-    if spec.kind == LINEAR:
+    names = [airframe] * len(initial) if isinstance(airframe, str) else list(airframe)
+    if len(names) != len(initial):
+        raise AirframeError(f"{len(names)} airframes for {len(initial)} vehicles")
+    specs = [check_airframe(name) for name in names]
+    groups: dict[str, list[int]] = {}
+    for i, spec in enumerate(specs):
+        groups.setdefault(spec.name, []).append(i)
+    if set(groups) == {LINEAR}:
         if weather is not None and not weather.calm:
             raise AirframeError("wind and turbulence need a JSBSim airframe, not 'linear'")
         if jsbsim is not None:
             raise AirframeError("JSBSim options given for the 'linear' airframe")
+    fleets = [
+        (_single(config, [initial[i] for i in members], name, weather, jsbsim), members)
+        for name, members in groups.items()
+    ]
+    if len(fleets) == 1:
+        return fleets[0][0]
+    from sim_vehicle.dynamics.mixed_fleet import MixedFleet
+
+    return MixedFleet(config, fleets)
+
+
+def _single(
+    config: VehicleConfig,
+    initial: Sequence[InitialState],
+    name: str,
+    weather: Weather | None,
+    jsbsim: JsbsimOptions | None,
+) -> Fleet:
+    from sim_vehicle.dynamics.fleet import Fleet
+
+    spec = parse_airframe(name)
+    if spec.kind == LINEAR:
         return Fleet(config, initial)
     from sim_vehicle.dynamics.jsbsim_fleet import JsbsimFleet, JsbsimOptions
 

@@ -363,6 +363,13 @@ class Fleet:
         self._r_cmd[:] = velocity_reference(self._guidance, speed, omega)
         self._update_prefilter_input()
 
+    def command_altitude(self, i: int, down_m: float) -> None:
+        """Altitude setpoint (position below home, m): the linear airframe keeps its altitude
+        (eq 1 is 2-D), so this only checks the arguments. ValueError on NaN/inf."""
+        self._index(i)
+        if not math.isfinite(down_m):
+            raise ValueError(f"down_m must be finite, got {down_m}")
+
     def inject_fault(self, i: int, actuator: int, stuck_rad: float | None = None) -> None:
         """Stick ``actuator`` (0..3 = e, T, a, r) of vehicle ``i`` (eq 5).
 

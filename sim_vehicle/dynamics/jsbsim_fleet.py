@@ -14,19 +14,32 @@ What the linear airframe assumed and this one does not:
 - **altitude**: eq 1 holds altitude by construction; here lift must balance
   weight, more so in a turn (load factor 1/cos(phi)). An altitude hold
   (PD plus a slow integral) sets the pitch reference ``theta_ref``, which the
-  linear airframe leaves at 0;
-- **the track**: position integrates JSBSim's ground velocity, so sideslip
-  (e.g. the rudder holding a stuck aileron) and wind move the track away from
-  the heading; ``heading_rad`` is the course over ground (eq 1's psi), body
-  yaw is ``yaw_rad``;
+  linear airframe leaves at 0; the extra angle of attack a level turn needs,
+  ``(CL_trim / CL_alpha)(1/cos(phi) - 1)`` with ``CL_trim / CL_alpha ~
+  (g / V) / -Z_alpha`` from the linearisation, is taken out of the alpha state
+  (as the turn's body rates are out of p, q, r), so a coordinated level turn
+  is an equilibrium of the state the MRAC sees;
+- **the track**: position integrates JSBSim's ground velocity, so side force
+  and wind move the track. Under a stuck aileron the rudder holds the wings
+  level by sideslip, and sideslip and rudder make a side force the linear
+  kinematics (psi' = g tan(phi) / v) do not have: on small-uav a 20 deg
+  aileron, wings level, is a 7.4 deg/s flat turn at 0.31 g (sideslip -7 deg,
+  rudder -24 deg). ``heading_rad`` is the course over ground (eq 1's psi),
+  body yaw is ``yaw_rad``;
+- **the engine**: thrust follows the throttle through the propeller's RPM
+  (time constant about 0.4 s), which the design model residualises. With the
+  linear airframe's adaptation gain (20) a 2 m/s speed step became a throttle
+  limit cycle between its stops; this airframe's default is 5, with a dead
+  zone of 0.01 (:class:`JsbsimOptions`);
 - **the ground**: a vehicle that leaves the design envelope is latched
   ``departed`` and keeps flying (no adaptation from then on, as on the linear
   airframe), but nothing freezes it: one that reaches the ground is latched
   ``crashed`` and stops there.
 
 State fed to the MRAC (perturbations from the design trim): true airspeed,
-angle of attack, turn-compensated body rates (jsbsim_model.py), pitch,
-sideslip, bank. Surfaces in ``actuator_rad``/``command_rad`` and stuck angles
+load-compensated angle of attack, turn-compensated body rates
+(jsbsim_model.py), pitch, sideslip, bank. ``config`` is the effective
+configuration (the JSBSim options' MRAC gain and dead zone in it). Surfaces in ``actuator_rad``/``command_rad`` and stuck angles
 given to :meth:`JsbsimFleet.inject_fault` are absolute deflections (the
 linear airframe's trim deflection is 0, so both mean the same there); the
 throttle stays the perturbation from trim.
@@ -34,6 +47,7 @@ throttle stays the perturbation from trim.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -73,11 +87,13 @@ class JsbsimOptions:
 
     home_height_m: float = 100.0
     """Height of home above the terrain, m: ``down_m = 0`` flies this high."""
-    substeps: int = 2
-    """JSBSim integration steps per inner step. 2 (200 Hz at the default 100 Hz inner
-    rate): at 1, JSBSim's rectangular-Euler rotational integration departs from the ZOH
-    design model at the roll mode, and once the MRAC has adapted (a 60 deg turn) the
-    loop chatters between the surface limits; at 2 and more it does not."""
+    substeps: int = 1
+    """JSBSim integration steps per inner step (1: JSBSim at the inner rate, 100 Hz by
+    default). With the linear airframe's MRAC tuning (gamma 20, dead zone 1e-3) JSBSim at
+    100 Hz made the adapted loop chatter between the surface limits in a 60 deg turn (its
+    rectangular-Euler rotational integration departs from the ZOH design model at the roll
+    mode) and 2 substeps cured it; with this airframe's tuning (``mrac_gamma``,
+    ``mrac_dead_zone``) 1 and 2 fly the same (tools/bench_airframes.py)."""
     altitude_p_rad_per_m: float = 0.01
     """Altitude hold: pitch reference per metre of altitude error."""
     altitude_d_rad_per_mps: float = 0.02
@@ -124,6 +140,7 @@ class JsbsimOptions:
                 raise ValueError("speed_range_mps must be (low, high) with 0 < low <= high")
 
 
+@functools.lru_cache(maxsize=32)
 def flyable_speeds(model: str, altitude_m: float, cruise_mps: float) -> tuple[float, float]:
     """(lowest, highest) speed ``model`` trims at near ``altitude_m`` (bisection, 0.5 m/s).
 

@@ -26,6 +26,7 @@ from sim_vehicle.dynamics.aircraft import (
 from sim_vehicle.dynamics.airframe import AirframeError, check_airframe, make_fleet, parse_airframe
 from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
 from sim_vehicle.dynamics.jsbsim_fleet import JsbsimFleet, JsbsimOptions
+from sim_vehicle.dynamics.mixed_fleet import MixedFleet
 from sim_vehicle.dynamics.weather import Weather
 
 CRUISE_MPS = 25.0
@@ -277,3 +278,30 @@ def test_a_shipped_model_flies_by_name() -> None:
 def test_starting_under_the_ground_is_refused() -> None:
     with pytest.raises(AirframeError, match="ground"):
         make_fleet(VehicleConfig(trim_speed_mps=CRUISE_MPS), [InitialState(down_m=150.0)], UAV)
+
+
+def test_per_vehicle_airframes_make_a_mixed_fleet_in_the_callers_order() -> None:
+    cfg = VehicleConfig(trim_speed_mps=CRUISE_MPS)
+    initial = [InitialState(), InitialState(east_m=100.0), InitialState(east_m=200.0)]
+    mixed = make_fleet(cfg, initial, [UAV, "linear", UAV])
+    alone_linear = make_fleet(cfg, [initial[1]], "linear")
+    alone_uav = make_fleet(cfg, [initial[0], initial[2]], UAV)
+    assert isinstance(mixed, MixedFleet)
+    assert [mixed.airframe_of(i) for i in range(3)] == [UAV, "linear", UAV]
+    for f in (mixed, alone_uav):
+        f.command_velocity(1 if f is alone_uav else 2, CRUISE_MPS, 0.1)
+    mixed.command_velocity(1, 27.0, 0.0)
+    alone_linear.command_velocity(0, 27.0, 0.0)
+    mixed.inject_fault(0, 2, math.radians(10.0))
+    alone_uav.inject_fault(0, 2, math.radians(10.0))
+    for _ in range(200):
+        for f in (mixed, alone_linear, alone_uav):
+            f.step()
+    assert mixed.time_s == pytest.approx(2.0)
+    assert mixed.state[1].tobytes() == alone_linear.state[0].tobytes()
+    assert mixed.state[[0, 2]].tobytes() == alone_uav.state.tobytes()
+    assert mixed.north_m[[0, 2]].tobytes() == alone_uav.north_m.tobytes()
+    assert mixed.fault_mask[0, 2] and not mixed.fault_mask[1:].any()
+    assert mixed.crashed.shape == (3,)
+    with pytest.raises(AirframeError, match="airframes for"):
+        make_fleet(cfg, initial, [UAV, "linear"])
