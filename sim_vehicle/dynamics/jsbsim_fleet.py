@@ -39,10 +39,11 @@ What the linear airframe assumed and this one does not:
 State fed to the MRAC (perturbations from the design trim): true airspeed,
 load-compensated angle of attack, turn-compensated body rates
 (jsbsim_model.py), pitch, sideslip, bank. ``config`` is the effective
-configuration (the JSBSim options' MRAC gain and dead zone in it). Surfaces in ``actuator_rad``/``command_rad`` and stuck angles
-given to :meth:`JsbsimFleet.inject_fault` are absolute deflections (the
-linear airframe's trim deflection is 0, so both mean the same there); the
-throttle stays the perturbation from trim.
+configuration (the JSBSim options' MRAC gain and dead zone in it).
+Surfaces in ``actuator_rad``/``command_rad`` and stuck angles given to
+:meth:`JsbsimFleet.inject_fault` are absolute deflections (the linear
+airframe's trim deflection is 0, so both mean the same there); the throttle
+stays the perturbation from trim.
 """
 
 from __future__ import annotations
