@@ -11,7 +11,9 @@ Writes ``tools/results/bench_airframes.json``, prints tables, and (unless
   100 (stuck aileron on vehicle 0, as tools/bench_physics.py), measured
   interleaved (linear, JSBSim, linear, ...) over ``--rounds`` rounds, medians;
   JSBSim at the inner rate (1 substep, the default) and at 200 Hz (2);
-  start-up per vehicle; 250 JSBSim vehicles' wall time per simulated second;
+  start-up per vehicle; 250 JSBSim vehicles' wall and CPU time per simulated
+  second. Wall and CPU (getrusage) time are both recorded: on this shared
+  2-core host the wall figures swing with the other load, CPU time less;
 - ``faults``: stuck-actuator survey, MRAC vs fixed gain, both airframes (linear
   at the paper's 10 m/s, small-uav at its 25 m/s cruise), fault at t = 1 s,
   60 s: "inner" holds wings level (as tools/bench_physics.py), "track" adds a
@@ -27,6 +29,7 @@ import argparse
 import json
 import math
 import os
+import resource
 import statistics
 import sys
 from pathlib import Path
@@ -127,25 +130,34 @@ def matrices_section() -> dict[str, Any]:
 # -- cost ---------------------------------------------------------------------------------------
 
 
-def _per_vehicle_step_us(fleet: Fleet, seconds: float) -> float:
+def _cpu_s() -> float:
+    """This process's CPU time (user + system), s: steadier than wall time on a shared host."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _per_vehicle_step_us(fleet: Fleet, seconds: float) -> tuple[float, float]:
+    """(wall, CPU) microseconds per vehicle-step."""
     fleet.inject_fault(0, 2, math.radians(20.0))  # vehicle 0 adapts (the expensive path)
     for _ in range(100):
         fleet.step()
     steps = 0
-    start = wall_s()
+    start, cpu0 = wall_s(), _cpu_s()
     while steps < 100_000:
         for _ in range(50):
             fleet.step()
         steps += 50
         if wall_s() - start >= seconds:
             break
-    return (wall_s() - start) / steps / fleet.n * 1e6
+    wall, cpu = wall_s() - start, _cpu_s() - cpu0
+    return wall / steps / fleet.n * 1e6, cpu / steps / fleet.n * 1e6
 
 
 def cost_section(rounds: int, seconds: float) -> dict[str, Any]:
     """Interleaved per-vehicle-step costs; start-up; 250 vehicles against real time."""
     kinds = (("linear", 1), (UAV, 1), (UAV, 2))
     samples: dict[str, list[float]] = {}
+    cpu: dict[str, list[float]] = {}
     fleets = {
         (kind, sub, n): _fleet(kind, n, substeps=sub) for kind, sub in kinds for n in (1, 10, 100)
     }
@@ -153,12 +165,13 @@ def cost_section(rounds: int, seconds: float) -> dict[str, Any]:
         for n in (1, 10, 100):
             for kind, sub in kinds:
                 key = f"{kind} substeps={sub} n={n}" if kind != "linear" else f"linear n={n}"
-                samples.setdefault(key, []).append(
-                    _per_vehicle_step_us(fleets[(kind, sub, n)], seconds)
-                )
+                wall_us, cpu_us = _per_vehicle_step_us(fleets[(kind, sub, n)], seconds)
+                samples.setdefault(key, []).append(wall_us)
+                cpu.setdefault(key, []).append(cpu_us)
     medians = {k: round(statistics.median(v), 2) for k, v in samples.items()}
+    cpu_medians = {k: round(statistics.median(v), 2) for k, v in cpu.items()}
     ratio = {
-        f"n={n}": round(medians[f"{UAV} substeps=1 n={n}"] / medians[f"linear n={n}"], 1)
+        f"n={n}": round(cpu_medians[f"{UAV} substeps=1 n={n}"] / cpu_medians[f"linear n={n}"], 1)
         for n in (1, 10, 100)
     }
     # Start-up with the trim cached, then 250 vehicles against the clock.
@@ -167,22 +180,26 @@ def cost_section(rounds: int, seconds: float) -> dict[str, Any]:
     startup_s = wall_s() - start
     for _ in range(20):
         big.step()
-    start = wall_s()
+    start, cpu0 = wall_s(), _cpu_s()
     for _ in range(200):
         big.step()
     wall_per_sim_s = (wall_s() - start) / (200 * big.dt_s)
+    cpu_per_sim_s = (_cpu_s() - cpu0) / (200 * big.dt_s)
     return {
         "load_average": list(os.getloadavg()),
         "rounds": rounds,
         "samples_us": {k: [round(x, 2) for x in v] for k, v in samples.items()},
         "median_us_per_vehicle_step": medians,
-        "jsbsim_over_linear": ratio,
+        "cpu_samples_us": {k: [round(x, 2) for x in v] for k, v in cpu.items()},
+        "median_cpu_us_per_vehicle_step": cpu_medians,
+        "jsbsim_over_linear_cpu": ratio,
         "inner_rate_hz": 100.0,
         "jsbsim_rate_hz": 100.0,
         "startup_s_250_vehicles": round(startup_s, 2),
         "startup_ms_per_vehicle": round(startup_s / 250 * 1e3, 1),
         "wall_s_per_simulated_s_250": round(wall_per_sim_s, 3),
-        "real_time_250": wall_per_sim_s < 1.0,
+        "cpu_s_per_simulated_s_250": round(cpu_per_sim_s, 3),
+        "real_time_250_on_one_core": cpu_per_sim_s < 1.0,
     }
 
 
@@ -408,15 +425,16 @@ def _print(result: dict[str, Any]) -> None:
         out.write(f"dropped longitudinal-lateral coupling: {m['dropped_coupling']}\n")
     if "cost" in result:
         c = result["cost"]
-        out.write(
-            f"\ncost per vehicle-step, us (median of {c['rounds']}; load {c['load_average']})\n"
-        )
+        load = ", ".join(f"{v:.1f}" for v in c["load_average"])
+        out.write(f"\ncost per vehicle-step, us (median of {c['rounds']}; load {load})\n")
+        out.write(f"  {'case':<36}{'wall':>9}{'CPU':>9}\n")
         for k, v in c["median_us_per_vehicle_step"].items():
-            out.write(f"  {k:<36}{v:>9.2f}\n")
-        out.write(f"JSBSim / linear: {c['jsbsim_over_linear']}\n")
+            out.write(f"  {k:<36}{v:>9.2f}{c['median_cpu_us_per_vehicle_step'][k]:>9.2f}\n")
+        out.write(f"JSBSim / linear (CPU): {c['jsbsim_over_linear_cpu']}\n")
         out.write(
             f"250 JSBSim vehicles: start-up {c['startup_s_250_vehicles']} s, "
-            f"{c['wall_s_per_simulated_s_250']} s wall per simulated s\n"
+            f"{c['wall_s_per_simulated_s_250']} s wall and {c['cpu_s_per_simulated_s_250']} s CPU "
+            "per simulated s\n"
         )
     if "faults" in result:
         out.write(
