@@ -383,8 +383,10 @@ class _Condition:
         fdm["ic/terrain-elevation-ft"] = 0.0
         fdm["ic/vt-fps"] = 20.0 / FT_M
         fdm["propulsion/set-running"] = -1
+        for name in TRIM_CMDS:
+            fdm[name] = 0.0
         fdm.run_ic()
-        self.maps = probe_surfaces(fdm)
+        self.maps = surface_maps(model)
         self._settled = False
 
     def set_state(self, z: Sequence[float] | NDArray[np.float64], psi_rad: float = 0.0) -> None:
@@ -467,14 +469,16 @@ class _Condition:
         ]
 
 
-@functools.lru_cache(maxsize=16)
 def _condition(model: str, altitude_m: float) -> _Condition:
+    """A fresh evaluator: every trim and linearisation starts from the same state (the
+    engine from rest), so its result does not depend on what the process did before."""
     return _Condition(model, altitude_m)
 
 
+@functools.lru_cache(maxsize=16)
 def surface_maps(model: str) -> tuple[SurfaceMap, SurfaceMap, SurfaceMap]:
     """The FCS maps of elevator, aileron and rudder of ``model`` (cached)."""
-    return _condition(model, 100.0).maps
+    return probe_surfaces(new_exec(model, 0.01))
 
 
 @functools.lru_cache(maxsize=64)
@@ -489,7 +493,6 @@ def trim(model: str, speed_mps: float, altitude_m: float) -> TrimPoint:
     if not (math.isfinite(altitude_m) and altitude_m > 0.0):
         raise AirframeError(f"trim altitude must be above the ground, got {altitude_m}")
     cond = _condition(model, altitude_m)
-    cond.altitude_m = altitude_m
 
     def residual(y: NDArray[np.float64]) -> NDArray[np.float64]:
         alpha, beta, thr, e, a, r = y
@@ -574,7 +577,6 @@ def linearise(
     """Central-difference linearisation at :func:`trim` (module docstring); cached."""
     tp = trim(model, speed_mps, altitude_m)
     cond = _condition(model, altitude_m)
-    cond.altitude_m = altitude_m
     z0 = np.array(
         [speed_mps, tp.alpha_rad, 0.0, tp.theta_rad, tp.beta_rad, 0.0, 0.0, 0.0], dtype=float
     )

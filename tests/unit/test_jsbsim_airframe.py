@@ -52,6 +52,15 @@ def test_trim_at_cruise_is_level_flight_within_the_envelope() -> None:
     assert abs(math.degrees(tp.aileron_rad)) < 2.0
 
 
+def test_trim_does_not_depend_on_what_came_before() -> None:
+    """Each trim starts a fresh JSBSim (engine from rest): bit-identical in any order."""
+    first = jm.trim("small-uav", CRUISE_MPS, 100.0)
+    jm.trim.cache_clear()
+    jm.trim("small-uav", 20.0, 100.0)
+    again = jm.trim("small-uav", CRUISE_MPS, 100.0)
+    assert again == first and again is not first
+
+
 @pytest.mark.parametrize("speed_mps", [10.0, 60.0])
 def test_trim_outside_the_envelope_is_refused(speed_mps: float) -> None:
     """small-uav trims from about 15 to 39 m/s at 100 m: 10 m/s is below, 60 m/s above."""
