@@ -12,8 +12,11 @@ Writes ``tools/results/bench_airframes.json``, prints tables, and (unless
   interleaved (linear, JSBSim, linear, ...) over ``--rounds`` rounds, medians;
   JSBSim at the inner rate (1 substep, the default) and at 200 Hz (2);
   start-up per vehicle; 250 JSBSim vehicles' wall and CPU time per simulated
-  second. Wall and CPU (getrusage) time are both recorded: on this shared
-  2-core host the wall figures swing with the other load, CPU time less;
+  second, in one host and as two hosts of 125 run at once; JSBSim's run()
+  alone for 1..250 instances stepped in turn (each FGFDMExec is about 250 KB:
+  beyond about 10 they no longer fit the 2 MB per-core L2 cache and a run costs
+  several times more). Wall and CPU (getrusage) time are both recorded: on
+  this shared 2-core host the wall figures swing with the other load, CPU less;
 - ``faults``: stuck-actuator survey, MRAC vs fixed gain, both airframes (linear
   at the paper's 10 m/s, small-uav at its 25 m/s cruise), fault at t = 1 s,
   60 s: "inner" holds wings level (as tools/bench_physics.py), "track" adds a
@@ -31,6 +34,7 @@ import math
 import os
 import resource
 import statistics
+import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -42,7 +46,7 @@ from sim_vehicle.dynamics import jsbsim_model as jm
 from sim_vehicle.dynamics.aircraft import paper_input_matrix, paper_state_matrix
 from sim_vehicle.dynamics.airframe import make_fleet
 from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
-from sim_vehicle.dynamics.jsbsim_fleet import JsbsimOptions
+from sim_vehicle.dynamics.jsbsim_fleet import JsbsimFleet, JsbsimOptions
 from sim_vehicle.dynamics.nominal import design_nominal
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -185,9 +189,21 @@ def cost_section(rounds: int, seconds: float) -> dict[str, Any]:
         big.step()
     wall_per_sim_s = (wall_s() - start) / (200 * big.dt_s)
     cpu_per_sim_s = (_cpu_s() - cpu0) / (200 * big.dt_s)
+    # The same 250 as two hosts of 125 (two processes, one per core), at the same time.
+    procs = [
+        subprocess.Popen(
+            [sys.executable, __file__, "--child-fleet", "125"],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(2)
+    ]
+    halves = [json.loads(p.communicate(timeout=600)[0]) for p in procs]
     return {
         "load_average": list(os.getloadavg()),
         "rounds": rounds,
+        "per_vehicle_cpu_us_by_fleet_size": _cache_curve(),
+        "two_hosts_of_125": halves,
         "samples_us": {k: [round(x, 2) for x in v] for k, v in samples.items()},
         "median_us_per_vehicle_step": medians,
         "cpu_samples_us": {k: [round(x, 2) for x in v] for k, v in cpu.items()},
@@ -201,6 +217,42 @@ def cost_section(rounds: int, seconds: float) -> dict[str, Any]:
         "cpu_s_per_simulated_s_250": round(cpu_per_sim_s, 3),
         "real_time_250_on_one_core": cpu_per_sim_s < 1.0,
     }
+
+
+def _cache_curve() -> dict[str, float]:
+    """CPU us per JSBSim run() alone, stepping 1..250 instances in turn (working-set effect)."""
+    out = {}
+    for n in (1, 10, 50, 250):
+        fleet = _fleet(UAV, n)
+        assert isinstance(fleet, JsbsimFleet)
+        runs = [ac.fdm.run for ac in fleet._aircraft]
+        reps = max(20, 5000 // n)
+        cpu0 = _cpu_s()
+        for _ in range(reps):
+            for run in runs:
+                run()
+        out[f"n={n}"] = round((_cpu_s() - cpu0) / reps / n * 1e6, 2)
+    return out
+
+
+def _child_fleet(n: int) -> int:
+    """One host of ``n`` JSBSim vehicles: wall and CPU per simulated second, as JSON."""
+    fleet = _fleet(UAV, n)
+    for _ in range(20):
+        fleet.step()
+    start, cpu0 = wall_s(), _cpu_s()
+    for _ in range(300):
+        fleet.step()
+    sim = 300 * fleet.dt_s
+    json.dump(
+        {
+            "n": n,
+            "wall_s_per_simulated_s": round((wall_s() - start) / sim, 3),
+            "cpu_s_per_simulated_s": round((_cpu_s() - cpu0) / sim, 3),
+        },
+        sys.stdout,
+    )
+    return 0
 
 
 # -- faults -------------------------------------------------------------------------------------
@@ -432,6 +484,11 @@ def _print(result: dict[str, Any]) -> None:
             out.write(f"  {k:<36}{v:>9.2f}{c['median_cpu_us_per_vehicle_step'][k]:>9.2f}\n")
         out.write(f"JSBSim / linear (CPU): {c['jsbsim_over_linear_cpu']}\n")
         out.write(
+            "JSBSim run() alone, CPU us by instances stepped: "
+            f"{c['per_vehicle_cpu_us_by_fleet_size']}\n"
+        )
+        out.write(f"two hosts of 125 at once: {c['two_hosts_of_125']}\n")
+        out.write(
             f"250 JSBSim vehicles: start-up {c['startup_s_250_vehicles']} s, "
             f"{c['wall_s_per_simulated_s_250']} s wall and {c['cpu_s_per_simulated_s_250']} s CPU "
             "per simulated s\n"
@@ -459,7 +516,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=1.0, help="wall time per cost sample")
     parser.add_argument("--fault-seconds", type=float, default=60.0, help="length of a fault run")
     parser.add_argument("--no-figures", action="store_true")
+    parser.add_argument("--child-fleet", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.child_fleet:
+        return _child_fleet(args.child_fleet)
     only = set(args.only.split(","))
     result: dict[str, Any] = {}
     if RESULTS.exists():

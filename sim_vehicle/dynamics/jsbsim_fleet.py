@@ -359,6 +359,12 @@ class JsbsimFleet(Fleet):
         self._fault_mask[i, j] = True
         self._faulted = True
 
+    def set_adaptive(self, i: int, on: bool) -> None:
+        """As :meth:`Fleet.set_adaptive`; a crashed vehicle stays without adaptation."""
+        super().set_adaptive(i, on)
+        if self._crashed[i]:
+            self._mrac.adaptive[i] = False
+
     # -- stepping -------------------------------------------------------------------------------
 
     def step(self) -> None:
