@@ -24,10 +24,11 @@ RPM) is brought to its equilibrium for each evaluated flight condition by
 time-marching the engine alone at a stable step (the airframe is reset to the
 condition after every step), i.e. it is residualised.
 
-Linearisation (:func:`linearise`). ``FGLinearization`` works in feet and
-normalised commands and keeps the engine RPM, altitude and position as
-states; the reduction is simpler and exact done here by central finite
-differences on JSBSim's accelerations, in the paper's states and units
+Linearisation (:func:`linearise`). ``FGLinearization`` did not return on
+small-uav (over 90 s at its trim; on c172p it takes under a second), and it
+works in feet and normalised commands with the engine RPM, altitude and
+position as states. The linearisation is therefore done here by central
+finite differences on JSBSim's accelerations, in the paper's states and units
 (docs/equations.md, "Inner loop: aircraft model"):
 ``x = [u, alpha, q, theta, beta, p, r, phi]`` with ``u`` the true-airspeed
 perturbation, rates turn-compensated (``r~ = r - w_c cos(phi) cos(theta)``,
