@@ -657,6 +657,11 @@ class Fleet:
         return "linear"
 
     @property
+    def speed_range_mps(self) -> tuple[float, float]:
+        """(lowest, highest) speed command, m/s (setpoints are limited to it)."""
+        return (self._guidance.min_speed_mps, self._guidance.max_speed_mps)
+
+    @property
     def yaw_rad(self) -> NDArray[np.float64]:
         """(n,) body yaw (attitude psi) in [-pi, pi): the course, no sideslip in eq 1."""
         return self.heading_rad

@@ -97,6 +97,12 @@ def test_design_on_the_linearisation_is_stable() -> None:
     assert np.max(np.abs(np.linalg.eigvals(fleet._design.am))) < 1.0
     assert fleet.airframe == UAV
     assert fleet.config.mrac_gamma == JsbsimOptions().mrac_gamma
+    low, high = fleet.speed_range_mps  # the trimmable 15..39 m/s, 1.2 x the lowest
+    assert 16.0 < low < 20.0 and 36.0 < high < 41.0
+    fleet.command_velocity(0, 12.5, 0.0)  # 0.5 x trim, below the stall
+    assert fleet.reference[0, 0] == 0.0  # (the prefilter moves it at the next step)
+    fleet.step()
+    assert fleet._r_cmd[0, 0] == pytest.approx(low - CRUISE_MPS)
 
 
 def test_straight_flight_stays_trimmed_and_does_not_adapt() -> None:
