@@ -175,7 +175,13 @@ def flyable_speeds(model: str, altitude_m: float, cruise_mps: float) -> tuple[fl
 
 
 class JsbsimFleet(Fleet):
-    """n JSBSim airframes behind the inner loop of :class:`Fleet` (module docstring)."""
+    """n JSBSim airframes behind the inner loop of :class:`Fleet` (module docstring).
+
+    Each vehicle starts trimmed, straight and wings level at its own speed and
+    altitude (``home_height_m - down_m``); an initial ``bank_rad`` is its first
+    bank command, which it rolls into at once. AirframeError if the model is
+    unknown or cannot trim there, or a vehicle starts under the ground.
+    """
 
     def __init__(
         self,
@@ -237,7 +243,6 @@ class JsbsimFleet(Fleet):
             ac.start(tp_k, s0.heading_rad, altitude)
             self._aircraft.append(ac)
         # Outputs and per-vehicle state beyond the linear fleet's.
-        self._out = np.zeros((n, len(jm.OUTPUTS)))
         self._crashed = np.zeros(n, dtype=bool)
         self._any_crashed = False
         self._vn = np.zeros(n)
