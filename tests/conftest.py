@@ -1,27 +1,16 @@
-"""Set-up shared by every test: the fuzz tool under tools/ importable by name.
+"""Set-up shared by every test: the Hypothesis profile.
 
-``tools/fuzz.py`` is a script, not part of the installed packages; its unit
-and socket shares (tests/unit/test_fuzz.py, tests/integration/test_fuzz_network.py)
-both import it as ``mavform_fuzz_tool``.
+Hypothesis runs derandomised (``derandomize=True``: the examples depend
+only on the test, not on a random seed), so a failure in CI is the same
+failure on a laptop. The examples database is off, so what one run found
+does not change what the next one tries. Select another profile with
+``--hypothesis-profile`` (e.g. a random exploration run: register one with
+``derandomize=False`` and ``print_blob=True``).
 """
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
+from hypothesis import settings
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _load_tool(module_name: str, path: Path) -> None:
-    if module_name in sys.modules:
-        return
-    spec = importlib.util.spec_from_file_location(module_name, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[module_name] = module
-    spec.loader.exec_module(module)
-
-
-_load_tool("mavform_fuzz_tool", ROOT / "tools" / "fuzz.py")
+settings.register_profile("mavform", derandomize=True, database=None, print_blob=True)
+settings.load_profile("mavform")

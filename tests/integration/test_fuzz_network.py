@@ -1,4 +1,4 @@
-"""tools/fuzz.py, socket share: the manager link and the traffic source over loopback."""
+"""tools.fuzz, socket share: the manager link and the traffic source over loopback, the CLI."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 
+from tools import fuzz
+from tools.fuzz.link_target import LinkTarget
+
 ROOT = Path(__file__).resolve().parents[2]
 SHARE = 2000
-
-
-import mavform_fuzz_tool as fuzz  # noqa: E402  (loaded by tests/conftest.py)
 
 
 @pytest.mark.parametrize("name", ["link", "traffic"])
@@ -29,7 +29,7 @@ def test_bounded_share_survives(name: str) -> None:
 
 
 def test_link_keeps_a_finite_state_under_fuzz() -> None:
-    target = fuzz.LinkTarget()
+    target = LinkTarget()
     try:
         gen = fuzz.Generator(2, 5, target.profile, 1)
         for _ in range(1500):
@@ -43,21 +43,26 @@ def test_link_keeps_a_finite_state_under_fuzz() -> None:
 
 
 def test_traffic_survives_hostile_clock() -> None:
-    report = fuzz.run_target("traffic", 10, seed=0, clock_probe=True, watchdog_s=0.5, max_hangs=1)
-    assert report.hangs == 0 and report.crashes == 0
+    """Step requests hours ahead are refused; the source's clock budget holds (no wall limit)."""
+    report = fuzz.run_target("traffic", 10, seed=0, clock_probe=True)
+    assert report.inputs == 10
+    assert report.crashes == 0 and report.hangs == 0, report.failures
+    assert report.invariant_failures == 0, report.failures
+    assert report.rejected > 0
 
 
 def test_cli_writes_results(tmp_path: Path) -> None:
     out = tmp_path / "fuzz.json"
-    cmd = [sys.executable, str(ROOT / "tools" / "fuzz.py"), "--target", "codec"]
+    cmd = [sys.executable, "-m", "tools.fuzz", "--target", "codec"]
     proc = subprocess.run(
         [*cmd, "--count", "300", "--seed", "4", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=120,
+        cwd=ROOT,
     )
     assert proc.returncode == 0, proc.stderr
     result = json.loads(out.read_text())
     assert result["targets"]["codec"]["inputs"] == 300
-    assert result["crashes"] == 0
+    assert result["crashes"] == 0 and result["missing"] == {}
     assert "codec" in proc.stdout

@@ -1,8 +1,10 @@
-"""tools/fuzz.py, socket-free share: the generator, the codec and vehicle targets."""
+"""tools.fuzz, socket-free share: the generator, the codec and vehicle targets, the CLI."""
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -10,10 +12,13 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavlayer.codec import MavlinkCodec
+from tools import fuzz
+from tools.fuzz.cli import main as fuzz_main
+from tools.fuzz.codec_target import CodecTarget
+from tools.fuzz.targets import LazyTarget
+from tools.fuzz.vehicle_target import VehicleTarget
 
 SHARE = 2000
-
-import mavform_fuzz_tool as fuzz  # noqa: E402  (loaded by tests/conftest.py)
 
 
 def _profile() -> object:
@@ -34,7 +39,7 @@ def test_frames_are_real_mavlink_signed_and_unsigned() -> None:
     msg = mavlink2.MAVLink_set_position_target_local_ned_message(
         0, 1, 1, 8, 1479, 0, 0, 0, 1e9, 0, 0, 0, 0, 0, 0, math.nan
     )
-    payload = msg.unpacker.pack(*fuzz._ordered_values(msg))
+    payload = msg.unpacker.pack(*fuzz.ordered_values(msg))
     signed = fuzz.frame_v2(
         msg.id,
         payload,
@@ -80,7 +85,7 @@ def test_bounded_share_survives(name: str) -> None:
 
 
 def test_vehicle_refuses_forged_and_keeps_flying() -> None:
-    target = fuzz.VehicleTarget()
+    target = VehicleTarget()
     gen = fuzz.Generator(0, 9, target.profile, 1)
     start_ms = [h.time_ms for h in target.hosts]
     for _ in range(600):
@@ -134,10 +139,45 @@ def test_hypothesis_bytes_never_escape(data: bytes) -> None:
     assert vehicle_target.check() is None
 
 
-_CODEC = fuzz.CodecTarget()
-_VEHICLE = fuzz.VehicleTarget()
+_CODEC = CodecTarget()
+_VEHICLE = VehicleTarget()
 
 
 def test_vehicle_survives_hostile_clock() -> None:
-    report = fuzz.run_target("vehicle", 10, seed=0, clock_probe=True, watchdog_s=0.5, max_hangs=1)
-    assert report.hangs == 0 and report.crashes == 0
+    """Step requests hours ahead: refused, counted, and the clock budget holds.
+
+    No wall-clock limit here: a request that were followed would move the
+    host's clock by hours of simulation time, which the target reports as a
+    broken invariant (at most LOCKSTEP_MAX_JUMP_MS + one step per input).
+    """
+    report = fuzz.run_target("vehicle", 10, seed=0, clock_probe=True)
+    assert report.inputs == 10
+    assert report.crashes == 0 and report.hangs == 0, report.failures
+    assert report.invariant_failures == 0, report.failures
+    assert report.rejected > 0  # the far-ahead requests were refused and counted
+
+
+def test_vehicle_target_catches_a_clock_jump(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The budget check can fail: a host whose clock leaps 20 s on one datagram."""
+    target = VehicleTarget()
+    for host in target.hosts:
+
+        def leap(data: bytes, addr: tuple[str, int], host=host) -> None:  # type: ignore[no-untyped-def]
+            host.time_ms += 20_000
+
+        monkeypatch.setattr(host, "handle_datagram", leap)
+    target.feed(b"")
+    problem = target.check()
+    assert problem is not None and "moved the clock" in problem
+
+
+def test_missing_target_fails_the_run(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """A registered target whose code is gone is a failure (exit 1), never a skip."""
+    monkeypatch.setitem(fuzz.TARGET_FACTORIES, "ghost", LazyTarget("tools.fuzz.no_such", "Ghost"))
+    out = tmp_path / "fuzz.json"
+    code = fuzz_main(["--target", "ghost", "--count", "5", "--out", str(out)])
+    assert code == 1
+    result = json.loads(out.read_text())
+    assert "ghost" in result["missing"] and result["targets"] == {}
+    with pytest.raises(fuzz.TargetUnavailableError, match="no_such"):
+        fuzz.run_target("ghost", 5, seed=0)
