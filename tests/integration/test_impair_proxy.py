@@ -1,4 +1,10 @@
-"""tools/impair_proxy.py over real loopback sockets: loss and delay as configured."""
+"""tools/impair_proxy.py over real loopback sockets: loss and delay as configured.
+
+The proxy's losses come from seeded draws that do not depend on time, so the
+tests compute, with the same model (mavform.link.impairment), exactly which
+packets must arrive and wait for those (bounded), instead of draining for a
+fixed window and hoping the machine kept up.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +19,7 @@ from pathlib import Path
 
 import pytest
 
+from mavform.link.impairment import ImpairmentConfig, LinkImpairment
 from mavlayer.clock import wall_s, wall_sleep_s
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -20,6 +27,8 @@ PROXY = ROOT / "tools" / "impair_proxy.py"
 N_PACKETS = 400
 SPACING_S = 0.002
 PACKET = struct.Struct("<Id")  # sequence number, wall_s() at sending
+DRAIN_DEADLINE_S = 30.0
+"""Bounded wait for the last expected packet (costs nothing when they all arrive)."""
 
 
 def _udp() -> socket.socket:
@@ -65,10 +74,47 @@ def sockets() -> Iterator[tuple[socket.socket, socket.socket]]:
         target.close()
 
 
+def _model(config: ImpairmentConfig, seed: int) -> tuple[list[int], list[int], list[float]]:
+    """What the proxy's model does with N packets, by the same seeded draws.
+
+    Returns the sequence numbers kept on the uplink (stream 0), those of them
+    also kept on the way back (stream 1: the target echoes them in arrival
+    order, and jitter never reorders), and each kept packet's modelled
+    one-way delay (delay + jitter * u, seconds) when nothing queues ahead.
+    The draws do not depend on time, so this is exactly what the proxy drops.
+    """
+    up, down = LinkImpairment(config, seed, 0), LinkImpairment(config, seed, 1)
+    kept_up: list[int] = []
+    delay_s: list[float] = []
+    for seq in range(N_PACKETS):
+        t_s = 10.0 * seq  # far apart: no queueing, so due - t is the drawn delay
+        up.submit(t_s, PACKET.pack(seq, 0.0))
+        due = up.next_due_s()
+        if due is not None:
+            kept_up.append(seq)
+            delay_s.append(due - t_s)
+            up.release(due)
+    kept_both = []
+    for k, seq in enumerate(kept_up):
+        down.submit(10.0 * k, b"")
+        if down.pending:
+            kept_both.append(seq)
+            down.release(10.0 * k + 1.0)
+    return kept_up, kept_both, delay_s
+
+
 def _exchange(
-    client: socket.socket, target: socket.socket, proxy_port: int
+    client: socket.socket,
+    target: socket.socket,
+    proxy_port: int,
+    expect_up: set[int],
+    expect_both: set[int],
 ) -> tuple[dict[int, float], dict[int, float]]:
-    """Send N packets, echo at the target; return one-way and round-trip delays by seq."""
+    """Send N packets, echo at the target; return one-way and round-trip delays by seq.
+
+    Drains until every packet the model keeps has arrived (bounded by
+    DRAIN_DEADLINE_S), not for a fixed window: a loaded machine only takes longer.
+    """
     one_way: dict[int, float] = {}
     round_trip: dict[int, float] = {}
     client.setblocking(False)
@@ -95,10 +141,13 @@ def _exchange(
         client.sendto(PACKET.pack(seq, wall_s()), ("127.0.0.1", proxy_port))
         pump()
         wall_sleep_s(SPACING_S)
-    deadline = wall_s() + 0.8
-    while wall_s() < deadline:
+    deadline = wall_s() + DRAIN_DEADLINE_S
+    while wall_s() < deadline and not (
+        expect_up <= set(one_way) and expect_both <= set(round_trip)
+    ):
         pump()
         wall_sleep_s(0.005)
+    pump()
     return one_way, round_trip
 
 
@@ -110,41 +159,57 @@ def _median(values: list[float]) -> float:
 def test_loss_and_delay_match_configuration(
     sockets: tuple[socket.socket, socket.socket], tmp_path: Path
 ) -> None:
+    """Loss exactly as the seeded model draws it; no packet earlier than its drawn delay.
+
+    Delays are checked as lower bounds only: the proxy cannot deliver before
+    the delay it drew (a causal bound, which load cannot break), while any
+    upper bound would be a claim about the machine's scheduling.
+    """
     client, target = sockets
     stats_path = tmp_path / "stats.json"
+    config = ImpairmentConfig(loss=0.2, delay_ms=100.0, jitter_ms=20.0)
     flags = ["--loss", "0.2", "--delay-ms", "100", "--jitter-ms", "20", "--seed", "3"]
+    kept_up, kept_both, model_delay_s = _model(config, seed=3)
+    # the model's own figures (deterministic for seed 3): 20 % loss each way, within 4 sd
+    assert abs(1.0 - len(kept_up) / N_PACKETS - 0.2) < 0.08
+    assert abs(len(kept_both) / N_PACKETS - 0.64) < 0.1
     proc = _start(target.getsockname()[1], *flags, stats=stats_path)
     try:
-        one_way, round_trip = _exchange(client, target, _port(proc))
+        one_way, round_trip = _exchange(client, target, _port(proc), set(kept_up), set(kept_both))
     finally:
         code = _stop(proc)
     assert code == 0
-    # loss: binomial sd at N=400, p=0.2 is 0.02; 4 sd
-    up_loss = 1.0 - len(one_way) / N_PACKETS
-    assert abs(up_loss - 0.2) < 0.08
-    both_kept = len(round_trip) / N_PACKETS
-    assert abs(both_kept - 0.64) < 0.1
-    # delay: never earlier than delay - jitter; typically near the delay
-    assert min(one_way.values()) >= 0.080 - 0.002
-    assert 0.090 <= _median(list(one_way.values())) <= 0.200
-    assert min(round_trip.values()) >= 0.160 - 0.004
+    assert sorted(one_way) == kept_up, "the proxy drops exactly what its seeded model drops"
+    assert sorted(round_trip) == kept_both
+    # every packet waits at least its own drawn delay (1 ms for clock and float slack)
+    early = [s for s, d in zip(kept_up, model_delay_s, strict=True) if one_way[s] < d - 0.001]
+    assert not early, early[:5]
+    assert min(model_delay_s) >= 0.080 and max(model_delay_s) <= 0.120
+    # the jitter is really applied: the drawn delays spread over most of +/- 20 ms
+    assert max(model_delay_s) - min(model_delay_s) > 0.030
+    # a round trip is two impaired legs: at least the two drawn delays' minimum
+    assert min(round_trip.values()) >= 2 * min(model_delay_s) - 0.002
+    assert _median(list(one_way.values())) >= _median(model_delay_s) - 0.001
     stats = json.loads(stats_path.read_text())
     assert stats["uplink"]["submitted"] == N_PACKETS
-    assert stats["uplink"]["dropped"] == N_PACKETS - len(one_way)
+    assert stats["uplink"]["dropped"] == N_PACKETS - len(kept_up)
+    assert stats["downlink"]["submitted"] == len(kept_up)
+    assert stats["downlink"]["dropped"] == len(kept_up) - len(kept_both)
 
 
 def test_same_seed_drops_same_packets(sockets: tuple[socket.socket, socket.socket]) -> None:
     client, target = sockets
-    kept: list[set[int]] = []
+    kept_up, kept_both, _ = _model(ImpairmentConfig(loss=0.3), seed=11)
+    assert 0 < len(kept_up) < N_PACKETS
+    kept: list[list[int]] = []
     for _ in range(2):
         proc = _start(target.getsockname()[1], "--loss", "0.3", "--seed", "11")
         try:
-            one_way, _ = _exchange(client, target, _port(proc))
+            one_way, _ = _exchange(client, target, _port(proc), set(kept_up), set(kept_both))
         finally:
             assert _stop(proc) == 0
-        kept.append(set(one_way))
-    assert kept[0] == kept[1]
-    assert 0 < len(kept[0]) < N_PACKETS
+        kept.append(sorted(one_way))
+    assert kept[0] == kept[1] == kept_up
 
 
 def test_bad_flag_is_one_clear_line() -> None:

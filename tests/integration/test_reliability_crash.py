@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
-from vehicle_support import MavClient
+from vehicle_support import MavClient, Message
 
 from mavform.outputs.files import TIMESERIES_COLUMNS, read_timeseries
 from mavlayer.clock import wall_s, wall_sleep_s
@@ -30,6 +30,8 @@ from mavlayer.modes import FlightMode
 
 D_MIN_M = 50.0
 MAVFORM = [sys.executable, "-m", "mavform.cli"]
+FAILSAFE_DEADLINE_S = 20.0
+"""Bounded wait for a vehicle's failsafe LOITER after the manager died (1 s of flight)."""
 ATTACH_ERROR_BOUND_M = 5.0
 """Stated bound on each follower's |(e_f, e_l)| 20 s after a manager re-attached."""
 
@@ -171,6 +173,14 @@ def _first_modes(tlog: Path, sysid: int, n: int) -> list[str]:
     return modes
 
 
+def _is_loiter(msg: Message) -> bool:
+    return (
+        msg.get_type() == "HEARTBEAT"
+        and msg.get_srcComponent() == 1
+        and FlightMode.from_custom_mode(int(msg.custom_mode)) is FlightMode.LOITER
+    )
+
+
 def test_kill_9_of_the_manager_vehicles_loiter_attached_manager_resumes(
     tmp_path: Path, cleanup: list
 ) -> None:
@@ -193,17 +203,22 @@ def test_kill_9_of_the_manager_vehicles_loiter_attached_manager_resumes(
         assert pv.param_value == pytest.approx(1000.0)
     run.kill()  # SIGKILL: no cleanup, the vehicles (own sessions) keep flying
     run.wait(timeout=10)
-    wall_sleep_s(2.0)  # > COM_OF_LOSS_T: every vehicle fails safe
     vehicles = [p for p in procs if p["sysid"] is not None]
     assert len(vehicles) == 3 and all(_alive(p["pid"]) for p in vehicles)
-    for p in vehicles:  # every vehicle failed safe: ask each one for its HEARTBEAT
+    for p in vehicles:  # every vehicle fails safe (COM_OF_LOSS_T = 1 s): watch its HEARTBEATs
         client = MavClient((p["host"], p["port"]))
         try:
             client.heartbeat()
-            hb = client.wait_for("HEARTBEAT", 5.0, lambda m: m.get_srcComponent() == 1)
+            modes = [
+                FlightMode.from_custom_mode(int(hb.custom_mode))
+                for hb in client.collect_until(
+                    lambda ms: any(_is_loiter(m) for m in ms), FAILSAFE_DEADLINE_S
+                )
+                if hb.get_type() == "HEARTBEAT" and hb.get_srcComponent() == 1
+            ]
         finally:
             client.close()
-        assert FlightMode.from_custom_mode(int(hb.custom_mode)) is FlightMode.LOITER
+        assert modes[-1] is FlightMode.LOITER, modes
     second = tmp_path / "second"
     attach = [f"--attach={p['sysid']}={p['host']}:{p['port']}" for p in vehicles]
     cleanup.append(second)
