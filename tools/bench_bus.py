@@ -21,8 +21,8 @@ table.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
-import socket
 import statistics
 import subprocess
 import sys
@@ -30,6 +30,8 @@ import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+import zenoh
 
 from mavform.supervision.bus import BusConfig, FleetBus, connecting, open_session, query_json
 from mavform.supervision.schema import (
@@ -45,15 +47,35 @@ RESULTS = Path(__file__).resolve().parent / "results" / "bench_bus.json"
 SCENARIO_FLEET = "benchrun"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+ADMIN_SPACE_JSON5 = "{adminspace: {enabled: true, permissions: {read: true, write: false}}}"
+"""Lets a session read its own admin space, where the port it got for port 0 is."""
 
 
-def subscriber(port: int, fleet: str, seconds: float) -> None:
+def _listening_session() -> tuple[zenoh.Session, str]:
+    """A peer session on ``tcp/127.0.0.1:0`` and the endpoint it really got.
+
+    Port 0 and read back (zenoh 1.x tells the port only through the admin
+    space), never a port found free and handed on, which another process
+    could take in between.
+    """
+    with tempfile.TemporaryDirectory() as tmp:
+        config_file = Path(tmp) / "zenoh.json5"
+        config_file.write_text(ADMIN_SPACE_JSON5)
+        session = open_session(BusConfig(listen=("tcp/127.0.0.1:0",), config_file=str(config_file)))
+    zid = str(session.info.zid())
+    for reply in session.get(f"@/{zid}/*", timeout=10.0):
+        if reply.ok is not None:
+            with contextlib.suppress(ValueError):
+                locators = json.loads(reply.ok.payload.to_bytes()).get("locators")
+                if locators:
+                    return session, str(locators[0])
+    session.close()
+    raise RuntimeError("the zenoh session did not report its endpoint")
+
+
+def subscriber(endpoint: str, fleet: str, seconds: float) -> None:
     """Child: subscribe, print one JSON line of latencies (seconds) at the end."""
-    session = open_session(connecting([f"tcp/127.0.0.1:{port}"]))
+    session = open_session(connecting([endpoint]))
     lat: list[float] = []
 
     def on_sample(sample) -> None:  # type: ignore[no-untyped-def]
@@ -72,11 +94,12 @@ def subscriber(port: int, fleet: str, seconds: float) -> None:
 
 def run(n_vehicles: int, seconds: float, rate_hz: float = 10.0) -> dict:
     """One measurement with ``n_vehicles`` at ``rate_hz`` for ``seconds``."""
-    port, fleet = _free_port(), f"bench{n_vehicles}"
-    bus = FleetBus(fleet, BusConfig(listen=(f"tcp/127.0.0.1:{port}",)))
+    fleet = f"bench{n_vehicles}"
+    session, endpoint = _listening_session()
+    bus = FleetBus(fleet, BusConfig(), session=session)
     bus.serve_config(lambda: {"bench": True})
     child = subprocess.Popen(
-        [sys.executable, __file__, "--child", str(port), fleet, str(seconds)],
+        [sys.executable, __file__, "--child", endpoint, fleet, str(seconds)],
         stdout=subprocess.PIPE,
         text=True,
     )
@@ -133,6 +156,7 @@ def run(n_vehicles: int, seconds: float, rate_hz: float = 10.0) -> dict:
             child.kill()
             child.wait()
         bus.close()
+        session.close()
     sent = ticks * (n_vehicles + 1)
     return {
         "vehicles": n_vehicles,
@@ -172,11 +196,11 @@ def run_with_scenario(name: str, seconds: float) -> dict:
     from mavform.scenario.loader import load_scenario
     from mavform.supervision import supervisor as supervision
 
-    port = _free_port()
-    inner = FleetBus(SCENARIO_FLEET, BusConfig(listen=(f"tcp/127.0.0.1:{port}",)))
+    session, endpoint = _listening_session()
+    inner = FleetBus(SCENARIO_FLEET, BusConfig(), session=session)
     inner.serve_config(lambda: {"bench": True})
     child = subprocess.Popen(
-        [sys.executable, __file__, "--child", str(port), SCENARIO_FLEET, str(seconds)],
+        [sys.executable, __file__, "--child", endpoint, SCENARIO_FLEET, str(seconds)],
         stdout=subprocess.PIPE,
         text=True,
     )
@@ -213,6 +237,7 @@ def run_with_scenario(name: str, seconds: float) -> dict:
             child.kill()
             child.wait()
         inner.close()
+        session.close()
     n = len(scenario.sysids)
     return {
         "scenario": name,
@@ -231,7 +256,7 @@ def run_with_scenario(name: str, seconds: float) -> dict:
 def main() -> int:
     """Run the benchmark; write JSON and print a table."""
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
-        subscriber(int(sys.argv[2]), sys.argv[3], float(sys.argv[4]))
+        subscriber(sys.argv[2], sys.argv[3], float(sys.argv[4]))
         return 0
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=5.0)

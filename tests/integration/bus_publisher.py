@@ -2,10 +2,11 @@
 
 Run as a separate process::
 
-    python bus_publisher.py --port P --fleet F --vehicles 3 --ticks 50 [--realtime]
+    python bus_publisher.py --fleet F --vehicles 3 --ticks 50 [--realtime]
         [--key-hex HEX] [--forever]
 
-Prints ``ready`` once its session listens, ``publishing`` once told ``go`` on
+Listens on ``tcp/127.0.0.1:0``; prints ``ready <endpoint>`` (the port it got)
+once its session listens, ``publishing`` once told ``go`` on
 stdin (the test's subscriber is then in place), one JSON line
 ``{"command": ...}`` per command polled, ``done`` after the last tick; then
 keeps serving until stdin closes or SIGINT/SIGTERM (``--forever`` publishes
@@ -20,6 +21,8 @@ import math
 import signal
 import sys
 import threading
+
+from bus_support import listen_port0
 
 from mavform.supervision.bus import BusConfig, FleetBus
 from mavform.supervision.commands import CommandKind, CommandResult
@@ -59,7 +62,6 @@ def state(sysid: int, t_s: float, fault: bool) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--port", type=int, required=True)
     ap.add_argument("--fleet", required=True)
     ap.add_argument("--vehicles", type=int, default=3)
     ap.add_argument("--ticks", type=int, default=50)
@@ -69,8 +71,12 @@ def main() -> int:
     ap.add_argument("--forever", action="store_true")
     args = ap.parse_args()
     key = bytes.fromhex(args.key_hex) if args.key_hex else None
-    cfg = BusConfig(listen=(f"tcp/127.0.0.1:{args.port}",), command_key=key)
-    bus = FleetBus(args.fleet, cfg)
+    with listen_port0() as (session, endpoint):
+        bus = FleetBus(args.fleet, BusConfig(command_key=key), session=session)
+        return _serve(args, bus, endpoint)
+
+
+def _serve(args: argparse.Namespace, bus: FleetBus, endpoint: str) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -78,7 +84,7 @@ def main() -> int:
     bus.serve_config(lambda: {"scenario": {"name": args.fleet}, "vehicles": args.vehicles})
     t_box = [0.0]
     bus.serve_metrics(lambda: {"t_s": t_box[0], "followers": {str(s): {} for s in slots}})
-    print("ready", flush=True)
+    print(f"ready {endpoint}", flush=True)
     go = threading.Event()
     if args.forever:
         go.set()

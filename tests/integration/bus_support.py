@@ -1,27 +1,80 @@
-"""Helpers shared by the bus, watch and bridge integration tests (processes, ports)."""
+"""Helpers shared by the bus, watch and bridge integration tests (processes, endpoints).
+
+Zenoh endpoints are never "a port that was free a moment ago". A session
+this test code opens listens on ``tcp/127.0.0.1:0`` and reads the port it
+got back from its own admin space (:func:`listen_port0`, :func:`bound_endpoints`;
+zenoh 1.x has no other way to tell). The processes under test that must
+listen (``mavform router``, ``mavform run --zenoh-listen``) print the endpoint
+they were given, so they get a Unix socket in a fresh private directory
+(:func:`unix_endpoint`): a name no other test can hold.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import queue
+import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+
+import zenoh
+
+from mavform.supervision.bus import BusConfig, open_session
+from mavlayer.clock import wall_s
 
 HERE = Path(__file__).resolve().parent
 PUBLISHER = HERE / "bus_publisher.py"
 KEY = bytes(range(1, 33))
+ADMIN_SPACE_JSON5 = "{adminspace: {enabled: true, permissions: {read: true, write: false}}}"
+"""A zenoh config that lets a session read its own admin space (where its locators are)."""
 
 
-def free_tcp_port() -> int:
-    """A TCP port free on 127.0.0.1 right now (never 7447)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+@contextlib.contextmanager
+def unix_endpoint() -> Iterator[str]:
+    """``unixsock-stream/<fresh dir>/bus.sock`` (short: Unix socket paths max 107 bytes)."""
+    directory = tempfile.mkdtemp(prefix="mzb-", dir="/tmp")
+    try:
+        yield f"unixsock-stream/{directory}/bus.sock"
+    finally:
+        shutil.rmtree(directory, ignore_errors=True)
+
+
+def bound_endpoints(session: zenoh.Session, timeout_s: float = 10.0) -> list[str]:
+    """The endpoints ``session`` really listens on (port 0 resolved), from its admin space."""
+    zid = str(session.info.zid())
+    for reply in session.get(f"@/{zid}/*", timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        try:
+            info = json.loads(reply.ok.payload.to_bytes())
+        except ValueError:
+            continue
+        if isinstance(info, dict) and info.get("locators"):
+            return [str(x) for x in info["locators"]]
+    raise AssertionError("the session's admin space gave no locators")
+
+
+@contextlib.contextmanager
+def listen_port0() -> Iterator[tuple[zenoh.Session, str]]:
+    """A peer session on ``tcp/127.0.0.1:0`` and the endpoint it got (closed on exit)."""
+    with tempfile.TemporaryDirectory(prefix="mzc-") as directory:
+        config_file = Path(directory) / "zenoh.json5"
+        config_file.write_text(ADMIN_SPACE_JSON5)
+        config = BusConfig(listen=("tcp/127.0.0.1:0",), config_file=str(config_file))
+        session = open_session(config)
+    try:
+        (endpoint,) = bound_endpoints(session)
+        assert endpoint.startswith("tcp/127.0.0.1:") and not endpoint.endswith(":0"), endpoint
+        yield session, endpoint
+    finally:
+        session.close()
 
 
 def env() -> dict[str, str]:
@@ -29,6 +82,34 @@ def env() -> dict[str, str]:
     e = dict(os.environ)
     e["PYTHONUNBUFFERED"] = "1"
     return e
+
+
+def recv_until(
+    sock: socket.socket,
+    last: Callable[[bytes], bool],
+    *,
+    pump: Callable[[], None] | None = None,
+    timeout_s: float = 10.0,
+) -> list[bytes]:
+    """Datagrams received on ``sock`` up to and including the first one ``last`` accepts.
+
+    Calls ``pump`` (an in-process bridge's steps) between reads. AssertionError
+    after ``timeout_s`` (a bounded wait for a condition, not a quiet window).
+    """
+    deadline = wall_s() + timeout_s
+    got: list[bytes] = []
+    sock.settimeout(0.02)
+    while wall_s() < deadline:
+        if pump is not None:
+            pump()
+        try:
+            data = sock.recv(65535)
+        except TimeoutError:
+            continue
+        got.append(data)
+        if last(data):
+            return got
+    raise AssertionError(f"the awaited datagram never came; got {len(got)}: {got[:4]}")
 
 
 class Proc:
@@ -61,11 +142,9 @@ class Proc:
 
     def wait_line(self, predicate, timeout_s: float = 20.0) -> str:
         """The first stdout line satisfying ``predicate`` (AssertionError on timeout)."""
-        import time
-
-        deadline = time.monotonic() + timeout_s
+        deadline = wall_s() + timeout_s
         while True:
-            left = deadline - time.monotonic()
+            left = deadline - wall_s()
             if left <= 0:
                 raise AssertionError(
                     f"timeout waiting on {self.argv[:3]}; "
@@ -106,12 +185,15 @@ class Proc:
 
 
 @contextlib.contextmanager
-def publisher(port: int, fleet: str, *extra: str) -> Iterator[Proc]:
-    """A running synthetic-manager process on ``port`` (stopped on exit)."""
-    proc = Proc([sys.executable, str(PUBLISHER), "--port", str(port), "--fleet", fleet, *extra])
+def publisher(fleet: str, *extra: str) -> Iterator[tuple[Proc, str]]:
+    """A running synthetic-manager process and the endpoint it listens on (stopped on exit).
+
+    It listens on ``tcp/127.0.0.1:0`` and prints ``ready <endpoint>`` with the port it got.
+    """
+    proc = Proc([sys.executable, str(PUBLISHER), "--fleet", fleet, *extra])
     try:
-        proc.wait_line(lambda s: s == "ready")
-        yield proc
+        line = proc.wait_line(lambda s: s.startswith("ready "))
+        yield proc, line.split(" ", 1)[1]
     finally:
         proc.stop()
 

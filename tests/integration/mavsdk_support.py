@@ -8,7 +8,6 @@ offboard ``start()`` needs a COMMAND_ACK (ACCEPTED) to DO_SET_MODE.
 from __future__ import annotations
 
 import math
-import socket
 from collections.abc import Callable
 from typing import Any
 
@@ -18,6 +17,8 @@ OFFBOARD_MAIN_MODE = 7
 """mavsdk Telemetry.FlightMode.OFFBOARD."""
 HOME_LAT_DEG = 47.397742
 """The vehicles' default home (PX4 SITL's)."""
+GCS_SYSID = 245
+"""MAVSDK's own sysid in these tests (not 255, which our MavClient uses)."""
 
 
 def wait_until(cond: Callable[[], Any], timeout_s: float, poll_s: float = 0.1) -> bool:
@@ -28,27 +29,6 @@ def wait_until(cond: Callable[[], Any], timeout_s: float, poll_s: float = 0.1) -
             return True
         wall_sleep_s(poll_s)
     return bool(cond())
-
-
-def recv_burst(sock: socket.socket, first_timeout_s: float = 3.0) -> list[bytes]:
-    """Datagrams of one burst: wait for the first, then take what follows within 0.3 s."""
-    sock.settimeout(first_timeout_s)
-    out: list[bytes] = []
-    try:
-        out.append(sock.recv(65535))
-        sock.settimeout(0.3)
-        while True:
-            out.append(sock.recv(65535))
-    except TimeoutError:
-        pass
-    return out
-
-
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def start_offboard(system: Any, speed_mps: float, turn_dps: float) -> tuple[Any, Any]:

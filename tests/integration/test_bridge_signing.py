@@ -15,26 +15,26 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
 import socket
 import sys
 import threading
 from pathlib import Path
 
+import mavsdk
 import pytest
-from bus_support import Proc, free_tcp_port
+from bus_support import Proc, listen_port0, recv_until, unix_endpoint
 from mavsdk_support import (
+    GCS_SYSID,
     OFFBOARD_MAIN_MODE,
     flown_turn_dps,
-    recv_burst,
     start_offboard,
     wait_until,
 )
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.supervision.bridge import FarSideBridge, FrameSigner, VehicleSideBridge
-from mavform.supervision.bus import BusConfig, connecting, open_session, wait_connected
+from mavform.supervision.bus import connecting, open_session, wait_connected
 from mavlayer.clock import wall_s, wall_sleep_s
 from mavlayer.codec import MavlinkCodec
 from mavlayer.keyfile import SecretKey
@@ -152,11 +152,13 @@ class Attacker:
 def test_unsigned_mavsdk_flies_a_signed_vehicle_through_signing_bridges(  # type: ignore[no-untyped-def]
     sim_vehicle, tmp_path: Path
 ) -> None:
-    mavsdk = pytest.importorskip("mavsdk")
-
     key_file = str(_key_file(tmp_path))
-    zport, fleet = free_tcp_port(), "signedfleet"
-    zep = f"tcp/127.0.0.1:{zport}"
+    fleet = "signedfleet"
+    with unix_endpoint() as zep:
+        _fly_signed_through_bridges(sim_vehicle, key_file, fleet, zep)
+
+
+def _fly_signed_through_bridges(sim_vehicle, key_file: str, fleet: str, zep: str) -> None:  # type: ignore[no-untyped-def]
     procs: list[Proc] = []
     drone = watcher = attacker = None
     try:
@@ -202,9 +204,10 @@ def test_unsigned_mavsdk_flies_a_signed_vehicle_through_signing_bridges(  # type
         procs.append(far)
         far_port = int(far.wait_line(lambda s: "udp on" in s).rsplit(":", 1)[1])
 
-        config = mavsdk.Configuration.create_manual(245, 190, True)  # always send heartbeats
+        config = mavsdk.Configuration.create_manual(GCS_SYSID, 190, True)  # always heartbeats
         drone = mavsdk.Mavsdk(config)
-        assert int(drone.add_any_connection(f"udpout://127.0.0.1:{far_port}")) in (0, 1)
+        result = drone.add_any_connection(f"udpout://127.0.0.1:{far_port}")
+        assert result is mavsdk.ConnectionResult.SUCCESS, result
         system = drone.first_autopilot(30.0)
         assert system is not None, "MAVSDK did not discover the signed vehicle through the bridges"
         # arming is refused by the signed vehicle unless the far bridge signed it
@@ -252,10 +255,14 @@ def test_unsigned_mavsdk_flies_a_signed_vehicle_through_signing_bridges(  # type
 
 @pytest.mark.timeout(60)
 def test_vehicle_side_drops_forged_tx_and_far_side_signs_exactly() -> None:
-    zport, fleet = free_tcp_port(), "sigfleet"
+    """Exact counts; what reached the vehicle socket is read up to a final marker frame."""
+    fleet = "sigfleet"
     key = SecretKey(KEY)
-    a = open_session(BusConfig(listen=(f"tcp/127.0.0.1:{zport}",)))
-    b = open_session(connecting([f"tcp/127.0.0.1:{zport}"]))
+    with listen_port0() as (a, endpoint):
+        _drop_forged_and_sign(a, open_session(connecting([endpoint])), fleet, key)
+
+
+def _drop_forged_and_sign(a, b, fleet: str, key: SecretKey) -> None:  # type: ignore[no-untyped-def]
     socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
     v1, gcs = socks
     for s in socks:
@@ -269,6 +276,7 @@ def test_vehicle_side_drops_forged_tx_and_far_side_signs_exactly() -> None:
         genuine_msg = _setpoint(13.0, 0.0)
         genuine = signer.sign(_encoder(245, None).encode(genuine_msg), genuine_msg)
         plain_hb = _encoder(245, None).encode(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+        marker = _encoder(245, None).encode(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 4))
         unknown = bytearray(plain_hb)
         unknown[7:10] = (60000).to_bytes(3, "little")
         forged = [
@@ -282,7 +290,8 @@ def test_vehicle_side_drops_forged_tx_and_far_side_signs_exactly() -> None:
         for frame in forged:
             b.put(tx, frame)
         b.put(f"mavform/{fleet}/mavlink/0/tx", forged[0] + forged[1])  # broadcast, two frames
-        assert recv_burst(v1) == [genuine, plain_hb]
+        b.put(tx, marker)  # also passes: everything before it has been dealt with
+        assert recv_until(v1, lambda d: d == marker) == [genuine, plain_hb, marker]
         st = vside.stats
         assert (st.unsigned_rejected, st.bad_signature, st.replayed, st.unverifiable) == (
             2,
@@ -296,7 +305,7 @@ def test_vehicle_side_drops_forged_tx_and_far_side_signs_exactly() -> None:
         far = FarSideBridge(b, fleet, ("127.0.0.1", 0), signing_key=key, signing_link_id=4)
         ports = vside.ports
 
-        def pump(n: int = 20) -> None:
+        def pump(n: int = 2) -> None:
             for _ in range(n):
                 vside.step(0.01)
                 far.step(0.01)
@@ -307,9 +316,8 @@ def test_vehicle_side_drops_forged_tx_and_far_side_signs_exactly() -> None:
         presigned = _encoder(245, KEY).encode(_setpoint(12.0, 0.05))
         gcs.sendto(unsigned_cmd, far.address)
         gcs.sendto(presigned, far.address)
-        pump()
-        got = recv_burst(v1)
-        assert len(got) == 2 and got[1] == presigned
+        got = recv_until(v1, lambda d: d == presigned, pump=pump)
+        assert len(got) == 2
         resigned = got[0]
         assert resigned[2] & 1 and resigned[-13] == 4
         assert resigned[4:10] == unsigned_cmd[4:10]  # seq, sysid, compid, msgid kept
@@ -319,14 +327,7 @@ def test_vehicle_side_drops_forged_tx_and_far_side_signs_exactly() -> None:
         # Vehicle -> client: unchanged, including an unsigned frame.
         out = _encoder(1, None).encode(mavlink2.MAVLink_system_time_message(0, 1234))
         v1.sendto(out, ports[1])
-        got = b""
-        deadline = wall_s() + 5.0
-        while not got and wall_s() < deadline:
-            pump(2)
-            gcs.settimeout(0.05)
-            with contextlib.suppress(TimeoutError):
-                got = gcs.recv(65535)
-        assert got == out
+        assert recv_until(gcs, lambda d: d == out, pump=pump) == [out]
     finally:
         for br in (vside, far):
             if br is not None:
@@ -334,7 +335,6 @@ def test_vehicle_side_drops_forged_tx_and_far_side_signs_exactly() -> None:
         for s in socks:
             s.close()
         b.close()
-        a.close()
 
 
 def test_bridge_refuses_an_open_key_file_naming_it(tmp_path: Path) -> None:

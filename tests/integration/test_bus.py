@@ -1,4 +1,4 @@
-"""Integration tests of the zenoh bus across processes (loopback, free ports)."""
+"""Integration tests of the zenoh bus across processes (loopback, port 0 read back)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from collections.abc import Iterator
 
 import pytest
 import zenoh
-from bus_support import KEY, free_tcp_port, publisher, start_publishing
+from bus_support import KEY, publisher, start_publishing
 
 from mavform.supervision.bus import (
     connecting,
@@ -26,9 +26,9 @@ pytestmark = pytest.mark.timeout(60)
 
 
 @contextlib.contextmanager
-def client(port: int) -> Iterator[zenoh.Session]:
-    """A client session of the publisher on ``port`` (closed on exit)."""
-    session = open_session(connecting([f"tcp/127.0.0.1:{port}"]))
+def client(endpoint: str) -> Iterator[zenoh.Session]:
+    """A client session of the publisher on ``endpoint`` (closed on exit)."""
+    session = open_session(connecting([endpoint]))
     try:
         yield session
     finally:
@@ -59,9 +59,9 @@ def _collect(session, fleet: str, until: threading.Event):
 
 @pytest.mark.parametrize("realtime", [False, True], ids=["lockstep-fast", "realtime"])
 def test_subscriber_receives_every_state_and_formation_without_gaps(realtime: bool) -> None:
-    port, fleet, n, ticks = free_tcp_port(), "gapcheck", 3, 20 if realtime else 200
+    fleet, n, ticks = "gapcheck", 3, 20 if realtime else 200
     extra = ["--vehicles", str(n), "--ticks", str(ticks)] + (["--realtime"] if realtime else [])
-    with publisher(port, fleet, *extra) as pub, client(port) as session:
+    with publisher(fleet, *extra) as (pub, endpoint), client(endpoint) as session:
         done = threading.Event()
         done.target_t_s = round((ticks - 1) * 0.1, 6)  # type: ignore[attr-defined]
         got, sub = _collect(session, fleet, done)
@@ -113,8 +113,8 @@ def test_subscriber_receives_every_state_and_formation_without_gaps(realtime: bo
 
 
 def test_queryables_answer_config_and_metrics() -> None:
-    port, fleet = free_tcp_port(), "queries"
-    with publisher(port, fleet, "--ticks", "5"), client(port) as session:
+    fleet = "queries"
+    with publisher(fleet, "--ticks", "5") as (_pub, endpoint), client(endpoint) as session:
         assert wait_connected(session, 10.0)
         cfg = query_json(session, f"mavform/{fleet}/config")
         met = query_json(session, f"mavform/{fleet}/metrics")
@@ -126,10 +126,10 @@ def test_queryables_answer_config_and_metrics() -> None:
 
 
 def test_commands_refused_without_or_with_wrong_key_and_delivered_with_it() -> None:
-    port, fleet = free_tcp_port(), "cmds"
+    fleet = "cmds"
     events: list[dict] = []
     extra = ("--ticks", "1000000", "--realtime", "--key-hex", KEY.hex())
-    with publisher(port, fleet, *extra) as p, client(port) as session:
+    with publisher(fleet, *extra) as (p, endpoint), client(endpoint) as session:
         sub = session.declare_subscriber(
             f"mavform/{fleet}/events", lambda s: events.append(json.loads(s.payload.to_bytes()))
         )

@@ -1,8 +1,10 @@
 """Integration: a real `mavform run` publishing on zenoh and obeying operator commands.
 
 The manager (with its sim-vehicle processes) runs as a separate process on a
-free zenoh port; this test process subscribes, queries and commands it as a
-supervisor on another machine would (client session, loopback only).
+zenoh endpoint of its own (a Unix socket in a fresh directory: the manager
+reports the endpoint it was given, so port 0 could not be read back); this
+test process subscribes, queries and commands it as a supervisor on another
+machine would (client session, local only).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from bus_support import KEY, Proc, free_tcp_port
+from bus_support import KEY, Proc, unix_endpoint
 
 from mavform.scenario.loader import load_scenario
 from mavform.supervision.bus import connecting, open_session, query_json, send_command
@@ -99,9 +101,14 @@ def _latest_modes(c: Collector) -> dict[int, str]:
 
 
 @contextlib.contextmanager
-def manager(tmp_path: Path, duration_s: float, *extra: str) -> Iterator[tuple[Proc, int, Path]]:
-    """`mavform run` on a free zenoh port, waiting for a subscriber; stopped on exit."""
-    port = free_tcp_port()
+def manager(tmp_path: Path, duration_s: float, *extra: str) -> Iterator[tuple[Proc, str, Path]]:
+    """`mavform run` on its own zenoh endpoint, waiting for a subscriber; stopped on exit."""
+    with unix_endpoint() as endpoint, _manager(tmp_path, duration_s, endpoint, *extra) as proc:
+        yield proc, endpoint, tmp_path / "run"
+
+
+@contextlib.contextmanager
+def _manager(tmp_path: Path, duration_s: float, endpoint: str, *extra: str) -> Iterator[Proc]:
     out = tmp_path / "run"
     argv = [
         sys.executable,
@@ -113,14 +120,14 @@ def manager(tmp_path: Path, duration_s: float, *extra: str) -> Iterator[tuple[Pr
         str(out),
         "--no-plots",
         "--zenoh-listen",
-        f"tcp/127.0.0.1:{port}",
+        endpoint,
         "--bus-wait-s",
         "20",
         *extra,
     ]
     proc = Proc(argv, stdin=False)
     try:
-        yield proc, port, out
+        yield proc
     finally:
         if proc.p.poll() is None:
             proc.p.send_signal(signal.SIGINT)
@@ -128,8 +135,8 @@ def manager(tmp_path: Path, duration_s: float, *extra: str) -> Iterator[tuple[Pr
 
 
 @contextlib.contextmanager
-def client(port: int) -> Iterator[zenoh.Session]:
-    session = open_session(connecting([f"tcp/127.0.0.1:{port}"]))
+def client(endpoint: str) -> Iterator[zenoh.Session]:
+    session = open_session(connecting([endpoint]))
     try:
         yield session
     finally:
@@ -143,7 +150,10 @@ def test_subscriber_sees_every_vehicle_and_the_formation_without_gaps(
     tmp_path: Path, realtime: bool, duration_s: float
 ) -> None:
     extra = ("--realtime",) if realtime else ()
-    with manager(tmp_path, duration_s, *extra) as (proc, port, out), client(port) as session:
+    with (
+        manager(tmp_path, duration_s, *extra) as (proc, endpoint, out),
+        client(endpoint) as session,
+    ):
         c = Collector(session)
         c.wait(lambda c: c.formation and c.formation[-1]["t_s"] >= 1.0, 60.0, "t_s >= 1")
         cfg = query_json(session, f"mavform/{FLEET}/config", timeout_s=5.0)
@@ -192,8 +202,8 @@ def _cmd(kind: str, **fields):
 def test_operator_commands_in_flight(tmp_path: Path) -> None:
     key_file = _write_key(tmp_path)
     with (
-        manager(tmp_path, 600.0, "--command-key-file", str(key_file)) as (_proc, port, out),
-        client(port) as session,
+        manager(tmp_path, 600.0, "--command-key-file", str(key_file)) as (_proc, endpoint, out),
+        client(endpoint) as session,
     ):
         c = Collector(session)
         c.wait(lambda c: c.formation and c.formation[-1]["t_s"] >= 5.0, 60.0, "t_s >= 5")

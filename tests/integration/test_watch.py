@@ -4,22 +4,17 @@ from __future__ import annotations
 
 import contextlib
 import re
-import shutil
 import subprocess
 import sys
 import uuid
 
 import pytest
-from bus_support import free_tcp_port, publisher
+from bus_support import publisher
 
 from mavlayer.clock import wall_s, wall_sleep_s
 
-pytestmark = [
-    pytest.mark.timeout(60),
-    pytest.mark.skipif(
-        shutil.which("tmux") is None, reason="tmux not installed (.ci/run installs it)"
-    ),
-]
+pytestmark = pytest.mark.timeout(60)
+# tmux is a declared test dependency (.ci/run installs it): without it these tests fail.
 
 
 def _tmux(sock: str, *args: str) -> str:
@@ -50,13 +45,13 @@ def _times(screen: str, fleet: str) -> list[float]:
 
 
 def test_watch_renders_fleet_live_and_exits_zero_on_ctrl_c() -> None:
-    port, fleet = free_tcp_port(), "tmuxfleet"
+    fleet = "tmuxfleet"
     sock = f"mavform-test-{uuid.uuid4().hex[:8]}"
-    cmd = (
-        f"COLUMNS=200 LINES=60 {sys.executable} -m mavform.cli.supervision watch --fleet {fleet} "
-        f"--connect tcp/127.0.0.1:{port} --refresh-hz 10; echo WATCH-EXIT=$?; sleep 30"
-    )
-    with publisher(port, fleet, "--forever"):
+    with publisher(fleet, "--forever") as (_pub, endpoint):
+        cmd = (
+            f"COLUMNS=200 LINES=60 {sys.executable} -m mavform.cli.supervision watch "
+            f"--fleet {fleet} --connect {endpoint} --refresh-hz 10; echo WATCH-EXIT=$?; sleep 30"
+        )
         try:
             _tmux(sock, "new-session", "-d", "-s", "w", "-x", "200", "-y", "60", cmd)
             first = _screen_until(
@@ -78,8 +73,8 @@ def test_watch_renders_fleet_live_and_exits_zero_on_ctrl_c() -> None:
 
 
 def test_watch_once_prints_one_frame_and_exits() -> None:
-    port, fleet = free_tcp_port(), "oncefleet"
-    with publisher(port, fleet, "--forever"):
+    fleet = "oncefleet"
+    with publisher(fleet, "--forever") as (_pub, endpoint):
         out = subprocess.run(
             [
                 sys.executable,
@@ -89,7 +84,7 @@ def test_watch_once_prints_one_frame_and_exits() -> None:
                 "--fleet",
                 fleet,
                 "--connect",
-                f"tcp/127.0.0.1:{port}",
+                endpoint,
                 "--once",
             ],
             capture_output=True,
