@@ -69,10 +69,12 @@ def test_lockstep_telemetry_then_done_and_gcs_time_ignored(lockstep_vehicle) -> 
         assert stamps == sorted(stamps)
     # 1000 -> 1000 answered at once without telemetry; 200 -> 1000 gave 8 ATTITUDE (10 Hz).
     # A GCS SYSTEM_TIME (non-zero unix time) never moves the clock.
+    # What the vehicle sends in reply to it would come before the next step's "done"
+    # (one socket pair keeps order), so the next step shows it: only its own ATTITUDE.
     client.send(client.mav.system_time_encode(1_700_000_000_000_000, 5000))
-    assert not _of(client.collect(0.5), "ATTITUDE")
     msgs = client.lockstep_to(1100)
     assert [x.time_boot_ms for x in _of(msgs, "ATTITUDE")] == [1100]
+    assert [x.time_boot_ms for x in _of(msgs, "SYSTEM_TIME")] == [1100]
 
 
 def test_failsafe_to_loiter_and_reentry(lockstep_vehicle) -> None:  # type: ignore[no-untyped-def]
@@ -227,9 +229,10 @@ def test_step_reply_is_one_datagram_and_far_jumps_are_refused(lockstep_vehicle) 
         assert msgs[-1].get_type() == "SYSTEM_TIME" and msgs[-1].time_boot_ms == t
         assert _of(msgs, "ATTITUDE") or t % 200 != 0
     # A forged request hours ahead is refused: no done, the clock stays, SYS_STATUS counts it.
+    # A "done" for it would come before the next step's (one socket pair keeps order).
     client.send(client.mav.system_time_encode(0, 3 * 3600 * 1000))
-    assert not _of(client.collect(0.3), "SYSTEM_TIME")
     msgs = client.lockstep_to(1500)
+    assert [x.time_boot_ms for x in _of(msgs, "SYSTEM_TIME")] == [1500]
     assert [x.time_boot_ms for x in _of(msgs, "ATTITUDE")][-1] == 1500
     status = _of(msgs, "SYS_STATUS")
     assert status and status[-1].errors_comm >= 1

@@ -178,9 +178,16 @@ def test_commands_arm_modes_and_unsupported(client: MavClient) -> None:
     client.wait_for(
         "HEARTBEAT", TIMEOUT_S, lambda h: not h.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED
     )
-    # A command for another system gets no answer.
-    with pytest.raises(TimeoutError):
-        client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout_s=0.8, target_system=42)
+    # A command for another system gets no answer: the ACK of the next command (for
+    # us) comes first (one socket pair keeps order), and nothing answered the first.
+    n0 = len(client.received)
+    arm = m.MAV_CMD_COMPONENT_ARM_DISARM
+    client.send(client.mav.command_long_encode(42, 1, arm, 0, 1, 0, 0, 0, 0, 0, 0))
+    ack = client.command(m.MAV_CMD_REQUEST_MESSAGE, m.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert ack.result == m.MAV_RESULT_ACCEPTED
+    upto = next(k for k, x in enumerate(client.received) if x is ack)
+    acks = _of(client.received[n0:upto], "COMMAND_ACK")
+    assert not [a for a in acks if a.command == arm], acks
 
 
 def test_parameter_protocol(client: MavClient) -> None:

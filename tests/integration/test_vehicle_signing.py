@@ -38,7 +38,7 @@ def test_signing_rejects_unsigned_and_wrong_keys(tmp_path: Path) -> None:
     plain = MavClient(vp.address)
     wrong = _signed_client(vp.address, OTHER_KEY)
     try:
-        plain.heartbeat()  # heartbeats may pass unsigned (DESIGN.md)
+        plain.heartbeat()  # heartbeats may pass unsigned (the signing rule)
         good.heartbeat()
         hb = good.wait_for("HEARTBEAT", 5.0)
         assert hb.get_signed(), "the vehicle signs what it sends"

@@ -169,14 +169,6 @@ class MavClient:
             out.extend(self.poll(min(0.05, max(0.0, deadline - wall_s()))))
         return out
 
-    def collect(self, duration_s: float) -> list[Message]:
-        """Everything received over ``duration_s`` of wall time."""
-        deadline = wall_s() + duration_s
-        out: list[Message] = []
-        while wall_s() < deadline:
-            out.extend(self.poll(min(0.05, max(0.0, deadline - wall_s()))))
-        return out
-
     def command(
         self, command: int, *params: float, timeout_s: float = 10.0, target_system: int = 0
     ) -> Message:

@@ -70,7 +70,7 @@ def settle_time(rows, sysid: int, threshold_m: float = 2.0) -> float:
 
 @pytest.mark.parametrize("seed", range(10))
 def test_pi_law_gives_the_designed_error_dynamics(seed: int) -> None:
-    # Plugging eq 8 into eq 3/7 must give e' = -kP e - kI int e (EQUATIONS.md).
+    # Plugging eq 8 into eq 3/7 must give e' = -kP e - kI int e (docs/equations.md).
     rng = np.random.default_rng(seed)
     cfg = OuterLoopConfig(k1p=0.3, k1i=0.01, k2p=0.25, k2i=0.02, control_point_m=7.0)
     e_f, e_l, i_f, i_l = rng.uniform(-50, 50, 4)

@@ -26,7 +26,7 @@ def test_lateral_distance_positive_to_the_right_of_an_east_leader() -> None:
 
 
 def test_paper_start_positions_give_only_the_control_point_offset() -> None:
-    # EQUATIONS.md: a non-zero D puts an initial forward error of D into the paper's starts.
+    # docs/equations.md: a non-zero D puts an initial forward error of D into the paper's starts.
     d_f, d_l = formation_distances(
         np.array([-100.0, -100.0]), np.array([-100.0, 100.0]), 0.0, 0.0, 0.0, 0.0, D
     )

@@ -62,7 +62,7 @@ def test_reruns_are_identical() -> None:
 
 
 def test_unicycle_paper_s1_matches_the_study() -> None:
-    # EQUATIONS.md: at 10 m/s the paper's obstacle passes at ~58 m without avoidance.
+    # docs/equations.md: at 10 m/s the paper's obstacle passes at ~58 m without avoidance.
     s = shortened(load_scenario("paper-s1"), 100.0)  # it passes at 68-80 s
     off = run_inprocess(s, vehicles="unicycle", avoidance=False).metrics
     on = run_inprocess(s, vehicles="unicycle", avoidance=True).metrics

@@ -37,7 +37,8 @@ def test_bad_sets_raise_and_leave_the_table_unchanged(name: str, value: float) -
         table.set(name, value)
     after = table.as_dict()
     assert after.keys() == before.keys()
-    assert all(after[k] == before[k] or math.isnan(before[k]) for k in before)
+    for k, value in before.items():  # a NaN (FTC_STUCK_DEG's default) must stay NaN
+        assert math.isnan(after[k]) if math.isnan(value) else after[k] == value, k
 
 
 def test_good_sets_and_meaningful_nan() -> None:
