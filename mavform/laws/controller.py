@@ -232,10 +232,12 @@ class _VectorKernel:
         cols = np.array(tick.self_column, dtype=np.int64)
         rows = np.flatnonzero(cols >= 0)
         exclude[rows, cols[rows]] = True
+        # A follower not heard yet has no position: NaN keeps every distance from it
+        # invalid, so no force charges its filters (zeros would put it at the origin).
         av = self.avoid.step(
             tick.dt_s,
-            north,
-            east,
+            np.where(have_own, north, np.nan),
+            np.where(have_own, east, np.nan),
             psi,
             np.array(tick.obstacle_north_m, dtype=float),
             np.array(tick.obstacle_east_m, dtype=float),
@@ -395,7 +397,7 @@ class _ScalarKernel:
                         best_r, i_r = d, j
                 elif d < best_l:
                     best_l, i_l = d, j
-            if self.enabled:
+            if self.enabled and have_own:  # no position, no force (see _VectorKernel)
                 f_l, f_r = self._force(best_l), self._force(best_r)
             else:
                 f_l = f_r = 0.0

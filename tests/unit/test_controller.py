@@ -44,6 +44,21 @@ def test_missing_and_bad_states_are_handled() -> None:
     assert all(math.isfinite(cmd.turn_rate_rps) for cmd in out.commands.values())
 
 
+@pytest.mark.parametrize("kernel", ["scalar", "vector"])
+def test_a_follower_without_a_state_feeds_no_force_to_its_avoidance(kernel: str) -> None:
+    """Found by the real-time test: follower 3's first state arrived a tick late; its
+    missing position counted as (0, 0), 1 m from the leader, and charged the
+    impedance filter, so it turned away at up to 1.5 rad/s for 7 s from 142 m."""
+    c = FormationController(load_scenario("paper-s1"), kernel=kernel)  # type: ignore[arg-type]
+    states = paper_states()
+    first = c.step(0.0, {1: states[1], 2: states[2]})  # vehicle 3 not heard yet
+    assert first.diagnostics[3].status == "no_state"
+    for k in range(1, 20):
+        out = c.step(0.05 * k, paper_states())
+        d = out.diagnostics[3]
+        assert not d.avoidance_active and d.omega_v_rps == 0.0 and d.v_v_mps == 0.0, (k, d)
+
+
 def test_followers_avoid_each_other_and_traffic() -> None:
     c = FormationController(load_scenario("paper-s1"))
     states = {1: state(1, 0, 0), 2: state(2, -100, -30), 3: state(3, -100, 30)}
