@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
+from mavform.laws.formation import OuterLoopConfig
 from mavform.outputs.files import read_timeseries
 from mavform.running.runner import RunError, run_scenario
 from mavform.scenario.loader import load_scenario
@@ -59,23 +60,78 @@ def test_paper_s1_whole_meets_invariants(s1_run: tuple[Path, dict]) -> None:
         assert (out / name).stat().st_size > 0
 
 
-def test_paper_s2_fault_travels_the_mavlink_path(tmp_path: Path) -> None:
-    # First 90 s of paper-s2 (the fault is at 60 s); `mavform demo` runs it whole.
-    m = run_scenario(load_scenario("paper-s2"), tmp_path / "s2", duration_s=90.0, make_plots=False)
+S2_DURATION_S = 90.0
+"""paper-s2 up to 30 s after its fault at 60 s (`mavform demo` runs it whole)."""
+
+
+@pytest.fixture(scope="module")
+def s2_runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[Path], dict]:
+    """Two lockstep runs of paper-s2's first 90 s (the fault at 60 s), and the first metrics."""
+    base = tmp_path_factory.mktemp("s2")
+    scenario = load_scenario("paper-s2")
+    outs = [base / f"r{k}" for k in range(2)]
+    metrics = [
+        run_scenario(scenario, out, duration_s=S2_DURATION_S, make_plots=False) for out in outs
+    ]
+    return outs, metrics[0]
+
+
+def test_paper_s2_fault_travels_the_mavlink_path(s2_runs: tuple[list[Path], dict]) -> None:
+    (out, _), m = s2_runs
     assert m["min_separation_m"]["uav_uav"] >= D_MIN_M
     (fault,) = m["faults"]
     assert fault["at_s"] == pytest.approx(60.0) and fault["actuator"] == "aileron"
-    rows = read_timeseries(tmp_path / "s2" / "timeseries.csv")
+    rows = read_timeseries(out / "timeseries.csv")
     faulty = [r for r in rows if r["sysid"] == fault["sysid"]]
     assert all(r["fault"] == "" for r in faulty if r["time_s"] < 60.0)
     assert all(r["fault"] == "aileron" for r in faulty if r["time_s"] >= 60.0)
-    # The stuck aileron acts on the vehicle (bank deviates after 60 s) yet stays bounded.
+    # The stuck aileron acts on the vehicle: the bank deviates after 60 s (measured
+    # 0.48 deg before, 3.4 deg after) and stays small because the MRAC holds it.
     before = max(abs(r["bank_rad"]) for r in faulty if 40.0 <= r["time_s"] < 60.0)
     after = max(abs(r["bank_rad"]) for r in faulty if r["time_s"] >= 60.0)
-    assert after > before
-    assert after < math.radians(60.0)
-    events = [json.loads(x) for x in (tmp_path / "s2" / "events.jsonl").read_text().splitlines()]
+    assert after > 3.0 * before
+    assert math.radians(1.2) < after < math.radians(10.0)
+    events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "fault_injected" for e in events)
+    assert not any(e["event"] == "departed" for e in events)
+
+
+def test_mrac_over_mavlink_recovers_paper_s2(s2_runs: tuple[list[Path], dict]) -> None:
+    """The MRAC, over MAVLink, keeps the faulty follower within 2 m of its slot.
+
+    Measured (lockstep, deterministic): max deviation 1.156 m after the fault
+    (the paper reports about 1.2 m), the error norm never above the 2 m
+    recovery threshold, so recovered_at_s = at_s = 60 s.
+    """
+    _, m = s2_runs
+    (fault,) = m["faults"]
+    assert fault["recovered_at_s"] is not None, fault
+    assert fault["recovered_at_s"] == pytest.approx(fault["at_s"])
+    assert 0.5 < fault["max_deviation_m"] < 2.0, fault
+    f3 = m["followers"][str(fault["sysid"])]  # still closing at 90 s: measured 0.76 m
+    assert math.hypot(f3["final_e_f_m"], f3["final_e_l_m"]) < 2.0
+
+
+def test_fixed_gain_baseline_fails_paper_s2(tmp_path: Path) -> None:
+    """``--no-ftc`` (FTC_MRAC_EN = 0): the same fault throws the follower out.
+
+    Measured (lockstep, deterministic): the vehicle reports it departed the
+    linear model's envelope 0.35 s after the fault, the formation error grows
+    to 272 m by 90 s (1,200 m by 200 s) and never comes back: no recovery.
+    """
+    scenario = load_scenario("paper-s2")
+    out = tmp_path / "noftc"
+    m = run_scenario(scenario, out, duration_s=S2_DURATION_S, ftc=False, make_plots=False)
+    (fault,) = m["faults"]
+    assert fault["recovered_at_s"] is None, fault
+    assert fault["max_deviation_m"] > 100.0, fault
+    events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
+    departed = [e for e in events if e["event"] == "departed"]
+    assert [e["sysid"] for e in departed] == [fault["sysid"]]
+    assert 60.0 < departed[0]["time_s"] < 61.0
+    # the healthy follower is untouched by its neighbour's failure (measured 0.105 m)
+    f2 = m["followers"]["2"]
+    assert math.hypot(f2["final_e_f_m"], f2["final_e_l_m"]) < 0.3
 
 
 def test_metrics_json_has_exactly_the_design_keys(s1_run: tuple[Path, dict]) -> None:
@@ -105,65 +161,109 @@ def test_tlog_is_readable_by_pymavlink(s1_run: tuple[Path, dict]) -> None:
     assert types.get("HEARTBEAT", 0) > 100
 
 
-def test_lockstep_reruns_are_byte_identical(tmp_path: Path) -> None:
-    scenario = load_scenario("paper-s1")
-    for k in range(2):
-        run_scenario(scenario, tmp_path / f"r{k}", duration_s=10.0, make_plots=False)
-    a = (tmp_path / "r0" / "timeseries.csv").read_bytes()
-    b = (tmp_path / "r1" / "timeseries.csv").read_bytes()
-    assert len(a) > 10_000
-    assert a == b
-    assert (tmp_path / "r0" / "vehicle-1.tlog").read_bytes() == (
-        tmp_path / "r1" / "vehicle-1.tlog"
-    ).read_bytes()
+def test_lockstep_reruns_are_byte_identical(s2_runs: tuple[list[Path], dict]) -> None:
+    """Two lockstep runs of paper-s2 through its fault: every output byte for byte."""
+    (a, b), _ = s2_runs
+    names = sorted(p.name for p in a.iterdir() if p.suffix in (".tlog", ".csv", ".jsonl"))
+    assert names == [
+        "events.jsonl",
+        "timeseries.csv",
+        "vehicle-1.tlog",
+        "vehicle-2.tlog",
+        "vehicle-3.tlog",
+    ]
+    assert names == sorted(p.name for p in b.iterdir() if p.suffix in (".tlog", ".csv", ".jsonl"))
+    for name in names:
+        data = (a / name).read_bytes()
+        assert data == (b / name).read_bytes(), name
+    assert b"fault_injected" in (a / "events.jsonl").read_bytes()
+    assert len((a / "timeseries.csv").read_bytes()) > 100_000
+    assert all((a / n).stat().st_size > 100_000 for n in names if n.endswith(".tlog"))
 
 
-def _after(rows: list[dict], t0_s: float, sysid: int) -> list[dict]:
-    return [r for r in rows if r["sysid"] == sysid and r["time_s"] >= t0_s]
+def _by_tick(rows: list[dict]) -> dict[tuple[float, int], dict]:
+    return {(round(r["time_s"], 3), r["sysid"]): r for r in rows}
+
+
+def _pi_decay(gains: OuterLoopConfig, t_s: float) -> float:
+    """e(t) / e(0) of eq 8's closed-loop error e' = -kP e - kI int e, from int e = 0.
+
+    With Table I's gains the loop is overdamped (zeta = kP / (2 sqrt kI) = 1.41):
+    a difference in initial error decays monotonically and never grows.
+    """
+    k_p, k_i = gains.k1p, gains.k1i
+    root = math.sqrt(k_p * k_p / 4.0 - k_i)  # real: overdamped
+    s1, s2 = -k_p / 2.0 + root, -k_p / 2.0 - root
+    return (s1 * math.exp(s1 * t_s) - s2 * math.exp(s2 * t_s)) / (s1 - s2)
 
 
 def test_realtime_agrees_with_lockstep(tmp_path: Path) -> None:
-    """Real time and lockstep fly the same formation, within the real-time jitter.
+    """Real time flies what lockstep flies, up to what the clocks' offsets explain.
 
-    Measured (5 real-time runs of 8 s against lockstep, loaded 2-core machine):
-    the vehicles' own clocks start with their processes, up to ~0.3 s apart, and
-    the first setpoints land up to a tick late, so the followers settle on a
-    slightly different transient: final e_l differed by up to 1.6 m, min
-    separation by up to 1.0 m, max |e_l| after bring-up (t >= 4 s) was up to
-    3.4 m above lockstep's. Tolerances are about twice that (3 m, i.e. 0.3 s of
-    flight at 10 m/s; max |e| within 6 m). What must agree tightly is what the
-    setpoints fly: the leader's turn from t = 2 to 8 s (0.05 rad at 0.5 deg/s;
-    flown in OFFBOARD in both modes) within 0.01 rad, and OFFBOARD held.
+    In real time each vehicle's clock starts with its process, so at the
+    manager's first tick the vehicles have flown different times: follower i
+    starts with a formation error that differs from lockstep's by de0_i,
+    measured here at the first tick both runs share (up to 2.8 m measured, a
+    0.28 s start offset, under two CPU hogs). The outer loop (eq 8) is linear
+    in the errors and overdamped with Table I's gains, so that difference then
+    decays monotonically (``_pi_decay``); each tick may add the flight of one
+    tick at trim speed, JITTER_M = V T = 0.5 m (a setpoint one tick late, a
+    state one tick old). Hence, derived and not fitted:
+
+    - every tick: |de_f(t)|, |de_l(t)| <= |de0| + JITTER_M
+      (measured: at most |de0| + 0.13 m, in 7 runs, 4 of them under two CPU hogs);
+    - at the end: |de(8 s)| <= decay(8 s) |de0| + JITTER_M (decay 0.14;
+      measured <= 0.29 m for de0 = 2.8 m);
+    - min UAV-UAV separation: |d sep| <= max |de0| + 2 JITTER_M (two vehicles; measured
+      <= 2.1 m for de0 = 2.8 m);
+    - the leader's turn from t = 2 to 8 s (0.0524 rad at 0.5 deg/s) within
+      3 mrad: the window's ends are sampled up to a tick apart (w_L 2T = 0.9
+      mrad) and the course comes from GLOBAL_POSITION_INT velocities in cm/s
+      (one count at 10 m/s is 1 mrad, at either end); measured <= 1.0 mrad.
     """
     scenario = load_scenario("paper-s1")
+    tick_s = 1.0 / scenario.outer_loop.rate_hz
+    jitter_m = scenario.leader.speed_mps * tick_s
     lock = run_scenario(scenario, tmp_path / "lock", duration_s=8.0, make_plots=False)
     real = run_scenario(
         scenario, tmp_path / "real", lockstep=False, duration_s=8.0, make_plots=False
     )
-    lock_rows = read_timeseries(tmp_path / "lock" / "timeseries.csv")
-    real_rows = read_timeseries(tmp_path / "real" / "timeseries.csv")
+    lock_rows = _by_tick(read_timeseries(tmp_path / "lock" / "timeseries.csv"))
+    real_rows = _by_tick(read_timeseries(tmp_path / "real" / "timeseries.csv"))
+    common = sorted(set(lock_rows) & set(real_rows))
     assert real["min_separation_m"]["uav_uav"] >= D_MIN_M
-    assert real["min_separation_m"]["uav_uav"] == pytest.approx(
-        lock["min_separation_m"]["uav_uav"], abs=3.0
-    )
-    for sysid, f in lock["followers"].items():
-        g = real["followers"][sysid]
-        assert g["final_e_f_m"] == pytest.approx(f["final_e_f_m"], abs=3.0)
-        assert g["final_e_l_m"] == pytest.approx(f["final_e_l_m"], abs=3.0)
-        for name in ("e_f_m", "e_l_m"):
-            worst = [
-                max(abs(r[name]) for r in _after(rows, 4.0, int(sysid)))
-                for rows in (lock_rows, real_rows)
-            ]
-            assert worst[1] <= worst[0] + 6.0, (sysid, name, worst)
+    assert real["avoidance"] == [] == lock["avoidance"]  # nothing within d_max in 8 s
+    de0_max = 0.0
+    for sysid in (f.sysid for f in scenario.followers):
+        ticks = [k for k in common if k[1] == sysid and real_rows[k]["e_f_m"] is not None]
+        assert ticks and ticks[0][0] <= 0.5, "the follower's errors from the first ticks"
+        diffs = [
+            (
+                real_rows[k]["e_f_m"] - lock_rows[k]["e_f_m"],
+                real_rows[k]["e_l_m"] - lock_rows[k]["e_l_m"],
+            )
+            for k in ticks
+        ]
+        de0_f, de0_l = diffs[0]
+        de0_max = max(de0_max, abs(de0_f), abs(de0_l))
+        for (df, dl), k in zip(diffs, ticks, strict=True):
+            assert abs(df) <= abs(de0_f) + jitter_m, (k, df, de0_f)
+            assert abs(dl) <= abs(de0_l) + jitter_m, (k, dl, de0_l)
+        decay = _pi_decay(scenario.outer_loop, ticks[-1][0] - ticks[0][0])
+        f, g = lock["followers"][str(sysid)], real["followers"][str(sysid)]
+        assert abs(g["final_e_f_m"] - f["final_e_f_m"]) <= decay * abs(de0_f) + jitter_m
+        assert abs(g["final_e_l_m"] - f["final_e_l_m"]) <= decay * abs(de0_l) + jitter_m
+    d_sep = real["min_separation_m"]["uav_uav"] - lock["min_separation_m"]["uav_uav"]
+    assert abs(d_sep) <= de0_max + 2.0 * jitter_m, (d_sep, de0_max)
     leader = scenario.leader.sysid
     turns = []
     for rows in (lock_rows, real_rows):
-        track = _after(rows, 2.0, leader)
+        track = [rows[k] for k in sorted(rows) if k[1] == leader and k[0] >= 2.0]
         assert all(r["mode"] == "OFFBOARD" for r in track)
         turns.append(track[-1]["heading_rad"] - track[0]["heading_rad"])
-    assert turns[0] == pytest.approx(math.radians(0.5) * 6.0, abs=0.01)
-    assert turns[1] == pytest.approx(turns[0], abs=0.01)
+    # lockstep: 0.052035 rad measured against 0.052360 nominal (the roll-in); 3x margin
+    assert turns[0] == pytest.approx(math.radians(0.5) * 6.0, abs=0.001)
+    assert turns[1] == pytest.approx(turns[0], abs=0.003)
 
 
 def test_refuses_non_empty_out_dir(tmp_path: Path) -> None:
