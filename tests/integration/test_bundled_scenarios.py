@@ -21,7 +21,10 @@ from mavform.running.runner import run_scenario
 from mavform.scenario.loader import list_bundled, load_scenario
 
 D_MIN_M = 50.0
-FINAL_ERROR_M = 2.0
+FINAL_ERROR_M = {"paper-s2": 0.06, "threat-obstacle": 2.0, "threat-fault": 0.5}
+"""Bound on an accommodated follower's final |(e_f, e_l)|: about 3x the largest measured
+(lockstep over MAVLink, deterministic): paper-s2 0.020 m, threat-obstacle 0.76 m
+(follower 2, after its manoeuvre), threat-fault 0.16 m (follower 3)."""
 
 
 def _min_separation_m(metrics: dict[str, Any]) -> float:
@@ -49,7 +52,8 @@ def test_bundled_scenario_keeps_d_min_and_formation(name: str, tmp_path: Path) -
     for sysid, f in m["followers"].items():
         if sysid in unaccommodated:
             continue
-        assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < FINAL_ERROR_M, (sysid, f)
+        final = math.hypot(f["final_e_f_m"], f["final_e_l_m"])
+        assert final < FINAL_ERROR_M[name], (sysid, f)
     if name == "threat-fault":
         # The stuck rudder is beyond the MRAC: the metrics must say so.
         assert unaccommodated, m["faults"]

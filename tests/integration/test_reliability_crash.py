@@ -32,8 +32,14 @@ D_MIN_M = 50.0
 MAVFORM = [sys.executable, "-m", "mavform.cli"]
 FAILSAFE_DEADLINE_S = 20.0
 """Bounded wait for a vehicle's failsafe LOITER after the manager died (1 s of flight)."""
-ATTACH_ERROR_BOUND_M = 5.0
-"""Stated bound on each follower's |(e_f, e_l)| 20 s after a manager re-attached."""
+ATTACH_ERROR_BOUND_M = 1.5
+"""Bound on each follower's |(e_f, e_l)| 25 s after a manager re-attached (real time):
+3x the largest measured, 0.53 m (follower 3; follower 2: 0.19 m)."""
+RESPAWN_ERROR_BOUND_M = 0.5
+"""Bound on the respawned follower's final |(e_f, e_l)| at 60 s: measured 0.11 m when
+killed at 15 s of simulation time; the kill lands later when the machine is loaded
+(the lockstep run flies about 20 s of simulation per wall second), leaving less time
+to converge, hence about 5x."""
 
 
 def _start_run(out: Path, *args: str) -> subprocess.Popen[bytes]:
@@ -153,7 +159,7 @@ def test_kill_9_of_a_vehicle_run_goes_on_lost_and_respawned(tmp_path: Path, clea
     }
     # the restarted vehicle started where the dead one was expected to be and rejoined its slot
     f3 = metrics["followers"]["3"]
-    assert math.hypot(f3["final_e_f_m"], f3["final_e_l_m"]) < 2.0
+    assert math.hypot(f3["final_e_f_m"], f3["final_e_l_m"]) < RESPAWN_ERROR_BOUND_M, f3
     assert metrics["min_separation_m"]["uav_uav"] >= D_MIN_M
 
 

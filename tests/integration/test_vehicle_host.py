@@ -207,11 +207,12 @@ def test_each_vehicle_flies_its_own_setpoints(two_runs: tuple[Gcs, Gcs]) -> None
         late = [x for x in gpi if x.time_boot_ms >= 5000]
         speeds = [math.hypot(x.vx, x.vy) / 100.0 for x in late]
         mean_speed = sum(speeds) / len(speeds)
-        assert mean_speed == pytest.approx((9.0, 11.0, 13.0)[i], abs=0.6)
+        # measured: within 0.01 m/s of the command (cm/s on the wire)
+        assert mean_speed == pytest.approx((9.0, 11.0, 13.0)[i], abs=0.03)
         hdg = [x.hdg / 100.0 for x in gpi if x.time_boot_ms in (3000, 8000)]
         turned = (hdg[1] - hdg[0] + 180.0) % 360.0 - 180.0
         expected = math.degrees((0.0, 0.05, -0.05)[i]) * 5.0  # 5 s at the commanded rate
-        assert turned == pytest.approx(expected, abs=3.5)
+        assert turned == pytest.approx(expected, abs=0.5)  # measured: within 0.16 deg
 
 
 def test_two_runs_in_different_arrival_orders_are_byte_identical(

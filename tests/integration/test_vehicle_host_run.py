@@ -42,8 +42,8 @@ def test_hosted_run_meets_the_invariants(runs: dict[int, tuple[Path, dict]]) -> 
     assert m["duration_s"] == pytest.approx(200.0)
     assert m["min_separation_m"]["uav_uav"] >= D_MIN_M
     assert m["min_separation_m"]["uav_obstacle"] >= D_MIN_M
-    for f in m["followers"].values():
-        assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < 2.0
+    for f in m["followers"].values():  # measured: 0.055 m and 0.009 m (as test_run.py)
+        assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < 0.2
     assert any(a["against"].startswith("traffic-") for a in m["avoidance"]), m["avoidance"]
     assert m["vehicles_lost"] == []
     rows = read_timeseries(out / "timeseries.csv")

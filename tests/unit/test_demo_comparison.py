@@ -30,7 +30,7 @@ def test_evidence_isolates_the_causes(demo_inputs) -> None:
     # Without the MRAC the stuck aileron costs far more than with it.
     with_mrac = r2.metrics["faults"][0]["max_deviation_m"]
     assert ev.s2_baseline_deviation_m is not None
-    assert ev.s2_baseline_deviation_m > 10.0 * with_mrac
+    assert ev.s2_baseline_deviation_m > 300.0 * with_mrac  # measured 1,202 m / 1.105 m
 
 
 def test_rows_carry_the_run_figures(demo_inputs) -> None:

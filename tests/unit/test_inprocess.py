@@ -22,16 +22,23 @@ def min_separation(metrics: dict) -> float:
     return min(seps)
 
 
+FINAL_ERROR_M = {"paper-s1": 0.15, "paper-s2": 0.1, "threat-obstacle": 2.0, "threat-fault": 1.2}
+"""Bound on a (non-faulty) follower's final |(e_f, e_l)|, 200 s in: about 3x the largest
+measured (in-process, deterministic): paper-s1 0.046 m, paper-s2 0.031 m,
+threat-obstacle 0.78 m (follower 2, after its manoeuvre), threat-fault 0.38 m."""
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper-s1", "paper-s2"])
 def test_paper_scenarios_keep_separation_and_formation(name: str) -> None:
     m = run_inprocess(load_scenario(name)).metrics
     assert min_separation(m) >= D_MIN_M
     for sysid, f in m["followers"].items():
-        assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < 2.0, sysid
+        assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < FINAL_ERROR_M[name], sysid
     for fault in m["faults"]:  # paper-s2: the MRAC accommodates the stuck aileron
-        assert fault["recovered_at_s"] is not None
-        assert fault["max_deviation_m"] < 20.0
+        # measured: 1.105 m at most, never beyond the 2 m recovery threshold (the paper: ~1.2 m)
+        assert fault["recovered_at_s"] == pytest.approx(fault["at_s"])
+        assert 0.5 < fault["max_deviation_m"] < 2.0
 
 
 @pytest.mark.slow
@@ -48,7 +55,8 @@ def test_threat_scenarios_need_the_avoidance(name: str, encounter_end_s: float) 
     for sysid, f in with_["followers"].items():
         faulty = any(x["sysid"] == int(sysid) for x in with_["faults"])
         if not faulty:
-            assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < 2.0, sysid
+            final = math.hypot(f["final_e_f_m"], f["final_e_l_m"])
+            assert final < FINAL_ERROR_M[name], sysid
     for fault in with_["faults"]:  # a stuck rudder is not accommodated: named as such
         assert fault["recovered_at_s"] is None
 

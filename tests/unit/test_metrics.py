@@ -96,7 +96,8 @@ def test_follower_errors_and_episodes() -> None:
     f = m["followers"]["2"]
     assert f["max_abs_e_f_m"] == 8.0 and f["max_abs_e_l_m"] == 4.0  # start transient excluded
     assert f["final_e_f_m"] == 0.4
-    assert f["rms_e_last_50s_m"] < 8.0
+    # last 50 s = the 51 samples t = 50..100 s: 11 at |e| = 8 sqrt(1.25), 40 at 0.4 sqrt(1.25)
+    assert f["rms_e_last_50s_m"] == pytest.approx(math.sqrt((11 * 80.0 + 40 * 0.2) / 51))
     (ep,) = m["avoidance"]
     assert (ep["sysid"], ep["start_s"], ep["end_s"]) == (2, 45.0, 55.0)
     assert ep["closest_m"] == pytest.approx(70.0) and ep["against"] == "uav-1"

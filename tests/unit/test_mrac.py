@@ -50,8 +50,8 @@ def test_stuck_aileron_mrac_tracks_bank_baseline_departs() -> None:
 
     base, bank_b, _heading_b, _, _ = _stuck_run(False, 2, 20.0, seconds=20.0)
     rms_base = float(np.sqrt(np.mean(bank_b**2)))
-    assert base.departed[0] or rms_base > 10 * rms_mrac
-    assert rms_base > 10 * rms_mrac
+    assert base.departed[0]
+    assert rms_base > 20 * rms_mrac  # measured: 77.2 deg against 1.46 deg, 53 times
 
 
 def test_healthy_mrac_keeps_nominal_gains_and_equals_baseline() -> None:
