@@ -53,21 +53,30 @@ def start_offboard(system: Any, speed_mps: float, turn_dps: float) -> tuple[Any,
     return telemetry, offboard
 
 
-def flown_turn_dps(telemetry: Any, settle_s: float, window_s: float) -> tuple[float, list[float]]:
+def flown_turn_dps(
+    telemetry: Any, settle_s: float, window_s: float, timeout_s: float = 60.0
+) -> tuple[float, list[float]]:
     """The turn rate flown over ``window_s`` after ``settle_s``, and the airspeeds seen.
 
-    The rate is timed by the vehicle's own clock (ATTITUDE time_boot_ms), so
-    the wall clock's jitter under load does not enter it.
+    Both spans are the vehicle's own time (ATTITUDE time_boot_ms): a loaded
+    machine that slows the vehicle down, or the test, changes neither what
+    is measured nor how long the vehicle had to settle (bounded by ``timeout_s``).
     """
-    wall_sleep_s(settle_s)
+
+    def vehicle_s() -> float:
+        return float(telemetry.attitude_euler().timestamp_us) / 1e6
+
+    start_s = vehicle_s()
+    assert wait_until(lambda: vehicle_s() >= start_s + settle_s, timeout_s), "vehicle stalled"
     yaw0 = telemetry.heading().heading_deg
-    t0 = telemetry.attitude_euler().timestamp_us
-    speeds = []
-    for _ in range(max(1, round(window_s / 0.2))):
-        wall_sleep_s(0.2)
+    t0 = vehicle_s()
+    speeds: list[float] = []
+
+    def sample() -> bool:
         speeds.append(telemetry.fixedwing_metrics().airspeed_m_s)
+        return vehicle_s() >= t0 + window_s
+
+    assert wait_until(sample, timeout_s, poll_s=0.2), "vehicle stalled"
     yaw1 = telemetry.heading().heading_deg
-    t1 = telemetry.attitude_euler().timestamp_us
-    dt_s = (t1 - t0) / 1e6
-    assert dt_s > 0.5 * window_s, dt_s
+    dt_s = vehicle_s() - t0
     return ((yaw1 - yaw0 + 180.0) % 360.0 - 180.0) / dt_s, speeds

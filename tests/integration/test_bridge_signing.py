@@ -228,7 +228,7 @@ def _fly_signed_through_bridges(sim_vehicle, key_file: str, fleet: str, zep: str
         assert int(telemetry.flight_mode()) == OFFBOARD_MAIN_MODE
 
         statuses = watcher.statuses
-        assert wait_until(lambda: watcher.statuses >= statuses + 2, 5.0)
+        assert wait_until(lambda: watcher.statuses >= statuses + 2, 20.0)
         assert all(n >= 20 for n in attacker.sent.values()), attacker.sent
         # The vehicle never saw a forged frame: its refusal count did not move.
         assert watcher.errors_comm == errors_before, (errors_before, watcher.errors_comm)

@@ -213,7 +213,7 @@ def test_operator_commands_in_flight(tmp_path: Path) -> None:
             session, _cmd("set_slot", sysid=3, forward_m=-100.0, lateral_m=0.0), None
         )
         assert unauth.status == "refused", unauth
-        c.wait(lambda c: any(e["kind"] == "command_refused" for e in c.events), 5.0, "refusal")
+        c.wait(lambda c: any(e["kind"] == "command_refused" for e in c.events), 20.0, "refusal")
 
         # Slot change 100 m outward; e_l is then measured against the NEW slot.
         moved = send_command(

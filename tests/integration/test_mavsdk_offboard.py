@@ -43,7 +43,7 @@ def test_mavsdk_flies_velocity_body_yawspeed(sim_vehicle) -> None:  # type: igno
         assert all(abs(v - SPEED_MPS) < 0.3 for v in speeds), speeds
 
         offboard.stop()
-        assert wait_until(lambda: int(telemetry.flight_mode()) != OFFBOARD_MAIN_MODE, 5.0)
+        assert wait_until(lambda: int(telemetry.flight_mode()) != OFFBOARD_MAIN_MODE, 20.0)
         assert vehicle.stop() == 0
     finally:
         drone.destroy()

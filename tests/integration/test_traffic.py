@@ -53,8 +53,9 @@ def traffic_port() -> Iterator[int]:
 
 def _step(link: VehicleLink, t_ms: int) -> None:
     link.send_system_time(t_ms)
-    deadline = wall_s() + 5.0
-    while (link.done_ms or -1) < t_ms and wall_s() < deadline:
+    deadline = wall_s() + 20.0  # bounded wait for the "done"
+    # (not ``done_ms or -1``: a done at 0 ms is falsy, and waited out the whole deadline)
+    while (link.done_ms is None or link.done_ms < t_ms) and wall_s() < deadline:
         select.select([link], [], [], 0.2)
         link.receive(t_ms / 1000.0)
     assert link.done_ms == t_ms, "no done-at-T from the traffic source"

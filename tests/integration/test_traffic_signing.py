@@ -24,6 +24,8 @@ from mavlayer.codec import MavlinkCodec, split_frames
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
+STEP_DEADLINE_S = 20.0
+"""Bounded wait for a "done" (costs nothing when it comes)."""
 
 
 def _key_file(tmp_path: Path) -> Path:
@@ -113,11 +115,15 @@ def _step(codec: MavlinkCodec, t_ms: int) -> bytes:
     return codec.encode(codec.mav.system_time_encode(0, t_ms))
 
 
+def _count(frames: list[bytes], msg_type: str) -> int:
+    return sum(mavlink2.MAVLink(None).decode(bytearray(f)).get_type() == msg_type for f in frames)
+
+
 def _drive(traffic: Traffic, steps: int, manager: MavlinkCodec | None = None) -> list[bytes]:
     manager = manager or _manager(KEY)
     out: list[bytes] = []
     for k in range(1, steps + 1):
-        frames, done = traffic.request(_step(manager, 200 * k), 200 * k, 5.0)
+        frames, done = traffic.request(_step(manager, 200 * k), 200 * k, STEP_DEADLINE_S)
         assert done, f"no done at {200 * k} ms"
         out += frames
     return out
@@ -141,23 +147,20 @@ def test_everything_sent_is_signed_and_verifies_only_with_the_key(traffic: Traff
 
 def test_unsigned_and_wrongly_signed_step_requests_are_refused(traffic: Traffic) -> None:
     manager = _manager(KEY)
-    _drive(traffic, 1, manager)  # t = 200 ms
+    first = _drive(traffic, 1, manager)  # t = 200 ms
+    tracks = _count(first, "ADSB_VEHICLE") // 2  # reports at 0 and 200 ms (5 Hz)
+    assert tracks >= 1
+    # Two forged requests 10 s ahead, then the genuine next step. The source answers in
+    # order on one socket, so whatever the forged ones caused comes before the genuine
+    # "done": no "done at 10 s", and only the 400 ms report of each track.
     plain = MavlinkCodec(255, 190)
     for codec in (plain, _manager(OTHER_KEY)):
-        frames, done = traffic.request(_step(codec, 10_000), 10_000, 1.0)
-        assert not done
-        assert not any(
-            mavlink2.MAVLink(None).decode(bytearray(f)).get_type() == "ADSB_VEHICLE" for f in frames
-        ), "a refused step request moved the clock"
-    # The genuine master goes on from where it was: reports resume at 400 ms, not 10 s.
-    frames, done = traffic.request(_step(manager, 400), 400, 5.0)
+        traffic.sock.sendto(_step(codec, 10_000), traffic.addr)
+    frames, done = traffic.request(_step(manager, 400), 400, STEP_DEADLINE_S)
     assert done
-    adsb = [
-        m
-        for m in (mavlink2.MAVLink(None).decode(bytearray(f)) for f in frames)
-        if m.get_type() == "ADSB_VEHICLE"
-    ]
-    assert adsb, "no report for the genuine step"
+    decoded = [mavlink2.MAVLink(None).decode(bytearray(f)) for f in frames]
+    assert [m.time_boot_ms for m in decoded if m.get_type() == "SYSTEM_TIME"] == [400]
+    assert _count(frames, "ADSB_VEHICLE") == tracks, "a refused step request moved the clock"
     err = traffic.close()
     # The first refusal is logged at once (later ones at most every 5 s).
     assert "signing refused: unsigned 1 bad 0 replay 0 (step requests 1)" in err, err

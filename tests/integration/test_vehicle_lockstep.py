@@ -111,7 +111,7 @@ def test_failsafe_to_loiter_and_reentry(lockstep_vehicle) -> None:  # type: igno
 def test_injected_fault_shows_in_servo_output_and_clears(lockstep_vehicle) -> None:  # type: ignore[no-untyped-def]
     _, client = lockstep_vehicle
     client.send(client.mav.param_set_encode(SYSID, 1, b"FTC_STUCK_DEG", 20.0, 9))
-    client.wait_for("PARAM_VALUE", 2.0)
+    client.wait_for("PARAM_VALUE", 10.0)
     msgs = _fly(client, 0, 1000, None)
     assert abs(_of(msgs, "SERVO_OUTPUT_RAW")[-1].servo1_raw - 1500) < 50  # level flight
     aileron = 3

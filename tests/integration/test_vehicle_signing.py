@@ -7,7 +7,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 from pymavlink.dialects.v20 import common as m
 from vehicle_support import MavClient, start_sim_vehicle
 
@@ -16,6 +15,8 @@ from mavlayer.modes import FlightMode
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
+TIMEOUT_S = 10.0
+"""Bounded wait for a message (costs nothing when it comes)."""
 
 
 def _key_file(tmp_path: Path, key: bytes, mode: int) -> Path:
@@ -40,27 +41,31 @@ def test_signing_rejects_unsigned_and_wrong_keys(tmp_path: Path) -> None:
     try:
         plain.heartbeat()  # heartbeats may pass unsigned (the signing rule)
         good.heartbeat()
-        hb = good.wait_for("HEARTBEAT", 5.0)
+        hb = good.wait_for("HEARTBEAT", TIMEOUT_S)
         assert hb.get_signed(), "the vehicle signs what it sends"
-        before = good.wait_for("SYS_STATUS", 3.0).errors_comm
+        before = good.wait_for("SYS_STATUS", TIMEOUT_S).errors_comm
 
+        arm = m.MAV_CMD_COMPONENT_ARM_DISARM
         for client in (plain, wrong):
-            with pytest.raises(TimeoutError):
-                client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout_s=1.0)
+            client.send(client.mav.command_long_encode(4, 1, arm, 0, 1, 0, 0, 0, 0, 0, 0))
             for _ in range(4):
                 client.send(
                     client.mav.set_position_target_local_ned_encode(
                         0, 4, 1, m.MAV_FRAME_BODY_NED, 1479, 0, 0, 0, 12, 0, 0, 0, 0, 0, 0, 0
                     )
                 )
-        ack = good.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        ack = good.command(arm, 1)
         assert ack.result == m.MAV_RESULT_ACCEPTED and ack.get_signed()
+        # The vehicle handles datagrams in arrival order and a reply lands in its
+        # socket at once: an ACK to the forged commands would be there by now.
+        for client in (plain, wrong):
+            assert not [x for x in client.poll(0.0) if x.get_type() == "COMMAND_ACK"]
         # A replay of a genuine signed frame is refused too.
         frame = good.codec.encode(good.mav.command_long_encode(4, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0))
         good.send_raw(frame)
-        good.wait_for("COMMAND_ACK", 3.0)
+        good.wait_for("COMMAND_ACK", TIMEOUT_S)
         good.send_raw(frame)
-        status = good.wait_for("SYS_STATUS", 3.0, lambda s: s.errors_comm >= before + 11)
+        status = good.wait_for("SYS_STATUS", TIMEOUT_S, lambda s: s.errors_comm >= before + 11)
         assert status.errors_comm - before == 2 * (1 + 4) + 1
     finally:
         for c in (good, plain, wrong):
