@@ -225,7 +225,7 @@ def run_with_scenario(name: str, seconds: float) -> dict:
                 Path(tmp) / "run",
                 lockstep=False,
                 duration_s=seconds,
-                bus=_Stamping(inner),  # type: ignore[arg-type]
+                bus=_Stamping(inner),
                 make_plots=False,
             )
             elapsed = wall_s() - start
