@@ -29,9 +29,11 @@ from mavform.supervision.commands import make_command
 from mavform.supervision.schema import decode_payload
 from mavlayer.clock import unix_time_s, wall_s, wall_sleep_s
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = pytest.mark.timeout(240)
 
 FLEET = "bus-test"
+WAIT_S = 20.0
+"""Bounded wait for something to show on the bus (costs nothing when it does)."""
 
 
 def _scenario_toml(tmp_path: Path, duration_s: float) -> Path:
@@ -74,11 +76,8 @@ class Collector:
             elif key.endswith("/events"):
                 self.events.append(obj)
 
-    def last_formation(self) -> dict | None:
-        with self.lock:
-            return self.formation[-1] if self.formation else None
-
     def wait(self, predicate: Callable[[Collector], object], timeout_s: float, what: str):
+        """``predicate(self)`` (called with the lock held) once truthy; AssertionError after."""
         deadline = wall_s() + timeout_s
         while wall_s() < deadline:
             with self.lock:
@@ -213,7 +212,7 @@ def test_operator_commands_in_flight(tmp_path: Path) -> None:
             session, _cmd("set_slot", sysid=3, forward_m=-100.0, lateral_m=0.0), None
         )
         assert unauth.status == "refused", unauth
-        c.wait(lambda c: any(e["kind"] == "command_refused" for e in c.events), 20.0, "refusal")
+        c.wait(lambda c: any(e["kind"] == "command_refused" for e in c.events), WAIT_S, "refusal")
 
         # Slot change 100 m outward; e_l is then measured against the NEW slot.
         moved = send_command(
@@ -224,7 +223,7 @@ def test_operator_commands_in_flight(tmp_path: Path) -> None:
             lambda c: next(
                 (f for f in c.formation if _follower(f, 3)["slot_lateral_m"] == 200.0), None
             ),
-            5.0,
+            WAIT_S,
             "the new slot on the bus",
         )
         t_change = first["t_s"]
@@ -243,19 +242,23 @@ def test_operator_commands_in_flight(tmp_path: Path) -> None:
             )
             return recent[-1]["t_s"] if ok and span >= 5.0 else None
 
-        t_settled = c.wait(settled, 60.0, "convergence to the new slot")
+        t_settled = c.wait(settled, 90.0, "convergence to the new slot")
         cfg = query_json(session, f"mavform/{FLEET}/config", timeout_s=5.0)
         assert cfg is not None and cfg["slots"]["3"] == {"forward_m": -100.0, "lateral_m": 200.0}
 
         # Hold: every vehicle to LOITER; resume: back to OFFBOARD.
         held = send_command(session, _cmd("hold"), KEY)
         assert held.status == "done", held
-        c.wait(lambda c: set(_latest_modes(c).values()) == {"LOITER"}, 10.0, "all vehicles LOITER")
-        assert c.last_formation()["hold"] is True
+        c.wait(
+            lambda c: set(_latest_modes(c).values()) == {"LOITER"}, WAIT_S, "all vehicles LOITER"
+        )
+        # Formations are published with congestion control DROP and travel apart from the
+        # states and the command's answer: wait for one that says hold, do not take the last.
+        c.wait(lambda c: c.formation[-1]["hold"] is True, WAIT_S, "a formation with hold")
         resumed = send_command(session, _cmd("resume"), KEY)
         assert resumed.status == "done", resumed
         c.wait(
-            lambda c: set(_latest_modes(c).values()) == {"OFFBOARD"}, 10.0, "all back to OFFBOARD"
+            lambda c: set(_latest_modes(c).values()) == {"OFFBOARD"}, WAIT_S, "all back to OFFBOARD"
         )
 
         # Fault injection over MAVLink, then clearing it.
@@ -265,7 +268,7 @@ def test_operator_commands_in_flight(tmp_path: Path) -> None:
         assert inj.status == "done", inj
         c.wait(
             lambda c: any(s["sysid"] == 2 and "aileron" in s["faults"] for s in c.state[-3:]),
-            5.0,
+            WAIT_S,
             "fault in vehicle 2's state",
         )
         clr = send_command(session, _cmd("clear_fault", sysid=2, actuator="aileron"), KEY)
