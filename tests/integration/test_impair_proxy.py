@@ -27,8 +27,13 @@ PROXY = ROOT / "tools" / "impair_proxy.py"
 N_PACKETS = 400
 SPACING_S = 0.002
 PACKET = struct.Struct("<Id")  # sequence number, wall_s() at sending
-DRAIN_DEADLINE_S = 30.0
+DRAIN_DEADLINE_S = 60.0
 """Bounded wait for the last expected packet (costs nothing when they all arrive)."""
+PROXY_DURATION_S = 120.0
+"""The proxy's own bound (``--duration``), well past the drain deadline: the test stops
+it with SIGINT; were it to stop first, the packets still due would be lost."""
+WINDOW = 32
+"""Most packets in flight at once: far below what a loopback UDP receive buffer holds."""
 
 
 def _udp() -> socket.socket:
@@ -40,7 +45,7 @@ def _udp() -> socket.socket:
 
 def _start(target_port: int, *flags: str, stats: Path | None = None) -> subprocess.Popen[str]:
     cmd = [sys.executable, str(PROXY), "--listen", "127.0.0.1:0"]
-    cmd += ["--target", f"127.0.0.1:{target_port}", "--duration", "30", *flags]
+    cmd += ["--target", f"127.0.0.1:{target_port}", "--duration", str(PROXY_DURATION_S), *flags]
     if stats is not None:
         cmd += ["--stats-json", str(stats)]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -137,11 +142,22 @@ def _exchange(
             seq, sent = PACKET.unpack(data)
             round_trip.setdefault(seq, wall_s() - sent)
 
+    def in_flight(seq: int) -> int:
+        """Packets before ``seq`` the model keeps that have not come back yet."""
+        up = sum(1 for s in expect_up if s < seq and s not in one_way)
+        both = sum(1 for s in expect_both if s < seq and s not in round_trip)
+        return max(up, both)
+
+    deadline = wall_s() + DRAIN_DEADLINE_S
     for seq in range(N_PACKETS):
+        # Flow control: a starved proxy or test must not overflow a socket's receive
+        # buffer (a kernel drop is not the model's); bounded by the drain deadline.
+        while in_flight(seq) >= WINDOW and wall_s() < deadline:
+            pump()
+            wall_sleep_s(0.001)
         client.sendto(PACKET.pack(seq, wall_s()), ("127.0.0.1", proxy_port))
         pump()
         wall_sleep_s(SPACING_S)
-    deadline = wall_s() + DRAIN_DEADLINE_S
     while wall_s() < deadline and not (
         expect_up <= set(one_way) and expect_both <= set(round_trip)
     ):
