@@ -8,7 +8,6 @@ offboard ``start()`` needs a COMMAND_ACK (ACCEPTED) to DO_SET_MODE.
 from __future__ import annotations
 
 import math
-import socket
 from collections.abc import Callable
 from typing import Any
 
@@ -18,6 +17,8 @@ OFFBOARD_MAIN_MODE = 7
 """mavsdk Telemetry.FlightMode.OFFBOARD."""
 HOME_LAT_DEG = 47.397742
 """The vehicles' default home (PX4 SITL's)."""
+GCS_SYSID = 245
+"""MAVSDK's own sysid in these tests (not 255, which our MavClient uses)."""
 
 
 def wait_until(cond: Callable[[], Any], timeout_s: float, poll_s: float = 0.1) -> bool:
@@ -28,27 +29,6 @@ def wait_until(cond: Callable[[], Any], timeout_s: float, poll_s: float = 0.1) -
             return True
         wall_sleep_s(poll_s)
     return bool(cond())
-
-
-def recv_burst(sock: socket.socket, first_timeout_s: float = 3.0) -> list[bytes]:
-    """Datagrams of one burst: wait for the first, then take what follows within 0.3 s."""
-    sock.settimeout(first_timeout_s)
-    out: list[bytes] = []
-    try:
-        out.append(sock.recv(65535))
-        sock.settimeout(0.3)
-        while True:
-            out.append(sock.recv(65535))
-    except TimeoutError:
-        pass
-    return out
-
-
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def start_offboard(system: Any, speed_mps: float, turn_dps: float) -> tuple[Any, Any]:
@@ -73,21 +53,30 @@ def start_offboard(system: Any, speed_mps: float, turn_dps: float) -> tuple[Any,
     return telemetry, offboard
 
 
-def flown_turn_dps(telemetry: Any, settle_s: float, window_s: float) -> tuple[float, list[float]]:
+def flown_turn_dps(
+    telemetry: Any, settle_s: float, window_s: float, timeout_s: float = 60.0
+) -> tuple[float, list[float]]:
     """The turn rate flown over ``window_s`` after ``settle_s``, and the airspeeds seen.
 
-    The rate is timed by the vehicle's own clock (ATTITUDE time_boot_ms), so
-    the wall clock's jitter under load does not enter it.
+    Both spans are the vehicle's own time (ATTITUDE time_boot_ms): a loaded
+    machine that slows the vehicle down, or the test, changes neither what
+    is measured nor how long the vehicle had to settle (bounded by ``timeout_s``).
     """
-    wall_sleep_s(settle_s)
+
+    def vehicle_s() -> float:
+        return float(telemetry.attitude_euler().timestamp_us) / 1e6
+
+    start_s = vehicle_s()
+    assert wait_until(lambda: vehicle_s() >= start_s + settle_s, timeout_s), "vehicle stalled"
     yaw0 = telemetry.heading().heading_deg
-    t0 = telemetry.attitude_euler().timestamp_us
-    speeds = []
-    for _ in range(max(1, round(window_s / 0.2))):
-        wall_sleep_s(0.2)
+    t0 = vehicle_s()
+    speeds: list[float] = []
+
+    def sample() -> bool:
         speeds.append(telemetry.fixedwing_metrics().airspeed_m_s)
+        return vehicle_s() >= t0 + window_s
+
+    assert wait_until(sample, timeout_s, poll_s=0.2), "vehicle stalled"
     yaw1 = telemetry.heading().heading_deg
-    t1 = telemetry.attitude_euler().timestamp_us
-    dt_s = (t1 - t0) / 1e6
-    assert dt_s > 0.5 * window_s, dt_s
+    dt_s = vehicle_s() - t0
     return ((yaw1 - yaw0 + 180.0) % 360.0 - 180.0) / dt_s, speeds
