@@ -93,8 +93,15 @@ def make_fleet(
     *,
     weather: Weather | None = None,
     jsbsim: JsbsimOptions | None = None,
+    vehicle_keys: Sequence[int] | None = None,
 ) -> Fleet | MixedFleet:
     """The fleet of ``initial`` vehicles on ``airframe``: one name for all, or one per vehicle.
+
+    ``vehicle_keys`` (one int per vehicle, e.g. its MAVLink sysid) key each
+    vehicle's turbulence stream: vehicle k draws from
+    ``default_rng([weather.seed, key_k])``, so that a vehicle flies the same
+    air whichever process hosts it and with whom (None: the keys 0..n-1 of
+    this fleet's own order).
 
     Vehicles on the same airframe form one batched fleet; several airframes
     give a :class:`~sim_vehicle.dynamics.mixed_fleet.MixedFleet` over them.
@@ -105,6 +112,8 @@ def make_fleet(
     names = [airframe] * len(initial) if isinstance(airframe, str) else list(airframe)
     if len(names) != len(initial):
         raise AirframeError(f"{len(names)} airframes for {len(initial)} vehicles")
+    if vehicle_keys is not None and len(vehicle_keys) != len(initial):
+        raise AirframeError(f"{len(vehicle_keys)} vehicle keys for {len(initial)} vehicles")
     specs = [check_airframe(name) for name in names]
     groups: dict[str, list[int]] = {}
     for i, spec in enumerate(specs):
@@ -115,7 +124,17 @@ def make_fleet(
         if jsbsim is not None:
             raise AirframeError("JSBSim options given for the 'linear' airframe")
     fleets = [
-        (_single(config, [initial[i] for i in members], name, weather, jsbsim), members)
+        (
+            _single(
+                config,
+                [initial[i] for i in members],
+                name,
+                weather,
+                jsbsim,
+                None if vehicle_keys is None else [vehicle_keys[i] for i in members],
+            ),
+            members,
+        )
         for name, members in groups.items()
     ]
     if len(fleets) == 1:
@@ -131,6 +150,7 @@ def _single(
     name: str,
     weather: Weather | None,
     jsbsim: JsbsimOptions | None,
+    keys: Sequence[int] | None,
 ) -> Fleet:
     from sim_vehicle.dynamics.fleet import Fleet
 
@@ -141,5 +161,10 @@ def _single(
 
     assert spec.model is not None
     return JsbsimFleet(
-        config, initial, spec.model, weather=weather, options=jsbsim or JsbsimOptions()
+        config,
+        initial,
+        spec.model,
+        weather=weather,
+        options=jsbsim or JsbsimOptions(),
+        vehicle_keys=keys,
     )

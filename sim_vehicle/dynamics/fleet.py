@@ -665,6 +665,11 @@ class Fleet:
         """The airframe name: "linear" (the paper's model) or "jsbsim:MODEL"."""
         return "linear"
 
+    def airframe_of(self, i: int) -> str:
+        """The airframe name of vehicle ``i`` (every vehicle of this fleet flies the same)."""
+        self._index(i)
+        return self.airframe
+
     @property
     def speed_range_mps(self) -> tuple[float, float]:
         """(lowest, highest) speed command, m/s (setpoints are limited to it)."""
@@ -689,6 +694,12 @@ class Fleet:
     def climb_mps(self) -> NDArray[np.float64]:
         """(n,) rate of climb, m/s (0: the linear airframe flies at constant altitude)."""
         return self._ro(np.zeros(self.n))
+
+    @property
+    def throttle_norm(self) -> NDArray[np.float64]:
+        """(n,) throttle shown 0..1: the linear model has no absolute throttle, so 0.5 plus
+        the perturbation over its half range (0.5), as VFR_HUD reports it."""
+        return self._ro(np.clip(0.5 + self._actuator[:, 1], 0.0, 1.0))
 
     @property
     def mrac_gain_norm(self) -> NDArray[np.float64]:

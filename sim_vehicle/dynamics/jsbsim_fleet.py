@@ -191,6 +191,7 @@ class JsbsimFleet(Fleet):
         *,
         weather: Weather | None = None,
         options: JsbsimOptions | None = None,
+        vehicle_keys: Sequence[int] | None = None,
     ) -> None:
         self.options = JsbsimOptions() if options is None else options
         self.weather = weather
@@ -227,7 +228,7 @@ class JsbsimFleet(Fleet):
         self._fused[_U, _X] = 0.0
         self._fused[_XM, _XM] = self._design.am.T
         # Per-vehicle JSBSim executives, each at its own trim (speed, altitude), heading.
-        seeds = default_rng(0 if weather is None else weather.seed).integers(0, 2**31 - 1, n)
+        seeds = self._turbulence_seeds(weather, n, vehicle_keys)
         self._aircraft: list[jm.JsbsimAircraft] = []
         for k, s0 in enumerate(initial):
             speed = config.trim_speed_mps if s0.speed_mps is None else float(s0.speed_mps)
@@ -268,6 +269,20 @@ class JsbsimFleet(Fleet):
             own = np.array([tp_k.elevator_rad, tp_k.throttle, tp_k.aileron_rad, tp_k.rudder_rad])
             self._actuator[k] = own - self._trim_u
             self._command[k] = self._actuator[k]
+
+    @staticmethod
+    def _turbulence_seeds(
+        weather: Weather | None, n: int, keys: Sequence[int] | None
+    ) -> list[int]:
+        """JSBSim's random seed per vehicle: from ``default_rng([seed, key])`` for each key
+        (a vehicle's air does not depend on who else the fleet holds), else vehicle k of
+        ``default_rng(seed)``'s first n draws."""
+        seed = 0 if weather is None else weather.seed
+        if keys is None:
+            return [int(v) for v in default_rng(seed).integers(0, 2**31 - 1, n)]
+        if len(keys) != n:
+            raise AirframeError(f"{len(keys)} vehicle keys for {n} vehicles")
+        return [int(default_rng([seed, int(k)]).integers(0, 2**31 - 1)) for k in keys]
 
     # -- airframe hooks -------------------------------------------------------------------------
 

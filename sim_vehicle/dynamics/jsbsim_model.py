@@ -622,6 +622,33 @@ def linearise(
     )
 
 
+CRUISE_MPS: dict[str, float] = {"small-uav": 25.0}
+"""Cruise airspeed of this package's models, m/s (small-uav: the Aerosonde's, Beard &
+McLain 2012 App. E; it trims from about 15 to 39 m/s at 100 m)."""
+_CRUISE_PROBES_MPS = (25.0, 50.0, 35.0, 70.0, 20.0, 100.0, 15.0, 150.0)
+
+
+@functools.lru_cache(maxsize=16)
+def cruise_speed_mps(model: str, altitude_m: float) -> float:
+    """The airspeed ``model`` flies at unless told: :data:`CRUISE_MPS`, else the middle
+    (whole m/s) of the range it trims in around the first of a few probes that trims.
+
+    AirframeError if none trims.
+    """
+    if model in CRUISE_MPS:
+        return CRUISE_MPS[model]
+    for probe in _CRUISE_PROBES_MPS:
+        try:
+            trim(model, probe, altitude_m)
+        except AirframeError:
+            continue
+        from sim_vehicle.dynamics.jsbsim_fleet import flyable_speeds
+
+        low, high = flyable_speeds(model, altitude_m, probe)
+        return float(round(0.5 * (low + high)))
+    raise AirframeError(f"{model}: trims at none of {list(_CRUISE_PROBES_MPS)} m/s")
+
+
 def trim_range(
     model: str, altitude_m: float, speeds_mps: Sequence[float]
 ) -> list[tuple[float, TrimPoint | str]]:

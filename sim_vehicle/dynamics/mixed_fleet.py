@@ -43,6 +43,7 @@ _ARRAYS = (
     "velocity_north_mps",
     "velocity_east_mps",
     "climb_mps",
+    "throttle_norm",
     "mrac_gain_norm",
     "mrac_error_norm",
 )
@@ -146,6 +147,16 @@ class MixedFleet:
         """The airframe name of vehicle ``i``."""
         fleet, _ = self._to(i)
         return fleet.airframe
+
+    def fleet_of(self, i: int) -> tuple[Fleet, int]:
+        """The single-airframe fleet that flies vehicle ``i``, and its index there."""
+        return self._to(i)
+
+    @property
+    def speed_range_mps(self) -> tuple[float, float]:
+        """(lowest, highest) speed every group can be commanded (the ranges' intersection)."""
+        ranges = [fleet.speed_range_mps for fleet, _ in self.groups]
+        return (max(lo for lo, _ in ranges), min(hi for _, hi in ranges))
 
     def step(self) -> None:
         """Advance every group by ``dt_s``."""
