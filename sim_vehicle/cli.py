@@ -6,10 +6,16 @@ Usable alone with MAVProxy, MAVSDK or QGroundControl::
     sim-vehicle --sysid 2 --listen 127.0.0.1:0 --lockstep # a lockstep participant
     sim-vehicle --sysid 1 --listen 0.0.0.0:14540 --allow-remote  # QGroundControl elsewhere
     sim-vehicle --vehicle 1:0,0,0 --vehicle 2:-100,-100,0 --lockstep  # two in one process
+    sim-vehicle --sysid 1 --airframe jsbsim:small-uav --speed 25 --out 127.0.0.1:14550
+
+``--airframe linear|jsbsim:MODEL`` picks the plant of every hosted vehicle
+(the paper's linear model by default; ``--vehicle ...@AIRFRAME`` for one, a
+config file's ``airframe`` key otherwise); JSBSim airframes take ``[jsbsim]``
+and ``[weather]`` from the config file.
 
 ``--listen`` binds a port and answers whoever talks to it; the first line on
 stdout is always ``sim-vehicle <sysid> listening on HOST:PORT``. With
-repeated ``--vehicle SYSID:NORTH,EAST,HEADING_DEG[,SPEED]`` one process hosts
+repeated ``--vehicle SYSID:NORTH,EAST,HEADING_DEG[,SPEED][@AIRFRAME]`` one process hosts
 several vehicles on one batched fleet, each with its own socket, params,
 mode and failsafe; one "listening" line per vehicle comes first, in order.
 Bad arguments give one line on stderr and exit code 2; SIGINT/SIGTERM end it
@@ -40,7 +46,16 @@ from mavlayer.keyfile import KeyFileError, load_key_file
 from mavlayer.profile import ACTUATOR_NAMES, MAX_VEHICLE_SYSID, VEHICLE_COMPID
 from mavlayer.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
 from sim_vehicle import __version__
+from sim_vehicle.dynamics.airframe import (
+    LINEAR,
+    AirframeError,
+    check_airframe,
+    make_fleet,
+    parse_airframe,
+)
 from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
+from sim_vehicle.dynamics.mixed_fleet import MixedFleet
+from sim_vehicle.dynamics.weather import Weather
 from sim_vehicle.endpoint.host import VehicleHost
 from sim_vehicle.endpoint.lockstep import LOCKSTEP_WAIT_S
 from sim_vehicle.endpoint.loops import run_lockstep, run_realtime
@@ -61,6 +76,14 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
+def _airframe_name(text: str) -> str:
+    """An airframe name checked (the model exists) and normalised; argparse's ``type``."""
+    try:
+        return check_airframe(text).name
+    except AirframeError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``sim-vehicle`` argument parser."""
     p = _Parser(prog="sim-vehicle", description=__doc__.splitlines()[0])
@@ -72,8 +95,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--vehicle",
         action="append",
         default=[],
-        metavar="SYSID:NORTH,EAST,HEADING_DEG[,SPEED]",
+        metavar="SYSID:NORTH,EAST,HEADING_DEG[,SPEED][@AIRFRAME]",
         help="host this vehicle (repeatable; instead of --sysid/--north/--east/--heading/--speed)",
+    )
+    p.add_argument(
+        "--airframe",
+        type=_airframe_name,
+        default=None,
+        metavar="NAME",
+        help="linear (the paper's model, default) or jsbsim:MODEL (jsbsim:small-uav, ...)",
     )
     p.add_argument(
         "--listen",
@@ -108,7 +138,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="hosting several: step without a vehicle whose GCS is silent this long (wall s)",
     )
-    p.add_argument("--config", default=None, help="TOML: [vehicle], [params], [[fault]]")
+    p.add_argument(
+        "--config",
+        default=None,
+        help="TOML: [vehicle], [params], [[fault]], airframe, [jsbsim], [weather]",
+    )
     p.add_argument("--duration", type=float, default=None, help="stop after S simulated s")
     p.add_argument(
         "--orphan-timeout",
@@ -141,12 +175,19 @@ def parse_fault(text: str) -> FaultSpec:
 
 
 def parse_vehicle(text: str) -> VehicleStart:
-    """Parse ``SYSID:NORTH,EAST,HEADING_DEG[,SPEED]`` (``--vehicle``)."""
+    """Parse ``SYSID:NORTH,EAST,HEADING_DEG[,SPEED][@AIRFRAME]`` (``--vehicle``)."""
     where = f"--vehicle {text!r}"
     sysid_text, sep, rest = text.partition(":")
+    rest, at, airframe_text = rest.partition("@")
     values = rest.split(",")
     if not sep or len(values) not in (3, 4):
-        raise UsageError(f"{where}: expected SYSID:NORTH,EAST,HEADING_DEG[,SPEED]")
+        raise UsageError(f"{where}: expected SYSID:NORTH,EAST,HEADING_DEG[,SPEED][@AIRFRAME]")
+    airframe = None
+    if at:
+        try:
+            airframe = check_airframe(airframe_text).name
+        except AirframeError as exc:
+            raise UsageError(f"{where}: {exc}") from None
     try:
         sysid = int(sysid_text)
         north, east, heading = (float(v) for v in values[:3])
@@ -155,7 +196,7 @@ def parse_vehicle(text: str) -> VehicleStart:
         raise UsageError(f"{where}: sysid must be an integer, the rest numbers") from None
     if not all(math.isfinite(v) for v in (north, east, heading)):
         raise UsageError(f"{where}: start values must be finite")
-    return VehicleStart(sysid, north, east, heading, speed)
+    return VehicleStart(sysid, north, east, heading, speed, airframe)
 
 
 def _fault(name: str, stuck: object, at: object, where: str) -> FaultSpec:
@@ -195,6 +236,95 @@ class FileConfig:
     """Initial parameter values, by MAVLink name."""
     faults: tuple[FaultSpec, ...]
     """Timed faults."""
+    airframe: str | None = None
+    """``airframe = "NAME"``: every vehicle's airframe without another (None: linear)."""
+    airframes: dict[int, str] | None = None
+    """``[airframe]`` table: airframe by sysid (key ``default`` for the others)."""
+    jsbsim: dict[str, Any] | None = None
+    """``[jsbsim]``: JsbsimOptions fields (None: the airframe's defaults)."""
+    weather: dict[str, Any] | None = None
+    """``[weather]``: Weather fields, its seed included (None: still air)."""
+
+
+_WEATHER_KEYS = {
+    "wind_north_mps": float,
+    "wind_east_mps": float,
+    "wind_down_mps": float,
+    "turbulence": str,
+    "turbulence_wind_20ft_mps": float,
+    "turbulence_severity": int,
+    "seed": int,
+}
+"""``[weather]`` keys (the Weather fields) and their TOML types."""
+_JSBSIM_KEYS = {
+    "home_height_m": float,
+    "substeps": int,
+    "altitude_p_rad_per_m": float,
+    "altitude_d_rad_per_mps": float,
+    "altitude_i_rad_per_m_s": float,
+    "max_pitch_ref_rad": float,
+    "mrac_gamma": float,
+    "mrac_dead_zone": float,
+    "speed_range_mps": tuple,
+}
+"""``[jsbsim]`` keys (the JsbsimOptions fields, tests/unit check) and their TOML types."""
+
+
+def _typed_table(table: object, keys: dict[str, type], where: str) -> dict[str, Any]:
+    """A TOML table checked against ``keys`` (name -> float/int/str/tuple of 2 numbers)."""
+    if not isinstance(table, dict):
+        raise UsageError(f"{where} must be a table")
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        kind = keys.get(key)
+        if kind is None:
+            raise UsageError(f"{where}: unknown key {key} (expected one of {', '.join(keys)})")
+        number = isinstance(value, int | float) and not isinstance(value, bool)
+        if kind is float and number:
+            out[key] = float(value)
+        elif (kind is int and isinstance(value, int) and not isinstance(value, bool)) or (
+            kind is str and isinstance(value, str)
+        ):
+            out[key] = value
+        elif (
+            kind is tuple
+            and isinstance(value, list)
+            and len(value) == 2
+            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+        ):
+            out[key] = (float(value[0]), float(value[1]))
+        else:
+            raise UsageError(f"{where}.{key} has the wrong type")
+    return out
+
+
+def _airframe_key(value: object, where: str) -> tuple[str | None, dict[int, str] | None]:
+    """The config file's ``airframe``: one name, or a table of names by sysid."""
+
+    def name(text: object, key: str) -> str:
+        if not isinstance(text, str):
+            raise UsageError(f"{where}: {key} must be a string")
+        try:
+            return check_airframe(text).name
+        except AirframeError as exc:
+            raise UsageError(f"{where}: {key}: {exc}") from None
+
+    if isinstance(value, str):
+        return name(value, "airframe"), None
+    if not isinstance(value, dict):
+        raise UsageError(f"{where}: airframe must be a string or a table by sysid")
+    default = None
+    by_sysid: dict[int, str] = {}
+    for key, text in value.items():
+        if key == "default":
+            default = name(text, "airframe.default")
+            continue
+        try:
+            sysid = int(key)
+        except ValueError:
+            raise UsageError(f"{where}: airframe.{key}: keys are sysids or 'default'") from None
+        by_sysid[sysid] = name(text, f"airframe.{key}")
+    return default, by_sysid
 
 
 def load_config(path: str) -> FileConfig:
@@ -205,7 +335,7 @@ def load_config(path: str) -> FileConfig:
         raise UsageError(f"--config {path}: {exc.strerror}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise UsageError(f"--config {path}: not valid TOML: {exc}") from None
-    unknown = set(data) - {"vehicle", "params", "fault"}
+    unknown = set(data) - {"vehicle", "params", "fault", "airframe", "jsbsim", "weather"}
     if unknown:
         raise UsageError(f"--config {path}: unknown section(s) {sorted(unknown)}")
     vehicle = data.get("vehicle", {})
@@ -239,7 +369,27 @@ def load_config(path: str) -> FileConfig:
         if sysid is not None and (isinstance(sysid, bool) or not isinstance(sysid, int)):
             raise UsageError(f"{where}: sysid must be an integer")
         faults.append(replace(spec, sysid=sysid))
-    return FileConfig(dict(vehicle), {k: float(v) for k, v in params.items()}, tuple(faults))
+    where = f"--config {path}"
+    airframe, airframes = (
+        _airframe_key(data["airframe"], where) if "airframe" in data else (None, None)
+    )
+    jsbsim = (
+        _typed_table(data["jsbsim"], _JSBSIM_KEYS, f"{where}: jsbsim") if "jsbsim" in data else None
+    )
+    weather = (
+        _typed_table(data["weather"], _WEATHER_KEYS, f"{where}: weather")
+        if "weather" in data
+        else None
+    )
+    return FileConfig(
+        dict(vehicle),
+        {k: float(v) for k, v in params.items()},
+        tuple(faults),
+        airframe=airframe,
+        airframes=airframes,
+        jsbsim=jsbsim,
+        weather=weather,
+    )
 
 
 class _StopRequestedError(Exception):
@@ -366,7 +516,72 @@ def parse_launch(argv: Sequence[str] | None = None) -> VehicleLaunch:
         duration_s=args.duration,
         orphan_timeout_s=orphan,
         verbose=args.verbose,
+        airframe=args.airframe,
     )
+
+
+def _airframes(launch: VehicleLaunch, file_cfg: FileConfig) -> list[str]:
+    """Each hosted vehicle's airframe: its ``@AIRFRAME``, else ``--airframe``, else the config
+    file's for its sysid, else the file's default, else linear."""
+    by_sysid = file_cfg.airframes or {}
+    return [
+        v.airframe or launch.airframe or by_sysid.get(v.sysid) or file_cfg.airframe or LINEAR
+        for v in launch.vehicles
+    ]
+
+
+def _fleet_settings(file_cfg: FileConfig) -> tuple[Any, Weather | None]:
+    """The config file's ``[jsbsim]`` (JsbsimOptions) and ``[weather]``, checked."""
+    jsbsim = None
+    if file_cfg.jsbsim is not None:
+        from sim_vehicle.dynamics.jsbsim_fleet import JsbsimOptions
+
+        try:
+            jsbsim = JsbsimOptions(**file_cfg.jsbsim)
+        except ValueError as exc:
+            raise UsageError(f"jsbsim config: {exc}") from None
+    weather = None
+    if file_cfg.weather is not None:
+        try:
+            weather = Weather(**file_cfg.weather)
+        except ValueError as exc:
+            raise UsageError(f"weather config: {exc}") from None
+    return jsbsim, weather
+
+
+def _trim_for_airframes(
+    config: VehicleConfig, airframes: Sequence[str], file_cfg: FileConfig, jsbsim: Any
+) -> VehicleConfig:
+    """A JSBSim airframe flies at its model's cruise speed unless the config file sets the
+    trim speed (the default trim, 10 m/s, is the paper's; small-uav cannot fly it)."""
+    models = [parse_airframe(a).model for a in airframes if a != LINEAR]
+    if "trim_speed_mps" in file_cfg.vehicle or not models:
+        return config
+    from sim_vehicle.dynamics.jsbsim_fleet import JsbsimOptions
+    from sim_vehicle.dynamics.jsbsim_model import cruise_speed_mps
+
+    home_m = (jsbsim or JsbsimOptions()).home_height_m
+    assert models[0] is not None
+    return replace(config, trim_speed_mps=cruise_speed_mps(models[0], home_m))
+
+
+def _members(fleet: Fleet | MixedFleet) -> list[Fleet]:
+    """The single-airframe fleet that flies each vehicle (the fleet itself unless mixed)."""
+    if isinstance(fleet, MixedFleet):
+        return [fleet.fleet_of(i)[0] for i in range(fleet.n)]
+    return [fleet] * fleet.n
+
+
+def _airframe_params(member: Fleet) -> dict[str, float]:
+    """Parameters a JSBSim airframe sets itself: its speed range and its MRAC gain."""
+    if member.airframe == LINEAR:
+        return {}
+    lo, hi = member.speed_range_mps
+    return {
+        "FW_AIRSPD_MIN": lo,
+        "FW_AIRSPD_MAX": hi,
+        "FTC_ADAPT_GAIN": member.config.mrac_gamma,
+    }
 
 
 def _setup(launch: VehicleLaunch) -> tuple[VehicleHost, list[UdpEndpoint]]:
@@ -391,12 +606,6 @@ def _setup(launch: VehicleLaunch) -> tuple[VehicleHost, list[UdpEndpoint]]:
             config = replace(config, adaptive=False)
     except (TypeError, ValueError) as exc:
         raise UsageError(f"vehicle config: {exc}") from None
-    lo, hi = config.min_speed_factor, config.max_speed_factor
-    for spec in specs:
-        if spec.speed_mps is not None and not (
-            lo * config.trim_speed_mps <= spec.speed_mps <= hi * config.trim_speed_mps
-        ):
-            raise UsageError(f"--speed must be within the airframe's {lo:g}..{hi:g} x trim speed")
     initial = [
         InitialState(
             north_m=v.north_m,
@@ -406,14 +615,35 @@ def _setup(launch: VehicleLaunch) -> tuple[VehicleHost, list[UdpEndpoint]]:
         )
         for v in specs
     ]
+    airframes = _airframes(launch, file_cfg)
+    jsbsim, weather = _fleet_settings(file_cfg)
+    if all(a == LINEAR for a in airframes):
+        # As in a mixed fleet, the linear airframe flies in still air and has no JSBSim
+        # options: a run's shared config file may carry both for its JSBSim processes.
+        if weather is not None and not weather.calm:
+            logger.warning("[weather] ignored: the linear airframe flies in still air")
+        jsbsim = weather = None
+    try:
+        config = _trim_for_airframes(config, airframes, file_cfg, jsbsim)
+        fleet = make_fleet(
+            config, initial, airframes, weather=weather, jsbsim=jsbsim, vehicle_keys=sysids
+        )
+    except (AirframeError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    lo, hi = fleet.speed_range_mps
+    for spec in specs:
+        if spec.speed_mps is not None and not lo <= spec.speed_mps <= hi:
+            raise UsageError(f"--speed must be within the airframe's {lo:g}..{hi:g} m/s")
     overrides = dict(file_cfg.params)
     if not launch.ftc:
         overrides["FTC_MRAC_EN"] = 0.0
     try:
         # One table per vehicle: params, modes and failsafes stay per vehicle.
-        params = [params_for_config(config, overrides) for _ in specs]
-        fleet = Fleet(config, initial)
-    except (ParamError, ValueError) as exc:
+        params = [
+            params_for_config(config, {**_airframe_params(member), **overrides})
+            for member in _members(fleet)
+        ]
+    except ParamError as exc:
         raise UsageError(str(exc)) from None
     host_holder: list[VehicleHost] = []
 
@@ -448,7 +678,7 @@ def _setup(launch: VehicleLaunch) -> tuple[VehicleHost, list[UdpEndpoint]]:
         [VehicleIdentity(sysid, home.lat_deg, home.lon_deg, home.alt_m) for sysid in sysids],
         params=params,
         codecs=codecs,
-        speed_bounds_mps=(lo * config.trim_speed_mps, hi * config.trim_speed_mps),
+        speed_bounds_mps=(lo, hi),
         max_bank_rad=config.max_bank_rad,
         adopt_first_lockstep=True,  # a restarted vehicle rejoins its run at the run's time
     )

@@ -47,7 +47,8 @@ def traffic_command() -> list[str]:
 
 @dataclass(frozen=True)
 class VehicleStart:
-    """One hosted vehicle and where it starts: ``SYSID:NORTH,EAST,HEADING_DEG[,SPEED]``."""
+    """One hosted vehicle, where it starts and on what:
+    ``SYSID:NORTH,EAST,HEADING_DEG[,SPEED][@AIRFRAME]``."""
 
     sysid: int
     """MAVLink system id, 1..250."""
@@ -59,6 +60,8 @@ class VehicleStart:
     """Start heading, degrees from north toward east."""
     speed_mps: float | None = None
     """Start airspeed, m/s (None: trim)."""
+    airframe: str | None = None
+    """Its own airframe, ``linear`` or ``jsbsim:MODEL`` (None: the launch's ``airframe``)."""
 
 
 @dataclass(frozen=True)
@@ -112,6 +115,9 @@ class VehicleLaunch:
     """Exit after this much wall time without any GCS datagram, s (None: never)."""
     verbose: int = 0
     """Log verbosity (``-v`` count)."""
+    airframe: str | None = None
+    """Airframe of every hosted vehicle without its own (``--airframe``; None: the config
+    file's ``airframe``, else ``linear``)."""
 
 
 def _float(value: float) -> str:
@@ -134,9 +140,11 @@ def fault_arg(fault: FaultSpec) -> str:
 
 
 def vehicle_arg(start: VehicleStart) -> str:
-    """``SYSID:NORTH,EAST,HEADING_DEG[,SPEED]``."""
+    """``SYSID:NORTH,EAST,HEADING_DEG[,SPEED][@AIRFRAME]``."""
     text = f"{start.sysid}:{start.north_m!r},{start.east_m!r},{start.heading_deg!r}"
-    return text if start.speed_mps is None else f"{text},{start.speed_mps!r}"
+    if start.speed_mps is not None:
+        text = f"{text},{start.speed_mps!r}"
+    return text if start.airframe is None else f"{text}@{start.airframe}"
 
 
 def vehicle_argv(launch: VehicleLaunch, command: Sequence[str] | None = None) -> list[str]:
@@ -144,7 +152,8 @@ def vehicle_argv(launch: VehicleLaunch, command: Sequence[str] | None = None) ->
     if not launch.vehicles:
         raise ValueError("a vehicle launch needs at least one vehicle")
     argv = list(command if command is not None else sim_vehicle_command())
-    single = len(launch.vehicles) == 1
+    # One vehicle without its own airframe: the single-vehicle flags; else one --vehicle each.
+    single = len(launch.vehicles) == 1 and launch.vehicles[0].airframe is None
     if single:
         argv += ["--sysid", str(launch.vehicles[0].sysid)]
     for addr in launch.listen:
@@ -158,6 +167,8 @@ def vehicle_argv(launch: VehicleLaunch, command: Sequence[str] | None = None) ->
     else:
         argv += [f"--vehicle={vehicle_arg(s)}" for s in launch.vehicles]
     argv += [f"--out={_address(o)}" for o in launch.outs]
+    if launch.airframe is not None:
+        argv.append(f"--airframe={launch.airframe}")
     if launch.allow_remote:
         argv.append("--allow-remote")
     if launch.lockstep:

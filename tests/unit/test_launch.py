@@ -35,9 +35,13 @@ SINGLE = VehicleLaunch(
     listen=(("127.0.0.1", 0),),
 )
 EVERYTHING = VehicleLaunch(
-    vehicles=(VehicleStart(1, 0.0, 0.0, 0.0, 10.0), VehicleStart(2, -100.0, -100.0, 90.0)),
+    vehicles=(
+        VehicleStart(1, 0.0, 0.0, 0.0, 10.0),
+        VehicleStart(2, -100.0, -100.0, 90.0, None, "jsbsim:small-uav"),
+        VehicleStart(3, -100.0, 100.0, 90.0, 25.0, "linear"),
+    ),
     home=Home(47.5, 8.25, 400.0),
-    listen=(("127.0.0.1", 40001), ("127.0.0.1", 40002)),
+    listen=(("127.0.0.1", 40001), ("127.0.0.1", 40002), ("127.0.0.1", 40003)),
     outs=(("127.0.0.1", 14550), ("127.0.0.1", 14551)),
     allow_remote=True,
     lockstep=True,
@@ -49,6 +53,10 @@ EVERYTHING = VehicleLaunch(
     duration_s=30.0,
     orphan_timeout_s=5.0,
     verbose=2,
+    airframe="jsbsim:c172p",
+)
+ONE_WITH_ITS_OWN_AIRFRAME = VehicleLaunch(
+    vehicles=(VehicleStart(4, 1.0, 2.0, 3.0, 25.0, "jsbsim:small-uav"),),
 )
 
 
@@ -67,7 +75,11 @@ def _same(a: object, b: object) -> None:
             assert x == y, f.name
 
 
-@pytest.mark.parametrize("launch", [SINGLE, EVERYTHING], ids=["single", "everything"])
+@pytest.mark.parametrize(
+    "launch",
+    [SINGLE, EVERYTHING, ONE_WITH_ITS_OWN_AIRFRAME],
+    ids=["single", "everything", "one-with-its-own-airframe"],
+)
 def test_vehicle_launch_round_trips_through_the_real_parser(launch: VehicleLaunch) -> None:
     argv = vehicle_argv(launch, command=[])
     _same(cli.parse_launch(argv), launch)
@@ -79,6 +91,13 @@ def test_every_vehicle_launch_field_reaches_the_command_line() -> None:
     unchanged = [f.name for f in fields(VehicleLaunch) if f.name != "vehicles"]
     unchanged = [n for n in unchanged if getattr(EVERYTHING, n) == getattr(defaults, n)]
     assert unchanged == []
+
+
+def test_vehicle_start_fields_all_reach_the_command_line() -> None:
+    """Every VehicleStart field is set (not default) on some vehicle of EVERYTHING."""
+    defaults = VehicleStart(1)
+    for f in fields(VehicleStart):
+        assert any(getattr(v, f.name) != getattr(defaults, f.name) for v in EVERYTHING.vehicles)
 
 
 def test_a_negative_start_cannot_read_as_an_option() -> None:
