@@ -1,7 +1,8 @@
 """A scenario flown entirely in-process: vehicle physics + FormationController, no MAVLink.
 
 The vehicles are a :class:`sim_vehicle.dynamics.fleet.Fleet` (the paper's aircraft,
-MRAC and faults, stepped at its inner rate) or, for fast tests of the outer
+MRAC and faults, stepped at its inner rate; on the scenario's airframes, e.g.
+JSBSim's, through :func:`sim_vehicle.dynamics.airframe.make_fleet`) or, for fast tests of the outer
 loop alone, a :class:`UnicycleFleet` (eq 1 kinematics that follow the
 commands exactly or through first-order lags). The manager ticks at
 ``outer_loop.rate_hz`` (20 Hz by default): read every state, fly the traffic,
@@ -26,7 +27,7 @@ from mavform.laws.controller import ControllerOutput, FormationController
 from mavform.laws.signals import Obstacle, VehicleState
 from mavform.outputs.files import TimeseriesRow
 from mavform.outputs.metrics import compute_metrics
-from mavform.running.vehicles import vehicle_config
+from mavform.running.vehicles import check_airframes, fleet_settings, uses_jsbsim, vehicle_config
 from mavform.scenario.loader import Scenario
 from mavlayer.clock import SYSTEM_CLOCK, MonotonicClock
 from mavlayer.errors import MavformError
@@ -149,13 +150,29 @@ def make_vehicles(scenario: Scenario, kind: Literal["fleet", "unicycle"] = "flee
         return UnicycleFleet([s[:4] for s in starts], dt_s=1.0 / scenario.outer_loop.rate_hz)
     if kind != "fleet":
         raise InProcessError(f"unknown vehicle model {kind!r} (fleet | unicycle)")
+    from sim_vehicle.dynamics.airframe import AirframeError, make_fleet
     from sim_vehicle.dynamics.fleet import Fleet, InitialState
 
     initial = [
         InitialState(north_m=n, east_m=e, down_m=d, heading_rad=h, speed_mps=v)
         for n, e, h, v, d in starts
     ]
-    return Fleet(vehicle_config(scenario), initial)
+    if not uses_jsbsim(scenario):
+        return Fleet(vehicle_config(scenario), initial)  # the paper's airframe, as always
+    check_airframes(scenario)
+    jsbsim, weather = fleet_settings(scenario)
+    try:
+        fleet = make_fleet(
+            vehicle_config(scenario),
+            initial,
+            scenario.airframes,
+            weather=weather,
+            jsbsim=jsbsim,
+            vehicle_keys=scenario.sysids,
+        )
+    except AirframeError as exc:
+        raise InProcessError(str(exc)) from exc
+    return fleet
 
 
 @dataclass(frozen=True)

@@ -6,16 +6,29 @@ speed, the outer loop's bank limit) to the
 the in-process runner builds its :class:`~sim_vehicle.dynamics.fleet.Fleet`
 from it and the MAVLink runner writes it as ``sim-vehicle --config`` text
 (:func:`vehicle_config_toml`), so that a scenario means the same on both
-paths. :class:`StartState` is where a (re)started vehicle begins.
+paths. The airframes (``scenario.airframe`` and per vehicle), ``[jsbsim]`` and
+``[weather]`` travel the same way: :func:`fleet_settings` gives the JSBSim
+options and the seeded weather for the in-process runner, and
+:func:`vehicle_config_toml` writes them as the file's ``[jsbsim]`` and
+``[weather]`` tables (only when a vehicle flies JSBSim; the weather's seed is
+the scenario's). :func:`check_airframes` looks every airframe up before
+anything starts. :class:`StartState` is where a (re)started vehicle begins.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from mavform.scenario.loader import Scenario
+from mavform.running.errors import RunError
+from mavform.scenario.loader import LINEAR_AIRFRAME, Scenario
+from sim_vehicle.dynamics.airframe import AirframeError, check_airframe
 from sim_vehicle.dynamics.fleet import VehicleConfig
+from sim_vehicle.dynamics.weather import Weather
+
+if TYPE_CHECKING:  # importing it loads jsbsim: only when a vehicle flies it
+    from sim_vehicle.dynamics.jsbsim_fleet import JsbsimOptions
 
 VEHICLE_CONFIG_KEYS = (
     "trim_speed_mps",
@@ -41,14 +54,88 @@ def vehicle_config(scenario: Scenario) -> VehicleConfig:
     )
 
 
+def uses_jsbsim(scenario: Scenario) -> bool:
+    """Whether any vehicle of the scenario flies a JSBSim airframe."""
+    return any(name != LINEAR_AIRFRAME for name in scenario.airframes)
+
+
+def check_airframes(scenario: Scenario) -> None:
+    """Every vehicle's airframe exists, and wind is only asked of JSBSim airframes (RunError)."""
+    for sysid, name in zip(scenario.sysids, scenario.airframes, strict=True):
+        try:
+            check_airframe(name)
+        except AirframeError as exc:
+            raise RunError(f"vehicle {sysid}: {exc}") from exc
+    if not uses_jsbsim(scenario) and not scenario.weather.calm:
+        raise RunError("weather: wind and turbulence need a JSBSim airframe, not 'linear'")
+
+
+def fleet_settings(scenario: Scenario) -> tuple[JsbsimOptions | None, Weather | None]:
+    """The JSBSim options and the weather (seeded from the scenario's seed) of its vehicles.
+
+    Both None when no vehicle flies JSBSim (the linear airframe has neither).
+    """
+    if not uses_jsbsim(scenario):
+        return None, None
+    from sim_vehicle.dynamics.jsbsim_fleet import JsbsimOptions
+
+    try:
+        options = JsbsimOptions(**dict(scenario.jsbsim.items()))  # type: ignore[arg-type]
+    except ValueError as exc:
+        raise RunError(f"jsbsim: {exc}") from exc
+    w = scenario.weather
+    weather = Weather(
+        wind_north_mps=w.wind_north_mps,
+        wind_east_mps=w.wind_east_mps,
+        wind_down_mps=w.wind_down_mps,
+        turbulence=w.turbulence,
+        turbulence_wind_20ft_mps=w.turbulence_wind_20ft_mps,
+        turbulence_severity=w.turbulence_severity,
+        seed=scenario.info.seed,
+    )
+    return options, weather
+
+
+def _toml_value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, tuple | list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return repr(float(value))  # type: ignore[arg-type]
+
+
 def vehicle_config_toml(scenario: Scenario) -> str:
-    """``sim-vehicle --config`` text that gives the vehicles the scenario's inner loop."""
+    """``sim-vehicle --config`` text that gives the vehicles the scenario's inner loop.
+
+    With a JSBSim vehicle also ``[jsbsim]`` (the keys the scenario sets) and
+    ``[weather]`` (its seed the scenario's); the airframes themselves go on
+    the command line (:mod:`mavform.running.runner`).
+    """
     cfg = vehicle_config(scenario)
     lines = ["# written by mavform run from the scenario's [inner_loop]", "[vehicle]"]
     for key in VEHICLE_CONFIG_KEYS:
         value = getattr(cfg, key)
         text = ("true" if value else "false") if isinstance(value, bool) else repr(float(value))
         lines.append(f"{key} = {text}")
+    if uses_jsbsim(scenario):
+        lines.append("[jsbsim]")
+        lines += [f"{key} = {_toml_value(value)}" for key, value in scenario.jsbsim.items()]
+        w = scenario.weather
+        lines.append("[weather]")
+        for key in (
+            "wind_north_mps",
+            "wind_east_mps",
+            "wind_down_mps",
+            "turbulence",
+            "turbulence_wind_20ft_mps",
+            "turbulence_severity",
+        ):
+            lines.append(f"{key} = {_toml_value(getattr(w, key))}")
+        lines.append(f"seed = {scenario.info.seed}")
     return "\n".join(lines) + "\n"
 
 

@@ -2,7 +2,11 @@
 
 Sections: ``[scenario]``, ``[leader]`` and ``[[follower]]`` are required;
 ``[outer_loop]``, ``[avoidance]`` (with ``[avoidance.impedance]``),
-``[inner_loop]``, ``[home]``, ``[[obstacle]]`` and ``[[fault]]`` have defaults.
+``[inner_loop]``, ``[home]``, ``[[obstacle]]``, ``[[fault]]``, ``[jsbsim]``
+and ``[weather]`` have defaults. The airframe the vehicles fly is
+``scenario.airframe`` (``"linear"``, the paper's model, by default, or
+``"jsbsim:MODEL"``), for one vehicle its ``airframe`` key; only the name's
+form is checked here (the runner looks the model up).
 Unknown keys, wrong types and impossible values raise :class:`ScenarioError`
 whose message starts with the offending key, e.g.
 ``avoidance.d_min_m: must be less than avoidance.d_max_m (100.0)``.
@@ -15,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -25,6 +30,13 @@ from mavform.laws.avoidance import AvoidanceConfig, ImpedanceConfig
 from mavform.laws.formation import OuterLoopConfig
 from mavlayer.errors import MavformError
 from mavlayer.profile import ACTUATOR_NAMES
+
+LINEAR_AIRFRAME = "linear"
+"""The paper's linear airframe (the default)."""
+AIRFRAME_NAME = re.compile(r"linear|jsbsim:[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+"""What an airframe name may look like: ``linear`` or ``jsbsim:MODEL``."""
+TURBULENCE_MODELS: tuple[str, ...] = ("none", "milspec", "tustin")
+"""``weather.turbulence`` values (JSBSim's turbulence models)."""
 
 RESERVED_SYSIDS: tuple[int, ...] = (254, 255)
 """System ids taken by the traffic source (254) and the manager (255)."""
@@ -46,6 +58,8 @@ class ScenarioInfo:
     """Seed of every random generator of the run."""
     description: str = ""
     """Free text."""
+    airframe: str = LINEAR_AIRFRAME
+    """Airframe of every vehicle without its own: ``linear`` or ``jsbsim:MODEL``."""
 
 
 @dataclass(frozen=True)
@@ -86,6 +100,8 @@ class LeaderConfig:
     """Commanded speed v_L, m/s."""
     turn_rate_dps: float
     """Commanded turn rate omega_L, deg/s (positive to the right)."""
+    airframe: str | None = None
+    """Its own airframe (None: ``scenario.airframe``)."""
 
     @property
     def turn_rate_rps(self) -> float:
@@ -105,6 +121,8 @@ class FollowerConfig:
     """Initial pose."""
     slot: Slot
     """Desired forward and lateral distances."""
+    airframe: str | None = None
+    """Its own airframe (None: ``scenario.airframe``)."""
 
 
 @dataclass(frozen=True)
@@ -183,6 +201,75 @@ class FaultConfig:
 
 
 @dataclass(frozen=True)
+class JsbsimSettings:
+    """The ``[jsbsim]`` section: settings of JSBSim airframes (None: the airframe's default).
+
+    The names are those of ``sim_vehicle.dynamics.jsbsim_fleet.JsbsimOptions``
+    (docs/inner-loop.md); the linear airframe ignores them.
+    """
+
+    home_height_m: float | None = None
+    """Height of home above the terrain, m (``down_m = 0`` flies this high; default 100)."""
+    substeps: int | None = None
+    """JSBSim integration steps per inner step (default 1)."""
+    altitude_p_rad_per_m: float | None = None
+    """Altitude hold: pitch reference per metre of altitude error."""
+    altitude_d_rad_per_mps: float | None = None
+    """Altitude hold: pitch reference per m/s of climb."""
+    altitude_i_rad_per_m_s: float | None = None
+    """Altitude hold: integral gain."""
+    max_pitch_ref_rad: float | None = None
+    """Altitude hold: limit of the pitch reference, rad."""
+    mrac_gamma: float | None = None
+    """MRAC adaptation gain on this airframe (default 5; ``inner_loop.adaptation_gain`` is
+    the linear airframe's)."""
+    mrac_dead_zone: float | None = None
+    """MRAC dead zone on |e| on this airframe (default 0.01)."""
+    speed_range_mps: tuple[float, float] | None = None
+    """Speed commands' range [low, high], m/s (default: the range the model trims in)."""
+
+    def items(self) -> list[tuple[str, object]]:
+        """The keys that are set, in field order."""
+        return [
+            (f.name, getattr(self, f.name))
+            for f in dataclasses.fields(self)
+            if getattr(self, f.name) is not None
+        ]
+
+
+@dataclass(frozen=True)
+class WeatherConfig:
+    """The ``[weather]`` section: steady wind and turbulence (JSBSim airframes only).
+
+    Turbulence is seeded from ``scenario.seed`` (each vehicle from its own
+    stream), so lockstep reruns are byte-identical. No wind by default.
+    """
+
+    wind_north_mps: float = 0.0
+    """Steady wind toward north (the air moves north), m/s."""
+    wind_east_mps: float = 0.0
+    """Steady wind toward east, m/s."""
+    wind_down_mps: float = 0.0
+    """Steady wind downward, m/s."""
+    turbulence: str = "none"
+    """``none``, ``milspec`` (Dryden form) or ``tustin``."""
+    turbulence_wind_20ft_mps: float = 0.0
+    """Wind speed at 20 ft that scales the turbulence, m/s."""
+    turbulence_severity: int = 3
+    """Probability-of-exceedance index of the MIL spectra, 1 (light) .. 7 (extreme)."""
+
+    @property
+    def calm(self) -> bool:
+        """Neither wind nor turbulence."""
+        return (
+            self.wind_north_mps == 0.0
+            and self.wind_east_mps == 0.0
+            and self.wind_down_mps == 0.0
+            and (self.turbulence == "none" or self.turbulence_wind_20ft_mps == 0.0)
+        )
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A whole scenario file."""
 
@@ -204,6 +291,10 @@ class Scenario:
     """``[[obstacle]]``."""
     faults: tuple[FaultConfig, ...] = ()
     """``[[fault]]``."""
+    jsbsim: JsbsimSettings = field(default_factory=JsbsimSettings)
+    """``[jsbsim]``."""
+    weather: WeatherConfig = field(default_factory=WeatherConfig)
+    """``[weather]``."""
 
     @property
     def name(self) -> str:
@@ -223,6 +314,32 @@ class Scenario:
             if f.sysid == sysid:
                 return f.start
         raise KeyError(sysid)
+
+    def airframe_of(self, sysid: int) -> str:
+        """The airframe vehicle ``sysid`` flies (its own, else ``scenario.airframe``)."""
+        if sysid == self.leader.sysid:
+            own = self.leader.airframe
+        else:
+            own = next((f.airframe for f in self.followers if f.sysid == sysid), None)
+            if own is None and all(f.sysid != sysid for f in self.followers):
+                raise KeyError(sysid)
+        return self.info.airframe if own is None else own
+
+    @property
+    def airframes(self) -> tuple[str, ...]:
+        """The airframe of every vehicle, in :attr:`sysids` order."""
+        return tuple(self.airframe_of(s) for s in self.sysids)
+
+    def with_airframe(self, airframe: str) -> Scenario:
+        """A copy where every vehicle flies ``airframe`` (``mavform run --airframe``)."""
+        if not AIRFRAME_NAME.fullmatch(airframe):
+            raise ScenarioError(f"airframe: expected 'linear' or 'jsbsim:MODEL', got {airframe!r}")
+        return dataclasses.replace(
+            self,
+            info=dataclasses.replace(self.info, airframe=airframe),
+            leader=dataclasses.replace(self.leader, airframe=None),
+            followers=tuple(dataclasses.replace(f, airframe=None) for f in self.followers),
+        )
 
     def with_avoidance(self, enabled: bool) -> Scenario:
         """A copy with avoidance switched on or off (``--no-avoidance``)."""
@@ -364,6 +481,69 @@ def _start(t: _Table) -> Start:
     )
     t.finish()
     return start
+
+
+def _airframe(t: _Table, default: str | None) -> str | None:
+    value = t.string("airframe", default)
+    if value is not None and not AIRFRAME_NAME.fullmatch(value):
+        raise t.fail("airframe", f"expected 'linear' or 'jsbsim:MODEL', got {value!r}")
+    return value  # type: ignore[no-any-return]
+
+
+def _jsbsim(t: _Table | None) -> JsbsimSettings:
+    if t is None:
+        return JsbsimSettings()
+    speed_range = t._raw("speed_range_mps", None)
+    if speed_range is not None:
+        ok = (
+            isinstance(speed_range, list)
+            and len(speed_range) == 2
+            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in speed_range)
+            and all(math.isfinite(v) for v in speed_range)
+            and 0.0 < speed_range[0] <= speed_range[1]
+        )
+        if not ok:
+            raise t.fail("speed_range_mps", "expected [low, high] m/s with 0 < low <= high")
+        speed_range = (float(speed_range[0]), float(speed_range[1]))
+    gain = {"minimum": 0.0}
+    cfg = JsbsimSettings(
+        home_height_m=t.number("home_height_m", None, exclusive_minimum=0.0),
+        substeps=t.integer("substeps", None, minimum=1, maximum=100),
+        altitude_p_rad_per_m=t.number("altitude_p_rad_per_m", None, **gain),
+        altitude_d_rad_per_mps=t.number("altitude_d_rad_per_mps", None, **gain),
+        altitude_i_rad_per_m_s=t.number("altitude_i_rad_per_m_s", None, **gain),
+        max_pitch_ref_rad=t.number(
+            "max_pitch_ref_rad", None, exclusive_minimum=0.0, maximum=math.pi / 2 - 1e-9
+        ),
+        mrac_gamma=t.number("mrac_gamma", None, **gain),
+        mrac_dead_zone=t.number("mrac_dead_zone", None, **gain),
+        speed_range_mps=speed_range,
+    )
+    t.finish()
+    return cfg
+
+
+def _weather(t: _Table | None) -> WeatherConfig:
+    d = WeatherConfig()
+    if t is None:
+        return d
+    turbulence = t.string("turbulence", d.turbulence)
+    if turbulence not in TURBULENCE_MODELS:
+        raise t.fail("turbulence", f"expected one of {list(TURBULENCE_MODELS)}, got {turbulence!r}")
+    cfg = WeatherConfig(
+        wind_north_mps=t.number("wind_north_mps", d.wind_north_mps),
+        wind_east_mps=t.number("wind_east_mps", d.wind_east_mps),
+        wind_down_mps=t.number("wind_down_mps", d.wind_down_mps),
+        turbulence=turbulence,
+        turbulence_wind_20ft_mps=t.number(
+            "turbulence_wind_20ft_mps", d.turbulence_wind_20ft_mps, minimum=0.0
+        ),
+        turbulence_severity=int(
+            t.integer("turbulence_severity", d.turbulence_severity, minimum=1, maximum=7)
+        ),
+    )
+    t.finish()
+    return cfg
 
 
 def _sysid(t: _Table, key: str = "sysid") -> int:
@@ -515,6 +695,7 @@ def scenario_from_dict(data: object) -> Scenario:
         duration_s=s.number("duration_s", exclusive_minimum=0.0, maximum=1e6),
         seed=int(s.integer("seed", 0, minimum=0)),
         description=s.string("description", ""),
+        airframe=str(_airframe(s, LINEAR_AIRFRAME)),
     )
     if not info.name.strip():
         raise s.fail("name", "must not be empty")
@@ -529,11 +710,12 @@ def scenario_from_dict(data: object) -> Scenario:
         start=_start(st),
         speed_mps=lt.number("speed_mps", exclusive_minimum=0.0, maximum=500.0),
         turn_rate_dps=lt.number("turn_rate_dps", 0.0, minimum=-90.0, maximum=90.0),
+        airframe=_airframe(lt, None),
     )
     lt.finish()
 
     seen = {leader.sysid: "leader.sysid"}
-    raw_followers: list[tuple[_Table, int, int | None, Start, Slot]] = []
+    raw_followers: list[tuple[_Table, int, int | None, Start, Slot, str | None]] = []
     for ft in root.tables("follower", required=True):
         sysid = _sysid(ft)
         if sysid in seen:
@@ -546,17 +728,18 @@ def scenario_from_dict(data: object) -> Scenario:
         start = _start(st)
         slot = Slot(forward_m=sl.number("forward_m"), lateral_m=sl.number("lateral_m"))
         sl.finish()
+        airframe = _airframe(ft, None)
         ft.finish()
-        raw_followers.append((ft, sysid, lead, start, slot))
+        raw_followers.append((ft, sysid, lead, start, slot, airframe))
 
     followers: list[FollowerConfig] = []
-    for ft, sysid, lead, start, slot in raw_followers:
+    for ft, sysid, lead, start, slot, airframe in raw_followers:
         leader_id = leader.sysid if lead is None else int(lead)
         if leader_id == sysid:
             raise ft.fail("leader", "a follower cannot follow itself")
         if leader_id not in seen:
             raise ft.fail("leader", f"no vehicle with sysid {leader_id}")
-        followers.append(FollowerConfig(sysid, leader_id, start, slot))
+        followers.append(FollowerConfig(sysid, leader_id, start, slot, airframe))
     _check_chains(followers, leader.sysid, [ft for ft, *_ in raw_followers])
 
     sysids = tuple(seen)
@@ -570,6 +753,8 @@ def scenario_from_dict(data: object) -> Scenario:
         home=_home(root.table("home")),
         obstacles=tuple(_obstacle(t, i) for i, t in enumerate(root.tables("obstacle"))),
         faults=tuple(_fault(t, sysids) for t in root.tables("fault")),
+        jsbsim=_jsbsim(root.table("jsbsim")),
+        weather=_weather(root.table("weather")),
     )
     root.finish()
     return scenario
