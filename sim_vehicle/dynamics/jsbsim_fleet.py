@@ -271,9 +271,7 @@ class JsbsimFleet(Fleet):
             self._command[k] = self._actuator[k]
 
     @staticmethod
-    def _turbulence_seeds(
-        weather: Weather | None, n: int, keys: Sequence[int] | None
-    ) -> list[int]:
+    def _turbulence_seeds(weather: Weather | None, n: int, keys: Sequence[int] | None) -> list[int]:
         """JSBSim's random seed per vehicle: from ``default_rng([seed, key])`` for each key
         (a vehicle's air does not depend on who else the fleet holds), else vehicle k of
         ``default_rng(seed)``'s first n draws."""

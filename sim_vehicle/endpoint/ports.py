@@ -25,8 +25,9 @@ from sim_vehicle.endpoint.vehicle_endpoint import Message, VehicleEndpoint
 class FleetLike(Protocol):
     """What the endpoint uses of :class:`sim_vehicle.dynamics.fleet.Fleet`.
 
-    24 members because it mirrors the Fleet's read-only views one for one:
-    the telemetry reads each of them; the six methods are the commands.
+    31 members because it mirrors the Fleet's read-only views one for one:
+    the telemetry reads each of them; the six methods are the commands and
+    ``airframe_of`` says which views a vehicle's telemetry is built from.
     """
 
     @property
@@ -110,8 +111,42 @@ class FleetLike(Protocol):
         ...
 
     @property
+    def crashed(self) -> NDArray[np.bool_]:
+        """(n,) True once a vehicle reached the ground (latched; never on the linear airframe)."""
+        ...
+
+    @property
+    def yaw_rad(self) -> NDArray[np.float64]:
+        """(n,) body yaw, rad (the course on the linear airframe)."""
+        ...
+
+    @property
+    def velocity_north_mps(self) -> NDArray[np.float64]:
+        """(n,) ground velocity north, m/s."""
+        ...
+
+    @property
+    def velocity_east_mps(self) -> NDArray[np.float64]:
+        """(n,) ground velocity east, m/s."""
+        ...
+
+    @property
+    def climb_mps(self) -> NDArray[np.float64]:
+        """(n,) rate of climb, m/s."""
+        ...
+
+    @property
+    def throttle_norm(self) -> NDArray[np.float64]:
+        """(n,) throttle 0..1."""
+        ...
+
+    @property
     def mrac_gain_norm(self) -> NDArray[np.float64]:
         """(n,) |Theta_hat - Theta0|_F."""
+        ...
+
+    def airframe_of(self, i: int) -> str:
+        """Vehicle i's airframe: "linear" (the paper's model) or "jsbsim:MODEL"."""
         ...
 
     @property

@@ -1,8 +1,10 @@
-"""Unsolicited status reports: a vehicle's departure and the frames signing refused.
+"""Unsolicited status reports: a vehicle's departure or crash and the frames signing refused.
 
 A vehicle the fleet latches as departed (outside its linear model's
 envelope) says so once: STATUSTEXT CRITICAL :data:`mavlayer.profile.DEPARTED_TEXT`,
-then a SYS_STATUS with the unhealthy bits. Frames refused by MAVLink 2
+then a SYS_STATUS with the unhealthy bits. A nonlinear airframe that reaches
+the ground (latched crashed, and departed with it) says
+:data:`mavlayer.profile.CRASHED_TEXT` once, EMERGENCY, after that. Frames refused by MAVLink 2
 signing are summed up in a rate-limited STATUSTEXT
 (:data:`mavlayer.profile.SIGNING_TEXT_PREFIX`, counts by kind), at most one
 per :data:`SIGNING_TEXT_INTERVAL_MS` of simulation time
@@ -15,7 +17,7 @@ from collections.abc import Sequence
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavlayer.profile import DEPARTED_TEXT, SIGNING_TEXT_PREFIX
+from mavlayer.profile import CRASHED_TEXT, DEPARTED_TEXT, SIGNING_TEXT_PREFIX
 from sim_vehicle.endpoint.ports import HostView
 from sim_vehicle.endpoint.streams import Streams
 from sim_vehicle.endpoint.vehicle_endpoint import VehicleEndpoint
@@ -44,6 +46,7 @@ class StatusReports:
         departed = self._host.fleet.departed
         if not departed.any():
             return
+        crashed = self._host.fleet.crashed
         for ep in self._endpoints:
             if departed[ep.index] and not ep.counters.departures:
                 ep.counters.departures = 1
@@ -51,6 +54,9 @@ class StatusReports:
                 fields = self._streams.build_fields(ep, mavlink2.MAVLINK_MSG_ID_SYS_STATUS)
                 if fields is not None:
                     ep.send_fields(fields)
+            if crashed[ep.index] and not ep.counters.crashes:
+                ep.counters.crashes = 1
+                ep.send_text(mavlink2.MAV_SEVERITY_EMERGENCY, CRASHED_TEXT)
 
     def report_signing_due(self) -> None:
         """Send the signing report of every vehicle that has one due (rate permitting)."""

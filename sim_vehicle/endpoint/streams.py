@@ -79,6 +79,14 @@ class Streams:
         self._host = host
         self._endpoints = endpoints
         self._snapshots: dict[int, telemetry.Snapshot] = {}
+        self._linear: dict[int, bool] = {}
+        """Per vehicle: True on the paper's linear airframe (telemetry from eq 1 as always)."""
+
+    def _is_linear(self, i: int) -> bool:
+        linear = self._linear.get(i)
+        if linear is None:
+            linear = self._linear[i] = self._host.fleet.airframe_of(i) == "linear"
+        return linear
 
     # ------------------------------------------------------------ building
 
@@ -100,6 +108,8 @@ class Streams:
         ep = self._endpoints[i]
         north, east, down = float(f.north_m[i]), float(f.east_m[i]), float(f.down_m[i])
         lat, lon, alt = ep.to_geodetic(north, east, down)
+        if not self._is_linear(i):
+            return self._nonlinear_snapshot(i, north, east, down, lat, lon, alt)
         return telemetry.Snapshot(
             time_boot_ms=self._host.time_ms,
             north_m=north,
@@ -116,6 +126,33 @@ class Streams:
             pitch_rate_rps=float(f.pitch_rate_rps[i]),
             yaw_rate_rps=float(f.yaw_rate_rps[i]),
             turn_rate_rps=float(f.turn_rate_rps[i]),
+        )
+
+    def _nonlinear_snapshot(
+        self, i: int, north: float, east: float, down: float, lat: float, lon: float, alt: float
+    ) -> telemetry.Snapshot:
+        """A JSBSim vehicle: ground velocity and climb from the airframe, body yaw apart from
+        the course, pitch absolute (the linear airframe's telemetry stays eq 1's)."""
+        f = self._host.fleet
+        return telemetry.Snapshot(
+            time_boot_ms=self._host.time_ms,
+            north_m=north,
+            east_m=east,
+            down_m=down,
+            lat_deg=lat,
+            lon_deg=lon,
+            alt_amsl_m=alt,
+            heading_rad=float(f.heading_rad[i]),
+            airspeed_mps=float(f.airspeed_mps[i]),
+            bank_rad=float(f.bank_rad[i]),
+            pitch_rad=float(f.pitch_rad[i]),
+            roll_rate_rps=float(f.roll_rate_rps[i]),
+            pitch_rate_rps=float(f.pitch_rate_rps[i]),
+            yaw_rate_rps=float(f.yaw_rate_rps[i]),
+            turn_rate_rps=float(f.turn_rate_rps[i]),
+            climb_mps=float(f.climb_mps[i]),
+            ground_velocity_mps=(float(f.velocity_north_mps[i]), float(f.velocity_east_mps[i])),
+            yaw_rad=float(f.yaw_rad[i]),
         )
 
     def build(self, ep: VehicleEndpoint, msg_id: int) -> Message | None:
@@ -159,6 +196,8 @@ class Streams:
             return telemetry.global_position_int_fields(snap, ep.identity.home_alt_m)
         if msg_id == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return telemetry.local_position_ned_fields(snap)
+        if not self._is_linear(i):
+            return telemetry.vfr_hud_fields(snap, float(fleet.throttle_norm[i]))
         throttle = 0.5 + 0.5 * float(fleet.actuator_rad[i][1]) / THROTTLE_PWM_LIMIT
         return telemetry.vfr_hud_fields(snap, min(max(throttle, 0.0), 1.0))
 

@@ -132,16 +132,32 @@ class Snapshot:
     """Turn rate psi' (eq 1), rad/s."""
     climb_mps: float = 0.0
     """Rate of climb, m/s."""
+    ground_velocity_mps: tuple[float, float] | None = None
+    """Ground velocity (north, east), m/s, where it is not the airspeed along the course
+    (a JSBSim airframe: wind, sideslip); None: eq 1's, no wind."""
+    yaw_rad: float | None = None
+    """Body yaw, rad, where it is not the course (sideslip, wind); None: the course."""
 
     @property
     def north_mps(self) -> float:
-        """Velocity north, m/s (no wind: ground speed = airspeed)."""
+        """Velocity north, m/s (eq 1, no wind: ground speed = airspeed)."""
+        if self.ground_velocity_mps is not None:
+            return finite(self.ground_velocity_mps[0])
         return finite(self.airspeed_mps) * math.cos(finite(self.heading_rad))
 
     @property
     def east_mps(self) -> float:
         """Velocity east, m/s."""
+        if self.ground_velocity_mps is not None:
+            return finite(self.ground_velocity_mps[1])
         return finite(self.airspeed_mps) * math.sin(finite(self.heading_rad))
+
+    @property
+    def groundspeed_mps(self) -> float:
+        """Ground speed, m/s (the airspeed without wind and sideslip)."""
+        if self.ground_velocity_mps is not None:
+            return math.hypot(self.north_mps, self.east_mps)
+        return finite(self.airspeed_mps)
 
 
 def heartbeat(mode: FlightMode, armed: bool) -> MAVLinkMessage:
@@ -174,7 +190,7 @@ def heartbeat_fields(mode: FlightMode, armed: bool) -> Fields:
 
 
 def attitude(s: Snapshot) -> MAVLinkMessage:
-    """ATTITUDE: roll = bank, pitch, yaw = heading (no sideslip in the kinematics)."""
+    """ATTITUDE: roll = bank, pitch, yaw = body yaw (the heading on the linear airframe)."""
     return build(attitude_fields(s))
 
 
@@ -184,7 +200,7 @@ def attitude_fields(s: Snapshot) -> Fields:
         s.time_boot_ms,
         finite(s.bank_rad),
         finite(s.pitch_rad),
-        wrap_pi(s.heading_rad),
+        wrap_pi(s.heading_rad if s.yaw_rad is None else s.yaw_rad),
         finite(s.roll_rate_rps),
         finite(s.pitch_rate_rps),
         finite(s.yaw_rate_rps),
@@ -240,7 +256,7 @@ def vfr_hud_fields(s: Snapshot, throttle_frac: float) -> Fields:
     """:func:`vfr_hud` as fields."""
     return mavlink2.MAVLink_vfr_hud_message, (
         finite(s.airspeed_mps),
-        finite(s.airspeed_mps),
+        s.groundspeed_mps,
         clamp_int(math.degrees(wrap_2pi(s.heading_rad)), 0, 359),
         clamp_int(throttle_frac * 100.0, 0, 100),
         finite(s.alt_amsl_m),

@@ -50,6 +50,8 @@ class EndpointCounters:
     """SYSTEM_TIME lockstep requests answered."""
     departures: int = 0
     """1 once the fleet latched this vehicle as departed (announced once)."""
+    crashes: int = 0
+    """1 once the fleet latched this vehicle as crashed into the ground (announced once)."""
     lockstep_refused: int = 0
     """Lockstep requests too far ahead (``mavlayer.clock.lockstep_target_ok``): never followed."""
     lockstep_not_waited: int = 0
