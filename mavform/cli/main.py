@@ -180,6 +180,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-avoidance", action="store_true", help="outer loop without eq 9-13")
     run.add_argument("--no-ftc", action="store_true", help="fixed-gain inner loop (no MRAC)")
     run.add_argument("--profile", choices=("velocity", "attitude"), default="velocity")
+    run.add_argument(
+        "--airframe",
+        default=None,
+        metavar="NAME",
+        help="fly every vehicle on this airframe: linear (the paper's) or jsbsim:MODEL",
+    )
     run.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
     run.add_argument("--duration-s", type=float, default=None, help=argparse.SUPPRESS)
     run.add_argument("--no-plots", action="store_true", help=argparse.SUPPRESS)
@@ -227,6 +233,7 @@ def run_options(
         respawn_lost=args.respawn_lost,
         attach=attach,
         vehicles_per_process=args.vehicles_per_process,
+        airframe=args.airframe,
     )
 
 
@@ -240,6 +247,11 @@ def _run(args: argparse.Namespace) -> int:
         return _fail(str(exc))
     if args.duration_s is not None and args.duration_s <= 0.0:
         return _fail("--duration-s must be positive")
+    if args.airframe is not None:
+        try:
+            scenario.with_airframe(args.airframe)
+        except ScenarioError as exc:
+            return _fail(f"--airframe: {exc}")
     from mavform.link.impairment import ImpairmentError
     from mavform.running.runner import parse_attach
 

@@ -32,6 +32,7 @@ from mavlayer.flight import coordinated_bank_rad_scalar, coordinated_turn_rate_r
 from mavlayer.modes import FlightMode
 from mavlayer.profile import (
     ATTITUDE_MASK_IGNORE_RATES,
+    CRASHED_TEXT_PREFIX,
     DEPARTED_TEXT_PREFIX,
     MRAC_DEVIATION_NAME,
     MRAC_ERROR_NAME,
@@ -160,11 +161,14 @@ def traffic_report(
 
 
 def statustext_event(text: str) -> str | None:
-    """The event a vehicle's STATUSTEXT stands for (signing refusals, departures), or None."""
+    """The event a vehicle's STATUSTEXT stands for (signing refusals, departures, crashes),
+    or None."""
     if text.startswith(SIGNING_TEXT_PREFIX):
         return "signing_refused"
     if text.startswith(DEPARTED_TEXT_PREFIX):
         return "departed"
+    if text.startswith(CRASHED_TEXT_PREFIX):
+        return "crashed"
     return None
 
 

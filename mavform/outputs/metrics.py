@@ -237,9 +237,11 @@ def compute_metrics(
     *,
     wall_s: float,
     vehicles_lost: Sequence[int] = (),
+    crashed: Sequence[int] = (),
     settle_s: float = SETTLE_S,
 ) -> dict[str, Any]:
-    """The metrics.json document of DESIGN.md, keys exactly as listed there."""
+    """The metrics.json document (docs/scenarios.md); ``crashed``: the vehicles whose
+    airframe reached the ground (their "crashed" events)."""
     tracks, by_time = _tracks(rows)
     times = sorted(by_time)
     duration_s = times[-1] if times else 0.0
@@ -292,6 +294,7 @@ def compute_metrics(
         "avoidance": avoidance_episodes(tracks, by_time, scenario),
         "faults": fault_metrics(tracks, scenario),
         "vehicles_lost": sorted(int(s) for s in vehicles_lost),
+        "crashed": sorted({int(s) for s in crashed}),
     }
 
 

@@ -51,3 +51,6 @@ class RunOptions:
     nothing is started for them and nothing of theirs is stopped."""
     vehicles_per_process: int = 1
     """UAVs hosted per ``sim-vehicle`` process (0: all in one)."""
+    airframe: str | None = None
+    """Every vehicle's airframe, ``linear`` or ``jsbsim:MODEL`` (``--airframe``; None: the
+    scenario's, fleet-wide and per vehicle)."""

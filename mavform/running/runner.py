@@ -18,6 +18,12 @@ A run never silently overwrites an earlier one: an existing non-empty
 ``out_dir`` is refused unless ``force``; :func:`default_out_dir` picks
 ``runs/<scenario>-<N>`` with a fresh N.
 
+Airframes: ``options.airframe`` flies every vehicle on one airframe instead
+of the scenario's (``mavform run --airframe``); the airframes reach the
+vehicles on their command lines (``--airframe``, ``--vehicle ...@AIRFRAME``),
+``[jsbsim]`` and ``[weather]`` in ``vehicle-config.toml``; an unknown model
+is a RunError before anything starts.
+
 Reliability: ``filter_factory`` impairs every link
 (:mod:`mavform.link.impairment`); ``signing_key_file`` is handed to every
 ``sim-vehicle`` (its path only: the key never enters an argv or a log) and
@@ -51,8 +57,8 @@ from mavform.running.manager import FilterFactory, Manager, ManagerConfig, Manag
 from mavform.running.options import RunOptions
 from mavform.running.processes import Process, RunHandle, start_processes, stop_all
 from mavform.running.respawn import Respawner
-from mavform.running.vehicles import StartState, vehicle_config_toml
-from mavform.scenario.loader import Scenario
+from mavform.running.vehicles import StartState, check_airframes, vehicle_config_toml
+from mavform.scenario.loader import LINEAR_AIRFRAME, Scenario
 from mavform.supervision.bus import Bus
 from mavlayer.clock import SYSTEM_CLOCK, HostClock
 from mavlayer.geodesy import Home
@@ -123,6 +129,20 @@ def _start(scenario: Scenario, sysid: int) -> launch.VehicleStart:
     return launch.VehicleStart(sysid, s.north_m, s.east_m, s.heading_deg, speed)
 
 
+def _with_airframes(description: launch.VehicleLaunch, scenario: Scenario) -> launch.VehicleLaunch:
+    """The scenario's airframes on a launch: one ``--airframe`` when its vehicles share one
+    (none for the paper's linear airframe, the default), else ``@AIRFRAME`` on each."""
+    names = {scenario.airframe_of(v.sysid) for v in description.vehicles}
+    if names == {LINEAR_AIRFRAME}:
+        return description
+    if len(names) == 1:
+        return dataclasses.replace(description, airframe=names.pop())
+    vehicles = tuple(
+        dataclasses.replace(v, airframe=scenario.airframe_of(v.sysid)) for v in description.vehicles
+    )
+    return dataclasses.replace(description, vehicles=vehicles)
+
+
 def vehicle_argv(
     scenario: Scenario,
     sysid: int,
@@ -156,7 +176,7 @@ def vehicle_argv(
         home=_home(scenario),
         listen=(("127.0.0.1", int(port)),),
     )
-    return launch.vehicle_argv(description, command)
+    return launch.vehicle_argv(_with_airframes(description, scenario), command)
 
 
 def host_argv(
@@ -181,7 +201,7 @@ def host_argv(
         home=_home(scenario),
         listen=(("127.0.0.1", 0),),
     )
-    return launch.vehicle_argv(description, command)
+    return launch.vehicle_argv(_with_airframes(description, scenario), command)
 
 
 def vehicle_groups(sysids: Sequence[int], vehicles_per_process: int) -> list[list[int]]:
@@ -277,9 +297,12 @@ def run_scenario(
         if missing:
             raise RunError(f"--attach: no endpoint for vehicles {sorted(missing)}")
     key = load_signing_key(opt.signing_key_file)
+    scenario = scenario.with_avoidance(opt.avoidance).with_mrac(opt.ftc)
+    if opt.airframe is not None:
+        scenario = scenario.with_airframe(opt.airframe)
+    check_airframes(scenario)
     prepare_out_dir(out_dir, opt.force)
     handle = handle if handle is not None else RunHandle()
-    scenario = scenario.with_avoidance(opt.avoidance).with_mrac(opt.ftc)
     if bus is not None and opt.bus_wait_s > 0.0 and not bus.wait_subscribers(opt.bus_wait_s):
         log.warning("no bus subscriber after %.1f s; starting anyway", opt.bus_wait_s)
     start_wall = clock.monotonic_s()
@@ -423,8 +446,13 @@ def finish_run(
     rows = read_timeseries(out_dir / "timeseries.csv")
     if not rows:
         raise RunError("the run produced no telemetry (did the vehicles answer?)")
+    crashed = [
+        int(e["sysid"])  # type: ignore[call-overload]
+        for e in result.events
+        if e.get("event") == "crashed" and e.get("sysid") is not None
+    ]
     metrics = metrics_mod.compute_metrics(
-        rows, scenario, wall_s=wall, vehicles_lost=result.vehicles_lost
+        rows, scenario, wall_s=wall, vehicles_lost=result.vehicles_lost, crashed=crashed
     )
     write_json(out_dir / "metrics.json", metrics)
     if make_plots:

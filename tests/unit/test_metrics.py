@@ -61,12 +61,19 @@ def test_keys_and_separations() -> None:
         "avoidance",
         "faults",
         "vehicles_lost",
+        "crashed",
     ]
+    assert m["crashed"] == []
     assert m["duration_s"] == 100.0 and m["realtime_factor"] == 50.0
     assert m["min_separation_m"]["uav_uav"] == pytest.approx(50.0)
     # The obstacle sits at (0, 500): closest when the follower passes north = 0.
     assert m["min_separation_m"]["uav_obstacle"] == pytest.approx(500.0)
     assert set(m["followers"]) == {"2"}
+
+
+def test_crashed_vehicles_are_listed_once_sorted() -> None:
+    m = compute_metrics(rows(lambda t: 0.0), SCENARIO, wall_s=1.0, crashed=[3, 2, 3])
+    assert m["crashed"] == [2, 3]
 
 
 def test_fault_recovery_definition() -> None:
