@@ -32,6 +32,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import jsbsim
 import numpy as np
 import pymavlink
 import scipy
@@ -57,6 +58,7 @@ def fingerprint() -> dict[str, str]:
         "numpy": np.__version__,
         "scipy": scipy.__version__,
         "pymavlink": getattr(pymavlink, "__version__", "unknown"),
+        "jsbsim": jsbsim.__version__,  # the JSBSim scenarios' bytes
         "simd": ",".join(simd) or "baseline",
     }
 
