@@ -38,7 +38,15 @@ def _run(name: str, out: Path, *, avoidance: bool = True) -> dict[str, Any]:
 
 
 def test_every_bundled_scenario_is_covered() -> None:
-    assert set(list_bundled()) == {"paper-s1", "paper-s2", "threat-obstacle", "threat-fault"}
+    # jsbsim-s1 and jsbsim-s2 (the nonlinear airframe) are checked in test_jsbsim_scenarios.py.
+    assert set(list_bundled()) == {
+        "paper-s1",
+        "paper-s2",
+        "threat-obstacle",
+        "threat-fault",
+        "jsbsim-s1",
+        "jsbsim-s2",
+    }
 
 
 @pytest.mark.parametrize("name", ["paper-s2", "threat-obstacle", "threat-fault"])
