@@ -257,6 +257,7 @@ class JsbsimFleet(Fleet):
         self._maps = jm.surface_maps(model)
         self._map_lines = [m.linear() for m in self._maps]
         self._live = list(range(n))
+        self._steppers = [ac.step_norm for ac in self._aircraft]
         self._outs = [ac.read() for ac in self._aircraft]
         self._absorb(np.array(self._outs), first=True)
         self._r[:] = self._r_cmd
@@ -394,10 +395,10 @@ class JsbsimFleet(Fleet):
         small = self._small
         commands = self._fcs_commands_scalar() if small else self._fcs_commands().tolist()
         outs = self._outs
-        aircraft = self._aircraft
+        steppers = self._steppers
         for k in self._live:
             e, t, a, r = commands[k]
-            outs[k] = aircraft[k].step_norm(e, t, a, r)
+            outs[k] = steppers[k](e, t, a, r)
         self._xm[:] = self._next[:, _XM]
         if small:
             self._absorb_scalar(outs)

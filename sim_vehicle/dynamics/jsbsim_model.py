@@ -669,8 +669,55 @@ def _ned_to_body(theta_rad: float, psi_rad: float) -> NDArray[np.float64]:
     return np.array([[ct * cp, ct * sp, -st], [-sp, cp, 0.0], [st * cp, st * sp, ct]])
 
 
+Stepper = Callable[[float, float, float, float], list[float]]
+"""``step_norm(elevator, throttle, aileron, rudder)``: FCS commands (norm) in, one inner
+step, the :data:`OUTPUTS` values out."""
+
+
+def _bind_steppers(
+    setters: Sequence[Callable[[float], bool]],
+    getters: Sequence[Callable[[], float]],
+    run: Callable[[], bool],
+    substeps: int,
+) -> tuple[Stepper, Callable[[], list[float]]]:
+    """The per-step calls into JSBSim as closures over the property nodes, written out.
+
+    Why written out: 14 getters called from a list comprehension cost 2.2-2.7 us
+    a step on this machine, the same 14 as one list display of closure calls
+    0.55 us (the comprehension's frame and the bound-method calls through a
+    list); the whole step's Python around ``run()`` fell from 2.7 to 0.5 us.
+    """
+    s_e, s_t, s_a, s_r = setters
+    g0, g1, g2, g3, g4, g5, g6, g7, g8, g9, g10, g11, g12, g13 = getters  # OUTPUTS' order
+
+    def read() -> list[float]:
+        return [g0(), g1(), g2(), g3(), g4(), g5(), g6(), g7(), g8(), g9(), g10(), g11(), g12(), g13()]  # noqa: E501  # fmt: skip
+
+    loop = range(substeps)
+
+    def step_norm(elevator: float, throttle: float, aileron: float, rudder: float) -> list[float]:
+        s_e(elevator)
+        s_t(throttle)
+        s_a(aileron)
+        s_r(rudder)
+        for _ in loop:
+            run()
+        return read()
+
+    return step_norm, read
+
+
 class JsbsimAircraft:
-    """One vehicle's FGFDMExec, stepped by the fleet: commands in, outputs out."""
+    """One vehicle's FGFDMExec, stepped by the fleet: commands in, outputs out.
+
+    ``step_norm(elevator, throttle, aileron, rudder)`` applies the FCS commands
+    (norm), advances one inner step (``substeps`` JSBSim steps) and returns the
+    :data:`OUTPUTS` values; ``read()`` returns them now. Both are closures bound
+    at construction (:func:`_bind_steppers`).
+    """
+
+    step_norm: Stepper
+    read: Callable[[], list[float]]
 
     def __init__(
         self,
@@ -714,6 +761,7 @@ class JsbsimAircraft:
         ]
         self._linear = [m.linear() for m in self.maps]
         self._run = fdm.run
+        self.step_norm, self.read = _bind_steppers(self._set, self._get, fdm.run, substeps)
 
     def _apply_weather(self) -> None:
         """Wind and turbulence on, from now (``run_ic`` resets the wind to the IC's: none)."""
@@ -790,24 +838,6 @@ class JsbsimAircraft:
             self.command_norm(1, aileron_rad),
             self.command_norm(2, rudder_rad),
         )
-
-    def step_norm(
-        self, elevator: float, throttle: float, aileron: float, rudder: float
-    ) -> list[float]:
-        """:meth:`step` with the surfaces as FCS commands (norm) already."""
-        s = self._set
-        s[0](elevator)
-        s[1](throttle)
-        s[2](aileron)
-        s[3](rudder)
-        run = self._run
-        for _ in range(self.substeps):
-            run()
-        return [g() for g in self._get]
-
-    def read(self) -> list[float]:
-        """The :data:`OUTPUTS` values now."""
-        return [g() for g in self._get]
 
     def surfaces_rad(self) -> tuple[float, float, float, float]:
         """Positions now: elevator, throttle (norm), aileron, rudder, read from the FCS."""
