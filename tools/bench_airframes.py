@@ -17,13 +17,26 @@ Writes ``tools/results/bench_airframes.json``, prints tables, and (unless
   beyond about 10 they no longer fit the 2 MB per-core L2 cache and a run costs
   several times more). Wall and CPU (getrusage) time are both recorded: on
   this shared 2-core host the wall figures swing with the other load, CPU less;
+- ``isolated``: the same per-vehicle-step cost with every configuration in a
+  fresh child process (no other fleet's JSBSim instances in its caches), rounds
+  interleaved (linear, JSBSim, JSBSim through the old stepper, ...), CPU
+  medians; "old stepper" is the Python around ``run()`` before it was written
+  out as closures (a list comprehension over the 14 getters), so the same run
+  measures what that change bought;
+- ``hosts``: the whole vehicle side of one ``sim-vehicle`` process without its
+  sockets: a :class:`~sim_vehicle.endpoint.host.VehicleHost` over n vehicles
+  with the default telemetry streams, stepped in 50 ms ticks with every queued
+  frame taken (the MAVLink encoding included), CPU and wall per simulated
+  second: 250 linear, 250 JSBSim in one host, and two hosts of 125 at once
+  (one per core), interleaved;
 - ``faults``: stuck-actuator survey, MRAC vs fixed gain, both airframes (linear
   at the paper's 10 m/s, small-uav at its 25 m/s cruise), fault at t = 1 s,
   60 s: "inner" holds wings level (as tools/bench_physics.py), "track" adds a
   20 Hz cross-track hold (psi_ref = -atan(y / 50 m), omega = 0.5 (psi_ref - psi),
   the outer loop a formation law is), which shows the sideslip moving the track.
 
-Usage: ``python tools/bench_airframes.py [--only cost,faults] [--rounds 3] [--seconds 1]``.
+Usage: ``python tools/bench_airframes.py [--only cost,isolated,hosts,faults] [--rounds 3]
+[--seconds 1]``.
 """
 
 from __future__ import annotations
@@ -255,6 +268,180 @@ def _child_fleet(n: int) -> int:
     return 0
 
 
+# -- isolated and hosts: one configuration per fresh process ------------------------------------
+
+
+def _old_stepper(ac: jm.JsbsimAircraft) -> jm.Stepper:
+    """The stepper as it was before :func:`sim_vehicle.dynamics.jsbsim_model._bind_steppers`."""
+    setters, getters, run, substeps = ac._set, ac._get, ac._run, ac.substeps
+
+    def step_norm(elevator: float, throttle: float, aileron: float, rudder: float) -> list[float]:
+        setters[0](elevator)
+        setters[1](throttle)
+        setters[2](aileron)
+        setters[3](rudder)
+        for _ in range(substeps):
+            run()
+        return [g() for g in getters]
+
+    return step_norm
+
+
+def _child_cost(spec: str, seconds: float) -> int:
+    """``KIND:N`` (linear, jsbsim, jsbsim-old) -> per-vehicle-step CPU and wall us, as JSON."""
+    kind, n_text = spec.split(":")
+    airframe = "linear" if kind == "linear" else UAV
+    fleet = _fleet(airframe, int(n_text))
+    if kind == "jsbsim-old":
+        assert isinstance(fleet, JsbsimFleet)
+        fleet._steppers = [_old_stepper(ac) for ac in fleet._aircraft]
+    wall_us, cpu_us = _per_vehicle_step_us(fleet, seconds)
+    json.dump({"wall_us": round(wall_us, 3), "cpu_us": round(cpu_us, 3)}, sys.stdout)
+    return 0
+
+
+def _spawn(args: list[str]) -> subprocess.Popen[str]:
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")  # as the runner starts sim-vehicle
+    return subprocess.Popen(
+        [sys.executable, __file__, *args], stdout=subprocess.PIPE, text=True, env=env
+    )
+
+
+def _collect(proc: subprocess.Popen[str]) -> dict[str, Any]:
+    out, _ = proc.communicate(timeout=900)
+    if proc.returncode != 0:
+        raise RuntimeError(f"benchmark child exited {proc.returncode}")
+    result: dict[str, Any] = json.loads(out)
+    return result
+
+
+def isolated_section(rounds: int, seconds: float) -> dict[str, Any]:
+    """Per-vehicle-step cost, one fresh process per sample, interleaved rounds, medians."""
+    kinds = ("linear", "jsbsim", "jsbsim-old")
+    load_before = list(os.getloadavg())
+    cpu: dict[str, list[float]] = {}
+    wall: dict[str, list[float]] = {}
+    for _ in range(rounds):
+        for n in (1, 10, 100):
+            for kind in kinds:
+                r = _collect(_spawn(["--child-cost", f"{kind}:{n}", "--seconds", str(seconds)]))
+                cpu.setdefault(f"{kind} n={n}", []).append(r["cpu_us"])
+                wall.setdefault(f"{kind} n={n}", []).append(r["wall_us"])
+    med = {k: round(statistics.median(v), 2) for k, v in cpu.items()}
+    return {
+        "load_average_before": load_before,
+        "load_average_after": list(os.getloadavg()),
+        "rounds": rounds,
+        "cpu_samples_us": cpu,
+        "wall_samples_us": wall,
+        "median_cpu_us_per_vehicle_step": med,
+        "median_wall_us_per_vehicle_step": {
+            k: round(statistics.median(v), 2) for k, v in wall.items()
+        },
+        "jsbsim_over_linear_cpu": {
+            f"n={n}": round(med[f"jsbsim n={n}"] / med[f"linear n={n}"], 1) for n in (1, 10, 100)
+        },
+        "old_stepper_over_new_cpu": {
+            f"n={n}": round(med[f"jsbsim-old n={n}"] / med[f"jsbsim n={n}"], 2)
+            for n in (1, 10, 100)
+        },
+    }
+
+
+def _child_host(spec: str, sim_seconds: float) -> int:
+    """``KIND:N``: a VehicleHost over N vehicles with the default streams, stepped in 50 ms
+    ticks, every frame taken; CPU and wall seconds per simulated second, as JSON."""
+    from mavlayer.codec import MavlinkCodec
+    from mavlayer.profile import VEHICLE_COMPID
+    from sim_vehicle.cli import _airframe_params, _members
+    from sim_vehicle.endpoint.host import VehicleHost
+    from sim_vehicle.endpoint.param_protocol import params_for_config
+    from sim_vehicle.endpoint.vehicle_endpoint import VehicleIdentity
+
+    kind, n_text = spec.split(":")
+    n = int(n_text)
+    airframe = "linear" if kind == "linear" else UAV
+    speed = PAPER_MPS if airframe == "linear" else CRUISE_MPS
+    cfg = VehicleConfig(trim_speed_mps=speed)
+    fleet = make_fleet(cfg, [InitialState(east_m=60.0 * i) for i in range(n)], airframe)
+    params = [params_for_config(cfg, _airframe_params(m)) for m in _members(fleet)]
+    host = VehicleHost(
+        fleet,
+        [VehicleIdentity(i + 1, 47.397742, 8.545594, 488.0) for i in range(n)],
+        params=params,
+        codecs=[MavlinkCodec(i + 1, VEHICLE_COMPID) for i in range(n)],
+        speed_bounds_mps=fleet.speed_range_mps,
+    )
+    peer = ("127.0.0.1", 14550)
+    for ep in host.endpoints:
+        ep.add_peer(peer)
+    frames = 0
+
+    def tick(t_ms: int) -> None:
+        nonlocal frames
+        host.step_to_ms(t_ms)
+        for ep in host.endpoints:
+            frames += len(ep.take_outbox())
+
+    for t_ms in range(50, 1001, 50):  # warm up: 1 s
+        tick(t_ms)
+    start, cpu0 = wall_s(), _cpu_s()
+    end_ms = 1000 + round(sim_seconds * 1000.0)
+    for t_ms in range(1050, end_ms + 1, 50):
+        tick(t_ms)
+    json.dump(
+        {
+            "n": n,
+            "airframe": airframe,
+            "wall_s_per_simulated_s": round((wall_s() - start) / sim_seconds, 3),
+            "cpu_s_per_simulated_s": round((_cpu_s() - cpu0) / sim_seconds, 3),
+            "frames_per_vehicle_per_s": round(frames / n / (sim_seconds + 1.0), 1),
+        },
+        sys.stdout,
+    )
+    return 0
+
+
+def hosts_section(rounds: int, sim_seconds: float) -> dict[str, Any]:
+    """The vehicle side of one sim-vehicle (endpoints included) for 250 UAVs, interleaved."""
+    load_before = list(os.getloadavg())
+    samples: dict[str, list[dict[str, Any]]] = {}
+    args = ["--sim-seconds", str(sim_seconds)]
+    for _ in range(rounds):
+        samples.setdefault("linear, one host of 250", []).append(
+            _collect(_spawn(["--child-host", "linear:250", *args]))
+        )
+        samples.setdefault("jsbsim, one host of 250", []).append(
+            _collect(_spawn(["--child-host", "jsbsim:250", *args]))
+        )
+        pair = [_spawn(["--child-host", "jsbsim:125", *args]) for _ in range(2)]
+        halves = [_collect(p) for p in pair]
+        samples.setdefault("jsbsim, two hosts of 125 at once", []).append(
+            {
+                "n": 250,
+                "cpu_s_per_simulated_s": max(h["cpu_s_per_simulated_s"] for h in halves),
+                "wall_s_per_simulated_s": max(h["wall_s_per_simulated_s"] for h in halves),
+                "frames_per_vehicle_per_s": halves[0]["frames_per_vehicle_per_s"],
+            }
+        )
+    medians = {
+        k: {
+            m: round(statistics.median(r[m] for r in v), 3)
+            for m in ("cpu_s_per_simulated_s", "wall_s_per_simulated_s")
+        }
+        for k, v in samples.items()
+    }
+    return {
+        "load_average_before": load_before,
+        "load_average_after": list(os.getloadavg()),
+        "rounds": rounds,
+        "simulated_s_per_sample": sim_seconds,
+        "samples": samples,
+        "medians": medians,
+        "note": "two hosts: the slower of the pair; real time needs cpu <= 1 per host and core",
+    }
+
+
 # -- faults -------------------------------------------------------------------------------------
 
 
@@ -475,6 +662,25 @@ def _print(result: dict[str, Any]) -> None:
             for row in m[name]["B"]:
                 out.write("  " + " ".join(f"{v:9.3f}" for v in row) + "\n")
         out.write(f"dropped longitudinal-lateral coupling: {m['dropped_coupling']}\n")
+    if "isolated" in result:
+        c = result["isolated"]
+        load = ", ".join(f"{v:.1f}" for v in c["load_average_before"])
+        out.write(f"\nisolated: CPU us per vehicle-step (median of {c['rounds']}; load {load})\n")
+        for k, v in c["median_cpu_us_per_vehicle_step"].items():
+            out.write(f"  {k:<24}{v:>9.2f}\n")
+        out.write(f"  JSBSim / linear: {c['jsbsim_over_linear_cpu']}\n")
+        out.write(f"  old stepper / new: {c['old_stepper_over_new_cpu']}\n")
+    if "hosts" in result:
+        h = result["hosts"]
+        load = ", ".join(f"{v:.1f}" for v in h["load_average_before"])
+        out.write(
+            f"\nhosts with endpoints, per simulated s (median of {h['rounds']}; load {load})\n"
+        )
+        for k, v in h["medians"].items():
+            out.write(
+                f"  {k:<36} CPU {v['cpu_s_per_simulated_s']:6.3f} s"
+                f"  wall {v['wall_s_per_simulated_s']:6.3f} s\n"
+            )
     if "cost" in result:
         c = result["cost"]
         load = ", ".join(f"{v:.1f}" for v in c["load_average"])
@@ -516,10 +722,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=1.0, help="wall time per cost sample")
     parser.add_argument("--fault-seconds", type=float, default=60.0, help="length of a fault run")
     parser.add_argument("--no-figures", action="store_true")
+    parser.add_argument("--sim-seconds", type=float, default=5.0, help="hosts: simulated s")
     parser.add_argument("--child-fleet", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--child-cost", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--child-host", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child_fleet:
         return _child_fleet(args.child_fleet)
+    if args.child_cost:
+        return _child_cost(args.child_cost, args.seconds)
+    if args.child_host:
+        return _child_host(args.child_host, args.sim_seconds)
     only = set(args.only.split(","))
     result: dict[str, Any] = {}
     if RESULTS.exists():
@@ -530,6 +743,10 @@ def main(argv: list[str] | None = None) -> int:
         result["matrices"] = matrices_section()
     if "cost" in only:
         result["cost"] = cost_section(args.rounds, args.seconds)
+    if "isolated" in only:
+        result["isolated"] = isolated_section(args.rounds, args.seconds)
+    if "hosts" in only:
+        result["hosts"] = hosts_section(args.rounds, args.sim_seconds)
     if "faults" in only:
         result["faults"], runs = faults_section(args.fault_seconds)
         if not args.no_figures:
