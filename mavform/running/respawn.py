@@ -18,7 +18,7 @@ from mavform.laws.controller import dead_reckon
 from mavform.running.errors import RunError
 from mavform.running.manager import Manager
 from mavform.running.processes import Process, RunHandle, start_processes
-from mavform.running.vehicles import StartState, start_speed_mps
+from mavform.running.vehicles import StartState, speed_range_mps, start_speed_mps
 from mavlayer.clock import SYSTEM_CLOCK, MonotonicClock
 
 ArgvFor = Callable[[int, int, StartState | None], list[str]]
@@ -82,9 +82,11 @@ class Respawner:
         start = None  # no state ever heard: the scenario's start
         if state is not None:
             s = dead_reckon(state, manager.now_s())
-            start = StartState(
-                s.north_m, s.east_m, math.degrees(s.heading_rad), start_speed_mps(s.speed_mps)
+            scenario = manager.scenario
+            speed = start_speed_mps(
+                s.speed_mps, speed_range_mps(scenario, sysid), scenario.leader.speed_mps
             )
+            start = StartState(s.north_m, s.east_m, math.degrees(s.heading_rad), speed)
         n = self.respawns.get(sysid, 0) + 1
         self.respawns[sysid] = n
         name = f"vehicle-{sysid}-respawn{n}"

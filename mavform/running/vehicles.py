@@ -149,14 +149,41 @@ class StartState:
     speed_mps: float
 
 
-def start_speed_mps(speed_mps: float) -> float:
-    """A speed clamped into the airframe's start range (``sim-vehicle --speed``).
+def speed_range_mps(scenario: Scenario, sysid: int) -> tuple[float, float]:
+    """The range ``sim-vehicle --speed`` accepts for vehicle ``sysid`` of ``scenario``: the
+    speed factors around the trim speed (the leader's), on JSBSim the range it trims in."""
+    cfg = vehicle_config(scenario)
+    airframe = scenario.airframe_of(sysid)
+    if airframe == LINEAR_AIRFRAME:
+        v = cfg.trim_speed_mps
+        return cfg.min_speed_factor * v, cfg.max_speed_factor * v
+    from sim_vehicle.dynamics.airframe import parse_airframe
+    from sim_vehicle.dynamics.jsbsim_fleet import speed_range
 
-    The range is the default airframe's (:class:`VehicleConfig` speed factors
-    around its trim speed); a non-finite speed starts at trim.
+    options, _ = fleet_settings(scenario)
+    model = parse_airframe(airframe).model
+    assert options is not None and model is not None
+    try:
+        return speed_range(model, cfg, options)
+    except AirframeError as exc:
+        raise RunError(f"vehicle {sysid}: {exc}") from exc
+
+
+def start_speed_mps(
+    speed_mps: float,
+    speed_range: tuple[float, float] | None = None,
+    trim_speed_mps: float | None = None,
+) -> float:
+    """A speed clamped into a vehicle's start range (``sim-vehicle --speed``).
+
+    ``speed_range``: :func:`speed_range_mps` (None: the paper's airframe at its
+    10 m/s trim, 5..20 m/s); a non-finite speed starts at ``trim_speed_mps``
+    (None: 10 m/s), clamped too.
     """
     cfg = VehicleConfig()
-    lo, hi = cfg.min_speed_factor * cfg.trim_speed_mps, cfg.max_speed_factor * cfg.trim_speed_mps
-    if not math.isfinite(speed_mps):
-        return cfg.trim_speed_mps
-    return min(max(speed_mps, lo * 1.001), hi * 0.999)
+    trim = cfg.trim_speed_mps if trim_speed_mps is None else trim_speed_mps
+    if speed_range is None:
+        speed_range = (cfg.min_speed_factor * trim, cfg.max_speed_factor * trim)
+    lo, hi = speed_range
+    value = speed_mps if math.isfinite(speed_mps) else trim
+    return min(max(value, lo * 1.001), hi * 0.999)

@@ -174,6 +174,22 @@ def flyable_speeds(model: str, altitude_m: float, cruise_mps: float) -> tuple[fl
     return edge(cruise_mps, low), edge(cruise_mps, high)
 
 
+def speed_range(model: str, config: VehicleConfig, options: JsbsimOptions) -> tuple[float, float]:
+    """The speed commands' range of ``model`` flown with ``config`` and ``options``, m/s:
+    ``options.speed_range_mps``, else the trimmable range (lowest x 1.2 .. highest), within
+    the config's factors around its trim speed. AirframeError if the trim is outside it."""
+    v = config.trim_speed_mps
+    lo, hi = config.min_speed_factor * v, config.max_speed_factor * v
+    rng = options.speed_range_mps
+    if rng is None:
+        low, high = flyable_speeds(model, options.home_height_m, v)
+        rng = (min(1.2 * low, v), high)
+    lo, hi = max(lo, rng[0]), min(hi, rng[1])
+    if not lo <= v <= hi:
+        raise AirframeError(f"trim speed {v:g} m/s outside the speed range {lo:g}..{hi:g} m/s")
+    return lo, hi
+
+
 class JsbsimFleet(Fleet):
     """n JSBSim airframes behind the inner loop of :class:`Fleet` (module docstring).
 
@@ -319,17 +335,9 @@ class JsbsimFleet(Fleet):
 
     def _guidance_limits(self) -> GuidanceLimits:
         config = self.config
-        v = config.trim_speed_mps
-        lo, hi = config.min_speed_factor * v, config.max_speed_factor * v
-        rng = self.options.speed_range_mps
-        if rng is None:
-            low, high = flyable_speeds(self.model, self.options.home_height_m, v)
-            rng = (min(1.2 * low, v), high)
-        lo, hi = max(lo, rng[0]), min(hi, rng[1])
-        if not lo <= v <= hi:
-            raise AirframeError(f"trim speed {v:g} m/s outside the speed range {lo:g}..{hi:g} m/s")
+        lo, hi = speed_range(self.model, config, self.options)
         return GuidanceLimits(
-            trim_speed_mps=v,
+            trim_speed_mps=config.trim_speed_mps,
             gravity_mps2=config.gravity_mps2,
             min_speed_mps=lo,
             max_speed_mps=hi,

@@ -163,6 +163,18 @@ def test_runner_command_lines_carry_the_airframes() -> None:
     assert paper.airframe is None and paper.vehicles[0].airframe is None
 
 
+def test_a_respawned_vehicle_starts_within_its_airframes_speed_range() -> None:
+    """The respawn's dead-reckoned speed is clamped into what sim-vehicle --speed accepts."""
+    from mavform.running.vehicles import speed_range_mps, start_speed_mps
+
+    assert speed_range_mps(BASE, 2) == (5.0, 20.0)
+    lo, hi = speed_range_mps(load_scenario("jsbsim-s2"), 3)
+    assert 15.0 < lo < 25.0 < hi < 45.0  # small-uav trims from about 15 to 39 m/s
+    assert lo <= start_speed_mps(10.0, (lo, hi), 25.0) <= hi
+    assert start_speed_mps(math.nan, (lo, hi), 25.0) == 25.0
+    assert start_speed_mps(math.nan) == 10.0 and start_speed_mps(30.0) < 20.0
+
+
 def test_config_file_airframe_by_sysid(tmp_path: Path) -> None:
     path = tmp_path / "c.toml"
     path.write_text('[airframe]\ndefault = "linear"\n3 = "jsbsim:small-uav"\n', encoding="utf-8")
