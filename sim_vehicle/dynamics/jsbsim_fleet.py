@@ -174,6 +174,22 @@ def flyable_speeds(model: str, altitude_m: float, cruise_mps: float) -> tuple[fl
     return edge(cruise_mps, low), edge(cruise_mps, high)
 
 
+def speed_range(model: str, config: VehicleConfig, options: JsbsimOptions) -> tuple[float, float]:
+    """The speed commands' range of ``model`` flown with ``config`` and ``options``, m/s:
+    ``options.speed_range_mps``, else the trimmable range (lowest x 1.2 .. highest), within
+    the config's factors around its trim speed. AirframeError if the trim is outside it."""
+    v = config.trim_speed_mps
+    lo, hi = config.min_speed_factor * v, config.max_speed_factor * v
+    rng = options.speed_range_mps
+    if rng is None:
+        low, high = flyable_speeds(model, options.home_height_m, v)
+        rng = (min(1.2 * low, v), high)
+    lo, hi = max(lo, rng[0]), min(hi, rng[1])
+    if not lo <= v <= hi:
+        raise AirframeError(f"trim speed {v:g} m/s outside the speed range {lo:g}..{hi:g} m/s")
+    return lo, hi
+
+
 class JsbsimFleet(Fleet):
     """n JSBSim airframes behind the inner loop of :class:`Fleet` (module docstring).
 
@@ -191,6 +207,7 @@ class JsbsimFleet(Fleet):
         *,
         weather: Weather | None = None,
         options: JsbsimOptions | None = None,
+        vehicle_keys: Sequence[int] | None = None,
     ) -> None:
         self.options = JsbsimOptions() if options is None else options
         self.weather = weather
@@ -227,7 +244,7 @@ class JsbsimFleet(Fleet):
         self._fused[_U, _X] = 0.0
         self._fused[_XM, _XM] = self._design.am.T
         # Per-vehicle JSBSim executives, each at its own trim (speed, altitude), heading.
-        seeds = default_rng(0 if weather is None else weather.seed).integers(0, 2**31 - 1, n)
+        seeds = self._turbulence_seeds(weather, n, vehicle_keys)
         self._aircraft: list[jm.JsbsimAircraft] = []
         for k, s0 in enumerate(initial):
             speed = config.trim_speed_mps if s0.speed_mps is None else float(s0.speed_mps)
@@ -256,6 +273,7 @@ class JsbsimFleet(Fleet):
         self._maps = jm.surface_maps(model)
         self._map_lines = [m.linear() for m in self._maps]
         self._live = list(range(n))
+        self._steppers = [ac.step_norm for ac in self._aircraft]
         self._outs = [ac.read() for ac in self._aircraft]
         self._absorb(np.array(self._outs), first=True)
         self._r[:] = self._r_cmd
@@ -268,6 +286,18 @@ class JsbsimFleet(Fleet):
             own = np.array([tp_k.elevator_rad, tp_k.throttle, tp_k.aileron_rad, tp_k.rudder_rad])
             self._actuator[k] = own - self._trim_u
             self._command[k] = self._actuator[k]
+
+    @staticmethod
+    def _turbulence_seeds(weather: Weather | None, n: int, keys: Sequence[int] | None) -> list[int]:
+        """JSBSim's random seed per vehicle: from ``default_rng([seed, key])`` for each key
+        (a vehicle's air does not depend on who else the fleet holds), else vehicle k of
+        ``default_rng(seed)``'s first n draws."""
+        seed = 0 if weather is None else weather.seed
+        if keys is None:
+            return [int(v) for v in default_rng(seed).integers(0, 2**31 - 1, n)]
+        if len(keys) != n:
+            raise AirframeError(f"{len(keys)} vehicle keys for {n} vehicles")
+        return [int(default_rng([seed, int(k)]).integers(0, 2**31 - 1)) for k in keys]
 
     # -- airframe hooks -------------------------------------------------------------------------
 
@@ -305,17 +335,9 @@ class JsbsimFleet(Fleet):
 
     def _guidance_limits(self) -> GuidanceLimits:
         config = self.config
-        v = config.trim_speed_mps
-        lo, hi = config.min_speed_factor * v, config.max_speed_factor * v
-        rng = self.options.speed_range_mps
-        if rng is None:
-            low, high = flyable_speeds(self.model, self.options.home_height_m, v)
-            rng = (min(1.2 * low, v), high)
-        lo, hi = max(lo, rng[0]), min(hi, rng[1])
-        if not lo <= v <= hi:
-            raise AirframeError(f"trim speed {v:g} m/s outside the speed range {lo:g}..{hi:g} m/s")
+        lo, hi = speed_range(self.model, config, self.options)
         return GuidanceLimits(
-            trim_speed_mps=v,
+            trim_speed_mps=config.trim_speed_mps,
             gravity_mps2=config.gravity_mps2,
             min_speed_mps=lo,
             max_speed_mps=hi,
@@ -381,10 +403,10 @@ class JsbsimFleet(Fleet):
         small = self._small
         commands = self._fcs_commands_scalar() if small else self._fcs_commands().tolist()
         outs = self._outs
-        aircraft = self._aircraft
+        steppers = self._steppers
         for k in self._live:
             e, t, a, r = commands[k]
-            outs[k] = aircraft[k].step_norm(e, t, a, r)
+            outs[k] = steppers[k](e, t, a, r)
         self._xm[:] = self._next[:, _XM]
         if small:
             self._absorb_scalar(outs)

@@ -622,6 +622,33 @@ def linearise(
     )
 
 
+CRUISE_MPS: dict[str, float] = {"small-uav": 25.0}
+"""Cruise airspeed of this package's models, m/s (small-uav: the Aerosonde's, Beard &
+McLain 2012 App. E; it trims from about 15 to 39 m/s at 100 m)."""
+_CRUISE_PROBES_MPS = (25.0, 50.0, 35.0, 70.0, 20.0, 100.0, 15.0, 150.0)
+
+
+@functools.lru_cache(maxsize=16)
+def cruise_speed_mps(model: str, altitude_m: float) -> float:
+    """The airspeed ``model`` flies at unless told: :data:`CRUISE_MPS`, else the middle
+    (whole m/s) of the range it trims in around the first of a few probes that trims.
+
+    AirframeError if none trims.
+    """
+    if model in CRUISE_MPS:
+        return CRUISE_MPS[model]
+    for probe in _CRUISE_PROBES_MPS:
+        try:
+            trim(model, probe, altitude_m)
+        except AirframeError:
+            continue
+        from sim_vehicle.dynamics.jsbsim_fleet import flyable_speeds
+
+        low, high = flyable_speeds(model, altitude_m, probe)
+        return float(round(0.5 * (low + high)))
+    raise AirframeError(f"{model}: trims at none of {list(_CRUISE_PROBES_MPS)} m/s")
+
+
 def trim_range(
     model: str, altitude_m: float, speeds_mps: Sequence[float]
 ) -> list[tuple[float, TrimPoint | str]]:
@@ -642,8 +669,55 @@ def _ned_to_body(theta_rad: float, psi_rad: float) -> NDArray[np.float64]:
     return np.array([[ct * cp, ct * sp, -st], [-sp, cp, 0.0], [st * cp, st * sp, ct]])
 
 
+Stepper = Callable[[float, float, float, float], list[float]]
+"""``step_norm(elevator, throttle, aileron, rudder)``: FCS commands (norm) in, one inner
+step, the :data:`OUTPUTS` values out."""
+
+
+def _bind_steppers(
+    setters: Sequence[Callable[[float], bool]],
+    getters: Sequence[Callable[[], float]],
+    run: Callable[[], bool],
+    substeps: int,
+) -> tuple[Stepper, Callable[[], list[float]]]:
+    """The per-step calls into JSBSim as closures over the property nodes, written out.
+
+    Why written out: 14 getters called from a list comprehension cost 2.2-2.7 us
+    a step on this machine, the same 14 as one list display of closure calls
+    0.55 us (the comprehension's frame and the bound-method calls through a
+    list); the whole step's Python around ``run()`` fell from 2.7 to 0.5 us.
+    """
+    s_e, s_t, s_a, s_r = setters
+    g0, g1, g2, g3, g4, g5, g6, g7, g8, g9, g10, g11, g12, g13 = getters  # OUTPUTS' order
+
+    def read() -> list[float]:
+        return [g0(), g1(), g2(), g3(), g4(), g5(), g6(), g7(), g8(), g9(), g10(), g11(), g12(), g13()]  # noqa: E501  # fmt: skip
+
+    loop = range(substeps)
+
+    def step_norm(elevator: float, throttle: float, aileron: float, rudder: float) -> list[float]:
+        s_e(elevator)
+        s_t(throttle)
+        s_a(aileron)
+        s_r(rudder)
+        for _ in loop:
+            run()
+        return read()
+
+    return step_norm, read
+
+
 class JsbsimAircraft:
-    """One vehicle's FGFDMExec, stepped by the fleet: commands in, outputs out."""
+    """One vehicle's FGFDMExec, stepped by the fleet: commands in, outputs out.
+
+    ``step_norm(elevator, throttle, aileron, rudder)`` applies the FCS commands
+    (norm), advances one inner step (``substeps`` JSBSim steps) and returns the
+    :data:`OUTPUTS` values; ``read()`` returns them now. Both are closures bound
+    at construction (:func:`_bind_steppers`).
+    """
+
+    step_norm: Stepper
+    read: Callable[[], list[float]]
 
     def __init__(
         self,
@@ -687,6 +761,7 @@ class JsbsimAircraft:
         ]
         self._linear = [m.linear() for m in self.maps]
         self._run = fdm.run
+        self.step_norm, self.read = _bind_steppers(self._set, self._get, fdm.run, substeps)
 
     def _apply_weather(self) -> None:
         """Wind and turbulence on, from now (``run_ic`` resets the wind to the IC's: none)."""
@@ -763,24 +838,6 @@ class JsbsimAircraft:
             self.command_norm(1, aileron_rad),
             self.command_norm(2, rudder_rad),
         )
-
-    def step_norm(
-        self, elevator: float, throttle: float, aileron: float, rudder: float
-    ) -> list[float]:
-        """:meth:`step` with the surfaces as FCS commands (norm) already."""
-        s = self._set
-        s[0](elevator)
-        s[1](throttle)
-        s[2](aileron)
-        s[3](rudder)
-        run = self._run
-        for _ in range(self.substeps):
-            run()
-        return [g() for g in self._get]
-
-    def read(self) -> list[float]:
-        """The :data:`OUTPUTS` values now."""
-        return [g() for g in self._get]
 
     def surfaces_rad(self) -> tuple[float, float, float, float]:
         """Positions now: elevator, throttle (norm), aileron, rudder, read from the FCS."""
