@@ -1,8 +1,10 @@
-"""The bring-up state machine of one vehicle (pure): ARM, then OFFBOARD, with ACK checks.
+"""The bring-up state machine of one vehicle (pure): ARM, then the control mode, with ACKs.
 
 A link that comes up (or back) walks ``WAITING -> ARMING -> OFFBOARD -> FLYING``:
-COMPONENT_ARM_DISARM, then DO_SET_MODE OFFBOARD, each sent once setpoints
-are flowing (PX4 wants them before OFFBOARD), answered by COMMAND_ACK, resent
+COMPONENT_ARM_DISARM, then DO_SET_MODE to the dialect's control mode
+(:meth:`BringUp.configure`; PX4's OFFBOARD until told, ArduPlane's GUIDED),
+each sent once setpoints are flowing when the dialect wants them first (PX4
+does, before OFFBOARD; ArduPlane does not), answered by COMMAND_ACK, resent
 every ``retry_s`` of simulation time and given up after ``max_attempts`` (the
 sequence restarts at the next step). A vehicle that leaves OFFBOARD or
 disarms while flying (its setpoint-timeout failsafe, an operator's mode
@@ -21,6 +23,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.link.messages import set_mode_params
 from mavlayer.modes import FlightMode
+
+PX4_OFFBOARD_PARAMS = set_mode_params(FlightMode.OFFBOARD)
+"""DO_SET_MODE params of PX4's OFFBOARD (the control mode until :meth:`BringUp.configure`)."""
 
 
 class Phase(enum.Enum):
@@ -80,6 +85,15 @@ class BringUp:
         self.max_attempts = max_attempts
         self.phase = Phase.WAITING
         self.pending: PendingCommand | None = None
+        self.control_params: tuple[float, float, float] = PX4_OFFBOARD_PARAMS
+        """DO_SET_MODE params of the dialect's control mode (OFFBOARD, GUIDED)."""
+        self.setpoints_first = True
+        """Whether setpoints must flow before the control mode is asked (PX4)."""
+
+    def configure(self, control_params: tuple[float, float, float], setpoints_first: bool) -> None:
+        """The dialect's control mode and whether it wants setpoints first."""
+        self.control_params = control_params
+        self.setpoints_first = setpoints_first
 
     def lost(self) -> None:
         """The link was lost: start again from WAITING, forget the pending command."""
@@ -124,7 +138,8 @@ class BringUp:
         """The command to send (or give up on) at ``now_s``; None: nothing to do yet.
 
         A pending command is resent every ``retry_s`` until ``max_attempts``;
-        with none pending and setpoints ``streaming``, the phase's command starts.
+        with none pending and setpoints ``streaming`` (or a dialect that does not
+        want them first), the phase's command starts.
         """
         pending = self.pending
         if pending is not None:
@@ -136,14 +151,12 @@ class BringUp:
             pending.attempts += 1
             pending.sent_s = now_s
             return CommandStep(False, pending.command, pending.params)
-        if not streaming:
+        if not streaming and self.setpoints_first:
             return None
         if self.phase is Phase.ARMING:
             return self._start(now_s, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
         if self.phase is Phase.OFFBOARD:
-            return self._start(
-                now_s, mavlink2.MAV_CMD_DO_SET_MODE, set_mode_params(FlightMode.OFFBOARD)
-            )
+            return self._start(now_s, mavlink2.MAV_CMD_DO_SET_MODE, self.control_params)
         return None
 
     def _start(self, now_s: float, command: int, params: tuple[float, ...]) -> CommandStep:

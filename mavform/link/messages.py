@@ -43,7 +43,7 @@ AUTOPILOT_COMPID = 1
 """The vehicle's autopilot component: where commands go and whose frames mark first contact."""
 
 HANDLED_FIELDS: dict[int, tuple[str, ...]] = {
-    mavlink2.MAVLINK_MSG_ID_HEARTBEAT: ("type", "base_mode", "custom_mode"),
+    mavlink2.MAVLINK_MSG_ID_HEARTBEAT: ("type", "base_mode", "custom_mode", "autopilot"),
     mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME: ("time_unix_usec", "time_boot_ms"),
     mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: (
         "time_boot_ms",

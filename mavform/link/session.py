@@ -32,6 +32,15 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mavform.laws.signals import VehicleState, VelocityCommand
 from mavform.link import messages
 from mavform.link.bring_up import AckOutcome, BringUp, Phase
+from mavform.link.dialects import (
+    Dialect,
+    ModeRole,
+    Profile,
+    SetpointWriter,
+    VehicleMode,
+    dialect_for_autopilot,
+    dialect_named,
+)
 from mavform.link.local_frame import ScenarioFrame
 from mavform.link.messages import (
     AUTOPILOT_COMPID,
@@ -50,7 +59,6 @@ from mavform.link.wire import (
 )
 from mavlayer.codec import FieldDecoder, MavlinkCodec, MAVLinkMessage
 from mavlayer.geodesy import Home
-from mavlayer.modes import FlightMode
 from mavlayer.profile import GCS_COMPID, GCS_SYSID
 
 log = logging.getLogger(__name__)
@@ -72,7 +80,10 @@ class SessionConfig:
     home: Home
     """Origin of the scenario's NED frame."""
     profile: Literal["velocity", "attitude"] = "velocity"
-    """Setpoint profile: velocity + yaw rate, or attitude + speed (porting profile)."""
+    """Setpoint profile asked for: velocity + yaw rate, or attitude + speed (porting profile);
+    the dialect may replace it by one its autopilot accepts (ArduPlane: attitude)."""
+    dialect: str | None = None
+    """Autopilot dialect (``px4``, ``ardupilot``); None: from the first HEARTBEAT's autopilot."""
     setpoint_rate_hz: float = 20.0
     """How often setpoints are sent, Hz."""
     heartbeat_period_s: float = 1.0
@@ -151,6 +162,11 @@ class VehicleSession:
             clock_jump_s=config.link_timeout_s,
         )
         self.bring_up = BringUp(config.command_retry_s, config.command_attempts)
+        self.dialect: Dialect | None = None
+        """How this vehicle's autopilot is flown (None until its first HEARTBEAT says)."""
+        self._writer: SetpointWriter | None = None
+        if config.dialect is not None:
+            self._set_dialect(dialect_named(config.dialect))
         t = self.telemetry
         self._handlers: dict[int, Handler] = {
             mavlink2.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
@@ -167,7 +183,8 @@ class VehicleSession:
         self.link_ok = False
         self.ever_connected = False
         self.armed = False
-        self.mode: FlightMode | None = None
+        self.mode: VehicleMode | None = None
+        """The mode of the last HEARTBEAT, in the dialect's names (None: unknown)."""
         self.last_heartbeat_s: float | None = None
         self._last_heartbeat_tx_s: float | None = None
         self._last_setpoint_s: float | None = None
@@ -213,8 +230,15 @@ class VehicleSession:
 
     @property
     def flying(self) -> bool:
-        """Armed, in OFFBOARD, link up."""
+        """Armed, in the dialect's control mode (OFFBOARD, GUIDED), link up."""
         return self.link_ok and self.bring_up.phase is Phase.FLYING
+
+    @property
+    def profile(self) -> Profile:
+        """The setpoint profile in use (the dialect's choice for the one asked for)."""
+        if self.dialect is None:
+            return self.config.profile
+        return self.dialect.profile(self.config.profile)
 
     @property
     def delays(self) -> bool:
@@ -317,19 +341,30 @@ class VehicleSession:
         if kind is not None:
             self._event(kind, text=text, severity=int(severity))
 
+    def _set_dialect(self, dialect: Dialect) -> None:
+        self.dialect = dialect
+        self.bring_up.configure(dialect.set_mode_params(ModeRole.CONTROL), dialect.setpoints_first)
+        profile = dialect.profile(self.config.profile)
+        self._writer = dialect.setpoint_writer(self.config.sysid, profile)
+
     def _on_heartbeat(self, now_s: float, component: int, values: tuple[Any, ...]) -> None:
-        mav_type, base_mode, custom_mode = values
+        mav_type, base_mode, custom_mode, autopilot = values
         if component != AUTOPILOT_COMPID and mav_type == mavlink2.MAV_TYPE_GCS:
             return  # another GCS component of the vehicle's system, not its autopilot
+        if self.dialect is None:
+            self._set_dialect(dialect_for_autopilot(int(autopilot)))
+        dialect = self.dialect
+        assert dialect is not None
         self.counters.heartbeats += 1
         self.last_heartbeat_s = now_s
         self.armed = bool(base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
-        self.mode = FlightMode.from_custom_mode(int(custom_mode))
+        self.mode = dialect.mode(int(custom_mode))
         if not self.link_ok:
             self._connect()
-        if self.bring_up.on_heartbeat(self.armed, self.mode is FlightMode.OFFBOARD):
+        in_control = self.mode is not None and self.mode.role is ModeRole.CONTROL
+        if self.bring_up.on_heartbeat(self.armed, in_control):
             # Failsafe (loiter) or a disarm: bring it back.
-            self._event("left_offboard", mode=self.mode.name if self.mode else "unknown")
+            self._event(dialect.left_control_event, mode=self.mode.name if self.mode else "unknown")
 
     def _on_ack(self, _now_s: float, _component: int, values: tuple[Any, ...]) -> None:
         command, result = values
@@ -343,9 +378,9 @@ class VehicleSession:
         self.counters.commands_acked += 1
         if outcome is AckOutcome.ARMED:
             self.armed = True
-        elif outcome is AckOutcome.OFFBOARD:
-            self.mode = FlightMode.OFFBOARD
-            self._event("offboard")
+        elif outcome is AckOutcome.OFFBOARD and self.dialect is not None:
+            self.mode = self.dialect.control_mode
+            self._event(self.dialect.control_event)
 
     def _connect(self) -> None:
         self.link_ok = True
@@ -388,6 +423,13 @@ class VehicleSession:
         self.counters.commands_sent += 1
         self._send(messages.command_long(self.config.sysid, command, params))
 
+    def request_mode(self, role: ModeRole) -> bool:
+        """DO_SET_MODE to the dialect's mode for ``role``; False while the dialect is unknown."""
+        if self.dialect is None:
+            return False
+        self.send_command_long(mavlink2.MAV_CMD_DO_SET_MODE, *self.dialect.set_mode_params(role))
+        return True
+
     def inject_failure(self, instance: int, stuck: bool) -> None:
         """Servo MAV_CMD_INJECT_FAILURE; instance 1..4 = elevator, throttle, aileron, rudder."""
         self.send_command_long(
@@ -412,18 +454,14 @@ class VehicleSession:
 
     def _send_setpoint(self, now_s: float) -> None:
         cmd = self._command
-        if cmd is None:
+        writer = self._writer
+        if cmd is None or writer is None:
             return
-        t_ms = round(now_s * 1000.0)
-        if self.config.profile == "velocity":
-            self._send_fields(
-                mavlink2.MAVLink_set_position_target_local_ned_message,
-                *messages.velocity_setpoint_fields(t_ms, self.config.sysid, cmd),
-            )
-        else:
-            # Speed first (DO_CHANGE_SPEED airspeed), then the attitude target.
-            for msg in messages.attitude_setpoint(t_ms, self.config.sysid, cmd):
-                self._send(msg)
+        for out in writer.frames(now_s, round(now_s * 1000.0), cmd):
+            if isinstance(out, tuple):
+                self._send_fields(out[0], *out[1])
+            else:
+                self._send(out)
         self.counters.setpoints += 1
 
     def _request_streams(self) -> None:
@@ -459,7 +497,7 @@ class VehicleSession:
             return
         if not self._streams_requested:
             self._request_streams()
-        if not cfg.fly:
+        if not cfg.fly or self.dialect is None:
             return
         self.bring_up.begin(self.armed)
         # Setpoints flow before OFFBOARD is asked for (PX4 needs them first).

@@ -146,6 +146,7 @@ class Manager:
         controller: FormationController | None = None,
         signing_key: SecretKey | None = None,
         clock: HostClock = SYSTEM_CLOCK,
+        dialects: Mapping[int, str] | None = None,
     ) -> None:
         self.scenario = scenario
         self.config = config or ManagerConfig()
@@ -192,6 +193,7 @@ class Manager:
                     profile=cfg.profile,
                     setpoint_rate_hz=cfg.tick_hz,
                     map_vehicle_clock=not cfg.lockstep,
+                    dialect=(dialects or {}).get(sysid),
                 ),
                 host,
                 port,

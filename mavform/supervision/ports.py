@@ -18,9 +18,9 @@ from dataclasses import dataclass
 from typing import Literal, Protocol
 
 from mavform.laws.signals import VelocityCommand
+from mavform.link.dialects import ModeRole, VehicleMode
 from mavform.link.wire import LinkCounters
 from mavform.scenario.loader import Scenario
-from mavlayer.modes import FlightMode
 
 
 class SupervisedVehicle(Protocol):
@@ -37,13 +37,13 @@ class SupervisedVehicle(Protocol):
         ...
 
     @property
-    def mode(self) -> FlightMode | None:
-        """The vehicle's reported flight mode (None: unknown)."""
+    def mode(self) -> VehicleMode | None:
+        """The vehicle's reported flight mode, in its dialect's names (None: unknown)."""
         ...
 
     @property
     def flying(self) -> bool:
-        """Armed, in OFFBOARD, link up."""
+        """Armed, in the dialect's control mode (OFFBOARD, GUIDED), link up."""
         ...
 
     @property
@@ -72,6 +72,10 @@ class SupervisedVehicle(Protocol):
 
     def send_command_long(self, command: int, *params: float) -> None:
         """A fire-and-forget COMMAND_LONG (its ACK lands in :attr:`acks`)."""
+        ...
+
+    def request_mode(self, role: ModeRole) -> bool:
+        """DO_SET_MODE to the dialect's mode for ``role`` (False: dialect not known yet)."""
         ...
 
 

@@ -39,8 +39,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.laws.controller import ControllerError, ControllerOutput
 from mavform.laws.signals import VehicleState
+from mavform.link.dialects import ModeRole, VehicleMode
 from mavform.link.local_frame import ScenarioFrame
-from mavform.link.messages import set_mode_params
 from mavform.outputs.metrics import SETTLE_S
 from mavform.scenario.loader import Scenario
 from mavform.supervision.bus import Bus
@@ -57,7 +57,6 @@ from mavform.supervision.schema import (
 from mavlayer.clock import SYSTEM_CLOCK, HostClock
 from mavlayer.errors import MavformError
 from mavlayer.geodesy import Home
-from mavlayer.modes import FlightMode
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +89,15 @@ def set_follower_slot(
         raise SupervisionError(str(exc)) from exc
 
 
+FAILSAFE_MODE_NAMES = frozenset(("LOITER", "CIRCLE", "RTL"))
+"""Mode names an autopilot's own failsafe goes to (PX4 AUTO.LOITER; ArduPlane LOITER, CIRCLE,
+RTL; the roles in :data:`mavform.link.dialects.FAILSAFE_ROLES`)."""
+
+
+def _in_role(mode: VehicleMode | None, role: ModeRole) -> bool:
+    return mode is not None and mode.role is role
+
+
 def scenario_json(scenario: Scenario) -> dict[str, Any]:
     """The scenario as a JSON-ready dict (``name`` first, then every section)."""
     return {"name": scenario.name, **dataclasses.asdict(scenario)}
@@ -98,13 +106,16 @@ def scenario_json(scenario: Scenario) -> dict[str, Any]:
 def event_payload(event: Mapping[str, Any], held: bool = False) -> EventMsg:
     """A manager/link event dict (``event``, ``time_s``, ``sysid``, ...) as ``mavform.event/1``.
 
-    ``left_offboard`` is the vehicle's setpoint-timeout failsafe (to LOITER)
-    unless an operator hold asked for it: ``failsafe`` or ``mode_changed``.
+    ``left_offboard`` (PX4) and ``left_guided`` (ArduPlane) are the vehicle's own
+    failsafe when it went to a hold or return mode (PX4's LOITER, ArduPlane's
+    LOITER, CIRCLE or RTL) unless an operator hold asked for it: ``failsafe``,
+    else ``mode_changed``.
     """
     kind = str(event.get("event", "info"))
     data = {k: v for k, v in event.items() if k not in ("event", "time_s", "sysid")}
-    if kind == "left_offboard":
-        kind = "failsafe" if (not held and data.get("mode") == "LOITER") else "mode_changed"
+    if kind in ("left_offboard", "left_guided"):
+        failsafe = data.get("mode") in FAILSAFE_MODE_NAMES
+        kind = "failsafe" if (not held and failsafe) else "mode_changed"
     sysid = event.get("sysid")
     who = f"vehicle {sysid}: " if sysid is not None else ""
     fields = ", ".join(f"{k}={v}" for k, v in sorted(data.items()) if v is not None)
@@ -548,9 +559,7 @@ class Supervisor:
             link.set_command(None)  # no setpoints: the link's bring-up stays quiet
             if link.link_ok:
                 starts[sid] = len(link.acks)
-                link.send_command_long(
-                    mavlink2.MAV_CMD_DO_SET_MODE, *set_mode_params(FlightMode.LOITER)
-                )
+                link.request_mode(ModeRole.HOLD)
         self.loop.record_event({"event": "hold", "vehicles": sorted(starts)})
         links = self.loop.sessions
 
@@ -559,7 +568,7 @@ class Supervisor:
                 ack = _ack_after(links[sid].acks, start, mavlink2.MAV_CMD_DO_SET_MODE)
                 if ack is not None and not ack[0]:
                     return ("failed", f"vehicle {sid} refused LOITER (MAV_RESULT {ack[1]})")
-            if all(links[s].mode is FlightMode.LOITER for s in starts):
+            if all(_in_role(links[s].mode, ModeRole.HOLD) for s in starts):
                 return ("done", f"vehicles {sorted(starts)} in LOITER")
             return None
 
@@ -578,7 +587,7 @@ class Supervisor:
         up = [s for s, lk in links.items() if lk.link_ok]
 
         def check() -> tuple[str, str] | None:
-            if all(links[s].flying and links[s].mode is FlightMode.OFFBOARD for s in up):
+            if all(links[s].flying and _in_role(links[s].mode, ModeRole.CONTROL) for s in up):
                 return ("done", f"vehicles {up} back in OFFBOARD")
             return None
 

@@ -133,7 +133,12 @@ def test_bring_up_arms_then_enters_offboard_on_acks() -> None:
     assert not session.link_ok and session.phase is Phase.WAITING
 
     session.receive_datagram(vehicle.heartbeat(False, FlightMode.MANUAL), 0.05)
-    assert session.link_ok and session.mode is FlightMode.MANUAL and not session.armed
+    assert (
+        session.link_ok
+        and session.mode is not None
+        and session.mode.name == "MANUAL"
+        and not session.armed
+    )
     session.update(0.05)
     session.flush()
     assert commands(wire.take()) == [INTERVAL] * 6  # streams asked for, no setpoint yet
@@ -158,7 +163,7 @@ def test_bring_up_arms_then_enters_offboard_on_acks() -> None:
     assert not session.flying
 
     session.receive_datagram(vehicle.ack(SET_MODE), 0.17)
-    assert session.flying and session.mode is FlightMode.OFFBOARD
+    assert session.flying and session.mode is not None and session.mode.name == "OFFBOARD"
     assert [e["event"] for e in events] == ["offboard"]
     assert events[0]["time_s"] == 0.17 and events[0]["sysid"] == SYSID
     assert session.counters.commands_acked == 2 and session.acks == [(ARM, 0), (SET_MODE, 0)]

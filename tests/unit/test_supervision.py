@@ -12,6 +12,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.laws.controller import FormationController
 from mavform.laws.signals import VehicleState
+from mavform.link.dialects import PX4, ModeRole, VehicleMode
 from mavform.link.wire import LinkCounters
 from mavform.scenario.loader import load_scenario
 from mavform.supervision.bus import NullBus
@@ -101,7 +102,7 @@ class FakeVehicle:
     def __init__(self) -> None:
         self.link_ok = True
         self.armed = True
-        self.mode: FlightMode | None = FlightMode.OFFBOARD
+        self.mode: VehicleMode | None = PX4.control_mode
         self.flying = True
         self.last_heartbeat_s: float | None = 0.9
         self.mrac_gain_norm: float | None = None
@@ -115,6 +116,10 @@ class FakeVehicle:
 
     def send_command_long(self, command: int, *params: float) -> None:
         self.sent.append((command, params))
+
+    def request_mode(self, role: ModeRole) -> bool:
+        self.send_command_long(mavlink2.MAV_CMD_DO_SET_MODE, *PX4.set_mode_params(role))
+        return True
 
 
 class FakeLoop:
@@ -205,7 +210,7 @@ def test_hold_is_sent_to_every_vehicle_and_answered_when_all_loiter() -> None:
     )
     assert bus.answers == []  # waits for the vehicles
     for sid in (1, 2):
-        loop.sessions[sid].mode = FlightMode.LOITER
+        loop.sessions[sid].mode = PX4.mode(FlightMode.LOITER.custom_mode)
     loop.t_s = 1.5
     sup.before_tick()
     (answer,) = bus.answers
