@@ -23,6 +23,8 @@ TRAFFIC_COMPID = 156
 """The traffic source's component id (MAV_COMP_ID_ADSB)."""
 MAX_VEHICLE_SYSID = 250
 """Vehicles take sysids 1..250 (251-255 are left to ground equipment)."""
+AUTOPILOT_DIALECTS: tuple[str, ...] = ("px4", "ardupilot")
+"""The autopilot dialects both sides speak: PX4's OFFBOARD and ArduPlane's GUIDED."""
 
 # --- setpoints --------------------------------------------------------------
 

@@ -6,6 +6,7 @@ Usable alone with MAVProxy, MAVSDK or QGroundControl::
     sim-vehicle --sysid 2 --listen 127.0.0.1:0 --lockstep # a lockstep participant
     sim-vehicle --sysid 1 --listen 0.0.0.0:14540 --allow-remote  # QGroundControl elsewhere
     sim-vehicle --vehicle 1:0,0,0 --vehicle 2:-100,-100,0 --lockstep  # two in one process
+    sim-vehicle --sysid 1 --autopilot ardupilot          # ArduPlane's dialect (GUIDED)
 
 ``--listen`` binds a port and answers whoever talks to it; the first line on
 stdout is always ``sim-vehicle <sysid> listening on HOST:PORT``. With
@@ -37,7 +38,12 @@ from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
 from mavlayer.errors import MavformError
 from mavlayer.geodesy import Home
 from mavlayer.keyfile import KeyFileError, load_key_file
-from mavlayer.profile import ACTUATOR_NAMES, MAX_VEHICLE_SYSID, VEHICLE_COMPID
+from mavlayer.profile import (
+    ACTUATOR_NAMES,
+    AUTOPILOT_DIALECTS,
+    MAX_VEHICLE_SYSID,
+    VEHICLE_COMPID,
+)
 from mavlayer.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
 from sim_vehicle import __version__
 from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
@@ -116,6 +122,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="S",
         help="exit 0 after S s of wall time without any GCS datagram (default: never)",
+    )
+    p.add_argument(
+        "--autopilot",
+        choices=AUTOPILOT_DIALECTS,
+        default="px4",
+        help="autopilot dialect: px4 (OFFBOARD, default) or ardupilot (ArduPlane GUIDED)",
     )
     p.add_argument("-v", "--verbose", action="count", default=0, help="log more (repeatable)")
     return p
@@ -366,6 +378,7 @@ def parse_launch(argv: Sequence[str] | None = None) -> VehicleLaunch:
         duration_s=args.duration,
         orphan_timeout_s=orphan,
         verbose=args.verbose,
+        autopilot=args.autopilot,
     )
 
 
@@ -411,7 +424,7 @@ def _setup(launch: VehicleLaunch) -> tuple[VehicleHost, list[UdpEndpoint]]:
         overrides["FTC_MRAC_EN"] = 0.0
     try:
         # One table per vehicle: params, modes and failsafes stay per vehicle.
-        params = [params_for_config(config, overrides) for _ in specs]
+        params = [params_for_config(config, overrides, launch.autopilot) for _ in specs]
         fleet = Fleet(config, initial)
     except (ParamError, ValueError) as exc:
         raise UsageError(str(exc)) from None
@@ -451,6 +464,7 @@ def _setup(launch: VehicleLaunch) -> tuple[VehicleHost, list[UdpEndpoint]]:
         speed_bounds_mps=(lo * config.trim_speed_mps, hi * config.trim_speed_mps),
         max_bank_rad=config.max_bank_rad,
         adopt_first_lockstep=True,  # a restarted vehicle rejoins its run at the run's time
+        autopilot=launch.autopilot,
     )
     host_holder.append(host)
     for fault in all_faults:

@@ -112,6 +112,8 @@ class VehicleLaunch:
     """Exit after this much wall time without any GCS datagram, s (None: never)."""
     verbose: int = 0
     """Log verbosity (``-v`` count)."""
+    autopilot: str = "px4"
+    """The autopilot dialect every hosted vehicle speaks (``px4``, ``ardupilot``)."""
 
 
 def _float(value: float) -> str:
@@ -176,6 +178,8 @@ def vehicle_argv(launch: VehicleLaunch, command: Sequence[str] | None = None) ->
     if launch.duration_s is not None:
         argv.append(f"--duration={_float(launch.duration_s)}")
     argv += ["-v"] * launch.verbose
+    if launch.autopilot != "px4":
+        argv.append(f"--autopilot={launch.autopilot}")
     return argv
 
 

@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mavlayer.udp import Address
 from sim_vehicle.endpoint import telemetry
 from sim_vehicle.endpoint.failures import FailureInjection
+from sim_vehicle.endpoint.guided import Guided
 from sim_vehicle.endpoint.offboard import Offboard
 from sim_vehicle.endpoint.ports import UNSUPPORTED, CommandHandler
 from sim_vehicle.endpoint.streams import Streams
@@ -38,6 +39,32 @@ def command_table(
         mavlink2.MAV_CMD_REQUEST_MESSAGE: streams.cmd_request_message,
         mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: streams.cmd_capabilities,
         mavlink2.MAV_CMD_DO_CHANGE_SPEED: offboard.cmd_change_speed,
+    }
+
+
+def ardupilot_command_table(
+    guided: Guided, failures: FailureInjection, streams: Streams
+) -> dict[int, CommandHandler]:
+    """The ArduPlane dialect's commands: ArduPlane's GUIDED ones beside the shared services.
+
+    MAV_CMD_INJECT_FAILURE stays (the project's fault path; real ArduPlane
+    answers UNSUPPORTED and its SITL injects failures through SIM_* parameters).
+    """
+    return {
+        mavlink2.MAV_CMD_COMPONENT_ARM_DISARM: guided.cmd_arm,
+        mavlink2.MAV_CMD_DO_SET_MODE: guided.cmd_set_mode,
+        mavlink2.MAV_CMD_DO_CHANGE_SPEED: guided.cmd_change_speed,
+        mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED: guided.cmd_guided_change_speed,
+        mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING: guided.cmd_guided_change_heading,
+        mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE: guided.cmd_guided_change_altitude,
+        mavlink2.MAV_CMD_DO_REPOSITION: guided.cmd_reposition,
+        mavlink2.MAV_CMD_NAV_LOITER_UNLIM: guided.cmd_loiter_unlimited,
+        mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH: guided.cmd_return_to_launch,
+        mavlink2.MAV_CMD_INJECT_FAILURE: failures.cmd_inject_failure,
+        mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL: streams.cmd_set_interval,
+        mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL: streams.cmd_get_interval,
+        mavlink2.MAV_CMD_REQUEST_MESSAGE: streams.cmd_request_message,
+        mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: streams.cmd_capabilities,
     }
 
 

@@ -19,9 +19,8 @@ from mavlayer.profile import VEHICLE_COMPID
 from mavlayer.udp import Address
 from sim_vehicle.endpoint.commands import Commands
 from sim_vehicle.endpoint.lockstep import Lockstep
-from sim_vehicle.endpoint.offboard import Offboard
 from sim_vehicle.endpoint.param_protocol import ParamProtocol
-from sim_vehicle.endpoint.ports import MessageHandler
+from sim_vehicle.endpoint.ports import FlightControl, MessageHandler
 from sim_vehicle.endpoint.status import StatusReports
 from sim_vehicle.endpoint.streams import Streams
 from sim_vehicle.endpoint.vehicle_endpoint import Message, VehicleEndpoint
@@ -31,7 +30,7 @@ logger = logging.getLogger(__name__)
 
 def message_handlers(
     commands: Commands,
-    offboard: Offboard,
+    offboard: FlightControl,
     params: ParamProtocol,
     lockstep: Lockstep,
     streams: Streams,
@@ -58,10 +57,12 @@ class Dispatcher:
         endpoints: Sequence[VehicleEndpoint],
         handlers: Mapping[str, MessageHandler],
         status: StatusReports,
+        flight: FlightControl | None = None,
     ) -> None:
         self._endpoints = endpoints
         self._handlers = dict(handlers)
         self._status = status
+        self._flight = flight
 
     def handle_datagram(self, data: bytes, addr: Address, vehicle: int = 0) -> None:
         """Decode one datagram for ``endpoints[vehicle]`` and act on every valid message."""
@@ -83,6 +84,8 @@ class Dispatcher:
         msg_type = msg.get_type()
         if msg_type == "HEARTBEAT":
             ep.add_peer(addr)
+            if self._flight is not None:
+                self._flight.on_gcs_heartbeat(ep, msg)
             return
         target_sys = getattr(msg, "target_system", None)
         if target_sys is not None and target_sys not in (0, ep.sysid):

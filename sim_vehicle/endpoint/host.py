@@ -39,15 +39,16 @@ from mavlayer.codec import MavlinkCodec
 from mavlayer.geodesy import GeodeticFn, LinearisedGeodetic, wgs84_geodetic
 from mavlayer.profile import MAX_VEHICLE_SYSID, VEHICLE_COMPID
 from mavlayer.udp import Address
-from sim_vehicle.endpoint.commands import Commands, command_table
+from sim_vehicle.endpoint.commands import Commands, ardupilot_command_table, command_table
 from sim_vehicle.endpoint.dispatch import Dispatcher, message_handlers
 from sim_vehicle.endpoint.errors import EndpointError
 from sim_vehicle.endpoint.failures import FailureInjection
+from sim_vehicle.endpoint.guided import START_MODE, Guided
 from sim_vehicle.endpoint.lockstep import Lockstep
 from sim_vehicle.endpoint.offboard import Offboard
 from sim_vehicle.endpoint.param_protocol import ParamProtocol
 from sim_vehicle.endpoint.params import ParamTable
-from sim_vehicle.endpoint.ports import FleetLike
+from sim_vehicle.endpoint.ports import FleetLike, FlightControl
 from sim_vehicle.endpoint.status import StatusReports
 from sim_vehicle.endpoint.streams import Streams, default_streams
 from sim_vehicle.endpoint.telemetry import Snapshot
@@ -76,6 +77,7 @@ class VehicleHost:
         speed_bounds_mps: tuple[float, float] = (0.0, math.inf),
         max_bank_rad: float = math.radians(80.0),
         adopt_first_lockstep: bool = False,
+        autopilot: str = "px4",
     ) -> None:
         if len(identities) != fleet.n or fleet.n < 1:
             raise EndpointError("one identity per fleet vehicle is needed")
@@ -90,9 +92,15 @@ class VehicleHost:
         self.time_ms = 0
         self.started = False
         """True once the physics has advanced or a lockstep request was accepted."""
+        if autopilot not in ("px4", "ardupilot"):
+            raise EndpointError(f"unknown autopilot dialect {autopilot!r}")
+        self.autopilot = autopilot
+        """The dialect every hosted vehicle speaks: ``px4`` or ``ardupilot``."""
         self.endpoints: list[VehicleEndpoint] = []
         self.streams = Streams(self, self.endpoints)
-        self.offboard = Offboard(self)
+        guided = Guided(self) if autopilot == "ardupilot" else None
+        self.offboard: FlightControl = guided if guided is not None else Offboard(self)
+        """The flight-control service of the dialect (PX4's Offboard, ArduPlane's Guided)."""
         self.failures = FailureInjection(self, self.endpoints)
         self.param_protocol = ParamProtocol(
             self,
@@ -103,16 +111,22 @@ class VehicleHost:
         )
         self.lockstep = Lockstep(self, self.endpoints, adopt_first=adopt_first_lockstep)
         self.status = StatusReports(self, self.endpoints, self.streams)
-        self.commands = Commands(command_table(self.offboard, self.failures, self.streams))
+        if guided is not None:
+            table = ardupilot_command_table(guided, self.failures, self.streams)
+        else:
+            assert isinstance(self.offboard, Offboard)
+            table = command_table(self.offboard, self.failures, self.streams)
+        self.commands = Commands(table)
         self.dispatcher = Dispatcher(
             self.endpoints,
             message_handlers(
                 self.commands, self.offboard, self.param_protocol, self.lockstep, self.streams
             ),
             self.status,
+            flight=guided,
         )
         for i, ident in enumerate(identities):
-            table = params[i] if params is not None else ParamTable()
+            params_table = params[i] if params is not None else ParamTable()
             geo = (
                 geodetic[i]
                 if geodetic is not None
@@ -121,10 +135,12 @@ class VehicleHost:
                 )
             )
             codec = codecs[i] if codecs is not None else MavlinkCodec(ident.sysid, VEHICLE_COMPID)
-            ep = VehicleEndpoint(i, ident, codec, table, geo)
+            ep = VehicleEndpoint(i, ident, codec, params_table, geo)
+            if guided is not None:
+                ep.mode = START_MODE
             default_streams(ep)
             self.endpoints.append(ep)
-            fleet.set_adaptive(i, table.get("FTC_MRAC_EN") >= 0.5)
+            fleet.set_adaptive(i, params_table.get("FTC_MRAC_EN") >= 0.5)
             self.offboard.command_for_mode(ep)
 
     # ----------------------------------------------------------------- time

@@ -113,6 +113,9 @@ class Offboard:
 
     # -------------------------------------------------------------- failsafe
 
+    def on_gcs_heartbeat(self, ep: VehicleEndpoint, msg: Message) -> None:
+        """PX4's offboard failsafe is the setpoint timeout only: a GCS heartbeat changes nothing."""
+
     def _timeout_ms(self, ep: VehicleEndpoint) -> int:
         return round(ep.params.get("COM_OF_LOSS_T") * 1000.0)
 

@@ -21,9 +21,16 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mavlayer.udp import Address
 from sim_vehicle.dynamics.fleet import VehicleConfig
 from sim_vehicle.endpoint import telemetry
-from sim_vehicle.endpoint.offboard import Offboard
-from sim_vehicle.endpoint.params import STREAM_PARAMS, ParamError, ParamTable, decode_param_id
-from sim_vehicle.endpoint.ports import HostView
+from sim_vehicle.endpoint.params import (
+    ARDUPILOT_ALIASES,
+    ARDUPILOT_SPECS,
+    DEFAULT_SPECS,
+    STREAM_PARAMS,
+    ParamError,
+    ParamTable,
+    decode_param_id,
+)
+from sim_vehicle.endpoint.ports import FlightControl, HostView
 from sim_vehicle.endpoint.streams import Streams
 from sim_vehicle.endpoint.vehicle_endpoint import Message, VehicleEndpoint
 
@@ -32,9 +39,15 @@ STARTUP_ONLY_PARAMS = ("FTC_ADAPT_GAIN", "FW_AIRSPD_TRIM", "FW_SURF_LIM")
 
 
 def params_for_config(
-    config: VehicleConfig, overrides: Mapping[str, float] | None = None
+    config: VehicleConfig,
+    overrides: Mapping[str, float] | None = None,
+    autopilot: str = "px4",
 ) -> ParamTable:
-    """A parameter table whose limits start from the fleet's VehicleConfig, then ``overrides``."""
+    """A parameter table whose limits start from the fleet's VehicleConfig, then ``overrides``.
+
+    ``autopilot``: ``px4`` (PX4 names) or ``ardupilot`` (ArduPlane's names and
+    failsafe parameters; ``overrides`` may use either name).
+    """
     trim = config.trim_speed_mps
     base: dict[str, float] = {
         "FW_AIRSPD_TRIM": trim,
@@ -45,8 +58,13 @@ def params_for_config(
         "FTC_MRAC_EN": 1.0 if config.adaptive else 0.0,
         "FTC_ADAPT_GAIN": config.mrac_gamma,
     }
+    if autopilot == "ardupilot":
+        table = ParamTable(ARDUPILOT_SPECS, aliases=ARDUPILOT_ALIASES)
+        base = {table.spec(k).name: v for k, v in base.items()}
+        base.update({table.spec(k).name: v for k, v in (overrides or {}).items()})
+        return ParamTable(ARDUPILOT_SPECS, overrides=base, aliases=ARDUPILOT_ALIASES)
     base.update(overrides or {})
-    return ParamTable(overrides=base)
+    return ParamTable(DEFAULT_SPECS, overrides=base)
 
 
 class ParamProtocol:
@@ -55,7 +73,7 @@ class ParamProtocol:
     def __init__(
         self,
         host: HostView,
-        offboard: Offboard,
+        offboard: FlightControl,
         streams: Streams,
         *,
         speed_bounds_mps: tuple[float, float] = (0.0, math.inf),
@@ -81,6 +99,7 @@ class ParamProtocol:
             index = int(msg.param_index)
             name = ep.params.name_at(index) if index >= 0 else decode_param_id(msg.param_id)
             idx = ep.params.index(name)
+            name = ep.params.spec(name).name
         except ParamError:
             ep.counters.ignored_messages += 1
             return
@@ -100,26 +119,28 @@ class ParamProtocol:
             if name not in ep.params:
                 return
         else:
-            self._apply_param(ep, name)
+            self._apply_param(ep, ep.params.code_name(name))
             self._offboard.command_for_mode(ep)  # limits, loiter radius
         count = len(ep.params)
         idx = ep.params.index(name)
+        name = ep.params.spec(name).name
         ep.send(telemetry.param_value(name, ep.params.get(name), count, idx), addr)
 
     def _check_runtime_param(self, ep: VehicleEndpoint, name: str, value: float) -> None:
         """Refuse changes the running fleet cannot apply (its config is fixed at start)."""
+        wire, name = name, ep.params.code_name(name) if name in ep.params else name
         if name in STARTUP_ONLY_PARAMS and name in ep.params:
             current = ep.params.get(name)
             if value != current and not (math.isnan(value) and math.isnan(current)):
-                raise ParamError(f"{name} is fixed at start (use --config)")
+                raise ParamError(f"{wire} is fixed at start (use --config)")
         if name in ("FW_AIRSPD_MIN", "FW_AIRSPD_MAX") and math.isfinite(value):
             lo, hi = self.speed_bounds_mps
             if not lo - 1e-6 <= value <= hi + 1e-6:
-                raise ParamError(f"{name}: outside the airframe's {lo:g}..{hi:g} m/s")
+                raise ParamError(f"{wire}: outside the airframe's {lo:g}..{hi:g} m/s")
         too_steep = math.isfinite(value) and math.radians(value) > self.max_bank_rad + 1e-9
         if name == "FW_R_LIM" and too_steep:
             limit_deg = math.degrees(self.max_bank_rad)
-            raise ParamError(f"FW_R_LIM: above the airframe's {limit_deg:g} deg")
+            raise ParamError(f"{wire}: above the airframe's {limit_deg:g} deg")
 
     def _apply_param(self, ep: VehicleEndpoint, name: str) -> None:
         if name == "FTC_MRAC_EN":

@@ -7,6 +7,15 @@ eq 5 stuck value) and ``SR_*`` (stream rates). Every value is a float (sent
 as ``MAV_PARAM_TYPE_REAL32``); a set is checked against the range, and a NaN
 is accepted only where NaN means something (the stuck value: "the surface's
 position at injection"). Pure: no sockets, no clock.
+
+In the ArduPlane dialect (``sim-vehicle --autopilot ardupilot``) the table is
+:data:`ARDUPILOT_SPECS`: the same settings under ArduPlane's names
+(``ROLL_LIMIT_DEG``, ``AIRSPEED_CRUISE``, ``AIRSPEED_MIN``/``MAX``,
+``WP_LOITER_RAD``) and its GCS-failsafe parameters (``FS_GCS_ENABL``,
+``FS_SHORT_TIMEOUT``, ``FS_LONG_TIMEOUT``, ``FS_SHORT_ACTN``,
+``FS_LONG_ACTN``); ArduPlane has no offboard timeout parameter (its forced
+attitude lasts a fixed 3 s), so ``COM_OF_LOSS_T`` is not in it. The code
+keeps reading the PX4 names: :data:`ARDUPILOT_ALIASES` maps them.
 """
 
 from __future__ import annotations
@@ -102,20 +111,74 @@ DEFAULT_SPECS: tuple[ParamSpec, ...] = (
 )
 """The vehicle's parameters, in PARAM_VALUE index order."""
 
+ARDUPILOT_ALIASES: dict[str, str] = {
+    "FW_R_LIM": "ROLL_LIMIT_DEG",
+    "FW_AIRSPD_TRIM": "AIRSPEED_CRUISE",
+    "FW_AIRSPD_MIN": "AIRSPEED_MIN",
+    "FW_AIRSPD_MAX": "AIRSPEED_MAX",
+    "NAV_LOITER_RAD": "WP_LOITER_RAD",
+}
+"""The code's (PX4) name -> ArduPlane's name of the same setting."""
+
+_FAILSAFE_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("FS_GCS_ENABL", 0.0, 0.0, 2.0, "GCS heartbeat failsafe: 0 off, 1 on", integer=True),
+    ParamSpec("FS_SHORT_TIMEOUT", 1.5, 1.0, 100.0, "short failsafe after this long, s"),
+    ParamSpec("FS_LONG_TIMEOUT", 5.0, 1.0, 300.0, "long failsafe after this long, s"),
+    ParamSpec(
+        "FS_SHORT_ACTN",
+        0.0,
+        0.0,
+        4.0,
+        "short action: 0 no change in GUIDED (CIRCLE otherwise), 1 CIRCLE, 2 FBWA",
+        integer=True,
+    ),
+    ParamSpec(
+        "FS_LONG_ACTN",
+        0.0,
+        0.0,
+        5.0,
+        "long action: 0 continue (GUIDED stays), 1 RTL, 2 FBWA glide",
+        integer=True,
+    ),
+)
+
+ARDUPILOT_SPECS: tuple[ParamSpec, ...] = (
+    tuple(
+        ParamSpec(
+            ARDUPILOT_ALIASES.get(spec.name, spec.name),
+            spec.default,
+            spec.min_value,
+            spec.max_value,
+            spec.description,
+            spec.allow_nan,
+            spec.integer,
+        )
+        for spec in DEFAULT_SPECS
+        if spec.name != "COM_OF_LOSS_T"
+    )
+    + _FAILSAFE_SPECS
+)
+"""The ArduPlane dialect's parameters: ArduPlane's names, its failsafe settings."""
+
 
 class ParamTable:
     """Current parameter values, checked on every set.
 
     ``overrides`` (e.g. from ``--config`` or ``--no-ftc``) are checked like a
     PARAM_SET; cross-parameter rules (``FW_AIRSPD_MIN <= TRIM <= MAX``) are
-    checked on every change.
+    checked on every change. ``aliases`` maps the names the code uses to the
+    names in ``specs`` (the ArduPlane table, :data:`ARDUPILOT_ALIASES`); every
+    method takes either.
     """
 
     def __init__(
         self,
         specs: tuple[ParamSpec, ...] = DEFAULT_SPECS,
         overrides: Mapping[str, float] | None = None,
+        aliases: Mapping[str, str] | None = None,
     ) -> None:
+        self._aliases = dict(aliases or {})
+        self._code_names = {v: k for k, v in self._aliases.items()}
         names = [spec.name for spec in specs]
         if len(set(names)) != len(names):
             raise ParamError("duplicate parameter names")
@@ -134,7 +197,7 @@ class ParamTable:
             reason = self.spec(name).check(_as_float(name, value))
             if reason is not None:
                 raise ParamError(reason)
-            self._values[name] = float(value)
+            self._values[self._key(name)] = float(value)
         reason = self._cross_check(self._values, "overrides")
         if reason is not None:
             raise ParamError(reason)
@@ -146,7 +209,15 @@ class ParamTable:
         return iter(self._order)
 
     def __contains__(self, name: object) -> bool:
-        return name in self._specs
+        return isinstance(name, str) and self._key(name) in self._specs
+
+    def _key(self, name: str) -> str:
+        return self._aliases.get(name, name)
+
+    def code_name(self, name: str) -> str:
+        """The name the code uses for ``name`` (the PX4 name of an ArduPlane alias)."""
+        key = self._key(name)
+        return self._code_names.get(key, key)
 
     @property
     def names(self) -> list[str]:
@@ -156,14 +227,13 @@ class ParamTable:
     def spec(self, name: str) -> ParamSpec:
         """The spec of ``name`` (ParamError if unknown)."""
         try:
-            return self._specs[name]
+            return self._specs[self._key(name)]
         except KeyError:
             raise ParamError(f"unknown parameter {name!r}") from None
 
     def index(self, name: str) -> int:
         """The PARAM_VALUE ``param_index`` of ``name``."""
-        self.spec(name)
-        return self._order.index(name)
+        return self._order.index(self.spec(name).name)
 
     def name_at(self, index: int) -> str:
         """The name at ``param_index`` (ParamError if out of range)."""
@@ -173,8 +243,7 @@ class ParamTable:
 
     def get(self, name: str) -> float:
         """Current value of ``name``."""
-        self.spec(name)
-        return self._values[name]
+        return self._values[self.spec(name).name]
 
     def as_dict(self) -> dict[str, float]:
         """A copy of every value, by name."""
@@ -182,8 +251,9 @@ class ParamTable:
 
     def check(self, name: str, value: float) -> str | None:
         """The reason setting ``name`` to ``value`` would be refused, else None."""
-        if name not in self._specs:
+        if name not in self:
             return f"unknown parameter {name!r}"
+        name = self._key(name)
         try:
             value = float(value)
         except (TypeError, ValueError):
@@ -195,11 +265,11 @@ class ParamTable:
         trial[name] = value
         return self._cross_check(trial, name)
 
-    @staticmethod
-    def _cross_check(values: Mapping[str, float], what: str) -> str | None:
-        lo, trim, hi = (values.get(k) for k in ("FW_AIRSPD_MIN", "FW_AIRSPD_TRIM", "FW_AIRSPD_MAX"))
+    def _cross_check(self, values: Mapping[str, float], what: str) -> str | None:
+        names = [self._key(k) for k in ("FW_AIRSPD_MIN", "FW_AIRSPD_TRIM", "FW_AIRSPD_MAX")]
+        lo, trim, hi = (values.get(k) for k in names)
         if lo is not None and trim is not None and hi is not None and not lo <= trim <= hi:
-            return f"{what}: need FW_AIRSPD_MIN <= FW_AIRSPD_TRIM <= FW_AIRSPD_MAX"
+            return f"{what}: need {names[0]} <= {names[1]} <= {names[2]}"
         return None
 
     def set(self, name: str, value: float) -> float:
@@ -207,8 +277,9 @@ class ParamTable:
         reason = self.check(name, value)
         if reason is not None:
             raise ParamError(reason)
-        self._values[name] = float(value)
-        return self._values[name]
+        key = self._key(name)
+        self._values[key] = float(value)
+        return self._values[key]
 
 
 def _as_float(name: str, value: object) -> float:

@@ -178,6 +178,34 @@ class SteppedHost(HostView, Protocol):
         ...
 
 
+class FlightControl(Protocol):
+    """The dialect's flight-control service: PX4's Offboard, or ArduPlane's Guided.
+
+    What the host, the dispatcher and the parameter protocol call on it; the
+    command handlers are named in the dialect's command table.
+    """
+
+    def on_position_target(self, ep: VehicleEndpoint, msg: Message, addr: Address) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED."""
+        ...
+
+    def on_attitude_target(self, ep: VehicleEndpoint, msg: Message, addr: Address) -> None:
+        """SET_ATTITUDE_TARGET."""
+        ...
+
+    def on_gcs_heartbeat(self, ep: VehicleEndpoint, msg: Message) -> None:
+        """A HEARTBEAT from a GCS (the GCS failsafe's input)."""
+        ...
+
+    def check_setpoint_timeout(self, ep: VehicleEndpoint, now_ms: int) -> None:
+        """Every inner step: setpoint timeouts, failsafes, navigation."""
+        ...
+
+    def command_for_mode(self, ep: VehicleEndpoint) -> None:
+        """Give the fleet the command of the vehicle's mode, setpoint and limits."""
+        ...
+
+
 # --- handler signatures and command results ----------------------------------------------
 
 MessageHandler = Callable[[VehicleEndpoint, Message, Address], None]

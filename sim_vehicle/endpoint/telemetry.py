@@ -25,7 +25,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavlayer.codec import MAVLinkMessage
-from mavlayer.modes import FlightMode
+from mavlayer.modes import FlightMode, PlaneMode
 from mavlayer.profile import LOCKSTEP_UNIX_USEC
 
 Fields = tuple[type[Any], tuple[Any, ...]]
@@ -144,13 +144,57 @@ class Snapshot:
         return finite(self.airspeed_mps) * math.sin(finite(self.heading_rad))
 
 
-def heartbeat(mode: FlightMode, armed: bool) -> MAVLinkMessage:
-    """HEARTBEAT of a PX4 fixed-wing in ``mode`` (custom mode enabled, armed flag)."""
+def heartbeat(mode: FlightMode | PlaneMode, armed: bool) -> MAVLinkMessage:
+    """HEARTBEAT of a PX4 (or, for a :class:`PlaneMode`, an ArduPlane) fixed-wing in ``mode``."""
     return build(heartbeat_fields(mode, armed))
 
 
-def heartbeat_fields(mode: FlightMode, armed: bool) -> Fields:
+PLANE_GUIDED_FLAG_MODES = frozenset(
+    (
+        PlaneMode.AUTO,
+        PlaneMode.RTL,
+        PlaneMode.LOITER,
+        PlaneMode.AVOID_ADSB,
+        PlaneMode.GUIDED,
+        PlaneMode.CIRCLE,
+        PlaneMode.TAKEOFF,
+        PlaneMode.QRTL,
+    )
+)
+"""ArduPlane modes whose HEARTBEAT sets MAV_MODE_FLAG_GUIDED_ENABLED (GCS_Mavlink.cpp)."""
+
+
+def plane_heartbeat_fields(mode: PlaneMode, armed: bool) -> Fields:
+    """HEARTBEAT of ArduPlane: ``MAV_AUTOPILOT_ARDUPILOTMEGA``, the mode number as custom mode.
+
+    base_mode as ArduPlane computes it: custom mode enabled; stabilise in every
+    mode but MANUAL and INITIALISING; guided in the navigation modes; manual
+    input in every mode but INITIALISING (stick mixing on, its default); armed.
+    """
+    base_mode = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if mode not in (PlaneMode.MANUAL, PlaneMode.INITIALISING):
+        base_mode |= mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
+    if mode in PLANE_GUIDED_FLAG_MODES:
+        base_mode |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
+    if mode is not PlaneMode.INITIALISING:
+        base_mode |= mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        if armed:
+            base_mode |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+    state = mavlink2.MAV_STATE_ACTIVE if armed else mavlink2.MAV_STATE_STANDBY
+    return mavlink2.MAVLink_heartbeat_message, (
+        mavlink2.MAV_TYPE_FIXED_WING,
+        mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
+        base_mode,
+        int(mode),
+        state,
+        3,
+    )
+
+
+def heartbeat_fields(mode: FlightMode | PlaneMode, armed: bool) -> Fields:
     """:func:`heartbeat` as fields."""
+    if isinstance(mode, PlaneMode):
+        return plane_heartbeat_fields(mode, armed)
     base_mode = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if armed:
         base_mode |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 from mavlayer.codec import MavlinkCodec, MAVLinkMessage
 from mavlayer.geodesy import GeodeticFn
-from mavlayer.modes import FlightMode
+from mavlayer.modes import FlightMode, PlaneMode
 from mavlayer.udp import Address
 from sim_vehicle.endpoint import telemetry
 from sim_vehicle.endpoint.params import ParamTable
@@ -95,6 +95,26 @@ class TimedFault:
     done: bool = False
 
 
+@dataclass
+class GuidedState:
+    """What the ArduPlane dialect keeps per vehicle (``sim-vehicle --autopilot ardupilot``)."""
+
+    forced_roll_rad: float = 0.0
+    """Roll forced by the last SET_ATTITUDE_TARGET, rad (clamped to ROLL_LIMIT_DEG)."""
+    forced_roll_ms: int | None = None
+    """When it arrived (ArduPlane holds it for 3 s); None: never."""
+    centre_m: tuple[float, float] | None = None
+    """(north, east) the GUIDED, LOITER or RTL circle is flown around."""
+    target_heading_rad: float | None = None
+    """MAV_CMD_GUIDED_CHANGE_HEADING target (None: none)."""
+    heading_bank_rad: float = 0.0
+    """Bank limit of the heading hold (from the command's lateral acceleration)."""
+    last_gcs_heartbeat_ms: int | None = None
+    """Last HEARTBEAT from the GCS (sysid 255), simulation time; None: none yet."""
+    failsafe_stage: int = 0
+    """GCS failsafe: 0 none, 1 short event on, 2 long event on."""
+
+
 @dataclass(frozen=True)
 class VehicleIdentity:
     """How one vehicle of the fleet presents itself on MAVLink."""
@@ -119,7 +139,8 @@ class VehicleEndpoint:
     codec: MavlinkCodec
     params: ParamTable
     to_geodetic: GeodeticFn
-    mode: FlightMode = FlightMode.MANUAL
+    mode: FlightMode | PlaneMode = FlightMode.MANUAL
+    """PX4's modes, or ArduPlane's in the ArduPlane dialect."""
     armed: bool = False
     target_speed_mps: float = math.nan
     """DO_CHANGE_SPEED target for the attitude (porting) profile; NaN = trim."""
@@ -143,6 +164,8 @@ class VehicleEndpoint:
     """When the last signing-refusal STATUSTEXT went out."""
     signing_report_due: bool = False
     """Frames were refused by signing since the last STATUSTEXT about it."""
+    guided: GuidedState = field(default_factory=GuidedState)
+    """ArduPlane-dialect state (unused in PX4's)."""
 
     @property
     def sysid(self) -> int:

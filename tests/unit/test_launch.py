@@ -49,6 +49,7 @@ EVERYTHING = VehicleLaunch(
     duration_s=30.0,
     orphan_timeout_s=5.0,
     verbose=2,
+    autopilot="ardupilot",
 )
 
 
