@@ -24,6 +24,7 @@ from mavform import __version__
 from mavform.cli import supervision as supervision_cli
 from mavform.running.options import RunOptions
 from mavlayer.errors import MavformError
+from mavlayer.profile import AUTOPILOT_DIALECTS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -180,6 +181,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-avoidance", action="store_true", help="outer loop without eq 9-13")
     run.add_argument("--no-ftc", action="store_true", help="fixed-gain inner loop (no MRAC)")
     run.add_argument("--profile", choices=("velocity", "attitude"), default="velocity")
+    run.add_argument(
+        "--autopilot",
+        choices=AUTOPILOT_DIALECTS,
+        default=None,
+        help="dialect of every vehicle: px4 (OFFBOARD; the default) or ardupilot (ArduPlane "
+        "GUIDED); default: each vehicle's autopilot in the scenario",
+    )
     run.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
     run.add_argument("--duration-s", type=float, default=None, help=argparse.SUPPRESS)
     run.add_argument("--no-plots", action="store_true", help=argparse.SUPPRESS)
@@ -227,6 +235,7 @@ def run_options(
         respawn_lost=args.respawn_lost,
         attach=attach,
         vehicles_per_process=args.vehicles_per_process,
+        autopilot=args.autopilot,
     )
 
 

@@ -51,3 +51,7 @@ class RunOptions:
     nothing is started for them and nothing of theirs is stopped."""
     vehicles_per_process: int = 1
     """UAVs hosted per ``sim-vehicle`` process (0: all in one)."""
+    autopilot: str | None = None
+    """Autopilot dialect of every vehicle (``px4``, ``ardupilot``; ``--autopilot``); None:
+    each vehicle's ``autopilot`` in the scenario, else px4 for the vehicles the run starts
+    and the HEARTBEAT's for vehicles it attaches to."""

@@ -97,6 +97,7 @@ def _vehicle_flags(
     signing_key_file: Path | None,
     orphan_timeout_s: float | None,
     config_file: Path | None,
+    autopilot: str = "px4",
 ) -> launch.VehicleLaunch:
     """The launch settings every ``sim-vehicle`` of a run gets, hosted or not.
 
@@ -109,6 +110,7 @@ def _vehicle_flags(
         signing_key_file=signing_key_file,
         orphan_timeout_s=None if orphan_timeout_s is None else float(orphan_timeout_s),
         config_file=config_file,
+        autopilot=autopilot,
     )
 
 
@@ -135,6 +137,7 @@ def vehicle_argv(
     signing_key_file: Path | None = None,
     orphan_timeout_s: float | None = None,
     config_file: Path | None = None,
+    autopilot: str = "px4",
 ) -> list[str]:
     """The ``sim-vehicle`` command line of vehicle ``sysid`` (``command``: the program).
 
@@ -151,7 +154,7 @@ def vehicle_argv(
         )
     )
     description = dataclasses.replace(
-        _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file),
+        _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file, autopilot),
         vehicles=(vehicle,),
         home=_home(scenario),
         listen=(("127.0.0.1", int(port)),),
@@ -169,6 +172,7 @@ def host_argv(
     signing_key_file: Path | None = None,
     orphan_timeout_s: float | None = None,
     config_file: Path | None = None,
+    autopilot: str = "px4",
 ) -> list[str]:
     """One ``sim-vehicle`` hosting ``sysids`` (``--vehicle SYSID:N,E,HDG,SPEED`` each).
 
@@ -176,7 +180,7 @@ def host_argv(
     own stdout line, in ``sysids`` order.
     """
     description = dataclasses.replace(
-        _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file),
+        _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file, autopilot),
         vehicles=tuple(_start(scenario, sysid) for sysid in sysids),
         home=_home(scenario),
         listen=(("127.0.0.1", 0),),
@@ -184,13 +188,32 @@ def host_argv(
     return launch.vehicle_argv(description, command)
 
 
-def vehicle_groups(sysids: Sequence[int], vehicles_per_process: int) -> list[list[int]]:
-    """``sysids`` cut into processes of ``vehicles_per_process`` (0 = all in one)."""
+def vehicle_groups(
+    sysids: Sequence[int],
+    vehicles_per_process: int,
+    dialects: Mapping[int, str] | None = None,
+) -> list[list[int]]:
+    """``sysids`` cut into processes of ``vehicles_per_process`` (0 = all in one).
+
+    A process hosts one dialect: with ``dialects`` (sysid -> dialect) the
+    vehicles of each dialect are cut apart, each dialect in order of its first vehicle.
+    """
     if vehicles_per_process < 0:
         raise RunError("--vehicles-per-process must be >= 0 (0 = all in one process)")
-    k = len(sysids) if vehicles_per_process == 0 else vehicles_per_process
-    k = max(k, 1)
-    return [list(sysids[i : i + k]) for i in range(0, len(sysids), k)]
+    by_dialect: dict[str, list[int]] = {}
+    for sysid in sysids:
+        by_dialect.setdefault((dialects or {}).get(sysid, "px4"), []).append(sysid)
+    groups: list[list[int]] = []
+    for members in by_dialect.values():
+        k = len(members) if vehicles_per_process == 0 else vehicles_per_process
+        k = max(k, 1)
+        groups += [list(members[i : i + k]) for i in range(0, len(members), k)]
+    return groups
+
+
+def vehicle_dialects(scenario: Scenario, autopilot: str | None) -> dict[int, str]:
+    """The dialect of every vehicle the run starts: ``--autopilot``, the scenario's, or px4."""
+    return {s: autopilot or scenario.autopilot_of(s) or "px4" for s in scenario.sysids}
 
 
 def traffic_argv(
@@ -263,7 +286,8 @@ def run_scenario(
     real time only; ``options.respawn_lost`` needs one vehicle per process.
     """
     opt = options if options is not None else RunOptions()
-    groups = vehicle_groups(scenario.sysids, opt.vehicles_per_process)
+    dialects = vehicle_dialects(scenario, opt.autopilot)
+    groups = vehicle_groups(scenario.sysids, opt.vehicles_per_process, dialects)
     if opt.respawn_lost and any(len(g) > 1 for g in groups):
         raise RunError(
             "--respawn-lost needs --vehicles-per-process 1 (a respawn restarts one vehicle's "
@@ -298,6 +322,7 @@ def run_scenario(
             signing_key_file=opt.signing_key_file,
             orphan_timeout_s=opt.orphan_timeout_s,
             config_file=config_file,
+            autopilot=dialects[sysid],
         )
 
     try:
@@ -318,6 +343,7 @@ def run_scenario(
                         signing_key_file=opt.signing_key_file,
                         orphan_timeout_s=opt.orphan_timeout_s,
                         config_file=config_file,
+                        autopilot=dialects[group[0]],
                     )
                     commands.append((name, argv))
                 counts.append(len(group))
@@ -370,6 +396,7 @@ def run_scenario(
             filter_factory=filter_factory,
             signing_key=key,
             clock=clock,
+            dialects=dialects if attach is None else _named_dialects(scenario, opt.autopilot),
         )
         respawner.manager = manager
 
@@ -389,6 +416,12 @@ def run_scenario(
         log.info("processes stopped: %.3f s wall", clock.monotonic_s() - stop_start)
     wall = clock.monotonic_s() - start_wall
     return finish_run(scenario, out_dir, result, wall, make_plots=opt.make_plots)
+
+
+def _named_dialects(scenario: Scenario, autopilot: str | None) -> dict[int, str]:
+    """Dialects named by ``--autopilot`` or the scenario (the rest: from their HEARTBEAT)."""
+    named = {s: autopilot or scenario.autopilot_of(s) for s in scenario.sysids}
+    return {s: d for s, d in named.items() if d is not None}
 
 
 def _process_entries(

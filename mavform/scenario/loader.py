@@ -24,10 +24,14 @@ from typing import Any
 from mavform.laws.avoidance import AvoidanceConfig, ImpedanceConfig
 from mavform.laws.formation import OuterLoopConfig
 from mavlayer.errors import MavformError
-from mavlayer.profile import ACTUATOR_NAMES
+from mavlayer.profile import ACTUATOR_NAMES, AUTOPILOT_DIALECTS
 
 RESERVED_SYSIDS: tuple[int, ...] = (254, 255)
 """System ids taken by the traffic source (254) and the manager (255)."""
+AUTOPILOTS: tuple[str, ...] = AUTOPILOT_DIALECTS
+"""Autopilot dialects a vehicle may name (``autopilot = ...``; docs/mavlink-profile.md)."""
+CONNECTION_SCHEMES: tuple[str, ...] = ("udpin", "udpout", "tcpin", "tcpout", "serial")
+"""Schemes of a vehicle's ``connect`` string (checked fully by mavform.link.endpoints)."""
 
 
 class ScenarioError(MavformError, ValueError):
@@ -86,6 +90,12 @@ class LeaderConfig:
     """Commanded speed v_L, m/s."""
     turn_rate_dps: float
     """Commanded turn rate omega_L, deg/s (positive to the right)."""
+    autopilot: str | None = None
+    """Its autopilot dialect (``px4``, ``ardupilot``); None: the run's default (px4), or what
+    its HEARTBEAT says when it is reached through ``connect``."""
+    connect: str | None = None
+    """Where an already running vehicle is reached (``tcpout://127.0.0.1:5760``, ...);
+    None: the run starts a simulated vehicle for it."""
 
     @property
     def turn_rate_rps(self) -> float:
@@ -105,6 +115,10 @@ class FollowerConfig:
     """Initial pose."""
     slot: Slot
     """Desired forward and lateral distances."""
+    autopilot: str | None = None
+    """Its autopilot dialect (see :attr:`LeaderConfig.autopilot`)."""
+    connect: str | None = None
+    """Where an already running vehicle is reached (see :attr:`LeaderConfig.connect`)."""
 
 
 @dataclass(frozen=True)
@@ -223,6 +237,23 @@ class Scenario:
             if f.sysid == sysid:
                 return f.start
         raise KeyError(sysid)
+
+    def vehicle(self, sysid: int) -> LeaderConfig | FollowerConfig:
+        """The leader or follower ``sysid``."""
+        if sysid == self.leader.sysid:
+            return self.leader
+        for f in self.followers:
+            if f.sysid == sysid:
+                return f
+        raise KeyError(sysid)
+
+    def autopilot_of(self, sysid: int) -> str | None:
+        """The dialect the scenario names for vehicle ``sysid`` (None: not named)."""
+        return self.vehicle(sysid).autopilot
+
+    def connect_of(self, sysid: int) -> str | None:
+        """The connection string of vehicle ``sysid`` (None: the run starts it)."""
+        return self.vehicle(sysid).connect
 
     def with_avoidance(self, enabled: bool) -> Scenario:
         """A copy with avoidance switched on or off (``--no-avoidance``)."""
@@ -369,6 +400,22 @@ def _start(t: _Table) -> Start:
 def _sysid(t: _Table, key: str = "sysid") -> int:
     value = t.integer(key, minimum=1, maximum=253)
     return int(value)
+
+
+def _autopilot(t: _Table) -> str | None:
+    value = t.string("autopilot", None)
+    if value is not None and value not in AUTOPILOTS:
+        raise t.fail("autopilot", f"unknown autopilot {value!r} (expected one of {AUTOPILOTS})")
+    return value  # type: ignore[no-any-return]
+
+
+def _connect(t: _Table) -> str | None:
+    value = t.string("connect", None)
+    if value is not None and value.partition("://")[0] not in CONNECTION_SCHEMES:
+        raise t.fail(
+            "connect", f"{value!r}: expected SCHEME://... with a scheme of {CONNECTION_SCHEMES}"
+        )
+    return value  # type: ignore[no-any-return]
 
 
 def _outer_loop(t: _Table | None) -> OuterLoopConfig:
@@ -529,11 +576,13 @@ def scenario_from_dict(data: object) -> Scenario:
         start=_start(st),
         speed_mps=lt.number("speed_mps", exclusive_minimum=0.0, maximum=500.0),
         turn_rate_dps=lt.number("turn_rate_dps", 0.0, minimum=-90.0, maximum=90.0),
+        autopilot=_autopilot(lt),
+        connect=_connect(lt),
     )
     lt.finish()
 
     seen = {leader.sysid: "leader.sysid"}
-    raw_followers: list[tuple[_Table, int, int | None, Start, Slot]] = []
+    raw_followers: list[tuple[_Table, int, int | None, Start, Slot, str | None, str | None]] = []
     for ft in root.tables("follower", required=True):
         sysid = _sysid(ft)
         if sysid in seen:
@@ -546,17 +595,18 @@ def scenario_from_dict(data: object) -> Scenario:
         start = _start(st)
         slot = Slot(forward_m=sl.number("forward_m"), lateral_m=sl.number("lateral_m"))
         sl.finish()
+        autopilot, connect = _autopilot(ft), _connect(ft)
         ft.finish()
-        raw_followers.append((ft, sysid, lead, start, slot))
+        raw_followers.append((ft, sysid, lead, start, slot, autopilot, connect))
 
     followers: list[FollowerConfig] = []
-    for ft, sysid, lead, start, slot in raw_followers:
+    for ft, sysid, lead, start, slot, autopilot, connect in raw_followers:
         leader_id = leader.sysid if lead is None else int(lead)
         if leader_id == sysid:
             raise ft.fail("leader", "a follower cannot follow itself")
         if leader_id not in seen:
             raise ft.fail("leader", f"no vehicle with sysid {leader_id}")
-        followers.append(FollowerConfig(sysid, leader_id, start, slot))
+        followers.append(FollowerConfig(sysid, leader_id, start, slot, autopilot, connect))
     _check_chains(followers, leader.sysid, [ft for ft, *_ in raw_followers])
 
     sysids = tuple(seen)

@@ -7,10 +7,16 @@ accommodates ends within 2 m of its slot; a fault it cannot accommodate is
 named as such in the metrics (``recovered_at_s`` null) while the others keep
 formation around it. For the two threat scenarios the other side is shown
 too: with ``--no-avoidance`` the separation does fall below d_min.
+
+Every scenario passes the same checks with vehicles in ArduPlane's dialect
+(``--autopilot ardupilot``: GUIDED, forced roll and GUIDED_CHANGE_SPEED) as in
+PX4's (OFFBOARD, velocity setpoints): the manager flies each dialect, which
+its events show (``guided`` or ``offboard`` for every vehicle).
 """
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -33,18 +39,40 @@ def _min_separation_m(metrics: dict[str, Any]) -> float:
     return min(values)
 
 
-def _run(name: str, out: Path, *, avoidance: bool = True) -> dict[str, Any]:
-    return run_scenario(load_scenario(name), out, RunOptions(avoidance=avoidance, make_plots=False))
+def _run(name: str, out: Path, *, avoidance: bool = True, autopilot: str = "px4") -> dict[str, Any]:
+    options = RunOptions(avoidance=avoidance, make_plots=False, autopilot=autopilot)
+    return run_scenario(load_scenario(name), out, options)
+
+
+def _controlled(out: Path) -> set[tuple[str, int]]:
+    events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
+    return {(e["event"], e["sysid"]) for e in events if e["event"] in ("offboard", "guided")}
 
 
 def test_every_bundled_scenario_is_covered() -> None:
     assert set(list_bundled()) == {"paper-s1", "paper-s2", "threat-obstacle", "threat-fault"}
 
 
-@pytest.mark.parametrize("name", ["paper-s2", "threat-obstacle", "threat-fault"])
-def test_bundled_scenario_keeps_d_min_and_formation(name: str, tmp_path: Path) -> None:
-    # paper-s1 is checked whole in test_run.py (shared fixture with its other tests).
-    m = _run(name, tmp_path / "run")
+@pytest.mark.parametrize(
+    ("name", "autopilot"),
+    [
+        ("paper-s1", "ardupilot"),
+        ("paper-s2", "px4"),
+        ("paper-s2", "ardupilot"),
+        ("threat-obstacle", "px4"),
+        ("threat-obstacle", "ardupilot"),
+        ("threat-fault", "px4"),
+        ("threat-fault", "ardupilot"),
+    ],
+)
+def test_bundled_scenario_keeps_d_min_and_formation(
+    name: str, autopilot: str, tmp_path: Path
+) -> None:
+    # paper-s1 with PX4's dialect is checked whole in test_run.py (shared fixture).
+    m = _run(name, tmp_path / "run", autopilot=autopilot)
+    event = {"px4": "offboard", "ardupilot": "guided"}[autopilot]
+    sysids = load_scenario(name).sysids
+    assert {(event, s) for s in sysids} <= _controlled(tmp_path / "run")
     assert _min_separation_m(m) >= D_MIN_M, m["min_separation_m"]
     unaccommodated = {str(f["sysid"]) for f in m["faults"] if f["recovered_at_s"] is None}
     for sysid, f in m["followers"].items():
