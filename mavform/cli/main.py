@@ -102,6 +102,32 @@ def _add_reliability_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_link_arguments(p: argparse.ArgumentParser) -> None:
+    """Vehicles reached by connection strings, and the fleet's GCS port, of ``run``."""
+    g = p.add_argument_group("vehicle links and GCS")
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="SYSID=URL",
+        help="reach a running vehicle at URL instead of starting it: udpout://H:P, udpin://H:P, "
+        "tcpout://H:P (ArduPilot SITL), tcpin://H:P, serial:///dev/ttyX:BAUD (repeatable)",
+    )
+    g.add_argument(
+        "--gcs-out",
+        action="append",
+        default=[],
+        metavar="HOST:PORT",
+        help="one GCS port for the fleet: forward every vehicle there, route what the GCS "
+        "sends to the vehicle it addresses (QGroundControl/MAVProxy on 14550; repeatable)",
+    )
+    g.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow --connect/--gcs-out addresses other than loopback",
+    )
+
+
 def _filter_factory(args: argparse.Namespace, seed: int) -> Any | None:
     """The impairment filter factory of the ``--link-*`` flags (None: perfect links)."""
     from mavform.link.impairment import config_from_arguments, make_filter_factory
@@ -201,6 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_bus_arguments(run)
     _add_reliability_arguments(run)
+    _add_link_arguments(run)
 
     demo = sub.add_parser("demo", help="the paper's two scenarios, compared with the paper")
     demo.add_argument("--runs", type=Path, default=Path("runs"), help="parent of the run dirs")
@@ -216,7 +243,10 @@ def _fail(message: str) -> int:
 
 
 def run_options(
-    args: argparse.Namespace, attach: tuple[tuple[int, tuple[str, int]], ...] | None = None
+    args: argparse.Namespace,
+    attach: tuple[tuple[int, tuple[str, int]], ...] | None = None,
+    connect: tuple[tuple[int, str], ...] = (),
+    gcs_out: tuple[tuple[str, int], ...] = (),
 ) -> RunOptions:
     """The :class:`~mavform.running.options.RunOptions` of ``mavform run``'s flags."""
     orphan = args.orphan_timeout_s
@@ -236,6 +266,9 @@ def run_options(
         attach=attach,
         vehicles_per_process=args.vehicles_per_process,
         autopilot=args.autopilot,
+        connect=connect,
+        gcs_out=gcs_out,
+        allow_remote=args.allow_remote,
     )
 
 
@@ -250,11 +283,13 @@ def _run(args: argparse.Namespace) -> int:
     if args.duration_s is not None and args.duration_s <= 0.0:
         return _fail("--duration-s must be positive")
     from mavform.link.impairment import ImpairmentError
-    from mavform.running.runner import parse_attach
+    from mavform.running.runner import parse_attach, parse_connect, parse_gcs_out
 
     try:
         filter_factory = _filter_factory(args, scenario.info.seed)
         attach = tuple(parse_attach(a) for a in args.attach) if args.attach else None
+        connect = tuple(parse_connect(c) for c in args.connect)
+        gcs_out = tuple(parse_gcs_out(g) for g in args.gcs_out)
     except (ImpairmentError, RunError) as exc:
         return _fail(str(exc))
     unknown = sorted({o.sysid for o in args.link_outage} - set(scenario.sysids))
@@ -275,7 +310,11 @@ def _run(args: argparse.Namespace) -> int:
         return _fail(str(exc))
     try:
         metrics = run_scenario(
-            scenario, out_dir, run_options(args, attach), bus=bus, filter_factory=filter_factory
+            scenario,
+            out_dir,
+            run_options(args, attach, connect, gcs_out),
+            bus=bus,
+            filter_factory=filter_factory,
         )
     except RunError as exc:
         return _fail(str(exc))

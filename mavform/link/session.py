@@ -191,6 +191,9 @@ class VehicleSession:
         self._streams_requested = False
         self._command: VelocityCommand | None = None
         self._now_s = 0.0
+        self.released = False
+        """A GCS took the vehicle (a mode command through the router): no setpoints, no
+        bring-up, until :meth:`resume`."""
         self.acks: list[tuple[int, int]] = []
         """(command, result) of every COMMAND_ACK received, in order."""
         self.traffic: list[TrafficReport] = []
@@ -362,7 +365,7 @@ class VehicleSession:
         if not self.link_ok:
             self._connect()
         in_control = self.mode is not None and self.mode.role is ModeRole.CONTROL
-        if self.bring_up.on_heartbeat(self.armed, in_control):
+        if self.bring_up.on_heartbeat(self.armed, in_control) and not self.released:
             # Failsafe (loiter) or a disarm: bring it back.
             self._event(dialect.left_control_event, mode=self.mode.name if self.mode else "unknown")
 
@@ -422,6 +425,16 @@ class VehicleSession:
         """A fire-and-forget COMMAND_LONG (its ACK lands in :attr:`acks`)."""
         self.counters.commands_sent += 1
         self._send(messages.command_long(self.config.sysid, command, params))
+
+    def release(self) -> None:
+        """Stop commanding the vehicle (a GCS changed its mode): no setpoints, no bring-up."""
+        self.released = True
+        self._command = None
+        self.bring_up.pending = None
+
+    def resume(self) -> None:
+        """Command the vehicle again after :meth:`release` (bring-up retakes control)."""
+        self.released = False
 
     def request_mode(self, role: ModeRole) -> bool:
         """DO_SET_MODE to the dialect's mode for ``role``; False while the dialect is unknown."""
@@ -497,7 +510,7 @@ class VehicleSession:
             return
         if not self._streams_requested:
             self._request_streams()
-        if not cfg.fly or self.dialect is None:
+        if not cfg.fly or self.dialect is None or self.released:
             return
         self.bring_up.begin(self.armed)
         # Setpoints flow before OFFBOARD is asked for (PX4 needs them first).

@@ -35,7 +35,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.laws.controller import ControllerOutput, FormationController
 from mavform.laws.signals import Obstacle, VehicleState
-from mavform.link.connection import VehicleConnection, open_udp_connection
+from mavform.link.connection import VehicleConnection, open_connection, open_udp_connection
+from mavform.link.dialects import Dialect
+from mavform.link.endpoints import LinkEndpoint
 from mavform.link.local_frame import ScenarioFrame
 from mavform.link.messages import TrafficReport
 from mavform.link.session import SessionConfig, VehicleSession
@@ -46,6 +48,7 @@ from mavform.outputs.files import (
     TimeseriesWriter,
     TlogWriter,
 )
+from mavform.running.gcs_router import GcsRouter, ModeCommand
 from mavform.running.lockstep import StepBarrier
 from mavform.running.recording import TickRecorder
 from mavform.scenario.loader import Scenario
@@ -136,7 +139,7 @@ class Manager:
     def __init__(
         self,
         scenario: Scenario,
-        vehicles: Mapping[int, tuple[str, int]],
+        vehicles: Mapping[int, tuple[str, int] | LinkEndpoint],
         out_dir: Path,
         *,
         traffic: tuple[str, int] | None = None,
@@ -147,6 +150,7 @@ class Manager:
         signing_key: SecretKey | None = None,
         clock: HostClock = SYSTEM_CLOCK,
         dialects: Mapping[int, str] | None = None,
+        gcs_router: GcsRouter | None = None,
     ) -> None:
         self.scenario = scenario
         self.config = config or ManagerConfig()
@@ -175,7 +179,7 @@ class Manager:
         self._link_events: list[dict[str, object]] = []
         """Link events since the last tick, logged in sysid order (arrival order varies)."""
         for sysid in scenario.sysids:
-            host, port = vehicles[sysid]
+            where = vehicles[sysid]
             sink = None
             if cfg.tlogs:
                 tlog = TlogWriter(out_dir / f"vehicle-{sysid}.tlog", epoch)
@@ -186,22 +190,19 @@ class Manager:
                 kwargs["tx_filter"], kwargs["rx_filter"] = filter_factory(sysid, self.now_s)
             if signing_key is not None:
                 kwargs["codec"] = self._signing_codec(signing_key)
-            conn = open_udp_connection(
-                SessionConfig(
-                    sysid,
-                    home,
-                    profile=cfg.profile,
-                    setpoint_rate_hz=cfg.tick_hz,
-                    map_vehicle_clock=not cfg.lockstep,
-                    dialect=(dialects or {}).get(sysid),
-                ),
-                host,
-                port,
-                frame_sink=sink,
-                event_sink=self._link_events.append,
-                frame=frame,
-                **kwargs,
+            session_config = SessionConfig(
+                sysid,
+                home,
+                profile=cfg.profile,
+                setpoint_rate_hz=cfg.tick_hz,
+                map_vehicle_clock=not cfg.lockstep,
+                dialect=(dialects or {}).get(sysid),
             )
+            kwargs.update(frame_sink=sink, event_sink=self._link_events.append, frame=frame)
+            if isinstance(where, LinkEndpoint):
+                conn = open_connection(session_config, where, clock=clock, **kwargs)
+            else:
+                conn = open_udp_connection(session_config, where[0], where[1], **kwargs)
             connections[sysid] = conn
             self.sessions[sysid] = conn.session
         self.traffic_session: VehicleSession | None = None
@@ -243,6 +244,11 @@ class Manager:
         self._plist = list(self._vehicle_plist)
         if traffic_conn is not None:
             self._plist.append((TRAFFIC_SYSID, traffic_conn))
+        self.gcs_router = gcs_router
+        """The fleet's one GCS port (``--gcs-out``), or None."""
+        self._gcs_commands: list[ModeCommand] = []
+        if gcs_router is not None:
+            self._wire_router(gcs_router)
         step = max(0, cfg.traffic_step_ms)
         self._traffic_every_ms = -(-step // self.tick_ms) * self.tick_ms if step else 0
         self._polled = [conn.session for _sid, conn in self._plist if conn.session.delays]
@@ -259,6 +265,43 @@ class Manager:
             ),
             clock=clock,
         )
+
+    # --- the GCS port --------------------------------------------------------
+
+    def _wire_router(self, router: GcsRouter) -> None:
+        """Every link's traffic to the GCS; GCS frames to the links; mode commands to us."""
+        for sid, conn in self._plist:
+            conn.tap = router.tap(sid)
+            if sid == TRAFFIC_SYSID:
+                continue
+            router.add_vehicle(sid, conn.send_raw, _dialect_of(conn.session))
+        router.set_commanded(lambda sid: not self.sessions[sid].released)
+        router.on_mode_command = self._gcs_commands.append
+
+    def _apply_gcs_commands(self) -> None:
+        """A GCS changed a vehicle's mode: report it and obey (stop commanding it until resumed).
+
+        A command back to the dialect's control mode (OFFBOARD, GUIDED) hands the
+        vehicle back to the manager at once.
+        """
+        commands, self._gcs_commands[:] = list(self._gcs_commands), []
+        for cmd in commands:
+            session = self.sessions.get(cmd.sysid)
+            if session is None:
+                continue
+            event: dict[str, object] = {"sysid": cmd.sysid, "command": cmd.command}
+            if cmd.mode is not None:
+                event["mode"] = cmd.mode
+            if cmd.to_control:
+                if session.released:
+                    session.resume()
+                    if cmd.sysid in self.controller.follower_sysids:
+                        self.controller.reset_follower(cmd.sysid)
+                    self._event({"event": "gcs_resume", **event})
+                continue
+            if not session.released:
+                session.release()
+            self._event({"event": "gcs_mode_change", **event})
 
     # --- signing -----------------------------------------------------------
 
@@ -390,6 +433,9 @@ class Manager:
     def _tick(self) -> None:
         now = self._now_s
         self._flush_link_events()
+        if self.gcs_router is not None:
+            self.gcs_router.poll()
+            self._apply_gcs_commands()
         self.supervisor.before_tick()  # operator commands only at tick boundaries
         held = self.supervisor.held
         obstacles = self._collect_traffic()
@@ -401,7 +447,7 @@ class Manager:
                 link.send_param_set("FTC_MRAC_EN", 0.0)
                 self._ftc_sent.add(sid)
             cmd = output.commands.get(sid)
-            link.set_command(cmd if sid in states and not held else None)
+            link.set_command(cmd if sid in states and not held and not link.released else None)
             link.update(now)
         self._flush_link_events()
         self._inject_faults()
@@ -482,7 +528,10 @@ class Manager:
         clock = WallClock(self._clock.monotonic_s)
         self.wall_clock = clock
         ticks = 0
-        fds = [conn for _sid, conn in self._plist]
+        fds: list[Any] = [conn for _sid, conn in self._plist]
+        router = self.gcs_router
+        if router is not None:
+            fds.append(router)
         for k in range(n_ticks + 1):
             if should_stop():
                 break
@@ -498,6 +547,9 @@ class Manager:
                     continue
                 self._now_s = clock.now_s()
                 for conn in readable:
+                    if conn is router:
+                        router.poll()  # routed now; mode commands wait for the tick
+                        continue
                     conn.receive(self._now_s)
             self._now_s = due_s
             for _sid, conn in self._plist:
@@ -524,10 +576,19 @@ class Manager:
         for _sid, conn in self._plist:
             conn.session.flush()
             conn.close()
+        if self.gcs_router is not None:
+            self.gcs_router.close()
         self.timeseries.close()
         for tlog in self.tlogs.values():
             tlog.close()
         self.events.close()
+
+
+def _dialect_of(session: VehicleSession) -> Callable[[], Dialect | None]:
+    def dialect() -> Dialect | None:
+        return session.dialect
+
+    return dialect
 
 
 __all__ = [

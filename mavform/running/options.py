@@ -51,6 +51,15 @@ class RunOptions:
     nothing is started for them and nothing of theirs is stopped."""
     vehicles_per_process: int = 1
     """UAVs hosted per ``sim-vehicle`` process (0: all in one)."""
+    connect: tuple[tuple[int, str], ...] = ()
+    """(sysid, connection string) of vehicles already running somewhere (``--connect``;
+    ``tcpout://``, ``serial://``, ... see mavform.link.endpoints); they are not started.
+    A vehicle's ``connect`` in the scenario does the same; these win."""
+    gcs_out: tuple[tuple[str, int], ...] = ()
+    """GCS addresses (``--gcs-out HOST:PORT``): every vehicle's MAVLink is forwarded there and
+    what the GCS sends is routed to the vehicles (mavform.running.gcs_router)."""
+    allow_remote: bool = False
+    """Allow connection strings to addresses other than loopback (``--allow-remote``)."""
     autopilot: str | None = None
     """Autopilot dialect of every vehicle (``px4``, ``ardupilot``; ``--autopilot``); None:
     each vehicle's ``autopilot`` in the scenario, else px4 for the vehicles the run starts

@@ -43,10 +43,12 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from mavform.link.endpoints import EndpointError, LinkEndpoint, parse_endpoint
 from mavform.outputs import metrics as metrics_mod
 from mavform.outputs import plots
 from mavform.outputs.files import read_timeseries, write_json
 from mavform.running.errors import RunError
+from mavform.running.gcs_router import GcsRouter, RouterError
 from mavform.running.manager import FilterFactory, Manager, ManagerConfig, ManagerResult
 from mavform.running.options import RunOptions
 from mavform.running.processes import Process, RunHandle, start_processes, stop_all
@@ -264,6 +266,46 @@ def parse_attach(spec: str) -> tuple[int, tuple[str, int]]:
     return sysid, (host, port)
 
 
+def parse_connect(spec: str) -> tuple[int, str]:
+    """Parse ``SYSID=URL`` (``--connect``; the URL is checked by :func:`vehicle_endpoints`)."""
+    sysid_text, sep, url = spec.partition("=")
+    try:
+        sysid = int(sysid_text)
+    except ValueError:
+        raise RunError(f"--connect {spec!r}: expected SYSID=URL") from None
+    if not sep or not url or not 1 <= sysid <= 250:
+        raise RunError(f"--connect {spec!r}: expected SYSID=URL")
+    return sysid, url
+
+
+def parse_gcs_out(spec: str) -> tuple[str, int]:
+    """Parse ``HOST:PORT`` (``--gcs-out``)."""
+    host, colon, port_text = spec.rpartition(":")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise RunError(f"--gcs-out {spec!r}: expected HOST:PORT") from None
+    if not colon or not host or not 0 < port < 65536:
+        raise RunError(f"--gcs-out {spec!r}: expected HOST:PORT")
+    return host, port
+
+
+def vehicle_endpoints(
+    scenario: Scenario, connect: Sequence[tuple[int, str]], allow_remote: bool = False
+) -> dict[int, LinkEndpoint]:
+    """Where each vehicle that the run does not start is reached: the scenario's ``connect``,
+    then ``--connect`` (which wins)."""
+    urls = {s: u for s in scenario.sysids if (u := scenario.connect_of(s)) is not None}
+    for sysid, url in connect:
+        if sysid not in scenario.sysids:
+            raise RunError(f"--connect: no vehicle {sysid} in {scenario.name}")
+        urls[sysid] = url
+    try:
+        return {s: parse_endpoint(u, allow_remote=allow_remote) for s, u in urls.items()}
+    except EndpointError as exc:
+        raise RunError(str(exc)) from exc
+
+
 def run_scenario(
     scenario: Scenario,
     out_dir: Path,
@@ -287,7 +329,9 @@ def run_scenario(
     """
     opt = options if options is not None else RunOptions()
     dialects = vehicle_dialects(scenario, opt.autopilot)
-    groups = vehicle_groups(scenario.sysids, opt.vehicles_per_process, dialects)
+    connected = vehicle_endpoints(scenario, opt.connect, opt.allow_remote)
+    started = [s for s in scenario.sysids if s not in connected]
+    groups = vehicle_groups(started, opt.vehicles_per_process, dialects)
     if opt.respawn_lost and any(len(g) > 1 for g in groups):
         raise RunError(
             "--respawn-lost needs --vehicles-per-process 1 (a respawn restarts one vehicle's "
@@ -359,16 +403,19 @@ def run_scenario(
             "processes started: %.3f s wall for %d", clock.monotonic_s() - spawn_start, len(procs)
         )
         vehicle_procs: dict[int, Process] = {}
-        vehicles: dict[int, tuple[str, int]] = {}
+        vehicles: dict[int, tuple[str, int] | LinkEndpoint] = {}
         if attach is None:
             for group, proc in zip(groups, procs, strict=False):
                 for sysid, endpoint in zip(group, proc.endpoints, strict=True):
                     vehicle_procs[sysid] = proc
                     vehicles[sysid] = endpoint
+            vehicles.update(connected)
+            vehicles = {s: vehicles[s] for s in scenario.sysids}
         else:
             vehicles = {sysid: attach[sysid] for sysid in scenario.sysids}
         write_processes(out_dir, _process_entries(vehicle_procs, vehicles, procs, scenario))
         traffic = (procs[-1].host, procs[-1].port) if scenario.obstacles else None
+        router = _open_router(opt) if opt.gcs_out else None
         respawner = Respawner(
             vehicle_procs,
             handle,
@@ -396,7 +443,8 @@ def run_scenario(
             filter_factory=filter_factory,
             signing_key=key,
             clock=clock,
-            dialects=dialects if attach is None else _named_dialects(scenario, opt.autopilot),
+            dialects=_dialects_told(scenario, opt.autopilot, dialects, set(vehicle_procs)),
+            gcs_router=router,
         )
         respawner.manager = manager
 
@@ -418,24 +466,46 @@ def run_scenario(
     return finish_run(scenario, out_dir, result, wall, make_plots=opt.make_plots)
 
 
-def _named_dialects(scenario: Scenario, autopilot: str | None) -> dict[int, str]:
-    """Dialects named by ``--autopilot`` or the scenario (the rest: from their HEARTBEAT)."""
+def _open_router(opt: RunOptions) -> GcsRouter:
+    """The fleet's GCS port for ``--gcs-out`` (loopback unless remote addresses are allowed)."""
+    for host, port in opt.gcs_out:
+        if not opt.allow_remote and not (host.startswith("127.") or host == "localhost"):
+            raise RunError(f"--gcs-out {host}:{port}: not loopback (add --allow-remote)")
+    bind = ("0.0.0.0" if opt.allow_remote else "127.0.0.1", 0)
+    try:
+        router = GcsRouter(opt.gcs_out, bind=bind)
+    except RouterError as exc:
+        raise RunError(str(exc)) from exc
+    outs = ", ".join(f"{h}:{p}" for h, p in opt.gcs_out)
+    log.warning("GCS port %s:%d -> %s", router.address[0], router.address[1], outs)
+    return router
+
+
+def _dialects_told(
+    scenario: Scenario, autopilot: str | None, started: Mapping[int, str], ours: set[int]
+) -> dict[int, str]:
+    """What the manager is told: the dialect of every vehicle it started; for the others
+    the one ``--autopilot`` or the scenario names (the rest: from their HEARTBEAT)."""
     named = {s: autopilot or scenario.autopilot_of(s) for s in scenario.sysids}
-    return {s: d for s, d in named.items() if d is not None}
+    told = {s: d for s, d in named.items() if d is not None}
+    told.update({s: started[s] for s in ours})
+    return told
 
 
 def _process_entries(
     vehicle_procs: Mapping[int, Process],
-    vehicles: Mapping[int, tuple[str, int]],
+    vehicles: Mapping[int, tuple[str, int] | LinkEndpoint],
     procs: Sequence[Process],
     scenario: Scenario,
 ) -> list[dict[str, object]]:
     """``processes.json`` rows: every vehicle's process and endpoint, then the traffic source."""
-    entries: list[dict[str, object]] = [
-        {"name": p.name, "sysid": sysid, "pid": p.popen.pid, "host": h, "port": port}
-        for sysid, p in vehicle_procs.items()
-        for h, port in [vehicles[sysid]]
-    ]
+    entries: list[dict[str, object]] = []
+    for sysid, p in vehicle_procs.items():
+        where = vehicles[sysid]
+        assert not isinstance(where, LinkEndpoint)  # the run's own vehicles are on UDP
+        entries.append(
+            {"name": p.name, "sysid": sysid, "pid": p.popen.pid, "host": where[0], "port": where[1]}
+        )
     if scenario.obstacles:
         t = procs[-1]
         entries.append(

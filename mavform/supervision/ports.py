@@ -78,6 +78,15 @@ class SupervisedVehicle(Protocol):
         """DO_SET_MODE to the dialect's mode for ``role`` (False: dialect not known yet)."""
         ...
 
+    @property
+    def released(self) -> bool:
+        """Whether a GCS took the vehicle (the manager does not command it until resumed)."""
+        ...
+
+    def resume(self) -> None:
+        """Command the vehicle again after a GCS took it."""
+        ...
+
 
 class SlotControl(Protocol):
     """The formation controller's slot and integrator controls (eq 2, eq 8)."""

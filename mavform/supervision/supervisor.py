@@ -576,14 +576,17 @@ class Supervisor:
         return None
 
     def _resume(self, command: OperatorCommand) -> str | None:
-        if not self.held:
+        if not self.held and not any(lk.released for lk in self.loop.sessions.values()):
             return "not holding"
         self.held = False
         controller = self.loop.controller
         for sid in controller.follower_sysids:
             controller.reset_follower(sid)
-        self.loop.record_event({"event": "resume"})
         links = self.loop.sessions
+        released = sorted(s for s, lk in links.items() if lk.released)
+        for sid in released:
+            links[sid].resume()  # taken by a GCS: the operator gives it back to the manager
+        self.loop.record_event({"event": "resume", **({"released": released} if released else {})})
         up = [s for s, lk in links.items() if lk.link_ok]
 
         def check() -> tuple[str, str] | None:

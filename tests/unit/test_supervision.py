@@ -117,6 +117,11 @@ class FakeVehicle:
     def send_command_long(self, command: int, *params: float) -> None:
         self.sent.append((command, params))
 
+    released = False
+
+    def resume(self) -> None:
+        self.released = False
+
     def request_mode(self, role: ModeRole) -> bool:
         self.send_command_long(mavlink2.MAV_CMD_DO_SET_MODE, *PX4.set_mode_params(role))
         return True
