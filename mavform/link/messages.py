@@ -203,16 +203,31 @@ class VehicleTelemetry:
         """Latest NAMED_VALUE_FLOAT MRAC_ERR: the reference-model tracking error (eq 14)."""
         self.done_ms: int | None = None
         """Time of the last lockstep "done at T" (SYSTEM_TIME with time_unix_usec 0)."""
+        self.vehicle_ms: int | None = None
+        """The newest ``time_boot_ms`` seen (SYSTEM_TIME, GLOBAL_POSITION_INT): its clock now."""
+        self.fixed_offset_s: float | None = None
+        """Vehicle time minus fleet time, set by a manager that paces itself by the vehicles'
+        clocks (:meth:`set_fleet_offset`); state times are then fleet times."""
         self._state: VehicleState | None = None
 
     def restart_clock(self) -> None:
         """Forget the vehicle-clock offset (the link (re)connected; its clock may restart)."""
         self._clock_offset_s = None
 
+    def set_fleet_offset(self, offset_s: float) -> None:
+        """From now on state times are ``time_boot_ms`` minus ``offset_s`` (the fleet's clock)."""
+        self.fixed_offset_s = offset_s
+        self._state = None
+
+    def _saw_vehicle_ms(self, time_boot_ms: int) -> None:
+        if self.vehicle_ms is None or time_boot_ms > self.vehicle_ms:
+            self.vehicle_ms = int(time_boot_ms)
+
     def on_system_time(self, time_unix_usec: int, time_boot_ms: int) -> None:
         """SYSTEM_TIME: with ``time_unix_usec`` 0, the vehicle's lockstep "done at T"."""
         if time_unix_usec == 0:
             self.done_ms = int(time_boot_ms)
+        self._saw_vehicle_ms(time_boot_ms)
 
     def on_position(
         self,
@@ -232,7 +247,10 @@ class VehicleTelemetry:
         if not math.isfinite(north + east + down):
             raise ValueError("non-finite position")
         self.time_s = time_boot_ms * 1e-3
-        if self._map_clock:
+        self._saw_vehicle_ms(time_boot_ms)
+        if self.fixed_offset_s is not None:
+            self.time_s -= self.fixed_offset_s
+        elif self._map_clock:
             sample = now_s - self.time_s
             offset = self._clock_offset_s
             if offset is None or sample < offset or sample > offset + self._clock_jump_s:
@@ -331,14 +349,17 @@ def inject_failure_params(instance: int, stuck: bool) -> tuple[float, float, flo
 
 
 def stream_requests(
-    telemetry_rate_hz: float, quiet_streams: Sequence[int]
+    telemetry_rate_hz: float, quiet_streams: Sequence[int], clock_rate_hz: float = 0.0
 ) -> list[tuple[float, float]]:
     """MAV_CMD_SET_MESSAGE_INTERVAL params (msg id, interval us): position and attitude at
-    ``telemetry_rate_hz``, then every quiet stream off (-1)."""
+    ``telemetry_rate_hz``, then every quiet stream off (-1); with ``clock_rate_hz`` > 0,
+    SYSTEM_TIME last at that rate (a manager paced by the vehicles' clocks)."""
     interval_us = 1e6 / telemetry_rate_hz
     wanted = (mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink2.MAVLINK_MSG_ID_ATTITUDE)
     out: list[tuple[float, float]] = [(msg_id, interval_us) for msg_id in wanted]
     out += [(msg_id, -1.0) for msg_id in quiet_streams]
+    if clock_rate_hz > 0.0:
+        out.append((mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME, 1e6 / clock_rate_hz))
     return out
 
 

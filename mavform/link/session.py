@@ -100,6 +100,9 @@ class SessionConfig:
     """Streams switched off (interval -1) to keep the lockstep path lean."""
     fly: bool = True
     """Arm and enter OFFBOARD (False: only listen, e.g. for the traffic source)."""
+    clock_rate_hz: float = 0.0
+    """Also ask for SYSTEM_TIME at this rate (0: not): the clock of a manager paced by the
+    vehicles' own time (ArduPilot SITL at any --speedup)."""
     map_vehicle_clock: bool = False
     """Express state times in the manager's clock (real time): ``time_boot_ms`` plus the
     smallest (receive time - vehicle time) seen since the link (re)connected. A vehicle
@@ -480,7 +483,7 @@ class VehicleSession:
     def _request_streams(self) -> None:
         cfg = self.config
         for msg_id, interval_us in messages.stream_requests(
-            cfg.telemetry_rate_hz, cfg.quiet_streams
+            cfg.telemetry_rate_hz, cfg.quiet_streams, cfg.clock_rate_hz
         ):
             self.send_command_long(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
         self._streams_requested = True

@@ -151,6 +151,9 @@ class _Idle:
 class _StreamTransport:
     """What TCP and serial share: framing, a frame queue, reconnect timing, counters."""
 
+    stream = True
+    """``receive`` returns frames cut from a byte stream."""
+
     def __init__(self, clock: MonotonicClock, retry_s: float) -> None:
         self.counters = StreamCounters()
         self._framer = StreamFramer(self.counters)

@@ -7,7 +7,14 @@ and traffic source), waits for each one's "done at T"
 participant that misses it is reported and then waited for only briefly),
 runs the outer loop (eq 2-13) on the latest telemetry, sends setpoints and
 logs one timeseries row per vehicle (:class:`mavform.running.recording.TickRecorder`).
-Real time: the same tick on :class:`mavlayer.clock.WallClock`.
+Real time: the same tick on :class:`mavlayer.clock.WallClock`. Vehicle clock
+(``vehicle_clock``, for autopilots without external lockstep that may run
+faster than real time, ArduPilot SITL with ``--speedup``): the same tick on
+the fleet's time, the slowest live vehicle's own clock
+(:class:`mavform.running.fleet_clock.FleetClock`); the traffic source is
+then a lockstep participant stepped at fleet time without being waited for.
+A run whose vehicles outlive it (``hand_back``) leaves each in its dialect's
+hold mode at the end (PX4 AUTO.LOITER, ArduPlane LOITER).
 
 Scheduled ``[[fault]]`` entries travel the real path: PARAM_SET of
 ``FTC_STUCK_DEG`` then ``MAV_CMD_INJECT_FAILURE`` at ``at_s``. A ``bus``
@@ -23,6 +30,7 @@ run, the run's wall duration) comes from the ``clock`` passed in.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import select
@@ -41,6 +49,7 @@ from mavform.link.endpoints import LinkEndpoint
 from mavform.link.local_frame import ScenarioFrame
 from mavform.link.messages import TrafficReport
 from mavform.link.session import SessionConfig, VehicleSession
+from mavform.link.transport import DatagramTransport
 from mavform.link.wire import DatagramFilter
 from mavform.outputs.files import (
     LOCKSTEP_EPOCH_UNIX_S,
@@ -48,6 +57,7 @@ from mavform.outputs.files import (
     TimeseriesWriter,
     TlogWriter,
 )
+from mavform.running.fleet_clock import FleetClock
 from mavform.running.gcs_router import GcsRouter, ModeCommand
 from mavform.running.lockstep import StepBarrier
 from mavform.running.recording import TickRecorder
@@ -103,6 +113,20 @@ class ManagerConfig:
     """Stop after this much simulated time (None: the scenario's duration)."""
     tlogs: bool = True
     """Write vehicle-<sysid>.tlog files."""
+    vehicle_clock: bool = False
+    """Pace the ticks by the vehicles' own clocks (with ``lockstep`` False)."""
+    clock_rate_hz: float = 20.0
+    """Vehicle clock: the SYSTEM_TIME rate asked of every vehicle, Hz."""
+    sync_timeout_s: float = 30.0
+    """Vehicle clock: wall time to wait for every vehicle's first reported time."""
+    max_lag_s: float = 0.5
+    """Vehicle clock: a manager this far behind the fleet's time (starved of CPU) skips to
+    the newest tick instead of replaying stale ones (an ``ticks_skipped`` event)."""
+    hand_back: bool = False
+    """At the end, ask every vehicle still flown for its dialect's hold mode (vehicles that
+    outlive the run: attached, connected, ArduPilot SITL)."""
+    hand_back_wait_s: float = 2.0
+    """Wall time to wait for the hand-back ACKs."""
     traffic_step_ms: int = 200
     """Lockstep: step the traffic source only at multiples of this (0: every tick).
 
@@ -139,7 +163,7 @@ class Manager:
     def __init__(
         self,
         scenario: Scenario,
-        vehicles: Mapping[int, tuple[str, int] | LinkEndpoint],
+        vehicles: Mapping[int, tuple[str, int] | LinkEndpoint | DatagramTransport],
         out_dir: Path,
         *,
         traffic: tuple[str, int] | None = None,
@@ -195,14 +219,18 @@ class Manager:
                 home,
                 profile=cfg.profile,
                 setpoint_rate_hz=cfg.tick_hz,
-                map_vehicle_clock=not cfg.lockstep,
+                map_vehicle_clock=not cfg.lockstep and not cfg.vehicle_clock,
+                clock_rate_hz=cfg.clock_rate_hz if cfg.vehicle_clock else 0.0,
                 dialect=(dialects or {}).get(sysid),
             )
             kwargs.update(frame_sink=sink, event_sink=self._link_events.append, frame=frame)
             if isinstance(where, LinkEndpoint):
                 conn = open_connection(session_config, where, clock=clock, **kwargs)
-            else:
+            elif isinstance(where, tuple):
                 conn = open_udp_connection(session_config, where[0], where[1], **kwargs)
+            else:  # a transport already open (ArduPilot SITL after its pre-flight)
+                session = VehicleSession(session_config, where.send, **kwargs)
+                conn = VehicleConnection(session, where, stream=getattr(where, "stream", False))
             connections[sysid] = conn
             self.sessions[sysid] = conn.session
         self.traffic_session: VehicleSession | None = None
@@ -485,10 +513,16 @@ class Manager:
             self.supervisor.start()
             if self.config.lockstep:
                 ticks = self._run_lockstep(n_ticks, should_stop)
+            elif self.config.vehicle_clock:
+                ticks = self._run_vehicle_clock(n_ticks, should_stop)
             else:
                 ticks = self._run_realtime(n_ticks, should_stop)
         finally:
-            self.close()
+            try:
+                if self.config.hand_back and not self.config.lockstep:
+                    self._hand_back()
+            finally:
+                self.close()
         lost = sorted(self._was_lost)
         return ManagerResult(
             ticks=ticks,
@@ -565,6 +599,109 @@ class Manager:
             self._recorder.write_rows()
             ticks += 1
         return ticks
+
+    def _run_vehicle_clock(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
+        """Ticks at fleet time, the vehicles' own clock (see :mod:`mavform.running.fleet_clock`)."""
+        wall = self._clock
+        fleet = FleetClock(self.sessions, wall)
+        fds: list[Any] = [conn for _sid, conn in self._plist]
+        router = self.gcs_router
+        if router is not None:
+            fds.append(router)
+
+        def read(timeout_s: float) -> None:
+            try:
+                readable, _, _ = select.select(fds, [], [], timeout_s)
+            except InterruptedError:
+                return
+            for conn in readable:
+                if conn is router:
+                    router.poll()
+                else:
+                    conn.receive(self._now_s)
+
+        # Every vehicle's clock first: fleet time 0 is "now" on each of them.
+        deadline = wall.monotonic_s() + self.config.sync_timeout_s
+        while fleet.unsynced():
+            if wall.monotonic_s() > deadline:
+                raise ManagerError(f"no clock from vehicles {fleet.unsynced()}")
+            for session in self.sessions.values():
+                session.update(0.0)  # heartbeat, stream requests, bring-up
+                session.flush()
+            read(0.05)
+        fleet.sync()
+        ticks = 0
+        k = 0
+        while k <= n_ticks:
+            if should_stop():
+                break
+            due_s = k * self.tick_ms / 1000.0
+            fleet_s = fleet.now_s()
+            if fleet_s < due_s:
+                if fleet.stalled():
+                    raise ManagerError("the vehicles' clocks stopped (every link silent)")
+                read(0.05)
+                continue
+            if fleet_s - due_s > self.config.max_lag_s:
+                newest = min(n_ticks, math.floor(fleet_s * 1000.0 / self.tick_ms))
+                if newest > k:
+                    self._event(
+                        {
+                            "event": "ticks_skipped",
+                            "from_s": round(due_s, 3),
+                            "to_s": round(newest * self.tick_ms / 1000.0, 3),
+                        }
+                    )
+                    k = newest
+                    due_s = k * self.tick_ms / 1000.0
+            self._now_s = due_s
+            for _sid, conn in self._plist:
+                conn.session.poll_filters(due_s)
+                conn.receive(due_s)
+            traffic = self.traffic_session
+            if traffic is not None:
+                traffic.update(due_s)
+                t_ms = k * self.tick_ms
+                if self._traffic_every_ms <= 0 or t_ms % self._traffic_every_ms == 0:
+                    traffic.send_system_time(t_ms)  # it follows the fleet clock, unwaited
+            self._tick()
+            for _sid, conn in self._plist:
+                conn.session.flush()
+            self._record()
+            self._recorder.write_rows()
+            ticks += 1
+            k += 1
+        return ticks
+
+    def _hand_back(self) -> None:
+        """Leave every vehicle still flown in its dialect's hold mode; wait (bounded) for ACKs."""
+        asked: dict[int, int] = {}
+        for sid, link in self.sessions.items():
+            if link.link_ok and not link.released and link.dialect is not None:
+                asked[sid] = len(link.acks)
+                link.release()  # no setpoints, no retaking control: the autopilot has it
+                link.request_mode(link.dialect.hand_back_role)
+                link.flush()
+        if not asked:
+            return
+        wall = self._clock
+        deadline = wall.monotonic_s() + self.config.hand_back_wait_s
+        done: set[int] = set()
+        set_mode = mavlink2.MAV_CMD_DO_SET_MODE
+        conns = [conn for _sid, conn in self._vehicle_plist]
+        while len(done) < len(asked) and wall.monotonic_s() < deadline:
+            with contextlib.suppress(InterruptedError):
+                select.select(conns, [], [], 0.05)
+            for sid, conn in self._vehicle_plist:
+                conn.receive(self._now_s)
+                acks = conn.session.acks[asked.get(sid, 0) :]
+                if sid in asked and any(c == set_mode for c, _r in acks):
+                    done.add(sid)
+        for sid in sorted(asked):
+            link = self.sessions[sid]
+            result = next((r for c, r in link.acks[asked[sid] :] if c == set_mode), None)
+            mode = link.dialect.hand_back_role.value if link.dialect is not None else "hold"
+            self._event({"event": "handed_back", "sysid": sid, "to": mode, "result": result})
 
     def close(self) -> None:
         """Close links and outputs (idempotent)."""
