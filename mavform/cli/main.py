@@ -114,6 +114,26 @@ def _add_link_arguments(p: argparse.ArgumentParser) -> None:
         "tcpout://H:P (ArduPilot SITL), tcpin://H:P, serial:///dev/ttyX:BAUD (repeatable)",
     )
     g.add_argument(
+        "--ardupilot-sitl",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="fly every UAV as a real ArduPlane SITL instance of this binary (plane.parm "
+        "beside it): take-off, GUIDED, then the formation on the vehicles' own clocks",
+    )
+    g.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        help="ArduPlane SITL speedup while the formation flies (default 1)",
+    )
+    g.add_argument(
+        "--preflight-speedup",
+        type=float,
+        default=10.0,
+        help="ArduPlane SITL speedup during take-off and positioning (default 10)",
+    )
+    g.add_argument(
         "--gcs-out",
         action="append",
         default=[],
@@ -269,6 +289,9 @@ def run_options(
         connect=connect,
         gcs_out=gcs_out,
         allow_remote=args.allow_remote,
+        ardupilot_sitl=args.ardupilot_sitl,
+        sitl_speedup=args.speedup,
+        sitl_preflight_speedup=args.preflight_speedup,
     )
 
 

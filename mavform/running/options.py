@@ -60,6 +60,13 @@ class RunOptions:
     what the GCS sends is routed to the vehicles (mavform.running.gcs_router)."""
     allow_remote: bool = False
     """Allow connection strings to addresses other than loopback (``--allow-remote``)."""
+    ardupilot_sitl: Path | None = None
+    """Fly the UAVs as real ArduPlane SITL instances of this binary (``--ardupilot-sitl``)
+    instead of simulated vehicles: real time on the vehicles' own clocks, ArduPlane dialect."""
+    sitl_speedup: float = 1.0
+    """ArduPlane SITL's SIM_SPEEDUP while the formation flies (``--speedup``)."""
+    sitl_preflight_speedup: float = 10.0
+    """... and during take-off and positioning (``--preflight-speedup``)."""
     autopilot: str | None = None
     """Autopilot dialect of every vehicle (``px4``, ``ardupilot``; ``--autopilot``); None:
     each vehicle's ``autopilot`` in the scenario, else px4 for the vehicles the run starts

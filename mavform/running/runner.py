@@ -47,6 +47,14 @@ from mavform.link.endpoints import EndpointError, LinkEndpoint, parse_endpoint
 from mavform.outputs import metrics as metrics_mod
 from mavform.outputs import plots
 from mavform.outputs.files import read_timeseries, write_json
+from mavform.running.ardupilot_sitl import (
+    SitlInstance,
+    SitlOptions,
+    check_binary,
+    fly_up,
+    remove_workdirs,
+    start_instances,
+)
 from mavform.running.errors import RunError
 from mavform.running.gcs_router import GcsRouter, RouterError
 from mavform.running.manager import FilterFactory, Manager, ManagerConfig, ManagerResult
@@ -328,6 +336,10 @@ def run_scenario(
     real time only; ``options.respawn_lost`` needs one vehicle per process.
     """
     opt = options if options is not None else RunOptions()
+    if opt.ardupilot_sitl is not None:
+        return _run_with_sitl(
+            scenario, out_dir, opt, bus=bus, handle=handle, should_stop=should_stop, clock=clock
+        )
     dialects = vehicle_dialects(scenario, opt.autopilot)
     connected = vehicle_endpoints(scenario, opt.connect, opt.allow_remote)
     started = [s for s in scenario.sysids if s not in connected]
@@ -462,6 +474,91 @@ def run_scenario(
         stop_start = clock.monotonic_s()
         stop_all(handle, clock=clock)
         log.info("processes stopped: %.3f s wall", clock.monotonic_s() - stop_start)
+    wall = clock.monotonic_s() - start_wall
+    return finish_run(scenario, out_dir, result, wall, make_plots=opt.make_plots)
+
+
+def _run_with_sitl(
+    scenario: Scenario,
+    out_dir: Path,
+    opt: RunOptions,
+    *,
+    bus: Bus | None,
+    handle: RunHandle | None,
+    should_stop: Callable[[], bool],
+    clock: HostClock,
+) -> dict[str, Any]:
+    """:func:`run_scenario` with ArduPlane SITL instances as the UAVs (``--ardupilot-sitl``).
+
+    One instance per UAV (:mod:`mavform.running.ardupilot_sitl`), each flown up
+    to GUIDED at its start point; then the manager flies the formation in the
+    ArduPlane dialect, paced by the vehicles' clocks; the traffic source is a
+    lockstep participant stepped at fleet time. Every instance is stopped and
+    its directory removed at the end.
+    """
+    assert opt.ardupilot_sitl is not None
+    sitl = SitlOptions(
+        opt.ardupilot_sitl,
+        speedup=opt.sitl_speedup,
+        preflight_speedup=opt.sitl_preflight_speedup,
+    )
+    check_binary(sitl)
+    if opt.connect or opt.attach:
+        raise RunError("--ardupilot-sitl starts every UAV itself (no --connect/--attach)")
+    prepare_out_dir(out_dir, opt.force)
+    handle = handle if handle is not None else RunHandle()
+    scenario = scenario.with_avoidance(opt.avoidance)
+    start_wall = clock.monotonic_s()
+    instances: dict[int, SitlInstance] = {}
+    try:
+        procs: list[Process] = []
+        if scenario.obstacles:
+            argv = traffic_argv(scenario, True, None)
+            procs = start_processes(
+                [("traffic", argv)], out_dir, handle, opt.startup_timeout_s, [1], clock=clock
+            )
+        instances = start_instances(scenario, scenario.sysids, sitl, out_dir, handle)
+        entries: list[dict[str, object]] = [
+            {
+                "name": inst.process.name,
+                "sysid": sid,
+                "pid": inst.process.popen.pid,
+                "host": "127.0.0.1",
+                "port": inst.port,
+            }
+            for sid, inst in instances.items()
+        ]
+        entries += [
+            {"name": p.name, "sysid": None, "pid": p.popen.pid, "host": p.host, "port": p.port}
+            for p in procs
+        ]
+        write_processes(out_dir, entries)
+        links = fly_up(instances, scenario, sitl, clock=clock)
+        router = _open_router(opt) if opt.gcs_out else None
+        manager = Manager(
+            scenario,
+            dict(links),
+            out_dir,
+            traffic=(procs[0].host, procs[0].port) if procs else None,
+            config=ManagerConfig(
+                lockstep=False,
+                vehicle_clock=True,
+                hand_back=True,
+                profile="attitude",
+                avoidance=opt.avoidance,
+                duration_s=opt.duration_s,
+                tick_hz=scenario.outer_loop.rate_hz,
+                publish_hz=min(opt.publish_hz, scenario.outer_loop.rate_hz),
+            ),
+            bus=bus,
+            clock=clock,
+            dialects=dict.fromkeys(scenario.sysids, "ardupilot"),
+            gcs_router=router,
+        )
+        result = manager.run(should_stop)
+    finally:
+        stop_all(handle, timeout_s=5.0, clock=clock)
+        remove_workdirs(instances)
     wall = clock.monotonic_s() - start_wall
     return finish_run(scenario, out_dir, result, wall, make_plots=opt.make_plots)
 

@@ -50,7 +50,13 @@ def _controlled(out: Path) -> set[tuple[str, int]]:
 
 
 def test_every_bundled_scenario_is_covered() -> None:
-    assert set(list_bundled()) == {"paper-s1", "paper-s2", "threat-obstacle", "threat-fault"}
+    assert set(list_bundled()) == {
+        "paper-s1",
+        "paper-s2",
+        "threat-obstacle",
+        "threat-fault",
+        "ardupilot-s1",
+    }
 
 
 @pytest.mark.parametrize(
@@ -63,6 +69,8 @@ def test_every_bundled_scenario_is_covered() -> None:
         ("threat-obstacle", "ardupilot"),
         ("threat-fault", "px4"),
         ("threat-fault", "ardupilot"),
+        ("ardupilot-s1", "px4"),
+        ("ardupilot-s1", "ardupilot"),
     ],
 )
 def test_bundled_scenario_keeps_d_min_and_formation(
@@ -73,7 +81,8 @@ def test_bundled_scenario_keeps_d_min_and_formation(
     event = {"px4": "offboard", "ardupilot": "guided"}[autopilot]
     sysids = load_scenario(name).sysids
     assert {(event, s) for s in sysids} <= _controlled(tmp_path / "run")
-    assert _min_separation_m(m) >= D_MIN_M, m["min_separation_m"]
+    d_min_m = load_scenario(name).avoidance.d_min_m  # 50 m; ardupilot-s1's scaled 110 m
+    assert _min_separation_m(m) >= d_min_m, m["min_separation_m"]
     unaccommodated = {str(f["sysid"]) for f in m["faults"] if f["recovered_at_s"] is None}
     for sysid, f in m["followers"].items():
         if sysid in unaccommodated:
