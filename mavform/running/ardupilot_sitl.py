@@ -47,8 +47,10 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavform.link.session import VehicleSession
 from mavform.link.transports import TcpOutTransport
 from mavform.running.errors import RunError
+from mavform.running.fleet_clock import FleetClock
 from mavform.running.processes import Process, RunHandle
 from mavform.scenario.loader import Scenario
 from mavlayer.clock import SYSTEM_CLOCK, HostClock
@@ -203,6 +205,9 @@ def start_instances(
                     stderr=subprocess.STDOUT,
                     text=True,
                     start_new_session=True,
+                    # Below the manager: a busy machine slows the simulations (which the
+                    # fleet clock follows), not the loop that must refresh their setpoints.
+                    preexec_fn=_lower_priority,
                 )
             except OSError as exc:
                 shutil.rmtree(workdir, ignore_errors=True)
@@ -213,6 +218,14 @@ def start_instances(
         instances[sysid] = SitlInstance(sysid, number, workdir, process)
         log.info("ArduPlane SITL sysid %d: -I%d in %s", sysid, number, workdir)
     return instances
+
+
+SITL_NICE = 5
+"""Scheduling niceness added to every instance (the manager keeps the CPU it needs)."""
+
+
+def _lower_priority() -> None:
+    os.nice(SITL_NICE)
 
 
 def remove_workdirs(instances: Mapping[int, SitlInstance]) -> None:
@@ -515,6 +528,53 @@ def _preflight_report(plans: Mapping[int, Preflight], budget_s: float) -> str:
         if not p.ready
     )
     return f"ArduPlane SITL pre-flight not done after {budget_s:.0f} s of wall time: {where}"
+
+
+class SpeedupGovernor:
+    """Keeps independent SITL clocks together by each instance's SIM_SPEEDUP (pure).
+
+    Every instance runs its own simulation as fast as it can up to its
+    speedup; on a loaded machine they fall behind unequally and drift apart,
+    and the manager, paced by the slowest, would command the faster ones
+    later and later. Each tick (called by the manager with its
+    :class:`~mavform.running.fleet_clock.FleetClock`), an instance ahead of
+    the fleet's time by ``a`` seconds is slowed to ``speedup max(floor, 1 -
+    a / tau_s)`` (an instance ``tau_s`` ahead almost waits); a change under 5 %
+    is not sent, and one instance is told at most every ``min_interval_s`` of
+    fleet time.
+    """
+
+    def __init__(
+        self,
+        speedup: float,
+        tau_s: float = 0.5,
+        min_interval_s: float = 0.25,
+        floor: float = 0.1,
+    ) -> None:
+        self.floor = floor
+        self.speedup = speedup
+        self.tau_s = tau_s
+        self.min_interval_s = min_interval_s
+        self._sent: dict[int, tuple[float, float]] = {}
+        """sysid -> (speedup sent, fleet time it was sent)."""
+        self.changes = 0
+        """SIM_SPEEDUP sets sent."""
+
+    def target(self, ahead_s: float) -> float:
+        """The speedup for an instance ``ahead_s`` ahead of the fleet."""
+        factor = max(self.floor, 1.0 - max(0.0, ahead_s) / self.tau_s)
+        return self.speedup * factor
+
+    def __call__(self, fleet: FleetClock, sessions: Mapping[int, VehicleSession]) -> None:
+        now = fleet.now_s()
+        for sid, session in sessions.items():
+            want = self.target(fleet.ahead_s(sid))
+            last, when = self._sent.get(sid, (self.speedup, -1e9))
+            if abs(want - last) < 0.05 * self.speedup or now - when < self.min_interval_s:
+                continue
+            session.send_param_set("SIM_SPEEDUP", want)
+            self._sent[sid] = (want, now)
+            self.changes += 1
 
 
 def stop_instance(inst: SitlInstance) -> None:

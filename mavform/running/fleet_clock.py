@@ -13,8 +13,9 @@ reports (``time_boot_ms`` of SYSTEM_TIME and GLOBAL_POSITION_INT,
   (50 ms at the 20 Hz asked for) plus the link's latency times the speedup;
 - :meth:`now_s`: the fleet time, the *slowest* live vehicle's (the manager
   never commands ahead of a vehicle that has not lived that long); a vehicle
-  that sent nothing for ``stale_wall_s`` of wall time (dead, its link cut) no
-  longer holds the others back, so its loss is still judged on fleet time;
+  whose clock did not move for ``stale_wall_s`` (3 s) of wall time (dead, its
+  link cut) no longer holds the others back, so its loss is still judged on
+  fleet time;
 - :meth:`stalled`: True when no live vehicle's clock moved for
   ``stall_wall_s`` of wall time (every vehicle gone: the run cannot go on).
 
@@ -37,7 +38,7 @@ class FleetClock:
         sessions: Mapping[int, VehicleSession],
         wall: MonotonicClock,
         *,
-        stale_wall_s: float = 1.0,
+        stale_wall_s: float = 3.0,
         stall_wall_s: float = 10.0,
     ) -> None:
         self._sessions = dict(sessions)
@@ -92,6 +93,15 @@ class FleetClock:
             self._last_now_s = now
             self._progress_wall = wall
         return self._last_now_s
+
+    def ahead_s(self, sysid: int) -> float:
+        """How far vehicle ``sysid``'s clock is ahead of the fleet's (0 for the slowest)."""
+        t = self.vehicle_fleet_s(sysid)
+        return 0.0 if t is None else max(0.0, t - self._last_now_s)
+
+    def spread_s(self) -> float:
+        """The fastest vehicle's lead on the fleet's time, s (independent SITL clocks drift)."""
+        return max((self.ahead_s(s) for s in self._sessions), default=0.0)
 
     def stalled(self) -> bool:
         """No live vehicle's clock moved for ``stall_wall_s`` of wall time."""

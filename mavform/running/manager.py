@@ -175,6 +175,7 @@ class Manager:
         clock: HostClock = SYSTEM_CLOCK,
         dialects: Mapping[int, str] | None = None,
         gcs_router: GcsRouter | None = None,
+        clock_governor: Callable[[FleetClock, Mapping[int, VehicleSession]], None] | None = None,
     ) -> None:
         self.scenario = scenario
         self.config = config or ManagerConfig()
@@ -274,6 +275,11 @@ class Manager:
             self._plist.append((TRAFFIC_SYSID, traffic_conn))
         self.gcs_router = gcs_router
         """The fleet's one GCS port (``--gcs-out``), or None."""
+        self.clock_governor = clock_governor
+        """Vehicle clock: called every tick with the fleet clock and the sessions (keeps
+        independent simulators' clocks together, mavform.running.ardupilot_sitl)."""
+        self.max_clock_spread_s = 0.0
+        """Vehicle clock: the largest lead of one vehicle's clock on the fleet's, s."""
         self._gcs_commands: list[ModeCommand] = []
         if gcs_router is not None:
             self._wire_router(gcs_router)
@@ -665,12 +671,16 @@ class Manager:
                 if self._traffic_every_ms <= 0 or t_ms % self._traffic_every_ms == 0:
                     traffic.send_system_time(t_ms)  # it follows the fleet clock, unwaited
             self._tick()
+            self.max_clock_spread_s = max(self.max_clock_spread_s, fleet.spread_s())
+            if self.clock_governor is not None:
+                self.clock_governor(fleet, self.sessions)
             for _sid, conn in self._plist:
                 conn.session.flush()
             self._record()
             self._recorder.write_rows()
             ticks += 1
             k += 1
+        self._event({"event": "fleet_clock", "max_spread_s": round(self.max_clock_spread_s, 3)})
         return ticks
 
     def _hand_back(self) -> None:

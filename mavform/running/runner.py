@@ -50,6 +50,7 @@ from mavform.outputs.files import read_timeseries, write_json
 from mavform.running.ardupilot_sitl import (
     SitlInstance,
     SitlOptions,
+    SpeedupGovernor,
     check_binary,
     fly_up,
     remove_workdirs,
@@ -554,6 +555,7 @@ def _run_with_sitl(
             clock=clock,
             dialects=dict.fromkeys(scenario.sysids, "ardupilot"),
             gcs_router=router,
+            clock_governor=SpeedupGovernor(sitl.speedup),
         )
         result = manager.run(should_stop)
     finally:
