@@ -7,6 +7,7 @@ Usable alone with MAVProxy, MAVSDK or QGroundControl::
     sim-vehicle --sysid 1 --listen 0.0.0.0:14540 --allow-remote  # QGroundControl elsewhere
     sim-vehicle --vehicle 1:0,0,0 --vehicle 2:-100,-100,0 --lockstep  # two in one process
     sim-vehicle --sysid 1 --airframe jsbsim:small-uav --speed 25 --out 127.0.0.1:14550
+    sim-vehicle --sysid 1 --autopilot ardupilot          # ArduPlane's dialect (GUIDED)
 
 ``--airframe linear|jsbsim:MODEL`` picks the plant of every hosted vehicle
 (the paper's linear model by default; ``--vehicle ...@AIRFRAME`` for one, a
@@ -43,7 +44,12 @@ from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
 from mavlayer.errors import MavformError
 from mavlayer.geodesy import Home
 from mavlayer.keyfile import KeyFileError, load_key_file
-from mavlayer.profile import ACTUATOR_NAMES, MAX_VEHICLE_SYSID, VEHICLE_COMPID
+from mavlayer.profile import (
+    ACTUATOR_NAMES,
+    AUTOPILOT_DIALECTS,
+    MAX_VEHICLE_SYSID,
+    VEHICLE_COMPID,
+)
 from mavlayer.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
 from sim_vehicle import __version__
 from sim_vehicle.dynamics.airframe import (
@@ -150,6 +156,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="S",
         help="exit 0 after S s of wall time without any GCS datagram (default: never)",
+    )
+    p.add_argument(
+        "--autopilot",
+        choices=AUTOPILOT_DIALECTS,
+        default="px4",
+        help="autopilot dialect: px4 (OFFBOARD, default) or ardupilot (ArduPlane GUIDED)",
     )
     p.add_argument("-v", "--verbose", action="count", default=0, help="log more (repeatable)")
     return p
@@ -517,6 +529,7 @@ def parse_launch(argv: Sequence[str] | None = None) -> VehicleLaunch:
         orphan_timeout_s=orphan,
         verbose=args.verbose,
         airframe=args.airframe,
+        autopilot=args.autopilot,
     )
 
 
@@ -640,10 +653,10 @@ def _setup(launch: VehicleLaunch) -> tuple[VehicleHost, list[UdpEndpoint]]:
     try:
         # One table per vehicle: params, modes and failsafes stay per vehicle.
         params = [
-            params_for_config(config, {**_airframe_params(member), **overrides})
+            params_for_config(config, {**_airframe_params(member), **overrides}, launch.autopilot)
             for member in _members(fleet)
         ]
-    except ParamError as exc:
+    except (ParamError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     host_holder: list[VehicleHost] = []
 
@@ -681,6 +694,7 @@ def _setup(launch: VehicleLaunch) -> tuple[VehicleHost, list[UdpEndpoint]]:
         speed_bounds_mps=(lo, hi),
         max_bank_rad=config.max_bank_rad,
         adopt_first_lockstep=True,  # a restarted vehicle rejoins its run at the run's time
+        autopilot=launch.autopilot,
     )
     host_holder.append(host)
     for fault in all_faults:

@@ -118,6 +118,8 @@ class VehicleLaunch:
     airframe: str | None = None
     """Airframe of every hosted vehicle without its own (``--airframe``; None: the config
     file's ``airframe``, else ``linear``)."""
+    autopilot: str = "px4"
+    """The autopilot dialect every hosted vehicle speaks (``px4``, ``ardupilot``)."""
 
 
 def _float(value: float) -> str:
@@ -187,6 +189,8 @@ def vehicle_argv(launch: VehicleLaunch, command: Sequence[str] | None = None) ->
     if launch.duration_s is not None:
         argv.append(f"--duration={_float(launch.duration_s)}")
     argv += ["-v"] * launch.verbose
+    if launch.autopilot != "px4":
+        argv.append(f"--autopilot={launch.autopilot}")
     return argv
 
 

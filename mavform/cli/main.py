@@ -24,6 +24,7 @@ from mavform import __version__
 from mavform.cli import supervision as supervision_cli
 from mavform.running.options import RunOptions
 from mavlayer.errors import MavformError
+from mavlayer.profile import AUTOPILOT_DIALECTS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -98,6 +99,52 @@ def _add_reliability_arguments(p: argparse.ArgumentParser) -> None:
         default=30.0,
         metavar="S",
         help="vehicles exit after S s of wall time without this manager (0: never)",
+    )
+
+
+def _add_link_arguments(p: argparse.ArgumentParser) -> None:
+    """Vehicles reached by connection strings, and the fleet's GCS port, of ``run``."""
+    g = p.add_argument_group("vehicle links and GCS")
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="SYSID=URL",
+        help="reach a running vehicle at URL instead of starting it: udpout://H:P, udpin://H:P, "
+        "tcpout://H:P (ArduPilot SITL), tcpin://H:P, serial:///dev/ttyX:BAUD (repeatable)",
+    )
+    g.add_argument(
+        "--ardupilot-sitl",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="fly every UAV as a real ArduPlane SITL instance of this binary (plane.parm "
+        "beside it): take-off, GUIDED, then the formation on the vehicles' own clocks",
+    )
+    g.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        help="ArduPlane SITL speedup while the formation flies (default 1)",
+    )
+    g.add_argument(
+        "--preflight-speedup",
+        type=float,
+        default=10.0,
+        help="ArduPlane SITL speedup during take-off and positioning (default 10)",
+    )
+    g.add_argument(
+        "--gcs-out",
+        action="append",
+        default=[],
+        metavar="HOST:PORT",
+        help="one GCS port for the fleet: forward every vehicle there, route what the GCS "
+        "sends to the vehicle it addresses (QGroundControl/MAVProxy on 14550; repeatable)",
+    )
+    g.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow --connect/--gcs-out addresses other than loopback",
     )
 
 
@@ -186,6 +233,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME",
         help="fly every vehicle on this airframe: linear (the paper's) or jsbsim:MODEL",
     )
+    run.add_argument(
+        "--autopilot",
+        choices=AUTOPILOT_DIALECTS,
+        default=None,
+        help="dialect of every vehicle: px4 (OFFBOARD; the default) or ardupilot (ArduPlane "
+        "GUIDED); default: each vehicle's autopilot in the scenario",
+    )
     run.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
     run.add_argument("--duration-s", type=float, default=None, help=argparse.SUPPRESS)
     run.add_argument("--no-plots", action="store_true", help=argparse.SUPPRESS)
@@ -199,6 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_bus_arguments(run)
     _add_reliability_arguments(run)
+    _add_link_arguments(run)
 
     demo = sub.add_parser("demo", help="the paper's two scenarios, compared with the paper")
     demo.add_argument("--runs", type=Path, default=Path("runs"), help="parent of the run dirs")
@@ -214,7 +269,10 @@ def _fail(message: str) -> int:
 
 
 def run_options(
-    args: argparse.Namespace, attach: tuple[tuple[int, tuple[str, int]], ...] | None = None
+    args: argparse.Namespace,
+    attach: tuple[tuple[int, tuple[str, int]], ...] | None = None,
+    connect: tuple[tuple[int, str], ...] = (),
+    gcs_out: tuple[tuple[str, int], ...] = (),
 ) -> RunOptions:
     """The :class:`~mavform.running.options.RunOptions` of ``mavform run``'s flags."""
     orphan = args.orphan_timeout_s
@@ -234,6 +292,13 @@ def run_options(
         attach=attach,
         vehicles_per_process=args.vehicles_per_process,
         airframe=args.airframe,
+        autopilot=args.autopilot,
+        connect=connect,
+        gcs_out=gcs_out,
+        allow_remote=args.allow_remote,
+        ardupilot_sitl=args.ardupilot_sitl,
+        sitl_speedup=args.speedup,
+        sitl_preflight_speedup=args.preflight_speedup,
     )
 
 
@@ -253,11 +318,13 @@ def _run(args: argparse.Namespace) -> int:
         except ScenarioError as exc:
             return _fail(f"--airframe: {exc}")
     from mavform.link.impairment import ImpairmentError
-    from mavform.running.runner import parse_attach
+    from mavform.running.runner import parse_attach, parse_connect, parse_gcs_out
 
     try:
         filter_factory = _filter_factory(args, scenario.info.seed)
         attach = tuple(parse_attach(a) for a in args.attach) if args.attach else None
+        connect = tuple(parse_connect(c) for c in args.connect)
+        gcs_out = tuple(parse_gcs_out(g) for g in args.gcs_out)
     except (ImpairmentError, RunError) as exc:
         return _fail(str(exc))
     unknown = sorted({o.sysid for o in args.link_outage} - set(scenario.sysids))
@@ -278,7 +345,11 @@ def _run(args: argparse.Namespace) -> int:
         return _fail(str(exc))
     try:
         metrics = run_scenario(
-            scenario, out_dir, run_options(args, attach), bus=bus, filter_factory=filter_factory
+            scenario,
+            out_dir,
+            run_options(args, attach, connect, gcs_out),
+            bus=bus,
+            filter_factory=filter_factory,
         )
     except RunError as exc:
         return _fail(str(exc))

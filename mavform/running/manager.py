@@ -7,7 +7,14 @@ and traffic source), waits for each one's "done at T"
 participant that misses it is reported and then waited for only briefly),
 runs the outer loop (eq 2-13) on the latest telemetry, sends setpoints and
 logs one timeseries row per vehicle (:class:`mavform.running.recording.TickRecorder`).
-Real time: the same tick on :class:`mavlayer.clock.WallClock`.
+Real time: the same tick on :class:`mavlayer.clock.WallClock`. Vehicle clock
+(``vehicle_clock``, for autopilots without external lockstep that may run
+faster than real time, ArduPilot SITL with ``--speedup``): the same tick on
+the fleet's time, the slowest live vehicle's own clock
+(:class:`mavform.running.fleet_clock.FleetClock`); the traffic source is
+then a lockstep participant stepped at fleet time without being waited for.
+A run whose vehicles outlive it (``hand_back``) leaves each in its dialect's
+hold mode at the end (PX4 AUTO.LOITER, ArduPlane LOITER).
 
 Scheduled ``[[fault]]`` entries travel the real path: PARAM_SET of
 ``FTC_STUCK_DEG`` then ``MAV_CMD_INJECT_FAILURE`` at ``at_s``. A ``bus``
@@ -23,6 +30,7 @@ run, the run's wall duration) comes from the ``clock`` passed in.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import select
@@ -35,10 +43,13 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.laws.controller import ControllerOutput, FormationController
 from mavform.laws.signals import Obstacle, VehicleState
-from mavform.link.connection import VehicleConnection, open_udp_connection
+from mavform.link.connection import VehicleConnection, open_connection, open_udp_connection
+from mavform.link.dialects import Dialect
+from mavform.link.endpoints import LinkEndpoint
 from mavform.link.local_frame import ScenarioFrame
 from mavform.link.messages import TrafficReport
 from mavform.link.session import SessionConfig, VehicleSession
+from mavform.link.transport import DatagramTransport
 from mavform.link.wire import DatagramFilter
 from mavform.outputs.files import (
     LOCKSTEP_EPOCH_UNIX_S,
@@ -46,6 +57,8 @@ from mavform.outputs.files import (
     TimeseriesWriter,
     TlogWriter,
 )
+from mavform.running.fleet_clock import FleetClock
+from mavform.running.gcs_router import GcsRouter, ModeCommand
 from mavform.running.lockstep import StepBarrier
 from mavform.running.recording import TickRecorder
 from mavform.scenario.loader import Scenario
@@ -100,6 +113,20 @@ class ManagerConfig:
     """Stop after this much simulated time (None: the scenario's duration)."""
     tlogs: bool = True
     """Write vehicle-<sysid>.tlog files."""
+    vehicle_clock: bool = False
+    """Pace the ticks by the vehicles' own clocks (with ``lockstep`` False)."""
+    clock_rate_hz: float = 20.0
+    """Vehicle clock: the SYSTEM_TIME rate asked of every vehicle, Hz."""
+    sync_timeout_s: float = 30.0
+    """Vehicle clock: wall time to wait for every vehicle's first reported time."""
+    max_lag_s: float = 0.5
+    """Vehicle clock: a manager this far behind the fleet's time (starved of CPU) skips to
+    the newest tick instead of replaying stale ones (an ``ticks_skipped`` event)."""
+    hand_back: bool = False
+    """At the end, ask every vehicle still flown for its dialect's hold mode (vehicles that
+    outlive the run: attached, connected, ArduPilot SITL)."""
+    hand_back_wait_s: float = 2.0
+    """Wall time to wait for the hand-back ACKs."""
     traffic_step_ms: int = 200
     """Lockstep: step the traffic source only at multiples of this (0: every tick).
 
@@ -136,7 +163,7 @@ class Manager:
     def __init__(
         self,
         scenario: Scenario,
-        vehicles: Mapping[int, tuple[str, int]],
+        vehicles: Mapping[int, tuple[str, int] | LinkEndpoint | DatagramTransport],
         out_dir: Path,
         *,
         traffic: tuple[str, int] | None = None,
@@ -146,6 +173,9 @@ class Manager:
         controller: FormationController | None = None,
         signing_key: SecretKey | None = None,
         clock: HostClock = SYSTEM_CLOCK,
+        dialects: Mapping[int, str] | None = None,
+        gcs_router: GcsRouter | None = None,
+        clock_governor: Callable[[FleetClock, Mapping[int, VehicleSession]], None] | None = None,
     ) -> None:
         self.scenario = scenario
         self.config = config or ManagerConfig()
@@ -174,7 +204,7 @@ class Manager:
         self._link_events: list[dict[str, object]] = []
         """Link events since the last tick, logged in sysid order (arrival order varies)."""
         for sysid in scenario.sysids:
-            host, port = vehicles[sysid]
+            where = vehicles[sysid]
             sink = None
             if cfg.tlogs:
                 tlog = TlogWriter(out_dir / f"vehicle-{sysid}.tlog", epoch)
@@ -185,21 +215,23 @@ class Manager:
                 kwargs["tx_filter"], kwargs["rx_filter"] = filter_factory(sysid, self.now_s)
             if signing_key is not None:
                 kwargs["codec"] = self._signing_codec(signing_key)
-            conn = open_udp_connection(
-                SessionConfig(
-                    sysid,
-                    home,
-                    profile=cfg.profile,
-                    setpoint_rate_hz=cfg.tick_hz,
-                    map_vehicle_clock=not cfg.lockstep,
-                ),
-                host,
-                port,
-                frame_sink=sink,
-                event_sink=self._link_events.append,
-                frame=frame,
-                **kwargs,
+            session_config = SessionConfig(
+                sysid,
+                home,
+                profile=cfg.profile,
+                setpoint_rate_hz=cfg.tick_hz,
+                map_vehicle_clock=not cfg.lockstep and not cfg.vehicle_clock,
+                clock_rate_hz=cfg.clock_rate_hz if cfg.vehicle_clock else 0.0,
+                dialect=(dialects or {}).get(sysid),
             )
+            kwargs.update(frame_sink=sink, event_sink=self._link_events.append, frame=frame)
+            if isinstance(where, LinkEndpoint):
+                conn = open_connection(session_config, where, clock=clock, **kwargs)
+            elif isinstance(where, tuple):
+                conn = open_udp_connection(session_config, where[0], where[1], **kwargs)
+            else:  # a transport already open (ArduPilot SITL after its pre-flight)
+                session = VehicleSession(session_config, where.send, **kwargs)
+                conn = VehicleConnection(session, where, stream=getattr(where, "stream", False))
             connections[sysid] = conn
             self.sessions[sysid] = conn.session
         self.traffic_session: VehicleSession | None = None
@@ -241,6 +273,16 @@ class Manager:
         self._plist = list(self._vehicle_plist)
         if traffic_conn is not None:
             self._plist.append((TRAFFIC_SYSID, traffic_conn))
+        self.gcs_router = gcs_router
+        """The fleet's one GCS port (``--gcs-out``), or None."""
+        self.clock_governor = clock_governor
+        """Vehicle clock: called every tick with the fleet clock and the sessions (keeps
+        independent simulators' clocks together, mavform.running.ardupilot_sitl)."""
+        self.max_clock_spread_s = 0.0
+        """Vehicle clock: the largest lead of one vehicle's clock on the fleet's, s."""
+        self._gcs_commands: list[ModeCommand] = []
+        if gcs_router is not None:
+            self._wire_router(gcs_router)
         step = max(0, cfg.traffic_step_ms)
         self._traffic_every_ms = -(-step // self.tick_ms) * self.tick_ms if step else 0
         self._polled = [conn.session for _sid, conn in self._plist if conn.session.delays]
@@ -257,6 +299,43 @@ class Manager:
             ),
             clock=clock,
         )
+
+    # --- the GCS port --------------------------------------------------------
+
+    def _wire_router(self, router: GcsRouter) -> None:
+        """Every link's traffic to the GCS; GCS frames to the links; mode commands to us."""
+        for sid, conn in self._plist:
+            conn.tap = router.tap(sid)
+            if sid == TRAFFIC_SYSID:
+                continue
+            router.add_vehicle(sid, conn.send_raw, _dialect_of(conn.session))
+        router.set_commanded(lambda sid: not self.sessions[sid].released)
+        router.on_mode_command = self._gcs_commands.append
+
+    def _apply_gcs_commands(self) -> None:
+        """A GCS changed a vehicle's mode: report it and obey (stop commanding it until resumed).
+
+        A command back to the dialect's control mode (OFFBOARD, GUIDED) hands the
+        vehicle back to the manager at once.
+        """
+        commands, self._gcs_commands[:] = list(self._gcs_commands), []
+        for cmd in commands:
+            session = self.sessions.get(cmd.sysid)
+            if session is None:
+                continue
+            event: dict[str, object] = {"sysid": cmd.sysid, "command": cmd.command}
+            if cmd.mode is not None:
+                event["mode"] = cmd.mode
+            if cmd.to_control:
+                if session.released:
+                    session.resume()
+                    if cmd.sysid in self.controller.follower_sysids:
+                        self.controller.reset_follower(cmd.sysid)
+                    self._event({"event": "gcs_resume", **event})
+                continue
+            if not session.released:
+                session.release()
+            self._event({"event": "gcs_mode_change", **event})
 
     # --- signing -----------------------------------------------------------
 
@@ -388,6 +467,9 @@ class Manager:
     def _tick(self) -> None:
         now = self._now_s
         self._flush_link_events()
+        if self.gcs_router is not None:
+            self.gcs_router.poll()
+            self._apply_gcs_commands()
         self.supervisor.before_tick()  # operator commands only at tick boundaries
         held = self.supervisor.held
         obstacles = self._collect_traffic()
@@ -399,7 +481,7 @@ class Manager:
                 link.send_param_set("FTC_MRAC_EN", 0.0)
                 self._ftc_sent.add(sid)
             cmd = output.commands.get(sid)
-            link.set_command(cmd if sid in states and not held else None)
+            link.set_command(cmd if sid in states and not held and not link.released else None)
             link.update(now)
         self._flush_link_events()
         self._inject_faults()
@@ -437,10 +519,16 @@ class Manager:
             self.supervisor.start()
             if self.config.lockstep:
                 ticks = self._run_lockstep(n_ticks, should_stop)
+            elif self.config.vehicle_clock:
+                ticks = self._run_vehicle_clock(n_ticks, should_stop)
             else:
                 ticks = self._run_realtime(n_ticks, should_stop)
         finally:
-            self.close()
+            try:
+                if self.config.hand_back and not self.config.lockstep:
+                    self._hand_back()
+            finally:
+                self.close()
         lost = sorted(self._was_lost)
         return ManagerResult(
             ticks=ticks,
@@ -480,7 +568,10 @@ class Manager:
         clock = WallClock(self._clock.monotonic_s)
         self.wall_clock = clock
         ticks = 0
-        fds = [conn for _sid, conn in self._plist]
+        fds: list[Any] = [conn for _sid, conn in self._plist]
+        router = self.gcs_router
+        if router is not None:
+            fds.append(router)
         for k in range(n_ticks + 1):
             if should_stop():
                 break
@@ -496,6 +587,9 @@ class Manager:
                     continue
                 self._now_s = clock.now_s()
                 for conn in readable:
+                    if conn is router:
+                        router.poll()  # routed now; mode commands wait for the tick
+                        continue
                     conn.receive(self._now_s)
             self._now_s = due_s
             for _sid, conn in self._plist:
@@ -512,6 +606,113 @@ class Manager:
             ticks += 1
         return ticks
 
+    def _run_vehicle_clock(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
+        """Ticks at fleet time, the vehicles' own clock (see :mod:`mavform.running.fleet_clock`)."""
+        wall = self._clock
+        fleet = FleetClock(self.sessions, wall)
+        fds: list[Any] = [conn for _sid, conn in self._plist]
+        router = self.gcs_router
+        if router is not None:
+            fds.append(router)
+
+        def read(timeout_s: float) -> None:
+            try:
+                readable, _, _ = select.select(fds, [], [], timeout_s)
+            except InterruptedError:
+                return
+            for conn in readable:
+                if conn is router:
+                    router.poll()
+                else:
+                    conn.receive(self._now_s)
+
+        # Every vehicle's clock first: fleet time 0 is "now" on each of them.
+        deadline = wall.monotonic_s() + self.config.sync_timeout_s
+        while fleet.unsynced():
+            if wall.monotonic_s() > deadline:
+                raise ManagerError(f"no clock from vehicles {fleet.unsynced()}")
+            for session in self.sessions.values():
+                session.update(0.0)  # heartbeat, stream requests, bring-up
+                session.flush()
+            read(0.05)
+        fleet.sync()
+        ticks = 0
+        k = 0
+        while k <= n_ticks:
+            if should_stop():
+                break
+            due_s = k * self.tick_ms / 1000.0
+            fleet_s = fleet.now_s()
+            if fleet_s < due_s:
+                if fleet.stalled():
+                    raise ManagerError("the vehicles' clocks stopped (every link silent)")
+                read(0.05)
+                continue
+            if fleet_s - due_s > self.config.max_lag_s:
+                newest = min(n_ticks, math.floor(fleet_s * 1000.0 / self.tick_ms))
+                if newest > k:
+                    self._event(
+                        {
+                            "event": "ticks_skipped",
+                            "from_s": round(due_s, 3),
+                            "to_s": round(newest * self.tick_ms / 1000.0, 3),
+                        }
+                    )
+                    k = newest
+                    due_s = k * self.tick_ms / 1000.0
+            self._now_s = due_s
+            for _sid, conn in self._plist:
+                conn.session.poll_filters(due_s)
+                conn.receive(due_s)
+            traffic = self.traffic_session
+            if traffic is not None:
+                traffic.update(due_s)
+                t_ms = k * self.tick_ms
+                if self._traffic_every_ms <= 0 or t_ms % self._traffic_every_ms == 0:
+                    traffic.send_system_time(t_ms)  # it follows the fleet clock, unwaited
+            self._tick()
+            self.max_clock_spread_s = max(self.max_clock_spread_s, fleet.spread_s())
+            if self.clock_governor is not None:
+                self.clock_governor(fleet, self.sessions)
+            for _sid, conn in self._plist:
+                conn.session.flush()
+            self._record()
+            self._recorder.write_rows()
+            ticks += 1
+            k += 1
+        self._event({"event": "fleet_clock", "max_spread_s": round(self.max_clock_spread_s, 3)})
+        return ticks
+
+    def _hand_back(self) -> None:
+        """Leave every vehicle still flown in its dialect's hold mode; wait (bounded) for ACKs."""
+        asked: dict[int, int] = {}
+        for sid, link in self.sessions.items():
+            if link.link_ok and not link.released and link.dialect is not None:
+                asked[sid] = len(link.acks)
+                link.release()  # no setpoints, no retaking control: the autopilot has it
+                link.request_mode(link.dialect.hand_back_role)
+                link.flush()
+        if not asked:
+            return
+        wall = self._clock
+        deadline = wall.monotonic_s() + self.config.hand_back_wait_s
+        done: set[int] = set()
+        set_mode = mavlink2.MAV_CMD_DO_SET_MODE
+        conns = [conn for _sid, conn in self._vehicle_plist]
+        while len(done) < len(asked) and wall.monotonic_s() < deadline:
+            with contextlib.suppress(InterruptedError):
+                select.select(conns, [], [], 0.05)
+            for sid, conn in self._vehicle_plist:
+                conn.receive(self._now_s)
+                acks = conn.session.acks[asked.get(sid, 0) :]
+                if sid in asked and any(c == set_mode for c, _r in acks):
+                    done.add(sid)
+        for sid in sorted(asked):
+            link = self.sessions[sid]
+            result = next((r for c, r in link.acks[asked[sid] :] if c == set_mode), None)
+            mode = link.dialect.hand_back_role.value if link.dialect is not None else "hold"
+            self._event({"event": "handed_back", "sysid": sid, "to": mode, "result": result})
+
     def close(self) -> None:
         """Close links and outputs (idempotent)."""
         self._flush_link_events()
@@ -522,10 +723,19 @@ class Manager:
         for _sid, conn in self._plist:
             conn.session.flush()
             conn.close()
+        if self.gcs_router is not None:
+            self.gcs_router.close()
         self.timeseries.close()
         for tlog in self.tlogs.values():
             tlog.close()
         self.events.close()
+
+
+def _dialect_of(session: VehicleSession) -> Callable[[], Dialect | None]:
+    def dialect() -> Dialect | None:
+        return session.dialect
+
+    return dialect
 
 
 __all__ = [

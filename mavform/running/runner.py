@@ -49,10 +49,21 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from mavform.link.endpoints import EndpointError, LinkEndpoint, parse_endpoint
 from mavform.outputs import metrics as metrics_mod
 from mavform.outputs import plots
 from mavform.outputs.files import read_timeseries, write_json
+from mavform.running.ardupilot_sitl import (
+    SitlInstance,
+    SitlOptions,
+    SpeedupGovernor,
+    check_binary,
+    fly_up,
+    remove_workdirs,
+    start_instances,
+)
 from mavform.running.errors import RunError
+from mavform.running.gcs_router import GcsRouter, RouterError
 from mavform.running.manager import FilterFactory, Manager, ManagerConfig, ManagerResult
 from mavform.running.options import RunOptions
 from mavform.running.processes import Process, RunHandle, start_processes, stop_all
@@ -103,6 +114,7 @@ def _vehicle_flags(
     signing_key_file: Path | None,
     orphan_timeout_s: float | None,
     config_file: Path | None,
+    autopilot: str = "px4",
 ) -> launch.VehicleLaunch:
     """The launch settings every ``sim-vehicle`` of a run gets, hosted or not.
 
@@ -115,6 +127,7 @@ def _vehicle_flags(
         signing_key_file=signing_key_file,
         orphan_timeout_s=None if orphan_timeout_s is None else float(orphan_timeout_s),
         config_file=config_file,
+        autopilot=autopilot,
     )
 
 
@@ -155,6 +168,7 @@ def vehicle_argv(
     signing_key_file: Path | None = None,
     orphan_timeout_s: float | None = None,
     config_file: Path | None = None,
+    autopilot: str = "px4",
 ) -> list[str]:
     """The ``sim-vehicle`` command line of vehicle ``sysid`` (``command``: the program).
 
@@ -171,7 +185,7 @@ def vehicle_argv(
         )
     )
     description = dataclasses.replace(
-        _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file),
+        _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file, autopilot),
         vehicles=(vehicle,),
         home=_home(scenario),
         listen=(("127.0.0.1", int(port)),),
@@ -189,6 +203,7 @@ def host_argv(
     signing_key_file: Path | None = None,
     orphan_timeout_s: float | None = None,
     config_file: Path | None = None,
+    autopilot: str = "px4",
 ) -> list[str]:
     """One ``sim-vehicle`` hosting ``sysids`` (``--vehicle SYSID:N,E,HDG,SPEED`` each).
 
@@ -196,7 +211,7 @@ def host_argv(
     own stdout line, in ``sysids`` order.
     """
     description = dataclasses.replace(
-        _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file),
+        _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file, autopilot),
         vehicles=tuple(_start(scenario, sysid) for sysid in sysids),
         home=_home(scenario),
         listen=(("127.0.0.1", 0),),
@@ -204,13 +219,32 @@ def host_argv(
     return launch.vehicle_argv(_with_airframes(description, scenario), command)
 
 
-def vehicle_groups(sysids: Sequence[int], vehicles_per_process: int) -> list[list[int]]:
-    """``sysids`` cut into processes of ``vehicles_per_process`` (0 = all in one)."""
+def vehicle_groups(
+    sysids: Sequence[int],
+    vehicles_per_process: int,
+    dialects: Mapping[int, str] | None = None,
+) -> list[list[int]]:
+    """``sysids`` cut into processes of ``vehicles_per_process`` (0 = all in one).
+
+    A process hosts one dialect: with ``dialects`` (sysid -> dialect) the
+    vehicles of each dialect are cut apart, each dialect in order of its first vehicle.
+    """
     if vehicles_per_process < 0:
         raise RunError("--vehicles-per-process must be >= 0 (0 = all in one process)")
-    k = len(sysids) if vehicles_per_process == 0 else vehicles_per_process
-    k = max(k, 1)
-    return [list(sysids[i : i + k]) for i in range(0, len(sysids), k)]
+    by_dialect: dict[str, list[int]] = {}
+    for sysid in sysids:
+        by_dialect.setdefault((dialects or {}).get(sysid, "px4"), []).append(sysid)
+    groups: list[list[int]] = []
+    for members in by_dialect.values():
+        k = len(members) if vehicles_per_process == 0 else vehicles_per_process
+        k = max(k, 1)
+        groups += [list(members[i : i + k]) for i in range(0, len(members), k)]
+    return groups
+
+
+def vehicle_dialects(scenario: Scenario, autopilot: str | None) -> dict[int, str]:
+    """The dialect of every vehicle the run starts: ``--autopilot``, the scenario's, or px4."""
+    return {s: autopilot or scenario.autopilot_of(s) or "px4" for s in scenario.sysids}
 
 
 def traffic_argv(
@@ -261,6 +295,46 @@ def parse_attach(spec: str) -> tuple[int, tuple[str, int]]:
     return sysid, (host, port)
 
 
+def parse_connect(spec: str) -> tuple[int, str]:
+    """Parse ``SYSID=URL`` (``--connect``; the URL is checked by :func:`vehicle_endpoints`)."""
+    sysid_text, sep, url = spec.partition("=")
+    try:
+        sysid = int(sysid_text)
+    except ValueError:
+        raise RunError(f"--connect {spec!r}: expected SYSID=URL") from None
+    if not sep or not url or not 1 <= sysid <= 250:
+        raise RunError(f"--connect {spec!r}: expected SYSID=URL")
+    return sysid, url
+
+
+def parse_gcs_out(spec: str) -> tuple[str, int]:
+    """Parse ``HOST:PORT`` (``--gcs-out``)."""
+    host, colon, port_text = spec.rpartition(":")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise RunError(f"--gcs-out {spec!r}: expected HOST:PORT") from None
+    if not colon or not host or not 0 < port < 65536:
+        raise RunError(f"--gcs-out {spec!r}: expected HOST:PORT")
+    return host, port
+
+
+def vehicle_endpoints(
+    scenario: Scenario, connect: Sequence[tuple[int, str]], allow_remote: bool = False
+) -> dict[int, LinkEndpoint]:
+    """Where each vehicle that the run does not start is reached: the scenario's ``connect``,
+    then ``--connect`` (which wins)."""
+    urls = {s: u for s in scenario.sysids if (u := scenario.connect_of(s)) is not None}
+    for sysid, url in connect:
+        if sysid not in scenario.sysids:
+            raise RunError(f"--connect: no vehicle {sysid} in {scenario.name}")
+        urls[sysid] = url
+    try:
+        return {s: parse_endpoint(u, allow_remote=allow_remote) for s, u in urls.items()}
+    except EndpointError as exc:
+        raise RunError(str(exc)) from exc
+
+
 def run_scenario(
     scenario: Scenario,
     out_dir: Path,
@@ -283,7 +357,14 @@ def run_scenario(
     real time only; ``options.respawn_lost`` needs one vehicle per process.
     """
     opt = options if options is not None else RunOptions()
-    groups = vehicle_groups(scenario.sysids, opt.vehicles_per_process)
+    if opt.ardupilot_sitl is not None:
+        return _run_with_sitl(
+            scenario, out_dir, opt, bus=bus, handle=handle, should_stop=should_stop, clock=clock
+        )
+    dialects = vehicle_dialects(scenario, opt.autopilot)
+    connected = vehicle_endpoints(scenario, opt.connect, opt.allow_remote)
+    started = [s for s in scenario.sysids if s not in connected]
+    groups = vehicle_groups(started, opt.vehicles_per_process, dialects)
     if opt.respawn_lost and any(len(g) > 1 for g in groups):
         raise RunError(
             "--respawn-lost needs --vehicles-per-process 1 (a respawn restarts one vehicle's "
@@ -321,6 +402,7 @@ def run_scenario(
             signing_key_file=opt.signing_key_file,
             orphan_timeout_s=opt.orphan_timeout_s,
             config_file=config_file,
+            autopilot=dialects[sysid],
         )
 
     try:
@@ -341,6 +423,7 @@ def run_scenario(
                         signing_key_file=opt.signing_key_file,
                         orphan_timeout_s=opt.orphan_timeout_s,
                         config_file=config_file,
+                        autopilot=dialects[group[0]],
                     )
                     commands.append((name, argv))
                 counts.append(len(group))
@@ -356,16 +439,19 @@ def run_scenario(
             "processes started: %.3f s wall for %d", clock.monotonic_s() - spawn_start, len(procs)
         )
         vehicle_procs: dict[int, Process] = {}
-        vehicles: dict[int, tuple[str, int]] = {}
+        vehicles: dict[int, tuple[str, int] | LinkEndpoint] = {}
         if attach is None:
             for group, proc in zip(groups, procs, strict=False):
                 for sysid, endpoint in zip(group, proc.endpoints, strict=True):
                     vehicle_procs[sysid] = proc
                     vehicles[sysid] = endpoint
+            vehicles.update(connected)
+            vehicles = {s: vehicles[s] for s in scenario.sysids}
         else:
             vehicles = {sysid: attach[sysid] for sysid in scenario.sysids}
         write_processes(out_dir, _process_entries(vehicle_procs, vehicles, procs, scenario))
         traffic = (procs[-1].host, procs[-1].port) if scenario.obstacles else None
+        router = _open_router(opt) if opt.gcs_out else None
         respawner = Respawner(
             vehicle_procs,
             handle,
@@ -393,6 +479,8 @@ def run_scenario(
             filter_factory=filter_factory,
             signing_key=key,
             clock=clock,
+            dialects=_dialects_told(scenario, opt.autopilot, dialects, set(vehicle_procs)),
+            gcs_router=router,
         )
         respawner.manager = manager
 
@@ -414,18 +502,132 @@ def run_scenario(
     return finish_run(scenario, out_dir, result, wall, make_plots=opt.make_plots)
 
 
+def _run_with_sitl(
+    scenario: Scenario,
+    out_dir: Path,
+    opt: RunOptions,
+    *,
+    bus: Bus | None,
+    handle: RunHandle | None,
+    should_stop: Callable[[], bool],
+    clock: HostClock,
+) -> dict[str, Any]:
+    """:func:`run_scenario` with ArduPlane SITL instances as the UAVs (``--ardupilot-sitl``).
+
+    One instance per UAV (:mod:`mavform.running.ardupilot_sitl`), each flown up
+    to GUIDED at its start point; then the manager flies the formation in the
+    ArduPlane dialect, paced by the vehicles' clocks; the traffic source is a
+    lockstep participant stepped at fleet time. Every instance is stopped and
+    its directory removed at the end.
+    """
+    assert opt.ardupilot_sitl is not None
+    sitl = SitlOptions(
+        opt.ardupilot_sitl,
+        speedup=opt.sitl_speedup,
+        preflight_speedup=opt.sitl_preflight_speedup,
+    )
+    check_binary(sitl)
+    if opt.connect or opt.attach:
+        raise RunError("--ardupilot-sitl starts every UAV itself (no --connect/--attach)")
+    prepare_out_dir(out_dir, opt.force)
+    handle = handle if handle is not None else RunHandle()
+    scenario = scenario.with_avoidance(opt.avoidance)
+    start_wall = clock.monotonic_s()
+    instances: dict[int, SitlInstance] = {}
+    try:
+        procs: list[Process] = []
+        if scenario.obstacles:
+            argv = traffic_argv(scenario, True, None)
+            procs = start_processes(
+                [("traffic", argv)], out_dir, handle, opt.startup_timeout_s, [1], clock=clock
+            )
+        instances = start_instances(scenario, scenario.sysids, sitl, out_dir, handle)
+        entries: list[dict[str, object]] = [
+            {
+                "name": inst.process.name,
+                "sysid": sid,
+                "pid": inst.process.popen.pid,
+                "host": "127.0.0.1",
+                "port": inst.port,
+            }
+            for sid, inst in instances.items()
+        ]
+        entries += [
+            {"name": p.name, "sysid": None, "pid": p.popen.pid, "host": p.host, "port": p.port}
+            for p in procs
+        ]
+        write_processes(out_dir, entries)
+        links = fly_up(instances, scenario, sitl, clock=clock)
+        router = _open_router(opt) if opt.gcs_out else None
+        manager = Manager(
+            scenario,
+            dict(links),
+            out_dir,
+            traffic=(procs[0].host, procs[0].port) if procs else None,
+            config=ManagerConfig(
+                lockstep=False,
+                vehicle_clock=True,
+                hand_back=True,
+                profile="attitude",
+                avoidance=opt.avoidance,
+                duration_s=opt.duration_s,
+                tick_hz=scenario.outer_loop.rate_hz,
+                publish_hz=min(opt.publish_hz, scenario.outer_loop.rate_hz),
+            ),
+            bus=bus,
+            clock=clock,
+            dialects=dict.fromkeys(scenario.sysids, "ardupilot"),
+            gcs_router=router,
+            clock_governor=SpeedupGovernor(sitl.speedup),
+        )
+        result = manager.run(should_stop)
+    finally:
+        stop_all(handle, timeout_s=5.0, clock=clock)
+        remove_workdirs(instances)
+    wall = clock.monotonic_s() - start_wall
+    return finish_run(scenario, out_dir, result, wall, make_plots=opt.make_plots)
+
+
+def _open_router(opt: RunOptions) -> GcsRouter:
+    """The fleet's GCS port for ``--gcs-out`` (loopback unless remote addresses are allowed)."""
+    for host, port in opt.gcs_out:
+        if not opt.allow_remote and not (host.startswith("127.") or host == "localhost"):
+            raise RunError(f"--gcs-out {host}:{port}: not loopback (add --allow-remote)")
+    bind = ("0.0.0.0" if opt.allow_remote else "127.0.0.1", 0)
+    try:
+        router = GcsRouter(opt.gcs_out, bind=bind)
+    except RouterError as exc:
+        raise RunError(str(exc)) from exc
+    outs = ", ".join(f"{h}:{p}" for h, p in opt.gcs_out)
+    log.warning("GCS port %s:%d -> %s", router.address[0], router.address[1], outs)
+    return router
+
+
+def _dialects_told(
+    scenario: Scenario, autopilot: str | None, started: Mapping[int, str], ours: set[int]
+) -> dict[int, str]:
+    """What the manager is told: the dialect of every vehicle it started; for the others
+    the one ``--autopilot`` or the scenario names (the rest: from their HEARTBEAT)."""
+    named = {s: autopilot or scenario.autopilot_of(s) for s in scenario.sysids}
+    told = {s: d for s, d in named.items() if d is not None}
+    told.update({s: started[s] for s in ours})
+    return told
+
+
 def _process_entries(
     vehicle_procs: Mapping[int, Process],
-    vehicles: Mapping[int, tuple[str, int]],
+    vehicles: Mapping[int, tuple[str, int] | LinkEndpoint],
     procs: Sequence[Process],
     scenario: Scenario,
 ) -> list[dict[str, object]]:
     """``processes.json`` rows: every vehicle's process and endpoint, then the traffic source."""
-    entries: list[dict[str, object]] = [
-        {"name": p.name, "sysid": sysid, "pid": p.popen.pid, "host": h, "port": port}
-        for sysid, p in vehicle_procs.items()
-        for h, port in [vehicles[sysid]]
-    ]
+    entries: list[dict[str, object]] = []
+    for sysid, p in vehicle_procs.items():
+        where = vehicles[sysid]
+        assert not isinstance(where, LinkEndpoint)  # the run's own vehicles are on UDP
+        entries.append(
+            {"name": p.name, "sysid": sysid, "pid": p.popen.pid, "host": where[0], "port": where[1]}
+        )
     if scenario.obstacles:
         t = procs[-1]
         entries.append(

@@ -54,6 +54,7 @@ EVERYTHING = VehicleLaunch(
     orphan_timeout_s=5.0,
     verbose=2,
     airframe="jsbsim:c172p",
+    autopilot="ardupilot",
 )
 ONE_WITH_ITS_OWN_AIRFRAME = VehicleLaunch(
     vehicles=(VehicleStart(4, 1.0, 2.0, 3.0, 25.0, "jsbsim:small-uav"),),
