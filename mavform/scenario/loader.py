@@ -2,7 +2,9 @@
 
 Sections: ``[scenario]``, ``[leader]`` and ``[[follower]]`` are required;
 ``[outer_loop]``, ``[avoidance]`` (with ``[avoidance.impedance]``),
-``[inner_loop]``, ``[home]``, ``[[obstacle]]`` and ``[[fault]]`` have defaults.
+``[inner_loop]``, ``[home]``, ``[[obstacle]]``, ``[[fault]]`` and ``[law]`` (the
+outer-loop law: the paper's, or a user's class named ``module:Class``,
+docs/testing-plugin.md) have defaults.
 Unknown keys, wrong types and impossible values raise :class:`ScenarioError`
 whose message starts with the offending key, e.g.
 ``avoidance.d_min_m: must be less than avoidance.d_max_m (100.0)``.
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -182,6 +185,33 @@ class FaultConfig:
         return ACTUATOR_NAMES.index(self.actuator)
 
 
+PAPER_LAW = "paper"
+"""``[law] class`` of the paper's formation law with avoidance (eq 2-13), the default."""
+
+_LAW_CLASS = re.compile(
+    r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*$"
+)
+
+
+@dataclass(frozen=True)
+class LawConfig:
+    """The ``[law]`` section: which outer-loop law flies the formation.
+
+    The class is only named here; :func:`mavform.laws.interface.make_controller`
+    imports and builds it when a run starts.
+    """
+
+    class_path: str = PAPER_LAW
+    """``"paper"`` (the paper's law) or ``"module:Class"`` (a user's law, ``[law] class``)."""
+    params: tuple[tuple[str, Any], ...] = ()
+    """``[law.params]``, in file order: handed to the user's class as a dict."""
+
+    @property
+    def is_paper(self) -> bool:
+        """Whether this is the paper's law."""
+        return self.class_path == PAPER_LAW
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A whole scenario file."""
@@ -204,6 +234,8 @@ class Scenario:
     """``[[obstacle]]``."""
     faults: tuple[FaultConfig, ...] = ()
     """``[[fault]]``."""
+    law: LawConfig = field(default_factory=LawConfig)
+    """``[law]``."""
 
     @property
     def name(self) -> str:
@@ -352,6 +384,11 @@ class _Table:
         if unknown:
             expected = ", ".join(sorted(self.used))
             raise self.fail(unknown[0], f"unknown key (expected one of: {expected})")
+
+
+TomlTable = _Table
+"""The strict TOML table reader (typed getters, key paths in errors, no leftovers), for
+other strict loaders of the package (the campaign file's)."""
 
 
 def _start(t: _Table) -> Start:
@@ -505,6 +542,29 @@ def _fault(t: _Table, sysids: tuple[int, ...]) -> FaultConfig:
     return cfg
 
 
+def _law(t: _Table | None) -> LawConfig:
+    if t is None:
+        return LawConfig()
+    class_path = t.string("class", PAPER_LAW)
+    if class_path != PAPER_LAW and not _LAW_CLASS.match(class_path):
+        raise t.fail(
+            "class",
+            f'expected "paper" or "module:Class" (a dotted module name), got {class_path!r}',
+        )
+    params = t.table("params")
+    items: tuple[tuple[str, Any], ...] = ()
+    if params is not None:
+        # The user's class checks its own parameters; here they only have to be a table.
+        items = tuple(params.data.items())
+        params.used.update(params.data)
+        if class_path == PAPER_LAW and items:
+            raise t.fail(
+                "params", "the paper's law takes its gains from [outer_loop], not [law.params]"
+            )
+    t.finish()
+    return LawConfig(class_path, items)
+
+
 def scenario_from_dict(data: object) -> Scenario:
     """Build a :class:`Scenario` from parsed TOML, rejecting anything doubtful."""
     root = _Table(data, "")
@@ -570,6 +630,7 @@ def scenario_from_dict(data: object) -> Scenario:
         home=_home(root.table("home")),
         obstacles=tuple(_obstacle(t, i) for i, t in enumerate(root.tables("obstacle"))),
         faults=tuple(_fault(t, sysids) for t in root.tables("fault")),
+        law=_law(root.table("law")),
     )
     root.finish()
     return scenario
@@ -603,17 +664,19 @@ def list_bundled() -> list[str]:
     return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a scenario file, or a bundled scenario by name (``"paper-s1"``)."""
+def read_scenario_text(name_or_path: str | Path) -> tuple[str, str]:
+    """The TOML text of a scenario file or bundled scenario, and its source for errors.
+
+    The source is the path, or ``bundled:<name>``.
+    """
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.exists():
         try:
-            text = path.read_text(encoding="utf-8")
+            return path.read_text(encoding="utf-8"), str(path)
         except OSError as exc:
             raise ScenarioError(f"{path}: cannot read: {exc.strerror or exc}") from exc
         except UnicodeDecodeError as exc:
             raise ScenarioError(f"{path}: not UTF-8 text") from exc
-        return parse_scenario(text, str(path))
     name = str(name_or_path)
     bundled = list_bundled()
     if name not in bundled:
@@ -621,5 +684,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
             f"{name}: no such scenario file or bundled scenario (bundled: {', '.join(bundled)})"
         )
     bundled_file = resources.files("mavform.scenario").joinpath("bundled", f"{name}.toml")
-    text = bundled_file.read_text("utf-8")
-    return parse_scenario(text, f"bundled:{name}")
+    return bundled_file.read_text("utf-8"), f"bundled:{name}"
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a scenario file, or a bundled scenario by name (``"paper-s1"``)."""
+    text, source = read_scenario_text(name_or_path)
+    return parse_scenario(text, source)
