@@ -15,14 +15,15 @@ size the bundled scenarios. Deterministic: a rerun gives identical rows.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from mavform.laws.controller import ControllerOutput, FormationController
+from mavform.laws.controller import ControllerOutput
+from mavform.laws.interface import make_controller
 from mavform.laws.signals import Obstacle, VehicleState
 from mavform.outputs.files import TimeseriesRow
 from mavform.outputs.metrics import compute_metrics
@@ -252,17 +253,20 @@ def run_inprocess(
     mrac: bool | None = None,
     vehicles: Literal["fleet", "unicycle"] = "fleet",
     clock: MonotonicClock = SYSTEM_CLOCK,
+    should_stop: Callable[[], bool] | None = None,
 ) -> InProcessResult:
     """Fly ``scenario`` for its ``duration_s``; ``avoidance``/``mrac`` override the file.
 
-    ``clock`` only times the flight loop (:attr:`InProcessResult.wall_s`).
+    The law is the scenario's ``[law]`` (:func:`mavform.laws.interface.make_controller`).
+    ``clock`` only times the flight loop (:attr:`InProcessResult.wall_s`);
+    ``should_stop()``, asked once per tick, ends the flight early (a campaign's timeout).
     """
     if avoidance is not None:
         scenario = scenario.with_avoidance(avoidance)
     if mrac is not None:
         scenario = scenario.with_mrac(mrac)
     fleet = make_vehicles(scenario, vehicles)
-    controller = FormationController(scenario)
+    controller = make_controller(scenario)
     sysids = scenario.sysids
     index = {sid: i for i, sid in enumerate(sysids)}
     tick_s = controller.nominal_dt_s
@@ -283,6 +287,8 @@ def run_inprocess(
     start = clock.monotonic_s()
     step_count = 0
     for k in range(n_ticks + 1):
+        if should_stop is not None and should_stop():
+            break
         t = k * tick_s
         states = _states(fleet, sysids, t)
         out = controller.step(t, states, traffic_at(scenario, t))

@@ -33,7 +33,8 @@ from typing import Any, Literal
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.laws.controller import ControllerOutput, FormationController
+from mavform.laws.controller import ControllerOutput
+from mavform.laws.interface import OuterLoop, make_controller
 from mavform.laws.signals import Obstacle, VehicleState
 from mavform.link.connection import VehicleConnection, open_udp_connection
 from mavform.link.local_frame import ScenarioFrame
@@ -143,7 +144,7 @@ class Manager:
         config: ManagerConfig | None = None,
         bus: Bus | None = None,
         filter_factory: FilterFactory | None = None,
-        controller: FormationController | None = None,
+        controller: OuterLoop | None = None,
         signing_key: SecretKey | None = None,
         clock: HostClock = SYSTEM_CLOCK,
     ) -> None:
@@ -158,7 +159,8 @@ class Manager:
             raise ManagerError(f"tick rate too high: {cfg.tick_hz} Hz")
         self.out_dir = out_dir
         self._clock = clock
-        self.controller = controller or FormationController(scenario, avoidance=cfg.avoidance)
+        # The scenario's [law]: the paper's FormationController, or a user's class.
+        self.controller = controller or make_controller(scenario, avoidance=cfg.avoidance)
         self.lockstep_clock = LockstepClock()
         self.wall_clock: WallClock | None = None
         self._now_s = 0.0
