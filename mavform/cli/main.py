@@ -2,6 +2,7 @@
 
 ``mavform run SCENARIO`` flies one scenario end to end; ``mavform demo`` runs
 the paper's two scenarios and compares our figures with the paper's.
+``campaign`` (:mod:`mavform.cli.campaign`) runs a Monte-Carlo campaign on Dask;
 ``watch``, ``router``, ``bridge`` and ``command`` come from
 :mod:`mavform.cli.supervision`. Bad input gives one line on stderr and exit code 2.
 
@@ -21,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from mavform import __version__
+from mavform.cli import campaign as campaign_cli
 from mavform.cli import supervision as supervision_cli
 from mavform.running.options import RunOptions
 from mavlayer.errors import MavformError
@@ -198,6 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--runs", type=Path, default=Path("runs"), help="parent of the run dirs")
     _add_bus_arguments(demo)
 
+    campaign_cli.add_subcommand(sub)
     supervision_cli.add_subcommands(sub)
     return parser
 
