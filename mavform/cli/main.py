@@ -8,9 +8,10 @@ the paper's two scenarios and compares our figures with the paper's.
 
 ``run`` and ``demo`` publish on the zenoh bus by default (a peer listening
 on ``tcp/127.0.0.1:7447``, loopback only). When that default port is taken
-(another run), the run goes on without the bus after a one-line warning; an
-explicit ``--zenoh-listen/--zenoh-connect/--zenoh-config`` that cannot be
-opened is an error. ``--no-bus`` switches publishing off.
+(another run), the run listens on a free loopback port instead and says
+which on stderr (with the ``mavform watch`` line to see it); an explicit
+``--zenoh-listen/--zenoh-connect/--zenoh-config`` that cannot be opened is
+an error. ``--no-bus`` switches publishing off.
 """
 
 from __future__ import annotations
@@ -126,9 +127,9 @@ def _open_bus(args: argparse.Namespace, fleet: str) -> Any | None:
         DEFAULT_ENDPOINT,
         BusConfig,
         BusError,
-        FleetBus,
         config_file_exists,
         endpoints,
+        open_fleet_bus,
     )
     from mavform.supervision.commands import CommandError, read_key_file
     from mavform.supervision.schema import BusSchemaError, check_fleet_name
@@ -149,16 +150,17 @@ def _open_bus(args: argparse.Namespace, fleet: str) -> Any | None:
     except (BusError, BusSchemaError, CommandError, ValueError) as exc:
         raise _BusFlagError(str(exc)) from exc
     try:
-        bus = FleetBus(fleet, cfg)
+        # The default port taken (another run): a free loopback port instead, said below.
+        bus = open_fleet_bus(fleet, cfg, fallback=not explicit)
     except BusError as exc:
-        if explicit:
-            raise _BusFlagError(str(exc)) from exc
+        raise _BusFlagError(str(exc)) from exc
+    if bus.config.admin_space:
+        where = ", ".join(bus.endpoints)
         sys.stderr.write(
-            f"mavform: warning: zenoh bus off ({exc}); another run on the default port? "
-            "Use --zenoh-listen tcp/127.0.0.1:PORT, or --no-bus\n"
+            f"mavform: {DEFAULT_ENDPOINT} is taken (another run?); fleet {fleet} listens on "
+            f"zenoh {where} instead: mavform watch --fleet {fleet} --connect {where}\n"
         )
-        return None
-    if cfg.listen is None:
+    elif cfg.listen is None:
         where = DEFAULT_ENDPOINT if cfg.config_file is None else cfg.config_file
     else:
         where = ", ".join(cfg.listen + cfg.connect)

@@ -18,6 +18,7 @@ multicast and gossip scouting off, so nothing leaves loopback.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import threading
@@ -88,6 +89,9 @@ class BusConfig:
     """A command not answered by the manager within this is answered ``failed``."""
     connect_wait_s: float = 30.0
     """Client mode: how long to keep retrying while no endpoint answers yet."""
+    admin_space: bool = False
+    """Serve the session's zenoh admin space (read only), so that the endpoints it
+    listens on can be read back (:func:`listening_endpoints`: a port bound at 0)."""
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
@@ -123,6 +127,9 @@ def zenoh_config(config: BusConfig) -> zenoh.Config:
             zc.insert_json5("listen/endpoints", json.dumps(list(listen)))
         if config.connect or config.config_file is None:
             zc.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
+        if config.admin_space:
+            zc.insert_json5("adminspace/enabled", "true")
+            zc.insert_json5("adminspace/permissions", "{read: true, write: false}")
         if config.mode == "peer" and config.connect:
             # Keep retrying in the background: a watcher or bridge may start
             # before the manager it connects to (a client fails at once).
@@ -151,6 +158,48 @@ def open_session(config: BusConfig, *, clock: HostClock = SYSTEM_CLOCK) -> zenoh
             if clock.monotonic_s() >= deadline:
                 raise BusError(f"cannot open zenoh session: {exc}") from exc
         clock.sleep_s(0.2)
+
+
+FREE_LOOPBACK_ENDPOINT = "tcp/127.0.0.1:0"
+"""A free loopback port, chosen by the system (read back with :func:`listening_endpoints`)."""
+
+
+def listening_endpoints(session: zenoh.Session, timeout_s: float = 2.0) -> tuple[str, ...]:
+    """The endpoints ``session`` listens on, ports bound at 0 resolved.
+
+    Read from the session's own admin space (``@/<zid>/<mode>``: its
+    ``locators``), which needs :attr:`BusConfig.admin_space`; empty when it
+    cannot be read.
+    """
+    zid = str(session.zid())
+    for reply in session.get(f"@/{zid}/*", timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        try:
+            obj = json.loads(reply.ok.payload.to_bytes())
+        except ValueError:  # the metrics entry is compressed, not JSON
+            continue
+        if isinstance(obj, dict) and isinstance(obj.get("locators"), list):
+            return tuple(str(x) for x in obj["locators"])
+    return ()
+
+
+def open_fleet_bus(
+    fleet: str, config: BusConfig, *, fallback: bool = False, clock: HostClock = SYSTEM_CLOCK
+) -> FleetBus:
+    """A :class:`FleetBus`; with ``fallback``, on a free loopback port when its own is taken.
+
+    ``mavform run`` falls back when the default endpoint (7447) is taken by
+    another run, instead of running without a bus: the run then listens on
+    :data:`FREE_LOOPBACK_ENDPOINT` and :attr:`FleetBus.endpoints` says where.
+    """
+    try:
+        return FleetBus(fleet, config, clock=clock)
+    except BusError:
+        if not fallback:
+            raise
+    free = dataclasses.replace(config, listen=(FREE_LOOPBACK_ENDPOINT,), admin_space=True)
+    return FleetBus(fleet, free, clock=clock)
 
 
 def wait_connected(
@@ -292,6 +341,17 @@ class FleetBus:
     def session(self) -> zenoh.Session:
         """The underlying zenoh session (for a bridge sharing it)."""
         return self._session
+
+    @property
+    def endpoints(self) -> tuple[str, ...]:
+        """Where this bus listens (a port bound at 0 resolved when the admin space is on)."""
+        if self.config.admin_space:
+            found = listening_endpoints(self._session)
+            if found:
+                return found
+        if self.config.listen is not None:
+            return self.config.listen
+        return (DEFAULT_ENDPOINT,) if self.config.config_file is None else ()
 
     def _declare_pub(
         self, suffix: str, priority: zenoh.Priority = zenoh.Priority.DATA
