@@ -64,7 +64,7 @@ def _categories(
         labels.append(f"{a:.3g}..{z:.3g}")
         tests.append(
             lambda r, a=a, z=z, last=last: (
-                (x := _num(r.get(key))) is not None and (a <= x < z or (last and x <= z))
+                (x := _num(r.get(key))) is not None and (a <= x < z or (last and x == z))
             )
         )
     return labels, tests
@@ -111,10 +111,13 @@ def heatmap(spec: CampaignSpec, rows: Sequence[Mapping[str, Any]], path: Path) -
         ax.set_yticks(range(len(y_labels)), y_labels)
         ax.set_xlabel(kx)
         ax.set_ylabel(ky)
+        lo, hi = image.get_clim()
         for j, line in enumerate(grid):
             for i, v in enumerate(line):
                 if math.isfinite(v):
-                    ax.text(i, j, f"{v:.2g}", ha="center", va="center", color="w", fontsize=8)
+                    light = hi > lo and (v - lo) / (hi - lo) > 0.6  # viridis: yellow at the top
+                    ax.text(i, j, f"{v:.2g}", ha="center", va="center", fontsize=8,
+                            color="k" if light else "w")  # fmt: skip
         ax.set_title(f"{spec.name}: {label}")
         fig.tight_layout()
         fig.savefig(path, dpi=100)
