@@ -439,3 +439,33 @@ def test_summary_counts_per_axis_value_and_lists_the_worst_first() -> None:
 
 def test_bundled_scenario_still_loads_with_its_law_default() -> None:
     assert load_scenario("paper-s1").law.is_paper
+
+
+def test_the_example_campaign_loads_and_expands(monkeypatch: pytest.MonkeyPatch) -> None:
+    from mavform.campaign.loader import load_campaign
+
+    root = Path(__file__).resolve().parents[2]
+    monkeypatch.syspath_prepend(str(root / "examples"))  # the user's law, as its workers see it
+    spec = load_campaign(root / "examples" / "compare-laws.toml")
+    runs = expand(spec)
+    assert len(runs) == 20
+    assert {parse_scenario(r.scenario_text).law.class_path for r in runs} == {
+        "paper",
+        "proportional_law:ProportionalLaw",
+    }
+
+
+def test_every_row_falls_in_one_heat_map_cell_also_for_a_random_axis(tmp_path: Path) -> None:
+    from mavform.campaign.figures import _categories, write_figures
+
+    spec = campaign()
+    runs = expand(spec)
+    rows = [
+        table_row(spec, r, {"metrics": fake_metrics(141.0, 0.3, 5.0), "error": ""}) for r in runs
+    ]
+    for key in spec.axis_keys:
+        _labels, tests = _categories(spec, key, rows)
+        assert all(sum(1 for t in tests if t(row)) == 1 for row in rows), key
+    written = write_figures(spec, rows, tmp_path / "figures")
+    assert [p.name for p in written] == ["heatmap.png", "min_separation.png", "formation_error.png"]
+    assert all(p.stat().st_size > 1000 for p in written)
