@@ -236,12 +236,15 @@ def run_options(
 
 
 def _run(args: argparse.Namespace) -> int:
+    from mavform.laws.interface import LawError, load_law_class
     from mavform.running.runner import RunError, default_out_dir, run_scenario
     from mavform.scenario.loader import ScenarioError, load_scenario
 
     try:
         scenario = load_scenario(args.scenario)
-    except ScenarioError as exc:
+        if not scenario.law.is_paper:
+            load_law_class(scenario.law.class_path)  # a user's law: refused before any process
+    except (ScenarioError, LawError) as exc:
         return _fail(str(exc))
     if args.duration_s is not None and args.duration_s <= 0.0:
         return _fail("--duration-s must be positive")
@@ -273,7 +276,7 @@ def _run(args: argparse.Namespace) -> int:
         metrics = run_scenario(
             scenario, out_dir, run_options(args, attach), bus=bus, filter_factory=filter_factory
         )
-    except RunError as exc:
+    except (RunError, LawError) as exc:
         return _fail(str(exc))
     except KeyboardInterrupt:
         sys.stderr.write("mavform: interrupted; every process stopped\n")

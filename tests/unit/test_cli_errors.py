@@ -57,3 +57,39 @@ def test_run_flag_errors_are_one_line_and_exit_2(capsys: pytest.CaptureFixture[s
     assert cli_main.main(["run", "paper-s1", "--duration-s", "-1", "--no-bus"]) == 2
     err = capsys.readouterr().err
     assert err == "mavform: error: --duration-s must be positive\n"
+
+
+def test_run_refuses_a_user_law_that_cannot_be_imported_before_starting_anything(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from mavform.scenario.loader import read_scenario_text
+
+    scenario = tmp_path / "mine.toml"
+    law = '\n[law]\nclass = "no_such_module_here:Law"\n'
+    scenario.write_text(read_scenario_text("paper-s1")[0] + law)
+    out_dir = tmp_path / "out"
+    assert cli_main.main(["run", str(scenario), "--no-bus", "--out", str(out_dir)]) == 2
+    _out, err = capsys.readouterr()
+    assert err == (
+        "mavform: error: law.class: cannot import 'no_such_module_here': "
+        "ModuleNotFoundError: No module named 'no_such_module_here'\n"
+    )
+    assert not out_dir.exists()
+
+
+def test_campaign_flag_errors_are_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    camp = tmp_path / "c.toml"
+    camp.write_text('[campaign]\nname = "x"\nscenario = "paper-s1"\nmode = "batch"\n')
+    assert cli_main.main(["campaign", str(camp)]) == 2
+    assert capsys.readouterr().err == (
+        "mavform: error: campaign.mode: must be inprocess or e2e, got 'batch'\n"
+    )
+    argv = ["campaign", str(camp), "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"]
+    assert cli_main.main(argv) == 2
+    assert "--workers sizes the embedded cluster" in capsys.readouterr().err
+    assert cli_main.main(["campaign", str(tmp_path / "missing.toml")]) == 2
+    assert capsys.readouterr().err.startswith(
+        f"mavform: error: {tmp_path / 'missing.toml'}: cannot read"
+    )
