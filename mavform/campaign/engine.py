@@ -89,17 +89,10 @@ def _e2e(
     from mavform.running.options import RunOptions
     from mavform.running.runner import run_scenario
 
-    s = task.settings
+    link = task.settings.link_impairment()
     filter_factory = None
-    if s.links_impaired:
-        config = ImpairmentConfig(
-            loss=s.link_loss,
-            delay_ms=s.link_delay_ms,
-            jitter_ms=s.link_jitter_ms,
-            duplicate=s.link_duplicate,
-            reorder=s.link_reorder,
-        )
-        filter_factory = make_filter_factory(config, seed=scenario.info.seed)
+    if any(v != 0.0 for v in link.values()):
+        filter_factory = make_filter_factory(ImpairmentConfig(**link), seed=scenario.info.seed)
     bus = None
     if task.bus_connect:
         from mavform.supervision.bus import BusConfig, BusError, FleetBus
@@ -110,13 +103,10 @@ def _e2e(
             log.warning("run %d: no bus (%s)", task.index, exc)
     options = RunOptions(
         lockstep=True,
-        avoidance=s.avoidance,
-        ftc=s.ftc,
-        profile=s.profile,
         force=True,
         make_plots=False,
         orphan_timeout_s=E2E_ORPHAN_TIMEOUT_S,
-        vehicles_per_process=s.vehicles_per_process,
+        **task.settings.run_options(),  # type: ignore[arg-type]
     )
     tmp = Path(tempfile.mkdtemp(prefix=f"mavform-run-{task.index}-"))
     try:
@@ -160,10 +150,11 @@ def execute_run(task: RunTask, clock: MonotonicClock = SYSTEM_CLOCK) -> dict[str
         if task.mode == "inprocess":
             from mavform.running.inprocess import run_inprocess
 
+            options = task.settings.run_options()
             metrics = run_inprocess(
                 scenario,
-                avoidance=task.settings.avoidance,
-                mrac=task.settings.ftc,
+                avoidance=bool(options["avoidance"]),
+                mrac=bool(options["ftc"]),
                 should_stop=should_stop,
                 clock=clock,
             ).metrics

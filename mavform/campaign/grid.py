@@ -27,7 +27,7 @@ import numpy as np
 from mavform import __version__
 from mavform.campaign.loader import CampaignError
 from mavform.campaign.paths import dump_toml, set_path
-from mavform.campaign.spec import RUN_KEYS, CampaignSpec, RandomAxis, RunSettings, RunSpec, Value
+from mavform.campaign.spec import CampaignSpec, RandomAxis, RunSettings, RunSpec, Value
 from mavform.laws.interface import LawError, load_law_class
 from mavform.scenario.loader import PAPER_LAW, ScenarioError, scenario_from_dict
 
@@ -87,7 +87,7 @@ def expand(spec: CampaignSpec) -> list[RunSpec]:
             settings = spec.settings
             for key, value in values:
                 if key.startswith("run."):
-                    settings = RUN_KEYS[key[4:]].apply(settings, value)
+                    settings = settings.with_value(key[4:], value)
                 else:
                     data = set_path(data, key, value)
             try:

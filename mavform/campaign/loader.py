@@ -326,7 +326,7 @@ def _campaign_from_dict(data: object, base_dir: Path) -> CampaignSpec:
     if run_t is not None:
         for key, value in run_t.data.items():
             v = check_run_value(key, value, mode, f"run.{key}")
-            settings = RUN_KEYS[key].apply(settings, v)
+            settings = settings.with_value(key, v)
         run_t.used.update(run_t.data)
         run_t.finish()
 

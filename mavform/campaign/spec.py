@@ -30,40 +30,6 @@ Value = bool | int | float | str
 """An axis value (a TOML scalar)."""
 
 
-@dataclass(frozen=True)
-class RunSettings:
-    """The ``mavform run`` options of one run (defaults: ``mavform run SCENARIO``)."""
-
-    avoidance: bool = True
-    """Semi-rigid avoidance on (``run.no_avoidance``: off)."""
-    ftc: bool = True
-    """The vehicles' MRAC on (``run.no_ftc``: the fixed-gain baseline)."""
-    profile: Literal["velocity", "attitude"] = "velocity"
-    """Setpoint profile of every link (``run.profile``; end to end only)."""
-    link_loss: float = 0.0
-    """Probability that a datagram is lost, each way (``run.link_loss``; end to end only)."""
-    link_delay_ms: float = 0.0
-    """Fixed one-way delay, ms (``run.link_delay_ms``)."""
-    link_jitter_ms: float = 0.0
-    """Uniform spread around the delay, ms (``run.link_jitter_ms``)."""
-    link_duplicate: float = 0.0
-    """Probability that a datagram arrives twice (``run.link_duplicate``)."""
-    link_reorder: float = 0.0
-    """Probability that a datagram swaps with the next one (``run.link_reorder``)."""
-    vehicles_per_process: int = 1
-    """UAVs per ``sim-vehicle`` process, 0 = all in one (``run.vehicles_per_process``)."""
-
-    def as_dict(self) -> dict[str, Any]:
-        """Field name -> value, in field order (hashed into the run key)."""
-        return {name: getattr(self, name) for name in self.__dataclass_fields__}
-
-    @property
-    def links_impaired(self) -> bool:
-        """Whether any link impairment is set."""
-        names = ("link_loss", "link_delay_ms", "link_jitter_ms", "link_duplicate", "link_reorder")
-        return any(getattr(self, n) != 0.0 for n in names)
-
-
 def _probability(value: Any) -> str | None:
     return None if 0.0 <= value <= 1.0 else f"must be a probability in [0, 1], got {value}"
 
@@ -73,67 +39,111 @@ def _non_negative(value: Any) -> str | None:
 
 
 def _profile(value: Any) -> str | None:
-    return (
-        None
-        if value in ("velocity", "attitude")
-        else f"must be velocity or attitude, got {value!r}"
-    )
+    ok = value in ("velocity", "attitude")
+    return None if ok else f"must be velocity or attitude, got {value!r}"
 
 
 @dataclass(frozen=True)
 class RunKey:
-    """One ``run.<name>`` key: a ``mavform run`` option as a campaign sees it."""
+    """One ``run.<name>`` key: a ``mavform run`` option as a campaign sees it.
+
+    Where the value goes when a run flies: ``option`` names the
+    :class:`~mavform.running.options.RunOptions` field it sets (``invert``:
+    to ``not value``), ``link`` the :class:`~mavform.link.impairment.ImpairmentConfig`
+    field. A new ``mavform run`` option is one more entry of :data:`RUN_KEYS`.
+    """
 
     name: str
     """The key after ``run.`` (the flag's name with ``_``: ``no_ftc`` for ``--no-ftc``)."""
     kind: type
     """``bool``, ``int``, ``float`` or ``str``: the TOML type of its values."""
-    field: str
-    """The :class:`RunSettings` field it sets."""
+    default: Value
+    """The value of ``mavform run`` without the flag."""
     doc: str
     """What it does (docs/campaigns.md lists these)."""
     modes: tuple[Mode, ...] = MODES
     """The modes it applies to (link options need links: end to end only)."""
     check: Callable[[Any], str | None] | None = None
     """Extra check of a value: an error message, or None."""
+    option: str | None = None
+    """The RunOptions field it sets (None: not a RunOptions field)."""
     invert: bool = False
-    """Set the field to ``not value`` (``no_ftc`` -> ``ftc``)."""
-
-    def apply(self, settings: RunSettings, value: Any) -> RunSettings:
-        """``settings`` with this option set to ``value`` (already checked)."""
-        from dataclasses import replace
-
-        if self.invert:
-            value = not value
-        if self.kind is float:
-            value = float(value)
-        return replace(settings, **{self.field: value})
+    """Set ``option`` to ``not value`` (``no_ftc`` -> ``ftc``)."""
+    link: str | None = None
+    """The ImpairmentConfig field it sets, both directions of every link."""
 
 
 RUN_KEYS: dict[str, RunKey] = {
     k.name: k
     for k in (
-        RunKey("no_avoidance", bool, "avoidance", "--no-avoidance: outer loop without eq 9-13",
-               invert=True),
-        RunKey("no_ftc", bool, "ftc", "--no-ftc: fixed-gain inner loop (MRAC off)", invert=True),
-        RunKey("profile", str, "profile", "--profile velocity|attitude: setpoint profile",
-               modes=("e2e",), check=_profile),
-        RunKey("link_loss", float, "link_loss", "--link-loss P: datagram loss, each way",
-               modes=("e2e",), check=_probability),
-        RunKey("link_delay_ms", float, "link_delay_ms", "--link-delay-ms MS: one-way delay",
-               modes=("e2e",), check=_non_negative),
-        RunKey("link_jitter_ms", float, "link_jitter_ms", "--link-jitter-ms MS: delay spread",
-               modes=("e2e",), check=_non_negative),
-        RunKey("link_duplicate", float, "link_duplicate", "--link-duplicate P: duplicates",
-               modes=("e2e",), check=_probability),
-        RunKey("link_reorder", float, "link_reorder", "--link-reorder P: reordering",
-               modes=("e2e",), check=_probability),
-        RunKey("vehicles_per_process", int, "vehicles_per_process",
+        RunKey("no_avoidance", bool, False, "--no-avoidance: outer loop without eq 9-13",
+               option="avoidance", invert=True),
+        RunKey("no_ftc", bool, False, "--no-ftc: fixed-gain inner loop (MRAC off)",
+               option="ftc", invert=True),
+        RunKey("profile", str, "velocity", "--profile velocity|attitude: setpoint profile",
+               modes=("e2e",), check=_profile, option="profile"),
+        RunKey("link_loss", float, 0.0, "--link-loss P: datagram loss, each way",
+               modes=("e2e",), check=_probability, link="loss"),
+        RunKey("link_delay_ms", float, 0.0, "--link-delay-ms MS: one-way delay",
+               modes=("e2e",), check=_non_negative, link="delay_ms"),
+        RunKey("link_jitter_ms", float, 0.0, "--link-jitter-ms MS: delay spread",
+               modes=("e2e",), check=_non_negative, link="jitter_ms"),
+        RunKey("link_duplicate", float, 0.0, "--link-duplicate P: duplicates",
+               modes=("e2e",), check=_probability, link="duplicate"),
+        RunKey("link_reorder", float, 0.0, "--link-reorder P: reordering",
+               modes=("e2e",), check=_probability, link="reorder"),
+        RunKey("vehicles_per_process", int, 1,
                "--vehicles-per-process K: UAVs per sim-vehicle process (0: all in one)",
-               modes=("e2e",), check=_non_negative),
+               modes=("e2e",), check=_non_negative, option="vehicles_per_process"),
     )
 }  # fmt: skip
 """Every ``run.<name>`` key a campaign accepts (axes and the ``[run]`` table)."""
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """The ``mavform run`` options of one run: the :data:`RUN_KEYS` values that differ
+    from ``mavform run``'s defaults, sorted by name (so they hash the same however set)."""
+
+    values: tuple[tuple[str, Value], ...] = ()
+    """(name, value) of every option set to other than its default."""
+
+    def get(self, name: str) -> Value:
+        """The value of ``run.<name>`` (its default when not set)."""
+        return dict(self.values).get(name, RUN_KEYS[name].default)
+
+    def with_value(self, name: str, value: Value) -> RunSettings:
+        """These settings with ``run.<name> = value`` (an already checked value)."""
+        key = RUN_KEYS[name]
+        if key.kind is float:
+            value = float(value)
+        rest = {k: v for k, v in self.values if k != name}
+        if value != key.default:
+            rest[name] = value
+        return RunSettings(tuple(sorted(rest.items())))
+
+    def as_dict(self) -> dict[str, Value]:
+        """The options set, by name (hashed into the run key)."""
+        return dict(self.values)
+
+    def run_options(self) -> dict[str, Value]:
+        """Keyword arguments of :class:`~mavform.running.options.RunOptions` for every key
+        with an ``option`` (defaults included)."""
+        out: dict[str, Value] = {}
+        for key in RUN_KEYS.values():
+            if key.option is not None:
+                value = self.get(key.name)
+                out[key.option] = (not value) if key.invert else value
+        return out
+
+    def link_impairment(self) -> dict[str, float]:
+        """Keyword arguments of :class:`~mavform.link.impairment.ImpairmentConfig` (set ones)."""
+        out: dict[str, float] = {}
+        for name, value in self.values:
+            link = RUN_KEYS[name].link
+            if link is not None:
+                out[link] = float(value)
+        return out
 
 
 def _lowest_separation(m: Mapping[str, Any]) -> float:

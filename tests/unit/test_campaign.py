@@ -302,7 +302,7 @@ def test_run_keys_change_with_what_a_run_flies() -> None:
     assert [r.key for r in runs] == [r.key for r in expand(campaign())]
     text = runs[0].scenario_text
     assert run_key(text, RunSettings(), "inprocess") != run_key(
-        text, RunSettings(ftc=False), "inprocess"
+        text, RunSettings().with_value("no_ftc", True), "inprocess"
     )
     assert run_key(text, RunSettings(), "inprocess") != run_key(text, RunSettings(), "e2e")
     assert run_key(text, RunSettings(), "inprocess") != run_key(
@@ -313,7 +313,9 @@ def test_run_keys_change_with_what_a_run_flies() -> None:
 def test_run_options_reach_the_run_settings() -> None:
     spec = campaign(with_lines("[[axis]]", 'key = "run.no_ftc"', "values = [false, true]"))
     runs = expand(spec)
-    assert [r.settings.ftc for r in runs[: 2 * 4 : 4]] == [True, False]
+    assert [r.settings.run_options()["ftc"] for r in runs[: 2 * 4 : 4]] == [True, False]
+    assert runs[0].settings == RunSettings() and runs[4].settings.as_dict() == {"no_ftc": True}
+    assert RunSettings().with_value("no_ftc", True).with_value("no_ftc", False) == RunSettings()
 
 
 def test_a_user_law_that_cannot_be_imported_is_refused_before_any_run() -> None:
