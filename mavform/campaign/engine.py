@@ -45,7 +45,7 @@ from mavform.campaign.loader import CampaignError
 from mavform.campaign.spec import CampaignSpec, Mode, RunSettings, RunSpec
 from mavform.campaign.summary import build_summary
 from mavform.campaign.table import table_columns, table_row, write_table
-from mavform.scenario.loader import parse_scenario, scenario_from_dict
+from mavform.scenario.loader import Scenario, parse_scenario, scenario_from_dict
 from mavlayer.clock import SYSTEM_CLOCK, MonotonicClock
 
 log = logging.getLogger(__name__)
@@ -82,9 +82,8 @@ def _one_line(text: str) -> str:
     return " ".join(text.split())[:500]
 
 
-def _e2e(
-    task: RunTask, scenario: Any, should_stop: Callable[[], bool]
-) -> dict[str, Any]:  # pragma: no cover - run on workers; covered by the e2e campaign test
+def _e2e(task: RunTask, scenario: Scenario, should_stop: Callable[[], bool]) -> dict[str, Any]:
+    """One end-to-end run in a temporary directory of this worker (deleted after)."""
     from mavform.link.impairment import ImpairmentConfig, make_filter_factory
     from mavform.running.options import RunOptions
     from mavform.running.runner import run_scenario
