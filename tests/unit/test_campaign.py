@@ -1,6 +1,6 @@
 """Campaign files, paths into the scenario, the runs and their keys, the table and summary.
 
-No Dask here (tests/integration/test_campaign.py runs the engine): the
+No Dask here (tests/integration/test_campaign_dask.py runs the engine): the
 loader's refusals name their key, the expansion order and the Monte-Carlo
 draws are fixed by the seed, the table is byte-identical whatever order the
 results come in, and a run's key changes with what it flies.
