@@ -2,14 +2,16 @@
 
 ``mavform run SCENARIO`` flies one scenario end to end; ``mavform demo`` runs
 the paper's two scenarios and compares our figures with the paper's.
+``campaign`` (:mod:`mavform.cli.campaign`) runs a Monte-Carlo campaign on Dask;
 ``watch``, ``router``, ``bridge`` and ``command`` come from
 :mod:`mavform.cli.supervision`. Bad input gives one line on stderr and exit code 2.
 
 ``run`` and ``demo`` publish on the zenoh bus by default (a peer listening
 on ``tcp/127.0.0.1:7447``, loopback only). When that default port is taken
-(another run), the run goes on without the bus after a one-line warning; an
-explicit ``--zenoh-listen/--zenoh-connect/--zenoh-config`` that cannot be
-opened is an error. ``--no-bus`` switches publishing off.
+(another run), the run listens on a free loopback port instead and says
+which on stderr (with the ``mavform watch`` line to see it); an explicit
+``--zenoh-listen/--zenoh-connect/--zenoh-config`` that cannot be opened is
+an error. ``--no-bus`` switches publishing off.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from mavform import __version__
+from mavform.cli import campaign as campaign_cli
 from mavform.cli import supervision as supervision_cli
 from mavform.running.options import RunOptions
 from mavlayer.errors import MavformError
@@ -171,9 +174,9 @@ def _open_bus(args: argparse.Namespace, fleet: str) -> Any | None:
         DEFAULT_ENDPOINT,
         BusConfig,
         BusError,
-        FleetBus,
         config_file_exists,
         endpoints,
+        open_fleet_bus,
     )
     from mavform.supervision.commands import CommandError, read_key_file
     from mavform.supervision.schema import BusSchemaError, check_fleet_name
@@ -194,16 +197,17 @@ def _open_bus(args: argparse.Namespace, fleet: str) -> Any | None:
     except (BusError, BusSchemaError, CommandError, ValueError) as exc:
         raise _BusFlagError(str(exc)) from exc
     try:
-        bus = FleetBus(fleet, cfg)
+        # The default port taken (another run): a free loopback port instead, said below.
+        bus = open_fleet_bus(fleet, cfg, fallback=not explicit)
     except BusError as exc:
-        if explicit:
-            raise _BusFlagError(str(exc)) from exc
+        raise _BusFlagError(str(exc)) from exc
+    if bus.config.admin_space:
+        where = ", ".join(bus.endpoints)
         sys.stderr.write(
-            f"mavform: warning: zenoh bus off ({exc}); another run on the default port? "
-            "Use --zenoh-listen tcp/127.0.0.1:PORT, or --no-bus\n"
+            f"mavform: {DEFAULT_ENDPOINT} is taken (another run?); fleet {fleet} listens on "
+            f"zenoh {where} instead: mavform watch --fleet {fleet} --connect {where}\n"
         )
-        return None
-    if cfg.listen is None:
+    elif cfg.listen is None:
         where = DEFAULT_ENDPOINT if cfg.config_file is None else cfg.config_file
     else:
         where = ", ".join(cfg.listen + cfg.connect)
@@ -259,6 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--runs", type=Path, default=Path("runs"), help="parent of the run dirs")
     _add_bus_arguments(demo)
 
+    campaign_cli.add_subcommand(sub)
     supervision_cli.add_subcommands(sub)
     return parser
 
@@ -303,12 +308,15 @@ def run_options(
 
 
 def _run(args: argparse.Namespace) -> int:
+    from mavform.laws.interface import LawError, load_law_class
     from mavform.running.runner import RunError, default_out_dir, run_scenario
     from mavform.scenario.loader import ScenarioError, load_scenario
 
     try:
         scenario = load_scenario(args.scenario)
-    except ScenarioError as exc:
+        if not scenario.law.is_paper:
+            load_law_class(scenario.law.class_path)  # a user's law: refused before any process
+    except (ScenarioError, LawError) as exc:
         return _fail(str(exc))
     if args.duration_s is not None and args.duration_s <= 0.0:
         return _fail("--duration-s must be positive")
@@ -351,7 +359,7 @@ def _run(args: argparse.Namespace) -> int:
             bus=bus,
             filter_factory=filter_factory,
         )
-    except RunError as exc:
+    except (RunError, LawError) as exc:
         return _fail(str(exc))
     except KeyboardInterrupt:
         sys.stderr.write("mavform: interrupted; every process stopped\n")
