@@ -381,6 +381,7 @@ class Preflight:
         if self.stage is Stage.TAKEOFF_MODE:
             if self.mode == PlaneMode.TAKEOFF:
                 self.stage = Stage.ARM
+                self.last_sent_s = -1e9
             elif self._due(COMMAND_RETRY_S):
                 return [self._set_mode(PlaneMode.TAKEOFF)]
             else:
