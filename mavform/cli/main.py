@@ -421,9 +421,9 @@ def main(argv: list[str] | None = None) -> int:
         return _run(args)
     if args.command == "demo":
         return _demo(args)
-    handler = getattr(args, "func", None)
-    if handler is not None:
-        return int(handler(args) or 0)
+    if getattr(args, "func", None) is not None:
+        # watch, router, bridge, command, campaign: their errors are one line and exit 1
+        return supervision_cli.dispatch(args)
     return _fail(f"unknown command {args.command}")
 
 

@@ -33,6 +33,7 @@ from mavform.supervision.commands import CommandError, make_command, read_key_fi
 from mavform.supervision.schema import BusSchemaError
 from mavform.supervision.watch import WatchOptions
 from mavlayer.clock import SYSTEM_CLOCK, HostClock
+from mavlayer.errors import MavformError
 from mavlayer.profile import ACTUATOR_NAMES
 
 log = logging.getLogger(__name__)
@@ -119,6 +120,17 @@ def run_watch(
         for sub in subs:
             sub.undeclare()
         session.close()
+
+
+def _refresh_hz(text: str) -> float:
+    """``--refresh-hz``: a finite rate of at least 5 Hz (argparse turns the error into exit 2)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value >= 5.0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite rate of at least 5 Hz, got {text}")
+    return value
 
 
 def _cmd_watch(args: argparse.Namespace) -> int:
@@ -252,7 +264,9 @@ def add_subcommands(subparsers: Any) -> None:
     w = subparsers.add_parser("watch", help="live terminal view of a fleet on the zenoh bus")
     w.add_argument("--fleet", default="*", help="fleet name (default: every fleet)")
     _add_connect(w)
-    w.add_argument("--refresh-hz", type=float, default=10.0, help="screen refresh rate (>= 5)")
+    w.add_argument(
+        "--refresh-hz", type=_refresh_hz, default=10.0, help="screen refresh rate (>= 5)"
+    )
     w.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S s")
     w.add_argument("--once", action="store_true", help="print one frame when data arrives")
     w.set_defaults(func=_cmd_watch)
@@ -338,7 +352,7 @@ def dispatch(args: argparse.Namespace) -> int:
         return int(args.func(args))
     except KeyboardInterrupt:
         return 0
-    except (BusError, BusSchemaError, CommandError, ValueError, OSError) as exc:
+    except (MavformError, BusError, BusSchemaError, CommandError, ValueError, OSError) as exc:
         print(f"mavform {getattr(args, 'command', '')}: error: {exc}", file=sys.stderr)
         return 1
 

@@ -2,11 +2,11 @@
 
 The law inverts ``M = [[cos e, -D sin e], [sin e, D cos e]]`` (determinant D,
 so the control point D must be positive) so that each error obeys
-``e' = -kP e - kI int e`` (EQUATIONS.md "Outer loop"). Commands are limited to
+``e' = -kP e - kI int e`` (docs/equations.md, "Outer loop"). Commands are limited to
 a speed band and to the turn rate a bank limit allows at the current speed
 (coordinated turn ``omega = g tan(phi) / v``). The integrators use conditional
 integration: they hold while a command saturates or avoidance acts, which keeps
-them from winding up during a manoeuvre (the paper is silent; EQUATIONS.md
+them from winding up during a manoeuvre (the paper is silent; docs/equations.md
 notes tens of seconds of recovery without it).
 
 State is explicit (one integrator pair per follower, numpy arrays) and is
@@ -96,7 +96,7 @@ def pi_command(
     leader_turn_rate_rps: ArrayLike,
     config: OuterLoopConfig,
 ) -> tuple[FloatArray, FloatArray]:
-    """Unlimited ``(v*, omega*)`` of eq 8 (corrected, EQUATIONS.md)::
+    """Unlimited ``(v*, omega*)`` of eq 8 (corrected, docs/equations.md)::
 
     [v*, omega*] = M^-1 [ -(k1P e_f + k1I int e_f) + v_L - d_l omega_L ;
                           -(k2P e_l + k2I int e_l) + d_f omega_L ]

@@ -1,6 +1,6 @@
 """Leader-follower geometry: eq 2 (corrected) and the error dynamics of eq 3/7.
 
-Conventions are those of EQUATIONS.md: x = north, y = east, heading from north
+Conventions are those of docs/equations.md: x = north, y = east, heading from north
 toward east, positive turn rate to the right. The follower's control point D
 lies ``control_point_m`` ahead of its centre of mass. Every function accepts
 scalars or numpy arrays of equal shape (one entry per follower).

@@ -1,7 +1,7 @@
 """Value types shared by the manager's pure laws and its I/O layers.
 
 SI units throughout, in a local north-east-down frame around the scenario's
-home (EQUATIONS.md "Frame and signs"): heading from north toward east, a
+home (docs/equations.md, "Frames and signs"): heading from north toward east, a
 positive turn rate or bank turns right.
 """
 

@@ -36,10 +36,10 @@ class OutputError(MavformError):
 
 @dataclass(frozen=True)
 class TimeseriesRow:
-    """One manager tick for one vehicle (DESIGN.md "Run outputs": timeseries.csv).
+    """One manager tick for one vehicle (docs/scenarios.md, "timeseries.csv").
 
     Formation quantities are None for the leader (it has no slot); they follow
-    EQUATIONS.md: e_f, e_l (eq 2), v*, omega* (eq 8), v_v, omega_v (eq 12-13).
+    docs/equations.md: e_f, e_l (eq 2), v*, omega* (eq 8), v_v, omega_v (eq 13).
     """
 
     time_s: float

@@ -1,9 +1,9 @@
-"""metrics.json from a run's time series (DESIGN.md "Run outputs").
+"""metrics.json from a run's time series (docs/scenarios.md, "metrics.json").
 
 Input rows are the columns of timeseries.csv (:data:`mavform.outputs.files.TIMESERIES_COLUMNS`),
 as dicts (``read_timeseries``) or :class:`mavform.outputs.files.TimeseriesRow`
 objects; obstacle positions come from the scenario's straight-line tracks.
-Definitions where DESIGN.md is silent:
+Definitions where the paper is silent:
 
 - ``followers.*.max_abs_e_*_m`` are taken after ``settle_s`` (default 30 s),
   so the initial convergence from the start positions (an e_f of D = 10 m at

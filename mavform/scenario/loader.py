@@ -1,4 +1,4 @@
-"""Scenario files: the TOML format of DESIGN.md, loaded strictly into frozen dataclasses.
+"""Scenario files: the TOML format of docs/scenarios.md, loaded strictly into frozen dataclasses.
 
 Sections: ``[scenario]``, ``[leader]`` and ``[[follower]]`` are required;
 ``[outer_loop]``, ``[avoidance]`` (with ``[avoidance.impedance]``),
@@ -30,7 +30,7 @@ from typing import Any
 from mavform.laws.avoidance import AvoidanceConfig, ImpedanceConfig
 from mavform.laws.formation import OuterLoopConfig
 from mavlayer.errors import MavformError
-from mavlayer.profile import ACTUATOR_NAMES, AUTOPILOT_DIALECTS
+from mavlayer.profile import ACTUATOR_NAMES, AUTOPILOT_DIALECTS, MAX_VEHICLE_SYSID
 
 LINEAR_AIRFRAME = "linear"
 """The paper's linear airframe (the default)."""
@@ -613,7 +613,9 @@ def _weather(t: _Table | None) -> WeatherConfig:
 
 
 def _sysid(t: _Table, key: str = "sysid") -> int:
-    value = t.integer(key, minimum=1, maximum=253)
+    """A vehicle's MAVLink system id: 1..MAX_VEHICLE_SYSID, as sim-vehicle accepts; the ids
+    above are the traffic source's and the ground station's (:data:`RESERVED_SYSIDS`)."""
+    value = t.integer(key, minimum=1, maximum=MAX_VEHICLE_SYSID)
     return int(value)
 
 

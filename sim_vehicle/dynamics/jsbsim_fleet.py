@@ -2,7 +2,7 @@
 
 Same guidance, prefilter, nominal design (nominal.py), reference model and
 MRAC (mrac.py, eq 14-18), actuator limits and eq 5 faults (faults.py) and the
-same public API as :class:`~sim_vehicle.dynamics.fleet.Fleet` (docs/CONTRACTS.md);
+same public API as :class:`~sim_vehicle.dynamics.fleet.Fleet` (docs/architecture.md);
 only the plant differs. At start-up the airframe is trimmed at the fleet's
 trim speed and the design altitude and linearised to the paper's 8 states
 (jsbsim_model.py), and that (A, B) is the model the LQR, the reference model

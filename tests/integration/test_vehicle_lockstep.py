@@ -3,7 +3,7 @@
 Lockstep makes the time-based behaviour fast and exact: the setpoint-timeout
 failsafe and its re-entry, an injected fault in SERVO_OUTPUT_RAW and its
 clearing, setpoint validation, the porting profile, and bit-identical
-telemetry from two runs of the same script (docs/CONTRACTS.md "Lockstep").
+telemetry from two runs of the same script (docs/lockstep.md).
 """
 
 from __future__ import annotations

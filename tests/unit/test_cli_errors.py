@@ -93,3 +93,15 @@ def test_campaign_flag_errors_are_one_line(
     assert capsys.readouterr().err.startswith(
         f"mavform: error: {tmp_path / 'missing.toml'}: cannot read"
     )
+
+
+@pytest.mark.parametrize("rate", ["1", "nan", "inf", "x"])
+def test_watch_refresh_rate_is_checked_before_any_session(
+    rate: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # was a ValueError traceback from run_watch for --refresh-hz 1
+    with pytest.raises(SystemExit) as exit_info:
+        cli_main.main(["watch", "--refresh-hz", rate])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--refresh-hz" in err

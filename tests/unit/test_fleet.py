@@ -1,4 +1,4 @@
-"""Fleet API: steps, batching, commands, faults, read-only arrays (docs/CONTRACTS.md)."""
+"""Fleet API: steps, batching, commands, faults, read-only arrays (docs/architecture.md, "Seams between the parts")."""
 
 from __future__ import annotations
 

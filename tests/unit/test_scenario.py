@@ -126,6 +126,8 @@ REJECTIONS = [
     ("duplicate sysid", with_("follower.1.sysid", 2), "follower[1].sysid: duplicate sysid 2"),
     ("sysid of leader", with_("follower.0.sysid", 1), "follower[0].sysid: duplicate sysid 1"),
     ("reserved sysid", with_("follower.0.sysid", 255), "follower[0].sysid: must be at most"),
+    # 251..253 loaded before and then failed in sim-vehicle (1..250)
+    ("sysid above 250", with_("follower.0.sysid", 251), "follower[0].sysid: must be at most 250"),
     ("no such leader", with_("follower.0.leader", 9), "follower[0].leader: no vehicle"),
     ("self leader", with_("follower.0.leader", 2), "follower[0].leader: a follower cannot"),
     ("cycle", with_("follower.0.leader", 3), "leader chain from sysid 2 forms a cycle"),
