@@ -120,7 +120,7 @@ def main() -> None:
     args = ap.parse_args()
     cases: list[tuple[str, Scenario]] = [("paper-s1", load_scenario("paper-s1"))]
     cases += [(f"grid-{n}", grid_scenario(n)) for n in map(int, args.sizes.split(","))]
-    results = []
+    results: list[dict[str, float | int | str]] = []
     for name, sc in cases:
         for kernel in ("auto", "scalar", "vector"):
             r = measure(sc, args.ticks, kernel)
@@ -137,10 +137,10 @@ def main() -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(payload, indent=2) + "\n", encoding="utf-8")
     print(f"{'case':<10} {'followers':>9} {'kernel':<7} {'mean us':>9} {'median':>9} {'p99':>9}")
-    for r in results:
+    for row in results:
         print(
-            f"{r['case']:<10} {r['followers']:>9} {r['kernel']:<7} {r['mean_us']:>9.1f} "
-            f"{r['median_us']:>9.1f} {r['p99_us']:>9.1f}"
+            f"{row['case']:<10} {row['followers']:>9} {row['kernel']:<7} {row['mean_us']:>9.1f} "
+            f"{row['median_us']:>9.1f} {row['p99_us']:>9.1f}"
         )
     print(f"wrote {RESULTS}")
 

@@ -310,7 +310,7 @@ def paper_comparison(
     tracks, by_time = _tracks(rows)
     eps = [e for e in avoidance_episodes(tracks, by_time, scenario) if e["sysid"] == sysid]
     traffic = [e for e in eps if str(e["against"] or "").startswith("traffic-")]
-    chosen = (traffic or eps or [None])[0]
+    chosen: dict[str, Any] | None = (traffic or eps)[0] if (traffic or eps) else None
     result: dict[str, Any] = {
         "sysid": sysid,
         "window_s": None,

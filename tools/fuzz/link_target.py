@@ -5,8 +5,9 @@ from __future__ import annotations
 import contextlib
 import socket
 
-from mavform.link.connection import open_udp_connection
-from mavform.link.session import SessionConfig
+from mavform.link.connection import VehicleConnection
+from mavform.link.transport import UdpTransport
+from mavform.link.session import SessionConfig, VehicleSession
 from mavlayer.geodesy import Home
 from tools.fuzz.frames import GCS_SYSID
 from tools.fuzz.targets import finite
@@ -28,9 +29,10 @@ class LinkTarget:
         self._peer.setblocking(False)
         port = self._peer.getsockname()[1]
         cfg = SessionConfig(sysid=LINK_SYSID, home=HOME)
-        self.connection = open_udp_connection(cfg, "127.0.0.1", port)
+        transport = UdpTransport("127.0.0.1", port)
+        self.connection = VehicleConnection(VehicleSession(cfg, transport.send), transport)
         self.link = self.connection.session
-        self._addr = self.connection.transport.local_address  # bound to port 0
+        self._addr = transport.local_address  # bound to port 0
         self._now_s = 0.0
 
     def feed(self, data: bytes) -> bool:

@@ -46,9 +46,7 @@ class VehicleTarget:
             cfg = fleet.config
             self.hosts.append(
                 VehicleHost(
-                    # FleetLike declares as settable what Fleet exposes read-only
-                    # (sim_vehicle/cli.py gets the same mypy error).
-                    fleet,  # type: ignore[arg-type]
+                    fleet,
                     [ident],
                     codecs=[codec],
                     # the bounds sim-vehicle's CLI passes
