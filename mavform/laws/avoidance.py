@@ -63,7 +63,7 @@ class AvoidanceConfig:
     @property
     def force_gain(self) -> float:
         """Calibration ``c = F_max / (d_max - d_min)^alpha`` (eq 11)."""
-        return self.f_max / (self.d_max_m - self.d_min_m) ** self.alpha
+        return float(self.f_max / (self.d_max_m - self.d_min_m) ** self.alpha)
 
 
 def repulsive_force(distance_m: ArrayLike, config: AvoidanceConfig) -> FloatArray:
@@ -210,7 +210,7 @@ class AvoidanceOutput:
     """One tick of avoidance for every follower (arrays of shape (n,))."""
 
     speed_mps: FloatArray
-    """Speed increment v_v >= 0, m/s (eq 12)."""
+    """Speed increment v_v >= 0, m/s (eq 13)."""
     turn_rate_rps: FloatArray
     """Turn-rate increment omega_v, rad/s, away from the nearer obstacle (eq 13)."""
     active: BoolArray

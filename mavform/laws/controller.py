@@ -107,7 +107,7 @@ class FollowerDiagnostics:
     omega_star_rps: float
     """PI turn-rate command omega*, rad/s (eq 8)."""
     v_v_mps: float
-    """Avoidance speed increment v_v, m/s (eq 12)."""
+    """Avoidance speed increment v_v, m/s (eq 13)."""
     omega_v_rps: float
     """Avoidance turn-rate increment omega_v, rad/s (eq 13)."""
     avoidance_active: bool
@@ -401,7 +401,7 @@ class _ScalarKernel:
                 f_l, f_r = self._force(best_l), self._force(best_r)
             else:
                 f_l = f_r = 0.0
-            # eq 12-13 through the exact ZOH of Phi^-1; v_v sees this tick's psi_c.
+            # eq 12 and 13 through the exact ZOH of Phi^-1; v_v sees this tick's psi_c.
             x = self.filt[i]
             y0 = x[0] * a00 + x[1] * a01 + f_l * b0
             y0d = x[0] * a10 + x[1] * a11 + f_l * b1
@@ -420,8 +420,8 @@ class _ScalarKernel:
             amp3 = math.sqrt(y3**2 + (y3d / wn) ** 2)
             active = have_own and (in_range or max(amp2, amp3) > self.threshold)
             if have_own:
-                v_v = self.scale * max(y2, 0.0)
-                w_v = self.scale * y3
+                v_v = self.scale * max(float(y2), 0.0)
+                w_v = self.scale * float(y3)
             else:
                 v_v = w_v = 0.0
                 closest = inf
@@ -435,7 +435,9 @@ class _ScalarKernel:
             v_raw = ce * a + se * b
             w_raw = (-se * a + ce * b) / dm
             speed_for_limit = spd if have_own else c.lead_speed
-            w_max = coordinated_turn_rate_rps_scalar(speed_for_limit, bank_limit, min_speed_mps=0.1)
+            w_max = float(
+                coordinated_turn_rate_rps_scalar(speed_for_limit, bank_limit, min_speed_mps=0.1)
+            )
             v_pi = min(max(v_raw, v_lo), v_hi)
             w_pi = min(max(w_raw, -w_max), w_max)
             saturated = v_pi != v_raw or w_pi != w_raw
@@ -443,7 +445,7 @@ class _ScalarKernel:
                 self.int_f[i] += e_f * dt
                 self.int_l[i] += e_l * dt
             if ok:
-                v_star, w_star = v_pi, w_pi
+                v_star, w_star = float(v_pi), float(w_pi)
             else:
                 v_star = c.lead_speed
                 w_star = c.lead_turn if have_own else 0.0

@@ -1,4 +1,4 @@
-"""Fleet API: steps, batching, commands, faults, read-only arrays (docs/architecture.md, "Seams between the parts")."""
+"""Fleet API: steps, batching, commands, faults, read-only arrays (docs/architecture.md)."""
 
 from __future__ import annotations
 

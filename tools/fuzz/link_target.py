@@ -6,8 +6,8 @@ import contextlib
 import socket
 
 from mavform.link.connection import VehicleConnection
-from mavform.link.transport import UdpTransport
 from mavform.link.session import SessionConfig, VehicleSession
+from mavform.link.transport import UdpTransport
 from mavlayer.geodesy import Home
 from tools.fuzz.frames import GCS_SYSID
 from tools.fuzz.targets import finite
