@@ -193,6 +193,12 @@ def speed_range(model: str, config: VehicleConfig, options: JsbsimOptions) -> tu
 class JsbsimFleet(Fleet):
     """n JSBSim airframes behind the inner loop of :class:`Fleet` (module docstring).
 
+    About thirty members, as :class:`Fleet` has and for its reason: 15 read-only
+    views of the state arrays (the fleet API the endpoint reads every telemetry
+    step), the commands and faults of that API, and :meth:`step` with its
+    private stages (control laws, holds, crash latch), each in a vector and a
+    scalar form.
+
     Each vehicle starts trimmed, straight and wings level at its own speed and
     altitude (``home_height_m - down_m``); an initial ``bank_rad`` is its first
     bank command, which it rolls into at once. AirframeError if the model is

@@ -125,7 +125,12 @@ def loiter_turn_rate_rps(
 
 
 class Guided:
-    """ArduPlane's modes, GUIDED setpoints and GCS failsafe for every hosted vehicle."""
+    """ArduPlane's modes, GUIDED setpoints and GCS failsafe for every hosted vehicle.
+
+    About twenty methods, one job (ArduPlane's flight control as the manager and
+    common GCSs meet it): one handler per message or command it emulates
+    (``on_*`` and ``cmd_*``, the entries of the dispatch and command tables), the
+    mode switch, and the setpoint-timeout and GCS failsafes they share state with."""
 
     def __init__(self, host: HostView) -> None:
         self._host = host
