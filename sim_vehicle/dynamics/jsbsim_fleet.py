@@ -48,7 +48,6 @@ stays the perturbation from trim.
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -69,7 +68,7 @@ from sim_vehicle.dynamics.aircraft import (
     IDX_U,
     AircraftModel,
 )
-from sim_vehicle.dynamics.airframe import JSBSIM_PREFIX, AirframeError
+from sim_vehicle.dynamics.airframe_names import JSBSIM_PREFIX, AirframeError
 from sim_vehicle.dynamics.faults import ActuatorLimits
 from sim_vehicle.dynamics.fleet import _U, _X, _XM, Fleet, InitialState, VehicleConfig
 from sim_vehicle.dynamics.guidance import GuidanceLimits
@@ -141,39 +140,6 @@ class JsbsimOptions:
                 raise ValueError("speed_range_mps must be (low, high) with 0 < low <= high")
 
 
-@functools.lru_cache(maxsize=32)
-def flyable_speeds(model: str, altitude_m: float, cruise_mps: float) -> tuple[float, float]:
-    """(lowest, highest) speed ``model`` trims at near ``altitude_m`` (bisection, 0.5 m/s).
-
-    ``cruise_mps`` must trim (it is where the search starts).
-    """
-    jm.trim(model, cruise_mps, altitude_m)
-
-    def ok(v: float) -> bool:
-        try:
-            jm.trim(model, round(v, 3), altitude_m)
-        except AirframeError:
-            return False
-        return True
-
-    def edge(inside: float, outside: float) -> float:
-        while abs(outside - inside) > 0.5:
-            mid = 0.5 * (inside + outside)
-            if ok(mid):
-                inside = mid
-            else:
-                outside = mid
-        return inside
-
-    low = 0.5 * cruise_mps
-    while ok(low) and low > 1.0:
-        low *= 0.5
-    high = 2.0 * cruise_mps
-    while ok(high) and high < 1000.0:
-        high *= 2.0
-    return edge(cruise_mps, low), edge(cruise_mps, high)
-
-
 def speed_range(model: str, config: VehicleConfig, options: JsbsimOptions) -> tuple[float, float]:
     """The speed commands' range of ``model`` flown with ``config`` and ``options``, m/s:
     ``options.speed_range_mps``, else the trimmable range (lowest x 1.2 .. highest), within
@@ -182,7 +148,7 @@ def speed_range(model: str, config: VehicleConfig, options: JsbsimOptions) -> tu
     lo, hi = config.min_speed_factor * v, config.max_speed_factor * v
     rng = options.speed_range_mps
     if rng is None:
-        low, high = flyable_speeds(model, options.home_height_m, v)
+        low, high = jm.flyable_speeds(model, options.home_height_m, v)
         rng = (min(1.2 * low, v), high)
     lo, hi = max(lo, rng[0]), min(hi, rng[1])
     if not lo <= v <= hi:

@@ -62,7 +62,7 @@ from numpy.typing import NDArray
 
 from mavlayer.flight import GRAVITY_MPS2
 from sim_vehicle.dynamics.aircraft import N_INPUTS, N_STATES
-from sim_vehicle.dynamics.airframe import AirframeError
+from sim_vehicle.dynamics.airframe_names import AirframeError
 from sim_vehicle.dynamics.weather import TURBULENCE_MODELS, Weather
 
 LOG = logging.getLogger("sim_vehicle.jsbsim")
@@ -628,6 +628,39 @@ McLain 2012 App. E; it trims from about 15 to 39 m/s at 100 m)."""
 _CRUISE_PROBES_MPS = (25.0, 50.0, 35.0, 70.0, 20.0, 100.0, 15.0, 150.0)
 
 
+@functools.lru_cache(maxsize=32)
+def flyable_speeds(model: str, altitude_m: float, cruise_mps: float) -> tuple[float, float]:
+    """(lowest, highest) speed ``model`` trims at near ``altitude_m`` (bisection, 0.5 m/s).
+
+    ``cruise_mps`` must trim (it is where the search starts).
+    """
+    trim(model, cruise_mps, altitude_m)
+
+    def ok(v: float) -> bool:
+        try:
+            trim(model, round(v, 3), altitude_m)
+        except AirframeError:
+            return False
+        return True
+
+    def edge(inside: float, outside: float) -> float:
+        while abs(outside - inside) > 0.5:
+            mid = 0.5 * (inside + outside)
+            if ok(mid):
+                inside = mid
+            else:
+                outside = mid
+        return inside
+
+    low = 0.5 * cruise_mps
+    while ok(low) and low > 1.0:
+        low *= 0.5
+    high = 2.0 * cruise_mps
+    while ok(high) and high < 1000.0:
+        high *= 2.0
+    return edge(cruise_mps, low), edge(cruise_mps, high)
+
+
 @functools.lru_cache(maxsize=16)
 def cruise_speed_mps(model: str, altitude_m: float) -> float:
     """The airspeed ``model`` flies at unless told: :data:`CRUISE_MPS`, else the middle
@@ -642,8 +675,6 @@ def cruise_speed_mps(model: str, altitude_m: float) -> float:
             trim(model, probe, altitude_m)
         except AirframeError:
             continue
-        from sim_vehicle.dynamics.jsbsim_fleet import flyable_speeds
-
         low, high = flyable_speeds(model, altitude_m, probe)
         return float(round(0.5 * (low + high)))
     raise AirframeError(f"{model}: trims at none of {list(_CRUISE_PROBES_MPS)} m/s")
