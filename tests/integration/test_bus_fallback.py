@@ -1,10 +1,10 @@
 """A second run whose bus port is taken listens on a free loopback port and says which.
 
 Before, a second ``mavform run`` on the default port ran with its bus off.
-Here the first bus takes a free port P (never 7447, which a real run may
-hold); a second one asked for P with ``fallback`` listens on another port,
-read back from its admin space, and a subscriber that connects there
-receives what it publishes.
+Here the first bus listens on port 0 and the port P it got is read back
+(never 7447, which a real run may hold); a second one asked for P with
+``fallback`` listens on another port, read back from its admin space, and a
+subscriber that connects there receives what it publishes.
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ import queue
 import re
 
 import pytest
-from bus_support import free_tcp_port
 
 from mavform.supervision.bus import (
     BusConfig,
@@ -27,8 +26,8 @@ from mavform.supervision.bus import (
 
 
 def test_taken_port_falls_back_to_a_free_one_that_a_subscriber_reaches() -> None:
-    taken = f"tcp/127.0.0.1:{free_tcp_port()}"
-    first = FleetBus("first", BusConfig(listen=(taken,)))
+    first = FleetBus("first", BusConfig(listen=("tcp/127.0.0.1:0",), admin_space=True))
+    (taken,) = first.endpoints  # the port it really got, held while the test runs
     try:
         with pytest.raises(BusError):
             FleetBus("second", BusConfig(listen=(taken,)))
@@ -73,8 +72,8 @@ def test_taken_port_falls_back_to_a_free_one_that_a_subscriber_reaches() -> None
 
 
 def test_without_fallback_a_taken_port_is_an_error() -> None:
-    taken = f"tcp/127.0.0.1:{free_tcp_port()}"
-    first = FleetBus("first", BusConfig(listen=(taken,)))
+    first = FleetBus("first", BusConfig(listen=("tcp/127.0.0.1:0",), admin_space=True))
+    (taken,) = first.endpoints  # the port it really got, held while the test runs
     try:
         with pytest.raises(BusError):
             open_fleet_bus("second", BusConfig(listen=(taken,)))

@@ -274,17 +274,21 @@ min_separation_m = 50.0
 
 
 def test_end_to_end_runs_side_by_side_do_not_collide_and_can_be_watched(tmp_path: Path) -> None:
+    import contextlib
     import json
     import queue
 
-    from bus_support import free_tcp_port
+    from bus_support import unix_endpoint
 
     from mavform.running.options import RunOptions
     from mavform.running.runner import run_scenario
     from mavform.scenario.loader import parse_scenario
     from mavform.supervision.bus import connecting, open_session
 
-    router_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    # The router listens on a Unix socket in a fresh directory: no port picked free and
+    # handed on (a port the router printed would do as well, but it prints none).
+    socket_dir = contextlib.ExitStack()
+    router_ep = socket_dir.enter_context(unix_endpoint())
     router = subprocess.Popen(
         [sys.executable, "-m", "mavform", "router", "--listen", router_ep],
         stdout=subprocess.DEVNULL,
@@ -329,3 +333,4 @@ def test_end_to_end_runs_side_by_side_do_not_collide_and_can_be_watched(tmp_path
         except subprocess.TimeoutExpired:
             router.kill()
             router.wait(timeout=10)
+        socket_dir.close()

@@ -1,7 +1,7 @@
 """Issue 10 "done means": unmodified MAVSDK-Python flies a JSBSim airframe in offboard.
 
-``sim-vehicle --sysid 1 --airframe jsbsim:small-uav --out 127.0.0.1:<port>``
-is the 6-DOF nonlinear Aerosonde at its 25 m/s cruise behind the same
+``sim-vehicle --sysid 1 --airframe jsbsim:small-uav`` (listening on a port it
+binds itself) is the 6-DOF nonlinear Aerosonde at its 25 m/s cruise behind the same
 endpoint. MAVSDK discovers it, reads position and attitude, arms, sets a
 VelocityBodyYawspeed setpoint and starts offboard; the flown turn rate must
 be within 30% and the airspeed within 1.5 m/s of the command.
@@ -13,13 +13,11 @@ Measured (jsbsim 1.3.3): commanded 22 m/s and 6 deg/s, flown 6.24 deg/s and
 from __future__ import annotations
 
 import pytest
-
-mavsdk = pytest.importorskip("mavsdk")
-from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk_support import (  # noqa: E402
+from mavsdk import Configuration, ConnectionResult, Mavsdk
+from mavsdk_support import (
+    GCS_SYSID,
     OFFBOARD_MAIN_MODE,
     flown_turn_dps,
-    free_udp_port,
     start_offboard,
     wait_until,
 )
@@ -30,13 +28,13 @@ TURN_DPS = 6.0
 
 @pytest.mark.timeout(120)
 def test_mavsdk_flies_a_jsbsim_small_uav(sim_vehicle) -> None:  # type: ignore[no-untyped-def]
-    port = free_udp_port()
-    drone = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    # The vehicle binds its own port (0, read back); MAVSDK connects with udpout and
+    # its heartbeats make it the vehicle's peer (as in test_mavsdk_offboard.py).
+    vehicle = sim_vehicle("--sysid", "1", "--airframe", "jsbsim:small-uav")
+    host, port = vehicle.address
+    drone = Mavsdk(Configuration.create_manual(GCS_SYSID, 190, True))  # always send heartbeats
     try:
-        assert int(drone.add_any_connection(f"udpin://127.0.0.1:{port}")) in (0, 1)
-        vehicle = sim_vehicle(
-            "--sysid", "1", "--airframe", "jsbsim:small-uav", "--out", f"127.0.0.1:{port}"
-        )
+        assert drone.add_any_connection(f"udpout://{host}:{port}") is ConnectionResult.SUCCESS
         system = drone.first_autopilot(20.0)
         assert system is not None, "MAVSDK did not discover the autopilot"
         telemetry, offboard = start_offboard(system, SPEED_MPS, TURN_DPS)
