@@ -7,7 +7,13 @@ README.md ("The vehicle's numerical core") (stuck-actuator survey at trim 10 m/s
 fixed-gain baseline), each case run twice, the second time from a 1e-12 rad
 initial bank: where the two differ the case is chaotic and its figures are
 only meaningful to that spread. Writes tools/results/bench_physics.json and
-prints a table. Usage: ``python tools/bench_physics.py [--seconds S]``.
+prints a table. Usage: ``python tools/bench_physics.py [--seconds S] [--rounds N]``.
+
+The four rate cases are measured in ``--rounds`` interleaved rounds (n=1,
+healthy, n=3, n=100, then again), each on a fresh fleet, in CPU time of this
+process (``time.process_time``: what another process's load does not add);
+the figures are the medians over the rounds, with their minimum and maximum,
+and the load average before and after is recorded.
 """
 
 from __future__ import annotations
@@ -15,12 +21,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import statistics
 import sys
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from mavlayer.clock import wall_s
 from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
 
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_physics.json"
@@ -33,15 +42,15 @@ def _rate(n: int, min_seconds: float, faulted: bool = True) -> dict[str, float]:
     for _ in range(200):
         fleet.step()
     steps = 0
-    start = wall_s()
-    # Bounded: at most 200 000 steps or min_seconds of wall time.
+    start = time.process_time()
+    # Bounded: at most 200 000 steps or min_seconds of CPU time.
     while steps < 200_000:
         for _ in range(500):
             fleet.step()
         steps += 500
-        if wall_s() - start >= min_seconds:
+        if time.process_time() - start >= min_seconds:
             break
-    elapsed = wall_s() - start
+    elapsed = time.process_time() - start
     per_step = elapsed / steps
     return {
         "n": n,
@@ -51,6 +60,16 @@ def _rate(n: int, min_seconds: float, faulted: bool = True) -> dict[str, float]:
         "us_per_step": per_step * 1e6,
         "us_per_vehicle_step": per_step * 1e6 / n,
     }
+
+
+def _median(rows: list[dict[str, float]]) -> dict[str, Any]:
+    """Medians of the rounds' figures, with the per-vehicle cost's spread."""
+    per_vehicle = [r["us_per_vehicle_step"] for r in rows]
+    out: dict[str, Any] = {k: rows[0][k] for k in ("n", "faulted")}
+    for key in ("steps_per_s", "us_per_step", "us_per_vehicle_step"):
+        out[key] = statistics.median(r[key] for r in rows)
+    out["us_per_vehicle_step_min_max"] = [min(per_vehicle), max(per_vehicle)]
+    return out
 
 
 def _fault_case(
@@ -85,12 +104,17 @@ def _fault_case(
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=2.0, help="wall time per rate case")
+    parser.add_argument("--seconds", type=float, default=1.0, help="CPU time per rate sample")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds (median)")
     args = parser.parse_args(argv)
-    one = _rate(1, args.seconds)
-    healthy = _rate(1, args.seconds, faulted=False)
-    three = _rate(3, args.seconds)
-    batch = _rate(100, args.seconds)
+    load_before = os.getloadavg()[0]
+    cases = {"n=1": (1, True), "n=1 healthy": (1, False), "n=3": (3, True), "n=100": (100, True)}
+    samples: dict[str, list[dict[str, float]]] = {name: [] for name in cases}
+    for _ in range(max(1, args.rounds)):
+        for name, (n, faulted) in cases.items():
+            samples[name].append(_rate(n, args.seconds, faulted=faulted))
+    medians = {name: _median(rows) for name, rows in samples.items()}
+    one, healthy, three, batch = (medians[name] for name in cases)
     ratio = one["us_per_vehicle_step"] / batch["us_per_vehicle_step"]
     cpu_share_100hz = one["us_per_step"] * 1e-6 * 100.0
     faults = []
@@ -103,6 +127,9 @@ def main(argv: list[str] | None = None) -> int:
             }
             faults.append(case)
     result = {
+        "rounds": max(1, args.rounds),
+        "clock": "process CPU time",
+        "load_1min_before_after": [load_before, os.getloadavg()[0]],
         "single": one,
         "single_healthy": healthy,
         "fleet_3": three,
@@ -114,11 +141,14 @@ def main(argv: list[str] | None = None) -> int:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(result, indent=2) + "\n")
     out = sys.stdout
-    out.write("case           steps/s      us/step   us/vehicle-step\n")
-    for name, r in (("n=1", one), ("n=1 healthy", healthy), ("n=3", three), ("n=100", batch)):
+    rounds = result["rounds"]
+    out.write(f"CPU time, medians of {rounds} interleaved rounds; load {load_before:.2f}\n")
+    out.write("case           steps/s      us/step   us/vehicle-step   (min..max)\n")
+    for name, r in medians.items():
+        lo, hi = r["us_per_vehicle_step_min_max"]
         out.write(
             f"{name:<11}{r['steps_per_s']:>12.0f}{r['us_per_step']:>12.1f}"
-            f"{r['us_per_vehicle_step']:>16.2f}\n"
+            f"{r['us_per_vehicle_step']:>16.2f}   ({lo:.2f}..{hi:.2f})\n"
         )
     out.write(f"batch is {ratio:.0f}x cheaper per vehicle; one vehicle at 100 Hz uses ")
     out.write(f"{100 * cpu_share_100hz:.2f}% of a core (physics + MRAC only)\n\n")
