@@ -134,6 +134,18 @@ def _next_marker(buf: bytearray, start: int) -> int:
     return min(hits) if hits else len(buf)
 
 
+def _recv_stream(sock: socket.socket) -> bytes | None:
+    """What a non-blocking stream socket holds: bytes, ``b""`` for nothing yet, None when the
+    peer closed it or it failed."""
+    try:
+        data = sock.recv(READ_CHUNK_BYTES)
+    except (BlockingIOError, InterruptedError):
+        return b""
+    except OSError:
+        return None
+    return data if data else None
+
+
 class _Idle:
     """A descriptor that is never readable: what ``fileno`` gives while a stream is down."""
 
@@ -302,13 +314,7 @@ class TcpOutTransport(_StreamTransport):
 
     def _read(self) -> bytes | None:
         assert self._sock is not None
-        try:
-            data = self._sock.recv(READ_CHUNK_BYTES)
-        except (BlockingIOError, InterruptedError):
-            return b""
-        except OSError:
-            return None
-        return data if data else None
+        return _recv_stream(self._sock)
 
     def _write(self, data: bytes) -> bool:
         assert self._sock is not None
@@ -391,13 +397,7 @@ class TcpInTransport(_StreamTransport):
 
     def _read(self) -> bytes | None:
         assert self._client is not None
-        try:
-            data = self._client.recv(READ_CHUNK_BYTES)
-        except (BlockingIOError, InterruptedError):
-            return b""
-        except OSError:
-            return None
-        return data if data else None
+        return _recv_stream(self._client)
 
     def _write(self, data: bytes) -> bool:
         assert self._client is not None

@@ -12,6 +12,7 @@ this module decides when, and for whom. Pure: simulation time only.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 
@@ -110,6 +111,13 @@ class Streams:
         lat, lon, alt = ep.to_geodetic(north, east, down)
         if not self._is_linear(i):
             return self._nonlinear_snapshot(i, north, east, down, lat, lon, alt)
+        return self._linear_snapshot(i, north, east, down, lat, lon, alt)
+
+    def _linear_snapshot(
+        self, i: int, north: float, east: float, down: float, lat: float, lon: float, alt: float
+    ) -> telemetry.Snapshot:
+        """The snapshot every airframe has (eq 1's velocity and climb on the linear one)."""
+        f = self._host.fleet
         return telemetry.Snapshot(
             time_boot_ms=self._host.time_ms,
             north_m=north,
@@ -134,22 +142,8 @@ class Streams:
         """A JSBSim vehicle: ground velocity and climb from the airframe, body yaw apart from
         the course, pitch absolute (the linear airframe's telemetry stays eq 1's)."""
         f = self._host.fleet
-        return telemetry.Snapshot(
-            time_boot_ms=self._host.time_ms,
-            north_m=north,
-            east_m=east,
-            down_m=down,
-            lat_deg=lat,
-            lon_deg=lon,
-            alt_amsl_m=alt,
-            heading_rad=float(f.heading_rad[i]),
-            airspeed_mps=float(f.airspeed_mps[i]),
-            bank_rad=float(f.bank_rad[i]),
-            pitch_rad=float(f.pitch_rad[i]),
-            roll_rate_rps=float(f.roll_rate_rps[i]),
-            pitch_rate_rps=float(f.pitch_rate_rps[i]),
-            yaw_rate_rps=float(f.yaw_rate_rps[i]),
-            turn_rate_rps=float(f.turn_rate_rps[i]),
+        return dataclasses.replace(
+            self._linear_snapshot(i, north, east, down, lat, lon, alt),
             climb_mps=float(f.climb_mps[i]),
             ground_velocity_mps=(float(f.velocity_north_mps[i]), float(f.velocity_east_mps[i])),
             yaw_rad=float(f.yaw_rad[i]),
