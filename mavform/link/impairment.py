@@ -4,12 +4,20 @@ A pure model of one direction of one vehicle link (link faults, docs/architectur
 The paper (Liu et al., ICUAS 2015) assumes perfect communication between the
 leader, the followers and the ground; this module is how the tests and users
 take that assumption away. It knows nothing of sockets or wall time:
-simulation time comes in as an argument, and every random draw comes from
-``numpy.random.default_rng`` seeded by ``(seed, stream_id)``, so a lockstep run
-with the same scenario and seed impairs exactly the same datagrams.
+simulation time comes in as an argument.
 
-Model, per submitted datagram (four uniform draws, always, so the random
-stream does not depend on the configuration or on earlier outcomes):
+Every random decision is *keyed*, not drawn from a stream (:class:`KeyedDraws`):
+the four uniforms of a datagram are a keyed BLAKE2b hash (a counter-based
+generator) of ``(seed, stream_id)`` and the datagram's identity in
+simulation time, ``(t, its first frame's source system, component and
+msgid, its index among the datagrams of that identity at t)``. So a
+datagram's fate depends only on what it is and when it was sent, never on
+how many datagrams went before it: a lockstep run with the same scenario and
+seed impairs exactly the same datagrams, and one datagram more or fewer
+(a wall-timed reply, an outage) changes no other datagram's fate.
+
+Model, per submitted datagram (four uniforms, always, whatever the
+configuration):
 
 1. lost with probability ``loss``;
 2. otherwise due at ``t + delay + jitter * u``, ``u`` uniform in [-1, 1],
@@ -42,6 +50,7 @@ datagrams that were already in flight when it began.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import heapq
 import math
 import struct
@@ -49,8 +58,6 @@ import zlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from typing import Literal
-
-import numpy as np
 
 from mavlayer.codec import frame_length
 from mavlayer.errors import MavformError
@@ -205,13 +212,58 @@ def stream_id_for(sysid: int, direction: Direction) -> int:
     return 2 * int(sysid) + (0 if direction == "uplink" else 1)
 
 
-def _seed_words(seed: int, stream_id: int | str) -> list[int]:
+def _seed_words(seed: int, stream_id: int | str) -> tuple[int, int]:
     if isinstance(stream_id, str):
         # crc32 is stable across processes, unlike hash().
         stream_id = zlib.crc32(stream_id.encode("utf-8"))
     if seed < 0 or stream_id < 0:
         raise ImpairmentError(f"seed and stream_id must be >= 0, got {seed}, {stream_id}")
-    return [int(seed), int(stream_id)]
+    return int(seed), int(stream_id)
+
+
+def datagram_identity(datagram: bytes) -> bytes:
+    """What names a datagram's message: magic, source system, component and msgid of its first frame.
+
+    MAVLink 2: byte 0 and bytes 5..9 of the header; MAVLink 1: byte 0 and
+    bytes 3..5. Anything else: empty (such datagrams are told apart by their
+    index alone). The sequence number is left out on purpose: it counts
+    every frame sent before, so one frame more would rename all later ones.
+    """
+    if len(datagram) >= _MAVLINK2_HEADER_LEN and datagram[0] == MAVLINK2_MAGIC:
+        return bytes(datagram[0:1]) + bytes(datagram[5:10])
+    if len(datagram) >= _MAVLINK1_HEADER_LEN and datagram[0] == MAVLINK1_MAGIC:
+        return bytes(datagram[0:1]) + bytes(datagram[3:6])
+    return b""
+
+
+_KEY_HEAD = struct.Struct("<qI")
+_FOUR_WORDS = struct.Struct("<4Q")
+_UNIT = 2.0**-53
+"""A 53-bit integer times this is a double uniform in [0, 1)."""
+
+
+class KeyedDraws:
+    """Four independent uniforms in [0, 1) per key: a counter-based generator.
+
+    ``uniforms(t_us, identity, index)`` is BLAKE2b (256 bits, keyed by a
+    digest of ``(seed, stream_id)``) of the key, cut into four 64-bit words,
+    each keeping its top 53 bits. The same key gives the same four numbers in
+    every process and on every machine; distinct keys give independent ones
+    (as far as a cryptographic hash can tell), so the statistics are those of
+    four uniform draws per datagram, as with a sequential generator.
+    """
+
+    def __init__(self, seed: int, stream_id: int | str = 0) -> None:
+        seed_word, stream_word = _seed_words(seed, stream_id)
+        key = hashlib.blake2b(f"{seed_word},{stream_word}".encode(), digest_size=32).digest()
+        self._base = hashlib.blake2b(digest_size=32, key=key, person=b"mavform-impair")
+
+    def uniforms(self, t_us: int, identity: bytes, index: int) -> tuple[float, float, float, float]:
+        """The four uniforms of the datagram sent at ``t_us`` with ``identity``, ``index``-th."""
+        h = self._base.copy()
+        h.update(_KEY_HEAD.pack(t_us, index) + identity)
+        a, b, c, d = _FOUR_WORDS.unpack(h.digest())
+        return (a >> 11) * _UNIT, (b >> 11) * _UNIT, (c >> 11) * _UNIT, (d >> 11) * _UNIT
 
 
 class LinkImpairment:
@@ -219,12 +271,18 @@ class LinkImpairment:
 
     ``submit`` a datagram when it is sent, ``release`` at any later time to get
     those whose delivery time has come, in delivery order. Times are
-    simulation seconds and must not go backwards.
+    simulation seconds and must not go backwards. A datagram's draws are
+    keyed by its send time in whole microseconds, its
+    :func:`datagram_identity` and how many datagrams of that identity were
+    submitted (or discarded) at that microsecond before it (:class:`KeyedDraws`).
     """
 
     def __init__(self, config: ImpairmentConfig, seed: int, stream_id: int | str = 0) -> None:
         self._config = config
-        self._rng = np.random.default_rng(_seed_words(seed, stream_id))
+        self._draws = KeyedDraws(seed, stream_id)
+        self._key_t_us: int | None = None
+        self._key_counts: dict[bytes, int] = {}
+        """Datagrams submitted at ``_key_t_us``, by identity (the index of the next one)."""
         # heap of (due_s, order, datagram); order breaks ties in submission order.
         self._queue: list[tuple[float, int, bytes]] = []
         self._held: list[tuple[float, bytes]] = []  # reordered: (latest due_s, datagram)
@@ -253,11 +311,23 @@ class LinkImpairment:
             raise ImpairmentError(f"time went backwards: {t_s} < {self._last_t_s}")
         self._last_t_s = t_s
 
+    def _key(self, t_s: float, datagram: bytes) -> tuple[int, bytes, int]:
+        """``(t_us, identity, index)`` of a datagram sent at ``t_s``; counts it."""
+        t_us = round(t_s * 1e6)
+        counts = self._key_counts
+        if t_us != self._key_t_us:
+            self._key_t_us = t_us
+            counts.clear()
+        identity = datagram_identity(datagram)
+        index = counts.get(identity, 0)
+        counts[identity] = index + 1
+        return t_us, identity, index
+
     def submit(self, t_s: float, datagram: bytes) -> None:
         """Offer ``datagram``, sent at simulation time ``t_s`` seconds."""
         self._check_time(t_s)
         cfg = self._config
-        u_loss, u_jitter, u_dup, u_reorder = self._rng.random(4)
+        u_loss, u_jitter, u_dup, u_reorder = self._draws.uniforms(*self._key(t_s, datagram))
         self._submitted += 1
         if u_loss < cfg.loss:
             self._dropped += 1
@@ -280,10 +350,10 @@ class LinkImpairment:
             self._push(due_s, held)
         self._held.clear()
 
-    def discard(self, t_s: float) -> None:
-        """Count a datagram lost to an outage; draws like :meth:`submit` (stream stays aligned)."""
+    def discard(self, t_s: float, datagram: bytes = b"") -> None:
+        """Count a datagram lost to an outage; indexed like :meth:`submit` (later keys unchanged)."""
         self._check_time(t_s)
-        self._rng.random(4)
+        self._key(t_s, datagram)
         self._submitted += 1
         self._dropped += 1
 
@@ -525,7 +595,7 @@ class ImpairmentFilter:
 
     def _submit(self, t_s: float, datagram: bytes) -> None:
         if self._outages and self.in_outage(t_s):
-            self._impairment.discard(t_s)
+            self._impairment.discard(t_s, datagram)
             self._outage_dropped += 1
         else:
             self._impairment.submit(t_s, datagram)
@@ -566,8 +636,9 @@ def make_link_filters(
     """The ``(tx_filter, rx_filter)`` pair for the manager's link to vehicle ``sysid``.
 
     ``tx_filter`` impairs manager -> vehicle (uplink), ``rx_filter`` vehicle ->
-    manager (downlink); their random streams are independent and fixed by
-    ``(seed, sysid, direction)``. The ``outages`` of this ``sysid`` apply to both.
+    manager (downlink); their draws are independent and keyed by
+    ``(seed, sysid, direction)`` (:func:`stream_id_for`). The ``outages`` of this
+    ``sysid`` apply to both.
     """
     mine = tuple(o for o in outages if o.sysid == sysid)
     tx = ImpairmentFilter(

@@ -3,11 +3,16 @@
 Every outgoing datagram passes through a ``tx_filter`` and every incoming
 one through an ``rx_filter`` (:data:`DatagramFilter`, identity by default):
 the seam for link impairment (:mod:`mavform.link.impairment`). The
-:class:`Outbox` turns a session's frames into datagrams: with no filter, the
-frames of one tick share one datagram (MAVLink allows several frames per
-datagram: half the sends and wake-ups in lockstep); a filter sees one frame
-per datagram, so that it can judge each (e.g. SYSTEM_TIME). It hands them to
-the transport's send and counts what went.
+:class:`Outbox` turns a session's frames into datagrams: the frames of one
+tick share one datagram (MAVLink allows several frames per datagram: half
+the sends and wake-ups in lockstep). A filter sees one frame per call, when
+the frame is put (at the session's simulation time), so that it can judge
+each (e.g. SYSTEM_TIME); what it passes, and what a delaying filter releases
+when polled, joins the tick's datagram. So a lockstep tick reaches the
+vehicle as one datagram with or without impairment, and the vehicle answers
+it with one datagram (what it cuts its replies into never depends on how its
+socket happened to be drained: docs/reliability.md, "Reproducible impaired
+runs"). It hands them to the transport's send and counts what went.
 """
 
 from __future__ import annotations
@@ -62,7 +67,7 @@ class LinkCounters:
 
 
 class Outbox:
-    """A session's outgoing frames as datagrams on the wire (batched, or one per frame)."""
+    """A session's outgoing frames as datagrams on the wire: one per :meth:`flush`."""
 
     def __init__(
         self,
@@ -73,25 +78,23 @@ class Outbox:
         self._send = send
         self._counters = counters
         self._tx_filter = tx_filter
-        self.batching = tx_filter is identity_filter
-        """True without a filter: frames wait for :meth:`flush` and leave as one datagram."""
+        self._filtered = tx_filter is not identity_filter
+        self._poll: Callable[[], Iterable[bytes]] | None = getattr(tx_filter, "poll", None)
         self._batch: list[bytes] = []
 
     @property
     def delays(self) -> bool:
         """Whether the filter holds datagrams back (then :meth:`release` every tick)."""
-        return hasattr(self._tx_filter, "poll")
+        return self._poll is not None
 
     def put(self, frame: bytes) -> None:
-        """One frame out: batched, or through the filter at once."""
-        if self.batching:
+        """One frame out: through the filter at once, what it passes waits for :meth:`flush`."""
+        if not self._filtered:
             self._batch.append(frame)
             return
-        delivered = 0
-        for datagram in self._tx_filter(frame):
-            # A refused send (nothing listens yet: ICMP on loopback) is not fatal.
-            delivered += self._put(datagram)
-        if delivered == 0:
+        before = len(self._batch)
+        self._batch.extend(self._tx_filter(frame))
+        if len(self._batch) == before:
             self._counters.tx_filtered_out += 1
 
     def flush(self) -> None:
@@ -101,13 +104,12 @@ class Outbox:
             self._batch.clear()
 
     def release(self) -> None:
-        """Send what a delaying filter releases now."""
-        poll = getattr(self._tx_filter, "poll", None)
-        if poll is not None:
-            for datagram in poll():
-                self._put(datagram)
+        """Batch what a delaying filter releases now (it leaves at the next :meth:`flush`)."""
+        if self._poll is not None:
+            self._batch.extend(self._poll())
 
     def _put(self, datagram: bytes) -> bool:
+        # A refused send (nothing listens yet: ICMP on loopback) is not fatal.
         if not self._send(datagram):
             return False
         self._counters.tx_datagrams += 1

@@ -118,8 +118,13 @@ def run_lockstep(
     vehicle whose GCS fell silent is then stepped without and not waited for
     again until it asks). It queues the telemetry of each inner step and
     each vehicle's "done at T", and sends them to each peer, per vehicle
-    socket, as one datagram. ``idle_timeout_s`` ends the loop after that
-    long without any datagram (wall time), None = never.
+    socket, as one datagram. While a request waits for the other hosted
+    vehicles' requests nothing is sent: the replies to what came before it
+    leave with the step's telemetry, so what a step sends, and how it is
+    cut into datagrams (which an impaired link judges one by one), does not
+    depend on the order in which the vehicles' sockets became readable.
+    ``idle_timeout_s`` ends the loop after that long without any datagram
+    (wall time), None = never.
     """
     host.emit_initial()
     flush(host, sockets)
@@ -142,6 +147,7 @@ def run_lockstep(
             elif now - waiting_since >= wait_s:
                 host.finish_lockstep(force=True)
                 waiting_since = None
-        flush(host, sockets)
+        if waiting_since is None:
+            flush(host, sockets)
         if idle_timeout_s is not None and wall.monotonic_s() - last_rx_s > idle_timeout_s:
             break

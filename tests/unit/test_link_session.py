@@ -282,11 +282,48 @@ def test_filters_see_one_frame_per_datagram_and_drops_are_counted() -> None:
         return ()
 
     session = VehicleSession(SessionConfig(SYSID, HOME), wire, tx_filter=drop_all)
-    assert not session.outbox.batching
     session.update(0.0)
     session.send_system_time(50)
     assert len(seen) == 2 and wire.datagrams == []  # HEARTBEAT and SYSTEM_TIME, each alone
     assert session.counters.tx_filtered_out == 2 and session.counters.tx_datagrams == 0
+
+
+def test_what_a_filter_passes_in_a_tick_leaves_as_one_datagram() -> None:
+    """Frames are judged one by one but leave together, as without a filter (one per tick).
+
+    The vehicle then reads a lockstep tick in one go and answers it with one
+    datagram, whatever the timing of its socket (docs/reliability.md).
+    """
+    wire = Wire()
+    seen: list[bytes] = []
+    held: list[bytes] = []
+
+    class HoldFirst:
+        """Passes every frame but the first, which it releases on the next poll."""
+
+        def __call__(self, datagram: bytes) -> tuple[bytes, ...]:
+            seen.append(datagram)
+            if len(seen) == 1:
+                held.append(datagram)
+                return ()
+            return (datagram,)
+
+        def poll(self) -> list[bytes]:
+            out = list(held)
+            held.clear()
+            return out
+
+    session = VehicleSession(SessionConfig(SYSID, HOME), wire, tx_filter=HoldFirst())
+    assert session.delays
+    session.update(0.0)  # HEARTBEAT: held
+    session.send_system_time(0)  # passes, leaves alone
+    assert len(wire.datagrams) == 1 and [m.get_type() for m in wire.take()] == ["SYSTEM_TIME"]
+    session.poll_filters(0.05)  # the held HEARTBEAT waits for the tick's datagram
+    assert wire.datagrams == []
+    session.send_system_time(50)
+    assert len(seen) == 3 and len(wire.datagrams) == 1
+    assert [m.get_type() for m in wire.take()] == ["HEARTBEAT", "SYSTEM_TIME"]
+    assert session.counters.tx_filtered_out == 1 and session.counters.tx_datagrams == 2
     wire.refuse = True
     passing = VehicleSession(SessionConfig(SYSID, HOME), wire)
     passing.update(0.0)
