@@ -222,7 +222,7 @@ def _seed_words(seed: int, stream_id: int | str) -> tuple[int, int]:
 
 
 def datagram_identity(datagram: bytes) -> bytes:
-    """What names a datagram's message: magic, source system, component and msgid of its first frame.
+    """A datagram's message identity: magic, source system, component, msgid of its first frame.
 
     MAVLink 2: byte 0 and bytes 5..9 of the header; MAVLink 1: byte 0 and
     bytes 3..5. Anything else: empty (such datagrams are told apart by their
@@ -351,7 +351,7 @@ class LinkImpairment:
         self._held.clear()
 
     def discard(self, t_s: float, datagram: bytes = b"") -> None:
-        """Count a datagram lost to an outage; indexed like :meth:`submit` (later keys unchanged)."""
+        """Count a datagram lost to an outage; keyed like :meth:`submit` (later keys unchanged)."""
         self._check_time(t_s)
         self._key(t_s, datagram)
         self._submitted += 1
