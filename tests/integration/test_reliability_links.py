@@ -172,3 +172,48 @@ def test_tlog_record_framing_is_whole(tmp_path: Path) -> None:
         pos += length
         records += 1
     assert pos == len(data) and records > 100
+
+
+FULL_IMPAIRMENT = ImpairmentConfig(
+    loss=0.2, delay_ms=100.0, jitter_ms=20.0, duplicate=0.02, reorder=0.05
+)
+
+
+def test_impaired_lockstep_reruns_are_byte_identical(tmp_path: Path) -> None:
+    """paper-s2 through its fault (70 s), every impairment on: two reruns, the same bytes.
+
+    The reruns differ in how the vehicles are hosted (one process each, then
+    all three in one), so the order in which datagrams reach the sockets
+    differs too. Before the draws were keyed and a tick's datagram was one
+    on the wire both ways, two such runs differed from the first second
+    (an ARM or OFFBOARD acknowledgement lost in one and not the other).
+    """
+    scenario = load_scenario("paper-s2")
+    assert scenario.faults and scenario.faults[0].at_s < 70.0
+    outs: list[Path] = []
+    dropped: list[int] = []
+    for k, per_process in enumerate((1, 0)):
+        factory = make_filter_factory(FULL_IMPAIRMENT, seed=scenario.info.seed)
+        filters: list[object] = []
+
+        def recording(sysid: int, now_s, factory=factory, filters=filters):  # type: ignore[no-untyped-def]
+            pair = factory(sysid, now_s)
+            filters.extend(pair)
+            return pair
+
+        out = tmp_path / f"run-{k}"
+        options = RunOptions(duration_s=70.0, make_plots=False, vehicles_per_process=per_process)
+        run_scenario(scenario, out, options, filter_factory=recording)
+        outs.append(out)
+        dropped.append(sum(f.stats().dropped for f in filters))  # type: ignore[attr-defined]
+    # the links were impaired: 1729 datagrams and batches lost in each run (measured);
+    # with the sequential draws of before, 1799 in one run and 1797 in the other
+    assert dropped[0] == dropped[1] and dropped[0] > 1000
+    names = sorted(p.name for p in outs[0].iterdir() if p.suffix in (".tlog", ".csv", ".jsonl"))
+    assert "timeseries.csv" in names and "events.jsonl" in names
+    assert [n for n in names if n.endswith(".tlog")] == [f"vehicle-{s}.tlog" for s in (1, 2, 3)]
+    for name in names:
+        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name
+    events = _events(outs[0])
+    assert any(e["event"] == "fault_injected" for e in events)
+    assert sum(e["event"] == "offboard" for e in events) >= 3
