@@ -329,3 +329,59 @@ def test_end_to_end_runs_side_by_side_do_not_collide_and_can_be_watched(tmp_path
         except subprocess.TimeoutExpired:
             router.kill()
             router.wait(timeout=10)
+
+
+LOSSY = """
+[campaign]
+name = "link-sweep"
+scenario = "paper-s1"
+mode = "e2e"
+seed = 5
+
+[set]
+"scenario.duration_s" = 15.0
+
+[run]
+link_delay_ms = 100.0
+link_jitter_ms = 20.0
+
+[[axis]]
+key = "run.link_loss"
+values = [0.1, 0.3]
+
+[[random]]
+key = "scenario.seed"
+integers = [0, 1000000]
+samples = 2
+
+[criteria]
+min_separation_m = 50.0
+"""
+
+
+def test_impaired_end_to_end_campaign_gives_the_same_table_with_one_and_two_workers(
+    tmp_path: Path,
+) -> None:
+    """A ``run.link_loss`` axis over real processes: byte-identical runs.csv on 1 and 2 workers.
+
+    Impaired lockstep runs are reproducible (keyed impairment draws, one
+    datagram per tick each way: docs/reliability.md), so the table does not
+    depend on how many runs fly side by side or in which order they finish.
+    """
+    spec = spec_of(LOSSY)
+    runs = expand(spec)
+    assert len(runs) == 4
+    tables = []
+    for workers in (1, 2):
+        out = tmp_path / f"out-{workers}"
+        run_campaign(spec, runs, out, lambda workers=workers: open_client(None, workers))
+        tables.append((out / "runs.csv").read_text())
+    assert tables[0] == tables[1]
+    header, *lines = tables[0].splitlines()
+    cols = header.split(",")
+    rows = [dict(zip(cols, line.split(","), strict=True)) for line in lines]
+    assert [r["error"] for r in rows] == [""] * 4
+    assert sorted({r["run.link_loss"] for r in rows}) == ["0.1", "0.3"]
+    assert len({r["scenario.seed"] for r in rows}) == 2
+    # four different links give four different flights (the impairment is on)
+    assert len({r["followers.2.final_e_l_m"] for r in rows}) == 4
