@@ -6,9 +6,12 @@
 A GCS (or the manager) talks to ``--listen``; the proxy forwards to
 ``--target`` (a ``sim-vehicle``) and the replies back to the last client
 address it heard from. Both directions are impaired with the same settings
-and independent random streams (mavform.link.impairment, stream ids 0 = client ->
+and independent draws (mavform.link.impairment, stream ids 0 = client ->
 target, 1 = target -> client), in real time: simulation time here is the
-wall clock since start. Lockstep control datagrams bypass the impairment.
+wall clock since start, so the draws are keyed by each datagram's place in
+its stream, not by its time or bytes (``key_by="order"``): the same seed
+drops the same datagrams of a replayed exchange. Lockstep
+control datagrams bypass the impairment.
 
 The loop is bounded: it ends after ``--duration`` seconds, on SIGINT/SIGTERM,
 or after ``--idle-timeout`` seconds without traffic; on exit it prints one
@@ -118,8 +121,10 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         back.setblocking(False)
         host, port = front.getsockname()
         print(f"impair_proxy listening on {host}:{port} -> {target[0]}:{target[1]}", flush=True)
-        up = _Direction(LinkImpairment(config, args.seed, 0), back)
-        down = _Direction(LinkImpairment(config, args.seed, 1), front)
+        # Wall-clock times: keyed by each datagram's place in its stream, not its time,
+        # so the same seed drops the same datagrams of a replayed exchange.
+        up = _Direction(LinkImpairment(config, args.seed, 0, key_by="order"), back)
+        down = _Direction(LinkImpairment(config, args.seed, 1, key_by="order"), front)
         client: Address | None = None
         clock = WallClock()
         last_rx_s = 0.0

@@ -68,6 +68,9 @@ MSG_ID_SYSTEM_TIME = 2
 _MAVLINK2_HEADER_LEN = 10
 _MAVLINK1_HEADER_LEN = 6
 
+KeyBy = Literal["time", "order"]
+"""How a link keys its draws: by send time and message identity, or by place in the stream."""
+
 Direction = Literal["uplink", "downlink"]
 """``uplink``: manager -> vehicle (tx on the manager's link); ``downlink``: the reverse."""
 
@@ -275,11 +278,28 @@ class LinkImpairment:
     keyed by its send time in whole microseconds, its
     :func:`datagram_identity` and how many datagrams of that identity were
     submitted (or discarded) at that microsecond before it (:class:`KeyedDraws`).
+
+    ``key_by="order"`` keys a datagram by its place in the stream alone
+    (time 0, no identity, index n for the n-th datagram submitted): its fate
+    then depends neither on when it is sent nor on its bytes. For a caller
+    whose times are wall-clock times but whose datagrams come in a fixed
+    order (the real-time proxy, ``tools/impair_proxy.py``: the same seed
+    drops the same datagrams of a replayed exchange, whatever they carry).
     """
 
-    def __init__(self, config: ImpairmentConfig, seed: int, stream_id: int | str = 0) -> None:
+    def __init__(
+        self,
+        config: ImpairmentConfig,
+        seed: int,
+        stream_id: int | str = 0,
+        *,
+        key_by: KeyBy = "time",
+    ) -> None:
+        if key_by not in ("time", "order"):
+            raise ImpairmentError(f"key_by: must be 'time' or 'order', got {key_by!r}")
         self._config = config
         self._draws = KeyedDraws(seed, stream_id)
+        self._by_time = key_by == "time"
         self._key_t_us: int | None = None
         self._key_counts: dict[bytes, int] = {}
         """Datagrams submitted at ``_key_t_us``, by identity (the index of the next one)."""
@@ -313,8 +333,12 @@ class LinkImpairment:
 
     def _key(self, t_s: float, datagram: bytes) -> tuple[int, bytes, int]:
         """``(t_us, identity, index)`` of a datagram sent at ``t_s``; counts it."""
-        t_us = round(t_s * 1e6)
         counts = self._key_counts
+        if not self._by_time:
+            index = counts.get(b"", 0)
+            counts[b""] = index + 1
+            return 0, b"", index
+        t_us = round(t_s * 1e6)
         if t_us != self._key_t_us:
             self._key_t_us = t_us
             counts.clear()

@@ -86,9 +86,11 @@ def _model(config: ImpairmentConfig, seed: int) -> tuple[list[int], list[int], l
     also kept on the way back (stream 1: the target echoes them in arrival
     order, and jitter never reorders), and each kept packet's modelled
     one-way delay (delay + jitter * u, seconds) when nothing queues ahead.
-    The draws do not depend on time, so this is exactly what the proxy drops.
+    The proxy's draws are not keyed by time (``key_by="order"``: wall
+    time), so this is exactly what the proxy drops.
     """
-    up, down = LinkImpairment(config, seed, 0), LinkImpairment(config, seed, 1)
+    up = LinkImpairment(config, seed, 0, key_by="order")
+    down = LinkImpairment(config, seed, 1, key_by="order")
     kept_up: list[int] = []
     delay_s: list[float] = []
     for seq in range(N_PACKETS):

@@ -14,11 +14,14 @@ from __future__ import annotations
 import itertools
 import math
 import statistics
+import struct
 
+import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.link.impairment import (
     ImpairmentConfig,
+    ImpairmentError,
     ImpairmentFilter,
     KeyedDraws,
     LinkImpairment,
@@ -229,3 +232,27 @@ def test_delay_and_jitter_model_unchanged() -> None:
     # Measured 0.1078, 0.1077, 0.1083 (seeds 0, 1, 2); the sequential generator of before
     # gave 0.1078, 0.1084, 0.1080 on the same pattern: the same model.
     assert 0.104 < statistics.fmean(delays) < 0.112
+
+
+def test_keyed_by_order_the_nth_datagram_keeps_its_fate_whenever_and_whatever_it_is() -> None:
+    """The real-time proxy's keys: the same datagrams lost whenever they are sent."""
+    cfg = ImpairmentConfig(loss=0.4)
+    mav = _mav()
+
+    def lost(spacing_s: float, key_by: str, mavlink: bool) -> list[bool]:
+        link = LinkImpairment(cfg, seed=9, stream_id=0, key_by=key_by)  # type: ignore[arg-type]
+        out = []
+        for i in range(300):
+            # junk that starts like a MAVLink 2 frame, with bytes that vary run to run
+            data = _setpoint(mav, i) if mavlink else b"\xfd" + struct.pack("<Id", i, spacing_s)
+            before = link.stats().dropped
+            link.submit(i * spacing_s, data)
+            out.append(link.stats().dropped > before)
+        return out
+
+    assert lost(0.01, "order", False) == lost(0.0137, "order", False) == lost(0.01, "order", True)
+    assert 0.3 < sum(lost(0.01, "order", False)) / 300 < 0.5  # measured 0.43
+    # keyed by time: other times, other fates
+    assert lost(0.01, "time", True) != lost(0.0137, "time", True)
+    with pytest.raises(ImpairmentError):
+        LinkImpairment(cfg, seed=0, key_by="sequence")  # type: ignore[arg-type]
