@@ -339,7 +339,7 @@ mode = "e2e"
 seed = 5
 
 [set]
-"scenario.duration_s" = 15.0
+"scenario.duration_s" = 10.0
 
 [run]
 link_delay_ms = 100.0
