@@ -26,8 +26,9 @@ D_MIN_M = 50.0
 LOSSY = ImpairmentConfig(loss=0.2, delay_ms=100.0)
 FINAL_ERROR_BOUND_M = 1.5
 """Bound on each follower's final |(e_f, e_l)| with 20 % loss + 100 ms: 3x the largest
-measured (deterministic from the seed): paper-s1 0.12 m, paper-s2 0.48 m (follower 3,
-its aileron stuck since 60 s)."""
+measured (deterministic from the seed; keyed draws, 2026-12-16): paper-s1 0.02 m,
+paper-s2 0.50 m (follower 3, its aileron stuck since 60 s). The sequential draws of
+before gave 0.12 m and 0.48 m."""
 
 
 OUTAGE_RECOVERY_BOUND_M = 4.0
