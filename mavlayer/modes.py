@@ -22,6 +22,10 @@ class FlightMode(enum.Enum):
     """Follows velocity/yaw-rate or attitude setpoints from the manager."""
     LOITER = (4, 3)
     """AUTO.LOITER: circles where it is; the setpoint-timeout failsafe."""
+    MISSION = (4, 4)
+    """AUTO.MISSION: flies the uploaded flight plan, then loiters at its end."""
+    RTL = (4, 5)
+    """AUTO.RTL: flies home and loiters there (the RTL button, the battery failsafe)."""
 
     @property
     def custom_mode(self) -> int:

@@ -91,5 +91,17 @@ STREAM_IDS: dict[str, int] = {
     "SERVO_OUTPUT_RAW": mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
     "HOME_POSITION": mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
     "NAMED_VALUE_FLOAT": mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
+    "GPS_RAW_INT": mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT,
+    "BATTERY_STATUS": mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS,
+    "EXTENDED_SYS_STATE": mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    "MISSION_CURRENT": mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT,
 }
 """The vehicle's streamable telemetry by name (NAMED_VALUE_FLOAT = the MRAC status pair)."""
+GCS_STREAM_RATES_HZ: dict[str, float] = {
+    "GPS_RAW_INT": 2.0,
+    "BATTERY_STATUS": 0.5,
+    "EXTENDED_SYS_STATE": 1.0,
+    "MISSION_CURRENT": 1.0,
+}
+"""The ground-station streams (GPS, battery, in-air, mission progress) and their default
+rates; on by default in real time, off in lockstep (docs/mavlink-profile.md)."""

@@ -12,7 +12,10 @@ Usable alone with MAVProxy, MAVSDK or QGroundControl::
 ``--airframe linear|jsbsim:MODEL`` picks the plant of every hosted vehicle
 (the paper's linear model by default; ``--vehicle ...@AIRFRAME`` for one, a
 config file's ``airframe`` key otherwise); JSBSim airframes take ``[jsbsim]``
-and ``[weather]`` from the config file.
+and ``[weather]`` from the config file; ``[battery]`` sets the simulated pack
+(:class:`sim_vehicle.endpoint.battery.BatteryConfig`). In real time the
+vehicle streams the ground-station messages (GPS_RAW_INT, BATTERY_STATUS,
+EXTENDED_SYS_STATE, MISSION_CURRENT); with ``--lockstep`` they start off.
 
 ``--listen`` binds a port and answers whoever talks to it; the first line on
 stdout is always ``sim-vehicle <sysid> listening on HOST:PORT``. With
@@ -62,6 +65,7 @@ from sim_vehicle.dynamics.airframe import (
 from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
 from sim_vehicle.dynamics.mixed_fleet import MixedFleet
 from sim_vehicle.dynamics.weather import Weather
+from sim_vehicle.endpoint.battery import BatteryConfig, BatteryError
 from sim_vehicle.endpoint.host import VehicleHost
 from sim_vehicle.endpoint.lockstep import LOCKSTEP_WAIT_S
 from sim_vehicle.endpoint.loops import run_lockstep, run_realtime
@@ -256,6 +260,8 @@ class FileConfig:
     """``[jsbsim]``: JsbsimOptions fields (None: the airframe's defaults)."""
     weather: dict[str, Any] | None = None
     """``[weather]``: Weather fields, its seed included (None: still air)."""
+    battery: dict[str, Any] | None = None
+    """``[battery]``: BatteryConfig fields (None: the default pack)."""
 
 
 _WEATHER_KEYS = {
@@ -280,6 +286,19 @@ _JSBSIM_KEYS = {
     "speed_range_mps": tuple,
 }
 """``[jsbsim]`` keys (the JsbsimOptions fields, tests/unit check) and their TOML types."""
+_BATTERY_KEYS = {
+    "capacity_mah": float,
+    "cells": int,
+    "cell_full_v": float,
+    "cell_empty_v": float,
+    "resistance_ohm": float,
+    "idle_current_a": float,
+    "full_throttle_current_a": float,
+    "low_remaining": float,
+    "critical_remaining": float,
+    "update_ms": int,
+}
+"""``[battery]`` keys (the BatteryConfig fields) and their TOML types."""
 
 
 def _typed_table(table: object, keys: dict[str, type], where: str) -> dict[str, Any]:
@@ -347,7 +366,7 @@ def load_config(path: str) -> FileConfig:
         raise UsageError(f"--config {path}: {exc.strerror}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise UsageError(f"--config {path}: not valid TOML: {exc}") from None
-    unknown = set(data) - {"vehicle", "params", "fault", "airframe", "jsbsim", "weather"}
+    unknown = set(data) - {"vehicle", "params", "fault", "airframe", "jsbsim", "weather", "battery"}
     if unknown:
         raise UsageError(f"--config {path}: unknown section(s) {sorted(unknown)}")
     vehicle = data.get("vehicle", {})
@@ -393,6 +412,16 @@ def load_config(path: str) -> FileConfig:
         if "weather" in data
         else None
     )
+    battery = (
+        _typed_table(data["battery"], _BATTERY_KEYS, f"{where}: battery")
+        if "battery" in data
+        else None
+    )
+    if battery is not None:
+        try:
+            BatteryConfig(**battery)
+        except BatteryError as exc:
+            raise UsageError(f"{where}: battery: {exc}") from None
     return FileConfig(
         dict(vehicle),
         {k: float(v) for k, v in params.items()},
@@ -401,6 +430,7 @@ def load_config(path: str) -> FileConfig:
         airframes=airframes,
         jsbsim=jsbsim,
         weather=weather,
+        battery=battery,
     )
 
 
@@ -695,6 +725,8 @@ def _setup(launch: VehicleLaunch) -> tuple[VehicleHost, list[UdpEndpoint]]:
         max_bank_rad=config.max_bank_rad,
         adopt_first_lockstep=True,  # a restarted vehicle rejoins its run at the run's time
         autopilot=launch.autopilot,
+        gcs_streams=not launch.lockstep,  # lockstep runs keep their bytes (mavlink-profile.md)
+        battery=BatteryConfig(**file_cfg.battery) if file_cfg.battery else None,
     )
     host_holder.append(host)
     for fault in all_faults:

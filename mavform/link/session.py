@@ -364,6 +364,7 @@ class VehicleSession:
         self.counters.heartbeats += 1
         self.last_heartbeat_s = now_s
         self.armed = bool(base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+        previous = self.mode
         self.mode = dialect.mode(int(custom_mode))
         if not self.link_ok:
             self._connect()
@@ -371,6 +372,15 @@ class VehicleSession:
         if self.bring_up.on_heartbeat(self.armed, in_control) and not self.released:
             # Failsafe (loiter) or a disarm: bring it back.
             self._event(dialect.left_control_event, mode=self.mode.name if self.mode else "unknown")
+        elif (
+            previous is not None
+            and self.mode is not None
+            and self.mode != previous
+            and self.mode.role is not ModeRole.CONTROL
+        ):
+            # A mode the manager did not ask for (a GCS's RTL or LOITER, a mission's end,
+            # a battery failsafe): reported; entering control has its own event.
+            self._event("mode_change", mode=self.mode.name, previous=previous.name)
 
     def _on_ack(self, _now_s: float, _component: int, values: tuple[Any, ...]) -> None:
         command, result = values

@@ -10,10 +10,16 @@ A first-order reference prefilter (a choice; the paper is silent) keeps a
 step in the setpoint from saturating the surfaces: a 60 deg bank step through
 the nominal design asks for 72 deg of aileron unfiltered, 18 deg through a
 0.1 s prefilter.
+
+The navigation laws of the autopilot modes that fly to places (loiter,
+return, missions) are here too: :func:`loiter_turn_rate_rps` joins and holds
+a circle, :func:`line_turn_rate_rps` follows the straight leg between two
+waypoints; both give a turn rate for :func:`velocity_reference`.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,3 +96,90 @@ def prefilter_coefficient(time_constant_s: float, dt_s: float) -> float:
     if not (np.isfinite(time_constant_s) and time_constant_s >= 0.0):
         raise ValueError(f"prefilter time constant must be >= 0, got {time_constant_s}")
     return 0.0 if time_constant_s == 0.0 else float(np.exp(-dt_s / time_constant_s))
+
+
+# --- navigation laws (turn-rate commands for velocity_reference) ------------------------
+
+LOITER_CONVERGENCE = 1.0
+"""Vector-field gain k of :func:`loiter_turn_rate_rps` (how sharply it joins the circle)."""
+COURSE_GAIN_PER_S = 0.5
+"""Turn rate per radian of course error, 1/s (loiter, legs and heading hold)."""
+LINE_APPROACH_RAD = math.pi / 3
+"""Course of approach to a leg from far off it, rad (chi_inf of the straight-line field)."""
+LINE_CONVERGENCE_PER_M = 0.02
+"""Gain of the straight-line field, 1/m (at 50 m off the leg it approaches at chi_inf / 2)."""
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """Angle in [-pi, pi)."""
+    return (angle_rad + math.pi) % math.tau - math.pi
+
+
+def loiter_turn_rate_rps(
+    north_m: float,
+    east_m: float,
+    course_rad: float,
+    centre_m: tuple[float, float],
+    radius_m: float,
+    speed_mps: float,
+    direction: int = 1,
+) -> float:
+    """Turn rate that joins and holds a circle of ``radius_m`` round ``centre_m``.
+
+    A vector field: the desired course is the tangent on the circle, turning
+    toward the centre (``atan`` of the scaled radial error) off it:
+    ``chi_d = gamma + direction (pi/2 + atan(k (d - R) / R))``, ``gamma`` the
+    bearing of the vehicle from the centre; the command is the circle's own
+    rate ``direction v / R`` near it plus :data:`COURSE_GAIN_PER_S` times the
+    course error. ``direction`` +1 is clockwise seen from above (right turns).
+    Far from the centre the desired course points at it: the same law flies
+    home (RTL) and circles there.
+    """
+    dn, de = north_m - centre_m[0], east_m - centre_m[1]
+    distance = math.hypot(dn, de)
+    gamma = math.atan2(de, dn)
+    radial = math.atan(LOITER_CONVERGENCE * (distance - radius_m) / radius_m)
+    desired = gamma + direction * (0.5 * math.pi + radial)
+    feed_forward = direction * speed_mps / radius_m if distance < 2.0 * radius_m else 0.0
+    return feed_forward + COURSE_GAIN_PER_S * wrap_pi(desired - course_rad)
+
+
+def line_turn_rate_rps(
+    north_m: float,
+    east_m: float,
+    course_rad: float,
+    start_m: tuple[float, float],
+    end_m: tuple[float, float],
+) -> float:
+    """Turn rate that joins and follows the straight leg from ``start_m`` to ``end_m``.
+
+    The straight-line vector field of fixed-wing path following: with
+    ``chi_q`` the leg's course and ``e`` the signed cross-track error (right
+    of the leg positive), the desired course is
+    ``chi_d = chi_q - chi_inf (2 / pi) atan(k e)`` (:data:`LINE_APPROACH_RAD`,
+    :data:`LINE_CONVERGENCE_PER_M`), flown with :data:`COURSE_GAIN_PER_S`
+    times the course error. A leg of zero length points at its end.
+    """
+    leg_n, leg_e = end_m[0] - start_m[0], end_m[1] - start_m[1]
+    if math.hypot(leg_n, leg_e) < 1e-6:
+        desired = math.atan2(end_m[1] - east_m, end_m[0] - north_m)
+    else:
+        chi_q = math.atan2(leg_e, leg_n)
+        dn, de = north_m - start_m[0], east_m - start_m[1]
+        cross_m = -dn * math.sin(chi_q) + de * math.cos(chi_q)
+        desired = chi_q - LINE_APPROACH_RAD * (2.0 / math.pi) * math.atan(
+            LINE_CONVERGENCE_PER_M * cross_m
+        )
+    return COURSE_GAIN_PER_S * wrap_pi(desired - course_rad)
+
+
+def leg_passed(
+    north_m: float, east_m: float, start_m: tuple[float, float], end_m: tuple[float, float]
+) -> bool:
+    """Whether the vehicle is past the leg's end (its along-track distance beyond the leg)."""
+    leg_n, leg_e = end_m[0] - start_m[0], end_m[1] - start_m[1]
+    length_sq = leg_n * leg_n + leg_e * leg_e
+    if length_sq < 1e-12:
+        return True
+    along = (north_m - start_m[0]) * leg_n + (east_m - start_m[1]) * leg_e
+    return along >= length_sq

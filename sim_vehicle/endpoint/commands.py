@@ -20,6 +20,7 @@ from mavlayer.udp import Address
 from sim_vehicle.endpoint import telemetry
 from sim_vehicle.endpoint.failures import FailureInjection
 from sim_vehicle.endpoint.guided import Guided
+from sim_vehicle.endpoint.mission import MissionProtocol
 from sim_vehicle.endpoint.offboard import Offboard
 from sim_vehicle.endpoint.ports import UNSUPPORTED, CommandHandler
 from sim_vehicle.endpoint.streams import Streams
@@ -27,10 +28,15 @@ from sim_vehicle.endpoint.vehicle_endpoint import Message, VehicleEndpoint
 
 
 def command_table(
-    offboard: Offboard, failures: FailureInjection, streams: Streams
+    offboard: Offboard, failures: FailureInjection, streams: Streams, missions: MissionProtocol
 ) -> dict[int, CommandHandler]:
     """The MAV_CMD ids a vehicle implements and the service method that handles each."""
     return {
+        mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH: offboard.cmd_return_to_launch,
+        mavlink2.MAV_CMD_NAV_LOITER_UNLIM: offboard.cmd_loiter_unlimited,
+        mavlink2.MAV_CMD_MISSION_START: offboard.cmd_mission_start,
+        mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT: missions.cmd_set_mission_current,
+        mavlink2.MAV_CMD_REQUEST_PROTOCOL_VERSION: streams.cmd_protocol_version,
         mavlink2.MAV_CMD_COMPONENT_ARM_DISARM: offboard.cmd_arm,
         mavlink2.MAV_CMD_DO_SET_MODE: offboard.cmd_set_mode,
         mavlink2.MAV_CMD_INJECT_FAILURE: failures.cmd_inject_failure,
@@ -43,7 +49,7 @@ def command_table(
 
 
 def ardupilot_command_table(
-    guided: Guided, failures: FailureInjection, streams: Streams
+    guided: Guided, failures: FailureInjection, streams: Streams, missions: MissionProtocol
 ) -> dict[int, CommandHandler]:
     """The ArduPlane dialect's commands: ArduPlane's GUIDED ones beside the shared services.
 
@@ -60,6 +66,9 @@ def ardupilot_command_table(
         mavlink2.MAV_CMD_DO_REPOSITION: guided.cmd_reposition,
         mavlink2.MAV_CMD_NAV_LOITER_UNLIM: guided.cmd_loiter_unlimited,
         mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH: guided.cmd_return_to_launch,
+        mavlink2.MAV_CMD_MISSION_START: guided.cmd_mission_start,
+        mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT: missions.cmd_set_mission_current,
+        mavlink2.MAV_CMD_REQUEST_PROTOCOL_VERSION: streams.cmd_protocol_version,
         mavlink2.MAV_CMD_INJECT_FAILURE: failures.cmd_inject_failure,
         mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL: streams.cmd_set_interval,
         mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL: streams.cmd_get_interval,

@@ -19,6 +19,7 @@ from mavlayer.profile import VEHICLE_COMPID
 from mavlayer.udp import Address
 from sim_vehicle.endpoint.commands import Commands
 from sim_vehicle.endpoint.lockstep import Lockstep
+from sim_vehicle.endpoint.mission import MissionProtocol
 from sim_vehicle.endpoint.param_protocol import ParamProtocol
 from sim_vehicle.endpoint.ports import FlightControl, MessageHandler
 from sim_vehicle.endpoint.status import StatusReports
@@ -34,9 +35,20 @@ def message_handlers(
     params: ParamProtocol,
     lockstep: Lockstep,
     streams: Streams,
+    missions: MissionProtocol,
 ) -> dict[str, MessageHandler]:
     """The message types a vehicle acts on and the service method that handles each."""
     return {
+        "MISSION_COUNT": missions.on_mission_count,
+        "MISSION_ITEM_INT": missions.on_mission_item,
+        "MISSION_ITEM": missions.on_mission_item,
+        "MISSION_REQUEST_LIST": missions.on_request_list,
+        "MISSION_REQUEST_INT": missions.on_request_item,
+        "MISSION_REQUEST": missions.on_request_item,
+        "MISSION_ACK": missions.on_mission_ack,
+        "MISSION_CLEAR_ALL": missions.on_clear_all,
+        "MISSION_SET_CURRENT": missions.on_set_current,
+        "TIMESYNC": streams.on_timesync,
         "COMMAND_LONG": commands.on_command,
         "COMMAND_INT": commands.on_command,
         "SET_POSITION_TARGET_LOCAL_NED": offboard.on_position_target,

@@ -49,6 +49,13 @@ from mavlayer.geodesy import LocalFrame
 from mavlayer.modes import PlaneMode
 from mavlayer.profile import GCS_SYSID
 from mavlayer.udp import Address
+from sim_vehicle.dynamics.guidance import (
+    COURSE_GAIN_PER_S,
+    loiter_turn_rate_rps,
+    wrap_pi,
+)
+from sim_vehicle.endpoint.mission import MissionProtocol
+from sim_vehicle.endpoint.navigator import Navigator
 from sim_vehicle.endpoint.ports import ACCEPTED, DENIED, UNSUPPORTED, HostView
 from sim_vehicle.endpoint.vehicle_endpoint import Message, VehicleEndpoint
 
@@ -75,10 +82,13 @@ EMULATED_MODES = frozenset(
         PlaneMode.RTL,
         PlaneMode.LOITER,
         PlaneMode.GUIDED,
+        PlaneMode.AUTO,
     )
 )
-"""Modes DO_SET_MODE may select (the rest need a mission, a runway or VTOL motors)."""
+"""Modes DO_SET_MODE may select (the rest need a runway or VTOL motors; AUTO a mission)."""
 CIRCLING_MODES = frozenset((PlaneMode.GUIDED, PlaneMode.LOITER, PlaneMode.RTL))
+"""Modes that circle a centre (GUIDED's point, where LOITER began, home)."""
+NAVIGATED_MODES = CIRCLING_MODES | {PlaneMode.AUTO}
 """Modes whose command follows the vehicle's position (navigated every inner step)."""
 FAILSAFE_CONTINUE_MODES = frozenset((PlaneMode.AUTO, PlaneMode.GUIDED, PlaneMode.LOITER))
 """Modes in which ArduPlane's default failsafe actions (0) change nothing."""
@@ -86,49 +96,15 @@ GCS_FAILSAFE_TYPE = 3
 """ArduPlane's failsafe_state FAILSAFE_GCS (the ``type=`` of its failsafe texts)."""
 GCS_FAILSAFE_REASON = 5
 """ArduPlane's ModeReason::GCS_FAILSAFE (the ``reason=`` of its failsafe texts)."""
-LOITER_CONVERGENCE = 1.0
-"""Vector-field gain k of :func:`loiter_turn_rate_rps` (how sharply it joins the circle)."""
-COURSE_GAIN_PER_S = 0.5
-"""Turn rate per radian of course error, 1/s (loiter and heading hold)."""
-
-
-def wrap_pi(angle_rad: float) -> float:
-    """Angle in [-pi, pi)."""
-    return (angle_rad + math.pi) % math.tau - math.pi
-
-
-def loiter_turn_rate_rps(
-    north_m: float,
-    east_m: float,
-    course_rad: float,
-    centre_m: tuple[float, float],
-    radius_m: float,
-    speed_mps: float,
-    direction: int = 1,
-) -> float:
-    """Turn rate that joins and holds a circle of ``radius_m`` round ``centre_m``.
-
-    A vector field: the desired course is the tangent on the circle, turning
-    toward the centre (``atan`` of the scaled radial error) off it:
-    ``chi_d = gamma + direction (pi/2 + atan(k (d - R) / R))``, ``gamma`` the
-    bearing of the vehicle from the centre; the command is the circle's own
-    rate ``direction v / R`` near it plus :data:`COURSE_GAIN_PER_S` times the
-    course error. ``direction`` +1 is clockwise seen from above (right turns).
-    """
-    dn, de = north_m - centre_m[0], east_m - centre_m[1]
-    distance = math.hypot(dn, de)
-    gamma = math.atan2(de, dn)
-    radial = math.atan(LOITER_CONVERGENCE * (distance - radius_m) / radius_m)
-    desired = gamma + direction * (0.5 * math.pi + radial)
-    feed_forward = direction * speed_mps / radius_m if distance < 2.0 * radius_m else 0.0
-    return feed_forward + COURSE_GAIN_PER_S * wrap_pi(desired - course_rad)
 
 
 class Guided:
     """ArduPlane's modes, GUIDED setpoints and GCS failsafe for every hosted vehicle."""
 
-    def __init__(self, host: HostView) -> None:
+    def __init__(self, host: HostView, missions: MissionProtocol | None = None) -> None:
         self._host = host
+        self.missions = missions if missions is not None else MissionProtocol(host, "ardupilot")
+        self.navigator = Navigator(host, self.missions, self.return_to_launch, finish_in_rtl=True)
 
     # ------------------------------------------------------------- setpoints
 
@@ -182,7 +158,7 @@ class Guided:
             if ep.mode is PlaneMode.GUIDED:
                 self._start_circle(ep)
         self._check_gcs_failsafe(ep, now_ms)
-        if ep.mode in CIRCLING_MODES:
+        if ep.mode in NAVIGATED_MODES:
             self.command_for_mode(ep)
 
     def _check_gcs_failsafe(self, ep: VehicleEndpoint, now_ms: int) -> None:
@@ -229,7 +205,11 @@ class Guided:
         """Switch to ``mode`` (ArduPlane's "Mode X" text, a HEARTBEAT, the new command)."""
         if mode is ep.mode:
             return
+        if ep.mode is PlaneMode.AUTO:
+            self.navigator.pause(ep)
         ep.mode = mode
+        if mode is PlaneMode.AUTO:
+            self.navigator.start(ep)
         g = ep.guided
         g.target_heading_rad = None
         if mode is PlaneMode.GUIDED:
@@ -259,6 +239,9 @@ class Guided:
             return
         if mode is PlaneMode.CIRCLE:
             fleet.command_attitude(i, roll_limit / 3.0, speed)
+            return
+        if mode is PlaneMode.AUTO:
+            fleet.command_velocity(i, *self.navigator.auto(ep))
             return
         max_rate = float(coordinated_turn_rate_rps_scalar(speed, roll_limit))
         course = float(fleet.heading_rad[i])
@@ -305,6 +288,8 @@ class Guided:
         mode = PlaneMode.from_custom_mode(int(p[1]))
         if mode is None or mode not in EMULATED_MODES:
             return FAILED
+        if mode is PlaneMode.AUTO and not self.navigator.can_start(ep):
+            return FAILED  # ArduPlane would end the empty mission at once
         self.set_mode(ep, mode, "commanded")
         return ACCEPTED
 
@@ -392,6 +377,24 @@ class Guided:
     def cmd_return_to_launch(self, ep: VehicleEndpoint, _p: list[float], _o: list[Message]) -> int:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH: RTL."""
         self.set_mode(ep, PlaneMode.RTL, "commanded")
+        return ACCEPTED
+
+    def return_to_launch(self, ep: VehicleEndpoint, why: str) -> None:
+        """Switch to RTL (mission end or RTL item, the battery failsafe)."""
+        self.set_mode(ep, PlaneMode.RTL, why)
+
+    def cmd_mission_start(self, ep: VehicleEndpoint, p: list[float], _o: list[Message]) -> int:
+        """MAV_CMD_MISSION_START: AUTO from item param1 (0: the current one)."""
+        if not self.navigator.can_start(ep):
+            return FAILED
+        first = int(p[0]) if math.isfinite(p[0]) and p[0] > 0 else None
+        if ep.mode is PlaneMode.AUTO:
+            self.navigator.start(ep, first)
+        else:
+            if first is not None:
+                self.missions.set_current(ep, first)
+            self.set_mode(ep, PlaneMode.AUTO, "mission start")
+        self.command_for_mode(ep)
         return ACCEPTED
 
 

@@ -13,6 +13,9 @@ cut theirs:
 - :mod:`~sim_vehicle.endpoint.streams`: telemetry scheduling, message intervals;
 - :mod:`~sim_vehicle.endpoint.lockstep`: SYSTEM_TIME step requests and "done at T";
 - :mod:`~sim_vehicle.endpoint.failures`: MAV_CMD_INJECT_FAILURE and timed faults;
+- :mod:`~sim_vehicle.endpoint.mission`: mission, fence and rally upload/download/clear;
+- :mod:`~sim_vehicle.endpoint.navigator`: AUTO (the flight plan) and RTL navigation;
+- :mod:`~sim_vehicle.endpoint.battery`: the simulated pack and its failsafe;
 - :mod:`~sim_vehicle.endpoint.status`: departure and signing-refusal reports.
 
 It is pure apart from the bytes it queues: :meth:`VehicleHost.handle_datagram`
@@ -39,12 +42,14 @@ from mavlayer.codec import MavlinkCodec
 from mavlayer.geodesy import GeodeticFn, LinearisedGeodetic, wgs84_geodetic
 from mavlayer.profile import MAX_VEHICLE_SYSID, VEHICLE_COMPID
 from mavlayer.udp import Address
+from sim_vehicle.endpoint.battery import BatteryConfig, BatteryMonitor
 from sim_vehicle.endpoint.commands import Commands, ardupilot_command_table, command_table
 from sim_vehicle.endpoint.dispatch import Dispatcher, message_handlers
 from sim_vehicle.endpoint.errors import EndpointError
 from sim_vehicle.endpoint.failures import FailureInjection
 from sim_vehicle.endpoint.guided import START_MODE, Guided
 from sim_vehicle.endpoint.lockstep import Lockstep
+from sim_vehicle.endpoint.mission import MissionProtocol
 from sim_vehicle.endpoint.offboard import Offboard
 from sim_vehicle.endpoint.param_protocol import ParamProtocol
 from sim_vehicle.endpoint.params import ParamTable
@@ -78,6 +83,8 @@ class VehicleHost:
         max_bank_rad: float = math.radians(80.0),
         adopt_first_lockstep: bool = False,
         autopilot: str = "px4",
+        gcs_streams: bool = True,
+        battery: BatteryConfig | None = None,
     ) -> None:
         if len(identities) != fleet.n or fleet.n < 1:
             raise EndpointError("one identity per fleet vehicle is needed")
@@ -96,11 +103,21 @@ class VehicleHost:
             raise EndpointError(f"unknown autopilot dialect {autopilot!r}")
         self.autopilot = autopilot
         """The dialect every hosted vehicle speaks: ``px4`` or ``ardupilot``."""
+        self.gcs_streams = gcs_streams
+        """Whether GPS_RAW_INT, BATTERY_STATUS, EXTENDED_SYS_STATE, MISSION_CURRENT stream by
+        default (real time: yes; lockstep: off, so that runs keep their bytes)."""
         self.endpoints: list[VehicleEndpoint] = []
         self.streams = Streams(self, self.endpoints)
-        guided = Guided(self) if autopilot == "ardupilot" else None
-        self.offboard: FlightControl = guided if guided is not None else Offboard(self)
+        self.missions = MissionProtocol(self, autopilot)
+        self.streams.mission_current = self.missions.current_fields
+        guided = Guided(self, self.missions) if autopilot == "ardupilot" else None
+        offboard = Offboard(self, self.missions) if guided is None else None
+        self.offboard: FlightControl = guided if guided is not None else offboard  # type: ignore[assignment]
         """The flight-control service of the dialect (PX4's Offboard, ArduPlane's Guided)."""
+        battery_config = battery if battery is not None else BatteryConfig()
+        self.streams.battery_config = battery_config
+        rtl = guided.return_to_launch if guided is not None else offboard.return_to_launch  # type: ignore[union-attr]
+        self.battery = BatteryMonitor(self, self.endpoints, battery_config, autopilot, rtl)
         self.failures = FailureInjection(self, self.endpoints)
         self.param_protocol = ParamProtocol(
             self,
@@ -112,15 +129,20 @@ class VehicleHost:
         self.lockstep = Lockstep(self, self.endpoints, adopt_first=adopt_first_lockstep)
         self.status = StatusReports(self, self.endpoints, self.streams)
         if guided is not None:
-            table = ardupilot_command_table(guided, self.failures, self.streams)
+            table = ardupilot_command_table(guided, self.failures, self.streams, self.missions)
         else:
-            assert isinstance(self.offboard, Offboard)
-            table = command_table(self.offboard, self.failures, self.streams)
+            assert offboard is not None
+            table = command_table(offboard, self.failures, self.streams, self.missions)
         self.commands = Commands(table)
         self.dispatcher = Dispatcher(
             self.endpoints,
             message_handlers(
-                self.commands, self.offboard, self.param_protocol, self.lockstep, self.streams
+                self.commands,
+                self.offboard,
+                self.param_protocol,
+                self.lockstep,
+                self.streams,
+                self.missions,
             ),
             self.status,
             flight=guided,
@@ -138,7 +160,7 @@ class VehicleHost:
             ep = VehicleEndpoint(i, ident, codec, params_table, geo)
             if guided is not None:
                 ep.mode = START_MODE
-            default_streams(ep)
+            default_streams(ep, gcs_streams)
             self.endpoints.append(ep)
             fleet.set_adaptive(i, params_table.get("FTC_MRAC_EN") >= 0.5)
             self.offboard.command_for_mode(ep)
@@ -168,9 +190,14 @@ class VehicleHost:
 
     def _step_once(self) -> None:
         now = self.time_ms
-        failures, offboard = self.failures, self.offboard
+        failures, offboard, missions = self.failures, self.offboard, self.missions
+        battery = self.battery
         for ep in self.endpoints:
             failures.run_timed(ep, now)
+            if ep.mission.upload is not None:
+                missions.check_timeouts(ep, now)
+            if now >= ep.next_housekeeping_ms:
+                battery.update(ep, now)
             offboard.check_setpoint_timeout(ep, now)
         self.fleet.step()
         self.time_ms = now + self.dt_ms
@@ -203,6 +230,7 @@ class VehicleHost:
         self.streams.clear_snapshots()
         for ep in self.endpoints:
             ep.next_heartbeat_ms += shift
+            ep.next_housekeeping_ms += shift
             ep.next_stream_ms = 0
             for stream in ep.streams.values():
                 stream.next_ms += shift

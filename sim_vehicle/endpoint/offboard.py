@@ -9,7 +9,12 @@ switches to LOITER (the failsafe). :meth:`Offboard.command_for_mode` is the
 one place that turns mode, setpoint and limits into the fleet's command:
 MANUAL flies wings level at trim, LOITER a right-hand circle of
 NAV_LOITER_RAD, OFFBOARD the setpoint clamped to FW_AIRSPD_MIN/MAX and the
-coordinated-turn rate of FW_R_LIM (eq 1). Pure: simulation time only.
+coordinated-turn rate of FW_R_LIM (eq 1). The autopilot's own modes:
+AUTO.MISSION flies the uploaded flight plan and AUTO.RTL flies home and
+loiters (:mod:`sim_vehicle.endpoint.navigator`, navigated every inner step);
+a GCS selects them with DO_SET_MODE (main mode 4, sub mode 4 or 5),
+MAV_CMD_MISSION_START, MAV_CMD_NAV_RETURN_TO_LAUNCH (the RTL button) and
+MAV_CMD_NAV_LOITER_UNLIM (AUTO.LOITER). Pure: simulation time only.
 """
 
 from __future__ import annotations
@@ -29,6 +34,8 @@ from mavlayer.profile import (
     YAW_RATE_IGNORE,
 )
 from mavlayer.udp import Address
+from sim_vehicle.endpoint.mission import MissionProtocol
+from sim_vehicle.endpoint.navigator import Navigator
 from sim_vehicle.endpoint.ports import ACCEPTED, DENIED, HostView
 from sim_vehicle.endpoint.vehicle_endpoint import Message, Setpoint, VehicleEndpoint
 
@@ -40,13 +47,17 @@ MAX_SETPOINT_TURN_RATE_RPS = math.pi
 """Setpoint turn rates beyond this (180 deg/s) are refused, not clamped."""
 REJECT_TEXT_INTERVAL_MS = 1000
 """At most one "Rejected: ..." STATUSTEXT per this much simulation time."""
+NAVIGATED_MODES = frozenset((FlightMode.MISSION, FlightMode.RTL))
+"""Modes whose command follows the vehicle's position (navigated every inner step)."""
 
 
 class Offboard:
     """Arming, modes and setpoints of every hosted vehicle, and the fleet commands they give."""
 
-    def __init__(self, host: HostView) -> None:
+    def __init__(self, host: HostView, missions: MissionProtocol | None = None) -> None:
         self._host = host
+        self.missions = missions if missions is not None else MissionProtocol(host, "px4")
+        self.navigator = Navigator(host, self.missions, self.return_to_launch, finish_in_rtl=False)
 
     # ------------------------------------------------------------- setpoints
 
@@ -120,8 +131,10 @@ class Offboard:
         return round(ep.params.get("COM_OF_LOSS_T") * 1000.0)
 
     def check_setpoint_timeout(self, ep: VehicleEndpoint, now_ms: int) -> None:
-        """OFFBOARD without a setpoint for COM_OF_LOSS_T: failsafe to LOITER."""
+        """OFFBOARD without a setpoint for COM_OF_LOSS_T: failsafe to LOITER; AUTO navigation."""
         if ep.mode is not FlightMode.OFFBOARD:
+            if ep.mode in NAVIGATED_MODES:
+                self.command_for_mode(ep)
             return
         last = ep.setpoint.time_ms if ep.setpoint is not None else -(10**12)
         if now_ms - last > self._timeout_ms(ep):
@@ -137,7 +150,11 @@ class Offboard:
         """Switch to ``mode`` (a STATUSTEXT saying ``why``, a HEARTBEAT, the new command)."""
         if mode is ep.mode:
             return
+        if ep.mode is FlightMode.MISSION:
+            self.navigator.pause(ep)
         ep.mode = mode
+        if mode is FlightMode.MISSION:
+            self.navigator.start(ep)
         ep.send_text(mavlink2.MAV_SEVERITY_INFO, f"Mode {mode.name} ({why})")
         ep.announce_state()
         self.command_for_mode(ep)
@@ -160,6 +177,10 @@ class Offboard:
         elif ep.mode is FlightMode.LOITER:
             # A right-hand circle of NAV_LOITER_RAD at trim speed, from where it is.
             fleet.command_velocity(i, trim, trim / ep.params.get("NAV_LOITER_RAD"))
+        elif ep.mode is FlightMode.MISSION:
+            fleet.command_velocity(i, *self.navigator.auto(ep))
+        elif ep.mode is FlightMode.RTL:
+            fleet.command_velocity(i, *self.navigator.return_home(ep))
         else:
             fleet.command_velocity(i, trim, 0.0)
 
@@ -193,6 +214,9 @@ class Offboard:
         mode = FlightMode.from_main_sub(int(p[1]), int(p[2]))
         if mode is None:
             return DENIED
+        if mode is FlightMode.MISSION and not self.navigator.can_start(ep):
+            ep.send_text(mavlink2.MAV_SEVERITY_CRITICAL, "Mission rejected: no mission")
+            return DENIED
         if mode is FlightMode.OFFBOARD:
             fresh = ep.setpoint is not None and (
                 self._host.time_ms - ep.setpoint.time_ms <= self._timeout_ms(ep)
@@ -215,5 +239,33 @@ class Offboard:
         ep.target_speed_mps = speed
         if ep.setpoint is not None and ep.setpoint.kind == "attitude":
             ep.setpoint.speed_mps = speed
+        self.command_for_mode(ep)
+        return ACCEPTED
+
+    def return_to_launch(self, ep: VehicleEndpoint, why: str) -> None:
+        """Switch to AUTO.RTL (a mission's RTL item, the battery failsafe)."""
+        self.set_mode(ep, FlightMode.RTL, why)
+
+    def cmd_return_to_launch(self, ep: VehicleEndpoint, _p: list[float], _o: list[Message]) -> int:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH: AUTO.RTL (fly home, loiter)."""
+        self.set_mode(ep, FlightMode.RTL, "commanded")
+        return ACCEPTED
+
+    def cmd_loiter_unlimited(self, ep: VehicleEndpoint, _p: list[float], _o: list[Message]) -> int:
+        """MAV_CMD_NAV_LOITER_UNLIM: AUTO.LOITER (circle where it is)."""
+        self.set_mode(ep, FlightMode.LOITER, "commanded")
+        return ACCEPTED
+
+    def cmd_mission_start(self, ep: VehicleEndpoint, p: list[float], _o: list[Message]) -> int:
+        """MAV_CMD_MISSION_START: AUTO.MISSION from item param1 (0 or NaN: the current one)."""
+        if not self.navigator.can_start(ep):
+            return DENIED
+        first = int(p[0]) if math.isfinite(p[0]) and p[0] > 0 else None
+        if ep.mode is FlightMode.MISSION:
+            self.navigator.start(ep, first)
+        else:
+            if first is not None:
+                self.missions.set_current(ep, first)
+            self.set_mode(ep, FlightMode.MISSION, "mission start")
         self.command_for_mode(ep)
         return ACCEPTED

@@ -13,13 +13,13 @@ this module decides when, and for whom. Pure: simulation time only.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavlayer.profile import MRAC_DEVIATION_NAME, MRAC_ERROR_NAME, STREAM_IDS
+from mavlayer.profile import GCS_STREAM_RATES_HZ, MRAC_DEVIATION_NAME, MRAC_ERROR_NAME, STREAM_IDS
 from mavlayer.udp import Address
-from sim_vehicle.endpoint import telemetry
+from sim_vehicle.endpoint import battery, telemetry
 from sim_vehicle.endpoint.params import STREAM_PARAMS
 from sim_vehicle.endpoint.ports import ACCEPTED, DENIED, HostView
 from sim_vehicle.endpoint.vehicle_endpoint import Message, Stream, VehicleEndpoint
@@ -40,11 +40,17 @@ HOT_SNAPSHOT_IDS = frozenset(
 """Streams built from the per-step :class:`~sim_vehicle.endpoint.telemetry.Snapshot`."""
 
 LEGACY_STREAMS: dict[int, tuple[str, ...]] = {
-    mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS",),
+    mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS: (
+        "SYS_STATUS",
+        "GPS_RAW_INT",
+        "MISSION_CURRENT",
+        "EXTENDED_SYS_STATE",
+    ),
     mavlink2.MAV_DATA_STREAM_RC_CHANNELS: ("SERVO_OUTPUT_RAW",),
     mavlink2.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
     mavlink2.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
     mavlink2.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
+    mavlink2.MAV_DATA_STREAM_EXTRA3: ("BATTERY_STATUS",),
 }
 """REQUEST_DATA_STREAM groups (ArduPilot's grouping) -> our streams."""
 
@@ -66,10 +72,22 @@ def stream_name(msg_id: float) -> str | None:
     return None
 
 
-def default_streams(ep: VehicleEndpoint) -> None:
-    """Give ``ep`` every stream at the rate of its ``SR_*`` parameter."""
+def default_streams(ep: VehicleEndpoint, gcs_streams: bool = True) -> None:
+    """Give ``ep`` every stream at the rate of its ``SR_*`` parameter, and the ground-station
+    streams (:data:`mavlayer.profile.GCS_STREAM_RATES_HZ`) on or off (a GCS may turn them on)."""
     for pname, msg_name in STREAM_PARAMS.items():
         ep.streams[msg_name] = Stream(interval_ms(ep.params.get(pname)))
+    for msg_name, rate_hz in GCS_STREAM_RATES_HZ.items():
+        ep.streams[msg_name] = Stream(interval_ms(rate_hz) if gcs_streams else 0)
+
+
+def default_interval_ms(ep: VehicleEndpoint, name: str) -> int:
+    """The default interval of stream ``name`` (its ``SR_*`` parameter's, or the GCS rate)."""
+    rate_hz = GCS_STREAM_RATES_HZ.get(name)
+    if rate_hz is not None:
+        return interval_ms(rate_hz)
+    pname = next(k for k, v in STREAM_PARAMS.items() if v == name)
+    return interval_ms(ep.params.get(pname))
 
 
 class Streams:
@@ -81,6 +99,10 @@ class Streams:
         self._snapshots: dict[int, telemetry.Snapshot] = {}
         self._linear: dict[int, bool] = {}
         """Per vehicle: True on the paper's linear airframe (telemetry from eq 1 as always)."""
+        self.battery_config = battery.BatteryConfig()
+        """The packs' configuration (BATTERY_STATUS); set by the host."""
+        self.mission_current: Callable[[VehicleEndpoint], telemetry.Fields] | None = None
+        """MISSION_CURRENT's builder (the mission protocol's); set by the host."""
 
     def _is_linear(self, i: int) -> bool:
         linear = self._linear.get(i)
@@ -165,9 +187,24 @@ class Streams:
                 ident.home_lat_deg, ident.home_lon_deg, ident.home_alt_m, self._host.time_ms
             )
         fields = self.build_fields(ep, msg_id)
-        if fields is None:
-            return None
-        return telemetry.build(fields)
+        if fields is not None:
+            return telemetry.build(fields)
+        if msg_id == mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS:
+            cfg, state = self.battery_config, ep.battery
+            voltage = state.voltage_v
+            if not math.isfinite(voltage):
+                voltage = cfg.cells * cfg.cell_full_v
+            return telemetry.build(
+                telemetry.battery_status_fields(
+                    cells=cfg.cells,
+                    voltage_v=voltage,
+                    current_a=state.current_a,
+                    consumed_mah=state.consumed_mah,
+                    remaining_frac=battery.remaining(cfg, state),
+                    charge_state=battery.charge_state(cfg, state),
+                )
+            )
+        return None
 
     def build_fields(self, ep: VehicleEndpoint, msg_id: int) -> telemetry.Fields | None:
         """The hot messages as ``(class, values)``; None for the others."""
@@ -188,7 +225,7 @@ class Streams:
                 self._host.time_ms, (e, t, a, r), limit, THROTTLE_PWM_LIMIT
             )
         if msg_id not in HOT_SNAPSHOT_IDS:
-            return None
+            return self._gcs_fields(ep, msg_id)
         snap = self.snapshot(i)
         if msg_id == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
             return telemetry.attitude_fields(snap)
@@ -200,6 +237,18 @@ class Streams:
             return telemetry.vfr_hud_fields(snap, float(fleet.throttle_norm[i]))
         throttle = 0.5 + 0.5 * float(fleet.actuator_rad[i][1]) / THROTTLE_PWM_LIMIT
         return telemetry.vfr_hud_fields(snap, min(max(throttle, 0.0), 1.0))
+
+    def _gcs_fields(self, ep: VehicleEndpoint, msg_id: int) -> telemetry.Fields | None:
+        """GPS_RAW_INT, EXTENDED_SYS_STATE, MISSION_CURRENT; None for others (BATTERY_STATUS
+        has numeric arrays, which the fast path does not pack: :meth:`build` builds it)."""
+        fleet, i = self._host.fleet, ep.index
+        if msg_id == mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT:
+            return telemetry.gps_raw_int_fields(self.snapshot(i), bool(fleet.crashed[i]))
+        if msg_id == mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return telemetry.extended_sys_state_fields(not bool(fleet.crashed[i]))
+        if msg_id == mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT and self.mission_current is not None:
+            return self.mission_current(ep)
+        return None
 
     def mrac_fields(self, ep: VehicleEndpoint) -> tuple[telemetry.Fields, telemetry.Fields]:
         """The MRAC status pair: MRAC_DEV (gains from nominal) and MRAC_ERR (eq 14 error)."""
@@ -283,8 +332,7 @@ class Streams:
         if interval_us == -1.0:
             stream.interval_ms = 0
         elif interval_us == 0.0:
-            pname = next(k for k, v in STREAM_PARAMS.items() if v == name)
-            stream.interval_ms = interval_ms(ep.params.get(pname))
+            stream.interval_ms = default_interval_ms(ep, name)
         elif interval_us > 0.0:
             stream.interval_ms = max(self._host.dt_ms, round(interval_us / 1000.0))
         else:
@@ -321,3 +369,21 @@ class Streams:
         """MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: answered with AUTOPILOT_VERSION."""
         out.append(telemetry.autopilot_version(ep.sysid))
         return ACCEPTED
+
+    def cmd_protocol_version(
+        self, _ep: VehicleEndpoint, _p: list[float], out: list[Message]
+    ) -> int:
+        """MAV_CMD_REQUEST_PROTOCOL_VERSION: answered with PROTOCOL_VERSION (MAVLink 2)."""
+        out.append(telemetry.ProtocolVersionMessage())
+        return ACCEPTED
+
+    def on_timesync(self, ep: VehicleEndpoint, msg: Message, addr: Address) -> None:
+        """TIMESYNC: a request (``tc1`` 0) is answered with our time in ``tc1``, ns.
+
+        Our time is the simulation's (``time_boot_ms``), as PX4 answers with its
+        boot time; a reply to someone else's request (``tc1`` set) is ignored.
+        """
+        if int(msg.tc1) != 0:
+            ep.counters.ignored_messages += 1
+            return
+        ep.send(telemetry.timesync_reply(self._host.time_ms * 1_000_000, int(msg.ts1)), addr)

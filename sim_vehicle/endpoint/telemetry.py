@@ -19,8 +19,9 @@ building a pymavlink object; the plain builders are ``build(*_fields(...))``.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -49,6 +50,9 @@ CAPABILITIES = (
     | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
     | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 )
 """AUTOPILOT_VERSION capabilities: what the endpoint really implements."""
 
@@ -220,7 +224,7 @@ def heartbeat_fields(mode: FlightMode | PlaneMode, armed: bool) -> Fields:
         base_mode |= (
             mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
         )
-        if mode is FlightMode.LOITER:
+        if mode in (FlightMode.LOITER, FlightMode.MISSION, FlightMode.RTL):
             base_mode |= mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
     state = mavlink2.MAV_STATE_ACTIVE if armed else mavlink2.MAV_STATE_STANDBY
     return mavlink2.MAVLink_heartbeat_message, (
@@ -479,3 +483,140 @@ def named_value_float_fields(time_boot_ms: int, name: str, value: float) -> Fiel
 def named_value_float(time_boot_ms: int, name: str, value: float) -> MAVLinkMessage:
     """:func:`named_value_float_fields` as a message."""
     return build(named_value_float_fields(time_boot_ms, name, value))
+
+
+# --- GCS telemetry: GPS, battery, landed state, mission progress, version ----------------
+
+GPS_SATELLITES = 12
+"""Satellites a simulated receiver reports in view."""
+GPS_HDOP = 0.8
+"""Its horizontal dilution of precision."""
+GPS_VDOP = 1.2
+"""Its vertical dilution of precision."""
+
+
+def gps_raw_int_fields(s: Snapshot, crashed: bool = False) -> Fields:
+    """GPS_RAW_INT of a 3D fix at the vehicle's position (no fix once it crashed)."""
+    i32 = (-(2**31), 2**31 - 1)
+    fix = mavlink2.GPS_FIX_TYPE_NO_FIX if crashed else mavlink2.GPS_FIX_TYPE_3D_FIX
+    return mavlink2.MAVLink_gps_raw_int_message, (
+        clamp_int(s.time_boot_ms * 1000.0, 0, 2**63 - 1),
+        fix,
+        clamp_int(s.lat_deg * 1e7, *i32),
+        clamp_int(s.lon_deg * 1e7, *i32),
+        clamp_int(s.alt_amsl_m * 1000.0, *i32),
+        clamp_int(GPS_HDOP * 100.0, 0, 65_535),
+        clamp_int(GPS_VDOP * 100.0, 0, 65_535),
+        clamp_int(s.groundspeed_mps * 100.0, 0, 65_534),
+        clamp_int(math.degrees(math.atan2(s.east_mps, s.north_mps) % math.tau) * 100.0, 0, 35_999),
+        GPS_SATELLITES,
+        0,
+        500,
+        800,
+        200,
+        0,
+        0,
+    )
+
+
+def extended_sys_state_fields(in_air: bool) -> Fields:
+    """EXTENDED_SYS_STATE: a fixed-wing (no VTOL state), in the air or on the ground."""
+    landed = mavlink2.MAV_LANDED_STATE_IN_AIR if in_air else mavlink2.MAV_LANDED_STATE_ON_GROUND
+    return mavlink2.MAVLink_extended_sys_state_message, (
+        mavlink2.MAV_VTOL_STATE_UNDEFINED,
+        landed,
+    )
+
+
+def battery_status_fields(
+    *,
+    cells: int,
+    voltage_v: float,
+    current_a: float,
+    consumed_mah: float,
+    remaining_frac: float,
+    charge_state: int,
+) -> Fields:
+    """BATTERY_STATUS of one LiPo pack: cell voltages (mV), cA, mAh, %, charge state."""
+    cell_mv = clamp_int(voltage_v / cells * 1000.0, 0, 65_534)
+    voltages = [cell_mv] * cells + [65_535] * (10 - cells)
+    return mavlink2.MAVLink_battery_status_message, (
+        0,
+        mavlink2.MAV_BATTERY_FUNCTION_ALL,
+        mavlink2.MAV_BATTERY_TYPE_LIPO,
+        32_767,
+        voltages,
+        clamp_int(current_a * 100.0, -1, 32_767),
+        clamp_int(consumed_mah, -1, 2**31 - 1),
+        -1,
+        clamp_int(remaining_frac * 100.0, 0, 100),
+        0,
+        charge_state,
+        [0, 0, 0, 0],
+        0,
+        0,
+    )
+
+
+def mission_current_fields(seq: int, total: int, state: int, in_auto: bool) -> Fields:
+    """MISSION_CURRENT: the current item, the plan's size (65535: none), state and mode."""
+    return mavlink2.MAVLink_mission_current_message, (
+        clamp_int(seq, 0, 65_535),
+        clamp_int(total, 0, 65_535),
+        state,
+        1 if in_auto else 2,
+    )
+
+
+class ProtocolVersionMessage(mavlink2.MAVLink_message):
+    """PROTOCOL_VERSION (id 300), which pymavlink's common dialect no longer carries.
+
+    Sent after the COMMAND_ACK of MAV_CMD_REQUEST_PROTOCOL_VERSION: MAVLink 2
+    (version 200, min 100, max 200), hashes zero (not known). Its CRC extra
+    217 and its 22-byte payload are those of the MAVLink C library.
+    """
+
+    id = 300
+    msgname = "PROTOCOL_VERSION"
+    fieldnames: ClassVar[list[str]] = [
+        "version",
+        "min_version",
+        "max_version",
+        "spec_version_hash",
+        "library_version_hash",
+    ]
+    ordered_fieldnames: ClassVar[list[str]] = fieldnames
+    fieldtypes: ClassVar[list[str]] = ["uint16_t", "uint16_t", "uint16_t", "uint8_t", "uint8_t"]
+    crc_extra = 217
+    unpacker = struct.Struct("<HHH8s8s")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, version: int = 200, min_version: int = 100, max_version: int = 200) -> None:
+        mavlink2.MAVLink_message.__init__(
+            self, ProtocolVersionMessage.id, ProtocolVersionMessage.msgname
+        )
+        self._fieldnames = ProtocolVersionMessage.fieldnames
+        self._instance_field = None
+        self._instance_offset = -1
+        self.version = version
+        self.min_version = min_version
+        self.max_version = max_version
+        self.spec_version_hash = bytes(8)
+        self.library_version_hash = bytes(8)
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        """The frame (MAVLink 2; the payload's trailing zeros cut as MAVLink 2 does)."""
+        payload = self.unpacker.pack(
+            self.version,
+            self.min_version,
+            self.max_version,
+            self.spec_version_hash,
+            self.library_version_hash,
+        )
+        return bytes(self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1))
+
+
+def timesync_reply(tc1_ns: int, ts1: int) -> MAVLinkMessage:
+    """TIMESYNC answering a request: ``tc1`` our time (ns), ``ts1`` the request's."""
+    return mavlink2.MAVLink_timesync_message(tc1_ns, ts1)

@@ -19,6 +19,8 @@ from mavlayer.geodesy import GeodeticFn
 from mavlayer.modes import FlightMode, PlaneMode
 from mavlayer.udp import Address
 from sim_vehicle.endpoint import telemetry
+from sim_vehicle.endpoint.battery import BatteryState
+from sim_vehicle.endpoint.mission_items import MissionPlans
 from sim_vehicle.endpoint.params import ParamTable
 
 logger = logging.getLogger(__name__)
@@ -117,6 +119,28 @@ class GuidedState:
     """GCS failsafe: 0 none, 1 short event on, 2 long event on."""
 
 
+@dataclass
+class NavState:
+    """Where the autopilot's own navigation (AUTO, RTL) stands, per vehicle."""
+
+    plan_id: int = -1
+    """The flight plan's opaque id the cached waypoints are of (-1: read it again)."""
+    points_m: list[tuple[float, float] | None] = field(default_factory=list)
+    """Each flight-plan item's (north, east) from home, m (None: not positional)."""
+    leg_start_m: tuple[float, float] | None = None
+    """Where the current leg starts (None: from where the vehicle is when it is flown)."""
+    loiter_centre_m: tuple[float, float] | None = None
+    """Centre of the circle being flown (a loiter item, the mission's end, home)."""
+    loiter_radius_m: float = 0.0
+    """Its radius, m (0: NAV_LOITER_RAD)."""
+    loiter_direction: int = 1
+    """+1 clockwise, -1 counter-clockwise."""
+    loiter_until_ms: int | None = None
+    """A timed loiter item ends then (None: not timed)."""
+    speed_mps: float = math.nan
+    """A mission's DO_CHANGE_SPEED (NaN: trim)."""
+
+
 @dataclass(frozen=True)
 class VehicleIdentity:
     """How one vehicle of the fleet presents itself on MAVLink."""
@@ -168,6 +192,14 @@ class VehicleEndpoint:
     """Frames were refused by signing since the last STATUSTEXT about it."""
     guided: GuidedState = field(default_factory=GuidedState)
     """ArduPlane-dialect state (unused in PX4's)."""
+    mission: MissionPlans = field(default_factory=MissionPlans)
+    """The stored flight plan, fence and rally points, the upload in progress."""
+    nav: NavState = field(default_factory=NavState)
+    """The autopilot's own navigation (AUTO, RTL)."""
+    battery: BatteryState = field(default_factory=BatteryState)
+    """The simulated battery."""
+    next_housekeeping_ms: int = 0
+    """When the battery and its failsafe are next updated (simulation time)."""
 
     @property
     def sysid(self) -> int:

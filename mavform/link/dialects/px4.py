@@ -26,6 +26,8 @@ _ROLES = {
     FlightMode.OFFBOARD: ModeRole.CONTROL,
     FlightMode.LOITER: ModeRole.HOLD,
     FlightMode.MANUAL: ModeRole.MANUAL,
+    FlightMode.MISSION: ModeRole.OTHER,
+    FlightMode.RTL: ModeRole.RETURN,
 }
 
 AUTO_RTL_MAIN_SUB = (4, 5)
