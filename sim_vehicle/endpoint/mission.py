@@ -167,6 +167,7 @@ class MissionProtocol:
         result = mavlink2.MAV_MISSION_ERROR if item is None else check_item(kind, item)
         if result != mavlink2.MAV_MISSION_ACCEPTED or item is None:
             ep.mission.upload = None
+            logger.info("vehicle %d: mission item %s refused (%d)", ep.sysid, item, result)
             ep.send_text(mavlink2.MAV_SEVERITY_WARNING, f"Mission item {seq} refused ({result})")
             self._ack(ep, msg, addr, result, kind)
             return

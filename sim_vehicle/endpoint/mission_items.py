@@ -67,7 +67,7 @@ GLOBAL_INT_FRAMES = frozenset(
         mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
     )
 )
-"""Frames whose x, y are degE7 integers."""
+"""Global frames with the ``_INT`` suffix (deprecated by MAVLink, still what most GCSs send)."""
 GLOBAL_FLOAT_FRAMES = frozenset(
     (
         mavlink2.MAV_FRAME_GLOBAL,
@@ -75,7 +75,9 @@ GLOBAL_FLOAT_FRAMES = frozenset(
         mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT,
     )
 )
-"""Frames whose x, y are degrees (the legacy MISSION_ITEM's floats)."""
+"""The same frames without the suffix (degrees in MISSION_ITEM, degE7 in MISSION_ITEM_INT)."""
+GLOBAL_FRAMES = GLOBAL_INT_FRAMES | GLOBAL_FLOAT_FRAMES
+"""Frames a positional item may be in."""
 
 
 @dataclass(frozen=True)
@@ -85,7 +87,7 @@ class MissionItem:
     command: int
     """MAV_CMD id."""
     frame: int
-    """MAV_FRAME of x, y, z (a ``*_INT`` global frame for positions)."""
+    """MAV_FRAME of x, y, z as sent (a global frame for positions; x, y degE7 in any)."""
     params: tuple[float, float, float, float]
     """param1..param4 as sent."""
     x: int
@@ -177,15 +179,15 @@ def check_item(mission_type: int, item: MissionItem) -> int:
     """The MAV_MISSION_RESULT of one uploaded item: ACCEPTED, or why it is refused.
 
     The command must be one of the type's (:data:`COMMANDS_BY_TYPE`,
-    else UNSUPPORTED); a positional item needs a global ``*_INT`` frame
-    (else UNSUPPORTED_FRAME) and a latitude and longitude on the globe
+    else UNSUPPORTED); a positional item needs a global frame, with or
+    without ``_INT`` (else UNSUPPORTED_FRAME) and a latitude and longitude on the globe
     (else INVALID_PARAM5_X / INVALID_PARAM6_Y).
     """
     if item.command not in COMMANDS_BY_TYPE.get(mission_type, frozenset()):
         return int(mavlink2.MAV_MISSION_UNSUPPORTED)
     if not item.positional:
         return int(mavlink2.MAV_MISSION_ACCEPTED)
-    if item.frame not in GLOBAL_INT_FRAMES:
+    if item.frame not in GLOBAL_FRAMES:
         return int(mavlink2.MAV_MISSION_UNSUPPORTED_FRAME)
     if not -900_000_000 <= item.x <= 900_000_000:
         return int(mavlink2.MAV_MISSION_INVALID_PARAM5_X)
@@ -195,20 +197,18 @@ def check_item(mission_type: int, item: MissionItem) -> int:
 
 
 def item_from_message(msg: Any) -> MissionItem:
-    """A MISSION_ITEM_INT (or legacy MISSION_ITEM, degrees as floats) as a stored item.
+    """A MISSION_ITEM_INT (or legacy MISSION_ITEM) as a stored item, its frame as sent.
 
-    A legacy item's global float frame becomes its ``*_INT`` twin, its
-    degrees degE7 (the specification asks both messages to be taken alike).
+    In MISSION_ITEM_INT x and y are degE7 whatever the global frame (MAVLink
+    now deprecates the ``*_INT`` frames, and MAVSDK 4 sends
+    MAV_FRAME_GLOBAL_RELATIVE_ALT in it); in the legacy MISSION_ITEM they are
+    degrees in any global frame and are stored as degE7 (the specification
+    asks both messages to be taken alike).
     """
     frame = int(msg.frame)
     x, y = msg.x, msg.y
     if msg.get_type() == "MISSION_ITEM":
-        if frame in GLOBAL_FLOAT_FRAMES:
-            frame = {
-                mavlink2.MAV_FRAME_GLOBAL: mavlink2.MAV_FRAME_GLOBAL_INT,
-                mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT: mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT: mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
-            }[frame]
+        if frame in GLOBAL_FRAMES:
             x, y = _deg_e7(float(x)), _deg_e7(float(y))
         else:
             x, y = _int_or_zero(float(x)), _int_or_zero(float(y))
