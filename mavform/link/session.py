@@ -380,7 +380,7 @@ class VehicleSession:
         ):
             # A mode the manager did not ask for (a GCS's RTL or LOITER, a mission's end,
             # a battery failsafe): reported; entering control has its own event.
-            self._event("mode_change", mode=self.mode.name, previous=previous.name)
+            self._event("mode_changed", mode=self.mode.name, previous=previous.name)
 
     def _on_ack(self, _now_s: float, _component: int, values: tuple[Any, ...]) -> None:
         command, result = values

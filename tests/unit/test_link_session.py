@@ -225,7 +225,9 @@ def test_link_lost_after_3_s_without_heartbeat_and_regained() -> None:
 
     session.receive_datagram(vehicle.heartbeat(True, FlightMode.LOITER), 5.0)
     assert session.link_ok and session.counters.regains == 1
-    assert events[-1]["event"] == "link_regained" and events[-1]["time_s"] == 5.0
+    # Regained; and the failsafe the vehicle took meanwhile is reported (issue 14).
+    assert [e["event"] for e in events if e["time_s"] == 5.0] == ["link_regained", "mode_changed"]
+    assert events[-1]["mode"] == "LOITER"
     session.update(5.05)
     session.flush()
     sent = commands(wire.take())
@@ -333,3 +335,21 @@ def test_leaving_offboard_while_flying_is_reported_and_undone() -> None:
     session.update(0.55)
     session.flush()
     assert commands(wire.take()) == [SET_MODE]
+
+
+def test_gcs_rtl_and_later_mode_changes_are_events() -> None:
+    """Issue 14: a GCS's RTL shows in the events (its name known), then each later change."""
+    session, wire, events = make_session()
+    vehicle = Vehicle()
+    fly_up(session, wire, vehicle)
+    session.receive_datagram(vehicle.heartbeat(True, FlightMode.OFFBOARD), 0.2)
+    assert [e["event"] for e in events] == ["offboard"]  # entering control: its own event
+    session.receive_datagram(vehicle.heartbeat(True, FlightMode.RTL), 0.5)
+    assert events[-1] == {"time_s": 0.5, "sysid": SYSID, "event": "left_offboard", "mode": "RTL"}
+    session.release()  # the router saw the GCS's command: the manager lets go
+    session.receive_datagram(vehicle.heartbeat(True, FlightMode.LOITER), 1.0)
+    assert events[-1]["event"] == "mode_changed"
+    assert (events[-1]["mode"], events[-1]["previous"]) == ("LOITER", "RTL")
+    session.receive_datagram(vehicle.heartbeat(True, FlightMode.LOITER), 2.0)
+    session.receive_datagram(vehicle.heartbeat(True, FlightMode.MISSION), 3.0)
+    assert [e.get("mode") for e in events[-2:]] == ["LOITER", "MISSION"]  # no repeats
