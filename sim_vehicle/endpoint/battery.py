@@ -20,7 +20,8 @@ The failsafe, per dialect, latched once per level:
   is low"; at the critical level a second text, "Battery 1 is critical".
 
 The pack is sampled every :attr:`BatteryConfig.update_ms` of simulation time
-(not every inner step: it costs one comparison a step). Pure.
+(not every inner step: the host looks at it with its other slow work, which
+costs one comparison a step). Pure.
 """
 
 from __future__ import annotations
@@ -106,6 +107,10 @@ class BatteryState:
     """Pack voltage at the last sample, V (NaN: not sampled yet)."""
     level: int = 0
     """Failsafe level reached: 0 none, 1 low, 2 critical (latched)."""
+    sampled_ms: int | None = None
+    """Simulation time of the last sample (None: never sampled)."""
+    next_ms: int = 0
+    """When the next sample is due."""
 
 
 def current_a(config: BatteryConfig, throttle_frac: float) -> float:
@@ -182,20 +187,25 @@ class BatteryMonitor:
         self.config = config
         self._autopilot = autopilot
         self._rtl = return_to_launch
+        self._linear: dict[int, bool] = {}
 
     def throttle_frac(self, i: int) -> float:
         """Vehicle i's throttle 0..1 (the linear airframe's from its perturbation from trim)."""
         fleet = self._host.fleet
-        if fleet.airframe_of(i) != "linear":
+        linear = self._linear.get(i)
+        if linear is None:
+            linear = self._linear[i] = fleet.airframe_of(i) == "linear"
+        if not linear:
             return float(fleet.throttle_norm[i])
         return 0.5 + 0.5 * float(fleet.actuator_rad[i][1]) / THROTTLE_PWM_LIMIT
 
     def update(self, ep: VehicleEndpoint, now_ms: int) -> None:
-        """Sample ``ep``'s pack (called when ``now_ms`` reaches ``ep.next_housekeeping_ms``)."""
-        cfg = self.config
-        dt_ms = cfg.update_ms if ep.next_housekeeping_ms else 0
-        ep.next_housekeeping_ms = now_ms + cfg.update_ms
-        state = ep.battery
+        """Sample ``ep``'s pack over the time since its last sample (the host calls it when
+        ``ep.battery.next_ms`` is reached), then act on the level reached."""
+        cfg, state = self.config, ep.battery
+        dt_ms = 0 if state.sampled_ms is None else now_ms - state.sampled_ms
+        state.sampled_ms = now_ms
+        state.next_ms = now_ms + cfg.update_ms
         step(cfg, state, self.throttle_frac(ep.index), dt_ms / 1000.0)
         level = level_of(cfg, state)
         while state.level < level:

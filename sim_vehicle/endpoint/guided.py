@@ -89,7 +89,8 @@ EMULATED_MODES = frozenset(
 CIRCLING_MODES = frozenset((PlaneMode.GUIDED, PlaneMode.LOITER, PlaneMode.RTL))
 """Modes that circle a centre (GUIDED's point, where LOITER began, home)."""
 NAVIGATED_MODES = CIRCLING_MODES | {PlaneMode.AUTO}
-"""Modes whose command follows the vehicle's position (navigated every inner step)."""
+"""Modes whose command follows the vehicle's position (the circling ones at every inner
+step, AUTO at the navigator's rate)."""
 FAILSAFE_CONTINUE_MODES = frozenset((PlaneMode.AUTO, PlaneMode.GUIDED, PlaneMode.LOITER))
 """Modes in which ArduPlane's default failsafe actions (0) change nothing."""
 GCS_FAILSAFE_TYPE = 3
@@ -158,7 +159,9 @@ class Guided:
             if ep.mode is PlaneMode.GUIDED:
                 self._start_circle(ep)
         self._check_gcs_failsafe(ep, now_ms)
-        if ep.mode in NAVIGATED_MODES:
+        if ep.mode in CIRCLING_MODES or (
+            ep.mode is PlaneMode.AUTO and self.navigator.due(ep, now_ms)
+        ):
             self.command_for_mode(ep)
 
     def _check_gcs_failsafe(self, ep: VehicleEndpoint, now_ms: int) -> None:

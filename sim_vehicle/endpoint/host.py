@@ -61,6 +61,10 @@ from sim_vehicle.endpoint.vehicle_endpoint import VehicleEndpoint, VehicleIdenti
 
 logger = logging.getLogger(__name__)
 
+HOUSEKEEPING_MS = 50
+"""How often (simulation time) a vehicle's slow work is looked at: the mission upload's
+retries and timeout, the battery's next sample. Between, a step costs one comparison."""
+
 
 class VehicleHost:
     """n simulated vehicles (one Fleet) and their MAVLink endpoints.
@@ -194,10 +198,12 @@ class VehicleHost:
         battery = self.battery
         for ep in self.endpoints:
             failures.run_timed(ep, now)
-            if ep.mission.upload is not None:
-                missions.check_timeouts(ep, now)
-            if now >= ep.next_housekeeping_ms:
-                battery.update(ep, now)
+            if now >= ep.next_housekeeping_ms:  # one comparison on most steps
+                ep.next_housekeeping_ms = now + HOUSEKEEPING_MS
+                if ep.mission.upload is not None:
+                    missions.check_timeouts(ep, now)
+                if now >= ep.battery.next_ms:
+                    battery.update(ep, now)
             offboard.check_setpoint_timeout(ep, now)
         self.fleet.step()
         self.time_ms = now + self.dt_ms
@@ -231,6 +237,7 @@ class VehicleHost:
         for ep in self.endpoints:
             ep.next_heartbeat_ms += shift
             ep.next_housekeeping_ms += shift
+            ep.battery.next_ms += shift
             ep.next_stream_ms = 0
             for stream in ep.streams.values():
                 stream.next_ms += shift

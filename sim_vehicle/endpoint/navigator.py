@@ -21,7 +21,8 @@ inner step while the vehicle is in AUTO (PX4's AUTO.MISSION, ArduPlane's AUTO):
   mission_state COMPLETE, still in AUTO.MISSION), ArduPlane switches to RTL
   ("Mission complete, changing mode to RTL", as its exit_mission_callback does).
 
-RTL (both dialects) circles home at NAV_LOITER_RAD with
+Both are navigated every :data:`NAV_PERIOD_MS` of simulation time. RTL
+(both dialects) circles home at NAV_LOITER_RAD with
 :func:`~sim_vehicle.dynamics.guidance.loiter_turn_rate_rps`: far from home that
 field points at it, so the one law flies home and loiters there. Pure.
 """
@@ -43,6 +44,10 @@ from sim_vehicle.endpoint.vehicle_endpoint import VehicleEndpoint
 
 MIN_ACCEPTANCE_M = 10.0
 """Acceptance radius of a waypoint at least this, m (a fixed-wing cannot hit 1 m)."""
+NAV_PERIOD_MS = 50
+"""AUTO and (PX4) RTL are navigated at 20 Hz of simulation time, not at every inner step:
+ArduPlane navigates at 10 Hz and steers at 50 Hz, and a fleet command costs a vehicle about
+30 us (tools/bench_gcs.py); the command holds between updates."""
 
 
 class Navigator:
@@ -92,8 +97,8 @@ class Navigator:
         lo = self.missions.flown_from()
         if first is not None and lo <= first < len(plans.items(mi.MISSION)):
             plans.current = first
-        if plans.state == mavlink2.MISSION_STATE_COMPLETE or plans.current < lo:
-            plans.current = lo
+        elif plans.state == mavlink2.MISSION_STATE_COMPLETE or plans.current < lo:
+            plans.current = lo  # a finished plan is flown again from its start
         plans.state = mavlink2.MISSION_STATE_ACTIVE
         nav.leg_start_m = None
         nav.loiter_centre_m = None
@@ -107,6 +112,15 @@ class Navigator:
         self.missions.send_current(ep)
 
     # ----------------------------------------------------------- per step
+
+    @staticmethod
+    def due(ep: VehicleEndpoint, now_ms: int) -> bool:
+        """Whether ``ep``'s navigation is due at ``now_ms`` (then the next is scheduled)."""
+        nav = ep.nav
+        if now_ms < nav.next_ms:
+            return False
+        nav.next_ms = now_ms + NAV_PERIOD_MS
+        return True
 
     def _speed(self, ep: VehicleEndpoint) -> float:
         lo, hi = ep.params.get("FW_AIRSPD_MIN"), ep.params.get("FW_AIRSPD_MAX")

@@ -139,6 +139,8 @@ class NavState:
     """A timed loiter item ends then (None: not timed)."""
     speed_mps: float = math.nan
     """A mission's DO_CHANGE_SPEED (NaN: trim)."""
+    next_ms: int = 0
+    """When the navigation is next updated (simulation time)."""
 
 
 @dataclass(frozen=True)
@@ -199,7 +201,7 @@ class VehicleEndpoint:
     battery: BatteryState = field(default_factory=BatteryState)
     """The simulated battery."""
     next_housekeeping_ms: int = 0
-    """When the battery and its failsafe are next updated (simulation time)."""
+    """When the slow work (upload timeouts, the battery's sample) is next looked at."""
 
     @property
     def sysid(self) -> int:

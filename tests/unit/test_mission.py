@@ -358,3 +358,21 @@ def test_gcs_streams_off_in_lockstep_on_in_real_time() -> None:
     names = ("GPS_RAW_INT", "BATTERY_STATUS", "EXTENDED_SYS_STATE", "MISSION_CURRENT")
     assert all(off.endpoints[0].streams[n].interval_ms == 0 for n in names)
     assert [on.endpoints[0].streams[n].interval_ms for n in names] == [500, 2000, 1000, 1000]
+
+
+def test_start_from_an_item_pause_and_set_current() -> None:
+    gcs = Gcs()
+    assert gcs.upload(PLAN) == m.MAV_MISSION_ACCEPTED
+    assert gcs.command(m.MAV_CMD_DO_SET_MISSION_CURRENT, 7) == m.MAV_RESULT_DENIED
+    assert gcs.command(m.MAV_CMD_MISSION_START, 2) == m.MAV_RESULT_ACCEPTED
+    assert gcs.ep.mission.current == 2
+    assert gcs.command(m.MAV_CMD_NAV_LOITER_UNLIM) == m.MAV_RESULT_ACCEPTED  # pause
+    assert gcs.ep.mission.state == m.MISSION_STATE_PAUSED
+    out = gcs.send(gcs.codec.mav.mission_set_current_encode(SYSID, 1, 1))
+    (current,) = _of(out, "MISSION_CURRENT")
+    assert current.seq == 1 and current.total == 3 and current.mission_mode == 2
+    assert gcs.command(m.MAV_CMD_DO_SET_MODE, CUSTOM, 4, 4) == m.MAV_RESULT_ACCEPTED
+    reached: list[int] = []
+    for t in range(1000, 90_001, 1000):
+        reached += [x.seq for x in _of(gcs.step(t), "MISSION_ITEM_REACHED")]
+    assert reached == [1, 2]  # resumed at the item set, not at the start
