@@ -61,8 +61,9 @@ def _plan(host: Any, ep: Any) -> None:
     )
     for seq, (n, e) in enumerate(corners):
         lat, lon, _ = frame.to_geodetic(n, e, 0.0)
+        x, y = round(float(lat) * 1e7), round(float(lon) * 1e7)
         item = m.MAVLink_mission_item_int_message(
-            ep.sysid, 1, seq, 6, 16, 0, 1, 0, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), 50.0, 0
+            ep.sysid, 1, seq, 6, 16, 0, 1, 0, 0, 0, 0, x, y, 50.0, 0
         )
         host.handle_datagram(gcs.encode(item), addr, ep.index)
     cmd = m.MAVLink_command_long_message(

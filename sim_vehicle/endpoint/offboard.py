@@ -132,8 +132,11 @@ class Offboard:
 
     def check_setpoint_timeout(self, ep: VehicleEndpoint, now_ms: int) -> None:
         """OFFBOARD without a setpoint for COM_OF_LOSS_T: failsafe to LOITER; AUTO navigation."""
-        if ep.mode is not FlightMode.OFFBOARD:
-            if ep.mode in NAVIGATED_MODES and self.navigator.due(ep, now_ms):
+        mode = ep.mode
+        if mode is not FlightMode.OFFBOARD:
+            # Identity tests: an Enum's hash is Python code, and this runs every inner step.
+            navigated = mode is FlightMode.MISSION or mode is FlightMode.RTL
+            if navigated and self.navigator.due(ep, now_ms):
                 self.command_for_mode(ep)
             return
         last = ep.setpoint.time_ms if ep.setpoint is not None else -(10**12)
