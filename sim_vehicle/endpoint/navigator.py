@@ -44,6 +44,8 @@ from sim_vehicle.endpoint.vehicle_endpoint import VehicleEndpoint
 
 MIN_ACCEPTANCE_M = 10.0
 """Acceptance radius of a waypoint at least this, m (a fixed-wing cannot hit 1 m)."""
+MIN_LOITER_RADIUS_M = 10.0
+"""A loiter item's radius at least this, m (NAV_LOITER_RAD's lower bound)."""
 NAV_PERIOD_MS = 50
 """AUTO and (PX4) RTL are navigated at 20 Hz of simulation time, not at every inner step:
 ArduPlane navigates at 10 Hz and steers at 50 Hz, and a fleet command costs a vehicle about
@@ -170,8 +172,8 @@ class Navigator:
                 return self._finished(ep, points)
             item, seq = items[plans.current], plans.current
             if item.command == mi.DO_CHANGE_SPEED:
-                if item.params[1] > 0.0:
-                    nav.speed_mps = item.params[1]
+                if _param(item, 1) > 0.0:
+                    nav.speed_mps = min(_param(item, 1), 1e3)
                 self._advance(ep, seq, reached=False)
                 continue
             if item.command == mi.NAV_RETURN_TO_LAUNCH:
@@ -195,7 +197,7 @@ class Navigator:
             start = nav.leg_start_m if nav.leg_start_m is not None else (north, east)
             nav.leg_start_m = start
             acceptance = (
-                max(item.params[1], MIN_ACCEPTANCE_M)
+                max(_param(item, 1), MIN_ACCEPTANCE_M)
                 if item.command == (mi.NAV_WAYPOINT)
                 else MIN_ACCEPTANCE_M
             )
@@ -217,16 +219,16 @@ class Navigator:
     ) -> None:
         nav = ep.nav
         nav.loiter_centre_m = point
-        radius = item.params[2] if item.command != mi.NAV_LAND else 0.0
-        nav.loiter_radius_m = abs(radius) if math.isfinite(radius) else 0.0
+        radius = min(max(_param(item, 2), -1e5), 1e5) if item.command != mi.NAV_LAND else 0.0
+        nav.loiter_radius_m = max(abs(radius), MIN_LOITER_RADIUS_M) if radius else 0.0
         nav.loiter_direction = -1 if radius < 0.0 else 1
         now = self._host.time_ms
         if item.command == mi.NAV_LOITER_TIME:
-            nav.loiter_until_ms = now + round(max(item.params[0], 0.0) * 1000.0)
+            nav.loiter_until_ms = now + round(min(max(_param(item, 0), 0.0), 1e7) * 1000.0)
         elif item.command == mi.NAV_LOITER_TURNS:
             r = nav.loiter_radius_m or ep.params.get("NAV_LOITER_RAD")
             lap_s = math.tau * r / self._speed(ep)
-            nav.loiter_until_ms = now + round(max(item.params[0], 0.0) * lap_s * 1000.0)
+            nav.loiter_until_ms = now + round(min(max(_param(item, 0), 0.0), 1e5) * lap_s * 1000.0)
         else:
             nav.loiter_until_ms = None  # unlimited (and LAND: no ground to land on)
 
@@ -259,6 +261,12 @@ class Navigator:
             nav.loiter_centre_m, nav.loiter_radius_m, nav.loiter_direction = last, 0.0, 1
             nav.loiter_until_ms = None
         return self._circle(ep, self._speed(ep))
+
+
+def _param(item: mi.MissionItem, k: int) -> float:
+    """param k+1 of ``item``; 0 when it is not a finite number (MAVLink's NaN = unset)."""
+    value = item.params[k]
+    return value if math.isfinite(value) else 0.0
 
 
 def _reached_fields(seq: int) -> tuple[type, tuple[int]]:

@@ -376,3 +376,23 @@ def test_start_from_an_item_pause_and_set_current() -> None:
     for t in range(1000, 90_001, 1000):
         reached += [x.seq for x in _of(gcs.step(t), "MISSION_ITEM_REACHED")]
     assert reached == [1, 2]  # resumed at the item set, not at the start
+
+
+def test_unset_and_absurd_item_parameters_are_flown_safely() -> None:
+    """NaN is MAVLink's "unset" (MAVSDK sends it); inf and huge values must not stop a step."""
+    gcs = Gcs()
+    nan, inf = math.nan, math.inf
+    items = []
+    for command, params in (
+        (m.MAV_CMD_DO_CHANGE_SPEED, (nan, inf, nan, nan)),
+        (m.MAV_CMD_NAV_WAYPOINT, (nan, nan, nan, nan)),
+        (m.MAV_CMD_NAV_LOITER_TIME, (nan, 0.0, 1e-300, nan)),
+        (m.MAV_CMD_NAV_LOITER_TURNS, (inf, 0.0, -inf, 0.0)),
+    ):
+        w = waypoint(100.0 * (len(items) + 1), 0.0, command)
+        items.append(MissionItem(command, w.frame, params, w.x, w.y, nan))
+    assert gcs.upload(items) == m.MAV_MISSION_ACCEPTED
+    assert gcs.command(m.MAV_CMD_MISSION_START) == m.MAV_RESULT_ACCEPTED
+    gcs.step(60_000)
+    assert all(math.isfinite(v) for v in (*_position(gcs), float(gcs.fleet.airspeed_mps[0])))
+    assert float(gcs.fleet.airspeed_mps[0]) <= 20.0 + 0.5  # inf clamped to FW_AIRSPD_MAX
