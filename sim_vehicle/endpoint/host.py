@@ -114,14 +114,21 @@ class VehicleHost:
         self.streams = Streams(self, self.endpoints)
         self.missions = MissionProtocol(self, autopilot)
         self.streams.mission_current = self.missions.current_fields
-        guided = Guided(self, self.missions) if autopilot == "ardupilot" else None
-        offboard = Offboard(self, self.missions) if guided is None else None
-        self.offboard: FlightControl = guided if guided is not None else offboard  # type: ignore[assignment]
+        guided: Guided | None = None
+        offboard: Offboard | None = None
+        flight: FlightControl
+        if autopilot == "ardupilot":
+            flight = guided = Guided(self, self.missions)
+            rtl = guided.return_to_launch
+        else:
+            flight = offboard = Offboard(self, self.missions)
+            rtl = offboard.return_to_launch
+        self.offboard = flight
         """The flight-control service of the dialect (PX4's Offboard, ArduPlane's Guided)."""
         battery_config = battery if battery is not None else BatteryConfig()
         self.streams.battery_config = battery_config
-        rtl = guided.return_to_launch if guided is not None else offboard.return_to_launch  # type: ignore[union-attr]
         self.battery = BatteryMonitor(self, self.endpoints, battery_config, autopilot, rtl)
+        """The simulated packs and the dialect's low-battery failsafe."""
         self.failures = FailureInjection(self, self.endpoints)
         self.param_protocol = ParamProtocol(
             self,

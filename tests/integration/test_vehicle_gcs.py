@@ -127,10 +127,18 @@ def protocol_version_frames(client: MavClient, timeout_s: float) -> list[tuple[i
     return found
 
 
-def test_gcs_startup_gets_every_answer(client: MavClient) -> None:
-    """The table of issue 14, row by row."""
+def _in_mode(autopilot: str, name: str):  # type: ignore[no-untyped-def]
+    """A HEARTBEAT condition: the vehicle reports mode ``name`` in its dialect."""
+    if autopilot == "px4":
+        return lambda x: FlightMode.from_custom_mode(x.custom_mode) is FlightMode[name]
+    return lambda x: x.custom_mode == int(PlaneMode[name])
+
+
+def startup_answers(client: MavClient, autopilot: str) -> None:
+    """The table of issue 14, row by row, as QGroundControl asks at connect."""
     hb = client.wait_for("HEARTBEAT", TIMEOUT_S)
-    assert hb.autopilot == m.MAV_AUTOPILOT_PX4
+    expected = m.MAV_AUTOPILOT_PX4 if autopilot == "px4" else m.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert hb.autopilot == expected
     ack = client.command(m.MAV_CMD_REQUEST_MESSAGE, m.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     assert ack.result == m.MAV_RESULT_ACCEPTED
     version = client.wait_for("AUTOPILOT_VERSION", TIMEOUT_S)
@@ -139,7 +147,8 @@ def test_gcs_startup_gets_every_answer(client: MavClient) -> None:
     for kind in TYPES:  # QGroundControl asks for all three at connect
         client.send(client.mav.mission_request_list_encode(SYSID, 1, kind))
         count = client.wait_for("MISSION_COUNT", TIMEOUT_S, lambda x, k=kind: x.mission_type == k)
-        assert count.count == 0 and count.target_system == 255
+        home_item = autopilot == "ardupilot" and kind == m.MAV_MISSION_TYPE_MISSION
+        assert count.count == (1 if home_item else 0) and count.target_system == 255
     client.send(client.mav.timesync_encode(0, 123_456_789))
     sync = client.wait_for("TIMESYNC", TIMEOUT_S)
     assert sync.ts1 == 123_456_789 and sync.tc1 > 0  # our simulation time, ns
@@ -166,19 +175,25 @@ def test_gcs_startup_gets_every_answer(client: MavClient) -> None:
     assert current.mission_state == m.MISSION_STATE_NO_MISSION
     ack = client.command(m.MAV_CMD_NAV_RETURN_TO_LAUNCH)  # the RTL button
     assert ack.result == m.MAV_RESULT_ACCEPTED
-    rtl = client.wait_for(
-        "HEARTBEAT",
-        TIMEOUT_S,
-        lambda x: FlightMode.from_custom_mode(x.custom_mode) is FlightMode.RTL,
-    )
-    assert rtl.base_mode & m.MAV_MODE_FLAG_AUTO_ENABLED
+    client.wait_for("HEARTBEAT", TIMEOUT_S, _in_mode(autopilot, "RTL"))
     ack = client.command(m.MAV_CMD_NAV_LOITER_UNLIM)
     assert ack.result == m.MAV_RESULT_ACCEPTED
-    client.wait_for(
-        "HEARTBEAT",
-        TIMEOUT_S,
-        lambda x: FlightMode.from_custom_mode(x.custom_mode) is FlightMode.LOITER,
-    )
+    client.wait_for("HEARTBEAT", TIMEOUT_S, _in_mode(autopilot, "LOITER"))
+
+
+def test_gcs_startup_gets_every_answer(client: MavClient) -> None:
+    startup_answers(client, "px4")
+
+
+def test_gcs_startup_gets_every_answer_from_arduplane() -> None:
+    vp = start_sim_vehicle("--sysid", str(SYSID), "--autopilot", "ardupilot")
+    client = MavClient(vp.address)
+    try:
+        client.heartbeat()
+        startup_answers(client, "ardupilot")
+    finally:
+        client.close()
+        vp.stop()
 
 
 def test_upload_download_clear_all_three_types_with_a_lost_request(client: MavClient) -> None:
@@ -253,7 +268,8 @@ def test_auto_flies_the_plan_in_order_then_loiters_at_its_end() -> None:
         assert modes[-1] is FlightMode.MISSION
         late = [p for p in _positions(client.step_to(180.0, tick_ms=200)) if p[0] >= 150_000]
         distances = [math.hypot(n, e - 300.0) for _t, n, e in late]
-        assert distances and all(80.0 < d < 120.0 for d in distances)  # measured 97..103 m
+        # measured 99.98..100.00 m (the same lockstep flight as tests/unit/test_mission.py)
+        assert distances and all(95.0 < d < 105.0 for d in distances)
     finally:
         client.close()
         vp.stop()
@@ -277,7 +293,7 @@ def test_ardupilot_auto_then_rtl_home() -> None:
         modes = [x.custom_mode for x in msgs if x.get_type() == "HEARTBEAT"]
         assert modes[-1] == PlaneMode.RTL
         late = [p for p in _positions(client.step_to(220.0, tick_ms=200)) if p[0] >= 200_000]
-        assert late and all(70.0 < math.hypot(n, e) < 130.0 for _t, n, e in late)
+        assert late and all(95.0 < math.hypot(n, e) < 105.0 for _t, n, e in late)  # 100.0 m
     finally:
         client.close()
         vp.stop()
@@ -288,7 +304,7 @@ def test_rtl_from_afar_flies_home_and_loiters() -> None:
     try:
         assert client.command(m.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == m.MAV_RESULT_ACCEPTED
         late = [p for p in _positions(client.step_to(140.0, tick_ms=200)) if p[0] >= 100_000]
-        assert late and all(80.0 < math.hypot(n, e) < 120.0 for _t, n, e in late)
+        assert late and all(95.0 < math.hypot(n, e) < 105.0 for _t, n, e in late)  # 100.0 m
     finally:
         client.close()
         vp.stop()

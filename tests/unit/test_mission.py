@@ -5,12 +5,13 @@ stepped in simulation time (both dialects): upload with retries, out-of-order
 items, refusals and the protocol timeout; download and clear of the three
 plan types; AUTO flying a plan's waypoints in order and loitering at its end
 (PX4) or returning home (ArduPlane); RTL; the battery draining with throttle
-and its failsafe; the navigation laws.
+and its failsafe (and its config errors); the navigation laws.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import common as m
@@ -18,6 +19,7 @@ from pymavlink.dialects.v20 import common as m
 from mavlayer.codec import MavlinkCodec, MAVLinkMessage
 from mavlayer.geodesy import LocalFrame
 from mavlayer.modes import FlightMode, PlaneMode
+from sim_vehicle import cli
 from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
 from sim_vehicle.dynamics.guidance import leg_passed, line_turn_rate_rps
 from sim_vehicle.endpoint import battery
@@ -243,7 +245,7 @@ def test_px4_auto_flies_the_waypoints_in_order_then_loiters_at_the_last() -> Non
         gcs.step(t)
         n, e = _position(gcs)
         distances.append(math.hypot(n - 0.0, e - 300.0))
-    assert all(80.0 < d < 120.0 for d in distances), distances  # measured 97..103 m
+    assert all(95.0 < d < 105.0 for d in distances), distances  # measured 99.98..100.00 m
 
 
 def test_ardupilot_auto_ends_in_rtl_and_circles_home() -> None:
@@ -264,7 +266,7 @@ def test_ardupilot_auto_ends_in_rtl_and_circles_home() -> None:
     assert gcs.ep.mode is PlaneMode.RTL
     for t in range(121_000, 200_001, 1000):
         gcs.step(t)
-    assert 70.0 < math.hypot(*_position(gcs)) < 130.0
+    assert 95.0 < math.hypot(*_position(gcs)) < 105.0  # measured 100.0 m (100.5 m joining)
 
 
 def test_px4_rtl_and_loiter_commands_fly_home_and_circle() -> None:
@@ -273,11 +275,13 @@ def test_px4_rtl_and_loiter_commands_fly_home_and_circle() -> None:
     assert gcs.ep.mode is FlightMode.RTL
     hb = _of(gcs.step(100), "HEARTBEAT")
     assert FlightMode.from_custom_mode(hb[-1].custom_mode) is FlightMode.RTL
+    assert hb[-1].base_mode & m.MAV_MODE_FLAG_AUTO_ENABLED  # QGroundControl shows "Return"
     distances = []
     for t in range(1000, 200_001, 1000):
         gcs.step(t)
         distances.append(math.hypot(*_position(gcs)))
-    assert distances[0] > 700.0 and all(80.0 < d < 120.0 for d in distances[-60:])
+    # measured 100.00..100.0004 m over the last minute
+    assert distances[0] > 700.0 and all(95.0 < d < 105.0 for d in distances[-60:])
     assert gcs.command(m.MAV_CMD_NAV_LOITER_UNLIM) == m.MAV_RESULT_ACCEPTED
     assert gcs.ep.mode is FlightMode.LOITER
 
@@ -396,3 +400,22 @@ def test_unset_and_absurd_item_parameters_are_flown_safely() -> None:
     gcs.step(60_000)
     assert all(math.isfinite(v) for v in (*_position(gcs), float(gcs.fleet.airspeed_mps[0])))
     assert float(gcs.fleet.airspeed_mps[0]) <= 20.0 + 0.5  # inf clamped to FW_AIRSPD_MAX
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[battery]\ncapacity_mah = -5\n", "capacity, cell voltages"),
+        ("[battery]\ncells = 2.5\n", "battery.cells has the wrong type"),
+        ("[battery]\nvolts = 12\n", "unknown key volts"),
+        ("[battery]\nlow_remaining = 0.05\ncritical_remaining = 0.1\n", "critical_remaining"),
+    ],
+)
+def test_battery_config_errors_are_one_line_and_exit_2(
+    text: str, message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = tmp_path / "vehicle.toml"
+    config.write_text(text, encoding="utf-8")
+    assert cli.main(["--sysid", "1", "--config", str(config)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("sim-vehicle: error: ") and message in err
