@@ -121,6 +121,10 @@ _COMMANDS = (
     mavlink2.MAV_CMD_DO_CHANGE_SPEED,
     mavlink2.MAV_CMD_NAV_LOITER_UNLIM,
     mavlink2.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN,
+    mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    mavlink2.MAV_CMD_MISSION_START,
+    mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT,
+    mavlink2.MAV_CMD_REQUEST_PROTOCOL_VERSION,
 )
 
 
@@ -267,6 +271,68 @@ def t_adsb(v: Values, p: Profile) -> mavlink2.MAVLink_message:
     )
 
 
+_MISSION_TYPES = (0, 1, 2, 0, 255, 7)
+"""Mission, fence, rally (the mission twice), ALL, and a type that does not exist."""
+_MISSION_COMMANDS = (16, 16, 17, 18, 19, 20, 21, 22, 178, 177, 5001, 5100, 0, 65535)
+"""Flight-plan, fence and rally items, DO_JUMP (refused) and nonsense."""
+
+
+def t_mission_count(v: Values, p: Profile) -> mavlink2.MAVLink_message:
+    """MISSION_COUNT: small, zero, just over and far over the vehicle's 500 items."""
+    system, component = _target(v, p)
+    count = int(v.pick((1, 2, 3, 0, 500, 501, 65535, v.i("H"))))
+    return mavlink2.MAVLink_mission_count_message(
+        system, component, count, int(v.pick(_MISSION_TYPES))
+    )
+
+
+def t_mission_item(v: Values, p: Profile) -> mavlink2.MAVLink_message:
+    """MISSION_ITEM_INT with any seq, frame, command, NaN/inf params and off-globe positions."""
+    system, component = _target(v, p)
+    bad = (math.nan, math.inf, -math.inf, 1e30, -1.0, 0.0)
+    params = [float(v.pick((*bad, v.f(100.0)))) for _ in range(4)]
+    lat = int(v.pick((473_977_420, 900_000_001, -(2**31), 0, v.i("i"))))
+    lon = int(v.pick((85_455_940, 1_800_000_001, 2**31 - 1, 0, v.i("i"))))
+    return mavlink2.MAVLink_mission_item_int_message(
+        system,
+        component,
+        int(v.pick((0, 1, 2, 3, 499, v.i("H")))),
+        int(v.pick((6, 3, 5, 0, 1, 2, 255))),
+        int(v.pick(_MISSION_COMMANDS)),
+        v.i("B", (0, 2)),
+        v.i("B", (0, 2)),
+        *params,
+        lat,
+        lon,
+        float(v.pick((50.0, math.nan, math.inf, -1e9))),
+        int(v.pick(_MISSION_TYPES)),
+    )
+
+
+def t_mission_request(v: Values, p: Profile) -> mavlink2.MAVLink_message:
+    """MISSION_REQUEST_INT / REQUEST_LIST / CLEAR_ALL / SET_CURRENT / ACK, any seq and type."""
+    system, component = _target(v, p)
+    kind = int(v.pick(_MISSION_TYPES))
+    seq = int(v.pick((0, 1, 2, 65535, v.i("H"))))
+    which = int(v.i("B", (0, 4)))
+    if which == 0:
+        return mavlink2.MAVLink_mission_request_int_message(system, component, seq, kind)
+    if which == 1:
+        return mavlink2.MAVLink_mission_request_list_message(system, component, kind)
+    if which == 2:
+        return mavlink2.MAVLink_mission_clear_all_message(system, component, kind)
+    if which == 3:
+        return mavlink2.MAVLink_mission_set_current_message(system, component, seq)
+    return mavlink2.MAVLink_mission_ack_message(system, component, v.i("B", (0, 20)), kind)
+
+
+def t_timesync(v: Values, p: Profile) -> mavlink2.MAVLink_message:
+    """TIMESYNC requests and replies with any timestamps."""
+    return mavlink2.MAVLink_timesync_message(
+        int(v.pick((0, 0, 1, 2**63 - 1, -(2**63)))), int(v.pick((0, 1, 2**63 - 1, -(2**63))))
+    )
+
+
 TEMPLATES: dict[str, TemplateFn] = {
     "heartbeat": t_heartbeat,
     "setpoint": t_setpoint,
@@ -284,6 +350,10 @@ TEMPLATES: dict[str, TemplateFn] = {
     "vfr_hud": t_vfr_hud,
     "command_ack": t_command_ack,
     "adsb": t_adsb,
+    "mission_count": t_mission_count,
+    "mission_item": t_mission_item,
+    "mission_request": t_mission_request,
+    "timesync": t_timesync,
 }
 
 VEHICLE_TEMPLATES = (
@@ -301,6 +371,11 @@ VEHICLE_TEMPLATES = (
     "system_time",
     "set_mode",
     "adsb",
+    "mission_count",
+    "mission_item",
+    "mission_item",
+    "mission_request",
+    "timesync",
 )
 MANAGER_TEMPLATES = (
     "heartbeat",
