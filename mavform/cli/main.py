@@ -25,6 +25,7 @@ from typing import Any
 from mavform import __version__
 from mavform.cli import campaign as campaign_cli
 from mavform.cli import supervision as supervision_cli
+from mavform.cli import web as web_cli
 from mavform.running.options import RunOptions
 from mavlayer.errors import MavformError
 from mavlayer.profile import AUTOPILOT_DIALECTS
@@ -265,6 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     campaign_cli.add_subcommand(sub)
     supervision_cli.add_subcommands(sub)
+    web_cli.add_subcommand(sub)
     return parser
 
 
