@@ -61,7 +61,9 @@ def add_subcommand(subparsers: Any) -> None:
         metavar="SCENARIO",
         help="with --replay: the scenario the run flew (default: the one metrics.json names)",
     )
-    p.add_argument("--push-hz", type=float, default=10.0, help="most frames per second (10)")
+    p.add_argument(
+        "--push-hz", type=float, default=20.0, help="most frames per second (default 20)"
+    )
     p.set_defaults(func=run)
 
 

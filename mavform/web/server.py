@@ -105,10 +105,11 @@ def parse_listen(text: str, allow_remote: bool = False) -> ListenAddress:
 class WebOptions:
     """How the server runs."""
 
-    push_hz: float = 10.0
-    """Most frames per second pushed to a page."""
-    coalesce_s: float = 0.02
-    """After data that does not end a manager tick, wait this long for more before a push, s."""
+    push_hz: float = 20.0
+    """Most frames per second pushed to a page (the manager publishes 10 ticks a second)."""
+    wait_tick_s: float = 0.1
+    """After data that does not end a manager tick, wait this long for the tick's end
+    (its formation) before a push, s: one frame per tick, whole."""
     key: bytes | None = None
     """The manager's command key (``--key-file``); None: the page is read-only."""
     token: str = ""
@@ -135,10 +136,15 @@ def new_token() -> str:
 class LiveFeed:
     """A fleet's bus payloads folded into a :class:`FleetMap` (zenoh's thread in, locked).
 
-    Subscribes to ``mavform/<fleet>/{vehicle/*/state,formation,events}``;
-    a thread asks each new fleet's ``config`` (obstacles, d_min, d_max) until
-    it answers. ``wake(urgent)`` is called from zenoh's thread after data
-    (urgent: a tick ended), at most once until :meth:`frame` is called again.
+    Subscribes to ``mavform/<fleet>/{vehicle/*/state,formation,events}``.
+    Zenoh's thread only keeps the newest bytes of each key (every event,
+    though): decoding and folding wait for :meth:`absorb`, so a server short
+    of CPU skips samples instead of queueing them (no growing latency), and
+    a tick costs one decode per vehicle however many samples came. A thread
+    asks each new fleet's ``config`` (obstacles, d_min, d_max) until it
+    answers. ``wake(urgent)`` is called from zenoh's thread after data
+    (urgent: a formation, the end of a manager tick), at most once until
+    :meth:`absorb` runs, and for every formation.
     """
 
     def __init__(
@@ -154,7 +160,11 @@ class LiveFeed:
         self.map = FleetMap(options)
         self.rejected = 0
         """Samples that were not valid payloads."""
+        self.received = 0
+        """Samples received (decoded or skipped for a newer one)."""
         self._lock = threading.Lock()
+        self._latest: dict[str, bytes] = {}
+        self._events: list[tuple[str, bytes]] = []
         self._wake: Callable[[bool], None] | None = None
         self._woken = False
         self._stop = threading.Event()
@@ -173,14 +183,15 @@ class LiveFeed:
         self._thread.start()
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        try:
-            obj = decode_payload(sample.payload.to_bytes())
-        except BusSchemaError:
-            with self._lock:
-                self.rejected += 1
-            return
+        key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        urgent = key.endswith("/formation")
         with self._lock:
-            urgent = self.map.ingest(str(sample.key_expr), obj)
+            self.received += 1
+            if key.endswith("/events"):
+                self._events.append((key, data))
+            else:
+                self._latest[key] = data
             notify = not self._woken or urgent
             self._woken = True
         if notify and self._wake is not None:
@@ -202,6 +213,24 @@ class LiveFeed:
                     if self._wake is not None:
                         self._wake(True)
 
+    def absorb(self) -> None:
+        """Decode and fold what came since the last call (re-arms ``wake``)."""
+        with self._lock:
+            latest, self._latest = self._latest, {}
+            events, self._events = self._events, []
+            self._woken = False
+            # States first, then the formation that ends their tick, then events.
+            for key, data in sorted(latest.items(), key=lambda kv: kv[0].endswith("/formation")):
+                self._fold(key, data)
+            for key, data in events:
+                self._fold(key, data)
+
+    def _fold(self, key: str, data: bytes) -> None:
+        try:
+            self.map.ingest(key, decode_payload(data))
+        except BusSchemaError:
+            self.rejected += 1
+
     @property
     def version(self) -> int:
         """The map's change counter."""
@@ -209,10 +238,11 @@ class LiveFeed:
             return self.map.version
 
     def frame(self, full: bool) -> str:
-        """The current frame as JSON text (re-arms :meth:`start`'s ``wake``)."""
+        """The current frame as JSON text, after :meth:`absorb`."""
+        self.absorb()
         with self._lock:
-            self._woken = False
-            frame = self.map.frame(full=full, extra={"rejected": self.rejected})
+            extra = {"rejected": self.rejected, "samples": self.received}
+            frame = self.map.frame(full=full, extra=extra)
         return json.dumps(frame, separators=(",", ":"), allow_nan=False)
 
     def close(self) -> None:
@@ -255,7 +285,7 @@ class Broadcaster:
         self.pushed = 0
         """Frames built and offered to the pages."""
         self._wake = asyncio.Event()
-        self._urgent = False
+        self._tick_end = asyncio.Event()
         self._loop: asyncio.AbstractEventLoop | None = None
 
     def wake_threadsafe(self, urgent: bool) -> None:
@@ -265,27 +295,33 @@ class Broadcaster:
             loop.call_soon_threadsafe(self._set, urgent)
 
     def _set(self, urgent: bool) -> None:
-        self._urgent = self._urgent or urgent
+        if urgent:
+            self._tick_end.set()
         self._wake.set()
 
     async def run(self) -> None:
-        """Build one frame per wake-up (shared by every page), at most ``push_hz``."""
+        """Build one frame per manager tick (shared by every page), at most ``push_hz``.
+
+        The frame is built on a worker thread so that the pages' sockets are
+        served meanwhile.
+        """
         self._loop = asyncio.get_running_loop()
         self.feed.start(self.wake_threadsafe)
         period_s = 1.0 / self.options.push_hz
         while True:
             await self._wake.wait()
-            if not self._urgent:
-                await asyncio.sleep(self.options.coalesce_s)  # the rest of the tick
+            if not self._tick_end.is_set():  # states of a tick: wait for its formation
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._tick_end.wait(), self.options.wait_tick_s)
             self._wake.clear()
-            self._urgent = False
+            self._tick_end.clear()
             if self.clients:
-                frame = self.feed.frame(full=False)
+                frame = await asyncio.to_thread(self.feed.frame, False)  # re-arms the wake-up
                 self.pushed += 1
                 for c in list(self.clients):
                     c.offer(frame)
-            else:
-                self.feed.frame(full=False)  # re-arm the wake-up
+            else:  # nobody looks: fold the data (trails, events) but build no frame
+                await asyncio.to_thread(self.feed.absorb)
             await asyncio.sleep(period_s)
 
 

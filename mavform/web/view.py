@@ -101,10 +101,12 @@ class FleetConfigView:
 
 
 def _float(value: Any) -> float | None:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        return None
-    f = float(value)
-    return f if math.isfinite(f) else None
+    # type() is: bool is no number here, and this runs ~40 times per vehicle and frame.
+    if type(value) is float:
+        return value if value - value == 0.0 else None  # NaN and infinities give NaN
+    if type(value) is int:
+        return float(value)
+    return None
 
 
 def _int(value: Any) -> int | None:
@@ -122,6 +124,8 @@ def _dict(value: Any) -> dict[str, Any]:
 
 
 def _r(value: Any, digits: int = 2) -> float | None:
+    if type(value) is float and value - value == 0.0:
+        return round(value, digits)
     f = _float(value)
     return None if f is None else round(f, digits)
 
@@ -528,8 +532,8 @@ class FleetMap:
         """Fleets seen on the bus whose ``config`` is still unknown."""
         return [f for f in self.fleets if f not in self.configs]
 
-    def ingest(self, key: str, payload: Mapping[str, Any]) -> bool:
-        """Take one decoded payload from ``key`` (``mavform/<fleet>/...``).
+    def ingest(self, key: str, payload: dict[str, Any]) -> bool:
+        """Take one decoded payload from ``key`` (``mavform/<fleet>/...``); it is kept, not copied.
 
         Returns True when it ends a manager tick (a formation: the states of
         the tick came before it), so a server can push at once.
@@ -545,11 +549,11 @@ class FleetMap:
             if sid is None:
                 self.ignored += 1
                 return False
-            self.states.setdefault(fleet, {})[sid] = dict(payload)
+            self.states.setdefault(fleet, {})[sid] = payload
             self._trail(fleet, sid, payload)
             tick_end = False
         elif kind == "formation" and schema == "mavform.formation/1":
-            self.formations[fleet] = dict(payload)
+            self.formations[fleet] = payload
             tick_end = True
         elif kind == "events" and schema == "mavform.event/1":
             self._seq += 1

@@ -14,7 +14,7 @@
     cpa: $("layer-cpa"), obstacles: $("layer-obstacles"), vehicles: $("layer-vehicles"),
   };
   const stats = { frames: 0, renders: 0, rafTicks: 0, lastRenderMs: 0, renderMsTotal: 0,
-                  bytes: 0, lastT: null, lastFrameWall: 0, errors: 0 };
+                  bytes: 0, lastT: null, lastFrameWall: 0, errors: 0, renderSamples: [] };
   window.mavformStats = stats;
   const state = {
     info: null, mode: null, frame: null, pending: null, selected: null, follow: true,
@@ -203,7 +203,8 @@
         if (!v.link_ok) cls.push("lost");
         if (v.stale) cls.push("stale");
         if (state.selected === key) cls.push("selected");
-        ve.root.setAttribute("class", cls.join(" "));
+        const clsText = cls.join(" ");
+        if (ve.cls !== clsText) { ve.root.setAttribute("class", clsText); ve.cls = clsText; }
         ve.root.dataset.north = v.north_m; ve.root.dataset.east = v.east_m;
         if (v.slot && v.slot.north_m !== undefined) {
           const se = ensure(els.slots, key, () => {
@@ -232,13 +233,31 @@
       }
     }
     for (const m of Object.values(els)) sweep(m);
-    renderPanel(frame);
+    $("sim-time").textContent = fmt(frame.t_s, 2);
+    schedulePanel(force);
     const dt = performance.now() - t0;
     stats.renders += 1; stats.lastRenderMs = dt; stats.renderMsTotal += dt;
+    stats.renderSamples.push(dt);
+    if (stats.renderSamples.length > 2000) stats.renderSamples.shift();
+  }
+
+  // The side panel (tables, log) is redrawn at most 4 times a second, always with the
+  // newest frame: the map is what must keep up with 250 vehicles at 10 Hz.
+  const PANEL_PERIOD_MS = 250;
+  let panelDue = 0, panelTimer = null;
+  function schedulePanel(force) {
+    const now = performance.now();
+    if (force || now >= panelDue) {
+      if (panelTimer) { clearTimeout(panelTimer); panelTimer = null; }
+      renderPanel(state.frame); panelDue = now + PANEL_PERIOD_MS;
+    } else if (!panelTimer) {
+      panelTimer = setTimeout(() => {
+        panelTimer = null; renderPanel(state.frame); panelDue = performance.now() + PANEL_PERIOD_MS;
+      }, panelDue - now);
+    }
   }
 
   function renderPanel(frame) {
-    $("sim-time").textContent = fmt(frame.t_s, 2);
     const holds = frame.fleets.filter((f) => f.hold).map((f) => f.fleet);
     const n = frame.fleets.reduce((a, f) => a + f.vehicles.length, 0);
     $("fleets-summary").textContent = `${frame.fleets.length} fleet(s), ${n} vehicle(s)` + (holds.length ? `  HOLD: ${holds.join(", ")}` : "");
