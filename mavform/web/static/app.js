@@ -65,8 +65,14 @@
   }
   function points(frame) {
     const pts = [];
-    for (const f of frame.fleets) for (const v of f.vehicles)
-      if (v.north_m !== null) pts.push([X(v.east_m), Y(v.north_m)]);
+    for (const f of frame.fleets) {
+      for (const v of f.vehicles) if (v.north_m !== null) pts.push([X(v.east_m), Y(v.north_m)]);
+      // Traffic within 1 km of the fleet is kept in view too.
+      for (const o of f.obstacles) {
+        const near = f.vehicles.some((v) => v.north_m !== null && Math.hypot(v.north_m - o.north_m, v.east_m - o.east_m) < 1000);
+        if (near) pts.push([X(o.east_m), Y(o.north_m)]);
+      }
+    }
     return pts;
   }
   function fit(frame, keepZoom) {
