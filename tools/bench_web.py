@@ -114,13 +114,19 @@ def client(url: str) -> None:
     print(json.dumps(out), flush=True)
 
 
-def _state(sysid: int, t_s: float, k: int) -> dict[str, Any]:
-    # A 25 x 10 grid 150 m apart (beyond d_max = 100 m, as a formation keeps its UAVs)
-    # flying north at 10 m/s.
-    psi = 0.0
+def _grid_m(sysid: int) -> tuple[float, float]:
+    """Vehicle ``sysid``'s place in a 25 x 10 grid 150 m apart (beyond d_max = 100 m, as a
+    formation keeps its UAVs), relative to the leader (sysid 1) at the front middle."""
     row, col = divmod(sysid - 1, 25)
-    north = 10.0 * t_s - 150.0 * row
-    east = 150.0 * col - 1800.0
+    return -150.0 * row, 150.0 * (col - 12)
+
+
+def _state(sysid: int, t_s: float, k: int) -> dict[str, Any]:
+    # The grid flying north at 10 m/s, every follower 0.3 m off its slot.
+    psi = 0.0
+    dn, de = _grid_m(sysid)
+    north = 10.0 * t_s + dn + (0.3 if sysid > 1 else 0.0)
+    east = de
     return VehicleStateMsg(
         sysid,
         t_s,
@@ -158,8 +164,9 @@ def run_one(n: int, seconds: float, rate_hz: float, browser: Any) -> dict[str, A
                     {"north_m": 2000.0, "east_m": 0.0, "north_mps": -20.0, "icao_address": 1}
                 ],
                 "followers": [
-                    {"sysid": s, "slot": {"forward_m": -50.0, "lateral_m": 50.0}}
+                    {"sysid": s, "slot": {"forward_m": dn, "lateral_m": de}}
                     for s in range(2, n + 1)
+                    for dn, de in [_grid_m(s)]
                 ],
             },
         }
@@ -189,10 +196,13 @@ def run_one(n: int, seconds: float, rate_hz: float, browser: Any) -> dict[str, A
         procs.append(child)
         assert child.stdout is not None
         assert child.stdout.readline().strip() == "ready"
+        cdp = None
         if browser is not None:
             page = browser.new_page(viewport={"width": 1400, "height": 800})
             page.goto(url)
             page.wait_for_function("() => window.mavformStats !== undefined")
+            cdp = page.context.new_cdp_session(page)
+            cdp.send("Performance.enable")
         # A few ticks before the window, so the page has drawn every vehicle once.
         ticks = int((seconds + WARMUP_S) * rate_hz)
         put_s: list[float] = []
@@ -206,13 +216,14 @@ def run_one(n: int, seconds: float, rate_hz: float, browser: Any) -> dict[str, A
                 if page is not None:
                     b0 = page.evaluate("() => ({...window.mavformStats, renderSamples: []})")
                     page.evaluate("() => { window.mavformStats.renderSamples = []; }")
+                    b0["cpu"] = _page_cpu(cdp)
             for s in range(1, n + 1):
                 bus.publish_state(s, _state(s, t_s, k))
             form = FormationMsg(
                 t_s,
                 1,
                 tuple(
-                    FollowerFormation(s, 1, -50.0, 50.0, 0.3, -0.2, 10.0, 0.0, 0.0, 0.0)
+                    FollowerFormation(s, 1, *_grid_m(s), 0.3, 0.0, 10.0, 0.0, 0.0, 0.0)
                     for s in range(2, n + 1)
                 ),
             )
@@ -222,6 +233,8 @@ def run_one(n: int, seconds: float, rate_hz: float, browser: Any) -> dict[str, A
         assert cpu0 is not None and wall0 is not None
         cpu1, wall1 = _cpu_s(server.pid), wall_s()
         b1 = page.evaluate("() => window.mavformStats") if page is not None else None
+        if b1 is not None:
+            b1["cpu"] = _page_cpu(cdp)
         wall_sleep_s(0.5)  # the last tick's frame on its way
         out_text, _ = child.communicate(input="", timeout=60.0)
         frames = json.loads(out_text.strip().splitlines()[-1])
@@ -268,13 +281,24 @@ def run_one(n: int, seconds: float, rate_hz: float, browser: Any) -> dict[str, A
     }
     if b0 is not None and b1 is not None:
         samples = b1["renderSamples"]
+        drawn = b1["renders"] - b0["renders"]
+        main_s = b1["cpu"][0] - b0["cpu"][0]
         result.update(
+            browser_main_cpu_pct=round(100.0 * main_s / window_s, 1),
+            browser_renderer_cpu_pct=round(100.0 * (b1["cpu"][1] - b0["cpu"][1]) / window_s, 1),
+            browser_main_cpu_per_frame_ms=round(1e3 * main_s / drawn, 1) if drawn else None,
             browser_fps=round((b1["rafTicks"] - b0["rafTicks"]) / window_s, 1),
             browser_frames_drawn_per_s=round((b1["renders"] - b0["renders"]) / window_s, 2),
             browser_render_median_ms=round(statistics.median(samples), 2) if samples else None,
             browser_render_p95_ms=round(_quantile(samples, 0.95), 2) if samples else None,
         )
     return result
+
+
+def _page_cpu(cdp: Any) -> tuple[float, float]:
+    """(main thread, whole renderer process) CPU time of the page so far, s (Chrome's metrics)."""
+    metrics = {m["name"]: m["value"] for m in cdp.send("Performance.getMetrics")["metrics"]}
+    return float(metrics["ThreadTime"]), float(metrics["ProcessTime"])
 
 
 def _quantile(values: list[float], q: float) -> float:
@@ -327,6 +351,9 @@ def main(argv: list[str] | None = None) -> int:
         "ticks_not_seen",
         "browser_fps",
         "browser_frames_drawn_per_s",
+        "browser_main_cpu_pct",
+        "browser_main_cpu_per_frame_ms",
+        "browser_renderer_cpu_pct",
         "browser_render_median_ms",
         "browser_render_p95_ms",
     ]

@@ -261,18 +261,23 @@ def closest_approaches(
     if n == 0 or others.shape[0] == 0:
         empty = np.full(n, np.inf)
         return np.full(n, -1), empty.copy(), empty
-    dp = others[None, :, 0:2] - own[:, None, 0:2]
-    dv = others[None, :, 2:4] - own[:, None, 2:4]
-    v2 = (dv * dv).sum(axis=2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = np.where(v2 > 1e-12, -(dp * dv).sum(axis=2) / v2, 0.0)
-    t = np.clip(t, 0.0, horizon_s)
-    d = np.hypot(dp[..., 0] + dv[..., 0] * t, dp[..., 1] + dv[..., 1] * t)
+    # Per component (n, m) arrays and squared distances: half the work of (n, m, 2) ones.
+    dpn = others[None, :, 0] - own[:, None, 0]
+    dpe = others[None, :, 1] - own[:, None, 1]
+    dvn = others[None, :, 2] - own[:, None, 2]
+    dve = others[None, :, 3] - own[:, None, 3]
+    v2 = dvn * dvn + dve * dve
+    closing = -(dpn * dvn + dpe * dve)
+    t = np.divide(closing, v2, out=np.zeros_like(v2), where=v2 > 1e-12)
+    np.clip(t, 0.0, horizon_s, out=t)
+    dn = dpn + dvn * t
+    de = dpe + dve * t
+    d2 = dn * dn + de * de
     if exclude_self:
-        d[np.diag_indices(n)] = np.inf
-    idx = d.argmin(axis=1)
+        d2[np.diag_indices(n)] = np.inf
+    idx = d2.argmin(axis=1)
     rows = np.arange(n)
-    best_d = d[rows, idx]
+    best_d = np.sqrt(d2[rows, idx])
     return np.where(np.isfinite(best_d), idx, -1), t[rows, idx], best_d
 
 

@@ -21,7 +21,7 @@
     view: { cx: 0, cy: 0, mpp: 1 }, fitted: false, trails: new Map(), events: new Map(),
     els: new Map(), commandsEnabled: false, replayT: 0, playing: null, ws: null,
   };
-  window.mavform = state;
+  window.mavform = state;  // for tests and tools (state.frame: the last frame drawn)
 
   function el(tag, attrs, parent) {
     const e = document.createElementNS(NS, tag);
@@ -122,6 +122,7 @@
   window.addEventListener("resize", () => applyView());
 
   // --- frames -------------------------------------------------------------------------
+  state.take = (frame) => take(frame);  // tools/bench_web.py --page-only feeds frames here
   function take(frame) {
     stats.frames += 1; stats.lastT = frame.t_s; stats.lastFrameWall = performance.now();
     for (const f of frame.fleets) for (const v of f.vehicles) {
@@ -172,6 +173,10 @@
     state.pending = null;
     const t0 = performance.now();
     const s = state.view.mpp;  // metres per pixel: symbols are drawn in pixels
+    // Labels only where they can be read: few vehicles, or zoomed in (text is costly to paint).
+    const nVehicles = frame.fleets.reduce((a, f) => a + f.vehicles.length, 0);
+    const labels = nVehicles <= 40 || s < 0.8;
+    if (labels !== state.labels) { state.labels = labels; layers.vehicles.classList.toggle("nolabels", !labels); }
     for (const f of frame.fleets) {
       for (const ob of f.obstacles) {
         const key = f.fleet + "/" + ob.ident;
