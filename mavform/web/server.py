@@ -315,13 +315,16 @@ class Broadcaster:
                     await asyncio.wait_for(self._tick_end.wait(), self.options.wait_tick_s)
             self._wake.clear()
             self._tick_end.clear()
-            if self.clients:
-                frame = await asyncio.to_thread(self.feed.frame, False)  # re-arms the wake-up
-                self.pushed += 1
-                for c in list(self.clients):
-                    c.offer(frame)
-            else:  # nobody looks: fold the data (trails, events) but build no frame
-                await asyncio.to_thread(self.feed.absorb)
+            try:
+                if self.clients:
+                    frame = await asyncio.to_thread(self.feed.frame, False)  # re-arms wake-up
+                    self.pushed += 1
+                    for c in list(self.clients):
+                        c.offer(frame)
+                else:  # nobody looks: fold the data (trails, events) but build no frame
+                    await asyncio.to_thread(self.feed.absorb)
+            except Exception:  # one bad frame must not stop the map for good
+                log.exception("building a frame failed")
             await asyncio.sleep(period_s)
 
 

@@ -5,9 +5,10 @@ publishes on its own zenoh endpoint; two `mavform web` processes on
 127.0.0.1 port 0 (the URL they print is read back) connect to it, one with
 the command key and one read-only. Playwright drives Debian's Chromium
 (``/usr/bin/chromium``, installed by .ci/run as tmux is) on the page: every
-vehicle is drawn (``[data-sysid]``) and moves, a slot change given in the
-page reaches the manager (its ``config`` answer says so), and the read-only
-page refuses. A finished lockstep run is replayed and the page shows its
+vehicle is drawn (``[data-sysid]``) and moves, commands given in the page
+reach the manager (a slot change its ``config`` answer shows; a fault
+injected and cleared, seen in the vehicle's state), and the read-only page
+refuses. A finished lockstep run is replayed and the page shows its
 last positions, then its first after the slider moves.
 """
 
@@ -237,6 +238,26 @@ def test_a_command_given_in_the_page_reaches_the_manager(live: dict, browser: Br
         ".slot.lateral_m === 150",
         timeout=WAIT_S * 1000,
     )
+    # A stuck aileron on Follower-1 through the page, seen in its state, then released.
+    page.fill("#cmd-sysid", "2")
+    page.select_option("#cmd-actuator", "aileron")
+    page.fill("#cmd-stuck", "5")
+    for button, kind, faults in (
+        ("#cmd-inject", "inject_fault", "aileron"),
+        ("#cmd-clear", "clear_fault", "none"),
+    ):
+        page.click(button)
+        page.wait_for_function(
+            f"() => /{kind}: (done|failed|refused)/.test("
+            "document.getElementById('command-result').textContent)",
+            timeout=WAIT_S * 1000,
+        )
+        assert f"{kind}: done" in page.locator("#command-result").inner_text()
+        page.wait_for_function(
+            "() => { const r = document.querySelector('#vehicles tr[data-sysid-row=\"2\"]');"
+            f" return r && r.children[4].textContent === '{faults}'; }}",
+            timeout=WAIT_S * 1000,
+        )
     assert page.errors == []  # type: ignore[attr-defined]
     page.close()
 
