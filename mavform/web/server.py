@@ -110,6 +110,10 @@ class WebOptions:
     wait_tick_s: float = 0.1
     """After data that does not end a manager tick, wait this long for the tick's end
     (its formation) before a push, s: one frame per tick, whole."""
+    settle_s: float = 0.003
+    """After the tick's end, wait this long before building its frame, s: zenoh delivers
+    each key's samples on its own thread, and a tick's last states may come just after
+    its formation (measured: about 1 tick in 100 without this wait)."""
     key: bytes | None = None
     """The manager's command key (``--key-file``); None: the page is read-only."""
     token: str = ""
@@ -313,6 +317,7 @@ class Broadcaster:
             if not self._tick_end.is_set():  # states of a tick: wait for its formation
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._tick_end.wait(), self.options.wait_tick_s)
+            await asyncio.sleep(self.options.settle_s)
             self._wake.clear()
             self._tick_end.clear()
             try:

@@ -345,3 +345,16 @@ def test_listen_addresses() -> None:
     ):
         with pytest.raises(WebError, match=message):
             parse_listen(bad)
+
+
+def test_several_fleets_in_one_frame() -> None:
+    m = FleetMap()
+    m.ingest("mavform/alpha/vehicle/1/state", _state(1, 2.0, 0.0, 0.0))
+    m.ingest("mavform/bravo/vehicle/1/state", _state(1, 7.0, 500.0, 0.0))
+    m.ingest("mavform/bravo/events", EventMsg(7.0, "hold", None, "hold").to_dict())
+    m.set_config("bravo", _config())
+    frame = m.frame(full=False)
+    assert [f["fleet"] for f in frame["fleets"]] == ["alpha", "bravo"]
+    assert [f["configured"] for f in frame["fleets"]] == [False, True]
+    assert frame["t_s"] == 7.0 and frame["events"][0]["fleet"] == "bravo"
+    assert m.unconfigured() == ["alpha"]
