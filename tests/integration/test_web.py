@@ -210,7 +210,8 @@ def test_page_shows_every_vehicle_and_they_move(live: dict, browser: Browser) ->
     page.wait_for_selector('[data-ident="traffic-a00001"]', timeout=WAIT_S * 1000)
     assert page.locator("#layer-rings circle.ring-min").count() == 1
     assert page.locator("#layer-rings circle.ring-max").count() == 1
-    assert page.locator("#layer-slots circle.slot-mark").count() == 2  # the two followers
+    # The two followers' slots (one path holds every slot mark).
+    assert page.locator("#layer-slots path.slot-mark").get_attribute("data-count") == "2"
     assert page.locator("#vehicles tbody tr").count() == 3
     assert page.errors == []  # type: ignore[attr-defined]
     page.close()

@@ -33,8 +33,14 @@
   const fmt = (v, d = 1) => (v === null || v === undefined ? "-" : Number(v).toFixed(d));
 
   // --- view: pan, zoom, fit, follow -------------------------------------------------
+  // The map's size in pixels, read on resize only: reading clientWidth after the DOM
+  // changed would force a layout on every frame.
+  const size = { w: svg.clientWidth || 800, h: svg.clientHeight || 600 };
+  new ResizeObserver(() => {
+    size.w = svg.clientWidth || 800; size.h = svg.clientHeight || 600; applyView();
+  }).observe(svg);
   function applyView(noRender) {
-    const w = svg.clientWidth || 800, h = svg.clientHeight || 600, v = state.view;
+    const w = size.w, h = size.h, v = state.view;
     svg.setAttribute("viewBox", `${v.cx - (w * v.mpp) / 2} ${v.cy - (h * v.mpp) / 2} ${w * v.mpp} ${h * v.mpp}`);
     drawGrid(w, h);
     if (!noRender) render(true);
@@ -44,19 +50,24 @@
     for (const k of [1, 2, 5, 10]) if (k * p >= m) return k * p;
     return 10 * p;
   }
+  const gridPath = el("path", { class: "grid-line" }, layers.grid);
+  const axisPath = el("path", { class: "grid-axis" }, layers.grid);
+  let scaleText = "";
   function drawGrid(w, h) {
+    // Two paths (lines, axes) whatever the zoom: cheap to redraw as the view follows the fleet.
     const v = state.view, step = niceStep(v.mpp * 80);
     const x0 = v.cx - (w * v.mpp) / 2, x1 = v.cx + (w * v.mpp) / 2;
     const y0 = v.cy - (h * v.mpp) / 2, y1 = v.cy + (h * v.mpp) / 2;
-    layers.grid.replaceChildren();
-    for (let x = Math.ceil(x0 / step) * step; x <= x1; x += step)
-      el("line", { x1: x, y1: y0, x2: x, y2: y1, class: x === 0 ? "grid-axis" : "grid-line" }, layers.grid);
-    for (let y = Math.ceil(y0 / step) * step; y <= y1; y += step)
-      el("line", { x1: x0, y1: y, x2: x1, y2: y, class: y === 0 ? "grid-axis" : "grid-line" }, layers.grid);
-    $("scale").innerHTML = `${step >= 1000 ? step / 1000 + " km" : step + " m"}<div class="bar" style="width:${step / v.mpp}px"></div>`;
+    const d = [];
+    for (let x = Math.ceil(x0 / step) * step; x <= x1; x += step) if (x !== 0) d.push(`M${x} ${y0}V${y1}`);
+    for (let y = Math.ceil(y0 / step) * step; y <= y1; y += step) if (y !== 0) d.push(`M${x0} ${y}H${x1}`);
+    gridPath.setAttribute("d", d.join(""));
+    axisPath.setAttribute("d", `M0 ${y0}V${y1}M${x0} 0H${x1}`);
+    const text = `${step >= 1000 ? step / 1000 + " km" : step + " m"}<div class="bar" style="width:${step / v.mpp}px"></div>`;
+    if (text !== scaleText) { $("scale").innerHTML = text; scaleText = text; }
   }
   function zoom(factor, px, py) {
-    const v = state.view, w = svg.clientWidth, h = svg.clientHeight;
+    const v = state.view, w = size.w, h = size.h;
     if (px === undefined) { px = w / 2; py = h / 2; }
     const wx = v.cx + (px - w / 2) * v.mpp, wy = v.cy + (py - h / 2) * v.mpp;
     v.mpp = Math.min(Math.max(v.mpp * factor, 0.02), 500);
@@ -83,8 +94,7 @@
     const v = state.view;
     v.cx = (xa + xb) / 2; v.cy = (ya + yb) / 2;
     if (!keepZoom) {
-      const w = svg.clientWidth || 800, h = svg.clientHeight || 600;
-      v.mpp = Math.max((xb - xa + 400) / w, (yb - ya + 400) / h, 0.2);
+      v.mpp = Math.max((xb - xa + 400) / size.w, (yb - ya + 400) / size.h, 0.2);
     }
     return true;
   }
@@ -157,7 +167,9 @@
       if (!e._seen) { (e.root || e).remove(); map.delete(k); } else e._seen = false;
     }
   }
-  const els = { vehicles: new Map(), trails: new Map(), slots: new Map(), cpa: new Map(), obstacles: new Map(), rings: new Map() };
+  const els = { vehicles: new Map(), trails: new Map(), cpa: new Map(), obstacles: new Map(), rings: new Map() };
+  const slotLinePath = el("path", { class: "slot-err" }, layers.slots);
+  const slotMarkPath = el("path", { class: "slot-mark", "data-count": 0 }, layers.slots);
 
   function vehicleEl(fleet, sysid) {
     const g = el("g", { class: "vehicle", "data-sysid": sysid, "data-fleet": fleet }, layers.vehicles);
@@ -173,6 +185,7 @@
     state.pending = null;
     const t0 = performance.now();
     const s = state.view.mpp;  // metres per pixel: symbols are drawn in pixels
+    const slotMarks = [], slotLines = [];
     // Labels only where they can be read: few vehicles, or zoomed in (text is costly to paint).
     const nVehicles = frame.fleets.reduce((a, f) => a + f.vehicles.length, 0);
     const labels = nVehicles <= 40 || s < 0.8;
@@ -218,14 +231,11 @@
         if (ve.cls !== clsText) { ve.root.setAttribute("class", clsText); ve.cls = clsText; }
         ve.root.dataset.north = v.north_m; ve.root.dataset.east = v.east_m;
         if (v.slot && v.slot.north_m !== undefined) {
-          const se = ensure(els.slots, key, () => {
-            const g = el("g", {}, layers.slots);
-            return { root: g, line: el("line", { class: "slot-err" }, g), mark: el("circle", { class: "slot-mark", r: 5 }, g) };
-          });
-          se.mark.setAttribute("cx", X(v.slot.east_m)); se.mark.setAttribute("cy", Y(v.slot.north_m));
-          se.mark.setAttribute("r", 5 * s);
-          se.line.setAttribute("x1", X(v.control_east_m ?? v.east_m)); se.line.setAttribute("y1", Y(v.control_north_m ?? v.north_m));
-          se.line.setAttribute("x2", X(v.slot.east_m)); se.line.setAttribute("y2", Y(v.slot.north_m));
+          // Every slot of the frame in one path (marks) and one (error lines): two elements
+          // to update per frame instead of two per follower.
+          const sx = X(v.slot.east_m), sy = Y(v.slot.north_m), r = 5 * s;
+          slotMarks.push(`M${sx - r} ${sy}a${r} ${r} 0 1 0 ${2 * r} 0a${r} ${r} 0 1 0 ${-2 * r} 0`);
+          slotLines.push(`M${X(v.control_east_m ?? v.east_m)} ${Y(v.control_north_m ?? v.north_m)}L${sx} ${sy}`);
         }
         if (v.cpa) {
           const ce = ensure(els.cpa, key, () => {
@@ -243,6 +253,9 @@
         }
       }
     }
+    slotMarkPath.setAttribute("d", slotMarks.join(""));
+    slotMarkPath.dataset.count = slotMarks.length;
+    slotLinePath.setAttribute("d", slotLines.join(""));
     for (const m of Object.values(els)) sweep(m);
     $("sim-time").textContent = fmt(frame.t_s, 2);
     schedulePanel(force);
