@@ -235,12 +235,6 @@ class LiveFeed:
         except BusSchemaError:
             self.rejected += 1
 
-    @property
-    def version(self) -> int:
-        """The map's change counter."""
-        with self._lock:
-            return self.map.version
-
     def frame(self, full: bool) -> str:
         """The current frame as JSON text, after :meth:`absorb`."""
         self.absorb()
@@ -466,9 +460,8 @@ def build_app(
         broadcaster.clients.add(client)
 
         async def drain() -> None:  # the page sends nothing; this notices it leaving
-            with contextlib.suppress(WebSocketDisconnect):
-                while True:
-                    await ws.receive_text()
+            while (await ws.receive())["type"] != "websocket.disconnect":
+                pass
 
         reader = asyncio.create_task(drain())
         try:
@@ -533,7 +526,6 @@ def build_app(
     )
     if options.check_host:
         app.add_middleware(LoopbackHostMiddleware)
-    app.state.broadcaster = broadcaster
     return app
 
 
