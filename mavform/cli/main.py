@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 from pathlib import Path
 from typing import Any
 
 from mavform import __version__
 from mavform.cli import campaign as campaign_cli
+from mavform.cli import scenario as scenario_cli
 from mavform.cli import supervision as supervision_cli
 from mavform.running.options import RunOptions
 from mavlayer.errors import MavformError
@@ -251,9 +253,19 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--vehicles-per-process",
         type=int,
-        default=1,
+        default=None,
         metavar="K",
-        help="UAVs hosted per sim-vehicle process (1: one process each; 0: all in one)",
+        help="UAVs hosted per sim-vehicle process (1: one process each; 0: all in one; "
+        "default: chosen from the fleet size and the cores, and stated)",
+    )
+    run.add_argument("--no-tlogs", action="store_true", help="write no vehicle-<sysid>.tlog files")
+    run.add_argument(
+        "--timeseries-rate-hz",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="rows per second in timeseries.csv (default: every tick); metrics.json and "
+        "the plots are computed from these rows",
     )
     _add_bus_arguments(run)
     _add_reliability_arguments(run)
@@ -264,6 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bus_arguments(demo)
 
     campaign_cli.add_subcommand(sub)
+    scenario_cli.add_subcommand(sub)
     supervision_cli.add_subcommands(sub)
     return parser
 
@@ -296,6 +309,8 @@ def run_options(
         respawn_lost=args.respawn_lost,
         attach=attach,
         vehicles_per_process=args.vehicles_per_process,
+        tlogs=not args.no_tlogs,
+        timeseries_rate_hz=args.timeseries_rate_hz,
         airframe=args.airframe,
         autopilot=args.autopilot,
         connect=connect,
@@ -340,10 +355,19 @@ def _run(args: argparse.Namespace) -> int:
         return _fail(f"--link-outage: no vehicle {unknown} in {scenario.name}")
     if not args.orphan_timeout_s >= 0.0:
         return _fail("--orphan-timeout-s must be >= 0")
-    if args.vehicles_per_process < 0:
+    per_process = args.vehicles_per_process
+    if per_process is not None and per_process < 0:
         return _fail("--vehicles-per-process must be >= 0 (0: all in one process)")
-    if args.respawn_lost and args.vehicles_per_process != 1 and len(scenario.sysids) > 1:
+    if (
+        args.respawn_lost
+        and per_process is not None
+        and per_process != 1
+        and len(scenario.sysids) > 1
+    ):
         return _fail("--respawn-lost needs --vehicles-per-process 1 (one process per vehicle)")
+    rate = args.timeseries_rate_hz
+    if rate is not None and not (rate > 0.0 and math.isfinite(rate)):
+        return _fail("--timeseries-rate-hz must be a positive number")
     out_dir = args.out if args.out is not None else default_out_dir(scenario.name)
     from mavform.supervision.schema import fleet_from_scenario_name
 
@@ -351,11 +375,19 @@ def _run(args: argparse.Namespace) -> int:
         bus = _open_bus(args, args.fleet or fleet_from_scenario_name(scenario.name))
     except _BusFlagError as exc:
         return _fail(str(exc))
+    options = run_options(args, attach, connect, gcs_out)
+    if options.ardupilot_sitl is None and options.attach is None:
+        from mavform.running.runner import plan_layout
+
+        try:
+            sys.stderr.write(f"mavform: {plan_layout(scenario, options).describe()}\n")
+        except RunError as exc:
+            return _fail(str(exc))
     try:
         metrics = run_scenario(
             scenario,
             out_dir,
-            run_options(args, attach, connect, gcs_out),
+            options,
             bus=bus,
             filter_factory=filter_factory,
         )
@@ -368,10 +400,12 @@ def _run(args: argparse.Namespace) -> int:
         if bus is not None:
             bus.close()
     sep = metrics["min_separation_m"]
+    flight = metrics.get("timing_s", {}).get("flight")
+    loop = f", flight loop {flight:.2f} s" if flight else ""
     print(
         f"{scenario.name}: {metrics['duration_s']:.1f} s simulated in {metrics['wall_s']:.2f} s "
-        f"({metrics['realtime_factor']:.0f}x), min separation uav-uav {sep['uav_uav']:.1f} m -> "
-        f"{out_dir}"
+        f"({metrics['realtime_factor']:.0f}x{loop}), min separation uav-uav "
+        f"{sep['uav_uav']:.1f} m -> {out_dir}"
     )
     return 0
 

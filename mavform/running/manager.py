@@ -114,6 +114,9 @@ class ManagerConfig:
     """Stop after this much simulated time (None: the scenario's duration)."""
     tlogs: bool = True
     """Write vehicle-<sysid>.tlog files."""
+    timeseries_rate_hz: float | None = None
+    """Rows per second in timeseries.csv (None: every tick); rounded to a whole number of
+    ticks between rows."""
     vehicle_clock: bool = False
     """Pace the ticks by the vehicles' own clocks (with ``lockstep`` False)."""
     clock_rate_hz: float = 20.0
@@ -262,8 +265,13 @@ class Manager:
         self._next_publish_s = 0.0
         self.last_output: ControllerOutput | None = None
         self._to_record: tuple[float, ControllerOutput, dict[int, VehicleState]] | None = None
+        every = 1
+        if cfg.timeseries_rate_hz is not None:
+            if not cfg.timeseries_rate_hz > 0.0:
+                raise ManagerError(f"timeseries rate must be > 0 Hz: {cfg.timeseries_rate_hz}")
+            every = max(1, round(cfg.tick_hz / cfg.timeseries_rate_hz))
         self._recorder = TickRecorder(
-            self.timeseries, self.sessions, self.active_faults, self._event
+            self.timeseries, self.sessions, self.active_faults, self._event, every_ticks=every
         )
         self._barrier = StepBarrier(
             cfg.step_timeout_s,

@@ -36,6 +36,11 @@ class RunOptions:
     """Wait (bounded) this long for a bus subscriber before the vehicles start."""
     make_plots: bool = True
     """Write the plots after metrics.json."""
+    tlogs: bool = True
+    """Write a vehicle-<sysid>.tlog per vehicle (``--no-tlogs``: none)."""
+    timeseries_rate_hz: float | None = None
+    """Rows per second in timeseries.csv (``--timeseries-rate-hz``; None: every tick).
+    metrics.json is computed from these rows."""
     startup_timeout_s: float = 20.0
     """Wall time for every started process to report its port(s)."""
     vehicle_command: tuple[str, ...] | None = None
@@ -49,8 +54,9 @@ class RunOptions:
     attach: tuple[tuple[int, tuple[str, int]], ...] | None = None
     """(sysid, (host, port)) of every vehicle already running (``--attach``, real time);
     nothing is started for them and nothing of theirs is stopped."""
-    vehicles_per_process: int = 1
-    """UAVs hosted per ``sim-vehicle`` process (0: all in one)."""
+    vehicles_per_process: int | None = None
+    """UAVs hosted per ``sim-vehicle`` process (0: all in one; None: chosen from the
+    fleet size and the cores, mavform.running.runner.choose_vehicles_per_process)."""
     airframe: str | None = None
     """Every vehicle's airframe, ``linear`` or ``jsbsim:MODEL`` (``--airframe``; None: the
     scenario's, fleet-wide and per vehicle)."""

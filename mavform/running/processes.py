@@ -52,6 +52,19 @@ class RunHandle:
         return [p.popen.pid for p in self.processes]
 
 
+def host_name(group: Sequence[int]) -> str:
+    """The process name (and log file stem) of a host of the vehicles ``group``.
+
+    One vehicle: ``vehicle-<sysid>``; several: ``vehicles-<first>-<last>`` and the
+    count, so the name stays short for any fleet (a name listing every sysid of a
+    101-vehicle host was longer than a file name may be). Groups are disjoint, so
+    no two share a first and last sysid.
+    """
+    if len(group) == 1:
+        return f"vehicle-{group[0]}"
+    return f"vehicles-{group[0]}-{group[-1]}-n{len(group)}"
+
+
 def child_env() -> dict[str, str]:
     """The children's environment: ours, with single-threaded BLAS unless set otherwise.
 

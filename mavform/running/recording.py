@@ -23,7 +23,11 @@ EventSink = Callable[[dict[str, object]], None]
 
 
 class TickRecorder:
-    """Avoidance start/end events and one timeseries row per vehicle and tick."""
+    """Avoidance start/end events and one timeseries row per vehicle and tick.
+
+    With ``every_ticks`` k > 1 rows are kept for ticks 0, k, 2k, ... only (a
+    lower CSV rate for big fleets); avoidance events still come from every tick.
+    """
 
     def __init__(
         self,
@@ -31,8 +35,13 @@ class TickRecorder:
         sessions: Mapping[int, VehicleSession],
         active_faults: Mapping[int, AbstractSet[str]],
         emit: EventSink,
+        *,
+        every_ticks: int = 1,
     ) -> None:
         self._timeseries = timeseries
+        self._every_ticks = max(1, every_ticks)
+        """Rows of one tick in this many (``--timeseries-rate-hz``); events every tick."""
+        self._tick = 0
         self._sessions = sessions
         self._active_faults = active_faults
         self._emit = emit
@@ -58,7 +67,10 @@ class TickRecorder:
                         else None,
                     }
                 )
-        self._log_rows(now_s, output, states)
+        tick = self._tick
+        self._tick = tick + 1
+        if tick % self._every_ticks == 0:
+            self._log_rows(now_s, output, states)
 
     def _log_rows(
         self, now_s: float, output: ControllerOutput, states: Mapping[int, VehicleState]

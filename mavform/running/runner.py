@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import re
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -66,7 +67,7 @@ from mavform.running.errors import RunError
 from mavform.running.gcs_router import GcsRouter, RouterError
 from mavform.running.manager import FilterFactory, Manager, ManagerConfig, ManagerResult
 from mavform.running.options import RunOptions
-from mavform.running.processes import Process, RunHandle, start_processes, stop_all
+from mavform.running.processes import Process, RunHandle, host_name, start_processes, stop_all
 from mavform.running.respawn import Respawner
 from mavform.running.vehicles import StartState, check_airframes, vehicle_config_toml
 from mavform.scenario.loader import LINEAR_AIRFRAME, Scenario
@@ -219,6 +220,61 @@ def host_argv(
     return launch.vehicle_argv(_with_airframes(description, scenario), command)
 
 
+AUTO_ONE_HOST_MAX = 32
+"""Fleets up to this many UAVs share one host process by default (lockstep is serial:
+one host and the manager, a process each, fit two cores; docs/scale.md)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """How the vehicles a run starts are spread over ``sim-vehicle`` processes."""
+
+    vehicles_per_process: int
+    """UAVs per host process (0: all in one)."""
+    hosts: int
+    """Host processes started."""
+    vehicles: int
+    """UAVs started."""
+    chosen: bool
+    """True when picked from the fleet size and the cores (no ``--vehicles-per-process``)."""
+    cores: int
+    """Cores counted when choosing."""
+
+    def describe(self) -> str:
+        """One line: what the run starts, and why."""
+        per = "all" if self.vehicles_per_process == 0 else str(self.vehicles_per_process)
+        why = (
+            f"chosen for {self.vehicles} UAVs on {self.cores} cores"
+            if self.chosen
+            else "--vehicles-per-process"
+        )
+        return (
+            f"layout: {self.vehicles} UAVs in {self.hosts} host process(es), {per} per host ({why})"
+        )
+
+
+def choose_vehicles_per_process(n_vehicles: int, cores: int) -> int:
+    """The default vehicles per host for ``n_vehicles`` UAVs on ``cores`` cores.
+
+    Up to :data:`AUTO_ONE_HOST_MAX` UAVs: one host (0), the cheapest per tick
+    (batched physics, one process to wake). More: one host per core, so the
+    hosts step in parallel while the manager waits, each hosting
+    ``ceil(n / cores)`` UAVs (a batched fleet costs about 1 us per vehicle and
+    step, the endpoints dominate: docs/scale.md).
+    """
+    if n_vehicles <= AUTO_ONE_HOST_MAX or cores <= 1:
+        return 0
+    return -(-n_vehicles // cores)
+
+
+def cpu_cores() -> int:
+    """Cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
 def vehicle_groups(
     sysids: Sequence[int],
     vehicles_per_process: int,
@@ -240,6 +296,37 @@ def vehicle_groups(
         k = max(k, 1)
         groups += [list(members[i : i + k]) for i in range(0, len(members), k)]
     return groups
+
+
+def plan_layout(scenario: Scenario, opt: RunOptions) -> Layout:
+    """The run's :class:`Layout`: ``opt.vehicles_per_process``, or chosen when None.
+
+    ``respawn_lost`` needs one vehicle per process, so that is what is chosen then.
+    Vehicles reached by ``connect`` or ``attach`` are not started, nor counted.
+    """
+    if opt.attach is not None:
+        return Layout(1, 0, 0, False, cpu_cores())
+    connected = vehicle_endpoints(scenario, opt.connect, opt.allow_remote)
+    started = [s for s in scenario.sysids if s not in connected]
+    layout = run_layout(len(started), opt)
+    groups = vehicle_groups(
+        started, layout.vehicles_per_process, vehicle_dialects(scenario, opt.autopilot)
+    )
+    return dataclasses.replace(layout, hosts=len(groups))
+
+
+def run_layout(n_vehicles: int, opt: RunOptions) -> Layout:
+    """The :class:`Layout` of ``n_vehicles`` started UAVs before dialects cut it further."""
+    cores = cpu_cores()
+    if opt.vehicles_per_process is not None:
+        k, chosen = opt.vehicles_per_process, False
+    elif opt.respawn_lost:
+        k, chosen = 1, True
+    else:
+        k, chosen = choose_vehicles_per_process(n_vehicles, cores), True
+    per = n_vehicles if k == 0 else max(k, 1)
+    hosts = -(-n_vehicles // per) if n_vehicles else 0
+    return Layout(k, hosts, n_vehicles, chosen, cores)
 
 
 def vehicle_dialects(scenario: Scenario, autopilot: str | None) -> dict[int, str]:
@@ -364,7 +451,8 @@ def run_scenario(
     dialects = vehicle_dialects(scenario, opt.autopilot)
     connected = vehicle_endpoints(scenario, opt.connect, opt.allow_remote)
     started = [s for s in scenario.sysids if s not in connected]
-    groups = vehicle_groups(started, opt.vehicles_per_process, dialects)
+    layout = plan_layout(scenario, opt)
+    groups = vehicle_groups(started, layout.vehicles_per_process, dialects)
     if opt.respawn_lost and any(len(g) > 1 for g in groups):
         raise RunError(
             "--respawn-lost needs --vehicles-per-process 1 (a respawn restarts one vehicle's "
@@ -413,7 +501,7 @@ def run_scenario(
                 if len(group) == 1:
                     commands.append((f"vehicle-{group[0]}", argv_for(group[0])))
                 else:
-                    name = "vehicles-" + "-".join(str(s) for s in group)
+                    name = host_name(group)
                     argv = host_argv(
                         scenario,
                         group,
@@ -474,6 +562,8 @@ def run_scenario(
                 duration_s=opt.duration_s,
                 tick_hz=scenario.outer_loop.rate_hz,
                 publish_hz=min(opt.publish_hz, scenario.outer_loop.rate_hz),
+                tlogs=opt.tlogs,
+                timeseries_rate_hz=opt.timeseries_rate_hz,
             ),
             bus=bus,
             filter_factory=filter_factory,
@@ -498,8 +588,22 @@ def run_scenario(
         stop_start = clock.monotonic_s()
         stop_all(handle, clock=clock)
         log.info("processes stopped: %.3f s wall", clock.monotonic_s() - stop_start)
-    wall = clock.monotonic_s() - start_wall
-    return finish_run(scenario, out_dir, result, wall, make_plots=opt.make_plots)
+    end = clock.monotonic_s()
+    timing = RunTiming(
+        setup_s=loop_start - start_wall,
+        flight_s=loop_s,
+        stop_s=end - stop_start,
+        layout=layout,
+    )
+    return finish_run(
+        scenario,
+        out_dir,
+        result,
+        end - start_wall,
+        make_plots=opt.make_plots,
+        timing=timing,
+        clock=clock,
+    )
 
 
 def _run_with_sitl(
@@ -636,6 +740,20 @@ def _process_entries(
     return entries
 
 
+@dataclasses.dataclass(frozen=True)
+class RunTiming:
+    """Where a run's wall time went before its outputs (metrics.json ``timing_s``)."""
+
+    setup_s: float
+    """Start of the run to the first tick: processes started, links opened."""
+    flight_s: float
+    """The manager's loop (the flight itself)."""
+    stop_s: float
+    """Stopping every process."""
+    layout: Layout | None = None
+    """How the vehicles were hosted."""
+
+
 def finish_run(
     scenario: Scenario,
     out_dir: Path,
@@ -643,8 +761,17 @@ def finish_run(
     wall: float,
     *,
     make_plots: bool = True,
+    timing: RunTiming | None = None,
+    clock: HostClock = SYSTEM_CLOCK,
 ) -> dict[str, Any]:
-    """metrics.json and plots from the time series on disk."""
+    """metrics.json and plots from the time series on disk.
+
+    With ``timing`` metrics.json also says where the wall time went
+    (``timing_s``: setup, flight, stop, metrics, plots), the flight loop's
+    real-time factor and the layout; it is then written again after the plots
+    so that their time is in it.
+    """
+    outputs_start = clock.monotonic_s()
     rows = read_timeseries(out_dir / "timeseries.csv")
     if not rows:
         raise RunError("the run produced no telemetry (did the vehicles answer?)")
@@ -656,10 +783,35 @@ def finish_run(
     metrics = metrics_mod.compute_metrics(
         rows, scenario, wall_s=wall, vehicles_lost=result.vehicles_lost, crashed=crashed
     )
+    metrics_s = clock.monotonic_s() - outputs_start
+    if timing is not None:
+        metrics["flight_realtime_factor"] = (
+            result.time_s / timing.flight_s if timing.flight_s > 0.0 else None
+        )
+        metrics["timing_s"] = {
+            "setup": round(timing.setup_s, 4),
+            "flight": round(timing.flight_s, 4),
+            "stop": round(timing.stop_s, 4),
+            "metrics": round(metrics_s, 4),
+            "plots": None,
+        }
+        if timing.layout is not None:
+            metrics["layout"] = dataclasses.asdict(timing.layout)
     write_json(out_dir / "metrics.json", metrics)
     if make_plots:
+        plots_start = clock.monotonic_s()
         slots = {f.sysid: (f.slot.forward_m, f.slot.lateral_m) for f in scenario.followers}
         end = float(metrics.get("duration_s") or 0.0)
         tracks = [[ob.position_m(t * end / 50.0) for t in range(51)] for ob in scenario.obstacles]
-        plots.write_plots(rows, out_dir, slots=slots, obstacle_tracks=tracks, title=scenario.name)
+        plots.write_plots(
+            rows,
+            out_dir,
+            slots=slots,
+            obstacle_tracks=tracks,
+            title=scenario.name,
+            d_min_m=scenario.avoidance.d_min_m,
+        )
+        if timing is not None:
+            metrics["timing_s"]["plots"] = round(clock.monotonic_s() - plots_start, 4)
+            write_json(out_dir / "metrics.json", metrics)
     return metrics

@@ -29,6 +29,7 @@ from typing import Any
 
 from mavform.laws.avoidance import AvoidanceConfig, ImpedanceConfig
 from mavform.laws.formation import OuterLoopConfig
+from mavform.scenario import feasibility
 from mavlayer.errors import MavformError
 from mavlayer.profile import ACTUATOR_NAMES, AUTOPILOT_DIALECTS
 
@@ -65,6 +66,14 @@ class ScenarioInfo:
     """Free text."""
     airframe: str = LINEAR_AIRFRAME
     """Airframe of every vehicle without its own: ``linear`` or ``jsbsim:MODEL``."""
+    slot_check: str = "refuse"
+    """Slots that cannot be held in the leader's steady turn: ``refuse`` (a
+    ScenarioError naming the slot), ``warn`` (:attr:`Scenario.warnings`) or ``off``
+    (mavform.scenario.feasibility)."""
+
+
+SLOT_CHECKS: tuple[str, ...] = ("refuse", "warn", "off")
+"""Values of ``scenario.slot_check``."""
 
 
 @dataclass(frozen=True)
@@ -339,6 +348,8 @@ class Scenario:
     """``[weather]``."""
     law: LawConfig = field(default_factory=LawConfig)
     """``[law]``."""
+    warnings: tuple[str, ...] = ()
+    """What the loader found doubtful but accepted (marginal slots), one line each."""
 
     @property
     def name(self) -> str:
@@ -801,9 +812,14 @@ def scenario_from_dict(data: object) -> Scenario:
         seed=int(s.integer("seed", 0, minimum=0)),
         description=s.string("description", ""),
         airframe=str(_airframe(s, LINEAR_AIRFRAME)),
+        slot_check=s.string("slot_check", "refuse"),
     )
     if not info.name.strip():
         raise s.fail("name", "must not be empty")
+    if info.slot_check not in SLOT_CHECKS:
+        raise s.fail(
+            "slot_check", f"expected one of {', '.join(SLOT_CHECKS)}, got {info.slot_check!r}"
+        )
     s.finish()
 
     lt = root.table("leader", required=True)
@@ -870,7 +886,45 @@ def scenario_from_dict(data: object) -> Scenario:
         law=_law(root.table("law")),
     )
     root.finish()
-    return scenario
+    keys = {f.sysid: t.key("slot") for f, (t, *_r) in zip(followers, raw_followers, strict=True)}
+    return _check_slots(scenario, keys)
+
+
+def _check_slots(scenario: Scenario, keys: dict[int, str]) -> Scenario:
+    """Refuse or warn about slots the leader's steady turn makes infeasible (feasibility)."""
+    mode = scenario.info.slot_check
+    if mode == "off" or not scenario.followers:
+        return scenario
+    leader = scenario.leader
+    needs = feasibility.slot_needs(
+        leader.sysid,
+        leader.speed_mps,
+        leader.turn_rate_rps,
+        [(f.sysid, f.leader, f.slot.forward_m, f.slot.lateral_m) for f in scenario.followers],
+    )
+    band = scenario.outer_loop.speed_limits_mps(leader.speed_mps)
+    verdicts = feasibility.judge(needs, band, scenario.outer_loop.bank_limit_deg)
+    bad = [v for v in verdicts if not v.feasible]
+    if bad and mode == "refuse":
+        first = bad[0]
+        more = f" (and {len(bad) - 1} more slot(s))" if len(bad) > 1 else ""
+        fastest = feasibility.fastest_feasible_turn_dps(
+            leader.sysid,
+            leader.speed_mps,
+            [(f.sysid, f.leader, f.slot.forward_m, f.slot.lateral_m) for f in scenario.followers],
+            band,
+            scenario.outer_loop.bank_limit_deg,
+            sign=1.0 if leader.turn_rate_dps >= 0.0 else -1.0,
+        )
+        raise ScenarioError(
+            f"{keys[first.need.sysid]}: {first.problem}{more}; every slot holds up to a "
+            f"{fastest:.3f} deg/s leader turn (leader.turn_rate_dps), or set "
+            f'scenario.slot_check = "warn"'
+        )
+    lines = feasibility.describe([v for v in verdicts if v.problem], keys)
+    if not lines:
+        return scenario
+    return dataclasses.replace(scenario, warnings=tuple(lines))
 
 
 def _check_chains(followers: list[FollowerConfig], leader_sysid: int, tables: list[_Table]) -> None:

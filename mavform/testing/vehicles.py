@@ -186,7 +186,7 @@ def start_fleet(
     faults of the scenario are not scheduled (the manager injects them), add
     them to a :func:`start_vehicle` instead.
     """
-    from mavform.running.processes import RunHandle, start_processes, stop_all
+    from mavform.running.processes import RunHandle, host_name, start_processes, stop_all
     from mavform.running.runner import host_argv, traffic_argv, vehicle_argv, vehicle_groups
     from mavform.running.vehicles import vehicle_config_toml
 
@@ -209,7 +209,7 @@ def start_fleet(
             argv = host_argv(
                 scenario, group, lockstep, signing_key_file=signing_key_file, config_file=config
             )
-            commands.append(("vehicles-" + "-".join(map(str, group)), argv))
+            commands.append((host_name(group), argv))
         counts.append(len(group))
     with_traffic = traffic and bool(scenario.obstacles)
     if with_traffic:

@@ -5,9 +5,16 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from mavform.outputs.plots import PLOT_NAMES, PlotError, write_plots
+from mavform.outputs.plots import (
+    PLOT_NAMES,
+    PlotError,
+    nearest_separation_m,
+    worst_followers,
+    write_plots,
+)
 
 
 def _rows() -> list[dict[str, object]]:
@@ -48,3 +55,42 @@ def test_writes_the_three_figures(tmp_path: Path) -> None:
 def test_refuses_empty_series(tmp_path: Path) -> None:
     with pytest.raises(PlotError):
         write_plots([], tmp_path)
+
+
+def _fleet_rows(n_followers: int) -> list[dict[str, object]]:
+    rows: list[dict[str, object]] = []
+    for i in range(40):
+        t = i * 0.5
+        for sysid in range(1, n_followers + 2):
+            follower = sysid > 1
+            rows.append(
+                {
+                    "time_s": t,
+                    "sysid": sysid,
+                    "role": "follower" if follower else "leader",
+                    "north_m": 10.0 * t - 120.0 * (sysid - 1),
+                    "east_m": 0.0,
+                    "speed_mps": 10.0,
+                    "bank_rad": 0.0,
+                    # follower sysid k ends with an error of k metres: the worst are the last
+                    "e_f_m": float(sysid) if follower else None,
+                    "e_l_m": 0.0 if follower else None,
+                }
+            )
+    return rows
+
+
+def test_a_big_fleet_gets_distribution_figures_naming_the_worst(tmp_path: Path) -> None:
+    written = write_plots(_fleet_rows(30), tmp_path, d_min_m=50.0, title="fleet")
+    assert [p.name for p in written] == list(PLOT_NAMES)
+    for p in written:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_worst_followers_and_nearest_separation() -> None:
+    times = np.array([0.0, 1.0, 2.0])
+    error = np.array([[9.0, 1.0, 5.0], [9.0, 1.0, 5.0], [0.0, 3.0, 7.0]])
+    assert worst_followers(times, error, [2, 3, 4], k=2) == [4, 3]
+    north = np.array([[0.0, 100.0, 300.0]])
+    east = np.zeros((1, 3))
+    assert nearest_separation_m(north, east).tolist() == [[100.0, 100.0, 200.0]]

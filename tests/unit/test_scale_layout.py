@@ -1,0 +1,48 @@
+"""Unit tests of hosting at scale: short host names, the chosen layout, the CSV rate."""
+
+from __future__ import annotations
+
+import pytest
+
+from mavform.running.options import RunOptions
+from mavform.running.processes import host_name
+from mavform.running.runner import (
+    AUTO_ONE_HOST_MAX,
+    choose_vehicles_per_process,
+    plan_layout,
+    vehicle_groups,
+)
+from mavform.scenario.loader import parse_scenario
+from mavform.scenario.shapes import FormationSpec, scenario_toml
+
+
+def test_host_names_stay_short_and_distinct_for_any_fleet() -> None:
+    # The old name listed every sysid: 101 vehicles gave a 300+ byte file name.
+    groups = vehicle_groups(list(range(1, 254)), 0)
+    assert host_name(groups[0]) == "vehicles-1-253-n253"
+    assert len(host_name(groups[0]) + ".stderr.log") < 64
+    many = vehicle_groups(list(range(1, 254)), 7)
+    names = [host_name(g) for g in many]
+    assert len(set(names)) == len(names)
+    assert host_name([5]) == "vehicle-5"
+
+
+@pytest.mark.parametrize(
+    ("n", "cores", "want"),
+    [(3, 2, 0), (AUTO_ONE_HOST_MAX, 2, 0), (101, 2, 51), (250, 2, 125), (250, 1, 0), (100, 4, 25)],
+)
+def test_default_layout_from_fleet_size_and_cores(n: int, cores: int, want: int) -> None:
+    assert choose_vehicles_per_process(n, cores) == want
+
+
+def test_plan_layout_states_what_it_chose() -> None:
+    scenario = parse_scenario(scenario_toml(FormationSpec("vee", 100)))
+    chosen = plan_layout(scenario, RunOptions())
+    assert chosen.chosen and chosen.vehicles == 101
+    assert chosen.hosts == (1 if chosen.cores <= 1 else chosen.cores)
+    assert "101 UAVs" in chosen.describe() and "chosen" in chosen.describe()
+    given = plan_layout(scenario, RunOptions(vehicles_per_process=10))
+    assert (given.hosts, given.chosen) == (11, False)
+    assert "--vehicles-per-process" in given.describe()
+    respawn = plan_layout(scenario, RunOptions(respawn_lost=True))
+    assert respawn.vehicles_per_process == 1 and respawn.hosts == 101
