@@ -102,16 +102,23 @@ def run_watch(
             while not view.states and clock.monotonic_s() < deadline:
                 clock.sleep_s(0.05)
             clock.sleep_s(0.3)  # let formation and events of the same tick arrive
-            console.print(render(view))
+            console.print(render(view, max_rows=options.max_rows, page=options.page))
             return 0
         period_s = 1.0 / options.refresh_hz
+
+        def frame() -> Any:
+            page = options.page
+            if options.page_s > 0.0:
+                page += int((clock.monotonic_s() - start) / options.page_s)
+            return render(view, max_rows=options.max_rows, page=page)
+
         try:
-            with Live(render(view), console=console, refresh_per_second=options.refresh_hz) as live:
+            with Live(frame(), console=console, refresh_per_second=options.refresh_hz) as live:
                 while (
                     options.duration_s is None or clock.monotonic_s() - start < options.duration_s
                 ):
                     clock.sleep_s(period_s)
-                    live.update(render(view))
+                    live.update(frame())
         except KeyboardInterrupt:
             pass
         return 0
@@ -127,8 +134,18 @@ def _cmd_watch(args: argparse.Namespace) -> int:
         refresh_hz=args.refresh_hz,
         duration_s=args.duration,
         once=args.once,
+        max_rows=args.rows,
+        page=max(0, args.page - 1),
+        page_s=args.page_s,
     )
+    if args.rows < 1 or args.page < 1 or not args.page_s >= 0.0:
+        return _fail_watch("--rows and --page must be >= 1, --page-s >= 0")
     return run_watch(_connect_config(args), options)
+
+
+def _fail_watch(message: str) -> int:
+    sys.stderr.write(f"mavform watch: {message}\n")
+    return 2
 
 
 def _cmd_router(args: argparse.Namespace, clock: HostClock = SYSTEM_CLOCK) -> int:
@@ -255,6 +272,16 @@ def add_subcommands(subparsers: Any) -> None:
     w.add_argument("--refresh-hz", type=float, default=10.0, help="screen refresh rate (>= 5)")
     w.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S s")
     w.add_argument("--once", action="store_true", help="print one frame when data arrives")
+    w.add_argument(
+        "--rows",
+        type=int,
+        default=24,
+        help="vehicles per page; a bigger fleet shows a line per group, worst first (24)",
+    )
+    w.add_argument("--page", type=int, default=1, help="page shown first (1)")
+    w.add_argument(
+        "--page-s", type=float, default=5.0, help="turn the page every S s (0: never; 5)"
+    )
     w.set_defaults(func=_cmd_watch)
 
     r = subparsers.add_parser("router", help="a zenoh session in router mode (multi-machine)")

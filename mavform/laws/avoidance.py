@@ -22,6 +22,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
+from mavform.laws import neighbours
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
@@ -118,6 +120,11 @@ def closest_left_right(
         inf = np.full(n, np.inf)
         none = np.full(n, -1, dtype=np.int64)
         return SideSelection(inf, none, inf.copy(), none.copy(), inf.copy())
+    if within_m is not None and n * m >= neighbours.INDEX_MIN_PAIRS:
+        mask = None if exclude is None else np.asarray(exclude, dtype=bool)
+        return SideSelection(
+            *neighbours.closest_sides_indexed(n_x, e_x, psi, o_n, o_e, mask, within_m)
+        )
     dn = o_n[None, :] - n_x[:, None]
     de = o_e[None, :] - e_x[:, None]
     dist = np.hypot(dn, de)

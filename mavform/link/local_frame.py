@@ -3,8 +3,9 @@
 The manager reads one GLOBAL_POSITION_INT or ADSB_VEHICLE at a time and
 publishes one state at a time; :class:`ScenarioFrame` gives
 :class:`mavlayer.geodesy.LocalFrame`'s exact WGS-84 topocentric conversion
-around the scenario's :class:`~mavlayer.geodesy.Home` as plain floats (about
-10 us a point). There is no second geodesy on the ground side.
+around the scenario's :class:`~mavlayer.geodesy.Home` as plain floats (pyproj's
+point path, about 7 us a point; 45 us through arrays, same bits). There is no
+second geodesy on the ground side.
 
 It replaced a written-out WGS-84 -> ECEF -> NED conversion that agreed with
 pyproj to within 5e-13 m on every position of every bundled scenario; that
@@ -30,12 +31,10 @@ class ScenarioFrame:
 
     def to_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
         """Geodetic position -> (north_m, east_m, down_m) around home."""
-        north, east, down = self._frame.to_local(lat_deg, lon_deg, alt_m)
-        return float(north), float(east), float(down)
+        return self._frame.to_local_point(lat_deg, lon_deg, alt_m)
 
     def to_geodetic(
         self, north_m: float, east_m: float, down_m: float
     ) -> tuple[float, float, float]:
         """Local NED position -> (lat_deg, lon_deg, alt_m)."""
-        lat, lon, alt = self._frame.to_geodetic(north_m, east_m, down_m)
-        return float(lat), float(lon), float(alt)
+        return self._frame.to_geodetic_point(north_m, east_m, down_m)

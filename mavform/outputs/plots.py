@@ -194,7 +194,7 @@ def _quantiles(values: np.ndarray, qs: Sequence[float]) -> list[np.ndarray]:
 
 def nearest_separation_m(north: np.ndarray, east: np.ndarray) -> np.ndarray:
     """Each vehicle's distance to its nearest other vehicle, per time (rows) (cKDTree)."""
-    from scipy.spatial import cKDTree
+    from scipy.spatial import cKDTree  # type: ignore[import-untyped]
 
     out = np.full(north.shape, np.nan)
     for i in range(north.shape[0]):

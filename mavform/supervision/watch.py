@@ -41,6 +41,13 @@ class WatchOptions:
     """With ``once``: how long to wait for data."""
     events_shown: int = 8
     """How many of the last events to show."""
+    max_rows: int = 24
+    """Vehicle and follower rows per page; a bigger fleet gets a summary line per group
+    (the followers of one leader), its worst vehicles first and pages."""
+    page_s: float = 0.0
+    """Turn to the next page every this many seconds (0: stay on ``page``)."""
+    page: int = 0
+    """The page shown (0-based; wraps around)."""
 
 
 class FleetView:
@@ -93,16 +100,98 @@ def _num(value: Any, fmt: str = "{:.1f}", scale: float = 1.0) -> str:
     return fmt.format(value * scale)
 
 
-def render(view: FleetView, title: str = "mavform watch") -> Group:
-    """The screen: vehicles table, followers table, last events."""
+def _error_m(f: dict[str, Any]) -> float:
+    e_f, e_l = f.get("e_f_m"), f.get("e_l_m")
+    if not all(isinstance(v, int | float) and math.isfinite(v) for v in (e_f, e_l)):
+        return math.nan
+    return math.hypot(float(e_f), float(e_l))  # type: ignore[arg-type]
+
+
+def badness(state: dict[str, Any] | None, follower: dict[str, Any] | None) -> tuple[float, ...]:
+    """Sort key, worst first: link lost, faulted, avoiding, then the largest ``|e|``."""
+    lost = bool(state) and not (state.get("link") or {}).get("ok")  # type: ignore[union-attr]
+    faulted = bool(state and state.get("faults"))
+    avoiding = bool(follower and follower.get("avoidance_active"))
+    err = _error_m(follower) if follower else math.nan
+    return (-float(lost), -float(faulted), -float(avoiding), -(err if math.isfinite(err) else -1.0))
+
+
+def group_summaries(formations: dict[str, dict[str, Any]], states: dict) -> Table:
+    """One line per group (the followers of one leader) of every fleet."""
+    t = Table(title="groups (followers of one leader)", expand=False)
+    for col in ("fleet", "leader", "followers", "lost", "avoiding"):
+        t.add_column(col, justify="right" if col != "fleet" else "left")
+    for col in ("|e| median_m", "|e| max_m", "worst"):
+        t.add_column(col, justify="right")
+    for fleet in sorted(formations):
+        groups: dict[int, list[dict[str, Any]]] = {}
+        for f in formations[fleet].get("followers") or []:
+            if isinstance(f, dict):
+                groups.setdefault(int(f.get("leader", 0) or 0), []).append(f)
+        for leader, members in sorted(groups.items()):
+            errs = sorted(e for e in (_error_m(f) for f in members) if math.isfinite(e))
+            lost = sum(
+                1
+                for f in members
+                if not ((states.get((fleet, f.get("sysid"))) or {}).get("link") or {}).get("ok")
+            )
+            worst = max(members, key=lambda f: _error_m(f) if math.isfinite(_error_m(f)) else -1)
+            t.add_row(
+                fleet,
+                str(leader),
+                str(len(members)),
+                Text(str(lost), style="bold red") if lost else Text("0"),
+                str(sum(1 for f in members if f.get("avoidance_active"))),
+                _num(errs[len(errs) // 2] if errs else None, "{:.2f}"),
+                _num(errs[-1] if errs else None, "{:.2f}"),
+                str(worst.get("sysid", "?")),
+            )
+    return t
+
+
+def render(
+    view: FleetView,
+    title: str = "mavform watch",
+    *,
+    max_rows: int | None = None,
+    page: int = 0,
+) -> Group:
+    """The screen: vehicles table, followers table, last events.
+
+    With ``max_rows`` and more vehicles than that, a summary line per group
+    comes first and the tables show one page of ``max_rows`` vehicles, the worst
+    first (:func:`badness`), ``page`` wrapping around.
+    """
     states, formations, events = view.snapshot()
     fleets = sorted({f for f, _ in states} | set(formations))
-    vt = Table(title=f"{title} - vehicles", expand=False)
+    followers_of = {
+        (fleet, f.get("sysid")): f
+        for fleet, form in formations.items()
+        for f in form.get("followers") or []
+        if isinstance(f, dict)
+    }
+    paged = max_rows is not None and max_rows > 0 and len(states) > max_rows
+    order = sorted(states, key=lambda k: (*badness(states[k], followers_of.get(k)), k[0], k[1]))
+    pages = 1
+    if paged:
+        assert max_rows is not None
+        pages = -(-len(order) // max_rows)
+        page = page % pages
+        shown = set(order[page * max_rows : (page + 1) * max_rows])
+        order = [k for k in order if k in shown]
+    else:
+        order = sorted(states)
+    vt = Table(
+        title=f"{title} - vehicles"
+        + (f" (worst first, page {page + 1} of {pages})" if paged else ""),
+        expand=False,
+    )
     for col in ("fleet", "sysid", "role", "mode", "armed", "link", "fault", "t_s"):
         vt.add_column(col)
     for col in ("north_m", "east_m", "alt_m", "v_mps", "hdg_deg", "bank_deg", "mrac"):
         vt.add_column(col, justify="right")
-    for (fleet, sysid), s in sorted(states.items()):
+    for fleet, sysid in order:
+        s = states[(fleet, sysid)]
         link = s.get("link") or {}
         mrac = s.get("mrac") or {}
         faults = s.get("faults") or []
@@ -138,33 +227,39 @@ def render(view: FleetView, title: str = "mavform watch") -> Group:
     for col in ("slot_f_m", "slot_l_m", "e_f_m", "e_l_m", "v*_mps", "w*_dps", "v_v_mps", "w_v_dps"):
         ft.add_column(col, justify="right")
     ft.add_column("avoidance")
-    for fleet in fleets:
-        form = formations.get(fleet)
-        if form is None:
-            continue
-        for f in form.get("followers") or []:
-            if not isinstance(f, dict):
-                continue
-            against = f.get("avoidance_against") or []
-            avoid = (
-                Text("AVOID " + ",".join(map(str, against)), style="bold yellow")
-                if f.get("avoidance_active")
-                else Text("-")
-            )
-            ft.add_row(
-                fleet,
-                str(f.get("sysid", "?")),
-                str(f.get("leader", "?")),
-                _num(f.get("slot_forward_m")),
-                _num(f.get("slot_lateral_m")),
-                _num(f.get("e_f_m"), "{:.2f}"),
-                _num(f.get("e_l_m"), "{:.2f}"),
-                _num(f.get("v_star_mps"), "{:.2f}"),
-                _num(f.get("omega_star_rps"), "{:.2f}", 180.0 / math.pi),
-                _num(f.get("v_v_mps"), "{:.2f}"),
-                _num(f.get("omega_v_rps"), "{:.2f}", 180.0 / math.pi),
-                avoid,
-            )
+    follower_rows = [
+        (fleet, f)
+        for fleet in fleets
+        for f in (formations.get(fleet) or {}).get("followers") or []
+        if isinstance(f, dict)
+    ]
+    if paged:
+        rank = {k: i for i, k in enumerate(order)}
+        follower_rows = sorted(
+            (r for r in follower_rows if (r[0], r[1].get("sysid")) in rank),
+            key=lambda r: rank[(r[0], r[1].get("sysid"))],
+        )
+    for fleet, f in follower_rows:
+        against = f.get("avoidance_against") or []
+        avoid = (
+            Text("AVOID " + ",".join(map(str, against)), style="bold yellow")
+            if f.get("avoidance_active")
+            else Text("-")
+        )
+        ft.add_row(
+            fleet,
+            str(f.get("sysid", "?")),
+            str(f.get("leader", "?")),
+            _num(f.get("slot_forward_m")),
+            _num(f.get("slot_lateral_m")),
+            _num(f.get("e_f_m"), "{:.2f}"),
+            _num(f.get("e_l_m"), "{:.2f}"),
+            _num(f.get("v_star_mps"), "{:.2f}"),
+            _num(f.get("omega_star_rps"), "{:.2f}", 180.0 / math.pi),
+            _num(f.get("v_v_mps"), "{:.2f}"),
+            _num(f.get("omega_v_rps"), "{:.2f}", 180.0 / math.pi),
+            avoid,
+        )
     et = Table(title="last events", expand=False)
     for col in ("fleet", "t_s", "kind", "sysid", "detail"):
         et.add_column(col)
@@ -183,6 +278,8 @@ def render(view: FleetView, title: str = "mavform watch") -> Group:
         + (f"  HOLD: {', '.join(holds)}" if holds else ""),
         style="dim",
     )
+    if paged:
+        return Group(group_summaries(formations, states), vt, ft, et, footer)
     return Group(vt, ft, et, footer)
 
 

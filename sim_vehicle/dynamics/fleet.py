@@ -51,6 +51,7 @@ from sim_vehicle.dynamics.guidance import (
     attitude_reference,
     prefilter_coefficient,
     velocity_reference,
+    velocity_reference_scalar,
 )
 from sim_vehicle.dynamics.kinematics import (
     advance_arc,
@@ -352,7 +353,9 @@ class Fleet:
         Raises ValueError on non-finite values; the previous command stays.
         """
         i = self._index(i)
-        self._r_cmd[i] = velocity_reference(self._guidance, speed_mps, turn_rate_rps)
+        r0, r3 = velocity_reference_scalar(self._guidance, speed_mps, turn_rate_rps)
+        row = self._r_cmd[i]
+        row[0], row[1], row[2], row[3] = r0, 0.0, 0.0, r3
         self._update_prefilter_input(i)
 
     def command_attitude(self, i: int, bank_rad: float, speed_mps: float) -> None:

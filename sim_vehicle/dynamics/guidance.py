@@ -14,6 +14,8 @@ the nominal design asks for 72 deg of aileron unfiltered, 18 deg through a
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,6 +68,31 @@ def velocity_reference(
     # The coordinated turn at the speed that will be flown, then the porting profile's limits.
     bank = coordinated_bank_rad(v, omega, gravity_mps2=limits.gravity_mps2)
     return attitude_reference(limits, bank, v)
+
+
+def velocity_reference_scalar(
+    limits: GuidanceLimits, speed_mps: float, turn_rate_rps: float
+) -> tuple[float, float]:
+    """:func:`velocity_reference` of one vehicle: ``(r[0], r[3])`` (the other two are 0).
+
+    The same arithmetic in the same order on floats (the clips are exact, the
+    bank is numpy's ``arctan`` of the same product), so the reference is
+    bit-identical to the array version (tested); about 10x cheaper per call,
+    which a host of a hundred vehicles pays a hundred times per tick.
+    """
+    speed = float(speed_mps)
+    omega = float(turn_rate_rps)
+    if not math.isfinite(speed):
+        raise ValueError(f"speed_mps must be finite, got {speed}")
+    if not math.isfinite(omega):
+        raise ValueError(f"turn_rate_rps must be finite, got {omega}")
+    lo, hi = limits.min_speed_mps, limits.max_speed_mps
+    v = min(max(speed, lo), hi)
+    bank = float(np.arctan(v * omega / limits.gravity_mps2))
+    if not math.isfinite(bank):
+        raise ValueError(f"bank_rad must be finite, got {bank}")
+    max_bank = limits.max_bank_rad
+    return v - limits.trim_speed_mps, min(max(bank, -max_bank), max_bank)
 
 
 def attitude_reference(

@@ -69,3 +69,21 @@ def test_scalar_functions_agree_with_the_frame() -> None:
     # Measured: 1.4 m north, 1.1 m east, 0.16 m up at 1.4 km from home (spherical, first order).
     assert abs(lat_f - float(lat)) * 111_000 < 4.0 and abs(lon_f - float(lon)) * 75_000 < 3.5
     assert alt_f == pytest.approx(float(alt), abs=0.5)
+
+
+def test_the_point_paths_are_bit_identical_to_the_array_paths() -> None:
+    import numpy as np
+
+    from mavlayer.geodesy import LocalFrame
+
+    frame = LocalFrame(47.397742, 8.545594, 488.0)
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        lat = 47.397742 + rng.uniform(-0.2, 0.2)
+        lon = 8.545594 + rng.uniform(-0.2, 0.2)
+        alt = 488.0 + rng.uniform(-100.0, 100.0)
+        n, e, d = frame.to_local(lat, lon, alt)
+        assert frame.to_local_point(lat, lon, alt) == (float(n), float(e), float(d))
+        north, east, down = rng.uniform(-20000.0, 20000.0, 3)
+        la, lo, al = frame.to_geodetic(north, east, down)
+        assert frame.to_geodetic_point(north, east, down) == (float(la), float(lo), float(al))

@@ -45,3 +45,17 @@ def test_prefilter_coefficient() -> None:
     assert 0 < prefilter_coefficient(0.1, 0.01) < 1
     with pytest.raises(ValueError):
         prefilter_coefficient(-1.0, 0.01)
+
+
+def test_the_scalar_velocity_reference_is_bit_identical_to_the_array_one() -> None:
+    from sim_vehicle.dynamics.guidance import velocity_reference_scalar
+
+    limits = LIM
+    rng = np.random.default_rng(0)
+    speeds = np.concatenate([rng.uniform(-5.0, 40.0, 2000), [0.0, 10.0, 1e9]])
+    rates = np.concatenate([rng.uniform(-2.0, 2.0, 2000), [0.0, -0.0, 3.0]])
+    for v, w in zip(speeds, rates, strict=True):
+        r = velocity_reference(limits, float(v), float(w))
+        assert velocity_reference_scalar(limits, float(v), float(w)) == (r[0], r[3])
+    with pytest.raises(ValueError, match="finite"):
+        velocity_reference_scalar(limits, float("nan"), 0.0)

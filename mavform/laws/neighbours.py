@@ -1,0 +1,134 @@
+"""Neighbour queries among many UAVs and obstacles through a spatial index (scipy cKDTree).
+
+:func:`mavform.laws.avoidance.closest_left_right` needs, for each of ``n``
+followers and ``m`` obstacles (the other UAVs and the traffic), the closest
+obstacle on each side of the heading within ``d_max`` and the closest one
+overall. Written densely that is ``n x m`` distances every tick: 62,000 at 250
+UAVs, about 17 ms a tick on this machine under load, the largest single cost
+of the outer loop at that size. :func:`closest_sides_indexed` gives the same
+answer from a k-d tree over the obstacles: ``O((n + m) log m)`` plus the near
+pairs, which a formation spaced wider than ``d_max`` hardly has.
+
+**Same bits.** The tree only proposes candidates (with a relative slack of
+1e-9 on every radius, far above the last-bit difference between its distance
+and ``numpy.hypot``); every distance kept is recomputed exactly as the dense
+code does (``hypot`` of the same differences), bearings are the same
+expression, and ties go to the lowest column as ``argmin`` does. So the
+result is element for element the dense one; tested on random fields
+including exact ties and invalid rows (tests/unit/test_neighbours.py).
+``avoidance.closest_left_right`` switches to it at :data:`INDEX_MIN_PAIRS`
+pairs; the bundled three-vehicle scenarios never reach it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree  # type: ignore[import-untyped]
+
+INDEX_MIN_PAIRS = 20000
+"""``n * m`` from which the indexed query is used (about 140 UAVs; measured at load 16:
+100 followers 1.75 ms a tick indexed against 1.54 dense, 249 followers 15.7 against 19.5)."""
+
+_SLACK = 1e-9
+"""Relative widening of every tree radius so no exact candidate is missed."""
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+def closest_sides_indexed(
+    n_x: FloatArray,
+    e_x: FloatArray,
+    psi: FloatArray,
+    o_n: FloatArray,
+    o_e: FloatArray,
+    exclude: NDArray[np.bool_] | None,
+    within_m: float,
+) -> tuple[FloatArray, IntArray, FloatArray, IntArray, FloatArray]:
+    """``(left_m, left_index, right_m, right_index, closest_m)`` as the dense selection.
+
+    Arguments are 1-D float arrays (followers ``n_x, e_x, psi``; obstacles
+    ``o_n, o_e``), ``exclude`` an optional (n, m) mask of pairs to ignore.
+    Sides are found within ``within_m`` (strictly closer), ``closest_m`` over
+    every valid obstacle (inf when none).
+    """
+    n = n_x.size
+    left_m = np.full(n, np.inf)
+    right_m = np.full(n, np.inf)
+    left_i = np.full(n, -1, dtype=np.int64)
+    right_i = np.full(n, -1, dtype=np.int64)
+    closest = np.full(n, np.inf)
+    col_ok = np.isfinite(o_n) & np.isfinite(o_e)
+    cols = np.flatnonzero(col_ok)
+    rows = np.flatnonzero(np.isfinite(n_x) & np.isfinite(e_x))
+    if cols.size == 0 or rows.size == 0:
+        return left_m, left_i, right_m, right_i, closest
+    tree = cKDTree(np.column_stack((o_n[cols], o_e[cols])))
+    pts = np.column_stack((n_x[rows], e_x[rows]))
+
+    def exact(r: IntArray, c: IntArray) -> FloatArray:
+        return np.asarray(np.hypot(o_n[c] - n_x[r], o_e[c] - e_x[r]), dtype=float)
+
+    def valid(r: IntArray, c: IntArray) -> NDArray[np.bool_]:
+        keep = np.isfinite(exact(r, c))
+        if exclude is not None:
+            keep &= ~exclude[r, c]
+        return keep
+
+    def widen(radius: FloatArray | float) -> FloatArray:
+        return np.asarray(radius, dtype=float) * (1.0 + _SLACK) + _SLACK
+
+    # Closest overall: the k nearest by the tree; the first valid one bounds the answer and
+    # every candidate up to that bound (widened) is recomputed exactly. A row whose k-th
+    # is still within the bound (ties beyond k) asks the tree for its whole ball.
+    excluded_per_row = 0 if exclude is None else int(exclude.sum(axis=1).max(initial=0))
+    k = min(cols.size, excluded_per_row + 4)
+    dist_k, idx_k = tree.query(pts, k=k)
+    dist_k = np.asarray(dist_k, dtype=float).reshape(rows.size, k)
+    idx_k = np.minimum(np.asarray(idx_k).reshape(rows.size, k), cols.size - 1)
+    cand_r = np.repeat(rows, k)
+    cand_c = cols[idx_k.ravel()]
+    ok = np.isfinite(dist_k.ravel()) & valid(cand_r, cand_c)
+    ok_k = ok.reshape(rows.size, k)
+    first = np.where(ok_k.any(axis=1), np.argmax(ok_k, axis=1), -1)
+    bound = np.where(first >= 0, dist_k[np.arange(rows.size), np.maximum(first, 0)], np.inf)
+    limit = widen(bound)
+    within = ok & (dist_k.ravel() <= np.repeat(limit, k))
+    r, c = cand_r[within], cand_c[within]
+    ambiguous = np.flatnonzero((first >= 0) & (dist_k[:, -1] <= limit) & (k < cols.size))
+    if ambiguous.size:
+        balls = tree.query_ball_point(pts[ambiguous], limit[ambiguous])
+        extra_r = np.repeat(rows[ambiguous], [len(b) for b in balls])
+        extra_c = cols[np.fromiter((j for b in balls for j in b), dtype=np.int64)]
+        keep = valid(extra_r, extra_c)
+        r = np.concatenate([r, extra_r[keep]])
+        c = np.concatenate([c, extra_c[keep]])
+    np.minimum.at(closest, r, exact(r, c))
+
+    # Sides within d_max: the near pairs only (sparse distance matrix, built in C).
+    near_tree = cKDTree(pts)
+    sparse = near_tree.sparse_distance_matrix(tree, float(widen(within_m)), output_type="ndarray")
+    r = rows[np.asarray(sparse["i"], dtype=np.int64)]
+    c = cols[np.asarray(sparse["j"], dtype=np.int64)]
+    keep = valid(r, c)
+    r, c = r[keep], c[keep]
+    d = exact(r, c)
+    near = d < within_m
+    r, c, d = r[near], c[near], d[near]
+    if r.size:
+        de = o_e[c] - e_x[r]
+        dn = o_n[c] - n_x[r]
+        bearing = (np.arctan2(de, dn) - psi[r] + np.pi) % (2.0 * np.pi) - np.pi
+        right = bearing >= 0.0
+        for side, dist_out, idx_out in ((right, right_m, right_i), (~right, left_m, left_i)):
+            rs, cs, ds = r[side], c[side], d[side]
+            if not rs.size:
+                continue
+            order = np.lexsort((cs, ds, rs))  # by row, then distance, then column (argmin's tie)
+            rs, cs, ds = rs[order], cs[order], ds[order]
+            first = np.ones(rs.size, dtype=bool)
+            first[1:] = rs[1:] != rs[:-1]
+            dist_out[rs[first]] = ds[first]
+            idx_out[rs[first]] = cs[first]
+    return left_m, left_i, right_m, right_i, closest

@@ -1,0 +1,71 @@
+"""Unit tests of mavform.laws.neighbours: the indexed selection is the dense one, bit for bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mavform.laws import avoidance, neighbours
+
+
+def _dense(monkeypatch: pytest.MonkeyPatch, *args: object) -> avoidance.SideSelection:
+    monkeypatch.setattr(neighbours, "INDEX_MIN_PAIRS", 10**12)
+    try:
+        return avoidance.closest_left_right(*args)  # type: ignore[arg-type]
+    finally:
+        monkeypatch.undo()
+
+
+def _same(a: avoidance.SideSelection, b: avoidance.SideSelection) -> None:
+    for field in ("left_m", "left_index", "right_m", "right_index", "closest_m"):
+        x, y = getattr(a, field), getattr(b, field)
+        assert x.dtype == y.dtype, field
+        assert np.array_equal(x, y), field  # exact: no tolerance
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_indexed_equals_dense_on_random_fields(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(60, 260))
+    spread = float(rng.choice([300.0, 1500.0, 4000.0]))
+    north = rng.uniform(-spread, spread, n)
+    east = rng.uniform(-spread, spread, n)
+    if seed % 3 == 0:  # an exact grid: many equal distances (ties)
+        side = int(np.ceil(np.sqrt(n)))
+        north = 120.0 * (np.arange(n) // side).astype(float)
+        east = 120.0 * (np.arange(n) % side).astype(float)
+    heading = rng.uniform(-np.pi, np.pi, n)
+    north[rng.integers(0, n, 3)] = np.nan  # followers not heard yet
+    traffic = rng.uniform(-spread, spread, (4, 2))
+    o_n = np.concatenate([north, traffic[:, 0]])
+    o_e = np.concatenate([east, traffic[:, 1]])
+    o_n[np.isnan(o_n)] = 0.0  # obstacles are always known; the UAV columns as the controller
+    exclude = np.zeros((n, o_n.size), dtype=bool)
+    exclude[np.arange(n), np.arange(n)] = True  # never avoid yourself
+    for d_max in (100.0, 150.0):
+        args = (north, east, heading, o_n, o_e, exclude, d_max)
+        assert n * o_n.size >= neighbours.INDEX_MIN_PAIRS
+        _same(avoidance.closest_left_right(*args), _dense(monkeypatch, *args))
+
+
+def test_no_valid_obstacle_gives_infinity_and_minus_one() -> None:
+    n = 80
+    north = np.zeros(n)
+    east = np.arange(n) * 1000.0
+    exclude = np.ones((n, n), dtype=bool)
+    sel = avoidance.closest_left_right(north, east, np.zeros(n), north, east, exclude, 100.0)
+    assert np.all(np.isinf(sel.closest_m)) and np.all(sel.left_index == -1)
+    assert np.all(sel.right_index == -1)
+
+
+def test_a_close_pair_is_found_on_the_right_sides() -> None:
+    n = 70
+    north = np.arange(n) * 500.0
+    east = np.zeros(n)
+    east[1] = 0.0
+    north[1] = 40.0  # 40 m ahead of vehicle 0
+    exclude = np.eye(n, dtype=bool)
+    sel = avoidance.closest_left_right(north, east, np.zeros(n), north, east, exclude, 100.0)
+    assert sel.closest_m[0] == 40.0 and sel.closest_m[1] == 40.0
+    # dead ahead is bearing 0: the right side ([0, pi)); vehicle 1 sees 0 behind: the left.
+    assert (sel.right_index[0], sel.left_index[1]) == (1, 0)
