@@ -17,12 +17,12 @@ from typing import Any
 
 def add_subcommand(subparsers: Any) -> None:
     """Register ``scenario`` (with its ``new`` action) on the ``mavform`` parser."""
-    from mavform.scenario.shapes import SHAPES
-
     p = subparsers.add_parser("scenario", help="write scenario files (big formations)")
     actions = p.add_subparsers(dest="scenario_action")
     new = actions.add_parser("new", help="a scenario file of a formation shape")
-    new.add_argument("shape", choices=SHAPES, help="formation shape")
+    new.add_argument(
+        "shape", help="formation shape: vee, echelon, echelon-left, line, column, grid"
+    )
     new.add_argument("--followers", "-n", type=int, required=True, help="followers (1..252)")
     new.add_argument("--spacing-m", type=float, default=120.0, help="spacing, m (default 120)")
     new.add_argument(

@@ -331,8 +331,9 @@ def matplotlib_colormap(name: str) -> Any:
 
 
 def _save(fig: Figure, path: Path) -> Path:
+    # Fixed margins: tight_layout draws the whole figure once more to measure it.
     try:
-        fig.tight_layout()
+        fig.subplots_adjust(left=0.11, right=0.97, bottom=0.09, top=0.93, hspace=0.12)
         fig.savefig(path, dpi=100)
     except (OSError, ValueError) as exc:
         raise PlotError(f"cannot save {path}: {exc}") from exc

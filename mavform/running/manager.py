@@ -152,6 +152,8 @@ class ManagerResult:
     vehicles_lost: list[int]
     missed_steps: dict[int, int]
     counters: dict[int, dict[str, int]] = field(default_factory=dict)
+    tick_wall_s: list[float] = field(default_factory=list)
+    """Lockstep: each tick's wall duration; real time: each tick's lateness (s)."""
 
 
 class Manager:
@@ -289,6 +291,9 @@ class Manager:
         """Vehicle clock: called every tick with the fleet clock and the sessions (keeps
         independent simulators' clocks together, mavform.running.ardupilot_sitl)."""
         self.max_clock_spread_s = 0.0
+        self.tick_wall_s: list[float] = []
+        """Per tick, wall time: in lockstep its duration (step requests out to setpoints
+        out), in real time how late it started (tick_stats in metrics.json)."""
         """Vehicle clock: the largest lead of one vehicle's clock on the fleet's, s."""
         self._gcs_commands: list[ModeCommand] = []
         if gcs_router is not None:
@@ -548,11 +553,14 @@ class Manager:
             vehicles_lost=lost,
             missed_steps=dict(self.missed_steps),
             counters={sid: s.counters.as_dict() for sid, s in self.sessions.items()},
+            tick_wall_s=list(self.tick_wall_s),
         )
 
     def _run_lockstep(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
         ticks = 0
         polled = self._polled
+        wall = self._clock.monotonic_s
+        tick_wall = self.tick_wall_s
         for k in range(n_ticks + 1):
             if should_stop():
                 break
@@ -562,6 +570,7 @@ class Manager:
             for link in polled:
                 link.poll_filters(now_s)
             stepped = self._stepped(t_ms)
+            tick_start = wall()
             for _sid, conn in stepped:
                 conn.session.send_system_time(t_ms)
             # The last tick's records are written while the participants step.
@@ -569,6 +578,7 @@ class Manager:
             self._recorder.write_rows()
             self._barrier.wait(t_ms, stepped, now_s)
             self._tick()
+            tick_wall.append(wall() - tick_start)
             ticks += 1
         self._record()
         self._recorder.write_rows()
@@ -578,6 +588,7 @@ class Manager:
         clock = WallClock(self._clock.monotonic_s)
         self.wall_clock = clock
         ticks = 0
+        tick_wall = self.tick_wall_s
         fds: list[Any] = [conn for _sid, conn in self._plist]
         router = self.gcs_router
         if router is not None:
@@ -602,6 +613,7 @@ class Manager:
                         continue
                     conn.receive(self._now_s)
             self._now_s = due_s
+            tick_wall.append(clock.now_s() - due_s)  # lateness of the tick
             for _sid, conn in self._plist:
                 conn.session.poll_filters(self._now_s)
             for _sid, conn in self._plist:

@@ -52,7 +52,6 @@ from typing import Any
 
 from mavform.link.endpoints import EndpointError, LinkEndpoint, parse_endpoint
 from mavform.outputs import metrics as metrics_mod
-from mavform.outputs import plots
 from mavform.outputs.files import read_timeseries, write_json
 from mavform.running.ardupilot_sitl import (
     SitlInstance,
@@ -594,6 +593,7 @@ def run_scenario(
         flight_s=loop_s,
         stop_s=end - stop_start,
         layout=layout,
+        lockstep=opt.lockstep,
     )
     return finish_run(
         scenario,
@@ -752,6 +752,33 @@ class RunTiming:
     """Stopping every process."""
     layout: Layout | None = None
     """How the vehicles were hosted."""
+    lockstep: bool = True
+    """The clock of the run (what the tick figures mean)."""
+
+
+def tick_stats(tick_wall_s: Sequence[float], *, lockstep: bool) -> dict[str, Any]:
+    """metrics.json ``ticks``: lockstep tick durations, or real-time lateness, in ms.
+
+    ``late_ticks`` (real time) counts ticks that started more than 50 ms (one
+    default tick) late: the manager fell behind the wall clock.
+    """
+    values = sorted(1000.0 * v for v in tick_wall_s)
+    if not values:
+        return {"what": "none"}
+
+    def pct(q: float) -> float:
+        return round(values[min(len(values) - 1, int(q * (len(values) - 1)))], 3)
+
+    out: dict[str, Any] = {
+        "what": "tick wall duration" if lockstep else "tick lateness",
+        "count": len(values),
+        "p50_ms": pct(0.5),
+        "p99_ms": pct(0.99),
+        "max_ms": round(values[-1], 3),
+    }
+    if not lockstep:
+        out["late_ticks"] = sum(1 for v in values if v > 50.0)
+    return out
 
 
 def finish_run(
@@ -797,9 +824,13 @@ def finish_run(
         }
         if timing.layout is not None:
             metrics["layout"] = dataclasses.asdict(timing.layout)
+        metrics["ticks"] = tick_stats(result.tick_wall_s, lockstep=timing.lockstep)
     write_json(out_dir / "metrics.json", metrics)
     if make_plots:
         plots_start = clock.monotonic_s()
+        # matplotlib is imported here, after the flight, not before the vehicles start.
+        from mavform.outputs import plots
+
         slots = {f.sysid: (f.slot.forward_m, f.slot.lateral_m) for f in scenario.followers}
         end = float(metrics.get("duration_s") or 0.0)
         tracks = [[ob.position_m(t * end / 50.0) for t in range(51)] for ob in scenario.obstacles]
