@@ -376,18 +376,12 @@ def _run(args: argparse.Namespace) -> int:
     except _BusFlagError as exc:
         return _fail(str(exc))
     options = run_options(args, attach, connect, gcs_out)
-    if options.ardupilot_sitl is None and options.attach is None:
-        from mavform.running.runner import plan_layout
-
-        try:
-            sys.stderr.write(f"mavform: {plan_layout(scenario, options).describe()}\n")
-        except RunError as exc:
-            return _fail(str(exc))
     try:
         metrics = run_scenario(
             scenario,
             out_dir,
             options,
+            announce=_say,
             bus=bus,
             filter_factory=filter_factory,
         )
@@ -408,6 +402,10 @@ def _run(args: argparse.Namespace) -> int:
         f"{sep['uav_uav']:.1f} m -> {out_dir}"
     )
     return 0
+
+
+def _say(line: str) -> None:
+    sys.stderr.write(f"mavform: {line}\n")
 
 
 def _demo(args: argparse.Namespace) -> int:

@@ -431,8 +431,12 @@ def run_scenario(
     handle: RunHandle | None = None,
     should_stop: Callable[[], bool] = lambda: False,
     clock: HostClock = SYSTEM_CLOCK,
+    announce: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Fly ``scenario`` end to end over MAVLink/UDP and return its metrics (metrics.json).
+
+    ``announce`` is told the layout line (:meth:`Layout.describe`) once the run's
+    inputs are checked, just before the vehicles start (``mavform run`` prints it).
 
     ``options`` (default :class:`RunOptions`) say how; ``bus`` publishes the
     fleet, ``filter_factory`` impairs every link, ``handle`` collects the
@@ -470,6 +474,8 @@ def run_scenario(
         scenario = scenario.with_airframe(opt.airframe)
     check_airframes(scenario)
     prepare_out_dir(out_dir, opt.force)
+    if announce is not None and attach is None and started:
+        announce(layout.describe())
     handle = handle if handle is not None else RunHandle()
     if bus is not None and opt.bus_wait_s > 0.0 and not bus.wait_subscribers(opt.bus_wait_s):
         log.warning("no bus subscriber after %.1f s; starting anyway", opt.bus_wait_s)

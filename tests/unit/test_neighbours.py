@@ -44,11 +44,14 @@ def test_indexed_equals_dense_on_random_fields(monkeypatch: pytest.MonkeyPatch, 
     exclude[np.arange(n), np.arange(n)] = True  # never avoid yourself
     for d_max in (100.0, 150.0):
         args = (north, east, heading, o_n, o_e, exclude, d_max)
-        assert n * o_n.size >= neighbours.INDEX_MIN_PAIRS
-        _same(avoidance.closest_left_right(*args), _dense(monkeypatch, *args))
+        dense = _dense(monkeypatch, *args)
+        monkeypatch.setattr(neighbours, "INDEX_MIN_PAIRS", 1)  # the indexed query, always
+        _same(avoidance.closest_left_right(*args), dense)
+        monkeypatch.undo()
 
 
-def test_no_valid_obstacle_gives_infinity_and_minus_one() -> None:
+def test_no_valid_obstacle_gives_infinity_and_minus_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(neighbours, "INDEX_MIN_PAIRS", 1)
     n = 80
     north = np.zeros(n)
     east = np.arange(n) * 1000.0
@@ -58,7 +61,8 @@ def test_no_valid_obstacle_gives_infinity_and_minus_one() -> None:
     assert np.all(sel.right_index == -1)
 
 
-def test_a_close_pair_is_found_on_the_right_sides() -> None:
+def test_a_close_pair_is_found_on_the_right_sides(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(neighbours, "INDEX_MIN_PAIRS", 1)
     n = 70
     north = np.arange(n) * 500.0
     east = np.zeros(n)

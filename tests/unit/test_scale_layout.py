@@ -46,3 +46,14 @@ def test_plan_layout_states_what_it_chose() -> None:
     assert "--vehicles-per-process" in given.describe()
     respawn = plan_layout(scenario, RunOptions(respawn_lost=True))
     assert respawn.vehicles_per_process == 1 and respawn.hosts == 101
+
+
+def test_tick_stats_in_lockstep_and_real_time() -> None:
+    from mavform.running.runner import tick_stats
+
+    lock = tick_stats([0.001] * 99 + [0.030], lockstep=True)
+    assert lock["what"] == "tick wall duration" and lock["count"] == 100
+    assert lock["p50_ms"] == 1.0 and lock["max_ms"] == 30.0 and "late_ticks" not in lock
+    real = tick_stats([0.0, 0.002, 0.060, 0.120], lockstep=False)
+    assert real["what"] == "tick lateness" and real["late_ticks"] == 2
+    assert tick_stats([], lockstep=True) == {"what": "none"}

@@ -1,0 +1,64 @@
+"""A hundred and one UAVs in one host, end to end: the run that crashed with a long file name.
+
+``mavform scenario new`` writes a vee of 100 followers; ``mavform run`` flies
+it for 3 simulated seconds in lockstep with every UAV in one ``sim-vehicle``
+host (``--vehicles-per-process 0``; the host's log used to be named after all
+101 sysids: ``OSError: File name too long``). Every UAV keeps its own UDP
+endpoint (101 ports in processes.json), every vehicle has rows, metrics.json
+has the timing split, layout and tick figures, the CSV rate option thins the
+rows and ``--no-tlogs`` writes none; the fleet figures are drawn.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+
+def test_101_uavs_in_one_host_fly_and_report(tmp_path: Path) -> None:
+    scenario = tmp_path / "vee-101.toml"
+    new = [sys.executable, "-m", "mavform.cli", "scenario", "new", "vee", "-n", "100"]
+    made = subprocess.run(
+        [*new, "--duration-s", "3", "--out", str(scenario)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert made.returncode == 0, made.stderr
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "mavform.cli", "run", str(scenario), "--no-bus", "--lockstep"]
+    argv += ["--vehicles-per-process", "0", "--out", str(out), "--no-tlogs"]
+    argv += ["--timeseries-rate-hz", "5"]
+    run = subprocess.run(argv, capture_output=True, text=True, timeout=600, check=False)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "101 UAVs in 1 host process(es)" in run.stderr
+    assert "Traceback" not in run.stderr
+    assert (out / "vehicles-1-101-n101.stderr.log").exists()
+    assert not list(out.glob("*.tlog"))
+    processes = json.loads((out / "processes.json").read_text(encoding="utf-8"))["processes"]
+    ports = {p["sysid"]: p["port"] for p in processes if "sysid" in p}
+    assert sorted(ports) == list(range(1, 102))
+    assert len(set(ports.values())) == 101  # every UAV its own UDP endpoint
+    with (out / "timeseries.csv").open(encoding="ascii") as f:
+        rows = list(csv.DictReader(f))
+    assert {int(r["sysid"]) for r in rows} == set(range(1, 102))
+    times = sorted({float(r["time_s"]) for r in rows})
+    assert times[:3] == [0.0, 0.2, 0.4]  # 5 Hz rows from a 20 Hz loop
+    m = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
+    assert m["layout"] == {
+        "vehicles_per_process": 0,
+        "hosts": 1,
+        "vehicles": 101,
+        "chosen": False,
+        "cores": m["layout"]["cores"],
+    }
+    assert set(m["timing_s"]) == {"setup", "flight", "stop", "metrics", "plots"}
+    assert m["timing_s"]["plots"] is not None and m["flight_realtime_factor"] > 0.0
+    assert m["ticks"]["what"] == "tick wall duration" and m["ticks"]["count"] == 61
+    assert not m["vehicles_lost"]
+    for name in ("trajectory.png", "distances.png", "speed_bank.png"):
+        assert (out / name).stat().st_size > 10_000
