@@ -25,8 +25,12 @@ per case:
 Writes tools/results/bench_scale.json, prints a table and draws
 docs/img/scale.png.
 
-    python tools/bench_scale.py [--sizes 3,11,31,101,250] [--seconds 30]
-        [--repeat 3] [--modes lockstep,realtime] [--no-paper]
+    python tools/bench_scale.py [--sizes 3,11,31,101,250] [--seconds 20]
+        [--repeat 2] [--modes lockstep,realtime] [--realtime-max 101] [--no-paper]
+        [--json bench_scale]
+
+The JSON is rewritten after every round (medians of the rounds so far), so a
+long run that is stopped keeps what it measured.
 """
 
 from __future__ import annotations
@@ -47,7 +51,7 @@ from mavform.scenario.shapes import FormationSpec, scenario_toml
 from mavlayer.clock import wall_s
 
 ROOT = Path(__file__).resolve().parent.parent
-RESULTS = ROOT / "tools" / "results" / "bench_scale.json"
+RESULTS_DIR = ROOT / "tools" / "results"
 FIGURE = ROOT / "docs" / "img" / "scale.png"
 
 
@@ -193,9 +197,13 @@ def main() -> int:
     """Run the cases interleaved, write the JSON, print the table, draw the figure."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="3,11,31,101,250", help="UAVs per formation")
-    ap.add_argument("--seconds", type=float, default=30.0, help="simulated s per vee run")
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--seconds", type=float, default=20.0, help="simulated s per vee run")
+    ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--modes", default="lockstep,realtime")
+    ap.add_argument(
+        "--realtime-max", type=int, default=10**6, help="real-time cases only up to this many UAVs"
+    )
+    ap.add_argument("--json", default="bench_scale", help="tools/results/<name>.json")
     ap.add_argument("--no-paper", action="store_true", help="skip paper-s1 end to end")
     ap.add_argument("--no-figure", action="store_true")
     args = ap.parse_args()
@@ -210,6 +218,8 @@ def main() -> int:
             path.write_text(scenario_toml(spec), encoding="utf-8")
             parse_scenario(path.read_text(encoding="utf-8"))
             for mode in modes:
+                if mode == "realtime" and n > args.realtime_max:
+                    continue
                 cases.append({"name": f"vee-{n}", "mode": mode, "vehicles": n, "ref": str(path)})
         if not args.no_paper:
             paper = load_scenario("paper-s1")
@@ -222,6 +232,8 @@ def main() -> int:
                 }
             )
         runs: dict[int, list[dict[str, Any]]] = {i: [] for i in range(len(cases))}
+        results = RESULTS_DIR / f"{args.json}.json"
+        inproc: dict[int, float] = {}
         for round_ in range(args.repeat):
             for i, case in enumerate(cases):
                 out = tmp / f"run-{i}"
@@ -237,25 +249,32 @@ def main() -> int:
                     f"cpu {result['cpu_pct']:5.1f} %  load {result['load']:.1f}",
                     flush=True,
                 )
-        for i, case in enumerate(cases):
-            seconds = 200.0 if case["name"] == "paper-s1" else args.seconds
-            case.update(summarise(runs[i], case["vehicles"], seconds))
-            if case["mode"] == "lockstep":
-                case["inprocess_rtf"] = inprocess_rtf(
-                    case["ref"], None if case["name"] == "paper-s1" else args.seconds
-                )
-            del case["ref"]
-    result = {
-        "tool": "tools/bench_scale.py",
-        "python": platform.python_version(),
-        "machine": platform.machine(),
-        "cores": _cores(),
-        "seconds": args.seconds,
-        "repeat": args.repeat,
-        "cases": cases,
-    }
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+            if round_ == 0:
+                for i, case in enumerate(cases):
+                    if case["mode"] == "lockstep":
+                        inproc[i] = inprocess_rtf(
+                            case["ref"], None if case["name"] == "paper-s1" else args.seconds
+                        )
+            summary = []
+            for i, case in enumerate(cases):
+                seconds = 200.0 if case["name"] == "paper-s1" else args.seconds
+                row = {k: v for k, v in case.items() if k != "ref"}
+                row.update(summarise(runs[i], case["vehicles"], seconds))
+                row["inprocess_rtf"] = inproc.get(i)
+                summary.append(row)
+            result_doc = {
+                "tool": "tools/bench_scale.py",
+                "python": platform.python_version(),
+                "machine": platform.machine(),
+                "cores": _cores(),
+                "seconds": args.seconds,
+                "rounds_done": round_ + 1,
+                "repeat": args.repeat,
+                "cases": summary,
+            }
+            results.parent.mkdir(parents=True, exist_ok=True)
+            results.write_text(json.dumps(result_doc, indent=2) + "\n", encoding="utf-8")
+    cases = summary
     header = (
         f"{'case':9s} {'mode':9s} {'N':>4s} {'hosts':>5s} {'wall_s':>7s} {'flight_x':>8s} "
         f"{'inproc_x':>8s} {'cpu%':>5s} {'ms/veh/s':>8s} {'tick50':>7s} {'tick99':>7s} "
@@ -274,7 +293,7 @@ def main() -> int:
             f"{c['sizes_mib']['timeseries']:6.1f} {c['worst_final_error_m'] or 0:6.2f} "
             f"{c['load_range'][0]:4.1f}-{c['load_range'][1]:<4.1f}"
         )
-    print(f"wrote {RESULTS.relative_to(ROOT)}")
+    print(f"wrote {results.relative_to(ROOT)}")
     if not args.no_figure:
         draw(cases, FIGURE)
         print(f"drew {FIGURE.relative_to(ROOT)}")
