@@ -15,7 +15,6 @@ the nominal design asks for 72 deg of aileron unfiltered, 18 deg through a
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass
 
 import numpy as np
