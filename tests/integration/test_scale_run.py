@@ -12,6 +12,7 @@ rows and ``--no-tlogs`` writes none; the fleet figures are drawn.
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import subprocess
 import sys
@@ -47,7 +48,8 @@ def test_101_uavs_in_one_host_fly_and_report(tmp_path: Path) -> None:
         rows = list(csv.DictReader(f))
     assert {int(r["sysid"]) for r in rows} == set(range(1, 102))
     times = sorted({float(r["time_s"]) for r in rows})
-    assert times[:3] == [0.0, 0.2, 0.4]  # 5 Hz rows from a 20 Hz loop
+    gaps = {round(b - a, 3) for a, b in itertools.pairwise(times)}
+    assert gaps == {0.2}, gaps  # 5 Hz rows from a 20 Hz loop (t = 0 has no telemetry yet)
     m = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
     assert m["layout"] == {
         "vehicles_per_process": 0,
