@@ -26,11 +26,16 @@ DESIGN_KEYS = {
     "duration_s",
     "wall_s",
     "realtime_factor",
+    "flight_realtime_factor",  # issue 11: where the time went, the layout, the ticks
+    "timing_s",
+    "layout",
+    "ticks",
     "min_separation_m",
     "followers",
     "avoidance",
     "faults",
     "vehicles_lost",
+    "crashed",  # issue 10's key (docs/scenarios.md); this test had not been told
 }
 FOLLOWER_KEYS = {
     "max_abs_e_f_m",
@@ -347,6 +352,8 @@ def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
             "--out",
             str(tmp_path / "o"),
             "--no-bus",
+            "--vehicles-per-process",
+            "1",  # a process per vehicle: every one of them must be stopped
         ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
