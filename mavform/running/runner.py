@@ -219,9 +219,10 @@ def host_argv(
     return launch.vehicle_argv(_with_airframes(description, scenario), command)
 
 
-AUTO_ONE_HOST_MAX = 32
-"""Fleets up to this many UAVs share one host process by default (lockstep is serial:
-one host and the manager, a process each, fit two cores; docs/scale.md)."""
+AUTO_ONE_HOST_MAX = 128
+"""Fleets up to this many UAVs share one host process by default. Measured on the 2-core
+machine at load 5-6 (whole processes, interleaved): 101 UAVs ran 1.18x faster in one host
+than in two, 250 UAVs 1.5x faster in two than in one (docs/scale.md)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -258,8 +259,7 @@ def choose_vehicles_per_process(n_vehicles: int, cores: int) -> int:
     Up to :data:`AUTO_ONE_HOST_MAX` UAVs: one host (0), the cheapest per tick
     (batched physics, one process to wake). More: one host per core, so the
     hosts step in parallel while the manager waits, each hosting
-    ``ceil(n / cores)`` UAVs (a batched fleet costs about 1 us per vehicle and
-    step, the endpoints dominate: docs/scale.md).
+    ``ceil(n / cores)`` UAVs (docs/scale.md).
     """
     if n_vehicles <= AUTO_ONE_HOST_MAX or cores <= 1:
         return 0

@@ -29,23 +29,23 @@ def test_host_names_stay_short_and_distinct_for_any_fleet() -> None:
 
 @pytest.mark.parametrize(
     ("n", "cores", "want"),
-    [(3, 2, 0), (AUTO_ONE_HOST_MAX, 2, 0), (101, 2, 51), (250, 2, 125), (250, 1, 0), (100, 4, 25)],
+    [(3, 2, 0), (AUTO_ONE_HOST_MAX, 2, 0), (101, 2, 0), (250, 2, 125), (250, 1, 0), (200, 4, 50)],
 )
 def test_default_layout_from_fleet_size_and_cores(n: int, cores: int, want: int) -> None:
     assert choose_vehicles_per_process(n, cores) == want
 
 
 def test_plan_layout_states_what_it_chose() -> None:
-    scenario = parse_scenario(scenario_toml(FormationSpec("vee", 100)))
+    scenario = parse_scenario(scenario_toml(FormationSpec("vee", 200)))
     chosen = plan_layout(scenario, RunOptions())
-    assert chosen.chosen and chosen.vehicles == 101
+    assert chosen.chosen and chosen.vehicles == 201
     assert chosen.hosts == (1 if chosen.cores <= 1 else chosen.cores)
-    assert "101 UAVs" in chosen.describe() and "chosen" in chosen.describe()
+    assert "201 UAVs" in chosen.describe() and "chosen" in chosen.describe()
     given = plan_layout(scenario, RunOptions(vehicles_per_process=10))
-    assert (given.hosts, given.chosen) == (11, False)
+    assert (given.hosts, given.chosen) == (21, False)
     assert "--vehicles-per-process" in given.describe()
     respawn = plan_layout(scenario, RunOptions(respawn_lost=True))
-    assert respawn.vehicles_per_process == 1 and respawn.hosts == 101
+    assert respawn.vehicles_per_process == 1 and respawn.hosts == 201
 
 
 def test_tick_stats_in_lockstep_and_real_time() -> None:
