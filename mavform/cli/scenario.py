@@ -23,7 +23,7 @@ def add_subcommand(subparsers: Any) -> None:
     new.add_argument(
         "shape", help="formation shape: vee, echelon, echelon-left, line, column, grid"
     )
-    new.add_argument("--followers", "-n", type=int, required=True, help="followers (1..252)")
+    new.add_argument("--followers", "-n", type=int, required=True, help="followers (1..249)")
     new.add_argument("--spacing-m", type=float, default=120.0, help="spacing, m (default 120)")
     new.add_argument(
         "--tree",

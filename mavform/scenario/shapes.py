@@ -30,13 +30,15 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from mavform.scenario.loader import RESERVED_SYSIDS, ScenarioError
+from mavform.scenario.loader import ScenarioError
+from mavlayer.profile import MAX_VEHICLE_SYSID
 
 SHAPES: tuple[str, ...] = ("vee", "echelon", "echelon-left", "line", "column", "grid")
 """Shapes :func:`shape_offsets` knows."""
 
-MAX_FOLLOWERS = 252
-"""Followers one scenario can hold: sysids 1..253 (254 and 255 are reserved), one the leader's."""
+MAX_FOLLOWERS = MAX_VEHICLE_SYSID - 1
+"""Followers one scenario can hold: vehicle sysids are 1..250 (as sim-vehicle takes them), one
+is the leader's."""
 
 
 @dataclass(frozen=True)
@@ -95,8 +97,8 @@ def shape_offsets(shape: str, n: int, spacing_m: float) -> list[tuple[float, flo
 
 
 def follower_sysids(n: int, leader_sysid: int = 1) -> list[int]:
-    """``n`` sysids for the followers: 1..253 in order, skipping the leader's."""
-    free = [s for s in range(1, 254) if s != leader_sysid and s not in RESERVED_SYSIDS]
+    """``n`` sysids for the followers: 1..250 in order, skipping the leader's."""
+    free = [s for s in range(1, MAX_VEHICLE_SYSID + 1) if s != leader_sysid]
     if n > len(free):
         raise ScenarioError(f"followers: at most {len(free)} besides the leader, got {n}")
     return free[:n]

@@ -99,5 +99,5 @@ def test_cli_writes_a_file_and_refuses_bad_input(
     assert main(["scenario", "new", "vee", "-n", "300"]) == 2
     assert main(["scenario", "new", "vee", "-n", "200", "--turn-rate-dps", "1"]) == 2
     err = capsys.readouterr().err
-    assert "exists" in err and "1..252" in err and "needs" in err
+    assert "exists" in err and "1..249" in err and "needs" in err
     assert "Traceback" not in err
