@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import scipy.linalg
@@ -39,12 +40,24 @@ class ImpedanceConfig:
     """Stiffness term K_E (Table I's "KK")."""
 
 
+AvoidanceLaw = Literal["paper", "protected"]
+"""``paper``: eq 9-13 alone, followers only, as printed. ``protected`` (the
+default): every UAV, the leader included, runs eq 9-13 damped and scaled per
+channel with the side of each obstacle held, under a look-ahead safety filter
+(:mod:`mavform.laws.protected`)."""
+
+AVOIDANCE_LAWS: tuple[str, ...] = ("paper", "protected")
+"""The values of ``[avoidance] law``."""
+
+
 @dataclass(frozen=True)
 class AvoidanceConfig:
-    """Parameters of the semi-rigid avoidance (eq 9-13, Table I)."""
+    """Parameters of the semi-rigid avoidance (eq 9-13, Table I) and of the protected law."""
 
     enabled: bool = True
     """Whether avoidance acts at all (``--no-avoidance`` turns it off)."""
+    law: AvoidanceLaw = "protected"
+    """Which avoidance flies: ``paper`` (eq 9-13 alone) or ``protected`` (the default)."""
     alpha: float = 2.0
     """Exponent of the force law (eq 10)."""
     d_max_m: float = 100.0
@@ -59,11 +72,51 @@ class AvoidanceConfig:
     """Force units -> m/s for v_v and rad/s for omega_v (the paper is silent)."""
     active_threshold: float = 1e-3
     """Filtered outputs below this (force units) count as inactive."""
+    # --- the protected law only (the paper is silent on all of these) ---
+    speed_scale_mps: float = 1.0
+    """Protected: v_v per unit of filtered force, m/s (eq 12)."""
+    turn_scale_rps: float = 0.12
+    """Protected: omega_v per unit of filtered force, rad/s (eq 13)."""
+    damping_ratio: float = 1.0
+    """Protected: damping of Phi^-1; K_D = 2 zeta sqrt(K_I K_E) replaces Table I's K_D."""
+    side_hold_m: float = 20.0
+    """Protected: an obstacle keeps the side it entered d_max on until beyond d_max + this, m."""
+    margin_m: float = 10.0
+    """Protected: the look-ahead keeps d_min + margin_m predicted, m."""
+    horizon_s: float = 30.0
+    """Protected: how far ahead the look-ahead predicts encounters, s."""
+    member_horizon_s: float = 10.0
+    """Protected: how far ahead encounters with formation members are predicted, s."""
+    bank_limit_deg: float = 30.0
+    """Protected: bank limit of every command (the avoidance turn and the rejoin), deg."""
+    rejoin_intercept_deg: float = 30.0
+    """Protected: the PI's lateral correction is bounded to v_L sin(this), deg (eq 8)."""
+    rejoin_turn_rate_dps: float = 10.0
+    """Protected: the PI's turn-rate command (not the avoidance's) is bounded to this, deg/s."""
+    slot_rate_ratio: float = 0.5
+    """Protected: the leader's turn fed forward moves a slot at most this x v_L, m/s per m/s."""
+    preview_s: float = 1.0
+    """Protected: the nominal heading is where the nominal turn rate points in this time, s."""
+    reaction_s: float = 0.5
+    """Protected: straight flight the look-ahead allows before a turn starts, s."""
+    leader_return_gain: float = 0.1
+    """Protected: the leader turns back to its planned heading at this rate per rad, 1/s."""
+    traffic_max_speed_mps: float = 100.0
+    """Protected: reported traffic velocities above this are not believed, m/s."""
+    traffic_coast_s: float = 5.0
+    """Protected: a traffic track is dead-reckoned this long after its last report, s."""
 
     @property
     def force_gain(self) -> float:
         """Calibration ``c = F_max / (d_max - d_min)^alpha`` (eq 11)."""
         return self.f_max / (self.d_max_m - self.d_min_m) ** self.alpha
+
+    @property
+    def protected_impedance(self) -> ImpedanceConfig:
+        """Phi with the protected law's damping: ``K_D = 2 zeta sqrt(K_I K_E)``."""
+        imp = self.impedance
+        k_d = 2.0 * self.damping_ratio * math.sqrt(imp.k_i * imp.k_e)
+        return ImpedanceConfig(k_i=imp.k_i, k_d=k_d, k_e=imp.k_e)
 
 
 def repulsive_force(distance_m: ArrayLike, config: AvoidanceConfig) -> FloatArray:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -30,6 +30,7 @@ import numpy as np
 from mavform.laws.avoidance import Avoidance
 from mavform.laws.formation import FormationLaw, max_turn_rate_rps
 from mavform.laws.geometry import formation_distances, formation_errors, wrap_angle_rad
+from mavform.laws.protected import AvoidanceDiagnostics, ProtectedLaw
 from mavform.laws.signals import Obstacle, VehicleState, VelocityCommand
 from mavform.scenario.loader import Scenario
 from mavlayer.errors import MavformError
@@ -130,6 +131,8 @@ class ControllerOutput:
     """Command per sysid, leader included."""
     diagnostics: dict[int, FollowerDiagnostics]
     """Per follower sysid."""
+    avoidance: dict[int, AvoidanceDiagnostics] = field(default_factory=dict)
+    """Per sysid, leader included: what the protected law's avoidance did (empty: paper law)."""
 
 
 @dataclass(frozen=True)
@@ -492,6 +495,9 @@ class FormationController:
             if kernel == "scalar"
             else _VectorKernel(scenario, self._c)
         )
+        self.law = scenario.avoidance.law
+        """``paper`` (eq 9-13 alone, the kernels above) or ``protected``."""
+        self._protected = ProtectedLaw(scenario) if self.law == "protected" else None
         lead_cfg = scenario.leader
         self._lead_cmd = VelocityCommand(
             self.leader_sysid, lead_cfg.speed_mps, lead_cfg.turn_rate_rps
@@ -515,6 +521,8 @@ class FormationController:
     def reset_follower(self, sysid: int) -> None:
         """Zero a follower's integrators (e.g. when its link returns)."""
         self._k.reset(self._follower_index(sysid))
+        if self._protected is not None:
+            self._protected.reset_follower(sysid)
 
     def slot_of(self, sysid: int) -> tuple[float, float]:
         """The follower's current slot ``(forward_m, lateral_m)`` (eq 2's d_f^d, d_l^d)."""
@@ -536,6 +544,8 @@ class FormationController:
             values.append(float(v))
         self._c.slot_f[i], self._c.slot_l[i] = values
         self._k.reset(i)
+        if self._protected is not None:
+            self._protected.set_slot(sysid, values[0], values[1])
 
     def step(
         self,
@@ -549,6 +559,8 @@ class FormationController:
         self._last_t = t_s
         known = self._sysid_set
         now = {sid: dead_reckon(s, t_s) for sid, s in states.items() if sid in known and _usable(s)}
+        if self._protected is not None:
+            return self._step_protected(t_s, dt, now, states, traffic)
         commands = {self.leader_sysid: self._lead_cmd}
         fs = self.follower_sysids
         if not fs:
@@ -594,3 +606,19 @@ class FormationController:
                 r.saturated[i],
             )
         return ControllerOutput(t_s, commands, diagnostics)
+
+    def _step_protected(
+        self,
+        t_s: float,
+        dt: float,
+        now: dict[int, VehicleState],
+        states: Mapping[int, VehicleState],
+        traffic: Sequence[Obstacle],
+    ) -> ControllerOutput:
+        assert self._protected is not None
+        r = self._protected.step(t_s, dt, now, states, traffic)
+        diagnostics = {
+            s: FollowerDiagnostics(s, self._leaders[i], *r.followers[s])
+            for i, s in enumerate(self.follower_sysids)
+        }
+        return ControllerOutput(t_s, r.commands, diagnostics, r.avoidance)

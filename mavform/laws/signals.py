@@ -51,6 +51,13 @@ class Obstacle:
     """Velocity north, m/s (for dead reckoning)."""
     east_mps: float = 0.0
     """Velocity east, m/s (for dead reckoning)."""
+    time_s: float | None = None
+    """Simulation time the report describes, s (None: the tick it is passed in).
+
+    The protected law dead-reckons a report to the tick time and keeps
+    dead-reckoning a track whose reports stop for a bounded time
+    (:mod:`mavform.laws.traffic`); the paper's law takes positions as given.
+    """
 
 
 @dataclass(frozen=True)

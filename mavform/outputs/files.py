@@ -68,10 +68,32 @@ class TimeseriesRow:
     mode: str
     armed: int
     link_ok: int
+    cpa_m: float | None = None
+    """Protected law: predicted closest approach within the horizon, m (empty: none near)."""
+    t_cpa_s: float | None = None
+    """Protected law: time to that closest approach, s."""
+    filter_active: int | None = None
+    """Protected law: 1 while the look-ahead filter changes the command."""
+    against: str | None = None
+    """Protected law: ident of the obstacle avoided (``uav-<sysid>``, ``traffic-<icao>``)."""
 
 
-TIMESERIES_COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(TimeseriesRow))
-"""The header of timeseries.csv, in order."""
+LOOKAHEAD_COLUMNS: tuple[str, ...] = ("cpa_m", "t_cpa_s", "filter_active", "against")
+"""Columns the protected law appends: what its look-ahead decides."""
+
+TIMESERIES_COLUMNS: tuple[str, ...] = tuple(
+    f.name for f in fields(TimeseriesRow) if f.name not in LOOKAHEAD_COLUMNS
+)
+"""The header of timeseries.csv under the paper law, in order (the output contract)."""
+
+PROTECTED_COLUMNS: tuple[str, ...] = TIMESERIES_COLUMNS + LOOKAHEAD_COLUMNS
+"""The header under the protected law: the contract's columns, then the look-ahead's."""
+
+
+def timeseries_columns(law: str) -> tuple[str, ...]:
+    """The header timeseries.csv has under avoidance law ``law``."""
+    return PROTECTED_COLUMNS if law == "protected" else TIMESERIES_COLUMNS
+
 
 _DECIMALS = {
     "time_s": 3,
@@ -90,6 +112,8 @@ _DECIMALS = {
     "omega_v_rps": 6,
     "v_cmd_mps": 4,
     "omega_cmd_rps": 6,
+    "cpa_m": 3,
+    "t_cpa_s": 3,
 }
 
 
@@ -121,23 +145,33 @@ _format_float_6 = _float_formatter(6)
 _CELL_FORMATTERS: dict[str, Callable[[object], str]] = {
     name: _float_formatter(decimals) for name, decimals in _DECIMALS.items()
 }
-_COLUMN_FORMATTERS: tuple[Callable[[object], str], ...] = tuple(
-    _CELL_FORMATTERS.get(name, _format_float_6) for name in TIMESERIES_COLUMNS
-)
+
+
+def _formatters(columns: Sequence[str]) -> tuple[Callable[[object], str], ...]:
+    return tuple(_CELL_FORMATTERS.get(name, _format_float_6) for name in columns)
+
+
+_COLUMN_FORMATTERS: tuple[Callable[[object], str], ...] = _formatters(TIMESERIES_COLUMNS)
 """One formatter per column, in TIMESERIES_COLUMNS order."""
+_PROTECTED_FORMATTERS = _formatters(PROTECTED_COLUMNS)
 
 
-def format_row(values: Sequence[object]) -> str:
-    """One CSV line (with newline) from the values in TIMESERIES_COLUMNS order."""
-    if len(values) != len(_COLUMN_FORMATTERS):
-        raise OutputError(f"{len(values)} values for {len(_COLUMN_FORMATTERS)} columns")
-    return ",".join([f(v) for f, v in zip(_COLUMN_FORMATTERS, values, strict=True)]) + "\n"
+def format_row(values: Sequence[object], columns: Sequence[str] = TIMESERIES_COLUMNS) -> str:
+    """One CSV line (with newline) from the values in ``columns`` order."""
+    formatters = (
+        _PROTECTED_FORMATTERS if tuple(columns) == PROTECTED_COLUMNS else _COLUMN_FORMATTERS
+    )
+    if len(values) != len(formatters):
+        raise OutputError(f"{len(values)} values for {len(formatters)} columns")
+    return ",".join([f(v) for f, v in zip(formatters, values, strict=True)]) + "\n"
 
 
 def _parse_cell(name: str, text: str) -> object:
+    if name == "filter_active":
+        return int(text) if text else None
     if name in ("sysid", "avoiding", "armed", "link_ok"):
         return int(text)
-    if name in ("role", "fault", "mode"):
+    if name in ("role", "fault", "mode", "against"):
         return text
     return float(text) if text else None
 
@@ -174,10 +208,16 @@ class TimeseriesWriter:
     ``kill -9`` loses at most the last second and never leaves half a line.
     """
 
-    def __init__(self, path: Path, flush_period_s: float = 1.0) -> None:
+    def __init__(
+        self, path: Path, flush_period_s: float = 1.0, columns: Sequence[str] = TIMESERIES_COLUMNS
+    ) -> None:
+        if tuple(columns) not in (TIMESERIES_COLUMNS, PROTECTED_COLUMNS):
+            raise OutputError("columns: must be TIMESERIES_COLUMNS or PROTECTED_COLUMNS")
         self.path = path
+        self.columns = tuple(columns)
+        """The header written (TIMESERIES_COLUMNS, or PROTECTED_COLUMNS under the protected law)."""
         self._file: IO[bytes] = _open_raw(path)
-        _write_whole(self._file, (",".join(TIMESERIES_COLUMNS) + "\n").encode("ascii"))
+        _write_whole(self._file, (",".join(self.columns) + "\n").encode("ascii"))
         self._flush_period_s = flush_period_s
         self._last_flush_s = -math.inf
         self._lines: list[str] = []
@@ -190,11 +230,11 @@ class TimeseriesWriter:
 
     def write(self, row: TimeseriesRow) -> None:
         """Append one row."""
-        self.write_values([getattr(row, name) for name in TIMESERIES_COLUMNS])
+        self.write_values([getattr(row, name) for name in self.columns])
 
     def write_values(self, values: Sequence[object]) -> None:
-        """Append one row given as values in TIMESERIES_COLUMNS order (``values[0]`` = time_s)."""
-        self._lines.append(format_row(values))
+        """Append one row given as values in ``columns`` order (``values[0]`` = time_s)."""
+        self._lines.append(format_row(values, self.columns))
         self.rows += 1
         time_s = float(values[0])  # type: ignore[arg-type]
         if time_s - self._last_flush_s >= self._flush_period_s:
@@ -227,7 +267,7 @@ def read_timeseries(path: Path) -> list[dict[str, object]]:
     if text and not text.endswith("\n"):
         text = text[: text.rfind("\n") + 1]
     reader = csv.DictReader(io.StringIO(text))
-    if tuple(reader.fieldnames or ()) != TIMESERIES_COLUMNS:
+    if tuple(reader.fieldnames or ()) not in (TIMESERIES_COLUMNS, PROTECTED_COLUMNS):
         raise OutputError(f"{path}: unexpected header {reader.fieldnames}")
     rows: list[dict[str, object]] = []
     for line_no, raw in enumerate(reader, start=2):

@@ -11,10 +11,12 @@ Definitions where DESIGN.md is silent:
 - ``rms_e_last_50s_m`` is the RMS of the error norm ``sqrt(e_f^2 + e_l^2)``
   over the last 50 s.
 - An avoidance episode is a run of ticks with ``avoiding = 1`` (gaps up to
-  0.5 s merged);
-  ``closest_m`` is the smallest distance from the follower to any other UAV or
-  obstacle during it, ``against`` the ident (``uav-<sysid>``,
-  ``traffic-<icao>``) of the one at that distance.
+  0.5 s merged): one encounter. Under the paper law ``closest_m`` is the
+  smallest distance from the vehicle to any other UAV or obstacle during it,
+  ``against`` the ident (``uav-<sysid>``, ``traffic-<icao>``) of the one at
+  that distance. Under the protected law the time series names the obstacle
+  avoided, and ``closest_m`` is the actual closest approach to it beside
+  ``predicted_closest_m`` (see :func:`avoidance_episodes`).
 - ``faults.*.max_deviation_m``: the largest formation error norm of the faulty
   follower from ``at_s`` to the end (for a faulty leader: the largest distance
   from the arc it would have flown from its state at ``at_s``).
@@ -48,6 +50,12 @@ PAPER_S1_ERRORS_M = {"e_f": 2.0, "e_l": 25.0}
 EPISODE_GAP_S = 0.5
 """Avoidance episodes closer than this are merged into one, s."""
 
+REJOIN_WINDOW_S = 30.0
+"""Time after an avoidance episode counted as its rejoin (bank figures), s."""
+
+REVERSAL_THRESHOLD_DEG = 10.0
+"""A bank reversal counts when the bank goes from beyond +this to beyond -this (or back), deg."""
+
 COMPARISON_TAIL_S = 10.0
 """Time after an avoidance episode still counted as "during the manoeuvre", s."""
 
@@ -80,6 +88,10 @@ class _Track:
         self.e_f: list[float] = []
         self.e_l: list[float] = []
         self.avoiding: list[bool] = []
+        self.bank: list[float] = []
+        self.cpa: list[float] = []
+        self.t_cpa: list[float] = []
+        self.against: list[str] = []
 
     def err_norm(self, i: int) -> float:
         return math.hypot(self.e_f[i], self.e_l[i])
@@ -105,6 +117,10 @@ def _tracks(rows: Iterable[Any]) -> tuple[dict[int, _Track], dict[float, dict[in
         tr.e_f.append(_num(_get(row, "e_f_m")))
         tr.e_l.append(_num(_get(row, "e_l_m")))
         tr.avoiding.append(bool(int(_get(row, "avoiding") or 0)))
+        tr.bank.append(_num(_get(row, "bank_rad")))
+        tr.cpa.append(_num(_get(row, "cpa_m")))
+        tr.t_cpa.append(_num(_get(row, "t_cpa_s")))
+        tr.against.append(str(_get(row, "against") or ""))
         if math.isfinite(n) and math.isfinite(e):
             by_time[t][sysid] = (n, e)
     return dict(tracks), dict(by_time)
@@ -134,6 +150,27 @@ def _closest_at(
     return best, who
 
 
+def bank_reversals(bank_deg: Iterable[float], threshold_deg: float = REVERSAL_THRESHOLD_DEG) -> int:
+    """How often the bank reverses beyond ``threshold_deg``: +12, -15, +11 deg is 2 reversals.
+
+    Excursions past +threshold and past -threshold are taken in order; each
+    change of side between successive excursions counts once. Smaller
+    wiggles in between do not count.
+    """
+    side = 0
+    count = 0
+    for b in bank_deg:
+        if b > threshold_deg:
+            if side < 0:
+                count += 1
+            side = 1
+        elif b < -threshold_deg:
+            if side > 0:
+                count += 1
+            side = -1
+    return count
+
+
 def _finite_max(values: Iterable[float]) -> float | None:
     vals = [abs(v) for v in values if math.isfinite(v)]
     return max(vals) if vals else None
@@ -143,15 +180,53 @@ def _opt(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
+def _distance_to(
+    ident: str,
+    t: float,
+    sysid: int,
+    by_time: Mapping[float, Mapping[int, tuple[float, float]]],
+    scenario: Scenario,
+) -> float:
+    """Distance at ``t`` from UAV ``sysid`` to the obstacle named ``ident`` (inf: unknown)."""
+    here = by_time.get(t, {})
+    if sysid not in here:
+        return math.inf
+    n, e = here[sysid]
+    name = ident.split("#", 1)[0]  # a split track (duplicate address) is the same aircraft
+    if name.startswith("uav-"):
+        try:
+            other = here.get(int(name[4:]))
+        except ValueError:
+            other = None
+        return math.inf if other is None else math.hypot(other[0] - n, other[1] - e)
+    for ob in scenario.obstacles:
+        if ob.ident == name:
+            on, oe = ob.position_m(t)
+            return math.hypot(on - n, oe - e)
+    return math.inf
+
+
 def avoidance_episodes(
     tracks: Mapping[int, _Track],
     by_time: Mapping[float, Mapping[int, tuple[float, float]]],
     scenario: Scenario,
 ) -> list[dict[str, Any]]:
-    """Runs of consecutive avoiding ticks per vehicle, in time order."""
+    """Runs of consecutive avoiding ticks per vehicle (one per encounter), in time order.
+
+    Under the paper law ``against`` is whatever came closest during the run
+    and ``closest_m`` its distance. Under the protected law the time series
+    names the obstacle avoided (``against`` column): ``against`` is the one
+    named most often, ``closest_m`` the actual closest approach to it, and
+    ``predicted_closest_m`` / ``predicted_at_s`` what the look-ahead predicted
+    when the encounter started (the closest approach and its time had the UAV
+    flown on unchanged). ``peak_bank_deg`` and ``bank_reversals`` (beyond
+    :data:`REVERSAL_THRESHOLD_DEG`) cover the run and the rejoin after it
+    (:data:`REJOIN_WINDOW_S`, up to the vehicle's next run).
+    """
     episodes: list[dict[str, Any]] = []
     for sysid in sorted(tracks):
         tr = tracks[sysid]
+        runs: list[tuple[int, int]] = []
         i = 0
         while i < len(tr.t):
             if not tr.avoiding[i]:
@@ -164,11 +239,36 @@ def avoidance_episodes(
                 if tr.avoiding[k]:
                     j = k
                 k += 1
-            best, who = math.inf, None
-            for k in range(i, j + 1):
-                d, w = _closest_at(tr.t[k], sysid, by_time, scenario)
-                if d < best:
-                    best, who = d, w
+            runs.append((i, j))
+            i = j + 1
+        for r, (i, j) in enumerate(runs):
+            named = [tr.against[k] for k in range(i, j + 1) if tr.against[k]]
+            predicted: float | None = None
+            predicted_at: float | None = None
+            if named:
+                who: str | None = max(set(named), key=named.count)
+                best = min(
+                    _distance_to(who, tr.t[k], sysid, by_time, scenario) for k in range(i, j + 1)
+                )
+                first = next(k for k in range(i, j + 1) if tr.against[k] == who)
+                if math.isfinite(tr.cpa[first]):
+                    predicted = tr.cpa[first]
+                    if math.isfinite(tr.t_cpa[first]):
+                        predicted_at = tr.t[first] + tr.t_cpa[first]
+            else:
+                best, who = math.inf, None
+                for k in range(i, j + 1):
+                    d, w = _closest_at(tr.t[k], sysid, by_time, scenario)
+                    if d < best:
+                        best, who = d, w
+            t_end = tr.t[j] + REJOIN_WINDOW_S
+            if r + 1 < len(runs):
+                t_end = min(t_end, tr.t[runs[r + 1][0]])
+            banks = [
+                math.degrees(tr.bank[k])
+                for k in range(i, len(tr.t))
+                if tr.t[k] <= t_end and math.isfinite(tr.bank[k])
+            ]
             episodes.append(
                 {
                     "sysid": sysid,
@@ -176,9 +276,12 @@ def avoidance_episodes(
                     "end_s": tr.t[j],
                     "closest_m": _opt(best),
                     "against": who,
+                    "predicted_closest_m": predicted,
+                    "predicted_at_s": predicted_at,
+                    "peak_bank_deg": max((abs(b) for b in banks), default=None),
+                    "bank_reversals": bank_reversals(banks),
                 }
             )
-            i = j + 1
     episodes.sort(key=lambda ep: (ep["start_s"], ep["sysid"]))
     return episodes
 

@@ -185,9 +185,11 @@ class InProcessResult:
 
 
 def traffic_at(scenario: Scenario, t_s: float) -> list[Obstacle]:
-    """The scenario's obstacles at time ``t_s`` (straight lines)."""
+    """The scenario's obstacles reported at ``t_s`` (straight lines, from ``reported_from_s``)."""
     out = []
     for ob in scenario.obstacles:
+        if t_s < ob.reported_from_s - 1e-9:
+            continue
         n, e = ob.position_m(t_s)
         out.append(Obstacle(ob.ident, "traffic", n, e, ob.north_mps, ob.east_mps))
     return out
@@ -220,14 +222,27 @@ def _rows(
     leader: int,
 ) -> list[TimeseriesRow]:
     rows = []
+
+    def val(x: float) -> float | None:
+        return x if math.isfinite(x) else None
+
     for i, sid in enumerate(sysids):
         st = states[sid]
         cmd = out.commands[sid]
         dg = out.diagnostics.get(sid)
+        av = out.avoidance.get(sid)
         fault = "+".join(ACTUATOR_NAMES[j] for j in range(4) if fault_mask[i, j])
-
-        def val(x: float) -> float | None:
-            return x if math.isfinite(x) else None
+        if av is not None:
+            avoiding = int(av.active)
+            lookahead: dict[str, Any] = {
+                "cpa_m": val(av.cpa_m),
+                "t_cpa_s": val(av.t_cpa_s),
+                "filter_active": int(av.filter_active),
+                "against": av.against or "",
+            }
+        else:
+            avoiding = int(dg.avoidance_active) if dg else 0
+            lookahead = {}
 
         rows.append(
             TimeseriesRow(
@@ -249,11 +264,12 @@ def _rows(
                 omega_v_rps=dg.omega_v_rps if dg else None,
                 v_cmd_mps=cmd.speed_mps,
                 omega_cmd_rps=cmd.turn_rate_rps,
-                avoiding=int(dg.avoidance_active) if dg else 0,
+                avoiding=avoiding,
                 fault=fault,
                 mode="OFFBOARD",
                 armed=1,
                 link_ok=1,
+                **lookahead,
             )
         )
     return rows
@@ -265,10 +281,13 @@ def run_inprocess(
     avoidance: bool | None = None,
     mrac: bool | None = None,
     vehicles: Literal["fleet", "unicycle"] = "fleet",
+    law: str | None = None,
 ) -> InProcessResult:
-    """Fly ``scenario`` for its ``duration_s``; ``avoidance``/``mrac`` override the file."""
+    """Fly ``scenario`` for its ``duration_s``; ``avoidance``/``mrac``/``law`` override the file."""
     if avoidance is not None:
         scenario = scenario.with_avoidance(avoidance)
+    if law is not None:
+        scenario = scenario.with_law(law)
     if mrac is not None:
         scenario = scenario.with_mrac(mrac)
     fleet = make_vehicles(scenario, vehicles)

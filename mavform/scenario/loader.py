@@ -21,7 +21,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from mavform.laws.avoidance import AvoidanceConfig, ImpedanceConfig
+from mavform.laws.avoidance import AVOIDANCE_LAWS, AvoidanceConfig, ImpedanceConfig
 from mavform.laws.formation import OuterLoopConfig
 from mavlayer.errors import MavformError
 from mavlayer.profile import ACTUATOR_NAMES
@@ -147,6 +147,8 @@ class ObstacleConfig:
     """Velocity east, m/s."""
     icao_address: int = 0
     """ICAO address for ADSB_VEHICLE (24 bit)."""
+    reported_from_s: float = 0.0
+    """First time the traffic source reports it, s (it flies its line from t = 0 regardless)."""
 
     @property
     def ident(self) -> str:
@@ -228,6 +230,17 @@ class Scenario:
         """A copy with avoidance switched on or off (``--no-avoidance``)."""
         return dataclasses.replace(
             self, avoidance=dataclasses.replace(self.avoidance, enabled=enabled)
+        )
+
+    def with_law(self, law: str) -> Scenario:
+        """A copy flying avoidance law ``law`` (``paper`` | ``protected``)."""
+        if law not in AVOIDANCE_LAWS:
+            raise ScenarioError(
+                f"avoidance.law: unknown law {law!r} (expected one of {', '.join(AVOIDANCE_LAWS)})"
+            )
+        return dataclasses.replace(
+            self,
+            avoidance=dataclasses.replace(self.avoidance, law=law),  # type: ignore[arg-type]
         )
 
     def with_mrac(self, enabled: bool) -> Scenario:
@@ -421,8 +434,12 @@ def _avoidance(t: _Table | None) -> AvoidanceConfig:
             k_e=imp_t.number("k_e", imp.k_e, exclusive_minimum=0.0),
         )
         imp_t.finish()
+    law = t.string("law", d.law)
+    if law not in AVOIDANCE_LAWS:
+        raise t.fail("law", f"unknown law {law!r} (expected one of {', '.join(AVOIDANCE_LAWS)})")
     cfg = AvoidanceConfig(
         enabled=t.boolean("enabled", d.enabled),
+        law=law,
         alpha=t.number("alpha", d.alpha, exclusive_minimum=0.0),
         d_max_m=t.number("d_max_m", d.d_max_m, exclusive_minimum=0.0),
         d_min_m=t.number("d_min_m", d.d_min_m, exclusive_minimum=0.0),
@@ -430,6 +447,32 @@ def _avoidance(t: _Table | None) -> AvoidanceConfig:
         impedance=imp,
         output_scale=t.number("output_scale", d.output_scale, minimum=0.0),
         active_threshold=t.number("active_threshold", d.active_threshold, exclusive_minimum=0.0),
+        speed_scale_mps=t.number("speed_scale_mps", d.speed_scale_mps, minimum=0.0),
+        turn_scale_rps=t.number("turn_scale_rps", d.turn_scale_rps, minimum=0.0),
+        damping_ratio=t.number("damping_ratio", d.damping_ratio, exclusive_minimum=0.0),
+        side_hold_m=t.number("side_hold_m", d.side_hold_m, minimum=0.0),
+        margin_m=t.number("margin_m", d.margin_m, minimum=0.0),
+        horizon_s=t.number("horizon_s", d.horizon_s, exclusive_minimum=0.0, maximum=600.0),
+        member_horizon_s=t.number(
+            "member_horizon_s", d.member_horizon_s, exclusive_minimum=0.0, maximum=600.0
+        ),
+        bank_limit_deg=t.number(
+            "bank_limit_deg", d.bank_limit_deg, exclusive_minimum=0.0, maximum=85.0
+        ),
+        rejoin_intercept_deg=t.number(
+            "rejoin_intercept_deg", d.rejoin_intercept_deg, exclusive_minimum=0.0, maximum=90.0
+        ),
+        rejoin_turn_rate_dps=t.number(
+            "rejoin_turn_rate_dps", d.rejoin_turn_rate_dps, exclusive_minimum=0.0, maximum=180.0
+        ),
+        slot_rate_ratio=t.number("slot_rate_ratio", d.slot_rate_ratio, minimum=0.0),
+        preview_s=t.number("preview_s", d.preview_s, exclusive_minimum=0.0, maximum=10.0),
+        reaction_s=t.number("reaction_s", d.reaction_s, minimum=0.0, maximum=10.0),
+        leader_return_gain=t.number("leader_return_gain", d.leader_return_gain, minimum=0.0),
+        traffic_max_speed_mps=t.number(
+            "traffic_max_speed_mps", d.traffic_max_speed_mps, exclusive_minimum=0.0
+        ),
+        traffic_coast_s=t.number("traffic_coast_s", d.traffic_coast_s, minimum=0.0),
     )
     t.finish()
     if cfg.d_min_m >= cfg.d_max_m:
@@ -479,8 +522,9 @@ def _obstacle(t: _Table, index: int) -> ObstacleConfig:
         east_mps = vel.number("east_mps", 0.0)
         vel.finish()
     icao = t.integer("icao_address", 0xA00001 + index, minimum=0, maximum=0xFFFFFF)
+    reported_from_s = t.number("reported_from_s", 0.0, minimum=0.0)
     t.finish()
-    return ObstacleConfig(north_m, east_m, north_mps, east_mps, int(icao))
+    return ObstacleConfig(north_m, east_m, north_mps, east_mps, int(icao), reported_from_s)
 
 
 def _fault(t: _Table, sysids: tuple[int, ...]) -> FaultConfig:

@@ -1,0 +1,431 @@
+"""The protected law: eq 8-13 for every UAV, leader included, under a look-ahead safety filter.
+
+``[avoidance] law = "protected"`` (the default). Per UAV and tick:
+
+1. **Nominal command.** A follower runs the PI law of eq 8 toward its slot
+   relative to its own leader's actual state (so when the leader manoeuvres
+   the slots move with it). The leader flies its arc (``speed_mps``,
+   ``turn_rate_dps``) and, after an avoidance turn, turns back to the heading
+   the arc would have had (``leader_return_gain``).
+2. **The paper's semi-rigid avoidance as the core** (eq 9-13, the same forces
+   and impedance) with three changes where the paper is silent: its outputs
+   are scaled per channel (``speed_scale_mps`` m/s and ``turn_scale_rps``
+   rad/s per unit of force); ``Phi^-1`` is damped (``damping_ratio``, 1 by
+   default: one turn away, no ring); and the side an obstacle is on is taken
+   when it enters d_max and held until it is beyond ``d_max + side_hold_m``,
+   so an obstacle that crosses the UAV's heading does not flip the turn.
+3. **A look-ahead safety filter** (:mod:`mavform.laws.safety`) on the
+   resulting (v, omega): it predicts each encounter with the traffic's and
+   members' velocities and, if the manoeuvre commanded would come inside
+   ``d_min + margin_m`` within ``horizon_s``, flies the nearest command (a
+   turn at ``bank_limit_deg`` and a speed in the band) that does not.
+
+Traffic goes through the input path of :mod:`mavform.laws.traffic` (bad
+reports ignored and counted, tracks dead-reckoned for a bounded time);
+members' velocities are estimated from their positions.
+
+Integrators hold while the core or the filter acts or a command saturates
+(anti-windup), as in the paper law.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from mavform.laws.avoidance import impedance_zoh
+from mavform.laws.safety import FilterObstacle, SafetyConfig, SafetyFilter
+from mavform.laws.signals import Obstacle, VehicleState, VelocityCommand
+from mavform.laws.traffic import MemberVelocity, TrafficInput, TrafficInputConfig
+from mavlayer.flight import coordinated_turn_rate_rps_scalar
+
+if TYPE_CHECKING:
+    from mavform.scenario.loader import Scenario
+
+_TAU = 2.0 * math.pi
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % _TAU - math.pi
+
+
+@dataclass(frozen=True)
+class AvoidanceDiagnostics:
+    """What the protected avoidance did for one UAV (leader included) this tick."""
+
+    sysid: int
+    """The UAV."""
+    active: bool
+    """The core's force (or its tail) acts, or the filter changed the command."""
+    against: str | None
+    """Ident of the obstacle avoided (``uav-<sysid>`` or a traffic track)."""
+    closest_m: float
+    """Distance to the closest obstacle now, m (inf when none)."""
+    cpa_m: float
+    """Predicted closest approach within the horizon at the current velocity, m (inf: none)."""
+    t_cpa_s: float
+    """Time to it, s (nan when none)."""
+    filter_active: bool
+    """The look-ahead filter changed the command."""
+    feasible: bool
+    """False when the filter found no command keeping d_min + margin (it flies its best)."""
+    v_v_mps: float
+    """The core's speed increment v_v, m/s (eq 12)."""
+    omega_v_rps: float
+    """The core's turn-rate increment omega_v, rad/s (eq 13)."""
+
+
+@dataclass(frozen=True)
+class ProtectedStep:
+    """One tick of the protected law."""
+
+    commands: dict[int, VelocityCommand]
+    """Per sysid, leader included."""
+    followers: dict[int, tuple]
+    """Per follower sysid: the fields of ``FollowerDiagnostics`` after sysid and leader."""
+    avoidance: dict[int, AvoidanceDiagnostics]
+    """Per sysid with a state, leader included."""
+
+
+class ProtectedLaw:
+    """The protected law for one scenario's formation (module docstring)."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        av, ol = scenario.avoidance, scenario.outer_loop
+        self.config = av
+        self.sysids = scenario.sysids
+        self.leader_sysid = scenario.leader.sysid
+        self.follower_sysids = tuple(f.sysid for f in scenario.followers)
+        self._leader_of = {f.sysid: f.leader for f in scenario.followers}
+        self.slot_f = {f.sysid: float(f.slot.forward_m) for f in scenario.followers}
+        self.slot_l = {f.sysid: float(f.slot.lateral_m) for f in scenario.followers}
+        self.k1p, self.k1i, self.k2p, self.k2i = ol.k1p, ol.k1i, ol.k2p, ol.k2i
+        self.anti_windup = ol.anti_windup
+        self.d_m = float(ol.control_point_m)
+        self.lead_speed = float(scenario.leader.speed_mps)
+        self.lead_turn = float(scenario.leader.turn_rate_rps)
+        self.speed_band = ol.speed_limits_mps(scenario.leader.speed_mps)
+        self.bank_rad = math.radians(min(ol.bank_limit_deg, av.bank_limit_deg))
+        self.lateral_max_mps = self.lead_speed * math.sin(math.radians(av.rejoin_intercept_deg))
+        self.rejoin_rate_rps = math.radians(av.rejoin_turn_rate_dps)
+        self.slot_rate_mps = av.slot_rate_ratio * self.lead_speed
+        self.int_f = {s: 0.0 for s in self.follower_sysids}
+        self.int_l = {s: 0.0 for s in self.follower_sysids}
+        # The core (eq 10-13): forces, side hold, damped impedance per UAV.
+        self.d_max = av.d_max_m
+        self.force_gain = av.force_gain
+        self.alpha = av.alpha
+        imp = av.protected_impedance
+        self._impedance = imp
+        self.omega_n = math.sqrt(imp.k_e / imp.k_i)
+        self._zoh: dict[float, tuple[float, ...]] = {}
+        self.filt = {s: [0.0] * 8 for s in self.sysids}
+        self.core_sides: dict[tuple[int, str], bool] = {}
+        """Whether each obstacle within reach is held on the right (True) of each UAV."""
+        self.safety = SafetyFilter(
+            SafetyConfig(
+                d_safe_m=av.d_min_m + av.margin_m,
+                horizon_s=av.horizon_s,
+                member_horizon_s=av.member_horizon_s,
+                preview_s=av.preview_s,
+                bank_limit_rad=math.radians(min(av.bank_limit_deg, ol.bank_limit_deg)),
+                reaction_s=av.reaction_s,
+            )
+        )
+        self.traffic_input = TrafficInput(
+            TrafficInputConfig(max_speed_mps=av.traffic_max_speed_mps, coast_s=av.traffic_coast_s)
+        )
+        self.members = MemberVelocity()
+        self._psi_ref: float | None = None
+        self._against: dict[int, str | None] = {s: None for s in self.sysids}
+
+    def reset_follower(self, sysid: int) -> None:
+        """Zero a follower's integrators (its slot changed, or its link returned)."""
+        self.int_f[sysid] = 0.0
+        self.int_l[sysid] = 0.0
+        self.members.forget(sysid)
+
+    def set_slot(self, sysid: int, forward_m: float, lateral_m: float) -> None:
+        """Move a follower's slot (eq 2's d_f^d, d_l^d) and zero its integrators."""
+        self.slot_f[sysid] = forward_m
+        self.slot_l[sysid] = lateral_m
+        self.reset_follower(sysid)
+
+    def _matrices(self, dt_s: float) -> tuple[float, ...]:
+        key = round(float(dt_s), 9)
+        mats = self._zoh.get(key)
+        if mats is None:
+            ad, bd = impedance_zoh(self._impedance, key)
+            mats = (
+                float(ad[0, 0]),
+                float(ad[0, 1]),
+                float(ad[1, 0]),
+                float(ad[1, 1]),
+                float(bd[0]),
+                float(bd[1]),
+            )
+            self._zoh[key] = mats
+        return mats
+
+    def _force(self, d: float) -> float:
+        if not d < self.d_max:
+            return 0.0
+        return float(self.force_gain * (self.d_max - d) ** self.alpha)
+
+    def _core(
+        self,
+        sysid: int,
+        own: VehicleState,
+        obstacles: Sequence[tuple[str, float, float]],
+        dt: float,
+        enabled: bool,
+    ) -> tuple[float, float, bool, str | None, float]:
+        """Eq 10-13, held sides, damped Phi^-1: (v_v, omega_v, active, nearest, closest)."""
+        cfg = self.config
+        n, e, psi = own.north_m, own.east_m, own.heading_rad
+        best_l = best_r = closest = math.inf
+        who_l: str | None = None
+        who_r: str | None = None
+        release = self.d_max + cfg.side_hold_m
+        for ident, on, oe in obstacles:
+            dn, de = on - n, oe - e
+            d = math.hypot(dn, de)
+            if d < closest:
+                closest = d
+            key = (sysid, ident)
+            if d < self.d_max:
+                right = self.core_sides.get(key)
+                if right is None:
+                    right = _wrap(math.atan2(de, dn) - psi) >= 0.0
+                    self.core_sides[key] = right
+                if right and d < best_r:
+                    best_r, who_r = d, ident
+                elif not right and d < best_l:
+                    best_l, who_l = d, ident
+            elif d > release:
+                self.core_sides.pop(key, None)
+        if enabled:
+            f_l, f_r = self._force(best_l), self._force(best_r)
+        else:
+            f_l = f_r = 0.0
+        a00, a01, a10, a11, b0, b1 = self._matrices(dt)
+        x = self.filt[sysid]
+        y0 = x[0] * a00 + x[1] * a01 + f_l * b0
+        y0d = x[0] * a10 + x[1] * a11 + f_l * b1
+        y1 = x[2] * a00 + x[3] * a01 + f_r * b0
+        y1d = x[2] * a10 + x[3] * a11 + f_r * b1
+        u2 = f_l * math.sin(y0) + f_r * math.sin(y1)
+        u3 = f_l - f_r
+        y2 = x[4] * a00 + x[5] * a01 + u2 * b0
+        y2d = x[4] * a10 + x[5] * a11 + u2 * b1
+        y3 = x[6] * a00 + x[7] * a01 + u3 * b0
+        y3d = x[6] * a10 + x[7] * a11 + u3 * b1
+        x[:] = (y0, y0d, y1, y1d, y2, y2d, y3, y3d)
+        in_range = f_l > 0.0 or f_r > 0.0
+        wn = self.omega_n
+        amp = max(math.hypot(y2, y2d / wn), math.hypot(y3, y3d / wn))
+        active = in_range or amp > cfg.active_threshold
+        v_v = cfg.speed_scale_mps * max(y2, 0.0)
+        w_v = cfg.turn_scale_rps * y3
+        nearest = who_r if best_r <= best_l else who_l
+        return v_v, w_v, active, nearest if in_range else None, closest
+
+    def step(
+        self,
+        t_s: float,
+        dt: float,
+        now: Mapping[int, VehicleState],
+        raw: Mapping[int, VehicleState],
+        traffic: Sequence[Obstacle],
+    ) -> ProtectedStep:
+        """Commands for every UAV from states carried to ``t_s`` (``now``) and the traffic.
+
+        ``raw`` are the same states as received (not dead-reckoned): they feed
+        the members' velocity estimates.
+        """
+        cfg = self.config
+        enabled = cfg.enabled
+        tracks = self.traffic_input.update(t_s, traffic)
+        v_lo, v_hi = self.speed_band
+        # Every member's position now and its velocity for the look-ahead.
+        member_vel: dict[int, tuple[float, float]] = {}
+        for sid, st in now.items():
+            r = raw.get(sid, st)
+            reported = (
+                st.speed_mps * math.cos(st.heading_rad),
+                st.speed_mps * math.sin(st.heading_rad),
+            )
+            member_vel[sid] = self.members.update(sid, r.time_s, r.north_m, r.east_m, reported)
+        positions = [(f"uav-{sid}", st.north_m, st.east_m) for sid, st in now.items()]
+        positions += [(o.ident, o.north_m, o.east_m) for o in tracks]
+        lead_state = now.get(self.leader_sysid)
+        if self._psi_ref is None and lead_state is not None:
+            self._psi_ref = lead_state.heading_rad
+        elif self._psi_ref is not None:
+            self._psi_ref = _wrap(self._psi_ref + self.lead_turn * dt)
+        commands: dict[int, VelocityCommand] = {}
+        followers: dict[int, tuple] = {}
+        avoidance: dict[int, AvoidanceDiagnostics] = {}
+        for sid in self.sysids:
+            own = now.get(sid)
+            is_leader = sid == self.leader_sysid
+            if own is None:
+                # No state: fly on as the paper law does (the arc; followers at v_L).
+                if is_leader:
+                    commands[sid] = VelocityCommand(sid, self.lead_speed, self.lead_turn)
+                else:
+                    commands[sid] = VelocityCommand(sid, self.lead_speed, 0.0)
+                    followers[sid] = self._follower_tuple(
+                        "no_state",
+                        math.nan,
+                        math.nan,
+                        self.lead_speed,
+                        0.0,
+                        0.0,
+                        0.0,
+                        False,
+                        None,
+                        math.inf,
+                        False,
+                    )
+                continue
+            w_max = float(
+                coordinated_turn_rate_rps_scalar(own.speed_mps, self.bank_rad, min_speed_mps=0.1)
+            )
+            others = [p for p in positions if p[0] != f"uav-{sid}"]
+            v_v, w_v, core_active, core_nearest, closest = self._core(sid, own, others, dt, enabled)
+            # 1. Nominal command.
+            saturated = False
+            ok = True
+            e_f = e_l = math.nan
+            # In an encounter the formation yields: no return to the planned heading
+            # (leader) and no error feedback (followers fly parallel to their leader).
+            yielding = enabled and self.safety.holds(sid)
+            if is_leader:
+                err = 0.0 if self._psi_ref is None else _wrap(self._psi_ref - own.heading_rad)
+                v_star = self.lead_speed
+                w_star = self.lead_turn + (0.0 if yielding else cfg.leader_return_gain * err)
+            else:
+                lead = now.get(self._leader_of[sid])
+                ok = lead is not None
+                if lead is not None:
+                    v_star, w_star, saturated, e_f, e_l = self._pi(sid, own, lead, w_max, yielding)
+                else:
+                    v_star, w_star = self.lead_speed, self.lead_turn
+            v_nom = min(max(v_star + v_v, v_lo), v_hi)
+            w_nom = max(-w_max, min(w_max, w_star + w_v))
+            # 2. The look-ahead filter on top.
+            if enabled:
+                obs = [
+                    FilterObstacle(f"uav-{o}", st.north_m, st.east_m, *member_vel[o], True)
+                    for o, st in now.items()
+                    if o != sid
+                ]
+                obs += [
+                    FilterObstacle(t.ident, t.north_m, t.east_m, t.north_mps, t.east_mps)
+                    for t in tracks
+                ]
+                dec = self.safety.step(
+                    sid,
+                    own.north_m,
+                    own.east_m,
+                    own.heading_rad,
+                    own.speed_mps,
+                    v_nom,
+                    w_nom,
+                    (v_lo, v_hi),
+                    obs,
+                )
+                v_cmd, w_cmd = dec.speed_mps, dec.turn_rate_rps
+                f_active, feasible = dec.active, dec.feasible
+                cpa_m, t_cpa = dec.cpa_m, dec.t_cpa_s
+                engaged = bool(dec.engaged)
+                f_against = dec.against if engaged else None
+            else:
+                v_cmd, w_cmd = v_nom, w_nom
+                f_active, feasible, cpa_m, t_cpa = False, True, math.inf, math.nan
+                engaged, f_against = False, None
+            v_cmd = min(max(v_cmd, v_lo), v_hi)
+            w_cmd = max(-w_max, min(w_max, w_cmd))
+            # Avoiding: the core's force acts, or an encounter is held (the filter may
+            # fly the nominal, but the formation yields until the obstacle is behind).
+            active = core_active or engaged or f_active
+            if not active:
+                self._against[sid] = None
+            elif f_against is not None:
+                self._against[sid] = str(f_against)
+            elif core_nearest is not None:
+                self._against[sid] = core_nearest
+            if not is_leader:
+                if not self.anti_windup or not (saturated or active or not ok):
+                    self.int_f[sid] += (e_f if ok else 0.0) * dt
+                    self.int_l[sid] += (e_l if ok else 0.0) * dt
+                followers[sid] = self._follower_tuple(
+                    "ok" if ok else "no_leader",
+                    e_f,
+                    e_l,
+                    v_star if ok else self.lead_speed,
+                    w_star if ok else self.lead_turn,
+                    v_v,
+                    w_v,
+                    active,
+                    self._against[sid],
+                    closest,
+                    saturated,
+                )
+            commands[sid] = VelocityCommand(sid, v_cmd, w_cmd)
+            avoidance[sid] = AvoidanceDiagnostics(
+                sid,
+                active,
+                self._against[sid],
+                closest,
+                cpa_m,
+                t_cpa,
+                f_active,
+                feasible,
+                v_v,
+                w_v,
+            )
+        return ProtectedStep(commands, followers, avoidance)
+
+    @staticmethod
+    def _follower_tuple(*fields: object) -> tuple:
+        return fields
+
+    def _pi(
+        self, sid: int, own: VehicleState, lead: VehicleState, w_max: float, yielding: bool
+    ) -> tuple[float, float, bool, float, float]:
+        """Eq 2 and eq 8 (corrected) with limits: (v*, omega*, saturated, e_f, e_l).
+
+        ``yielding``: the error feedback is left out (only the leader's motion is
+        fed forward), so the follower flies parallel to its leader.
+        """
+        dx, dy = own.north_m - lead.north_m, own.east_m - lead.east_m
+        ep = own.heading_rad - lead.heading_rad
+        cl, sl = math.cos(lead.heading_rad), math.sin(lead.heading_rad)
+        dm = self.d_m
+        d_f = dx * cl + dy * sl + dm * math.cos(ep)
+        d_l = -dx * sl + dy * cl + dm * math.sin(ep)
+        e_f, e_l = d_f - self.slot_f[sid], d_l - self.slot_l[sid]
+        e_psi = _wrap(ep)
+        lw = lead.turn_rate_rps
+        # The leader's turn moves the slot at d_l omega_L, d_f omega_L: bounded, so a
+        # leader that jinks to avoid does not swing its followers beyond what they can fly.
+        ff_f = max(-self.slot_rate_mps, min(self.slot_rate_mps, -d_l * lw))
+        ff_l = max(-self.slot_rate_mps, min(self.slot_rate_mps, d_f * lw))
+        a_fb = 0.0 if yielding else -(self.k1p * e_f + self.k1i * self.int_f[sid])
+        a = a_fb + lead.speed_mps + ff_f
+        # The lateral correction bounded to a rejoin intercept (a saturation: integrators hold).
+        b_fb = 0.0 if yielding else -(self.k2p * e_l + self.k2i * self.int_l[sid])
+        b_lim = max(-self.lateral_max_mps, min(self.lateral_max_mps, b_fb))
+        b = b_lim + ff_l
+        ce, se = math.cos(e_psi), math.sin(e_psi)
+        v_raw = ce * a + se * b
+        w_raw = (-se * a + ce * b) / dm
+        v_lo, v_hi = self.speed_band
+        v_pi = min(max(v_raw, v_lo), v_hi)
+        w_lim = min(w_max, self.rejoin_rate_rps)
+        w_pi = min(max(w_raw, -w_lim), w_lim)
+        return v_pi, w_pi, (v_pi != v_raw or w_pi != w_raw or b_lim != b_fb), e_f, e_l

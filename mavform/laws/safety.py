@@ -1,0 +1,470 @@
+"""The protected law's safety layer: a look-ahead filter on each UAV's (v, omega) command.
+
+It sits on top of the formation law and the semi-rigid avoidance (eq 8-13),
+which give a nominal command; it changes that command only when the
+manoeuvre the nominal command would fly comes inside ``d_safe`` (d_min plus a
+margin) of an obstacle within the horizon. Obstacles are straight-line
+tracks at constant velocity: the traffic (:mod:`mavform.laws.traffic`) and
+the other formation members (their velocity estimated from their positions;
+a shorter horizon, since a member that rejoins its slot does not fly straight).
+
+A candidate command is a new heading ``psi + delta`` and a speed from the
+band. It is flown as a pilot would fly it: a reaction time straight ahead, a
+coordinated turn at the manoeuvre bank limit to the new heading, then
+straight at the new speed. Its predicted separation from obstacle ``j`` is
+the smallest distance from the end of the reaction time to the horizon
+(:mod:`mavform.laws.lookahead` for the straight part, samples for the turn).
+Among the candidates that keep ``d_safe`` from every obstacle the filter is
+engaged with, it flies the one closest to the nominal (least heading change,
+then least speed change, a slight preference for turning right as the rules
+of the air ask head-on); the heading is refined to the boundary by bisection,
+so the command does not step between grid points. When none keeps ``d_safe``
+(an obstacle already inside it, or reported too late) it flies the one with
+the largest predicted separation.
+
+No chatter: when an encounter starts the filter chooses the side each
+obstacle will pass on and holds it until that obstacle is behind (diverging
+and outside d_safe for both the current and the nominal velocity). The
+output is the nominal command itself whenever the nominal is safe, and
+otherwise a turn-rate command ``(psi_c - psi) / preview_s`` limited by the
+bank limit, which equals the nominal at the boundary: the command is
+continuous when the filter lets go.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Hashable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mavform.laws.lookahead import approach
+from mavlayer.flight import coordinated_turn_rate_rps_scalar
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Parameters of the look-ahead filter (the paper is silent on all of them)."""
+
+    d_safe_m: float = 60.0
+    """Predicted separation the filter keeps, m (d_min plus a margin)."""
+    horizon_s: float = 30.0
+    """How far ahead encounters with traffic are predicted, s."""
+    member_horizon_s: float = 10.0
+    """How far ahead encounters with formation members are predicted, s."""
+    preview_s: float = 1.0
+    """Heading the nominal turn-rate command reaches in this time is its 'nominal heading', s.
+
+    Also the time constant of the heading command ``(psi_c - psi) / preview_s``."""
+    bank_limit_rad: float = math.radians(30.0)
+    """Bank of the avoidance turn (also the filter's command limit), rad."""
+    reaction_s: float = 0.5
+    """Straight flight before the turn starts (roll-in), s."""
+    heading_step_rad: float = math.radians(2.0)
+    """Spacing of the candidate headings, rad (refined by bisection)."""
+    refine_steps: int = 6
+    """Bisection steps that refine the chosen heading toward the nominal."""
+    speed_weight_rad_per_mps: float = math.radians(6.0)
+    """Cost of 1 m/s of speed change, in radians of heading change."""
+    right_bias_rad: float = math.radians(1.0)
+    """Extra cost of a left turn (head-on: both turn right)."""
+    turn_samples: int = 4
+    """Points at which the separation is checked during the turn."""
+    stern_weight_rad: float = math.radians(30.0)
+    """Cost of passing ahead of an obstacle (it is astern of the UAV at the closest
+    approach): crossing traffic is passed behind, as a give-way aircraft does, rad."""
+    duration_weight_rad_per_s: float = math.radians(1.0)
+    """Cost of each second until the closest approach: of two safe manoeuvres the one
+    that lets the obstacle pass sooner (not one that runs alongside it), rad/s."""
+    release_margin_m: float = 10.0
+    """A held side is released once the nominal keeps d_safe + this (or it is behind), m."""
+
+
+@dataclass(frozen=True)
+class FilterObstacle:
+    """One obstacle as the filter sees it (absolute NED)."""
+
+    key: Hashable
+    """Stable identity across ticks (e.g. ``uav-3`` or a traffic track ident)."""
+    north_m: float
+    east_m: float
+    north_mps: float
+    east_mps: float
+    member: bool = False
+    """A formation member (predicted over ``member_horizon_s``)."""
+
+
+@dataclass(frozen=True)
+class FilterDecision:
+    """The filter's output for one UAV and tick."""
+
+    speed_mps: float
+    """Speed command, m/s (the nominal when not active)."""
+    turn_rate_rps: float
+    """Turn-rate command, rad/s (the nominal when not active)."""
+    active: bool
+    """Whether the command differs from the nominal."""
+    engaged: tuple[Hashable, ...]
+    """Keys of the obstacles an encounter is held with."""
+    against: Hashable | None
+    """The obstacle with the smallest predicted separation (None: nothing near)."""
+    cpa_m: float
+    """Predicted closest approach within the horizon at the current velocity, m (inf: none)."""
+    t_cpa_s: float
+    """Time to it, s (nan when none)."""
+    feasible: bool
+    """False when no candidate keeps d_safe from every engaged obstacle (best effort flown)."""
+
+
+class _Geometry:
+    """One tick's obstacles relative to one UAV, as lists (arrays made when needed)."""
+
+    def __init__(
+        self,
+        rn: list[float],
+        re: list[float],
+        on: list[float],
+        oe: list[float],
+        horizon: list[float],
+        resolve: list[float],
+    ) -> None:
+        self.lists = (rn, re, on, oe, horizon, resolve)
+        """Relative position, obstacle velocity; per obstacle the engagement horizon (how
+        far ahead a conflict engages the filter, s) and the resolve horizon (how far
+        ahead a candidate must keep d_safe, s; inf: to the closest approach)."""
+        self._arrays: tuple[FloatArray, ...] | None = None
+
+    @property
+    def arrays(self) -> tuple[FloatArray, ...]:
+        """The lists as numpy arrays (for the candidate grid)."""
+        if self._arrays is None:
+            self._arrays = tuple(np.array(x, dtype=float) for x in self.lists)
+        return self._arrays
+
+    def take(self, idx: Sequence[int]) -> _Geometry:
+        return _Geometry(*([x[i] for i in idx] for x in self.lists))
+
+
+class SafetyFilter:
+    """Look-ahead filter for any number of UAVs; state = the sides held per (uav, obstacle)."""
+
+    def __init__(self, config: SafetyConfig) -> None:
+        self.config = config
+        self.sides: dict[tuple[Hashable, Hashable], float] = {}
+        """Side ``sign(r x w)`` each engaged obstacle must pass on, per (uav, obstacle)."""
+        n = math.floor(math.pi / config.heading_step_rad)
+        offsets = np.arange(-n, n + 1) * config.heading_step_rad
+        self._offsets = offsets[np.abs(offsets) < math.pi + 1e-12]
+
+    def holds(self, uav: Hashable) -> bool:
+        """Whether ``uav`` is in an encounter (a side held with some obstacle)."""
+        return any(k[0] == uav for k in self.sides)
+
+    def reset(self, uav: Hashable | None = None) -> None:
+        """Forget held sides (of one UAV, or all)."""
+        if uav is None:
+            self.sides.clear()
+        else:
+            for k in [k for k in self.sides if k[0] == uav]:
+                del self.sides[k]
+
+    # --- prediction -------------------------------------------------------------
+
+    def _separation(
+        self,
+        g: _Geometry,
+        psi: float,
+        speed_now: float,
+        delta: FloatArray,
+        speed: FloatArray,
+        w_max: float,
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Predicted separation, pass side, 'ahead of it', time to pass: candidates x obstacles.
+
+        ``delta, speed`` are the candidates (heading change, new speed).
+        The side is 0 where the obstacle no longer closes after the turn. The
+        third array is how far behind the UAV the obstacle is at the closest
+        approach (0: abeam or ahead, 1: dead astern): the UAV crosses ahead of it.
+        The fourth is the time to the closest approach (0 once diverging), s.
+        """
+        cfg = self.config
+        t_r = cfg.reaction_s
+        t_turn = np.abs(delta) / w_max
+        t1 = t_r + t_turn  # end of the turn
+        turn_dir = np.sign(delta)
+        c0, s0 = math.cos(psi), math.sin(psi)
+        k = max(1, cfg.turn_samples)
+        frac = np.linspace(0.0, 1.0, k + 1)
+        ts = t_r + t_turn[:, None] * frac[None, :]  # (C, k+1), from the end of the reaction
+        tt = ts - t_r
+        w = turn_dir[:, None] * w_max
+        small = np.abs(w) < 1e-12
+        w_safe = np.where(small, 1.0, w)
+        ang = w * tt
+        own_n = speed_now * t_r * c0 + np.where(
+            small, speed_now * tt * c0, speed_now / w_safe * (np.sin(psi + ang) - s0)
+        )
+        own_e = speed_now * t_r * s0 + np.where(
+            small, speed_now * tt * s0, speed_now / w_safe * (c0 - np.cos(psi + ang))
+        )
+        g_rn, g_re, g_on, g_oe, _, g_resolve = g.arrays
+        dn1 = g_rn[None, None, :] + g_on[None, None, :] * ts[..., None] - own_n[..., None]
+        de1 = g_re[None, None, :] + g_oe[None, None, :] * ts[..., None] - own_e[..., None]
+        d_phase1 = np.hypot(dn1, de1).min(axis=1)  # (C, M)
+        r2n, r2e = dn1[:, -1, :], de1[:, -1, :]
+        heading = psi + delta
+        wn = g_on[None, :] - (speed * np.cos(heading))[:, None]
+        we = g_oe[None, :] - (speed * np.sin(heading))[:, None]
+        rest = np.maximum(g_resolve[None, :] - t1[:, None], 0.0)
+        ap = approach(r2n, r2e, wn, we)
+        t2 = np.minimum(ap.t_cpa_s, rest)
+        d2 = np.hypot(r2n + wn * t2, r2e + we * t2)
+        side = np.where(ap.t_cpa_s > 0.0, ap.side, 0.0)
+        cn, ce = r2n + wn * ap.t_cpa_s, r2e + we * ap.t_cpa_s
+        along = cn * np.cos(heading)[:, None] + ce * np.sin(heading)[:, None]
+        astern = np.where(
+            ap.t_cpa_s > 0.0, np.clip(-along / np.maximum(np.hypot(cn, ce), 1.0), 0.0, 1.0), 0.0
+        )
+        t_pass = np.where(ap.t_cpa_s > 0.0, t1[:, None] + ap.t_cpa_s, 0.0)
+        return np.minimum(d_phase1, d2), side, astern, t_pass
+
+    def _separation_one(
+        self, g: _Geometry, psi: float, speed_now: float, delta: float, speed: float, w_max: float
+    ) -> tuple[list[float], list[float], list[float]]:
+        """:meth:`_separation` for one candidate, on floats (the every-tick check).
+
+        Returns the separation over the engagement horizon, over the resolve
+        horizon, and the pass side.
+        """
+        cfg = self.config
+        t_r = cfg.reaction_s
+        sin, cos, hypot = math.sin, math.cos, math.hypot
+        t_turn = abs(delta) / w_max
+        t1 = t_r + t_turn
+        c0, s0 = cos(psi), sin(psi)
+        w = math.copysign(w_max, delta) if delta != 0.0 else 0.0
+        k = max(1, cfg.turn_samples)
+        own: list[tuple[float, float, float]] = []
+        base_n, base_e = speed_now * t_r * c0, speed_now * t_r * s0
+        for i in range(k + 1):
+            tt = t_turn * (i / k)
+            if w == 0.0:
+                dn, de = base_n + speed_now * tt * c0, base_e + speed_now * tt * s0
+            else:
+                dn = base_n + speed_now / w * (sin(psi + w * tt) - s0)
+                de = base_e + speed_now / w * (c0 - cos(psi + w * tt))
+            own.append((t_r + tt, dn, de))
+        heading = psi + delta
+        vn, ve = speed * cos(heading), speed * sin(heading)
+        rn, re, on, oe, hz, rs = g.lists
+        d_out: list[float] = []
+        r_out: list[float] = []
+        side_out: list[float] = []
+        for j in range(len(rn)):
+            best = math.inf
+            r2n = r2e = 0.0
+            for t, dn, de in own:
+                r2n = rn[j] + on[j] * t - dn
+                r2e = re[j] + oe[j] * t - de
+                d = hypot(r2n, r2e)
+                if d < best:
+                    best = d
+            wn, we = on[j] - vn, oe[j] - ve
+            ww = wn * wn + we * we
+            t2 = max(-(r2n * wn + r2e * we) / ww, 0.0) if ww > 1e-12 else 0.0
+            side = 0.0
+            if t2 > 0.0:
+                cross = r2n * we - r2e * wn
+                side = 1.0 if cross > 0.0 else (-1.0 if cross < 0.0 else 0.0)
+            te = min(t2, max(hz[j] - t1, 0.0))
+            tr = min(t2, max(rs[j] - t1, 0.0))
+            d_out.append(min(best, hypot(r2n + wn * te, r2e + we * te)))
+            r_out.append(min(best, hypot(r2n + wn * tr, r2e + we * tr)))
+            side_out.append(side)
+        return d_out, r_out, side_out
+
+    def _ok_one(self, d: Sequence[float], side: Sequence[float], held: Sequence[float]) -> bool:
+        d_safe = self.config.d_safe_m
+        return all(
+            dj >= d_safe and (h == 0.0 or s == 0.0 or s == h)
+            for dj, s, h in zip(d, side, held, strict=True)
+        )
+
+    def _admissible(self, d: FloatArray, side: FloatArray, held: FloatArray) -> BoolArray:
+        """Candidates that keep d_safe from every engaged obstacle on its held side."""
+        safe = d >= self.config.d_safe_m
+        on_side = (held[None, :] == 0.0) | (side == 0.0) | (side == held[None, :])
+        return np.asarray(np.all(safe & on_side, axis=1))
+
+    # --- one tick ---------------------------------------------------------------
+
+    def step(
+        self,
+        uav: Hashable,
+        north_m: float,
+        east_m: float,
+        heading_rad: float,
+        speed_mps: float,
+        nominal_speed_mps: float,
+        nominal_turn_rate_rps: float,
+        speed_band_mps: tuple[float, float],
+        obstacles: Sequence[FilterObstacle],
+    ) -> FilterDecision:
+        """One UAV's command this tick: the nominal, or the nearest safe one."""
+        cfg = self.config
+        v_lo, v_hi = speed_band_mps
+        w_max = float(
+            coordinated_turn_rate_rps_scalar(speed_mps, cfg.bank_limit_rad, min_speed_mps=0.1)
+        )
+        keys = [o.key for o in obstacles]
+        live = set(keys)
+        for k in [k for k in self.sides if k[0] == uav and k[1] not in live]:
+            del self.sides[k]  # its track ended
+        if not obstacles:
+            return FilterDecision(
+                nominal_speed_mps, nominal_turn_rate_rps, False, (), None, math.inf, math.nan, True
+            )
+        # The look-ahead at the current velocity (for logs and events), on floats.
+        vn0 = speed_mps * math.cos(heading_rad)
+        ve0 = speed_mps * math.sin(heading_rad)
+        h_t, h_m = cfg.horizon_s, cfg.member_horizon_s
+        hypot = math.hypot
+        cpa_m, t_cpa, j_near = math.inf, math.nan, 0
+        rn_l: list[float] = []
+        re_l: list[float] = []
+        on_l: list[float] = []
+        oe_l: list[float] = []
+        hz_l: list[float] = []
+        rs_l: list[float] = []
+        near: list[int] = []
+        d_cur: list[float] = []
+        v_hi_reach = v_hi
+        for j, o in enumerate(obstacles):
+            rn, re = o.north_m - north_m, o.east_m - east_m
+            on, oe = o.north_mps, o.east_mps
+            hz = h_m if o.member else h_t
+            wn, we = on - vn0, oe - ve0
+            ww = wn * wn + we * we
+            t = max(-(rn * wn + re * we) / ww, 0.0) if ww > 1e-12 else 0.0
+            th = min(t, hz)
+            d = hypot(rn + wn * th, re + we * th)
+            d_cur.append(d)
+            if d < cpa_m:
+                cpa_m, t_cpa, j_near = d, th, j
+            # Only obstacles that could come within d_safe inside their horizon matter.
+            if hypot(rn, re) - (hypot(on, oe) + v_hi_reach) * hz < cfg.d_safe_m:
+                near.append(j)
+                rn_l.append(rn)
+                re_l.append(re)
+                on_l.append(on)
+                oe_l.append(oe)
+                hz_l.append(hz)
+                # A manoeuvre must resolve a traffic conflict, not postpone it past the horizon.
+                rs_l.append(hz if o.member else math.inf)
+        against: Hashable | None = keys[j_near]
+        inert = FilterDecision(
+            nominal_speed_mps, nominal_turn_rate_rps, False, (), against, cpa_m, t_cpa, True
+        )
+        preview = max(-math.pi / 2, min(math.pi / 2, nominal_turn_rate_rps * cfg.preview_s))
+        v_nom = min(max(nominal_speed_mps, v_lo), v_hi)
+        if not near:
+            self.reset(uav)
+            return inert
+        g = _Geometry(rn_l, re_l, on_l, oe_l, hz_l, rs_l)
+        near_keys = [keys[j] for j in near]
+        nominal_d, nominal_r, nominal_side = self._separation_one(
+            g, heading_rad, speed_mps, preview, v_nom, w_max
+        )
+        # Release encounters that are over: the obstacle is behind (diverging at the
+        # current and the nominal velocity, outside d_safe), or the nominal clears it
+        # by the release margin (a hysteresis: it must fall below d_safe to engage again).
+        vn_n = v_nom * math.cos(heading_rad + preview)
+        ve_n = v_nom * math.sin(heading_rad + preview)
+        for j, key in enumerate(near_keys):
+            pair = (uav, key)
+            if pair not in self.sides:
+                continue
+            if nominal_r[j] >= cfg.d_safe_m + cfg.release_margin_m:
+                del self.sides[pair]
+                continue
+            grn, gre, gon, goe = g.lists[0][j], g.lists[1][j], g.lists[2][j], g.lists[3][j]
+            div_now = grn * (gon - vn0) + gre * (goe - ve0) >= 0.0
+            div_nom = grn * (gon - vn_n) + gre * (goe - ve_n) >= 0.0
+            if div_now and div_nom and math.hypot(grn, gre) > cfg.d_safe_m:
+                del self.sides[pair]
+        # Engaged: held sides, and whatever the nominal manoeuvre would bring inside d_safe.
+        engaged = [
+            j
+            for j, key in enumerate(near_keys)
+            if (uav, key) in self.sides or nominal_d[j] < cfg.d_safe_m
+        ]
+        if not engaged:
+            return inert
+        held = [self.sides.get((uav, near_keys[j]), 0.0) for j in engaged]  # 0: choose now
+        engaged_keys = tuple(near_keys[j] for j in engaged)
+        # The obstacle avoided: the engaged one predicted closest at the current velocity.
+        against = near_keys[min(engaged, key=lambda j: d_cur[near[j]])]
+        if self._ok_one([nominal_r[j] for j in engaged], [nominal_side[j] for j in engaged], held):
+            return FilterDecision(
+                nominal_speed_mps,
+                nominal_turn_rate_rps,
+                False,
+                engaged_keys,
+                against,
+                cpa_m,
+                t_cpa,
+                True,
+            )
+        ge = g.take(engaged)
+        held_a = np.array(held, dtype=float)
+        speeds = np.unique(np.clip(np.array([v_nom, v_lo, v_hi, speed_mps]), v_lo, v_hi))
+        delta_h = preview + self._offsets
+        delta = np.repeat(delta_h, speeds.size)
+        cand_v = np.tile(speeds, delta_h.size)
+        d_c, side, astern, t_pass = self._separation(
+            ge, heading_rad, speed_mps, delta, cand_v, w_max
+        )
+        cost = (
+            np.abs(delta - preview)
+            + cfg.speed_weight_rad_per_mps * np.abs(cand_v - v_nom)
+            + cfg.right_bias_rad * (delta < preview)
+            + cfg.stern_weight_rad * astern.sum(axis=1)
+            + cfg.duration_weight_rad_per_s * np.minimum(t_pass, 3.0 * cfg.horizon_s).max(axis=1)
+        )
+        ok = self._admissible(d_c, side, held_a)
+        feasible = bool(ok.any())
+        if feasible:
+            best = int(np.argmin(np.where(ok, cost, np.inf)))
+        else:
+            # Best effort: the largest predicted separation, then the cheapest.
+            worst = d_c.min(axis=1)
+            top = worst >= worst.max() - 1.0
+            best = int(np.argmin(np.where(top, cost, np.inf)))
+        psi_c, v_c = float(delta[best]), float(cand_v[best])
+        chosen_side = side[best].tolist()
+        if feasible and psi_c != preview:
+            # Refine toward the nominal: the admissible boundary between grid points.
+            toward = preview - psi_c
+            step = math.copysign(min(cfg.heading_step_rad, abs(toward)), toward)
+            good, bad = psi_c, psi_c + step
+            for _ in range(cfg.refine_steps):
+                mid = 0.5 * (good + bad)
+                _, dm, sm = self._separation_one(ge, heading_rad, speed_mps, mid, v_c, w_max)
+                if self._ok_one(dm, sm, held):
+                    good, chosen_side = mid, sm
+                else:
+                    bad = mid
+            psi_c = good
+        for col, j in enumerate(engaged):
+            s = float(chosen_side[col])
+            if held[col] == 0.0 and s != 0.0:  # a side to hold from now on
+                self.sides[(uav, near_keys[j])] = s
+        w_cmd = max(-w_max, min(w_max, psi_c / cfg.preview_s))
+        return FilterDecision(
+            v_c, float(w_cmd), True, engaged_keys, against, cpa_m, t_cpa, feasible
+        )
