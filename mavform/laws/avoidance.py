@@ -73,12 +73,17 @@ class AvoidanceConfig:
     active_threshold: float = 1e-3
     """Filtered outputs below this (force units) count as inactive."""
     # --- the protected law only (the paper is silent on all of these) ---
-    speed_scale_mps: float = 1.0
+    speed_scale_mps: float = 0.0
     """Protected: v_v per unit of filtered force, m/s (eq 12)."""
     turn_scale_rps: float = 0.12
     """Protected: omega_v per unit of filtered force, rad/s (eq 13)."""
     damping_ratio: float = 1.0
     """Protected: damping of Phi^-1; K_D = 2 zeta sqrt(K_I K_E) replaces Table I's K_D."""
+    core_members: bool = False
+    """Protected: whether the core (eq 10-13) repels formation members too (the paper's
+    choice) or only traffic. Off: members are left to the look-ahead, which predicts
+    their motion; the core's balance against the formation law can hold two members
+    that must swap sides beside each other, off their slots, indefinitely."""
     side_hold_m: float = 20.0
     """Protected: an obstacle keeps the side it entered d_max on until beyond d_max + this, m."""
     margin_m: float = 10.0

@@ -506,6 +506,13 @@ class FormationController:
         self._against: list[str | None] = [None] * n
 
     @property
+    def traffic_counters(self) -> dict[str, int]:
+        """What the protected law's traffic input refused or repaired so far (empty: paper law)."""
+        if self._protected is None:
+            return {}
+        return self._protected.traffic_input.counters.as_dict()
+
+    @property
     def nominal_dt_s(self) -> float:
         """The manager period ``1 / outer_loop.rate_hz``, s."""
         return 1.0 / self.scenario.outer_loop.rate_hz

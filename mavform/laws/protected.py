@@ -189,11 +189,14 @@ class ProtectedLaw:
         who_l: str | None = None
         who_r: str | None = None
         release = self.d_max + cfg.side_hold_m
+        members = cfg.core_members
         for ident, on, oe in obstacles:
             dn, de = on - n, oe - e
             d = math.hypot(dn, de)
             if d < closest:
                 closest = d
+            if not members and ident.startswith("uav-"):
+                continue  # members: the look-ahead's (it predicts their motion)
             key = (sysid, ident)
             if d < self.d_max:
                 right = self.core_sides.get(key)
@@ -300,9 +303,15 @@ class ProtectedLaw:
             saturated = False
             ok = True
             e_f = e_l = math.nan
-            # In an encounter the formation yields: no return to the planned heading
-            # (leader) and no error feedback (followers fly parallel to their leader).
-            yielding = enabled and self.safety.holds(sid)
+            # In an encounter with traffic the formation yields: no return to the planned
+            # heading (leader) and no error feedback (followers fly parallel to their
+            # leader), while the filter holds a side against traffic or traffic is within
+            # d_max (the core's force acts): a UAV never chases its slot alongside traffic.
+            # Against members the formation law keeps acting (the filter bends it): two
+            # members that must swap sides then pass each other instead of flying on
+            # side by side.
+            near_traffic = core_nearest is not None and not core_nearest.startswith("uav-")
+            yielding = enabled and (self.safety.holds(sid, traffic_only=True) or near_traffic)
             if is_leader:
                 err = 0.0 if self._psi_ref is None else _wrap(self._psi_ref - own.heading_rad)
                 v_star = self.lead_speed
@@ -416,7 +425,12 @@ class ProtectedLaw:
         ff_f = max(-self.slot_rate_mps, min(self.slot_rate_mps, -d_l * lw))
         ff_l = max(-self.slot_rate_mps, min(self.slot_rate_mps, d_f * lw))
         a_fb = 0.0 if yielding else -(self.k1p * e_f + self.k1i * self.int_f[sid])
-        a = a_fb + lead.speed_mps + ff_f
+        # The forward demand bounded to the speed band: a follower ahead of its slot
+        # slows down to wait for it, it never turns around to fly back to it.
+        v_lo, v_hi = self.speed_band
+        a_ff = lead.speed_mps + ff_f
+        a_lim = max(v_lo - a_ff, min(v_hi - a_ff, a_fb))
+        a = a_lim + a_ff
         # The lateral correction bounded to a rejoin intercept (a saturation: integrators hold).
         b_fb = 0.0 if yielding else -(self.k2p * e_l + self.k2i * self.int_l[sid])
         b_lim = max(-self.lateral_max_mps, min(self.lateral_max_mps, b_fb))
@@ -424,8 +438,8 @@ class ProtectedLaw:
         ce, se = math.cos(e_psi), math.sin(e_psi)
         v_raw = ce * a + se * b
         w_raw = (-se * a + ce * b) / dm
-        v_lo, v_hi = self.speed_band
         v_pi = min(max(v_raw, v_lo), v_hi)
         w_lim = min(w_max, self.rejoin_rate_rps)
         w_pi = min(max(w_raw, -w_lim), w_lim)
-        return v_pi, w_pi, (v_pi != v_raw or w_pi != w_raw or b_lim != b_fb), e_f, e_l
+        saturated = v_pi != v_raw or w_pi != w_raw or b_lim != b_fb or a_lim != a_fb
+        return v_pi, w_pi, saturated, e_f, e_l

@@ -70,7 +70,10 @@ class SafetyConfig:
     refine_steps: int = 6
     """Bisection steps that refine the chosen heading toward the nominal."""
     speed_weight_rad_per_mps: float = math.radians(6.0)
-    """Cost of 1 m/s of speed change, in radians of heading change."""
+    """Cost of 1 m/s of speed increase, in radians of heading change (outrunning an
+    obstacle only postpones the encounter)."""
+    slow_weight_rad_per_mps: float = math.radians(2.0)
+    """Cost of 1 m/s of speed decrease (letting the obstacle pass ahead), rad per m/s."""
     right_bias_rad: float = math.radians(1.0)
     """Extra cost of a left turn (head-on: both turn right)."""
     turn_samples: int = 4
@@ -157,13 +160,15 @@ class SafetyFilter:
         self.config = config
         self.sides: dict[tuple[Hashable, Hashable], float] = {}
         """Side ``sign(r x w)`` each engaged obstacle must pass on, per (uav, obstacle)."""
+        self._members: set[Hashable] = set()
+        """Keys seen as formation members."""
         n = math.floor(math.pi / config.heading_step_rad)
         offsets = np.arange(-n, n + 1) * config.heading_step_rad
         self._offsets = offsets[np.abs(offsets) < math.pi + 1e-12]
 
-    def holds(self, uav: Hashable) -> bool:
-        """Whether ``uav`` is in an encounter (a side held with some obstacle)."""
-        return any(k[0] == uav for k in self.sides)
+    def holds(self, uav: Hashable, traffic_only: bool = False) -> bool:
+        """Whether ``uav`` is in an encounter (a side held), with traffic only if asked."""
+        return any(k[0] == uav and not (traffic_only and k[1] in self._members) for k in self.sides)
 
     def reset(self, uav: Hashable | None = None) -> None:
         """Forget held sides (of one UAV, or all)."""
@@ -323,6 +328,7 @@ class SafetyFilter:
         )
         keys = [o.key for o in obstacles]
         live = set(keys)
+        self._members.update(o.key for o in obstacles if o.member)
         for k in [k for k in self.sides if k[0] == uav and k[1] not in live]:
             del self.sides[k]  # its track ended
         if not obstacles:
@@ -431,7 +437,8 @@ class SafetyFilter:
         )
         cost = (
             np.abs(delta - preview)
-            + cfg.speed_weight_rad_per_mps * np.abs(cand_v - v_nom)
+            + cfg.speed_weight_rad_per_mps * np.maximum(cand_v - v_nom, 0.0)
+            + cfg.slow_weight_rad_per_mps * np.maximum(v_nom - cand_v, 0.0)
             + cfg.right_bias_rad * (delta < preview)
             + cfg.stern_weight_rad * astern.sum(axis=1)
             + cfg.duration_weight_rad_per_s * np.minimum(t_pass, 3.0 * cfg.horizon_s).max(axis=1)

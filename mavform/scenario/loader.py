@@ -450,6 +450,7 @@ def _avoidance(t: _Table | None) -> AvoidanceConfig:
         speed_scale_mps=t.number("speed_scale_mps", d.speed_scale_mps, minimum=0.0),
         turn_scale_rps=t.number("turn_scale_rps", d.turn_scale_rps, minimum=0.0),
         damping_ratio=t.number("damping_ratio", d.damping_ratio, exclusive_minimum=0.0),
+        core_members=t.boolean("core_members", d.core_members),
         side_hold_m=t.number("side_hold_m", d.side_hold_m, minimum=0.0),
         margin_m=t.number("margin_m", d.margin_m, minimum=0.0),
         horizon_s=t.number("horizon_s", d.horizon_s, exclusive_minimum=0.0, maximum=600.0),

@@ -19,8 +19,9 @@ def paper_states() -> dict[int, VehicleState]:
     return {1: state(1, 0, 0), 2: state(2, -100, -100), 3: state(3, -100, 100)}
 
 
-def test_leader_flies_its_arc_and_followers_get_commands() -> None:
-    c = FormationController(load_scenario("paper-s1"))
+@pytest.mark.parametrize("law", ["paper", "protected"])
+def test_leader_flies_its_arc_and_followers_get_commands(law: str) -> None:
+    c = FormationController(load_scenario("paper-s1").with_law(law))
     out = c.step(0.0, paper_states())
     assert set(out.commands) == {1, 2, 3} and set(out.diagnostics) == {2, 3}
     assert out.commands[1].speed_mps == 10.0
@@ -31,8 +32,9 @@ def test_leader_flies_its_arc_and_followers_get_commands() -> None:
     assert not d.avoidance_active and d.against is None
 
 
-def test_missing_and_bad_states_are_handled() -> None:
-    c = FormationController(load_scenario("paper-s1"))
+@pytest.mark.parametrize("law", ["paper", "protected"])
+def test_missing_and_bad_states_are_handled(law: str) -> None:
+    c = FormationController(load_scenario("paper-s1").with_law(law))
     states = paper_states()
     del states[1]
     states[3] = VehicleState(3, 0.0, math.nan, 0.0, 0.0, 0.0, 10.0, 0.0, 0.0)
@@ -45,14 +47,15 @@ def test_missing_and_bad_states_are_handled() -> None:
 
 
 def test_followers_avoid_each_other_and_traffic() -> None:
-    c = FormationController(load_scenario("paper-s1"))
+    # The paper law: eq 9-13 repel followers from each other and from traffic.
+    c = FormationController(load_scenario("paper-s1").with_law("paper"))
     states = {1: state(1, 0, 0), 2: state(2, -100, -30), 3: state(3, -100, 30)}
     for k in range(10):
         out = c.step(0.05 * k, states)
     d2, d3 = out.diagnostics[2], out.diagnostics[3]
     assert d2.avoidance_active and d2.against == "uav-3" and d2.omega_v_rps < 0.0
     assert d3.avoidance_active and d3.against == "uav-2" and d3.omega_v_rps > 0.0
-    c = FormationController(load_scenario("paper-s1"))
+    c = FormationController(load_scenario("paper-s1").with_law("paper"))
     traffic = [Obstacle("traffic-abc", "traffic", -60.0, -110.0)]
     for k in range(10):
         out = c.step(0.05 * k, paper_states(), traffic)
@@ -60,17 +63,19 @@ def test_followers_avoid_each_other_and_traffic() -> None:
     assert not out.diagnostics[3].avoidance_active
 
 
-def test_no_avoidance_option() -> None:
-    c = FormationController(load_scenario("paper-s1"), avoidance=False)
+@pytest.mark.parametrize("law", ["paper", "protected"])
+def test_no_avoidance_option(law: str) -> None:
+    c = FormationController(load_scenario("paper-s1").with_law(law), avoidance=False)
     states = {1: state(1, 0, 0), 2: state(2, -100, -30), 3: state(3, -100, 30)}
     out = c.step(0.0, states)
     assert not out.diagnostics[2].avoidance_active and out.diagnostics[2].omega_v_rps == 0.0
 
 
-def test_deterministic() -> None:
+@pytest.mark.parametrize("law", ["paper", "protected"])
+def test_deterministic(law: str) -> None:
     outs = []
     for _ in range(2):
-        c = FormationController(load_scenario("paper-s1"))
+        c = FormationController(load_scenario("paper-s1").with_law(law))
         outs.append([c.step(0.05 * k, paper_states()) for k in range(20)])
     assert outs[0] == outs[1]
 
@@ -124,9 +129,13 @@ def _fly(c: FormationController, s, seconds: float, t0: float = 0.0, fleet=None,
     return out, fleet
 
 
-@pytest.mark.parametrize("kernel", ["scalar", "vector"])
+@pytest.mark.parametrize("kernel", ["scalar", "vector", "protected"])
 def test_set_slot_moves_the_follower_to_its_new_slot(kernel: str) -> None:
     s = load_scenario("paper-s1").with_avoidance(False)
+    if kernel == "protected":
+        kernel = "auto"
+    else:
+        s = s.with_law("paper")  # the kernels are the paper law's
     c = FormationController(s, kernel=kernel)
     out, fleet = _fly(c, s, 60.0)
     assert abs(out.diagnostics[2].e_f_m) < 1.0 and abs(out.diagnostics[2].e_l_m) < 1.0
@@ -141,8 +150,9 @@ def test_set_slot_moves_the_follower_to_its_new_slot(kernel: str) -> None:
     assert abs(d3.e_f_m) < 1.0 and abs(d3.e_l_m) < 1.0  # the other follower is unaffected
 
 
-def test_set_slot_validates_and_resets_the_integrators() -> None:
-    s = load_scenario("paper-s1").with_avoidance(False)
+@pytest.mark.parametrize("law", ["paper", "protected"])
+def test_set_slot_validates_and_resets_the_integrators(law: str) -> None:
+    s = load_scenario("paper-s1").with_avoidance(False).with_law(law)
     c = FormationController(s, kernel="scalar")
     for bad in [(9, -50.0, 0.0), (1, -50.0, 0.0), (2, math.nan, 0.0), (2, 0.0, math.inf)]:
         with pytest.raises(ValueError):
@@ -164,7 +174,7 @@ def test_set_slot_validates_and_resets_the_integrators() -> None:
 
 
 def test_scalar_and_vector_kernels_agree() -> None:
-    s = load_scenario("threat-obstacle")
+    s = load_scenario("threat-obstacle").with_law("paper")  # the kernels are the paper law's
     runs = {}
     for kernel in ("scalar", "vector"):
         c = FormationController(s, kernel=kernel)
