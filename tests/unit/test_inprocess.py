@@ -34,15 +34,22 @@ def test_paper_scenarios_keep_separation_and_formation(name: str) -> None:
         assert fault["max_deviation_m"] < 20.0
 
 
+THREATS = [
+    ("threat-obstacle", 105.0),
+    ("threat-fault", 100.0),
+    ("threat-head-on", 100.0),
+    ("threat-leader", 100.0),
+    ("threat-crossing", 110.0),
+]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    ("name", "encounter_end_s"), [("threat-obstacle", 105.0), ("threat-fault", 100.0)]
-)
+@pytest.mark.parametrize(("name", "encounter_end_s"), THREATS)
 def test_threat_scenarios_need_the_avoidance(name: str, encounter_end_s: float) -> None:
     scenario = load_scenario(name)
     without = run_inprocess(shortened(scenario, encounter_end_s), avoidance=False).metrics
     assert min_separation(without) < D_MIN_M  # the threat is real
-    with_ = run_inprocess(scenario, avoidance=True).metrics
+    with_ = run_inprocess(scenario, avoidance=True).metrics  # the default: protected
     assert min_separation(with_) >= D_MIN_M
     assert with_["avoidance"], "the avoidance must have acted"
     for sysid, f in with_["followers"].items():
@@ -53,8 +60,36 @@ def test_threat_scenarios_need_the_avoidance(name: str, encounter_end_s: float) 
         assert fault["recovered_at_s"] is None
 
 
-def test_reruns_are_identical() -> None:
-    scenario = shortened(load_scenario("paper-s2"), 70.0)  # through the fault at 60 s
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["threat-head-on", "threat-leader", "threat-crossing"])
+def test_the_paper_law_alone_falls_inside_d_min(name: str) -> None:
+    # Head-on and crossing encounters, and any on the leader, are outside what
+    # eq 9-13 alone covers: 4 s of warning inside d_max, and no leader avoidance.
+    m = run_inprocess(shortened(load_scenario(name), 110.0), law="paper").metrics
+    assert min_separation(m) < 0.6 * D_MIN_M
+
+
+@pytest.mark.slow
+def test_paper_s1_manoeuvre_is_one_turn_away_and_back() -> None:
+    s = load_scenario("paper-s1")
+    m = run_inprocess(s).metrics
+    (ep,) = [e for e in m["avoidance"] if e["sysid"] == 2]  # Follower-1's one encounter
+    assert ep["against"] == s.obstacles[0].ident
+    assert ep["bank_reversals"] <= 1 and ep["peak_bank_deg"] <= 35.0
+    assert ep["closest_m"] >= D_MIN_M
+    # The look-ahead acted on a prediction inside d_min + margin, long before d_max.
+    assert ep["predicted_closest_m"] < s.avoidance.d_min_m + s.avoidance.margin_m
+    assert ep["start_s"] < ep["predicted_at_s"] - 20.0
+    for sysid, f in m["followers"].items():
+        assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < 2.0, sysid
+    paper = run_inprocess(s, law="paper").metrics
+    (p_ep,) = [e for e in paper["avoidance"] if e["sysid"] == 2]
+    assert p_ep["bank_reversals"] >= 3 and p_ep["peak_bank_deg"] > 50.0  # the limit cycle
+
+
+@pytest.mark.parametrize("law", ["paper", "protected"])
+def test_reruns_are_identical(law: str) -> None:
+    scenario = shortened(load_scenario("paper-s2"), 70.0).with_law(law)  # fault at 60 s
     a = run_inprocess(scenario).rows
     b = run_inprocess(scenario).rows
     assert a == b
@@ -63,7 +98,7 @@ def test_reruns_are_identical() -> None:
 
 def test_unicycle_paper_s1_matches_the_study() -> None:
     # EQUATIONS.md: at 10 m/s the paper's obstacle passes at ~58 m without avoidance.
-    s = shortened(load_scenario("paper-s1"), 100.0)  # it passes at 68-80 s
+    s = shortened(load_scenario("paper-s1"), 100.0).with_law("paper")  # it passes at 68-80 s
     off = run_inprocess(s, vehicles="unicycle", avoidance=False).metrics
     on = run_inprocess(s, vehicles="unicycle", avoidance=True).metrics
     assert 50.0 < off["min_separation_m"]["uav_obstacle"] < on["min_separation_m"]["uav_obstacle"]
@@ -75,3 +110,14 @@ def test_rates_that_do_not_divide_are_rejected() -> None:
     bad = dataclasses.replace(s, outer_loop=dataclasses.replace(s.outer_loop, rate_hz=30.0))
     with pytest.raises(InProcessError, match="rate_hz"):
         run_inprocess(shortened(bad, 1.0))
+
+
+def test_traffic_is_reported_from_its_first_report_time() -> None:
+    s = shortened(load_scenario("threat-head-on"), 60.0)  # collision course at 80 s
+    ob = dataclasses.replace(s.obstacles[0], reported_from_s=40.0)
+    rows = run_inprocess(dataclasses.replace(s, obstacles=(ob,)), vehicles="unicycle").rows
+    # The conflict (a predicted CPA inside d_min + margin) is seen from the first report on.
+    before = [r for r in rows if r.time_s < 40.0 and r.cpa_m is not None]
+    after = [r for r in rows if r.time_s >= 40.0 and r.sysid == 2 and r.cpa_m is not None]
+    assert before and all(r.cpa_m > 100.0 for r in before)  # the other UAVs only
+    assert min(r.cpa_m for r in after) < 60.0

@@ -62,11 +62,21 @@ DELETE = object()
 
 def test_bundled_scenarios_load() -> None:
     names = list_bundled()
-    assert {"paper-s1", "paper-s2", "threat-obstacle", "threat-fault"} <= set(names)
+    assert {
+        "paper-s1",
+        "paper-s2",
+        "threat-obstacle",
+        "threat-fault",
+        "threat-head-on",
+        "threat-leader",
+        "threat-crossing",
+    } <= set(names)
     for name in names:
         s = load_scenario(name)
         assert s.name == name
-        assert s.info.duration_s in (150.0, 200.0)  # 200 s as in the paper; threat-obstacle 150 s
+        # 200 s as in the paper; threat-obstacle 150 s; the head-on/leader/crossing 170 s.
+        assert s.info.duration_s in (150.0, 170.0, 200.0)
+        assert s.avoidance.law == "protected"  # the default: no file names a law
 
 
 def test_paper_scenarios_carry_the_paper_data() -> None:
@@ -90,6 +100,44 @@ def test_defaults_and_chains() -> None:
     assert s.sysids == (1, 2, 3)
     assert not s.with_avoidance(False).avoidance.enabled and s.avoidance.enabled
     assert not s.with_mrac(False).inner_loop.mrac
+
+
+def test_avoidance_law_and_protected_keys() -> None:
+    s = scenario_from_dict(BASE)
+    av = s.avoidance
+    assert av.law == "protected" and av.horizon_s == 30.0 and av.margin_m == 10.0
+    assert av.bank_limit_deg == 30.0 and av.damping_ratio == 1.0 and not av.core_members
+    assert s.with_law("paper").avoidance.law == "paper" and s.avoidance.law == "protected"
+    with pytest.raises(ScenarioError, match=r"avoidance\.law: unknown law 'fast'"):
+        s.with_law("fast")
+    keys = {
+        "law": "paper",
+        "horizon_s": 20.0,
+        "member_horizon_s": 8.0,
+        "margin_m": 15.0,
+        "bank_limit_deg": 25.0,
+        "speed_scale_mps": 0.5,
+        "turn_scale_rps": 0.2,
+        "damping_ratio": 0.7,
+        "side_hold_m": 5.0,
+        "core_members": True,
+        "rejoin_intercept_deg": 20.0,
+        "rejoin_turn_rate_dps": 5.0,
+        "slot_rate_ratio": 0.3,
+        "preview_s": 2.0,
+        "reaction_s": 1.0,
+        "leader_return_gain": 0.2,
+        "traffic_max_speed_mps": 80.0,
+        "traffic_coast_s": 3.0,
+    }
+    av = scenario_from_dict(with_("avoidance", keys)).avoidance
+    assert {k: getattr(av, k) for k in keys} == keys
+    k_d = av.protected_impedance.k_d
+    assert k_d == pytest.approx(2 * 0.7 * math.sqrt(av.impedance.k_i * av.impedance.k_e))
+    ob = scenario_from_dict(
+        with_("obstacle", [{"start": {"north_m": 1.0, "east_m": 2.0}, "reported_from_s": 12.5}])
+    ).obstacles[0]
+    assert ob.reported_from_s == 12.5
 
 
 def test_load_from_a_file(tmp_path: Path) -> None:
@@ -150,6 +198,18 @@ REJECTIONS = [
     ("obstacle not a table", with_("obstacle", [3]), "obstacle[0]: expected a table"),
     ("zero duration", with_("scenario.duration_s", 0.0), "scenario.duration_s"),
     ("speed band", with_("outer_loop.speed_max_ratio", 0.4), "outer_loop.speed_max_ratio"),
+    ("unknown law", with_("avoidance.law", "fast"), "avoidance.law: unknown law 'fast'"),
+    ("law not a string", with_("avoidance.law", 1), "avoidance.law: expected a string"),
+    ("horizon", with_("avoidance.horizon_s", 0.0), "avoidance.horizon_s: must be greater"),
+    ("bank limit", with_("avoidance.bank_limit_deg", 89.0), "avoidance.bank_limit_deg: must be"),
+    ("margin", with_("avoidance.margin_m", -1.0), "avoidance.margin_m: must be at least"),
+    ("misspelt key", with_("avoidance.horizon", 20.0), "avoidance.horizon: unknown key"),
+    ("core_members", with_("avoidance.core_members", "yes"), "avoidance.core_members: expected"),
+    (
+        "report time",
+        with_("obstacle", [{"start": {"north_m": 0.0, "east_m": 0.0}, "reported_from_s": -1.0}]),
+        "obstacle[0].reported_from_s: must be at least 0.0",
+    ),
 ]
 
 
