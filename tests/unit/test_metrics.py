@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-from mavform.outputs.metrics import compute_metrics, paper_comparison
+from mavform.outputs.metrics import bank_reversals, compute_metrics, paper_comparison
 from mavform.scenario.loader import scenario_from_dict
 
 SCENARIO = scenario_from_dict(
@@ -102,6 +102,31 @@ def test_follower_errors_and_episodes() -> None:
     assert ep["closest_m"] == pytest.approx(70.0) and ep["against"] == "uav-1"
     cmp = paper_comparison(r, SCENARIO, sysid=2)
     assert cmp["max_abs_e_f_m"] == 8.0 and cmp["window_s"] == [45.0, 65.0]
+
+
+def test_bank_reversals_count_sides_beyond_the_threshold() -> None:
+    assert bank_reversals([0, 12, 30, 5, -3, 8]) == 0  # one turn: no reversal
+    assert bank_reversals([0, 25, -9, 0, -25, 0]) == 1  # away and back
+    assert bank_reversals([12, -15, 11, -20]) == 3
+    assert bank_reversals([50, -9.9, 9.9, 50]) == 0  # wiggles inside +/-10 do not count
+    assert bank_reversals([]) == 0
+
+
+def test_protected_episodes_name_the_obstacle_and_its_prediction() -> None:
+    def with_lookahead(t: float, row: dict[str, Any]) -> dict[str, Any]:
+        if row["sysid"] == 2 and 45 <= t <= 55:
+            row.update(cpa_m=12.0 + (t - 45), t_cpa_s=30.0, against="traffic-a00001")
+        row.setdefault("bank_rad", math.radians(20.0 if 45 <= t <= 50 else -15.0 if t < 60 else 0))
+        return row
+
+    r = [with_lookahead(x["time_s"], x) for x in rows(lambda t: 0.0, lambda t: int(45 <= t <= 55))]
+    (ep,) = compute_metrics(r, SCENARIO, wall_s=1.0)["avoidance"]
+    assert ep["against"] == "traffic-a00001"  # not the leader, though it is closer
+    ob = SCENARIO.obstacles[0]
+    expected = min(math.hypot(ob.north_m - (10 * t - 100), ob.east_m) for t in range(45, 56))
+    assert ep["closest_m"] == pytest.approx(expected)
+    assert ep["predicted_closest_m"] == 12.0 and ep["predicted_at_s"] == 75.0
+    assert ep["peak_bank_deg"] == pytest.approx(20.0) and ep["bank_reversals"] == 1
 
 
 def test_empty_and_garbage_rows_do_not_crash() -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from pathlib import Path
@@ -12,13 +13,16 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.outputs.files import (
     LOCKSTEP_EPOCH_UNIX_S,
+    PROTECTED_COLUMNS,
     TIMESERIES_COLUMNS,
     OutputError,
     TimeseriesRow,
     TimeseriesWriter,
     TlogWriter,
+    format_row,
     format_value,
     read_timeseries,
+    timeseries_columns,
 )
 
 
@@ -74,6 +78,36 @@ def test_csv_round_trip_and_identical_bytes(tmp_path: Path) -> None:
     assert rows[3]["e_f_m"] == pytest.approx(1.2346)
     assert rows[3]["e_l_m"] is None
     assert rows[3]["sysid"] == 2 and rows[3]["fault"] == "aileron"
+
+
+def test_protected_law_appends_the_look_ahead_columns(tmp_path: Path) -> None:
+    assert timeseries_columns("paper") == TIMESERIES_COLUMNS  # the contract, unchanged
+    assert timeseries_columns("protected") == PROTECTED_COLUMNS
+    assert PROTECTED_COLUMNS[: len(TIMESERIES_COLUMNS)] == TIMESERIES_COLUMNS
+    assert PROTECTED_COLUMNS[len(TIMESERIES_COLUMNS) :] == (
+        "cpa_m",
+        "t_cpa_s",
+        "filter_active",
+        "against",
+    )
+    path = tmp_path / "ts.csv"
+    writer = TimeseriesWriter(path, columns=PROTECTED_COLUMNS)
+    row = _row(0.0)
+    writer.write(
+        dataclasses.replace(row, cpa_m=57.123456, t_cpa_s=12.5, filter_active=1, against="uav-3")
+    )
+    writer.write(_row(0.05))  # none near: empty look-ahead cells
+    writer.close()
+    lines = path.read_text().splitlines()
+    assert lines[0] == ",".join(PROTECTED_COLUMNS)
+    assert lines[1].endswith(",57.123,12.500,1,uav-3") and lines[2].endswith(",,,,")
+    back = read_timeseries(path)
+    assert back[0]["cpa_m"] == pytest.approx(57.123) and back[0]["against"] == "uav-3"
+    assert back[1]["filter_active"] is None and back[1]["against"] == ""
+    with pytest.raises(OutputError):
+        TimeseriesWriter(tmp_path / "x.csv", columns=("time_s", "sysid"))
+    with pytest.raises(OutputError):
+        format_row([getattr(row, c) for c in TIMESERIES_COLUMNS], PROTECTED_COLUMNS)
 
 
 def test_csv_flushes_every_simulated_second(tmp_path: Path) -> None:
