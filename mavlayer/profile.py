@@ -23,6 +23,8 @@ TRAFFIC_COMPID = 156
 """The traffic source's component id (MAV_COMP_ID_ADSB)."""
 MAX_VEHICLE_SYSID = 250
 """Vehicles take sysids 1..250 (251-255 are left to ground equipment)."""
+AUTOPILOT_DIALECTS: tuple[str, ...] = ("px4", "ardupilot")
+"""The autopilot dialects both sides speak: PX4's OFFBOARD and ArduPlane's GUIDED."""
 
 # --- setpoints --------------------------------------------------------------
 
@@ -57,6 +59,10 @@ DEPARTED_TEXT = "departed: outside the linear model's envelope"
 """STATUSTEXT (CRITICAL) a vehicle sends once when it leaves its model's envelope."""
 DEPARTED_TEXT_PREFIX = "departed"
 """What the manager matches of :data:`DEPARTED_TEXT`."""
+CRASHED_TEXT = "crashed: reached the ground"
+"""STATUSTEXT (EMERGENCY) a nonlinear airframe sends once when it hits the ground; it stops."""
+CRASHED_TEXT_PREFIX = "crashed"
+"""What the manager matches of :data:`CRASHED_TEXT`."""
 MRAC_DEVIATION_NAME = "MRAC_DEV"
 """NAMED_VALUE_FLOAT: |Theta_hat - Theta0|_F, the adaptive gains' distance from nominal."""
 MRAC_ERROR_NAME = "MRAC_ERR"

@@ -6,10 +6,17 @@ Usable alone with MAVProxy, MAVSDK or QGroundControl::
     sim-vehicle --sysid 2 --listen 127.0.0.1:0 --lockstep # a lockstep participant
     sim-vehicle --sysid 1 --listen 0.0.0.0:14540 --allow-remote  # QGroundControl elsewhere
     sim-vehicle --vehicle 1:0,0,0 --vehicle 2:-100,-100,0 --lockstep  # two in one process
+    sim-vehicle --sysid 1 --airframe jsbsim:small-uav --speed 25 --out 127.0.0.1:14550
+    sim-vehicle --sysid 1 --autopilot ardupilot          # ArduPlane's dialect (GUIDED)
+
+``--airframe linear|jsbsim:MODEL`` picks the plant of every hosted vehicle
+(the paper's linear model by default; ``--vehicle ...@AIRFRAME`` for one, a
+config file's ``airframe`` key otherwise); JSBSim airframes take ``[jsbsim]``
+and ``[weather]`` from the config file.
 
 ``--listen`` binds a port and answers whoever talks to it; the first line on
 stdout is always ``sim-vehicle <sysid> listening on HOST:PORT``. With
-repeated ``--vehicle SYSID:NORTH,EAST,HEADING_DEG[,SPEED]`` one process hosts
+repeated ``--vehicle SYSID:NORTH,EAST,HEADING_DEG[,SPEED][@AIRFRAME]`` one process hosts
 several vehicles on one batched fleet, each with its own socket, params,
 mode and failsafe; one "listening" line per vehicle comes first, in order.
 Bad arguments give one line on stderr and exit code 2; SIGINT/SIGTERM end it
@@ -32,61 +39,42 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavlayer.clock import SystemClock, WallClock
 from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
 from mavlayer.errors import MavformError
+from mavlayer.geodesy import Home
 from mavlayer.keyfile import KeyFileError, load_key_file
-from mavlayer.profile import ACTUATOR_NAMES, VEHICLE_COMPID
+from mavlayer.profile import (
+    ACTUATOR_NAMES,
+    AUTOPILOT_DIALECTS,
+    MAX_VEHICLE_SYSID,
+    VEHICLE_COMPID,
+)
 from mavlayer.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
 from sim_vehicle import __version__
-from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
-from sim_vehicle.endpoint.host import (
-    LOCKSTEP_WAIT_S,
-    VehicleHost,
-    VehicleIdentity,
-    params_for_config,
-    run_lockstep,
-    run_realtime,
+from sim_vehicle.dynamics.airframe import (
+    LINEAR,
+    AirframeError,
+    check_airframe,
+    make_fleet,
+    parse_airframe,
 )
+from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
+from sim_vehicle.dynamics.mixed_fleet import MixedFleet
+from sim_vehicle.dynamics.weather import Weather
+from sim_vehicle.endpoint.host import VehicleHost
+from sim_vehicle.endpoint.lockstep import LOCKSTEP_WAIT_S
+from sim_vehicle.endpoint.loops import run_lockstep, run_realtime
+from sim_vehicle.endpoint.param_protocol import params_for_config
 from sim_vehicle.endpoint.params import ParamError
+from sim_vehicle.endpoint.vehicle_endpoint import VehicleIdentity
+from sim_vehicle.launch import DEFAULT_HOME, DEFAULT_LISTEN, FaultSpec, VehicleLaunch, VehicleStart
 
 logger = logging.getLogger("sim_vehicle")
-
-DEFAULT_HOME = (47.397742, 8.545594, 488.0)
-"""PX4 SITL's default home (Zurich), lat deg, lon deg, alt m AMSL."""
 
 
 class UsageError(MavformError):
     """A bad command line or config file; the message is the one line printed."""
-
-
-@dataclass(frozen=True)
-class FaultSpec:
-    """A timed stuck-actuator fault (eq 5): ``[SYSID=]ACTUATOR:STUCK_DEG@T_S``."""
-
-    actuator: int
-    """0..3 = elevator, throttle, aileron, rudder."""
-    stuck_deg: float
-    """Stuck value, degrees; NaN = the surface's position at injection."""
-    at_s: float
-    """Simulation time of injection, s."""
-    sysid: int | None = None
-    """The hosted vehicle it applies to (None: the only one)."""
-
-
-@dataclass(frozen=True)
-class VehicleSpec:
-    """One hosted vehicle: ``SYSID:NORTH,EAST,HEADING_DEG[,SPEED]``."""
-
-    sysid: int
-    """MAVLink system id, 1..250."""
-    north_m: float
-    """Start north of home, m."""
-    east_m: float
-    """Start east of home, m."""
-    heading_deg: float
-    """Start heading, degrees."""
-    speed_mps: float | None = None
-    """Start airspeed, m/s (None: trim)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -94,17 +82,34 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
+def _airframe_name(text: str) -> str:
+    """An airframe name checked (the model exists) and normalised; argparse's ``type``."""
+    try:
+        return check_airframe(text).name
+    except AirframeError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``sim-vehicle`` argument parser."""
     p = _Parser(prog="sim-vehicle", description=__doc__.splitlines()[0])
     p.add_argument("--version", action="version", version=f"sim-vehicle {__version__}")
-    p.add_argument("--sysid", type=int, default=None, help="MAVLink system id, 1..250")
+    p.add_argument(
+        "--sysid", type=int, default=None, help=f"MAVLink system id, 1..{MAX_VEHICLE_SYSID}"
+    )
     p.add_argument(
         "--vehicle",
         action="append",
         default=[],
-        metavar="SYSID:NORTH,EAST,HEADING_DEG[,SPEED]",
+        metavar="SYSID:NORTH,EAST,HEADING_DEG[,SPEED][@AIRFRAME]",
         help="host this vehicle (repeatable; instead of --sysid/--north/--east/--heading/--speed)",
+    )
+    p.add_argument(
+        "--airframe",
+        type=_airframe_name,
+        default=None,
+        metavar="NAME",
+        help="linear (the paper's model, default) or jsbsim:MODEL (jsbsim:small-uav, ...)",
     )
     p.add_argument(
         "--listen",
@@ -139,7 +144,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="hosting several: step without a vehicle whose GCS is silent this long (wall s)",
     )
-    p.add_argument("--config", default=None, help="TOML: [vehicle], [params], [[fault]]")
+    p.add_argument(
+        "--config",
+        default=None,
+        help="TOML: [vehicle], [params], [[fault]], airframe, [jsbsim], [weather]",
+    )
     p.add_argument("--duration", type=float, default=None, help="stop after S simulated s")
     p.add_argument(
         "--orphan-timeout",
@@ -147,6 +156,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="S",
         help="exit 0 after S s of wall time without any GCS datagram (default: never)",
+    )
+    p.add_argument(
+        "--autopilot",
+        choices=AUTOPILOT_DIALECTS,
+        default="px4",
+        help="autopilot dialect: px4 (OFFBOARD, default) or ardupilot (ArduPlane GUIDED)",
     )
     p.add_argument("-v", "--verbose", action="count", default=0, help="log more (repeatable)")
     return p
@@ -171,13 +186,20 @@ def parse_fault(text: str) -> FaultSpec:
     return replace(spec, sysid=sysid)
 
 
-def parse_vehicle(text: str) -> VehicleSpec:
-    """Parse ``SYSID:NORTH,EAST,HEADING_DEG[,SPEED]`` (``--vehicle``)."""
+def parse_vehicle(text: str) -> VehicleStart:
+    """Parse ``SYSID:NORTH,EAST,HEADING_DEG[,SPEED][@AIRFRAME]`` (``--vehicle``)."""
     where = f"--vehicle {text!r}"
     sysid_text, sep, rest = text.partition(":")
+    rest, at, airframe_text = rest.partition("@")
     values = rest.split(",")
     if not sep or len(values) not in (3, 4):
-        raise UsageError(f"{where}: expected SYSID:NORTH,EAST,HEADING_DEG[,SPEED]")
+        raise UsageError(f"{where}: expected SYSID:NORTH,EAST,HEADING_DEG[,SPEED][@AIRFRAME]")
+    airframe = None
+    if at:
+        try:
+            airframe = check_airframe(airframe_text).name
+        except AirframeError as exc:
+            raise UsageError(f"{where}: {exc}") from None
     try:
         sysid = int(sysid_text)
         north, east, heading = (float(v) for v in values[:3])
@@ -186,7 +208,7 @@ def parse_vehicle(text: str) -> VehicleSpec:
         raise UsageError(f"{where}: sysid must be an integer, the rest numbers") from None
     if not all(math.isfinite(v) for v in (north, east, heading)):
         raise UsageError(f"{where}: start values must be finite")
-    return VehicleSpec(sysid, north, east, heading, speed)
+    return VehicleStart(sysid, north, east, heading, speed, airframe)
 
 
 def _fault(name: str, stuck: object, at: object, where: str) -> FaultSpec:
@@ -204,7 +226,7 @@ def _fault(name: str, stuck: object, at: object, where: str) -> FaultSpec:
     return FaultSpec(ACTUATOR_NAMES.index(name), stuck_deg, at_s)
 
 
-def parse_home(text: str) -> tuple[float, float, float]:
+def parse_home(text: str) -> Home:
     """Parse ``LAT,LON,ALT`` (degrees, degrees, metres)."""
     parts = text.split(",")
     try:
@@ -213,7 +235,7 @@ def parse_home(text: str) -> tuple[float, float, float]:
         raise UsageError(f"--home {text!r}: expected LAT,LON,ALT") from None
     if not (-90.0 < lat < 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
         raise UsageError(f"--home {text!r}: latitude/longitude out of range")
-    return lat, lon, alt
+    return Home(lat, lon, alt)
 
 
 @dataclass(frozen=True)
@@ -226,6 +248,95 @@ class FileConfig:
     """Initial parameter values, by MAVLink name."""
     faults: tuple[FaultSpec, ...]
     """Timed faults."""
+    airframe: str | None = None
+    """``airframe = "NAME"``: every vehicle's airframe without another (None: linear)."""
+    airframes: dict[int, str] | None = None
+    """``[airframe]`` table: airframe by sysid (key ``default`` for the others)."""
+    jsbsim: dict[str, Any] | None = None
+    """``[jsbsim]``: JsbsimOptions fields (None: the airframe's defaults)."""
+    weather: dict[str, Any] | None = None
+    """``[weather]``: Weather fields, its seed included (None: still air)."""
+
+
+_WEATHER_KEYS = {
+    "wind_north_mps": float,
+    "wind_east_mps": float,
+    "wind_down_mps": float,
+    "turbulence": str,
+    "turbulence_wind_20ft_mps": float,
+    "turbulence_severity": int,
+    "seed": int,
+}
+"""``[weather]`` keys (the Weather fields) and their TOML types."""
+_JSBSIM_KEYS = {
+    "home_height_m": float,
+    "substeps": int,
+    "altitude_p_rad_per_m": float,
+    "altitude_d_rad_per_mps": float,
+    "altitude_i_rad_per_m_s": float,
+    "max_pitch_ref_rad": float,
+    "mrac_gamma": float,
+    "mrac_dead_zone": float,
+    "speed_range_mps": tuple,
+}
+"""``[jsbsim]`` keys (the JsbsimOptions fields, tests/unit check) and their TOML types."""
+
+
+def _typed_table(table: object, keys: dict[str, type], where: str) -> dict[str, Any]:
+    """A TOML table checked against ``keys`` (name -> float/int/str/tuple of 2 numbers)."""
+    if not isinstance(table, dict):
+        raise UsageError(f"{where} must be a table")
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        kind = keys.get(key)
+        if kind is None:
+            raise UsageError(f"{where}: unknown key {key} (expected one of {', '.join(keys)})")
+        number = isinstance(value, int | float) and not isinstance(value, bool)
+        if kind is float and number:
+            out[key] = float(value)
+        elif (kind is int and isinstance(value, int) and not isinstance(value, bool)) or (
+            kind is str and isinstance(value, str)
+        ):
+            out[key] = value
+        elif (
+            kind is tuple
+            and isinstance(value, list)
+            and len(value) == 2
+            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+        ):
+            out[key] = (float(value[0]), float(value[1]))
+        else:
+            raise UsageError(f"{where}.{key} has the wrong type")
+    return out
+
+
+def _airframe_key(value: object, where: str) -> tuple[str | None, dict[int, str] | None]:
+    """The config file's ``airframe``: one name, or a table of names by sysid."""
+
+    def name(text: object, key: str) -> str:
+        if not isinstance(text, str):
+            raise UsageError(f"{where}: {key} must be a string")
+        try:
+            return check_airframe(text).name
+        except AirframeError as exc:
+            raise UsageError(f"{where}: {key}: {exc}") from None
+
+    if isinstance(value, str):
+        return name(value, "airframe"), None
+    if not isinstance(value, dict):
+        raise UsageError(f"{where}: airframe must be a string or a table by sysid")
+    default = None
+    by_sysid: dict[int, str] = {}
+    for key, text in value.items():
+        if key == "default":
+            default = name(text, "airframe.default")
+            continue
+        try:
+            sysid = int(key)
+        except ValueError:
+            raise UsageError(f"{where}: airframe.{key}: keys are sysids or 'default'") from None
+        by_sysid[sysid] = name(text, f"airframe.{key}")
+    return default, by_sysid
 
 
 def load_config(path: str) -> FileConfig:
@@ -236,7 +347,7 @@ def load_config(path: str) -> FileConfig:
         raise UsageError(f"--config {path}: {exc.strerror}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise UsageError(f"--config {path}: not valid TOML: {exc}") from None
-    unknown = set(data) - {"vehicle", "params", "fault"}
+    unknown = set(data) - {"vehicle", "params", "fault", "airframe", "jsbsim", "weather"}
     if unknown:
         raise UsageError(f"--config {path}: unknown section(s) {sorted(unknown)}")
     vehicle = data.get("vehicle", {})
@@ -270,7 +381,27 @@ def load_config(path: str) -> FileConfig:
         if sysid is not None and (isinstance(sysid, bool) or not isinstance(sysid, int)):
             raise UsageError(f"{where}: sysid must be an integer")
         faults.append(replace(spec, sysid=sysid))
-    return FileConfig(dict(vehicle), {k: float(v) for k, v in params.items()}, tuple(faults))
+    where = f"--config {path}"
+    airframe, airframes = (
+        _airframe_key(data["airframe"], where) if "airframe" in data else (None, None)
+    )
+    jsbsim = (
+        _typed_table(data["jsbsim"], _JSBSIM_KEYS, f"{where}: jsbsim") if "jsbsim" in data else None
+    )
+    weather = (
+        _typed_table(data["weather"], _WEATHER_KEYS, f"{where}: weather")
+        if "weather" in data
+        else None
+    )
+    return FileConfig(
+        dict(vehicle),
+        {k: float(v) for k, v in params.items()},
+        tuple(faults),
+        airframe=airframe,
+        airframes=airframes,
+        jsbsim=jsbsim,
+        weather=weather,
+    )
 
 
 class _StopRequestedError(Exception):
@@ -297,7 +428,7 @@ class _Stop:
         raise _StopRequestedError
 
 
-def _vehicle_specs(args: argparse.Namespace) -> list[VehicleSpec]:
+def _vehicle_specs(args: argparse.Namespace) -> list[VehicleStart]:
     """The hosted vehicles: ``--vehicle`` entries, or the single-vehicle flags."""
     if not args.vehicle:
         if args.sysid is None:
@@ -309,7 +440,7 @@ def _vehicle_specs(args: argparse.Namespace) -> list[VehicleSpec]:
         ):
             if not math.isfinite(value):
                 raise UsageError(f"{name} must be finite")
-        return [VehicleSpec(args.sysid, args.north, args.east, args.heading, args.speed)]
+        return [VehicleStart(args.sysid, args.north, args.east, args.heading, args.speed)]
     single = [
         flag
         for flag, value, default in (
@@ -330,29 +461,41 @@ def _vehicle_specs(args: argparse.Namespace) -> list[VehicleSpec]:
     return specs
 
 
-def _listen_addresses(args: argparse.Namespace, n: int) -> list[Address]:
-    """One bind address per vehicle: one ``--listen`` with port 0 serves all."""
-    texts = args.listen or ["127.0.0.1:0"]
+def _listen_addresses(args: argparse.Namespace, n: int) -> tuple[Address, ...]:
+    """The ``--listen`` addresses as given, checked: one with port 0 serves all, else one each."""
+    texts = args.listen or [f"{DEFAULT_LISTEN[0]}:{DEFAULT_LISTEN[1]}"]
     try:
-        addrs = [parse_host_port(t) for t in texts]
+        addrs = tuple(parse_host_port(t) for t in texts)
     except UdpError as exc:
         raise UsageError(str(exc)) from None
-    if len(addrs) == 1 and n > 1:
-        if addrs[0][1] != 0:
-            raise UsageError("with several vehicles give one --listen per vehicle, or port 0")
-        addrs = addrs * n
-    if len(addrs) != n:
-        raise UsageError(f"{len(addrs)} --listen for {n} vehicles (give one, or one each)")
+    _expand_listen(addrs, n)
     return addrs
 
 
-def _setup(
-    args: argparse.Namespace,
-) -> tuple[VehicleHost, list[UdpEndpoint], list[int]]:
+def _expand_listen(addrs: Sequence[Address], n: int) -> list[Address]:
+    """One bind address per vehicle: one ``--listen`` with port 0 serves all."""
+    out = list(addrs)
+    if len(out) == 1 and n > 1:
+        if out[0][1] != 0:
+            raise UsageError("with several vehicles give one --listen per vehicle, or port 0")
+        out = out * n
+    if len(out) != n:
+        raise UsageError(f"{len(out)} --listen for {n} vehicles (give one, or one each)")
+    return out
+
+
+def parse_launch(argv: Sequence[str] | None = None) -> VehicleLaunch:
+    """Parse and check a ``sim-vehicle`` command line into its launch description.
+
+    The inverse of :func:`sim_vehicle.launch.vehicle_argv`. Raises
+    :class:`UsageError` (its message is the one line printed) for anything
+    wrong that can be seen without opening a file; the config and key files
+    are read by :func:`_setup`.
+    """
+    args = build_parser().parse_args(argv)
     specs = _vehicle_specs(args)
-    sysids = [v.sysid for v in specs]
-    if not all(1 <= sid <= 250 for sid in sysids):
-        raise UsageError("--sysid must be in 1..250")
+    if not all(1 <= v.sysid <= MAX_VEHICLE_SYSID for v in specs):
+        raise UsageError(f"--sysid must be in 1..{MAX_VEHICLE_SYSID}")
     orphan = args.orphan_timeout
     if orphan is not None and not (math.isfinite(orphan) and orphan > 0.0):
         raise UsageError("--orphan-timeout must be a positive number of seconds")
@@ -361,7 +504,7 @@ def _setup(
     home = parse_home(args.home) if args.home else DEFAULT_HOME
     listens = _listen_addresses(args, len(specs))
     try:
-        outs = [parse_host_port(o) for o in args.out]
+        outs = tuple(parse_host_port(o) for o in args.out)
     except UdpError as exc:
         raise UsageError(str(exc)) from None
     if not args.allow_remote:
@@ -369,9 +512,102 @@ def _setup(
         for name, (addr_host, _port) in named:
             if not is_loopback(addr_host):
                 raise UsageError(f"{name} {addr_host} is not loopback (add --allow-remote)")
-    faults = [parse_fault(f) for f in args.fault]
-    file_cfg = load_config(args.config) if args.config else FileConfig({}, {}, ())
-    all_faults = [*file_cfg.faults, *faults]
+    faults = tuple(parse_fault(f) for f in args.fault)
+    return VehicleLaunch(
+        vehicles=tuple(specs),
+        home=home,
+        listen=listens,
+        outs=outs,
+        allow_remote=args.allow_remote,
+        lockstep=args.lockstep,
+        ftc=not args.no_ftc,
+        signing_key_file=Path(args.signing_key_file) if args.signing_key_file else None,
+        faults=faults,
+        lockstep_wait_s=args.lockstep_wait,
+        config_file=Path(args.config) if args.config else None,
+        duration_s=args.duration,
+        orphan_timeout_s=orphan,
+        verbose=args.verbose,
+        airframe=args.airframe,
+        autopilot=args.autopilot,
+    )
+
+
+def _airframes(launch: VehicleLaunch, file_cfg: FileConfig) -> list[str]:
+    """Each hosted vehicle's airframe: its ``@AIRFRAME``, else ``--airframe``, else the config
+    file's for its sysid, else the file's default, else linear."""
+    by_sysid = file_cfg.airframes or {}
+    return [
+        v.airframe or launch.airframe or by_sysid.get(v.sysid) or file_cfg.airframe or LINEAR
+        for v in launch.vehicles
+    ]
+
+
+def _fleet_settings(file_cfg: FileConfig) -> tuple[Any, Weather | None]:
+    """The config file's ``[jsbsim]`` (JsbsimOptions) and ``[weather]``, checked."""
+    jsbsim = None
+    if file_cfg.jsbsim is not None:
+        from sim_vehicle.dynamics.jsbsim_fleet import JsbsimOptions
+
+        try:
+            jsbsim = JsbsimOptions(**file_cfg.jsbsim)
+        except ValueError as exc:
+            raise UsageError(f"jsbsim config: {exc}") from None
+    weather = None
+    if file_cfg.weather is not None:
+        try:
+            weather = Weather(**file_cfg.weather)
+        except ValueError as exc:
+            raise UsageError(f"weather config: {exc}") from None
+    return jsbsim, weather
+
+
+def _trim_for_airframes(
+    config: VehicleConfig, airframes: Sequence[str], file_cfg: FileConfig, jsbsim: Any
+) -> VehicleConfig:
+    """A JSBSim airframe flies at its model's cruise speed unless the config file sets the
+    trim speed (the default trim, 10 m/s, is the paper's; small-uav cannot fly it)."""
+    models = [parse_airframe(a).model for a in airframes if a != LINEAR]
+    if "trim_speed_mps" in file_cfg.vehicle or not models:
+        return config
+    from sim_vehicle.dynamics.jsbsim_fleet import JsbsimOptions
+    from sim_vehicle.dynamics.jsbsim_model import cruise_speed_mps
+
+    home_m = (jsbsim or JsbsimOptions()).home_height_m
+    assert models[0] is not None
+    return replace(config, trim_speed_mps=cruise_speed_mps(models[0], home_m))
+
+
+def _members(fleet: Fleet | MixedFleet) -> list[Fleet]:
+    """The single-airframe fleet that flies each vehicle (the fleet itself unless mixed)."""
+    if isinstance(fleet, MixedFleet):
+        return [fleet.fleet_of(i)[0] for i in range(fleet.n)]
+    return [fleet] * fleet.n
+
+
+def _airframe_params(member: Fleet) -> dict[str, float]:
+    """Parameters a JSBSim airframe sets itself: its speed range and its MRAC gain."""
+    if member.airframe == LINEAR:
+        return {}
+    lo, hi = member.speed_range_mps
+    return {
+        "FW_AIRSPD_MIN": lo,
+        "FW_AIRSPD_MAX": hi,
+        "FTC_ADAPT_GAIN": member.config.mrac_gamma,
+    }
+
+
+def _setup(launch: VehicleLaunch) -> tuple[VehicleHost, list[UdpEndpoint]]:
+    """The host and its sockets for ``launch``: config file, fleet, codecs, bound ports."""
+    specs = launch.vehicles
+    sysids = [v.sysid for v in specs]
+    listens = _expand_listen(launch.listen, len(specs))
+    file_cfg = (
+        load_config(str(launch.config_file))
+        if launch.config_file is not None
+        else FileConfig({}, {}, ())
+    )
+    all_faults = [*file_cfg.faults, *launch.faults]
     for fault in all_faults:
         if fault.sysid is None and len(specs) > 1:
             raise UsageError("with several vehicles each fault needs its SYSID= (or sysid key)")
@@ -379,16 +615,10 @@ def _setup(
             raise UsageError(f"fault for sysid {fault.sysid}: no such hosted vehicle")
     try:
         config = replace(VehicleConfig(), **file_cfg.vehicle)
-        if args.no_ftc:
+        if not launch.ftc:
             config = replace(config, adaptive=False)
     except (TypeError, ValueError) as exc:
         raise UsageError(f"vehicle config: {exc}") from None
-    lo, hi = config.min_speed_factor, config.max_speed_factor
-    for spec in specs:
-        if spec.speed_mps is not None and not (
-            lo * config.trim_speed_mps <= spec.speed_mps <= hi * config.trim_speed_mps
-        ):
-            raise UsageError(f"--speed must be within the airframe's {lo:g}..{hi:g} x trim speed")
     initial = [
         InitialState(
             north_m=v.north_m,
@@ -398,13 +628,34 @@ def _setup(
         )
         for v in specs
     ]
+    airframes = _airframes(launch, file_cfg)
+    jsbsim, weather = _fleet_settings(file_cfg)
+    if all(a == LINEAR for a in airframes):
+        # As in a mixed fleet, the linear airframe flies in still air and has no JSBSim
+        # options: a run's shared config file may carry both for its JSBSim processes.
+        if weather is not None and not weather.calm:
+            logger.warning("[weather] ignored: the linear airframe flies in still air")
+        jsbsim = weather = None
+    try:
+        config = _trim_for_airframes(config, airframes, file_cfg, jsbsim)
+        fleet = make_fleet(
+            config, initial, airframes, weather=weather, jsbsim=jsbsim, vehicle_keys=sysids
+        )
+    except (AirframeError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    lo, hi = fleet.speed_range_mps
+    for spec in specs:
+        if spec.speed_mps is not None and not lo <= spec.speed_mps <= hi:
+            raise UsageError(f"--speed must be within the airframe's {lo:g}..{hi:g} m/s")
     overrides = dict(file_cfg.params)
-    if args.no_ftc:
+    if not launch.ftc:
         overrides["FTC_MRAC_EN"] = 0.0
     try:
         # One table per vehicle: params, modes and failsafes stay per vehicle.
-        params = [params_for_config(config, overrides) for _ in specs]
-        fleet = Fleet(config, initial)
+        params = [
+            params_for_config(config, {**_airframe_params(member), **overrides}, launch.autopilot)
+            for member in _members(fleet)
+        ]
     except (ParamError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     host_holder: list[VehicleHost] = []
@@ -413,9 +664,9 @@ def _setup(
         return host_holder[0].time_ms / 1000.0 if host_holder else 0.0
 
     key = None
-    if args.signing_key_file:
+    if launch.signing_key_file is not None:
         try:
-            key = load_key_file(args.signing_key_file)
+            key = load_key_file(launch.signing_key_file)
         except KeyFileError as exc:
             raise UsageError(str(exc)) from None
         logger.info("signing on, key %s", key.fingerprint)
@@ -424,24 +675,26 @@ def _setup(
         codec = MavlinkCodec(
             sysid,
             VEHICLE_COMPID,
-            timestamp_fn=signing_timestamp_from_seconds(sim_seconds) if args.lockstep else None,
+            timestamp_fn=signing_timestamp_from_seconds(sim_seconds) if launch.lockstep else None,
         )
         if key is not None:
-            # DESIGN.md: heartbeats may pass unsigned; everything else must be signed.
+            # docs/mavlink-profile.md: heartbeats may pass unsigned; all else must be signed.
             codec.setup_signing(
                 key.reveal(),
                 sign_outgoing=True,
                 allow_unsigned_callback=lambda msgid: msgid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
             )
         codecs.append(codec)
+    home = launch.home
     host = VehicleHost(
         fleet,
-        [VehicleIdentity(sysid, *home) for sysid in sysids],
+        [VehicleIdentity(sysid, home.lat_deg, home.lon_deg, home.alt_m) for sysid in sysids],
         params=params,
         codecs=codecs,
-        speed_bounds_mps=(lo * config.trim_speed_mps, hi * config.trim_speed_mps),
+        speed_bounds_mps=(lo, hi),
         max_bank_rad=config.max_bank_rad,
         adopt_first_lockstep=True,  # a restarted vehicle rejoins its run at the run's time
+        autopilot=launch.autopilot,
     )
     host_holder.append(host)
     for fault in all_faults:
@@ -450,31 +703,31 @@ def _setup(
     sockets: list[UdpEndpoint] = []
     try:
         for listen in listens:
-            sockets.append(UdpEndpoint(*listen, allow_remote=args.allow_remote))
+            sockets.append(UdpEndpoint(*listen, allow_remote=launch.allow_remote))
     except UdpError as exc:
         for sock in sockets:
             sock.close()
         raise UsageError(str(exc)) from None
-    for link in host.links:
-        for out in outs:
-            link.add_peer(out)
-    return host, sockets, sysids
+    for ep in host.endpoints:
+        for out in launch.outs:
+            ep.add_peer(out)
+    return host, sockets
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit code (0 ok, 2 bad usage, 1 runtime failure)."""
     try:
-        args = build_parser().parse_args(argv)
+        launch = parse_launch(argv)
     except UsageError as exc:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)
         return 2
     logging.basicConfig(
-        level=logging.WARNING - 10 * min(args.verbose, 2),
+        level=logging.WARNING - 10 * min(launch.verbose, 2),
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
         stream=sys.stderr,
     )
     try:
-        host, sockets, sysids = _setup(args)
+        host, sockets = _setup(launch)
     except UsageError as exc:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)
         return 2
@@ -482,7 +735,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, stop.handle)
     signal.signal(signal.SIGTERM, stop.handle)
     try:
-        return _serve(args, host, sockets, sysids, stop)
+        return _serve(launch, host, sockets, stop)
     except _StopRequestedError:
         return 0
     finally:
@@ -491,25 +744,24 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _serve(
-    args: argparse.Namespace,
+    launch: VehicleLaunch,
     host: VehicleHost,
     sockets: list[UdpEndpoint],
-    sysids: list[int],
     stop: _Stop,
 ) -> int:
     """Print the port lines, then run the lockstep or real-time loop until told to stop."""
     lines = []
-    for sysid, sock in zip(sysids, sockets, strict=True):
+    for spec, sock in zip(launch.vehicles, sockets, strict=True):
         host_addr, port = sock.address
-        lines.append(f"sim-vehicle {sysid} listening on {host_addr}:{port}\n")
+        lines.append(f"sim-vehicle {spec.sysid} listening on {host_addr}:{port}\n")
     sys.stdout.write("".join(lines))
     sys.stdout.flush()
-    if args.allow_remote:
+    if launch.allow_remote:
         ports = ", ".join(str(sock.address[1]) for sock in sockets)
         logger.warning("--allow-remote: accepting MAVLink from any host that reaches %s", ports)
     try:
-        if args.lockstep:
-            end_ms = None if args.duration is None else round(args.duration * 1000.0)
+        if launch.lockstep:
+            end_ms = None if launch.duration_s is None else round(launch.duration_s * 1000.0)
 
             def done() -> bool:
                 return stop() or (end_ms is not None and host.time_ms >= end_ms)
@@ -518,20 +770,22 @@ def _serve(
                 host,
                 sockets,
                 should_stop=done,
-                idle_timeout_s=args.orphan_timeout,
-                wait_s=args.lockstep_wait,
+                wall=SystemClock(),
+                idle_timeout_s=launch.orphan_timeout_s,
+                wait_s=launch.lockstep_wait_s,
             )
         else:
             run_realtime(
                 host,
                 sockets,
                 should_stop=stop,
-                duration_s=args.duration,
-                idle_timeout_s=args.orphan_timeout,
+                clock=WallClock(),  # simulation time 0 = now
+                duration_s=launch.duration_s,
+                idle_timeout_s=launch.orphan_timeout_s,
             )
-        if args.orphan_timeout is not None and args.duration is None and not stop():
+        if launch.orphan_timeout_s is not None and launch.duration_s is None and not stop():
             logger.warning(
-                "no GCS traffic for %.1f s: exiting (orphan timeout)", args.orphan_timeout
+                "no GCS traffic for %.1f s: exiting (orphan timeout)", launch.orphan_timeout_s
             )
     except OSError as exc:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)

@@ -2,14 +2,16 @@
 
 ``mavform run SCENARIO`` flies one scenario end to end; ``mavform demo`` runs
 the paper's two scenarios and compares our figures with the paper's.
+``campaign`` (:mod:`mavform.cli.campaign`) runs a Monte-Carlo campaign on Dask;
 ``watch``, ``router``, ``bridge`` and ``command`` come from
 :mod:`mavform.cli.supervision`. Bad input gives one line on stderr and exit code 2.
 
 ``run`` and ``demo`` publish on the zenoh bus by default (a peer listening
 on ``tcp/127.0.0.1:7447``, loopback only). When that default port is taken
-(another run), the run goes on without the bus after a one-line warning; an
-explicit ``--zenoh-listen/--zenoh-connect/--zenoh-config`` that cannot be
-opened is an error. ``--no-bus`` switches publishing off.
+(another run), the run listens on a free loopback port instead and says
+which on stderr (with the ``mavform watch`` line to see it); an explicit
+``--zenoh-listen/--zenoh-connect/--zenoh-config`` that cannot be opened is
+an error. ``--no-bus`` switches publishing off.
 """
 
 from __future__ import annotations
@@ -21,8 +23,11 @@ from pathlib import Path
 from typing import Any
 
 from mavform import __version__
+from mavform.cli import campaign as campaign_cli
 from mavform.cli import supervision as supervision_cli
+from mavform.running.options import RunOptions
 from mavlayer.errors import MavformError
+from mavlayer.profile import AUTOPILOT_DIALECTS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -66,7 +71,7 @@ def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _add_reliability_arguments(p: argparse.ArgumentParser) -> None:
-    """Link impairment, outages, signing and crash-recovery flags of ``run`` (issue 5)."""
+    """Link impairment, outages, signing and crash-recovery flags of ``run``."""
     from mavform.link.impairment import add_impairment_arguments, add_outage_argument
 
     g = p.add_argument_group("links and crashes")
@@ -100,6 +105,52 @@ def _add_reliability_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_link_arguments(p: argparse.ArgumentParser) -> None:
+    """Vehicles reached by connection strings, and the fleet's GCS port, of ``run``."""
+    g = p.add_argument_group("vehicle links and GCS")
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="SYSID=URL",
+        help="reach a running vehicle at URL instead of starting it: udpout://H:P, udpin://H:P, "
+        "tcpout://H:P (ArduPilot SITL), tcpin://H:P, serial:///dev/ttyX:BAUD (repeatable)",
+    )
+    g.add_argument(
+        "--ardupilot-sitl",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="fly every UAV as a real ArduPlane SITL instance of this binary (plane.parm "
+        "beside it): take-off, GUIDED, then the formation on the vehicles' own clocks",
+    )
+    g.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        help="ArduPlane SITL speedup while the formation flies (default 1)",
+    )
+    g.add_argument(
+        "--preflight-speedup",
+        type=float,
+        default=10.0,
+        help="ArduPlane SITL speedup during take-off and positioning (default 10)",
+    )
+    g.add_argument(
+        "--gcs-out",
+        action="append",
+        default=[],
+        metavar="HOST:PORT",
+        help="one GCS port for the fleet: forward every vehicle there, route what the GCS "
+        "sends to the vehicle it addresses (QGroundControl/MAVProxy on 14550; repeatable)",
+    )
+    g.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow --connect/--gcs-out addresses other than loopback",
+    )
+
+
 def _filter_factory(args: argparse.Namespace, seed: int) -> Any | None:
     """The impairment filter factory of the ``--link-*`` flags (None: perfect links)."""
     from mavform.link.impairment import config_from_arguments, make_filter_factory
@@ -123,9 +174,9 @@ def _open_bus(args: argparse.Namespace, fleet: str) -> Any | None:
         DEFAULT_ENDPOINT,
         BusConfig,
         BusError,
-        FleetBus,
         config_file_exists,
         endpoints,
+        open_fleet_bus,
     )
     from mavform.supervision.commands import CommandError, read_key_file
     from mavform.supervision.schema import BusSchemaError, check_fleet_name
@@ -146,16 +197,17 @@ def _open_bus(args: argparse.Namespace, fleet: str) -> Any | None:
     except (BusError, BusSchemaError, CommandError, ValueError) as exc:
         raise _BusFlagError(str(exc)) from exc
     try:
-        bus = FleetBus(fleet, cfg)
+        # The default port taken (another run): a free loopback port instead, said below.
+        bus = open_fleet_bus(fleet, cfg, fallback=not explicit)
     except BusError as exc:
-        if explicit:
-            raise _BusFlagError(str(exc)) from exc
+        raise _BusFlagError(str(exc)) from exc
+    if bus.config.admin_space:
+        where = ", ".join(bus.endpoints)
         sys.stderr.write(
-            f"mavform: warning: zenoh bus off ({exc}); another run on the default port? "
-            "Use --zenoh-listen tcp/127.0.0.1:PORT, or --no-bus\n"
+            f"mavform: {DEFAULT_ENDPOINT} is taken (another run?); fleet {fleet} listens on "
+            f"zenoh {where} instead: mavform watch --fleet {fleet} --connect {where}\n"
         )
-        return None
-    if cfg.listen is None:
+    elif cfg.listen is None:
         where = DEFAULT_ENDPOINT if cfg.config_file is None else cfg.config_file
     else:
         where = ", ".join(cfg.listen + cfg.connect)
@@ -179,6 +231,19 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-avoidance", action="store_true", help="outer loop without eq 9-13")
     run.add_argument("--no-ftc", action="store_true", help="fixed-gain inner loop (no MRAC)")
     run.add_argument("--profile", choices=("velocity", "attitude"), default="velocity")
+    run.add_argument(
+        "--airframe",
+        default=None,
+        metavar="NAME",
+        help="fly every vehicle on this airframe: linear (the paper's) or jsbsim:MODEL",
+    )
+    run.add_argument(
+        "--autopilot",
+        choices=AUTOPILOT_DIALECTS,
+        default=None,
+        help="dialect of every vehicle: px4 (OFFBOARD; the default) or ardupilot (ArduPlane "
+        "GUIDED); default: each vehicle's autopilot in the scenario",
+    )
     run.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
     run.add_argument("--duration-s", type=float, default=None, help=argparse.SUPPRESS)
     run.add_argument("--no-plots", action="store_true", help=argparse.SUPPRESS)
@@ -192,11 +257,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_bus_arguments(run)
     _add_reliability_arguments(run)
+    _add_link_arguments(run)
 
     demo = sub.add_parser("demo", help="the paper's two scenarios, compared with the paper")
     demo.add_argument("--runs", type=Path, default=Path("runs"), help="parent of the run dirs")
     _add_bus_arguments(demo)
 
+    campaign_cli.add_subcommand(sub)
     supervision_cli.add_subcommands(sub)
     return parser
 
@@ -206,29 +273,72 @@ def _fail(message: str) -> int:
     return 2
 
 
+def run_options(
+    args: argparse.Namespace,
+    attach: tuple[tuple[int, tuple[str, int]], ...] | None = None,
+    connect: tuple[tuple[int, str], ...] = (),
+    gcs_out: tuple[tuple[str, int], ...] = (),
+) -> RunOptions:
+    """The :class:`~mavform.running.options.RunOptions` of ``mavform run``'s flags."""
+    orphan = args.orphan_timeout_s
+    return RunOptions(
+        lockstep=args.lockstep,
+        avoidance=not args.no_avoidance,
+        ftc=not args.no_ftc,
+        profile=args.profile,
+        force=args.force,
+        duration_s=args.duration_s,
+        make_plots=not args.no_plots,
+        publish_hz=args.bus_rate_hz,
+        bus_wait_s=args.bus_wait_s,
+        signing_key_file=args.signing_key_file,
+        orphan_timeout_s=orphan if orphan > 0.0 else None,
+        respawn_lost=args.respawn_lost,
+        attach=attach,
+        vehicles_per_process=args.vehicles_per_process,
+        airframe=args.airframe,
+        autopilot=args.autopilot,
+        connect=connect,
+        gcs_out=gcs_out,
+        allow_remote=args.allow_remote,
+        ardupilot_sitl=args.ardupilot_sitl,
+        sitl_speedup=args.speedup,
+        sitl_preflight_speedup=args.preflight_speedup,
+    )
+
+
 def _run(args: argparse.Namespace) -> int:
+    from mavform.laws.interface import LawError, load_law_class
     from mavform.running.runner import RunError, default_out_dir, run_scenario
     from mavform.scenario.loader import ScenarioError, load_scenario
 
     try:
         scenario = load_scenario(args.scenario)
-    except ScenarioError as exc:
+        if not scenario.law.is_paper:
+            load_law_class(scenario.law.class_path)  # a user's law: refused before any process
+    except (ScenarioError, LawError) as exc:
         return _fail(str(exc))
     if args.duration_s is not None and args.duration_s <= 0.0:
         return _fail("--duration-s must be positive")
+    if args.airframe is not None:
+        try:
+            scenario.with_airframe(args.airframe)
+        except ScenarioError as exc:
+            return _fail(f"--airframe: {exc}")
     from mavform.link.impairment import ImpairmentError
-    from mavform.running.runner import parse_attach
+    from mavform.running.runner import parse_attach, parse_connect, parse_gcs_out
 
     try:
         filter_factory = _filter_factory(args, scenario.info.seed)
-        attach = dict(parse_attach(a) for a in args.attach) if args.attach else None
+        attach = tuple(parse_attach(a) for a in args.attach) if args.attach else None
+        connect = tuple(parse_connect(c) for c in args.connect)
+        gcs_out = tuple(parse_gcs_out(g) for g in args.gcs_out)
     except (ImpairmentError, RunError) as exc:
         return _fail(str(exc))
     unknown = sorted({o.sysid for o in args.link_outage} - set(scenario.sysids))
     if unknown:
         return _fail(f"--link-outage: no vehicle {unknown} in {scenario.name}")
-    orphan = args.orphan_timeout_s
-    if not orphan >= 0.0:
+    if not args.orphan_timeout_s >= 0.0:
         return _fail("--orphan-timeout-s must be >= 0")
     if args.vehicles_per_process < 0:
         return _fail("--vehicles-per-process must be >= 0 (0: all in one process)")
@@ -245,24 +355,11 @@ def _run(args: argparse.Namespace) -> int:
         metrics = run_scenario(
             scenario,
             out_dir,
-            lockstep=args.lockstep,
-            avoidance=not args.no_avoidance,
-            ftc=not args.no_ftc,
-            profile=args.profile,
-            force=args.force,
-            duration_s=args.duration_s,
-            make_plots=not args.no_plots,
+            run_options(args, attach, connect, gcs_out),
             bus=bus,
-            publish_hz=args.bus_rate_hz,
-            bus_wait_s=args.bus_wait_s,
             filter_factory=filter_factory,
-            signing_key_file=args.signing_key_file,
-            orphan_timeout_s=orphan if orphan > 0.0 else None,
-            respawn_lost=args.respawn_lost,
-            attach=attach,
-            vehicles_per_process=args.vehicles_per_process,
         )
-    except RunError as exc:
+    except (RunError, LawError) as exc:
         return _fail(str(exc))
     except KeyboardInterrupt:
         sys.stderr.write("mavform: interrupted; every process stopped\n")
@@ -286,14 +383,9 @@ def _demo(args: argparse.Namespace) -> int:
 
     def fly(scenario: Scenario, out: Path) -> dict[str, Any]:
         bus = _open_bus(args, scenario.name)
+        options = RunOptions(publish_hz=args.bus_rate_hz, bus_wait_s=args.bus_wait_s)
         try:
-            return run_scenario(
-                scenario,
-                out,
-                bus=bus,
-                publish_hz=args.bus_rate_hz,
-                bus_wait_s=args.bus_wait_s,
-            )
+            return run_scenario(scenario, out, options, bus=bus)
         finally:
             if bus is not None:
                 bus.close()
@@ -329,9 +421,9 @@ def main(argv: list[str] | None = None) -> int:
         return _run(args)
     if args.command == "demo":
         return _demo(args)
-    handler = getattr(args, "func", None)
-    if handler is not None:
-        return int(handler(args) or 0)
+    if getattr(args, "func", None) is not None:
+        # watch, router, bridge, command, campaign: their errors are one line and exit 1
+        return supervision_cli.dispatch(args)
     return _fail(f"unknown command {args.command}")
 
 

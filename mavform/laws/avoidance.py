@@ -114,7 +114,7 @@ class AvoidanceConfig:
     @property
     def force_gain(self) -> float:
         """Calibration ``c = F_max / (d_max - d_min)^alpha`` (eq 11)."""
-        return self.f_max / (self.d_max_m - self.d_min_m) ** self.alpha
+        return float(self.f_max / (self.d_max_m - self.d_min_m) ** self.alpha)
 
     @property
     def protected_impedance(self) -> ImpedanceConfig:

@@ -1,9 +1,9 @@
-"""metrics.json from a run's time series (DESIGN.md "Run outputs").
+"""metrics.json from a run's time series (docs/scenarios.md, "metrics.json").
 
 Input rows are the columns of timeseries.csv (:data:`mavform.outputs.files.TIMESERIES_COLUMNS`),
 as dicts (``read_timeseries``) or :class:`mavform.outputs.files.TimeseriesRow`
 objects; obstacle positions come from the scenario's straight-line tracks.
-Definitions where DESIGN.md is silent:
+Definitions where the paper is silent:
 
 - ``followers.*.max_abs_e_*_m`` are taken after ``settle_s`` (default 30 s),
   so the initial convergence from the start positions (an e_f of D = 10 m at
@@ -246,11 +246,13 @@ def avoidance_episodes(
             predicted: float | None = None
             predicted_at: float | None = None
             if named:
-                who: str | None = max(set(named), key=named.count)
+                named_who = max(set(named), key=named.count)
+                who: str | None = named_who
                 best = min(
-                    _distance_to(who, tr.t[k], sysid, by_time, scenario) for k in range(i, j + 1)
+                    _distance_to(named_who, tr.t[k], sysid, by_time, scenario)
+                    for k in range(i, j + 1)
                 )
-                first = next(k for k in range(i, j + 1) if tr.against[k] == who)
+                first = next(k for k in range(i, j + 1) if tr.against[k] == named_who)
                 if math.isfinite(tr.cpa[first]):
                     predicted = tr.cpa[first]
                     if math.isfinite(tr.t_cpa[first]):
@@ -340,9 +342,11 @@ def compute_metrics(
     *,
     wall_s: float,
     vehicles_lost: Sequence[int] = (),
+    crashed: Sequence[int] = (),
     settle_s: float = SETTLE_S,
 ) -> dict[str, Any]:
-    """The metrics.json document of DESIGN.md, keys exactly as listed there."""
+    """The metrics.json document (docs/scenarios.md); ``crashed``: the vehicles whose
+    airframe reached the ground (their "crashed" events)."""
     tracks, by_time = _tracks(rows)
     times = sorted(by_time)
     duration_s = times[-1] if times else 0.0
@@ -395,6 +399,7 @@ def compute_metrics(
         "avoidance": avoidance_episodes(tracks, by_time, scenario),
         "faults": fault_metrics(tracks, scenario),
         "vehicles_lost": sorted(int(s) for s in vehicles_lost),
+        "crashed": sorted({int(s) for s in crashed}),
     }
 
 
@@ -410,7 +415,7 @@ def paper_comparison(
     tracks, by_time = _tracks(rows)
     eps = [e for e in avoidance_episodes(tracks, by_time, scenario) if e["sysid"] == sysid]
     traffic = [e for e in eps if str(e["against"] or "").startswith("traffic-")]
-    chosen = (traffic or eps or [None])[0]
+    chosen: dict[str, Any] | None = (traffic or eps)[0] if (traffic or eps) else None
     result: dict[str, Any] = {
         "sysid": sysid,
         "window_s": None,

@@ -1,7 +1,8 @@
 """A scenario flown entirely in-process: vehicle physics + FormationController, no MAVLink.
 
 The vehicles are a :class:`sim_vehicle.dynamics.fleet.Fleet` (the paper's aircraft,
-MRAC and faults, stepped at its inner rate) or, for fast tests of the outer
+MRAC and faults, stepped at its inner rate; on the scenario's airframes, e.g.
+JSBSim's, through :func:`sim_vehicle.dynamics.airframe.make_fleet`) or, for fast tests of the outer
 loop alone, a :class:`UnicycleFleet` (eq 1 kinematics that follow the
 commands exactly or through first-order lags). The manager ticks at
 ``outer_loop.rate_hz`` (20 Hz by default): read every state, fly the traffic,
@@ -15,19 +16,21 @@ size the bundled scenarios. Deterministic: a rerun gives identical rows.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from mavform.laws.controller import ControllerOutput, FormationController
+from mavform.laws.controller import ControllerOutput
+from mavform.laws.interface import make_controller
 from mavform.laws.signals import Obstacle, VehicleState
 from mavform.outputs.files import TimeseriesRow
 from mavform.outputs.metrics import compute_metrics
+from mavform.running.vehicles import check_airframes, fleet_settings, uses_jsbsim, vehicle_config
 from mavform.scenario.loader import Scenario
-from mavlayer.clock import wall_s
+from mavlayer.clock import SYSTEM_CLOCK, MonotonicClock
 from mavlayer.errors import MavformError
 from mavlayer.flight import coordinated_bank_rad
 from mavlayer.profile import ACTUATOR_NAMES
@@ -40,7 +43,7 @@ class InProcessError(MavformError, RuntimeError):
 
 
 class Vehicles(Protocol):
-    """The part of the Fleet API (docs/CONTRACTS.md) this runner uses."""
+    """The part of the Fleet API (:class:`sim_vehicle.dynamics.fleet.Fleet`) this runner uses."""
 
     n: int
     dt_s: float
@@ -131,21 +134,6 @@ class UnicycleFleet:
     fault_mask = property(lambda self: self._faults)
 
 
-def vehicle_config(scenario: Scenario) -> Any:
-    """The :class:`sim_vehicle.dynamics.fleet.VehicleConfig` a scenario's vehicles fly with."""
-    from sim_vehicle.dynamics.fleet import VehicleConfig
-
-    inner = scenario.inner_loop
-    return VehicleConfig(
-        trim_speed_mps=scenario.leader.speed_mps,
-        inner_rate_hz=1.0 / inner.dt_s,
-        max_bank_rad=math.radians(scenario.outer_loop.bank_limit_deg),
-        surface_limit_rad=math.radians(inner.actuator_limit_deg),
-        adaptive=inner.mrac,
-        mrac_gamma=inner.adaptation_gain,
-    )
-
-
 def _initial(scenario: Scenario) -> list[tuple[float, float, float, float, float]]:
     out = []
     for sid in scenario.sysids:
@@ -163,13 +151,29 @@ def make_vehicles(scenario: Scenario, kind: Literal["fleet", "unicycle"] = "flee
         return UnicycleFleet([s[:4] for s in starts], dt_s=1.0 / scenario.outer_loop.rate_hz)
     if kind != "fleet":
         raise InProcessError(f"unknown vehicle model {kind!r} (fleet | unicycle)")
+    from sim_vehicle.dynamics.airframe import AirframeError, make_fleet
     from sim_vehicle.dynamics.fleet import Fleet, InitialState
 
     initial = [
         InitialState(north_m=n, east_m=e, down_m=d, heading_rad=h, speed_mps=v)
         for n, e, h, v, d in starts
     ]
-    return Fleet(vehicle_config(scenario), initial)
+    if not uses_jsbsim(scenario):
+        return Fleet(vehicle_config(scenario), initial)  # the paper's airframe, as always
+    check_airframes(scenario)
+    jsbsim, weather = fleet_settings(scenario)
+    try:
+        fleet = make_fleet(
+            vehicle_config(scenario),
+            initial,
+            scenario.airframes,
+            weather=weather,
+            jsbsim=jsbsim,
+            vehicle_keys=scenario.sysids,
+        )
+    except AirframeError as exc:
+        raise InProcessError(str(exc)) from exc
+    return fleet
 
 
 @dataclass(frozen=True)
@@ -179,7 +183,7 @@ class InProcessResult:
     rows: list[TimeseriesRow]
     """One row per manager tick and vehicle (timeseries.csv columns)."""
     metrics: dict[str, Any]
-    """metrics.json of DESIGN.md."""
+    """metrics.json (:func:`mavform.outputs.metrics.compute_metrics`)."""
     wall_s: float
     """Wall time of the flight loop, s."""
 
@@ -282,8 +286,16 @@ def run_inprocess(
     mrac: bool | None = None,
     vehicles: Literal["fleet", "unicycle"] = "fleet",
     law: str | None = None,
+    clock: MonotonicClock = SYSTEM_CLOCK,
+    should_stop: Callable[[], bool] | None = None,
 ) -> InProcessResult:
-    """Fly ``scenario`` for its ``duration_s``; ``avoidance``/``mrac``/``law`` override the file."""
+    """Fly ``scenario`` for its ``duration_s``; ``avoidance``/``mrac``/``law`` override the file.
+
+    The law is the scenario's ``[law]`` (:func:`mavform.laws.interface.make_controller`);
+    ``law`` picks the built-in law's avoidance (``[avoidance] law``: paper | protected).
+    ``clock`` only times the flight loop (:attr:`InProcessResult.wall_s`);
+    ``should_stop()``, asked once per tick, ends the flight early (a campaign's timeout).
+    """
     if avoidance is not None:
         scenario = scenario.with_avoidance(avoidance)
     if law is not None:
@@ -291,7 +303,7 @@ def run_inprocess(
     if mrac is not None:
         scenario = scenario.with_mrac(mrac)
     fleet = make_vehicles(scenario, vehicles)
-    controller = FormationController(scenario)
+    controller = make_controller(scenario)
     sysids = scenario.sysids
     index = {sid: i for i, sid in enumerate(sysids)}
     tick_s = controller.nominal_dt_s
@@ -309,9 +321,11 @@ def run_inprocess(
     )
     ev = 0
     rows: list[TimeseriesRow] = []
-    start = wall_s()
+    start = clock.monotonic_s()
     step_count = 0
     for k in range(n_ticks + 1):
+        if should_stop is not None and should_stop():
+            break
         t = k * tick_s
         states = _states(fleet, sysids, t)
         out = controller.step(t, states, traffic_at(scenario, t))
@@ -335,6 +349,6 @@ def run_inprocess(
                 ev += 1
             fleet.step()
             step_count += 1
-    elapsed = wall_s() - start
+    elapsed = clock.monotonic_s() - start
     metrics = compute_metrics(rows, scenario, wall_s=elapsed)
     return InProcessResult(rows=rows, metrics=metrics, wall_s=elapsed)

@@ -1,53 +1,79 @@
 """The ground loop: links -> FormationController -> links, outputs as it goes.
 
-Lockstep (default): the manager is the clock master of docs/CONTRACTS.md
-"Lockstep over MAVLink". Per tick (default 20 Hz) it sends SYSTEM_TIME(T) to
-every participant (vehicles and traffic source), waits for each one's "done
-at T" (bounded wall timeout; a participant that misses it is reported and
-then waited for only briefly), runs the outer loop (eq 2-13) on the latest
-telemetry, sends setpoints and logs one timeseries row per vehicle. Real
-time: the same tick on :class:`mavlayer.clock.WallClock`.
+Lockstep (default): the manager is the clock master (docs/lockstep.md). Per
+tick (default 20 Hz) it sends SYSTEM_TIME(T) to every participant (vehicles
+and traffic source), waits for each one's "done at T"
+(:class:`mavform.running.lockstep.StepBarrier`: bounded wall timeout; a
+participant that misses it is reported and then waited for only briefly),
+runs the outer loop (eq 2-13) on the latest telemetry, sends setpoints and
+logs one timeseries row per vehicle (:class:`mavform.running.recording.TickRecorder`).
+Real time: the same tick on :class:`mavlayer.clock.WallClock`. Vehicle clock
+(``vehicle_clock``, for autopilots without external lockstep that may run
+faster than real time, ArduPilot SITL with ``--speedup``): the same tick on
+the fleet's time, the slowest live vehicle's own clock
+(:class:`mavform.running.fleet_clock.FleetClock`); the traffic source is
+then a lockstep participant stepped at fleet time without being waited for.
+A run whose vehicles outlive it (``hand_back``) leaves each in its dialect's
+hold mode at the end (PX4 AUTO.LOITER, ArduPlane LOITER).
 
 Scheduled ``[[fault]]`` entries travel the real path: PARAM_SET of
 ``FTC_STUCK_DEG`` then ``MAV_CMD_INJECT_FAILURE`` at ``at_s``. A ``bus``
-(:class:`mavform.supervision.bus.FleetBus`; default none) is driven through
-:class:`mavform.supervision.supervisor.Supervisor`: state and formation at
+(:class:`mavform.supervision.bus.Bus`; default none) is driven through
+:class:`mavform.supervision.supervisor.Supervisor`, for which the manager is
+the :class:`mavform.supervision.ports.GroundLoop`: state and formation at
 ``publish_hz``, events as they happen, operator commands applied at the
 start of a tick (a lockstep run without commands is unchanged).
+
+Wall time (step timeouts, the real-time pacing, tlog stamps of a real-time
+run, the run's wall duration) comes from the ``clock`` passed in.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import select
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import Any, Literal
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavform.laws.controller import ControllerOutput, FormationController
-from mavform.laws.signals import Obstacle
-from mavform.link.vehicle_link import (
-    DatagramFilter,
-    Home,
-    LinkConfig,
-    TrafficReport,
-    VehicleLink,
-)
+from mavform.laws.controller import ControllerOutput
+from mavform.laws.interface import OuterLoop, make_controller
+from mavform.laws.signals import Obstacle, VehicleState
+from mavform.link.connection import VehicleConnection, open_connection, open_udp_connection
+from mavform.link.dialects import Dialect
+from mavform.link.endpoints import LinkEndpoint
+from mavform.link.local_frame import ScenarioFrame
+from mavform.link.messages import TrafficReport
+from mavform.link.session import SessionConfig, VehicleSession
+from mavform.link.transport import DatagramTransport
+from mavform.link.wire import DatagramFilter
 from mavform.outputs.files import (
     LOCKSTEP_EPOCH_UNIX_S,
     EventLog,
     TimeseriesWriter,
     TlogWriter,
 )
+from mavform.running.fleet_clock import FleetClock
+from mavform.running.gcs_router import GcsRouter, ModeCommand
+from mavform.running.lockstep import StepBarrier
+from mavform.running.recording import TickRecorder
 from mavform.scenario.loader import Scenario
+from mavform.supervision.bus import Bus
+from mavform.supervision.ports import LoopSettings
 from mavform.supervision.supervisor import Supervisor
-from mavlayer.clock import LockstepClock, WallClock, unix_time_s, wall_s
-from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
+from mavlayer.clock import SYSTEM_CLOCK, HostClock, LockstepClock, WallClock
+from mavlayer.codec import (
+    MavlinkCodec,
+    signing_timestamp_from_seconds,
+    signing_timestamp_from_unix,
+)
 from mavlayer.errors import MavformError
+from mavlayer.geodesy import Home
 from mavlayer.keyfile import SecretKey
 from mavlayer.profile import GCS_COMPID, GCS_SYSID, TRAFFIC_SYSID, actuator_instance
 
@@ -56,27 +82,6 @@ log = logging.getLogger(__name__)
 
 class ManagerError(MavformError):
     """The ground loop cannot start or continue."""
-
-
-class Bus(Protocol):
-    """What the manager publishes to (mavform.supervision.bus.FleetBus, or nothing)."""
-
-    def publish_state(self, sysid: int, payload: dict[str, Any]) -> None: ...
-    def publish_formation(self, payload: dict[str, Any]) -> None: ...
-    def publish_event(self, payload: dict[str, Any]) -> None: ...
-
-
-class NoBus:
-    """A bus that publishes nothing (the default)."""
-
-    def publish_state(self, sysid: int, payload: dict[str, Any]) -> None:
-        """Do nothing."""
-
-    def publish_formation(self, payload: dict[str, Any]) -> None:
-        """Do nothing."""
-
-    def publish_event(self, payload: dict[str, Any]) -> None:
-        """Do nothing."""
 
 
 FilterFactory = Callable[[int, Callable[[], float]], tuple[DatagramFilter, DatagramFilter]]
@@ -109,6 +114,20 @@ class ManagerConfig:
     """Stop after this much simulated time (None: the scenario's duration)."""
     tlogs: bool = True
     """Write vehicle-<sysid>.tlog files."""
+    vehicle_clock: bool = False
+    """Pace the ticks by the vehicles' own clocks (with ``lockstep`` False)."""
+    clock_rate_hz: float = 20.0
+    """Vehicle clock: the SYSTEM_TIME rate asked of every vehicle, Hz."""
+    sync_timeout_s: float = 30.0
+    """Vehicle clock: wall time to wait for every vehicle's first reported time."""
+    max_lag_s: float = 0.5
+    """Vehicle clock: a manager this far behind the fleet's time (starved of CPU) skips to
+    the newest tick instead of replaying stale ones (an ``ticks_skipped`` event)."""
+    hand_back: bool = False
+    """At the end, ask every vehicle still flown for its dialect's hold mode (vehicles that
+    outlive the run: attached, connected, ArduPilot SITL)."""
+    hand_back_wait_s: float = 2.0
+    """Wall time to wait for the hand-back ACKs."""
     traffic_step_ms: int = 200
     """Lockstep: step the traffic source only at multiples of this (0: every tick).
 
@@ -133,20 +152,31 @@ class ManagerResult:
 
 
 class Manager:
-    """One scenario's ground loop over MAVLink links to its participants."""
+    """One scenario's ground loop over MAVLink links to its participants.
+
+    About twenty members, one job (the tick): waiting for the participants is
+    :class:`~mavform.running.lockstep.StepBarrier`'s, the records
+    :class:`~mavform.running.recording.TickRecorder`'s, supervision the
+    :class:`~mavform.supervision.supervisor.Supervisor`'s; the public members
+    left are the :class:`~mavform.supervision.ports.GroundLoop` interface.
+    """
 
     def __init__(
         self,
         scenario: Scenario,
-        vehicles: Mapping[int, tuple[str, int]],
+        vehicles: Mapping[int, tuple[str, int] | LinkEndpoint | DatagramTransport],
         out_dir: Path,
         *,
         traffic: tuple[str, int] | None = None,
         config: ManagerConfig | None = None,
         bus: Bus | None = None,
         filter_factory: FilterFactory | None = None,
-        controller: FormationController | None = None,
+        controller: OuterLoop | None = None,
         signing_key: SecretKey | None = None,
+        clock: HostClock = SYSTEM_CLOCK,
+        dialects: Mapping[int, str] | None = None,
+        gcs_router: GcsRouter | None = None,
+        clock_governor: Callable[[FleetClock, Mapping[int, VehicleSession]], None] | None = None,
     ) -> None:
         self.scenario = scenario
         self.config = config or ManagerConfig()
@@ -157,90 +187,157 @@ class Manager:
         self.tick_ms = round(1000.0 / cfg.tick_hz)
         if self.tick_ms <= 0:
             raise ManagerError(f"tick rate too high: {cfg.tick_hz} Hz")
-        self.bus: Bus = bus or NoBus()
-        self.fleet = getattr(bus, "fleet", None) or scenario.name
         self.out_dir = out_dir
-        self.controller = controller or FormationController(scenario, avoidance=cfg.avoidance)
+        self._clock = clock
+        # The scenario's [law]: the paper's FormationController, or a user's class.
+        self.controller = controller or make_controller(scenario, avoidance=cfg.avoidance)
         self.lockstep_clock = LockstepClock()
         self.wall_clock: WallClock | None = None
         self._now_s = 0.0
         home = Home(scenario.home.lat_deg, scenario.home.lon_deg, scenario.home.alt_m)
+        frame = ScenarioFrame(home)
         self.events = EventLog(out_dir / "events.jsonl")
         self.timeseries = TimeseriesWriter(out_dir / "timeseries.csv")
-        epoch = LOCKSTEP_EPOCH_UNIX_S if cfg.lockstep else unix_time_s()
+        epoch = LOCKSTEP_EPOCH_UNIX_S if cfg.lockstep else clock.unix_s()
         self.tlogs: dict[int, TlogWriter] = {}
-        self.links: dict[int, VehicleLink] = {}
+        self.sessions: dict[int, VehicleSession] = {}
+        """The MAVLink session with each vehicle, by sysid."""
+        connections: dict[int, VehicleConnection] = {}
         self._link_events: list[dict[str, object]] = []
         """Link events since the last tick, logged in sysid order (arrival order varies)."""
         for sysid in scenario.sysids:
-            host, port = vehicles[sysid]
+            where = vehicles[sysid]
             sink = None
             if cfg.tlogs:
                 tlog = TlogWriter(out_dir / f"vehicle-{sysid}.tlog", epoch)
                 self.tlogs[sysid] = tlog
                 sink = tlog.write
-            tx, rx = (None, None)
-            if filter_factory is not None:
-                tx, rx = filter_factory(sysid, self.now_s)
             kwargs: dict[str, Any] = {}
-            if tx is not None:
-                kwargs["tx_filter"] = tx
-            if rx is not None:
-                kwargs["rx_filter"] = rx
+            if filter_factory is not None:
+                kwargs["tx_filter"], kwargs["rx_filter"] = filter_factory(sysid, self.now_s)
             if signing_key is not None:
                 kwargs["codec"] = self._signing_codec(signing_key)
-            self.links[sysid] = VehicleLink(
-                LinkConfig(
-                    sysid,
-                    host,
-                    port,
-                    home,
-                    profile=cfg.profile,
-                    setpoint_rate_hz=cfg.tick_hz,
-                    map_vehicle_clock=not cfg.lockstep,
-                ),
-                frame_sink=sink,
-                event_sink=self._link_events.append,
-                **kwargs,
+            session_config = SessionConfig(
+                sysid,
+                home,
+                profile=cfg.profile,
+                setpoint_rate_hz=cfg.tick_hz,
+                map_vehicle_clock=not cfg.lockstep and not cfg.vehicle_clock,
+                clock_rate_hz=cfg.clock_rate_hz if cfg.vehicle_clock else 0.0,
+                dialect=(dialects or {}).get(sysid),
             )
-        self.traffic_link: VehicleLink | None = None
+            kwargs.update(frame_sink=sink, event_sink=self._link_events.append, frame=frame)
+            if isinstance(where, LinkEndpoint):
+                conn = open_connection(session_config, where, clock=clock, **kwargs)
+            elif isinstance(where, tuple):
+                conn = open_udp_connection(session_config, where[0], where[1], **kwargs)
+            else:  # a transport already open (ArduPilot SITL after its pre-flight)
+                session = VehicleSession(session_config, where.send, **kwargs)
+                conn = VehicleConnection(session, where, stream=getattr(where, "stream", False))
+            connections[sysid] = conn
+            self.sessions[sysid] = conn.session
+        self.traffic_session: VehicleSession | None = None
+        traffic_conn: VehicleConnection | None = None
         if traffic is not None:
             traffic_kwargs: dict[str, Any] = {}
             if signing_key is not None:
                 # The traffic source signs too (and refuses unsigned step requests).
                 traffic_kwargs["codec"] = self._signing_codec(signing_key)
-            self.traffic_link = VehicleLink(
-                LinkConfig(TRAFFIC_SYSID, traffic[0], traffic[1], home, fly=False),
+            traffic_conn = open_udp_connection(
+                SessionConfig(TRAFFIC_SYSID, home, fly=False),
+                traffic[0],
+                traffic[1],
                 event_sink=None,
+                frame=frame,
                 **traffic_kwargs,
             )
+            self.traffic_session = traffic_conn.session
         self._traffic: dict[int, TrafficReport] = {}
         self._faults_done: set[int] = set()
         self._clears_done: set[int] = set()
         self.active_faults: dict[int, set[str]] = {}
         """Actuators stuck per vehicle (scheduled and operator faults)."""
-        self._lagging: set[int] = set()
-        self.missed_steps: dict[int, int] = {}
         self._was_lost: set[int] = set()
         self._ftc_sent: set[int] = set()
-        self._avoiding: dict[int, bool] = {}
         self._next_publish_s = 0.0
         self.last_output: ControllerOutput | None = None
-        self._to_record: tuple[float, ControllerOutput, dict[int, Any]] | None = None
-        self._pending_rows: list[list[object]] = []
-        """This tick's timeseries rows, formatted while the participants step (lockstep)."""
-        self._vehicle_plist: list[tuple[int, VehicleLink]] = list(self.links.items())
+        self._to_record: tuple[float, ControllerOutput, dict[int, VehicleState]] | None = None
+        self._recorder = TickRecorder(
+            self.timeseries, self.sessions, self.active_faults, self._event
+        )
+        self._barrier = StepBarrier(
+            cfg.step_timeout_s,
+            cfg.lagging_timeout_s,
+            clock,
+            lambda sid, t_ms: self._event({"event": "missed_step", "sysid": sid, "t_ms": t_ms}),
+        )
+        self._vehicle_plist: list[tuple[int, VehicleConnection]] = list(connections.items())
         self._plist = list(self._vehicle_plist)
-        if self.traffic_link is not None:
-            self._plist.append((TRAFFIC_SYSID, self.traffic_link))
+        if traffic_conn is not None:
+            self._plist.append((TRAFFIC_SYSID, traffic_conn))
+        self.gcs_router = gcs_router
+        """The fleet's one GCS port (``--gcs-out``), or None."""
+        self.clock_governor = clock_governor
+        """Vehicle clock: called every tick with the fleet clock and the sessions (keeps
+        independent simulators' clocks together, mavform.running.ardupilot_sitl)."""
+        self.max_clock_spread_s = 0.0
+        """Vehicle clock: the largest lead of one vehicle's clock on the fleet's, s."""
+        self._gcs_commands: list[ModeCommand] = []
+        if gcs_router is not None:
+            self._wire_router(gcs_router)
         step = max(0, cfg.traffic_step_ms)
         self._traffic_every_ms = -(-step // self.tick_ms) * self.tick_ms if step else 0
-        self._polled = [
-            link
-            for _sid, link in self._plist
-            if hasattr(link._tx_filter, "poll") or hasattr(link._rx_filter, "poll")
-        ]
-        self.supervisor = Supervisor(self, bus)
+        self._polled = [conn.session for _sid, conn in self._plist if conn.session.delays]
+        self.supervisor = Supervisor(
+            self,
+            bus,
+            LoopSettings(
+                lockstep=cfg.lockstep,
+                tick_hz=cfg.tick_hz,
+                publish_hz=cfg.publish_hz,
+                profile=cfg.profile,
+                avoidance=cfg.avoidance,
+                ftc=cfg.ftc,
+            ),
+            clock=clock,
+        )
+
+    # --- the GCS port --------------------------------------------------------
+
+    def _wire_router(self, router: GcsRouter) -> None:
+        """Every link's traffic to the GCS; GCS frames to the links; mode commands to us."""
+        for sid, conn in self._plist:
+            conn.tap = router.tap(sid)
+            if sid == TRAFFIC_SYSID:
+                continue
+            router.add_vehicle(sid, conn.send_raw, _dialect_of(conn.session))
+        router.set_commanded(lambda sid: not self.sessions[sid].released)
+        router.on_mode_command = self._gcs_commands.append
+
+    def _apply_gcs_commands(self) -> None:
+        """A GCS changed a vehicle's mode: report it and obey (stop commanding it until resumed).
+
+        A command back to the dialect's control mode (OFFBOARD, GUIDED) hands the
+        vehicle back to the manager at once.
+        """
+        commands, self._gcs_commands[:] = list(self._gcs_commands), []
+        for cmd in commands:
+            session = self.sessions.get(cmd.sysid)
+            if session is None:
+                continue
+            event: dict[str, object] = {"sysid": cmd.sysid, "command": cmd.command}
+            if cmd.mode is not None:
+                event["mode"] = cmd.mode
+            if cmd.to_control:
+                if session.released:
+                    session.resume()
+                    if cmd.sysid in self.controller.follower_sysids:
+                        self.controller.reset_follower(cmd.sysid)
+                    self._event({"event": "gcs_resume", **event})
+                continue
+            if not session.released:
+                session.release()
+            self._event({"event": "gcs_mode_change", **event})
 
     # --- signing -----------------------------------------------------------
 
@@ -248,10 +345,13 @@ class Manager:
         """A GCS codec that signs everything it sends and refuses unsigned input but HEARTBEAT.
 
         Signing timestamps come from simulation time in lockstep (deterministic
-        runs), from the wall clock in real time. The traffic source's link signs
-        with the same key.
+        runs), from the host's Unix time in real time. The traffic source's link
+        signs with the same key.
         """
-        stamp = signing_timestamp_from_seconds(self.now_s) if self.config.lockstep else None
+        if self.config.lockstep:
+            stamp = signing_timestamp_from_seconds(self.now_s)
+        else:
+            stamp = signing_timestamp_from_unix(self._clock.unix_s)
         codec = MavlinkCodec(GCS_SYSID, GCS_COMPID, timestamp_fn=stamp)
         codec.setup_signing(
             key.reveal(),
@@ -260,22 +360,49 @@ class Manager:
         )
         return codec
 
-    # --- time --------------------------------------------------------------
+    # --- the ground loop as supervision sees it ------------------------------
 
     def now_s(self) -> float:
         """The manager's simulation time, s."""
         return self._now_s
-
-    # --- events ------------------------------------------------------------
 
     @property
     def vehicles_lost(self) -> set[int]:
         """Vehicles whose link was lost at some point so far."""
         return self._was_lost
 
+    @property
+    def missed_steps(self) -> dict[int, int]:
+        """Lockstep steps each participant missed so far, by sysid."""
+        return self._barrier.missed_steps
+
     def record_event(self, event: Mapping[str, object], *, publish: bool = True) -> None:
         """Log one event in events.jsonl (and publish it on the bus unless ``publish`` is False)."""
         self._event(dict(event), publish=publish)
+
+    def send_fault(self, sysid: int, actuator: str, stuck_deg: float | None) -> None:
+        """Stick ``actuator`` of vehicle ``sysid`` over MAVLink (eq 5; None: where it is)."""
+        link = self.sessions[sysid]
+        stuck = math.nan if stuck_deg is None else stuck_deg
+        link.send_param_set("FTC_STUCK_DEG", stuck)
+        link.inject_failure(actuator_instance(actuator), stuck=True)
+        self.active_faults.setdefault(sysid, set()).add(actuator)
+        self._event(
+            {
+                "event": "fault_injected",
+                "sysid": sysid,
+                "actuator": actuator,
+                "stuck_deg": stuck_deg,
+            }
+        )
+
+    def send_fault_clear(self, sysid: int, actuator: str) -> None:
+        """Release ``actuator`` of vehicle ``sysid`` over MAVLink."""
+        self.sessions[sysid].inject_failure(actuator_instance(actuator), stuck=False)
+        self.active_faults.get(sysid, set()).discard(actuator)
+        self._event({"event": "fault_cleared", "sysid": sysid, "actuator": actuator})
+
+    # --- events ------------------------------------------------------------
 
     def _event(self, event: dict[str, object], publish: bool = True) -> None:
         event = dict(event)
@@ -300,79 +427,21 @@ class Manager:
             for event in batch:
                 self._event(event)
 
-    # --- participants ------------------------------------------------------
+    # --- one tick ----------------------------------------------------------
 
-    def _participants(self) -> list[tuple[int, VehicleLink]]:
-        return self._plist
-
-    def _stepped(self, t_ms: int) -> list[tuple[int, VehicleLink]]:
+    def _stepped(self, t_ms: int) -> list[tuple[int, VehicleConnection]]:
         """The participants stepped at ``t_ms``: every vehicle; the traffic source at its rate."""
         every = self._traffic_every_ms
-        if self.traffic_link is None or every <= 0 or t_ms % every == 0:
+        if self.traffic_session is None or every <= 0 or t_ms % every == 0:
             return self._plist
         return self._vehicle_plist
 
-    def _wait_done(
-        self, t_ms: int, participants: list[tuple[int, VehicleLink]] | None = None
-    ) -> None:
-        """Read until every participant said "done at t_ms" (bounded wall wait).
-
-        One ``select`` over every participant still pending, one ``recv`` per
-        readable socket (no polling, no sleeps): the manager sleeps in the
-        kernel while the participants step.
-        """
-        now_s = self._now_s
-        stepped = self._plist if participants is None else participants
-        pending = [link for _sid, link in stepped if (link.done_ms or -1) < t_ms]
-        for _sid, link in stepped:
-            if link not in pending:
-                self._lagging.discard(link.config.sysid)
-        start = wall_s()
-        limit = self.config.step_timeout_s
-        while pending:
-            if all(link.config.sysid in self._lagging for link in pending):
-                limit = self.config.lagging_timeout_s
-                if all(link.ever_connected and not link.link_ok for link in pending):
-                    limit = 0.0  # declared lost: never waited for again until it is back
-            remaining = limit - (wall_s() - start)
-            if remaining <= 0.0:
-                # One last look without waiting: a lost or restarted participant is read
-                # (and can come back) without being waited for.
-                try:
-                    readable, _, _ = select.select(pending, [], [], 0.0)
-                except InterruptedError:
-                    readable = []
-                for link in readable:
-                    link.receive(now_s)
-                pending = [lk for lk in pending if (lk.done_ms or -1) < t_ms]
-                for link in pending:
-                    sid = link.config.sysid
-                    self.missed_steps[sid] = self.missed_steps.get(sid, 0) + 1
-                    if sid not in self._lagging:
-                        self._lagging.add(sid)
-                        self._event({"event": "missed_step", "sysid": sid, "t_ms": t_ms})
-                return
-            try:
-                readable, _, _ = select.select(pending, [], [], remaining)
-            except InterruptedError:
-                continue
-            for link in readable:
-                link.receive(now_s, max_datagrams=1)
-                if link.done_ms is not None and link.done_ms >= t_ms:
-                    pending.remove(link)
-                    self._lagging.discard(link.config.sysid)
-
-    def _receive_all(self) -> None:
-        for _sid, link in self._participants():
-            link.receive(self._now_s)
-
-    # --- one tick ----------------------------------------------------------
-
     def _collect_traffic(self) -> list[Obstacle]:
-        for _sid, link in self._participants():
-            for report in link.traffic:
+        for _sid, conn in self._plist:
+            traffic = conn.session.traffic
+            for report in traffic:
                 self._traffic[report.icao] = report
-            link.traffic.clear()
+            traffic.clear()
         now = self._now_s
         for icao in [
             i for i, r in self._traffic.items() if now - r.time_s > self.config.traffic_stale_s
@@ -383,8 +452,7 @@ class Manager:
     def _inject_faults(self) -> None:
         now = self._now_s
         for k, fault in enumerate(self.scenario.faults):
-            link = self.links.get(fault.sysid)
-            if link is None:
+            if fault.sysid not in self.sessions:
                 continue
             if k not in self._faults_done and now >= fault.at_s - 1e-9:
                 self._faults_done.add(k)
@@ -398,43 +466,24 @@ class Manager:
                 self._clears_done.add(k)
                 self.send_fault_clear(fault.sysid, fault.actuator)
 
-    def send_fault(self, sysid: int, actuator: str, stuck_deg: float | None) -> None:
-        """Stick ``actuator`` of vehicle ``sysid`` over MAVLink (eq 5; None: where it is)."""
-        link = self.links[sysid]
-        stuck = math.nan if stuck_deg is None else stuck_deg
-        link.send_param_set("FTC_STUCK_DEG", stuck)
-        link.inject_failure(actuator_instance(actuator), stuck=True)
-        self.active_faults.setdefault(sysid, set()).add(actuator)
-        self._event(
-            {
-                "event": "fault_injected",
-                "sysid": sysid,
-                "actuator": actuator,
-                "stuck_deg": stuck_deg,
-            }
-        )
-
-    def send_fault_clear(self, sysid: int, actuator: str) -> None:
-        """Release ``actuator`` of vehicle ``sysid`` over MAVLink."""
-        self.links[sysid].inject_failure(actuator_instance(actuator), stuck=False)
-        self.active_faults.get(sysid, set()).discard(actuator)
-        self._event({"event": "fault_cleared", "sysid": sysid, "actuator": actuator})
-
     def _tick(self) -> None:
         now = self._now_s
         self._flush_link_events()
+        if self.gcs_router is not None:
+            self.gcs_router.poll()
+            self._apply_gcs_commands()
         self.supervisor.before_tick()  # operator commands only at tick boundaries
         held = self.supervisor.held
         obstacles = self._collect_traffic()
-        states = {sid: s for sid, link in self.links.items() if (s := link.state) is not None}
+        states = {sid: s for sid, link in self.sessions.items() if (s := link.state) is not None}
         output = self.controller.step(now, states, obstacles)
         self.last_output = output
-        for sid, link in self.links.items():
+        for sid, link in self.sessions.items():
             if not self.config.ftc and sid not in self._ftc_sent and link.link_ok:
                 link.send_param_set("FTC_MRAC_EN", 0.0)
                 self._ftc_sent.add(sid)
             cmd = output.commands.get(sid)
-            link.set_command(cmd if sid in states and not held else None)
+            link.set_command(cmd if sid in states and not held and not link.released else None)
             link.update(now)
         self._flush_link_events()
         self._inject_faults()
@@ -453,84 +502,12 @@ class Manager:
         current = self._now_s
         self._now_s = now  # events, rows and payloads carry the tick's own time
         try:
-            self._record_tick(now, output, states)
+            self._recorder.record(now, output, states)
+            if self.supervisor.active and now >= self._next_publish_s - 1e-9:
+                self.supervisor.publish(output, states)
+                self._next_publish_s = now + 1.0 / self.config.publish_hz
         finally:
             self._now_s = current
-
-    def _record_tick(self, now: float, output: ControllerOutput, states: Mapping[int, Any]) -> None:
-        for sid, diag in output.diagnostics.items():
-            was = self._avoiding.get(sid, False)
-            if diag.avoidance_active != was:
-                self._avoiding[sid] = diag.avoidance_active
-                self._event(
-                    {
-                        "event": "avoidance_start" if diag.avoidance_active else "avoidance_end",
-                        "sysid": sid,
-                        "against": diag.against,
-                        "closest_m": round(diag.closest_m, 3)
-                        if math.isfinite(diag.closest_m)
-                        else None,
-                    }
-                )
-        self._log_rows(output, states)
-        if self.supervisor.active and now >= self._next_publish_s - 1e-9:
-            self.supervisor.publish(output, states)
-            self._next_publish_s = now + 1.0 / self.config.publish_hz
-
-    def _log_rows(self, output: ControllerOutput, states: Mapping[int, Any]) -> None:
-        """This tick's timeseries rows (values now; formatted by :meth:`_write_rows`)."""
-        now = self._now_s
-        rows = self._pending_rows
-        diagnostics = output.diagnostics
-        commands = output.commands
-        nan = math.nan
-        for sid, link in self.links.items():
-            state = states.get(sid)
-            if state is None:
-                continue
-            diag = diagnostics.get(sid)
-            cmd = commands.get(sid)
-            faults = self.active_faults.get(sid)
-            head: list[object] = [
-                now,
-                sid,
-                "leader" if diag is None else "follower",
-                state.north_m,
-                state.east_m,
-                state.down_m,
-                state.heading_rad,
-                state.speed_mps,
-                state.bank_rad,
-                state.turn_rate_rps,
-            ]
-            if diag is None:
-                head += (None, None, None, None, None, None)
-            else:
-                head += (
-                    diag.e_f_m,
-                    diag.e_l_m,
-                    diag.v_star_mps,
-                    diag.omega_star_rps,
-                    diag.v_v_mps,
-                    diag.omega_v_rps,
-                )
-            head += (
-                cmd.speed_mps if cmd is not None else nan,
-                cmd.turn_rate_rps if cmd is not None else nan,
-                int(diag is not None and diag.avoidance_active),
-                "+".join(sorted(faults)) if faults else "",
-                link.mode.name if link.mode is not None else "",
-                int(link.armed),
-                int(link.link_ok),
-            )
-            rows.append(head)
-
-    def _write_rows(self) -> None:
-        """Format and buffer the rows logged by the last tick."""
-        write = self.timeseries.write_values
-        for values in self._pending_rows:
-            write(values)
-        self._pending_rows.clear()
 
     # --- the loop ----------------------------------------------------------
 
@@ -538,25 +515,31 @@ class Manager:
         """Fly the scenario to its duration (or until ``should_stop()``); close outputs."""
         duration_s = self.config.duration_s or self.scenario.info.duration_s
         n_ticks = round(duration_s * 1000.0 / self.tick_ms)
-        start_wall = wall_s()
+        start_wall = self._clock.monotonic_s()
         ticks = 0
         try:
             self.supervisor.start()
             if self.config.lockstep:
                 ticks = self._run_lockstep(n_ticks, should_stop)
+            elif self.config.vehicle_clock:
+                ticks = self._run_vehicle_clock(n_ticks, should_stop)
             else:
                 ticks = self._run_realtime(n_ticks, should_stop)
         finally:
-            self.close()
+            try:
+                if self.config.hand_back and not self.config.lockstep:
+                    self._hand_back()
+            finally:
+                self.close()
         lost = sorted(self._was_lost)
         return ManagerResult(
             ticks=ticks,
             time_s=self._now_s,
-            wall_s=wall_s() - start_wall,
+            wall_s=self._clock.monotonic_s() - start_wall,
             events=self.events.events,
             vehicles_lost=lost,
             missed_steps=dict(self.missed_steps),
-            counters={sid: link.counters.as_dict() for sid, link in self.links.items()},
+            counters={sid: s.counters.as_dict() for sid, s in self.sessions.items()},
         )
 
     def _run_lockstep(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
@@ -571,23 +554,26 @@ class Manager:
             for link in polled:
                 link.poll_filters(now_s)
             stepped = self._stepped(t_ms)
-            for _sid, link in stepped:
-                link.send_system_time(t_ms)
+            for _sid, conn in stepped:
+                conn.session.send_system_time(t_ms)
             # The last tick's records are written while the participants step.
             self._record()
-            self._write_rows()
-            self._wait_done(t_ms, stepped)
+            self._recorder.write_rows()
+            self._barrier.wait(t_ms, stepped, now_s)
             self._tick()
             ticks += 1
         self._record()
-        self._write_rows()
+        self._recorder.write_rows()
         return ticks
 
     def _run_realtime(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
-        clock = WallClock()
+        clock = WallClock(self._clock.monotonic_s)
         self.wall_clock = clock
         ticks = 0
-        fds = [link for _sid, link in self._participants()]
+        fds: list[Any] = [conn for _sid, conn in self._plist]
+        router = self.gcs_router
+        if router is not None:
+            fds.append(router)
         for k in range(n_ticks + 1):
             if should_stop():
                 break
@@ -602,43 +588,161 @@ class Manager:
                 except InterruptedError:
                     continue
                 self._now_s = clock.now_s()
-                for link in readable:
-                    link.receive(self._now_s)
+                for conn in readable:
+                    if conn is router:
+                        router.poll()  # routed now; mode commands wait for the tick
+                        continue
+                    conn.receive(self._now_s)
             self._now_s = due_s
-            for _sid, link in self._participants():
-                link.poll_filters(self._now_s)
-            self._receive_all()
-            if self.traffic_link is not None:
-                self.traffic_link.update(self._now_s)
+            for _sid, conn in self._plist:
+                conn.session.poll_filters(self._now_s)
+            for _sid, conn in self._plist:
+                conn.receive(self._now_s)
+            if self.traffic_session is not None:
+                self.traffic_session.update(self._now_s)
             self._tick()
-            for _sid, link in self._participants():
-                link.flush()
+            for _sid, conn in self._plist:
+                conn.session.flush()
             self._record()
-            self._write_rows()
+            self._recorder.write_rows()
             ticks += 1
         return ticks
+
+    def _run_vehicle_clock(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
+        """Ticks at fleet time, the vehicles' own clock (see :mod:`mavform.running.fleet_clock`)."""
+        wall = self._clock
+        fleet = FleetClock(self.sessions, wall)
+        fds: list[Any] = [conn for _sid, conn in self._plist]
+        router = self.gcs_router
+        if router is not None:
+            fds.append(router)
+
+        def read(timeout_s: float) -> None:
+            try:
+                readable, _, _ = select.select(fds, [], [], timeout_s)
+            except InterruptedError:
+                return
+            for conn in readable:
+                if conn is router:
+                    router.poll()
+                else:
+                    conn.receive(self._now_s)
+
+        # Every vehicle's clock first: fleet time 0 is "now" on each of them.
+        deadline = wall.monotonic_s() + self.config.sync_timeout_s
+        while fleet.unsynced():
+            if wall.monotonic_s() > deadline:
+                raise ManagerError(f"no clock from vehicles {fleet.unsynced()}")
+            for session in self.sessions.values():
+                session.update(0.0)  # heartbeat, stream requests, bring-up
+                session.flush()
+            read(0.05)
+        fleet.sync()
+        ticks = 0
+        k = 0
+        while k <= n_ticks:
+            if should_stop():
+                break
+            due_s = k * self.tick_ms / 1000.0
+            fleet_s = fleet.now_s()
+            if fleet_s < due_s:
+                if fleet.stalled():
+                    raise ManagerError("the vehicles' clocks stopped (every link silent)")
+                read(0.05)
+                continue
+            if fleet_s - due_s > self.config.max_lag_s:
+                newest = min(n_ticks, math.floor(fleet_s * 1000.0 / self.tick_ms))
+                if newest > k:
+                    self._event(
+                        {
+                            "event": "ticks_skipped",
+                            "from_s": round(due_s, 3),
+                            "to_s": round(newest * self.tick_ms / 1000.0, 3),
+                        }
+                    )
+                    k = newest
+                    due_s = k * self.tick_ms / 1000.0
+            self._now_s = due_s
+            for _sid, conn in self._plist:
+                conn.session.poll_filters(due_s)
+                conn.receive(due_s)
+            traffic = self.traffic_session
+            if traffic is not None:
+                traffic.update(due_s)
+                t_ms = k * self.tick_ms
+                if self._traffic_every_ms <= 0 or t_ms % self._traffic_every_ms == 0:
+                    traffic.send_system_time(t_ms)  # it follows the fleet clock, unwaited
+            self._tick()
+            self.max_clock_spread_s = max(self.max_clock_spread_s, fleet.spread_s())
+            if self.clock_governor is not None:
+                self.clock_governor(fleet, self.sessions)
+            for _sid, conn in self._plist:
+                conn.session.flush()
+            self._record()
+            self._recorder.write_rows()
+            ticks += 1
+            k += 1
+        self._event({"event": "fleet_clock", "max_spread_s": round(self.max_clock_spread_s, 3)})
+        return ticks
+
+    def _hand_back(self) -> None:
+        """Leave every vehicle still flown in its dialect's hold mode; wait (bounded) for ACKs."""
+        asked: dict[int, int] = {}
+        for sid, link in self.sessions.items():
+            if link.link_ok and not link.released and link.dialect is not None:
+                asked[sid] = len(link.acks)
+                link.release()  # no setpoints, no retaking control: the autopilot has it
+                link.request_mode(link.dialect.hand_back_role)
+                link.flush()
+        if not asked:
+            return
+        wall = self._clock
+        deadline = wall.monotonic_s() + self.config.hand_back_wait_s
+        done: set[int] = set()
+        set_mode = mavlink2.MAV_CMD_DO_SET_MODE
+        conns = [conn for _sid, conn in self._vehicle_plist]
+        while len(done) < len(asked) and wall.monotonic_s() < deadline:
+            with contextlib.suppress(InterruptedError):
+                select.select(conns, [], [], 0.05)
+            for sid, conn in self._vehicle_plist:
+                conn.receive(self._now_s)
+                acks = conn.session.acks[asked.get(sid, 0) :]
+                if sid in asked and any(c == set_mode for c, _r in acks):
+                    done.add(sid)
+        for sid in sorted(asked):
+            link = self.sessions[sid]
+            result = next((r for c, r in link.acks[asked[sid] :] if c == set_mode), None)
+            mode = link.dialect.hand_back_role.value if link.dialect is not None else "hold"
+            self._event({"event": "handed_back", "sysid": sid, "to": mode, "result": result})
 
     def close(self) -> None:
         """Close links and outputs (idempotent)."""
         self._flush_link_events()
         if not self.timeseries.closed:
             self._record()
-            self._write_rows()
+            self._recorder.write_rows()
         self.supervisor.close()
-        for _sid, link in self._participants():
-            link.flush()
-            link.close()
+        for _sid, conn in self._plist:
+            conn.session.flush()
+            conn.close()
+        if self.gcs_router is not None:
+            self.gcs_router.close()
         self.timeseries.close()
         for tlog in self.tlogs.values():
             tlog.close()
         self.events.close()
 
 
+def _dialect_of(session: VehicleSession) -> Callable[[], Dialect | None]:
+    def dialect() -> Dialect | None:
+        return session.dialect
+
+    return dialect
+
+
 __all__ = [
-    "Bus",
     "Manager",
     "ManagerConfig",
     "ManagerError",
     "ManagerResult",
-    "NoBus",
 ]

@@ -1,95 +1,82 @@
 """One run end to end: start the processes, fly the manager loop, stop everything, report.
 
-:func:`run_scenario` starts one ``sim-vehicle`` process per UAV (``--listen
-127.0.0.1:0``; the port is read from the first stdout line, docs/CONTRACTS.md
-"Ports and processes"), or with ``vehicles_per_process`` K > 1 (0 = all)
-``ceil(n / K)`` processes each hosting K vehicles on one batched fleet
-(``sim-vehicle --vehicle ...``, one port line per vehicle), a traffic source
-when the scenario has obstacles,
-then runs :class:`mavform.running.manager.Manager` and writes metrics.json and the
-plots. With a ``bus`` (:class:`mavform.supervision.bus.FleetBus`) the manager publishes
-the fleet at ``publish_hz`` and obeys operator commands; ``bus_wait_s`` waits
-(bounded) for a subscriber before the vehicles start, so that a recording
-subscriber sees the run from t = 0. Every process it started is stopped on
-normal exit, on error and on KeyboardInterrupt (SIGINT): terminate, a
-bounded wait, then kill.
+:func:`run_scenario` starts one ``sim-vehicle`` process per UAV, or with
+``vehicles_per_process`` K > 1 (0 = all) ``ceil(n / K)`` processes each
+hosting K vehicles on one batched fleet (``sim-vehicle --vehicle ...``, one
+port line per vehicle), a traffic source when the scenario has obstacles
+(:mod:`mavform.running.processes`), then runs
+:class:`mavform.running.manager.Manager` and writes metrics.json and the plots.
+How it runs is one :class:`mavform.running.options.RunOptions`. With a ``bus``
+(:class:`mavform.supervision.bus.Bus`) the manager publishes the fleet at
+``publish_hz`` and obeys operator commands; ``bus_wait_s`` waits (bounded)
+for a subscriber before the vehicles start, so that a recording subscriber
+sees the run from t = 0. Every process it started is stopped on normal exit,
+on error and on KeyboardInterrupt (SIGINT): terminate, a bounded wait, then
+kill.
 
 A run never silently overwrites an earlier one: an existing non-empty
 ``out_dir`` is refused unless ``force``; :func:`default_out_dir` picks
 ``runs/<scenario>-<N>`` with a fresh N.
 
-Reliability (issue 5): ``filter_factory`` impairs every link
+Airframes: ``options.airframe`` flies every vehicle on one airframe instead
+of the scenario's (``mavform run --airframe``); the airframes reach the
+vehicles on their command lines (``--airframe``, ``--vehicle ...@AIRFRAME``),
+``[jsbsim]`` and ``[weather]`` in ``vehicle-config.toml``; an unknown model
+is a RunError before anything starts.
+
+Reliability: ``filter_factory`` impairs every link
 (:mod:`mavform.link.impairment`); ``signing_key_file`` is handed to every
 ``sim-vehicle`` (its path only: the key never enters an argv or a log) and
 the manager signs everything it sends; ``orphan_timeout_s`` makes the
 vehicles exit on their own when this runner dies (``sim-vehicle
---orphan-timeout``); ``respawn_lost`` restarts a vehicle whose process died,
-on the same port, at its dead-reckoned state, once the manager has declared
-it lost (one process per vehicle only); ``attach`` flies vehicles that are
-already running (a manager restarted after a crash picks its fleet up)
-instead of starting them. The
-endpoints of the processes started are written to ``processes.json`` in the
-run directory, so that a new manager can be attached after a crash.
+--orphan-timeout``); ``respawn_lost`` restarts a vehicle whose process died
+(:mod:`mavform.running.respawn`); ``attach`` flies vehicles that are already
+running (a manager restarted after a crash picks its fleet up) instead of
+starting them. The endpoints of the processes started are written to
+``processes.json`` in the run directory, so that a new manager can be
+attached after a crash. docs/architecture.md.
+
+The ``sim-vehicle`` and traffic-source command lines are built here too
+(:func:`vehicle_argv`, :func:`host_argv`, :func:`traffic_argv`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
-import math
-import os
 import re
-import select
-import shutil
-import subprocess
-import sys
-import threading
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Literal
+from typing import Any
 
-from mavform.laws.controller import dead_reckon
+from mavform.link.endpoints import EndpointError, LinkEndpoint, parse_endpoint
 from mavform.outputs import metrics as metrics_mod
 from mavform.outputs import plots
 from mavform.outputs.files import read_timeseries, write_json
-from mavform.running.manager import Bus, FilterFactory, Manager, ManagerConfig, ManagerResult
-from mavform.scenario.loader import Scenario
-from mavlayer.clock import wall_s
-from mavlayer.errors import MavformError
+from mavform.running.ardupilot_sitl import (
+    SitlInstance,
+    SitlOptions,
+    SpeedupGovernor,
+    check_binary,
+    fly_up,
+    remove_workdirs,
+    start_instances,
+)
+from mavform.running.errors import RunError
+from mavform.running.gcs_router import GcsRouter, RouterError
+from mavform.running.manager import FilterFactory, Manager, ManagerConfig, ManagerResult
+from mavform.running.options import RunOptions
+from mavform.running.processes import Process, RunHandle, start_processes, stop_all
+from mavform.running.respawn import Respawner
+from mavform.running.vehicles import StartState, check_airframes, vehicle_config_toml
+from mavform.scenario.loader import LINEAR_AIRFRAME, Scenario
+from mavform.supervision.bus import Bus
+from mavlayer.clock import SYSTEM_CLOCK, HostClock
+from mavlayer.geodesy import Home
 from mavlayer.keyfile import KeyFileError, SecretKey, load_key_file
+from sim_vehicle import launch
 
 log = logging.getLogger(__name__)
-
-_PORT_LINE = re.compile(r"listening on ([0-9.]+):(\d+)")
-
-
-class RunError(MavformError):
-    """A run could not be started or did not finish."""
-
-
-@dataclass
-class Process:
-    """A child process the runner started, with its endpoint(s)."""
-
-    name: str
-    popen: subprocess.Popen[str]
-    host: str
-    port: int
-    stderr_path: Path
-    endpoints: tuple[tuple[str, int], ...] = ()
-    """Every endpoint it reported, in order (one per hosted vehicle); host/port = the first."""
-
-
-@dataclass
-class RunHandle:
-    """What is running now (for tests and for SIGINT handling)."""
-
-    processes: list[Process] = field(default_factory=list)
-
-    @property
-    def pids(self) -> list[int]:
-        """PIDs of the processes started so far."""
-        return [p.popen.pid for p in self.processes]
 
 
 def default_out_dir(scenario_name: str, root: Path = Path("runs")) -> Path:
@@ -118,184 +105,7 @@ def prepare_out_dir(out_dir: Path, force: bool) -> None:
 
 
 def _sim_vehicle_command() -> list[str]:
-    exe = shutil.which("sim-vehicle")
-    if exe is not None:
-        return [exe]
-    return [sys.executable, "-m", "sim_vehicle.cli"]
-
-
-def _drain(stream: IO[str]) -> None:
-    # Keep the child's stdout pipe from filling up; its lines are not needed.
-    for _line in stream:
-        pass
-
-
-def child_env() -> dict[str, str]:
-    """The children's environment: ours, with single-threaded BLAS unless set otherwise.
-
-    The children's matrices are tiny (a few by a few); OpenBLAS's thread pool
-    only costs its start (measured: 0.68 -> 0.45 s CPU per sim-vehicle start).
-    """
-    env = dict(os.environ)
-    env.setdefault("OPENBLAS_NUM_THREADS", "1")
-    return env
-
-
-def _spawn(name: str, argv: Sequence[str], log_dir: Path) -> tuple[subprocess.Popen[str], Path]:
-    stderr_path = log_dir / f"{name}.stderr.log"
-    with stderr_path.open("w", encoding="utf-8") as err:
-        try:
-            popen = subprocess.Popen(
-                list(argv),
-                stdin=subprocess.DEVNULL,
-                stdout=subprocess.PIPE,
-                stderr=err,
-                text=True,
-                env=child_env(),
-                start_new_session=True,  # Ctrl-C reaches us; we stop the children in order
-            )
-        except OSError as exc:
-            raise RunError(f"cannot start {name}: {exc}") from exc
-    return popen, stderr_path
-
-
-def _read_port(
-    name: str,
-    popen: subprocess.Popen[str],
-    stderr_path: Path,
-    deadline_s: float,
-    count: int = 1,
-) -> Process:
-    """Read ``count`` "listening on HOST:PORT" lines (bounded by ``deadline_s``)."""
-    assert popen.stdout is not None
-    # Raw reads on the descriptor: several lines may come in one read, and a
-    # text wrapper's buffer would hide them from select.
-    fd = popen.stdout.fileno()
-    endpoints: list[tuple[str, int]] = []
-    buffer = b""
-    line = ""
-    while len(endpoints) < count and wall_s() < deadline_s:
-        if b"\n" not in buffer:
-            readable, _, _ = select.select([fd], [], [], max(0.0, deadline_s - wall_s()))
-            if not readable:
-                continue
-            chunk = os.read(fd, 4096)
-            if not chunk:
-                break  # the child closed stdout (it exited)
-            buffer += chunk
-            continue
-        raw, buffer = buffer.split(b"\n", 1)
-        line = raw.decode("utf-8", errors="replace")
-        m = _PORT_LINE.search(line)
-        if m is None:
-            break
-        endpoints.append((m.group(1), int(m.group(2))))
-    if len(endpoints) < count:
-        _stop_one(popen)
-        detail = stderr_path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
-        hint = detail[-1] if detail else (line.strip() or "no output")
-        raise RunError(f"{name} did not report its port: {hint}")
-    threading.Thread(target=_drain, args=(popen.stdout,), daemon=True).start()
-    host, port = endpoints[0]
-    return Process(name, popen, host, port, stderr_path, tuple(endpoints))
-
-
-def start_processes(
-    commands: Sequence[tuple[str, Sequence[str]]],
-    log_dir: Path,
-    handle: RunHandle,
-    timeout_s: float,
-    counts: Sequence[int] | None = None,
-) -> list[Process]:
-    """Start every command at once (their imports overlap), then read each one's port lines.
-
-    ``counts[k]``: how many endpoints command k reports (one per hosted
-    vehicle; default 1). Every process started is recorded in ``handle``
-    before anything can fail, so the caller's ``stop_all`` reaches all of them.
-    """
-    spawned: list[tuple[str, subprocess.Popen[str], Path]] = []
-    for name, argv in commands:
-        popen, stderr_path = _spawn(name, argv, log_dir)
-        handle.processes.append(Process(name, popen, "", 0, stderr_path))
-        spawned.append((name, popen, stderr_path))
-    deadline = wall_s() + timeout_s
-    out: list[Process] = []
-    for k, (name, popen, stderr_path) in enumerate(spawned):
-        count = 1 if counts is None else counts[k]
-        proc = _read_port(name, popen, stderr_path, deadline, count)
-        handle.processes[len(handle.processes) - len(spawned) + k] = proc
-        out.append(proc)
-    return out
-
-
-def _stop_one(popen: subprocess.Popen[str], timeout_s: float = 3.0) -> None:
-    if popen.poll() is not None:
-        return
-    popen.terminate()
-    try:
-        popen.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        popen.kill()
-        popen.wait(timeout=timeout_s)
-
-
-def stop_all(handle: RunHandle, timeout_s: float = 3.0) -> None:
-    """Terminate every process of ``handle``, wait (bounded), kill what is left.
-
-    All are signalled first and then waited for against one shared deadline
-    (``Popen.wait`` returns as soon as the child exits), so the whole stop
-    takes as long as the slowest child, at most ``timeout_s`` before kill.
-    """
-    for p in handle.processes:
-        if p.popen.poll() is None:
-            p.popen.terminate()
-    deadline = wall_s() + timeout_s
-    for p in handle.processes:
-        try:
-            p.popen.wait(timeout=max(0.0, deadline - wall_s()))
-        except subprocess.TimeoutExpired:
-            p.popen.kill()
-            p.popen.wait(timeout=timeout_s)
-        if p.popen.stdout is not None:
-            p.popen.stdout.close()
-
-
-@dataclass(frozen=True)
-class StartState:
-    """Where a (re)started vehicle begins: NED position around home, heading, speed."""
-
-    north_m: float
-    east_m: float
-    heading_deg: float
-    speed_mps: float
-
-
-VEHICLE_CONFIG_KEYS = (
-    "trim_speed_mps",
-    "inner_rate_hz",
-    "max_bank_rad",
-    "surface_limit_rad",
-    "adaptive",
-    "mrac_gamma",
-)
-"""The VehicleConfig fields a scenario sets ([inner_loop], the leader's speed, the bank limit)."""
-
-
-def vehicle_config_toml(scenario: Scenario) -> str:
-    """``sim-vehicle --config`` text that gives the vehicles the scenario's inner loop.
-
-    The same mapping as the in-process runner (:func:`mavform.running.inprocess.vehicle_config`),
-    so a scenario's ``[inner_loop]`` means the same on both paths.
-    """
-    from mavform.running.inprocess import vehicle_config
-
-    cfg = vehicle_config(scenario)
-    lines = ["# written by mavform run from the scenario's [inner_loop]", "[vehicle]"]
-    for key in VEHICLE_CONFIG_KEYS:
-        value = getattr(cfg, key)
-        text = ("true" if value else "false") if isinstance(value, bool) else repr(float(value))
-        lines.append(f"{key} = {text}")
-    return "\n".join(lines) + "\n"
+    return launch.sim_vehicle_command()
 
 
 def _vehicle_flags(
@@ -304,20 +114,46 @@ def _vehicle_flags(
     signing_key_file: Path | None,
     orphan_timeout_s: float | None,
     config_file: Path | None,
-) -> list[str]:
-    """The flags every ``sim-vehicle`` of a run gets, hosted or not."""
-    flags: list[str] = []
-    if lockstep:
-        flags.append("--lockstep")
-    if not ftc:
-        flags.append("--no-ftc")
-    if signing_key_file is not None:
-        flags += ["--signing-key-file", str(signing_key_file)]
-    if orphan_timeout_s is not None:
-        flags += ["--orphan-timeout", repr(float(orphan_timeout_s))]
-    if config_file is not None:
-        flags.append(f"--config={config_file}")
-    return flags
+    autopilot: str = "px4",
+) -> launch.VehicleLaunch:
+    """The launch settings every ``sim-vehicle`` of a run gets, hosted or not.
+
+    Its vehicles, home and port are filled in by :func:`vehicle_argv` and :func:`host_argv`.
+    """
+    return launch.VehicleLaunch(
+        vehicles=(),
+        lockstep=lockstep,
+        ftc=ftc,
+        signing_key_file=signing_key_file,
+        orphan_timeout_s=None if orphan_timeout_s is None else float(orphan_timeout_s),
+        config_file=config_file,
+        autopilot=autopilot,
+    )
+
+
+def _home(scenario: Scenario) -> Home:
+    home = scenario.home
+    return Home(home.lat_deg, home.lon_deg, home.alt_m)
+
+
+def _start(scenario: Scenario, sysid: int) -> launch.VehicleStart:
+    s = scenario.start_of(sysid)
+    speed = s.speed_mps if s.speed_mps is not None else scenario.leader.speed_mps
+    return launch.VehicleStart(sysid, s.north_m, s.east_m, s.heading_deg, speed)
+
+
+def _with_airframes(description: launch.VehicleLaunch, scenario: Scenario) -> launch.VehicleLaunch:
+    """The scenario's airframes on a launch: one ``--airframe`` when its vehicles share one
+    (none for the paper's linear airframe, the default), else ``@AIRFRAME`` on each."""
+    names = {scenario.airframe_of(v.sysid) for v in description.vehicles}
+    if names == {LINEAR_AIRFRAME}:
+        return description
+    if len(names) == 1:
+        return dataclasses.replace(description, airframe=names.pop())
+    vehicles = tuple(
+        dataclasses.replace(v, airframe=scenario.airframe_of(v.sysid)) for v in description.vehicles
+    )
+    return dataclasses.replace(description, vehicles=vehicles)
 
 
 def vehicle_argv(
@@ -332,31 +168,29 @@ def vehicle_argv(
     signing_key_file: Path | None = None,
     orphan_timeout_s: float | None = None,
     config_file: Path | None = None,
+    autopilot: str = "px4",
 ) -> list[str]:
     """The ``sim-vehicle`` command line of vehicle ``sysid`` (``command``: the program).
 
     ``start`` overrides the scenario's start (a respawn), ``port`` fixes the
     listening port (0 = a free one). Only the key file's *path* goes on the
-    command line (visible in ``ps``), never the key.
+    command line (visible in ``ps``), never the key. Built by
+    :func:`sim_vehicle.launch.vehicle_argv` from a :class:`sim_vehicle.launch.VehicleLaunch`.
     """
-    if start is None:
-        s = scenario.start_of(sysid)
-        speed = s.speed_mps if s.speed_mps is not None else scenario.leader.speed_mps
-        start = StartState(s.north_m, s.east_m, s.heading_deg, speed)
-    home = scenario.home
-    argv = [
-        *(command or _sim_vehicle_command()),
-        "--sysid",
-        str(sysid),
-        "--listen",
-        f"127.0.0.1:{int(port)}",
-        f"--home={home.lat_deg!r},{home.lon_deg!r},{home.alt_m!r}",
-        f"--north={start.north_m!r}",
-        f"--east={start.east_m!r}",
-        f"--heading={start.heading_deg!r}",
-        f"--speed={start.speed_mps!r}",
-    ]
-    return argv + _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file)
+    vehicle = (
+        _start(scenario, sysid)
+        if start is None
+        else launch.VehicleStart(
+            sysid, start.north_m, start.east_m, start.heading_deg, start.speed_mps
+        )
+    )
+    description = dataclasses.replace(
+        _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file, autopilot),
+        vehicles=(vehicle,),
+        home=_home(scenario),
+        listen=(("127.0.0.1", int(port)),),
+    )
+    return launch.vehicle_argv(_with_airframes(description, scenario), command)
 
 
 def host_argv(
@@ -369,60 +203,67 @@ def host_argv(
     signing_key_file: Path | None = None,
     orphan_timeout_s: float | None = None,
     config_file: Path | None = None,
+    autopilot: str = "px4",
 ) -> list[str]:
     """One ``sim-vehicle`` hosting ``sysids`` (``--vehicle SYSID:N,E,HDG,SPEED`` each).
 
     Each vehicle gets its own free port on 127.0.0.1 and reports it on its
     own stdout line, in ``sysids`` order.
     """
-    home = scenario.home
-    argv = [
-        *(command or _sim_vehicle_command()),
-        "--listen",
-        "127.0.0.1:0",
-        f"--home={home.lat_deg!r},{home.lon_deg!r},{home.alt_m!r}",
-    ]
-    for sysid in sysids:
-        s = scenario.start_of(sysid)
-        speed = s.speed_mps if s.speed_mps is not None else scenario.leader.speed_mps
-        argv.append(f"--vehicle={sysid}:{s.north_m!r},{s.east_m!r},{s.heading_deg!r},{speed!r}")
-    return argv + _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file)
+    description = dataclasses.replace(
+        _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file, autopilot),
+        vehicles=tuple(_start(scenario, sysid) for sysid in sysids),
+        home=_home(scenario),
+        listen=(("127.0.0.1", 0),),
+    )
+    return launch.vehicle_argv(_with_airframes(description, scenario), command)
 
 
-def vehicle_groups(sysids: Sequence[int], vehicles_per_process: int) -> list[list[int]]:
-    """``sysids`` cut into processes of ``vehicles_per_process`` (0 = all in one)."""
+def vehicle_groups(
+    sysids: Sequence[int],
+    vehicles_per_process: int,
+    dialects: Mapping[int, str] | None = None,
+) -> list[list[int]]:
+    """``sysids`` cut into processes of ``vehicles_per_process`` (0 = all in one).
+
+    A process hosts one dialect: with ``dialects`` (sysid -> dialect) the
+    vehicles of each dialect are cut apart, each dialect in order of its first vehicle.
+    """
     if vehicles_per_process < 0:
         raise RunError("--vehicles-per-process must be >= 0 (0 = all in one process)")
-    k = len(sysids) if vehicles_per_process == 0 else vehicles_per_process
-    k = max(k, 1)
-    return [list(sysids[i : i + k]) for i in range(0, len(sysids), k)]
+    by_dialect: dict[str, list[int]] = {}
+    for sysid in sysids:
+        by_dialect.setdefault((dialects or {}).get(sysid, "px4"), []).append(sysid)
+    groups: list[list[int]] = []
+    for members in by_dialect.values():
+        k = len(members) if vehicles_per_process == 0 else vehicles_per_process
+        k = max(k, 1)
+        groups += [list(members[i : i + k]) for i in range(0, len(members), k)]
+    return groups
+
+
+def vehicle_dialects(scenario: Scenario, autopilot: str | None) -> dict[int, str]:
+    """The dialect of every vehicle the run starts: ``--autopilot``, the scenario's, or px4."""
+    return {s: autopilot or scenario.autopilot_of(s) or "px4" for s in scenario.sysids}
 
 
 def traffic_argv(
     scenario: Scenario, lockstep: bool, signing_key_file: Path | None = None
 ) -> list[str]:
     """The traffic source's command line for the scenario's obstacles."""
-    home = scenario.home
-    argv = [
-        sys.executable,
-        "-m",
-        "sim_vehicle.traffic",
-        "--listen",
-        "127.0.0.1:0",
-        # "--flag=value": a value starting with "-" (a south-west obstacle,
-        # a southern home) must not read as an option.
-        f"--home={home.lat_deg!r},{home.lon_deg!r},{home.alt_m!r}",
-    ]
-    for ob in scenario.obstacles:
-        argv.append(
-            f"--obstacle={ob.north_m!r},{ob.east_m!r},{ob.north_mps!r},{ob.east_mps!r},0.0,"
-            f"{ob.icao_address}"
-        )
-    if lockstep:
-        argv.append("--lockstep")
-    if signing_key_file is not None:
-        argv.append(f"--signing-key-file={signing_key_file}")
-    return argv
+    description = launch.TrafficLaunch(
+        tracks=tuple(
+            launch.TrafficTrack(
+                ob.north_m, ob.east_m, ob.north_mps, ob.east_mps, 0.0, ob.icao_address
+            )
+            for ob in scenario.obstacles
+        ),
+        home=_home(scenario),
+        listen=("127.0.0.1", 0),
+        lockstep=lockstep,
+        signing_key_file=signing_key_file,
+    )
+    return launch.traffic_argv(description)
 
 
 def load_signing_key(path: Path | None) -> SecretKey | None:
@@ -440,114 +281,6 @@ def write_processes(out_dir: Path, entries: Sequence[Mapping[str, object]]) -> N
     write_json(out_dir / "processes.json", {"processes": [dict(e) for e in entries]})
 
 
-def _respawn_speed(speed_mps: float) -> float:
-    """A dead-reckoned speed clamped into the airframe's start range (sim-vehicle --speed)."""
-    from sim_vehicle.dynamics.fleet import VehicleConfig
-
-    cfg = VehicleConfig()
-    lo, hi = cfg.min_speed_factor * cfg.trim_speed_mps, cfg.max_speed_factor * cfg.trim_speed_mps
-    if not math.isfinite(speed_mps):
-        return cfg.trim_speed_mps
-    return min(max(speed_mps, lo * 1.001), hi * 0.999)
-
-
-class Respawner:
-    """Restarts a vehicle whose process died, once the manager has declared it lost.
-
-    Called once per manager tick (through ``should_stop``). The new process
-    listens on the dead one's port (the manager's link keeps its socket) and
-    starts at the vehicle's last state dead-reckoned to the manager's time
-    (eq 1 arc, :func:`mavform.laws.controller.dead_reckon`); in lockstep it adopts
-    the manager's next step time as its start. At most ``max_respawns`` per
-    vehicle (a vehicle that keeps crashing stays lost).
-    """
-
-    def __init__(
-        self,
-        scenario: Scenario,
-        procs: Mapping[int, Process],
-        handle: RunHandle,
-        out_dir: Path,
-        argv_for: Callable[[int, int, StartState | None], list[str]],
-        *,
-        enabled: bool,
-        max_respawns: int = 3,
-        startup_timeout_s: float = 20.0,
-    ) -> None:
-        self.scenario = scenario
-        self.procs = dict(procs)
-        self.handle = handle
-        self.out_dir = out_dir
-        self.argv_for = argv_for
-        self.enabled = enabled
-        self.max_respawns = max_respawns
-        self.startup_timeout_s = startup_timeout_s
-        self.manager: Manager | None = None
-        self.respawns: dict[int, int] = {}
-        self._reported_dead: set[int] = set()
-
-    def check(self) -> None:
-        """Report dead vehicle processes; restart the lost ones (if enabled)."""
-        manager = self.manager
-        if manager is None:
-            return
-        for sysid, proc in list(self.procs.items()):
-            code = proc.popen.poll()
-            if code is None:
-                continue
-            if sysid not in self._reported_dead:
-                self._reported_dead.add(sysid)
-                manager.record_event(
-                    {"event": "process_exited", "sysid": sysid, "returncode": code}
-                )
-            link = manager.links.get(sysid)
-            if (
-                not self.enabled
-                or link is None
-                or link.link_ok
-                or sysid not in manager.vehicles_lost
-                or self.respawns.get(sysid, 0) >= self.max_respawns
-            ):
-                continue
-            self._respawn(manager, sysid, proc, link.state)
-
-    def _respawn(self, manager: Manager, sysid: int, proc: Process, state: Any) -> None:
-        start = None  # no state ever heard: the scenario's start
-        if state is not None:
-            s = dead_reckon(state, manager.now_s())
-            start = StartState(
-                s.north_m, s.east_m, math.degrees(s.heading_rad), _respawn_speed(s.speed_mps)
-            )
-        n = self.respawns.get(sysid, 0) + 1
-        self.respawns[sysid] = n
-        name = f"vehicle-{sysid}-respawn{n}"
-        try:
-            (new,) = start_processes(
-                [(name, self.argv_for(sysid, proc.port, start))],
-                self.out_dir,
-                self.handle,
-                self.startup_timeout_s,
-            )
-        except RunError as exc:
-            manager.record_event({"event": "respawn_failed", "sysid": sysid, "error": str(exc)})
-            return
-        self.procs[sysid] = new
-        self._reported_dead.discard(sysid)
-        event: dict[str, object] = {
-            "event": "vehicle_respawned",
-            "sysid": sysid,
-            "pid": new.popen.pid,
-            "port": new.port,
-        }
-        if start is not None:
-            event.update(
-                north_m=round(start.north_m, 3),
-                east_m=round(start.east_m, 3),
-                heading_deg=round(start.heading_deg, 3),
-            )
-        manager.record_event(event)
-
-
 def parse_attach(spec: str) -> tuple[int, tuple[str, int]]:
     """Parse ``SYSID=HOST:PORT`` (``--attach``)."""
     sysid_text, sep, where = spec.partition("=")
@@ -562,60 +295,98 @@ def parse_attach(spec: str) -> tuple[int, tuple[str, int]]:
     return sysid, (host, port)
 
 
+def parse_connect(spec: str) -> tuple[int, str]:
+    """Parse ``SYSID=URL`` (``--connect``; the URL is checked by :func:`vehicle_endpoints`)."""
+    sysid_text, sep, url = spec.partition("=")
+    try:
+        sysid = int(sysid_text)
+    except ValueError:
+        raise RunError(f"--connect {spec!r}: expected SYSID=URL") from None
+    if not sep or not url or not 1 <= sysid <= 250:
+        raise RunError(f"--connect {spec!r}: expected SYSID=URL")
+    return sysid, url
+
+
+def parse_gcs_out(spec: str) -> tuple[str, int]:
+    """Parse ``HOST:PORT`` (``--gcs-out``)."""
+    host, colon, port_text = spec.rpartition(":")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise RunError(f"--gcs-out {spec!r}: expected HOST:PORT") from None
+    if not colon or not host or not 0 < port < 65536:
+        raise RunError(f"--gcs-out {spec!r}: expected HOST:PORT")
+    return host, port
+
+
+def vehicle_endpoints(
+    scenario: Scenario, connect: Sequence[tuple[int, str]], allow_remote: bool = False
+) -> dict[int, LinkEndpoint]:
+    """Where each vehicle that the run does not start is reached: the scenario's ``connect``,
+    then ``--connect`` (which wins)."""
+    urls = {s: u for s in scenario.sysids if (u := scenario.connect_of(s)) is not None}
+    for sysid, url in connect:
+        if sysid not in scenario.sysids:
+            raise RunError(f"--connect: no vehicle {sysid} in {scenario.name}")
+        urls[sysid] = url
+    try:
+        return {s: parse_endpoint(u, allow_remote=allow_remote) for s, u in urls.items()}
+    except EndpointError as exc:
+        raise RunError(str(exc)) from exc
+
+
 def run_scenario(
     scenario: Scenario,
     out_dir: Path,
-    lockstep: bool = True,
-    avoidance: bool = True,
-    ftc: bool = True,
+    options: RunOptions | None = None,
     *,
-    profile: Literal["velocity", "attitude"] = "velocity",
-    force: bool = False,
-    duration_s: float | None = None,
     bus: Bus | None = None,
-    publish_hz: float = 10.0,
-    bus_wait_s: float = 0.0,
     filter_factory: FilterFactory | None = None,
     handle: RunHandle | None = None,
     should_stop: Callable[[], bool] = lambda: False,
-    make_plots: bool = True,
-    startup_timeout_s: float = 20.0,
-    vehicle_command: Sequence[str] | None = None,
-    signing_key_file: Path | None = None,
-    orphan_timeout_s: float | None = None,
-    respawn_lost: bool = False,
-    attach: Mapping[int, tuple[str, int]] | None = None,
-    vehicles_per_process: int = 1,
+    clock: HostClock = SYSTEM_CLOCK,
 ) -> dict[str, Any]:
     """Fly ``scenario`` end to end over MAVLink/UDP and return its metrics (metrics.json).
 
-    ``attach`` (sysid -> (host, port) of every vehicle) flies vehicles that
-    are already running, in real time only; nothing is started for them and
-    nothing of theirs is stopped at the end. ``vehicles_per_process`` K
-    hosts K vehicles per ``sim-vehicle`` (0 = all in one); ``respawn_lost``
-    needs K = 1 (a respawn restarts one vehicle's process, not its hosts').
+    ``options`` (default :class:`RunOptions`) say how; ``bus`` publishes the
+    fleet, ``filter_factory`` impairs every link, ``handle`` collects the
+    processes started (a caller's SIGINT handler can reach them) and
+    ``should_stop()`` ends the flight early. ``clock`` is the host's: step
+    timeouts, process deadlines, the wall time in metrics.json and the real-time
+    tlog stamps. ``options.attach`` flies vehicles that are already running, in
+    real time only; ``options.respawn_lost`` needs one vehicle per process.
     """
-    groups = vehicle_groups(scenario.sysids, vehicles_per_process)
-    if respawn_lost and any(len(g) > 1 for g in groups):
+    opt = options if options is not None else RunOptions()
+    if opt.ardupilot_sitl is not None:
+        return _run_with_sitl(
+            scenario, out_dir, opt, bus=bus, handle=handle, should_stop=should_stop, clock=clock
+        )
+    dialects = vehicle_dialects(scenario, opt.autopilot)
+    connected = vehicle_endpoints(scenario, opt.connect, opt.allow_remote)
+    started = [s for s in scenario.sysids if s not in connected]
+    groups = vehicle_groups(started, opt.vehicles_per_process, dialects)
+    if opt.respawn_lost and any(len(g) > 1 for g in groups):
         raise RunError(
             "--respawn-lost needs --vehicles-per-process 1 (a respawn restarts one vehicle's "
             "process; a host process carries several)"
         )
+    attach = dict(opt.attach) if opt.attach is not None else None
     if attach is not None:
-        if lockstep:
+        if opt.lockstep:
             raise RunError("--attach needs --realtime (running vehicles keep their own clock)")
         missing = set(scenario.sysids) - set(attach)
         if missing:
             raise RunError(f"--attach: no endpoint for vehicles {sorted(missing)}")
-    key = load_signing_key(signing_key_file)
-    prepare_out_dir(out_dir, force)
+    key = load_signing_key(opt.signing_key_file)
+    scenario = scenario.with_avoidance(opt.avoidance).with_mrac(opt.ftc)
+    if opt.airframe is not None:
+        scenario = scenario.with_airframe(opt.airframe)
+    check_airframes(scenario)
+    prepare_out_dir(out_dir, opt.force)
     handle = handle if handle is not None else RunHandle()
-    scenario = scenario.with_avoidance(avoidance).with_mrac(ftc)
-    if bus is not None and bus_wait_s > 0.0:
-        wait = getattr(bus, "wait_subscribers", None)
-        if wait is not None and not wait(bus_wait_s):
-            log.warning("no bus subscriber after %.1f s; starting anyway", bus_wait_s)
-    start_wall = wall_s()
+    if bus is not None and opt.bus_wait_s > 0.0 and not bus.wait_subscribers(opt.bus_wait_s):
+        log.warning("no bus subscriber after %.1f s; starting anyway", opt.bus_wait_s)
+    start_wall = clock.monotonic_s()
     config_file = out_dir / "vehicle-config.toml"
     config_file.write_text(vehicle_config_toml(scenario), encoding="utf-8")
 
@@ -623,14 +394,15 @@ def run_scenario(
         return vehicle_argv(
             scenario,
             sysid,
-            lockstep,
-            vehicle_command,
-            ftc,
+            opt.lockstep,
+            opt.vehicle_command,
+            opt.ftc,
             port=port,
             start=start,
-            signing_key_file=signing_key_file,
-            orphan_timeout_s=orphan_timeout_s,
+            signing_key_file=opt.signing_key_file,
+            orphan_timeout_s=opt.orphan_timeout_s,
             config_file=config_file,
+            autopilot=dialects[sysid],
         )
 
     try:
@@ -645,71 +417,70 @@ def run_scenario(
                     argv = host_argv(
                         scenario,
                         group,
-                        lockstep,
-                        vehicle_command,
-                        ftc,
-                        signing_key_file=signing_key_file,
-                        orphan_timeout_s=orphan_timeout_s,
+                        opt.lockstep,
+                        opt.vehicle_command,
+                        opt.ftc,
+                        signing_key_file=opt.signing_key_file,
+                        orphan_timeout_s=opt.orphan_timeout_s,
                         config_file=config_file,
+                        autopilot=dialects[group[0]],
                     )
                     commands.append((name, argv))
                 counts.append(len(group))
         if scenario.obstacles:
-            commands.append(("traffic", traffic_argv(scenario, lockstep, signing_key_file)))
+            argv = traffic_argv(scenario, opt.lockstep, opt.signing_key_file)
+            commands.append(("traffic", argv))
             counts.append(1)
-        spawn_start = wall_s()
-        procs = start_processes(commands, out_dir, handle, startup_timeout_s, counts)
-        log.info("processes started: %.3f s wall for %d", wall_s() - spawn_start, len(procs))
+        spawn_start = clock.monotonic_s()
+        procs = start_processes(
+            commands, out_dir, handle, opt.startup_timeout_s, counts, clock=clock
+        )
+        log.info(
+            "processes started: %.3f s wall for %d", clock.monotonic_s() - spawn_start, len(procs)
+        )
         vehicle_procs: dict[int, Process] = {}
-        vehicles: dict[int, tuple[str, int]] = {}
+        vehicles: dict[int, tuple[str, int] | LinkEndpoint] = {}
         if attach is None:
             for group, proc in zip(groups, procs, strict=False):
                 for sysid, endpoint in zip(group, proc.endpoints, strict=True):
                     vehicle_procs[sysid] = proc
                     vehicles[sysid] = endpoint
+            vehicles.update(connected)
+            vehicles = {s: vehicles[s] for s in scenario.sysids}
         else:
             vehicles = {sysid: attach[sysid] for sysid in scenario.sysids}
-        entries: list[dict[str, object]] = [
-            {"name": p.name, "sysid": sysid, "pid": p.popen.pid, "host": h, "port": port}
-            for sysid, p in vehicle_procs.items()
-            for h, port in [vehicles[sysid]]
-        ]
-        if scenario.obstacles:
-            t = procs[-1]
-            entries.append(
-                {"name": t.name, "sysid": None, "pid": t.popen.pid, "host": t.host, "port": t.port}
-            )
-        write_processes(out_dir, entries)
+        write_processes(out_dir, _process_entries(vehicle_procs, vehicles, procs, scenario))
         traffic = (procs[-1].host, procs[-1].port) if scenario.obstacles else None
+        router = _open_router(opt) if opt.gcs_out else None
         respawner = Respawner(
-            scenario,
             vehicle_procs,
             handle,
             out_dir,
             argv_for,
-            enabled=respawn_lost,
-            startup_timeout_s=startup_timeout_s,
+            enabled=opt.respawn_lost,
+            startup_timeout_s=opt.startup_timeout_s,
+            clock=clock,
         )
-        manager_kwargs: dict[str, Any] = {}
-        if key is not None:
-            manager_kwargs["signing_key"] = key
         manager = Manager(
             scenario,
             vehicles,
             out_dir,
             traffic=traffic,
             config=ManagerConfig(
-                lockstep=lockstep,
-                profile=profile,
-                avoidance=avoidance,
-                ftc=ftc,
-                duration_s=duration_s,
+                lockstep=opt.lockstep,
+                profile=opt.profile,
+                avoidance=opt.avoidance,
+                ftc=opt.ftc,
+                duration_s=opt.duration_s,
                 tick_hz=scenario.outer_loop.rate_hz,
-                publish_hz=min(publish_hz, scenario.outer_loop.rate_hz),
+                publish_hz=min(opt.publish_hz, scenario.outer_loop.rate_hz),
             ),
             bus=bus,
             filter_factory=filter_factory,
-            **manager_kwargs,
+            signing_key=key,
+            clock=clock,
+            dialects=_dialects_told(scenario, opt.autopilot, dialects, set(vehicle_procs)),
+            gcs_router=router,
         )
         respawner.manager = manager
 
@@ -719,15 +490,150 @@ def run_scenario(
             respawner.check()
             return False
 
-        loop_start = wall_s()
+        loop_start = clock.monotonic_s()
         result = manager.run(tick_hook)
-        log.info("manager loop: %.3f s wall for %d ticks", wall_s() - loop_start, result.ticks)
+        loop_s = clock.monotonic_s() - loop_start
+        log.info("manager loop: %.3f s wall for %d ticks", loop_s, result.ticks)
     finally:
-        stop_start = wall_s()
-        stop_all(handle)
-        log.info("processes stopped: %.3f s wall", wall_s() - stop_start)
-    wall = wall_s() - start_wall
-    return finish_run(scenario, out_dir, result, wall, make_plots=make_plots)
+        stop_start = clock.monotonic_s()
+        stop_all(handle, clock=clock)
+        log.info("processes stopped: %.3f s wall", clock.monotonic_s() - stop_start)
+    wall = clock.monotonic_s() - start_wall
+    return finish_run(scenario, out_dir, result, wall, make_plots=opt.make_plots)
+
+
+def _run_with_sitl(
+    scenario: Scenario,
+    out_dir: Path,
+    opt: RunOptions,
+    *,
+    bus: Bus | None,
+    handle: RunHandle | None,
+    should_stop: Callable[[], bool],
+    clock: HostClock,
+) -> dict[str, Any]:
+    """:func:`run_scenario` with ArduPlane SITL instances as the UAVs (``--ardupilot-sitl``).
+
+    One instance per UAV (:mod:`mavform.running.ardupilot_sitl`), each flown up
+    to GUIDED at its start point; then the manager flies the formation in the
+    ArduPlane dialect, paced by the vehicles' clocks; the traffic source is a
+    lockstep participant stepped at fleet time. Every instance is stopped and
+    its directory removed at the end.
+    """
+    assert opt.ardupilot_sitl is not None
+    sitl = SitlOptions(
+        opt.ardupilot_sitl,
+        speedup=opt.sitl_speedup,
+        preflight_speedup=opt.sitl_preflight_speedup,
+    )
+    check_binary(sitl)
+    if opt.connect or opt.attach:
+        raise RunError("--ardupilot-sitl starts every UAV itself (no --connect/--attach)")
+    prepare_out_dir(out_dir, opt.force)
+    handle = handle if handle is not None else RunHandle()
+    scenario = scenario.with_avoidance(opt.avoidance)
+    start_wall = clock.monotonic_s()
+    instances: dict[int, SitlInstance] = {}
+    try:
+        procs: list[Process] = []
+        if scenario.obstacles:
+            argv = traffic_argv(scenario, True, None)
+            procs = start_processes(
+                [("traffic", argv)], out_dir, handle, opt.startup_timeout_s, [1], clock=clock
+            )
+        instances = start_instances(scenario, scenario.sysids, sitl, out_dir, handle)
+        entries: list[dict[str, object]] = [
+            {
+                "name": inst.process.name,
+                "sysid": sid,
+                "pid": inst.process.popen.pid,
+                "host": "127.0.0.1",
+                "port": inst.port,
+            }
+            for sid, inst in instances.items()
+        ]
+        entries += [
+            {"name": p.name, "sysid": None, "pid": p.popen.pid, "host": p.host, "port": p.port}
+            for p in procs
+        ]
+        write_processes(out_dir, entries)
+        links = fly_up(instances, scenario, sitl, clock=clock)
+        router = _open_router(opt) if opt.gcs_out else None
+        manager = Manager(
+            scenario,
+            dict(links),
+            out_dir,
+            traffic=(procs[0].host, procs[0].port) if procs else None,
+            config=ManagerConfig(
+                lockstep=False,
+                vehicle_clock=True,
+                hand_back=True,
+                profile="attitude",
+                avoidance=opt.avoidance,
+                duration_s=opt.duration_s,
+                tick_hz=scenario.outer_loop.rate_hz,
+                publish_hz=min(opt.publish_hz, scenario.outer_loop.rate_hz),
+            ),
+            bus=bus,
+            clock=clock,
+            dialects=dict.fromkeys(scenario.sysids, "ardupilot"),
+            gcs_router=router,
+            clock_governor=SpeedupGovernor(sitl.speedup),
+        )
+        result = manager.run(should_stop)
+    finally:
+        stop_all(handle, timeout_s=5.0, clock=clock)
+        remove_workdirs(instances)
+    wall = clock.monotonic_s() - start_wall
+    return finish_run(scenario, out_dir, result, wall, make_plots=opt.make_plots)
+
+
+def _open_router(opt: RunOptions) -> GcsRouter:
+    """The fleet's GCS port for ``--gcs-out`` (loopback unless remote addresses are allowed)."""
+    for host, port in opt.gcs_out:
+        if not opt.allow_remote and not (host.startswith("127.") or host == "localhost"):
+            raise RunError(f"--gcs-out {host}:{port}: not loopback (add --allow-remote)")
+    bind = ("0.0.0.0" if opt.allow_remote else "127.0.0.1", 0)
+    try:
+        router = GcsRouter(opt.gcs_out, bind=bind)
+    except RouterError as exc:
+        raise RunError(str(exc)) from exc
+    outs = ", ".join(f"{h}:{p}" for h, p in opt.gcs_out)
+    log.warning("GCS port %s:%d -> %s", router.address[0], router.address[1], outs)
+    return router
+
+
+def _dialects_told(
+    scenario: Scenario, autopilot: str | None, started: Mapping[int, str], ours: set[int]
+) -> dict[int, str]:
+    """What the manager is told: the dialect of every vehicle it started; for the others
+    the one ``--autopilot`` or the scenario names (the rest: from their HEARTBEAT)."""
+    named = {s: autopilot or scenario.autopilot_of(s) for s in scenario.sysids}
+    told = {s: d for s, d in named.items() if d is not None}
+    told.update({s: started[s] for s in ours})
+    return told
+
+
+def _process_entries(
+    vehicle_procs: Mapping[int, Process],
+    vehicles: Mapping[int, tuple[str, int] | LinkEndpoint],
+    procs: Sequence[Process],
+    scenario: Scenario,
+) -> list[dict[str, object]]:
+    """``processes.json`` rows: every vehicle's process and endpoint, then the traffic source."""
+    entries: list[dict[str, object]] = []
+    for sysid, p in vehicle_procs.items():
+        where = vehicles[sysid]
+        assert not isinstance(where, LinkEndpoint)  # the run's own vehicles are on UDP
+        entries.append(
+            {"name": p.name, "sysid": sysid, "pid": p.popen.pid, "host": where[0], "port": where[1]}
+        )
+    if scenario.obstacles:
+        t = procs[-1]
+        entries.append(
+            {"name": t.name, "sysid": None, "pid": t.popen.pid, "host": t.host, "port": t.port}
+        )
+    return entries
 
 
 def finish_run(
@@ -742,8 +648,13 @@ def finish_run(
     rows = read_timeseries(out_dir / "timeseries.csv")
     if not rows:
         raise RunError("the run produced no telemetry (did the vehicles answer?)")
+    crashed = [
+        int(e["sysid"])  # type: ignore[call-overload]
+        for e in result.events
+        if e.get("event") == "crashed" and e.get("sysid") is not None
+    ]
     metrics = metrics_mod.compute_metrics(
-        rows, scenario, wall_s=wall, vehicles_lost=result.vehicles_lost
+        rows, scenario, wall_s=wall, vehicles_lost=result.vehicles_lost, crashed=crashed
     )
     write_json(out_dir / "metrics.json", metrics)
     if make_plots:

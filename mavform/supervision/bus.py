@@ -1,6 +1,6 @@
 """The zenoh bus of a fleet: publishers, queryables and operator commands.
 
-Keys (DESIGN.md "Zenoh bus"), under ``mavform/<fleet>/``:
+Keys (docs/supervision.md), under ``mavform/<fleet>/``:
 
 - ``vehicle/<sysid>/state``, ``formation``, ``events``: JSON payloads of
   :mod:`mavform.supervision.schema`, published by the manager;
@@ -18,6 +18,7 @@ multicast and gossip scouting off, so nothing leaves loopback.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import threading
@@ -50,7 +51,7 @@ from mavform.supervision.schema import (
     normalise,
     with_schema,
 )
-from mavlayer.clock import unix_time_s, wall_s, wall_sleep_s
+from mavlayer.clock import SYSTEM_CLOCK, HostClock
 from mavlayer.errors import MavformError
 
 log = logging.getLogger(__name__)
@@ -88,6 +89,9 @@ class BusConfig:
     """A command not answered by the manager within this is answered ``failed``."""
     connect_wait_s: float = 30.0
     """Client mode: how long to keep retrying while no endpoint answers yet."""
+    admin_space: bool = False
+    """Serve the session's zenoh admin space (read only), so that the endpoints it
+    listens on can be read back (:func:`listening_endpoints`: a port bound at 0)."""
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
@@ -123,6 +127,9 @@ def zenoh_config(config: BusConfig) -> zenoh.Config:
             zc.insert_json5("listen/endpoints", json.dumps(list(listen)))
         if config.connect or config.config_file is None:
             zc.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
+        if config.admin_space:
+            zc.insert_json5("adminspace/enabled", "true")
+            zc.insert_json5("adminspace/permissions", "{read: true, write: false}")
         if config.mode == "peer" and config.connect:
             # Keep retrying in the background: a watcher or bridge may start
             # before the manager it connects to (a client fails at once).
@@ -136,30 +143,77 @@ def zenoh_config(config: BusConfig) -> zenoh.Config:
     return zc
 
 
-def open_session(config: BusConfig) -> zenoh.Session:
-    """Open a zenoh session; raise :class:`BusError` (e.g. the port is taken)."""
-    deadline = wall_s() + (config.connect_wait_s if config.mode == "client" else 0.0)
+def open_session(config: BusConfig, *, clock: HostClock = SYSTEM_CLOCK) -> zenoh.Session:
+    """Open a zenoh session; raise :class:`BusError` (e.g. the port is taken).
+
+    A client retries for ``connect_wait_s`` of ``clock``'s wall time.
+    """
+    deadline = clock.monotonic_s() + (config.connect_wait_s if config.mode == "client" else 0.0)
     while True:
         try:
             return zenoh.open(zenoh_config(config))
         except zenoh.ZError as exc:
             # A client fails at once when nothing listens yet; the manager or
             # router may still be starting, so retry for a bounded time.
-            if wall_s() >= deadline:
+            if clock.monotonic_s() >= deadline:
                 raise BusError(f"cannot open zenoh session: {exc}") from exc
-        wall_sleep_s(0.2)
+        clock.sleep_s(0.2)
 
 
-def wait_connected(session: zenoh.Session, timeout_s: float) -> bool:
-    """Wait (bounded) until ``session`` has a peer or router; True if it has."""
-    deadline = wall_s() + timeout_s
+FREE_LOOPBACK_ENDPOINT = "tcp/127.0.0.1:0"
+"""A free loopback port, chosen by the system (read back with :func:`listening_endpoints`)."""
+
+
+def listening_endpoints(session: zenoh.Session, timeout_s: float = 2.0) -> tuple[str, ...]:
+    """The endpoints ``session`` listens on, ports bound at 0 resolved.
+
+    Read from the session's own admin space (``@/<zid>/<mode>``: its
+    ``locators``), which needs :attr:`BusConfig.admin_space`; empty when it
+    cannot be read.
+    """
+    zid = str(session.zid())
+    for reply in session.get(f"@/{zid}/*", timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        try:
+            obj = json.loads(reply.ok.payload.to_bytes())
+        except ValueError:  # the metrics entry is compressed, not JSON
+            continue
+        if isinstance(obj, dict) and isinstance(obj.get("locators"), list):
+            return tuple(str(x) for x in obj["locators"])
+    return ()
+
+
+def open_fleet_bus(
+    fleet: str, config: BusConfig, *, fallback: bool = False, clock: HostClock = SYSTEM_CLOCK
+) -> FleetBus:
+    """A :class:`FleetBus`; with ``fallback``, on a free loopback port when its own is taken.
+
+    ``mavform run`` falls back when the default endpoint (7447) is taken by
+    another run, instead of running without a bus: the run then listens on
+    :data:`FREE_LOOPBACK_ENDPOINT` and :attr:`FleetBus.endpoints` says where.
+    """
+    try:
+        return FleetBus(fleet, config, clock=clock)
+    except BusError:
+        if not fallback:
+            raise
+    free = dataclasses.replace(config, listen=(FREE_LOOPBACK_ENDPOINT,), admin_space=True)
+    return FleetBus(fleet, free, clock=clock)
+
+
+def wait_connected(
+    session: zenoh.Session, timeout_s: float, *, clock: HostClock = SYSTEM_CLOCK
+) -> bool:
+    """Wait (bounded, ``clock``'s wall time) until ``session`` has a peer or router."""
+    deadline = clock.monotonic_s() + timeout_s
     while True:
         info = session.info
         if list(info.peers_zid()) or list(info.routers_zid()):
             return True
-        if wall_s() >= deadline:
+        if clock.monotonic_s() >= deadline:
             return False
-        wall_sleep_s(0.02)
+        clock.sleep_s(0.02)
 
 
 def fleet_prefix(fleet: str) -> str:
@@ -168,7 +222,16 @@ def fleet_prefix(fleet: str) -> str:
 
 
 class Bus(Protocol):
-    """What the manager needs of a bus (:class:`FleetBus` or :class:`NullBus`)."""
+    """The one bus interface: what the manager and its supervisor use of a bus.
+
+    :class:`FleetBus` (zenoh) and :class:`NullBus` (nothing) implement it;
+    a manager given no bus at all builds no payloads.
+    """
+
+    @property
+    def fleet(self) -> str:
+        """The fleet's name (the ``mavform/<fleet>/`` key chunk)."""
+        ...
 
     def publish_state(self, sysid: int, payload: dict[str, Any]) -> None: ...
     def publish_formation(self, payload: dict[str, Any]) -> None: ...
@@ -236,7 +299,8 @@ class FleetBus:
     Commands arrive on a zenoh thread, are checked by a
     :class:`~mavform.supervision.commands.CommandAuthenticator` there, and wait in a
     locked queue for :meth:`poll_commands`; refused ones are answered at
-    once and published as ``command_refused`` events.
+    once and published as ``command_refused`` events. ``clock`` gives the
+    Unix time of the replay window and the wall time of answer timeouts.
     """
 
     def __init__(
@@ -245,16 +309,14 @@ class FleetBus:
         config: BusConfig,
         *,
         session: zenoh.Session | None = None,
-        now_unix_s: Callable[[], float] = unix_time_s,
-        now_wall_s: Callable[[], float] = wall_s,
+        clock: HostClock = SYSTEM_CLOCK,
     ) -> None:
         self.fleet = check_fleet_name(fleet)
         self.config = config
         self._prefix = fleet_prefix(fleet)
         self._owns_session = session is None
-        self._session = session if session is not None else open_session(config)
-        self._now_unix_s = now_unix_s
-        self._now_wall_s = now_wall_s
+        self._clock = clock
+        self._session = session if session is not None else open_session(config, clock=clock)
         self._lock = threading.RLock()  # _refuse may run with it held
         self._commands: deque[OperatorCommand] = deque()
         self._pending: dict[str, _Pending] = {}
@@ -279,6 +341,17 @@ class FleetBus:
     def session(self) -> zenoh.Session:
         """The underlying zenoh session (for a bridge sharing it)."""
         return self._session
+
+    @property
+    def endpoints(self) -> tuple[str, ...]:
+        """Where this bus listens (a port bound at 0 resolved when the admin space is on)."""
+        if self.config.admin_space:
+            found = listening_endpoints(self._session)
+            if found:
+                return found
+        if self.config.listen is not None:
+            return self.config.listen
+        return (DEFAULT_ENDPOINT,) if self.config.config_file is None else ()
 
     def _declare_pub(
         self, suffix: str, priority: zenoh.Priority = zenoh.Priority.DATA
@@ -349,7 +422,7 @@ class FleetBus:
         data = query.payload.to_bytes() if query.payload is not None else b""
         try:
             with self._lock:
-                command = self._auth.check(data, self._now_unix_s())
+                command = self._auth.check(data, self._clock.unix_s())
         except (CommandError, CommandRefused) as exc:
             cid = getattr(exc, "command_id", None) or peek_command_id(data) or ""
             self._refuse(query, cid, str(exc))
@@ -358,7 +431,7 @@ class FleetBus:
             if command.command_id in self._pending:
                 self._refuse(query, command.command_id, "duplicate command id")
                 return
-            self._pending[command.command_id] = _Pending(query, self._now_wall_s())
+            self._pending[command.command_id] = _Pending(query, self._clock.monotonic_s())
             self._commands.append(command)
 
     def _refuse(self, query: zenoh.Query, command_id: str, reason: str) -> None:
@@ -392,7 +465,7 @@ class FleetBus:
         Also answers ``failed`` to commands left unanswered longer than
         ``answer_timeout_s``, so an operator never waits forever.
         """
-        now = self._now_wall_s()
+        now = self._clock.monotonic_s()
         with self._lock:
             out = list(self._commands)
             self._commands.clear()
@@ -418,12 +491,17 @@ class FleetBus:
 
     def wait_subscribers(self, timeout_s: float) -> bool:
         """Wait (bounded) until someone subscribes to ``formation``; True if someone does."""
-        deadline = self._now_wall_s() + timeout_s
-        while not self._formation_pub.matching_status.matching:
-            if self._now_wall_s() >= deadline:
+        deadline = self._clock.monotonic_s() + timeout_s
+        while not self._has_subscriber():
+            if self._clock.monotonic_s() >= deadline:
                 return False
-            wall_sleep_s(0.02)
+            self._clock.sleep_s(0.02)
         return True
+
+    def _has_subscriber(self) -> bool:
+        # zenoh's stub types matching_status as bool; it is a MatchingStatus object.
+        status: Any = self._formation_pub.matching_status
+        return bool(status.matching)
 
     def answer(self, command: OperatorCommand, result: CommandResult) -> None:
         """Reply to ``command``'s operator with ``result`` (once; later calls are ignored)."""

@@ -25,7 +25,8 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavlayer.codec import MAVLinkMessage
-from mavlayer.modes import FlightMode
+from mavlayer.modes import FlightMode, PlaneMode
+from mavlayer.profile import LOCKSTEP_UNIX_USEC
 
 Fields = tuple[type[Any], tuple[Any, ...]]
 """A message class and its field values in constructor order (every field)."""
@@ -34,7 +35,7 @@ Fields = tuple[type[Any], tuple[Any, ...]]
 def build(fields: Fields) -> MAVLinkMessage:
     """The pymavlink message of a ``*_fields`` result."""
     msg_class, values = fields
-    return msg_class(*values)  # type: ignore[no-any-return]
+    return msg_class(*values)
 
 
 PWM_CENTER_US = 1500
@@ -131,25 +132,85 @@ class Snapshot:
     """Turn rate psi' (eq 1), rad/s."""
     climb_mps: float = 0.0
     """Rate of climb, m/s."""
+    ground_velocity_mps: tuple[float, float] | None = None
+    """Ground velocity (north, east), m/s, where it is not the airspeed along the course
+    (a JSBSim airframe: wind, sideslip); None: eq 1's, no wind."""
+    yaw_rad: float | None = None
+    """Body yaw, rad, where it is not the course (sideslip, wind); None: the course."""
 
     @property
     def north_mps(self) -> float:
-        """Velocity north, m/s (no wind: ground speed = airspeed)."""
+        """Velocity north, m/s (eq 1, no wind: ground speed = airspeed)."""
+        if self.ground_velocity_mps is not None:
+            return finite(self.ground_velocity_mps[0])
         return finite(self.airspeed_mps) * math.cos(finite(self.heading_rad))
 
     @property
     def east_mps(self) -> float:
         """Velocity east, m/s."""
+        if self.ground_velocity_mps is not None:
+            return finite(self.ground_velocity_mps[1])
         return finite(self.airspeed_mps) * math.sin(finite(self.heading_rad))
 
+    @property
+    def groundspeed_mps(self) -> float:
+        """Ground speed, m/s (the airspeed without wind and sideslip)."""
+        if self.ground_velocity_mps is not None:
+            return math.hypot(self.north_mps, self.east_mps)
+        return finite(self.airspeed_mps)
 
-def heartbeat(mode: FlightMode, armed: bool) -> MAVLinkMessage:
-    """HEARTBEAT of a PX4 fixed-wing in ``mode`` (custom mode enabled, armed flag)."""
+
+def heartbeat(mode: FlightMode | PlaneMode, armed: bool) -> MAVLinkMessage:
+    """HEARTBEAT of a PX4 (or, for a :class:`PlaneMode`, an ArduPlane) fixed-wing in ``mode``."""
     return build(heartbeat_fields(mode, armed))
 
 
-def heartbeat_fields(mode: FlightMode, armed: bool) -> Fields:
+PLANE_GUIDED_FLAG_MODES = frozenset(
+    (
+        PlaneMode.AUTO,
+        PlaneMode.RTL,
+        PlaneMode.LOITER,
+        PlaneMode.AVOID_ADSB,
+        PlaneMode.GUIDED,
+        PlaneMode.CIRCLE,
+        PlaneMode.TAKEOFF,
+        PlaneMode.QRTL,
+    )
+)
+"""ArduPlane modes whose HEARTBEAT sets MAV_MODE_FLAG_GUIDED_ENABLED (GCS_Mavlink.cpp)."""
+
+
+def plane_heartbeat_fields(mode: PlaneMode, armed: bool) -> Fields:
+    """HEARTBEAT of ArduPlane: ``MAV_AUTOPILOT_ARDUPILOTMEGA``, the mode number as custom mode.
+
+    base_mode as ArduPlane computes it: custom mode enabled; stabilise in every
+    mode but MANUAL and INITIALISING; guided in the navigation modes; manual
+    input in every mode but INITIALISING (stick mixing on, its default); armed.
+    """
+    base_mode = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if mode not in (PlaneMode.MANUAL, PlaneMode.INITIALISING):
+        base_mode |= mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
+    if mode in PLANE_GUIDED_FLAG_MODES:
+        base_mode |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
+    if mode is not PlaneMode.INITIALISING:
+        base_mode |= mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        if armed:
+            base_mode |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+    state = mavlink2.MAV_STATE_ACTIVE if armed else mavlink2.MAV_STATE_STANDBY
+    return mavlink2.MAVLink_heartbeat_message, (
+        mavlink2.MAV_TYPE_FIXED_WING,
+        mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
+        base_mode,
+        int(mode),
+        state,
+        3,
+    )
+
+
+def heartbeat_fields(mode: FlightMode | PlaneMode, armed: bool) -> Fields:
     """:func:`heartbeat` as fields."""
+    if isinstance(mode, PlaneMode):
+        return plane_heartbeat_fields(mode, armed)
     base_mode = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if armed:
         base_mode |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
@@ -173,7 +234,7 @@ def heartbeat_fields(mode: FlightMode, armed: bool) -> Fields:
 
 
 def attitude(s: Snapshot) -> MAVLinkMessage:
-    """ATTITUDE: roll = bank, pitch, yaw = heading (no sideslip in the kinematics)."""
+    """ATTITUDE: roll = bank, pitch, yaw = body yaw (the heading on the linear airframe)."""
     return build(attitude_fields(s))
 
 
@@ -183,7 +244,7 @@ def attitude_fields(s: Snapshot) -> Fields:
         s.time_boot_ms,
         finite(s.bank_rad),
         finite(s.pitch_rad),
-        wrap_pi(s.heading_rad),
+        wrap_pi(s.heading_rad if s.yaw_rad is None else s.yaw_rad),
         finite(s.roll_rate_rps),
         finite(s.pitch_rate_rps),
         finite(s.yaw_rate_rps),
@@ -239,7 +300,7 @@ def vfr_hud_fields(s: Snapshot, throttle_frac: float) -> Fields:
     """:func:`vfr_hud` as fields."""
     return mavlink2.MAVLink_vfr_hud_message, (
         finite(s.airspeed_mps),
-        finite(s.airspeed_mps),
+        s.groundspeed_mps,
         clamp_int(math.degrees(wrap_2pi(s.heading_rad)), 0, 359),
         clamp_int(throttle_frac * 100.0, 0, 100),
         finite(s.alt_amsl_m),
@@ -400,7 +461,10 @@ def system_time_done(time_boot_ms: int) -> MAVLinkMessage:
 
 def system_time_done_fields(time_boot_ms: int) -> Fields:
     """:func:`system_time_done` as fields."""
-    return mavlink2.MAVLink_system_time_message, (0, clamp_int(time_boot_ms, 0, 2**32 - 1))
+    return mavlink2.MAVLink_system_time_message, (
+        LOCKSTEP_UNIX_USEC,
+        clamp_int(time_boot_ms, 0, 2**32 - 1),
+    )
 
 
 def named_value_float_fields(time_boot_ms: int, name: str, value: float) -> Fields:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
-from vehicle_support import MavClient
+from vehicle_support import MavClient, Message
 
 from mavform.outputs.files import TIMESERIES_COLUMNS, read_timeseries
 from mavlayer.clock import wall_s, wall_sleep_s
@@ -30,8 +30,16 @@ from mavlayer.modes import FlightMode
 
 D_MIN_M = 50.0
 MAVFORM = [sys.executable, "-m", "mavform.cli"]
-ATTACH_ERROR_BOUND_M = 5.0
-"""Stated bound on each follower's |(e_f, e_l)| 20 s after a manager re-attached."""
+FAILSAFE_DEADLINE_S = 20.0
+"""Bounded wait for a vehicle's failsafe LOITER after the manager died (1 s of flight)."""
+ATTACH_ERROR_BOUND_M = 1.5
+"""Bound on each follower's |(e_f, e_l)| 25 s after a manager re-attached (real time):
+3x the largest measured, 0.53 m (follower 3; follower 2: 0.19 m)."""
+RESPAWN_ERROR_BOUND_M = 0.5
+"""Bound on the respawned follower's final |(e_f, e_l)| at 60 s: measured 0.11 m when
+killed at 15 s of simulation time; the kill lands later when the machine is loaded
+(the lockstep run flies about 20 s of simulation per wall second), leaving less time
+to converge, hence about 5x."""
 
 
 def _start_run(out: Path, *args: str) -> subprocess.Popen[bytes]:
@@ -151,7 +159,7 @@ def test_kill_9_of_a_vehicle_run_goes_on_lost_and_respawned(tmp_path: Path, clea
     }
     # the restarted vehicle started where the dead one was expected to be and rejoined its slot
     f3 = metrics["followers"]["3"]
-    assert math.hypot(f3["final_e_f_m"], f3["final_e_l_m"]) < 2.0
+    assert math.hypot(f3["final_e_f_m"], f3["final_e_l_m"]) < RESPAWN_ERROR_BOUND_M, f3
     assert metrics["min_separation_m"]["uav_uav"] >= D_MIN_M
 
 
@@ -169,6 +177,14 @@ def _first_modes(tlog: Path, sysid: int, n: int) -> list[str]:
     finally:
         log.close()
     return modes
+
+
+def _is_loiter(msg: Message) -> bool:
+    return (
+        msg.get_type() == "HEARTBEAT"
+        and msg.get_srcComponent() == 1
+        and FlightMode.from_custom_mode(int(msg.custom_mode)) is FlightMode.LOITER
+    )
 
 
 def test_kill_9_of_the_manager_vehicles_loiter_attached_manager_resumes(
@@ -193,17 +209,22 @@ def test_kill_9_of_the_manager_vehicles_loiter_attached_manager_resumes(
         assert pv.param_value == pytest.approx(1000.0)
     run.kill()  # SIGKILL: no cleanup, the vehicles (own sessions) keep flying
     run.wait(timeout=10)
-    wall_sleep_s(2.0)  # > COM_OF_LOSS_T: every vehicle fails safe
     vehicles = [p for p in procs if p["sysid"] is not None]
     assert len(vehicles) == 3 and all(_alive(p["pid"]) for p in vehicles)
-    for p in vehicles:  # every vehicle failed safe: ask each one for its HEARTBEAT
+    for p in vehicles:  # every vehicle fails safe (COM_OF_LOSS_T = 1 s): watch its HEARTBEATs
         client = MavClient((p["host"], p["port"]))
         try:
             client.heartbeat()
-            hb = client.wait_for("HEARTBEAT", 5.0, lambda m: m.get_srcComponent() == 1)
+            modes = [
+                FlightMode.from_custom_mode(int(hb.custom_mode))
+                for hb in client.collect_until(
+                    lambda ms: any(_is_loiter(m) for m in ms), FAILSAFE_DEADLINE_S
+                )
+                if hb.get_type() == "HEARTBEAT" and hb.get_srcComponent() == 1
+            ]
         finally:
             client.close()
-        assert FlightMode.from_custom_mode(int(hb.custom_mode)) is FlightMode.LOITER
+        assert modes[-1] is FlightMode.LOITER, modes
     second = tmp_path / "second"
     attach = [f"--attach={p['sysid']}={p['host']}:{p['port']}" for p in vehicles]
     cleanup.append(second)

@@ -17,14 +17,17 @@ from pymavlink import mavutil
 
 from mavform.link.impairment import ImpairmentConfig, Outage, make_filter_factory
 from mavform.outputs.files import read_timeseries
+from mavform.running.options import RunOptions
 from mavform.running.runner import run_scenario
 from mavform.scenario.loader import load_scenario
 from mavlayer.modes import FlightMode
 
 D_MIN_M = 50.0
 LOSSY = ImpairmentConfig(loss=0.2, delay_ms=100.0)
-FINAL_ERROR_BOUND_M = 2.0
-"""Stated bound on each follower's final |(e_f, e_l)| with 20 % loss + 100 ms (measured < 0.5 m)."""
+FINAL_ERROR_BOUND_M = 1.5
+"""Bound on each follower's final |(e_f, e_l)| with 20 % loss + 100 ms: 3x the largest
+measured (deterministic from the seed): paper-s1 0.12 m, paper-s2 0.48 m (follower 3,
+its aileron stuck since 60 s)."""
 
 
 OUTAGE_RECOVERY_BOUND_M = 4.0
@@ -34,7 +37,7 @@ OUTAGE_RECOVERY_BOUND_M = 4.0
 def _lossy_run(name: str, out: Path) -> dict:
     scenario = load_scenario(name)
     factory = make_filter_factory(LOSSY, seed=scenario.info.seed)
-    return run_scenario(scenario, out, filter_factory=factory, make_plots=False)
+    return run_scenario(scenario, out, RunOptions(make_plots=False), filter_factory=factory)
 
 
 @pytest.mark.parametrize("name", ["paper-s1", "paper-s2"])
@@ -86,7 +89,9 @@ def test_total_outage_of_one_vehicle_loiter_lost_rejoin(tmp_path: Path) -> None:
         ImpairmentConfig(), seed=scenario.info.seed, outages=[Outage(3, start_s, end_s)]
     )
     out = tmp_path / "run"
-    m = run_scenario(scenario, out, duration_s=90.0, filter_factory=factory, make_plots=False)
+    m = run_scenario(
+        scenario, out, RunOptions(duration_s=90.0, make_plots=False), filter_factory=factory
+    )
     assert m["vehicles_lost"] == [3]
     events = _events(out)
     lost = [e for e in events if e["event"] == "link_lost"]
@@ -153,7 +158,9 @@ def test_tlog_record_framing_is_whole(tmp_path: Path) -> None:
     scenario = load_scenario("paper-s1")
     factory = make_filter_factory(LOSSY, seed=1)
     out = tmp_path / "run"
-    run_scenario(scenario, out, duration_s=5.0, filter_factory=factory, make_plots=False)
+    run_scenario(
+        scenario, out, RunOptions(duration_s=5.0, make_plots=False), filter_factory=factory
+    )
     data = (out / "vehicle-2.tlog").read_bytes()
     pos = 0
     records = 0

@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from mavform.outputs.files import read_timeseries
+from mavform.running.options import RunOptions
 from mavform.running.runner import RunError, run_scenario
 from mavform.scenario.loader import load_scenario
 
@@ -32,7 +33,9 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[int, tuple[Path, dict
     out: dict[int, tuple[Path, dict]] = {}
     for k in (1, 0):
         run_dir = tmp_path_factory.mktemp(f"k{k}") / "run"
-        metrics = run_scenario(scenario, run_dir, make_plots=False, vehicles_per_process=k)
+        metrics = run_scenario(
+            scenario, run_dir, RunOptions(make_plots=False, vehicles_per_process=k)
+        )
         out[k] = (run_dir, metrics)
     return out
 
@@ -42,8 +45,8 @@ def test_hosted_run_meets_the_invariants(runs: dict[int, tuple[Path, dict]]) -> 
     assert m["duration_s"] == pytest.approx(200.0)
     assert m["min_separation_m"]["uav_uav"] >= D_MIN_M
     assert m["min_separation_m"]["uav_obstacle"] >= D_MIN_M
-    for f in m["followers"].values():
-        assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < 2.0
+    for f in m["followers"].values():  # measured: 0.055 m and 0.009 m (as test_run.py)
+        assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < 0.2
     assert any(a["against"].startswith("traffic-") for a in m["avoidance"]), m["avoidance"]
     assert m["vehicles_lost"] == []
     rows = read_timeseries(out / "timeseries.csv")
@@ -84,8 +87,7 @@ def test_respawn_lost_is_refused_with_hosted_vehicles(tmp_path: Path) -> None:
         run_scenario(
             load_scenario("paper-s1"),
             tmp_path / "r",
-            respawn_lost=True,
-            vehicles_per_process=0,
+            RunOptions(respawn_lost=True, vehicles_per_process=0),
         )
     assert not (tmp_path / "r").exists()
     argv = ["run", "paper-s1", "--no-bus", "--out", str(tmp_path / "c")]

@@ -10,13 +10,9 @@ from hypothesis import strategies as st
 from mavlayer.codec import MavlinkCodec
 from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
 from sim_vehicle.endpoint import telemetry
-from sim_vehicle.endpoint.host import (
-    LinearisedGeodetic,
-    VehicleHost,
-    VehicleIdentity,
-    params_for_config,
-    wgs84_geodetic,
-)
+from sim_vehicle.endpoint.host import VehicleHost
+from sim_vehicle.endpoint.param_protocol import params_for_config
+from sim_vehicle.endpoint.vehicle_endpoint import VehicleIdentity
 
 ADDR = ("127.0.0.1", 40000)
 CONFIG = VehicleConfig()
@@ -63,7 +59,7 @@ def test_hostile_messages_never_crash_and_vehicle_keeps_flying(ops, junk) -> Non
     assert math.isfinite(float(f.north_m[0])) and math.isfinite(float(f.airspeed_mps[0]))
     airspeed_mps = float(f.airspeed_mps[0])
     assert airspeed_mps >= 1.0 and airspeed_mps <= 30.0
-    assert host.links[0].outbox, "it still talks"
+    assert host.endpoints[0].outbox, "it still talks"
 
 
 def test_many_vehicles_each_answer_for_their_own_sysid() -> None:
@@ -75,7 +71,7 @@ def test_many_vehicles_each_answer_for_their_own_sysid() -> None:
         host.handle_datagram(gcs.encode(cmd), ADDR, vehicle=i)
         wrong = gcs.mav.command_long_encode(99, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
         host.handle_datagram(gcs.encode(wrong), ADDR, vehicle=i)
-    for i, link in enumerate(host.links):
+    for i, link in enumerate(host.endpoints):
         acks = [
             x for f, _ in link.take_outbox() for x in rx.decode(f) if x.get_type() == "COMMAND_ACK"
         ]
@@ -88,7 +84,7 @@ def test_many_vehicles_each_answer_for_their_own_sysid() -> None:
 def test_lockstep_request_far_ahead_is_refused_and_counted() -> None:
     host = _host()
     gcs = MavlinkCodec(255, 190)
-    link = host.links[0]
+    link = host.endpoints[0]
     hours_ms = 3 * 3600 * 1000
     host.handle_datagram(gcs.encode(gcs.mav.system_time_encode(0, hours_ms)), ADDR)
     assert host.pending_lockstep_ms() is None
@@ -104,7 +100,7 @@ def test_lockstep_step_answers_with_one_datagram_ending_in_done() -> None:
     host = _host()
     gcs = MavlinkCodec(255, 190)
     rx = MavlinkCodec(255, 190)
-    link = host.links[0]
+    link = host.endpoints[0]
     host.emit_initial()
     link.take_outbox()
     other = ("127.0.0.1", 40001)
@@ -129,7 +125,7 @@ def test_lockstep_step_answers_with_one_datagram_ending_in_done() -> None:
 
 def test_take_datagrams_keeps_order_and_size_bound() -> None:
     host = _host()
-    link = host.links[0]
+    link = host.endpoints[0]
     rx = MavlinkCodec(255, 190)
     for k in range(40):
         link.send(telemetry.statustext(6, f"message {k:02d} " + "x" * 30), ADDR)
@@ -140,25 +136,8 @@ def test_take_datagrams_keeps_order_and_size_bound() -> None:
     assert not link.outbox
 
 
-def test_linearised_geodetic_stays_within_a_centimetre_of_exact() -> None:
-    exact = wgs84_geodetic(47.397742, 8.545594, 488.0)
-    fast = LinearisedGeodetic(exact)
-    worst = [0.0, 0.0, 0.0]
-    for k in range(600):
-        t = k * 0.5
-        north, east = 3000.0 * math.sin(t / 60.0) + 12.0 * t, 2000.0 * math.cos(t / 45.0)
-        down = -20.0 - 5.0 * math.sin(t)
-        a, b = exact(north, east, down), fast(north, east, down)
-        worst = [max(w, abs(x - y)) for w, x, y in zip(worst, a, b, strict=True)]
-    assert worst[0] * 1e7 < 0.5 and worst[1] * 1e7 < 0.5  # below GLOBAL_POSITION_INT's 1e-7 deg
-    assert worst[2] < 0.005
-    assert fast.relinearisations < 600, "the cache is used"
-    nan = fast(math.nan, 0.0, 0.0)
-    assert not math.isfinite(nan[0])
-
-
 def _messages(host: VehicleHost, rx: MavlinkCodec) -> list:  # type: ignore[type-arg]
-    return [m for f, _ in host.links[0].take_outbox() for m in rx.decode(f)]
+    return [m for f, _ in host.endpoints[0].take_outbox() for m in rx.decode(f)]
 
 
 def _named(msgs: list, name: str) -> list[float]:  # type: ignore[type-arg]
@@ -167,7 +146,7 @@ def _named(msgs: list, name: str) -> list[float]:  # type: ignore[type-arg]
 
 def test_mrac_status_streams_at_2_hz_and_shows_adaptation_after_a_fault() -> None:
     host = _host()
-    link = host.links[0]
+    link = host.endpoints[0]
     link.add_peer(ADDR)
     rx = MavlinkCodec(255, 190)
     host.step_to_ms(2000)
@@ -196,7 +175,7 @@ def test_departure_is_announced_once_and_clears_control_health_bits() -> None:
     config = VehicleConfig(departure_rate_rps=0.05)
     fleet = Fleet(config, [InitialState()])
     host = VehicleHost(fleet, [VehicleIdentity(10, 47.0, 8.0, 400.0)])
-    link = host.links[0]
+    link = host.endpoints[0]
     link.add_peer(ADDR)
     rx = MavlinkCodec(255, 190)
     host.schedule_fault(0, 0, 10.0, 0.1)  # elevator stuck: the rates leave the small envelope

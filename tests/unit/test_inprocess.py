@@ -22,16 +22,33 @@ def min_separation(metrics: dict) -> float:
     return min(seps)
 
 
+FINAL_ERROR_M = {
+    "paper-s1": 0.15,
+    "paper-s2": 0.1,
+    "threat-obstacle": 2.0,
+    "threat-fault": 1.2,
+    "threat-head-on": 1.6,
+    "threat-leader": 1.2,
+    "threat-crossing": 2.0,
+}
+"""Bound on a (non-faulty) follower's final |(e_f, e_l)|, at the end of the run: about 3x
+the largest measured (in-process, deterministic, the default protected law), capped at
+the issue's 2 m: paper-s1 0.060 m (paper law 0.046 m), paper-s2 0.031 m, threat-obstacle
+1.27 m (follower 2, after its manoeuvre; paper law 0.78 m), threat-fault 0.19 m,
+threat-head-on 0.55 m, threat-leader 0.40 m, threat-crossing 1.24 m."""
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper-s1", "paper-s2"])
 def test_paper_scenarios_keep_separation_and_formation(name: str) -> None:
     m = run_inprocess(load_scenario(name)).metrics
     assert min_separation(m) >= D_MIN_M
     for sysid, f in m["followers"].items():
-        assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < 2.0, sysid
+        assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < FINAL_ERROR_M[name], sysid
     for fault in m["faults"]:  # paper-s2: the MRAC accommodates the stuck aileron
-        assert fault["recovered_at_s"] is not None
-        assert fault["max_deviation_m"] < 20.0
+        # measured: 1.105 m at most, never beyond the 2 m recovery threshold (the paper: ~1.2 m)
+        assert fault["recovered_at_s"] == pytest.approx(fault["at_s"])
+        assert 0.5 < fault["max_deviation_m"] < 2.0
 
 
 THREATS = [
@@ -55,7 +72,8 @@ def test_threat_scenarios_need_the_avoidance(name: str, encounter_end_s: float) 
     for sysid, f in with_["followers"].items():
         faulty = any(x["sysid"] == int(sysid) for x in with_["faults"])
         if not faulty:
-            assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < 2.0, sysid
+            final = math.hypot(f["final_e_f_m"], f["final_e_l_m"])
+            assert final < FINAL_ERROR_M[name], sysid
     for fault in with_["faults"]:  # a stuck rudder is not accommodated: named as such
         assert fault["recovered_at_s"] is None
 
@@ -97,7 +115,7 @@ def test_reruns_are_identical(law: str) -> None:
 
 
 def test_unicycle_paper_s1_matches_the_study() -> None:
-    # EQUATIONS.md: at 10 m/s the paper's obstacle passes at ~58 m without avoidance.
+    # docs/equations.md: at 10 m/s the paper's obstacle passes at ~58 m without avoidance.
     s = shortened(load_scenario("paper-s1"), 100.0).with_law("paper")  # it passes at 68-80 s
     off = run_inprocess(s, vehicles="unicycle", avoidance=False).metrics
     on = run_inprocess(s, vehicles="unicycle", avoidance=True).metrics

@@ -61,12 +61,19 @@ def test_keys_and_separations() -> None:
         "avoidance",
         "faults",
         "vehicles_lost",
+        "crashed",
     ]
+    assert m["crashed"] == []
     assert m["duration_s"] == 100.0 and m["realtime_factor"] == 50.0
     assert m["min_separation_m"]["uav_uav"] == pytest.approx(50.0)
     # The obstacle sits at (0, 500): closest when the follower passes north = 0.
     assert m["min_separation_m"]["uav_obstacle"] == pytest.approx(500.0)
     assert set(m["followers"]) == {"2"}
+
+
+def test_crashed_vehicles_are_listed_once_sorted() -> None:
+    m = compute_metrics(rows(lambda t: 0.0), SCENARIO, wall_s=1.0, crashed=[3, 2, 3])
+    assert m["crashed"] == [2, 3]
 
 
 def test_fault_recovery_definition() -> None:
@@ -96,7 +103,8 @@ def test_follower_errors_and_episodes() -> None:
     f = m["followers"]["2"]
     assert f["max_abs_e_f_m"] == 8.0 and f["max_abs_e_l_m"] == 4.0  # start transient excluded
     assert f["final_e_f_m"] == 0.4
-    assert f["rms_e_last_50s_m"] < 8.0
+    # last 50 s = the 51 samples t = 50..100 s: 11 at |e| = 8 sqrt(1.25), 40 at 0.4 sqrt(1.25)
+    assert f["rms_e_last_50s_m"] == pytest.approx(math.sqrt((11 * 80.0 + 40 * 0.2) / 51))
     (ep,) = m["avoidance"]
     assert (ep["sysid"], ep["start_s"], ep["end_s"]) == (2, 45.0, 55.0)
     assert ep["closest_m"] == pytest.approx(70.0) and ep["against"] == "uav-1"

@@ -26,7 +26,10 @@ RECORDED = json.loads(DATA.read_text(encoding="utf-8"))
 def test_paper_law_rows_are_unchanged(case: str) -> None:
     name, vehicles = case.split("/")
     now = rows_hash(name, vehicles, "paper")
-    if RECORDED["fingerprint"] == fingerprint():
+    here = fingerprint()
+    # Compared on the keys recorded (the fingerprint gained jsbsim later; these cases
+    # fly the paper's linear airframe, which jsbsim's version cannot change).
+    if all(here.get(k) == v for k, v in RECORDED["fingerprint"].items()):
         assert now == RECORDED["hashes"][case]
     else:  # another platform: at least deterministic
         assert now == rows_hash(name, vehicles, "paper")
