@@ -32,7 +32,7 @@ from mavform.laws.formation import FormationLaw, max_turn_rate_rps
 from mavform.laws.geometry import formation_distances, formation_errors, wrap_angle_rad
 from mavform.laws.protected import AvoidanceDiagnostics, ProtectedLaw
 from mavform.laws.signals import Obstacle, VehicleState, VelocityCommand
-from mavform.scenario.loader import Scenario
+from mavform.laws.spec import FormationSpec
 from mavlayer.errors import MavformError
 from mavlayer.flight import coordinated_turn_rate_rps_scalar
 
@@ -171,7 +171,7 @@ class _Laws:
 class _Common:
     """Configuration both kernels read (scenario constants, slots)."""
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: FormationSpec) -> None:
         ol = scenario.outer_loop
         self.n = len(scenario.followers)
         self.slot_f = [float(f.slot.forward_m) for f in scenario.followers]
@@ -186,7 +186,7 @@ class _Common:
 class _VectorKernel:
     """The laws as numpy arrays over followers (geometry, eq 8, eq 9-13)."""
 
-    def __init__(self, scenario: Scenario, common: _Common) -> None:
+    def __init__(self, scenario: FormationSpec, common: _Common) -> None:
         self.c = common
         self.law = FormationLaw(scenario.outer_loop, common.n)
         self.avoid = Avoidance(scenario.avoidance, common.n)
@@ -295,7 +295,7 @@ class _ScalarKernel:
     repulsive_force and Avoidance.step) so that both agree to rounding.
     """
 
-    def __init__(self, scenario: Scenario, common: _Common) -> None:
+    def __init__(self, scenario: FormationSpec, common: _Common) -> None:
         self.c = common
         ol, av = scenario.outer_loop, scenario.avoidance
         # FormationLaw validates the configuration (D > 0); its state is unused.
@@ -475,7 +475,7 @@ class FormationController:
     """
 
     def __init__(
-        self, scenario: Scenario, *, avoidance: bool | None = None, kernel: Kernel = "auto"
+        self, scenario: FormationSpec, *, avoidance: bool | None = None, kernel: Kernel = "auto"
     ) -> None:
         if avoidance is not None:
             scenario = scenario.with_avoidance(avoidance)

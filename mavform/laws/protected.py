@@ -33,16 +33,13 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 from mavform.laws.avoidance import impedance_zoh
 from mavform.laws.safety import FilterObstacle, SafetyConfig, SafetyFilter
 from mavform.laws.signals import Obstacle, VehicleState, VelocityCommand
+from mavform.laws.spec import FormationSpec
 from mavform.laws.traffic import MemberVelocity, TrafficInput, TrafficInputConfig
 from mavlayer.flight import coordinated_turn_rate_rps_scalar
-
-if TYPE_CHECKING:
-    from mavform.scenario.loader import Scenario
 
 _TAU = 2.0 * math.pi
 
@@ -92,7 +89,7 @@ class ProtectedStep:
 class ProtectedLaw:
     """The protected law for one scenario's formation (module docstring)."""
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: FormationSpec) -> None:
         av, ol = scenario.avoidance, scenario.outer_loop
         self.config = av
         self.sysids = scenario.sysids
