@@ -25,6 +25,7 @@ from typing import Any
 from mavform import __version__
 from mavform.cli import campaign as campaign_cli
 from mavform.cli import supervision as supervision_cli
+from mavform.laws.avoidance import AVOIDANCE_LAWS
 from mavform.running.options import RunOptions
 from mavlayer.errors import MavformError
 from mavlayer.profile import AUTOPILOT_DIALECTS
@@ -229,6 +230,13 @@ def build_parser() -> argparse.ArgumentParser:
     clock.add_argument("--lockstep", dest="lockstep", action="store_true", default=True)
     clock.add_argument("--realtime", dest="lockstep", action="store_false")
     run.add_argument("--no-avoidance", action="store_true", help="outer loop without eq 9-13")
+    run.add_argument(
+        "--avoidance-law",
+        choices=AVOIDANCE_LAWS,
+        default=None,
+        help="protected (every UAV, look-ahead; the default) or paper (eq 9-13 alone, "
+        "followers only); default: the scenario's [avoidance] law",
+    )
     run.add_argument("--no-ftc", action="store_true", help="fixed-gain inner loop (no MRAC)")
     run.add_argument("--profile", choices=("velocity", "attitude"), default="velocity")
     run.add_argument(
@@ -284,6 +292,7 @@ def run_options(
     return RunOptions(
         lockstep=args.lockstep,
         avoidance=not args.no_avoidance,
+        avoidance_law=args.avoidance_law,
         ftc=not args.no_ftc,
         profile=args.profile,
         force=args.force,
@@ -377,7 +386,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from mavform.running.demo import format_table, run_demo
+    from mavform.running.demo import format_law_table, format_table, run_demo
     from mavform.running.runner import RunError, run_scenario
     from mavform.scenario.loader import Scenario
 
@@ -398,6 +407,8 @@ def _demo(args: argparse.Namespace) -> int:
         sys.stderr.write("mavform: interrupted; every process stopped\n")
         return 130
     print(format_table(result.rows))
+    print("\nThe paper's law alone beside the default (in-process):")
+    print(format_law_table(result.laws))
     print("runs: " + " ".join(str(p) for p in result.run_dirs.values()))
     return 0
 

@@ -57,6 +57,7 @@ from mavform.outputs.files import (
     EventLog,
     TimeseriesWriter,
     TlogWriter,
+    timeseries_columns,
 )
 from mavform.running.fleet_clock import FleetClock
 from mavform.running.gcs_router import GcsRouter, ModeCommand
@@ -197,7 +198,12 @@ class Manager:
         home = Home(scenario.home.lat_deg, scenario.home.lon_deg, scenario.home.alt_m)
         frame = ScenarioFrame(home)
         self.events = EventLog(out_dir / "events.jsonl")
-        self.timeseries = TimeseriesWriter(out_dir / "timeseries.csv")
+        # The protected law's look-ahead columns follow the contract's (the paper's law
+        # and a user's law write the contract's columns alone).
+        law = scenario.avoidance.law if scenario.law.is_paper else "paper"
+        self.timeseries = TimeseriesWriter(
+            out_dir / "timeseries.csv", columns=timeseries_columns(law)
+        )
         epoch = LOCKSTEP_EPOCH_UNIX_S if cfg.lockstep else clock.unix_s()
         self.tlogs: dict[int, TlogWriter] = {}
         self.sessions: dict[int, VehicleSession] = {}

@@ -22,6 +22,10 @@ class RunOptions:
     """Clock master of the lockstep protocol (False: ``--realtime``, the wall clock)."""
     avoidance: bool = True
     """Semi-rigid avoidance on (eq 9-13; ``--no-avoidance``: off)."""
+    avoidance_law: Literal["paper", "protected"] | None = None
+    """Which avoidance the built-in law flies (``--avoidance-law``): ``paper`` (eq 9-13
+    alone, followers only) or ``protected`` (every UAV, under the look-ahead); None: the
+    scenario's ``[avoidance] law`` (protected unless the file says otherwise)."""
     ftc: bool = True
     """Vehicles run the MRAC (``--no-ftc``: the fixed-gain baseline)."""
     profile: Literal["velocity", "attitude"] = "velocity"

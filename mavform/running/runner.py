@@ -379,6 +379,8 @@ def run_scenario(
             raise RunError(f"--attach: no endpoint for vehicles {sorted(missing)}")
     key = load_signing_key(opt.signing_key_file)
     scenario = scenario.with_avoidance(opt.avoidance).with_mrac(opt.ftc)
+    if opt.avoidance_law is not None:
+        scenario = scenario.with_law(opt.avoidance_law)
     if opt.airframe is not None:
         scenario = scenario.with_airframe(opt.airframe)
     check_airframes(scenario)
@@ -532,6 +534,8 @@ def _run_with_sitl(
     prepare_out_dir(out_dir, opt.force)
     handle = handle if handle is not None else RunHandle()
     scenario = scenario.with_avoidance(opt.avoidance)
+    if opt.avoidance_law is not None:
+        scenario = scenario.with_law(opt.avoidance_law)
     start_wall = clock.monotonic_s()
     instances: dict[int, SitlInstance] = {}
     try:

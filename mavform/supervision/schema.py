@@ -311,6 +311,36 @@ class FollowerFormation:
 
 
 @dataclass(frozen=True)
+class VehicleLookahead:
+    """What the protected law's look-ahead decides for one UAV (leader included)."""
+
+    sysid: int
+    """The UAV's system id."""
+    avoiding: bool
+    """True while it avoids (the core's force, a held encounter or the filter acts)."""
+    against: str | None
+    """Ident of the obstacle avoided (``uav-<sysid>``, ``traffic-<icao>``), or None."""
+    cpa_m: float | None
+    """Predicted closest approach within the horizon at its current velocity, metres
+    (None: nothing within the horizon)."""
+    t_cpa_s: float | None
+    """Time to that closest approach, seconds."""
+    filter_active: bool
+    """True while the look-ahead filter changes the command."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON object (one entry of a formation payload's ``lookahead``)."""
+        return {
+            "sysid": self.sysid,
+            "avoiding": self.avoiding,
+            "against": self.against,
+            "cpa_m": self.cpa_m,
+            "t_cpa_s": self.t_cpa_s,
+            "filter_active": self.filter_active,
+        }
+
+
+@dataclass(frozen=True)
 class FormationMsg:
     """All followers at one tick (key ``formation``)."""
 
@@ -322,16 +352,22 @@ class FormationMsg:
     """Every follower's state."""
     hold: bool = False
     """True while an operator hold has every vehicle loitering."""
+    lookahead: tuple[VehicleLookahead, ...] = ()
+    """Protected law: every UAV's look-ahead (key ``lookahead``; absent under the paper's
+    law, whose payload is unchanged)."""
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object sent on the bus."""
-        return {
+        out: dict[str, Any] = {
             "schema": SCHEMA_FORMATION,
             "t_s": self.t_s,
             "leader": self.leader,
             "hold": self.hold,
             "followers": [f.to_dict() for f in self.followers],
         }
+        if self.lookahead:
+            out["lookahead"] = [v.to_dict() for v in self.lookahead]
+        return out
 
 
 @dataclass(frozen=True)

@@ -52,6 +52,7 @@ from mavform.supervision.schema import (
     FormationMsg,
     LinkHealth,
     MracStatus,
+    VehicleLookahead,
     VehicleStateMsg,
 )
 from mavlayer.clock import SYSTEM_CLOCK, HostClock
@@ -358,7 +359,19 @@ class Supervisor:
                 )
             )
             errors[sid] = (d.e_f_m, d.e_l_m)
-        bus.publish_formation(FormationMsg(t_s, leader, tuple(followers), self.held).to_dict())
+        lookahead = tuple(
+            VehicleLookahead(
+                sysid=sid,
+                avoiding=av.active,
+                against=av.against,
+                cpa_m=av.cpa_m if math.isfinite(av.cpa_m) else None,
+                t_cpa_s=av.t_cpa_s if math.isfinite(av.t_cpa_s) else None,
+                filter_active=av.filter_active,
+            )
+            for sid, av in sorted(output.avoidance.items())
+        )
+        msg = FormationMsg(t_s, leader, tuple(followers), self.held, lookahead)
+        bus.publish_formation(msg.to_dict())
         with self._lock:
             self.live.update(t_s, positions, errors)
 
