@@ -8,7 +8,9 @@ ADS-B traffic it relays; it turns the outer loop's (v, omega) (eq 9's v_i,
 omega_i) and the manager's commands into datagrams handed to ``send`` (its
 transport's send). Each :meth:`VehicleSession.update` sends the GCS heartbeat,
 declares the link lost after ``link_timeout_s`` of simulation time without
-HEARTBEAT (and regained when one returns), streams setpoints and drives the
+any frame from the vehicle's autopilot (telemetry that still arrives, late and
+thinned by a lossy link, keeps it up; regained when a HEARTBEAT returns),
+streams setpoints and drives the
 bring-up (:mod:`mavform.link.bring_up`). docs/mavlink-profile.md.
 
 Every outgoing datagram passes through ``tx_filter`` and every incoming one
@@ -89,7 +91,9 @@ class SessionConfig:
     heartbeat_period_s: float = 1.0
     """GCS heartbeat period, seconds."""
     link_timeout_s: float = 3.0
-    """No HEARTBEAT for this long (simulation time): the link is lost."""
+    """No frame from the autopilot for this long (simulation time): the link is lost.
+    Any frame counts, not only HEARTBEAT (1 Hz): under 40 % loss three heartbeats in a
+    row go missing every few tens of seconds while the telemetry streams still arrive."""
     command_retry_s: float = 0.5
     """Wait this long for a COMMAND_ACK before resending."""
     command_attempts: int = 6
@@ -189,6 +193,8 @@ class VehicleSession:
         self.mode: VehicleMode | None = None
         """The mode of the last HEARTBEAT, in the dialect's names (None: unknown)."""
         self.last_heartbeat_s: float | None = None
+        self.last_rx_s: float | None = None
+        """When the last frame of the vehicle's autopilot arrived (simulation time)."""
         self._last_heartbeat_tx_s: float | None = None
         self._last_setpoint_s: float | None = None
         self._streams_requested = False
@@ -331,8 +337,10 @@ class VehicleSession:
             return
         if self._frame_sink is not None:
             self._frame_sink(now_s, bytes(frame))
+        if src_component == AUTOPILOT_COMPID:
+            self.last_rx_s = now_s
         if not self.ever_connected and src_component == AUTOPILOT_COMPID:
-            # First contact on any frame of the autopilot; loss is judged on HEARTBEAT.
+            # First contact on any frame of the autopilot.
             self.last_heartbeat_s = now_s
             self._connect()
         if values is not None:
@@ -500,11 +508,8 @@ class VehicleSession:
         ):
             self.send_heartbeat()
             self._last_heartbeat_tx_s = now_s
-        if (
-            self.link_ok
-            and self.last_heartbeat_s is not None
-            and now_s - self.last_heartbeat_s > cfg.link_timeout_s
-        ):
+        heard_s = self.last_rx_s if self.last_rx_s is not None else self.last_heartbeat_s
+        if self.link_ok and heard_s is not None and now_s - heard_s > cfg.link_timeout_s:
             self.link_ok = False
             self.counters.losses += 1
             self.bring_up.lost()

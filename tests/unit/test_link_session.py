@@ -205,23 +205,23 @@ def test_refused_command_is_counted_and_started_again() -> None:
     assert commands(wire.take()) == [ARM]
 
 
-def test_link_lost_after_3_s_without_heartbeat_and_regained() -> None:
+def test_link_lost_after_3_s_without_any_frame_and_regained() -> None:
     session, wire, events = make_session()
     vehicle = Vehicle()
     fly_up(session, wire, vehicle)
     assert session.flying
     t = 0.1
-    while t <= 3.0 + 1e-9:  # last heartbeat at t = 0: still up at 3.0 s
+    while t <= 3.05 + 1e-9:  # last frame (the OFFBOARD ack) at t = 0.07: up at 3.05 s
         session.update(round(t, 3))
         session.flush()
         t += 0.05
     assert session.link_ok and session.counters.losses == 0
     wire.take()
-    session.update(3.05)
+    session.update(3.1)
     session.flush()
     assert [m.get_type() for m in wire.take()] == []  # lost: no setpoints, no commands
     assert not session.link_ok and not session.flying and session.phase is Phase.WAITING
-    assert events[-1] == {"time_s": 3.05, "sysid": SYSID, "event": "link_lost"}
+    assert events[-1] == {"time_s": 3.1, "sysid": SYSID, "event": "link_lost"}
 
     session.receive_datagram(vehicle.heartbeat(True, FlightMode.LOITER), 5.0)
     assert session.link_ok and session.counters.regains == 1
@@ -231,6 +231,30 @@ def test_link_lost_after_3_s_without_heartbeat_and_regained() -> None:
     sent = commands(wire.take())
     assert sent.count(INTERVAL) == 6  # streams asked for again
     assert sent[-1] == SET_MODE  # armed already: straight back to OFFBOARD
+
+
+def test_thinned_telemetry_without_heartbeats_keeps_the_link() -> None:
+    # A lossy link (issue 9: 40 % loss) drops three 1 Hz heartbeats in a row every few
+    # tens of seconds while the telemetry still arrives: that vehicle is not lost.
+    session, wire, events = make_session()
+    vehicle = Vehicle()
+    fly_up(session, wire, vehicle)
+    for k in range(1, 200):  # 10 s, no heartbeat, one other frame every 0.5 s
+        t = round(0.05 * k, 3)
+        if k % 10 == 0:
+            session.receive_datagram(vehicle.ack(SET_MODE), t)
+        session.update(t)
+        session.flush()
+    assert session.link_ok and session.counters.losses == 0
+    assert not any(e["event"] == "link_lost" for e in events)
+    for k in range(200, 262):  # then nothing at all: lost 3 s after the last frame (9.5 s)
+        session.update(round(0.05 * k, 3))
+        session.flush()
+    assert not session.link_ok and events[-1] == {
+        "time_s": 12.55,
+        "sysid": SYSID,
+        "event": "link_lost",
+    }
 
 
 def test_velocity_setpoints_at_the_setpoint_rate_batched_with_system_time_last() -> None:
