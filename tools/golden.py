@@ -14,9 +14,16 @@ AVX-512 differs from libm's in the last bit), so hashes are only comparable
 on the platform that recorded them; on another the test checks that two runs
 agree instead, and says so.
 
+Entries named ``NAME@paper`` are scenario NAME flown with ``--avoidance-law
+paper`` (the paper's eq 9-13 alone): they hold the bytes the scenarios gave
+before the protected law became the default, so the paper's law is shown to
+fly the old code path bit for bit. Compared without such an entry (before it
+was first recorded), ``--avoidance-law paper`` is checked against NAME's.
+
 Usage:
     python tools/golden.py            # run, compare with the recorded hashes, print a table
     python tools/golden.py --record   # run and record (a deliberate change: say why)
+    python tools/golden.py --avoidance-law paper [--record]   # the NAME@paper entries
 """
 
 from __future__ import annotations
@@ -94,19 +101,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--record", action="store_true", help=f"write {GOLDEN_PATH.name}")
     parser.add_argument("--scenario", action="append", help="only these bundled scenarios")
+    parser.add_argument(
+        "--avoidance-law",
+        choices=("paper", "protected"),
+        default=None,
+        help="fly this avoidance law (entries NAME@LAW; default: the scenario's)",
+    )
     args = parser.parse_args(argv)
-    names = args.scenario or list_bundled()
     golden = load_golden() if GOLDEN_PATH.exists() else {"scenarios": {}}
+    law = args.avoidance_law
+    if args.scenario:
+        names = args.scenario
+    elif law is None:
+        names = list_bundled()
+    else:  # the scenarios recorded before the law switch existed, or already NAME@LAW
+        names = [n for n in list_bundled() if n in golden["scenarios"]]
+    extra = () if law is None else ("--avoidance-law", law)
     got: dict[str, dict[str, str]] = {}
     differ = 0
     with tempfile.TemporaryDirectory(prefix="golden-") as tmp:
         for name in names:
-            got[name] = run_bundled(name, Path(tmp) / name)
-            want = golden["scenarios"].get(name, {})
-            for file, sha in got[name].items():
+            key = name if law is None else f"{name}@{law}"
+            got[key] = run_bundled(name, Path(tmp) / key, extra)
+            want = golden["scenarios"].get(key) or golden["scenarios"].get(name, {})
+            for file, sha in got[key].items():
                 same = want.get(file) == sha
                 differ += not same
-                print(f"{name:18s} {file:18s} {sha[:16]}  {'same' if same else 'DIFFERS'}")
+                print(f"{key:24s} {file:18s} {sha[:16]}  {'same' if same else 'DIFFERS'}")
     if args.record:
         recorded = {"fingerprint": fingerprint(), "scenarios": {**golden["scenarios"], **got}}
         GOLDEN_PATH.parent.mkdir(parents=True, exist_ok=True)

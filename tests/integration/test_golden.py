@@ -6,6 +6,8 @@ change of behaviour. A refactoring that moves a single bit of a time series,
 a tlog or an event log fails here. On a platform other than the recording one
 (another numpy, another CPU's SIMD kernels) the bytes are not comparable, and
 the test checks instead that two runs of each scenario agree byte for byte.
+Entries ``NAME@paper`` fly NAME with ``--avoidance-law paper``: they keep the bytes
+every scenario gave before the protected law became the default.
 """
 
 from __future__ import annotations
@@ -22,10 +24,17 @@ GOLDEN = load_golden()
 SAME_PLATFORM = GOLDEN["fingerprint"] == fingerprint()
 
 
+PAPER_LAW = sorted(k for k in GOLDEN["scenarios"] if k.endswith("@paper"))
+"""``NAME@paper``: NAME under ``--avoidance-law paper``, the bytes recorded before the
+protected law became the default (the paper's law flies the old code path)."""
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", list_bundled())
+@pytest.mark.parametrize("name", list_bundled() + PAPER_LAW)
 def test_bundled_scenario_gives_its_recorded_bytes(name: str, tmp_path: Path) -> None:
-    got = run_bundled(name, tmp_path / "a")
+    scenario, _, law = name.partition("@")
+    extra = ("--avoidance-law", law) if law else ()
+    got = run_bundled(scenario, tmp_path / "a", extra)
     assert set(got) >= {"timeseries.csv", "events.jsonl", "vehicle-1.tlog"}
     if SAME_PLATFORM:
         assert got == GOLDEN["scenarios"][name]
@@ -35,4 +44,4 @@ def test_bundled_scenario_gives_its_recorded_bytes(name: str, tmp_path: Path) ->
             "checking rerun identity instead",
             stacklevel=1,
         )
-        assert run_bundled(name, tmp_path / "b") == got
+        assert run_bundled(scenario, tmp_path / "b", extra) == got
