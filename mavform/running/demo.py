@@ -11,6 +11,12 @@ in-process variants (no MAVLink, about a second each) isolate it:
   manoeuvre to the paper's t = 50 s;
 - paper-s2 with the fixed-gain baseline (``--no-ftc``): what the stuck
   aileron does without the MRAC.
+
+The runs fly the default avoidance law (``protected``). A second table sets
+the paper's law alone (``--avoidance-law paper``) beside it on paper-s1, at
+the text's 10 m/s and at the 20 m/s the paper's figures fit (in-process):
+Follower-1's errors, peak bank and bank reversals in its encounter, when its
+avoidance starts and how close the obstacle comes.
 """
 
 from __future__ import annotations
@@ -66,6 +72,89 @@ class Evidence:
     """paper-s2 with the fixed-gain baseline: when it regained its slot (None: never)."""
 
 
+@dataclass(frozen=True)
+class LawFigures:
+    """paper-s1 under one avoidance law at one speed (in-process): Follower-1's encounter."""
+
+    law: str
+    """``paper`` (eq 9-13 alone) or ``protected`` (the default)."""
+    speed_mps: float
+    """The formation's speed, m/s."""
+    max_abs_e_f_m: float | None
+    """Follower-1's max |e_f| from the start of its avoidance to 20 s after its end, m."""
+    max_abs_e_l_m: float | None
+    """... and max |e_l|, m."""
+    peak_bank_deg: float | None
+    """Follower-1's peak |bank| in the encounter, deg."""
+    bank_reversals: int | None
+    """Reversals of its bank beyond 10 deg in the encounter (one turn away and back: <= 1)."""
+    start_s: float | None
+    """When its avoidance starts, s."""
+    closest_m: float | None
+    """Closest approach of the obstacle to any UAV, m."""
+
+
+def law_figures(s1: Scenario, law: str, speed_mps: float) -> LawFigures:
+    """Fly paper-s1 in-process under ``law`` at ``speed_mps``; Follower-1's figures."""
+    s = dataclasses.replace(
+        s1.with_law(law), leader=dataclasses.replace(s1.leader, speed_mps=speed_mps)
+    )
+    r = run_inprocess(s)
+    cmp = paper_comparison(r.rows, s, sysid=FOLLOWER_1)
+    eps = [e for e in r.metrics["avoidance"] if e["sysid"] == FOLLOWER_1]
+    traffic = [e for e in eps if str(e["against"] or "").startswith("traffic-")]
+    ep = (traffic or eps or [None])[0]
+    return LawFigures(
+        law=law,
+        speed_mps=speed_mps,
+        max_abs_e_f_m=cmp["max_abs_e_f_m"],
+        max_abs_e_l_m=cmp["max_abs_e_l_m"],
+        peak_bank_deg=None if ep is None else ep.get("peak_bank_deg"),
+        bank_reversals=None if ep is None else ep.get("bank_reversals"),
+        start_s=None if cmp["window_s"] is None else cmp["window_s"][0],
+        closest_m=r.metrics["min_separation_m"]["uav_obstacle"],
+    )
+
+
+def law_comparison(s1: Scenario) -> list[LawFigures]:
+    """The paper's law alone beside the default on paper-s1, at 10 m/s and 20 m/s."""
+    return [
+        law_figures(s1, law, speed)
+        for speed in (s1.leader.speed_mps, PAPER_FIGURE_SPEED_MPS)
+        for law in ("paper", "protected")
+    ]
+
+
+def format_law_table(figures: Sequence[LawFigures]) -> str:
+    """The law comparison as a Markdown table, then the causes of the differences."""
+    head = (
+        "| paper-s1, Follower-1 | speed | max \\|e_f\\| | max \\|e_l\\| | peak bank "
+        "| bank reversals | avoidance starts | closest approach |"
+    )
+    lines = [head, "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for f in figures:
+        name = "paper's law alone" if f.law == "paper" else "default (protected)"
+        rev = "n/a" if f.bank_reversals is None else str(f.bank_reversals)
+        lines.append(
+            f"| {name} | {f.speed_mps:.0f} m/s | {_m(f.max_abs_e_f_m)} | {_m(f.max_abs_e_l_m)} "
+            f"| {_m(f.peak_bank_deg, ' deg', 0)} | {rev} | {_m(f.start_s, ' s', 1)} "
+            f"| {_m(f.closest_m)} |"
+        )
+    lines += [
+        "",
+        "Why they differ (docs/outer-loop.md): the paper's law acts only inside d_max = 100 m "
+        "and its lightly damped impedance (zeta about 0.32) with the obstacle flipping sides "
+        "rings at the 60 deg bank limit; the default predicts the closest approach from the "
+        "traffic's velocity and turns once, early, at up to 30 deg, with the side held for "
+        "the encounter. Follower-1's forward error under the paper's law is not eq 13's "
+        "v_v >= 0 (with v_v forced to 0 it is still 19.2 m at 10 m/s, tools/forward_error.py): "
+        "the turn away puts Follower-1 about 34 deg off its leader's heading, where eq 8's "
+        "M^-1 sends the along-track demand partly into the turn rate and the speed it "
+        "commands (15 m/s) is not flown (12.2 m/s), so it falls behind its slot.",
+    ]
+    return "\n".join(lines)
+
+
 def gather_evidence(s1: Scenario, s2: Scenario) -> Evidence:
     """Run the three in-process variants (about 1 s each) and keep their figures."""
     without = run_inprocess(s1.with_avoidance(False)).metrics
@@ -95,8 +184,20 @@ def comparison_rows(
     metrics_s1: dict[str, Any],
     metrics_s2: dict[str, Any],
     evidence: Evidence,
+    laws: Sequence[LawFigures] = (),
 ) -> list[DemoRow]:
-    """Our figures beside the paper's, each with its measured cause."""
+    """Our figures (the default law) beside the paper's, each with its measured cause.
+
+    ``laws`` (:func:`law_comparison`) quotes the paper's law alone where it explains a row.
+    """
+    alone = next((f for f in laws if f.law == "paper" and f.speed_mps == s1.leader.speed_mps), None)
+    alone_e_f = "" if alone is None else f" (the paper's law alone: {_m(alone.max_abs_e_f_m)})"
+    alone_e_l = "" if alone is None else f" (the paper's law alone: {_m(alone.max_abs_e_l_m)})"
+    alone_start = "" if alone is None else f"; the paper's law alone {_m(alone.start_s, ' s')}"
+    fast = next(
+        (f for f in laws if f.law == "paper" and f.speed_mps == PAPER_FIGURE_SPEED_MPS), None
+    )
+    alone_fast = "" if fast is None else f", {_m(fast.closest_m)} with the paper's law alone"
     cmp1 = paper_comparison(rows_s1, s1, sysid=FOLLOWER_1)
     window = cmp1["window_s"]
     start = None if window is None else window[0]
@@ -113,20 +214,25 @@ def comparison_rows(
             "S1 Follower-1 max |e_f| during avoidance",
             _m(cmp1["max_abs_e_f_m"]),
             "~2 m",
-            "eq 13 gives v_v >= 0 only, and the turn away costs progress along the "
-            "leader's track; the paper's force-to-command scaling is unstated (ours 1.5)",
+            "the default law turns once, early and at <= 30 deg bank, so Follower-1 stays "
+            f"near its slot{alone_e_f}; the paper's law falls behind not because of eq 13's "
+            "v_v >= 0 (forced to 0: still 19.2 m, tools/forward_error.py) but because at "
+            "its turn's 34 deg heading error eq 8's M^-1 sends the along-track demand partly "
+            "into the turn rate and the commanded speed is not flown",
         ),
         DemoRow(
             "S1 Follower-1 max |e_l| during avoidance",
             _m(cmp1["max_abs_e_l_m"]),
             "~25 m",
-            "close to the paper: the lateral error is the avoidance turn itself",
+            f"the lateral error is the avoidance turn itself{alone_e_l}: the default's "
+            "turn is gentler and starts earlier",
         ),
         DemoRow(
             "S1 avoidance starts",
             _m(start, " s", 0),
             "~50 s",
-            f"at the text's 10 m/s the obstacle reaches d_max later; at the "
+            "the default acts on the predicted closest approach (inside d_min + 10 m within "
+            f"30 s), not on d_max{alone_start}; at the "
             f"{PAPER_FIGURE_SPEED_MPS:.0f} m/s the paper's figures fit it starts at "
             f"{_m(evidence.s1_fast_start_s, ' s')} (in-process)",
         ),
@@ -136,8 +242,9 @@ def comparison_rows(
             "avoided",
             f"without avoidance {_m(evidence.s1_closest_without_avoidance_m)} (in-process): "
             "at 10 m/s the paper's obstacle is no threat (at 20 m/s: "
-            f"{_m(evidence.s1_fast_closest_m)} with avoidance); threat-obstacle is the "
-            "scenario where it is",
+            f"{_m(evidence.s1_fast_closest_m)} with the default law{alone_fast}); "
+            "threat-obstacle, threat-head-on, threat-leader and threat-crossing are the "
+            "scenarios where it is",
         ),
         DemoRow(
             "S2 faulty Follower-2 max deviation",
@@ -194,6 +301,8 @@ class DemoResult:
     """The comparison with the paper."""
     run_dirs: dict[str, Path]
     """Run directory of each scenario."""
+    laws: list[LawFigures] = dataclasses.field(default_factory=list)
+    """paper-s1: the paper's law alone beside the default, 10 and 20 m/s (in-process)."""
 
 
 def _fly_default(scenario: Scenario, out_dir: Path) -> dict[str, Any]:
@@ -219,5 +328,6 @@ def run_demo(
     m2 = fly(s2, out2)
     rows_s1 = read_timeseries(out1 / "timeseries.csv")
     evidence = gather_evidence(s1, s2)
-    rows = comparison_rows(s1, rows_s1, m1, m2, evidence)
-    return DemoResult(rows=rows, run_dirs={s1.name: out1, s2.name: out2})
+    laws = law_comparison(s1)
+    rows = comparison_rows(s1, rows_s1, m1, m2, evidence, laws)
+    return DemoResult(rows=rows, run_dirs={s1.name: out1, s2.name: out2}, laws=laws)

@@ -50,3 +50,25 @@ def test_rows_carry_the_run_figures(demo_inputs) -> None:
     text, md = format_table(rows), format_markdown(rows)
     assert "Differences and their causes:" in text
     assert md.count("\n") == len(rows) + 1
+
+
+@pytest.mark.slow
+def test_the_paper_law_alone_beside_the_default() -> None:
+    from mavform.running.demo import format_law_table, law_comparison
+
+    s1 = load_scenario("paper-s1")
+    figures = {(f.law, f.speed_mps): f for f in law_comparison(s1)}
+    assert set(figures) == {(law, v) for law in ("paper", "protected") for v in (10.0, 20.0)}
+    for speed in (10.0, 20.0):
+        paper, default = figures["paper", speed], figures["protected", speed]
+        # measured: paper 4 reversals, 59/61 deg; default 0 reversals, 11/25 deg
+        assert paper.bank_reversals is not None and paper.bank_reversals >= 3
+        assert paper.peak_bank_deg is not None and paper.peak_bank_deg > 50.0
+        assert default.bank_reversals is not None and default.bank_reversals <= 1
+        assert default.peak_bank_deg is not None and default.peak_bank_deg <= 35.0
+        # measured: the default starts 29 s / 28 s earlier and keeps 70.0 m / 59.8 m
+        assert default.start_s is not None and paper.start_s is not None
+        assert default.start_s < paper.start_s - 15.0
+        assert default.closest_m is not None and default.closest_m >= s1.avoidance.d_min_m
+    assert figures["paper", 20.0].closest_m < s1.avoidance.d_min_m  # measured 27.0 m
+    assert format_law_table(list(figures.values())).count("\n| ") == 5
