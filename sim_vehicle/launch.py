@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from mavlayer.errors import MavformError
 from mavlayer.geodesy import Home
 from mavlayer.profile import ACTUATOR_NAMES
 from mavlayer.udp import Address
@@ -194,6 +195,10 @@ def vehicle_argv(launch: VehicleLaunch, command: Sequence[str] | None = None) ->
     return argv
 
 
+class LaunchError(MavformError, ValueError):
+    """A launch description that has no command line."""
+
+
 @dataclass(frozen=True)
 class TrafficTrack:
     """One obstacle flying at constant velocity in the scenario's NED frame (``--obstacle``)."""
@@ -210,6 +215,9 @@ class TrafficTrack:
     """Height below home, metres (constant)."""
     icao_address: int | None = None
     """24-bit ICAO address (None: the traffic source's ICAO_BASE + index)."""
+    reported_from_s: float = 0.0
+    """First time it is reported, s (it flies its line from t = 0 regardless; a scenario
+    obstacle's ``reported_from_s``: traffic first heard late)."""
 
     def position_at(self, t_s: float) -> tuple[float, float]:
         """(north_m, east_m) at time ``t_s``."""
@@ -245,11 +253,14 @@ class TrafficLaunch:
 
 
 def track_arg(track: TrafficTrack) -> str:
-    """``N,E,VN,VE[,DOWN[,ICAO]]``."""
+    """``N,E,VN,VE[,DOWN[,ICAO[,FROM_S]]]`` (FROM_S needs an ICAO address)."""
     text = f"{track.north_m!r},{track.east_m!r},{track.north_mps!r},{track.east_mps!r}"
     if track.icao_address is None:
+        if track.reported_from_s != 0.0:  # FROM_S is the 7th field, after the address
+            raise LaunchError("a track first reported late needs its icao_address")
         return text if track.down_m == 0.0 else f"{text},{track.down_m!r}"
-    return f"{text},{track.down_m!r},{track.icao_address}"
+    text = f"{text},{track.down_m!r},{track.icao_address}"
+    return text if track.reported_from_s == 0.0 else f"{text},{track.reported_from_s!r}"
 
 
 def traffic_argv(launch: TrafficLaunch, command: Sequence[str] | None = None) -> list[str]:

@@ -96,22 +96,30 @@ class HomeLike(Protocol):
 
 
 def parse_track(text: str) -> TrafficTrack:
-    """Parse ``N,E,VN,VE[,DOWN[,ICAO]]`` (metres, m/s; ICAO as hex or decimal)."""
+    """Parse ``N,E,VN,VE[,DOWN[,ICAO[,FROM_S]]]`` (metres, m/s; ICAO as hex or decimal;
+    FROM_S: first report time, s)."""
     parts = text.split(",")
     icao: int | None = None
+    from_s = 0.0
     try:
+        if len(parts) == 7:
+            from_s = float(parts.pop())
         if len(parts) == 6:
             icao = int(parts.pop(), 0)
         values = [float(x) for x in parts]
     except ValueError:
         raise TrafficError(f"bad obstacle {text!r}: expected N,E,VN,VE numbers") from None
     if len(values) not in (4, 5) or not all(math.isfinite(v) for v in values):
-        raise TrafficError(f"bad obstacle {text!r}: expected 4 to 6 finite numbers")
+        raise TrafficError(f"bad obstacle {text!r}: expected 4 to 7 finite numbers")
     if icao is not None and not 0 <= icao <= 0xFFFFFF:
         raise TrafficError(f"bad obstacle {text!r}: ICAO address out of 24 bits")
+    if not (math.isfinite(from_s) and from_s >= 0.0):
+        raise TrafficError(f"bad obstacle {text!r}: first report time must be >= 0")
     values += [0.0] * (5 - len(values))
     north, east, north_mps, east_mps, down = values
-    return TrafficTrack(north, east, north_mps, east_mps, down, icao_address=icao)
+    return TrafficTrack(
+        north, east, north_mps, east_mps, down, icao_address=icao, reported_from_s=from_s
+    )
 
 
 def parse_home(text: str) -> Home:
@@ -228,6 +236,8 @@ class TrafficSource:
                 self._next_heartbeat_ms += 1000
             if due == self._next_report_ms:
                 for i, track in enumerate(self.tracks):
+                    if due * 1e-3 < track.reported_from_s - 1e-9:
+                        continue  # not heard yet (the scenario's reported_from_s)
                     msg = adsb_message(self.codec, self.frame, i, track, due * 1e-3)
                     if msg is None:
                         self.rejected += 1
@@ -336,7 +346,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="LAT,LON,ALT",
     )
     parser.add_argument(
-        "--obstacle", action="append", default=[], help="N,E,VN,VE[,DOWN[,ICAO]] (repeatable)"
+        "--obstacle",
+        action="append",
+        default=[],
+        help="N,E,VN,VE[,DOWN[,ICAO[,FROM_S]]] (repeatable)",
     )
     parser.add_argument(
         "--rate-hz", type=float, default=DEFAULT_TRAFFIC_RATE_HZ, help="ADSB_VEHICLE rate"

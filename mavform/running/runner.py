@@ -254,7 +254,13 @@ def traffic_argv(
     description = launch.TrafficLaunch(
         tracks=tuple(
             launch.TrafficTrack(
-                ob.north_m, ob.east_m, ob.north_mps, ob.east_mps, 0.0, ob.icao_address
+                ob.north_m,
+                ob.east_m,
+                ob.north_mps,
+                ob.east_mps,
+                0.0,
+                ob.icao_address,
+                ob.reported_from_s,
             )
             for ob in scenario.obstacles
         ),

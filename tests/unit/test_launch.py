@@ -128,6 +128,7 @@ TRAFFIC = TrafficLaunch(
         TrafficTrack(2070.0, 368.0, -20.0, -5.0),
         TrafficTrack(-10.5, 1000.0, 0.0, -15.0, -30.0),
         TrafficTrack(0.0, 0.0, 1.0, 1.0, 0.0, 0xABCDEF),
+        TrafficTrack(5.0, -5.0, 2.0, 0.0, 0.0, 0xA00002, reported_from_s=40.0),
     ),
     home=Home(-33.9, -70.6, 500.0),
     listen=("127.0.0.1", 45000),

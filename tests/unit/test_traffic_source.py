@@ -71,3 +71,20 @@ def test_a_signed_step_request_is_served() -> None:
     t_ms = source.handle(manager.encode(manager.mav.system_time_encode(0, 400)))
     assert t_ms == 400 and source.serve_step(t_ms)
     assert source.time_ms == 400 and source.sent == 3  # reports at 0, 200 and 400 ms
+
+
+def test_a_track_reported_late_is_silent_until_its_first_report_time() -> None:
+    from sim_vehicle.launch import LaunchError, track_arg
+    from sim_vehicle.traffic import parse_track
+
+    late = TrafficTrack(0.0, 0.0, 10.0, 0.0, 0.0, 0xA00001, reported_from_s=40.0)
+    assert parse_track(track_arg(late)) == late
+    with pytest.raises(LaunchError, match="icao_address"):
+        track_arg(TrafficTrack(0.0, 0.0, 1.0, 0.0, reported_from_s=1.0))
+    home = Home(47.397742, 8.545594, 488.0)
+    wire = _Wire()
+    source = TrafficSource([late], home, cast(UdpEndpoint, wire), lockstep=True, wall=_HandClock())
+    source.advance_to_ms(39_800)
+    assert source.sent == 0  # reports due every 200 ms, none before 40 s
+    source.advance_to_ms(40_400)
+    assert source.sent == 3  # 40.0, 40.2, 40.4 s
