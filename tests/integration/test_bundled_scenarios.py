@@ -53,8 +53,12 @@ def _controlled(out: Path) -> set[tuple[str, int]]:
 
 
 def test_every_bundled_scenario_is_covered() -> None:
-    # jsbsim-s1 and jsbsim-s2 (the nonlinear airframe) are checked in test_jsbsim_scenarios.py.
+    # jsbsim-s1 and jsbsim-s2 (the nonlinear airframe) are checked in test_jsbsim_scenarios.py;
+    # threat-head-on, threat-leader and threat-crossing in test_encounter_scenarios.py.
     assert set(list_bundled()) == {
+        "threat-head-on",
+        "threat-leader",
+        "threat-crossing",
         "paper-s1",
         "paper-s2",
         "threat-obstacle",

@@ -56,6 +56,11 @@ def test_paper_s1_whole_meets_invariants(s1_run: tuple[Path, dict]) -> None:
     for f in m["followers"].values():  # measured: 0.055 m and 0.009 m
         assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < 0.2
     assert any(a["against"].startswith("traffic-") for a in m["avoidance"]), m["avoidance"]
+    # Issue 9 (the default, protected law): Follower-1's encounter is one turn away and
+    # one back, at a bank a pilot would fly (the paper's law alone: 4 reversals, 59 deg).
+    (ep,) = [a for a in m["avoidance"] if a["sysid"] == 2 and a["against"].startswith("traffic-")]
+    assert ep["bank_reversals"] <= 1 and ep["peak_bank_deg"] <= 35.0, ep  # measured 0, 11 deg
+    assert ep["closest_m"] >= D_MIN_M
     assert m["vehicles_lost"] == []
     for name in ("trajectory.png", "distances.png", "speed_bank.png", "timeseries.csv"):
         assert (out / name).stat().st_size > 0
