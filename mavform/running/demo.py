@@ -198,6 +198,9 @@ def comparison_rows(
         (f for f in laws if f.law == "paper" and f.speed_mps == PAPER_FIGURE_SPEED_MPS), None
     )
     alone_fast = "" if fast is None else f", {_m(fast.closest_m)} with the paper's law alone"
+    alone_fast_start = (
+        "" if fast is None else f", the paper's law alone at {_m(fast.start_s, ' s')}"
+    )
     cmp1 = paper_comparison(rows_s1, s1, sysid=FOLLOWER_1)
     window = cmp1["window_s"]
     start = None if window is None else window[0]
@@ -233,8 +236,8 @@ def comparison_rows(
             "~50 s",
             "the default acts on the predicted closest approach (inside d_min + 10 m within "
             f"30 s), not on d_max{alone_start}; at the "
-            f"{PAPER_FIGURE_SPEED_MPS:.0f} m/s the paper's figures fit it starts at "
-            f"{_m(evidence.s1_fast_start_s, ' s')} (in-process)",
+            f"{PAPER_FIGURE_SPEED_MPS:.0f} m/s the paper's figures fit the default starts at "
+            f"{_m(evidence.s1_fast_start_s, ' s')}{alone_fast_start} (in-process)",
         ),
         DemoRow(
             "S1 closest approach of the obstacle",
@@ -264,7 +267,7 @@ def comparison_rows(
             _m(metrics_s2["min_separation_m"]["uav_uav"]),
             "F1 manoeuvres",
             "a deviation of a few metres never brings Follower-2 within d_max of Follower-1; "
-            "threat-fault (a stuck rudder) is the scenario where it does",
+            "threat-fault (a stuck rudder; under the paper's law) is the scenario where it does",
         ),
     ]
 

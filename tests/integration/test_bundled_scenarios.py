@@ -6,7 +6,11 @@ d_min in any bundled scenario; every follower whose fault (if any) the MRAC
 accommodates ends within 2 m of its slot; a fault it cannot accommodate is
 named as such in the metrics (``recovered_at_s`` null) while the others keep
 formation around it. For the two threat scenarios the other side is shown
-too: with ``--no-avoidance`` the separation does fall below d_min.
+too: with ``--no-avoidance`` the separation does fall below d_min. The runs
+fly the default (protected) avoidance law; threat-fault's departing member
+is checked under the paper's law (see FAULT_DEPARTS). The encounter
+scenarios (threat-head-on, threat-leader, threat-crossing) are in
+test_encounter_scenarios.py.
 
 Every scenario passes the same checks with vehicles in ArduPlane's dialect
 (``--autopilot ardupilot``: GUIDED, forced roll and GUIDED_CHANGE_SPEED) as in
@@ -19,7 +23,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import pytest
 
@@ -28,10 +32,23 @@ from mavform.running.runner import run_scenario
 from mavform.scenario.loader import list_bundled, load_scenario
 
 D_MIN_M = 50.0
-FINAL_ERROR_M = {"paper-s2": 0.06, "threat-obstacle": 2.0, "threat-fault": 0.5}
+FINAL_ERROR_M = {
+    "paper-s1": 0.25,
+    "paper-s2": 0.06,
+    "threat-obstacle": 2.0,
+    "threat-fault": 0.5,
+    "ardupilot-s1": 0.6,
+}
 """Bound on an accommodated follower's final |(e_f, e_l)|: about 3x the largest measured
-(lockstep over MAVLink, deterministic): paper-s2 0.020 m, threat-obstacle 0.76 m
-(follower 2, after its manoeuvre), threat-fault 0.16 m (follower 3)."""
+(lockstep over MAVLink, deterministic, the default protected law, PX4 dialect): paper-s1
+0.076 m, paper-s2 0.028 m, threat-obstacle 1.26 m (follower 2, after its manoeuvre; capped
+at the issue's 2 m), threat-fault 0.12 m, ardupilot-s1 0.17 m."""
+FAULT_DEPARTS = {"threat-fault"}
+"""Scenarios whose fault the MRAC cannot accommodate under the paper's law: Follower-1's
+13 deg stuck rudder makes it depart. Under the default (protected) law end to end it does
+not (measured: 0.98 m of deviation, recovered at once): the protected law's bounded
+turn-rate commands keep the marginal departure from starting (in-process it still
+departs). The departing member is therefore checked under --avoidance-law paper."""
 
 
 def _min_separation_m(metrics: dict[str, Any]) -> float:
@@ -42,8 +59,17 @@ def _min_separation_m(metrics: dict[str, Any]) -> float:
     return min(values)
 
 
-def _run(name: str, out: Path, *, avoidance: bool = True, autopilot: str = "px4") -> dict[str, Any]:
-    options = RunOptions(avoidance=avoidance, make_plots=False, autopilot=autopilot)
+def _run(
+    name: str,
+    out: Path,
+    *,
+    avoidance: bool = True,
+    autopilot: str = "px4",
+    avoidance_law: Literal["paper", "protected"] | None = None,
+) -> dict[str, Any]:
+    options = RunOptions(
+        avoidance=avoidance, make_plots=False, autopilot=autopilot, avoidance_law=avoidance_law
+    )
     return run_scenario(load_scenario(name), out, options)
 
 
@@ -99,16 +125,24 @@ def test_bundled_scenario_keeps_d_min_and_formation(
             continue
         final = math.hypot(f["final_e_f_m"], f["final_e_l_m"])
         assert final < FINAL_ERROR_M[name], (sysid, f)
-    if name == "threat-fault":
-        # The stuck rudder is beyond the MRAC: the metrics must say so.
-        assert unaccommodated, m["faults"]
-    else:
+    if name not in FAULT_DEPARTS:
         assert not unaccommodated, m["faults"]
     assert m["vehicles_lost"] == []
 
 
-@pytest.mark.parametrize("name", ["threat-obstacle", "threat-fault"])
-def test_threat_is_real_without_avoidance(name: str, tmp_path: Path) -> None:
-    m = _run(name, tmp_path / "run", avoidance=False)
+def test_a_departing_member_is_avoided_under_the_papers_law(tmp_path: Path) -> None:
+    # threat-fault as designed: the stuck rudder is beyond the MRAC (the metrics must say
+    # so) and Follower-2 keeps d_min from the departing Follower-1 (FAULT_DEPARTS).
+    m = _run("threat-fault", tmp_path / "run", avoidance_law="paper")
+    unaccommodated = [f for f in m["faults"] if f["recovered_at_s"] is None]
+    assert unaccommodated, m["faults"]
+    assert _min_separation_m(m) >= D_MIN_M, m["min_separation_m"]
+
+
+@pytest.mark.parametrize(("name", "law"), [("threat-obstacle", None), ("threat-fault", "paper")])
+def test_threat_is_real_without_avoidance(
+    name: str, law: Literal["paper", "protected"] | None, tmp_path: Path
+) -> None:
+    m = _run(name, tmp_path / "run", avoidance=False, avoidance_law=law)
     assert _min_separation_m(m) < D_MIN_M, m["min_separation_m"]
     assert m["avoidance"] == []

@@ -31,6 +31,7 @@ DESIGN_KEYS = {
     "avoidance",
     "faults",
     "vehicles_lost",
+    "crashed",
 }
 FOLLOWER_KEYS = {
     "max_abs_e_f_m",
