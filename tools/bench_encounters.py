@@ -41,8 +41,10 @@ import dataclasses
 import itertools
 import json
 import math
+import os
 import platform
 import statistics
+import sys
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -280,11 +282,21 @@ def histogram(records: Sequence[dict[str, Any]], law: str) -> list[tuple[str, in
 
 
 def _jobs(
-    encounters: Sequence[Encounter], laws: Sequence[str], duration_s: float, speed_mps: float
+    encounters: Sequence[Encounter],
+    laws: Sequence[str],
+    duration_s: float,
+    speed_mps: float,
+    paper_turns: Sequence[float] | None = None,
 ) -> Iterator[tuple[Encounter, str, float, float]]:
     for e in encounters:
         for law in laws:
+            if law == "paper" and paper_turns is not None and e.leader_turn_dps not in paper_turns:
+                continue
             yield (e, law, duration_s, speed_mps)
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    return tuple(float(x) for x in text.split(",") if x.strip())
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -297,6 +309,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--cpa-s", type=float, default=70.0, help="time of the closest approach, s")
     p.add_argument("--after-s", type=float, default=70.0, help="flown after the CPA, s")
     p.add_argument("--speed", type=float, default=10.0, help="the formation's speed, m/s")
+    p.add_argument("--misses", default=None, help="miss distances, m (default -50,-25,0,25,50)")
+    p.add_argument("--targets", default=None, help="target sysids (default 1,2,3)")
+    p.add_argument("--turns", default=None, help="leader turn rates, deg/s (default 0,1.5)")
+    p.add_argument(
+        "--paper-turns", default=None, help="fly the paper's law only at these leader turns"
+    )
     p.add_argument("--out", type=Path, default=RESULTS)
     args = p.parse_args(argv)
     laws = [x.strip() for x in args.laws.split(",") if x.strip()]
@@ -304,51 +322,88 @@ def main(argv: Sequence[str] | None = None) -> int:
         encounters, impossible = envelope(
             bearings=range(0, 360, 45),
             ratios=(1.0, 1.5),
-            misses=(0.0, 25.0),
-            turns=(0.0,),
+            misses=_floats(args.misses) if args.misses else (0.0, 25.0),
+            targets=tuple(int(x) for x in _floats(args.targets)) if args.targets else TARGETS,
+            turns=_floats(args.turns) if args.turns else (0.0,),
             report_s=args.report_s,
             cpa_s=args.cpa_s,
             speed_mps=args.speed,
         )
     else:
         encounters, impossible = envelope(
-            report_s=args.report_s, cpa_s=args.cpa_s, speed_mps=args.speed
+            misses=_floats(args.misses) if args.misses else MISSES_M,
+            targets=tuple(int(x) for x in _floats(args.targets)) if args.targets else TARGETS,
+            turns=_floats(args.turns) if args.turns else LEADER_TURNS_DPS,
+            report_s=args.report_s,
+            cpa_s=args.cpa_s,
+            speed_mps=args.speed,
         )
     duration_s = args.cpa_s + args.after_s
     for turn in sorted({e.leader_turn_dps for e in encounters}):
         nominal_tracks(turn, duration_s, args.speed)  # once, before the pool forks
+    load_start = os.getloadavg()[0]
     start = wall_s()
-    jobs = list(_jobs(encounters, laws, duration_s, args.speed))
+    paper_turns = _floats(args.paper_turns) if args.paper_turns else None
+    jobs = list(_jobs(encounters, laws, duration_s, args.speed, paper_turns))
+    # Collision courses first, then wider misses: a sweep stopped early (its JSON is
+    # written every few runs, "complete": false) holds the hardest encounters.
+    jobs.sort(key=lambda j: (abs(j[0].miss_m), j[0].leader_turn_dps))
+    records: list[dict[str, Any]] = []
+
+    def document(complete: bool) -> dict[str, Any]:
+        flown = {(r["encounter"]["miss_m"], r["encounter"]["leader_turn_dps"]) for r in records}
+        return {
+            "benchmark": "bench_encounters",
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+            "machine": platform.machine(),
+            "quick": args.quick,
+            "argv": list(argv) if argv is not None else sys.argv[1:],
+            "complete": complete,
+            "planned_runs": len(jobs),
+            "load_1m": [load_start, os.getloadavg()[0]],
+            "misses_m": sorted({e.miss_m for e in encounters}),
+            "misses_flown_m": sorted({m for m, _ in flown}),
+            "leader_turns_dps": sorted({e.leader_turn_dps for e in encounters}),
+            "paper_turns_dps": None if paper_turns is None else list(paper_turns),
+            "speed_mps": args.speed,
+            "report_s": args.report_s,
+            "cpa_s": args.cpa_s,
+            "after_s": args.after_s,
+            "d_min_m": D_MIN_M,
+            "encounters": len(encounters),
+            "impossible_combinations": impossible,
+            "wall_s": wall_s() - start,
+            "summary": [summarise(records, law) for law in laws],
+            "histogram": {law: histogram(records, law) for law in laws},
+            "records": sorted(records, key=lambda r: (r["label"], r["law"])),
+        }
+
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+
+    def save(complete: bool) -> dict[str, Any]:
+        doc = document(complete)
+        args.out.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+        return doc
+
     if args.workers > 1:
         with ProcessPoolExecutor(max_workers=args.workers) as pool:
-            records = list(pool.map(fly, jobs, chunksize=4))
+            for k, rec in enumerate(pool.map(fly, jobs, chunksize=2), 1):
+                records.append(rec)
+                if k % 10 == 0:
+                    save(False)
     else:
-        records = [fly(j) for j in jobs]
-    elapsed = wall_s() - start
-    summary = [summarise(records, law) for law in laws]
-    doc = {
-        "benchmark": "bench_encounters",
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "machine": platform.machine(),
-        "quick": args.quick,
-        "speed_mps": args.speed,
-        "report_s": args.report_s,
-        "cpa_s": args.cpa_s,
-        "after_s": args.after_s,
-        "d_min_m": D_MIN_M,
-        "encounters": len(encounters),
-        "impossible_combinations": impossible,
-        "wall_s": elapsed,
-        "summary": summary,
-        "histogram": {law: histogram(records, law) for law in laws},
-        "records": records,
-    }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+        for k, job in enumerate(jobs, 1):
+            records.append(fly(job))
+            if k % 10 == 0:
+                save(False)
+    doc = save(True)
+    elapsed = doc["wall_s"]
+    summary = doc["summary"]
     print(
         f"{len(encounters)} encounters ({impossible} combinations cannot meet), "
-        f"{len(records)} runs in {elapsed:.0f} s"
+        f"{len(records)} runs in {elapsed:.0f} s (load {load_start:.1f} -> "
+        f"{os.getloadavg()[0]:.1f})"
     )
     print(f"{'law':<10} {'n':>5} {'min':>7} {'p5':>7} {'p25':>7} {'median':>7} {'< d_min':>8}")
     for s in summary:
