@@ -172,8 +172,37 @@ def encounter_scenario(e: Encounter, duration_s: float, speed_mps: float = 10.0)
 
     It is first reported ``report_s`` before its closest approach to the first
     member whose nominal track it passes within :data:`MEMBER_CONCERN_M` (the
-    target, or one it meets on the way).
+    target, or one it meets on the way), or at t = 0 when that approach comes
+    sooner than ``report_s`` (then the sample is outside the envelope:
+    :func:`first_member_cpa_s`).
     """
+    start_n, start_e, on, oe, first = _placement(e, duration_s, speed_mps)
+    ob = ObstacleConfig(
+        north_m=start_n,
+        east_m=start_e,
+        north_mps=on,
+        east_mps=oe,
+        icao_address=0xE00001,
+        reported_from_s=max(0.0, first - e.report_s),
+    )
+    return dataclasses.replace(
+        base_scenario(e.leader_turn_dps, duration_s, speed_mps), obstacles=(ob,)
+    )
+
+
+def first_member_cpa_s(e: Encounter, duration_s: float, speed_mps: float = 10.0) -> float:
+    """When the obstacle of ``e`` passes closest to the first member it meets, s.
+
+    A sample is inside the stated envelope only if this is at least ``report_s``
+    (it is first reported ``report_s`` before it).
+    """
+    return _placement(e, duration_s, speed_mps)[4]
+
+
+def _placement(
+    e: Encounter, duration_s: float, speed_mps: float
+) -> tuple[float, float, float, float, float]:
+    """(start north, start east, velocity north, velocity east, first member CPA time)."""
     tracks = nominal_tracks(e.leader_turn_dps, duration_s, speed_mps)
     tr = tracks[e.target]
     k = int(np.argmin(np.abs(tr[:, 0] - e.cpa_s)))
@@ -194,17 +223,7 @@ def encounter_scenario(e: Encounter, duration_s: float, speed_mps: float = 10.0)
         j = int(np.argmin(d))
         if d[j] < MEMBER_CONCERN_M:
             first = min(first, float(t[j]))
-    ob = ObstacleConfig(
-        north_m=start_n,
-        east_m=start_e,
-        north_mps=on,
-        east_mps=oe,
-        icao_address=0xE00001,
-        reported_from_s=max(0.0, first - e.report_s),
-    )
-    return dataclasses.replace(
-        base_scenario(e.leader_turn_dps, duration_s, speed_mps), obstacles=(ob,)
-    )
+    return float(start_n), float(start_e), float(on), float(oe), first
 
 
 def fly(args: tuple[Encounter, str, float, float]) -> dict[str, Any]:
@@ -225,10 +244,13 @@ def fly(args: tuple[Encounter, str, float, float]) -> dict[str, Any]:
         for f in m["followers"].values()
         if f["final_e_f_m"] is not None and f["final_e_l_m"] is not None
     ]
+    first = first_member_cpa_s(e, duration_s, speed_mps)
     return {
         "encounter": dataclasses.asdict(e),
         "label": e.label,
         "law": law,
+        "first_member_cpa_s": first,
+        "in_envelope": first >= e.report_s - 1e-9,
         "min_separation_m": min(seps) if seps else None,
         "uav_obstacle_m": m["min_separation_m"]["uav_obstacle"],
         "uav_uav_m": m["min_separation_m"]["uav_uav"],
@@ -299,6 +321,29 @@ def _floats(text: str) -> tuple[float, ...]:
     return tuple(float(x) for x in text.split(",") if x.strip())
 
 
+def annotate(path: Path) -> int:
+    """Mark every record of the JSON at ``path`` in or outside the envelope; resummarise."""
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    duration_s = doc["cpa_s"] + doc["after_s"]
+    for r in doc["records"]:
+        e = Encounter(**r["encounter"])
+        first = first_member_cpa_s(e, duration_s, doc["speed_mps"])
+        r["first_member_cpa_s"] = first
+        r["in_envelope"] = first >= e.report_s - 1e-9
+    laws = [s["law"] for s in doc["summary"]]
+    doc["summary_in_envelope"] = [
+        summarise([r for r in doc["records"] if r["in_envelope"]], law) for law in laws
+    ]
+    path.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    for s in doc["summary_in_envelope"]:
+        if s["n"]:
+            print(
+                f"in the envelope, {s['law']:<10} n {s['n']:>4}  min {s['min_m']:6.1f} m  "
+                f"< d_min {s['below_d_min']}"
+            )
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the sweep, write the JSON, print the table."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -316,7 +361,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--paper-turns", default=None, help="fly the paper's law only at these leader turns"
     )
     p.add_argument("--out", type=Path, default=RESULTS)
+    p.add_argument(
+        "--annotate",
+        action="store_true",
+        help="fly nothing: mark --out's records in or outside the envelope (first report "
+        "at least --report-s before the first member's closest approach) and resummarise",
+    )
     args = p.parse_args(argv)
+    if args.annotate:
+        return annotate(args.out)
     laws = [x.strip() for x in args.laws.split(",") if x.strip()]
     if args.quick:
         encounters, impossible = envelope(
@@ -375,6 +428,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "impossible_combinations": impossible,
             "wall_s": wall_s() - start,
             "summary": [summarise(records, law) for law in laws],
+            "summary_in_envelope": [
+                summarise([r for r in records if r.get("in_envelope")], law) for law in laws
+            ],
             "histogram": {law: histogram(records, law) for law in laws},
             "records": sorted(records, key=lambda r: (r["label"], r["law"])),
         }
