@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -30,8 +30,9 @@ import numpy as np
 from mavform.laws.avoidance import Avoidance
 from mavform.laws.formation import FormationLaw, max_turn_rate_rps
 from mavform.laws.geometry import formation_distances, formation_errors, wrap_angle_rad
+from mavform.laws.protected import AvoidanceDiagnostics, ProtectedLaw
 from mavform.laws.signals import Obstacle, VehicleState, VelocityCommand
-from mavform.scenario.loader import Scenario
+from mavform.laws.spec import FormationSpec
 from mavlayer.errors import MavformError
 from mavlayer.flight import coordinated_turn_rate_rps_scalar
 
@@ -130,6 +131,8 @@ class ControllerOutput:
     """Command per sysid, leader included."""
     diagnostics: dict[int, FollowerDiagnostics]
     """Per follower sysid."""
+    avoidance: dict[int, AvoidanceDiagnostics] = field(default_factory=dict)
+    """Per sysid, leader included: what the protected law's avoidance did (empty: paper law)."""
 
 
 @dataclass(frozen=True)
@@ -168,7 +171,7 @@ class _Laws:
 class _Common:
     """Configuration both kernels read (scenario constants, slots)."""
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: FormationSpec) -> None:
         ol = scenario.outer_loop
         self.n = len(scenario.followers)
         self.slot_f = [float(f.slot.forward_m) for f in scenario.followers]
@@ -183,7 +186,7 @@ class _Common:
 class _VectorKernel:
     """The laws as numpy arrays over followers (geometry, eq 8, eq 9-13)."""
 
-    def __init__(self, scenario: Scenario, common: _Common) -> None:
+    def __init__(self, scenario: FormationSpec, common: _Common) -> None:
         self.c = common
         self.law = FormationLaw(scenario.outer_loop, common.n)
         self.avoid = Avoidance(scenario.avoidance, common.n)
@@ -292,7 +295,7 @@ class _ScalarKernel:
     repulsive_force and Avoidance.step) so that both agree to rounding.
     """
 
-    def __init__(self, scenario: Scenario, common: _Common) -> None:
+    def __init__(self, scenario: FormationSpec, common: _Common) -> None:
         self.c = common
         ol, av = scenario.outer_loop, scenario.avoidance
         # FormationLaw validates the configuration (D > 0); its state is unused.
@@ -472,7 +475,7 @@ class FormationController:
     """
 
     def __init__(
-        self, scenario: Scenario, *, avoidance: bool | None = None, kernel: Kernel = "auto"
+        self, scenario: FormationSpec, *, avoidance: bool | None = None, kernel: Kernel = "auto"
     ) -> None:
         if avoidance is not None:
             scenario = scenario.with_avoidance(avoidance)
@@ -496,12 +499,22 @@ class FormationController:
             if kernel == "scalar"
             else _VectorKernel(scenario, self._c)
         )
+        self.law = scenario.avoidance.law
+        """``paper`` (eq 9-13 alone, the kernels above) or ``protected``."""
+        self._protected = ProtectedLaw(scenario) if self.law == "protected" else None
         lead_cfg = scenario.leader
         self._lead_cmd = VelocityCommand(
             self.leader_sysid, lead_cfg.speed_mps, lead_cfg.turn_rate_rps
         )
         self._last_t: float | None = None
         self._against: list[str | None] = [None] * n
+
+    @property
+    def traffic_counters(self) -> dict[str, int]:
+        """What the protected law's traffic input refused or repaired so far (empty: paper law)."""
+        if self._protected is None:
+            return {}
+        return self._protected.traffic_input.counters.as_dict()
 
     @property
     def nominal_dt_s(self) -> float:
@@ -519,6 +532,8 @@ class FormationController:
     def reset_follower(self, sysid: int) -> None:
         """Zero a follower's integrators (e.g. when its link returns)."""
         self._k.reset(self._follower_index(sysid))
+        if self._protected is not None:
+            self._protected.reset_follower(sysid)
 
     def slot_of(self, sysid: int) -> tuple[float, float]:
         """The follower's current slot ``(forward_m, lateral_m)`` (eq 2's d_f^d, d_l^d)."""
@@ -540,6 +555,8 @@ class FormationController:
             values.append(float(v))
         self._c.slot_f[i], self._c.slot_l[i] = values
         self._k.reset(i)
+        if self._protected is not None:
+            self._protected.set_slot(sysid, values[0], values[1])
 
     def step(
         self,
@@ -553,6 +570,8 @@ class FormationController:
         self._last_t = t_s
         known = self._sysid_set
         now = {sid: dead_reckon(s, t_s) for sid, s in states.items() if sid in known and _usable(s)}
+        if self._protected is not None:
+            return self._step_protected(t_s, dt, now, states, traffic)
         commands = {self.leader_sysid: self._lead_cmd}
         fs = self.follower_sysids
         if not fs:
@@ -598,3 +617,19 @@ class FormationController:
                 r.saturated[i],
             )
         return ControllerOutput(t_s, commands, diagnostics)
+
+    def _step_protected(
+        self,
+        t_s: float,
+        dt: float,
+        now: dict[int, VehicleState],
+        states: Mapping[int, VehicleState],
+        traffic: Sequence[Obstacle],
+    ) -> ControllerOutput:
+        assert self._protected is not None
+        r = self._protected.step(t_s, dt, now, states, traffic)
+        diagnostics = {
+            s: FollowerDiagnostics(s, self._leaders[i], *r.followers[s])
+            for i, s in enumerate(self.follower_sysids)
+        }
+        return ControllerOutput(t_s, r.commands, diagnostics, r.avoidance)
