@@ -38,6 +38,10 @@ seed = 3
 
 [set]
 "scenario.duration_s" = 40.0
+# The paper's law: the sweep checks the MRAC against the fixed gain (the paper's
+# point). Under the default protected law an early 25 deg aileron departs: its
+# speed command falls to the band's 5 m/s floor (docs/outer-loop.md, known limits).
+"avoidance.law" = "paper"
 
 [[axis]]
 key = "fault[0].stuck_deg"
