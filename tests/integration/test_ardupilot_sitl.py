@@ -57,6 +57,10 @@ def _fly(speedup: float, duration_s: float, out: Path) -> dict[str, Any]:
         ardupilot_sitl=sitl_binary(),
         sitl_speedup=speedup,
         sitl_preflight_speedup=10.0,
+        # The paper's law, as measured below: the default protected law's margins are not
+        # scaled to ardupilot-s1's 22 m/s and 2.2x geometry and swing the followers up to
+        # 200 m sideways on ArduPlane (docs/porting.md); this test is about the port.
+        avoidance_law="paper",
     )
     return run_scenario(scenario, out, options)
 
