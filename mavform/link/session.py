@@ -61,7 +61,7 @@ from mavform.link.wire import (
 )
 from mavlayer.codec import FieldDecoder, MavlinkCodec, MAVLinkMessage
 from mavlayer.geodesy import Home
-from mavlayer.profile import GCS_COMPID, GCS_SYSID
+from mavlayer.profile import GCS_COMPID, GCS_SYSID, LOCKSTEP_UNIX_USEC
 
 log = logging.getLogger(__name__)
 
@@ -119,6 +119,15 @@ Handler = Callable[[float, int, tuple[Any, ...]], None]
 
 _REJECTED = (ValueError, OverflowError, AttributeError, TypeError)
 """What a message handler raises for a message it cannot use (counted, not fatal)."""
+
+
+def _lockstep_marker(msg_id: int, values: tuple[Any, ...] | None) -> bool:
+    """SYSTEM_TIME with the lockstep marker (``time_unix_usec`` 0): "done at T"."""
+    return (
+        msg_id == mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME
+        and values is not None
+        and values[0] == LOCKSTEP_UNIX_USEC
+    )
 
 
 class VehicleSession:
@@ -337,7 +346,9 @@ class VehicleSession:
             return
         if self._frame_sink is not None:
             self._frame_sink(now_s, bytes(frame))
-        if src_component == AUTOPILOT_COMPID:
+        if src_component == AUTOPILOT_COMPID and not _lockstep_marker(msg_id, values):
+            # Liveness: any frame of the autopilot but the lockstep "done at T", which is the
+            # simulation's clock, not the link (an outage passes it: docs/reliability.md).
             self.last_rx_s = now_s
         if not self.ever_connected and src_component == AUTOPILOT_COMPID:
             # First contact on any frame of the autopilot.

@@ -24,7 +24,7 @@ import pytest
 from pymavlink import mavutil
 from vehicle_support import MavClient, Message
 
-from mavform.outputs.files import TIMESERIES_COLUMNS, read_timeseries
+from mavform.outputs.files import PROTECTED_COLUMNS, read_timeseries
 from mavlayer.clock import wall_s, wall_sleep_s
 from mavlayer.modes import FlightMode
 
@@ -289,8 +289,9 @@ def test_kill_9_of_mavform_run_leaves_whole_files_and_orphans_exit(
     text = (out / "timeseries.csv").read_text(encoding="ascii")
     assert text.endswith("\n"), "only whole lines on disk"
     lines = text.splitlines()
-    assert lines[0].split(",") == list(TIMESERIES_COLUMNS)
-    assert all(len(line.split(",")) == len(TIMESERIES_COLUMNS) for line in lines[1:])
+    # the default (protected) law's header: the contract's columns, then the look-ahead's
+    assert lines[0].split(",") == list(PROTECTED_COLUMNS)
+    assert all(len(line.split(",")) == len(PROTECTED_COLUMNS) for line in lines[1:])
     last_s = float(lines[-1].split(",")[0])
     assert last_s >= reached_ms / 1000.0 - 1.0 - 0.05, (last_s, reached_ms)
     for tlog in sorted(out.glob("vehicle-*.tlog")):

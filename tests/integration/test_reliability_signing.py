@@ -108,11 +108,12 @@ def test_forged_setpoints_refused_counted_formation_kept(tmp_path: Path) -> None
     finally:
         attacker.close()
     assert sent["unsigned"] > 100 and sent["bad"] > 100 and sent["replay"] > 50
-    # the formation kept its errors and its spacing (measured 0.56 m and 0.64 m at 40 s,
-    # still closing the start offset, as unattacked)
+    # the formation kept its errors and its spacing: at 40 s it is still closing the start
+    # offset, as unattacked (default law, in-process without attack: 1.22 m and 0.67 m;
+    # attacked over MAVLink: 1.27 m for follower 2; under the paper's law 0.56 and 0.64 m)
     assert m["min_separation_m"]["uav_uav"] >= D_MIN_M
     for sysid, f in m["followers"].items():
-        assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < 1.0, (sysid, f)
+        assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < 2.0, (sysid, f)
     assert m["vehicles_lost"] == []
     # the vehicles' own counts, reported by STATUSTEXT and forwarded as events
     events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines() if x]
@@ -131,10 +132,12 @@ def test_forged_setpoints_refused_counted_formation_kept(tmp_path: Path) -> None
         assert 0.7 * per_vehicle["unsigned"] <= unsigned <= per_vehicle["unsigned"], sysid
         assert 0.7 * per_vehicle["bad"] <= bad <= per_vehicle["bad"], sysid
         assert 0.7 * per_vehicle["replay"] <= replay <= per_vehicle["replay"], sysid
-    # the forged 0.5 rad/s turn was never flown (measured: |turn rate| <= 0.0099 rad/s)
+    # the forged 0.5 rad/s turn was never flown: the turn rates are the formation's own
+    # (default law, unattacked in-process: |turn rate| <= 0.127 rad/s after 5 s, the rejoin
+    # of the start offset; the paper's law: 0.0099 rad/s)
     rows = [r.split(",") for r in (out / "timeseries.csv").read_text().splitlines()[1:]]
     late = [r for r in rows if float(r[0]) > 5.0]
-    assert late and all(abs(float(r[TURN])) < 0.03 for r in late)
+    assert late and all(abs(float(r[TURN])) < 0.2 for r in late)
     # the key is in no file of the run (CSV, tlogs, events, logs, metrics, processes.json)
     secret = load_key_file(key_path).reveal()
     for path in out.rglob("*"):

@@ -67,7 +67,8 @@ def test_a_run_and_its_assertions(mavform_run):
     run = mavform_run("paper-s1", duration_s=60.0)
     assert assert_separation_kept(run) > 60.0
     assert assert_in_slot(run, 3, within_m=1.0, from_s=40.0) < 1.0
-    with pytest.raises(AssertionError, match="follower 2 is .* m from its slot at t = 0.00 s"):
+    # the message names the worst tick (the avoidance turn near 56 s under the default law)
+    with pytest.raises(AssertionError, match="follower 2 is .* m from its slot at t = .* s"):
         assert_in_slot(run, 2, within_m=1.0, from_s=0.0)
     t, err = run.errors_m(2)
     assert t[0] == 0.0 and err[0] > 9.0
