@@ -24,7 +24,15 @@ GOLDEN = load_golden()
 SAME_PLATFORM = GOLDEN["fingerprint"] == fingerprint()
 
 
-PAPER_LAW = sorted(k for k in GOLDEN["scenarios"] if k.endswith("@paper"))
+PAPER_LAW_SCENARIOS = ("paper-s1", "paper-s2", "threat-obstacle", "threat-fault")
+"""The scenarios whose ``@paper`` bytes the suite checks: the paper's own and its two threats
+on the paper's airframe (``python tools/golden.py`` checks every ``@paper`` entry; the
+others add about a minute to the suite for the same code path)."""
+PAPER_LAW = sorted(
+    k
+    for k in GOLDEN["scenarios"]
+    if k.endswith("@paper") and k[: -len("@paper")] in PAPER_LAW_SCENARIOS
+)
 """``NAME@paper``: NAME under ``--avoidance-law paper``, the bytes recorded before the
 protected law became the default (the paper's law flies the old code path)."""
 
