@@ -51,8 +51,41 @@ from mavform.laws.controller import (
     dead_reckon,
 )
 from mavform.laws.signals import Obstacle, VehicleState, VelocityCommand
-from mavform.scenario.loader import Scenario
+from mavform.laws.spec import FormationSpec
 from mavlayer.errors import MavformError
+
+
+class LawChoice(Protocol):
+    """What the contract reads of a scenario's ``[law]`` (``mavform.scenario.loader.LawConfig``)."""
+
+    @property
+    def class_path(self) -> str:
+        """``"paper"`` or ``"module:Class"``."""
+        ...
+
+    @property
+    def params(self) -> Sequence[tuple[str, Any]]:
+        """``[law.params]`` in file order."""
+        ...
+
+    @property
+    def is_paper(self) -> bool:
+        """Whether this is the paper's law."""
+        ...
+
+
+class LawScenario(FormationSpec, Protocol):
+    """A formation that names its law: what :func:`make_controller` needs of a scenario (a
+    ``mavform.scenario.loader.Scenario`` is one; the laws never import the scenario layer)."""
+
+    @property
+    def law(self) -> LawChoice:
+        """The ``[law]`` table."""
+        ...
+
+    def with_avoidance(self, enabled: bool) -> LawScenario:
+        """A copy with avoidance switched on or off."""
+        ...
 
 
 class LawError(MavformError, RuntimeError):
@@ -165,7 +198,7 @@ class UserLawController:
     ``law`` is the user's object; ``name`` names it in errors (``module:Class``).
     """
 
-    def __init__(self, scenario: Scenario, law: UserLaw, name: str = "") -> None:
+    def __init__(self, scenario: LawScenario, law: UserLaw, name: str = "") -> None:
         self.scenario = scenario
         self.law = law
         self.name = name or type(law).__qualname__
@@ -314,7 +347,7 @@ class UserLawController:
 
 
 def make_controller(
-    scenario: Scenario, *, avoidance: bool | None = None, kernel: Kernel = "auto"
+    scenario: LawScenario, *, avoidance: bool | None = None, kernel: Kernel = "auto"
 ) -> OuterLoop:
     """The scenario's law: the paper's (``[law] class = "paper"``) or the user's class.
 
@@ -338,9 +371,11 @@ def make_controller(
 
 
 __all__ = [
+    "LawChoice",
     "LawDiagnostics",
     "LawError",
     "LawOutput",
+    "LawScenario",
     "OuterLoop",
     "UserLaw",
     "UserLawController",

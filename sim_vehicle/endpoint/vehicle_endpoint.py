@@ -19,7 +19,7 @@ from mavlayer.geodesy import GeodeticFn
 from mavlayer.modes import FlightMode, PlaneMode
 from mavlayer.udp import Address
 from sim_vehicle.endpoint import telemetry
-from sim_vehicle.endpoint.battery import BatteryState
+from sim_vehicle.endpoint.battery_pack import BatteryState
 from sim_vehicle.endpoint.mission_items import MissionPlans
 from sim_vehicle.endpoint.params import ParamTable
 

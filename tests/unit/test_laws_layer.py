@@ -3,8 +3,8 @@
 Read from the source (no import side effects): the built-in laws import only
 the standard library, numpy, scipy, mavlayer and each other; nothing above
 them (mavform.scenario, outputs, link, supervision, running, cli) and nothing
-that does I/O. ``interface.py`` (the user-law contract, which builds a user's
-class from the whole scenario) is the one module allowed to see the scenario.
+that does I/O, not even ``interface.py`` (the user-law contract reads the
+scenario through the ``LawScenario`` Protocol).
 """
 
 from __future__ import annotations
@@ -36,8 +36,6 @@ def test_laws_import_nothing_above_them_and_no_io(path: Path) -> None:
     for name in _imports(path):
         root = name.split(".")[0]
         if name.startswith("mavform."):
-            if path.name == "interface.py" and name == "mavform.scenario.loader":
-                continue  # a user's law is built from the whole scenario
             assert name.startswith("mavform.laws"), (path.name, name)
         elif root == "mavlayer":
             assert name in {"mavlayer.flight", "mavlayer.errors"}, (path.name, name)
