@@ -219,6 +219,19 @@ def closest_left_right(
     )
 
 
+def zoh_floats(ad: FloatArray, bd: FloatArray) -> tuple[float, float, float, float, float, float]:
+    """One Phi^-1 channel's ZOH ``(a00, a01, a10, a11, b0, b1)`` as floats, for the scalar
+    kernels (:func:`impedance_zoh` gives the arrays)."""
+    return (
+        float(ad[0, 0]),
+        float(ad[0, 1]),
+        float(ad[1, 0]),
+        float(ad[1, 1]),
+        float(bd[0]),
+        float(bd[1]),
+    )
+
+
 def impedance_zoh(impedance: ImpedanceConfig, dt_s: float) -> tuple[FloatArray, FloatArray]:
     """Exact zero-order-hold ``(Ad, Bd)`` of ``Phi^-1 = 1 / (K_I s^2 + K_D s + K_E)``.
 

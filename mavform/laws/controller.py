@@ -27,7 +27,7 @@ from typing import Literal
 
 import numpy as np
 
-from mavform.laws.avoidance import Avoidance
+from mavform.laws.avoidance import Avoidance, zoh_floats
 from mavform.laws.formation import FormationLaw, max_turn_rate_rps
 from mavform.laws.geometry import formation_distances, formation_errors, wrap_angle_rad
 from mavform.laws.protected import AvoidanceDiagnostics, ProtectedLaw
@@ -326,14 +326,7 @@ class _ScalarKernel:
         mats = self._zoh_floats.get(key)
         if mats is None:
             ad, bd = self._zoh.matrices(dt_s)
-            mats = (
-                float(ad[0, 0]),
-                float(ad[0, 1]),
-                float(ad[1, 0]),
-                float(ad[1, 1]),
-                float(bd[0]),
-                float(bd[1]),
-            )
+            mats = zoh_floats(ad, bd)
             self._zoh_floats[key] = mats
         return mats
 

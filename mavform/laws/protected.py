@@ -34,7 +34,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from mavform.laws.avoidance import impedance_zoh
+from mavform.laws.avoidance import impedance_zoh, zoh_floats
 from mavform.laws.safety import FilterObstacle, SafetyConfig, SafetyFilter
 from mavform.laws.signals import Obstacle, VehicleState, VelocityCommand
 from mavform.laws.spec import FormationSpec
@@ -155,14 +155,7 @@ class ProtectedLaw:
         mats = self._zoh.get(key)
         if mats is None:
             ad, bd = impedance_zoh(self._impedance, key)
-            mats = (
-                float(ad[0, 0]),
-                float(ad[0, 1]),
-                float(ad[1, 0]),
-                float(ad[1, 1]),
-                float(bd[0]),
-                float(bd[1]),
-            )
+            mats = zoh_floats(ad, bd)
             self._zoh[key] = mats
         return mats
 
