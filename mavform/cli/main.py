@@ -197,6 +197,7 @@ def _open_bus(args: argparse.Namespace, fleet: str) -> Any | None:
             config_file=config_file_exists(args.zenoh_config),
             publish_rate_hz=args.bus_rate_hz,
             command_key=key,
+            lossless=bool(getattr(args, "lockstep", True)),
         )
     except (BusError, BusSchemaError, CommandError, ValueError) as exc:
         raise _BusFlagError(str(exc)) from exc

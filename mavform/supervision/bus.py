@@ -89,6 +89,13 @@ class BusConfig:
     """A command not answered by the manager within this is answered ``failed``."""
     connect_wait_s: float = 30.0
     """Client mode: how long to keep retrying while no endpoint answers yet."""
+    lossless: bool = False
+    """Publish state, formation and events with congestion control BLOCK: a put
+    waits for room in the transmit queue instead of dropping the sample, so a
+    subscriber sees every step. For lockstep runs, whose simulation time does
+    not run on the wall clock (a slow subscriber slows the run; zenoh closes a
+    link blocked for 5 s). False (DROP, for real time): a stalled subscriber
+    never stalls the loop, and loses samples instead."""
     admin_space: bool = False
     """Serve the session's zenoh admin space (read only), so that the endpoints it
     listens on can be read back (:func:`listening_endpoints`: a port bound at 0)."""
@@ -294,8 +301,9 @@ class _Pending:
 class FleetBus:
     """The manager's side of the bus for one fleet.
 
-    ``publish_*`` encode each payload once and put it without blocking
-    (congestion control DROP: a stalled subscriber never stalls the loop).
+    ``publish_*`` encode each payload once and put it with the congestion
+    control :attr:`BusConfig.lossless` chooses (BLOCK in lockstep: every step
+    delivered; DROP in real time: a stalled subscriber never stalls the loop).
     Commands arrive on a zenoh thread, are checked by a
     :class:`~mavform.supervision.commands.CommandAuthenticator` there, and wait in a
     locked queue for :meth:`poll_commands`; refused ones are answered at
@@ -359,7 +367,11 @@ class FleetBus:
         return self._session.declare_publisher(
             f"{self._prefix}/{suffix}",
             encoding=_JSON,
-            congestion_control=zenoh.CongestionControl.DROP,
+            congestion_control=(
+                zenoh.CongestionControl.BLOCK
+                if self.config.lossless
+                else zenoh.CongestionControl.DROP
+            ),
             priority=priority,
         )
 
