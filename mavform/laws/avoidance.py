@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from mavform.laws import neighbours
@@ -242,6 +241,11 @@ def impedance_zoh(impedance: ImpedanceConfig, dt_s: float) -> tuple[FloatArray, 
     aug = np.zeros((3, 3))
     aug[:2, :2] = a * dt_s
     aug[:2, 2] = b * dt_s
+    # Imported here, not with the module: scipy.linalg costs about 0.25 s of start-up,
+    # and ``mavform run`` imports this module (the scenario loader does) before it
+    # starts the vehicles; the design then runs while they start (runner.run_scenario).
+    import scipy.linalg
+
     phi = scipy.linalg.expm(aug)
     return phi[:2, :2], phi[:2, 2]
 

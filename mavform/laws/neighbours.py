@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 INDEX_MIN_PAIRS = 20000
 """``n * m`` from which the indexed query is used (about 140 UAVs; measured at load 16:
@@ -64,6 +63,10 @@ def closest_sides_indexed(
     rows = np.flatnonzero(np.isfinite(n_x) & np.isfinite(e_x))
     if cols.size == 0 or rows.size == 0:
         return left_m, left_i, right_m, right_i, closest
+    # scipy.spatial is imported on first use (about 0.1 s of start-up that small
+    # fleets, which never reach INDEX_MIN_PAIRS, never need).
+    from scipy.spatial import cKDTree
+
     tree = cKDTree(np.column_stack((o_n[cols], o_e[cols])))
     pts = np.column_stack((n_x[rows], e_x[rows]))
 

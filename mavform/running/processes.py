@@ -16,7 +16,7 @@ import re
 import select
 import subprocess
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -151,18 +151,24 @@ def start_processes(
     counts: Sequence[int] | None = None,
     *,
     clock: MonotonicClock = SYSTEM_CLOCK,
+    while_starting: Callable[[], None] | None = None,
 ) -> list[Process]:
     """Start every command at once (their imports overlap), then read each one's port lines.
 
     ``counts[k]``: how many endpoints command k reports (one per hosted
     vehicle; default 1). Every process started is recorded in ``handle``
     before anything can fail, so the caller's ``stop_all`` reaches all of them.
+    ``while_starting()`` (the caller's own start-up, e.g. its imports) runs once
+    every command is started and before the ports are read, so it overlaps the
+    children's start; the port deadline counts from after it.
     """
     spawned: list[tuple[str, subprocess.Popen[str], Path]] = []
     for name, argv in commands:
         popen, stderr_path = _spawn(name, argv, log_dir)
         handle.processes.append(Process(name, popen, "", 0, stderr_path))
         spawned.append((name, popen, stderr_path))
+    if while_starting is not None:
+        while_starting()
     deadline = clock.monotonic_s() + timeout_s
     out: list[Process] = []
     for k, (name, popen, stderr_path) in enumerate(spawned):

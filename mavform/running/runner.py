@@ -48,26 +48,15 @@ import os
 import re
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mavform.link.endpoints import EndpointError, LinkEndpoint, parse_endpoint
 from mavform.outputs import metrics as metrics_mod
 from mavform.outputs.files import read_timeseries, write_json
-from mavform.running.ardupilot_sitl import (
-    SitlInstance,
-    SitlOptions,
-    SpeedupGovernor,
-    check_binary,
-    fly_up,
-    remove_workdirs,
-    start_instances,
-)
 from mavform.running.errors import RunError
 from mavform.running.gcs_router import GcsRouter, RouterError
-from mavform.running.manager import FilterFactory, Manager, ManagerConfig, ManagerResult
 from mavform.running.options import RunOptions
 from mavform.running.processes import Process, RunHandle, host_name, start_processes, stop_all
-from mavform.running.respawn import Respawner
 from mavform.running.vehicles import StartState, check_airframes, vehicle_config_toml
 from mavform.scenario.loader import LINEAR_AIRFRAME, Scenario
 from mavform.supervision.bus import Bus
@@ -76,7 +65,24 @@ from mavlayer.geodesy import Home
 from mavlayer.keyfile import KeyFileError, SecretKey, load_key_file
 from sim_vehicle import launch
 
+if TYPE_CHECKING:
+    from mavform.running.manager import FilterFactory, ManagerResult
+
 log = logging.getLogger(__name__)
+
+
+def _import_ground_side() -> None:
+    """Import the manager and what its construction needs, while the vehicles start.
+
+    ``mavform run`` starts the vehicle processes before it imports the manager
+    (the laws, the link, pyproj, and scipy.linalg for the controller's ZOH
+    design, :func:`mavform.laws.avoidance.impedance_zoh`): both sides then import
+    at once instead of one after the other (``start_processes(while_starting=...)``).
+    """
+    import scipy.linalg  # noqa: F401
+
+    import mavform.running.manager
+    import mavform.running.respawn  # noqa: F401
 
 
 def default_out_dir(scenario_name: str, root: Path = Path("runs")) -> Path:
@@ -534,8 +540,17 @@ def run_scenario(
             counts.append(1)
         spawn_start = clock.monotonic_s()
         procs = start_processes(
-            commands, out_dir, handle, opt.startup_timeout_s, counts, clock=clock
+            commands,
+            out_dir,
+            handle,
+            opt.startup_timeout_s,
+            counts,
+            clock=clock,
+            while_starting=_import_ground_side,
         )
+        from mavform.running.manager import Manager, ManagerConfig
+        from mavform.running.respawn import Respawner
+
         log.info(
             "processes started: %.3f s wall for %d", clock.monotonic_s() - spawn_start, len(procs)
         )
@@ -638,6 +653,17 @@ def _run_with_sitl(
     lockstep participant stepped at fleet time. Every instance is stopped and
     its directory removed at the end.
     """
+    from mavform.running.ardupilot_sitl import (
+        SitlInstance,
+        SitlOptions,
+        SpeedupGovernor,
+        check_binary,
+        fly_up,
+        remove_workdirs,
+        start_instances,
+    )
+    from mavform.running.manager import Manager, ManagerConfig
+
     assert opt.ardupilot_sitl is not None
     sitl = SitlOptions(
         opt.ardupilot_sitl,

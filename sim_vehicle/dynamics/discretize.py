@@ -9,7 +9,6 @@ over a step (a sampled controller), the exact discrete plant is
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
 
 
@@ -26,5 +25,7 @@ def zoh(
     aug = np.zeros((n + m, n + m))
     aug[:n, :n] = a
     aug[:n, n:] = b
+    import scipy.linalg  # at first use: about 0.25 s of start-up for importers that never call it
+
     phi = scipy.linalg.expm(aug * dt_s)
     return phi[:n, :n].copy(), phi[:n, n:].copy()

@@ -22,7 +22,6 @@ from dataclasses import dataclass
 from typing import cast
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
 
 from sim_vehicle.dynamics.aircraft import N_INPUTS, N_STATES, TRACKED_STATES, AircraftModel
@@ -72,6 +71,11 @@ def design_nominal(
     lyapunov_q: tuple[float, ...] = LYAPUNOV_Q_IDENTITY,
 ) -> NominalDesign:
     """Discrete LQR with Bryson weights at step ``dt_s``; see the module docstring."""
+    # Imported at the design, not with the module: ``mavform run`` imports this
+    # module (for VehicleConfig) before it starts the vehicles, and scipy.linalg
+    # is about 0.25 s of start-up.
+    import scipy.linalg
+
     xs = np.asarray(max_states, dtype=float)
     us = np.asarray(max_inputs, dtype=float)
     if xs.shape != (N_STATES,) or us.shape != (N_INPUTS,):
