@@ -71,18 +71,23 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
-def _import_ground_side() -> None:
+def _import_ground_side(plots: bool) -> None:
     """Import the manager and what its construction needs, while the vehicles start.
 
     ``mavform run`` starts the vehicle processes before it imports the manager
     (the laws, the link, pyproj, and scipy.linalg for the controller's ZOH
     design, :func:`mavform.laws.avoidance.impedance_zoh`): both sides then import
     at once instead of one after the other (``start_processes(while_starting=...)``).
+    With ``plots`` matplotlib's Agg canvas is imported here too, for the plots
+    after the flight.
     """
     import scipy.linalg  # noqa: F401
 
     import mavform.running.manager
-    import mavform.running.respawn  # noqa: F401
+    import mavform.running.respawn
+
+    if plots:
+        import mavform.outputs.plots  # noqa: F401
 
 
 def default_out_dir(scenario_name: str, root: Path = Path("runs")) -> Path:
@@ -546,7 +551,7 @@ def run_scenario(
             opt.startup_timeout_s,
             counts,
             clock=clock,
-            while_starting=_import_ground_side,
+            while_starting=lambda: _import_ground_side(opt.make_plots),
         )
         from mavform.running.manager import Manager, ManagerConfig
         from mavform.running.respawn import Respawner
@@ -870,7 +875,8 @@ def finish_run(
     write_json(out_dir / "metrics.json", metrics)
     if make_plots:
         plots_start = clock.monotonic_s()
-        # matplotlib is imported here, after the flight, not before the vehicles start.
+        # matplotlib is imported after the vehicles started (runner._import_ground_side
+        # imports it while they start when plotting), never before them.
         from mavform.outputs import plots
 
         slots = {f.sysid: (f.slot.forward_m, f.slot.lateral_m) for f in scenario.followers}

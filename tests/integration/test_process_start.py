@@ -3,7 +3,7 @@
 ``start_processes(while_starting=...)`` runs the caller's own start-up after
 every child is started and before any port line is read, and ``mavform run``
 gets as far as starting the vehicles without importing the manager, the laws'
-scipy or pyproj's link code (their imports then overlap the children's).
+scipy, the link or matplotlib (their imports then overlap the children's).
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ def test_run_imports_no_manager_before_the_vehicles_start() -> None:
     code = (
         "import sys\n"
         "import mavform.cli.main, mavform.running.runner, mavform.scenario.loader\n"
-        "heavy = ['scipy.linalg', 'scipy.spatial', 'mavform.running.manager',\n"
+        "heavy = ['scipy.linalg', 'scipy.spatial', 'matplotlib', 'mavform.running.manager',\n"
         "         'mavform.running.ardupilot_sitl', 'mavform.laws.controller']\n"
         "print(' '.join(m for m in heavy if m in sys.modules))\n"
     )
