@@ -1,0 +1,174 @@
+"""Benchmark: ``mavform run`` as a whole process, this tree against a baseline tree, interleaved.
+
+What a user waits for is the whole process: the interpreter and its imports,
+starting the vehicles, the flight loop, stopping them, metrics.json and the
+plots. ``tools/bench_e2e.py`` times ``run_scenario`` inside one interpreter,
+so it cannot see the imports or how they overlap the children's start; this
+runs ``mavform run SCENARIO --no-bus`` as a child process per run.
+
+Configurations: ``this`` (the installed tree) and, with ``--baseline DIR``
+(an exported tree, e.g. ``git archive main | tar -x -C DIR``), ``baseline``
+(``PYTHONPATH=DIR``, which the vehicle processes inherit). Runs go A B A B
+after one warm-up each; per run: wall time, CPU of the process tree
+(``RUSAGE_CHILDREN``: every process it started and waited for), the peak
+RSS of the largest single process, and the phases from metrics.json
+(``timing_s``); ``outside_s`` is the wall time none of them covers (the
+imports before the run starts and the interpreter's exit). Medians are
+quoted, with the load before and after. ``--duration-s`` shortens the
+scenario so start-up and outputs dominate.
+
+Writes tools/results/bench_process.json (``bench_process_<D>s.json`` with
+``--duration-s D``) and prints a table.
+
+Usage: python tools/bench_process.py [--scenario paper-s1] [--duration-s 10]
+       [--pairs 8] [--baseline DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import resource
+import statistics
+import subprocess
+import tempfile
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from mavlayer.clock import wall_s
+
+RESULTS_DIR = Path(__file__).resolve().parent / "results"
+PHASES = ("setup", "flight", "stop", "metrics", "plots")
+
+
+def _scenario_file(name: str, duration_s: float | None, tmp: Path) -> Path:
+    """The bundled scenario ``name`` (or a path), its duration replaced when asked."""
+    path = Path(name)
+    if path.suffix == ".toml":
+        text = path.read_text(encoding="utf-8")
+    else:
+        bundled = resources.files("mavform.scenario") / "bundled" / f"{name}.toml"
+        text = bundled.read_text(encoding="utf-8")
+    if duration_s is not None:
+        text, n = re.subn(r"(?m)^duration_s\s*=.*$", f"duration_s = {duration_s!r}", text, count=1)
+        if n != 1:
+            raise SystemExit(f"{name}: no duration_s line to replace")
+    out = tmp / "scenario.toml"
+    out.write_text(text, encoding="utf-8")
+    return out
+
+
+def _one_run(scenario: Path, out: Path, baseline: Path | None, cwd: Path) -> dict[str, Any]:
+    env = dict(os.environ)
+    if baseline is not None:
+        env["PYTHONPATH"] = str(baseline)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = wall_s()
+    subprocess.run(
+        ["mavform", "run", str(scenario), "--no-bus", "--out", str(out), "--force"],
+        cwd=cwd,  # not the source tree: "" on sys.path would shadow PYTHONPATH
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        check=True,
+        timeout=600,
+    )
+    wall = wall_s() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
+    timing = {k: float(metrics["timing_s"][k] or 0.0) for k in PHASES}
+    return {
+        "wall_s": wall,
+        "cpu_s": cpu,
+        # ru_maxrss of children is the largest single process's peak so far (KiB).
+        "peak_mib_so_far": after.ru_maxrss / 1024.0,
+        "timing_s": timing,
+        "outside_s": wall - sum(timing.values()),
+        "flight_realtime_factor": metrics.get("flight_realtime_factor"),
+    }
+
+
+def _median(runs: list[dict[str, Any]], key: str) -> float:
+    return statistics.median(float(r[key]) for r in runs)
+
+
+def _summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    return {
+        "runs": len(runs),
+        "wall_s": _median(runs, "wall_s"),
+        "wall_min_max_s": [min(r["wall_s"] for r in runs), max(r["wall_s"] for r in runs)],
+        "cpu_s": _median(runs, "cpu_s"),
+        "outside_s": _median(runs, "outside_s"),
+        "timing_s": {k: statistics.median(r["timing_s"][k] for r in runs) for k in PHASES},
+        "flight_realtime_factor": _median(runs, "flight_realtime_factor"),
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--scenario", default="paper-s1")
+    parser.add_argument("--duration-s", type=float, default=None)
+    parser.add_argument("--pairs", type=int, default=8)
+    parser.add_argument("--baseline", type=Path, default=None)
+    args = parser.parse_args()
+    configs: list[tuple[str, Path | None]] = [("this", None)]
+    if args.baseline is not None:
+        configs.append(("baseline", args.baseline.resolve()))
+    load_before = os.getloadavg()
+    runs: dict[str, list[dict[str, Any]]] = {label: [] for label, _ in configs}
+    ratios: dict[str, list[float]] = {"wall": [], "cpu": []}
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        scenario = _scenario_file(args.scenario, args.duration_s, tmp)
+        for label, tree in configs:  # one warm-up each
+            _one_run(scenario, tmp / f"warm-{label}", tree, tmp)
+        for k in range(max(1, args.pairs)):
+            pair = {
+                label: _one_run(scenario, tmp / f"{label}-{k}", tree, tmp)
+                for label, tree in configs
+            }
+            for label in pair:
+                runs[label].append(pair[label])
+            if "baseline" in pair:
+                ratios["wall"].append(pair["this"]["wall_s"] / pair["baseline"]["wall_s"])
+                ratios["cpu"].append(pair["this"]["cpu_s"] / pair["baseline"]["cpu_s"])
+    result: dict[str, Any] = {
+        "scenario": args.scenario,
+        "duration_s": args.duration_s,
+        "pairs": args.pairs,
+        "cpus": os.cpu_count(),
+        "load_avg_1min_before_after": [load_before[0], os.getloadavg()[0]],
+        "configurations": {label: _summary(r) for label, r in runs.items()},
+        "per_run": runs,
+    }
+    if ratios["wall"]:
+        result["this_over_baseline_median"] = {k: statistics.median(v) for k, v in ratios.items()}
+    suffix = "" if args.duration_s is None else f"_{args.duration_s:g}s"
+    results = RESULTS_DIR / f"bench_process{suffix}.json"
+    results.parent.mkdir(parents=True, exist_ok=True)
+    results.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    print(
+        f"{args.scenario} (duration {args.duration_s or 'as bundled'} s), {args.pairs} pairs, "
+        f"load {load_before[0]:.1f} -> {os.getloadavg()[0]:.1f}"
+    )
+    print(
+        f"{'':10} {'wall s':>8} {'cpu s':>8} {'outside':>8} " + " ".join(f"{p:>8}" for p in PHASES)
+    )
+    for label, s in result["configurations"].items():
+        print(
+            f"{label:10} {s['wall_s']:8.3f} {s['cpu_s']:8.3f} {s['outside_s']:8.3f} "
+            + " ".join(f"{s['timing_s'][p]:8.3f}" for p in PHASES)
+        )
+    if ratios["wall"]:
+        r = result["this_over_baseline_median"]
+        print(f"this / baseline, median of the pairs: wall {r['wall']:.3f}, cpu {r['cpu']:.3f}")
+    print(f"-> {results}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
