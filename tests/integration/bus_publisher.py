@@ -72,7 +72,9 @@ def main() -> int:
     args = ap.parse_args()
     key = bytes.fromhex(args.key_hex) if args.key_hex else None
     with listen_port0() as (session, endpoint):
-        bus = FleetBus(args.fleet, BusConfig(command_key=key, lossless=not args.realtime), session=session)
+        bus = FleetBus(
+            args.fleet, BusConfig(command_key=key, lossless=not args.realtime), session=session
+        )
         return _serve(args, bus, endpoint)
 
 
