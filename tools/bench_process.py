@@ -18,10 +18,10 @@ quoted, with the load before and after. ``--duration-s`` shortens the
 scenario so start-up and outputs dominate.
 
 Writes tools/results/bench_process.json (``bench_process_<D>s.json`` with
-``--duration-s D``) and prints a table.
+``--duration-s D``; ``--out`` names another file) and prints a table.
 
 Usage: python tools/bench_process.py [--scenario paper-s1] [--duration-s 10]
-       [--pairs 8] [--baseline DIR]
+       [--pairs 8] [--baseline DIR] [--out FILE.json]
 """
 
 from __future__ import annotations
@@ -114,6 +114,7 @@ def main() -> int:
     parser.add_argument("--duration-s", type=float, default=None)
     parser.add_argument("--pairs", type=int, default=8)
     parser.add_argument("--baseline", type=Path, default=None)
+    parser.add_argument("--out", type=Path, default=None, help="the JSON file (default above)")
     args = parser.parse_args()
     configs: list[tuple[str, Path | None]] = [("this", None)]
     if args.baseline is not None:
@@ -148,7 +149,7 @@ def main() -> int:
     if ratios["wall"]:
         result["this_over_baseline_median"] = {k: statistics.median(v) for k, v in ratios.items()}
     suffix = "" if args.duration_s is None else f"_{args.duration_s:g}s"
-    results = RESULTS_DIR / f"bench_process{suffix}.json"
+    results = args.out if args.out is not None else RESULTS_DIR / f"bench_process{suffix}.json"
     results.parent.mkdir(parents=True, exist_ok=True)
     results.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     print(
