@@ -253,6 +253,19 @@ class ProtectedLaw:
             member_vel[sid] = self.members.update(sid, r.time_s, r.north_m, r.east_m, reported)
         positions = [(f"uav-{sid}", st.north_m, st.east_m) for sid, st in now.items()]
         positions += [(o.ident, o.north_m, o.east_m) for o in tracks]
+        # The filter's obstacles, made once a tick: each UAV sees every other member, then
+        # the traffic (the same objects, in the same order, for every UAV).
+        member_obs: dict[int, FilterObstacle] = {}
+        track_obs: list[FilterObstacle] = []
+        if enabled:
+            member_obs = {
+                o: FilterObstacle(f"uav-{o}", st.north_m, st.east_m, *member_vel[o], True)
+                for o, st in now.items()
+            }
+            track_obs = [
+                FilterObstacle(t.ident, t.north_m, t.east_m, t.north_mps, t.east_mps)
+                for t in tracks
+            ]
         lead_state = now.get(self.leader_sysid)
         if self._psi_ref is None and lead_state is not None:
             self._psi_ref = lead_state.heading_rad
@@ -287,7 +300,8 @@ class ProtectedLaw:
             w_max = float(
                 coordinated_turn_rate_rps_scalar(own.speed_mps, self.bank_rad, min_speed_mps=0.1)
             )
-            others = [p for p in positions if p[0] != f"uav-{sid}"]
+            own_key = f"uav-{sid}"
+            others = [p for p in positions if p[0] != own_key]
             v_v, w_v, core_active, core_nearest, closest = self._core(sid, own, others, dt, enabled)
             # 1. Nominal command.
             saturated = False
@@ -317,15 +331,8 @@ class ProtectedLaw:
             w_nom = max(-w_max, min(w_max, w_star + w_v))
             # 2. The look-ahead filter on top.
             if enabled:
-                obs = [
-                    FilterObstacle(f"uav-{o}", st.north_m, st.east_m, *member_vel[o], True)
-                    for o, st in now.items()
-                    if o != sid
-                ]
-                obs += [
-                    FilterObstacle(t.ident, t.north_m, t.east_m, t.north_mps, t.east_mps)
-                    for t in tracks
-                ]
+                obs = [ob for o, ob in member_obs.items() if o != sid]
+                obs += track_obs
                 dec = self.safety.step(
                     sid,
                     own.north_m,

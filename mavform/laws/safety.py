@@ -168,13 +168,15 @@ class SafetyFilter:
 
     def holds(self, uav: Hashable, traffic_only: bool = False) -> bool:
         """Whether ``uav`` is in an encounter (a side held), with traffic only if asked."""
+        if not self.sides:
+            return False
         return any(k[0] == uav and not (traffic_only and k[1] in self._members) for k in self.sides)
 
     def reset(self, uav: Hashable | None = None) -> None:
         """Forget held sides (of one UAV, or all)."""
         if uav is None:
             self.sides.clear()
-        else:
+        elif self.sides:
             for k in [k for k in self.sides if k[0] == uav]:
                 del self.sides[k]
 
@@ -266,30 +268,33 @@ class SafetyFilter:
             own.append((t_r + tt, dn, de))
         heading = psi + delta
         vn, ve = speed * cos(heading), speed * sin(heading)
-        rn, re, on, oe, hz, rs = g.lists
         d_out: list[float] = []
         r_out: list[float] = []
         side_out: list[float] = []
-        for j in range(len(rn)):
+        for rn_j, re_j, on_j, oe_j, hz_j, rs_j in zip(*g.lists, strict=True):
             best = math.inf
             r2n = r2e = 0.0
             for t, dn, de in own:
-                r2n = rn[j] + on[j] * t - dn
-                r2e = re[j] + oe[j] * t - de
+                r2n = rn_j + on_j * t - dn
+                r2e = re_j + oe_j * t - de
                 d = hypot(r2n, r2e)
                 if d < best:
                     best = d
-            wn, we = on[j] - vn, oe[j] - ve
+            wn, we = on_j - vn, oe_j - ve
             ww = wn * wn + we * we
             t2 = max(-(r2n * wn + r2e * we) / ww, 0.0) if ww > 1e-12 else 0.0
             side = 0.0
             if t2 > 0.0:
                 cross = r2n * we - r2e * wn
                 side = 1.0 if cross > 0.0 else (-1.0 if cross < 0.0 else 0.0)
-            te = min(t2, max(hz[j] - t1, 0.0))
-            tr = min(t2, max(rs[j] - t1, 0.0))
-            d_out.append(min(best, hypot(r2n + wn * te, r2e + we * te)))
-            r_out.append(min(best, hypot(r2n + wn * tr, r2e + we * tr)))
+            te = min(t2, max(hz_j - t1, 0.0))
+            d_e = min(best, hypot(r2n + wn * te, r2e + we * te))
+            d_out.append(d_e)
+            if rs_j == hz_j:  # a member: the two horizons are one (the same value)
+                r_out.append(d_e)
+            else:
+                tr = min(t2, max(rs_j - t1, 0.0))
+                r_out.append(min(best, hypot(r2n + wn * tr, r2e + we * tr)))
             side_out.append(side)
         return d_out, r_out, side_out
 
@@ -327,10 +332,14 @@ class SafetyFilter:
             coordinated_turn_rate_rps_scalar(speed_mps, cfg.bank_limit_rad, min_speed_mps=0.1)
         )
         keys = [o.key for o in obstacles]
-        live = set(keys)
-        self._members.update(o.key for o in obstacles if o.member)
-        for k in [k for k in self.sides if k[0] == uav and k[1] not in live]:
-            del self.sides[k]  # its track ended
+        members = self._members
+        for o in obstacles:
+            if o.member:
+                members.add(o.key)
+        if self.sides:
+            live = set(keys)
+            for k in [k for k in self.sides if k[0] == uav and k[1] not in live]:
+                del self.sides[k]  # its track ended
         if not obstacles:
             return FilterDecision(
                 nominal_speed_mps, nominal_turn_rate_rps, False, (), None, math.inf, math.nan, True
@@ -391,7 +400,7 @@ class SafetyFilter:
         # by the release margin (a hysteresis: it must fall below d_safe to engage again).
         vn_n = v_nom * math.cos(heading_rad + preview)
         ve_n = v_nom * math.sin(heading_rad + preview)
-        for j, key in enumerate(near_keys):
+        for j, key in enumerate(near_keys if self.sides else ()):
             pair = (uav, key)
             if pair not in self.sides:
                 continue
@@ -404,11 +413,15 @@ class SafetyFilter:
             if div_now and div_nom and math.hypot(grn, gre) > cfg.d_safe_m:
                 del self.sides[pair]
         # Engaged: held sides, and whatever the nominal manoeuvre would bring inside d_safe.
-        engaged = [
-            j
-            for j, key in enumerate(near_keys)
-            if (uav, key) in self.sides or nominal_d[j] < cfg.d_safe_m
-        ]
+        d_safe = cfg.d_safe_m
+        if self.sides:
+            engaged = [
+                j
+                for j, key in enumerate(near_keys)
+                if (uav, key) in self.sides or nominal_d[j] < d_safe
+            ]
+        else:
+            engaged = [j for j, d in enumerate(nominal_d) if d < d_safe]
         if not engaged:
             return inert
         held = [self.sides.get((uav, near_keys[j]), 0.0) for j in engaged]  # 0: choose now
