@@ -112,6 +112,11 @@ class AvoidanceConfig:
     """Protected: reported traffic velocities above this are not believed, m/s."""
     traffic_coast_s: float = 5.0
     """Protected: a traffic track is dead-reckoned this long after its last report, s."""
+    fault_trim_hold_s: float = 2.0
+    """Protected: a follower whose actuator fault is reported flies the leader's nominal
+    (trim) speed this long while its MRAC accommodates the fault, s (0: off). Away from
+    trim the MRAC's normalised adaptation is slower and a 25 deg stuck aileron can depart
+    (docs/outer-loop.md, "A faulty follower flies its trim speed for 2 s")."""
 
     @property
     def force_gain(self) -> float:

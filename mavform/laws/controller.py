@@ -528,6 +528,16 @@ class FormationController:
         if self._protected is not None:
             self._protected.reset_follower(sysid)
 
+    def report_fault(self, sysid: int, active: bool) -> None:
+        """A vehicle's actuator fault was reported (``active``) or cleared.
+
+        The protected law flies that vehicle at its trim speed for
+        ``avoidance.fault_trim_hold_s`` (:meth:`ProtectedLaw.report_fault`); the
+        paper's law flies as printed and ignores it. Unknown sysids are ignored.
+        """
+        if self._protected is not None and sysid in self._sysid_set:
+            self._protected.report_fault(sysid, active)
+
     def slot_of(self, sysid: int) -> tuple[float, float]:
         """The follower's current slot ``(forward_m, lateral_m)`` (eq 2's d_f^d, d_l^d)."""
         i = self._follower_index(sysid)

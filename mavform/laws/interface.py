@@ -21,7 +21,8 @@ A scenario names the law in its ``[law]`` table (docs/testing-plugin.md)::
 The class is built as ``Class(scenario, params)`` and needs one method,
 ``step(t_s, states, obstacles) -> LawOutput`` (a plain ``{sysid:
 VelocityCommand}`` mapping is taken too); ``set_slot(sysid, forward_m,
-lateral_m)`` and ``reset_follower(sysid)`` are optional (without
+lateral_m)``, ``reset_follower(sysid)`` and ``report_fault(sysid, active)`` (a
+vehicle's actuator fault reported or cleared) are optional (without
 ``set_slot`` an operator's set-slot is refused). :class:`UserLawController`
 wraps it into the :class:`OuterLoop` the ground loops drive, exactly like
 :class:`~mavform.laws.controller.FormationController`: it dead-reckons the
@@ -168,6 +169,10 @@ class OuterLoop(Protocol):
         """Forget a follower's integrated state (its link came back)."""
         ...
 
+    def report_fault(self, sysid: int, active: bool) -> None:
+        """A vehicle's actuator fault was reported (``active``) or cleared."""
+        ...
+
 
 def load_law_class(class_path: str) -> type:
     """The class named ``module:Class``; :class:`LawError` naming ``law.class`` otherwise."""
@@ -252,6 +257,12 @@ class UserLawController:
         reset = getattr(self.law, "reset_follower", None)
         if reset is not None:
             reset(sysid)
+
+    def report_fault(self, sysid: int, active: bool) -> None:
+        """Tell the law a vehicle's fault was reported or cleared (its ``report_fault``, if any)."""
+        report = getattr(self.law, "report_fault", None)
+        if report is not None:
+            report(sysid, active)
 
     def _errors(
         self, sysid: int, now: Mapping[int, VehicleState], traffic: Sequence[Obstacle]

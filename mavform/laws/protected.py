@@ -24,6 +24,13 @@ Traffic goes through the input path of :mod:`mavform.laws.traffic` (bad
 reports ignored and counted, tracks dead-reckoned for a bounded time);
 members' velocities are estimated from their positions.
 
+A UAV whose actuator fault is reported (:meth:`ProtectedLaw.report_fault`)
+flies the leader's nominal speed, the trim its inner loop adapts best at, for
+``fault_trim_hold_s`` (its turn rate is the law's, the filter may still turn
+it): away from trim the MRAC's normalised adaptation is slower, and a 25 deg
+stuck aileron departed in 17 of 57 sampled fault times of paper-s2 without
+this (docs/outer-loop.md).
+
 Integrators hold while the core or the filter acts or a command saturates
 (anti-windup), as in the paper law.
 """
@@ -137,6 +144,36 @@ class ProtectedLaw:
         self.members = MemberVelocity()
         self._psi_ref: float | None = None
         self._against: dict[int, str | None] = {s: None for s in self.sysids}
+        lo, hi = self.speed_band
+        self.trim_speed_mps = min(max(self.lead_speed, lo), hi)
+        """The speed a UAV with a reported fault flies (the leader's nominal, in the band)."""
+        self._fault_reported: set[int] = set()
+        self._fault_since: dict[int, float] = {}
+
+    def report_fault(self, sysid: int, active: bool) -> None:
+        """A UAV's actuator fault was reported (``active``) or cleared.
+
+        From the next tick the UAV flies :attr:`trim_speed_mps` for
+        ``fault_trim_hold_s``; a clear ends the hold.
+        """
+        if active:
+            self._fault_reported.add(sysid)
+        else:
+            self._fault_reported.discard(sysid)
+            self._fault_since.pop(sysid, None)
+
+    def _trim_hold(self, sysid: int, t_s: float) -> bool:
+        """Whether ``sysid`` flies its trim speed this tick (a fault reported, hold running)."""
+        if sysid in self._fault_reported:
+            self._fault_reported.discard(sysid)
+            self._fault_since[sysid] = t_s
+        since = self._fault_since.get(sysid)
+        if since is None:
+            return False
+        if t_s - since >= self.config.fault_trim_hold_s:
+            del self._fault_since[sysid]
+            return False
+        return True
 
     def reset_follower(self, sysid: int) -> None:
         """Zero a follower's integrators (its slot changed, or its link returned)."""
@@ -289,6 +326,10 @@ class ProtectedLaw:
             )
             others = [p for p in positions if p[0] != f"uav-{sid}"]
             v_v, w_v, core_active, core_nearest, closest = self._core(sid, own, others, dt, enabled)
+            # A reported fault: the speed held at trim while the MRAC accommodates it (the
+            # filter keeps the heading to bend; the PI's forward demand is not flown).
+            trim_hold = self._trim_hold(sid, t_s)
+            lo_i, hi_i = (self.trim_speed_mps,) * 2 if trim_hold else (v_lo, v_hi)
             # 1. Nominal command.
             saturated = False
             ok = True
@@ -313,7 +354,8 @@ class ProtectedLaw:
                     v_star, w_star, saturated, e_f, e_l = self._pi(sid, own, lead, w_max, yielding)
                 else:
                     v_star, w_star = self.lead_speed, self.lead_turn
-            v_nom = min(max(v_star + v_v, v_lo), v_hi)
+            saturated = saturated or trim_hold
+            v_nom = min(max(v_star + v_v, lo_i), hi_i)
             w_nom = max(-w_max, min(w_max, w_star + w_v))
             # 2. The look-ahead filter on top.
             if enabled:
@@ -334,7 +376,7 @@ class ProtectedLaw:
                     own.speed_mps,
                     v_nom,
                     w_nom,
-                    (v_lo, v_hi),
+                    (lo_i, hi_i),
                     obs,
                 )
                 v_cmd, w_cmd = dec.speed_mps, dec.turn_rate_rps
@@ -346,7 +388,7 @@ class ProtectedLaw:
                 v_cmd, w_cmd = v_nom, w_nom
                 f_active, feasible, cpa_m, t_cpa = False, True, math.inf, math.nan
                 engaged, f_against = False, None
-            v_cmd = min(max(v_cmd, v_lo), v_hi)
+            v_cmd = min(max(v_cmd, lo_i), hi_i)
             w_cmd = max(-w_max, min(w_max, w_cmd))
             # Avoiding: the core's force acts, or an encounter is held (the filter may
             # fly the nominal, but the formation yields until the obstacle is behind).

@@ -344,8 +344,10 @@ def run_inprocess(
                 if is_inject:
                     stuck = None if f.stuck_deg is None else math.radians(f.stuck_deg)
                     fleet.inject_fault(i, f.actuator_index, stuck)
+                    controller.report_fault(f.sysid, True)
                 else:
                     fleet.clear_fault(i, f.actuator_index)
+                    controller.report_fault(f.sysid, bool(fleet.fault_mask[i].any()))
                 ev += 1
             fleet.step()
             step_count += 1

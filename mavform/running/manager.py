@@ -406,6 +406,7 @@ class Manager:
         link.send_param_set("FTC_STUCK_DEG", stuck)
         link.inject_failure(actuator_instance(actuator), stuck=True)
         self.active_faults.setdefault(sysid, set()).add(actuator)
+        self.controller.report_fault(sysid, True)
         self._event(
             {
                 "event": "fault_injected",
@@ -419,6 +420,7 @@ class Manager:
         """Release ``actuator`` of vehicle ``sysid`` over MAVLink."""
         self.sessions[sysid].inject_failure(actuator_instance(actuator), stuck=False)
         self.active_faults.get(sysid, set()).discard(actuator)
+        self.controller.report_fault(sysid, bool(self.active_faults.get(sysid)))
         self._event({"event": "fault_cleared", "sysid": sysid, "actuator": actuator})
 
     # --- events ------------------------------------------------------------

@@ -749,6 +749,9 @@ def _avoidance(t: _Table | None) -> AvoidanceConfig:
             "traffic_max_speed_mps", d.traffic_max_speed_mps, exclusive_minimum=0.0
         ),
         traffic_coast_s=t.number("traffic_coast_s", d.traffic_coast_s, minimum=0.0),
+        fault_trim_hold_s=t.number(
+            "fault_trim_hold_s", d.fault_trim_hold_s, minimum=0.0, maximum=3600.0
+        ),
     )
     t.finish()
     if cfg.d_min_m >= cfg.d_max_m:

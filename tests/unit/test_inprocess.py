@@ -46,7 +46,8 @@ def test_paper_scenarios_keep_separation_and_formation(name: str) -> None:
     for sysid, f in m["followers"].items():
         assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < FINAL_ERROR_M[name], sysid
     for fault in m["faults"]:  # paper-s2: the MRAC accommodates the stuck aileron
-        # measured: 1.105 m at most, never beyond the 2 m recovery threshold (the paper: ~1.2 m)
+        # measured: 1.24 m at most under the default (its 2 s at trim speed after the fault;
+        # the paper's law 1.105 m), never beyond the 2 m recovery threshold (the paper: ~1.2 m)
         assert fault["recovered_at_s"] == pytest.approx(fault["at_s"])
         assert 0.5 < fault["max_deviation_m"] < 2.0
 
@@ -64,7 +65,12 @@ THREATS = [
 @pytest.mark.parametrize(("name", "encounter_end_s"), THREATS)
 def test_threat_scenarios_need_the_avoidance(name: str, encounter_end_s: float) -> None:
     scenario = load_scenario(name)
-    without = run_inprocess(shortened(scenario, encounter_end_s), avoidance=False).metrics
+    # threat-fault's threat is sized under the paper's law: under the default a reported
+    # fault holds Follower-1 at trim speed for 2 s, and without avoidance its stuck rudder
+    # then does not depart within the 100 s (measured: 141 m apart, 6.0 m of deviation).
+    law = "paper" if name == "threat-fault" else None
+    short = shortened(scenario, encounter_end_s)
+    without = run_inprocess(short, avoidance=False, law=law).metrics
     assert min_separation(without) < D_MIN_M  # the threat is real
     with_ = run_inprocess(scenario, avoidance=True).metrics  # the default: protected
     assert min_separation(with_) >= D_MIN_M
@@ -139,3 +145,28 @@ def test_traffic_is_reported_from_its_first_report_time() -> None:
     after = [r for r in rows if r.time_s >= 40.0 and r.sysid == 2 and r.cpa_m is not None]
     assert before and all(r.cpa_m > 100.0 for r in before)  # the other UAVs only
     assert min(r.cpa_m for r in after) < 60.0
+
+
+def stuck_aileron(at_s: float, hold_s: float | None = None) -> Scenario:
+    """paper-s2 with Follower-2's aileron stuck at 25 deg at ``at_s``, flown 60 s on."""
+    s = load_scenario("paper-s2")
+    fault = dataclasses.replace(s.faults[0], at_s=at_s, stuck_deg=25.0)
+    s = dataclasses.replace(shortened(s, at_s + 60.0), faults=(fault,))
+    if hold_s is not None:
+        s = dataclasses.replace(
+            s, avoidance=dataclasses.replace(s.avoidance, fault_trim_hold_s=hold_s)
+        )
+    return s
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("at_s", [7.368, 30.0])
+def test_the_default_law_recovers_a_25_deg_stuck_aileron(at_s: float) -> None:
+    # Before the trim hold the default law lost Follower-2 at both fault times (527.5 m,
+    # 518.5 m; the paper's law recovers both). Measured with the hold (2 s at trim speed):
+    # 2.66 m and 2.56 m, back within 2 m 30.7 s and 27.7 s after the fault.
+    fault = run_inprocess(stuck_aileron(at_s)).metrics["faults"][0]
+    assert fault["recovered_at_s"] is not None, fault
+    assert fault["max_deviation_m"] < 5.0, fault
+    before = run_inprocess(stuck_aileron(at_s, hold_s=0.0)).metrics["faults"][0]
+    assert before["recovered_at_s"] is None and before["max_deviation_m"] > 400.0, before

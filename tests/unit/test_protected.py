@@ -99,3 +99,43 @@ def test_members_are_left_to_the_look_ahead_by_default() -> None:
     for k in range(5):
         paper = c.step(0.05 * k, states)
     assert paper.diagnostics[2].avoidance_active and paper.diagnostics[2].against == "uav-3"
+
+
+def ahead_of_slot(t: float) -> dict[int, VehicleState]:
+    """paper-s1's formation with Follower-2 (sysid 3) 40 m ahead of its slot: the PI slows it."""
+    d = 10.0 * t
+    return {
+        1: state(1, d, 0, t=t),
+        2: state(2, d - 100, -100, t=t),
+        3: state(3, d - 60, 100, v=8.3, t=t),
+    }
+
+
+@pytest.mark.parametrize("law", ["paper", "protected"])
+def test_a_reported_fault_holds_the_protected_law_at_trim_speed(law: str) -> None:
+    # Without the hold the protected law commands the band's 5 m/s floor here; with a
+    # reported fault it flies the leader's nominal (trim) 10 m/s for fault_trim_hold_s
+    # (2 s), then the floor again. The paper's law ignores the report.
+    s = load_scenario("paper-s1").with_law(law)
+    c = FormationController(s)
+    hold_s = s.avoidance.fault_trim_hold_s
+    assert hold_s == 2.0
+    before = c.step(0.0, ahead_of_slot(0.0)).commands[3].speed_mps
+    c.report_fault(3, True)
+    c.report_fault(99, True)  # unknown: ignored
+    held = []
+    for k in range(1, 61):  # 3 s of ticks
+        t = 0.05 * k
+        held.append((t, c.step(t, ahead_of_slot(t)).commands[3].speed_mps))
+    during = [v for t, v in held if t < 0.05 + hold_s - 1e-9]
+    after = [v for t, v in held if t >= 0.05 + hold_s + 1e-9]
+    if law == "paper":
+        assert all(v < 9.0 for v in during + after)  # it slows, fault or not
+        return
+    assert before == pytest.approx(5.0)
+    assert during and all(v == pytest.approx(s.leader.speed_mps) for v in during)
+    assert after and all(v == pytest.approx(5.0) for v in after)
+    c.report_fault(3, True)
+    c.step(3.05, ahead_of_slot(3.05))
+    c.report_fault(3, False)  # cleared: the hold ends at once
+    assert c.step(3.1, ahead_of_slot(3.1)).commands[3].speed_mps == pytest.approx(5.0)
