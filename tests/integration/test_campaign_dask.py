@@ -38,10 +38,9 @@ seed = 3
 
 [set]
 "scenario.duration_s" = 40.0
-# The paper's law: the sweep checks the MRAC against the fixed gain (the paper's
-# point). Under the default protected law an early 25 deg aileron departs: its
-# speed command falls to the band's 5 m/s floor (docs/outer-loop.md, known limits).
-"avoidance.law" = "paper"
+# The default (protected) law: the 25 deg samples (faults at 5.86 s and 7.37 s) recover
+# under it since a faulty follower flies its trim speed for 2 s (measured: 3.1 m and
+# 2.7 m; before that the 7.37 s one departed, docs/outer-loop.md).
 
 [[axis]]
 key = "fault[0].stuck_deg"

@@ -10,8 +10,11 @@ test fails if the MRAC stops helping on a plant that is not its design model.
 
 Measured (jsbsim 1.3.3, this machine): jsbsim-s1 min UAV-obstacle
 separation 158.8 m (d_min 125 m), final errors 0.71 m and 0.02 m;
-jsbsim-s2 with MRAC: peak deviation of Follower-2 70.6 m, recovered
-(< 2 m to the end) at 108.0 s; with --no-ftc 110.6 m, recovered at 145.8 s.
+jsbsim-s2 with MRAC under the default law (a faulty follower at trim speed
+for 2 s after the fault): peak deviation of Follower-2 25.3 m, recovered
+(< 2 m to the end) at 145.35 s (73.5 m before that hold; the paper's law
+70.6 m at 108.0 s); with --no-ftc it departs under the default law (3132 m;
+under the paper's law 110.6 m, recovered at 145.8 s).
 A crash on the nonlinear airframe (a stuck elevator) reaches the ground,
 is reported and stops there.
 """
@@ -70,13 +73,13 @@ def test_jsbsim_s2_recovers_the_stuck_aileron_with_mrac(
     _check_paper_invariants(m, "jsbsim-s2")
     (fault,) = m["faults"]
     assert fault["recovered_at_s"] is not None, fault
-    assert fault["max_deviation_m"] < 3.0 * 70.6, fault
+    assert fault["max_deviation_m"] < 3.0 * 25.3, fault  # measured 25.3 m
 
 
 def test_fixed_gain_is_measurably_worse_on_the_stuck_aileron(
     s2_runs: dict[bool, dict[str, Any]],
 ) -> None:
-    """MRAC 70.6 m peak deviation, recovered at 108 s; fixed gain 110.6 m, at 145.8 s."""
+    """MRAC 25.3 m peak deviation, recovered at 145.35 s; fixed gain departs (3132 m)."""
     (mrac,) = s2_runs[True]["faults"]
     (fixed,) = s2_runs[False]["faults"]
     assert mrac["max_deviation_m"] < 0.8 * fixed["max_deviation_m"], (mrac, fixed)
