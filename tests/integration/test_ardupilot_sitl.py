@@ -59,7 +59,9 @@ def _fly(speedup: float, duration_s: float, out: Path) -> dict[str, Any]:
         sitl_preflight_speedup=10.0,
         # The paper's law, as measured below: the default protected law's margins are not
         # scaled to ardupilot-s1's 22 m/s and 2.2x geometry and swing the followers up to
-        # 200 m sideways on ArduPlane (docs/porting.md); this test is about the port.
+        # 200 m sideways on ArduPlane (docs/porting.md; re-measured 2026-12-16 under the
+        # default: speedup 1 RMS 8.3 / 31.5 m, speedup 5 an 11.3 m error after settling);
+        # this test is about the port.
         avoidance_law="paper",
     )
     return run_scenario(scenario, out, options)
