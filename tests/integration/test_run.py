@@ -111,8 +111,10 @@ def test_paper_s2_fault_travels_the_mavlink_path(s2_runs: tuple[list[Path], dict
 def test_mrac_over_mavlink_recovers_paper_s2(s2_runs: tuple[list[Path], dict]) -> None:
     """The MRAC, over MAVLink, keeps the faulty follower within 2 m of its slot.
 
-    Measured (lockstep, deterministic): max deviation 1.156 m after the fault
-    (the paper reports about 1.2 m), the error norm never above the 2 m
+    Measured (lockstep, deterministic): max deviation 1.30 m after the fault, at
+    64 s (the default law flies the faulty follower at trim speed for 2 s after
+    the fault; 1.156 m before that hold; the paper reports about 1.2 m), the
+    error norm never above the 2 m
     recovery threshold, so recovered_at_s = at_s = 60 s.
     """
     _, m = s2_runs
