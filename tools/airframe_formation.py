@@ -9,7 +9,9 @@ formation errors at the end) and draws ``docs/img/airframe-formation-s2.png``:
 Follower-2's formation error against time for the four runs, the linear
 airframe's on the left, the nonlinear one's on the right.
 
-Usage: ``python tools/airframe_formation.py [--no-figure]``.
+Usage: ``python tools/airframe_formation.py [--avoidance-law paper|protected] [--no-figure]``.
+Under the default (protected) law the files are the names above; under
+``--avoidance-law paper`` they end in ``_paper`` / ``-paper``.
 """
 
 from __future__ import annotations
@@ -46,8 +48,10 @@ def _series(run_dir: Path) -> dict[str, list[float]]:
     return {"t": t, "error_m": err, "bank_deg": bank}
 
 
-def fly(root: Path) -> tuple[dict[str, Any], dict[str, dict[str, list[float]]]]:
-    """The four runs: their summaries and Follower-2's series."""
+def fly(
+    root: Path, law: str | None = None
+) -> tuple[dict[str, Any], dict[str, dict[str, list[float]]]]:
+    """The four runs under ``law`` (None: the default): their summaries and Follower-2's series."""
     summary: dict[str, Any] = {}
     series: dict[str, dict[str, list[float]]] = {}
     for name in ("paper-s2", "jsbsim-s2"):
@@ -55,7 +59,8 @@ def fly(root: Path) -> tuple[dict[str, Any], dict[str, dict[str, list[float]]]]:
         for ftc in (True, False):
             key = f"{name} {'MRAC' if ftc else 'fixed gain'}"
             out = root / f"{name}-{'mrac' if ftc else 'fixed'}"
-            m = run_scenario(scenario, out, RunOptions(ftc=ftc, make_plots=False))
+            options = RunOptions(ftc=ftc, make_plots=False, avoidance_law=law)  # type: ignore[arg-type]
+            m = run_scenario(scenario, out, options)
             s = _series(out)
             at = scenario.faults[0].at_s
             after = [b for tt, b in zip(s["t"], s["bank_deg"], strict=True) if tt >= at]
@@ -75,7 +80,7 @@ def fly(root: Path) -> tuple[dict[str, Any], dict[str, dict[str, list[float]]]]:
     return summary, series
 
 
-def figure(series: dict[str, dict[str, list[float]]]) -> None:
+def figure(series: dict[str, dict[str, list[float]]], path: Path, law: str) -> None:
     """Follower-2's formation error, linear (left) and JSBSim (right), MRAC and fixed gain."""
     import matplotlib
 
@@ -102,24 +107,31 @@ def figure(series: dict[str, dict[str, list[float]]]) -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="upper left")
     axes[0].set_ylabel("Follower-2 formation error |(e_f, e_l)|, m")
-    fig.suptitle("The paper's stuck aileron in formation: MRAC against the fixed-gain loop")
+    fig.suptitle(
+        f"The paper's stuck aileron in formation: MRAC against the fixed-gain loop ({law} law)"
+    )
     fig.tight_layout()
-    FIGURE.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(FIGURE, dpi=90)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
     plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--avoidance-law", choices=("paper", "protected"), default=None)
     parser.add_argument("--no-figure", action="store_true")
     args = parser.parse_args(argv)
+    paper = args.avoidance_law == "paper"
+    results = RESULTS.with_name(RESULTS.stem + "_paper.json") if paper else RESULTS
+    fig_path = FIGURE.with_name(FIGURE.stem + "-paper.png") if paper else FIGURE
     with tempfile.TemporaryDirectory(prefix="airframe-formation-") as tmp:
-        summary, series = fly(Path(tmp))
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+        summary, series = fly(Path(tmp), args.avoidance_law)
+    summary = {"avoidance_law": "paper" if paper else "protected", **summary}
+    results.parent.mkdir(parents=True, exist_ok=True)
+    results.write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
     if not args.no_figure:
-        figure(series)
-    sys.stdout.write(f"wrote {RESULTS}\n")
+        figure(series, fig_path, "paper's" if paper else "default (protected)")
+    sys.stdout.write(f"wrote {results}\n")
     return 0
 
 
