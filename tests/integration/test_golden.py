@@ -8,11 +8,19 @@ a tlog or an event log fails here. On a platform other than the recording one
 the test checks instead that two runs of each scenario agree byte for byte.
 Entries ``NAME@paper`` fly NAME with ``--avoidance-law paper``: they keep the bytes
 every scenario gave before the protected law became the default.
+
+The runs are real ``mavform run --lockstep`` processes, flown two at a time
+(one per core, at most two) by a module fixture before the first check: in
+lockstep a run's manager and vehicles work in series, so a second run fills
+the other core, and lockstep bytes do not depend on timing (which is what
+this test checks). Each parameter still checks, and fails, on its own run.
 """
 
 from __future__ import annotations
 
+import os
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -37,12 +45,50 @@ PAPER_LAW = sorted(
 protected law became the default (the paper's law flies the old code path)."""
 
 
+TEST_NAME = "test_bundled_scenario_gives_its_recorded_bytes"
+PARALLEL_RUNS = max(1, min(2, os.cpu_count() or 1))
+"""Golden runs in flight at once."""
+
+
+def _extra(name: str) -> tuple[str, ...]:
+    _, _, law = name.partition("@")
+    return ("--avoidance-law", law) if law else ()
+
+
+def _fly(name: str, out: Path) -> dict[str, str] | Exception:
+    try:
+        return run_bundled(name.partition("@")[0], out, _extra(name))
+    except Exception as exc:  # handed to the parameter's own check
+        return exc
+
+
+@pytest.fixture(scope="module")
+def golden_runs(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> dict[str, dict[str, str] | Exception]:
+    """The hashes of every selected parameter's run, flown PARALLEL_RUNS at a time."""
+    names = [
+        item.callspec.params["name"]
+        for item in request.session.items
+        if getattr(item, "originalname", None) == TEST_NAME and hasattr(item, "callspec")
+    ]
+    root = tmp_path_factory.mktemp("golden")
+    outs = [root / name.replace("@", "-") for name in names]
+    with ThreadPoolExecutor(max_workers=PARALLEL_RUNS) as pool:
+        return dict(zip(names, pool.map(_fly, names, outs), strict=True))
+
+
 @pytest.mark.slow
+@pytest.mark.timeout(1200)  # the first parameter waits for the fixture's runs
 @pytest.mark.parametrize("name", list_bundled() + PAPER_LAW)
-def test_bundled_scenario_gives_its_recorded_bytes(name: str, tmp_path: Path) -> None:
-    scenario, _, law = name.partition("@")
-    extra = ("--avoidance-law", law) if law else ()
-    got = run_bundled(scenario, tmp_path / "a", extra)
+def test_bundled_scenario_gives_its_recorded_bytes(
+    name: str, golden_runs: dict[str, dict[str, str] | Exception], tmp_path: Path
+) -> None:
+    scenario = name.partition("@")[0]
+    extra = _extra(name)
+    got = golden_runs[name]
+    if isinstance(got, Exception):
+        raise got
     assert set(got) >= {"timeseries.csv", "events.jsonl", "vehicle-1.tlog"}
     if SAME_PLATFORM:
         assert got == GOLDEN["scenarios"][name]
