@@ -223,7 +223,11 @@ def closest_left_right(
     )
 
 
-def zoh_floats(ad: FloatArray, bd: FloatArray) -> tuple[float, float, float, float, float, float]:
+ZohFloats = tuple[float, float, float, float, float, float]
+"""One Phi^-1 channel's ZOH ``(a00, a01, a10, a11, b0, b1)`` as floats."""
+
+
+def zoh_floats(ad: FloatArray, bd: FloatArray) -> ZohFloats:
     """One Phi^-1 channel's ZOH ``(a00, a01, a10, a11, b0, b1)`` as floats, for the scalar
     kernels (:func:`impedance_zoh` gives the arrays)."""
     return (
@@ -234,6 +238,36 @@ def zoh_floats(ad: FloatArray, bd: FloatArray) -> tuple[float, float, float, flo
         float(bd[0]),
         float(bd[1]),
     )
+
+
+def impedance_step(
+    x: list[float],
+    f_l: float,
+    f_r: float,
+    zoh: ZohFloats,
+) -> tuple[float, float, float, float]:
+    """One exact-ZOH step of the four Phi^-1 channels of eq 12-13, for the scalar kernels.
+
+    ``x`` = ``[y_l, y_l', y_r, y_r', y_2, y_2', y_3, y_3']`` is updated in place:
+    the left and right channels filter the forces ``f_l``, ``f_r``; channel 2
+    (v_v, eq 13) filters ``f_l sin(y_l) + f_r sin(y_r)`` and channel 3 (omega_v)
+    ``f_l - f_r``, each through ``zoh`` (:func:`zoh_floats`). Returns
+    ``(y_2, y_2', y_3, y_3')``. The paper law's kernel and the protected law's
+    share it (the same float operations in the same order, so the same bits).
+    """
+    a00, a01, a10, a11, b0, b1 = zoh
+    y0 = x[0] * a00 + x[1] * a01 + f_l * b0
+    y0d = x[0] * a10 + x[1] * a11 + f_l * b1
+    y1 = x[2] * a00 + x[3] * a01 + f_r * b0
+    y1d = x[2] * a10 + x[3] * a11 + f_r * b1
+    u2 = f_l * math.sin(y0) + f_r * math.sin(y1)
+    u3 = f_l - f_r
+    y2 = x[4] * a00 + x[5] * a01 + u2 * b0
+    y2d = x[4] * a10 + x[5] * a11 + u2 * b1
+    y3 = x[6] * a00 + x[7] * a01 + u3 * b0
+    y3d = x[6] * a10 + x[7] * a11 + u3 * b1
+    x[:] = (y0, y0d, y1, y1d, y2, y2d, y3, y3d)
+    return y2, y2d, y3, y3d
 
 
 def impedance_zoh(impedance: ImpedanceConfig, dt_s: float) -> tuple[FloatArray, FloatArray]:

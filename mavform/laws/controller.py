@@ -27,7 +27,7 @@ from typing import Literal
 
 import numpy as np
 
-from mavform.laws.avoidance import Avoidance, zoh_floats
+from mavform.laws.avoidance import Avoidance, ZohFloats, impedance_step, zoh_floats
 from mavform.laws.formation import FormationLaw, max_turn_rate_rps
 from mavform.laws.geometry import formation_distances, formation_errors, wrap_angle_rad
 from mavform.laws.protected import AvoidanceDiagnostics, ProtectedLaw
@@ -313,7 +313,7 @@ class _ScalarKernel:
         imp = av.impedance
         self.omega_n = math.sqrt(imp.k_e / imp.k_i)
         self._zoh = Avoidance(av, 0).filters  # ZOH matrices, cached per step
-        self._zoh_floats: dict[float, tuple[float, ...]] = {}
+        self._zoh_floats: dict[float, ZohFloats] = {}
         # Filter states per follower: y, y' of psi_cL, psi_cR, v_v, omega_v.
         self.filt = [[0.0] * 8 for _ in range(common.n)]
 
@@ -321,7 +321,7 @@ class _ScalarKernel:
         self.int_f[i] = 0.0
         self.int_l[i] = 0.0
 
-    def _matrices(self, dt_s: float) -> tuple[float, ...]:
+    def _matrices(self, dt_s: float) -> ZohFloats:
         key = round(float(dt_s), 9)
         mats = self._zoh_floats.get(key)
         if mats is None:
@@ -341,7 +341,7 @@ class _ScalarKernel:
         sin, cos, hypot, atan2 = math.sin, math.cos, math.hypot, math.atan2
         pi_, tau, inf = math.pi, _TAU, math.inf
         dt = tick.dt_s
-        a00, a01, a10, a11, b0, b1 = self._matrices(dt)
+        zoh = self._matrices(dt)
         o_n, o_e = tick.obstacle_north_m, tick.obstacle_east_m
         m = len(o_n)
         v_lo, v_hi = c.speed_band
@@ -398,18 +398,7 @@ class _ScalarKernel:
             else:
                 f_l = f_r = 0.0
             # eq 12 and 13 through the exact ZOH of Phi^-1; v_v sees this tick's psi_c.
-            x = self.filt[i]
-            y0 = x[0] * a00 + x[1] * a01 + f_l * b0
-            y0d = x[0] * a10 + x[1] * a11 + f_l * b1
-            y1 = x[2] * a00 + x[3] * a01 + f_r * b0
-            y1d = x[2] * a10 + x[3] * a11 + f_r * b1
-            u2 = f_l * sin(y0) + f_r * sin(y1)
-            u3 = f_l - f_r
-            y2 = x[4] * a00 + x[5] * a01 + u2 * b0
-            y2d = x[4] * a10 + x[5] * a11 + u2 * b1
-            y3 = x[6] * a00 + x[7] * a01 + u3 * b0
-            y3d = x[6] * a10 + x[7] * a11 + u3 * b1
-            x[:] = (y0, y0d, y1, y1d, y2, y2d, y3, y3d)
+            y2, y2d, y3, y3d = impedance_step(self.filt[i], f_l, f_r, zoh)
             in_range = f_l > 0.0 or f_r > 0.0
             wn = self.omega_n
             amp2 = math.sqrt(y2**2 + (y2d / wn) ** 2)

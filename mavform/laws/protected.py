@@ -41,7 +41,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from mavform.laws.avoidance import impedance_zoh, zoh_floats
+from mavform.laws.avoidance import ZohFloats, impedance_step, impedance_zoh, zoh_floats
 from mavform.laws.safety import FilterObstacle, SafetyConfig, SafetyFilter
 from mavform.laws.signals import Obstacle, VehicleState, VelocityCommand
 from mavform.laws.spec import FormationSpec
@@ -124,7 +124,7 @@ class ProtectedLaw:
         imp = av.protected_impedance
         self._impedance = imp
         self.omega_n = math.sqrt(imp.k_e / imp.k_i)
-        self._zoh: dict[float, tuple[float, ...]] = {}
+        self._zoh: dict[float, ZohFloats] = {}
         self.filt = {s: [0.0] * 8 for s in self.sysids}
         self.core_sides: dict[tuple[int, str], bool] = {}
         """Whether each obstacle within reach is held on the right (True) of each UAV."""
@@ -187,7 +187,7 @@ class ProtectedLaw:
         self.slot_l[sysid] = lateral_m
         self.reset_follower(sysid)
 
-    def _matrices(self, dt_s: float) -> tuple[float, ...]:
+    def _matrices(self, dt_s: float) -> ZohFloats:
         key = round(float(dt_s), 9)
         mats = self._zoh.get(key)
         if mats is None:
@@ -240,19 +240,7 @@ class ProtectedLaw:
             f_l, f_r = self._force(best_l), self._force(best_r)
         else:
             f_l = f_r = 0.0
-        a00, a01, a10, a11, b0, b1 = self._matrices(dt)
-        x = self.filt[sysid]
-        y0 = x[0] * a00 + x[1] * a01 + f_l * b0
-        y0d = x[0] * a10 + x[1] * a11 + f_l * b1
-        y1 = x[2] * a00 + x[3] * a01 + f_r * b0
-        y1d = x[2] * a10 + x[3] * a11 + f_r * b1
-        u2 = f_l * math.sin(y0) + f_r * math.sin(y1)
-        u3 = f_l - f_r
-        y2 = x[4] * a00 + x[5] * a01 + u2 * b0
-        y2d = x[4] * a10 + x[5] * a11 + u2 * b1
-        y3 = x[6] * a00 + x[7] * a01 + u3 * b0
-        y3d = x[6] * a10 + x[7] * a11 + u3 * b1
-        x[:] = (y0, y0d, y1, y1d, y2, y2d, y3, y3d)
+        y2, y2d, y3, y3d = impedance_step(self.filt[sysid], f_l, f_r, self._matrices(dt))
         in_range = f_l > 0.0 or f_r > 0.0
         wn = self.omega_n
         amp = max(math.hypot(y2, y2d / wn), math.hypot(y3, y3d / wn))
