@@ -21,7 +21,6 @@ table.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import statistics
 import subprocess
@@ -31,9 +30,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-import zenoh
-
-from mavform.supervision.bus import BusConfig, FleetBus, connecting, open_session, query_json
+from mavform.supervision.bus import (
+    BusConfig,
+    FleetBus,
+    connecting,
+    open_listening_session,
+    open_session,
+    query_json,
+)
 from mavform.supervision.schema import (
     FollowerFormation,
     FormationMsg,
@@ -47,30 +51,7 @@ RESULTS = Path(__file__).resolve().parent / "results" / "bench_bus.json"
 SCENARIO_FLEET = "benchrun"
 
 
-ADMIN_SPACE_JSON5 = "{adminspace: {enabled: true, permissions: {read: true, write: false}}}"
 """Lets a session read its own admin space, where the port it got for port 0 is."""
-
-
-def _listening_session() -> tuple[zenoh.Session, str]:
-    """A peer session on ``tcp/127.0.0.1:0`` and the endpoint it really got.
-
-    Port 0 and read back (zenoh 1.x tells the port only through the admin
-    space), never a port found free and handed on, which another process
-    could take in between.
-    """
-    with tempfile.TemporaryDirectory() as tmp:
-        config_file = Path(tmp) / "zenoh.json5"
-        config_file.write_text(ADMIN_SPACE_JSON5)
-        session = open_session(BusConfig(listen=("tcp/127.0.0.1:0",), config_file=str(config_file)))
-    zid = str(session.info.zid())
-    for reply in session.get(f"@/{zid}/*", timeout=10.0):
-        if reply.ok is not None:
-            with contextlib.suppress(ValueError):
-                locators = json.loads(reply.ok.payload.to_bytes()).get("locators")
-                if locators:
-                    return session, str(locators[0])
-    session.close()
-    raise RuntimeError("the zenoh session did not report its endpoint")
 
 
 def subscriber(endpoint: str, fleet: str, seconds: float) -> None:
@@ -95,7 +76,7 @@ def subscriber(endpoint: str, fleet: str, seconds: float) -> None:
 def run(n_vehicles: int, seconds: float, rate_hz: float = 10.0) -> dict:
     """One measurement with ``n_vehicles`` at ``rate_hz`` for ``seconds``."""
     fleet = f"bench{n_vehicles}"
-    session, endpoint = _listening_session()
+    session, endpoint = open_listening_session()
     bus = FleetBus(fleet, BusConfig(), session=session)
     bus.serve_config(lambda: {"bench": True})
     child = subprocess.Popen(
@@ -197,7 +178,7 @@ def run_with_scenario(name: str, seconds: float) -> dict:
     from mavform.scenario.loader import load_scenario
     from mavform.supervision import supervisor as supervision
 
-    session, endpoint = _listening_session()
+    session, endpoint = open_listening_session()
     inner = FleetBus(SCENARIO_FLEET, BusConfig(), session=session)
     inner.serve_config(lambda: {"bench": True})
     child = subprocess.Popen(

@@ -35,14 +35,11 @@ import signal
 import statistics
 import subprocess
 import sys
-import tempfile
 import threading
 from pathlib import Path
 from typing import Any
 
-import zenoh
-
-from mavform.supervision.bus import BusConfig, FleetBus, open_session
+from mavform.supervision.bus import BusConfig, FleetBus, open_listening_session
 from mavform.supervision.schema import (
     FollowerFormation,
     FormationMsg,
@@ -53,26 +50,8 @@ from mavform.supervision.schema import (
 from mavlayer.clock import wall_s, wall_sleep_s
 
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_web.json"
-ADMIN_SPACE_JSON5 = "{adminspace: {enabled: true, permissions: {read: true, write: false}}}"
 WARMUP_S = 1.0
 """Ticks of the first second are left out of the figures (connections settling)."""
-
-
-def _listening_session() -> tuple[zenoh.Session, str]:
-    """A peer session on ``tcp/127.0.0.1:0`` and the endpoint it got (read back)."""
-    with tempfile.TemporaryDirectory() as tmp:
-        config_file = Path(tmp) / "zenoh.json5"
-        config_file.write_text(ADMIN_SPACE_JSON5)
-        session = open_session(BusConfig(listen=("tcp/127.0.0.1:0",), config_file=str(config_file)))
-    zid = str(session.info.zid())
-    for reply in session.get(f"@/{zid}/*", timeout=10.0):
-        if reply.ok is not None:
-            with contextlib.suppress(ValueError):
-                locators = json.loads(reply.ok.payload.to_bytes()).get("locators")
-                if locators:
-                    return session, str(locators[0])
-    session.close()
-    raise RuntimeError("the zenoh session did not report its endpoint")
 
 
 def _cpu_s(pid: int) -> float:
@@ -150,7 +129,7 @@ def _state(sysid: int, t_s: float, k: int) -> dict[str, Any]:
 def run_one(n: int, seconds: float, rate_hz: float, browser: Any) -> dict[str, Any]:
     """One measurement: a new server and client, ``n`` vehicles for ``seconds``."""
     fleet = f"webbench{n}"
-    session, endpoint = _listening_session()
+    session, endpoint = open_listening_session()
     bus = FleetBus(fleet, BusConfig(), session=session)
     bus.serve_config(
         lambda: {

@@ -191,6 +191,22 @@ def listening_endpoints(session: zenoh.Session, timeout_s: float = 2.0) -> tuple
     return ()
 
 
+def open_listening_session(timeout_s: float = 10.0) -> tuple[zenoh.Session, str]:
+    """A peer session on :data:`FREE_LOOPBACK_ENDPOINT` and the endpoint it really got.
+
+    Port 0 read back through :func:`listening_endpoints` (zenoh 1.x tells the
+    port only through the admin space), never a port found free and handed
+    on, which another process could take in between. For benchmarks and
+    tools that start their own subscribers.
+    """
+    session = open_session(BusConfig(listen=(FREE_LOOPBACK_ENDPOINT,), admin_space=True))
+    found = listening_endpoints(session, timeout_s)
+    if not found:
+        session.close()
+        raise BusError("the zenoh session did not report its endpoint")
+    return session, found[0]
+
+
 def open_fleet_bus(
     fleet: str, config: BusConfig, *, fallback: bool = False, clock: HostClock = SYSTEM_CLOCK
 ) -> FleetBus:

@@ -21,6 +21,7 @@ from mavform.supervision.bus import (
     FleetBus,
     connecting,
     open_fleet_bus,
+    open_listening_session,
     open_session,
 )
 
@@ -79,3 +80,27 @@ def test_without_fallback_a_taken_port_is_an_error() -> None:
             open_fleet_bus("second", BusConfig(listen=(taken,)))
     finally:
         first.close()
+
+
+def test_listening_session_reports_the_port_it_got_and_a_client_reaches_it() -> None:
+    session, endpoint = open_listening_session()
+    try:
+        assert re.fullmatch(r"tcp/127\.0\.0\.1:[1-9][0-9]*", endpoint), endpoint
+        got: queue.Queue[bytes] = queue.Queue()
+        client = open_session(connecting([endpoint]))
+        try:
+            sub = client.declare_subscriber("probe/x", lambda s: got.put(s.payload.to_bytes()))
+            for _ in range(100):  # bounded: until the subscription has reached the publisher
+                session.put("probe/x", b"ping")
+                try:
+                    assert got.get(timeout=0.1) == b"ping"
+                    break
+                except queue.Empty:
+                    continue
+            else:
+                raise AssertionError("the client never received from the listening session")
+            sub.undeclare()
+        finally:
+            client.close()
+    finally:
+        session.close()
