@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import statistics
 from pathlib import Path
@@ -117,16 +118,32 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=1000)
     ap.add_argument("--sizes", default="3,10,100", help="follower counts, comma separated")
+    ap.add_argument(
+        "--law",
+        choices=("protected", "paper"),
+        default="protected",
+        help="avoidance law (protected: the default of every scenario)",
+    )
+    ap.add_argument(
+        "--kernels",
+        default="auto,scalar,vector",
+        help="the paper law's kernels to run (the protected law has one)",
+    )
+    ap.add_argument("--out", type=Path, default=RESULTS, help="JSON file to write")
     args = ap.parse_args()
+    kernels = ("auto",) if args.law == "protected" else tuple(args.kernels.split(","))
     cases: list[tuple[str, Scenario]] = [("paper-s1", load_scenario("paper-s1"))]
     cases += [(f"grid-{n}", grid_scenario(n)) for n in map(int, args.sizes.split(","))]
     results: list[dict[str, float | int | str]] = []
     for name, sc in cases:
-        for kernel in ("auto", "scalar", "vector"):
+        sc = sc.with_law(args.law)
+        for kernel in kernels:
             r = measure(sc, args.ticks, kernel)
             results.append({"case": name, "followers": len(sc.followers), "kernel": kernel, **r})
     payload = {
         "benchmark": "bench_controller",
+        "law": args.law,
+        "load_1min": os.getloadavg()[0],
         "ticks": args.ticks,
         "python": platform.python_version(),
         "numpy": np.__version__,
@@ -134,15 +151,15 @@ def main() -> None:
         "targets_us": {"paper-s1": 80.0, "grid-100": 2000.0},
         "results": results,
     }
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(payload, indent=2) + "\n", encoding="utf-8")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(payload, indent=2) + "\n", encoding="utf-8")
     print(f"{'case':<10} {'followers':>9} {'kernel':<7} {'mean us':>9} {'median':>9} {'p99':>9}")
     for row in results:
         print(
             f"{row['case']:<10} {row['followers']:>9} {row['kernel']:<7} {row['mean_us']:>9.1f} "
             f"{row['median_us']:>9.1f} {row['p99_us']:>9.1f}"
         )
-    print(f"wrote {RESULTS}")
+    print(f"wrote {args.out} (law {args.law}, 1-min load {payload['load_1min']:.1f})")
 
 
 if __name__ == "__main__":

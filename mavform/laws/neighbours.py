@@ -135,3 +135,38 @@ def closest_sides_indexed(
             dist_out[rs[first]] = ds[first]
             idx_out[rs[first]] = cs[first]
     return left_m, left_i, right_m, right_i, closest
+
+
+MEMBER_INDEX_MIN = 17
+"""Members from which the protected law asks :func:`members_that_matter` which of the
+others can change a UAV's command (below it every UAV looks at every other)."""
+
+
+def members_that_matter(
+    north_m: FloatArray, east_m: FloatArray, floor_m: FloatArray, reach_m: FloatArray
+) -> list[list[int]] | None:
+    """For each member ``i``, the other members (increasing index) that can matter to it.
+
+    Member ``j`` is kept when it is within ``max(floor_m[i], d_near[i] + reach_m[i])``
+    of ``i`` (widened by the tree's slack and 1 m), ``d_near[i]`` being the
+    distance from ``i`` to its nearest other member. The protected law chooses
+    ``floor_m`` and ``reach_m`` so that a member beyond that radius can neither
+    enter the look-ahead's near set, nor be the closest approach, nor be the
+    closest obstacle, nor hold a core side (docs/scale.md, "The protected
+    law's neighbourhood"). ``None`` when any input is not finite: the caller
+    then looks at every member, as below :data:`MEMBER_INDEX_MIN`.
+    """
+    n = north_m.size
+    if n < 2:
+        return [[] for _ in range(n)]
+    pts = np.column_stack((north_m, east_m))
+    if not (np.isfinite(pts).all() and np.isfinite(floor_m).all() and np.isfinite(reach_m).all()):
+        return None
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(pts)
+    d2, _ = tree.query(pts, k=2)
+    d_near = np.asarray(d2, dtype=float)[:, 1]
+    radius = np.maximum(floor_m, d_near + reach_m) * (1.0 + _SLACK) + _SLACK + 1.0
+    balls = tree.query_ball_point(pts, radius, return_sorted=True)
+    return [[j for j in ball if j != i] for i, ball in enumerate(balls)]

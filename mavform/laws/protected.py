@@ -41,6 +41,9 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
+from mavform.laws import neighbours
 from mavform.laws.avoidance import ZohFloats, impedance_step, impedance_zoh, zoh_floats
 from mavform.laws.safety import FilterObstacle, SafetyConfig, SafetyFilter
 from mavform.laws.signals import Obstacle, VehicleState, VelocityCommand
@@ -149,6 +152,8 @@ class ProtectedLaw:
         """The speed a UAV with a reported fault flies (the leader's nominal, in the band)."""
         self._fault_reported: set[int] = set()
         self._fault_since: dict[int, float] = {}
+        self.index_min_members = neighbours.MEMBER_INDEX_MIN
+        """Members from which each UAV sees only the members that can matter to it."""
 
     def report_fault(self, sysid: int, active: bool) -> None:
         """A UAV's actuator fault was reported (``active``) or cleared.
@@ -250,6 +255,48 @@ class ProtectedLaw:
         nearest = who_r if best_r <= best_l else who_l
         return v_v, w_v, active, nearest if in_range else None, closest
 
+    def _members_that_matter(
+        self, now: Mapping[int, VehicleState], member_vel: Mapping[int, tuple[float, float]]
+    ) -> list[list[int]] | None:
+        """Per member (``now``'s order), the other members that can change its command.
+
+        ``None`` (every member matters) below :data:`neighbours.MEMBER_INDEX_MIN`
+        members or when a state or velocity is not finite. Beyond the radius a
+        member cannot: enter the filter's near set (``d_safe + (v_o + v_hi) H_m``),
+        be its closest approach (beyond the nearest member's distance plus
+        ``(v_o + v) H_m``, the most two straight tracks close in ``H_m``), be the
+        core's closest obstacle, or (``core_members``) be within its side release
+        distance. Only members are left out: the traffic is always seen.
+        """
+        n = len(now)
+        if n < self.index_min_members:
+            return None
+        cfg = self.config
+        h_m = self.safety.config.member_horizon_s
+        v_o = max((math.hypot(vn, ve) for vn, ve in member_vel.values()), default=0.0)
+        if not math.isfinite(v_o):
+            return None
+        v_hi = max(self.speed_band[1], self.trim_speed_mps)
+        floor = self.safety.config.d_safe_m + (v_o + v_hi) * h_m
+        if cfg.core_members:
+            floor = max(floor, self.d_max + cfg.side_hold_m)
+        states = list(now.values())
+        return neighbours.members_that_matter(
+            np.array([st.north_m for st in states]),
+            np.array([st.east_m for st in states]),
+            np.full(n, floor),
+            np.array([(v_o + abs(st.speed_mps)) * h_m for st in states]),
+        )
+
+    def _release_core_sides(self, sysid: int, seen: Sequence[tuple[str, float, float]]) -> None:
+        """Drop the core sides ``sysid`` holds on members left out this tick (beyond release)."""
+        if not self.core_sides:
+            return
+        kept = {p[0] for p in seen}
+        for key in [k for k in self.core_sides if k[0] == sysid and k[1].startswith("uav-")]:
+            if key[1] not in kept:
+                del self.core_sides[key]
+
     def step(
         self,
         t_s: float,
@@ -276,21 +323,27 @@ class ProtectedLaw:
                 st.speed_mps * math.sin(st.heading_rad),
             )
             member_vel[sid] = self.members.update(sid, r.time_s, r.north_m, r.east_m, reported)
-        positions = [(f"uav-{sid}", st.north_m, st.east_m) for sid, st in now.items()]
-        positions += [(o.ident, o.north_m, o.east_m) for o in tracks]
-        # The filter's obstacles, made once a tick: each UAV sees every other member, then
-        # the traffic (the same objects, in the same order, for every UAV).
-        member_obs: dict[int, FilterObstacle] = {}
+        member_pos = [(f"uav-{sid}", st.north_m, st.east_m) for sid, st in now.items()]
+        track_pos = [(o.ident, o.north_m, o.east_m) for o in tracks]
+        # The filter's obstacles, made once a tick: each UAV sees the other members that
+        # can matter to it (all of them in a small formation), then the traffic (the same
+        # objects, in the same order, for every UAV).
+        member_obs: list[FilterObstacle] = []
         track_obs: list[FilterObstacle] = []
+        live: set[object] = set()
         if enabled:
-            member_obs = {
-                o: FilterObstacle(f"uav-{o}", st.north_m, st.east_m, *member_vel[o], True)
+            member_obs = [
+                FilterObstacle(f"uav-{o}", st.north_m, st.east_m, *member_vel[o], True)
                 for o, st in now.items()
-            }
+            ]
             track_obs = [
                 FilterObstacle(t.ident, t.north_m, t.east_m, t.north_mps, t.east_mps)
                 for t in tracks
             ]
+            live = {ob.key for ob in member_obs} | {ob.key for ob in track_obs}
+            self.safety.note_members(ob.key for ob in member_obs)
+        index = {sid: i for i, sid in enumerate(now)}
+        matter = self._members_that_matter(now, member_vel)
         lead_state = now.get(self.leader_sysid)
         if self._psi_ref is None and lead_state is not None:
             self._psi_ref = lead_state.heading_rad
@@ -325,8 +378,14 @@ class ProtectedLaw:
             w_max = float(
                 coordinated_turn_rate_rps_scalar(own.speed_mps, self.bank_rad, min_speed_mps=0.1)
             )
-            own_key = f"uav-{sid}"
-            others = [p for p in positions if p[0] != own_key]
+            i_own = index[sid]
+            near_i = matter[i_own] if matter is not None else None
+            if near_i is None:
+                others = [p for j, p in enumerate(member_pos) if j != i_own]
+            else:
+                others = [member_pos[j] for j in near_i]
+                self._release_core_sides(sid, others)
+            others += track_pos
             v_v, w_v, core_active, core_nearest, closest = self._core(sid, own, others, dt, enabled)
             # A reported fault: the speed held at trim while the MRAC accommodates it (the
             # filter keeps the heading to bend; the PI's forward demand is not flown).
@@ -361,7 +420,10 @@ class ProtectedLaw:
             w_nom = max(-w_max, min(w_max, w_star + w_v))
             # 2. The look-ahead filter on top.
             if enabled:
-                obs = [ob for o, ob in member_obs.items() if o != sid]
+                if near_i is None:
+                    obs = [ob for j, ob in enumerate(member_obs) if j != i_own]
+                else:
+                    obs = [member_obs[j] for j in near_i]
                 obs += track_obs
                 dec = self.safety.step(
                     sid,
@@ -373,6 +435,7 @@ class ProtectedLaw:
                     w_nom,
                     (lo_i, hi_i),
                     obs,
+                    live_keys=live,
                 )
                 v_cmd, w_cmd = dec.speed_mps, dec.turn_rate_rps
                 f_active, feasible = dec.active, dec.feasible

@@ -34,7 +34,7 @@ continuous when the filter lets go.
 from __future__ import annotations
 
 import math
-from collections.abc import Hashable, Sequence
+from collections.abc import Collection, Hashable, Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -165,6 +165,10 @@ class SafetyFilter:
         n = math.floor(math.pi / config.heading_step_rad)
         offsets = np.arange(-n, n + 1) * config.heading_step_rad
         self._offsets = offsets[np.abs(offsets) < math.pi + 1e-12]
+
+    def note_members(self, keys: Iterable[Hashable]) -> None:
+        """Record these obstacle keys as formation members (once a tick, before :meth:`step`)."""
+        self._members.update(keys)
 
     def holds(self, uav: Hashable, traffic_only: bool = False) -> bool:
         """Whether ``uav`` is in an encounter (a side held), with traffic only if asked."""
@@ -324,8 +328,14 @@ class SafetyFilter:
         nominal_turn_rate_rps: float,
         speed_band_mps: tuple[float, float],
         obstacles: Sequence[FilterObstacle],
+        live_keys: Collection[Hashable] | None = None,
     ) -> FilterDecision:
-        """One UAV's command this tick: the nominal, or the nearest safe one."""
+        """One UAV's command this tick: the nominal, or the nearest safe one.
+
+        ``live_keys``: every obstacle that exists this tick, when ``obstacles``
+        holds only those that can matter (a held side on another is kept);
+        default: ``obstacles``' keys.
+        """
         cfg = self.config
         v_lo, v_hi = speed_band_mps
         w_max = float(
@@ -337,7 +347,7 @@ class SafetyFilter:
             if o.member:
                 members.add(o.key)
         if self.sides:
-            live = set(keys)
+            live = set(keys) if live_keys is None else live_keys
             for k in [k for k in self.sides if k[0] == uav and k[1] not in live]:
                 del self.sides[k]  # its track ended
         if not obstacles:
