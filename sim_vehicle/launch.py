@@ -15,7 +15,7 @@ an option. Only a signing key file's *path* ever enters an argv (visible in
 from __future__ import annotations
 
 import math
-import shutil
+import os
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -34,10 +34,16 @@ DEFAULT_LISTEN: Address = ("127.0.0.1", 0)
 
 
 def sim_vehicle_command() -> list[str]:
-    """The ``sim-vehicle`` program: the installed script, else ``python -m sim_vehicle.cli``."""
-    exe = shutil.which("sim-vehicle")
-    if exe is not None:
-        return [exe]
+    """The ``sim-vehicle`` program of this interpreter's environment.
+
+    The script installed beside ``sys.executable``, else ``python -m sim_vehicle.cli``;
+    never whatever ``sim-vehicle`` comes first on ``PATH``: a venv's ``mavform``
+    run by its path without activating the venv found another installation's
+    script (a pyenv shim) and every vehicle failed to start.
+    """
+    exe = Path(sys.executable).with_name("sim-vehicle")
+    if exe.is_file() and os.access(exe, os.X_OK):
+        return [str(exe)]
     return [sys.executable, "-m", "sim_vehicle.cli"]
 
 

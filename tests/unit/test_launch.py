@@ -10,6 +10,8 @@ mis-formatted on one side.
 from __future__ import annotations
 
 import math
+import os
+import sys
 from dataclasses import fields
 from pathlib import Path
 
@@ -18,7 +20,7 @@ import pytest
 from mavform.running import runner
 from mavform.scenario.loader import load_scenario
 from mavlayer.geodesy import Home
-from sim_vehicle import cli, traffic
+from sim_vehicle import cli, launch, traffic
 from sim_vehicle.launch import (
     FaultSpec,
     TrafficLaunch,
@@ -176,3 +178,16 @@ def test_traffic_main_reports_one_line_and_exit_code_2(
     assert traffic.main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("mavform traffic: error: ") and err.count("\n") == 1
+
+
+def test_the_vehicle_program_is_this_environments_not_the_first_on_path(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Another installation's sim-vehicle first on PATH (as a pyenv shim was) is not used.
+    other = tmp_path / "sim-vehicle"
+    other.write_text("#!/bin/sh\nexit 3\n")
+    other.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{tmp_path}{os.pathsep}{os.environ.get('PATH', '')}")
+    argv = launch.sim_vehicle_command()
+    assert str(tmp_path) not in argv[0]
+    assert Path(argv[0]).parent == Path(sys.executable).parent
