@@ -23,6 +23,7 @@ import math
 import os
 import platform
 import statistics
+import time
 from pathlib import Path
 
 import numpy as np
@@ -83,6 +84,7 @@ def measure(scenario: Scenario, ticks: int, kernel: str) -> dict[str, float]:
     dt = ctl.nominal_dt_s
     fleet = UnicycleFleet(starts, dt_s=dt)
     costs = []
+    cpu: list[float] = []
     active = 0
     for k in range(ticks):
         t = k * dt
@@ -95,9 +97,11 @@ def measure(scenario: Scenario, ticks: int, kernel: str) -> dict[str, float]:
             for i, sid in enumerate(sysids)
         }
         traffic = traffic_at(scenario, t)
+        c0 = time.process_time()
         t0 = wall_s()
         out = ctl.step(t, states, traffic)
         costs.append(wall_s() - t0)
+        cpu.append(time.process_time() - c0)
         active += sum(d.avoidance_active for d in out.diagnostics.values())
         fleet.command_velocity_all(
             np.array([out.commands[s].speed_mps for s in sysids]),
@@ -105,7 +109,9 @@ def measure(scenario: Scenario, ticks: int, kernel: str) -> dict[str, float]:
         )
         fleet.step()
     us = [c * 1e6 for c in costs[ticks // 10 :]]  # drop the warm-up tenth
+    cpu_us = [c * 1e6 for c in cpu[ticks // 10 :]]
     return {
+        "cpu_mean_us": statistics.fmean(cpu_us),
         "mean_us": statistics.fmean(us),
         "median_us": statistics.median(us),
         "p99_us": sorted(us)[int(0.99 * (len(us) - 1))],
@@ -153,11 +159,14 @@ def main() -> None:
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(payload, indent=2) + "\n", encoding="utf-8")
-    print(f"{'case':<10} {'followers':>9} {'kernel':<7} {'mean us':>9} {'median':>9} {'p99':>9}")
+    print(
+        f"{'case':<10} {'followers':>9} {'kernel':<7} {'mean us':>9} {'median':>9} {'p99':>9}"
+        f" {'CPU us':>9}"
+    )
     for row in results:
         print(
             f"{row['case']:<10} {row['followers']:>9} {row['kernel']:<7} {row['mean_us']:>9.1f} "
-            f"{row['median_us']:>9.1f} {row['p99_us']:>9.1f}"
+            f"{row['median_us']:>9.1f} {row['p99_us']:>9.1f} {row['cpu_mean_us']:>9.1f}"
         )
     print(f"wrote {args.out} (law {args.law}, 1-min load {payload['load_1min']:.1f})")
 

@@ -46,6 +46,7 @@ import numpy as np
 from mavform.laws import neighbours
 from mavform.laws.avoidance import ZohFloats, impedance_step, impedance_zoh, zoh_floats
 from mavform.laws.safety import FilterObstacle, SafetyConfig, SafetyFilter
+from mavform.laws.screen import ObstacleTable, Screened, ScreenItem, screen
 from mavform.laws.signals import Obstacle, VehicleState, VelocityCommand
 from mavform.laws.spec import FormationSpec
 from mavform.laws.traffic import MemberVelocity, TrafficInput, TrafficInputConfig
@@ -94,6 +95,31 @@ class ProtectedStep:
     """Per follower sysid: the fields of ``FollowerDiagnostics`` after sysid and leader."""
     avoidance: dict[int, AvoidanceDiagnostics]
     """Per sysid with a state, leader included."""
+
+
+@dataclass(frozen=True, slots=True)
+class _Nominal:
+    """One UAV's nominal command of a tick and what the filter and diagnostics need of it."""
+
+    own: VehicleState
+    w_max: float
+    i_own: int
+    near_i: list[int] | None
+    v_v: float
+    w_v: float
+    core_active: bool
+    core_nearest: str | None
+    closest: float
+    lo: float
+    hi: float
+    saturated: bool
+    ok: bool
+    e_f: float
+    e_l: float
+    v_star: float
+    w_star: float
+    v_nom: float
+    w_nom: float
 
 
 class ProtectedLaw:
@@ -313,7 +339,6 @@ class ProtectedLaw:
         cfg = self.config
         enabled = cfg.enabled
         tracks = self.traffic_input.update(t_s, traffic)
-        v_lo, v_hi = self.speed_band
         # Every member's position now and its velocity for the look-ahead.
         member_vel: dict[int, tuple[float, float]] = {}
         for sid, st in now.items():
@@ -349,13 +374,57 @@ class ProtectedLaw:
             self._psi_ref = lead_state.heading_rad
         elif self._psi_ref is not None:
             self._psi_ref = _wrap(self._psi_ref + self.lead_turn * dt)
+        # Pass 1: every UAV's nominal command (core, PI law). It reads and writes only that
+        # UAV's own state, as does the filter, so the filter can run after all of them.
+        nominal: dict[int, _Nominal] = {}
+        for sid in self.sysids:
+            own = now.get(sid)
+            if own is not None:
+                nominal[sid] = self._nominal(
+                    sid, own, now, t_s, dt, enabled, matter, index, member_pos, track_pos
+                )
+        # Pass 2: from MEMBER_INDEX_MIN members, one screen of every UAV's obstacles.
+        screened: dict[int, Screened] = {}
+        if enabled and matter is not None:
+            table = ObstacleTable.of(self.safety.config, member_obs + track_obs)
+            n_members = len(member_obs)
+            traffic_rows = list(range(n_members, n_members + len(track_obs)))
+            items = []
+            for sid, nom in nominal.items():
+                own = nom.own
+                rows = (
+                    nom.near_i
+                    if nom.near_i is not None
+                    else [j for j in range(n_members) if j != nom.i_own]
+                )
+                items.append(
+                    ScreenItem(
+                        sid,
+                        own.north_m,
+                        own.east_m,
+                        own.heading_rad,
+                        own.speed_mps,
+                        nom.v_nom,
+                        nom.w_nom,
+                        (nom.lo, nom.hi),
+                        rows + traffic_rows,
+                    )
+                )
+            screened = dict(
+                zip(
+                    nominal,
+                    screen(self.safety.config, self.safety.sides, table, items),
+                    strict=True,
+                )
+            )
+        # Pass 3: the look-ahead filter, the integrators, the diagnostics.
         commands: dict[int, VelocityCommand] = {}
         followers: dict[int, tuple] = {}
         avoidance: dict[int, AvoidanceDiagnostics] = {}
         for sid in self.sysids:
-            own = now.get(sid)
+            nom_or_none = nominal.get(sid)
             is_leader = sid == self.leader_sysid
-            if own is None:
+            if nom_or_none is None:
                 # No state: fly on as the paper law does (the arc; followers at v_L).
                 if is_leader:
                     commands[sid] = VelocityCommand(sid, self.lead_speed, self.lead_turn)
@@ -375,67 +444,28 @@ class ProtectedLaw:
                         False,
                     )
                 continue
-            w_max = float(
-                coordinated_turn_rate_rps_scalar(own.speed_mps, self.bank_rad, min_speed_mps=0.1)
-            )
-            i_own = index[sid]
-            near_i = matter[i_own] if matter is not None else None
-            if near_i is None:
-                others = [p for j, p in enumerate(member_pos) if j != i_own]
-            else:
-                others = [member_pos[j] for j in near_i]
-                self._release_core_sides(sid, others)
-            others += track_pos
-            v_v, w_v, core_active, core_nearest, closest = self._core(sid, own, others, dt, enabled)
-            # A reported fault: the speed held at trim while the MRAC accommodates it (the
-            # filter keeps the heading to bend; the PI's forward demand is not flown).
-            trim_hold = self._trim_hold(sid, t_s)
-            lo_i, hi_i = (self.trim_speed_mps,) * 2 if trim_hold else (v_lo, v_hi)
-            # 1. Nominal command.
-            saturated = False
-            ok = True
-            e_f = e_l = math.nan
-            # In an encounter with traffic the formation yields: no return to the planned
-            # heading (leader) and no error feedback (followers fly parallel to their
-            # leader), while the filter holds a side against traffic or traffic is within
-            # d_max (the core's force acts): a UAV never chases its slot alongside traffic.
-            # Against members the formation law keeps acting (the filter bends it): two
-            # members that must swap sides then pass each other instead of flying on
-            # side by side.
-            near_traffic = core_nearest is not None and not core_nearest.startswith("uav-")
-            yielding = enabled and (self.safety.holds(sid, traffic_only=True) or near_traffic)
-            if is_leader:
-                err = 0.0 if self._psi_ref is None else _wrap(self._psi_ref - own.heading_rad)
-                v_star = self.lead_speed
-                w_star = self.lead_turn + (0.0 if yielding else cfg.leader_return_gain * err)
-            else:
-                lead = now.get(self._leader_of[sid])
-                ok = lead is not None
-                if lead is not None:
-                    v_star, w_star, saturated, e_f, e_l = self._pi(sid, own, lead, w_max, yielding)
-                else:
-                    v_star, w_star = self.lead_speed, self.lead_turn
-            saturated = saturated or trim_hold
-            v_nom = min(max(v_star + v_v, lo_i), hi_i)
-            w_nom = max(-w_max, min(w_max, w_star + w_v))
-            # 2. The look-ahead filter on top.
+            nom = nom_or_none
+            own = nom.own
+            lo_i, hi_i, w_max = nom.lo, nom.hi, nom.w_max
             if enabled:
-                if near_i is None:
-                    obs = [ob for j, ob in enumerate(member_obs) if j != i_own]
+                near_hint = False
+                pre = screened.get(sid)
+                if pre is not None:
+                    obs, near_hint = pre
                 else:
-                    obs = [member_obs[j] for j in near_i]
-                obs += track_obs
+                    obs = self._filter_obstacles(nom, member_obs, track_obs)
                 dec = self.safety.step(
                     sid,
                     own.north_m,
                     own.east_m,
                     own.heading_rad,
                     own.speed_mps,
-                    v_nom,
-                    w_nom,
+                    nom.v_nom,
+                    nom.w_nom,
                     (lo_i, hi_i),
                     obs,
                     live_keys=live,
+                    near_hint=near_hint,
                 )
                 v_cmd, w_cmd = dec.speed_mps, dec.turn_rate_rps
                 f_active, feasible = dec.active, dec.feasible
@@ -443,51 +473,145 @@ class ProtectedLaw:
                 engaged = bool(dec.engaged)
                 f_against = dec.against if engaged else None
             else:
-                v_cmd, w_cmd = v_nom, w_nom
+                v_cmd, w_cmd = nom.v_nom, nom.w_nom
                 f_active, feasible, cpa_m, t_cpa = False, True, math.inf, math.nan
                 engaged, f_against = False, None
             v_cmd = min(max(v_cmd, lo_i), hi_i)
             w_cmd = max(-w_max, min(w_max, w_cmd))
             # Avoiding: the core's force acts, or an encounter is held (the filter may
             # fly the nominal, but the formation yields until the obstacle is behind).
-            active = core_active or engaged or f_active
+            active = nom.core_active or engaged or f_active
             if not active:
                 self._against[sid] = None
             elif f_against is not None:
                 self._against[sid] = str(f_against)
-            elif core_nearest is not None:
-                self._against[sid] = core_nearest
+            elif nom.core_nearest is not None:
+                self._against[sid] = nom.core_nearest
+            ok, e_f, e_l = nom.ok, nom.e_f, nom.e_l
             if not is_leader:
-                if not self.anti_windup or not (saturated or active or not ok):
+                if not self.anti_windup or not (nom.saturated or active or not ok):
                     self.int_f[sid] += (e_f if ok else 0.0) * dt
                     self.int_l[sid] += (e_l if ok else 0.0) * dt
                 followers[sid] = self._follower_tuple(
                     "ok" if ok else "no_leader",
                     e_f,
                     e_l,
-                    v_star if ok else self.lead_speed,
-                    w_star if ok else self.lead_turn,
-                    v_v,
-                    w_v,
+                    nom.v_star if ok else self.lead_speed,
+                    nom.w_star if ok else self.lead_turn,
+                    nom.v_v,
+                    nom.w_v,
                     active,
                     self._against[sid],
-                    closest,
-                    saturated,
+                    nom.closest,
+                    nom.saturated,
                 )
             commands[sid] = VelocityCommand(sid, v_cmd, w_cmd)
             avoidance[sid] = AvoidanceDiagnostics(
                 sid,
                 active,
                 self._against[sid],
-                closest,
+                nom.closest,
                 cpa_m,
                 t_cpa,
                 f_active,
                 feasible,
-                v_v,
-                w_v,
+                nom.v_v,
+                nom.w_v,
             )
         return ProtectedStep(commands, followers, avoidance)
+
+    @staticmethod
+    def _filter_obstacles(
+        nom: _Nominal, member_obs: list[FilterObstacle], track_obs: list[FilterObstacle]
+    ) -> list[FilterObstacle]:
+        """The filter's obstacles for one UAV: the members that can matter, then the traffic."""
+        if nom.near_i is None:
+            obs = [ob for j, ob in enumerate(member_obs) if j != nom.i_own]
+        else:
+            obs = [member_obs[j] for j in nom.near_i]
+        obs += track_obs
+        return obs
+
+    def _nominal(
+        self,
+        sid: int,
+        own: VehicleState,
+        now: Mapping[int, VehicleState],
+        t_s: float,
+        dt: float,
+        enabled: bool,
+        matter: list[list[int]] | None,
+        index: Mapping[int, int],
+        member_pos: list[tuple[str, float, float]],
+        track_pos: list[tuple[str, float, float]],
+    ) -> _Nominal:
+        """One UAV's nominal command: the core (eq 10-13) and the PI law (eq 8) or the arc."""
+        cfg = self.config
+        v_lo, v_hi = self.speed_band
+        is_leader = sid == self.leader_sysid
+        w_max = float(
+            coordinated_turn_rate_rps_scalar(own.speed_mps, self.bank_rad, min_speed_mps=0.1)
+        )
+        i_own = index[sid]
+        near_i = matter[i_own] if matter is not None else None
+        if near_i is None:
+            others = [p for j, p in enumerate(member_pos) if j != i_own]
+        else:
+            others = [member_pos[j] for j in near_i]
+            self._release_core_sides(sid, others)
+        others += track_pos
+        v_v, w_v, core_active, core_nearest, closest = self._core(sid, own, others, dt, enabled)
+        # A reported fault: the speed held at trim while the MRAC accommodates it (the
+        # filter keeps the heading to bend; the PI's forward demand is not flown).
+        trim_hold = self._trim_hold(sid, t_s)
+        lo_i, hi_i = (self.trim_speed_mps,) * 2 if trim_hold else (v_lo, v_hi)
+        saturated = False
+        ok = True
+        e_f = e_l = math.nan
+        # In an encounter with traffic the formation yields: no return to the planned
+        # heading (leader) and no error feedback (followers fly parallel to their
+        # leader), while the filter holds a side against traffic or traffic is within
+        # d_max (the core's force acts): a UAV never chases its slot alongside traffic.
+        # Against members the formation law keeps acting (the filter bends it): two
+        # members that must swap sides then pass each other instead of flying on
+        # side by side.
+        near_traffic = core_nearest is not None and not core_nearest.startswith("uav-")
+        yielding = enabled and (self.safety.holds(sid, traffic_only=True) or near_traffic)
+        if is_leader:
+            err = 0.0 if self._psi_ref is None else _wrap(self._psi_ref - own.heading_rad)
+            v_star = self.lead_speed
+            w_star = self.lead_turn + (0.0 if yielding else cfg.leader_return_gain * err)
+        else:
+            lead = now.get(self._leader_of[sid])
+            ok = lead is not None
+            if lead is not None:
+                v_star, w_star, saturated, e_f, e_l = self._pi(sid, own, lead, w_max, yielding)
+            else:
+                v_star, w_star = self.lead_speed, self.lead_turn
+        saturated = saturated or trim_hold
+        v_nom = min(max(v_star + v_v, lo_i), hi_i)
+        w_nom = max(-w_max, min(w_max, w_star + w_v))
+        return _Nominal(
+            own,
+            w_max,
+            i_own,
+            near_i,
+            v_v,
+            w_v,
+            core_active,
+            core_nearest,
+            closest,
+            lo_i,
+            hi_i,
+            saturated,
+            ok,
+            e_f,
+            e_l,
+            v_star,
+            w_star,
+            v_nom,
+            w_nom,
+        )
 
     @staticmethod
     def _follower_tuple(*fields: object) -> tuple:

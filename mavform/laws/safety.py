@@ -329,12 +329,15 @@ class SafetyFilter:
         speed_band_mps: tuple[float, float],
         obstacles: Sequence[FilterObstacle],
         live_keys: Collection[Hashable] | None = None,
+        near_hint: bool = False,
     ) -> FilterDecision:
         """One UAV's command this tick: the nominal, or the nearest safe one.
 
         ``live_keys``: every obstacle that exists this tick, when ``obstacles``
         holds only those that can matter (a held side on another is kept);
-        default: ``obstacles``' keys.
+        default: ``obstacles``' keys. ``near_hint``: an obstacle left out of
+        ``obstacles`` is near (:mod:`mavform.laws.screen`), so the UAV's held
+        sides are not reset for want of a near one.
         """
         cfg = self.config
         v_lo, v_hi = speed_band_mps
@@ -369,6 +372,7 @@ class SafetyFilter:
         near: list[int] = []
         d_cur: list[float] = []
         v_hi_reach = v_hi
+        near_any = near_hint
         for j, o in enumerate(obstacles):
             rn, re = o.north_m - north_m, o.east_m - east_m
             on, oe = o.north_mps, o.east_mps
@@ -383,6 +387,7 @@ class SafetyFilter:
                 cpa_m, t_cpa, j_near = d, th, j
             # Only obstacles that could come within d_safe inside their horizon matter.
             if hypot(rn, re) - (hypot(on, oe) + v_hi_reach) * hz < cfg.d_safe_m:
+                near_any = True
                 near.append(j)
                 rn_l.append(rn)
                 re_l.append(re)
@@ -397,9 +402,11 @@ class SafetyFilter:
         )
         preview = max(-math.pi / 2, min(math.pi / 2, nominal_turn_rate_rps * cfg.preview_s))
         v_nom = min(max(nominal_speed_mps, v_lo), v_hi)
-        if not near:
+        if not near_any:
             self.reset(uav)
             return inert
+        if not near:
+            return inert  # the near ones were screened out: none can be engaged
         g = _Geometry(rn_l, re_l, on_l, oe_l, hz_l, rs_l)
         near_keys = [keys[j] for j in near]
         nominal_d, nominal_r, nominal_side = self._separation_one(
