@@ -81,6 +81,21 @@ from mavlayer.profile import GCS_COMPID, GCS_SYSID, TRAFFIC_SYSID, actuator_inst
 log = logging.getLogger(__name__)
 
 
+def newest_due_tick(k: int, now_s: float, tick_ms: int, max_lag_s: float, n_ticks: int) -> int:
+    """The tick to run when tick ``k`` is due and the clock reads ``now_s``.
+
+    ``k`` itself unless the loop is more than ``max_lag_s`` behind; then the
+    newest tick already due (at most ``n_ticks``): a manager starved of CPU
+    skips stale ticks instead of replaying them late, so its setpoints are
+    computed from the newest telemetry and the vehicles never time out
+    waiting for ticks it could not catch up.
+    """
+    due_s = k * tick_ms / 1000.0
+    if now_s - due_s <= max_lag_s:
+        return k
+    return max(k, min(n_ticks, math.floor(now_s * 1000.0 / tick_ms)))
+
+
 class ManagerError(MavformError):
     """The ground loop cannot start or continue."""
 
@@ -125,8 +140,8 @@ class ManagerConfig:
     sync_timeout_s: float = 30.0
     """Vehicle clock: wall time to wait for every vehicle's first reported time."""
     max_lag_s: float = 0.5
-    """Vehicle clock: a manager this far behind the fleet's time (starved of CPU) skips to
-    the newest tick instead of replaying stale ones (an ``ticks_skipped`` event)."""
+    """Real time and vehicle clock: a manager this far behind (starved of CPU) skips to the
+    newest tick instead of replaying stale ones (a ``ticks_skipped`` event)."""
     hand_back: bool = False
     """At the end, ask every vehicle still flown for its dialect's hold mode (vehicles that
     outlive the run: attached, connected, ArduPilot SITL)."""
@@ -601,10 +616,16 @@ class Manager:
         router = self.gcs_router
         if router is not None:
             fds.append(router)
-        for k in range(n_ticks + 1):
+        k = 0
+        while k <= n_ticks:
             if should_stop():
                 break
             due_s = k * self.tick_ms / 1000.0
+            newest = newest_due_tick(k, clock.now_s(), self.tick_ms, self.config.max_lag_s, n_ticks)
+            if newest > k:
+                self._skip_ticks(due_s, newest)
+                k = newest
+                due_s = k * self.tick_ms / 1000.0
             # Read telemetry as it comes until the tick is due (bounded by the tick period).
             while True:
                 remaining = due_s - clock.now_s()
@@ -634,7 +655,18 @@ class Manager:
             self._record()
             self._recorder.write_rows()
             ticks += 1
+            k += 1
         return ticks
+
+    def _skip_ticks(self, due_s: float, newest: int) -> None:
+        """Log that the ticks from ``due_s`` up to ``newest`` were skipped (too far behind)."""
+        self._event(
+            {
+                "event": "ticks_skipped",
+                "from_s": round(due_s, 3),
+                "to_s": round(newest * self.tick_ms / 1000.0, 3),
+            }
+        )
 
     def _run_vehicle_clock(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
         """Ticks at fleet time, the vehicles' own clock (see :mod:`mavform.running.fleet_clock`)."""
@@ -678,18 +710,11 @@ class Manager:
                     raise ManagerError("the vehicles' clocks stopped (every link silent)")
                 read(0.05)
                 continue
-            if fleet_s - due_s > self.config.max_lag_s:
-                newest = min(n_ticks, math.floor(fleet_s * 1000.0 / self.tick_ms))
-                if newest > k:
-                    self._event(
-                        {
-                            "event": "ticks_skipped",
-                            "from_s": round(due_s, 3),
-                            "to_s": round(newest * self.tick_ms / 1000.0, 3),
-                        }
-                    )
-                    k = newest
-                    due_s = k * self.tick_ms / 1000.0
+            newest = newest_due_tick(k, fleet_s, self.tick_ms, self.config.max_lag_s, n_ticks)
+            if newest > k:
+                self._skip_ticks(due_s, newest)
+                k = newest
+                due_s = k * self.tick_ms / 1000.0
             self._now_s = due_s
             for _sid, conn in self._plist:
                 conn.session.poll_filters(due_s)
