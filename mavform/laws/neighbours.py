@@ -168,5 +168,7 @@ def members_that_matter(
     d2, _ = tree.query(pts, k=2)
     d_near = np.asarray(d2, dtype=float)[:, 1]
     radius = np.maximum(floor_m, d_near + reach_m) * (1.0 + _SLACK) + _SLACK + 1.0
-    balls = tree.query_ball_point(pts, radius, return_sorted=True)
-    return [[j for j in ball if j != i] for i, ball in enumerate(balls)]
+    balls: list[list[int]] = list(tree.query_ball_point(pts, radius, return_sorted=True))
+    for i, ball in enumerate(balls):
+        ball.remove(i)  # itself, at distance 0 (always within its radius)
+    return balls
