@@ -167,13 +167,30 @@ def format_row(values: Sequence[object], columns: Sequence[str] = TIMESERIES_COL
 
 
 def _parse_cell(name: str, text: str) -> object:
-    if name == "filter_active":
-        return int(text) if text else None
-    if name in ("sysid", "avoiding", "armed", "link_ok"):
-        return int(text)
-    if name in ("role", "fault", "mode", "against"):
-        return text
+    return _cell_parser(name)(text)
+
+
+def _int_or_none(text: str) -> object:
+    return int(text) if text else None
+
+
+def _text(text: str) -> object:
+    return text
+
+
+def _float_or_none(text: str) -> object:
     return float(text) if text else None
+
+
+def _cell_parser(name: str) -> Callable[[str], object]:
+    """How a column's text is read back (the inverse of its formatter)."""
+    if name == "filter_active":
+        return _int_or_none
+    if name in ("sysid", "avoiding", "armed", "link_ok"):
+        return int
+    if name in ("role", "fault", "mode", "against"):
+        return _text
+    return _float_or_none
 
 
 def _open_raw(path: Path) -> IO[bytes]:
@@ -266,13 +283,24 @@ def read_timeseries(path: Path) -> list[dict[str, object]]:
         raise OutputError(f"cannot read {path}: {exc}") from exc
     if text and not text.endswith("\n"):
         text = text[: text.rfind("\n") + 1]
-    reader = csv.DictReader(io.StringIO(text))
-    if tuple(reader.fieldnames or ()) not in (TIMESERIES_COLUMNS, PROTECTED_COLUMNS):
-        raise OutputError(f"{path}: unexpected header {reader.fieldnames}")
+    reader = csv.reader(io.StringIO(text))
+    header = tuple(next(reader, ()))
+    if header not in (TIMESERIES_COLUMNS, PROTECTED_COLUMNS):
+        raise OutputError(f"{path}: unexpected header {list(header)}")
+    parsers = [(name, _cell_parser(name)) for name in header]
+    width = len(header)
     rows: list[dict[str, object]] = []
-    for line_no, raw in enumerate(reader, start=2):
+    for line_no, cells in enumerate(reader, start=2):
+        if not cells:
+            continue  # a blank line, as csv.DictReader skips it
+        if len(cells) < width:  # as csv.DictReader: missing cells are empty
+            cells = cells + [""] * (width - len(cells))
+        elif len(cells) > width:
+            raise OutputError(f"{path}:{line_no}: bad row: {len(cells)} cells for {width}")
         try:
-            rows.append({k: _parse_cell(k, v or "") for k, v in raw.items()})
+            rows.append(
+                {name: parse(cell) for (name, parse), cell in zip(parsers, cells, strict=True)}
+            )
         except (ValueError, TypeError) as exc:
             raise OutputError(f"{path}:{line_no}: bad row: {exc}") from exc
     return rows

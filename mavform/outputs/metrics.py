@@ -28,6 +28,7 @@ Definitions where the paper is silent:
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
@@ -103,9 +104,12 @@ def _tracks(rows: Iterable[Any]) -> tuple[dict[int, _Track], dict[float, dict[in
     tracks: dict[int, _Track] = defaultdict(_Track)
     by_time: dict[float, dict[int, tuple[float, float]]] = defaultdict(dict)
     for row in rows:
-        t = _num(_get(row, "time_s"))
-        sysid = _get(row, "sysid")
-        n, e = _num(_get(row, "north_m")), _num(_get(row, "east_m"))
+        # A dict (read back from timeseries.csv, the common case) is read directly: the
+        # Mapping check of _get costs more than the rest of the row at 250 UAVs.
+        get = row.get if type(row) is dict else functools.partial(_get, row)
+        t = _num(get("time_s"))
+        sysid = get("sysid")
+        n, e = _num(get("north_m")), _num(get("east_m"))
         if not math.isfinite(t) or sysid is None:
             continue
         sysid = int(sysid)
@@ -113,16 +117,16 @@ def _tracks(rows: Iterable[Any]) -> tuple[dict[int, _Track], dict[float, dict[in
         tr.t.append(t)
         tr.north.append(n)
         tr.east.append(e)
-        tr.heading.append(_num(_get(row, "heading_rad")))
-        tr.speed.append(_num(_get(row, "speed_mps")))
-        tr.turn.append(_num(_get(row, "turn_rate_rps")))
-        tr.e_f.append(_num(_get(row, "e_f_m")))
-        tr.e_l.append(_num(_get(row, "e_l_m")))
-        tr.avoiding.append(bool(int(_get(row, "avoiding") or 0)))
-        tr.bank.append(_num(_get(row, "bank_rad")))
-        tr.cpa.append(_num(_get(row, "cpa_m")))
-        tr.t_cpa.append(_num(_get(row, "t_cpa_s")))
-        tr.against.append(str(_get(row, "against") or ""))
+        tr.heading.append(_num(get("heading_rad")))
+        tr.speed.append(_num(get("speed_mps")))
+        tr.turn.append(_num(get("turn_rate_rps")))
+        tr.e_f.append(_num(get("e_f_m")))
+        tr.e_l.append(_num(get("e_l_m")))
+        tr.avoiding.append(bool(int(get("avoiding") or 0)))
+        tr.bank.append(_num(get("bank_rad")))
+        tr.cpa.append(_num(get("cpa_m")))
+        tr.t_cpa.append(_num(get("t_cpa_s")))
+        tr.against.append(str(get("against") or ""))
         if math.isfinite(n) and math.isfinite(e):
             by_time[t][sysid] = (n, e)
     return dict(tracks), dict(by_time)

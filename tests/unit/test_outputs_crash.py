@@ -4,7 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mavform.outputs.files import TIMESERIES_COLUMNS, TimeseriesWriter, TlogWriter, read_timeseries
+import pytest
+
+from mavform.outputs.files import (
+    TIMESERIES_COLUMNS,
+    OutputError,
+    TimeseriesWriter,
+    TlogWriter,
+    read_timeseries,
+)
 
 
 def _values(t: float, sysid: int) -> list[object]:
@@ -48,3 +56,23 @@ def test_tlog_is_written_in_whole_records(tmp_path: Path) -> None:
         size = path.stat().st_size
         assert size % (8 + len(frame)) == 0
     assert path.stat().st_size >= (8 + len(frame)) * 40  # at most ~1 s behind
+
+
+def test_reader_keeps_the_dict_readers_rules(tmp_path: Path) -> None:
+    # What csv.DictReader did before the column parsers: blank lines skipped; a row with
+    # more cells than columns, or without its last (integer) cells, refused with its line.
+    path = tmp_path / "timeseries.csv"
+    w = TimeseriesWriter(path)
+    for k in range(2):
+        w.write_values(_values(k * 1.0, 1))
+    w.close()
+    lines = path.read_text(encoding="ascii").splitlines()
+    path.write_text("\n".join([lines[0], lines[1], "", lines[2]]) + "\n", encoding="ascii")
+    rows = read_timeseries(path)
+    assert [r["time_s"] for r in rows] == [0.0, 1.0]
+    assert rows[0]["sysid"] == 1 and rows[0]["role"] == "leader" and rows[0]["e_f_m"] is None
+    short = ",".join(lines[2].split(",")[:-2])
+    for bad in (lines[1] + ",9", short):
+        path.write_text("\n".join([lines[0], bad]) + "\n", encoding="ascii")
+        with pytest.raises(OutputError, match=r"timeseries.csv:2: bad row"):
+            read_timeseries(path)
