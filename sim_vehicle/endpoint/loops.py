@@ -3,7 +3,7 @@
 One :class:`~mavlayer.udp.UdpEndpoint` per hosted vehicle. The loops only
 move bytes and decide when to step: :func:`run_realtime` steps on a wall
 clock at the fleet's inner rate, :func:`run_lockstep` only on SYSTEM_TIME
-step requests (docs/lockstep.md). Waiting happens only inside ``select``.
+step requests (docs/lockstep.md). Waiting happens only inside ``poll``.
 The clocks are passed in (:mod:`mavlayer.clock` is the only module that
 reads the wall clock), so the host itself never sees wall time.
 """
@@ -35,25 +35,48 @@ def flush(host: VehicleHost, sockets: Sequence[UdpEndpoint]) -> int:
     return sent
 
 
-def _drain(host: VehicleHost, sockets: Sequence[UdpEndpoint]) -> int:
-    """Handle every datagram already queued on any socket (no waiting, one pass)."""
-    handled = 0
-    for i, sock in enumerate(sockets):
-        for data, addr in sock.receive_ready():
-            host.handle_datagram(data, addr, vehicle=i)
-            handled += 1
-    return handled
+class _Readiness:
+    """Which hosted vehicles' sockets have data: one ``poll`` set, registered once.
 
+    A wake-up costs the sockets that are ready, not every socket (with a
+    hundred vehicles per host most wake-ups find one or two): no descriptor
+    list is rebuilt per wait and no empty socket is read. ``poll`` has no
+    descriptor limit (``select``'s is 1024). Its timeout is whole
+    milliseconds, rounded up, so a wait ends at most 1 ms after it asked.
+    """
 
-def _receive_all(host: VehicleHost, sockets: Sequence[UdpEndpoint], timeout_s: float) -> int:
-    """Wait up to ``timeout_s`` for any socket, then drain and handle all of them."""
-    try:
-        readable, _, _ = select.select(sockets, [], [], max(0.0, timeout_s))
-    except InterruptedError:
-        return 0
-    if not readable:
-        return 0
-    return _drain(host, sockets)
+    def __init__(self, sockets: Sequence[UdpEndpoint]) -> None:
+        self._sockets = sockets
+        self._poll = select.poll()
+        self._index: dict[int, int] = {}
+        for i, sock in enumerate(sockets):
+            fd = sock.fileno()
+            self._poll.register(fd, select.POLLIN)
+            self._index[fd] = i
+
+    def wait(self, timeout_s: float) -> list[int]:
+        """Indices of the sockets with data (ascending), after up to ``timeout_s`` of waiting."""
+        try:
+            events = self._poll.poll(max(0.0, timeout_s) * 1000.0)
+        except InterruptedError:
+            return []
+        index = self._index
+        return sorted(index[fd] for fd, _ in events)
+
+    def receive(self, host: VehicleHost, timeout_s: float) -> int:
+        """Wait up to ``timeout_s``, then handle every datagram queued on the ready sockets.
+
+        Datagrams are handled socket by socket in vehicle order, each socket's
+        in arrival order (as before: the host's state does not depend on the
+        order across vehicles, whose endpoints are apart).
+        """
+        handled = 0
+        sockets = self._sockets
+        for i in self.wait(timeout_s):
+            for data, addr in sockets[i].receive_ready():
+                host.handle_datagram(data, addr, vehicle=i)
+                handled += 1
+        return handled
 
 
 def run_realtime(
@@ -69,11 +92,12 @@ def run_realtime(
     """Step ``host`` on ``clock`` (a :class:`~mavlayer.clock.WallClock`) at its inner rate.
 
     Datagrams are answered between steps; waiting happens only inside
-    ``select`` (bounded by the next step time), so a datagram is handled
+    ``poll`` (bounded by the next step time), so a datagram is handled
     within one inner step of its arrival. ``idle_timeout_s`` ends the loop
     after that long (on ``clock``) without any datagram received, None =
     never (``sim-vehicle --orphan-timeout``).
     """
+    ready = _Readiness(sockets)
     host.emit_initial()
     flush(host, sockets)
     end_ms = None if duration_s is None else round(duration_s * 1000.0)
@@ -93,7 +117,7 @@ def run_realtime(
         if end_ms is not None and host.time_ms + host.dt_ms > end_ms:
             break
         wait_s = (host.time_ms + host.dt_ms) / 1000.0 - clock.now_s()
-        if _receive_all(host, sockets, min(max(wait_s, 0.0), 0.1)):
+        if ready.receive(host, min(max(wait_s, 0.0), 0.1)):
             last_rx_s = clock.now_s()
         flush(host, sockets)
 
@@ -126,6 +150,7 @@ def run_lockstep(
     ``idle_timeout_s`` ends the loop after that long without any datagram
     (wall time), None = never.
     """
+    ready = _Readiness(sockets)
     host.emit_initial()
     flush(host, sockets)
     last_rx_s = wall.monotonic_s()
@@ -134,7 +159,7 @@ def run_lockstep(
         timeout = poll_s
         if waiting_since is not None:
             timeout = min(poll_s, max(0.0, waiting_since + wait_s - wall.monotonic_s()))
-        got = _receive_all(host, sockets, timeout)
+        got = ready.receive(host, timeout)
         if got:
             last_rx_s = wall.monotonic_s()
         if host.lockstep_ready():
