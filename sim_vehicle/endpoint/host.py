@@ -214,14 +214,11 @@ class VehicleHost:
             offboard.check_setpoint_timeout(ep, now)
         self.fleet.step()
         self.time_ms = now + self.dt_ms
-        emit_due = self.streams.emit_due
-        for ep in self.endpoints:
-            emit_due(ep, self.time_ms)
+        self.streams.emit_all(self.time_ms)
 
     def emit_initial(self) -> None:
         """Queue a first HEARTBEAT and every stream at time 0 (a GCS sees us at once)."""
-        for ep in self.endpoints:
-            self.streams.emit_due(ep, self.time_ms)
+        self.streams.emit_all(self.time_ms)
 
     def adopt_start_ms(self, t_ms: int) -> None:
         """Start the clock at ``t_ms`` (floored to the inner step) without computing physics.

@@ -21,6 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mavlayer.profile import GCS_STREAM_RATES_HZ, MRAC_DEVIATION_NAME, MRAC_ERROR_NAME, STREAM_IDS
 from mavlayer.udp import Address
 from sim_vehicle.endpoint import battery, telemetry
+from sim_vehicle.endpoint.fleet_frame import FleetFrame
 from sim_vehicle.endpoint.params import STREAM_PARAMS
 from sim_vehicle.endpoint.ports import ACCEPTED, DENIED, HostView
 from sim_vehicle.endpoint.vehicle_endpoint import Message, Stream, VehicleEndpoint
@@ -98,6 +99,8 @@ class Streams:
         self._host = host
         self._endpoints = endpoints
         self._snapshots: dict[int, telemetry.Snapshot] = {}
+        self._frame: FleetFrame | None = None
+        """The fleet's state for the emission in progress (:meth:`emit_all`), else None."""
         self._linear: dict[int, bool] = {}
         """Per vehicle: True on the paper's linear airframe (telemetry from eq 1 as always)."""
         self.battery_config = battery.BatteryConfig()
@@ -117,30 +120,25 @@ class Streams:
         """Forget the cached snapshots (the clock jumped)."""
         self._snapshots.clear()
 
+    def _fleet_frame(self) -> FleetFrame:
+        """The open emission's frame, or a fresh one (a request between steps)."""
+        frame = self._frame
+        return frame if frame is not None else FleetFrame(self._host.fleet)
+
     def snapshot(self, i: int) -> telemetry.Snapshot:
         """Vehicle i's telemetry state now (built once per vehicle and inner step)."""
         cached = self._snapshots.get(i)
         if cached is not None and cached.time_boot_ms == self._host.time_ms:
             return cached
-        snap = self._make_snapshot(i)
+        snap = self._make_snapshot(i, self._fleet_frame())
         self._snapshots[i] = snap
         return snap
 
-    def _make_snapshot(self, i: int) -> telemetry.Snapshot:
-        f = self._host.fleet
-        ep = self._endpoints[i]
-        north, east, down = float(f.north_m[i]), float(f.east_m[i]), float(f.down_m[i])
-        lat, lon, alt = ep.to_geodetic(north, east, down)
-        if not self._is_linear(i):
-            return self._nonlinear_snapshot(i, north, east, down, lat, lon, alt)
-        return self._linear_snapshot(i, north, east, down, lat, lon, alt)
-
-    def _linear_snapshot(
-        self, i: int, north: float, east: float, down: float, lat: float, lon: float, alt: float
-    ) -> telemetry.Snapshot:
-        """The snapshot every airframe has (eq 1's velocity and climb on the linear one)."""
-        f = self._host.fleet
-        return telemetry.Snapshot(
+    def _make_snapshot(self, i: int, frame: FleetFrame) -> telemetry.Snapshot:
+        north_l, east_l, down_l, heading, speed, bank, pitch, p, q, r, turn = frame.kinematic()
+        north, east, down = north_l[i], east_l[i], down_l[i]
+        lat, lon, alt = self._endpoints[i].to_geodetic(north, east, down)
+        snap = telemetry.Snapshot(
             time_boot_ms=self._host.time_ms,
             north_m=north,
             east_m=east,
@@ -148,27 +146,25 @@ class Streams:
             lat_deg=lat,
             lon_deg=lon,
             alt_amsl_m=alt,
-            heading_rad=float(f.heading_rad[i]),
-            airspeed_mps=float(f.airspeed_mps[i]),
-            bank_rad=float(f.bank_rad[i]),
-            pitch_rad=float(f.pitch_rad[i]),
-            roll_rate_rps=float(f.roll_rate_rps[i]),
-            pitch_rate_rps=float(f.pitch_rate_rps[i]),
-            yaw_rate_rps=float(f.yaw_rate_rps[i]),
-            turn_rate_rps=float(f.turn_rate_rps[i]),
+            heading_rad=heading[i],
+            airspeed_mps=speed[i],
+            bank_rad=bank[i],
+            pitch_rad=pitch[i],
+            roll_rate_rps=p[i],
+            pitch_rate_rps=q[i],
+            yaw_rate_rps=r[i],
+            turn_rate_rps=turn[i],
         )
-
-    def _nonlinear_snapshot(
-        self, i: int, north: float, east: float, down: float, lat: float, lon: float, alt: float
-    ) -> telemetry.Snapshot:
-        """A JSBSim vehicle: ground velocity and climb from the airframe, body yaw apart from
-        the course, pitch absolute (the linear airframe's telemetry stays eq 1's)."""
-        f = self._host.fleet
+        if self._is_linear(i):
+            return snap  # eq 1's velocity and climb, as always
+        # A JSBSim vehicle: ground velocity and climb from the airframe, body yaw apart
+        # from the course, pitch absolute (the linear airframe's telemetry stays eq 1's).
+        climb, v_north, v_east, yaw, _ = frame.nonlinear()
         return dataclasses.replace(
-            self._linear_snapshot(i, north, east, down, lat, lon, alt),
-            climb_mps=float(f.climb_mps[i]),
-            ground_velocity_mps=(float(f.velocity_north_mps[i]), float(f.velocity_east_mps[i])),
-            yaw_rad=float(f.yaw_rad[i]),
+            snap,
+            climb_mps=climb[i],
+            ground_velocity_mps=(v_north[i], v_east[i]),
+            yaw_rad=yaw[i],
         )
 
     def build(self, ep: VehicleEndpoint, msg_id: int) -> Message | None:
@@ -203,17 +199,17 @@ class Streams:
     def build_fields(self, ep: VehicleEndpoint, msg_id: int) -> telemetry.Fields | None:
         """The hot messages as ``(class, values)``; None for the others."""
         i = ep.index
-        fleet = self._host.fleet
         if msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             return telemetry.heartbeat_fields(ep.mode, ep.armed)
+        frame = self._fleet_frame()
         if msg_id == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
-            faulted = bool(fleet.fault_mask[i].any())
+            faulted = frame.faulted(i)
             departed = bool(ep.counters.departures)
             return telemetry.sys_status_fields(
                 rejected=ep.rejected, faulted=faulted, departed=departed
             )
         if msg_id == mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
-            e, t, a, r = fleet.actuator_rad[i].tolist()
+            e, t, a, r = frame.actuator_rad(i)
             limit = math.radians(ep.params.get("FW_SURF_LIM"))
             return telemetry.servo_output_raw_fields(
                 self._host.time_ms, (e, t, a, r), limit, THROTTLE_PWM_LIMIT
@@ -228,8 +224,8 @@ class Streams:
         if msg_id == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return telemetry.local_position_ned_fields(snap)
         if not self._is_linear(i):
-            return telemetry.vfr_hud_fields(snap, float(fleet.throttle_norm[i]))
-        throttle = 0.5 + 0.5 * float(fleet.actuator_rad[i][1]) / THROTTLE_PWM_LIMIT
+            return telemetry.vfr_hud_fields(snap, frame.nonlinear()[4][i])
+        throttle = 0.5 + 0.5 * frame.actuator_rad(i)[1] / THROTTLE_PWM_LIMIT
         return telemetry.vfr_hud_fields(snap, min(max(throttle, 0.0), 1.0))
 
     def _gcs_fields(self, ep: VehicleEndpoint, msg_id: int) -> telemetry.Fields | None:
@@ -246,18 +242,24 @@ class Streams:
 
     def mrac_fields(self, ep: VehicleEndpoint) -> tuple[telemetry.Fields, telemetry.Fields]:
         """The MRAC status pair: MRAC_DEV (gains from nominal) and MRAC_ERR (eq 14 error)."""
-        i = ep.index
-        fleet, now_ms = self._host.fleet, self._host.time_ms
+        now_ms = self._host.time_ms
+        gain_norm, error_norm = self._fleet_frame().mrac_norms(ep.index)
         return (
-            telemetry.named_value_float_fields(
-                now_ms, MRAC_DEVIATION_NAME, float(fleet.mrac_gain_norm[i])
-            ),
-            telemetry.named_value_float_fields(
-                now_ms, MRAC_ERROR_NAME, float(fleet.mrac_error_norm[i])
-            ),
+            telemetry.named_value_float_fields(now_ms, MRAC_DEVIATION_NAME, gain_norm),
+            telemetry.named_value_float_fields(now_ms, MRAC_ERROR_NAME, error_norm),
         )
 
     # ---------------------------------------------------------- scheduling
+
+    def emit_all(self, now_ms: int) -> None:
+        """:meth:`emit_due` for every vehicle, reading the fleet once (:class:`FleetFrame`)."""
+        self._frame = FleetFrame(self._host.fleet)
+        try:
+            emit_due = self.emit_due
+            for ep in self._endpoints:
+                emit_due(ep, now_ms)
+        finally:
+            self._frame = None
 
     def emit_due(self, ep: VehicleEndpoint, now_ms: int) -> None:
         """Queue the HEARTBEAT and every stream that fell due at ``now_ms``."""
