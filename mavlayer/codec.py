@@ -101,6 +101,71 @@ class FastLayout:
         )
 
 
+@dataclass(frozen=True)
+class _PlainDecode:
+    """How a message without arrays or chars is unpacked: pymavlink's ``decode`` for it."""
+
+    msg_class: type[Any]
+    crc_extra: bytes
+    size: int
+    """Full payload size; MAVLink 2 trims trailing zeros, so shorter payloads are padded."""
+    unpack: Callable[[Any], tuple[Any, ...]]
+    order: Callable[[tuple[Any, ...]], tuple[Any, ...]]
+    """Wire-order values -> constructor order (the class's ``orders``)."""
+
+    @classmethod
+    def of(cls, msg_id: int) -> _PlainDecode | None:
+        """The layout of ``msg_id``; None outside the dialect or with array or char fields."""
+        msg_class = mavlink2.mavlink_map.get(msg_id)
+        if msg_class is None or "char" in msg_class.fieldtypes:
+            return None
+        if any(length != 1 for length in msg_class.lengths) or len(msg_class.orders) < 2:
+            return None
+        return cls(
+            msg_class,
+            bytes([msg_class.crc_extra]),
+            msg_class.unpacker.size,
+            msg_class.unpacker.unpack,
+            itemgetter(*msg_class.orders),
+        )
+
+
+_UNSEEN = _PlainDecode(object, b"", 0, tuple, tuple)
+"""Marks a message id not looked up yet in :data:`_PLAIN_DECODE`."""
+_PLAIN_DECODE: dict[int, _PlainDecode | None] = {}
+"""Message id -> its plain layout (None: pymavlink's decode), filled on first sight."""
+
+
+def _decode_plain(frame: bytearray, msg_id: int, layout: _PlainDecode) -> MAVLinkMessage | None:
+    """An unsigned MAVLink 2 frame as pymavlink's ``MAVLink.decode`` returns it; None: bad CRC.
+
+    The same CRC (with the CRC extra), zero padding of a trimmed payload, cut
+    of a longer one, field order, and the attributes pymavlink sets on the
+    message (``_signed``, ``_msgbuf``, ``_payload`` as pymavlink slices it,
+    ``_crc``, ``_header``). The frame's length is already checked
+    (:func:`split_frames`).
+    """
+    end = 10 + frame[1]
+    crc = frame[end] | frame[end + 1] << 8
+    if _crc16_mcrf4xx(frame[1:end] + layout.crc_extra) != crc:
+        return None
+    payload = frame[10:end]
+    missing = layout.size - len(payload)
+    if missing > 0:
+        payload += bytes(missing)
+    elif missing < 0:
+        del payload[layout.size :]
+    msg = layout.msg_class(*layout.order(layout.unpack(payload)))
+    msg._signed = False
+    msg._msgbuf = frame
+    msg._payload = frame[6:end]
+    msg._crc = crc
+    msg._header = mavlink2.MAVLink_header(
+        msg_id, 0, frame[3], frame[1], frame[4], frame[5], frame[6]
+    )
+    return msg
+
+
 def signing_timestamp_from_unix(unix_s: Callable[[], float]) -> Callable[[], int]:
     """A signing timestamp function (10 us since 2015) from a Unix-time clock (real time)."""
 
@@ -343,14 +408,34 @@ class MavlinkCodec:
         return out
 
     def _decode_frames(self, frames: list[bytearray]) -> list[MAVLinkMessage]:
-        """Decode well-delimited frames one by one (pymavlink's ``decode``: CRC, signature)."""
+        """Decode well-delimited frames one by one (pymavlink's ``decode``: CRC, signature).
+
+        An unsigned MAVLink 2 frame of a message without arrays or chars, while
+        signing is off, takes :func:`_decode_plain` (the same checks and the
+        same message object, without pymavlink's general path).
+        """
         out: list[MAVLinkMessage] = []
         decode = self._mav.decode
         stats = self.stats
+        plain = self._mav.signing.secret_key is None
+        layouts = _PLAIN_DECODE
         for frame in frames:
             if frame[0] == MAVLINK2_STX and frame[2] & ~mavlink2.MAVLINK_IFLAG_SIGNED:
                 stats.bad_data += 1  # incompatible flags we cannot honour
                 continue
+            if plain and frame[0] == MAVLINK2_STX and not frame[2]:
+                msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
+                layout = layouts.get(msg_id, _UNSEEN)
+                if layout is _UNSEEN:
+                    layout = layouts[msg_id] = _PlainDecode.of(msg_id)
+                if layout is not None:
+                    msg = _decode_plain(frame, msg_id, layout)
+                    if msg is None:
+                        stats.bad_crc += 1
+                    else:
+                        stats.messages += 1
+                        out.append(msg)
+                    continue
             try:
                 msg = decode(frame)
             except mavlink2.MAVError as exc:
