@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavlayer.profile import GCS_STREAM_RATES_HZ, MRAC_DEVIATION_NAME, MRAC_ERROR_NAME, STREAM_IDS
 from mavlayer.udp import Address
-from sim_vehicle.endpoint import battery, telemetry
+from sim_vehicle.endpoint import battery, telemetry, telemetry_batch
 from sim_vehicle.endpoint.fleet_frame import FleetFrame
 from sim_vehicle.endpoint.params import STREAM_PARAMS
 from sim_vehicle.endpoint.ports import ACCEPTED, DENIED, HostView
@@ -28,6 +28,8 @@ from sim_vehicle.endpoint.vehicle_endpoint import Message, Stream, VehicleEndpoi
 
 HEARTBEAT_INTERVAL_MS = 1000
 """A HEARTBEAT per second of simulation time, whatever the streams."""
+BATCH_MIN_VEHICLES = 8
+"""From this many linear vehicles due a hot message in one step, build them at once."""
 THROTTLE_PWM_LIMIT = 0.5
 """Throttle perturbation shown as full PWM swing in SERVO_OUTPUT_RAW."""
 
@@ -252,41 +254,106 @@ class Streams:
     # ---------------------------------------------------------- scheduling
 
     def emit_all(self, now_ms: int) -> None:
-        """:meth:`emit_due` for every vehicle, reading the fleet once (:class:`FleetFrame`)."""
+        """:meth:`emit_due` for every vehicle, reading the fleet once (:class:`FleetFrame`).
+
+        First each vehicle's due messages are listed (its schedule moves on as in
+        :meth:`emit_due`); with at least :data:`BATCH_MIN_VEHICLES` linear vehicles
+        due a hot message, those messages are built for all of them at once
+        (:mod:`~sim_vehicle.endpoint.telemetry_batch`: the same values); then each
+        vehicle's messages are queued in its order.
+        """
         self._frame = FleetFrame(self._host.fleet)
         try:
-            emit_due = self.emit_due
-            for ep in self._endpoints:
-                emit_due(ep, now_ms)
+            due = [(ep, ids) for ep in self._endpoints if (ids := self._due_ids(ep, now_ms))]
+            rows = self._batch_rows(due)
+            for ep, ids in due:
+                self._send_due(ep, ids, rows)
         finally:
             self._frame = None
 
     def emit_due(self, ep: VehicleEndpoint, now_ms: int) -> None:
         """Queue the HEARTBEAT and every stream that fell due at ``now_ms``."""
+        ids = self._due_ids(ep, now_ms)
+        if ids:
+            self._send_due(ep, ids, {})
+
+    def _due_ids(self, ep: VehicleEndpoint, now_ms: int) -> list[int]:
+        """The ids of ``ep``'s messages due at ``now_ms`` in queue order; moves the schedule."""
+        ids: list[int] = []
         if now_ms >= ep.next_heartbeat_ms:
-            ep.send_fields(telemetry.heartbeat_fields(ep.mode, ep.armed))
+            ids.append(mavlink2.MAVLINK_MSG_ID_HEARTBEAT)
             ep.next_heartbeat_ms = now_ms + HEARTBEAT_INTERVAL_MS
         if now_ms < ep.next_stream_ms:
-            return  # nothing due: most inner steps end here
+            return ids  # nothing due: most inner steps end here
         next_ms = now_ms + 10**9
         for name, stream in ep.streams.items():
             if stream.interval_ms <= 0:
                 continue
             if now_ms >= stream.next_ms:
-                msg_id = STREAM_IDS[name]
-                if msg_id == mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
-                    for pair in self.mrac_fields(ep):
-                        ep.send_fields(pair)
-                elif (fields := self.build_fields(ep, msg_id)) is not None:
-                    ep.send_fields(fields)
-                elif (msg := self.build(ep, msg_id)) is not None:
-                    ep.send(msg)
+                ids.append(STREAM_IDS[name])
                 # Keep the phase; if we fell far behind, restart from now.
                 stream.next_ms += stream.interval_ms
                 if stream.next_ms <= now_ms:
                     stream.next_ms = now_ms + stream.interval_ms
             next_ms = min(next_ms, stream.next_ms)
         ep.next_stream_ms = next_ms
+        return ids
+
+    def _send_due(
+        self, ep: VehicleEndpoint, ids: list[int], rows: dict[int, dict[int, telemetry.Fields]]
+    ) -> None:
+        """Queue ``ep``'s due messages (``rows``: what was built for the fleet at once)."""
+        for msg_id in ids:
+            if msg_id == mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+                for pair in self.mrac_fields(ep):
+                    ep.send_fields(pair)
+            elif (batch := rows.get(msg_id)) is not None and ep.index in batch:
+                ep.send_fields(batch[ep.index])
+            elif (fields := self.build_fields(ep, msg_id)) is not None:
+                ep.send_fields(fields)
+            elif (msg := self.build(ep, msg_id)) is not None:
+                ep.send(msg)
+
+    def _batch_rows(
+        self, due: list[tuple[VehicleEndpoint, list[int]]]
+    ) -> dict[int, dict[int, telemetry.Fields]]:
+        """The hot messages of the linear vehicles due one, built at once: id -> index -> fields.
+
+        Empty below :data:`BATCH_MIN_VEHICLES` (numpy's per-call cost would exceed
+        the per-vehicle builders'). Each vehicle's snapshot is its own
+        (:meth:`snapshot`), so its geodetic conversion runs as it would alone.
+        """
+        wanted = [
+            (ep, hot)
+            for ep, ids in due
+            if (hot := HOT_SNAPSHOT_IDS.intersection(ids)) and self._is_linear(ep.index)
+        ]
+        if len(wanted) < BATCH_MIN_VEHICLES:
+            return {}
+        eps = [ep for ep, _ in wanted]
+        cols = telemetry_batch.LinearColumns([self.snapshot(ep.index) for ep in eps])
+        needed = set().union(*(hot for _, hot in wanted))
+        built: dict[int, list[telemetry.Fields]] = {}
+        if mavlink2.MAVLINK_MSG_ID_ATTITUDE in needed:
+            built[mavlink2.MAVLINK_MSG_ID_ATTITUDE] = telemetry_batch.attitude_rows(cols)
+        if mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT in needed:
+            homes = [ep.identity.home_alt_m for ep in eps]
+            built[mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] = (
+                telemetry_batch.global_position_int_rows(cols, homes)
+            )
+        if mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED in needed:
+            built[mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED] = (
+                telemetry_batch.local_position_ned_rows(cols)
+            )
+        if mavlink2.MAVLINK_MSG_ID_VFR_HUD in needed:
+            frame = self._fleet_frame()
+            throttle = [
+                min(max(0.5 + 0.5 * frame.actuator_rad(ep.index)[1] / THROTTLE_PWM_LIMIT, 0.0), 1.0)
+                for ep in eps
+            ]
+            built[mavlink2.MAVLINK_MSG_ID_VFR_HUD] = telemetry_batch.vfr_hud_rows(cols, throttle)
+        indices = [ep.index for ep in eps]
+        return {msg_id: dict(zip(indices, fields, strict=True)) for msg_id, fields in built.items()}
 
     def set_rate_param(self, ep: VehicleEndpoint, name: str) -> None:
         """Restart the stream of ``SR_*`` parameter ``name`` at its (new) rate."""
