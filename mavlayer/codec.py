@@ -23,6 +23,7 @@ the reader the same values and the codec's counters stay the same.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 import logging
@@ -55,9 +56,6 @@ class CodecError(MavformError):
 
 MAVLINK2_STX = 0xFD
 """MAVLink 2 start-of-frame marker."""
-_HEADER = struct.Struct("<BBBBBBBHB")
-"""STX, payload length, incompat flags, compat flags, seq, sysid, compid, msgid (24 bit)."""
-_CRC = struct.Struct("<H")
 
 
 def _crc16_slow(data: bytes | bytearray) -> int:
@@ -99,6 +97,21 @@ class FastLayout:
             order,
             len(names),
         )
+
+    @property
+    def pack(self) -> Callable[..., bytes]:
+        """The wire struct's ``pack``."""
+        return self.packer.pack
+
+    @functools.cached_property
+    def wire(self) -> Callable[[Sequence[Any]], tuple[Any, ...]]:
+        """Constructor-order values -> wire order (a C-level ``itemgetter``)."""
+        return _tuple_getter(itemgetter(*self.order), len(self.order))
+
+    @functools.cached_property
+    def msg_id_bytes(self) -> bytes:
+        """The header's 24-bit message id, little-endian."""
+        return self.msg_id.to_bytes(3, "little")
 
 
 @dataclass(frozen=True)
@@ -362,24 +375,17 @@ class MavlinkCodec:
             layout = self._layouts[msg_class] = FastLayout.of(msg_class)
         if len(fields) != layout.n_fields:
             raise CodecError(f"{msg_class.msgname}: {layout.n_fields} fields expected")
-        payload = layout.packer.pack(*[fields[k] for k in layout.order]).rstrip(b"\0") or b"\0"
-        msg_id = layout.msg_id
+        payload = layout.pack(*layout.wire(fields)).rstrip(b"\0") or b"\0"
         seq = mav.seq
-        header = _HEADER.pack(
-            MAVLINK2_STX,
-            len(payload),
-            0,
-            0,
-            seq,
-            mav.srcSystem,
-            mav.srcComponent,
-            msg_id & 0xFFFF,
-            msg_id >> 16,
+        # The MAVLink 2 header: STX, length, no incompat/compat flags, seq, sysid, compid, id.
+        body = (
+            bytes((MAVLINK2_STX, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent))
+            + layout.msg_id_bytes
+            + payload
         )
-        body = header + payload
         crc = _crc16_mcrf4xx(body[1:] + layout.crc_extra)
         mav.seq = (seq + 1) % 256
-        return body + _CRC.pack(crc)
+        return body + crc.to_bytes(2, "little")
 
     def decode(self, data: bytes) -> list[MAVLinkMessage]:
         """Parse one datagram into its valid messages; count everything else.

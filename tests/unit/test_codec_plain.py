@@ -1,4 +1,5 @@
-"""The codec's plain decode (unsigned MAVLink 2, no arrays or chars) gives pymavlink's message.
+"""The codec's plain paths agree with pymavlink: decode (unsigned MAVLink 2, no arrays or
+chars) gives pymavlink's message, and ``encode_fields`` gives ``encode``'s bytes.
 
 For every message of the common dialect it takes, random field values
 (integers over their whole range, floats with NaN, infinities and float32
@@ -118,3 +119,49 @@ def test_several_frames_and_a_signing_receiver() -> None:
     signed.setup_signing(bytes(range(32)))
     assert signed.decode(frames[0]) == []
     assert signed.stats.unsigned_rejected == 1
+
+
+def _char_value(rng: random.Random, length: int) -> bytes:
+    size = rng.randint(0, max(length, 1))
+    return bytes(rng.choice(b"ABCXYZ_019") for _ in range(size))
+
+
+ENCODABLE = []
+for _msg_id, _cls in sorted(mavlink2.mavlink_map.items()):
+    try:
+        codec_module.FastLayout.of(_cls)
+    except codec_module.CodecError:
+        continue
+    ENCODABLE.append(_cls)
+
+
+@pytest.mark.parametrize("signing", [False, True])
+@pytest.mark.parametrize("seed", range(3))
+def test_encode_fields_is_pymavlink_s_encode_for_every_packable_message(
+    seed: int, signing: bool
+) -> None:
+    """Random values (trailing zeros trimmed or not), sequence numbers wrapping past 255,
+    random identities; with signing on both sign with the same timestamps."""
+    rng = random.Random(seed)
+    sysid, compid = rng.randint(1, 255), rng.randint(0, 255)
+    clock = iter(range(10**6, 10**7, 7))
+    fast = MavlinkCodec(sysid, compid, timestamp_fn=lambda: next(clock))
+    clock_b = iter(range(10**6, 10**7, 7))
+    slow = MavlinkCodec(sysid, compid, timestamp_fn=lambda: next(clock_b))
+    if signing:
+        fast.setup_signing(bytes(range(32)), link_id=3)
+        slow.setup_signing(bytes(range(32)), link_id=3)
+    start = rng.randint(0, 255)
+    fast.mav.seq = slow.mav.seq = start
+    assert len(ENCODABLE) > 100
+    for _ in range(3):
+        for cls in ENCODABLE:
+            lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+            values = [
+                _char_value(rng, lengths[name])
+                if ftype == "char"
+                else (0 if rng.random() < 0.3 else _value(rng, ftype))
+                for name, ftype in zip(cls.fieldnames, cls.fieldtypes, strict=True)
+            ]
+            assert fast.encode_fields(cls, values) == slow.encode(cls(*values)), cls.msgname
+    assert fast.mav.seq == slow.mav.seq == (start + 3 * len(ENCODABLE)) % 256
