@@ -125,13 +125,19 @@ def _launch_host(
 
 
 def measure_lockstep(
-    ticks: int, tick_ms: int, n_vehicles: int = 1, vehicle_python: str = sys.executable
+    ticks: int,
+    tick_ms: int,
+    n_vehicles: int = 1,
+    vehicle_python: str = sys.executable,
+    offboard: bool = False,
 ) -> dict[str, object]:
     """Drive one ``sim-vehicle --lockstep`` of ``n_vehicles`` through ``ticks`` steps.
 
     Each tick, as the manager does, each vehicle gets one datagram (a
     SET_POSITION_TARGET_LOCAL_NED, a HEARTBEAT once a second, then
     SYSTEM_TIME(0, T)); the tick ends when every vehicle's "done at T" is back.
+    ``offboard`` arms each vehicle and switches it to OFFBOARD with the first
+    tick's setpoint, as the manager does (its setpoint timeout is then watched).
     """
     gcs = UdpEndpoint("127.0.0.1", 0)
     codecs = [MavlinkCodec(255, 190) for _ in range(n_vehicles)]
@@ -156,6 +162,13 @@ def measure_lockstep(
                 ]
                 if (t_ms - tick_ms) // 1000 != t_ms // 1000:
                     frames.append(codec.encode(mav.heartbeat_encode(6, 8, 0, 0, 4)))
+                if k == 1 and offboard:  # as the manager brings a vehicle up: ARM, OFFBOARD
+                    frames.append(
+                        codec.encode(mav.command_long_encode(v + 1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+                    )
+                    frames.append(
+                        codec.encode(mav.command_long_encode(v + 1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0))
+                    )
                 frames.append(codec.encode(mav.system_time_encode(0, t_ms)))
                 gcs.send_to(b"".join(frames), vehicle)
             waiting = set(range(n_vehicles))
@@ -186,6 +199,7 @@ def measure_lockstep(
         "tick_ms": tick_ms,
         "vehicles": n_vehicles,
         "vehicle_python": vehicle_python,
+        "offboard": offboard,
         "wall_s": round(wall, 3),
         "wall_ms_per_tick": round(1000.0 * wall / ticks, 4),
         "slowest_tick_ms": round(1000.0 * slowest_s, 3),
@@ -220,13 +234,15 @@ def measure_ab(
 ) -> dict[str, object]:
     """Interleaved A/B: for each fleet size, each interpreter in turn, ``repeats`` rounds.
 
+    The vehicles fly in OFFBOARD (armed on the first tick), as in a formation run.
+
     Returns every run's host CPU per tick and the medians per (size, label).
     """
     runs: list[dict[str, object]] = []
     for n in vehicles:
         for r in range(repeats):
             for label, python in pythons.items():
-                res = measure_lockstep(ticks, tick_ms, n, python)
+                res = measure_lockstep(ticks, tick_ms, n, python, offboard=True)
                 res["label"], res["round"] = label, r
                 runs.append(res)
                 cpu = res["vehicle_cpu_ms_per_tick"]

@@ -204,7 +204,8 @@ class VehicleHost:
         failures, offboard, missions = self.failures, self.offboard, self.missions
         battery = self.battery
         for ep in self.endpoints:
-            failures.run_timed(ep, now)
+            if ep.faults:  # most vehicles have no timed fault: skip the call
+                failures.run_timed(ep, now)
             if now >= ep.next_housekeeping_ms:  # one comparison on most steps
                 ep.next_housekeeping_ms = now + HOUSEKEEPING_MS
                 if ep.mission.upload is not None:

@@ -242,7 +242,11 @@ class ParamTable:
         return self._order[index]
 
     def get(self, name: str) -> float:
-        """Current value of ``name``."""
+        """Current value of ``name`` (read several times per vehicle and step: one lookup)."""
+        if name not in self._aliases:
+            value = self._values.get(name)
+            if value is not None:
+                return value
         return self._values[self.spec(name).name]
 
     def as_dict(self) -> dict[str, float]:
