@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import select
 import signal
 import statistics
 import subprocess
@@ -139,13 +140,15 @@ def measure_lockstep(
     ``offboard`` arms each vehicle and switches it to OFFBOARD with the first
     tick's setpoint, as the manager does (its setpoint timeout is then watched).
     """
-    gcs = UdpEndpoint("127.0.0.1", 0)
+    # One client socket per vehicle, as the manager has: one socket's buffer would drop
+    # datagrams when a few hundred vehicles answer at once.
+    links = [UdpEndpoint("127.0.0.1", 0) for _ in range(n_vehicles)]
     codecs = [MavlinkCodec(255, 190) for _ in range(n_vehicles)]
     proc, vehicles = _launch_host(n_vehicles, vehicle_python)
     counts: Counter[str] = Counter()
     datagrams = 0
     try:
-        by_port = {addr: k for k, addr in enumerate(vehicles)}
+        by_fd = {link.fileno(): v for v, link in enumerate(links)}
         cpu0, t0 = _cpu_s(proc.pid), wall_s()
         slowest_s = 0.0
         for k in range(1, ticks + 1):
@@ -170,29 +173,29 @@ def measure_lockstep(
                         codec.encode(mav.command_long_encode(v + 1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0))
                     )
                 frames.append(codec.encode(mav.system_time_encode(0, t_ms)))
-                gcs.send_to(b"".join(frames), vehicle)
+                links[v].send_to(b"".join(frames), vehicle)
             waiting = set(range(n_vehicles))
             while waiting:
                 if wall_s() - start > TICK_TIMEOUT_S:
                     raise RuntimeError(f"no 'done at {t_ms}' within {TICK_TIMEOUT_S} s")
-                for data, addr in gcs.receive(0.5):
-                    datagrams += 1
-                    if addr not in by_port:
-                        continue
-                    v = by_port[addr]
-                    for msg in codecs[v].decode(data):
-                        counts[msg.get_type()] += 1
-                        if (
-                            msg.get_type() == "SYSTEM_TIME"
-                            and msg.time_unix_usec == 0
-                            and msg.time_boot_ms >= t_ms
-                        ):
-                            waiting.discard(v)
+                readable, _, _ = select.select(links, [], [], 0.5)
+                for v in sorted(by_fd[link.fileno()] for link in readable):
+                    for data, _addr in links[v].receive_ready():
+                        datagrams += 1
+                        for msg in codecs[v].decode(data):
+                            counts[msg.get_type()] += 1
+                            if (
+                                msg.get_type() == "SYSTEM_TIME"
+                                and msg.time_unix_usec == 0
+                                and msg.time_boot_ms >= t_ms
+                            ):
+                                waiting.discard(v)
             slowest_s = max(slowest_s, wall_s() - start)
         cpu1, t1 = _cpu_s(proc.pid), wall_s()
     finally:
         _stop(proc)
-        gcs.close()
+        for link in links:
+            link.close()
     wall = t1 - t0
     return {
         "ticks": ticks,
