@@ -101,6 +101,8 @@ class Streams:
         self._host = host
         self._endpoints = endpoints
         self._snapshots: dict[int, telemetry.Snapshot] = {}
+        self._geodetics: dict[int, tuple[int, tuple[float, float, float]]] = {}
+        """Per vehicle: (time_ms, its geodetic position then), shared by snapshot and batch."""
         self._frame: FleetFrame | None = None
         """The fleet's state for the emission in progress (:meth:`emit_all`), else None."""
         self._linear: dict[int, bool] = {}
@@ -121,6 +123,7 @@ class Streams:
     def clear_snapshots(self) -> None:
         """Forget the cached snapshots (the clock jumped)."""
         self._snapshots.clear()
+        self._geodetics.clear()
 
     def _fleet_frame(self) -> FleetFrame:
         """The open emission's frame, or a fresh one (a request between steps)."""
@@ -136,10 +139,22 @@ class Streams:
         self._snapshots[i] = snap
         return snap
 
+    def _geodetic(
+        self, i: int, north_m: float, east_m: float, down_m: float
+    ) -> tuple[float, float, float]:
+        """Vehicle i's (lat, lon, alt) now: its conversion runs once per inner step."""
+        now_ms = self._host.time_ms
+        cached = self._geodetics.get(i)
+        if cached is not None and cached[0] == now_ms:
+            return cached[1]
+        lla = self._endpoints[i].to_geodetic(north_m, east_m, down_m)
+        self._geodetics[i] = (now_ms, lla)
+        return lla
+
     def _make_snapshot(self, i: int, frame: FleetFrame) -> telemetry.Snapshot:
         north_l, east_l, down_l, heading, speed, bank, pitch, p, q, r, turn = frame.kinematic()
         north, east, down = north_l[i], east_l[i], down_l[i]
-        lat, lon, alt = self._endpoints[i].to_geodetic(north, east, down)
+        lat, lon, alt = self._geodetic(i, north, east, down)
         snap = telemetry.Snapshot(
             time_boot_ms=self._host.time_ms,
             north_m=north,
@@ -264,7 +279,13 @@ class Streams:
         """
         self._frame = FleetFrame(self._host.fleet)
         try:
-            due = [(ep, ids) for ep in self._endpoints if (ids := self._due_ids(ep, now_ms))]
+            due = [
+                (ep, ids)
+                for ep in self._endpoints
+                # Most inner steps nothing is due: two comparisons, no call.
+                if (now_ms >= ep.next_heartbeat_ms or now_ms >= ep.next_stream_ms)
+                and (ids := self._due_ids(ep, now_ms))
+            ]
             rows = self._batch_rows(due)
             for ep, ids in due:
                 self._send_due(ep, ids, rows)
@@ -314,6 +335,29 @@ class Streams:
             elif (msg := self.build(ep, msg_id)) is not None:
                 ep.send(msg)
 
+    def _linear_columns(self, eps: list[VehicleEndpoint]) -> telemetry_batch.LinearColumns:
+        """The snapshot values of ``eps`` as columns, without building their snapshots."""
+        north, east, down, heading, speed, bank, pitch, p, q, r, _ = self._fleet_frame().kinematic()
+        idx = [ep.index for ep in eps]
+        geo = [self._geodetic(i, north[i], east[i], down[i]) for i in idx]
+        values = {
+            "north_m": [north[i] for i in idx],
+            "east_m": [east[i] for i in idx],
+            "down_m": [down[i] for i in idx],
+            "lat_deg": [g[0] for g in geo],
+            "lon_deg": [g[1] for g in geo],
+            "alt_amsl_m": [g[2] for g in geo],
+            "heading_rad": [heading[i] for i in idx],
+            "airspeed_mps": [speed[i] for i in idx],
+            "bank_rad": [bank[i] for i in idx],
+            "pitch_rad": [pitch[i] for i in idx],
+            "roll_rate_rps": [p[i] for i in idx],
+            "pitch_rate_rps": [q[i] for i in idx],
+            "yaw_rate_rps": [r[i] for i in idx],
+            "climb_mps": [0.0] * len(idx),  # the linear airframe's (Snapshot's default)
+        }
+        return telemetry_batch.LinearColumns([self._host.time_ms] * len(idx), values)
+
     def _batch_rows(
         self, due: list[tuple[VehicleEndpoint, list[int]]]
     ) -> dict[int, dict[int, telemetry.Fields]]:
@@ -331,7 +375,7 @@ class Streams:
         if len(wanted) < BATCH_MIN_VEHICLES:
             return {}
         eps = [ep for ep, _ in wanted]
-        cols = telemetry_batch.LinearColumns([self.snapshot(ep.index) for ep in eps])
+        cols = self._linear_columns(eps)
         needed = set().union(*(hot for _, hot in wanted))
         built: dict[int, list[telemetry.Fields]] = {}
         if mavlink2.MAVLINK_MSG_ID_ATTITUDE in needed:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, TypeVar, cast
 
 import numpy as np
@@ -65,29 +65,54 @@ def clamp_int_col(values: Array, lo: int, hi: int) -> list[int]:
     return out
 
 
+SNAPSHOT_COLUMNS = (
+    "north_m",
+    "east_m",
+    "down_m",
+    "lat_deg",
+    "lon_deg",
+    "alt_amsl_m",
+    "heading_rad",
+    "airspeed_mps",
+    "bank_rad",
+    "pitch_rad",
+    "roll_rate_rps",
+    "pitch_rate_rps",
+    "yaw_rate_rps",
+    "climb_mps",
+)
+"""The :class:`~sim_vehicle.endpoint.telemetry.Snapshot` fields the hot messages read."""
+
+
 class LinearColumns:
-    """The snapshots' values as columns (linear airframe: no wind, body yaw = course)."""
+    """Vehicles' snapshot values as columns (linear airframe: no wind, body yaw = course).
 
-    def __init__(self, snaps: Sequence[Snapshot]) -> None:
+    ``values`` maps each name of :data:`SNAPSHOT_COLUMNS` to one value per
+    vehicle, as the vehicles' snapshots would hold them (:meth:`of_snapshots`).
+    """
+
+    def __init__(self, time_boot_ms: Sequence[int], values: Mapping[str, Sequence[float]]) -> None:
+        self.time_boot_ms = list(time_boot_ms)
+        self._values = values
         with np.errstate(all="ignore"):
-            self._columns(snaps)
+            self.heading = self.column("heading_rad")
+            self.airspeed = finite_col(self.column("airspeed_mps"))
+            # eq 1's velocity: finite(v) * cos(finite(psi)), with Python's cos and sin.
+            course = finite_col(self.heading).tolist()
+            speed = self.airspeed.tolist()
+            self.north_mps = [v * math.cos(h) for v, h in zip(speed, course, strict=True)]
+            self.east_mps = [v * math.sin(h) for v, h in zip(speed, course, strict=True)]
+            self.heading_deg = wrap_2pi_col(self.heading) * RAD_TO_DEG
 
-    def _columns(self, snaps: Sequence[Snapshot]) -> None:
-        self.time_boot_ms = [s.time_boot_ms for s in snaps]
-        heading = [s.heading_rad for s in snaps]
-        self.heading = np.array(heading, dtype=np.float64)
-        self.airspeed = finite_col(np.array([s.airspeed_mps for s in snaps], dtype=np.float64))
-        # eq 1's velocity: finite(v) * cos(finite(psi)), with Python's cos and sin.
-        course = finite_col(self.heading).tolist()
-        speed = self.airspeed.tolist()
-        self.north_mps = [v * math.cos(h) for v, h in zip(speed, course, strict=True)]
-        self.east_mps = [v * math.sin(h) for v, h in zip(speed, course, strict=True)]
-        self.heading_deg = wrap_2pi_col(self.heading) * RAD_TO_DEG
-        self._snaps = snaps
+    @classmethod
+    def of_snapshots(cls, snaps: Sequence[Snapshot]) -> LinearColumns:
+        """The columns of these snapshots."""
+        values = {name: [getattr(s, name) for s in snaps] for name in SNAPSHOT_COLUMNS}
+        return cls([s.time_boot_ms for s in snaps], values)
 
     def column(self, name: str) -> Array:
-        """One snapshot attribute of every snapshot, as float64."""
-        return np.array([getattr(s, name) for s in self._snaps], dtype=np.float64)
+        """One snapshot field of every vehicle, as float64."""
+        return np.array(self._values[name], dtype=np.float64)
 
 
 F = TypeVar("F", bound=Callable[..., list[Fields]])

@@ -92,7 +92,7 @@ def test_batch_rows_equal_the_per_vehicle_fields(seed: int) -> None:
     snaps = [_snapshot(rng) for _ in range(500)]
     homes = [_value(rng, 3000.0) for _ in snaps]
     throttles = [rng.choice((rng.random(), _value(rng, 2.0))) for _ in snaps]
-    cols = telemetry_batch.LinearColumns(snaps)
+    cols = telemetry_batch.LinearColumns.of_snapshots(snaps)
     expected = {
         "attitude": [telemetry.attitude_fields(s) for s in snaps],
         "gpi": [
@@ -118,7 +118,7 @@ def test_batch_rows_encode_to_the_same_bytes() -> None:
     """The frames on the wire, sequence numbers and all, from both builders."""
     rng = random.Random(99)
     snaps = [_snapshot(rng) for _ in range(300)]
-    cols = telemetry_batch.LinearColumns(snaps)
+    cols = telemetry_batch.LinearColumns.of_snapshots(snaps)
     a, b = MavlinkCodec(7, 1), MavlinkCodec(7, 1)
     for s, row in zip(
         snaps, telemetry_batch.global_position_int_rows(cols, [0.0] * len(snaps)), strict=True
