@@ -20,13 +20,16 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavlayer.profile import GCS_STREAM_RATES_HZ, MRAC_DEVIATION_NAME, MRAC_ERROR_NAME, STREAM_IDS
 from mavlayer.udp import Address
-from sim_vehicle.endpoint import battery, telemetry
+from sim_vehicle.endpoint import battery, telemetry, telemetry_batch
+from sim_vehicle.endpoint.fleet_frame import FleetFrame
 from sim_vehicle.endpoint.params import STREAM_PARAMS
 from sim_vehicle.endpoint.ports import ACCEPTED, DENIED, HostView
 from sim_vehicle.endpoint.vehicle_endpoint import Message, Stream, VehicleEndpoint
 
 HEARTBEAT_INTERVAL_MS = 1000
 """A HEARTBEAT per second of simulation time, whatever the streams."""
+BATCH_MIN_VEHICLES = 8
+"""From this many linear vehicles due a hot message in one step, build them at once."""
 THROTTLE_PWM_LIMIT = 0.5
 """Throttle perturbation shown as full PWM swing in SERVO_OUTPUT_RAW."""
 
@@ -98,6 +101,10 @@ class Streams:
         self._host = host
         self._endpoints = endpoints
         self._snapshots: dict[int, telemetry.Snapshot] = {}
+        self._geodetics: dict[int, tuple[int, tuple[float, float, float]]] = {}
+        """Per vehicle: (time_ms, its geodetic position then), shared by snapshot and batch."""
+        self._frame: FleetFrame | None = None
+        """The fleet's state for the emission in progress (:meth:`emit_all`), else None."""
         self._linear: dict[int, bool] = {}
         """Per vehicle: True on the paper's linear airframe (telemetry from eq 1 as always)."""
         self.battery_config = battery.BatteryConfig()
@@ -116,31 +123,39 @@ class Streams:
     def clear_snapshots(self) -> None:
         """Forget the cached snapshots (the clock jumped)."""
         self._snapshots.clear()
+        self._geodetics.clear()
+
+    def _fleet_frame(self) -> FleetFrame:
+        """The open emission's frame, or a fresh one (a request between steps)."""
+        frame = self._frame
+        return frame if frame is not None else FleetFrame(self._host.fleet)
 
     def snapshot(self, i: int) -> telemetry.Snapshot:
         """Vehicle i's telemetry state now (built once per vehicle and inner step)."""
         cached = self._snapshots.get(i)
         if cached is not None and cached.time_boot_ms == self._host.time_ms:
             return cached
-        snap = self._make_snapshot(i)
+        snap = self._make_snapshot(i, self._fleet_frame())
         self._snapshots[i] = snap
         return snap
 
-    def _make_snapshot(self, i: int) -> telemetry.Snapshot:
-        f = self._host.fleet
-        ep = self._endpoints[i]
-        north, east, down = float(f.north_m[i]), float(f.east_m[i]), float(f.down_m[i])
-        lat, lon, alt = ep.to_geodetic(north, east, down)
-        if not self._is_linear(i):
-            return self._nonlinear_snapshot(i, north, east, down, lat, lon, alt)
-        return self._linear_snapshot(i, north, east, down, lat, lon, alt)
+    def _geodetic(
+        self, i: int, north_m: float, east_m: float, down_m: float
+    ) -> tuple[float, float, float]:
+        """Vehicle i's (lat, lon, alt) now: its conversion runs once per inner step."""
+        now_ms = self._host.time_ms
+        cached = self._geodetics.get(i)
+        if cached is not None and cached[0] == now_ms:
+            return cached[1]
+        lla = self._endpoints[i].to_geodetic(north_m, east_m, down_m)
+        self._geodetics[i] = (now_ms, lla)
+        return lla
 
-    def _linear_snapshot(
-        self, i: int, north: float, east: float, down: float, lat: float, lon: float, alt: float
-    ) -> telemetry.Snapshot:
-        """The snapshot every airframe has (eq 1's velocity and climb on the linear one)."""
-        f = self._host.fleet
-        return telemetry.Snapshot(
+    def _make_snapshot(self, i: int, frame: FleetFrame) -> telemetry.Snapshot:
+        north_l, east_l, down_l, heading, speed, bank, pitch, p, q, r, turn = frame.kinematic()
+        north, east, down = north_l[i], east_l[i], down_l[i]
+        lat, lon, alt = self._geodetic(i, north, east, down)
+        snap = telemetry.Snapshot(
             time_boot_ms=self._host.time_ms,
             north_m=north,
             east_m=east,
@@ -148,27 +163,25 @@ class Streams:
             lat_deg=lat,
             lon_deg=lon,
             alt_amsl_m=alt,
-            heading_rad=float(f.heading_rad[i]),
-            airspeed_mps=float(f.airspeed_mps[i]),
-            bank_rad=float(f.bank_rad[i]),
-            pitch_rad=float(f.pitch_rad[i]),
-            roll_rate_rps=float(f.roll_rate_rps[i]),
-            pitch_rate_rps=float(f.pitch_rate_rps[i]),
-            yaw_rate_rps=float(f.yaw_rate_rps[i]),
-            turn_rate_rps=float(f.turn_rate_rps[i]),
+            heading_rad=heading[i],
+            airspeed_mps=speed[i],
+            bank_rad=bank[i],
+            pitch_rad=pitch[i],
+            roll_rate_rps=p[i],
+            pitch_rate_rps=q[i],
+            yaw_rate_rps=r[i],
+            turn_rate_rps=turn[i],
         )
-
-    def _nonlinear_snapshot(
-        self, i: int, north: float, east: float, down: float, lat: float, lon: float, alt: float
-    ) -> telemetry.Snapshot:
-        """A JSBSim vehicle: ground velocity and climb from the airframe, body yaw apart from
-        the course, pitch absolute (the linear airframe's telemetry stays eq 1's)."""
-        f = self._host.fleet
+        if self._is_linear(i):
+            return snap  # eq 1's velocity and climb, as always
+        # A JSBSim vehicle: ground velocity and climb from the airframe, body yaw apart
+        # from the course, pitch absolute (the linear airframe's telemetry stays eq 1's).
+        climb, v_north, v_east, yaw, _ = frame.nonlinear()
         return dataclasses.replace(
-            self._linear_snapshot(i, north, east, down, lat, lon, alt),
-            climb_mps=float(f.climb_mps[i]),
-            ground_velocity_mps=(float(f.velocity_north_mps[i]), float(f.velocity_east_mps[i])),
-            yaw_rad=float(f.yaw_rad[i]),
+            snap,
+            climb_mps=climb[i],
+            ground_velocity_mps=(v_north[i], v_east[i]),
+            yaw_rad=yaw[i],
         )
 
     def build(self, ep: VehicleEndpoint, msg_id: int) -> Message | None:
@@ -203,17 +216,17 @@ class Streams:
     def build_fields(self, ep: VehicleEndpoint, msg_id: int) -> telemetry.Fields | None:
         """The hot messages as ``(class, values)``; None for the others."""
         i = ep.index
-        fleet = self._host.fleet
         if msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             return telemetry.heartbeat_fields(ep.mode, ep.armed)
+        frame = self._fleet_frame()
         if msg_id == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
-            faulted = bool(fleet.fault_mask[i].any())
+            faulted = frame.faulted(i)
             departed = bool(ep.counters.departures)
             return telemetry.sys_status_fields(
                 rejected=ep.rejected, faulted=faulted, departed=departed
             )
         if msg_id == mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
-            e, t, a, r = fleet.actuator_rad[i].tolist()
+            e, t, a, r = frame.actuator_rad(i)
             limit = math.radians(ep.params.get("FW_SURF_LIM"))
             return telemetry.servo_output_raw_fields(
                 self._host.time_ms, (e, t, a, r), limit, THROTTLE_PWM_LIMIT
@@ -228,8 +241,8 @@ class Streams:
         if msg_id == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return telemetry.local_position_ned_fields(snap)
         if not self._is_linear(i):
-            return telemetry.vfr_hud_fields(snap, float(fleet.throttle_norm[i]))
-        throttle = 0.5 + 0.5 * float(fleet.actuator_rad[i][1]) / THROTTLE_PWM_LIMIT
+            return telemetry.vfr_hud_fields(snap, frame.nonlinear()[4][i])
+        throttle = 0.5 + 0.5 * frame.actuator_rad(i)[1] / THROTTLE_PWM_LIMIT
         return telemetry.vfr_hud_fields(snap, min(max(throttle, 0.0), 1.0))
 
     def _gcs_fields(self, ep: VehicleEndpoint, msg_id: int) -> telemetry.Fields | None:
@@ -246,45 +259,145 @@ class Streams:
 
     def mrac_fields(self, ep: VehicleEndpoint) -> tuple[telemetry.Fields, telemetry.Fields]:
         """The MRAC status pair: MRAC_DEV (gains from nominal) and MRAC_ERR (eq 14 error)."""
-        i = ep.index
-        fleet, now_ms = self._host.fleet, self._host.time_ms
+        now_ms = self._host.time_ms
+        gain_norm, error_norm = self._fleet_frame().mrac_norms(ep.index)
         return (
-            telemetry.named_value_float_fields(
-                now_ms, MRAC_DEVIATION_NAME, float(fleet.mrac_gain_norm[i])
-            ),
-            telemetry.named_value_float_fields(
-                now_ms, MRAC_ERROR_NAME, float(fleet.mrac_error_norm[i])
-            ),
+            telemetry.named_value_float_fields(now_ms, MRAC_DEVIATION_NAME, gain_norm),
+            telemetry.named_value_float_fields(now_ms, MRAC_ERROR_NAME, error_norm),
         )
 
     # ---------------------------------------------------------- scheduling
 
+    def emit_all(self, now_ms: int) -> None:
+        """:meth:`emit_due` for every vehicle, reading the fleet once (:class:`FleetFrame`).
+
+        First each vehicle's due messages are listed (its schedule moves on as in
+        :meth:`emit_due`); with at least :data:`BATCH_MIN_VEHICLES` linear vehicles
+        due a hot message, those messages are built for all of them at once
+        (:mod:`~sim_vehicle.endpoint.telemetry_batch`: the same values); then each
+        vehicle's messages are queued in its order.
+        """
+        self._frame = FleetFrame(self._host.fleet)
+        try:
+            due = [
+                (ep, ids)
+                for ep in self._endpoints
+                # Most inner steps nothing is due: two comparisons, no call.
+                if (now_ms >= ep.next_heartbeat_ms or now_ms >= ep.next_stream_ms)
+                and (ids := self._due_ids(ep, now_ms))
+            ]
+            rows = self._batch_rows(due)
+            for ep, ids in due:
+                self._send_due(ep, ids, rows)
+        finally:
+            self._frame = None
+
     def emit_due(self, ep: VehicleEndpoint, now_ms: int) -> None:
         """Queue the HEARTBEAT and every stream that fell due at ``now_ms``."""
+        ids = self._due_ids(ep, now_ms)
+        if ids:
+            self._send_due(ep, ids, {})
+
+    def _due_ids(self, ep: VehicleEndpoint, now_ms: int) -> list[int]:
+        """The ids of ``ep``'s messages due at ``now_ms`` in queue order; moves the schedule."""
+        ids: list[int] = []
         if now_ms >= ep.next_heartbeat_ms:
-            ep.send_fields(telemetry.heartbeat_fields(ep.mode, ep.armed))
+            ids.append(mavlink2.MAVLINK_MSG_ID_HEARTBEAT)
             ep.next_heartbeat_ms = now_ms + HEARTBEAT_INTERVAL_MS
         if now_ms < ep.next_stream_ms:
-            return  # nothing due: most inner steps end here
+            return ids  # nothing due: most inner steps end here
         next_ms = now_ms + 10**9
         for name, stream in ep.streams.items():
             if stream.interval_ms <= 0:
                 continue
             if now_ms >= stream.next_ms:
-                msg_id = STREAM_IDS[name]
-                if msg_id == mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
-                    for pair in self.mrac_fields(ep):
-                        ep.send_fields(pair)
-                elif (fields := self.build_fields(ep, msg_id)) is not None:
-                    ep.send_fields(fields)
-                elif (msg := self.build(ep, msg_id)) is not None:
-                    ep.send(msg)
+                ids.append(STREAM_IDS[name])
                 # Keep the phase; if we fell far behind, restart from now.
                 stream.next_ms += stream.interval_ms
                 if stream.next_ms <= now_ms:
                     stream.next_ms = now_ms + stream.interval_ms
             next_ms = min(next_ms, stream.next_ms)
         ep.next_stream_ms = next_ms
+        return ids
+
+    def _send_due(
+        self, ep: VehicleEndpoint, ids: list[int], rows: dict[int, dict[int, telemetry.Fields]]
+    ) -> None:
+        """Queue ``ep``'s due messages (``rows``: what was built for the fleet at once)."""
+        for msg_id in ids:
+            if msg_id == mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+                for pair in self.mrac_fields(ep):
+                    ep.send_fields(pair)
+            elif (batch := rows.get(msg_id)) is not None and ep.index in batch:
+                ep.send_fields(batch[ep.index])
+            elif (fields := self.build_fields(ep, msg_id)) is not None:
+                ep.send_fields(fields)
+            elif (msg := self.build(ep, msg_id)) is not None:
+                ep.send(msg)
+
+    def _linear_columns(self, eps: list[VehicleEndpoint]) -> telemetry_batch.LinearColumns:
+        """The snapshot values of ``eps`` as columns, without building their snapshots."""
+        north, east, down, heading, speed, bank, pitch, p, q, r, _ = self._fleet_frame().kinematic()
+        idx = [ep.index for ep in eps]
+        geo = [self._geodetic(i, north[i], east[i], down[i]) for i in idx]
+        values = {
+            "north_m": [north[i] for i in idx],
+            "east_m": [east[i] for i in idx],
+            "down_m": [down[i] for i in idx],
+            "lat_deg": [g[0] for g in geo],
+            "lon_deg": [g[1] for g in geo],
+            "alt_amsl_m": [g[2] for g in geo],
+            "heading_rad": [heading[i] for i in idx],
+            "airspeed_mps": [speed[i] for i in idx],
+            "bank_rad": [bank[i] for i in idx],
+            "pitch_rad": [pitch[i] for i in idx],
+            "roll_rate_rps": [p[i] for i in idx],
+            "pitch_rate_rps": [q[i] for i in idx],
+            "yaw_rate_rps": [r[i] for i in idx],
+            "climb_mps": [0.0] * len(idx),  # the linear airframe's (Snapshot's default)
+        }
+        return telemetry_batch.LinearColumns([self._host.time_ms] * len(idx), values)
+
+    def _batch_rows(
+        self, due: list[tuple[VehicleEndpoint, list[int]]]
+    ) -> dict[int, dict[int, telemetry.Fields]]:
+        """The hot messages of the linear vehicles due one, built at once: id -> index -> fields.
+
+        Empty below :data:`BATCH_MIN_VEHICLES` (numpy's per-call cost would exceed
+        the per-vehicle builders'). Each vehicle's snapshot is its own
+        (:meth:`snapshot`), so its geodetic conversion runs as it would alone.
+        """
+        wanted = [
+            (ep, hot)
+            for ep, ids in due
+            if (hot := HOT_SNAPSHOT_IDS.intersection(ids)) and self._is_linear(ep.index)
+        ]
+        if len(wanted) < BATCH_MIN_VEHICLES:
+            return {}
+        eps = [ep for ep, _ in wanted]
+        cols = self._linear_columns(eps)
+        needed = set().union(*(hot for _, hot in wanted))
+        built: dict[int, list[telemetry.Fields]] = {}
+        if mavlink2.MAVLINK_MSG_ID_ATTITUDE in needed:
+            built[mavlink2.MAVLINK_MSG_ID_ATTITUDE] = telemetry_batch.attitude_rows(cols)
+        if mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT in needed:
+            homes = [ep.identity.home_alt_m for ep in eps]
+            built[mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] = (
+                telemetry_batch.global_position_int_rows(cols, homes)
+            )
+        if mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED in needed:
+            built[mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED] = (
+                telemetry_batch.local_position_ned_rows(cols)
+            )
+        if mavlink2.MAVLINK_MSG_ID_VFR_HUD in needed:
+            frame = self._fleet_frame()
+            throttle = [
+                min(max(0.5 + 0.5 * frame.actuator_rad(ep.index)[1] / THROTTLE_PWM_LIMIT, 0.0), 1.0)
+                for ep in eps
+            ]
+            built[mavlink2.MAVLINK_MSG_ID_VFR_HUD] = telemetry_batch.vfr_hud_rows(cols, throttle)
+        indices = [ep.index for ep in eps]
+        return {msg_id: dict(zip(indices, fields, strict=True)) for msg_id, fields in built.items()}
 
     def set_rate_param(self, ep: VehicleEndpoint, name: str) -> None:
         """Restart the stream of ``SR_*`` parameter ``name`` at its (new) rate."""
