@@ -24,12 +24,13 @@ import os
 import platform
 import statistics
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
 
-from mavform.laws.controller import FormationController
-from mavform.laws.signals import VehicleState
+from mavform.laws.controller import ControllerOutput, FormationController
+from mavform.laws.signals import Obstacle, VehicleState
 from mavform.running.inprocess import UnicycleFleet, traffic_at
 from mavform.scenario.loader import (
     FollowerConfig,
@@ -73,9 +74,18 @@ def grid_scenario(n_followers: int) -> Scenario:
     )
 
 
-def measure(scenario: Scenario, ticks: int, kernel: str) -> dict[str, float]:
-    """Fly ``ticks`` manager ticks closed-loop; per-tick controller cost in us."""
-    ctl = FormationController(scenario, kernel=kernel)  # type: ignore[arg-type]
+StepFn = Callable[[float, dict[int, VehicleState], list[Obstacle]], ControllerOutput]
+
+
+def closed_loop(
+    scenario: Scenario, ticks: int, ctl: FormationController, step: StepFn | None = None
+) -> Iterator[ControllerOutput]:
+    """Fly ``ticks`` controller ticks closed loop on the unicycle model; each tick's output.
+
+    ``step`` (default ``ctl.step``) is what is called with each tick's states and
+    traffic, so a caller can time or record it.
+    """
+    step = ctl.step if step is None else step
     sysids = scenario.sysids
     starts = []
     for sid in sysids:
@@ -83,9 +93,6 @@ def measure(scenario: Scenario, ticks: int, kernel: str) -> dict[str, float]:
         starts.append((st.north_m, st.east_m, math.radians(st.heading_deg), 10.0))
     dt = ctl.nominal_dt_s
     fleet = UnicycleFleet(starts, dt_s=dt)
-    costs = []
-    cpu: list[float] = []
-    active = 0
     for k in range(ticks):
         t = k * dt
         n, e, h = fleet.north_m, fleet.east_m, fleet.heading_rad
@@ -96,18 +103,34 @@ def measure(scenario: Scenario, ticks: int, kernel: str) -> dict[str, float]:
             )
             for i, sid in enumerate(sysids)
         }
-        traffic = traffic_at(scenario, t)
-        c0 = time.process_time()
-        t0 = wall_s()
-        out = ctl.step(t, states, traffic)
-        costs.append(wall_s() - t0)
-        cpu.append(time.process_time() - c0)
-        active += sum(d.avoidance_active for d in out.diagnostics.values())
+        out = step(t, states, traffic_at(scenario, t))
+        yield out
         fleet.command_velocity_all(
             np.array([out.commands[s].speed_mps for s in sysids]),
             np.array([out.commands[s].turn_rate_rps for s in sysids]),
         )
         fleet.step()
+
+
+def measure(scenario: Scenario, ticks: int, kernel: str) -> dict[str, float]:
+    """Fly ``ticks`` manager ticks closed-loop; per-tick controller cost in us."""
+    ctl = FormationController(scenario, kernel=kernel)  # type: ignore[arg-type]
+    costs: list[float] = []
+    cpu: list[float] = []
+
+    def timed(
+        t: float, states: dict[int, VehicleState], traffic: list[Obstacle]
+    ) -> ControllerOutput:
+        c0 = time.process_time()
+        t0 = wall_s()
+        out = ctl.step(t, states, traffic)
+        costs.append(wall_s() - t0)
+        cpu.append(time.process_time() - c0)
+        return out
+
+    active = 0
+    for out in closed_loop(scenario, ticks, ctl, timed):
+        active += sum(d.avoidance_active for d in out.diagnostics.values())
     us = [c * 1e6 for c in costs[ticks // 10 :]]  # drop the warm-up tenth
     cpu_us = [c * 1e6 for c in cpu[ticks // 10 :]]
     return {

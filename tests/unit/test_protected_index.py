@@ -11,15 +11,12 @@ identical at every tick.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 import pytest
 
 from mavform.laws import neighbours
 from mavform.laws.controller import FormationController
-from mavform.laws.signals import VehicleState
-from mavform.running.inprocess import UnicycleFleet, traffic_at
 from mavform.scenario.loader import (
     FollowerConfig,
     LeaderConfig,
@@ -29,6 +26,7 @@ from mavform.scenario.loader import (
     Slot,
     Start,
 )
+from tools.bench_controller import closed_loop
 
 
 def dense_grid(n_followers: int, spacing_m: float, jitter_m: float, seed: int) -> Scenario:
@@ -67,33 +65,12 @@ def fly(scenario: Scenario, index_min: int, ticks: int) -> tuple[list[tuple], in
     assert law is not None
     law.index_min_members = index_min
     sysids = scenario.sysids
-    starts = []
-    for sid in sysids:
-        st = scenario.start_of(sid)
-        starts.append((st.north_m, st.east_m, math.radians(st.heading_deg), 10.0))
-    dt = ctl.nominal_dt_s
-    fleet = UnicycleFleet(starts, dt_s=dt)
     record: list[tuple] = []
     engaged = 0
-    for k in range(ticks):
-        t = k * dt
-        n, e, h = fleet.north_m, fleet.east_m, fleet.heading_rad
-        v, w = fleet.airspeed_mps, fleet.turn_rate_rps
-        states = {
-            sid: VehicleState(
-                sid, t, float(n[i]), float(e[i]), 0.0, float(h[i]), float(v[i]), float(w[i]), 0.0
-            )
-            for i, sid in enumerate(sysids)
-        }
-        out = ctl.step(t, states, traffic_at(scenario, t))
+    for out in closed_loop(scenario, ticks, ctl):
         cmds = tuple((s, out.commands[s].speed_mps, out.commands[s].turn_rate_rps) for s in sysids)
         record.append((cmds, repr(sorted(out.avoidance.items())), repr(out.diagnostics)))
         engaged += sum(a.filter_active for a in out.avoidance.values())
-        fleet.command_velocity_all(
-            np.array([out.commands[s].speed_mps for s in sysids]),
-            np.array([out.commands[s].turn_rate_rps for s in sysids]),
-        )
-        fleet.step()
     return record, engaged
 
 
