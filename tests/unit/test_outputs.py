@@ -7,6 +7,7 @@ import math
 import struct
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
@@ -153,3 +154,49 @@ def test_tlog_is_readable_by_pymavlink(tmp_path: Path) -> None:
         msgs.append(m)
     assert [m.time_boot_ms for m in msgs] == [0, 50, 100, 150, 200]
     assert msgs[-1]._timestamp == pytest.approx(LOCKSTEP_EPOCH_UNIX_S + 0.2)
+
+
+def test_a_row_is_the_text_of_its_cells_whatever_their_values() -> None:
+    # format_row formats a whole row with one cached % format; it must give exactly the
+    # cells of format_value: minus zero unsigned, NaN/inf/None empty, ints and strings as
+    # str(), numpy floats as floats, other types (numpy ints) as str().
+    rng = np.random.default_rng(11)
+    specials: list[object] = [
+        -0.0,
+        0.0,
+        -1e-9,
+        -0.00049,
+        -0.0005,
+        0.0005,
+        math.nan,
+        math.inf,
+        -math.inf,
+        None,
+        1e300,
+        -1e300,
+        5e-7,
+        -5e-7,
+        3,
+        -2,
+        True,
+        False,
+        "uav-3",
+        "",
+        "OFFBOARD",
+        np.float64(-0.0001),
+        np.float64(2.5),
+        np.int64(7),
+    ]
+    for columns in (TIMESERIES_COLUMNS, PROTECTED_COLUMNS):
+        for _ in range(3000):
+            row: list[object] = []
+            for _c in columns:
+                r = rng.random()
+                if r < 0.3:
+                    row.append(specials[int(rng.integers(len(specials)))])
+                elif r < 0.6:
+                    row.append(float(rng.normal() * 10.0 ** rng.integers(-8, 6)))
+                else:
+                    row.append(float(rng.uniform(-1.0, 1.0)))
+            expected = ",".join(format_value(c, v) for c, v in zip(columns, row, strict=True))
+            assert format_row(row, columns) == expected + "\n"
