@@ -149,6 +149,24 @@ _PLAIN_DECODE: dict[int, _PlainDecode | None] = {}
 """Message id -> its plain layout (None: pymavlink's decode), filled on first sight."""
 
 
+def _checked_payload(frame: bytearray, crc_extra: bytes, size: int) -> bytearray | None:
+    """A whole MAVLink 2 frame's payload at the message's wire ``size``; None: bad CRC.
+
+    MAVLink 2 trims trailing zeros, so a short payload is padded with zeros and a
+    longer one (fields of a newer dialect) cut, as pymavlink does.
+    """
+    end = 10 + frame[1]
+    if _crc16_mcrf4xx(frame[1:end] + crc_extra) != frame[end] | frame[end + 1] << 8:
+        return None
+    payload = frame[10:end]
+    missing = size - len(payload)
+    if missing > 0:
+        payload += bytes(missing)
+    elif missing < 0:
+        del payload[size:]
+    return payload
+
+
 def _decode_plain(frame: bytearray, msg_id: int, layout: _PlainDecode) -> MAVLinkMessage | None:
     """An unsigned MAVLink 2 frame as pymavlink's ``MAVLink.decode`` returns it; None: bad CRC.
 
@@ -158,16 +176,11 @@ def _decode_plain(frame: bytearray, msg_id: int, layout: _PlainDecode) -> MAVLin
     ``_crc``, ``_header``). The frame's length is already checked
     (:func:`split_frames`).
     """
+    payload = _checked_payload(frame, layout.crc_extra, layout.size)
+    if payload is None:
+        return None
     end = 10 + frame[1]
     crc = frame[end] | frame[end + 1] << 8
-    if _crc16_mcrf4xx(frame[1:end] + layout.crc_extra) != crc:
-        return None
-    payload = frame[10:end]
-    missing = layout.size - len(payload)
-    if missing > 0:
-        payload += bytes(missing)
-    elif missing < 0:
-        del payload[layout.size :]
     msg = layout.msg_class(*layout.order(layout.unpack(payload)))
     msg._signed = False
     msg._msgbuf = frame
@@ -680,20 +693,14 @@ class FieldDecoder:
         if spec is None:
             self._decode_checked(bytes(frame), handler)
             return
-        end = 10 + frame[1]
         stats = self._codec.stats
-        if _crc16_mcrf4xx(frame[1:end] + spec.crc_extra) != frame[end] | frame[end + 1] << 8:
+        payload = _checked_payload(frame, spec.crc_extra, spec.size)
+        if payload is None:
             stats.bad_crc += 1
             return
         stats.messages += 1
         values: tuple[Any, ...] | None = None
         if spec.unpack is not None and spec.pick is not None:
-            payload = frame[10:end]
-            missing = spec.size - len(payload)
-            if missing > 0:
-                payload += bytes(missing)
-            elif missing < 0:
-                del payload[spec.size :]
             values = spec.pick(spec.unpack(payload))
             if spec.texts:
                 picked = list(values)
