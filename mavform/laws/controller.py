@@ -35,6 +35,7 @@ from mavform.laws.signals import Obstacle, VehicleState, VelocityCommand
 from mavform.laws.spec import FormationSpec
 from mavlayer.errors import MavformError
 from mavlayer.flight import coordinated_turn_rate_rps_scalar
+from mavlayer.records import fast_init
 
 MAX_TICK_S = 1.0
 """Longest step the laws integrate over in one tick (after a pause), s."""
@@ -89,6 +90,7 @@ def _usable(state: VehicleState | None) -> bool:
     )
 
 
+@fast_init
 @dataclass(frozen=True)
 class FollowerDiagnostics:
     """What one follower's laws did this tick (for logs and the bus)."""

@@ -24,12 +24,15 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from mavlayer.records import fast_init
+
 FloatArray = NDArray[np.float64]
 
 STILL_MPS2 = 1e-12
 """``|w|^2`` below this counts as no relative motion (t_cpa = 0), (m/s)^2."""
 
 
+@fast_init
 @dataclass(frozen=True)
 class Approach:
     """Closest point of approach of each pair (arrays broadcast from the inputs)."""

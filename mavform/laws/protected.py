@@ -51,6 +51,7 @@ from mavform.laws.signals import Obstacle, VehicleState, VelocityCommand
 from mavform.laws.spec import FormationSpec
 from mavform.laws.traffic import MemberVelocity, TrafficInput, TrafficInputConfig
 from mavlayer.flight import coordinated_turn_rate_rps_scalar
+from mavlayer.records import fast_init
 
 _TAU = 2.0 * math.pi
 
@@ -59,6 +60,7 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % _TAU - math.pi
 
 
+@fast_init
 @dataclass(frozen=True)
 class AvoidanceDiagnostics:
     """What the protected avoidance did for one UAV (leader included) this tick."""
@@ -97,9 +99,12 @@ class ProtectedStep:
     """Per sysid with a state, leader included."""
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class _Nominal:
-    """One UAV's nominal command of a tick and what the filter and diagnostics need of it."""
+    """One UAV's nominal command of a tick and what the filter and diagnostics need of it.
+
+    Not frozen: built once per UAV and tick and never changed (a frozen record's
+    ``__init__`` costs 4x, :mod:`mavlayer.records`)."""
 
     own: VehicleState
     w_max: float

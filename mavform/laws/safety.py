@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 
 from mavform.laws.lookahead import approach
 from mavlayer.flight import coordinated_turn_rate_rps_scalar
+from mavlayer.records import fast_init
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -88,6 +89,7 @@ class SafetyConfig:
     """A held side is released once the nominal keeps d_safe + this (or it is behind), m."""
 
 
+@fast_init
 @dataclass(frozen=True)
 class FilterObstacle:
     """One obstacle as the filter sees it (absolute NED)."""
@@ -102,6 +104,7 @@ class FilterObstacle:
     """A formation member (predicted over ``member_horizon_s``)."""
 
 
+@fast_init
 @dataclass(frozen=True)
 class FilterDecision:
     """The filter's output for one UAV and tick."""

@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 
 from mavform.laws.safety import FilterObstacle, SafetyConfig
 from mavlayer.flight import coordinated_turn_rate_rps_scalar
+from mavlayer.records import fast_init
 
 FloatArray = NDArray[np.float64]
 
@@ -73,6 +74,7 @@ class ObstacleTable:
         )
 
 
+@fast_init
 @dataclass(frozen=True)
 class ScreenItem:
     """One UAV's inputs to the filter this tick (those of ``SafetyFilter.step``)."""

@@ -10,7 +10,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from mavlayer.records import fast_init
 
+
+@fast_init
 @dataclass(frozen=True)
 class VehicleState:
     """What the manager knows of one vehicle at one instant (decoded telemetry)."""
@@ -35,6 +38,7 @@ class VehicleState:
     """Bank angle phi, radians, positive right wing down."""
 
 
+@fast_init
 @dataclass(frozen=True)
 class Obstacle:
     """Something to keep away from: another UAV or traffic (eq 10)."""
@@ -60,6 +64,7 @@ class Obstacle:
     """
 
 
+@fast_init
 @dataclass(frozen=True)
 class VelocityCommand:
     """The outer loop's output for one vehicle: eq 9's v_i and omega_i."""

@@ -28,6 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mavlayer.codec import MAVLinkMessage
 from mavlayer.modes import FlightMode, PlaneMode
 from mavlayer.profile import LOCKSTEP_UNIX_USEC
+from mavlayer.records import fast_init
 
 Fields = tuple[type[Any], tuple[Any, ...]]
 """A message class and its field values in constructor order (every field)."""
@@ -100,6 +101,7 @@ def wrap_pi(angle_rad: float) -> float:
     return wrap_2pi(angle_rad + math.pi) - math.pi
 
 
+@fast_init
 @dataclass(frozen=True)
 class Snapshot:
     """One vehicle's state at one instant, in SI units, as telemetry needs it."""

@@ -38,7 +38,10 @@ def test_laws_import_nothing_above_them_and_no_io(path: Path) -> None:
         if name.startswith("mavform."):
             assert name.startswith("mavform.laws"), (path.name, name)
         elif root == "mavlayer":
-            assert name in {"mavlayer.flight", "mavlayer.errors"}, (path.name, name)
+            assert name in {"mavlayer.flight", "mavlayer.errors", "mavlayer.records"}, (
+                path.name,
+                name,
+            )
         else:
             assert root not in IO_MODULES, (path.name, name)
             assert root in ALLOWED_ROOTS, (path.name, name)
