@@ -162,7 +162,12 @@ class SafetyFilter:
     def __init__(self, config: SafetyConfig) -> None:
         self.config = config
         self.sides: dict[tuple[Hashable, Hashable], float] = {}
-        """Side ``sign(r x w)`` each engaged obstacle must pass on, per (uav, obstacle)."""
+        """Side ``sign(r x w)`` each engaged obstacle must pass on, per (uav, obstacle).
+
+        Read it freely; change it only through :meth:`_hold`, :meth:`_release` and
+        :meth:`reset`, which keep ``_held_by`` (the obstacles each UAV holds a side
+        on), so that a UAV's look-ups cost its own encounters, not the fleet's."""
+        self._held_by: dict[Hashable, set[Hashable]] = {}
         self._members: set[Hashable] = set()
         """Keys seen as formation members."""
         n = math.floor(math.pi / config.heading_step_rad)
@@ -175,17 +180,37 @@ class SafetyFilter:
 
     def holds(self, uav: Hashable, traffic_only: bool = False) -> bool:
         """Whether ``uav`` is in an encounter (a side held), with traffic only if asked."""
-        if not self.sides:
+        held = self._held_by.get(uav)
+        if not held:
             return False
-        return any(k[0] == uav and not (traffic_only and k[1] in self._members) for k in self.sides)
+        if not traffic_only:
+            return True
+        members = self._members
+        return any(key not in members for key in held)
 
     def reset(self, uav: Hashable | None = None) -> None:
         """Forget held sides (of one UAV, or all)."""
         if uav is None:
             self.sides.clear()
-        elif self.sides:
-            for k in [k for k in self.sides if k[0] == uav]:
-                del self.sides[k]
+            self._held_by.clear()
+            return
+        held = self._held_by.pop(uav, None)
+        if held:
+            for key in held:
+                del self.sides[(uav, key)]
+
+    def _hold(self, uav: Hashable, key: Hashable, side: float) -> None:
+        """From now on ``uav`` passes obstacle ``key`` on ``side``."""
+        self.sides[(uav, key)] = side
+        self._held_by.setdefault(uav, set()).add(key)
+
+    def _release(self, uav: Hashable, key: Hashable) -> None:
+        """``uav``'s encounter with ``key`` is over."""
+        del self.sides[(uav, key)]
+        held = self._held_by[uav]
+        held.discard(key)
+        if not held:
+            del self._held_by[uav]
 
     # --- prediction -------------------------------------------------------------
 
@@ -352,10 +377,11 @@ class SafetyFilter:
         for o in obstacles:
             if o.member:
                 members.add(o.key)
-        if self.sides:
+        held_by = self._held_by.get(uav)
+        if held_by:
             live = set(keys) if live_keys is None else live_keys
-            for k in [k for k in self.sides if k[0] == uav and k[1] not in live]:
-                del self.sides[k]  # its track ended
+            for key in [key for key in held_by if key not in live]:
+                self._release(uav, key)  # its track ended
         if not obstacles:
             return FilterDecision(
                 nominal_speed_mps, nominal_turn_rate_rps, False, (), None, math.inf, math.nan, True
@@ -425,13 +451,13 @@ class SafetyFilter:
             if pair not in self.sides:
                 continue
             if nominal_r[j] >= cfg.d_safe_m + cfg.release_margin_m:
-                del self.sides[pair]
+                self._release(uav, key)
                 continue
             grn, gre, gon, goe = g.lists[0][j], g.lists[1][j], g.lists[2][j], g.lists[3][j]
             div_now = grn * (gon - vn0) + gre * (goe - ve0) >= 0.0
             div_nom = grn * (gon - vn_n) + gre * (goe - ve_n) >= 0.0
             if div_now and div_nom and math.hypot(grn, gre) > cfg.d_safe_m:
-                del self.sides[pair]
+                self._release(uav, key)
         # Engaged: held sides, and whatever the nominal manoeuvre would bring inside d_safe.
         d_safe = cfg.d_safe_m
         if self.sides:
@@ -503,7 +529,7 @@ class SafetyFilter:
         for col, j in enumerate(engaged):
             s = float(chosen_side[col])
             if held[col] == 0.0 and s != 0.0:  # a side to hold from now on
-                self.sides[(uav, near_keys[j])] = s
+                self._hold(uav, near_keys[j], s)
         w_cmd = max(-w_max, min(w_max, psi_c / cfg.preview_s))
         return FilterDecision(
             v_c, float(w_cmd), True, engaged_keys, against, cpa_m, t_cpa, feasible

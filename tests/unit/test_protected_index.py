@@ -71,6 +71,9 @@ def fly(scenario: Scenario, index_min: int, ticks: int) -> tuple[list[tuple], in
         cmds = tuple((s, out.commands[s].speed_mps, out.commands[s].turn_rate_rps) for s in sysids)
         record.append((cmds, repr(sorted(out.avoidance.items())), repr(out.diagnostics)))
         engaged += sum(a.filter_active for a in out.avoidance.values())
+        # The filter's index of held sides is the held sides (safety.SafetyFilter.sides).
+        held = {(u, key) for u, keys in law.safety._held_by.items() for key in keys}
+        assert held == set(law.safety.sides) and all(law.safety._held_by.values())
     return record, engaged
 
 
