@@ -22,6 +22,8 @@ pairs; the bundled three-vehicle scenarios never reach it.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -172,3 +174,39 @@ def members_that_matter(
     for i, ball in enumerate(balls):
         ball.remove(i)  # itself, at distance 0 (always within its radius)
     return balls
+
+
+def nearest_member_m(
+    north_m: FloatArray, east_m: FloatArray, balls: list[list[int]]
+) -> list[float]:
+    """Each member's distance to its nearest other member, exactly as the core computes it.
+
+    ``math.hypot(north_j - north_i, east_j - east_i)`` for the nearest ``j``
+    (inf with no other member). ``balls`` are :func:`members_that_matter`'s,
+    which always hold the nearest member. The tree proposes the nearest; only
+    when a second member is within the tree's slack of it (a tie, or a last-bit
+    difference between the tree's distance and ``hypot``) is the whole ball
+    recomputed, so the value is the one a loop over every member gives.
+    """
+    n = north_m.size
+    if n < 2:
+        return [math.inf] * n
+    from scipy.spatial import cKDTree
+
+    pts = np.column_stack((north_m, east_m))
+    k = min(3, n)
+    dist, idx = cKDTree(pts).query(pts, k=k)
+    nearest_j = np.asarray(idx)[:, 1].tolist()
+    limit = np.asarray(dist, dtype=float)[:, 1] * (1.0 + _SLACK) + _SLACK
+    clear = (np.asarray(dist, dtype=float)[:, 2] > limit) if k == 3 else np.ones(n, dtype=bool)
+    north, east = north_m.tolist(), east_m.tolist()
+    hypot = math.hypot
+    out: list[float] = []
+    for i, (j, alone) in enumerate(zip(nearest_j, clear.tolist(), strict=True)):
+        n_i, e_i = north[i], east[i]
+        if alone and j != i:
+            out.append(hypot(north[j] - n_i, east[j] - e_i))
+        else:
+            ball = (hypot(north[m] - n_i, east[m] - e_i) for m in balls[i])
+            out.append(min(ball, default=math.inf))
+    return out

@@ -244,11 +244,16 @@ class ProtectedLaw:
         obstacles: Sequence[tuple[str, float, float]],
         dt: float,
         enabled: bool,
+        closest_m: float = math.inf,
     ) -> tuple[float, float, bool, str | None, float]:
-        """Eq 10-13, held sides, damped Phi^-1: (v_v, omega_v, active, nearest, closest)."""
+        """Eq 10-13, held sides, damped Phi^-1: (v_v, omega_v, active, nearest, closest).
+
+        ``closest_m``: the closest of the obstacles not in ``obstacles`` (inf: none).
+        """
         cfg = self.config
         n, e, psi = own.north_m, own.east_m, own.heading_rad
-        best_l = best_r = closest = math.inf
+        best_l = best_r = math.inf
+        closest = closest_m
         who_l: str | None = None
         who_r: str | None = None
         release = self.d_max + cfg.side_hold_m
@@ -288,8 +293,12 @@ class ProtectedLaw:
 
     def _members_that_matter(
         self, now: Mapping[int, VehicleState], member_vel: Mapping[int, tuple[float, float]]
-    ) -> list[list[int]] | None:
+    ) -> tuple[list[list[int]] | None, list[float] | None]:
         """Per member (``now``'s order), the other members that can change its command.
+
+        With them, unless ``core_members``, each member's distance to its nearest
+        other member (:func:`neighbours.nearest_member_m`): all the core needs of
+        the members then, so that it loops over the traffic only.
 
         ``None`` (every member matters) below :data:`neighbours.MEMBER_INDEX_MIN`
         members or when a state or velocity is not finite. Beyond the radius a
@@ -301,23 +310,28 @@ class ProtectedLaw:
         """
         n = len(now)
         if n < self.index_min_members:
-            return None
+            return None, None
         cfg = self.config
         h_m = self.safety.config.member_horizon_s
         v_o = max((math.hypot(vn, ve) for vn, ve in member_vel.values()), default=0.0)
         if not math.isfinite(v_o):
-            return None
+            return None, None
         v_hi = max(self.speed_band[1], self.trim_speed_mps)
         floor = self.safety.config.d_safe_m + (v_o + v_hi) * h_m
         if cfg.core_members:
             floor = max(floor, self.d_max + cfg.side_hold_m)
         states = list(now.values())
-        return neighbours.members_that_matter(
-            np.array([st.north_m for st in states]),
-            np.array([st.east_m for st in states]),
+        north = np.array([st.north_m for st in states])
+        east = np.array([st.east_m for st in states])
+        balls = neighbours.members_that_matter(
+            north,
+            east,
             np.full(n, floor),
             np.array([(v_o + abs(st.speed_mps)) * h_m for st in states]),
         )
+        if balls is None or cfg.core_members:
+            return balls, None
+        return balls, neighbours.nearest_member_m(north, east, balls)
 
     def _release_core_sides(self, sysid: int, seen: Sequence[tuple[str, float, float]]) -> None:
         """Drop the core sides ``sysid`` holds on members left out this tick (beyond release)."""
@@ -373,7 +387,7 @@ class ProtectedLaw:
             live = {ob.key for ob in member_obs} | {ob.key for ob in track_obs}
             self.safety.note_members(ob.key for ob in member_obs)
         index = {sid: i for i, sid in enumerate(now)}
-        matter = self._members_that_matter(now, member_vel)
+        matter, nearest_m = self._members_that_matter(now, member_vel)
         lead_state = now.get(self.leader_sysid)
         if self._psi_ref is None and lead_state is not None:
             self._psi_ref = lead_state.heading_rad
@@ -386,7 +400,7 @@ class ProtectedLaw:
             own = now.get(sid)
             if own is not None:
                 nominal[sid] = self._nominal(
-                    sid, own, now, t_s, dt, enabled, matter, index, member_pos, track_pos
+                    sid, own, now, t_s, dt, enabled, matter, nearest_m, index, member_pos, track_pos
                 )
         # Pass 2: from MEMBER_INDEX_MIN members, one screen of every UAV's obstacles.
         screened: dict[int, Screened] = {}
@@ -546,11 +560,16 @@ class ProtectedLaw:
         dt: float,
         enabled: bool,
         matter: list[list[int]] | None,
+        nearest_m: list[float] | None,
         index: Mapping[int, int],
         member_pos: list[tuple[str, float, float]],
         track_pos: list[tuple[str, float, float]],
     ) -> _Nominal:
-        """One UAV's nominal command: the core (eq 10-13) and the PI law (eq 8) or the arc."""
+        """One UAV's nominal command: the core (eq 10-13) and the PI law (eq 8) or the arc.
+
+        ``nearest_m`` (when the members' nearest distances are known and the core
+        ignores members): the core sees the traffic only, from that closest distance.
+        """
         cfg = self.config
         v_lo, v_hi = self.speed_band
         is_leader = sid == self.leader_sysid
@@ -559,13 +578,21 @@ class ProtectedLaw:
         )
         i_own = index[sid]
         near_i = matter[i_own] if matter is not None else None
-        if near_i is None:
-            others = [p for j, p in enumerate(member_pos) if j != i_own]
+        closest_member = math.inf
+        if nearest_m is not None:
+            # The core does not act on members (not core_members): of them it needs only
+            # the closest distance, and no side is held on a member to release.
+            others = track_pos
+            closest_member = nearest_m[i_own]
+        elif near_i is None:
+            others = [p for j, p in enumerate(member_pos) if j != i_own] + track_pos
         else:
             others = [member_pos[j] for j in near_i]
             self._release_core_sides(sid, others)
-        others += track_pos
-        v_v, w_v, core_active, core_nearest, closest = self._core(sid, own, others, dt, enabled)
+            others += track_pos
+        v_v, w_v, core_active, core_nearest, closest = self._core(
+            sid, own, others, dt, enabled, closest_member
+        )
         # A reported fault: the speed held at trim while the MRAC accommodates it (the
         # filter keeps the heading to bend; the PI's forward demand is not flown).
         trim_hold = self._trim_hold(sid, t_s)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -73,3 +75,40 @@ def test_a_close_pair_is_found_on_the_right_sides(monkeypatch: pytest.MonkeyPatc
     assert sel.closest_m[0] == 40.0 and sel.closest_m[1] == 40.0
     # dead ahead is bearing 0: the right side ([0, pi)); vehicle 1 sees 0 behind: the left.
     assert (sel.right_index[0], sel.left_index[1]) == (1, 0)
+
+
+def _nearest_by_loop(north: np.ndarray, east: np.ndarray) -> list[float]:
+    """What the core's loop over every other member gives (math.hypot of the differences)."""
+    n_l, e_l = north.tolist(), east.tolist()
+    out = []
+    for i in range(len(n_l)):
+        best = math.inf
+        for j in range(len(n_l)):
+            if j != i:
+                best = min(best, math.hypot(n_l[j] - n_l[i], e_l[j] - e_l[i]))
+        out.append(best)
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_nearest_member_is_the_loop_over_every_member_bit_for_bit(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 80))
+    if seed % 2:
+        # A lattice: exact ties between several nearest members, and duplicates.
+        north = rng.integers(-4, 5, n).astype(float) * 37.5
+        east = rng.integers(-4, 5, n).astype(float) * 37.5
+    else:
+        north = rng.normal(0.0, 300.0, n) + 1e6 * (seed == 4)  # far from home: last bits
+        east = rng.normal(0.0, 300.0, n)
+    balls = neighbours.members_that_matter(north, east, np.full(n, 50.0), np.full(n, 10.0))
+    assert balls is not None
+    assert neighbours.nearest_member_m(north, east, balls) == _nearest_by_loop(north, east)
+
+
+def test_nearest_member_of_one_or_none() -> None:
+    one = np.array([3.0])
+    assert neighbours.nearest_member_m(one, one, [[]]) == [math.inf]
+    assert neighbours.nearest_member_m(np.array([]), np.array([]), []) == []
+    two_n, two_e = np.array([0.0, 3.0]), np.array([0.0, 4.0])
+    assert neighbours.nearest_member_m(two_n, two_e, [[1], [0]]) == [5.0, 5.0]
