@@ -62,6 +62,7 @@ from mavform.outputs.files import (
 from mavform.running.fleet_clock import FleetClock
 from mavform.running.gcs_router import GcsRouter, ModeCommand
 from mavform.running.lockstep import StepBarrier
+from mavform.running.readiness import Readiness
 from mavform.running.recording import TickRecorder
 from mavform.scenario.loader import Scenario
 from mavform.supervision.bus import Bus
@@ -616,6 +617,7 @@ class Manager:
         router = self.gcs_router
         if router is not None:
             fds.append(router)
+        ready = Readiness(fds)
         k = 0
         while k <= n_ticks:
             if should_stop():
@@ -627,14 +629,12 @@ class Manager:
                 k = newest
                 due_s = k * self.tick_ms / 1000.0
             # Read telemetry as it comes until the tick is due (bounded by the tick period).
+            ready.sync()
             while True:
                 remaining = due_s - clock.now_s()
                 if remaining <= 0.0:
                     break
-                try:
-                    readable, _, _ = select.select(fds, [], [], remaining)
-                except InterruptedError:
-                    continue
+                readable = ready.wait(remaining)
                 self._now_s = clock.now_s()
                 for conn in readable:
                     if conn is router:
@@ -645,8 +645,9 @@ class Manager:
             tick_wall.append(clock.now_s() - due_s)  # lateness of the tick
             for _sid, conn in self._plist:
                 conn.session.poll_filters(self._now_s)
-            for _sid, conn in self._plist:
-                conn.receive(self._now_s)
+            for conn in ready.wait(0.0):  # what came since the last wake-up
+                if conn is not router:
+                    conn.receive(self._now_s)
             if self.traffic_session is not None:
                 self.traffic_session.update(self._now_s)
             self._tick()
