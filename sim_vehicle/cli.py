@@ -22,6 +22,9 @@ stdout is always ``sim-vehicle <sysid> listening on HOST:PORT``. With
 repeated ``--vehicle SYSID:NORTH,EAST,HEADING_DEG[,SPEED][@AIRFRAME]`` one process hosts
 several vehicles on one batched fleet, each with its own socket, params,
 mode and failsafe; one "listening" line per vehicle comes first, in order.
+``--lockstep --channel`` also opens the host channel for the run's manager
+(docs/lockstep.md): its line, ``sim-vehicle channel listening on HOST:PORT``,
+comes after the vehicles'.
 Bad arguments give one line on stderr and exit code 2; SIGINT/SIGTERM end it
 cleanly with exit code 0.
 """
@@ -42,6 +45,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavlayer.channel import CHANNEL_LINE
 from mavlayer.clock import SystemClock, WallClock
 from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
 from mavlayer.errors import MavformError
@@ -66,6 +70,7 @@ from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
 from sim_vehicle.dynamics.mixed_fleet import MixedFleet
 from sim_vehicle.dynamics.weather import Weather
 from sim_vehicle.endpoint.battery import BatteryConfig, BatteryError
+from sim_vehicle.endpoint.channel import ChannelEndpoint
 from sim_vehicle.endpoint.host import VehicleHost
 from sim_vehicle.endpoint.lockstep import LOCKSTEP_WAIT_S
 from sim_vehicle.endpoint.loops import run_lockstep, run_realtime
@@ -166,6 +171,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=AUTOPILOT_DIALECTS,
         default="px4",
         help="autopilot dialect: px4 (OFFBOARD, default) or ardupilot (ArduPlane GUIDED)",
+    )
+    p.add_argument(
+        "--channel",
+        action="store_true",
+        help="with --lockstep: also open the host channel (127.0.0.1, a free port, reported "
+        "as 'sim-vehicle channel listening on HOST:PORT'), one datagram a tick for every "
+        "hosted vehicle, for the manager that started this host",
     )
     p.add_argument("-v", "--verbose", action="count", default=0, help="log more (repeatable)")
     return p
@@ -531,6 +543,8 @@ def parse_launch(argv: Sequence[str] | None = None) -> VehicleLaunch:
         raise UsageError("--orphan-timeout must be a positive number of seconds")
     if not (math.isfinite(args.lockstep_wait) and args.lockstep_wait > 0.0):
         raise UsageError("--lockstep-wait must be a positive number of seconds")
+    if args.channel and not args.lockstep:
+        raise UsageError("--channel needs --lockstep")
     home = parse_home(args.home) if args.home else DEFAULT_HOME
     listens = _listen_addresses(args, len(specs))
     try:
@@ -560,6 +574,7 @@ def parse_launch(argv: Sequence[str] | None = None) -> VehicleLaunch:
         verbose=args.verbose,
         airframe=args.airframe,
         autopilot=args.autopilot,
+        channel=args.channel,
     )
 
 
@@ -763,16 +778,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as exc:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)
         return 2
+    channel: ChannelEndpoint | None = None
+    if launch.channel:
+        try:
+            channel = ChannelEndpoint([v.sysid for v in launch.vehicles])
+        except UdpError as exc:
+            for sock in sockets:
+                sock.close()
+            print(f"sim-vehicle: error: {exc}", file=sys.stderr)
+            return 2
     stop = _Stop()
     signal.signal(signal.SIGINT, stop.handle)
     signal.signal(signal.SIGTERM, stop.handle)
     try:
-        return _serve(launch, host, sockets, stop)
+        return _serve(launch, host, sockets, stop, channel)
     except _StopRequestedError:
         return 0
     finally:
         for sock in sockets:
             sock.close()
+        if channel is not None:
+            channel.close()
 
 
 def _serve(
@@ -780,12 +806,19 @@ def _serve(
     host: VehicleHost,
     sockets: list[UdpEndpoint],
     stop: _Stop,
+    channel: ChannelEndpoint | None = None,
 ) -> int:
-    """Print the port lines, then run the lockstep or real-time loop until told to stop."""
+    """Print the port lines, then run the lockstep or real-time loop until told to stop.
+
+    One line per vehicle, in order, then the host channel's (``--channel``).
+    """
     lines = []
     for spec, sock in zip(launch.vehicles, sockets, strict=True):
         host_addr, port = sock.address
         lines.append(f"sim-vehicle {spec.sysid} listening on {host_addr}:{port}\n")
+    if channel is not None:
+        host_addr, port = channel.address
+        lines.append(f"sim-vehicle {CHANNEL_LINE} listening on {host_addr}:{port}\n")
     sys.stdout.write("".join(lines))
     sys.stdout.flush()
     if launch.allow_remote:
@@ -805,6 +838,7 @@ def _serve(
                 wall=SystemClock(),
                 idle_timeout_s=launch.orphan_timeout_s,
                 wait_s=launch.lockstep_wait_s,
+                channel=channel,
             )
         else:
             run_realtime(

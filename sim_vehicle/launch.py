@@ -127,6 +127,9 @@ class VehicleLaunch:
     file's ``airframe``, else ``linear``)."""
     autopilot: str = "px4"
     """The autopilot dialect every hosted vehicle speaks (``px4``, ``ardupilot``)."""
+    channel: bool = False
+    """Lockstep: also open the host channel for the run's manager (``--channel``; one
+    datagram a tick for every hosted vehicle, docs/lockstep.md)."""
 
 
 def _float(value: float) -> str:
@@ -198,6 +201,8 @@ def vehicle_argv(launch: VehicleLaunch, command: Sequence[str] | None = None) ->
     argv += ["-v"] * launch.verbose
     if launch.autopilot != "px4":
         argv.append(f"--autopilot={launch.autopilot}")
+    if launch.channel:
+        argv.append("--channel")
     return argv
 
 

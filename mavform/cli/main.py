@@ -270,6 +270,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--no-tlogs", action="store_true", help="write no vehicle-<sysid>.tlog files")
     run.add_argument(
+        "--no-host-channel",
+        action="store_true",
+        help="lockstep: step each hosted UAV over its own socket, not one datagram a tick per "
+        "host (the same bytes; for comparison)",
+    )
+    run.add_argument(
         "--timeseries-rate-hz",
         type=float,
         default=None,
@@ -321,6 +327,7 @@ def run_options(
         respawn_lost=args.respawn_lost,
         attach=attach,
         vehicles_per_process=args.vehicles_per_process,
+        host_channel=not args.no_host_channel,
         tlogs=not args.no_tlogs,
         timeseries_rate_hz=args.timeseries_rate_hz,
         airframe=args.airframe,

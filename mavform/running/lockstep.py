@@ -1,22 +1,29 @@
 """The lockstep barrier: wait until every stepped participant said "done at T".
 
 The manager is the clock master (docs/lockstep.md): after sending
-SYSTEM_TIME(T) it waits, sleeping in the kernel (one ``select`` over every
-participant still pending, one ``recv`` per readable socket, no polling),
-until each one's "done at T" arrived. The wait is bounded in wall time: a
-participant that misses a step is reported once and from then on waited
-for only ``lagging_timeout_s``; a participant whose link is declared lost
-is not waited for at all until it is back. The wall clock is the one passed
-in; nothing here changes what a lockstep run logs unless a participant is
-late.
+SYSTEM_TIME(T) it waits, sleeping in the kernel, until each one's "done at
+T" arrived. The wait is one ``poll`` over the distinct descriptors still
+pending (a vehicle's own socket, or its host's channel shared by every
+vehicle of that host, :mod:`mavform.link.host_channel`), registered once
+per tick, not rebuilt per wake-up: a ready socket is read once, a ready
+channel once, its blocks handed to the vehicles they are for; blocks already
+read for a vehicle (by an earlier read of its channel) are taken first,
+without waiting. No polling loop, no sleeps. The wait is bounded in wall
+time: a participant that misses a step is reported once and from then on
+waited for only ``lagging_timeout_s``; a participant whose link is declared
+lost is not waited for at all until it is back. The wall clock is the one
+passed in; nothing here changes what a lockstep run logs unless a
+participant is late.
 """
 
 from __future__ import annotations
 
+import math
 import select
 from collections.abc import Callable, Sequence
 
 from mavform.link.connection import VehicleConnection
+from mavform.link.host_channel import HostChannel
 from mavlayer.clock import MonotonicClock
 
 MissedStep = Callable[[int, int], None]
@@ -40,48 +47,120 @@ class StepBarrier:
         self._lagging: set[int] = set()
         self.missed_steps: dict[int, int] = {}
         """Steps each participant missed so far, by sysid."""
+        self._poll = select.poll()
+        self._registered: set[int] = set()
+        self.wakeups = 0
+        """Wake-ups of the wait so far (one per ``poll`` that returned)."""
 
     def wait(
         self, t_ms: int, stepped: Sequence[tuple[int, VehicleConnection]], now_s: float
     ) -> None:
         """Read until every participant of ``stepped`` said "done at ``t_ms``" (bounded)."""
-        pending = [conn for _sid, conn in stepped if (conn.session.done_ms or -1) < t_ms]
+        lagging = self._lagging
+        pending: dict[int, VehicleConnection] = {}
+        waiting: dict[int, int] = {}  # descriptor -> participants pending on it
+        sources: dict[int, HostChannel | VehicleConnection] = {}
+        queued: list[tuple[int, VehicleConnection]] = []
+        n_lagging = 0
         for sid, conn in stepped:
-            if conn not in pending:
-                self._lagging.discard(sid)
+            if (conn.session.done_ms or -1) >= t_ms:
+                lagging.discard(sid)
+                continue
+            pending[sid] = conn
+            if sid in lagging:
+                n_lagging += 1
+            fd = conn.fileno()
+            waiting[fd] = waiting.get(fd, 0) + 1
+            channel: HostChannel | None = getattr(conn.transport, "channel", None)
+            if channel is None:
+                sources[fd] = conn
+            else:
+                sources[fd] = channel
+                if channel.queued(sid):
+                    queued.append((sid, conn))
+        if not pending:
+            return
+        poll = self._poll
+        registered = self._registered
+        for fd in [fd for fd in registered if fd not in waiting]:
+            poll.unregister(fd)
+            registered.discard(fd)
+        for fd in waiting:
+            if fd not in registered:
+                poll.register(fd, select.POLLIN)
+                registered.add(fd)
+
+        def read(sid: int, conn: VehicleConnection, count: int) -> None:
+            nonlocal n_lagging
+            conn.receive(now_s, max_datagrams=count)
+            done_ms = conn.session.done_ms
+            if done_ms is None or done_ms < t_ms:
+                return
+            del pending[sid]
+            if sid in lagging:
+                lagging.discard(sid)
+                n_lagging -= 1
+            fd = conn.fileno()
+            left = waiting[fd] - 1
+            waiting[fd] = left
+            if left == 0:
+                poll.unregister(fd)
+                registered.discard(fd)
+
+        for sid, conn in queued:
+            read(sid, conn, conn.transport.queued())  # type: ignore[attr-defined]
         clock = self._clock
         start = clock.monotonic_s()
         limit = self.step_timeout_s
         while pending:
-            if all(conn.session.sysid in self._lagging for conn in pending):
+            if n_lagging == len(pending):
                 limit = self.lagging_timeout_s
-                if all(c.session.ever_connected and not c.session.link_ok for c in pending):
+                sessions = [c.session for c in pending.values()]
+                if all(s.ever_connected and not s.link_ok for s in sessions):
                     limit = 0.0  # declared lost: never waited for again until it is back
             remaining = limit - (clock.monotonic_s() - start)
             if remaining <= 0.0:
-                self._give_up(t_ms, pending, now_s)
+                self._give_up(t_ms, pending, sources, now_s)
                 return
             try:
-                readable, _, _ = select.select(pending, [], [], remaining)
+                events = poll.poll(math.ceil(remaining * 1000.0))
             except InterruptedError:
                 continue
-            for conn in readable:
-                conn.receive(now_s, max_datagrams=1)
-                done_ms = conn.session.done_ms
-                if done_ms is not None and done_ms >= t_ms:
-                    pending.remove(conn)
-                    self._lagging.discard(conn.session.sysid)
+            self.wakeups += 1
+            for fd, _mask in events:
+                source = sources[fd]
+                if isinstance(source, HostChannel):
+                    for sid in source.pump() or ():
+                        waiter = pending.get(sid)
+                        if waiter is not None:
+                            read(sid, waiter, source.queued(sid))
+                else:
+                    sid = source.session.sysid
+                    if sid in pending:
+                        read(sid, source, 1)
 
-    def _give_up(self, t_ms: int, pending: list[VehicleConnection], now_s: float) -> None:
+    def _give_up(
+        self,
+        t_ms: int,
+        pending: dict[int, VehicleConnection],
+        sources: dict[int, HostChannel | VehicleConnection],
+        now_s: float,
+    ) -> None:
         # One last look without waiting: a lost or restarted participant is read
         # (and can come back) without being waited for.
         try:
-            readable, _, _ = select.select(pending, [], [], 0.0)
+            ready = {fd for fd, _mask in self._poll.poll(0)}
         except InterruptedError:
-            readable = []
-        for conn in readable:
-            conn.receive(now_s)
-        for conn in [c for c in pending if (c.session.done_ms or -1) < t_ms]:
+            ready = set()
+        for fd in ready:
+            source = sources.get(fd)
+            if isinstance(source, HostChannel):
+                while source.pump() is not None:
+                    pass
+        for conn in pending.values():
+            if isinstance(sources.get(conn.fileno()), HostChannel) or conn.fileno() in ready:
+                conn.receive(now_s)
+        for conn in [c for c in pending.values() if (c.session.done_ms or -1) < t_ms]:
             sid = conn.session.sysid
             self.missed_steps[sid] = self.missed_steps.get(sid, 0) + 1
             if sid not in self._lagging:

@@ -47,6 +47,7 @@ from mavform.laws.signals import Obstacle, VehicleState
 from mavform.link.connection import VehicleConnection, open_connection, open_udp_connection
 from mavform.link.dialects import Dialect
 from mavform.link.endpoints import LinkEndpoint
+from mavform.link.host_channel import HostChannel
 from mavform.link.local_frame import ScenarioFrame
 from mavform.link.messages import TrafficReport
 from mavform.link.session import SessionConfig, VehicleSession
@@ -170,6 +171,8 @@ class ManagerResult:
     counters: dict[int, dict[str, int]] = field(default_factory=dict)
     tick_wall_s: list[float] = field(default_factory=list)
     """Lockstep: each tick's wall duration; real time: each tick's lateness (s)."""
+    barrier_wakeups: int = 0
+    """Lockstep: the step barrier's wake-ups (poll returns) over the run."""
 
 
 class Manager:
@@ -306,6 +309,11 @@ class Manager:
         self._plist = list(self._vehicle_plist)
         if traffic_conn is not None:
             self._plist.append((TRAFFIC_SYSID, traffic_conn))
+        self._send_plans = {
+            id(plist): _send_plan(plist) for plist in (self._plist, self._vehicle_plist)
+        }
+        """Per list of stepped participants: the host channels it uses, and after which
+        participant's step request each channel is flushed (its last vehicle's)."""
         self.gcs_router = gcs_router
         """The fleet's one GCS port (``--gcs-out``), or None."""
         self.clock_governor = clock_governor
@@ -577,6 +585,7 @@ class Manager:
             missed_steps=dict(self.missed_steps),
             counters={sid: s.counters.as_dict() for sid, s in self.sessions.items()},
             tick_wall_s=list(self.tick_wall_s),
+            barrier_wakeups=self._barrier.wakeups,
         )
 
     def _run_lockstep(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
@@ -593,9 +602,14 @@ class Manager:
             for link in polled:
                 link.poll_filters(now_s)
             stepped = self._stepped(t_ms)
+            channels, plan = self._send_plans[id(stepped)]
             tick_start = wall()
-            for _sid, conn in stepped:
+            for channel in channels:
+                channel.begin_batch()  # a host's vehicles' datagrams go as one
+            for conn, flush_after in plan:
                 conn.session.send_system_time(t_ms)
+                for channel in flush_after:
+                    channel.flush()
             # The last tick's records are written while the participants step.
             self._record()
             self._recorder.write_rows()
@@ -775,8 +789,14 @@ class Manager:
             self._record()
             self._recorder.write_rows()
         self.supervisor.close()
+        channels, _plan = self._send_plans[id(self._plist)]
+        for channel in channels:
+            channel.begin_batch()
         for _sid, conn in self._plist:
             conn.session.flush()
+        for channel in channels:
+            channel.flush()
+        for _sid, conn in self._plist:
             conn.close()
         if self.gcs_router is not None:
             self.gcs_router.close()
@@ -784,6 +804,28 @@ class Manager:
         for tlog in self.tlogs.values():
             tlog.close()
         self.events.close()
+
+
+SendPlan = tuple[list[HostChannel], list[tuple[VehicleConnection, tuple[HostChannel, ...]]]]
+"""The host channels of a tick's participants, and each participant with the channels to
+flush right after its step request."""
+
+
+def _send_plan(plist: list[tuple[int, VehicleConnection]]) -> SendPlan:
+    """Which host channels ``plist`` uses, each flushed after the last of its vehicles."""
+    last: dict[int, int] = {}
+    channels: list[HostChannel] = []
+    for k, (_sid, conn) in enumerate(plist):
+        channel = getattr(conn.transport, "channel", None)
+        if isinstance(channel, HostChannel):
+            if id(channel) not in last:
+                channels.append(channel)
+            last[id(channel)] = k
+    after: dict[int, list[HostChannel]] = {}
+    for channel in channels:
+        after.setdefault(last[id(channel)], []).append(channel)
+    plan = [(conn, tuple(after.get(k, ()))) for k, (_sid, conn) in enumerate(plist)]
+    return channels, plan
 
 
 def _dialect_of(session: VehicleSession) -> Callable[[], Dialect | None]:

@@ -58,6 +58,10 @@ class RunOptions:
     attach: tuple[tuple[int, tuple[str, int]], ...] | None = None
     """(sysid, (host, port)) of every vehicle already running (``--attach``, real time);
     nothing is started for them and nothing of theirs is stopped."""
+    host_channel: bool = True
+    """Lockstep: talk to each host of several UAVs that the run starts over its host channel,
+    one datagram a tick each way (``--no-host-channel``: over each UAV's own socket;
+    docs/lockstep.md, "The host channel")."""
     vehicles_per_process: int | None = None
     """UAVs hosted per ``sim-vehicle`` process (0: all in one; None: chosen from the
     fleet size and the cores, mavform.running.runner.choose_vehicles_per_process)."""

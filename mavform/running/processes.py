@@ -22,9 +22,11 @@ from pathlib import Path
 from typing import IO
 
 from mavform.running.errors import RunError
+from mavlayer.channel import CHANNEL_LINE
 from mavlayer.clock import SYSTEM_CLOCK, MonotonicClock
 
 _PORT_LINE = re.compile(r"listening on ([0-9.]+):(\d+)")
+_CHANNEL_LINE = f" {CHANNEL_LINE} listening on "
 
 
 @dataclass
@@ -38,6 +40,8 @@ class Process:
     stderr_path: Path
     endpoints: tuple[tuple[str, int], ...] = ()
     """Every endpoint it reported, in order (one per hosted vehicle); host/port = the first."""
+    channel: tuple[str, int] | None = None
+    """The host channel's address (``sim-vehicle --channel``), or None."""
 
 
 @dataclass
@@ -107,8 +111,13 @@ def _read_ports(
     deadline_s: float,
     clock: MonotonicClock,
     count: int = 1,
+    channel: bool = False,
 ) -> Process:
-    """Read ``count`` "listening on HOST:PORT" lines (bounded by ``deadline_s``)."""
+    """Read ``count`` "listening on HOST:PORT" lines (bounded by ``deadline_s``).
+
+    With ``channel`` one more line follows: the host channel's
+    (``sim-vehicle channel listening on HOST:PORT``).
+    """
     assert popen.stdout is not None
     # Raw reads on the descriptor: several lines may come in one read, and a
     # text wrapper's buffer would hide them from select.
@@ -116,7 +125,8 @@ def _read_ports(
     endpoints: list[tuple[str, int]] = []
     buffer = b""
     line = ""
-    while len(endpoints) < count and clock.monotonic_s() < deadline_s:
+    wanted = count + int(channel)
+    while len(endpoints) < wanted and clock.monotonic_s() < deadline_s:
         if b"\n" not in buffer:
             wait_s = max(0.0, deadline_s - clock.monotonic_s())
             readable, _, _ = select.select([fd], [], [], wait_s)
@@ -130,17 +140,18 @@ def _read_ports(
         raw, buffer = buffer.split(b"\n", 1)
         line = raw.decode("utf-8", errors="replace")
         m = _PORT_LINE.search(line)
-        if m is None:
+        if m is None or (len(endpoints) == count) != (_CHANNEL_LINE in line):
             break
         endpoints.append((m.group(1), int(m.group(2))))
-    if len(endpoints) < count:
+    if len(endpoints) < wanted:
         _stop_one(popen)
         detail = stderr_path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
         hint = detail[-1] if detail else (line.strip() or "no output")
         raise RunError(f"{name} did not report its port: {hint}")
     threading.Thread(target=_drain, args=(popen.stdout,), daemon=True).start()
+    channel_address = endpoints.pop() if channel else None
     host, port = endpoints[0]
-    return Process(name, popen, host, port, stderr_path, tuple(endpoints))
+    return Process(name, popen, host, port, stderr_path, tuple(endpoints), channel_address)
 
 
 def start_processes(
@@ -152,6 +163,7 @@ def start_processes(
     *,
     clock: MonotonicClock = SYSTEM_CLOCK,
     while_starting: Callable[[], None] | None = None,
+    channels: Sequence[bool] | None = None,
 ) -> list[Process]:
     """Start every command at once (their imports overlap), then read each one's port lines.
 
@@ -160,7 +172,8 @@ def start_processes(
     before anything can fail, so the caller's ``stop_all`` reaches all of them.
     ``while_starting()`` (the caller's own start-up, e.g. its imports) runs once
     every command is started and before the ports are read, so it overlaps the
-    children's start; the port deadline counts from after it.
+    children's start; the port deadline counts from after it. ``channels[k]``:
+    command k also reports a host channel (``sim-vehicle --channel``).
     """
     spawned: list[tuple[str, subprocess.Popen[str], Path]] = []
     for name, argv in commands:
@@ -173,7 +186,8 @@ def start_processes(
     out: list[Process] = []
     for k, (name, popen, stderr_path) in enumerate(spawned):
         count = 1 if counts is None else counts[k]
-        proc = _read_ports(name, popen, stderr_path, deadline, clock, count)
+        channel = False if channels is None else channels[k]
+        proc = _read_ports(name, popen, stderr_path, deadline, clock, count, channel)
         handle.processes[len(handle.processes) - len(spawned) + k] = proc
         out.append(proc)
     return out

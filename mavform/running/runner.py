@@ -51,6 +51,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from mavform.link.endpoints import EndpointError, LinkEndpoint, parse_endpoint
+from mavform.link.host_channel import HostChannel
+from mavform.link.transport import DatagramTransport
 from mavform.outputs import metrics as metrics_mod
 from mavform.outputs.files import read_timeseries, write_json
 from mavform.running.errors import RunError
@@ -215,17 +217,20 @@ def host_argv(
     orphan_timeout_s: float | None = None,
     config_file: Path | None = None,
     autopilot: str = "px4",
+    channel: bool = False,
 ) -> list[str]:
     """One ``sim-vehicle`` hosting ``sysids`` (``--vehicle SYSID:N,E,HDG,SPEED`` each).
 
     Each vehicle gets its own free port on 127.0.0.1 and reports it on its
-    own stdout line, in ``sysids`` order.
+    own stdout line, in ``sysids`` order; ``channel`` (lockstep) adds the host
+    channel (``--channel``) and its line after them.
     """
     description = dataclasses.replace(
         _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file, autopilot),
         vehicles=tuple(_start(scenario, sysid) for sysid in sysids),
         home=_home(scenario),
         listen=(("127.0.0.1", 0),),
+        channel=channel,
     )
     return launch.vehicle_argv(_with_airframes(description, scenario), command)
 
@@ -517,11 +522,17 @@ def run_scenario(
             autopilot=dialects[sysid],
         )
 
+    # Hosts of several UAVs that the run starts are stepped over their host channel
+    # (docs/lockstep.md): one datagram a tick each way instead of one per UAV socket.
+    use_channel = opt.lockstep and opt.host_channel and attach is None and not opt.respawn_lost
+    host_channels: list[HostChannel] = []
     try:
         commands: list[tuple[str, Sequence[str]]] = []
         counts: list[int] = []
+        channel_flags: list[bool] = []
         if attach is None:
             for group in groups:
+                channel_flags.append(use_channel and len(group) > 1)
                 if len(group) == 1:
                     commands.append((f"vehicle-{group[0]}", argv_for(group[0])))
                 else:
@@ -536,6 +547,7 @@ def run_scenario(
                         orphan_timeout_s=opt.orphan_timeout_s,
                         config_file=config_file,
                         autopilot=dialects[group[0]],
+                        channel=channel_flags[-1],
                     )
                     commands.append((name, argv))
                 counts.append(len(group))
@@ -543,6 +555,7 @@ def run_scenario(
             argv = traffic_argv(scenario, opt.lockstep, opt.signing_key_file)
             commands.append(("traffic", argv))
             counts.append(1)
+            channel_flags.append(False)
         spawn_start = clock.monotonic_s()
         procs = start_processes(
             commands,
@@ -552,6 +565,7 @@ def run_scenario(
             counts,
             clock=clock,
             while_starting=lambda: _import_ground_side(opt.make_plots),
+            channels=channel_flags,
         )
         from mavform.running.manager import Manager, ManagerConfig
         from mavform.running.respawn import Respawner
@@ -571,6 +585,14 @@ def run_scenario(
         else:
             vehicles = {sysid: attach[sysid] for sysid in scenario.sysids}
         write_processes(out_dir, _process_entries(vehicle_procs, vehicles, procs, scenario))
+        links: dict[int, tuple[str, int] | LinkEndpoint | DatagramTransport] = dict(vehicles)
+        if attach is None:
+            for group, proc in zip(groups, procs, strict=False):
+                if proc.channel is not None:
+                    channel = HostChannel(proc.channel[0], proc.channel[1], tuple(group))
+                    host_channels.append(channel)
+                    for sysid in group:
+                        links[sysid] = channel.transport(sysid)
         traffic = (procs[-1].host, procs[-1].port) if scenario.obstacles else None
         router = _open_router(opt) if opt.gcs_out else None
         respawner = Respawner(
@@ -584,7 +606,7 @@ def run_scenario(
         )
         manager = Manager(
             scenario,
-            vehicles,
+            links,
             out_dir,
             traffic=traffic,
             config=ManagerConfig(
@@ -619,6 +641,8 @@ def run_scenario(
         log.info("manager loop: %.3f s wall for %d ticks", loop_s, result.ticks)
     finally:
         stop_start = clock.monotonic_s()
+        for channel in host_channels:
+            channel.close()
         stop_all(handle, clock=clock)
         log.info("processes stopped: %.3f s wall", clock.monotonic_s() - stop_start)
     end = clock.monotonic_s()
@@ -628,6 +652,8 @@ def run_scenario(
         stop_s=end - stop_start,
         layout=layout,
         lockstep=opt.lockstep,
+        host_channel=channel_stats(host_channels, result.ticks) if opt.lockstep else None,
+        barrier_wakeups=result.barrier_wakeups,
     )
     return finish_run(
         scenario,
@@ -801,6 +827,30 @@ class RunTiming:
     """How the vehicles were hosted."""
     lockstep: bool = True
     """The clock of the run (what the tick figures mean)."""
+    host_channel: dict[str, Any] | None = None
+    """Lockstep: what the host channels carried (:func:`channel_stats`)."""
+    barrier_wakeups: int = 0
+    """Lockstep: the step barrier's wake-ups over the run."""
+
+
+def channel_stats(channels: Sequence[HostChannel], ticks: int) -> dict[str, Any]:
+    """metrics.json ``host_channel``: the hosts stepped over a host channel, what it carried.
+
+    ``hosts`` 0 when every vehicle was stepped over its own socket (real time,
+    one UAV per host, ``--no-host-channel``, ``--respawn-lost``).
+    """
+    totals: dict[str, int] = {}
+    for channel in channels:
+        for name, value in channel.counters.as_dict().items():
+            totals[name] = totals.get(name, 0) + value
+    per_tick = max(1, ticks)
+    return {
+        "hosts": len(channels),
+        "vehicles": sum(len(c.sysids) for c in channels),
+        **totals,
+        "tx_datagrams_per_tick": round(totals.get("tx_datagrams", 0) / per_tick, 3),
+        "rx_datagrams_per_tick": round(totals.get("rx_datagrams", 0) / per_tick, 3),
+    }
 
 
 def tick_stats(tick_wall_s: Sequence[float], *, lockstep: bool) -> dict[str, Any]:
@@ -872,6 +922,11 @@ def finish_run(
         if timing.layout is not None:
             metrics["layout"] = dataclasses.asdict(timing.layout)
         metrics["ticks"] = tick_stats(result.tick_wall_s, lockstep=timing.lockstep)
+        if timing.lockstep:
+            metrics["ticks"]["barrier_wakeups_per_tick"] = round(
+                timing.barrier_wakeups / max(1, result.ticks), 3
+            )
+            metrics["host_channel"] = timing.host_channel
     write_json(out_dir / "metrics.json", metrics)
     if make_plots:
         plots_start = clock.monotonic_s()

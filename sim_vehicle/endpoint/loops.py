@@ -16,22 +16,35 @@ from collections.abc import Callable, Sequence
 
 from mavlayer.clock import Clock, MonotonicClock
 from mavlayer.udp import UdpEndpoint
+from sim_vehicle.endpoint.channel import ChannelEndpoint
 from sim_vehicle.endpoint.host import VehicleHost
 from sim_vehicle.endpoint.lockstep import LOCKSTEP_WAIT_S
 
 
-def flush(host: VehicleHost, sockets: Sequence[UdpEndpoint]) -> int:
+def flush(
+    host: VehicleHost, sockets: Sequence[UdpEndpoint], channel: ChannelEndpoint | None = None
+) -> int:
     """Send every endpoint's queued frames, each peer's batched into datagrams; returns datagrams.
 
     A step's telemetry (and in lockstep its "done at T", queued last) goes
     to a peer as one datagram of concatenated MAVLink 2 frames, in queue
     order (:meth:`~sim_vehicle.endpoint.vehicle_endpoint.VehicleEndpoint.take_datagrams`).
+    The datagrams for the host channel's peer (``channel``) go instead as
+    blocks of one channel datagram (or as few as fit) after every vehicle's.
     """
     sent = 0
+    peer = channel.peer if channel is not None else None
+    blocks: list[tuple[int, bytes]] = []
     for ep, sock in zip(host.endpoints, sockets, strict=True):
         if ep.outbox:
             for datagram, addr in ep.take_datagrams():
-                sent += int(sock.send_to(datagram, addr))
+                if addr == peer:
+                    blocks.append((ep.sysid, datagram))
+                else:
+                    sent += int(sock.send_to(datagram, addr))
+    if blocks:
+        assert channel is not None
+        sent += channel.send_blocks(blocks)
     return sent
 
 
@@ -45,14 +58,21 @@ class _Readiness:
     milliseconds, rounded up, so a wait ends at most 1 ms after it asked.
     """
 
-    def __init__(self, sockets: Sequence[UdpEndpoint]) -> None:
+    def __init__(
+        self, sockets: Sequence[UdpEndpoint], channel: ChannelEndpoint | None = None
+    ) -> None:
         self._sockets = sockets
+        self._channel = channel
         self._poll = select.poll()
         self._index: dict[int, int] = {}
         for i, sock in enumerate(sockets):
             fd = sock.fileno()
             self._poll.register(fd, select.POLLIN)
             self._index[fd] = i
+        if channel is not None:
+            # After every vehicle socket: the channel is read last of a wake-up's.
+            self._poll.register(channel.fileno(), select.POLLIN)
+            self._index[channel.fileno()] = len(sockets)
 
     def wait(self, timeout_s: float) -> list[int]:
         """Indices of the sockets with data (ascending), after up to ``timeout_s`` of waiting."""
@@ -72,9 +92,22 @@ class _Readiness:
         """
         handled = 0
         sockets = self._sockets
+        n = len(sockets)
+        handle = host.handle_datagram
         for i in self.wait(timeout_s):
+            if i == n:
+                channel = self._channel
+                assert channel is not None
+                blocks = channel.receive_ready()
+                peer = channel.peer
+                if peer is None:
+                    continue
+                for vehicle, data in blocks:
+                    handle(data, peer, vehicle=vehicle)
+                handled += len(blocks) or 1  # a malformed datagram still counts as traffic
+                continue
             for data, addr in sockets[i].receive_ready():
-                host.handle_datagram(data, addr, vehicle=i)
+                handle(data, addr, vehicle=i)
                 handled += 1
         return handled
 
@@ -131,6 +164,7 @@ def run_lockstep(
     idle_timeout_s: float | None = None,
     poll_s: float = 0.1,
     wait_s: float = LOCKSTEP_WAIT_S,
+    channel: ChannelEndpoint | None = None,
 ) -> None:
     """Advance only on SYSTEM_TIME(time_unix_usec = 0) requests (docs/lockstep.md).
 
@@ -148,11 +182,19 @@ def run_lockstep(
     cut into datagrams (which an impaired link judges one by one), does not
     depend on the order in which the vehicles' sockets became readable.
     ``idle_timeout_s`` ends the loop after that long without any datagram
-    (wall time), None = never.
+    (wall time), None = never. ``channel``: the host channel
+    (:mod:`sim_vehicle.endpoint.channel`), whose blocks are handled as each
+    vehicle's datagrams from the channel's peer and to which what a vehicle
+    owes that peer goes as blocks; the vehicle sockets serve everyone else.
+
+    Each wake-up asks :meth:`VehicleHost.lockstep_ready` (and maybe
+    ``pending_lockstep_ms``), each a pass over every hosted vehicle: over
+    per-vehicle sockets that is O(vehicles) a wake-up and up to one wake-up
+    per vehicle a tick; over the channel one wake-up a tick.
     """
-    ready = _Readiness(sockets)
+    ready = _Readiness(sockets, channel)
     host.emit_initial()
-    flush(host, sockets)
+    flush(host, sockets, channel)
     last_rx_s = wall.monotonic_s()
     waiting_since: float | None = None
     while not should_stop():
@@ -173,6 +215,6 @@ def run_lockstep(
                 host.finish_lockstep(force=True)
                 waiting_since = None
         if waiting_since is None:
-            flush(host, sockets)
+            flush(host, sockets, channel)
         if idle_timeout_s is not None and wall.monotonic_s() - last_rx_s > idle_timeout_s:
             break

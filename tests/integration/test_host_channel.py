@@ -1,0 +1,287 @@
+"""The host channel: one datagram per host and tick, the same bytes per vehicle.
+
+- A ``sim-vehicle --lockstep --channel`` host of three UAVs, stepped over its
+  channel, answers each vehicle with exactly the datagrams an identical host
+  without the channel sends on that vehicle's own socket; a malformed
+  channel datagram is dropped without harm; a GCS on one vehicle's own
+  socket meanwhile sees that vehicle, and the manager's blocks do not grow
+  by the GCS's copy.
+- The manager's end (:class:`mavform.link.host_channel.HostChannel`) counts
+  and drops malformed datagrams and blocks for vehicles it does not carry.
+- ``mavform run`` in lockstep steps its host over the channel (one datagram a
+  tick each way, in metrics.json) while a client talking to a UAV's own
+  endpoint from processes.json sees that UAV.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mavform.link.host_channel import HostChannel
+from mavform.running.options import RunOptions
+from mavform.running.runner import run_scenario
+from mavform.scenario.loader import load_scenario
+from mavlayer.channel import pack_blocks, unpack_blocks
+from mavlayer.clock import wall_s
+from mavlayer.codec import MavlinkCodec
+from mavlayer.udp import Address, UdpEndpoint
+
+SYSIDS = (1, 2, 3)
+START_S = 20.0
+STEP_S = 5.0
+TICK_MS = 50
+
+
+class Host:
+    """One sim-vehicle process hosting SYSIDS, its vehicle ports and its channel port."""
+
+    def __init__(self, channel: bool) -> None:
+        argv = [sys.executable, "-m", "sim_vehicle.cli", "--listen", "127.0.0.1:0", "--lockstep"]
+        argv += ["--vehicle=1:0,0,0", "--vehicle=2:-100,-100,0", "--vehicle=3:-100,100,0"]
+        if channel:
+            argv.append("--channel")
+        self.proc = subprocess.Popen(
+            argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL
+        )
+        lines = self._lines(len(SYSIDS) + int(channel))
+        ports = [_address(line) for line in lines]
+        self.ports = ports[: len(SYSIDS)]
+        self.channel: Address | None = ports[-1] if channel else None
+        if channel:
+            assert lines[-1].startswith("sim-vehicle channel listening on "), lines
+
+    def _lines(self, count: int) -> list[str]:
+        assert self.proc.stdout is not None
+        fd = self.proc.stdout.fileno()
+        buffer = b""
+        deadline = wall_s() + START_S
+        while buffer.count(b"\n") < count and wall_s() < deadline:
+            readable, _, _ = select.select([fd], [], [], 0.2)
+            if readable:
+                chunk = os.read(fd, 4096)
+                if not chunk:
+                    break
+                buffer += chunk
+        lines = buffer.decode().splitlines()
+        assert len(lines) >= count, f"port lines: {lines!r}"
+        return lines[:count]
+
+    def stop(self) -> int:
+        self.proc.terminate()
+        try:
+            code = self.proc.wait(timeout=STEP_S)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            code = self.proc.wait(timeout=STEP_S)
+        for stream in (self.proc.stdout, self.proc.stderr):
+            if stream is not None:
+                stream.close()
+        return code
+
+
+def _address(line: str) -> Address:
+    host, port = line.rsplit(" ", 1)[1].rsplit(":", 1)
+    return host, int(port)
+
+
+@pytest.fixture
+def hosts() -> Iterator[tuple[Host, Host]]:
+    plain, channel = Host(channel=False), Host(channel=True)
+    try:
+        yield plain, channel
+    finally:
+        plain_code, channel_code = plain.stop(), channel.stop()
+        assert (plain_code, channel_code) == (0, 0)
+
+
+def _tick_datagrams(codecs: dict[int, MavlinkCodec], t_ms: int) -> dict[int, bytes]:
+    """What the manager sends each vehicle at a tick: a HEARTBEAT once a second, the step."""
+    out: dict[int, bytes] = {}
+    for sysid, codec in codecs.items():
+        frames = b""
+        if t_ms % 1000 == TICK_MS:
+            frames += codec.encode(codec.mav.heartbeat_encode(6, 8, 0, 0, 4))
+        frames += codec.encode(codec.mav.system_time_encode(0, t_ms))
+        out[sysid] = frames
+    return out
+
+
+def _is_done(decoder: MavlinkCodec, datagram: bytes, t_ms: int) -> bool:
+    return any(
+        m.get_type() == "SYSTEM_TIME" and m.time_unix_usec == 0 and m.time_boot_ms >= t_ms
+        for m in decoder.decode(datagram)
+    )
+
+
+def _step_plain(host: Host, socks: list[UdpEndpoint], sent: dict[int, bytes], t_ms: int) -> dict:
+    decoder = MavlinkCodec(255, 190)
+    got: dict[int, list[bytes]] = {s: [] for s in SYSIDS}
+    for datagram, sock, port in zip(sent.values(), socks, host.ports, strict=True):
+        sock.send_to(datagram, port)
+    pending = set(SYSIDS)
+    deadline = wall_s() + STEP_S
+    while pending and wall_s() < deadline:
+        for sysid, sock in zip(SYSIDS, socks, strict=True):
+            for data, _addr in sock.receive(0.01):
+                got[sysid].append(data)
+                if _is_done(decoder, data, t_ms):
+                    pending.discard(sysid)
+    assert not pending, f"no done at {t_ms} from {pending}"
+    return got
+
+
+def _step_channel(sock: UdpEndpoint, to: Address, sent: dict[int, bytes], t_ms: int) -> dict:
+    decoder = MavlinkCodec(255, 190)
+    got: dict[int, list[bytes]] = {s: [] for s in SYSIDS}
+    for datagram in pack_blocks(sent.items()):
+        sock.send_to(datagram, to)
+    pending = set(SYSIDS)
+    deadline = wall_s() + STEP_S
+    while pending and wall_s() < deadline:
+        for data, _addr in sock.receive(0.05):
+            blocks = unpack_blocks(data)
+            assert blocks is not None
+            for sysid, block in blocks:
+                got[sysid].append(block)
+                if _is_done(decoder, block, t_ms):
+                    pending.discard(sysid)
+    assert not pending, f"no done at {t_ms} from {pending}"
+    return got
+
+
+def test_a_host_behind_its_channel_answers_with_each_vehicles_own_bytes(
+    hosts: tuple[Host, Host],
+) -> None:
+    plain, channel = hosts
+    assert channel.channel is not None
+    plain_socks = [UdpEndpoint("127.0.0.1", 0) for _ in SYSIDS]
+    chan = UdpEndpoint("127.0.0.1", 0)
+    gcs = UdpEndpoint("127.0.0.1", 0)
+    try:
+        plain_codecs = {s: MavlinkCodec(255, 190) for s in SYSIDS}
+        chan_codecs = {s: MavlinkCodec(255, 190) for s in SYSIDS}
+        chan.send_to(b"\x01\x05\x00ab", channel.channel)  # malformed: dropped, counted
+        for t_ms in range(TICK_MS, 1000 + TICK_MS, TICK_MS):
+            a = _step_plain(plain, plain_socks, _tick_datagrams(plain_codecs, t_ms), t_ms)
+            b = _step_channel(chan, channel.channel, _tick_datagrams(chan_codecs, t_ms), t_ms)
+            assert a == b, f"different bytes at {t_ms} ms"
+            assert all(len(frames) == 1 for frames in b.values())  # one datagram each
+        # A GCS on vehicle 2's own socket: it sees vehicle 2; the channel's blocks of
+        # vehicle 2 stay as many (and as long) as vehicle 3's (no copy for the GCS).
+        gcs.send_to(MavlinkCodec(254, 190).encode(_gcs_heartbeat()), channel.ports[1])
+        seen: set[str] = set()
+        sizes: dict[int, int] = dict.fromkeys(SYSIDS, 0)
+        for t_ms in range(1000 + TICK_MS, 2000 + TICK_MS, TICK_MS):
+            b = _step_channel(chan, channel.channel, _tick_datagrams(chan_codecs, t_ms), t_ms)
+            for sysid, blocks in b.items():
+                sizes[sysid] += sum(len(block) for block in blocks)
+            decoder = MavlinkCodec(254, 190)
+            for data, _addr in gcs.receive(0.0):
+                seen.update(m.get_type() for m in decoder.decode(data) if m.get_srcSystem() == 2)
+        for data, _addr in gcs.receive(0.2):
+            seen.update(m.get_type() for m in decoder.decode(data) if m.get_srcSystem() == 2)
+        assert "HEARTBEAT" in seen, seen
+        assert sizes[2] == sizes[3] > 0, sizes
+    finally:
+        for sock in [*plain_socks, chan, gcs]:
+            sock.close()
+
+
+def _gcs_heartbeat() -> Any:
+    return mavlink2.MAVLink_heartbeat_message(
+        mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3
+    )
+
+
+def test_the_managers_end_counts_and_drops_what_it_cannot_use() -> None:
+    host = UdpEndpoint("127.0.0.1", 0)
+    channel = HostChannel(*host.address, (1, 2))
+    try:
+        assert channel.transport(1).send(b"ping")  # not batching: at once, one block
+        deadline = wall_s() + STEP_S
+        got: list[tuple[bytes, Address]] = []
+        while not got and wall_s() < deadline:
+            got = host.receive(0.05)
+        assert [unpack_blocks(d) for d, _a in got] == [[(1, b"ping")]]
+        manager = got[0][1]
+        host.send_to(b"\x02\x09\x00short", manager)  # cut short
+        host.send_to(pack_blocks([(9, b"x"), (2, b"pong")])[0], manager)  # 9 not carried
+        transport = channel.transport(2)
+        block = None
+        while block is None and wall_s() < deadline:
+            select.select([channel.fileno()], [], [], 0.05)
+            block = transport.receive()
+        assert block == b"pong"
+        assert channel.counters.rx_malformed == 1
+        assert channel.counters.rx_unknown == 1
+        assert channel.counters.rx_blocks == 1
+    finally:
+        channel.close()
+        host.close()
+
+
+def test_mavform_run_steps_its_host_over_the_channel_beside_a_client(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    stop = threading.Event()
+    result: dict[str, Any] = {}
+    # Long enough that the client is done first: the run is stopped once it is.
+    options = RunOptions(make_plots=False, tlogs=False, duration_s=2000.0, vehicles_per_process=0)
+
+    def fly() -> None:
+        try:
+            result["metrics"] = run_scenario(
+                load_scenario("paper-s1"), out, options, should_stop=stop.is_set
+            )
+        except BaseException as exc:  # reported by the main thread
+            result["error"] = exc
+
+    run = threading.Thread(target=fly, daemon=True)
+    run.start()
+    client = UdpEndpoint("127.0.0.1", 0)
+    codec = MavlinkCodec(254, 190)
+    seen: set[str] = set()
+    try:
+        deadline = wall_s() + 60.0
+        target: Address | None = None
+        while target is None and wall_s() < deadline and run.is_alive():
+            path = out / "processes.json"
+            if path.exists():
+                try:
+                    entries = json.loads(path.read_text())["processes"]
+                except ValueError:  # being written
+                    entries = []
+                for entry in entries:
+                    if entry["sysid"] == 2:
+                        target = (entry["host"], int(entry["port"]))
+            if target is None:
+                select.select([], [], [], 0.05)
+        assert target is not None, "no processes.json with vehicle 2"
+        while "HEARTBEAT" not in seen and wall_s() < deadline and run.is_alive():
+            client.send_to(codec.encode(_gcs_heartbeat()), target)
+            for data, _addr in client.receive(0.1):
+                seen.update(m.get_type() for m in codec.decode(data) if m.get_srcSystem() == 2)
+    finally:
+        stop.set()
+        run.join(timeout=120)
+        client.close()
+    assert "error" not in result, result.get("error")
+    assert "HEARTBEAT" in seen, seen
+    metrics = json.loads((out / "metrics.json").read_text())
+    hc = metrics["host_channel"]
+    assert hc["hosts"] == 1 and hc["vehicles"] == 3, hc
+    # One datagram a tick each way (measured 1.0 and 1.0; a few sends outside ticks).
+    assert 1.0 <= hc["tx_datagrams_per_tick"] < 1.1, hc
+    assert 0.99 <= hc["rx_datagrams_per_tick"] < 1.1, hc
+    assert hc["rx_malformed"] == 0 and hc["rx_unknown"] == 0
+    assert metrics["followers"], metrics
