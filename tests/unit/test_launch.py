@@ -57,6 +57,7 @@ EVERYTHING = VehicleLaunch(
     verbose=2,
     airframe="jsbsim:c172p",
     autopilot="ardupilot",
+    channel=True,
 )
 ONE_WITH_ITS_OWN_AIRFRAME = VehicleLaunch(
     vehicles=(VehicleStart(4, 1.0, 2.0, 3.0, 25.0, "jsbsim:small-uav"),),
@@ -191,3 +192,11 @@ def test_the_vehicle_program_is_this_environments_not_the_first_on_path(
     argv = launch.sim_vehicle_command()
     assert str(tmp_path) not in argv[0]
     assert Path(argv[0]).parent == Path(sys.executable).parent
+
+
+def test_a_channel_without_lockstep_is_one_line_and_exit_2(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert cli.main(["--sysid", "1", "--channel"]) == 2
+    err = capsys.readouterr().err
+    assert err == "sim-vehicle: error: --channel needs --lockstep\n"
