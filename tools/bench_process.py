@@ -17,11 +17,21 @@ imports before the run starts and the interpreter's exit). Medians are
 quoted, with the load before and after. ``--duration-s`` shortens the
 scenario so start-up and outputs dominate.
 
+``--config LABEL=COMMAND [-- FLAGS]`` (repeatable) replaces those two
+configurations: ``COMMAND`` (split as a shell would) is the ``mavform``
+program to run, ``FLAGS`` go after ``run SCENARIO`` for that configuration
+alone, e.g. ``--config this=.venv/bin/mavform --config
+nochannel='.venv/bin/mavform -- --no-host-channel' --config
+main=/work/main/.venv/bin/mavform``; the ratios are the first configuration's
+over the last's, pair by pair. ``--run-args`` adds flags to every
+configuration (e.g. ``--no-plots --no-tlogs``).
+
 Writes tools/results/bench_process.json (``bench_process_<D>s.json`` with
 ``--duration-s D``; ``--out`` names another file) and prints a table.
 
 Usage: python tools/bench_process.py [--scenario paper-s1] [--duration-s 10]
        [--pairs 8] [--baseline DIR] [--out FILE.json]
+       [--config LABEL=COMMAND [-- FLAGS] ...] [--run-args "FLAGS"]
 """
 
 from __future__ import annotations
@@ -31,6 +41,7 @@ import json
 import os
 import re
 import resource
+import shlex
 import statistics
 import subprocess
 import tempfile
@@ -61,14 +72,34 @@ def _scenario_file(name: str, duration_s: float | None, tmp: Path) -> Path:
     return out
 
 
-def _one_run(scenario: Path, out: Path, baseline: Path | None, cwd: Path) -> dict[str, Any]:
+Config = tuple[Path | None, list[str], list[str]]
+"""(baseline tree for PYTHONPATH, the mavform command, flags after ``run SCENARIO``)."""
+
+
+def _parse_config(text: str) -> tuple[str, Config]:
+    label, sep, command = text.partition("=")
+    if not sep or not label or not command.strip():
+        raise SystemExit(f"--config {text!r}: expected LABEL=COMMAND [-- FLAGS]")
+    words = shlex.split(command)
+    flags: list[str] = []
+    if "--" in words:
+        k = words.index("--")
+        words, flags = words[:k], words[k + 1 :]
+    return label, (None, words, flags)
+
+
+def _one_run(
+    scenario: Path, out: Path, config: Config, cwd: Path, run_args: list[str]
+) -> dict[str, Any]:
+    baseline, command, flags = config
     env = dict(os.environ)
     if baseline is not None:
         env["PYTHONPATH"] = str(baseline)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = wall_s()
+    argv = [*command, "run", str(scenario), "--no-bus", "--out", str(out), "--force"]
     subprocess.run(
-        ["mavform", "run", str(scenario), "--no-bus", "--out", str(out), "--force"],
+        [*argv, *run_args, *flags],
         cwd=cwd,  # not the source tree: "" on sys.path would shadow PYTHONPATH
         env=env,
         stdout=subprocess.DEVNULL,
@@ -89,6 +120,8 @@ def _one_run(scenario: Path, out: Path, baseline: Path | None, cwd: Path) -> dic
         "timing_s": timing,
         "outside_s": wall - sum(timing.values()),
         "flight_realtime_factor": metrics.get("flight_realtime_factor"),
+        "tick_p50_ms": (metrics.get("ticks") or {}).get("p50_ms"),
+        "host_channel": metrics.get("host_channel"),
     }
 
 
@@ -115,30 +148,41 @@ def main() -> int:
     parser.add_argument("--pairs", type=int, default=8)
     parser.add_argument("--baseline", type=Path, default=None)
     parser.add_argument("--out", type=Path, default=None, help="the JSON file (default above)")
+    parser.add_argument("--config", action="append", default=[], metavar="LABEL=COMMAND")
+    parser.add_argument("--run-args", default="", help="flags for every mavform run")
     args = parser.parse_args()
-    configs: list[tuple[str, Path | None]] = [("this", None)]
+    configs: list[tuple[str, Config]] = [("this", (None, ["mavform"], []))]
     if args.baseline is not None:
-        configs.append(("baseline", args.baseline.resolve()))
+        configs.append(("baseline", (args.baseline.resolve(), ["mavform"], [])))
+    if args.config:
+        configs = [_parse_config(text) for text in args.config]
+    run_args = shlex.split(args.run_args)
     load_before = os.getloadavg()
     runs: dict[str, list[dict[str, Any]]] = {label: [] for label, _ in configs}
     ratios: dict[str, list[float]] = {"wall": [], "cpu": []}
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         scenario = _scenario_file(args.scenario, args.duration_s, tmp)
-        for label, tree in configs:  # one warm-up each
-            _one_run(scenario, tmp / f"warm-{label}", tree, tmp)
+        for label, config in configs:  # one warm-up each
+            _one_run(scenario, tmp / f"warm-{label}", config, tmp, run_args)
+        first, last = configs[0][0], configs[-1][0]
         for k in range(max(1, args.pairs)):
             pair = {
-                label: _one_run(scenario, tmp / f"{label}-{k}", tree, tmp)
-                for label, tree in configs
+                label: _one_run(scenario, tmp / f"{label}-{k}", config, tmp, run_args)
+                for label, config in configs
             }
             for label in pair:
                 runs[label].append(pair[label])
-            if "baseline" in pair:
-                ratios["wall"].append(pair["this"]["wall_s"] / pair["baseline"]["wall_s"])
-                ratios["cpu"].append(pair["this"]["cpu_s"] / pair["baseline"]["cpu_s"])
+            if first != last:  # the first configuration over the last, pair by pair
+                ratios["wall"].append(pair[first]["wall_s"] / pair[last]["wall_s"])
+                ratios["cpu"].append(pair[first]["cpu_s"] / pair[last]["cpu_s"])
+                ratios.setdefault("flight", []).append(
+                    pair[first]["timing_s"]["flight"] / pair[last]["timing_s"]["flight"]
+                )
     result: dict[str, Any] = {
         "scenario": args.scenario,
+        "configs": {label: {"command": c[1], "flags": c[2]} for label, c in configs},
+        "run_args": run_args,
         "duration_s": args.duration_s,
         "pairs": args.pairs,
         "cpus": os.cpu_count(),
@@ -148,6 +192,7 @@ def main() -> int:
     }
     if ratios["wall"]:
         result["this_over_baseline_median"] = {k: statistics.median(v) for k, v in ratios.items()}
+        result["ratio_of"] = [first, last]
     suffix = "" if args.duration_s is None else f"_{args.duration_s:g}s"
     results = args.out if args.out is not None else RESULTS_DIR / f"bench_process{suffix}.json"
     results.parent.mkdir(parents=True, exist_ok=True)
@@ -166,7 +211,10 @@ def main() -> int:
         )
     if ratios["wall"]:
         r = result["this_over_baseline_median"]
-        print(f"this / baseline, median of the pairs: wall {r['wall']:.3f}, cpu {r['cpu']:.3f}")
+        print(
+            f"{first} / {last}, median of the pairs: wall {r['wall']:.3f}, cpu {r['cpu']:.3f}, "
+            f"flight {r['flight']:.3f}"
+        )
     print(f"-> {results}")
     return 0
 

@@ -23,7 +23,8 @@ import select
 from collections.abc import Callable, Sequence
 
 from mavform.link.connection import VehicleConnection
-from mavform.link.host_channel import HostChannel
+from mavform.link.host_channel import ChannelTransport, HostChannel
+from mavform.link.transport import UdpTransport
 from mavlayer.clock import MonotonicClock
 
 MissedStep = Callable[[int, int], None]
@@ -49,6 +50,8 @@ class StepBarrier:
         """Steps each participant missed so far, by sysid."""
         self._poll = select.poll()
         self._registered: set[int] = set()
+        self._where: dict[int, tuple[VehicleConnection, int, HostChannel | None]] = {}
+        """Per sysid: its connection, the descriptor it waits on, its host channel if any."""
         self.wakeups = 0
         """Wake-ups of the wait so far (one per ``poll`` that returned)."""
 
@@ -61,6 +64,8 @@ class StepBarrier:
         waiting: dict[int, int] = {}  # descriptor -> participants pending on it
         sources: dict[int, HostChannel | VehicleConnection] = {}
         queued: list[tuple[int, VehicleConnection]] = []
+        fds: dict[int, int] = {}  # sysid -> descriptor
+        where = self._where
         n_lagging = 0
         for sid, conn in stepped:
             if (conn.session.done_ms or -1) >= t_ms:
@@ -69,9 +74,14 @@ class StepBarrier:
             pending[sid] = conn
             if sid in lagging:
                 n_lagging += 1
-            fd = conn.fileno()
+            known = where.get(sid)
+            if known is None or known[0] is not conn:
+                known = (conn, conn.fileno(), getattr(conn.transport, "channel", None))
+                if isinstance(conn.transport, UdpTransport | ChannelTransport):
+                    where[sid] = known  # a socket of its own for life (a stream may redial)
+            _conn, fd, channel = known
+            fds[sid] = fd
             waiting[fd] = waiting.get(fd, 0) + 1
-            channel: HostChannel | None = getattr(conn.transport, "channel", None)
             if channel is None:
                 sources[fd] = conn
             else:
@@ -100,7 +110,7 @@ class StepBarrier:
             if sid in lagging:
                 lagging.discard(sid)
                 n_lagging -= 1
-            fd = conn.fileno()
+            fd = fds[sid]
             left = waiting[fd] - 1
             waiting[fd] = left
             if left == 0:
@@ -158,7 +168,8 @@ class StepBarrier:
                 while source.pump() is not None:
                     pass
         for conn in pending.values():
-            if isinstance(sources.get(conn.fileno()), HostChannel) or conn.fileno() in ready:
+            fd = conn.fileno()
+            if isinstance(sources.get(fd), HostChannel) or fd in ready:
                 conn.receive(now_s)
         for conn in [c for c in pending.values() if (c.session.done_ms or -1) < t_ms]:
             sid = conn.session.sysid
