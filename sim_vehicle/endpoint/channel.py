@@ -78,13 +78,18 @@ class ChannelEndpoint:
         """The socket's descriptor (for poll)."""
         return self._sock.fileno()
 
-    def receive_ready(self) -> list[tuple[int, bytes]]:
-        """Every block already waiting, as (vehicle index, datagram), in arrival order."""
+    def receive_ready(self, max_datagrams: int = 1) -> list[tuple[int, bytes]]:
+        """The blocks of up to ``max_datagrams`` waiting datagrams, as (vehicle index, datagram).
+
+        In arrival order. One by default: a tick is one datagram, and after a
+        ``poll`` said readable that costs one system call (a second datagram
+        waiting makes the next ``poll`` return at once).
+        """
         out: list[tuple[int, bytes]] = []
         recvfrom = self._sock.recvfrom
         counters = self.counters
         index = self._index
-        while True:
+        for _ in range(max_datagrams):
             try:
                 data, addr = recvfrom(MAX_DATAGRAM_BYTES)
             except BlockingIOError:
@@ -112,6 +117,7 @@ class ChannelEndpoint:
                     continue
                 counters.rx_blocks += 1
                 out.append((i, block))
+        return out
 
     def send_blocks(self, blocks: Sequence[tuple[int, bytes]]) -> int:
         """Send (sysid, datagram) blocks to the peer in as few datagrams as fit; returns them."""
