@@ -7,7 +7,9 @@
   socket meanwhile sees that vehicle, and the manager's blocks do not grow
   by the GCS's copy.
 - The manager's end (:class:`mavform.link.host_channel.HostChannel`) counts
-  and drops malformed datagrams and blocks for vehicles it does not carry.
+  and drops malformed datagrams and blocks for vehicles it does not carry;
+  the step barrier takes blocks already read before it waits, and reports a
+  silent host's vehicles once each.
 - ``mavform run`` in lockstep steps its host over the channel (one datagram a
   tick each way, in metrics.json) while a client talking to a UAV's own
   endpoint from processes.json sees that UAV.
@@ -28,13 +30,17 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavform.link.connection import VehicleConnection
 from mavform.link.host_channel import HostChannel
+from mavform.link.session import SessionConfig, VehicleSession
+from mavform.running.lockstep import StepBarrier
 from mavform.running.options import RunOptions
 from mavform.running.runner import run_scenario
 from mavform.scenario.loader import load_scenario
 from mavlayer.channel import pack_blocks, unpack_blocks
-from mavlayer.clock import wall_s
+from mavlayer.clock import SYSTEM_CLOCK, wall_s
 from mavlayer.codec import MavlinkCodec
+from mavlayer.geodesy import Home
 from mavlayer.udp import Address, UdpEndpoint
 
 SYSIDS = (1, 2, 3)
@@ -285,3 +291,60 @@ def test_mavform_run_steps_its_host_over_the_channel_beside_a_client(tmp_path: P
     assert 0.99 <= hc["rx_datagrams_per_tick"] < 1.1, hc
     assert hc["rx_malformed"] == 0 and hc["rx_unknown"] == 0
     assert metrics["followers"], metrics
+
+
+def _done(codec: MavlinkCodec, t_ms: int) -> bytes:
+    return codec.encode(codec.mav.system_time_encode(0, t_ms))
+
+
+def test_the_barrier_takes_blocks_already_read_before_it_waits() -> None:
+    """A block read for a vehicle no longer waited for is handed over at the next wait.
+
+    Tick 50: vehicle 1's "done" comes alone, then one datagram with vehicle
+    2's "done at 50" and vehicle 1's "done at 100" (read while only vehicle 2
+    was waited for). Tick 100: only vehicle 2's "done" comes; vehicle 1's is
+    the block already read, so nobody misses the step (without taking it
+    first the barrier would wait on the socket and report vehicle 1).
+    """
+    host = UdpEndpoint("127.0.0.1", 0)
+    channel = HostChannel(*host.address, (1, 2))
+    missed: list[tuple[int, int]] = []
+    conns: list[tuple[int, VehicleConnection]] = []
+    try:
+        home = Home(47.397742, 8.545594, 488.0)
+        for sysid in (1, 2):
+            transport = channel.transport(sysid)
+            session = VehicleSession(SessionConfig(sysid, home), transport.send)
+            conns.append((sysid, VehicleConnection(session, transport)))
+        assert channel.transport(1).send(b"hi")  # the host learns the manager's address
+        deadline = wall_s() + STEP_S
+        got: list[tuple[bytes, Address]] = []
+        while not got and wall_s() < deadline:
+            got = host.receive(0.05)
+        manager = got[0][1]
+        v1, v2 = MavlinkCodec(1, 1), MavlinkCodec(2, 1)
+        barrier = StepBarrier(0.3, 0.02, SYSTEM_CLOCK, lambda s, t: missed.append((s, t)))
+        host.send_to(pack_blocks([(1, _done(v1, 50))])[0], manager)
+        host.send_to(b"\x01\xff\xff", manager)  # malformed: dropped, counted
+        host.send_to(pack_blocks([(2, _done(v2, 50)), (1, _done(v1, 100))])[0], manager)
+        barrier.wait(50, conns, 0.05)
+        assert [c.session.done_ms for _s, c in conns] == [50, 50]
+        assert channel.queued(1) == 1
+        host.send_to(pack_blocks([(2, _done(v2, 100))])[0], manager)
+        woken = barrier.wakeups
+        barrier.wait(100, conns, 0.1)
+        assert [c.session.done_ms for _s, c in conns] == [100, 100]
+        # One wake-up, for vehicle 2's datagram: vehicle 1 was not waited for on the
+        # socket (then the wait would have run out and found its block when giving up).
+        assert barrier.wakeups - woken == 1
+        assert missed == [] and barrier.missed_steps == {}
+        assert channel.counters.rx_malformed == 1
+        # Nothing comes for tick 150: each vehicle is reported once, then waited for briefly.
+        barrier.wait(150, conns, 0.15)
+        barrier.wait(200, conns, 0.2)
+        assert missed == [(1, 150), (2, 150)]
+        assert barrier.missed_steps == {1: 2, 2: 2}
+    finally:
+        for _sysid, conn in conns:
+            conn.close()
+        host.close()
