@@ -7,6 +7,10 @@ and traffic source), waits for each one's "done at T"
 participant that misses it is reported and then waited for only briefly),
 runs the outer loop (eq 2-13) on the latest telemetry, sends setpoints and
 logs one timeseries row per vehicle (:class:`mavform.running.recording.TickRecorder`).
+Vehicles of one host may share its host channel (their transports are
+:class:`mavform.link.host_channel.ChannelTransport`): the send loop then keeps
+each host's datagrams and sends them as one right after that host's last
+step request (docs/lockstep.md, "The host channel").
 Real time: the same tick on :class:`mavlayer.clock.WallClock`. Vehicle clock
 (``vehicle_clock``, for autopilots without external lockstep that may run
 faster than real time, ArduPilot SITL with ``--speedup``): the same tick on

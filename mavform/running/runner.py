@@ -6,6 +6,10 @@ hosting K vehicles on one batched fleet (``sim-vehicle --vehicle ...``, one
 port line per vehicle), a traffic source when the scenario has obstacles
 (:mod:`mavform.running.processes`), then runs
 :class:`mavform.running.manager.Manager` and writes metrics.json and the plots.
+In lockstep a host of several UAVs is started with ``--channel`` and stepped
+over its host channel (:mod:`mavform.link.host_channel`, one datagram a tick
+each way; ``host_channel`` False, ``respawn_lost`` or ``attach``: over each
+UAV's own socket), docs/lockstep.md.
 How it runs is one :class:`mavform.running.options.RunOptions`. With a ``bus``
 (:class:`mavform.supervision.bus.Bus`) the manager publishes the fleet at
 ``publish_hz`` and obeys operator commands; ``bus_wait_s`` waits (bounded)

@@ -36,6 +36,7 @@ DESIGN_KEYS = {
     "faults",
     "vehicles_lost",
     "crashed",  # issue 10's key (docs/scenarios.md); this test had not been told
+    "host_channel",  # issue 11: the hosts stepped over their host channel (docs/lockstep.md)
 }
 FOLLOWER_KEYS = {
     "max_abs_e_f_m",
