@@ -37,6 +37,7 @@ from mavform.running.lockstep import StepBarrier
 from mavform.running.options import RunOptions
 from mavform.running.runner import run_scenario
 from mavform.scenario.loader import load_scenario
+from mavform.testing.client import MavClient
 from mavlayer.channel import pack_blocks, unpack_blocks
 from mavlayer.clock import SYSTEM_CLOCK, wall_s
 from mavlayer.codec import MavlinkCodec
@@ -254,9 +255,8 @@ def test_mavform_run_steps_its_host_over_the_channel_beside_a_client(tmp_path: P
 
     run = threading.Thread(target=fly, daemon=True)
     run.start()
-    client = UdpEndpoint("127.0.0.1", 0)
-    codec = MavlinkCodec(254, 190)
-    seen: set[str] = set()
+    client: MavClient | None = None
+    heartbeat = None
     try:
         deadline = wall_s() + 60.0
         target: Address | None = None
@@ -273,16 +273,22 @@ def test_mavform_run_steps_its_host_over_the_channel_beside_a_client(tmp_path: P
             if target is None:
                 select.select([], [], [], 0.05)
         assert target is not None, "no processes.json with vehicle 2"
-        while "HEARTBEAT" not in seen and wall_s() < deadline and run.is_alive():
-            client.send_to(codec.encode(_gcs_heartbeat()), target)
-            for data, _addr in client.receive(0.1):
-                seen.update(m.get_type() for m in codec.decode(data) if m.get_srcSystem() == 2)
+        client = MavClient(target)
+        while heartbeat is None and wall_s() < deadline and run.is_alive():
+            client.heartbeat()  # a GCS on vehicle 2's own endpoint
+            try:
+                heartbeat = client.wait_for(
+                    "HEARTBEAT", timeout_s=0.5, cond=lambda m: m.get_srcSystem() == 2
+                )
+            except TimeoutError:
+                continue
     finally:
         stop.set()
         run.join(timeout=120)
-        client.close()
+        if client is not None:
+            client.close()
     assert "error" not in result, result.get("error")
-    assert "HEARTBEAT" in seen, seen
+    assert heartbeat is not None, "vehicle 2 not seen on its own endpoint"
     metrics = json.loads((out / "metrics.json").read_text())
     hc = metrics["host_channel"]
     assert hc["hosts"] == 1 and hc["vehicles"] == 3, hc
