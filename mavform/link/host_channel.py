@@ -21,11 +21,10 @@ for a vehicle the channel does not carry, is counted and dropped.
 
 from __future__ import annotations
 
-import socket
 from collections import deque
 from dataclasses import dataclass
 
-from mavform.link.transport import TransportError
+from mavform.link.transport import TransportError, connected_udp_socket
 from mavlayer.channel import MAX_BLOCK_BYTES, pack_blocks, unpack_blocks
 from mavlayer.udp import MAX_DATAGRAM_BYTES
 
@@ -57,18 +56,9 @@ class HostChannel:
     """One vehicle host's channel: a UDP socket to its channel port, queues by sysid."""
 
     def __init__(self, host: str, port: int, sysids: tuple[int, ...]) -> None:
-        try:
-            self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        except OSError as exc:
-            raise TransportError(f"cannot open a UDP socket: {exc}") from exc
-        try:
-            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
-            self._sock.bind(("127.0.0.1" if host.startswith("127.") else "", 0))
-            self._sock.connect((host, port))
-            self._sock.setblocking(False)
-        except (OSError, OverflowError) as exc:
-            self._sock.close()
-            raise TransportError(f"cannot open host channel to {host}:{port}: {exc}") from exc
+        self._sock = connected_udp_socket(
+            host, port, rcvbuf_bytes=RCVBUF_BYTES, what="host channel"
+        )
         self.address = (host, int(port))
         """The host's channel port."""
         self.sysids = sysids

@@ -42,6 +42,31 @@ class DatagramTransport(Protocol):
         ...
 
 
+def connected_udp_socket(
+    host: str, port: int, *, rcvbuf_bytes: int | None = None, what: str = "link"
+) -> socket.socket:
+    """A non-blocking UDP socket connected to ``host:port``, bound to an OS-chosen port.
+
+    Bound to 127.0.0.1 when ``host`` is on loopback (any address otherwise);
+    ``rcvbuf_bytes`` asks for a receive buffer (capped by the OS). Raises
+    :class:`TransportError` naming ``what`` when the socket cannot be opened.
+    """
+    try:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    except OSError as exc:
+        raise TransportError(f"cannot open a UDP socket: {exc}") from exc
+    try:
+        if rcvbuf_bytes is not None:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
+        sock.bind(("127.0.0.1" if host.startswith("127.") else "", 0))
+        sock.connect((host, port))
+        sock.setblocking(False)
+    except (OSError, OverflowError) as exc:
+        sock.close()
+        raise TransportError(f"cannot open {what} to {host}:{port}: {exc}") from exc
+    return sock
+
+
 class UdpTransport:
     """One connected, non-blocking UDP socket to a vehicle endpoint.
 
@@ -52,17 +77,7 @@ class UdpTransport:
     """
 
     def __init__(self, host: str, port: int) -> None:
-        try:
-            self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        except OSError as exc:
-            raise TransportError(f"cannot open a UDP socket: {exc}") from exc
-        try:
-            self._sock.bind(("127.0.0.1" if host.startswith("127.") else "", 0))
-            self._sock.connect((host, port))
-            self._sock.setblocking(False)
-        except (OSError, OverflowError) as exc:
-            self._sock.close()
-            raise TransportError(f"cannot open link to {host}:{port}: {exc}") from exc
+        self._sock = connected_udp_socket(host, port)
 
     @property
     def local_address(self) -> Address:
