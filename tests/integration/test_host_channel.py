@@ -242,13 +242,20 @@ def test_mavform_run_steps_its_host_over_the_channel_beside_a_client(tmp_path: P
     out = tmp_path / "run"
     stop = threading.Event()
     result: dict[str, Any] = {}
-    # Long enough that the client is done first: the run is stopped once it is.
+    # Long enough that the client is done first: the run is stopped once it is, and not
+    # before 200 ticks, so that the few sends outside ticks cannot move the per-tick
+    # ratios below (a stop after 4 ticks measured 1.25 datagrams out a tick).
     options = RunOptions(make_plots=False, tlogs=False, duration_s=2000.0, vehicles_per_process=0)
+    ticks = [0]
+
+    def should_stop() -> bool:
+        ticks[0] += 1  # asked once a tick
+        return stop.is_set() and ticks[0] >= 200
 
     def fly() -> None:
         try:
             result["metrics"] = run_scenario(
-                load_scenario("paper-s1"), out, options, should_stop=stop.is_set
+                load_scenario("paper-s1"), out, options, should_stop=should_stop
             )
         except BaseException as exc:  # reported by the main thread
             result["error"] = exc
@@ -290,6 +297,7 @@ def test_mavform_run_steps_its_host_over_the_channel_beside_a_client(tmp_path: P
     assert "error" not in result, result.get("error")
     assert heartbeat is not None, "vehicle 2 not seen on its own endpoint"
     metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["ticks"]["count"] >= 199, metrics["ticks"]
     hc = metrics["host_channel"]
     assert hc["hosts"] == 1 and hc["vehicles"] == 3, hc
     # One datagram a tick each way (measured 1.0 and 1.0; a few sends outside ticks).
