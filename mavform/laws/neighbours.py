@@ -23,6 +23,7 @@ pairs; the bundled three-vehicle scenarios never reach it.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -158,22 +159,38 @@ def members_that_matter(
     law's neighbourhood"). ``None`` when any input is not finite: the caller
     then looks at every member, as below :data:`MEMBER_INDEX_MIN`.
     """
+    found = neighbourhoods(north_m, east_m, floor_m, reach_m, nearest=False)
+    return None if found is None else found[0]
+
+
+def neighbourhoods(
+    north_m: FloatArray,
+    east_m: FloatArray,
+    floor_m: FloatArray,
+    reach_m: FloatArray,
+    *,
+    nearest: bool,
+) -> tuple[list[list[int]], list[float] | None] | None:
+    """:func:`members_that_matter`'s balls and, if ``nearest``, :func:`nearest_member_m`'s
+    distances, from one k-d tree and one nearest-neighbour query; None as there."""
     n = north_m.size
     if n < 2:
-        return [[] for _ in range(n)]
+        return [[] for _ in range(n)], ([math.inf] * n if nearest else None)
     pts = np.column_stack((north_m, east_m))
     if not (np.isfinite(pts).all() and np.isfinite(floor_m).all() and np.isfinite(reach_m).all()):
         return None
     from scipy.spatial import cKDTree
 
     tree = cKDTree(pts)
-    d2, _ = tree.query(pts, k=2)
-    d_near = np.asarray(d2, dtype=float)[:, 1]
+    dist, idx = _query_nearest(tree, pts, 3 if nearest else 2)
+    d_near = dist[:, 1]
     radius = np.maximum(floor_m, d_near + reach_m) * (1.0 + _SLACK) + _SLACK + 1.0
     balls: list[list[int]] = list(tree.query_ball_point(pts, radius, return_sorted=True))
     for i, ball in enumerate(balls):
         ball.remove(i)  # itself, at distance 0 (always within its radius)
-    return balls
+    if not nearest:
+        return balls, None
+    return balls, _exact_nearest(north_m, east_m, balls, dist, idx)
 
 
 def nearest_member_m(
@@ -194,11 +211,30 @@ def nearest_member_m(
     from scipy.spatial import cKDTree
 
     pts = np.column_stack((north_m, east_m))
-    k = min(3, n)
-    dist, idx = cKDTree(pts).query(pts, k=k)
-    nearest_j = np.asarray(idx)[:, 1].tolist()
-    limit = np.asarray(dist, dtype=float)[:, 1] * (1.0 + _SLACK) + _SLACK
-    clear = (np.asarray(dist, dtype=float)[:, 2] > limit) if k == 3 else np.ones(n, dtype=bool)
+    dist, idx = _query_nearest(cKDTree(pts), pts, 3)
+    return _exact_nearest(north_m, east_m, balls, dist, idx)
+
+
+def _query_nearest(tree: Any, pts: FloatArray, k_max: int) -> tuple[FloatArray, IntArray]:
+    """The tree's ``min(k_max, n)`` nearest of every point (itself first), as (n, k) arrays."""
+    n = pts.shape[0]
+    k = min(k_max, n)
+    dist, idx = tree.query(pts, k=k)
+    return np.asarray(dist, dtype=float).reshape(n, k), np.asarray(idx).reshape(n, k)
+
+
+def _exact_nearest(
+    north_m: FloatArray,
+    east_m: FloatArray,
+    balls: list[list[int]],
+    dist: FloatArray,
+    idx: IntArray,
+) -> list[float]:
+    """:func:`nearest_member_m` from the tree's query (``dist, idx``: 2 or 3 nearest)."""
+    n, k = dist.shape
+    nearest_j = idx[:, 1].tolist()
+    limit = dist[:, 1] * (1.0 + _SLACK) + _SLACK
+    clear = (dist[:, 2] > limit) if k == 3 else np.ones(n, dtype=bool)
     north, east = north_m.tolist(), east_m.tolist()
     hypot = math.hypot
     out: list[float] = []

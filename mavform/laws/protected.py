@@ -323,15 +323,14 @@ class ProtectedLaw:
         states = list(now.values())
         north = np.array([st.north_m for st in states])
         east = np.array([st.east_m for st in states])
-        balls = neighbours.members_that_matter(
+        found = neighbours.neighbourhoods(
             north,
             east,
             np.full(n, floor),
             np.array([(v_o + abs(st.speed_mps)) * h_m for st in states]),
+            nearest=not cfg.core_members,
         )
-        if balls is None or cfg.core_members:
-            return balls, None
-        return balls, neighbours.nearest_member_m(north, east, balls)
+        return (None, None) if found is None else found
 
     def _release_core_sides(self, sysid: int, seen: Sequence[tuple[str, float, float]]) -> None:
         """Drop the core sides ``sysid`` holds on members left out this tick (beyond release)."""
