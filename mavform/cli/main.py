@@ -270,6 +270,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--no-tlogs", action="store_true", help="write no vehicle-<sysid>.tlog files")
     run.add_argument(
+        "--pipeline",
+        action="store_true",
+        help="lockstep: run the law while the vehicles step; the setpoints are flown one "
+        "tick later (one tick of uplink delay; docs/lockstep.md)",
+    )
+    run.add_argument(
         "--no-host-channel",
         action="store_true",
         help="lockstep: step each hosted UAV over its own socket, not one datagram a tick per "
@@ -328,6 +334,7 @@ def run_options(
         attach=attach,
         vehicles_per_process=args.vehicles_per_process,
         host_channel=not args.no_host_channel,
+        pipeline=args.pipeline,
         tlogs=not args.no_tlogs,
         timeseries_rate_hz=args.timeseries_rate_hz,
         airframe=args.airframe,
@@ -384,6 +391,8 @@ def _run(args: argparse.Namespace) -> int:
         and len(scenario.sysids) > 1
     ):
         return _fail("--respawn-lost needs --vehicles-per-process 1 (one process per vehicle)")
+    if args.pipeline and not args.lockstep:
+        return _fail("--pipeline is for lockstep runs (the wall clock has its own link delay)")
     rate = args.timeseries_rate_hz
     if rate is not None and not (rate > 0.0 and math.isfinite(rate)):
         return _fail("--timeseries-rate-hz must be a positive number")

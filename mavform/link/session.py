@@ -436,12 +436,13 @@ class VehicleSession:
             raise ValueError(f"non-finite command for sysid {command.sysid}")
         self._command = command
 
-    def send_system_time(self, t_ms: int) -> None:
+    def send_system_time(self, t_ms: int, sent_ms: int | None = None) -> None:
         """Lockstep clock master: ask the vehicle to step to ``t_ms`` (time_unix_usec 0).
 
-        Sent last, after every frame batched this tick, then flushed; logged at T.
+        Sent last, after every frame batched this tick, then flushed; logged at
+        T, or at ``sent_ms`` when it is sent earlier (pipelined lockstep).
         """
-        self._now_s = t_ms / 1000.0
+        self._now_s = (t_ms if sent_ms is None else sent_ms) / 1000.0
         self._send_fields(mavlink2.MAVLink_system_time_message, 0, int(t_ms))
         self.flush()
 

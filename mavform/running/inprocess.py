@@ -288,6 +288,7 @@ def run_inprocess(
     law: str | None = None,
     clock: MonotonicClock = SYSTEM_CLOCK,
     should_stop: Callable[[], bool] | None = None,
+    pipeline: bool = False,
 ) -> InProcessResult:
     """Fly ``scenario`` for its ``duration_s``; ``avoidance``/``mrac``/``law`` override the file.
 
@@ -295,6 +296,8 @@ def run_inprocess(
     ``law`` picks the built-in law's avoidance (``[avoidance] law``: paper | protected).
     ``clock`` only times the flight loop (:attr:`InProcessResult.wall_s`);
     ``should_stop()``, asked once per tick, ends the flight early (a campaign's timeout).
+    ``pipeline``: the commands computed at a tick are flown from the next one (one tick
+    of uplink delay, as ``mavform run --pipeline`` flies them).
     """
     if avoidance is not None:
         scenario = scenario.with_avoidance(avoidance)
@@ -323,6 +326,7 @@ def run_inprocess(
     rows: list[TimeseriesRow] = []
     start = clock.monotonic_s()
     step_count = 0
+    delayed: tuple[np.ndarray, np.ndarray] | None = None
     for k in range(n_ticks + 1):
         if should_stop is not None and should_stop():
             break
@@ -331,7 +335,12 @@ def run_inprocess(
         out = controller.step(t, states, traffic_at(scenario, t))
         speeds = np.array([out.commands[s].speed_mps for s in sysids])
         turns = np.array([out.commands[s].turn_rate_rps for s in sysids])
-        fleet.command_velocity_all(speeds, turns)
+        if pipeline:
+            if delayed is not None:
+                fleet.command_velocity_all(*delayed)
+            delayed = (speeds, turns)
+        else:
+            fleet.command_velocity_all(speeds, turns)
         rows.extend(_rows(out, states, fleet.fault_mask, sysids, scenario.leader.sysid))
         if k == n_ticks:
             break

@@ -51,7 +51,7 @@ from mavform.laws.signals import Obstacle, VehicleState
 from mavform.link.connection import VehicleConnection, open_connection, open_udp_connection
 from mavform.link.dialects import Dialect
 from mavform.link.endpoints import LinkEndpoint
-from mavform.link.host_channel import HostChannel
+from mavform.link.host_channel import ChannelTransport, HostChannel
 from mavform.link.local_frame import ScenarioFrame
 from mavform.link.messages import TrafficReport
 from mavform.link.session import SessionConfig, VehicleSession
@@ -153,6 +153,11 @@ class ManagerConfig:
     outlive the run: attached, connected, ArduPilot SITL)."""
     hand_back_wait_s: float = 2.0
     """Wall time to wait for the hand-back ACKs."""
+    pipeline: bool = False
+    """Lockstep: the law runs while the vehicles step (``--pipeline``). The setpoints
+    computed from the state at ``t_j`` go out with the step request to ``t_(j+2)``, so they
+    are flown from ``t_(j+1)``: one tick of uplink delay, as a radio link has, instead of
+    none (docs/lockstep.md, "Pipelined lockstep"). Deterministic like the default."""
     traffic_step_ms: int = 200
     """Lockstep: step the traffic source only at multiples of this (0: every tick).
 
@@ -178,6 +183,8 @@ class ManagerResult:
     """Lockstep: each tick's wall duration; real time: each tick's lateness (s)."""
     barrier_wakeups: int = 0
     """Lockstep: the step barrier's wake-ups (poll returns) over the run."""
+    requests_in_flight: int = 1
+    """Lockstep: step requests out at once (2: pipelined with :meth:`Manager.two_in_flight`)."""
 
 
 class Manager:
@@ -335,6 +342,8 @@ class Manager:
         step = max(0, cfg.traffic_step_ms)
         self._traffic_every_ms = -(-step // self.tick_ms) * self.tick_ms if step else 0
         self._polled = [conn.session for _sid, conn in self._plist if conn.session.delays]
+        self._uplink_delay_s = self.tick_ms / 1000.0 if cfg.lockstep and cfg.pipeline else 0.0
+        """What the manager sends is flown this much later than the state it acted on."""
         self.supervisor = Supervisor(
             self,
             bus,
@@ -427,8 +436,12 @@ class Manager:
         """Log one event in events.jsonl (and publish it on the bus unless ``publish`` is False)."""
         self._event(dict(event), publish=publish)
 
-    def send_fault(self, sysid: int, actuator: str, stuck_deg: float | None) -> None:
-        """Stick ``actuator`` of vehicle ``sysid`` over MAVLink (eq 5; None: where it is)."""
+    def send_fault(
+        self, sysid: int, actuator: str, stuck_deg: float | None, time_s: float | None = None
+    ) -> None:
+        """Stick ``actuator`` of vehicle ``sysid`` over MAVLink (eq 5; None: where it is).
+
+        ``time_s``: when it takes effect, for the event (default: now)."""
         link = self.sessions[sysid]
         stuck = math.nan if stuck_deg is None else stuck_deg
         link.send_param_set("FTC_STUCK_DEG", stuck)
@@ -441,15 +454,17 @@ class Manager:
                 "sysid": sysid,
                 "actuator": actuator,
                 "stuck_deg": stuck_deg,
+                **({} if time_s is None else {"time_s": time_s}),
             }
         )
 
-    def send_fault_clear(self, sysid: int, actuator: str) -> None:
-        """Release ``actuator`` of vehicle ``sysid`` over MAVLink."""
+    def send_fault_clear(self, sysid: int, actuator: str, time_s: float | None = None) -> None:
+        """Release ``actuator`` of vehicle ``sysid`` over MAVLink (``time_s``: as above)."""
         self.sessions[sysid].inject_failure(actuator_instance(actuator), stuck=False)
         self.active_faults.get(sysid, set()).discard(actuator)
         self.controller.report_fault(sysid, bool(self.active_faults.get(sysid)))
-        self._event({"event": "fault_cleared", "sysid": sysid, "actuator": actuator})
+        at = {} if time_s is None else {"time_s": time_s}
+        self._event({"event": "fault_cleared", "sysid": sysid, "actuator": actuator, **at})
 
     # --- events ------------------------------------------------------------
 
@@ -499,13 +514,15 @@ class Manager:
         return [r.obstacle_at(now) for _i, r in sorted(self._traffic.items())]
 
     def _inject_faults(self) -> None:
-        now = self._now_s
+        # Due when what this tick sends is flown (one tick on when pipelined), logged then.
+        now = self._now_s + self._uplink_delay_s
+        at = {"time_s": now} if self._uplink_delay_s else {}
         for k, fault in enumerate(self.scenario.faults):
             if fault.sysid not in self.sessions:
                 continue
             if k not in self._faults_done and now >= fault.at_s - 1e-9:
                 self._faults_done.add(k)
-                self.send_fault(fault.sysid, fault.actuator, fault.stuck_deg)
+                self.send_fault(fault.sysid, fault.actuator, fault.stuck_deg, **at)
             if (
                 fault.clear_s is not None
                 and k in self._faults_done
@@ -513,7 +530,7 @@ class Manager:
                 and now >= fault.clear_s - 1e-9
             ):
                 self._clears_done.add(k)
-                self.send_fault_clear(fault.sysid, fault.actuator)
+                self.send_fault_clear(fault.sysid, fault.actuator, **at)
 
     def _tick(self) -> None:
         now = self._now_s
@@ -591,34 +608,100 @@ class Manager:
             counters={sid: s.counters.as_dict() for sid, s in self.sessions.items()},
             tick_wall_s=list(self.tick_wall_s),
             barrier_wakeups=self._barrier.wakeups,
+            requests_in_flight=2 if self.config.pipeline and self.two_in_flight() else 1,
         )
 
+    def _send_step(
+        self, k: int, at: int | None = None
+    ) -> tuple[list[tuple[int, VehicleConnection]], float]:
+        """Step request to tick ``k``'s time, with what the ticks queued, sent at tick ``at``
+        (default ``k``: the clock is moved to it first); returns (stepped, the clock's time)."""
+        t_ms = k * self.tick_ms
+        sent_ms = t_ms if at is None else at * self.tick_ms
+        self.lockstep_clock.advance_to_ms(sent_ms)
+        now_s = self.lockstep_clock.now_s()
+        for link in self._polled:
+            link.poll_filters(now_s)
+        stepped = self._stepped(t_ms)
+        channels, plan = self._send_plans[id(stepped)]
+        for channel in channels:
+            channel.begin_batch()  # a host's vehicles' datagrams go as one
+        for conn, flush_after in plan:
+            conn.session.send_system_time(t_ms, sent_ms)
+            for channel in flush_after:
+                channel.flush()
+        return stepped, now_s
+
     def _run_lockstep(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
+        if self.config.pipeline:
+            return self._run_pipelined(n_ticks, should_stop)
         ticks = 0
-        polled = self._polled
         wall = self._clock.monotonic_s
         tick_wall = self.tick_wall_s
         for k in range(n_ticks + 1):
             if should_stop():
                 break
-            t_ms = k * self.tick_ms
-            self.lockstep_clock.advance_to_ms(t_ms)
-            now_s = self._now_s = self.lockstep_clock.now_s()
-            for link in polled:
-                link.poll_filters(now_s)
-            stepped = self._stepped(t_ms)
-            channels, plan = self._send_plans[id(stepped)]
             tick_start = wall()
-            for channel in channels:
-                channel.begin_batch()  # a host's vehicles' datagrams go as one
-            for conn, flush_after in plan:
-                conn.session.send_system_time(t_ms)
-                for channel in flush_after:
-                    channel.flush()
+            stepped, now_s = self._send_step(k)
+            self._now_s = now_s
             # The last tick's records are written while the participants step.
             self._record()
             self._recorder.write_rows()
-            self._barrier.wait(t_ms, stepped, now_s)
+            self._barrier.wait(k * self.tick_ms, stepped, now_s)
+            self._tick()
+            tick_wall.append(wall() - tick_start)
+            ticks += 1
+        self._record()
+        self._recorder.write_rows()
+        return ticks
+
+    def two_in_flight(self) -> bool:
+        """Pipelined lockstep may send the next step request before the last "done".
+
+        Only where a second request cannot be mistaken for part of the first:
+        every vehicle on a host channel (a host reads one channel datagram, one
+        tick, then steps) or the traffic source (it serves each datagram as it
+        comes), and no link delaying datagrams. A host reading its vehicles'
+        own sockets drains them before it steps, and would merge two ticks.
+        """
+        if self._polled:
+            return False
+        return all(
+            sid == TRAFFIC_SYSID or isinstance(conn.transport, ChannelTransport)
+            for sid, conn in self._plist
+        )
+
+    def _run_pipelined(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
+        """Lockstep with the law beside the vehicles' step (ManagerConfig.pipeline).
+
+        Tick ``j``: wait for "done at t_j", run the law on that state; its
+        setpoints leave with the request to ``t_(j+2)``. The request to
+        ``t_(j+1)`` (the last tick's setpoints) goes out before the law runs,
+        so the vehicles step while it runs; with :meth:`two_in_flight` it goes
+        out before the wait, so the law's tick and the vehicles' step overlap
+        whole. Either way the same requests carry the same setpoints, so the
+        two schedules log the same bytes.
+        """
+        ticks = 0
+        wall = self._clock.monotonic_s
+        tick_wall = self.tick_wall_s
+        early = self.two_in_flight()
+        stepped_at = {0: self._send_step(0)[0]}
+        for j in range(n_ticks + 1):
+            if should_stop():
+                break
+            tick_start = wall()
+            # The request to t_(j+1) is sent at t_j: the manager's clock stays the state's.
+            if early and j < n_ticks:
+                stepped_at[j + 1] = self._send_step(j + 1, at=j)[0]
+            self.lockstep_clock.advance_to_ms(j * self.tick_ms)
+            now_s = self.lockstep_clock.now_s()
+            self._barrier.wait(j * self.tick_ms, stepped_at.pop(j), now_s)
+            if not early and j < n_ticks:
+                stepped_at[j + 1] = self._send_step(j + 1, at=j)[0]
+            self._now_s = now_s
+            self._record()  # the last tick's, while the vehicles step
+            self._recorder.write_rows()
             self._tick()
             tick_wall.append(wall() - tick_start)
             ticks += 1

@@ -62,6 +62,9 @@ class RunOptions:
     """Lockstep: talk to each host of several UAVs that the run starts over its host channel,
     one datagram a tick each way (``--no-host-channel``: over each UAV's own socket;
     docs/lockstep.md, "The host channel")."""
+    pipeline: bool = False
+    """Lockstep: run the law while the vehicles step, the setpoints flown one tick later
+    (``--pipeline``; mavform.running.manager.ManagerConfig.pipeline)."""
     vehicles_per_process: int | None = None
     """UAVs hosted per ``sim-vehicle`` process (0: all in one; None: chosen from the
     fleet size and the cores, mavform.running.runner.choose_vehicles_per_process)."""

@@ -615,6 +615,7 @@ def run_scenario(
             traffic=traffic,
             config=ManagerConfig(
                 lockstep=opt.lockstep,
+                pipeline=opt.pipeline,
                 profile=opt.profile,
                 avoidance=opt.avoidance,
                 ftc=opt.ftc,
@@ -658,6 +659,8 @@ def run_scenario(
         lockstep=opt.lockstep,
         host_channel=channel_stats(host_channels, result.ticks) if opt.lockstep else None,
         barrier_wakeups=result.barrier_wakeups,
+        pipeline=opt.pipeline and opt.lockstep,
+        requests_in_flight=result.requests_in_flight,
     )
     return finish_run(
         scenario,
@@ -835,6 +838,10 @@ class RunTiming:
     """Lockstep: what the host channels carried (:func:`channel_stats`)."""
     barrier_wakeups: int = 0
     """Lockstep: the step barrier's wake-ups over the run."""
+    pipeline: bool = False
+    """Lockstep: pipelined (the setpoints flown one tick later, ``--pipeline``)."""
+    requests_in_flight: int = 1
+    """Lockstep: step requests out at once."""
 
 
 def channel_stats(channels: Sequence[HostChannel], ticks: int) -> dict[str, Any]:
@@ -930,6 +937,8 @@ def finish_run(
             metrics["ticks"]["barrier_wakeups_per_tick"] = round(
                 timing.barrier_wakeups / max(1, result.ticks), 3
             )
+            metrics["ticks"]["pipeline"] = timing.pipeline
+            metrics["ticks"]["requests_in_flight"] = timing.requests_in_flight
             metrics["host_channel"] = timing.host_channel
     write_json(out_dir / "metrics.json", metrics)
     if make_plots:

@@ -98,7 +98,7 @@ class _Readiness:
             if i == n:
                 channel = self._channel
                 assert channel is not None
-                blocks = channel.receive_ready()
+                blocks = channel.receive_ready()  # one datagram, one tick: never two merged
                 peer = channel.peer
                 if peer is None:
                     continue

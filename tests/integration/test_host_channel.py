@@ -205,6 +205,44 @@ def test_a_host_behind_its_channel_answers_with_each_vehicles_own_bytes(
             sock.close()
 
 
+def test_a_host_behind_its_channel_steps_two_queued_requests_one_at_a_time() -> None:
+    """Pipelined lockstep sends the next request before the last "done": both wait in the
+    channel's socket. The host must answer each tick as if they had come one by one
+    (a host draining both before stepping would skip "done at T" and jump to T + 50)."""
+    one, two = Host(channel=True), Host(channel=True)
+    socks = [UdpEndpoint("127.0.0.1", 0), UdpEndpoint("127.0.0.1", 0)]
+    try:
+        assert one.channel is not None and two.channel is not None
+        codecs = [{s: MavlinkCodec(255, 190) for s in SYSIDS} for _ in range(2)]
+        decoder = MavlinkCodec(255, 190)
+        for t_ms in range(TICK_MS, 1000 + TICK_MS, 2 * TICK_MS):
+            a = _step_channel(socks[0], one.channel, _tick_datagrams(codecs[0], t_ms), t_ms)
+            a2 = _step_channel(
+                socks[0], one.channel, _tick_datagrams(codecs[0], t_ms + TICK_MS), t_ms + TICK_MS
+            )
+            for t in (t_ms, t_ms + TICK_MS):  # both requests out before any answer is read
+                for datagram in pack_blocks(_tick_datagrams(codecs[1], t).items()):
+                    socks[1].send_to(datagram, two.channel)
+            b: dict[int, list[bytes]] = {s: [] for s in SYSIDS}
+            dones: dict[int, list[int]] = {s: [] for s in SYSIDS}
+            deadline = wall_s() + STEP_S
+            while any(len(d) < 2 for d in dones.values()) and wall_s() < deadline:
+                for data, _addr in socks[1].receive(0.05):
+                    for sysid, block in unpack_blocks(data) or []:
+                        b[sysid].append(block)
+                        dones[sysid] += [
+                            m.time_boot_ms
+                            for m in decoder.decode(block)
+                            if m.get_type() == "SYSTEM_TIME" and m.time_unix_usec == 0
+                        ]
+            assert dones == {s: [t_ms, t_ms + TICK_MS] for s in SYSIDS}, (t_ms, dones)
+            assert b == {s: a[s] + a2[s] for s in SYSIDS}, f"different bytes at {t_ms} ms"
+    finally:
+        for sock in socks:
+            sock.close()
+        assert (one.stop(), two.stop()) == (0, 0)
+
+
 def _gcs_heartbeat() -> Any:
     return mavlink2.MAVLink_heartbeat_message(
         mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3

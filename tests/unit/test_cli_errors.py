@@ -57,6 +57,10 @@ def test_run_flag_errors_are_one_line_and_exit_2(capsys: pytest.CaptureFixture[s
     assert cli_main.main(["run", "paper-s1", "--duration-s", "-1", "--no-bus"]) == 2
     err = capsys.readouterr().err
     assert err == "mavform: error: --duration-s must be positive\n"
+    assert cli_main.main(["run", "paper-s1", "--pipeline", "--realtime", "--no-bus"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mavform: error: --pipeline is for lockstep runs"), err
+    assert err.count("\n") == 1, err
 
 
 def test_run_refuses_a_user_law_that_cannot_be_imported_before_starting_anything(

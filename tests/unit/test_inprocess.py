@@ -120,6 +120,25 @@ def test_reruns_are_identical(law: str) -> None:
     assert any(r.fault for r in a)
 
 
+def test_pipelined_commands_fly_one_tick_later() -> None:
+    """``pipeline``: the command computed at tick k is flown from tick k + 1 (as
+    ``mavform run --pipeline`` flies it): the first tick flies the start, the flight
+    differs from the default's, by little (measured at 70 s of paper-s2: follower 3's
+    largest |e_l| 1.08 m either way to 0.01 m), and reruns are identical."""
+    scenario = shortened(load_scenario("paper-s2"), 70.0)
+    plain = run_inprocess(scenario)
+    piped = run_inprocess(scenario, pipeline=True)
+    assert piped.rows == run_inprocess(scenario, pipeline=True).rows
+    assert piped.rows != plain.rows
+    n = len(scenario.sysids)
+    assert piped.rows[:n] == plain.rows[:n]  # tick 0: the same start, nothing flown yet
+    assert piped.rows[n : 2 * n] != plain.rows[n : 2 * n]  # tick 1: plain flew tick 0's command
+    for sid, f in plain.metrics["followers"].items():
+        g = piped.metrics["followers"][sid]
+        assert abs(g["max_abs_e_l_m"] - f["max_abs_e_l_m"]) < 0.05, (sid, g, f)
+        assert abs(g["final_e_l_m"] - f["final_e_l_m"]) < 0.1, (sid, g, f)
+
+
 def test_unicycle_paper_s1_matches_the_study() -> None:
     # docs/equations.md: at 10 m/s the paper's obstacle passes at ~58 m without avoidance.
     s = shortened(load_scenario("paper-s1"), 100.0).with_law("paper")  # it passes at 68-80 s
