@@ -1,5 +1,9 @@
 """Benchmark: formations of 3 to 250 UAVs end to end, whole processes, lockstep and real time.
 
+Three modes: ``lockstep`` (the default run), ``pipelined`` (lockstep with
+``--pipeline``: the law runs while the vehicles step, the setpoints flown one
+tick later) and ``realtime``.
+
 Every case is one whole ``mavform run`` process (vehicle hosts, traffic
 source, MAVLink over loopback UDP, outputs and plots) on a generated vee
 (``mavform scenario new vee``: 120 m spacing, leader straight at 10 m/s)
@@ -26,7 +30,7 @@ Writes tools/results/bench_scale.json, prints a table and draws
 docs/img/scale.png.
 
     python tools/bench_scale.py [--sizes 3,11,31,101,250] [--seconds 20]
-        [--repeat 2] [--modes lockstep,realtime] [--realtime-max 101] [--no-paper]
+        [--repeat 2] [--modes lockstep,pipelined,realtime] [--realtime-max 101] [--no-paper]
         [--json bench_scale]
 
 The JSON is rewritten after every round (medians of the rounds so far), so a
@@ -165,7 +169,7 @@ def draw(cases: list[dict[str, Any]], path: Path) -> None:
     fig = Figure(figsize=(8, 6.5))
     FigureCanvasAgg(fig)
     ax_r, ax_c = fig.subplots(2, 1, sharex=True)
-    for mode, style in (("lockstep", "o-"), ("realtime", "s-")):
+    for mode, style in (("lockstep", "o-"), ("pipelined", "^-"), ("realtime", "s-")):
         sel = [c for c in cases if c["mode"] == mode and c["name"].startswith("vee")]
         if not sel:
             continue
@@ -199,7 +203,7 @@ def main() -> int:
     ap.add_argument("--sizes", default="3,11,31,101,250", help="UAVs per formation")
     ap.add_argument("--seconds", type=float, default=20.0, help="simulated s per vee run")
     ap.add_argument("--repeat", type=int, default=2)
-    ap.add_argument("--modes", default="lockstep,realtime")
+    ap.add_argument("--modes", default="lockstep,pipelined,realtime")
     ap.add_argument(
         "--realtime-max", type=int, default=10**6, help="real-time cases only up to this many UAVs"
     )
@@ -223,14 +227,9 @@ def main() -> int:
                 cases.append({"name": f"vee-{n}", "mode": mode, "vehicles": n, "ref": str(path)})
         if not args.no_paper:
             paper = load_scenario("paper-s1")
-            cases.append(
-                {
-                    "name": "paper-s1",
-                    "mode": "lockstep",
-                    "vehicles": len(paper.sysids),
-                    "ref": "paper-s1",
-                }
-            )
+            for mode in [m for m in modes if m != "realtime"]:
+                case = {"name": "paper-s1", "mode": mode, "ref": "paper-s1"}
+                cases.append({**case, "vehicles": len(paper.sysids)})
         runs: dict[int, list[dict[str, Any]]] = {i: [] for i in range(len(cases))}
         results = RESULTS_DIR / f"{args.json}.json"
         inproc: dict[int, float] = {}
@@ -238,7 +237,9 @@ def main() -> int:
             for i, case in enumerate(cases):
                 out = tmp / f"run-{i}"
                 argv = [sys.executable, "-m", "mavform.cli", "run", case["ref"], "--no-bus"]
-                argv += [f"--{case['mode']}", "--out", str(out), "--force"]
+                clock = ["--lockstep", "--pipeline"] if case["mode"] == "pipelined" else []
+                argv += clock or [f"--{case['mode']}"]
+                argv += ["--out", str(out), "--force"]
                 if case["name"] != "paper-s1":
                     argv += ["--duration-s", str(args.seconds)]
                 result = run_case(argv, out)
@@ -250,11 +251,14 @@ def main() -> int:
                     flush=True,
                 )
             if round_ == 0:
+                by_ref: dict[str, float] = {}  # in-process: once per scenario (no link, no delay)
                 for i, case in enumerate(cases):
-                    if case["mode"] == "lockstep":
-                        inproc[i] = inprocess_rtf(
-                            case["ref"], None if case["name"] == "paper-s1" else args.seconds
-                        )
+                    if case["mode"] != "realtime":
+                        if case["ref"] not in by_ref:
+                            by_ref[case["ref"]] = inprocess_rtf(
+                                case["ref"], None if case["name"] == "paper-s1" else args.seconds
+                            )
+                        inproc[i] = by_ref[case["ref"]]
             summary = []
             for i, case in enumerate(cases):
                 seconds = 200.0 if case["name"] == "paper-s1" else args.seconds
