@@ -57,8 +57,12 @@ class Respawner:
         manager = self.manager
         if manager is None:
             return
+        codes: dict[int, int | None] = {}  # a host of many vehicles is polled once
         for sysid, proc in list(self.procs.items()):
-            code = proc.popen.poll()
+            key = id(proc.popen)
+            if key not in codes:
+                codes[key] = proc.popen.poll()
+            code = codes[key]
             if code is None:
                 continue
             if sysid not in self._reported_dead:
