@@ -187,7 +187,9 @@ def draw(cases: list[dict[str, Any]], path: Path) -> None:
     loads = [c["load"] for c in cases if c.get("load") is not None]
     load = f"load {min(loads):.1f}-{max(loads):.1f}" if loads else ""
     ax_r.set_title(f"vee formations, 120 m, 2 cores shared ({load}), medians")
-    ax_c.axhline(70.0, color="tab:red", linestyle="--", linewidth=0.8, label="70 % goal")
+    ax_c.axhline(
+        70.0, color="tab:red", linestyle="--", linewidth=0.8, label="70 % goal (real time)"
+    )
     ax_c.set_ylabel("CPU, % of all cores (whole run)")
     ax_c.set_xlabel("UAVs")
     ax_c.grid(True, which="both", alpha=0.3)
