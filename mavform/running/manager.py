@@ -611,6 +611,11 @@ class Manager:
             requests_in_flight=2 if self.config.pipeline and self.two_in_flight() else 1,
         )
 
+    def _write_records(self) -> None:
+        """The last tick's records (:meth:`_record`), and the rows written out."""
+        self._record()
+        self._recorder.write_rows()
+
     def _send_step(
         self, k: int, at: int | None = None
     ) -> tuple[list[tuple[int, VehicleConnection]], float]:
@@ -644,15 +649,12 @@ class Manager:
             tick_start = wall()
             stepped, now_s = self._send_step(k)
             self._now_s = now_s
-            # The last tick's records are written while the participants step.
-            self._record()
-            self._recorder.write_rows()
+            self._write_records()  # the last tick's, while the participants step
             self._barrier.wait(k * self.tick_ms, stepped, now_s)
             self._tick()
             tick_wall.append(wall() - tick_start)
             ticks += 1
-        self._record()
-        self._recorder.write_rows()
+        self._write_records()
         return ticks
 
     def two_in_flight(self) -> bool:
@@ -700,13 +702,11 @@ class Manager:
             if not early and j < n_ticks:
                 stepped_at[j + 1] = self._send_step(j + 1, at=j)[0]
             self._now_s = now_s
-            self._record()  # the last tick's, while the vehicles step
-            self._recorder.write_rows()
+            self._write_records()  # the last tick's, while the vehicles step
             self._tick()
             tick_wall.append(wall() - tick_start)
             ticks += 1
-        self._record()
-        self._recorder.write_rows()
+        self._write_records()
         return ticks
 
     def _run_realtime(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
@@ -754,8 +754,7 @@ class Manager:
             self._tick()
             for _sid, conn in self._plist:
                 conn.session.flush()
-            self._record()
-            self._recorder.write_rows()
+            self._write_records()
             ticks += 1
             k += 1
         return ticks
@@ -833,8 +832,7 @@ class Manager:
                 self.clock_governor(fleet, self.sessions)
             for _sid, conn in self._plist:
                 conn.session.flush()
-            self._record()
-            self._recorder.write_rows()
+            self._write_records()
             ticks += 1
             k += 1
         self._event({"event": "fleet_clock", "max_spread_s": round(self.max_clock_spread_s, 3)})
@@ -874,8 +872,7 @@ class Manager:
         """Close links and outputs (idempotent)."""
         self._flush_link_events()
         if not self.timeseries.closed:
-            self._record()
-            self._recorder.write_rows()
+            self._write_records()
         self.supervisor.close()
         channels, _plan = self._send_plans[id(self._plist)]
         for channel in channels:
