@@ -154,6 +154,7 @@ def execute_run(task: RunTask, clock: MonotonicClock = SYSTEM_CLOCK) -> dict[str
                 scenario,
                 avoidance=bool(options["avoidance"]),
                 mrac=bool(options["ftc"]),
+                pipeline=bool(options["pipeline"]),
                 should_stop=should_stop,
                 clock=clock,
             ).metrics

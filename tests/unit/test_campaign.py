@@ -349,6 +349,23 @@ def test_execute_run_flies_in_process_and_returns_its_errors() -> None:
     assert late["metrics"] is None and late["error"].startswith("timeout: stopped after 60 s")
 
 
+def test_run_pipeline_reaches_an_in_process_run() -> None:
+    """``run.pipeline`` flies the setpoints one tick later in-process too: the metrics move."""
+    runs = expand(campaign())
+    piped = RunSettings().with_value("pipeline", True)
+    assert piped.run_options()["pipeline"] is True
+    assert RunSettings().run_options()["pipeline"] is False
+    results = [
+        execute_run(RunTask(0, runs[0].key, "inprocess", runs[0].scenario_text, s, 60.0))
+        for s in (RunSettings(), piped)
+    ]
+    assert [r["error"] for r in results] == ["", ""]
+    plain, delayed = (r["metrics"]["followers"] for r in results)
+    assert plain != delayed
+    for sid, f in plain.items():  # one tick of delay (measured: 1.4 and 2.0 mm at the end)
+        assert abs(delayed[sid]["final_e_l_m"] - f["final_e_l_m"]) < 0.02, (sid, f, delayed[sid])
+
+
 def fake_metrics(sep: float, final: float, recovered: float | None) -> dict[str, object]:
     return {
         "duration_s": 12.0,
