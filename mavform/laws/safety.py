@@ -22,6 +22,15 @@ so the command does not step between grid points. When none keeps ``d_safe``
 (an obstacle already inside it, or reported too late) it flies the one with
 the largest predicted separation.
 
+Most near obstacles need no look-ahead: a formation member holding its slot
+stays far outside d_safe whatever the nominal command does within its bounds.
+The manoeuvre departs from flying on at the current velocity by at most
+``|v_nom - v| + |v| |preview|`` metres per second, so the separation it is
+predicted to keep is at least the closest approach at the current velocity
+minus that drift times the horizon; an obstacle whose bound clears d_safe and
+on which no side is held cannot be engaged, and is left out of the look-ahead
+(:attr:`SafetyFilter.bound_skip`; the commands are the same bits, tested).
+
 No chatter: when an encounter starts the filter chooses the side each
 obstacle will pass on and holds it until that obstacle is behind (diverging
 and outside d_safe for both the current and the nominal velocity). The
@@ -46,6 +55,11 @@ from mavlayer.records import fast_init
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+
+
+BOUND_EPS_M = 1e-6
+"""Margin (m) above d_safe at which the look-ahead's lower bound leaves an obstacle out
+(:meth:`SafetyFilter.step`): far above the bound's rounding, far below any decision."""
 
 
 @dataclass(frozen=True)
@@ -159,8 +173,11 @@ class _Geometry:
 class SafetyFilter:
     """Look-ahead filter for any number of UAVs; state = the sides held per (uav, obstacle)."""
 
-    def __init__(self, config: SafetyConfig) -> None:
+    def __init__(self, config: SafetyConfig, *, bound_skip: bool = True) -> None:
         self.config = config
+        self.bound_skip = bound_skip
+        """Leave out of the nominal look-ahead the near obstacles it provably keeps beyond
+        ``d_safe`` (:meth:`step`; False: look at every near one, for the exactness tests)."""
         self.sides: dict[tuple[Hashable, Hashable], float] = {}
         """Side ``sign(r x w)`` each engaged obstacle must pass on, per (uav, obstacle).
 
@@ -402,6 +419,21 @@ class SafetyFilter:
         d_cur: list[float] = []
         v_hi_reach = v_hi
         near_any = near_hint
+        preview = max(-math.pi / 2, min(math.pi / 2, nominal_turn_rate_rps * cfg.preview_s))
+        v_nom = min(max(nominal_speed_mps, v_lo), v_hi)
+        # The nominal manoeuvre (a reaction at the current velocity, a turn by `preview` at
+        # the current speed, then straight at v_nom) departs from flying on at the current
+        # velocity by at most `drift` m/s times the time: a turn's chord is at most its arc
+        # (speed x angle), then |v_nom u' - v u| <= |v_nom - v| + |v| |preview|. So where the
+        # turn ends inside the horizon, the separation it is predicted to keep from an
+        # obstacle is at least the closest approach at the current velocity over that
+        # horizon, minus drift x horizon; at d_safe + EPS_M or more that obstacle cannot be
+        # engaged, and one without a held side is left out of the look-ahead (same bits).
+        drift = abs(v_nom - speed_mps) + abs(speed_mps) * abs(preview)
+        t_turned = cfg.reaction_s + abs(preview) / w_max
+        skip = self.bound_skip
+        d_clear = cfg.d_safe_m + BOUND_EPS_M
+        sides = self.sides
         for j, o in enumerate(obstacles):
             rn, re = o.north_m - north_m, o.east_m - east_m
             on, oe = o.north_mps, o.east_mps
@@ -417,6 +449,13 @@ class SafetyFilter:
             # Only obstacles that could come within d_safe inside their horizon matter.
             if hypot(rn, re) - (hypot(on, oe) + v_hi_reach) * hz < cfg.d_safe_m:
                 near_any = True
+                if (
+                    skip
+                    and t_turned <= hz
+                    and d - drift * hz >= d_clear
+                    and (uav, o.key) not in sides
+                ):
+                    continue  # near, but the nominal keeps it beyond d_safe (bound above)
                 near.append(j)
                 rn_l.append(rn)
                 re_l.append(re)
@@ -429,8 +468,6 @@ class SafetyFilter:
         inert = FilterDecision(
             nominal_speed_mps, nominal_turn_rate_rps, False, (), against, cpa_m, t_cpa, True
         )
-        preview = max(-math.pi / 2, min(math.pi / 2, nominal_turn_rate_rps * cfg.preview_s))
-        v_nom = min(max(nominal_speed_mps, v_lo), v_hi)
         if not near_any:
             self.reset(uav)
             return inert

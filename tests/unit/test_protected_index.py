@@ -11,6 +11,7 @@ identical at every tick.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 import pytest
@@ -25,6 +26,7 @@ from mavform.scenario.loader import (
     ScenarioInfo,
     Slot,
     Start,
+    load_scenario,
 )
 from tools.bench_controller import closed_loop
 
@@ -58,12 +60,30 @@ def dense_grid(n_followers: int, spacing_m: float, jitter_m: float, seed: int) -
     ).with_law("protected")
 
 
-def fly(scenario: Scenario, index_min: int, ticks: int) -> tuple[list[tuple], int]:
-    """Closed loop on the unicycle model: every tick's commands and diagnostics; pairs seen."""
+def fly(
+    scenario: Scenario,
+    index_min: int,
+    ticks: int,
+    bound_skip: bool = True,
+    looked: list[int] | None = None,
+) -> tuple[list[tuple], int]:
+    """Closed loop on the unicycle model: every tick's commands and diagnostics; pairs seen.
+
+    ``bound_skip``: the filter's lower bound on (SafetyFilter.bound_skip); ``looked``
+    gets one count per nominal look-ahead: the obstacles it looked at."""
     ctl = FormationController(scenario)
     law = ctl._protected
     assert law is not None
     law.index_min_members = index_min
+    law.safety.bound_skip = bound_skip
+    if looked is not None:
+        inner = law.safety._separation_one
+
+        def counted(g: Any, *args: Any) -> Any:
+            looked.append(len(g.lists[0]))
+            return inner(g, *args)
+
+        law.safety._separation_one = counted  # type: ignore[method-assign]
     sysids = scenario.sysids
     record: list[tuple] = []
     engaged = 0
@@ -93,6 +113,41 @@ def test_the_index_gives_the_commands_of_every_pair(
     assert engaged > 100
     for k, (a, b) in enumerate(zip(every_pair, indexed, strict=True)):
         assert a == b, f"tick {k} differs"
+
+
+@pytest.mark.parametrize(
+    ("spacing_m", "seed", "share"), [(45.0, 1, 0.55), (80.0, 2, 0.25), (140.0, 3, 0.1)]
+)
+def test_the_look_ahead_bound_leaves_out_only_what_cannot_matter(
+    spacing_m: float, seed: int, share: float
+) -> None:
+    """SafetyFilter.bound_skip: near obstacles the nominal provably keeps beyond d_safe are
+    not looked ahead at, and every command and diagnostic stays the same bits."""
+    sc = dense_grid(12, spacing_m, jitter_m=0.4 * spacing_m, seed=seed)  # below the index
+    every: list[int] = []
+    bounded: list[int] = []
+    a, engaged = fly(sc, neighbours.MEMBER_INDEX_MIN, 240, bound_skip=False, looked=every)
+    b, _ = fly(sc, neighbours.MEMBER_INDEX_MIN, 240, bound_skip=True, looked=bounded)
+    # Encounters among members are compared (measured: 3106, 1329 and 245 engaged
+    # UAV-ticks at 45, 80 and 140 m).
+    assert engaged > 100
+    for k, (x, y) in enumerate(zip(a, b, strict=True)):
+        assert x == y, f"tick {k} differs"
+    # Obstacles looked ahead at: measured 50448 -> 24350, 43984 -> 7475, 30890 -> 2031.
+    assert sum(bounded) < share * sum(every), (sum(bounded), sum(every))
+
+
+def test_the_look_ahead_bound_on_the_papers_scenario() -> None:
+    """paper-s1 to past its obstacle (t = 100 s): the same bits, most look-aheads gone."""
+    sc = load_scenario("paper-s1").with_law("protected")
+    every: list[int] = []
+    bounded: list[int] = []
+    a, engaged = fly(sc, 10**9, 2000, bound_skip=False, looked=every)
+    b, _ = fly(sc, 10**9, 2000, bound_skip=True, looked=bounded)
+    assert engaged > 0
+    for k, (x, y) in enumerate(zip(a, b, strict=True)):
+        assert x == y, f"tick {k} differs"
+    assert sum(bounded) < 0.2 * sum(every), (sum(bounded), sum(every))  # 2645 of 18215
 
 
 def test_the_index_leaves_far_members_out() -> None:
