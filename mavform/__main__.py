@@ -1,7 +1,5 @@
 """``python -m mavform``: the ``mavform`` command."""
 
-import sys
+from mavform.cli.main import console
 
-from mavform.cli.main import main
-
-sys.exit(main())
+console()

@@ -49,6 +49,7 @@ from mavlayer.channel import CHANNEL_LINE
 from mavlayer.clock import SystemClock, WallClock
 from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
 from mavlayer.errors import MavformError
+from mavlayer.exiting import exit_now
 from mavlayer.geodesy import Home
 from mavlayer.keyfile import KeyFileError, load_key_file
 from mavlayer.profile import (
@@ -859,5 +860,10 @@ def _serve(
     return 0
 
 
+def console() -> None:
+    """The sim-vehicle program: :func:`main`, then :func:`mavlayer.exiting.exit_now`."""
+    exit_now(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

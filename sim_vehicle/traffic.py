@@ -38,6 +38,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mavlayer.clock import Clock, MonotonicClock, SystemClock, WallClock, lockstep_target_ok
 from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds, split_frames
 from mavlayer.errors import MavformError
+from mavlayer.exiting import exit_now
 from mavlayer.geodesy import Home, LocalFrame
 from mavlayer.keyfile import KeyFileError, SecretKey, load_key_file
 from mavlayer.profile import LOCKSTEP_UNIX_USEC, TRAFFIC_COMPID, TRAFFIC_SYSID
@@ -429,5 +430,10 @@ def _serve(launch: TrafficLaunch) -> int:
     return 0
 
 
+def console() -> None:
+    """The traffic source program: :func:`main`, then :func:`mavlayer.exiting.exit_now`."""
+    exit_now(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

@@ -31,6 +31,7 @@ from mavform.cli import web as web_cli
 from mavform.laws.avoidance import AVOIDANCE_LAWS
 from mavform.running.options import RunOptions
 from mavlayer.errors import MavformError
+from mavlayer.exiting import exit_now
 from mavlayer.profile import AUTOPILOT_DIALECTS
 
 
@@ -489,5 +490,19 @@ def main(argv: list[str] | None = None) -> int:
     return _fail(f"unknown command {args.command}")
 
 
+FAST_EXIT_COMMANDS = ("run", "demo", "traffic")
+"""Commands whose program ends with :func:`mavlayer.exiting.exit_now`: everything they
+open they close themselves (outputs, bus, vehicle processes). The others (campaign, web,
+watch, ...) hold libraries' worker processes and threads, and exit normally."""
+
+
+def console() -> None:
+    """The ``mavform`` program: :func:`main`, then the exit (:data:`FAST_EXIT_COMMANDS`)."""
+    code = main()
+    if sys.argv[1:2] and sys.argv[1] in FAST_EXIT_COMMANDS:
+        exit_now(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()
