@@ -344,6 +344,8 @@ class Manager:
         self._polled = [conn.session for _sid, conn in self._plist if conn.session.delays]
         self._uplink_delay_s = self.tick_ms / 1000.0 if cfg.lockstep and cfg.pipeline else 0.0
         """What the manager sends is flown this much later than the state it acted on."""
+        self._requests_in_flight = 1
+        """Lockstep step requests out at once (set by the pipelined loop)."""
         self.supervisor = Supervisor(
             self,
             bus,
@@ -454,7 +456,7 @@ class Manager:
                 "sysid": sysid,
                 "actuator": actuator,
                 "stuck_deg": stuck_deg,
-                **({} if time_s is None else {"time_s": time_s}),
+                "time_s": self._now_s if time_s is None else time_s,
             }
         )
 
@@ -463,8 +465,14 @@ class Manager:
         self.sessions[sysid].inject_failure(actuator_instance(actuator), stuck=False)
         self.active_faults.get(sysid, set()).discard(actuator)
         self.controller.report_fault(sysid, bool(self.active_faults.get(sysid)))
-        at = {} if time_s is None else {"time_s": time_s}
-        self._event({"event": "fault_cleared", "sysid": sysid, "actuator": actuator, **at})
+        self._event(
+            {
+                "event": "fault_cleared",
+                "sysid": sysid,
+                "actuator": actuator,
+                "time_s": self._now_s if time_s is None else time_s,
+            }
+        )
 
     # --- events ------------------------------------------------------------
 
@@ -516,13 +524,12 @@ class Manager:
     def _inject_faults(self) -> None:
         # Due when what this tick sends is flown (one tick on when pipelined), logged then.
         now = self._now_s + self._uplink_delay_s
-        at = {"time_s": now} if self._uplink_delay_s else {}
         for k, fault in enumerate(self.scenario.faults):
             if fault.sysid not in self.sessions:
                 continue
             if k not in self._faults_done and now >= fault.at_s - 1e-9:
                 self._faults_done.add(k)
-                self.send_fault(fault.sysid, fault.actuator, fault.stuck_deg, **at)
+                self.send_fault(fault.sysid, fault.actuator, fault.stuck_deg, time_s=now)
             if (
                 fault.clear_s is not None
                 and k in self._faults_done
@@ -530,7 +537,7 @@ class Manager:
                 and now >= fault.clear_s - 1e-9
             ):
                 self._clears_done.add(k)
-                self.send_fault_clear(fault.sysid, fault.actuator, **at)
+                self.send_fault_clear(fault.sysid, fault.actuator, time_s=now)
 
     def _tick(self) -> None:
         now = self._now_s
@@ -608,7 +615,7 @@ class Manager:
             counters={sid: s.counters.as_dict() for sid, s in self.sessions.items()},
             tick_wall_s=list(self.tick_wall_s),
             barrier_wakeups=self._barrier.wakeups,
-            requests_in_flight=2 if self.config.pipeline and self.two_in_flight() else 1,
+            requests_in_flight=self._requests_in_flight,
         )
 
     def _write_records(self) -> None:
@@ -688,6 +695,7 @@ class Manager:
         wall = self._clock.monotonic_s
         tick_wall = self.tick_wall_s
         early = self.two_in_flight()
+        self._requests_in_flight = 2 if early else 1
         stepped_at = {0: self._send_step(0)[0]}
         for j in range(n_ticks + 1):
             if should_stop():
