@@ -17,6 +17,7 @@ import csv
 import io
 import json
 import math
+import re
 import struct
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, fields
@@ -122,6 +123,10 @@ def format_value(name: str, value: object) -> str:
     return _CELL_FORMATTERS.get(name, _format_float_6)(value)
 
 
+_FORMAT_SPEC: dict[Callable[[object], str], str] = {}
+"""Each float formatter's ``%`` spec (``%.3f``), for the line formats of :func:`format_row`."""
+
+
 def _float_formatter(decimals: int) -> Callable[[object], str]:
     """A cell formatter: ``%.<decimals>f`` for floats (same digits as ``f"{x:.nf}"``)."""
     spec = f"%.{decimals}f"
@@ -138,7 +143,9 @@ def _float_formatter(decimals: int) -> Callable[[object], str]:
             return text
         return str(value)
 
+    _FORMAT_SPEC[cell] = spec
     return cell
+
 
 
 _format_float_6 = _float_formatter(6)
@@ -157,13 +164,49 @@ _PROTECTED_FORMATTERS = _formatters(PROTECTED_COLUMNS)
 
 
 def format_row(values: Sequence[object], columns: Sequence[str] = TIMESERIES_COLUMNS) -> str:
-    """One CSV line (with newline) from the values in ``columns`` order."""
+    """One CSV line (with newline) from the values in ``columns`` order.
+
+    The common row is written by one ``%`` of a line format made once per row
+    shape (the column set and each value's type): floats as ``%.<n>f``, other
+    values as ``str``, None as an empty cell. A row whose text holds ``nan``,
+    ``inf`` or a negative zero is made again cell by cell (:func:`format_value`'s
+    rules), so the bytes are the same either way (docs/scale.md).
+    """
     formatters = (
         _PROTECTED_FORMATTERS if tuple(columns) == PROTECTED_COLUMNS else _COLUMN_FORMATTERS
     )
     if len(values) != len(formatters):
         raise OutputError(f"{len(values)} values for {len(formatters)} columns")
-    return ",".join([f(v) for f, v in zip(formatters, values, strict=True)]) + "\n"
+    shape = (formatters, tuple(map(type, values)))
+    line_format = _LINE_FORMATS.get(shape)
+    if line_format is None:
+        line_format = _line_format(formatters, shape[1])
+    fmt, has_none = line_format
+    line = fmt % (tuple(v for v in values if v is not None) if has_none else tuple(values))
+    if "nan" in line or "inf" in line or ("-0.0" in line and _NEGATIVE_ZERO.search(line)):
+        return ",".join([f(v) for f, v in zip(formatters, values, strict=True)]) + "\n"
+    return line
+
+
+_LINE_FORMATS: dict[tuple[object, tuple[type, ...]], tuple[str, bool]] = {}
+"""Line formats by row shape (formatters, value types): at most a few per run."""
+_LINE_FORMATS_MAX = 4096
+_NEGATIVE_ZERO = re.compile(r"(?:^|,)-0(?:\.0*)?(?=,|\n)")
+"""A cell that reads as minus zero (written without the sign cell by cell)."""
+
+
+def _line_format(
+    formatters: tuple[Callable[[object], str], ...], types: tuple[type, ...]
+) -> tuple[str, bool]:
+    """The ``%`` format of one row shape, and whether it leaves None cells out."""
+    cells = [
+        "" if t is type(None) else _FORMAT_SPEC[f] if issubclass(t, float) else "%s"
+        for f, t in zip(formatters, types, strict=True)
+    ]
+    line_format = (",".join(cells) + "\n", type(None) in types)
+    if len(_LINE_FORMATS) < _LINE_FORMATS_MAX:
+        _LINE_FORMATS[(formatters, types)] = line_format
+    return line_format
 
 
 def _parse_cell(name: str, text: str) -> object:

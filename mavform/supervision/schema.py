@@ -15,11 +15,12 @@ docs/supervision.md.
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from dataclasses import dataclass, field
 from typing import Any
+
+import orjson
 
 from mavlayer.errors import MavformError
 
@@ -58,6 +59,8 @@ EVENT_KINDS = frozenset(
 )
 """Event kinds the project emits; others matching ``[a-z][a-z0-9_]*`` are allowed."""
 
+_ORJSON_OPTIONS = orjson.OPT_NON_STR_KEYS | orjson.OPT_SERIALIZE_NUMPY
+
 _EVENT_KIND_RE = re.compile(r"^[a-z][a-z0-9_]{0,63}$")
 _FLEET_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
@@ -85,28 +88,17 @@ def fleet_from_scenario_name(name: str) -> str:
     return check_fleet_name(cleaned[:64])
 
 
-def _finite(value: Any) -> Any:
-    """Deep copy of ``value`` with non-finite floats replaced by None."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {str(k): _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value
-
-
 def encode_payload(payload: dict[str, Any]) -> bytes:
     """Compact UTF-8 JSON of ``payload``; NaN and infinities become null.
 
-    The common case (all values finite) costs one ``json.dumps``; only a
-    payload holding a non-finite float is walked and cleaned.
+    Encoded by orjson (about 0.6 us for a vehicle's state, against 12 us for
+    ``json.dumps``; docs/scale.md), which writes non-finite floats as null
+    itself; keys keep their order, non-string keys become strings and numpy
+    scalars and arrays are written as numbers and lists.
     """
     try:
-        return json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
-    except ValueError:
-        return json.dumps(_finite(payload), separators=(",", ":"), allow_nan=False).encode()
-    except TypeError as exc:
+        return orjson.dumps(payload, option=_ORJSON_OPTIONS)
+    except TypeError as exc:  # orjson.JSONEncodeError is a TypeError
         raise BusSchemaError(f"payload is not JSON-serialisable: {exc}") from exc
 
 
@@ -117,8 +109,8 @@ def decode_payload(data: bytes, expect_schema: str | None = None) -> dict[str, A
     ``expect_schema``) and, for published payloads, a finite ``t_s``.
     """
     try:
-        obj = json.loads(bytes(data).decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        obj = orjson.loads(bytes(data))
+    except orjson.JSONDecodeError as exc:  # also invalid UTF-8
         raise BusSchemaError(f"payload is not UTF-8 JSON: {exc}") from exc
     if not isinstance(obj, dict):
         raise BusSchemaError("payload is not a JSON object")
