@@ -23,7 +23,10 @@ directly: importing pyplot cost about half a second of every run.
 from __future__ import annotations
 
 import math
-from collections import defaultdict
+import os
+import select
+import signal
+import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -50,16 +53,22 @@ class PlotError(MavformError):
 Row = Mapping[str, object]
 
 
+_SERIES_KEYS = ("time_s", "north_m", "east_m", "e_f_m", "e_l_m", "speed_mps", "bank_rad")
+"""The time series columns the figures draw (None read as NaN)."""
+
+
 def _series(rows: Sequence[Row]) -> dict[int, dict[str, list[float]]]:
-    by_sysid: dict[int, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    """Each vehicle's :data:`_SERIES_KEYS` as float lists, and ``_role_follower`` (1.0/0.0)."""
+    by_sysid: dict[int, dict[str, list[float]]] = {}
+    nan = math.nan
     for row in rows:
         sysid = int(row["sysid"])  # type: ignore[call-overload]
-        s = by_sysid[sysid]
-        for key, value in row.items():
-            if isinstance(value, float | int) and not isinstance(value, bool):
-                s[key].append(float(value))
-            elif value is None:
-                s[key].append(math.nan)
+        s = by_sysid.get(sysid)
+        if s is None:
+            s = by_sysid[sysid] = {key: [] for key in (*_SERIES_KEYS, "_role_follower")}
+        for key in _SERIES_KEYS:
+            value = row.get(key)
+            s[key].append(nan if value is None else float(value))  # type: ignore[arg-type]
         s["_role_follower"].append(1.0 if row.get("role") == "follower" else 0.0)
     return by_sysid
 
@@ -102,7 +111,7 @@ def write_plots(
         return write_fleet_plots(
             data, labels, out_dir, obstacle_tracks=obstacle_tracks, title=title, d_min_m=d_min_m
         )
-    written: list[Path] = []
+    pending: list[tuple[Figure, Path]] = []
     fig, ax = _subplots(figsize=(7, 6))
     for sysid, s in sorted(data.items()):
         ax.plot(s["east_m"], s["north_m"], label=labels[sysid], linewidth=1.2)
@@ -121,7 +130,7 @@ def write_plots(
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best")
     ax.set_title(f"{title} trajectories".strip())
-    written.append(_save(fig, out_dir / "trajectory.png"))
+    pending.append((fig, out_dir / "trajectory.png"))
 
     fig, (ax_f, ax_l) = _subplots(2, 1, figsize=(8, 6), sharex=True)
     for sysid, s in sorted(data.items()):
@@ -138,7 +147,7 @@ def write_plots(
         a.grid(True, alpha=0.3)
         a.legend(loc="best")
     ax_f.set_title(f"{title} distances to the leader".strip())
-    written.append(_save(fig, out_dir / "distances.png"))
+    pending.append((fig, out_dir / "distances.png"))
 
     fig, (ax_v, ax_b) = _subplots(2, 1, figsize=(8, 6), sharex=True)
     for sysid, s in sorted(data.items()):
@@ -151,8 +160,8 @@ def write_plots(
         a.grid(True, alpha=0.3)
         a.legend(loc="best")
     ax_v.set_title(f"{title} speed and bank".strip())
-    written.append(_save(fig, out_dir / "speed_bank.png"))
-    return written
+    pending.append((fig, out_dir / "speed_bank.png"))
+    return save_figures(pending)
 
 
 def _subplots(nrows: int = 1, ncols: int = 1, **kwargs: Any) -> tuple[Figure, Any]:
@@ -238,7 +247,7 @@ def write_fleet_plots(
     _t, e_l = _matrix(data, followers, "e_l_m")
     error = np.hypot(e_f, e_l)
     worst = worst_followers(times, error, followers)
-    written: list[Path] = []
+    pending: list[tuple[Figure, Path]] = []
     n = len(followers)
 
     fig, ax = _subplots(figsize=(7, 6))
@@ -269,7 +278,7 @@ def write_fleet_plots(
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small", title=f"worst {len(worst)} in red")
     ax.set_title(f"{title} trajectories ({len(everyone)} UAVs)".strip())
-    written.append(_save(fig, out_dir / "trajectory.png"))
+    pending.append((fig, out_dir / "trajectory.png"))
 
     fig, (ax_e, ax_s) = _subplots(2, 1, figsize=(8, 6.5), sharex=True)
     med, p90, top = _quantiles(error, (0.5, 0.9, 1.0))
@@ -298,7 +307,7 @@ def write_fleet_plots(
     ax_s.set_xlabel("time (s)")
     ax_s.grid(True, alpha=0.3)
     ax_s.legend(loc="best", fontsize="x-small")
-    written.append(_save(fig, out_dir / "distances.png"))
+    pending.append((fig, out_dir / "distances.png"))
 
     fig, (ax_v, ax_b) = _subplots(2, 1, figsize=(8, 6), sharex=True)
     for ax_x, key, scale, unit in (
@@ -319,8 +328,8 @@ def write_fleet_plots(
         ax_x.legend(loc="best", fontsize="x-small")
     ax_b.set_xlabel("time (s)")
     ax_v.set_title(f"{title} speed and bank, {n} followers".strip())
-    written.append(_save(fig, out_dir / "speed_bank.png"))
-    return written
+    pending.append((fig, out_dir / "speed_bank.png"))
+    return save_figures(pending)
 
 
 def matplotlib_colormap(name: str) -> Any:
@@ -338,3 +347,83 @@ def _save(fig: Figure, path: Path) -> Path:
     except (OSError, ValueError) as exc:
         raise PlotError(f"cannot save {path}: {exc}") from exc
     return path
+
+
+CHILD_DEADLINE_S = 120.0
+"""How long :func:`save_figures` waits for its child before it saves the child's figures."""
+
+
+def save_figures(pending: Sequence[tuple[Figure, Path]], *, fork: bool = True) -> list[Path]:
+    """Save the built figures; returns their paths in order.
+
+    Drawing and PNG encoding are most of a figure's cost. With ``fork`` (and
+    ``os.fork``), each figure after the first is saved by a forked child while
+    this process saves the first: the cores draw at once (docs/scale.md,
+    "Outputs"). The files are the same bytes either way. A child that fails
+    raises its :class:`PlotError` here; one that has not finished after
+    :data:`CHILD_DEADLINE_S` is killed and its figure is saved here.
+    """
+    children = [_fork_saver(item) if fork else None for item in pending[1:]]
+    written = [_save(fig, path) for fig, path in pending[:1]]
+    failures = []
+    for (fig, path), child in zip(pending[1:], children, strict=True):
+        failure = "" if child is None else _wait_child(*child, CHILD_DEADLINE_S)
+        if failure is None:
+            written.append(path)
+        elif failure:
+            failures.append(failure)
+        else:  # no child, or killed at the deadline: saved here
+            written.append(_save(fig, path))
+    if failures:
+        raise PlotError(failures[0])
+    return written
+
+
+def _fork_saver(figure: tuple[Figure, Path]) -> tuple[int, int] | None:
+    """Fork a child that saves ``figure`` and leaves; (pid, read end of its error pipe)."""
+    if not hasattr(os, "fork"):
+        return None
+    read_fd, write_fd = os.pipe()
+    try:
+        pid = os.fork()
+    except OSError:
+        os.close(read_fd)
+        os.close(write_fd)
+        return None
+    if pid == 0:  # the child: save, report a failure on the pipe, leave without teardown
+        code = 0
+        try:
+            os.close(read_fd)
+            _save(*figure)
+        except BaseException as exc:  # reported to the parent, which raises it
+            code = 1
+            os.write(write_fd, (str(exc) or type(exc).__name__).encode()[:4000])
+        finally:
+            os._exit(code)
+    os.close(write_fd)
+    return pid, read_fd
+
+
+def _wait_child(pid: int, read_fd: int, deadline_s: float) -> str | None:
+    """Wait for the saving child: None (it saved), its failure, or "" (killed at the deadline)."""
+    message = b""
+    end = time.monotonic() + deadline_s
+    try:
+        while True:
+            left = end - time.monotonic()
+            if left <= 0.0:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+                return ""
+            ready, _w, _x = select.select([read_fd], [], [], left)
+            if ready:
+                chunk = os.read(read_fd, 4096)
+                if not chunk:  # the child closed its end: it has left
+                    break
+                message += chunk
+    finally:
+        os.close(read_fd)
+    _pid, status = os.waitpid(pid, 0)
+    if os.waitstatus_to_exitcode(status) == 0 and not message:
+        return None
+    return message.decode(errors="replace") or f"the plotting child failed (status {status})"
