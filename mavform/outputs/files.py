@@ -147,7 +147,6 @@ def _float_formatter(decimals: int) -> Callable[[object], str]:
     return cell
 
 
-
 _format_float_6 = _float_formatter(6)
 _CELL_FORMATTERS: dict[str, Callable[[object], str]] = {
     name: _float_formatter(decimals) for name, decimals in _DECIMALS.items()
