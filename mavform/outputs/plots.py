@@ -22,6 +22,7 @@ directly: importing pyplot cost about half a second of every run.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import select
@@ -412,8 +413,9 @@ def _wait_child(pid: int, read_fd: int, deadline_s: float) -> str | None:
         while True:
             left = end - time.monotonic()
             if left <= 0.0:
-                os.kill(pid, signal.SIGKILL)
-                os.waitpid(pid, 0)
+                with contextlib.suppress(ProcessLookupError, ChildProcessError):
+                    os.kill(pid, signal.SIGKILL)
+                    os.waitpid(pid, 0)
                 return ""
             ready, _w, _x = select.select([read_fd], [], [], left)
             if ready:
@@ -423,7 +425,11 @@ def _wait_child(pid: int, read_fd: int, deadline_s: float) -> str | None:
                 message += chunk
     finally:
         os.close(read_fd)
-    _pid, status = os.waitpid(pid, 0)
-    if os.waitstatus_to_exitcode(status) == 0 and not message:
+    try:
+        _pid, status = os.waitpid(pid, 0)
+        code = os.waitstatus_to_exitcode(status)
+    except ChildProcessError:  # reaped by someone else: the pipe alone tells
+        code = 0
+    if code == 0 and not message:
         return None
-    return message.decode(errors="replace") or f"the plotting child failed (status {status})"
+    return message.decode(errors="replace") or f"the plotting child failed (exit {code})"

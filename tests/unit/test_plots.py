@@ -168,3 +168,20 @@ def test_a_child_past_its_deadline_is_killed_and_its_figure_saved_here(
     for pid in children:  # reaped by the parent: no such child any more
         with pytest.raises(ChildProcessError):
             os.waitpid(pid, os.WNOHANG)
+
+
+def test_a_child_reaped_elsewhere_is_judged_by_its_pipe(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Another reaper (a SIGCHLD handler, waitpid(-1)) took the child's status first: the
+    # closed pipe without a message still says it saved, and the run goes on.
+    real_waitpid = os.waitpid
+
+    def waitpid(pid: int, options: int) -> tuple[int, int]:
+        real_waitpid(pid, options)
+        raise ChildProcessError(10, "No child processes")
+
+    monkeypatch.setattr(os, "waitpid", waitpid)
+    written = _write(tmp_path, "out", _rows())
+    assert [p.name for p in written] == list(PLOT_NAMES)
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in written)
