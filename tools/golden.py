@@ -3,7 +3,7 @@
 A lockstep run is deterministic: the same scenario and seed give the same
 ``timeseries.csv``, tlogs and ``events.jsonl`` byte for byte. This tool runs
 every bundled scenario end to end (real ``sim-vehicle`` and traffic-source
-processes, MAVLink over loopback UDP, ``mavform run --lockstep --no-bus``)
+processes, MAVLink over loopback UDP, ``mavform run --lockstep --no-bus --no-plots``)
 and hashes those files. ``tests/data/golden-lockstep.json`` holds the hashes
 recorded before the restructuring of issue 8 and after every deliberate change
 of behaviour since, with the platform they were recorded on:
@@ -81,8 +81,9 @@ def hash_run(run_dir: Path) -> dict[str, str]:
 
 def run_bundled(name: str, out_dir: Path, extra: Sequence[str] = ()) -> dict[str, str]:
     """Run bundled scenario ``name`` in lockstep end to end into ``out_dir``; its hashes."""
+    # The figures are not hashed: not drawn (about 0.3 s of every run).
     argv = [sys.executable, "-m", "mavform.cli", "run", name, "--lockstep", "--no-bus"]
-    argv += ["--out", str(out_dir), *extra]
+    argv += ["--no-plots", "--out", str(out_dir), *extra]
     proc = subprocess.run(argv, capture_output=True, text=True, timeout=300, check=False)
     if proc.returncode != 0:
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:]
