@@ -166,8 +166,10 @@ def test_formation_with_a_tcp_and_a_serial_follower(sim_vehicle, bridges, tmp_pa
             pty_bridge.send_signal(signal.SIGUSR1)
         return False
 
+    # The serial hop makes each lockstep tick about 22 ms of wall time. After the drop at
+    # 30 s the followers are back within 1.1 m of their slots by 90 s (measured 2026-12-17).
     options = RunOptions(
-        duration_s=120.0,
+        duration_s=100.0,
         make_plots=False,
         connect=((2, f"tcpout://{tcp_where}"), (3, f"serial://{tty}:115200")),
     )

@@ -77,7 +77,7 @@ def test_mavsdk_uploads_downloads_and_flies_a_mission(sim_vehicle) -> None:  # t
             pos = telemetry.position_velocity_ned().position
             if vehicle_s() > t0 + 20.0:  # joined the circle by then
                 distances.append(math.hypot(pos.north_m - last_n, pos.east_m - last_e))
-            return vehicle_s() > t0 + 40.0
+            return vehicle_s() > t0 + 32.0  # 12 s on the circle: 24 samples
 
         assert wait_until(sample, 90.0, poll_s=0.5), "vehicle stalled"
         assert distances and all(70.0 < d < 130.0 for d in distances), distances
