@@ -6,10 +6,12 @@ repository, with its ``plane.parm``; missing is a failure, not a skip) flies
 obstacle: one instance per UAV, each taken off and brought to GUIDED by the
 runner (at SITL speedup 10), then led by the manager through the ArduPlane
 dialect (roll-only SET_ATTITUDE_TARGET and GUIDED_CHANGE_SPEED) on the
-vehicles' own clocks, once at speedup 1 and once at speedup 5. Both must
+vehicles' own clocks, once at speedup 2 and once at speedup 5. Both must
 hold their slots after settling, equally well (the manager paces itself by
 SYSTEM_TIME, not by the wall clock); every instance is stopped and its
-directory removed.
+directory removed. (Speedup 1 flew here until 2026-12-17, 100 s of the suite's
+15 minutes; `python -m pytest ... -k 'holds_its_slots'` with (1.0, 90.0) in the
+parameters flies it again.)
 
 Measured (2026-12-16, shared 2-core machine, load ~8): at speedup 5 the
 settled error norm's RMS over the last 50 s was 0.5-1.7 m per follower
@@ -67,7 +69,7 @@ def _fly(speedup: float, duration_s: float, out: Path) -> dict[str, Any]:
     return run_scenario(scenario, out, options)
 
 
-@pytest.mark.parametrize(("speedup", "duration_s"), [(1.0, 90.0), (5.0, 150.0)])
+@pytest.mark.parametrize(("speedup", "duration_s"), [(2.0, 90.0), (5.0, 150.0)])
 def test_arduplane_sitl_formation_holds_its_slots(
     speedup: float, duration_s: float, tmp_path: Path
 ) -> None:
