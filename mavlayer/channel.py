@@ -29,6 +29,9 @@ CHANNEL_DATAGRAM_BYTES = 60_000
 """A channel datagram is closed before it would exceed this (loopback UDP allows 65,507)."""
 CHANNEL_LINE = "channel"
 """``sim-vehicle channel listening on HOST:PORT``: the host channel's port line."""
+TRAFFIC_LINE = "traffic listening on"
+"""``traffic listening on HOST:PORT``: the traffic source's port line (its own process's, or
+a vehicle host's that flies it, ``sim-vehicle --traffic``)."""
 
 
 def pack_blocks(

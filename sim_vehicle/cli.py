@@ -45,7 +45,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavlayer.channel import CHANNEL_LINE
+from mavlayer.channel import CHANNEL_LINE, TRAFFIC_LINE
 from mavlayer.clock import SystemClock, WallClock
 from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
 from mavlayer.errors import MavformError
@@ -56,6 +56,7 @@ from mavlayer.profile import (
     ACTUATOR_NAMES,
     AUTOPILOT_DIALECTS,
     MAX_VEHICLE_SYSID,
+    TRAFFIC_SYSID,
     VEHICLE_COMPID,
 )
 from mavlayer.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
@@ -73,12 +74,14 @@ from sim_vehicle.dynamics.weather import Weather
 from sim_vehicle.endpoint.battery import BatteryConfig, BatteryError
 from sim_vehicle.endpoint.channel import ChannelEndpoint
 from sim_vehicle.endpoint.host import VehicleHost
+from sim_vehicle.endpoint.hosted_traffic import ChannelTee, HostedTraffic
 from sim_vehicle.endpoint.lockstep import LOCKSTEP_WAIT_S
 from sim_vehicle.endpoint.loops import run_lockstep, run_realtime
 from sim_vehicle.endpoint.param_protocol import params_for_config
 from sim_vehicle.endpoint.params import ParamError
 from sim_vehicle.endpoint.vehicle_endpoint import VehicleIdentity
 from sim_vehicle.launch import DEFAULT_HOME, DEFAULT_LISTEN, FaultSpec, VehicleLaunch, VehicleStart
+from sim_vehicle.traffic import TrafficError, TrafficSource, parse_track
 
 logger = logging.getLogger("sim_vehicle")
 
@@ -179,6 +182,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --lockstep: also open the host channel (127.0.0.1, a free port, reported "
         "as 'sim-vehicle channel listening on HOST:PORT'), one datagram a tick for every "
         "hosted vehicle, for the manager that started this host",
+    )
+    p.add_argument(
+        "--traffic",
+        action="append",
+        default=[],
+        metavar="N,E,VN,VE[,DOWN[,ICAO[,FROM_S]]]",
+        help="with --channel: also fly this obstacle (repeatable) as the traffic source, sysid "
+        "254, in this process: ADSB_VEHICLE on its own socket (reported as 'traffic listening "
+        "on HOST:PORT' after the vehicles' lines) and over the channel",
     )
     p.add_argument("-v", "--verbose", action="count", default=0, help="log more (repeatable)")
     return p
@@ -546,6 +558,12 @@ def parse_launch(argv: Sequence[str] | None = None) -> VehicleLaunch:
         raise UsageError("--lockstep-wait must be a positive number of seconds")
     if args.channel and not args.lockstep:
         raise UsageError("--channel needs --lockstep")
+    if args.traffic and not args.channel:
+        raise UsageError("--traffic needs --lockstep --channel")
+    try:
+        traffic = tuple(parse_track(t) for t in args.traffic)
+    except TrafficError as exc:
+        raise UsageError(f"--traffic: {exc}") from None
     home = parse_home(args.home) if args.home else DEFAULT_HOME
     listens = _listen_addresses(args, len(specs))
     try:
@@ -576,6 +594,7 @@ def parse_launch(argv: Sequence[str] | None = None) -> VehicleLaunch:
         airframe=args.airframe,
         autopilot=args.autopilot,
         channel=args.channel,
+        traffic=traffic,
     )
 
 
@@ -780,19 +799,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)
         return 2
     channel: ChannelEndpoint | None = None
-    if launch.channel:
-        try:
-            channel = ChannelEndpoint([v.sysid for v in launch.vehicles])
-        except UdpError as exc:
-            for sock in sockets:
-                sock.close()
-            print(f"sim-vehicle: error: {exc}", file=sys.stderr)
-            return 2
+    traffic: HostedTraffic | None = None
+    try:
+        if launch.channel:
+            carried = [v.sysid for v in launch.vehicles]
+            channel = ChannelEndpoint([*carried, TRAFFIC_SYSID] if launch.traffic else carried)
+        if launch.traffic:
+            traffic = _hosted_traffic(launch)
+    except (UdpError, KeyFileError) as exc:
+        for sock in sockets:
+            sock.close()
+        if channel is not None:
+            channel.close()
+        print(f"sim-vehicle: error: {exc}", file=sys.stderr)
+        return 2
     stop = _Stop()
     signal.signal(signal.SIGINT, stop.handle)
     signal.signal(signal.SIGTERM, stop.handle)
     try:
-        return _serve(launch, host, sockets, stop, channel)
+        return _serve(launch, host, sockets, stop, channel, traffic)
     except _StopRequestedError:
         return 0
     finally:
@@ -800,6 +825,25 @@ def main(argv: Sequence[str] | None = None) -> int:
             sock.close()
         if channel is not None:
             channel.close()
+        if traffic is not None:
+            traffic.sock.close()
+
+
+def _hosted_traffic(launch: VehicleLaunch) -> HostedTraffic:
+    """The obstacles of ``--traffic`` as a lockstep traffic source on a socket of its own."""
+    key = load_key_file(launch.signing_key_file) if launch.signing_key_file else None
+    sock = UdpEndpoint(*DEFAULT_LISTEN)
+    tee = ChannelTee(sock)
+    source = TrafficSource(
+        launch.traffic,
+        launch.home,
+        sock,
+        signing_key=key,
+        lockstep=True,
+        wall=SystemClock(),
+        out=tee,
+    )
+    return HostedTraffic(source, tee)
 
 
 def _serve(
@@ -808,15 +852,20 @@ def _serve(
     sockets: list[UdpEndpoint],
     stop: _Stop,
     channel: ChannelEndpoint | None = None,
+    traffic: HostedTraffic | None = None,
 ) -> int:
     """Print the port lines, then run the lockstep or real-time loop until told to stop.
 
-    One line per vehicle, in order, then the host channel's (``--channel``).
+    One line per vehicle, in order, then the hosted traffic's (``--traffic``), then the
+    host channel's (``--channel``).
     """
     lines = []
     for spec, sock in zip(launch.vehicles, sockets, strict=True):
         host_addr, port = sock.address
         lines.append(f"sim-vehicle {spec.sysid} listening on {host_addr}:{port}\n")
+    if traffic is not None:
+        host_addr, port = traffic.sock.address
+        lines.append(f"{TRAFFIC_LINE} {host_addr}:{port}\n")
     if channel is not None:
         host_addr, port = channel.address
         lines.append(f"sim-vehicle {CHANNEL_LINE} listening on {host_addr}:{port}\n")
@@ -840,6 +889,7 @@ def _serve(
                 idle_timeout_s=launch.orphan_timeout_s,
                 wait_s=launch.lockstep_wait_s,
                 channel=channel,
+                traffic=traffic,
             )
         else:
             run_realtime(

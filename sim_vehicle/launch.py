@@ -130,6 +130,10 @@ class VehicleLaunch:
     channel: bool = False
     """Lockstep: also open the host channel for the run's manager (``--channel``; one
     datagram a tick for every hosted vehicle, docs/lockstep.md)."""
+    traffic: tuple[TrafficTrack, ...] = ()
+    """With the channel: also fly these obstacles as the traffic source (sysid 254) in this
+    process, stepped over the channel (``--traffic``,
+    :mod:`sim_vehicle.endpoint.hosted_traffic`)."""
 
 
 def _float(value: float) -> str:
@@ -203,6 +207,7 @@ def vehicle_argv(launch: VehicleLaunch, command: Sequence[str] | None = None) ->
         argv.append(f"--autopilot={launch.autopilot}")
     if launch.channel:
         argv.append("--channel")
+    argv += [f"--traffic={track_arg(t)}" for t in launch.traffic]
     return argv
 
 

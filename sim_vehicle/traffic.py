@@ -35,6 +35,7 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavlayer.channel import TRAFFIC_LINE
 from mavlayer.clock import Clock, MonotonicClock, SystemClock, WallClock, lockstep_target_ok
 from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds, split_frames
 from mavlayer.errors import MavformError
@@ -75,6 +76,14 @@ def _frame_msgid(frame: bytes | bytearray) -> int:
 
 class TrafficError(MavformError):
     """Bad traffic configuration or command line; the message is the one line printed."""
+
+
+class Sender(Protocol):
+    """Where the source's frames go (a :class:`~mavlayer.udp.UdpEndpoint`: to its peers)."""
+
+    def send_all(self, data: bytes) -> int:
+        """Send one frame to everyone it is for; returns to how many."""
+        ...
 
 
 class HomeLike(Protocol):
@@ -184,13 +193,16 @@ class TrafficSource:
         signing_key: SecretKey | None = None,
         lockstep: bool = False,
         wall: MonotonicClock,
+        out: Sender | None = None,
     ) -> None:
-        """``wall`` rate-limits the signing warnings and times the lockstep idle timeout."""
+        """``wall`` rate-limits the signing warnings and times the lockstep idle timeout;
+        ``out`` is where every frame goes (default: each of ``endpoint``'s peers)."""
         if rate_hz <= 0.0 or step_ms <= 0:
             raise TrafficError("rate and step must be positive")
         self._wall = wall
         self.tracks = tuple(tracks)
         self.endpoint = endpoint
+        self._out: Sender = endpoint if out is None else out
         self._sign_ms = 0
         stamp = signing_timestamp_from_seconds(lambda: self._sign_ms * 1e-3) if lockstep else None
         self.codec = MavlinkCodec(TRAFFIC_SYSID, TRAFFIC_COMPID, timestamp_fn=stamp)
@@ -215,7 +227,7 @@ class TrafficSource:
         self.rejected = 0
 
     def _broadcast(self, msg: mavlink2.MAVLink_message) -> None:
-        self.endpoint.send_all(self.codec.encode(msg))
+        self._out.send_all(self.codec.encode(msg))
 
     def advance_to_ms(self, t_ms: int) -> None:
         """Move time to ``t_ms``, sending every report that fell due on the way."""
@@ -413,7 +425,7 @@ def _serve(launch: TrafficLaunch) -> int:
         raise TrafficError(str(exc)) from None
     with endpoint:
         bound_host, bound_port = endpoint.address
-        print(f"traffic listening on {bound_host}:{bound_port}", flush=True)
+        print(f"{TRAFFIC_LINE} {bound_host}:{bound_port}", flush=True)
         source = TrafficSource(
             launch.tracks,
             launch.home,

@@ -203,7 +203,7 @@ class Manager:
         vehicles: Mapping[int, tuple[str, int] | LinkEndpoint | DatagramTransport],
         out_dir: Path,
         *,
-        traffic: tuple[str, int] | None = None,
+        traffic: tuple[str, int] | DatagramTransport | None = None,
         config: ManagerConfig | None = None,
         bus: Bus | None = None,
         filter_factory: FilterFactory | None = None,
@@ -284,14 +284,21 @@ class Manager:
             if signing_key is not None:
                 # The traffic source signs too (and refuses unsigned step requests).
                 traffic_kwargs["codec"] = self._signing_codec(signing_key)
-            traffic_conn = open_udp_connection(
-                SessionConfig(TRAFFIC_SYSID, home, fly=False),
-                traffic[0],
-                traffic[1],
-                event_sink=None,
-                frame=frame,
-                **traffic_kwargs,
-            )
+            traffic_config = SessionConfig(TRAFFIC_SYSID, home, fly=False)
+            if isinstance(traffic, tuple):
+                traffic_conn = open_udp_connection(
+                    traffic_config,
+                    traffic[0],
+                    traffic[1],
+                    event_sink=None,
+                    frame=frame,
+                    **traffic_kwargs,
+                )
+            else:  # flown by a vehicle host: its host channel's transport for sysid 254
+                traffic_session = VehicleSession(
+                    traffic_config, traffic.send, event_sink=None, frame=frame, **traffic_kwargs
+                )
+                traffic_conn = VehicleConnection(traffic_session, traffic)
             self.traffic_session = traffic_conn.session
         self._traffic: dict[int, TrafficReport] = {}
         self._faults_done: set[int] = set()

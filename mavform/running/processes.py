@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import IO
 
 from mavform.running.errors import RunError
-from mavlayer.channel import CHANNEL_LINE
+from mavlayer.channel import CHANNEL_LINE, TRAFFIC_LINE
 from mavlayer.clock import SYSTEM_CLOCK, MonotonicClock
 
 _PORT_LINE = re.compile(r"listening on ([0-9.]+):(\d+)")
@@ -42,6 +42,8 @@ class Process:
     """Every endpoint it reported, in order (one per hosted vehicle); host/port = the first."""
     channel: tuple[str, int] | None = None
     """The host channel's address (``sim-vehicle --channel``), or None."""
+    traffic: tuple[str, int] | None = None
+    """The traffic source's address when this vehicle host flies it (``--traffic``), or None."""
 
 
 @dataclass
@@ -112,11 +114,13 @@ def _read_ports(
     clock: MonotonicClock,
     count: int = 1,
     channel: bool = False,
+    traffic: bool = False,
 ) -> Process:
     """Read ``count`` "listening on HOST:PORT" lines (bounded by ``deadline_s``).
 
-    With ``channel`` one more line follows: the host channel's
-    (``sim-vehicle channel listening on HOST:PORT``).
+    With ``traffic`` one more line follows, the hosted traffic source's
+    (``traffic listening on HOST:PORT``); with ``channel`` then the host
+    channel's (``sim-vehicle channel listening on HOST:PORT``).
     """
     assert popen.stdout is not None
     # Raw reads on the descriptor: several lines may come in one read, and a
@@ -125,7 +129,7 @@ def _read_ports(
     endpoints: list[tuple[str, int]] = []
     buffer = b""
     line = ""
-    wanted = count + int(channel)
+    wanted = count + int(traffic) + int(channel)
     while len(endpoints) < wanted and clock.monotonic_s() < deadline_s:
         if b"\n" not in buffer:
             wait_s = max(0.0, deadline_s - clock.monotonic_s())
@@ -140,7 +144,12 @@ def _read_ports(
         raw, buffer = buffer.split(b"\n", 1)
         line = raw.decode("utf-8", errors="replace")
         m = _PORT_LINE.search(line)
-        if m is None or (len(endpoints) == count) != (_CHANNEL_LINE in line):
+        k = len(endpoints)
+        is_traffic = traffic and k == count
+        is_channel = channel and k == count + int(traffic)
+        if m is None or is_channel != (_CHANNEL_LINE in line):
+            break
+        if is_traffic and not line.startswith(TRAFFIC_LINE):
             break
         endpoints.append((m.group(1), int(m.group(2))))
     if len(endpoints) < wanted:
@@ -150,8 +159,11 @@ def _read_ports(
         raise RunError(f"{name} did not report its port: {hint}")
     threading.Thread(target=_drain, args=(popen.stdout,), daemon=True).start()
     channel_address = endpoints.pop() if channel else None
+    traffic_address = endpoints.pop() if traffic else None
     host, port = endpoints[0]
-    return Process(name, popen, host, port, stderr_path, tuple(endpoints), channel_address)
+    return Process(
+        name, popen, host, port, stderr_path, tuple(endpoints), channel_address, traffic_address
+    )
 
 
 def start_processes(
@@ -164,6 +176,7 @@ def start_processes(
     clock: MonotonicClock = SYSTEM_CLOCK,
     while_starting: Callable[[], None] | None = None,
     channels: Sequence[bool] | None = None,
+    traffic: Sequence[bool] | None = None,
 ) -> list[Process]:
     """Start every command at once (their imports overlap), then read each one's port lines.
 
@@ -173,7 +186,8 @@ def start_processes(
     ``while_starting()`` (the caller's own start-up, e.g. its imports) runs once
     every command is started and before the ports are read, so it overlaps the
     children's start; the port deadline counts from after it. ``channels[k]``:
-    command k also reports a host channel (``sim-vehicle --channel``).
+    command k also reports a host channel (``sim-vehicle --channel``);
+    ``traffic[k]``: it also flies the traffic and reports its port (``--traffic``).
     """
     spawned: list[tuple[str, subprocess.Popen[str], Path]] = []
     for name, argv in commands:
@@ -187,7 +201,8 @@ def start_processes(
     for k, (name, popen, stderr_path) in enumerate(spawned):
         count = 1 if counts is None else counts[k]
         channel = False if channels is None else channels[k]
-        proc = _read_ports(name, popen, stderr_path, deadline, clock, count, channel)
+        flies = False if traffic is None else traffic[k]
+        proc = _read_ports(name, popen, stderr_path, deadline, clock, count, channel, flies)
         handle.processes[len(handle.processes) - len(spawned) + k] = proc
         out.append(proc)
     return out

@@ -69,6 +69,7 @@ from mavform.supervision.bus import Bus
 from mavlayer.clock import SYSTEM_CLOCK, HostClock
 from mavlayer.geodesy import Home
 from mavlayer.keyfile import KeyFileError, SecretKey, load_key_file
+from mavlayer.profile import TRAFFIC_SYSID
 from sim_vehicle import launch
 
 if TYPE_CHECKING:
@@ -222,12 +223,15 @@ def host_argv(
     config_file: Path | None = None,
     autopilot: str = "px4",
     channel: bool = False,
+    traffic: bool = False,
 ) -> list[str]:
     """One ``sim-vehicle`` hosting ``sysids`` (``--vehicle SYSID:N,E,HDG,SPEED`` each).
 
     Each vehicle gets its own free port on 127.0.0.1 and reports it on its
     own stdout line, in ``sysids`` order; ``channel`` (lockstep) adds the host
-    channel (``--channel``) and its line after them.
+    channel (``--channel``) and its line after them. ``traffic`` (with the
+    channel): the host also flies the scenario's obstacles (``--traffic``),
+    its traffic line before the channel's.
     """
     description = dataclasses.replace(
         _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file, autopilot),
@@ -235,6 +239,7 @@ def host_argv(
         home=_home(scenario),
         listen=(("127.0.0.1", 0),),
         channel=channel,
+        traffic=traffic_tracks(scenario) if traffic else (),
     )
     return launch.vehicle_argv(_with_airframes(description, scenario), command)
 
@@ -353,23 +358,28 @@ def vehicle_dialects(scenario: Scenario, autopilot: str | None) -> dict[int, str
     return {s: autopilot or scenario.autopilot_of(s) or "px4" for s in scenario.sysids}
 
 
+def traffic_tracks(scenario: Scenario) -> tuple[launch.TrafficTrack, ...]:
+    """The scenario's obstacles as the traffic source's tracks."""
+    return tuple(
+        launch.TrafficTrack(
+            ob.north_m,
+            ob.east_m,
+            ob.north_mps,
+            ob.east_mps,
+            0.0,
+            ob.icao_address,
+            ob.reported_from_s,
+        )
+        for ob in scenario.obstacles
+    )
+
+
 def traffic_argv(
     scenario: Scenario, lockstep: bool, signing_key_file: Path | None = None
 ) -> list[str]:
     """The traffic source's command line for the scenario's obstacles."""
     description = launch.TrafficLaunch(
-        tracks=tuple(
-            launch.TrafficTrack(
-                ob.north_m,
-                ob.east_m,
-                ob.north_mps,
-                ob.east_mps,
-                0.0,
-                ob.icao_address,
-                ob.reported_from_s,
-            )
-            for ob in scenario.obstacles
-        ),
+        tracks=traffic_tracks(scenario),
         home=_home(scenario),
         listen=("127.0.0.1", 0),
         lockstep=lockstep,
@@ -529,14 +539,21 @@ def run_scenario(
     # Hosts of several UAVs that the run starts are stepped over their host channel
     # (docs/lockstep.md): one datagram a tick each way instead of one per UAV socket.
     use_channel = opt.lockstep and opt.host_channel and attach is None and not opt.respawn_lost
+    # The obstacles fly in the first host stepped over a channel, if any (one process and
+    # a datagram each way per traffic step fewer); else in a traffic source of their own.
+    traffic_host: int | None = None
+    if scenario.obstacles and use_channel and attach is None:
+        traffic_host = next((k for k, g in enumerate(groups) if len(g) > 1), None)
     host_channels: list[HostChannel] = []
     try:
         commands: list[tuple[str, Sequence[str]]] = []
         counts: list[int] = []
         channel_flags: list[bool] = []
+        traffic_flags: list[bool] = []
         if attach is None:
-            for group in groups:
+            for k, group in enumerate(groups):
                 channel_flags.append(use_channel and len(group) > 1)
+                traffic_flags.append(k == traffic_host)
                 if len(group) == 1:
                     commands.append((f"vehicle-{group[0]}", argv_for(group[0])))
                 else:
@@ -552,14 +569,16 @@ def run_scenario(
                         config_file=config_file,
                         autopilot=dialects[group[0]],
                         channel=channel_flags[-1],
+                        traffic=traffic_flags[-1],
                     )
                     commands.append((name, argv))
                 counts.append(len(group))
-        if scenario.obstacles:
+        if scenario.obstacles and traffic_host is None:
             argv = traffic_argv(scenario, opt.lockstep, opt.signing_key_file)
             commands.append(("traffic", argv))
             counts.append(1)
             channel_flags.append(False)
+            traffic_flags.append(False)
         spawn_start = clock.monotonic_s()
         procs = start_processes(
             commands,
@@ -570,6 +589,7 @@ def run_scenario(
             clock=clock,
             while_starting=lambda: _import_ground_side(opt.make_plots),
             channels=channel_flags,
+            traffic=traffic_flags,
         )
         from mavform.running.manager import Manager, ManagerConfig
         from mavform.running.respawn import Respawner
@@ -588,16 +608,22 @@ def run_scenario(
             vehicles = {s: vehicles[s] for s in scenario.sysids}
         else:
             vehicles = {sysid: attach[sysid] for sysid in scenario.sysids}
-        write_processes(out_dir, _process_entries(vehicle_procs, vehicles, procs, scenario))
+        traffic_proc = procs[-1] if traffic_host is None else procs[traffic_host]
+        write_processes(out_dir, _process_entries(vehicle_procs, vehicles, traffic_proc, scenario))
         links: dict[int, tuple[str, int] | LinkEndpoint | DatagramTransport] = dict(vehicles)
+        traffic: tuple[str, int] | DatagramTransport | None = None
+        if scenario.obstacles:
+            traffic = traffic_proc.traffic or (traffic_proc.host, traffic_proc.port)
         if attach is None:
-            for group, proc in zip(groups, procs, strict=False):
+            for k, (group, proc) in enumerate(zip(groups, procs, strict=False)):
                 if proc.channel is not None:
-                    channel = HostChannel(proc.channel[0], proc.channel[1], tuple(group))
+                    carried = (*group, TRAFFIC_SYSID) if k == traffic_host else tuple(group)
+                    channel = HostChannel(proc.channel[0], proc.channel[1], carried)
                     host_channels.append(channel)
                     for sysid in group:
                         links[sysid] = channel.transport(sysid)
-        traffic = (procs[-1].host, procs[-1].port) if scenario.obstacles else None
+                    if k == traffic_host:
+                        traffic = channel.transport(TRAFFIC_SYSID)
         router = _open_router(opt) if opt.gcs_out else None
         respawner = Respawner(
             vehicle_procs,
@@ -801,10 +827,11 @@ def _dialects_told(
 def _process_entries(
     vehicle_procs: Mapping[int, Process],
     vehicles: Mapping[int, tuple[str, int] | LinkEndpoint],
-    procs: Sequence[Process],
+    traffic: Process,
     scenario: Scenario,
 ) -> list[dict[str, object]]:
-    """``processes.json`` rows: every vehicle's process and endpoint, then the traffic source."""
+    """``processes.json`` rows: every vehicle's process and endpoint, then the traffic source
+    (its own process, or the vehicle host that flies it: ``"name": "traffic"`` either way)."""
     entries: list[dict[str, object]] = []
     for sysid, p in vehicle_procs.items():
         where = vehicles[sysid]
@@ -813,10 +840,9 @@ def _process_entries(
             {"name": p.name, "sysid": sysid, "pid": p.popen.pid, "host": where[0], "port": where[1]}
         )
     if scenario.obstacles:
-        t = procs[-1]
-        entries.append(
-            {"name": t.name, "sysid": None, "pid": t.popen.pid, "host": t.host, "port": t.port}
-        )
+        host, port = traffic.traffic or (traffic.host, traffic.port)
+        pid = traffic.popen.pid
+        entries.append({"name": "traffic", "sysid": None, "pid": pid, "host": host, "port": port})
     return entries
 
 
@@ -848,7 +874,8 @@ def channel_stats(channels: Sequence[HostChannel], ticks: int) -> dict[str, Any]
     """metrics.json ``host_channel``: the hosts stepped over a host channel, what it carried.
 
     ``hosts`` 0 when every vehicle was stepped over its own socket (real time,
-    one UAV per host, ``--no-host-channel``, ``--respawn-lost``).
+    one UAV per host, ``--no-host-channel``, ``--respawn-lost``); ``traffic``:
+    the obstacles were flown by a host and stepped over its channel.
     """
     totals: dict[str, int] = {}
     for channel in channels:
@@ -857,7 +884,8 @@ def channel_stats(channels: Sequence[HostChannel], ticks: int) -> dict[str, Any]
     per_tick = max(1, ticks)
     return {
         "hosts": len(channels),
-        "vehicles": sum(len(c.sysids) for c in channels),
+        "vehicles": sum(sum(1 for s in c.sysids if s != TRAFFIC_SYSID) for c in channels),
+        "traffic": any(TRAFFIC_SYSID in c.sysids for c in channels),
         **totals,
         "tx_datagrams_per_tick": round(totals.get("tx_datagrams", 0) / per_tick, 3),
         "rx_datagrams_per_tick": round(totals.get("rx_datagrams", 0) / per_tick, 3),

@@ -18,11 +18,15 @@ from mavlayer.clock import Clock, MonotonicClock
 from mavlayer.udp import UdpEndpoint
 from sim_vehicle.endpoint.channel import ChannelEndpoint
 from sim_vehicle.endpoint.host import VehicleHost
+from sim_vehicle.endpoint.hosted_traffic import HostedTraffic
 from sim_vehicle.endpoint.lockstep import LOCKSTEP_WAIT_S
 
 
 def flush(
-    host: VehicleHost, sockets: Sequence[UdpEndpoint], channel: ChannelEndpoint | None = None
+    host: VehicleHost,
+    sockets: Sequence[UdpEndpoint],
+    channel: ChannelEndpoint | None = None,
+    traffic: HostedTraffic | None = None,
 ) -> int:
     """Send every endpoint's queued frames, each peer's batched into datagrams; returns datagrams.
 
@@ -30,7 +34,8 @@ def flush(
     to a peer as one datagram of concatenated MAVLink 2 frames, in queue
     order (:meth:`~sim_vehicle.endpoint.vehicle_endpoint.VehicleEndpoint.take_datagrams`).
     The datagrams for the host channel's peer (``channel``) go instead as
-    blocks of one channel datagram (or as few as fit) after every vehicle's.
+    blocks of one channel datagram (or as few as fit) after every vehicle's,
+    and the hosted traffic's (``traffic``) after those.
     """
     sent = 0
     peer = channel.peer if channel is not None else None
@@ -42,6 +47,8 @@ def flush(
                     blocks.append((ep.sysid, datagram))
                 else:
                     sent += int(sock.send_to(datagram, addr))
+    if traffic is not None:
+        blocks += traffic.take_blocks()
     if blocks:
         assert channel is not None
         sent += channel.send_blocks(blocks)
@@ -59,10 +66,14 @@ class _Readiness:
     """
 
     def __init__(
-        self, sockets: Sequence[UdpEndpoint], channel: ChannelEndpoint | None = None
+        self,
+        sockets: Sequence[UdpEndpoint],
+        channel: ChannelEndpoint | None = None,
+        traffic: HostedTraffic | None = None,
     ) -> None:
         self._sockets = sockets
         self._channel = channel
+        self._traffic = traffic
         self._poll = select.poll()
         self._index: dict[int, int] = {}
         for i, sock in enumerate(sockets):
@@ -73,6 +84,9 @@ class _Readiness:
             # After every vehicle socket: the channel is read last of a wake-up's.
             self._poll.register(channel.fileno(), select.POLLIN)
             self._index[channel.fileno()] = len(sockets)
+        if traffic is not None:
+            self._poll.register(traffic.sock.fileno(), select.POLLIN)
+            self._index[traffic.sock.fileno()] = len(sockets) + 1
 
     def wait(self, timeout_s: float) -> list[int]:
         """Indices of the sockets with data (ascending), after up to ``timeout_s`` of waiting."""
@@ -88,13 +102,20 @@ class _Readiness:
 
         Datagrams are handled socket by socket in vehicle order, each socket's
         in arrival order (as before: the host's state does not depend on the
-        order across vehicles, whose endpoints are apart).
+        order across vehicles, whose endpoints are apart). A channel block for
+        the hosted traffic (its index is the vehicles' count) goes to it, as
+        does what came on the traffic's own socket.
         """
         handled = 0
         sockets = self._sockets
         n = len(sockets)
         handle = host.handle_datagram
+        traffic = self._traffic
         for i in self.wait(timeout_s):
+            if i == n + 1:
+                assert traffic is not None
+                handled += traffic.handle_socket()
+                continue
             if i == n:
                 channel = self._channel
                 assert channel is not None
@@ -103,7 +124,11 @@ class _Readiness:
                 if peer is None:
                     continue
                 for vehicle, data in blocks:
-                    handle(data, peer, vehicle=vehicle)
+                    if vehicle == n:
+                        assert traffic is not None
+                        traffic.handle_channel(data)
+                    else:
+                        handle(data, peer, vehicle=vehicle)
                 handled += len(blocks) or 1  # a malformed datagram still counts as traffic
                 continue
             for data, addr in sockets[i].receive_ready():
@@ -165,6 +190,7 @@ def run_lockstep(
     poll_s: float = 0.1,
     wait_s: float = LOCKSTEP_WAIT_S,
     channel: ChannelEndpoint | None = None,
+    traffic: HostedTraffic | None = None,
 ) -> None:
     """Advance only on SYSTEM_TIME(time_unix_usec = 0) requests (docs/lockstep.md).
 
@@ -186,15 +212,18 @@ def run_lockstep(
     (:mod:`sim_vehicle.endpoint.channel`), whose blocks are handled as each
     vehicle's datagrams from the channel's peer and to which what a vehicle
     owes that peer goes as blocks; the vehicle sockets serve everyone else.
+    ``traffic``: the obstacles flown in this host
+    (:mod:`sim_vehicle.endpoint.hosted_traffic`), stepped by their channel
+    blocks or on their own socket, answered as each request comes.
 
     Each wake-up asks :meth:`VehicleHost.lockstep_ready` (and maybe
     ``pending_lockstep_ms``), each a pass over every hosted vehicle: over
     per-vehicle sockets that is O(vehicles) a wake-up and up to one wake-up
     per vehicle a tick; over the channel one wake-up a tick.
     """
-    ready = _Readiness(sockets, channel)
+    ready = _Readiness(sockets, channel, traffic)
     host.emit_initial()
-    flush(host, sockets, channel)
+    flush(host, sockets, channel, traffic)
     last_rx_s = wall.monotonic_s()
     waiting_since: float | None = None
     while not should_stop():
@@ -215,6 +244,6 @@ def run_lockstep(
                 host.finish_lockstep(force=True)
                 waiting_since = None
         if waiting_since is None:
-            flush(host, sockets, channel)
+            flush(host, sockets, channel, traffic)
         if idle_timeout_s is not None and wall.monotonic_s() - last_rx_s > idle_timeout_s:
             break

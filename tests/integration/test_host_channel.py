@@ -17,6 +17,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import select
@@ -53,20 +54,24 @@ TICK_MS = 50
 class Host:
     """One sim-vehicle process hosting SYSIDS, its vehicle ports and its channel port."""
 
-    def __init__(self, channel: bool) -> None:
+    def __init__(self, channel: bool, traffic: tuple[str, ...] = ()) -> None:
         argv = [sys.executable, "-m", "sim_vehicle.cli", "--listen", "127.0.0.1:0", "--lockstep"]
         argv += ["--vehicle=1:0,0,0", "--vehicle=2:-100,-100,0", "--vehicle=3:-100,100,0"]
         if channel:
             argv.append("--channel")
+        argv += [f"--traffic={track}" for track in traffic]
         self.proc = subprocess.Popen(
             argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL
         )
-        lines = self._lines(len(SYSIDS) + int(channel))
+        lines = self._lines(len(SYSIDS) + int(bool(traffic)) + int(channel))
         ports = [_address(line) for line in lines]
         self.ports = ports[: len(SYSIDS)]
         self.channel: Address | None = ports[-1] if channel else None
+        self.traffic: Address | None = ports[len(SYSIDS)] if traffic else None
         if channel:
             assert lines[-1].startswith("sim-vehicle channel listening on "), lines
+        if traffic:
+            assert lines[len(SYSIDS)].startswith("traffic listening on "), lines
 
     def _lines(self, count: int) -> list[str]:
         assert self.proc.stdout is not None
@@ -243,6 +248,54 @@ def test_a_host_behind_its_channel_steps_two_queued_requests_one_at_a_time() -> 
         assert (one.stop(), two.stop()) == (0, 0)
 
 
+def test_a_host_flies_the_traffic_on_its_own_socket_and_over_its_channel() -> None:
+    """``--traffic``: the obstacle is the traffic source's (sysid 254), served in the host.
+
+    A step request in a channel block for sysid 254 is answered in a block for 254
+    (its ADSB_VEHICLE reports, then "done at T"); a client that spoke to the traffic's
+    own socket gets the same frames there, one a datagram, as from its own process.
+    """
+    host = Host(channel=True, traffic=("2070,368,-20,-5",))
+    chan, client = UdpEndpoint("127.0.0.1", 0), UdpEndpoint("127.0.0.1", 0)
+    try:
+        assert host.channel is not None and host.traffic is not None
+        client.send_to(MavlinkCodec(250, 190).encode(_gcs_heartbeat()), host.traffic)
+        manager = MavlinkCodec(255, 190)
+        blocks: dict[int, list[bytes]] = {}
+        for t_ms in (200, 400):
+            request = manager.encode(manager.mav.system_time_encode(0, t_ms))
+            for datagram in pack_blocks([(254, request)]):
+                chan.send_to(datagram, host.channel)
+            got: list[bytes] = []
+            deadline = wall_s() + STEP_S
+            while not any(_is_done(MavlinkCodec(255, 190), b, t_ms) for b in got):
+                assert wall_s() < deadline, f"no done at {t_ms} for the traffic: {got!r}"
+                for data, _addr in chan.receive(0.05):
+                    for sysid, block in unpack_blocks(data) or []:
+                        assert sysid == 254, sysid  # the vehicles were not asked to step
+                        got.append(block)
+            blocks[t_ms] = got
+        # Reports at 0 and 200 ms, then at 400 ms; a HEARTBEAT at 0; each step's "done".
+        types = {
+            t: [m.get_type() for b in got for m in MavlinkCodec(255, 190).decode(b)]
+            for t, got in blocks.items()
+        }
+        assert types == {
+            200: ["HEARTBEAT", "ADSB_VEHICLE", "ADSB_VEHICLE", "SYSTEM_TIME"],
+            400: ["ADSB_VEHICLE", "SYSTEM_TIME"],
+        }, types
+        # The client (a peer from before the second step) gets the second step's frames.
+        seen: list[bytes] = []
+        deadline = wall_s() + STEP_S
+        while len(seen) < 2 and wall_s() < deadline:
+            seen += [data for data, _addr in client.receive(0.05)]
+        assert b"".join(seen[-2:]) == b"".join(blocks[400]), (seen, blocks[400])
+    finally:
+        chan.close()
+        client.close()
+        assert host.stop() == 0
+
+
 def _gcs_heartbeat() -> Any:
     return mavlink2.MAVLink_heartbeat_message(
         mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3
@@ -338,11 +391,42 @@ def test_mavform_run_steps_its_host_over_the_channel_beside_a_client(tmp_path: P
     assert metrics["ticks"]["count"] >= 199, metrics["ticks"]
     hc = metrics["host_channel"]
     assert hc["hosts"] == 1 and hc["vehicles"] == 3, hc
+    # The obstacle flew in the host, stepped over its channel: one process for all.
+    assert hc["traffic"] is True, hc
+    pids = {
+        e["name"]: e["pid"] for e in json.loads((out / "processes.json").read_text())["processes"]
+    }
+    assert pids["traffic"] == pids["vehicles-1-3-n3"], pids
     # One datagram a tick each way (measured 1.0 and 1.0; a few sends outside ticks).
     assert 1.0 <= hc["tx_datagrams_per_tick"] < 1.1, hc
     assert 0.99 <= hc["rx_datagrams_per_tick"] < 1.1, hc
     assert hc["rx_malformed"] == 0 and hc["rx_unknown"] == 0
     assert metrics["followers"], metrics
+
+
+def test_the_traffic_flown_in_the_host_logs_the_same_run_as_its_own_process(
+    tmp_path: Path,
+) -> None:
+    """paper-s1's obstacle, stepped in its host's channel datagrams or as a process of its
+    own (``--no-host-channel``): the same timeseries.csv and events.jsonl, byte for byte."""
+    s = load_scenario("paper-s1")
+    s = dataclasses.replace(s, info=dataclasses.replace(s.info, duration_s=40.0))
+    runs = {}
+    for name, channel in (("hosted", True), ("own", False)):
+        options = RunOptions(
+            make_plots=False, tlogs=False, vehicles_per_process=0, host_channel=channel
+        )
+        runs[name] = run_scenario(s, tmp_path / name, options)
+        entries = json.loads((tmp_path / name / "processes.json").read_text())["processes"]
+        pids = {e["name"]: e["pid"] for e in entries}
+        assert (pids["traffic"] == pids["vehicles-1-3-n3"]) is channel, pids
+    assert runs["hosted"]["host_channel"]["traffic"] is True
+    assert runs["own"]["host_channel"]["hosts"] == 0
+    for name in ("timeseries.csv", "events.jsonl"):
+        hosted, own = (tmp_path / d / name for d in ("hosted", "own"))
+        assert hosted.read_bytes() == own.read_bytes(), name
+    # The obstacle was seen (it comes within d_max of the formation before 40 s).
+    assert runs["hosted"]["min_separation_m"]["uav_obstacle"] < 1000.0, runs["hosted"]
 
 
 def _done(codec: MavlinkCodec, t_ms: int) -> bytes:

@@ -58,6 +58,10 @@ EVERYTHING = VehicleLaunch(
     airframe="jsbsim:c172p",
     autopilot="ardupilot",
     channel=True,
+    traffic=(
+        TrafficTrack(-2070.5, 368.0, -20.0, -5.0, -30.0, 0xABCDEF, 4.5),
+        TrafficTrack(1.0, 2.0, 3.0, 4.0),
+    ),
 )
 ONE_WITH_ITS_OWN_AIRFRAME = VehicleLaunch(
     vehicles=(VehicleStart(4, 1.0, 2.0, 3.0, 25.0, "jsbsim:small-uav"),),
@@ -200,3 +204,20 @@ def test_a_channel_without_lockstep_is_one_line_and_exit_2(
     assert cli.main(["--sysid", "1", "--channel"]) == 2
     err = capsys.readouterr().err
     assert err == "sim-vehicle: error: --channel needs --lockstep\n"
+
+
+@pytest.mark.parametrize(
+    ("argv", "line"),
+    [
+        (["--lockstep", "--traffic=1,2,3,4"], "--traffic needs --lockstep --channel"),
+        (
+            ["--lockstep", "--channel", "--traffic=1,2,x,4"],
+            "--traffic: bad obstacle '1,2,x,4': expected N,E,VN,VE numbers",
+        ),
+    ],
+)
+def test_hosted_traffic_without_a_channel_or_with_a_bad_track_is_one_line_and_exit_2(
+    argv: list[str], line: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert cli.main(["--sysid", "1", *argv]) == 2
+    assert capsys.readouterr().err == f"sim-vehicle: error: {line}\n"
