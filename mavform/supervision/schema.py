@@ -23,6 +23,7 @@ from typing import Any
 import orjson
 
 from mavlayer.errors import MavformError
+from mavlayer.records import fast_init
 
 SCHEMA_STATE = "mavform.state/1"
 """Schema name of ``mavform/<fleet>/vehicle/<sysid>/state``."""
@@ -138,6 +139,7 @@ def _is_int(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
+@fast_init
 @dataclass(frozen=True)
 class LinkHealth:
     """Health of the manager's MAVLink link to one vehicle."""
@@ -164,6 +166,7 @@ class LinkHealth:
         }
 
 
+@fast_init
 @dataclass(frozen=True)
 class MracStatus:
     """Status of the vehicle's onboard adaptive inner loop (eq 14-18)."""
@@ -179,6 +182,7 @@ class MracStatus:
         return {"enabled": self.enabled, "gain_norm": self.gain_norm}
 
 
+@fast_init
 @dataclass(frozen=True)
 class VehicleStateMsg:
     """Decoded telemetry of one vehicle (key ``vehicle/<sysid>/state``).
@@ -249,6 +253,7 @@ class VehicleStateMsg:
         }
 
 
+@fast_init
 @dataclass(frozen=True)
 class FollowerFormation:
     """One follower's formation-keeping state (eq 2, 8, 9-13)."""
@@ -302,6 +307,7 @@ class FollowerFormation:
         }
 
 
+@fast_init
 @dataclass(frozen=True)
 class VehicleLookahead:
     """What the protected law's look-ahead decides for one UAV (leader included)."""
@@ -332,6 +338,7 @@ class VehicleLookahead:
         }
 
 
+@fast_init
 @dataclass(frozen=True)
 class FormationMsg:
     """All followers at one tick (key ``formation``)."""

@@ -129,6 +129,33 @@ def event_payload(event: Mapping[str, Any], held: bool = False) -> EventMsg:
     )
 
 
+LIVE_SCALAR_MAX = 16
+"""Up to this many vehicles the live separations are plain loops (numpy's per-call cost
+exceeds them: 3 UAVs took 25 us a publish in numpy), from there numpy arrays."""
+
+
+def _closest_pair_m(points: list[tuple[float, float]]) -> float:
+    """The smallest distance between two of ``points`` (north_m, east_m), m."""
+    if len(points) <= LIVE_SCALAR_MAX:
+        hypot = math.hypot
+        return min(
+            hypot(a[0] - b[0], a[1] - b[1]) for i, a in enumerate(points) for b in points[i + 1 :]
+        )
+    p = np.array(points)
+    d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
+    d[np.diag_indices(len(p))] = math.inf
+    return float(d.min())
+
+
+def _closest_to_m(points: list[tuple[float, float]], at: tuple[float, float]) -> float:
+    """The smallest distance from one of ``points`` to ``at`` (north_m, east_m), m."""
+    on, oe = at
+    if len(points) <= LIVE_SCALAR_MAX:
+        return min(math.hypot(n - on, e - oe) for n, e in points)
+    p = np.array(points)
+    return float(np.hypot(p[:, 0] - on, p[:, 1] - oe).min())
+
+
 class LiveMetrics:
     """Running metrics of a flight so far, updated at the publish rate (cheap, incremental).
 
@@ -161,16 +188,12 @@ class LiveMetrics:
     ) -> None:
         """Fold in one sample: every vehicle's (north_m, east_m) and followers' (e_f, e_l)."""
         self.t_s = t_s
-        if len(positions) >= 2:
-            p = np.array(list(positions.values()))
-            d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
-            d[np.diag_indices(len(p))] = math.inf
-            self.uav_uav_m = min(self.uav_uav_m, float(d.min()))
-        if positions and self.scenario.obstacles:
-            p = np.array(list(positions.values()))
+        points = list(positions.values())
+        if len(points) >= 2:
+            self.uav_uav_m = min(self.uav_uav_m, _closest_pair_m(points))
+        if points and self.scenario.obstacles:
             for ob in self.scenario.obstacles:
-                on, oe = ob.position_m(t_s)
-                dist = float(np.hypot(p[:, 0] - on, p[:, 1] - oe).min())
+                dist = _closest_to_m(points, ob.position_m(t_s))
                 self.uav_obstacle_m = min(self.uav_obstacle_m, dist)
         for sid, (e_f, e_l) in errors.items():
             rec = self.followers.get(sid)
