@@ -4,7 +4,8 @@ What a user waits for is the whole process: the interpreter and its imports,
 starting the vehicles, the flight loop, stopping them, metrics.json and the
 plots. ``tools/bench_e2e.py`` times ``run_scenario`` inside one interpreter,
 so it cannot see the imports or how they overlap the children's start; this
-runs ``mavform run SCENARIO --no-bus`` as a child process per run.
+runs ``mavform run SCENARIO --no-bus`` as a child process per run (``--bus``: without
+``--no-bus``, publishing on the zenoh bus as a user's run does by default).
 
 Configurations: ``this`` (the installed tree) and, with ``--baseline DIR``
 (an exported tree, e.g. ``git archive main | tar -x -C DIR``), ``baseline``
@@ -89,7 +90,7 @@ def _parse_config(text: str) -> tuple[str, Config]:
 
 
 def _one_run(
-    scenario: Path, out: Path, config: Config, cwd: Path, run_args: list[str]
+    scenario: Path, out: Path, config: Config, cwd: Path, run_args: list[str], bus: bool = False
 ) -> dict[str, Any]:
     baseline, command, flags = config
     env = dict(os.environ)
@@ -97,7 +98,9 @@ def _one_run(
         env["PYTHONPATH"] = str(baseline)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = wall_s()
-    argv = [*command, "run", str(scenario), "--no-bus", "--out", str(out), "--force"]
+    argv = [*command, "run", str(scenario), "--out", str(out), "--force"]
+    if not bus:
+        argv.append("--no-bus")
     subprocess.run(
         [*argv, *run_args, *flags],
         cwd=cwd,  # not the source tree: "" on sys.path would shadow PYTHONPATH
@@ -150,6 +153,9 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=None, help="the JSON file (default above)")
     parser.add_argument("--config", action="append", default=[], metavar="LABEL=COMMAND")
     parser.add_argument("--run-args", default="", help="flags for every mavform run")
+    parser.add_argument(
+        "--bus", action="store_true", help="publish on the zenoh bus, as by default (not --no-bus)"
+    )
     args = parser.parse_args()
     configs: list[tuple[str, Config]] = [("this", (None, ["mavform"], []))]
     if args.baseline is not None:
@@ -164,11 +170,11 @@ def main() -> int:
         tmp = Path(tmp_name)
         scenario = _scenario_file(args.scenario, args.duration_s, tmp)
         for label, config in configs:  # one warm-up each
-            _one_run(scenario, tmp / f"warm-{label}", config, tmp, run_args)
+            _one_run(scenario, tmp / f"warm-{label}", config, tmp, run_args, args.bus)
         first, last = configs[0][0], configs[-1][0]
         for k in range(max(1, args.pairs)):
             pair = {
-                label: _one_run(scenario, tmp / f"{label}-{k}", config, tmp, run_args)
+                label: _one_run(scenario, tmp / f"{label}-{k}", config, tmp, run_args, args.bus)
                 for label, config in configs
             }
             for label in pair:
@@ -183,6 +189,7 @@ def main() -> int:
         "scenario": args.scenario,
         "configs": {label: {"command": c[1], "flags": c[2]} for label, c in configs},
         "run_args": run_args,
+        "bus": args.bus,
         "duration_s": args.duration_s,
         "pairs": args.pairs,
         "cpus": os.cpu_count(),
