@@ -351,7 +351,7 @@ def _save(fig: Figure, path: Path) -> Path:
 
 
 CHILD_DEADLINE_S = 120.0
-"""How long :func:`save_figures` waits for its child before it saves the child's figures."""
+"""How long :func:`save_figures` waits for a child before it saves that child's figure."""
 
 
 def save_figures(pending: Sequence[tuple[Figure, Path]], *, fork: bool = True) -> list[Path]:

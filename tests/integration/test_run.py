@@ -350,23 +350,30 @@ def _alive(pid: int) -> bool:
 
 
 def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "mavform.cli",
-            "run",
-            "paper-s1",
-            "--out",
-            str(tmp_path / "o"),
-            "--no-bus",
-            "--vehicles-per-process",
-            "1",  # a process per vehicle: every one of them must be stopped
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    # A child inherits an ignored SIGINT (this suite started as a background job of a
+    # script ignores it, and so would its `mavform run`), not a handler: with the
+    # default one here, the run gets Python's KeyboardInterrupt, as at a terminal.
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "mavform.cli",
+                "run",
+                "paper-s1",
+                "--out",
+                str(tmp_path / "o"),
+                "--no-bus",
+                "--vehicles-per-process",
+                "1",  # a process per vehicle: every one of them must be stopped
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+    finally:
+        signal.signal(signal.SIGINT, inherited)
     try:
         kids: set[int] = set()
         deadline = wall_s() + 30.0
