@@ -611,9 +611,10 @@ def run_scenario(
         traffic_proc = procs[-1] if traffic_host is None else procs[traffic_host]
         write_processes(out_dir, _process_entries(vehicle_procs, vehicles, traffic_proc, scenario))
         links: dict[int, tuple[str, int] | LinkEndpoint | DatagramTransport] = dict(vehicles)
+        # The traffic source's own socket, or (below) its blocks on its host's channel.
         traffic: tuple[str, int] | DatagramTransport | None = None
-        if scenario.obstacles:
-            traffic = traffic_proc.traffic or (traffic_proc.host, traffic_proc.port)
+        if scenario.obstacles and traffic_host is None:
+            traffic = (traffic_proc.host, traffic_proc.port)
         if attach is None:
             for k, (group, proc) in enumerate(zip(groups, procs, strict=False)):
                 if proc.channel is not None:

@@ -49,8 +49,6 @@ class ChannelTee:
 class HostedTraffic:
     """A :class:`TrafficSource` served by the host's lockstep loop (module docstring)."""
 
-    sysid = TRAFFIC_SYSID
-
     def __init__(self, source: TrafficSource, tee: ChannelTee) -> None:
         self.source = source
         self._tee = tee

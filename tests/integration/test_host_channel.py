@@ -267,13 +267,15 @@ def test_a_host_flies_the_traffic_on_its_own_socket_and_over_its_channel() -> No
             for datagram in pack_blocks([(254, request)]):
                 chan.send_to(datagram, host.channel)
             got: list[bytes] = []
+            done = False
             deadline = wall_s() + STEP_S
-            while not any(_is_done(MavlinkCodec(255, 190), b, t_ms) for b in got):
-                assert wall_s() < deadline, f"no done at {t_ms} for the traffic: {got!r}"
+            while not done and wall_s() < deadline:
                 for data, _addr in chan.receive(0.05):
                     for sysid, block in unpack_blocks(data) or []:
                         assert sysid == 254, sysid  # the vehicles were not asked to step
                         got.append(block)
+                        done = done or _is_done(MavlinkCodec(255, 190), block, t_ms)
+            assert done, f"no done at {t_ms} for the traffic: {got!r}"
             blocks[t_ms] = got
         # Reports at 0 and 200 ms, then at 400 ms; a HEARTBEAT at 0; each step's "done".
         types = {
