@@ -43,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mavform.laws import neighbours
+from mavform.laws import neighbours, quiet
 from mavform.laws.avoidance import ZohFloats, impedance_step, impedance_zoh, zoh_floats
 from mavform.laws.safety import FilterObstacle, SafetyConfig, SafetyFilter
 from mavform.laws.screen import ObstacleTable, Screened, ScreenItem, screen
@@ -58,6 +58,11 @@ _TAU = 2.0 * math.pi
 
 def _wrap(a: float) -> float:
     return (a + math.pi) % _TAU - math.pi
+
+
+def _all_plus_zero(x: list[float]) -> bool:
+    """Every element is ``+0.0`` (not ``-0.0``, which a later product could carry)."""
+    return not any(x) and all(math.copysign(1.0, v) > 0.0 for v in x)
 
 
 @fast_init
@@ -185,6 +190,27 @@ class ProtectedLaw:
         self._fault_since: dict[int, float] = {}
         self.index_min_members = neighbours.MEMBER_INDEX_MIN
         """Members from which each UAV sees only the members that can matter to it."""
+        self.quiet_batch = True
+        """From ``index_min_members`` members, the quiet followers' nominal commands are
+        computed together (:mod:`mavform.laws.quiet`; False: one by one, the same bits)."""
+        self._at_rest: set[int] = set(self.sysids)
+        """UAVs whose core impedance state is exactly zero (``+0.0`` throughout); kept
+        while :attr:`_batching`, emptied on a tick without it."""
+        self._batching = False
+        """This tick computes the quiet followers' nominals together."""
+        self._pi_gains = quiet.PiGains(
+            float(self.k1p),
+            float(self.k1i),
+            float(self.k2p),
+            float(self.k2i),
+            self.d_m,
+            self.slot_rate_mps,
+            self.lateral_max_mps,
+            self.rejoin_rate_rps,
+            float(self.speed_band[0]),
+            float(self.speed_band[1]),
+        )
+        self._rest_outputs: dict[float, tuple[float, float, bool] | None] = {}
 
     def report_fault(self, sysid: int, active: bool) -> None:
         """A UAV's actuator fault was reported (``active``) or cleared.
@@ -281,15 +307,44 @@ class ProtectedLaw:
             f_l, f_r = self._force(best_l), self._force(best_r)
         else:
             f_l = f_r = 0.0
-        y2, y2d, y3, y3d = impedance_step(self.filt[sysid], f_l, f_r, self._matrices(dt))
+        x = self.filt[sysid]
+        y2, y2d, y3, y3d = impedance_step(x, f_l, f_r, self._matrices(dt))
+        if self._batching:
+            if _all_plus_zero(x):
+                self._at_rest.add(sysid)
+            else:
+                self._at_rest.discard(sysid)
         in_range = f_l > 0.0 or f_r > 0.0
+        v_v, w_v, active = self._core_outputs(y2, y2d, y3, y3d, in_range)
+        nearest = who_r if best_r <= best_l else who_l
+        return v_v, w_v, active, nearest if in_range else None, closest
+
+    def _core_outputs(
+        self, y2: float, y2d: float, y3: float, y3d: float, in_range: bool
+    ) -> tuple[float, float, bool]:
+        """The core's (v_v, omega_v, active) from its impedance outputs (eq 12-13, scaled)."""
+        cfg = self.config
         wn = self.omega_n
         amp = max(math.hypot(y2, y2d / wn), math.hypot(y3, y3d / wn))
         active = in_range or amp > cfg.active_threshold
         v_v = cfg.speed_scale_mps * max(y2, 0.0)
         w_v = cfg.turn_scale_rps * y3
-        nearest = who_r if best_r <= best_l else who_l
-        return v_v, w_v, active, nearest if in_range else None, closest
+        return v_v, w_v, active
+
+    def _rest(self, dt: float) -> tuple[float, float, bool] | None:
+        """The core's outputs for a UAV at rest and out of reach (no force), or None.
+
+        None when a zero state is not a fixed point of the step (it always is for a
+        stable impedance: every sum holds a ``+0.0`` term), so no UAV is batched.
+        """
+        mats = self._matrices(dt)
+        key = round(float(dt), 9)
+        if key not in self._rest_outputs:
+            x = [0.0] * 8
+            y = impedance_step(x, 0.0, 0.0, mats)
+            ok = _all_plus_zero(x) and _all_plus_zero(list(y))
+            self._rest_outputs[key] = self._core_outputs(*y, False) if ok else None
+        return self._rest_outputs[key]
 
     def _members_that_matter(
         self, now: Mapping[int, VehicleState], member_vel: Mapping[int, tuple[float, float]]
@@ -394,12 +449,34 @@ class ProtectedLaw:
             self._psi_ref = _wrap(self._psi_ref + self.lead_turn * dt)
         # Pass 1: every UAV's nominal command (core, PI law). It reads and writes only that
         # UAV's own state, as does the filter, so the filter can run after all of them.
+        # From MEMBER_INDEX_MIN members the quiet followers' nominals come from one batch.
+        self._batching = self.quiet_batch and nearest_m is not None
+        batch: dict[int, _Nominal] = {}
+        if self._batching and nearest_m is not None:
+            batch = self._quiet_nominals(now, dt, enabled, matter, nearest_m, index, track_pos)
+        else:
+            self._at_rest.clear()
         nominal: dict[int, _Nominal] = {}
         for sid in self.sysids:
             own = now.get(sid)
             if own is not None:
-                nominal[sid] = self._nominal(
-                    sid, own, now, t_s, dt, enabled, matter, nearest_m, index, member_pos, track_pos
+                nom_q = batch.get(sid)
+                nominal[sid] = (
+                    nom_q
+                    if nom_q is not None
+                    else self._nominal(
+                        sid,
+                        own,
+                        now,
+                        t_s,
+                        dt,
+                        enabled,
+                        matter,
+                        nearest_m,
+                        index,
+                        member_pos,
+                        track_pos,
+                    )
                 )
         # Pass 2: from MEMBER_INDEX_MIN members, one screen of every UAV's obstacles.
         screened: dict[int, Screened] = {}
@@ -643,6 +720,142 @@ class ProtectedLaw:
             v_nom,
             w_nom,
         )
+
+    def _quiet_nominals(
+        self,
+        now: Mapping[int, VehicleState],
+        dt: float,
+        enabled: bool,
+        matter: list[list[int]] | None,
+        nearest_m: list[float],
+        index: Mapping[int, int],
+        track_pos: list[tuple[str, float, float]],
+    ) -> dict[int, _Nominal]:
+        """The nominals of the quiet followers (:mod:`mavform.laws.quiet`), by sysid.
+
+        Quiet: its state and its leader's known and finite, its core at rest
+        (:attr:`_at_rest`) and holding no side, no traffic within ``d_max``, no
+        fault held at trim, no side held by the filter against traffic (so it does
+        not yield). For it :meth:`_nominal` would change no state and give the
+        core's rest outputs and the PI law's command; these are those bits.
+        The others are left to :meth:`_nominal`.
+        """
+        rest = self._rest(dt)
+        if rest is None:
+            return {}
+        v_v, w_v, core_active = rest
+        d_max = self.d_max
+        at_rest = self._at_rest
+        held_core = {key[0] for key in self.core_sides}
+        faulted = self._fault_reported | self._fault_since.keys()
+        holds = self.safety.holds
+        isfinite = math.isfinite
+        hypot = math.hypot
+        sids: list[int] = []
+        owns: list[VehicleState] = []
+        leads: list[VehicleState] = []
+        closest_l: list[float] = []
+        for sid in self.follower_sysids:
+            own = now.get(sid)
+            if own is None or sid not in at_rest or sid in held_core or sid in faulted:
+                continue
+            lead = now.get(self._leader_of[sid])
+            if lead is None or (enabled and holds(sid, traffic_only=True)):
+                continue
+            n, e = own.north_m, own.east_m
+            if not (
+                isfinite(n)
+                and isfinite(e)
+                and isfinite(own.heading_rad)
+                and isfinite(own.speed_mps)
+                and isfinite(lead.north_m)
+                and isfinite(lead.east_m)
+                and isfinite(lead.heading_rad)
+                and isfinite(lead.speed_mps)
+                and isfinite(lead.turn_rate_rps)
+            ):
+                continue
+            closest = nearest_m[index[sid]]
+            reached = False
+            for ident, on, oe in track_pos:  # the core's loop (_core), without a side to take
+                d = hypot(on - n, oe - e)
+                if d < closest:
+                    closest = d
+                if ident.startswith("uav-"):
+                    continue
+                if d < d_max:
+                    reached = True
+                    break
+            if reached:
+                continue
+            sids.append(sid)
+            owns.append(own)
+            leads.append(lead)
+            closest_l.append(closest)
+        if not sids:
+            return {}
+        speed = np.array([st.speed_mps for st in owns])
+        w_max = coordinated_turn_rate_rps_scalar(speed, self.bank_rad, min_speed_mps=0.1)
+        assert isinstance(w_max, np.ndarray)
+        pi = quiet.pi_law(
+            self._pi_gains,
+            quiet.PiInputs(
+                np.array([st.north_m for st in owns]),
+                np.array([st.east_m for st in owns]),
+                np.array([st.heading_rad for st in owns]),
+                np.array([st.north_m for st in leads]),
+                np.array([st.east_m for st in leads]),
+                np.array([st.heading_rad for st in leads]),
+                np.array([st.speed_mps for st in leads]),
+                np.array([st.turn_rate_rps for st in leads]),
+                np.array([self.slot_f[s] for s in sids]),
+                np.array([self.slot_l[s] for s in sids]),
+                np.array([self.int_f[s] for s in sids]),
+                np.array([self.int_l[s] for s in sids]),
+                w_max,
+            ),
+        )
+        v_lo, v_hi = self.speed_band
+        v_nom = quiet.py_min(quiet.py_max(pi.v_star_mps + v_v, v_lo), v_hi)
+        w_nom = quiet.py_max(-w_max, quiet.py_min(w_max, pi.omega_star_rps + w_v))
+        out: dict[int, _Nominal] = {}
+        for sid, own, closest, w_m, sat, e_f, e_l, v_s, w_s, v_n, w_n in zip(
+            sids,
+            owns,
+            closest_l,
+            w_max.tolist(),
+            pi.saturated.tolist(),
+            pi.e_f_m.tolist(),
+            pi.e_l_m.tolist(),
+            pi.v_star_mps.tolist(),
+            pi.omega_star_rps.tolist(),
+            v_nom.tolist(),
+            w_nom.tolist(),
+            strict=True,
+        ):
+            i_own = index[sid]
+            out[sid] = _Nominal(
+                own,
+                w_m,
+                i_own,
+                matter[i_own] if matter is not None else None,
+                v_v,
+                w_v,
+                core_active,
+                None,
+                closest,
+                v_lo,
+                v_hi,
+                sat,
+                True,
+                e_f,
+                e_l,
+                v_s,
+                w_s,
+                v_n,
+                w_n,
+            )
+        return out
 
     @staticmethod
     def _follower_tuple(*fields: object) -> tuple:
