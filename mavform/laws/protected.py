@@ -744,70 +744,85 @@ class ProtectedLaw:
         if rest is None:
             return {}
         v_v, w_v, core_active = rest
-        d_max = self.d_max
         at_rest = self._at_rest
-        held_core = {key[0] for key in self.core_sides}
-        faulted = self._fault_reported | self._fault_since.keys()
-        holds = self.safety.holds
-        isfinite = math.isfinite
-        hypot = math.hypot
+        # Out of the batch, before any array: sides held by the core, faults held at trim,
+        # sides held by the filter against traffic (the UAV yields).
+        out_of_it = {key[0] for key in self.core_sides}
+        out_of_it |= self._fault_reported
+        out_of_it |= self._fault_since.keys()
+        if enabled:
+            holds = self.safety.holds
+            out_of_it |= {u for u in self.safety.holding() if holds(u, traffic_only=True)}
+        leader_of = self._leader_of
         sids: list[int] = []
         owns: list[VehicleState] = []
         leads: list[VehicleState] = []
-        closest_l: list[float] = []
         for sid in self.follower_sysids:
+            if sid not in at_rest or sid in out_of_it:
+                continue
             own = now.get(sid)
-            if own is None or sid not in at_rest or sid in held_core or sid in faulted:
-                continue
-            lead = now.get(self._leader_of[sid])
-            if lead is None or (enabled and holds(sid, traffic_only=True)):
-                continue
-            n, e = own.north_m, own.east_m
-            if not (
-                isfinite(n)
-                and isfinite(e)
-                and isfinite(own.heading_rad)
-                and isfinite(own.speed_mps)
-                and isfinite(lead.north_m)
-                and isfinite(lead.east_m)
-                and isfinite(lead.heading_rad)
-                and isfinite(lead.speed_mps)
-                and isfinite(lead.turn_rate_rps)
-            ):
-                continue
-            closest = nearest_m[index[sid]]
-            reached = False
-            for ident, on, oe in track_pos:  # the core's loop (_core), without a side to take
-                d = hypot(on - n, oe - e)
-                if d < closest:
-                    closest = d
-                if ident.startswith("uav-"):
-                    continue
-                if d < d_max:
-                    reached = True
-                    break
-            if reached:
+            lead = now.get(leader_of[sid])
+            if own is None or lead is None:
                 continue
             sids.append(sid)
             owns.append(own)
             leads.append(lead)
-            closest_l.append(closest)
         if not sids:
             return {}
-        speed = np.array([st.speed_mps for st in owns])
-        w_max = coordinated_turn_rate_rps_scalar(speed, self.bank_rad, min_speed_mps=0.1)
+        own_a = np.array(
+            [(st.north_m, st.east_m, st.heading_rad, st.speed_mps) for st in owns], dtype=float
+        ).reshape(len(sids), 4)
+        lead_a = np.array(
+            [
+                (st.north_m, st.east_m, st.heading_rad, st.speed_mps, st.turn_rate_rps)
+                for st in leads
+            ],
+            dtype=float,
+        ).reshape(len(sids), 5)
+        finite = np.isfinite(own_a).all(axis=1) & np.isfinite(lead_a).all(axis=1)
+        closest_l = [nearest_m[index[sid]] for sid in sids]
+        if track_pos:
+            # The core's loop (_core) over the traffic: the closest distance, and whether
+            # any traffic is within d_max (then the core takes a side: not quiet).
+            d_max = self.d_max
+            hypot = math.hypot
+            for k, (own, ok) in enumerate(zip(owns, finite.tolist(), strict=True)):
+                if not ok:
+                    continue
+                n, e = own.north_m, own.east_m
+                closest = closest_l[k]
+                for ident, on, oe in track_pos:
+                    d = hypot(on - n, oe - e)
+                    if d < closest:
+                        closest = d
+                    if ident.startswith("uav-"):
+                        continue
+                    if d < d_max:
+                        finite[k] = False
+                        break
+                closest_l[k] = closest
+        if not finite.all():
+            keep = np.flatnonzero(finite)
+            if keep.size == 0:
+                return {}
+            picked = keep.tolist()
+            sids = [sids[k] for k in picked]
+            owns = [owns[k] for k in picked]
+            closest_l = [closest_l[k] for k in picked]
+            own_a, lead_a = own_a[keep], lead_a[keep]
+        w_max = coordinated_turn_rate_rps_scalar(own_a[:, 3], self.bank_rad, min_speed_mps=0.1)
         assert isinstance(w_max, np.ndarray)
         pi = quiet.pi_law(
             self._pi_gains,
             quiet.PiInputs(
-                np.array([st.north_m for st in owns]),
-                np.array([st.east_m for st in owns]),
-                np.array([st.heading_rad for st in owns]),
-                np.array([st.north_m for st in leads]),
-                np.array([st.east_m for st in leads]),
-                np.array([st.heading_rad for st in leads]),
-                np.array([st.speed_mps for st in leads]),
-                np.array([st.turn_rate_rps for st in leads]),
+                own_a[:, 0],
+                own_a[:, 1],
+                own_a[:, 2],
+                lead_a[:, 0],
+                lead_a[:, 1],
+                lead_a[:, 2],
+                lead_a[:, 3],
+                lead_a[:, 4],
                 np.array([self.slot_f[s] for s in sids]),
                 np.array([self.slot_l[s] for s in sids]),
                 np.array([self.int_f[s] for s in sids]),

@@ -205,6 +205,10 @@ class SafetyFilter:
         members = self._members
         return any(key not in members for key in held)
 
+    def holding(self) -> Collection[Hashable]:
+        """The UAVs that hold a side on some obstacle (in an encounter)."""
+        return self._held_by.keys()
+
     def reset(self, uav: Hashable | None = None) -> None:
         """Forget held sides (of one UAV, or all)."""
         if uav is None:

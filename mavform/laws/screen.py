@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from mavform.laws.quiet import py_max, py_min
 from mavform.laws.safety import FilterObstacle, SafetyConfig
 from mavlayer.flight import coordinated_turn_rate_rps_scalar
 from mavlayer.records import fast_init
@@ -96,17 +97,39 @@ Screened = tuple[list[FilterObstacle], bool] | None
 (a value is not finite), the filter takes every obstacle."""
 
 
-def _own_nominal(cfg: SafetyConfig, item: ScreenItem) -> tuple[float, ...] | None:
-    """The UAV's scalars as ``SafetyFilter.step`` computes them (the same ``math`` calls)."""
-    v_lo, v_hi = item.speed_band_mps
-    psi, speed = item.heading_rad, item.speed_mps
-    w_max = float(coordinated_turn_rate_rps_scalar(speed, cfg.bank_limit_rad, min_speed_mps=0.1))
-    preview = max(-math.pi / 2, min(math.pi / 2, item.nominal_turn_rate_rps * cfg.preview_s))
-    v_nom = min(max(item.nominal_speed_mps, v_lo), v_hi)
-    vals = (item.north_m, item.east_m, psi, speed, w_max, preview, v_nom, v_hi)
-    if not all(math.isfinite(v) for v in vals) or w_max <= 0.0:
-        return None
-    return vals
+def _own_nominal(cfg: SafetyConfig, items: Sequence[ScreenItem]) -> tuple[list[int], FloatArray]:
+    """The screened items (those with obstacles and finite scalars) and their scalars.
+
+    Per row: north, east, psi, speed, w_max, preview, v_nom, v_hi, as
+    ``SafetyFilter.step`` computes them (the same IEEE operations, Python's ``min``
+    and ``max`` ties: :mod:`mavform.laws.quiet`), for every item at once.
+    """
+    raw = np.array(
+        [
+            (
+                it.north_m,
+                it.east_m,
+                it.heading_rad,
+                it.speed_mps,
+                it.nominal_speed_mps,
+                it.nominal_turn_rate_rps,
+                it.speed_band_mps[0],
+                it.speed_band_mps[1],
+            )
+            for it in items
+        ],
+        dtype=float,
+    ).reshape(len(items), 8)
+    north, east, psi, speed, v_nom_in, w_nom_in, v_lo, v_hi = raw.T
+    w_max = coordinated_turn_rate_rps_scalar(speed, cfg.bank_limit_rad, min_speed_mps=0.1)
+    half_pi = math.pi / 2
+    preview = py_max(-half_pi, py_min(half_pi, w_nom_in * cfg.preview_s))
+    v_nom = py_min(py_max(v_nom_in, v_lo), v_hi)
+    vals = np.column_stack((north, east, psi, speed, w_max, preview, v_nom, v_hi))
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(vals).all(axis=1) & ~(w_max <= 0.0)
+    rows = [i for i in np.flatnonzero(ok).tolist() if items[i].rows]
+    return rows, vals[rows]
 
 
 def screen(
@@ -118,13 +141,9 @@ def screen(
     """Per item, the obstacles that can change its filter decision (module docstring)."""
     cfg = config
     out: list[Screened] = [None] * len(items)
-    rows: list[int] = []
-    own: list[tuple[float, ...]] = []
-    for i, item in enumerate(items):
-        vals = _own_nominal(cfg, item)
-        if vals is not None and item.rows:
-            rows.append(i)
-            own.append(vals)
+    if not items:
+        return out
+    rows, a = _own_nominal(cfg, items)  # a: (rows, 8) north, east, psi, speed, w_max, ...
     if not rows:
         return out
     k = max(1, cfg.turn_samples)
@@ -136,7 +155,6 @@ def screen(
     o_n, o_e = table.north_m[idx], table.east_m[idx]
     o_vn, o_ve = table.north_mps[idx], table.east_mps[idx]
     hz = table.horizon_s[idx]
-    a = np.array(own)  # (rows, 8): north, east, psi, speed, w_max, preview, v_nom, v_hi
     n0, e0, psi, speed, w_max, preview, v_nom, v_hi = (a[:, c] for c in range(8))
     # The look-ahead at the current velocity, and the near test (SafetyFilter.step).
     rn, re = o_n - n0[u], o_e - e0[u]
