@@ -561,6 +561,7 @@ class ProtectedLaw:
                     obs,
                     live_keys=live,
                     near_hint=near_hint,
+                    members_noted=True,
                 )
                 v_cmd, w_cmd = dec.speed_mps, dec.turn_rate_rps
                 f_active, feasible = dec.active, dec.feasible

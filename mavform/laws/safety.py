@@ -379,6 +379,7 @@ class SafetyFilter:
         obstacles: Sequence[FilterObstacle],
         live_keys: Collection[Hashable] | None = None,
         near_hint: bool = False,
+        members_noted: bool = False,
     ) -> FilterDecision:
         """One UAV's command this tick: the nominal, or the nearest safe one.
 
@@ -386,21 +387,22 @@ class SafetyFilter:
         holds only those that can matter (a held side on another is kept);
         default: ``obstacles``' keys. ``near_hint``: an obstacle left out of
         ``obstacles`` is near (:mod:`mavform.laws.screen`), so the UAV's held
-        sides are not reset for want of a near one.
+        sides are not reset for want of a near one. ``members_noted``: every
+        member among ``obstacles`` was given to :meth:`note_members` this tick.
         """
         cfg = self.config
         v_lo, v_hi = speed_band_mps
         w_max = float(
             coordinated_turn_rate_rps_scalar(speed_mps, cfg.bank_limit_rad, min_speed_mps=0.1)
         )
-        keys = [o.key for o in obstacles]
-        members = self._members
-        for o in obstacles:
-            if o.member:
-                members.add(o.key)
+        if not members_noted:
+            members = self._members
+            for o in obstacles:
+                if o.member:
+                    members.add(o.key)
         held_by = self._held_by.get(uav)
         if held_by:
-            live = set(keys) if live_keys is None else live_keys
+            live = {o.key for o in obstacles} if live_keys is None else live_keys
             for key in [key for key in held_by if key not in live]:
                 self._release(uav, key)  # its track ended
         if not obstacles:
@@ -468,7 +470,7 @@ class SafetyFilter:
                 hz_l.append(hz)
                 # A manoeuvre must resolve a traffic conflict, not postpone it past the horizon.
                 rs_l.append(hz if o.member else math.inf)
-        against: Hashable | None = keys[j_near]
+        against: Hashable | None = obstacles[j_near].key
         inert = FilterDecision(
             nominal_speed_mps, nominal_turn_rate_rps, False, (), against, cpa_m, t_cpa, True
         )
@@ -478,7 +480,7 @@ class SafetyFilter:
         if not near:
             return inert  # the near ones were screened out: none can be engaged
         g = _Geometry(rn_l, re_l, on_l, oe_l, hz_l, rs_l)
-        near_keys = [keys[j] for j in near]
+        near_keys = [obstacles[j].key for j in near]
         nominal_d, nominal_r, nominal_side = self._separation_one(
             g, heading_rad, speed_mps, preview, v_nom, w_max
         )
