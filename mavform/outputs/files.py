@@ -167,9 +167,10 @@ def format_row(values: Sequence[object], columns: Sequence[str] = TIMESERIES_COL
 
     The common row is written by one ``%`` of a line format made once per row
     shape (the column set and each value's type): floats as ``%.<n>f``, other
-    values as ``str``, None as an empty cell. A row whose text holds ``nan``,
-    ``inf`` or a negative zero is made again cell by cell (:func:`format_value`'s
-    rules), so the bytes are the same either way (docs/scale.md).
+    values as ``str``, None as an empty cell. A float cell that reads as minus
+    zero loses its sign there (:func:`_unsigned_zeros`); a row whose text holds
+    ``nan`` or ``inf`` is made again cell by cell (:func:`format_value`'s rules),
+    so the bytes are the same either way (docs/scale.md).
     """
     formatters = (
         _PROTECTED_FORMATTERS if tuple(columns) == PROTECTED_COLUMNS else _COLUMN_FORMATTERS
@@ -182,9 +183,34 @@ def format_row(values: Sequence[object], columns: Sequence[str] = TIMESERIES_COL
         line_format = _line_format(formatters, shape[1])
     fmt, has_none = line_format
     line = fmt % (tuple(v for v in values if v is not None) if has_none else tuple(values))
-    if "nan" in line or "inf" in line or ("-0.0" in line and _NEGATIVE_ZERO.search(line)):
-        return ",".join([f(v) for f, v in zip(formatters, values, strict=True)]) + "\n"
+    if "nan" in line or "inf" in line:
+        return _cell_by_cell(formatters, values)
+    if "-0.0" in line and _NEGATIVE_ZERO.search(line):
+        unsigned = _unsigned_zeros(line, shape[1])
+        return _cell_by_cell(formatters, values) if unsigned is None else unsigned
     return line
+
+
+def _cell_by_cell(formatters: Sequence[Callable[[object], str]], values: Sequence[object]) -> str:
+    return ",".join([f(v) for f, v in zip(formatters, values, strict=True)]) + "\n"
+
+
+def _unsigned_zeros(line: str, types: tuple[type, ...]) -> str | None:
+    """``line`` with the sign taken off every float cell that reads as minus zero.
+
+    A float's cell formatter writes ``-0.000`` as ``0.000``; a ``str`` cell keeps its
+    text. None when a match is not a float cell (the row is then made cell by cell).
+    """
+    out: list[str] = []
+    last = 0
+    for m in _NEGATIVE_ZERO.finditer(line):
+        minus = m.start() + (1 if line[m.start()] == "," else 0)
+        if not issubclass(types[line.count(",", 0, minus)], float):
+            return None
+        out.append(line[last:minus])
+        last = minus + 1
+    out.append(line[last:])
+    return "".join(out)
 
 
 _LINE_FORMATS: dict[tuple[object, tuple[type, ...]], tuple[str, bool]] = {}

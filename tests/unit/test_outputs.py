@@ -159,7 +159,8 @@ def test_tlog_is_readable_by_pymavlink(tmp_path: Path) -> None:
 def test_a_row_is_the_text_of_its_cells_whatever_their_values() -> None:
     # format_row formats a whole row with one cached % format; it must give exactly the
     # cells of format_value: minus zero unsigned, NaN/inf/None empty, ints and strings as
-    # str(), numpy floats as floats, other types (numpy ints) as str().
+    # str() (a string that reads as minus zero kept), numpy floats as floats, other types
+    # (numpy ints) as str().
     rng = np.random.default_rng(11)
     specials: list[object] = [
         -0.0,
@@ -183,6 +184,8 @@ def test_a_row_is_the_text_of_its_cells_whatever_their_values() -> None:
         "uav-3",
         "",
         "OFFBOARD",
+        "-0.000",
+        "-0",
         np.float64(-0.0001),
         np.float64(2.5),
         np.int64(7),
