@@ -354,9 +354,15 @@ class Fleet:
         """
         i = self._index(i)
         r0, r3 = velocity_reference_scalar(self._guidance, speed_mps, turn_rate_rps)
-        row = self._r_cmd[i]
-        row[0], row[1], row[2], row[3] = r0, 0.0, 0.0, r3
-        self._update_prefilter_input(i)
+        self._r_cmd[i] = (r0, 0.0, 0.0, r3)
+        # The prefilter's input (1 - a) r_cmd of this row, on floats: the same products as
+        # _update_prefilter_input's (one IEEE multiply each), one assignment.
+        a = self._prefilter_a
+        if a:
+            c = 1.0 - a
+            self._r_cmd_in[i] = (c * r0, c * 0.0, c * 0.0, c * r3)
+        else:
+            self._r_cmd_in[i] = (r0, 0.0, 0.0, r3)
 
     def command_attitude(self, i: int, bank_rad: float, speed_mps: float) -> None:
         """Porting profile: bank and speed setpoints (both limited). ValueError on NaN/inf."""
