@@ -38,7 +38,7 @@ Integrators hold while the core or the filter acts or a command saturates
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -748,7 +748,7 @@ class ProtectedLaw:
         at_rest = self._at_rest
         # Out of the batch, before any array: sides held by the core, faults held at trim,
         # sides held by the filter against traffic (the UAV yields).
-        out_of_it = {key[0] for key in self.core_sides}
+        out_of_it: set[Hashable] = {key[0] for key in self.core_sides}
         out_of_it |= self._fault_reported
         out_of_it |= self._fault_since.keys()
         if enabled:
