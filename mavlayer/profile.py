@@ -51,6 +51,10 @@ LOCKSTEP_UNIX_USEC = 0
 """SYSTEM_TIME with ``time_unix_usec`` 0 is a lockstep message, ``time_boot_ms`` its T:
 from the clock master "step to T", from a participant "done at T" (docs/lockstep.md)."""
 
+LOCKSTEP_WAIT_S = 0.5
+"""Wall time a multi-vehicle host waits for every vehicle's step request before stepping
+without the silent ones (the manager itself waits 2 s for a "done")."""
+
 # --- texts and named values -------------------------------------------------
 
 SIGNING_TEXT_PREFIX = "Sig refused"

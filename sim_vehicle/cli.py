@@ -55,6 +55,7 @@ from mavlayer.keyfile import KeyFileError, load_key_file
 from mavlayer.profile import (
     ACTUATOR_NAMES,
     AUTOPILOT_DIALECTS,
+    LOCKSTEP_WAIT_S,
     MAX_VEHICLE_SYSID,
     TRAFFIC_SYSID,
     VEHICLE_COMPID,
@@ -75,7 +76,6 @@ from sim_vehicle.endpoint.battery import BatteryConfig, BatteryError
 from sim_vehicle.endpoint.channel import ChannelEndpoint
 from sim_vehicle.endpoint.host import VehicleHost
 from sim_vehicle.endpoint.hosted_traffic import ChannelTee, HostedTraffic
-from sim_vehicle.endpoint.lockstep import LOCKSTEP_WAIT_S
 from sim_vehicle.endpoint.loops import run_lockstep, run_realtime
 from sim_vehicle.endpoint.param_protocol import params_for_config
 from sim_vehicle.endpoint.params import ParamError

@@ -23,9 +23,8 @@ from pathlib import Path
 
 from mavlayer.errors import MavformError
 from mavlayer.geodesy import Home
-from mavlayer.profile import ACTUATOR_NAMES
+from mavlayer.profile import ACTUATOR_NAMES, LOCKSTEP_WAIT_S
 from mavlayer.udp import Address
-from sim_vehicle.endpoint.lockstep import LOCKSTEP_WAIT_S
 
 DEFAULT_HOME = Home(47.397742, 8.545594, 488.0)
 """PX4 SITL's default home (Zurich): lat deg, lon deg, alt m AMSL."""

@@ -14,9 +14,7 @@ import contextlib
 import logging
 import sys
 import threading
-from typing import Any
-
-from rich.console import Console
+from typing import TYPE_CHECKING, Any
 
 from mavform.supervision.bus import (
     DEFAULT_ENDPOINT,
@@ -31,10 +29,14 @@ from mavform.supervision.bus import (
 )
 from mavform.supervision.commands import CommandError, make_command, read_key_file
 from mavform.supervision.schema import BusSchemaError
-from mavform.supervision.watch import WatchOptions
 from mavlayer.clock import SYSTEM_CLOCK, HostClock
 from mavlayer.errors import MavformError
 from mavlayer.profile import ACTUATOR_NAMES
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+    from mavform.supervision.watch import WatchOptions
 
 log = logging.getLogger(__name__)
 
@@ -85,6 +87,7 @@ def run_watch(
 
     Raises :class:`~mavform.supervision.bus.BusError` when the session cannot be opened.
     """
+    from rich.console import Console
     from rich.live import Live
 
     from mavform.supervision.watch import FleetView, render, subscribe
@@ -141,6 +144,9 @@ def _refresh_hz(text: str) -> float:
 
 
 def _cmd_watch(args: argparse.Namespace) -> int:
+    # rich and the watch view are imported by `mavform watch` only, not by every command.
+    from mavform.supervision.watch import WatchOptions
+
     options = WatchOptions(
         fleet=args.fleet,
         refresh_hz=args.refresh_hz,

@@ -270,16 +270,31 @@ def impedance_step(
     return y2, y2d, y3, y3d
 
 
-def impedance_zoh(impedance: ImpedanceConfig, dt_s: float) -> tuple[FloatArray, FloatArray]:
+IMPEDANCE_KIND = "impedance-zoh/1"
+"""The precomputed table's kind of :func:`impedance_zoh`: ``expm`` of the augmented matrix."""
+
+
+def impedance_zoh(
+    impedance: ImpedanceConfig, dt_s: float, *, precomputed: bool = True
+) -> tuple[FloatArray, FloatArray]:
     """Exact zero-order-hold ``(Ad, Bd)`` of ``Phi^-1 = 1 / (K_I s^2 + K_D s + K_E)``.
 
     State ``[y, y']``, output ``y``: ``K_I y'' + K_D y' + K_E y = u``.
+    ``precomputed``: a result in :mod:`mavlayer.precomputed`'s table (the bundled
+    impedances at the tick rates, the same bits) is read from it, without scipy.
     """
     a = np.array([[0.0, 1.0], [-impedance.k_e / impedance.k_i, -impedance.k_d / impedance.k_i]])
     b = np.array([0.0, 1.0 / impedance.k_i])
     aug = np.zeros((3, 3))
     aug[:2, :2] = a * dt_s
     aug[:2, 2] = b * dt_s
+    if precomputed:
+        from mavlayer.precomputed import lookup
+
+        found = lookup(IMPEDANCE_KIND, (aug,))
+        if found is not None:
+            phi = found[0]
+            return phi[:2, :2], phi[:2, 2]  # the same views of the same matrix as below
     # Imported here, not with the module: scipy.linalg costs about 0.25 s of start-up,
     # and ``mavform run`` imports this module (the scenario loader does) before it
     # starts the vehicles; the design then runs while they start (runner.run_scenario).

@@ -78,17 +78,24 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
-def _import_ground_side(plots: bool) -> None:
+def _import_ground_side(plots: bool, scenario: Scenario) -> None:
     """Import the manager and what its construction needs, while the vehicles start.
 
     ``mavform run`` starts the vehicle processes before it imports the manager
-    (the laws, the link, pyproj, and scipy.linalg for the controller's ZOH
-    design, :func:`mavform.laws.avoidance.impedance_zoh`): both sides then import
-    at once instead of one after the other (``start_processes(while_starting=...)``).
-    With ``plots`` matplotlib's Agg canvas is imported here too, for the plots
-    after the flight.
+    (the laws, the link, pyproj): both sides then import at once instead of one
+    after the other (``start_processes(while_starting=...)``). The avoidance's
+    ZOH design (:func:`mavform.laws.avoidance.impedance_zoh`) is made here too:
+    read from the precomputed table for the bundled impedances at the scenario's
+    tick, else scipy.linalg is imported for it now rather than at the first
+    tick. With ``plots`` matplotlib's Agg canvas is imported here too, for the
+    plots after the flight.
     """
-    import scipy.linalg  # noqa: F401
+    from mavform.laws.avoidance import impedance_zoh
+
+    av = scenario.avoidance
+    dt_s = round(1.0 / scenario.outer_loop.rate_hz, 9)
+    for impedance in (av.impedance, av.protected_impedance):
+        impedance_zoh(impedance, dt_s)
 
     import mavform.running.manager
     import mavform.running.respawn
@@ -587,7 +594,7 @@ def run_scenario(
             opt.startup_timeout_s,
             counts,
             clock=clock,
-            while_starting=lambda: _import_ground_side(opt.make_plots),
+            while_starting=lambda: _import_ground_side(opt.make_plots, scenario),
             channels=channel_flags,
             traffic=traffic_flags,
         )

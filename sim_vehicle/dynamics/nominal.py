@@ -24,6 +24,7 @@ from typing import cast
 import numpy as np
 from numpy.typing import NDArray
 
+from mavlayer.precomputed import lookup
 from sim_vehicle.dynamics.aircraft import N_INPUTS, N_STATES, TRACKED_STATES, AircraftModel
 from sim_vehicle.dynamics.discretize import zoh
 
@@ -33,6 +34,8 @@ BRYSON_MAX_INPUTS: tuple[float, ...] = (0.35, 0.5, 0.35, 0.35)
 """Bryson's rule maximum inputs (docs/equations.md, independent study)."""
 LYAPUNOV_Q_IDENTITY: tuple[float, ...] = (1.0,) * 8
 """Q = I, the standard choice for the Lyapunov equation below eq 18."""
+DESIGN_KIND = "nominal-design/1"
+"""The precomputed table's kind of :func:`design_nominal` (ad, bd, k, n, am, bm, p)."""
 
 
 @dataclass(frozen=True)
@@ -69,8 +72,19 @@ def design_nominal(
     max_states: tuple[float, ...] = BRYSON_MAX_STATES,
     max_inputs: tuple[float, ...] = BRYSON_MAX_INPUTS,
     lyapunov_q: tuple[float, ...] = LYAPUNOV_Q_IDENTITY,
+    *,
+    precomputed: bool = True,
 ) -> NominalDesign:
-    """Discrete LQR with Bryson weights at step ``dt_s``; see the module docstring."""
+    """Discrete LQR with Bryson weights at step ``dt_s``; see the module docstring.
+
+    ``precomputed``: a design in :mod:`mavlayer.precomputed`'s table (the bundled
+    airframes at their rates, the same bits) is read from it, without scipy.
+    """
+    if precomputed:
+        found = lookup(DESIGN_KIND, (model.a, model.b, dt_s, max_states, max_inputs, lyapunov_q))
+        if found is not None:
+            ad, bd, k, n, am, bm, p = found
+            return NominalDesign(dt_s=dt_s, ad=ad, bd=bd, k=k, n=n, am=am, bm=bm, p=p)
     # Imported at the design, not with the module: ``mavform run`` imports this
     # module (for VehicleConfig) before it starts the vehicles, and scipy.linalg
     # is about 0.25 s of start-up.

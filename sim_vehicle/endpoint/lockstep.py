@@ -32,9 +32,6 @@ LOCKSTEP_ADOPT_MAX_MS = 2**31
 
 Beyond it, ``time_boot_ms`` (uint32) would soon overflow; such a request goes
 through the ordinary 10 s jump rule instead (and is refused)."""
-LOCKSTEP_WAIT_S = 0.5
-"""Wall time a multi-vehicle host waits for every vehicle's step request before stepping
-without the silent ones (the manager itself waits 2 s for a "done")."""
 
 
 class Lockstep:

@@ -15,11 +15,11 @@ import select
 from collections.abc import Callable, Sequence
 
 from mavlayer.clock import Clock, MonotonicClock
+from mavlayer.profile import LOCKSTEP_WAIT_S
 from mavlayer.udp import UdpEndpoint
 from sim_vehicle.endpoint.channel import ChannelEndpoint
 from sim_vehicle.endpoint.host import VehicleHost
 from sim_vehicle.endpoint.hosted_traffic import HostedTraffic
-from sim_vehicle.endpoint.lockstep import LOCKSTEP_WAIT_S
 
 
 def flush(

@@ -1,0 +1,77 @@
+"""Designs every run computes the same way, computed once and shipped: scipy's exact bits.
+
+Each vehicle host designs its inner loop at start (``design_nominal``: a ZOH,
+a discrete Riccati and a discrete Lyapunov equation, ``scipy.linalg``), and the
+manager's avoidance its impedance filter (``impedance_zoh``: one 3x3 ``expm``).
+For the bundled airframes, rates and impedances the inputs, and so the results,
+are the same every run, yet importing ``scipy.linalg`` costs each process about
+0.15 s of its start (most of it scipy's array-API shim importing ``numpy.f2py``
+and ``numpy.testing``), on the path to the first tick.
+
+:data:`mavlayer.precomputed_table.TABLE` holds those results, written by
+``tools/make_precomputed.py`` from the very scipy calls, as exact float hex.
+:func:`lookup` finds an entry by the exact bytes of its inputs (any other input
+is computed as before), so a run gives the same bits either way; and
+``tests/unit/test_precomputed.py`` recomputes every entry with scipy and
+requires the same bits, so a scipy that computes differently fails the test
+(then the table is written again).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+def key_of(kind: str, inputs: Sequence[FloatArray | float | Sequence[float]]) -> str:
+    """The table key of ``kind`` at ``inputs``: a digest of their float64 bytes and shapes."""
+    digest = hashlib.sha256(kind.encode())
+    for x in inputs:
+        arr = np.ascontiguousarray(np.asarray(x, dtype=np.float64))
+        digest.update(repr(arr.shape).encode())
+        digest.update(arr.tobytes())
+    return f"{kind}:{digest.hexdigest()[:32]}"
+
+
+def lookup(
+    kind: str, inputs: Sequence[FloatArray | float | Sequence[float]]
+) -> list[FloatArray] | None:
+    """The precomputed arrays of ``kind`` at exactly ``inputs`` (read-only), or None."""
+    from mavlayer.precomputed_table import TABLE
+
+    entry = TABLE.get(key_of(kind, inputs))
+    if entry is None:
+        return None
+    out: list[FloatArray] = []
+    for shape, order, hexes in entry:
+        flat = np.array([float.fromhex(h) for h in hexes], dtype=np.float64)
+        arr = np.asarray(flat.reshape(shape, order=order), order=order)
+        arr.setflags(write=False)
+        out.append(arr)
+    return out
+
+
+Entry = list[tuple[tuple[int, ...], str, tuple[str, ...]]]
+"""A table value: per array its shape, memory order ('C' or 'F', as computed: a product's
+summation may follow the layout) and the exact float hex of each element in that order."""
+
+
+def encode(arrays: Sequence[FloatArray]) -> Entry:
+    """``arrays`` (each C- or F-contiguous) as a table value."""
+    out: Entry = []
+    for a in arrays:
+        arr = np.asarray(a, dtype=np.float64)
+        if arr.flags.c_contiguous:
+            order = "C"
+        elif arr.flags.f_contiguous:
+            order = "F"
+        else:
+            raise ValueError("a precomputed array must be contiguous")
+        values = np.ravel(arr, order=order)
+        out.append((tuple(int(d) for d in arr.shape), order, tuple(float(v).hex() for v in values)))
+    return out

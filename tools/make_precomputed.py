@@ -1,0 +1,128 @@
+"""Write mavlayer/precomputed_table.py: the bundled designs, from the very scipy calls.
+
+For every bundled scenario (and the default vehicle configuration): the inner
+loop's nominal design at the vehicles' rate (``design_nominal``, as a vehicle
+host computes it from the scenario's vehicle configuration) and the impedance
+filter's ZOH of both avoidance laws at the manager's tick (``impedance_zoh``).
+Each is computed with ``precomputed=False`` and written as exact float hex
+(:mod:`mavlayer.precomputed`). Run it again when scipy, an airframe, a bundled
+scenario's inner loop or its impedance changes; tests/unit/test_precomputed.py
+fails until then.
+
+Usage: python tools/make_precomputed.py [--check]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mavform.laws.avoidance import IMPEDANCE_KIND, ImpedanceConfig, impedance_zoh
+from mavform.running.vehicles import uses_jsbsim, vehicle_config
+from mavform.scenario.loader import list_bundled, load_scenario
+from mavlayer.precomputed import Entry, encode, key_of
+from sim_vehicle.dynamics.aircraft import AircraftModel
+from sim_vehicle.dynamics.fleet import VehicleConfig
+from sim_vehicle.dynamics.nominal import DESIGN_KIND, design_nominal
+
+TABLE_PATH = Path(__file__).resolve().parents[1] / "mavlayer" / "precomputed_table.py"
+TICK_HZ = (20.0,)
+"""The manager's tick rates whose impedance ZOH is precomputed (ManagerConfig.tick_hz)."""
+
+
+def design_entry(cfg: VehicleConfig) -> tuple[str, Entry]:
+    """A vehicle host's nominal design for ``cfg`` (its Fleet's model and step)."""
+    model = AircraftModel(trim_speed_mps=cfg.trim_speed_mps, gravity_mps2=cfg.gravity_mps2)
+    dt_s = 1.0 / cfg.inner_rate_hz
+    inputs = (model.a, model.b, dt_s, cfg.lqr_max_states, cfg.lqr_max_inputs, cfg.mrac_lyapunov_q)
+    d = design_nominal(
+        model,
+        dt_s,
+        cfg.lqr_max_states,
+        cfg.lqr_max_inputs,
+        cfg.mrac_lyapunov_q,
+        precomputed=False,
+    )
+    return key_of(DESIGN_KIND, inputs), encode([d.ad, d.bd, d.k, d.n, d.am, d.bm, d.p])
+
+
+def impedance_entry(impedance: ImpedanceConfig, dt_s: float) -> tuple[str, Entry]:
+    """``expm`` of the augmented matrix of ``impedance`` at ``dt_s`` (impedance_zoh's)."""
+    a = np.array([[0.0, 1.0], [-impedance.k_e / impedance.k_i, -impedance.k_d / impedance.k_i]])
+    b = np.array([0.0, 1.0 / impedance.k_i])
+    aug = np.zeros((3, 3))
+    aug[:2, :2] = a * dt_s
+    aug[:2, 2] = b * dt_s
+    ad, _bd = impedance_zoh(impedance, dt_s, precomputed=False)
+    phi = ad.base if ad.base is not None else ad
+    assert phi.shape == (3, 3)
+    return key_of(IMPEDANCE_KIND, (aug,)), encode([phi])
+
+
+def entries() -> dict[str, Entry]:
+    """Every entry of the table, by key."""
+    table: dict[str, Entry] = {}
+    configs = [VehicleConfig()]
+    impedances: list[ImpedanceConfig] = []
+    for name in list_bundled():
+        sc = load_scenario(name)
+        if not uses_jsbsim(sc):
+            configs.append(vehicle_config(sc))
+        impedances += [sc.avoidance.impedance, sc.avoidance.protected_impedance]
+    for cfg in configs:
+        key, value = design_entry(cfg)
+        table[key] = value
+    for imp in impedances:
+        for hz in TICK_HZ:
+            key, value = impedance_entry(imp, round(1.0 / hz, 9))
+            table[key] = value
+    return table
+
+
+def render(table: dict[str, Entry]) -> str:
+    """The table module's text."""
+    lines = [
+        '"""Precomputed designs (written by tools/make_precomputed.py: do not edit).',
+        "",
+        "Keys and values: :mod:`mavlayer.precomputed`.",
+        '"""',
+        "",
+        "from __future__ import annotations",
+        "",
+        "TABLE: dict[str, list[tuple[tuple[int, ...], str, tuple[str, ...]]]] = {",
+    ]
+    for key in sorted(table):
+        lines.append(f"    {key!r}: [")
+        for shape, order, hexes in table[key]:
+            lines.append(f"        ({shape!r}, {order!r}, (")
+            lines += [f"            {h!r}," for h in hexes]
+            lines.append("        )),")
+        lines.append("    ],")
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="exit 1 if the file is not current")
+    args = ap.parse_args(argv)
+    text = render(entries())
+    current = TABLE_PATH.read_text(encoding="utf-8") if TABLE_PATH.exists() else ""
+    if args.check:
+        if text != current:
+            print(f"{TABLE_PATH} is not current: run python tools/make_precomputed.py")
+            return 1
+        print(f"{TABLE_PATH} is current")
+        return 0
+    TABLE_PATH.write_text(text, encoding="utf-8")
+    n: Any = text.count("nominal-design/1"), text.count("impedance-zoh/1")
+    print(f"wrote {TABLE_PATH}: {n[0]} designs, {n[1]} impedance ZOHs")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
