@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Sequence
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,7 +49,8 @@ def lookup(
     if entry is None:
         return None
     out: list[FloatArray] = []
-    for shape, order, hexes in entry:
+    for shape, order_text, hexes in entry:
+        order: Literal["C", "F"] = "F" if order_text == "F" else "C"
         flat = np.array([float.fromhex(h) for h in hexes], dtype=np.float64)
         arr = np.asarray(flat.reshape(shape, order=order), order=order)
         arr.setflags(write=False)
@@ -66,6 +68,7 @@ def encode(arrays: Sequence[FloatArray]) -> Entry:
     out: Entry = []
     for a in arrays:
         arr = np.asarray(a, dtype=np.float64)
+        order: Literal["C", "F"]
         if arr.flags.c_contiguous:
             order = "C"
         elif arr.flags.f_contiguous:

@@ -121,9 +121,9 @@ def design_nominal(
         dt_s=dt_s,
         ad=ad,
         bd=bd,
-        k=cast(NDArray[np.float64], k),
+        k=k,
         n=n,
         am=am,
         bm=bm,
-        p=cast(NDArray[np.float64], p),
+        p=p,
     )
