@@ -96,14 +96,14 @@ def render(table: dict[str, Entry]) -> str:
         "TABLE: dict[str, list[tuple[tuple[int, ...], str, tuple[str, ...]]]] = {",
     ]
     for key in sorted(table):
-        lines.append(f"    {key!r}: [")
+        lines.append(f'    "{key}": [')
         for shape, order, hexes in table[key]:
-            lines.append(f"        ({shape!r}, {order!r}, (")
-            lines += [f"            {h!r}," for h in hexes]
-            lines.append("        )),")
+            lines += ["        (", f"            {shape!r},", f'            "{order}",', "            ("]
+            lines += [f'                "{h}",' for h in hexes]
+            lines += ["            ),", "        ),"]
         lines.append("    ],")
     lines.append("}")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n"  # as ruff formats it (tests/unit/test_precomputed.py)
 
 
 def main(argv: list[str] | None = None) -> int:

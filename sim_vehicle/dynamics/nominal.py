@@ -19,7 +19,6 @@ about 2.3). The design is therefore done in discrete time at the inner rate:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
