@@ -17,6 +17,8 @@ import pytest
 LAWS = Path(__file__).resolve().parents[2] / "mavform" / "laws"
 ALLOWED_ROOTS = {"__future__", "math", "collections", "dataclasses", "typing", "numpy", "scipy"}
 ALLOWED_ROOTS |= {"hashlib", "itertools", "functools", "enum", "importlib"}
+PRECOMPUTED = "mavlayer.precomputed"
+"""Pure: designs read from a table in the package (no file, no clock)."""
 IO_MODULES = {"socket", "select", "os", "pathlib", "subprocess", "time", "io", "logging"}
 
 
@@ -38,7 +40,12 @@ def test_laws_import_nothing_above_them_and_no_io(path: Path) -> None:
         if name.startswith("mavform."):
             assert name.startswith("mavform.laws"), (path.name, name)
         elif root == "mavlayer":
-            assert name in {"mavlayer.flight", "mavlayer.errors", "mavlayer.records"}, (
+            assert name in {
+                "mavlayer.flight",
+                "mavlayer.errors",
+                "mavlayer.records",
+                PRECOMPUTED,
+            }, (
                 path.name,
                 name,
             )
