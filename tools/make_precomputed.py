@@ -98,7 +98,12 @@ def render(table: dict[str, Entry]) -> str:
     for key in sorted(table):
         lines.append(f'    "{key}": [')
         for shape, order, hexes in table[key]:
-            lines += ["        (", f"            {shape!r},", f'            "{order}",', "            ("]
+            lines += [
+                "        (",
+                f"            {shape!r},",
+                f'            "{order}",',
+                "            (",
+            ]
             lines += [f'                "{h}",' for h in hexes]
             lines += ["            ),", "        ),"]
         lines.append("    ],")

@@ -47,6 +47,7 @@ The ``sim-vehicle`` and traffic-source command lines are built here too
 from __future__ import annotations
 
 import dataclasses
+import gc
 import logging
 import os
 import re
@@ -941,7 +942,30 @@ def finish_run(
     (``timing_s``: setup, flight, stop, metrics, plots), the flight loop's
     real-time factor and the layout; it is then written again after the plots
     so that their time is in it.
+
+    The cyclic garbage collector is paused meanwhile: the rows read back are
+    tens of thousands of acyclic dicts, and a process holding few long-lived
+    objects (scipy is not imported: :mod:`mavlayer.precomputed`) ran full
+    collections through them, 0.1 s of paper-s1's 0.25 s of metrics.
     """
+    paused = gc.isenabled()
+    gc.disable()
+    try:
+        return _finish_run(scenario, out_dir, result, wall, make_plots, timing, clock)
+    finally:
+        if paused:
+            gc.enable()
+
+
+def _finish_run(
+    scenario: Scenario,
+    out_dir: Path,
+    result: ManagerResult,
+    wall: float,
+    make_plots: bool,
+    timing: RunTiming | None,
+    clock: HostClock,
+) -> dict[str, Any]:
     outputs_start = clock.monotonic_s()
     rows = read_timeseries(out_dir / "timeseries.csv")
     if not rows:
