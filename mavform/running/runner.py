@@ -88,15 +88,21 @@ def _import_ground_side(plots: bool, scenario: Scenario) -> None:
     ZOH design (:func:`mavform.laws.avoidance.impedance_zoh`) is made here too:
     read from the precomputed table for the bundled impedances at the scenario's
     tick, else scipy.linalg is imported for it now rather than at the first
-    tick. With ``plots`` matplotlib's Agg canvas is imported here too, for the
-    plots after the flight.
+    tick; and from :data:`~mavform.laws.neighbours.MEMBER_INDEX_MIN` UAVs
+    scipy.spatial, for the k-d tree. With ``plots`` matplotlib's Agg canvas is
+    imported here too, for the plots after the flight.
     """
+    from mavform.laws import neighbours
     from mavform.laws.avoidance import impedance_zoh
 
     av = scenario.avoidance
     dt_s = round(1.0 / scenario.outer_loop.rate_hz, 9)
     for impedance in (av.impedance, av.protected_impedance):
         impedance_zoh(impedance, dt_s)
+    if len(scenario.sysids) >= neighbours.MEMBER_INDEX_MIN:
+        # The k-d tree of the laws' neighbourhoods and the metrics: imported now, not
+        # at the first tick of the flight.
+        import scipy.spatial  # noqa: F401
 
     import mavform.running.manager
     import mavform.running.respawn
