@@ -47,6 +47,7 @@ The ``sim-vehicle`` and traffic-source command lines are built here too
 from __future__ import annotations
 
 import dataclasses
+import gc
 import logging
 import os
 import re
@@ -78,17 +79,30 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
-def _import_ground_side(plots: bool) -> None:
+def _import_ground_side(plots: bool, scenario: Scenario) -> None:
     """Import the manager and what its construction needs, while the vehicles start.
 
     ``mavform run`` starts the vehicle processes before it imports the manager
-    (the laws, the link, pyproj, and scipy.linalg for the controller's ZOH
-    design, :func:`mavform.laws.avoidance.impedance_zoh`): both sides then import
-    at once instead of one after the other (``start_processes(while_starting=...)``).
-    With ``plots`` matplotlib's Agg canvas is imported here too, for the plots
-    after the flight.
+    (the laws, the link, pyproj): both sides then import at once instead of one
+    after the other (``start_processes(while_starting=...)``). The avoidance's
+    ZOH design (:func:`mavform.laws.avoidance.impedance_zoh`) is made here too:
+    read from the precomputed table for the bundled impedances at the scenario's
+    tick, else scipy.linalg is imported for it now rather than at the first
+    tick; and from :data:`~mavform.laws.neighbours.MEMBER_INDEX_MIN` UAVs
+    scipy.spatial, for the k-d tree. With ``plots`` matplotlib's Agg canvas is
+    imported here too, for the plots after the flight.
     """
-    import scipy.linalg  # noqa: F401
+    from mavform.laws import neighbours
+    from mavform.laws.avoidance import impedance_zoh
+
+    av = scenario.avoidance
+    dt_s = round(1.0 / scenario.outer_loop.rate_hz, 9)
+    for impedance in (av.impedance, av.protected_impedance):
+        impedance_zoh(impedance, dt_s)
+    if len(scenario.sysids) >= neighbours.MEMBER_INDEX_MIN:
+        # The k-d tree of the laws' neighbourhoods and the metrics: imported now, not
+        # at the first tick of the flight.
+        import scipy.spatial  # noqa: F401
 
     import mavform.running.manager
     import mavform.running.respawn
@@ -587,7 +601,7 @@ def run_scenario(
             opt.startup_timeout_s,
             counts,
             clock=clock,
-            while_starting=lambda: _import_ground_side(opt.make_plots),
+            while_starting=lambda: _import_ground_side(opt.make_plots, scenario),
             channels=channel_flags,
             traffic=traffic_flags,
         )
@@ -934,7 +948,30 @@ def finish_run(
     (``timing_s``: setup, flight, stop, metrics, plots), the flight loop's
     real-time factor and the layout; it is then written again after the plots
     so that their time is in it.
+
+    The cyclic garbage collector is paused meanwhile: the rows read back are
+    tens of thousands of acyclic dicts, and a process holding few long-lived
+    objects (scipy is not imported: :mod:`mavlayer.precomputed`) ran full
+    collections through them, 0.1 s of paper-s1's 0.25 s of metrics.
     """
+    paused = gc.isenabled()
+    gc.disable()
+    try:
+        return _finish_run(scenario, out_dir, result, wall, make_plots, timing, clock)
+    finally:
+        if paused:
+            gc.enable()
+
+
+def _finish_run(
+    scenario: Scenario,
+    out_dir: Path,
+    result: ManagerResult,
+    wall: float,
+    make_plots: bool,
+    timing: RunTiming | None,
+    clock: HostClock,
+) -> dict[str, Any]:
     outputs_start = clock.monotonic_s()
     rows = read_timeseries(out_dir / "timeseries.csv")
     if not rows:
