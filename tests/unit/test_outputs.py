@@ -186,6 +186,7 @@ def test_a_row_is_the_text_of_its_cells_whatever_their_values() -> None:
         "OFFBOARD",
         "-0.000",
         "-0",
+        "a,b",
         np.float64(-0.0001),
         np.float64(2.5),
         np.int64(7),
