@@ -30,8 +30,8 @@ from sim_vehicle.dynamics.fleet import VehicleConfig
 from sim_vehicle.dynamics.nominal import DESIGN_KIND, design_nominal
 
 TABLE_PATH = Path(__file__).resolve().parents[1] / "mavlayer" / "precomputed_table.py"
-TICK_HZ = (20.0,)
-"""The manager's tick rates whose impedance ZOH is precomputed (ManagerConfig.tick_hz)."""
+DEFAULT_TICK_HZ = 20.0
+"""The manager's default tick (ManagerConfig.tick_hz), beside each scenario's own."""
 
 
 def design_entry(cfg: VehicleConfig) -> tuple[str, Entry]:
@@ -67,19 +67,20 @@ def entries() -> dict[str, Entry]:
     """Every entry of the table, by key."""
     table: dict[str, Entry] = {}
     configs = [VehicleConfig()]
-    impedances: list[ImpedanceConfig] = []
+    impedances: list[tuple[ImpedanceConfig, float]] = []
     for name in list_bundled():
         sc = load_scenario(name)
         if not uses_jsbsim(sc):
             configs.append(vehicle_config(sc))
-        impedances += [sc.avoidance.impedance, sc.avoidance.protected_impedance]
+        for hz in {DEFAULT_TICK_HZ, float(sc.outer_loop.rate_hz)}:
+            for imp in (sc.avoidance.impedance, sc.avoidance.protected_impedance):
+                impedances.append((imp, round(1.0 / hz, 9)))  # the step the laws ask for
     for cfg in configs:
         key, value = design_entry(cfg)
         table[key] = value
-    for imp in impedances:
-        for hz in TICK_HZ:
-            key, value = impedance_entry(imp, round(1.0 / hz, 9))
-            table[key] = value
+    for imp, dt_s in impedances:
+        key, value = impedance_entry(imp, dt_s)
+        table[key] = value
     return table
 
 
