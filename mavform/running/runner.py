@@ -79,7 +79,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
-def _import_ground_side(plots: bool, scenario: Scenario) -> None:
+def _import_ground_side(plots: bool, scenario: Scenario, lockstep: bool = True) -> None:
     """Import the manager and what its construction needs, while the vehicles start.
 
     ``mavform run`` starts the vehicle processes before it imports the manager
@@ -89,8 +89,11 @@ def _import_ground_side(plots: bool, scenario: Scenario) -> None:
     read from the precomputed table for the bundled impedances at the scenario's
     tick, else scipy.linalg is imported for it now rather than at the first
     tick; and from :data:`~mavform.laws.neighbours.MEMBER_INDEX_MIN` UAVs
-    scipy.spatial, for the k-d tree. With ``plots`` matplotlib's Agg canvas is
-    imported here too, for the plots after the flight.
+    scipy.spatial, for the k-d tree. In real time (not ``lockstep``) a tick
+    skipped when the loop fell behind gives the laws a longer step, which no
+    table holds, so scipy.linalg is imported here rather than in a late tick.
+    With ``plots`` matplotlib's Agg canvas is imported here too, for the plots
+    after the flight.
     """
     from mavform.laws import neighbours
     from mavform.laws.avoidance import impedance_zoh
@@ -99,6 +102,8 @@ def _import_ground_side(plots: bool, scenario: Scenario) -> None:
     dt_s = round(1.0 / scenario.outer_loop.rate_hz, 9)
     for impedance in (av.impedance, av.protected_impedance):
         impedance_zoh(impedance, dt_s)
+    if not lockstep:
+        import scipy.linalg
     if len(scenario.sysids) >= neighbours.MEMBER_INDEX_MIN:
         # The k-d tree of the laws' neighbourhoods and the metrics: imported now, not
         # at the first tick of the flight.
@@ -601,7 +606,7 @@ def run_scenario(
             opt.startup_timeout_s,
             counts,
             clock=clock,
-            while_starting=lambda: _import_ground_side(opt.make_plots, scenario),
+            while_starting=lambda: _import_ground_side(opt.make_plots, scenario, opt.lockstep),
             channels=channel_flags,
             traffic=traffic_flags,
         )
