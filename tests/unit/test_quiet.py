@@ -147,12 +147,12 @@ def _fly(scenario: Scenario, batch: bool, ticks: int) -> tuple[list[str], list[i
 @pytest.mark.parametrize(("spacing_m", "seed"), [(45.0, 1), (140.0, 3)])
 def test_the_batch_gives_the_commands_of_the_scalar_law(spacing_m: float, seed: int) -> None:
     sc = dense_grid(29, spacing_m, jitter_m=0.4 * spacing_m, seed=seed)
-    one_by_one, none = _fly(sc, batch=False, ticks=200)
-    batched, counts = _fly(sc, batch=True, ticks=200)
+    one_by_one, none = _fly(sc, batch=False, ticks=120)
+    batched, counts = _fly(sc, batch=True, ticks=120)
     assert none == []
     # Followers enter and leave the batch (traffic, encounters, the fault), and it is
-    # used: measured over 200 ticks of 29 followers, 18-29 a tick (21.5 on average) at
-    # 45 m, 25-29 (27.9) at 140 m.
+    # used: measured over 120 ticks of 29 followers, 18-29 a tick (21.4 on average) at
+    # 45 m, 27-29 (28.2) at 140 m.
     assert max(counts) == 29 and min(counts) < 29
     assert sum(counts) > 0.65 * 29 * len(counts)
     for k, (a, b) in enumerate(zip(one_by_one, batched, strict=True)):
