@@ -19,15 +19,18 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from mavform.laws.avoidance import IMPEDANCE_KIND, ImpedanceConfig, impedance_zoh
+from mavform.laws.avoidance import (
+    IMPEDANCE_KIND,
+    ImpedanceConfig,
+    impedance_augmented,
+    impedance_phi,
+)
 from mavform.running.vehicles import uses_jsbsim, vehicle_config
 from mavform.scenario.loader import list_bundled, load_scenario
 from mavlayer.precomputed import Entry, encode, key_of
 from sim_vehicle.dynamics.aircraft import AircraftModel
 from sim_vehicle.dynamics.fleet import VehicleConfig
-from sim_vehicle.dynamics.nominal import DESIGN_KIND, design_nominal
+from sim_vehicle.dynamics.nominal import DESIGN_KIND, design_inputs, design_nominal
 
 TABLE_PATH = Path(__file__).resolve().parents[1] / "mavlayer" / "precomputed_table.py"
 DEFAULT_TICK_HZ = 20.0
@@ -37,30 +40,22 @@ DEFAULT_TICK_HZ = 20.0
 def design_entry(cfg: VehicleConfig) -> tuple[str, Entry]:
     """A vehicle host's nominal design for ``cfg`` (its Fleet's model and step)."""
     model = AircraftModel(trim_speed_mps=cfg.trim_speed_mps, gravity_mps2=cfg.gravity_mps2)
-    dt_s = 1.0 / cfg.inner_rate_hz
-    inputs = (model.a, model.b, dt_s, cfg.lqr_max_states, cfg.lqr_max_inputs, cfg.mrac_lyapunov_q)
-    d = design_nominal(
+    args = (
         model,
-        dt_s,
+        1.0 / cfg.inner_rate_hz,
         cfg.lqr_max_states,
         cfg.lqr_max_inputs,
         cfg.mrac_lyapunov_q,
-        precomputed=False,
     )
-    return key_of(DESIGN_KIND, inputs), encode([d.ad, d.bd, d.k, d.n, d.am, d.bm, d.p])
+    d = design_nominal(*args, precomputed=False)
+    value = encode([d.ad, d.bd, d.k, d.n, d.am, d.bm, d.p])
+    return key_of(DESIGN_KIND, design_inputs(*args)), value
 
 
 def impedance_entry(impedance: ImpedanceConfig, dt_s: float) -> tuple[str, Entry]:
     """``expm`` of the augmented matrix of ``impedance`` at ``dt_s`` (impedance_zoh's)."""
-    a = np.array([[0.0, 1.0], [-impedance.k_e / impedance.k_i, -impedance.k_d / impedance.k_i]])
-    b = np.array([0.0, 1.0 / impedance.k_i])
-    aug = np.zeros((3, 3))
-    aug[:2, :2] = a * dt_s
-    aug[:2, 2] = b * dt_s
-    ad, _bd = impedance_zoh(impedance, dt_s, precomputed=False)
-    phi = ad.base if ad.base is not None else ad
-    assert phi.shape == (3, 3)
-    return key_of(IMPEDANCE_KIND, (aug,)), encode([phi])
+    phi = impedance_phi(impedance, dt_s, precomputed=False)
+    return key_of(IMPEDANCE_KIND, (impedance_augmented(impedance, dt_s),)), encode([phi])
 
 
 def entries() -> dict[str, Entry]:

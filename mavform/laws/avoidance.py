@@ -274,33 +274,49 @@ IMPEDANCE_KIND = "impedance-zoh/1"
 """The precomputed table's kind of :func:`impedance_zoh`: ``expm`` of the augmented matrix."""
 
 
-def impedance_zoh(
-    impedance: ImpedanceConfig, dt_s: float, *, precomputed: bool = True
-) -> tuple[FloatArray, FloatArray]:
-    """Exact zero-order-hold ``(Ad, Bd)`` of ``Phi^-1 = 1 / (K_I s^2 + K_D s + K_E)``.
-
-    State ``[y, y']``, output ``y``: ``K_I y'' + K_D y' + K_E y = u``.
-    ``precomputed``: a result in :mod:`mavlayer.precomputed`'s table (the bundled
-    impedances at the tick rates, the same bits) is read from it, without scipy.
-    """
+def impedance_augmented(impedance: ImpedanceConfig, dt_s: float) -> FloatArray:
+    """``[[A, B], [0, 0]] dt`` of ``Phi^-1``: the matrix whose ``expm`` is the exact ZOH."""
     a = np.array([[0.0, 1.0], [-impedance.k_e / impedance.k_i, -impedance.k_d / impedance.k_i]])
     b = np.array([0.0, 1.0 / impedance.k_i])
     aug = np.zeros((3, 3))
     aug[:2, :2] = a * dt_s
     aug[:2, 2] = b * dt_s
+    return aug
+
+
+def impedance_phi(
+    impedance: ImpedanceConfig, dt_s: float, *, precomputed: bool = True
+) -> FloatArray:
+    """``expm`` of :func:`impedance_augmented` (3 x 3).
+
+    ``precomputed``: a result in :mod:`mavlayer.precomputed`'s table (the bundled
+    impedances at the tick rates, the same bits) is read from it, without scipy.
+    """
+    aug = impedance_augmented(impedance, dt_s)
     if precomputed:
         from mavlayer.precomputed import lookup
 
         found = lookup(IMPEDANCE_KIND, (aug,))
         if found is not None:
-            phi = found[0]
-            return phi[:2, :2], phi[:2, 2]  # the same views of the same matrix as below
+            return found[0]
     # Imported here, not with the module: scipy.linalg costs about 0.25 s of start-up,
     # and ``mavform run`` imports this module (the scenario loader does) before it
     # starts the vehicles; the design then runs while they start (runner.run_scenario).
     import scipy.linalg
 
-    phi = scipy.linalg.expm(aug)
+    phi: FloatArray = scipy.linalg.expm(aug)
+    return phi
+
+
+def impedance_zoh(
+    impedance: ImpedanceConfig, dt_s: float, *, precomputed: bool = True
+) -> tuple[FloatArray, FloatArray]:
+    """Exact zero-order-hold ``(Ad, Bd)`` of ``Phi^-1 = 1 / (K_I s^2 + K_D s + K_E)``.
+
+    State ``[y, y']``, output ``y``: ``K_I y'' + K_D y' + K_E y = u``. Views of
+    :func:`impedance_phi` (``precomputed`` as there).
+    """
+    phi = impedance_phi(impedance, dt_s, precomputed=precomputed)
     return phi[:2, :2], phi[:2, 2]
 
 

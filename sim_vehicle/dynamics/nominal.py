@@ -19,6 +19,7 @@ about 2.3). The design is therefore done in discrete time at the inner rate:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -65,6 +66,17 @@ class NominalDesign:
         return xm
 
 
+def design_inputs(
+    model: AircraftModel,
+    dt_s: float,
+    max_states: tuple[float, ...] = BRYSON_MAX_STATES,
+    max_inputs: tuple[float, ...] = BRYSON_MAX_INPUTS,
+    lyapunov_q: tuple[float, ...] = LYAPUNOV_Q_IDENTITY,
+) -> tuple[Any, ...]:
+    """What :func:`design_nominal`'s result depends on: its precomputed table key's inputs."""
+    return (model.a, model.b, dt_s, max_states, max_inputs, lyapunov_q)
+
+
 def design_nominal(
     model: AircraftModel,
     dt_s: float,
@@ -80,7 +92,7 @@ def design_nominal(
     airframes at their rates, the same bits) is read from it, without scipy.
     """
     if precomputed:
-        found = lookup(DESIGN_KIND, (model.a, model.b, dt_s, max_states, max_inputs, lyapunov_q))
+        found = lookup(DESIGN_KIND, design_inputs(model, dt_s, max_states, max_inputs, lyapunov_q))
         if found is not None:
             ad, bd, k, n, am, bm, p = found
             return NominalDesign(dt_s=dt_s, ad=ad, bd=bd, k=k, n=n, am=am, bm=bm, p=p)
