@@ -11,10 +11,17 @@ and ``numpy.testing``), on the path to the first tick.
 :data:`mavlayer.precomputed_table.TABLE` holds those results, written by
 ``tools/make_precomputed.py`` from the very scipy calls, as exact float hex.
 :func:`lookup` finds an entry by the exact bytes of its inputs (any other input
-is computed as before), so a run gives the same bits either way; and
-``tests/unit/test_precomputed.py`` recomputes every entry with scipy and
-requires the same bits, so a scipy that computes differently fails the test
-(then the table is written again).
+is computed as before), so a run gives the same bits either way on the
+platform that wrote it. ``tests/unit/test_precomputed.py`` recomputes every
+entry with scipy and requires the same bits there (a scipy that computes
+differently fails the test; then the table is written again).
+
+scipy's last bits follow the CPU (BLAS and LAPACK kernels differ between
+AVX-512 and AVX2 machines), so :data:`~mavlayer.precomputed_table.PLATFORM`
+names the platform that wrote the table. Elsewhere the table's bits, not the
+local scipy's, are the design: a run's bytes then do not depend on the local
+BLAS, and the test requires every entry within :data:`RELATIVE_TOLERANCE` of
+the local scipy's instead.
 """
 
 from __future__ import annotations
@@ -78,3 +85,21 @@ def encode(arrays: Sequence[FloatArray]) -> Entry:
         values = np.ravel(arr, order=order)
         out.append((tuple(int(d) for d in arr.shape), order, tuple(float(v).hex() for v in values)))
     return out
+
+
+RELATIVE_TOLERANCE = 1e-12
+"""How far (relative to an array's largest magnitude) a table entry may lie from the local
+scipy's on a platform other than the table's: last-bit differences of BLAS kernels are
+up to 5e-14 (measured 2026-12-17: the AVX-512 machine's table on an AVX2 machine)."""
+
+
+def close(made: FloatArray, read: FloatArray, tolerance: float = RELATIVE_TOLERANCE) -> bool:
+    """``read`` is ``made`` up to ``tolerance`` of its largest magnitude, in the same layout."""
+    return (
+        made.shape == read.shape
+        and made.dtype == read.dtype
+        and made.strides == read.strides
+        and bool(np.all(np.isfinite(read)))
+        and float(np.max(np.abs(made - read), initial=0.0))
+        <= tolerance * float(np.max(np.abs(made), initial=0.0))
+    )

@@ -5,6 +5,17 @@ Keys and values: :mod:`mavlayer.precomputed`.
 
 from __future__ import annotations
 
+PLATFORM: dict[str, str] = {
+    "jsbsim": "1.3.3",
+    "machine": "x86_64",
+    "numpy": "2.4.6",
+    "pymavlink": "2.4.50",
+    "python": "3.11.7",
+    "scipy": "1.17.1",
+    "simd": "AVX512_SKX,AVX2",
+}
+"""The platform that computed the table (tools/golden.py's fingerprint)."""
+
 TABLE: dict[str, list[tuple[tuple[int, ...], str, tuple[str, ...]]]] = {
     "impedance-zoh/1:56b12ac19cd336e482829626d4557262": [
         (

@@ -27,12 +27,23 @@ main=/work/main/.venv/bin/mavform``; the ratios are the first configuration's
 over the last's, pair by pair. ``--run-args`` adds flags to every
 configuration (e.g. ``--no-plots --no-tlogs``).
 
+Bytecode: a process imports this tree's modules from their ``.pyc`` files
+when they exist and are current, and compiles them from source (about 0.3 s
+for the manager's imports here) when not. Python writes them on a first run,
+unless ``PYTHONDONTWRITEBYTECODE`` is set, as it is on this sandbox: there no
+run ever finds them, while a user's second run does. ``--compile LABEL``
+(repeatable, or ``all``) byte-compiles the packages that configuration
+imports (``python -m compileall``, as ``pip install`` of a wheel does) before
+its warm-up; the JSON records, per configuration, whether it was compiled and
+the variable's value.
+
 Writes tools/results/bench_process.json (``bench_process_<D>s.json`` with
 ``--duration-s D``; ``--out`` names another file) and prints a table.
 
 Usage: python tools/bench_process.py [--scenario paper-s1] [--duration-s 10]
        [--pairs 8] [--baseline DIR] [--out FILE.json]
        [--config LABEL=COMMAND [-- FLAGS] ...] [--run-args "FLAGS"]
+       [--compile LABEL|all ...]
 """
 
 from __future__ import annotations
@@ -43,6 +54,7 @@ import os
 import re
 import resource
 import shlex
+import shutil
 import statistics
 import subprocess
 import tempfile
@@ -87,6 +99,27 @@ def _parse_config(text: str) -> tuple[str, Config]:
         k = words.index("--")
         words, flags = words[:k], words[k + 1 :]
     return label, (None, words, flags)
+
+
+PACKAGES = ("mavform", "mavlayer", "sim_vehicle")
+"""The packages a run imports from the tree under test."""
+
+
+def _compile(config: Config) -> list[str]:
+    """Byte-compile the packages ``config``'s interpreter imports; their directories."""
+    baseline, command, _ = config
+    env = dict(os.environ)
+    if baseline is not None:
+        env["PYTHONPATH"] = str(baseline)
+    program = shutil.which(command[0]) or command[0]
+    python = str(Path(program).with_name("python"))
+    probe = "import importlib, os; print('\\n'.join(os.path.dirname(importlib.import_module(p)"
+    probe += f".__file__) for p in {PACKAGES!r}))"
+    dirs = subprocess.run(
+        [python, "-c", probe], env=env, capture_output=True, text=True, check=True, cwd="/"
+    ).stdout.split()
+    subprocess.run([python, "-m", "compileall", "-q", *dirs], env=env, check=True, cwd="/")
+    return dirs
 
 
 def _one_run(
@@ -156,6 +189,13 @@ def main() -> int:
     parser.add_argument(
         "--bus", action="store_true", help="publish on the zenoh bus, as by default (not --no-bus)"
     )
+    parser.add_argument(
+        "--compile",
+        action="append",
+        default=[],
+        metavar="LABEL",
+        help="byte-compile this configuration's packages first (repeatable; 'all')",
+    )
     args = parser.parse_args()
     configs: list[tuple[str, Config]] = [("this", (None, ["mavform"], []))]
     if args.baseline is not None:
@@ -163,6 +203,15 @@ def main() -> int:
     if args.config:
         configs = [_parse_config(text) for text in args.config]
     run_args = shlex.split(args.run_args)
+    labels = {label for label, _ in configs}
+    unknown = set(args.compile) - labels - {"all"}
+    if unknown:
+        raise SystemExit(f"--compile {sorted(unknown)}: no such configuration ({sorted(labels)})")
+    compiled = {
+        label: _compile(config)
+        for label, config in configs
+        if label in args.compile or "all" in args.compile
+    }
     load_before = os.getloadavg()
     runs: dict[str, list[dict[str, Any]]] = {label: [] for label, _ in configs}
     ratios: dict[str, list[float]] = {"wall": [], "cpu": []}
@@ -187,7 +236,11 @@ def main() -> int:
                 )
     result: dict[str, Any] = {
         "scenario": args.scenario,
-        "configs": {label: {"command": c[1], "flags": c[2]} for label, c in configs},
+        "configs": {
+            label: {"command": c[1], "flags": c[2], "compiled": compiled.get(label)}
+            for label, c in configs
+        },
+        "PYTHONDONTWRITEBYTECODE": os.environ.get("PYTHONDONTWRITEBYTECODE"),
         "run_args": run_args,
         "bus": args.bus,
         "duration_s": args.duration_s,

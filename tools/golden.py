@@ -11,8 +11,9 @@ of behaviour since, with the platform they were recorded on:
 
 Floating-point results depend on the CPU's SIMD paths (numpy's ``tan`` on
 AVX-512 differs from libm's in the last bit), so hashes are only comparable
-on the platform that recorded them; on another the test checks that two runs
-agree instead, and says so.
+on the platform that recorded them. The file holds one set of hashes per
+platform (its fingerprint: library versions and SIMD); on a platform it holds
+none for, the test checks that two runs agree instead, and says so.
 
 Entries named ``NAME@paper`` are scenario NAME flown with ``--avoidance-law
 paper`` (the paper's eq 9-13 alone): they hold the bytes the scenarios gave
@@ -22,7 +23,10 @@ was first recorded), ``--avoidance-law paper`` is checked against NAME's.
 
 Usage:
     python tools/golden.py            # run, compare with the recorded hashes, print a table
-    python tools/golden.py --record   # run and record (a deliberate change: say why)
+    python tools/golden.py --record   # run and record (a deliberate change: say why); the
+                                      # other platforms' hashes of those entries are dropped
+    python tools/golden.py --record-platform   # the same code on another platform: add its
+                                      # hashes, keep the others'
     python tools/golden.py --avoidance-law paper [--record]   # the NAME@paper entries
 """
 
@@ -91,16 +95,57 @@ def run_bundled(name: str, out_dir: Path, extra: Sequence[str] = ()) -> dict[str
     return hash_run(out_dir)
 
 
-def load_golden(path: Path = GOLDEN_PATH) -> dict[str, Any]:
-    """The recorded ``{"fingerprint": ..., "scenarios": {name: {file: sha256}}}``."""
+Hashes = dict[str, dict[str, str]]
+"""Entry name (``NAME`` or ``NAME@LAW``) -> file name -> SHA-256."""
+
+
+def load_golden(path: Path = GOLDEN_PATH) -> list[dict[str, Any]]:
+    """The recorded platforms: ``[{"fingerprint": {...}, "scenarios": Hashes}, ...]``."""
     data: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
-    return data
+    platforms: list[dict[str, Any]] = data["platforms"]
+    return platforms
+
+
+def hashes_for(platforms: Sequence[dict[str, Any]], fp: dict[str, str]) -> Hashes:
+    """The hashes recorded on the platform ``fp`` (empty when none were)."""
+    for entry in platforms:
+        if entry["fingerprint"] == fp:
+            hashes: Hashes = entry["scenarios"]
+            return hashes
+    return {}
+
+
+def recorded(
+    platforms: Sequence[dict[str, Any]], fp: dict[str, str], got: Hashes, *, same_code: bool
+) -> list[dict[str, Any]]:
+    """``platforms`` with ``got`` recorded for ``fp``.
+
+    A deliberate change of behaviour (``same_code`` False) makes the other
+    platforms' hashes of those entries unknown: they are dropped, and their
+    platforms check rerun identity for them until someone records there.
+    """
+    out: list[dict[str, Any]] = []
+    for entry in platforms:
+        scenarios = dict(entry["scenarios"])
+        if entry["fingerprint"] == fp:
+            continue
+        if not same_code:
+            scenarios = {k: v for k, v in scenarios.items() if k not in got}
+        out.append({"fingerprint": entry["fingerprint"], "scenarios": scenarios})
+    mine = {**hashes_for(platforms, fp), **got}
+    out.append({"fingerprint": fp, "scenarios": mine})
+    return sorted(out, key=lambda e: json.dumps(e["fingerprint"], sort_keys=True))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run every bundled scenario; compare with (or ``--record``) the golden hashes."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--record", action="store_true", help=f"write {GOLDEN_PATH.name}")
+    parser.add_argument(
+        "--record-platform",
+        action="store_true",
+        help="record this platform's hashes of unchanged code (keep the other platforms')",
+    )
     parser.add_argument("--scenario", action="append", help="only these bundled scenarios")
     parser.add_argument(
         "--avoidance-law",
@@ -109,35 +154,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="fly this avoidance law (entries NAME@LAW; default: the scenario's)",
     )
     args = parser.parse_args(argv)
-    golden = load_golden() if GOLDEN_PATH.exists() else {"scenarios": {}}
+    platforms = load_golden() if GOLDEN_PATH.exists() else []
+    fp = fingerprint()
+    mine = hashes_for(platforms, fp)
+    known = {k for entry in platforms for k in entry["scenarios"]}
     law = args.avoidance_law
     if args.scenario:
         names = args.scenario
     elif law is None:
         names = list_bundled()
     else:  # the scenarios recorded before the law switch existed, or already NAME@LAW
-        names = [n for n in list_bundled() if n in golden["scenarios"]]
+        names = [n for n in list_bundled() if n in known]
     extra = () if law is None else ("--avoidance-law", law)
-    got: dict[str, dict[str, str]] = {}
+    got: Hashes = {}
     differ = 0
     with tempfile.TemporaryDirectory(prefix="golden-") as tmp:
         for name in names:
             key = name if law is None else f"{name}@{law}"
             got[key] = run_bundled(name, Path(tmp) / key, extra)
-            want = golden["scenarios"].get(key) or golden["scenarios"].get(name, {})
+            want = mine.get(key) or mine.get(name, {})
             for file, sha in got[key].items():
                 same = want.get(file) == sha
                 differ += not same
                 print(f"{key:24s} {file:18s} {sha[:16]}  {'same' if same else 'DIFFERS'}")
-    if args.record:
-        recorded = {"fingerprint": fingerprint(), "scenarios": {**golden["scenarios"], **got}}
+    if args.record or args.record_platform:
+        entries = recorded(platforms, fp, got, same_code=args.record_platform)
         GOLDEN_PATH.parent.mkdir(parents=True, exist_ok=True)
-        text = json.dumps(recorded, indent=2, sort_keys=True) + "\n"
+        text = json.dumps({"platforms": entries}, indent=2, sort_keys=True) + "\n"
         GOLDEN_PATH.write_text(text, encoding="utf-8")
-        print(f"recorded {GOLDEN_PATH.relative_to(ROOT)}")
+        print(f"recorded {GOLDEN_PATH.relative_to(ROOT)} for {fp}")
         return 0
-    same_platform = golden.get("fingerprint") == fingerprint()
-    print(f"{differ} file(s) differ; recorded on this platform: {same_platform}")
+    print(f"{differ} file(s) differ; hashes recorded on this platform: {bool(mine)}")
     return 1 if differ else 0
 
 

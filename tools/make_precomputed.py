@@ -5,9 +5,12 @@ loop's nominal design at the vehicles' rate (``design_nominal``, as a vehicle
 host computes it from the scenario's vehicle configuration) and the impedance
 filter's ZOH of both avoidance laws at the manager's tick (``impedance_zoh``).
 Each is computed with ``precomputed=False`` and written as exact float hex
-(:mod:`mavlayer.precomputed`). Run it again when scipy, an airframe, a bundled
-scenario's inner loop or its impedance changes; tests/unit/test_precomputed.py
-fails until then.
+(:mod:`mavlayer.precomputed`), with the platform that computed it
+(``PLATFORM``: tools/golden.py's fingerprint). Run it again when scipy, an
+airframe, a bundled scenario's inner loop or its impedance changes;
+tests/unit/test_precomputed.py fails until then. ``--check`` requires the same
+text on the table's platform, and elsewhere the same entries within
+``mavlayer.precomputed.RELATIVE_TOLERANCE`` (the CPU moves scipy's last bits).
 
 Usage: python tools/make_precomputed.py [--check]
 """
@@ -19,6 +22,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
+if __package__ in (None, ""):  # run as a script: the repository root holds ``tools``
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
 from mavform.laws.avoidance import (
     IMPEDANCE_KIND,
     ImpedanceConfig,
@@ -27,10 +36,11 @@ from mavform.laws.avoidance import (
 )
 from mavform.running.vehicles import uses_jsbsim, vehicle_config
 from mavform.scenario.loader import list_bundled, load_scenario
-from mavlayer.precomputed import Entry, encode, key_of
+from mavlayer.precomputed import RELATIVE_TOLERANCE, Entry, encode, key_of
 from sim_vehicle.dynamics.aircraft import AircraftModel
 from sim_vehicle.dynamics.fleet import VehicleConfig
 from sim_vehicle.dynamics.nominal import DESIGN_KIND, design_inputs, design_nominal
+from tools.golden import fingerprint
 
 TABLE_PATH = Path(__file__).resolve().parents[1] / "mavlayer" / "precomputed_table.py"
 DEFAULT_TICK_HZ = 20.0
@@ -79,8 +89,8 @@ def entries() -> dict[str, Entry]:
     return table
 
 
-def render(table: dict[str, Entry]) -> str:
-    """The table module's text."""
+def render(table: dict[str, Entry], platform: dict[str, str]) -> str:
+    """The table module's text: ``table`` as computed on ``platform``."""
     lines = [
         '"""Precomputed designs (written by tools/make_precomputed.py: do not edit).',
         "",
@@ -88,6 +98,11 @@ def render(table: dict[str, Entry]) -> str:
         '"""',
         "",
         "from __future__ import annotations",
+        "",
+        "PLATFORM: dict[str, str] = {",
+        *(f'    "{k}": "{platform[k]}",' for k in sorted(platform)),
+        "}",
+        '"""The platform that computed the table (tools/golden.py\'s fingerprint)."""',
         "",
         "TABLE: dict[str, list[tuple[tuple[int, ...], str, tuple[str, ...]]]] = {",
     ]
@@ -107,18 +122,55 @@ def render(table: dict[str, Entry]) -> str:
     return "\n".join(lines) + "\n"  # as ruff formats it (tests/unit/test_precomputed.py)
 
 
+def _arrays(entry: Entry) -> list[tuple[str, NDArray[np.float64]]]:
+    """A table value's arrays in their memory order, each with its order's name."""
+    return [
+        (order, np.array([float.fromhex(h) for h in hexes]).reshape(shape, order="C"))
+        for shape, order, hexes in entry
+    ]
+
+
+def differences(
+    made: dict[str, Entry], table: dict[str, Entry], tolerance: float = RELATIVE_TOLERANCE
+) -> list[str]:
+    """Where ``table`` is not ``made`` up to ``tolerance``: missing or extra keys, other
+    shapes or orders, values farther than ``tolerance`` of an array's largest magnitude."""
+    out = [f"{k}: missing" for k in sorted(set(made) - set(table))]
+    out += [f"{k}: not computed now" for k in sorted(set(table) - set(made))]
+    for key in sorted(set(made) & set(table)):
+        a, b = _arrays(made[key]), _arrays(table[key])
+        if [(o, x.shape) for o, x in a] != [(o, x.shape) for o, x in b]:
+            out.append(f"{key}: other shapes or orders")
+            continue
+        for k, ((_, x), (_, y)) in enumerate(zip(a, b, strict=True)):
+            err = float(np.max(np.abs(x - y), initial=0.0))
+            if not err <= tolerance * float(np.max(np.abs(x), initial=0.0)):
+                out.append(f"{key}[{k}]: off by {err:.3g}")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true", help="exit 1 if the file is not current")
     args = ap.parse_args(argv)
-    text = render(entries())
+    made = entries()
+    text = render(made, fingerprint())
     current = TABLE_PATH.read_text(encoding="utf-8") if TABLE_PATH.exists() else ""
     if args.check:
-        if text != current:
-            print(f"{TABLE_PATH} is not current: run python tools/make_precomputed.py")
-            return 1
-        print(f"{TABLE_PATH} is current")
-        return 0
+        from mavlayer.precomputed_table import PLATFORM, TABLE
+
+        if fingerprint() == PLATFORM:
+            if text != current:
+                print(f"{TABLE_PATH} is not current: run python tools/make_precomputed.py")
+                return 1
+            print(f"{TABLE_PATH} is current")
+            return 0
+        wrong = differences(made, TABLE)
+        for line in wrong:
+            print(line)
+        verdict = "is not current" if wrong else "is current"
+        print(f"{TABLE_PATH} (computed on {PLATFORM}) {verdict} within {RELATIVE_TOLERANCE:g}")
+        return 1 if wrong else 0
     TABLE_PATH.write_text(text, encoding="utf-8")
     n: Any = text.count("nominal-design/1"), text.count("impedance-zoh/1")
     print(f"wrote {TABLE_PATH}: {n[0]} designs, {n[1]} impedance ZOHs")

@@ -47,8 +47,17 @@ FAULT_DEPARTS = {"threat-fault"}
 """Scenarios whose fault the MRAC cannot accommodate under the paper's law: Follower-1's
 13 deg stuck rudder makes it depart. Under the default (protected) law end to end it does
 not (measured: 0.98 m of deviation, recovered at once): the protected law's bounded
-turn-rate commands keep the marginal departure from starting (in-process it still
-departs). The departing member is therefore checked under --avoidance-law paper."""
+turn-rate commands keep the marginal departure from starting (in-process it departs
+on an AVX-512 machine, not on an AVX2 one). The departing member is therefore checked under --avoidance-law paper.
+
+The margin is thin enough that the CPU decides it in ArduPlane's dialect: on an AVX-512
+machine Follower-1 recovers, on an AVX2 one (numpy's ``tan`` differs from libm's in the
+last bit, docs/testing.md) it departs at 60 s, Follower-2 avoids it at 150 s and ends
+1.88 m off its slot at 200 s. A departure is allowed here (the metrics must name it), and
+the others are then held to issue 3's 2 m (:data:`AFTER_DEPARTURE_M`)."""
+AFTER_DEPARTURE_M = 2.0
+"""Bound on the others' final |(e_f, e_l)| when a member departed: issue 3's invariant (the
+tight per-scenario bounds assume no late encounter with a departing member)."""
 
 
 def _min_separation_m(metrics: dict[str, Any]) -> float:
@@ -120,11 +129,12 @@ def test_bundled_scenario_keeps_d_min_and_formation(
     d_min_m = load_scenario(name).avoidance.d_min_m  # 50 m; ardupilot-s1's scaled 110 m
     assert _min_separation_m(m) >= d_min_m, m["min_separation_m"]
     unaccommodated = {str(f["sysid"]) for f in m["faults"] if f["recovered_at_s"] is None}
+    bound_m = AFTER_DEPARTURE_M if unaccommodated else FINAL_ERROR_M[name]
     for sysid, f in m["followers"].items():
         if sysid in unaccommodated:
             continue
         final = math.hypot(f["final_e_f_m"], f["final_e_l_m"])
-        assert final < FINAL_ERROR_M[name], (sysid, f)
+        assert final < bound_m, (sysid, f)
     if name not in FAULT_DEPARTS:
         assert not unaccommodated, m["faults"]
     assert m["vehicles_lost"] == []

@@ -3,9 +3,10 @@
 The hashes in tests/data/golden-lockstep.json were recorded at the commit
 before the restructuring of issue 8 and are re-recorded only for a deliberate
 change of behaviour. A refactoring that moves a single bit of a time series,
-a tlog or an event log fails here. On a platform other than the recording one
-(another numpy, another CPU's SIMD kernels) the bytes are not comparable, and
-the test checks instead that two runs of each scenario agree byte for byte.
+a tlog or an event log fails here. The file holds hashes per platform (numpy,
+scipy, jsbsim, the CPU's SIMD kernels: the bytes differ between AVX-512 and
+AVX2 machines); on a platform it holds none for, the test checks instead that
+two runs of each scenario agree byte for byte, and warns.
 Entries ``NAME@paper`` fly NAME with ``--avoidance-law paper``: they keep the bytes
 every scenario gave before the protected law became the default.
 
@@ -26,10 +27,11 @@ from pathlib import Path
 import pytest
 
 from mavform.scenario.loader import list_bundled
-from tools.golden import fingerprint, load_golden, run_bundled
+from tools.golden import fingerprint, hashes_for, load_golden, run_bundled
 
-GOLDEN = load_golden()
-SAME_PLATFORM = GOLDEN["fingerprint"] == fingerprint()
+PLATFORMS = load_golden()
+HASHES = hashes_for(PLATFORMS, fingerprint())
+"""This platform's recorded hashes (empty on a platform none were recorded on)."""
 
 
 PAPER_LAW_SCENARIOS = ("paper-s1", "paper-s2", "threat-obstacle", "threat-fault")
@@ -37,9 +39,12 @@ PAPER_LAW_SCENARIOS = ("paper-s1", "paper-s2", "threat-obstacle", "threat-fault"
 on the paper's airframe (``python tools/golden.py`` checks every ``@paper`` entry; the
 others add about a minute to the suite for the same code path)."""
 PAPER_LAW = sorted(
-    k
-    for k in GOLDEN["scenarios"]
-    if k.endswith("@paper") and k[: -len("@paper")] in PAPER_LAW_SCENARIOS
+    {
+        k
+        for entry in PLATFORMS
+        for k in entry["scenarios"]
+        if k.endswith("@paper") and k[: -len("@paper")] in PAPER_LAW_SCENARIOS
+    }
 )
 """``NAME@paper``: NAME under ``--avoidance-law paper``, the bytes recorded before the
 protected law became the default (the paper's law flies the old code path)."""
@@ -90,11 +95,12 @@ def test_bundled_scenario_gives_its_recorded_bytes(
     if isinstance(got, Exception):
         raise got
     assert set(got) >= {"timeseries.csv", "events.jsonl", "vehicle-1.tlog"}
-    if SAME_PLATFORM:
-        assert got == GOLDEN["scenarios"][name]
+    if name in HASHES:
+        assert got == HASHES[name]
     else:
+        recorded_on = [entry["fingerprint"] for entry in PLATFORMS if name in entry["scenarios"]]
         warnings.warn(
-            f"golden hashes were recorded on {GOLDEN['fingerprint']}, this is {fingerprint()}: "
+            f"{name}: golden hashes were recorded on {recorded_on}, this is {fingerprint()}: "
             "checking rerun identity instead",
             stacklevel=1,
         )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import pytest
 
@@ -72,16 +73,31 @@ def test_threat_scenarios_need_the_avoidance(name: str, encounter_end_s: float) 
     short = shortened(scenario, encounter_end_s)
     without = run_inprocess(short, avoidance=False, law=law).metrics
     assert min_separation(without) < D_MIN_M  # the threat is real
-    with_ = run_inprocess(scenario, avoidance=True).metrics  # the default: protected
+    with_ = run_inprocess(scenario, avoidance=True, law=law).metrics  # None: the default
     assert min_separation(with_) >= D_MIN_M
     assert with_["avoidance"], "the avoidance must have acted"
-    for sysid, f in with_["followers"].items():
-        faulty = any(x["sysid"] == int(sysid) for x in with_["faults"])
+    _others_hold_their_slots(name, with_)
+    for fault in with_["faults"]:  # a stuck rudder is not accommodated: named as such
+        assert fault["recovered_at_s"] is None
+    if law is not None:
+        # Under the default the departure is marginal, and the CPU decides it: on an
+        # AVX-512 machine Follower-1 departs and is avoided; on an AVX2 one (numpy's last
+        # bits, docs/testing.md) the MRAC holds it (2.7 m of deviation, recovered at 65.5 s)
+        # and nothing needs avoiding. Either way d_min holds, and a departure is avoided.
+        default = run_inprocess(scenario, avoidance=True).metrics
+        assert min_separation(default) >= D_MIN_M
+        if any(f["recovered_at_s"] is None for f in default["faults"]):
+            assert default["avoidance"], "the departing member must have been avoided"
+        _others_hold_their_slots(name, default)
+
+
+def _others_hold_their_slots(name: str, metrics: dict[str, Any]) -> None:
+    """Every follower without a fault ends within the scenario's bound of its slot."""
+    for sysid, f in metrics["followers"].items():
+        faulty = any(x["sysid"] == int(sysid) for x in metrics["faults"])
         if not faulty:
             final = math.hypot(f["final_e_f_m"], f["final_e_l_m"])
             assert final < FINAL_ERROR_M[name], sysid
-    for fault in with_["faults"]:  # a stuck rudder is not accommodated: named as such
-        assert fault["recovered_at_s"] is None
 
 
 @pytest.mark.slow

@@ -6,6 +6,11 @@ fails here until the table is written again); a design read from it must be
 the computed one array for array, bit for bit and in the same memory layout;
 any other input is computed; and a bundled run's vehicle host and manager
 design without importing scipy.linalg.
+
+Bit for bit holds on the platform that wrote the table (its ``PLATFORM``). On
+another the CPU's BLAS kernels move scipy's last bits, and the table's bits
+stay the design: there every entry must be the local scipy's within
+``RELATIVE_TOLERANCE``, in the same shapes and memory layout.
 """
 
 from __future__ import annotations
@@ -18,15 +23,22 @@ import pytest
 
 from mavform.laws.avoidance import impedance_zoh
 from mavform.scenario.loader import list_bundled, load_scenario
-from mavlayer.precomputed import lookup
-from mavlayer.precomputed_table import TABLE
+from mavlayer.precomputed import RELATIVE_TOLERANCE, close, lookup
+from mavlayer.precomputed_table import PLATFORM, TABLE
 from sim_vehicle.dynamics.aircraft import AircraftModel
 from sim_vehicle.dynamics.fleet import VehicleConfig
 from sim_vehicle.dynamics.nominal import DESIGN_KIND, design_nominal
 from tools import make_precomputed
+from tools.golden import fingerprint
+
+TABLE_PLATFORM = fingerprint() == PLATFORM
+"""This is the platform that wrote the table: its bits are the local scipy's."""
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """``b`` (read) is ``a`` (computed): bit for bit on the table's platform, else close."""
+    if not TABLE_PLATFORM:
+        return close(a, b) and a.flags.c_contiguous == b.flags.c_contiguous
     return (
         a.shape == b.shape
         and a.dtype == b.dtype
@@ -37,10 +49,28 @@ def _same(a: np.ndarray, b: np.ndarray) -> bool:
 
 
 def test_the_table_is_what_scipy_computes_now() -> None:
-    assert make_precomputed.render(make_precomputed.entries()) == (
-        make_precomputed.TABLE_PATH.read_text(encoding="utf-8")
-    )
+    made = make_precomputed.entries()
+    if TABLE_PLATFORM:
+        assert make_precomputed.render(made, PLATFORM) == (
+            make_precomputed.TABLE_PATH.read_text(encoding="utf-8")
+        )
+    assert make_precomputed.differences(made, TABLE) == []
     assert len(TABLE) >= 3
+
+
+def test_the_check_finds_a_changed_entry() -> None:
+    # The tolerance of another platform still catches a design that moved by 1e-9.
+    made = make_precomputed.entries()
+    key = sorted(made)[0]
+    shape, order, hexes = made[key][0]
+    largest = max(abs(float.fromhex(h)) for h in hexes)
+    moved = [(shape, order, ((float.fromhex(hexes[0]) + 1e-9 * largest).hex(), *hexes[1:]))]
+    wrong = make_precomputed.differences(made, {**made, key: moved})
+    assert len(wrong) == 1 and wrong[0].startswith(f"{key}[0]: off by 1e-09"), wrong
+    assert make_precomputed.differences(made, {k: made[k] for k in sorted(made)[1:]}) == [
+        f"{key}: missing"
+    ]
+    assert RELATIVE_TOLERANCE <= 1e-12
 
 
 def test_a_design_read_from_the_table_is_the_computed_one() -> None:
