@@ -48,7 +48,8 @@ FAULT_DEPARTS = {"threat-fault"}
 13 deg stuck rudder makes it depart. Under the default (protected) law end to end it does
 not (measured: 0.98 m of deviation, recovered at once): the protected law's bounded
 turn-rate commands keep the marginal departure from starting (in-process it departs
-on an AVX-512 machine, not on an AVX2 one). The departing member is therefore checked under --avoidance-law paper.
+on an AVX-512 machine, not on an AVX2 one). The departing member is therefore checked
+under --avoidance-law paper.
 
 The margin is thin enough that the CPU decides it in ArduPlane's dialect: on an AVX-512
 machine Follower-1 recovers, on an AVX2 one (numpy's ``tan`` differs from libm's in the
