@@ -290,6 +290,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="rows per second in timeseries.csv (default: every tick); metrics.json and "
         "the plots are computed from these rows",
     )
+    run.add_argument(
+        "--rows-process",
+        choices=("auto", "yes", "no"),
+        default="auto",
+        help="format timeseries.csv's rows in a child process (auto: from 30 UAVs; the same "
+        "bytes; docs/scale.md)",
+    )
     _add_bus_arguments(run)
     _add_reliability_arguments(run)
     _add_link_arguments(run)
@@ -338,6 +345,7 @@ def run_options(
         pipeline=args.pipeline,
         tlogs=not args.no_tlogs,
         timeseries_rate_hz=args.timeseries_rate_hz,
+        rows_process={"auto": None, "yes": True, "no": False}[args.rows_process],
         airframe=args.airframe,
         autopilot=args.autopilot,
         connect=connect,

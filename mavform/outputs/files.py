@@ -22,9 +22,12 @@ import struct
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
 from mavlayer.errors import MavformError
+
+if TYPE_CHECKING:
+    from mavform.outputs.rows_process import RowsProcess
 
 LOCKSTEP_EPOCH_UNIX_S = 1_735_689_600.0
 """Fixed tlog epoch of lockstep runs: 2025-01-01 00:00:00 UTC."""
@@ -265,14 +268,14 @@ def _cell_parser(name: str) -> Callable[[str], object]:
 
 
 def _open_raw(path: Path) -> IO[bytes]:
-    """An unbuffered binary file: every :func:`_write_whole` goes straight to the OS."""
+    """An unbuffered binary file: every :func:`write_whole` goes straight to the OS."""
     try:
         return path.open("wb", buffering=0)
     except OSError as exc:
         raise OutputError(f"cannot write {path}: {exc}") from exc
 
 
-def _write_whole(file: IO[bytes], data: bytes) -> None:
+def write_whole(file: IO[bytes], data: bytes) -> None:
     """Write ``data`` with as few ``write`` calls as the OS allows (normally one).
 
     A chunk always ends on a record boundary (a whole CSV line, a whole tlog
@@ -294,10 +297,18 @@ class TimeseriesWriter:
 
     Each flush is one ``write`` to an unbuffered file of whole lines, so a
     ``kill -9`` loses at most the last second and never leaves half a line.
+    With ``process`` the rows are formatted by a child instead
+    (:class:`mavform.outputs.rows_process.RowsProcess`), the same bytes, one
+    write per tick's rows: :meth:`write_rows` hands them over as values.
     """
 
     def __init__(
-        self, path: Path, flush_period_s: float = 1.0, columns: Sequence[str] = TIMESERIES_COLUMNS
+        self,
+        path: Path,
+        flush_period_s: float = 1.0,
+        columns: Sequence[str] = TIMESERIES_COLUMNS,
+        *,
+        process: bool = False,
     ) -> None:
         if tuple(columns) not in (TIMESERIES_COLUMNS, PROTECTED_COLUMNS):
             raise OutputError("columns: must be TIMESERIES_COLUMNS or PROTECTED_COLUMNS")
@@ -305,16 +316,24 @@ class TimeseriesWriter:
         self.columns = tuple(columns)
         """The header written (TIMESERIES_COLUMNS, or PROTECTED_COLUMNS under the protected law)."""
         self._file: IO[bytes] = _open_raw(path)
-        _write_whole(self._file, (",".join(self.columns) + "\n").encode("ascii"))
+        write_whole(self._file, (",".join(self.columns) + "\n").encode("ascii"))
         self._flush_period_s = flush_period_s
         self._last_flush_s = -math.inf
         self._lines: list[str] = []
         self.rows = 0
+        self._closed = False
+        self.process: RowsProcess | None = None
+        """The child that formats the rows (None: this process formats them)."""
+        if process:
+            from mavform.outputs.rows_process import RowsProcess  # it imports this module
+
+            self._file.close()  # the child appends after the header
+            self.process = RowsProcess(path, self.columns)
 
     @property
     def closed(self) -> bool:
         """Whether :meth:`close` was called."""
-        return self._file.closed
+        return self._closed
 
     def write(self, row: TimeseriesRow) -> None:
         """Append one row."""
@@ -322,6 +341,9 @@ class TimeseriesWriter:
 
     def write_values(self, values: Sequence[object]) -> None:
         """Append one row given as values in ``columns`` order (``values[0]`` = time_s)."""
+        if self.process is not None:
+            self.write_rows([values])
+            return
         self._lines.append(format_row(values, self.columns))
         self.rows += 1
         time_s = float(values[0])  # type: ignore[arg-type]
@@ -329,17 +351,31 @@ class TimeseriesWriter:
             self.flush()
             self._last_flush_s = time_s
 
+    def write_rows(self, rows: Sequence[Sequence[object]]) -> None:
+        """Append rows (each as :meth:`write_values` takes it), in order."""
+        if self.process is None:
+            for values in rows:
+                self.write_values(values)
+            return
+        self.process.send(rows)
+        self.rows += len(rows)
+
     def flush(self) -> None:
         """Write the buffered rows to the OS (one write of whole lines)."""
         if self._lines:
-            _write_whole(self._file, "".join(self._lines).encode("ascii"))
+            write_whole(self._file, "".join(self._lines).encode("ascii"))
             self._lines.clear()
 
     def close(self) -> None:
-        """Flush and close."""
-        if not self._file.closed:
-            self.flush()
-            self._file.close()
+        """Flush and close (with a child: wait until it has written every row)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self.process is not None:
+            self.process.close()
+            return
+        self.flush()
+        self._file.close()
 
 
 def read_timeseries(path: Path) -> list[dict[str, object]]:
@@ -412,7 +448,7 @@ class TlogWriter:
     def flush(self) -> None:
         """Write the buffered records to the OS (one write of whole records)."""
         if self._parts:
-            _write_whole(self._file, b"".join(self._parts))
+            write_whole(self._file, b"".join(self._parts))
             self._parts.clear()
 
     def close(self) -> None:

@@ -64,6 +64,7 @@ from mavform.outputs.files import (
     TlogWriter,
     timeseries_columns,
 )
+from mavform.outputs.rows_process import ROWS_PROCESS_MIN_VEHICLES
 from mavform.running.fleet_clock import FleetClock
 from mavform.running.gcs_router import GcsRouter, ModeCommand
 from mavform.running.lockstep import StepBarrier
@@ -139,6 +140,9 @@ class ManagerConfig:
     timeseries_rate_hz: float | None = None
     """Rows per second in timeseries.csv (None: every tick); rounded to a whole number of
     ticks between rows."""
+    rows_process: bool | None = None
+    """Format timeseries.csv's rows in a child process (None: from
+    :data:`~mavform.outputs.rows_process.ROWS_PROCESS_MIN_VEHICLES` vehicles)."""
     vehicle_clock: bool = False
     """Pace the ticks by the vehicles' own clocks (with ``lockstep`` False)."""
     clock_rate_hz: float = 20.0
@@ -185,6 +189,8 @@ class ManagerResult:
     """Lockstep: the step barrier's wake-ups (poll returns) over the run."""
     requests_in_flight: int = 1
     """Lockstep: step requests out at once (2: pipelined with :meth:`Manager.two_in_flight`)."""
+    rows_process: bool = False
+    """timeseries.csv's rows were formatted by a child process."""
 
 
 class Manager:
@@ -236,8 +242,11 @@ class Manager:
         # The protected law's look-ahead columns follow the contract's (the paper's law
         # and a user's law write the contract's columns alone).
         law = scenario.avoidance.law if scenario.law.is_paper else "paper"
+        rows_process = cfg.rows_process
+        if rows_process is None:
+            rows_process = len(scenario.sysids) >= ROWS_PROCESS_MIN_VEHICLES
         self.timeseries = TimeseriesWriter(
-            out_dir / "timeseries.csv", columns=timeseries_columns(law)
+            out_dir / "timeseries.csv", columns=timeseries_columns(law), process=rows_process
         )
         epoch = LOCKSTEP_EPOCH_UNIX_S if cfg.lockstep else clock.unix_s()
         self.tlogs: dict[int, TlogWriter] = {}
@@ -623,6 +632,7 @@ class Manager:
             tick_wall_s=list(self.tick_wall_s),
             barrier_wakeups=self._barrier.wakeups,
             requests_in_flight=self._requests_in_flight,
+            rows_process=self.timeseries.process is not None,
         )
 
     def _write_records(self) -> None:

@@ -45,6 +45,9 @@ class RunOptions:
     timeseries_rate_hz: float | None = None
     """Rows per second in timeseries.csv (``--timeseries-rate-hz``; None: every tick).
     metrics.json is computed from these rows."""
+    rows_process: bool | None = None
+    """Format timeseries.csv's rows in a child process (``--rows-process``; None: from
+    :data:`~mavform.outputs.rows_process.ROWS_PROCESS_MIN_VEHICLES` UAVs)."""
     startup_timeout_s: float = 20.0
     """Wall time for every started process to report its port(s)."""
     vehicle_command: tuple[str, ...] | None = None

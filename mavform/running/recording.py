@@ -147,8 +147,6 @@ class TickRecorder:
             rows.append(head)
 
     def write_rows(self) -> None:
-        """Format and buffer the rows held since the last call."""
-        write = self._timeseries.write_values
-        for values in self._pending_rows:
-            write(values)
+        """Hand the rows held since the last call to the writer (formatted, or sent)."""
+        self._timeseries.write_rows(self._pending_rows)
         self._pending_rows.clear()

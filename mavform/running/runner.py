@@ -670,6 +670,7 @@ def run_scenario(
                 publish_hz=min(opt.publish_hz, scenario.outer_loop.rate_hz),
                 tlogs=opt.tlogs,
                 timeseries_rate_hz=opt.timeseries_rate_hz,
+                rows_process=opt.rows_process,
             ),
             bus=bus,
             filter_factory=filter_factory,
@@ -707,6 +708,7 @@ def run_scenario(
         barrier_wakeups=result.barrier_wakeups,
         pipeline=opt.pipeline and opt.lockstep,
         requests_in_flight=result.requests_in_flight,
+        rows_process=result.rows_process,
     )
     return finish_run(
         scenario,
@@ -888,6 +890,8 @@ class RunTiming:
     """Lockstep: pipelined (the setpoints flown one tick later, ``--pipeline``)."""
     requests_in_flight: int = 1
     """Lockstep: step requests out at once."""
+    rows_process: bool = False
+    """timeseries.csv's rows were formatted by a child process (metrics.json ``outputs``)."""
 
 
 def channel_stats(channels: Sequence[HostChannel], ticks: int) -> dict[str, Any]:
@@ -1003,6 +1007,7 @@ def _finish_run(
         }
         if timing.layout is not None:
             metrics["layout"] = dataclasses.asdict(timing.layout)
+        metrics["outputs"] = {"rows_process": timing.rows_process}
         metrics["ticks"] = tick_stats(result.tick_wall_s, lockstep=timing.lockstep)
         if timing.lockstep:
             metrics["ticks"]["barrier_wakeups_per_tick"] = round(

@@ -37,6 +37,7 @@ DESIGN_KEYS = {
     "vehicles_lost",
     "crashed",  # issue 10's key (docs/scenarios.md); this test had not been told
     "host_channel",  # issue 11: the hosts stepped over their host channel (docs/lockstep.md)
+    "outputs",  # issue 11: whether the rows were formatted by a child (docs/scale.md)
 }
 FOLLOWER_KEYS = {
     "max_abs_e_f_m",
