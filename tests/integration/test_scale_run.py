@@ -6,7 +6,8 @@ host (``--vehicles-per-process 0``; the host's log used to be named after all
 101 sysids: ``OSError: File name too long``). Every UAV keeps its own UDP
 endpoint (101 ports in processes.json), every vehicle has rows, metrics.json
 has the timing split, layout and tick figures, the CSV rate option thins the
-rows and ``--no-tlogs`` writes none; the fleet figures are drawn.
+rows and ``--no-tlogs`` writes none; the fleet figures are drawn. The rows
+formatted by a child (``--rows-process``) are the bytes the manager writes.
 """
 
 from __future__ import annotations
@@ -62,5 +63,23 @@ def test_101_uavs_in_one_host_fly_and_report(tmp_path: Path) -> None:
     assert m["timing_s"]["plots"] is not None and m["flight_realtime_factor"] > 0.0
     assert m["ticks"]["what"] == "tick wall duration" and m["ticks"]["count"] == 61
     assert not m["vehicles_lost"]
+    assert m["outputs"] == {"rows_process": True}  # from 30 UAVs the rows go to a child
     for name in ("trajectory.png", "distances.png", "speed_bank.png"):
         assert (out / name).stat().st_size > 10_000
+
+
+def test_the_rows_of_a_child_are_the_managers_bytes(tmp_path: Path) -> None:
+    # paper-s1 (3 UAVs: below the threshold) with its rows forced into a child, and not.
+    outs = {}
+    for choice in ("yes", "no"):
+        out = tmp_path / choice
+        argv = [sys.executable, "-m", "mavform.cli", "run", "paper-s1", "--no-bus", "--lockstep"]
+        argv += ["--duration-s", "20", "--no-plots", "--rows-process", choice, "--out", str(out)]
+        run = subprocess.run(argv, capture_output=True, text=True, timeout=300, check=False)
+        assert run.returncode == 0, run.stderr[-2000:]
+        m = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
+        assert m["outputs"] == {"rows_process": choice == "yes"}
+        outs[choice] = out
+    for name in ("timeseries.csv", "events.jsonl", "vehicle-2.tlog"):
+        assert (outs["yes"] / name).read_bytes() == (outs["no"] / name).read_bytes(), name
+    assert (outs["yes"] / "timeseries.csv").read_bytes().count(b"\n") == 1 + 3 * 400
