@@ -294,7 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--rows-process",
         choices=("auto", "yes", "no"),
         default="auto",
-        help="format timeseries.csv's rows in a child process (auto: from 30 UAVs; the same "
+        help="format timeseries.csv's rows in a child process (auto: from 100 UAVs; the same "
         "bytes; docs/scale.md)",
     )
     _add_bus_arguments(run)

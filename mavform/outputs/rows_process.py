@@ -41,9 +41,10 @@ from mavform.outputs.files import (
     write_whole,
 )
 
-ROWS_PROCESS_MIN_VEHICLES = 30
-"""From this many vehicles a run's rows are formatted by a :class:`RowsProcess` (measured:
-docs/scale.md); below, the handing over costs about what formatting three rows does."""
+ROWS_PROCESS_MIN_VEHICLES = 100
+"""From this many vehicles a run's rows are formatted by a :class:`RowsProcess`. Measured
+pipelined (docs/scale.md): the flight loop 0.97x at 101 UAVs and 0.96x at 250, but 1.04x at
+31, where handing the rows over costs about what formatting them does."""
 
 CLOSE_DEADLINE_S = 120.0
 """How long :meth:`RowsProcess.close` waits for the child to write the rows it was sent."""

@@ -63,7 +63,7 @@ def test_101_uavs_in_one_host_fly_and_report(tmp_path: Path) -> None:
     assert m["timing_s"]["plots"] is not None and m["flight_realtime_factor"] > 0.0
     assert m["ticks"]["what"] == "tick wall duration" and m["ticks"]["count"] == 61
     assert not m["vehicles_lost"]
-    assert m["outputs"] == {"rows_process": True}  # from 30 UAVs the rows go to a child
+    assert m["outputs"] == {"rows_process": True}  # from 100 UAVs the rows go to a child
     for name in ("trajectory.png", "distances.png", "speed_bank.png"):
         assert (out / name).stat().st_size > 10_000
 
