@@ -306,7 +306,13 @@ def test_kill_9_of_mavform_run_leaves_whole_files_and_orphans_exit(
             log.close()
         assert n > 100
         dump = subprocess.run(
-            ["mavlogdump.py", "--types", "HEARTBEAT", str(tlog)],
+            # pymavlink's script beside this interpreter (the venv need not be on PATH)
+            [
+                str(Path(sys.executable).with_name("mavlogdump.py")),
+                "--types",
+                "HEARTBEAT",
+                str(tlog),
+            ],
             capture_output=True,
             timeout=60,
         )
