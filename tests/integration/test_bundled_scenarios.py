@@ -16,19 +16,27 @@ Every scenario passes the same checks with vehicles in ArduPlane's dialect
 (``--autopilot ardupilot``: GUIDED, forced roll and GUIDED_CHANGE_SPEED) as in
 PX4's (OFFBOARD, velocity setpoints): the manager flies each dialect, which
 its events show (``guided`` or ``offboard`` for every vehicle).
+
+The runs are real ``mavform run --lockstep`` processes, flown two at a time by
+a module fixture before the first check (as test_golden.py does): a lockstep
+run's manager and vehicles work in series, so a second run fills the other
+core, and its bytes do not depend on timing. Each test still checks, and
+fails, on its own run.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Literal
 
 import pytest
 
-from mavform.running.options import RunOptions
-from mavform.running.runner import run_scenario
 from mavform.scenario.loader import list_bundled, load_scenario
 
 D_MIN_M = 50.0
@@ -69,18 +77,63 @@ def _min_separation_m(metrics: dict[str, Any]) -> float:
     return min(values)
 
 
-def _run(
-    name: str,
-    out: Path,
-    *,
-    avoidance: bool = True,
-    autopilot: str = "px4",
-    avoidance_law: Literal["paper", "protected"] | None = None,
-) -> dict[str, Any]:
-    options = RunOptions(
-        avoidance=avoidance, make_plots=False, autopilot=autopilot, avoidance_law=avoidance_law
-    )
-    return run_scenario(load_scenario(name), out, options)
+RunKey = tuple[str, str, bool, str | None]
+"""A run: (scenario, autopilot, avoidance, avoidance law or None for the scenario's)."""
+
+PARALLEL_RUNS = max(1, min(2, os.cpu_count() or 1))
+"""Runs in flight at once."""
+
+
+def _fly(key: RunKey, out: Path) -> Path | Exception:
+    """``mavform run`` of ``key`` into ``out`` (lockstep, no bus, no figures)."""
+    name, autopilot, avoidance, law = key
+    argv = [sys.executable, "-m", "mavform.cli", "run", name, "--lockstep", "--no-bus"]
+    argv += ["--no-plots", "--autopilot", autopilot, "--out", str(out)]
+    if not avoidance:
+        argv.append("--no-avoidance")
+    if law is not None:
+        argv += ["--avoidance-law", law]
+    try:
+        proc = subprocess.run(argv, capture_output=True, text=True, timeout=600, check=False)
+    except subprocess.TimeoutExpired as exc:
+        return exc
+    if proc.returncode != 0:
+        return RuntimeError(f"{' '.join(argv[3:])} exited {proc.returncode}: {proc.stderr[-2000:]}")
+    return out
+
+
+def _key_of(item: pytest.Item) -> RunKey | None:
+    """The run a collected test of this module checks (None: not one of them)."""
+    params = getattr(item, "callspec", None)
+    p = params.params if params is not None else {}
+    name = getattr(item, "originalname", None)
+    if name == "test_bundled_scenario_keeps_d_min_and_formation":
+        return (p["name"], p["autopilot"], True, None)
+    if name == "test_a_departing_member_is_avoided_under_the_papers_law":
+        return ("threat-fault", "px4", True, "paper")
+    if name == "test_threat_is_real_without_avoidance":
+        return (p["name"], "px4", False, p["law"])
+    return None
+
+
+@pytest.fixture(scope="module")
+def flown(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> dict[RunKey, Path | Exception]:
+    """The run directory of every selected test's run, flown PARALLEL_RUNS at a time."""
+    keys = list(dict.fromkeys(k for item in request.session.items if (k := _key_of(item))))
+    root = tmp_path_factory.mktemp("bundled")
+    outs = [root / "-".join(str(x) for x in key) for key in keys]
+    with ThreadPoolExecutor(max_workers=PARALLEL_RUNS) as pool:
+        return dict(zip(keys, pool.map(_fly, keys, outs), strict=True))
+
+
+def _run(flown: dict[RunKey, Path | Exception], key: RunKey) -> tuple[dict[str, Any], Path]:
+    """metrics.json and the directory of ``key``'s run (its failure raised here)."""
+    out = flown[key]
+    if isinstance(out, Exception):
+        raise out
+    return json.loads((out / "metrics.json").read_text(encoding="utf-8")), out
 
 
 def _controlled(out: Path) -> set[tuple[str, int]]:
@@ -105,6 +158,7 @@ def test_every_bundled_scenario_is_covered() -> None:
     }
 
 
+@pytest.mark.timeout(1200)  # the first test waits for the fixture's runs
 @pytest.mark.parametrize(
     ("name", "autopilot"),
     [
@@ -120,13 +174,13 @@ def test_every_bundled_scenario_is_covered() -> None:
     ],
 )
 def test_bundled_scenario_keeps_d_min_and_formation(
-    name: str, autopilot: str, tmp_path: Path
+    name: str, autopilot: str, flown: dict[RunKey, Path | Exception]
 ) -> None:
     # paper-s1 with PX4's dialect is checked whole in test_run.py (shared fixture).
-    m = _run(name, tmp_path / "run", autopilot=autopilot)
+    m, out = _run(flown, (name, autopilot, True, None))
     event = {"px4": "offboard", "ardupilot": "guided"}[autopilot]
     sysids = load_scenario(name).sysids
-    assert {(event, s) for s in sysids} <= _controlled(tmp_path / "run")
+    assert {(event, s) for s in sysids} <= _controlled(out)
     d_min_m = load_scenario(name).avoidance.d_min_m  # 50 m; ardupilot-s1's scaled 110 m
     assert _min_separation_m(m) >= d_min_m, m["min_separation_m"]
     unaccommodated = {str(f["sysid"]) for f in m["faults"] if f["recovered_at_s"] is None}
@@ -141,19 +195,23 @@ def test_bundled_scenario_keeps_d_min_and_formation(
     assert m["vehicles_lost"] == []
 
 
-def test_a_departing_member_is_avoided_under_the_papers_law(tmp_path: Path) -> None:
+@pytest.mark.timeout(1200)
+def test_a_departing_member_is_avoided_under_the_papers_law(
+    flown: dict[RunKey, Path | Exception],
+) -> None:
     # threat-fault as designed: the stuck rudder is beyond the MRAC (the metrics must say
     # so) and Follower-2 keeps d_min from the departing Follower-1 (FAULT_DEPARTS).
-    m = _run("threat-fault", tmp_path / "run", avoidance_law="paper")
+    m, _ = _run(flown, ("threat-fault", "px4", True, "paper"))
     unaccommodated = [f for f in m["faults"] if f["recovered_at_s"] is None]
     assert unaccommodated, m["faults"]
     assert _min_separation_m(m) >= D_MIN_M, m["min_separation_m"]
 
 
+@pytest.mark.timeout(1200)
 @pytest.mark.parametrize(("name", "law"), [("threat-obstacle", None), ("threat-fault", "paper")])
 def test_threat_is_real_without_avoidance(
-    name: str, law: Literal["paper", "protected"] | None, tmp_path: Path
+    name: str, law: Literal["paper", "protected"] | None, flown: dict[RunKey, Path | Exception]
 ) -> None:
-    m = _run(name, tmp_path / "run", avoidance=False, avoidance_law=law)
+    m, _ = _run(flown, (name, "px4", False, law))
     assert _min_separation_m(m) < D_MIN_M, m["min_separation_m"]
     assert m["avoidance"] == []
