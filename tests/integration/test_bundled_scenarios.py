@@ -60,8 +60,9 @@ on an AVX-512 machine, not on an AVX2 one). The departing member is therefore ch
 under --avoidance-law paper.
 
 The margin is thin enough that the CPU decides it in ArduPlane's dialect: on an AVX-512
-machine Follower-1 recovers, on an AVX2 one (numpy's ``tan`` differs from libm's in the
-last bit, docs/testing.md) it departs at 60 s, Follower-2 avoids it at 150 s and ends
+machine every follower ended within the 0.5 m bound, on an AVX2 one (numpy's ``tan``
+differs from libm's in the last bit, docs/testing.md) Follower-1 departs at 60 s,
+Follower-2 avoids it at 150 s and ends
 1.88 m off its slot at 200 s. A departure is allowed here (the metrics must name it), and
 the others are then held to issue 3's 2 m (:data:`AFTER_DEPARTURE_M`)."""
 AFTER_DEPARTURE_M = 2.0
