@@ -53,8 +53,11 @@ def lookup(
     from mavlayer.precomputed_table import TABLE
 
     entry = TABLE.get(key_of(kind, inputs))
-    if entry is None:
-        return None
+    return None if entry is None else decode(entry)
+
+
+def decode(entry: Entry) -> list[FloatArray]:
+    """A table value's arrays, read-only, each in the memory order it was computed in."""
     out: list[FloatArray] = []
     for shape, order_text, hexes in entry:
         order: Literal["C", "F"] = "F" if order_text == "F" else "C"
@@ -93,6 +96,11 @@ scipy's on a platform other than the table's: last-bit differences of BLAS kerne
 up to 5e-14 (measured 2026-12-17: the AVX-512 machine's table on an AVX2 machine)."""
 
 
+def off_by(made: FloatArray, read: FloatArray) -> float:
+    """The largest element-wise distance between two arrays of one shape."""
+    return float(np.max(np.abs(made - read), initial=0.0))
+
+
 def close(made: FloatArray, read: FloatArray, tolerance: float = RELATIVE_TOLERANCE) -> bool:
     """``read`` is ``made`` up to ``tolerance`` of its largest magnitude, in the same layout."""
     return (
@@ -100,6 +108,5 @@ def close(made: FloatArray, read: FloatArray, tolerance: float = RELATIVE_TOLERA
         and made.dtype == read.dtype
         and made.strides == read.strides
         and bool(np.all(np.isfinite(read)))
-        and float(np.max(np.abs(made - read), initial=0.0))
-        <= tolerance * float(np.max(np.abs(made), initial=0.0))
+        and off_by(made, read) <= tolerance * float(np.max(np.abs(made), initial=0.0))
     )

@@ -126,9 +126,9 @@ def recorded(
     """
     out: list[dict[str, Any]] = []
     for entry in platforms:
-        scenarios = dict(entry["scenarios"])
         if entry["fingerprint"] == fp:
             continue
+        scenarios = dict(entry["scenarios"])
         if not same_code:
             scenarios = {k: v for k, v in scenarios.items() if k not in got}
         out.append({"fingerprint": entry["fingerprint"], "scenarios": scenarios})

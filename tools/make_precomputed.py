@@ -22,9 +22,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from numpy.typing import NDArray
-
 if __package__ in (None, ""):  # run as a script: the repository root holds ``tools``
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -36,7 +33,15 @@ from mavform.laws.avoidance import (
 )
 from mavform.running.vehicles import uses_jsbsim, vehicle_config
 from mavform.scenario.loader import list_bundled, load_scenario
-from mavlayer.precomputed import RELATIVE_TOLERANCE, Entry, encode, key_of
+from mavlayer.precomputed import (
+    RELATIVE_TOLERANCE,
+    Entry,
+    close,
+    decode,
+    encode,
+    key_of,
+    off_by,
+)
 from sim_vehicle.dynamics.aircraft import AircraftModel
 from sim_vehicle.dynamics.fleet import VehicleConfig
 from sim_vehicle.dynamics.nominal import DESIGN_KIND, design_inputs, design_nominal
@@ -122,14 +127,6 @@ def render(table: dict[str, Entry], platform: dict[str, str]) -> str:
     return "\n".join(lines) + "\n"  # as ruff formats it (tests/unit/test_precomputed.py)
 
 
-def _arrays(entry: Entry) -> list[tuple[str, NDArray[np.float64]]]:
-    """A table value's arrays in their memory order, each with its order's name."""
-    return [
-        (order, np.array([float.fromhex(h) for h in hexes]).reshape(shape, order="C"))
-        for shape, order, hexes in entry
-    ]
-
-
 def differences(
     made: dict[str, Entry], table: dict[str, Entry], tolerance: float = RELATIVE_TOLERANCE
 ) -> list[str]:
@@ -138,14 +135,13 @@ def differences(
     out = [f"{k}: missing" for k in sorted(set(made) - set(table))]
     out += [f"{k}: not computed now" for k in sorted(set(table) - set(made))]
     for key in sorted(set(made) & set(table)):
-        a, b = _arrays(made[key]), _arrays(table[key])
-        if [(o, x.shape) for o, x in a] != [(o, x.shape) for o, x in b]:
+        a, b = decode(made[key]), decode(table[key])
+        if [(x.shape, x.strides) for x in a] != [(y.shape, y.strides) for y in b]:
             out.append(f"{key}: other shapes or orders")
             continue
-        for k, ((_, x), (_, y)) in enumerate(zip(a, b, strict=True)):
-            err = float(np.max(np.abs(x - y), initial=0.0))
-            if not err <= tolerance * float(np.max(np.abs(x), initial=0.0)):
-                out.append(f"{key}[{k}]: off by {err:.3g}")
+        for k, (x, y) in enumerate(zip(a, b, strict=True)):
+            if not close(x, y, tolerance):
+                out.append(f"{key}[{k}]: off by {off_by(x, y):.3g}")
     return out
 
 
