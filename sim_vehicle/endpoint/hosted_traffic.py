@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from mavlayer.profile import TRAFFIC_SYSID
 from mavlayer.udp import UdpEndpoint
+from sim_vehicle.endpoint.vehicle_endpoint import join_frames
 from sim_vehicle.traffic import TrafficSource
 
 DATAGRAM_BYTES = 1400
@@ -78,17 +79,6 @@ class HostedTraffic:
     def take_blocks(self) -> list[tuple[int, bytes]]:
         """The queued frames for the channel as (254, datagram) blocks, in order; drained."""
         frames = self._tee.frames
-        if not frames:
-            return []
-        blocks: list[tuple[int, bytes]] = []
-        parts: list[bytes] = []
-        size = 0
-        for frame in frames:
-            if parts and size + len(frame) > DATAGRAM_BYTES:
-                blocks.append((TRAFFIC_SYSID, b"".join(parts)))
-                parts, size = [], 0
-            parts.append(frame)
-            size += len(frame)
-        blocks.append((TRAFFIC_SYSID, b"".join(parts)))
+        blocks = [(TRAFFIC_SYSID, datagram) for datagram in join_frames(frames, DATAGRAM_BYTES)]
         frames.clear()
         return blocks

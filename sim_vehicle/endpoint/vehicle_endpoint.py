@@ -157,6 +157,26 @@ class VehicleIdentity:
     """Home altitude above mean sea level, m."""
 
 
+def join_frames(frames: list[bytes], max_bytes: int) -> list[bytes]:
+    """``frames`` concatenated in order into datagrams, each closed before it would exceed
+    ``max_bytes`` (a frame longer than that goes alone).
+
+    MAVLink 2 frames are self-delimiting, so a receiver splits them again.
+    """
+    datagrams: list[bytes] = []
+    parts: list[bytes] = []
+    size = 0
+    for frame in frames:
+        if parts and size + len(frame) > max_bytes:
+            datagrams.append(b"".join(parts))
+            parts, size = [], 0
+        parts.append(frame)
+        size += len(frame)
+    if parts:
+        datagrams.append(b"".join(parts))
+    return datagrams
+
+
 @dataclass
 class VehicleEndpoint:
     """One vehicle's MAVLink state: codec, params, mode, streams, peers, outbox."""
@@ -256,25 +276,17 @@ class VehicleEndpoint:
         MAVSDK, QGroundControl, the manager) splits them again; a lockstep
         step's telemetry and its "done" then travel as one datagram. A
         datagram is closed before it would exceed ``max_bytes`` (one frame
-        is at most 280 bytes).
+        is at most 280 bytes; :func:`join_frames`). A peer's datagrams come
+        together, the peers in the order their first frame was queued.
         """
-        chunks: dict[Address, list[bytes]] = {}
-        sizes: dict[Address, int] = {}
-        out: list[tuple[bytes, Address]] = []
+        by_peer: dict[Address, list[bytes]] = {}
         peers = self.peers
         for frame, addr in self.outbox:
             for dest in peers if addr is None else (addr,):
-                pending = chunks.get(dest)
-                if pending is None:
-                    chunks[dest] = [frame]
-                    sizes[dest] = len(frame)
-                elif sizes[dest] + len(frame) > max_bytes:
-                    out.append((b"".join(pending), dest))
-                    chunks[dest] = [frame]
-                    sizes[dest] = len(frame)
-                else:
-                    pending.append(frame)
-                    sizes[dest] += len(frame)
+                by_peer.setdefault(dest, []).append(frame)
         self.outbox.clear()
-        out.extend((b"".join(frames), dest) for dest, frames in chunks.items())
-        return out
+        return [
+            (datagram, dest)
+            for dest, frames in by_peer.items()
+            for datagram in join_frames(frames, max_bytes)
+        ]

@@ -12,7 +12,7 @@ from sim_vehicle.dynamics.fleet import Fleet, InitialState, VehicleConfig
 from sim_vehicle.endpoint import telemetry
 from sim_vehicle.endpoint.host import VehicleHost
 from sim_vehicle.endpoint.param_protocol import params_for_config
-from sim_vehicle.endpoint.vehicle_endpoint import VehicleIdentity
+from sim_vehicle.endpoint.vehicle_endpoint import VehicleIdentity, join_frames
 
 ADDR = ("127.0.0.1", 40000)
 CONFIG = VehicleConfig()
@@ -134,6 +134,15 @@ def test_take_datagrams_keeps_order_and_size_bound() -> None:
     texts = [m.text for d, _ in datagrams for m in rx.decode(d)]
     assert texts == [f"message {k:02d} " + "x" * 30 for k in range(40)]
     assert not link.outbox
+
+
+def test_join_frames_cuts_before_the_bound_and_keeps_every_byte() -> None:
+    frames = [bytes([k]) * n for k, n in enumerate((100, 150, 60, 300, 10, 10))]
+    datagrams = join_frames(frames, 250)
+    # 100+150 fit; 60 opens the next; 300 is over the bound and goes alone; 10+10 close.
+    assert [len(d) for d in datagrams] == [250, 60, 300, 20]
+    assert b"".join(datagrams) == b"".join(frames)
+    assert join_frames([], 250) == []
 
 
 def _messages(host: VehicleHost, rx: MavlinkCodec) -> list:  # type: ignore[type-arg]
