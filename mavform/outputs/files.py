@@ -241,7 +241,7 @@ def _line_format(
 
 
 def _parse_cell(name: str, text: str) -> object:
-    return _cell_parser(name)(text)
+    return cell_parser(name)(text)
 
 
 def _int_or_none(text: str) -> object:
@@ -256,7 +256,7 @@ def _float_or_none(text: str) -> object:
     return float(text) if text else None
 
 
-def _cell_parser(name: str) -> Callable[[str], object]:
+def cell_parser(name: str) -> Callable[[str], object]:
     """How a column's text is read back (the inverse of its formatter)."""
     if name == "filter_active":
         return _int_or_none
@@ -378,32 +378,46 @@ class TimeseriesWriter:
         self._file.close()
 
 
-def read_timeseries(path: Path) -> list[dict[str, object]]:
-    """Read timeseries.csv back into dicts keyed by column (None for empty cells).
-
-    A last line without its newline (a file cut by a crash mid-write) is
-    dropped, not parsed.
-    """
+def read_whole_lines(path: Path) -> str:
+    """timeseries.csv's text up to its last newline (a line cut by a crash is dropped)."""
     try:
         text = path.read_text(encoding="ascii")
     except (OSError, UnicodeDecodeError) as exc:
         raise OutputError(f"cannot read {path}: {exc}") from exc
     if text and not text.endswith("\n"):
         text = text[: text.rfind("\n") + 1]
-    reader = csv.reader(io.StringIO(text))
+    return text
+
+
+def fit_cells(path: Path, cells: list[str], width: int, line_no: int) -> list[str] | None:
+    """A row's cells at the header's ``width``: None for a blank line (skipped, as
+    csv.DictReader skips it), missing cells empty (as csv.DictReader), more refused."""
+    if not cells:
+        return None
+    if len(cells) < width:
+        return cells + [""] * (width - len(cells))
+    if len(cells) > width:
+        raise OutputError(f"{path}:{line_no}: bad row: {len(cells)} cells for {width}")
+    return cells
+
+
+def read_timeseries(path: Path) -> list[dict[str, object]]:
+    """Read timeseries.csv back into dicts keyed by column (None for empty cells).
+
+    A last line without its newline (a file cut by a crash mid-write) is
+    dropped, not parsed.
+    """
+    reader = csv.reader(io.StringIO(read_whole_lines(path)))
     header = tuple(next(reader, ()))
     if header not in (TIMESERIES_COLUMNS, PROTECTED_COLUMNS):
         raise OutputError(f"{path}: unexpected header {list(header)}")
-    parsers = [(name, _cell_parser(name)) for name in header]
+    parsers = [(name, cell_parser(name)) for name in header]
     width = len(header)
     rows: list[dict[str, object]] = []
-    for line_no, cells in enumerate(reader, start=2):
-        if not cells:
-            continue  # a blank line, as csv.DictReader skips it
-        if len(cells) < width:  # as csv.DictReader: missing cells are empty
-            cells = cells + [""] * (width - len(cells))
-        elif len(cells) > width:
-            raise OutputError(f"{path}:{line_no}: bad row: {len(cells)} cells for {width}")
+    for line_no, read in enumerate(reader, start=2):
+        cells = fit_cells(path, read, width, line_no)
+        if cells is None:
+            continue
         try:
             rows.append(
                 {name: parse(cell) for (name, parse), cell in zip(parsers, cells, strict=True)}

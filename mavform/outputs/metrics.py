@@ -1,8 +1,10 @@
 """metrics.json from a run's time series (docs/scenarios.md, "metrics.json").
 
 Input rows are the columns of timeseries.csv (:data:`mavform.outputs.files.TIMESERIES_COLUMNS`),
-as dicts (``read_timeseries``) or :class:`mavform.outputs.files.TimeseriesRow`
-objects; obstacle positions come from the scenario's straight-line tracks.
+as dicts (``read_timeseries``), :class:`mavform.outputs.files.TimeseriesRow`
+objects, or the file as :class:`mavform.outputs.columns.TimeseriesColumns` (at
+scale: the same values in a fraction of the memory); obstacle positions come
+from the scenario's straight-line tracks.
 Definitions where the paper is silent:
 
 - ``followers.*.max_abs_e_*_m`` are taken after ``settle_s`` (default 30 s),
@@ -36,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from mavform.outputs.columns import TimeseriesColumns
 from mavform.scenario.loader import Scenario
 
 RECOVERY_THRESHOLD_M = 2.0
@@ -100,7 +103,90 @@ class _Track:
         return math.hypot(self.e_f[i], self.e_l[i])
 
 
-def _tracks(rows: Iterable[Any]) -> tuple[dict[int, _Track], dict[float, dict[int, tuple]]]:
+COLUMNS_READ = (
+    "time_s",
+    "sysid",
+    "north_m",
+    "east_m",
+    "heading_rad",
+    "speed_mps",
+    "turn_rate_rps",
+    "e_f_m",
+    "e_l_m",
+    "avoiding",
+    "bank_rad",
+    "cpa_m",
+    "t_cpa_s",
+    "against",
+)
+"""The time series columns the metrics read (``read_timeseries_columns(..., COLUMNS_READ)``)."""
+
+_TRACK_FLOATS = {
+    "north": "north_m",
+    "east": "east_m",
+    "heading": "heading_rad",
+    "speed": "speed_mps",
+    "turn": "turn_rate_rps",
+    "e_f": "e_f_m",
+    "e_l": "e_l_m",
+    "bank": "bank_rad",
+    "cpa": "cpa_m",
+    "t_cpa": "t_cpa_s",
+}
+"""_Track's float series and the column each comes from."""
+
+
+def _tracks_of_columns(
+    cols: TimeseriesColumns,
+) -> tuple[dict[int, _Track], dict[float, dict[int, tuple]]]:
+    """:func:`_tracks` of a file read as columns: the same lists, the same order."""
+    t = cols.floats("time_s")
+    sysid = cols.numeric["sysid"]
+    keep = np.isfinite(t)
+    if not keep.all():
+        cols = cols.select(keep)
+        t, sysid = t[keep], sysid[keep]
+    tracks: dict[int, _Track] = {}
+    # Each vehicle's rows in file order; the vehicles in the order they first appear.
+    order = np.argsort(sysid, kind="stable")
+    ids, starts = np.unique(sysid[order], return_index=True)
+    bounds = [*starts.tolist(), len(order)]
+    first_seen = np.argsort(order[starts], kind="stable")
+    floats = {attr: cols.floats(name)[order] for attr, name in _TRACK_FLOATS.items()}
+    t_sorted = t[order]
+    avoiding = cols.numeric["avoiding"][order] != 0 if cols.has("avoiding") else None
+    against = cols.text.get("against")
+    order_list = order.tolist()
+    for k in first_seen.tolist():
+        lo, hi = bounds[k], bounds[k + 1]
+        tr = _Track()
+        tr.t = t_sorted[lo:hi].tolist()
+        for attr, values in floats.items():
+            setattr(tr, attr, values[lo:hi].tolist())
+        tr.avoiding = avoiding[lo:hi].tolist() if avoiding is not None else [False] * (hi - lo)
+        tr.against = (
+            [against[i] for i in order_list[lo:hi]] if against is not None else [""] * (hi - lo)
+        )
+        tracks[int(ids[k])] = tr
+    by_time: dict[float, dict[int, tuple[float, float]]] = defaultdict(dict)
+    north, east = cols.floats("north_m"), cols.floats("east_m")
+    placed = np.isfinite(north) & np.isfinite(east)
+    for ti, si, n, e in zip(
+        t[placed].tolist(),
+        sysid[placed].tolist(),
+        north[placed].tolist(),
+        east[placed].tolist(),
+        strict=True,
+    ):
+        by_time[ti][si] = (n, e)
+    return tracks, dict(by_time)
+
+
+def _tracks(
+    rows: Iterable[Any] | TimeseriesColumns,
+) -> tuple[dict[int, _Track], dict[float, dict[int, tuple]]]:
+    if isinstance(rows, TimeseriesColumns):
+        return _tracks_of_columns(rows)
     tracks: dict[int, _Track] = defaultdict(_Track)
     by_time: dict[float, dict[int, tuple[float, float]]] = defaultdict(dict)
     for row in rows:
@@ -375,7 +461,7 @@ def closest_pair_m(pos: Sequence[tuple[float, float]]) -> float:
 
 
 def compute_metrics(
-    rows: Iterable[Any],
+    rows: Iterable[Any] | TimeseriesColumns,
     scenario: Scenario,
     *,
     wall_s: float,
@@ -440,7 +526,10 @@ def compute_metrics(
 
 
 def paper_comparison(
-    rows: Iterable[Any], scenario: Scenario, sysid: int = 2, tail_s: float = COMPARISON_TAIL_S
+    rows: Iterable[Any] | TimeseriesColumns,
+    scenario: Scenario,
+    sysid: int = 2,
+    tail_s: float = COMPARISON_TAIL_S,
 ) -> dict[str, Any]:
     """Follower ``sysid``'s max |e_f|, |e_l| during its first avoidance manoeuvre.
 

@@ -36,6 +36,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from mavform.outputs.columns import TimeseriesColumns
 from mavlayer.errors import MavformError
 
 PER_VEHICLE_MAX = 8
@@ -58,8 +59,36 @@ _SERIES_KEYS = ("time_s", "north_m", "east_m", "e_f_m", "e_l_m", "speed_mps", "b
 """The time series columns the figures draw (None read as NaN)."""
 
 
-def _series(rows: Sequence[Row]) -> dict[int, dict[str, list[float]]]:
+COLUMNS_READ = (*_SERIES_KEYS, "sysid", "role")
+"""The time series columns the figures read (``read_timeseries_columns(..., COLUMNS_READ)``)."""
+
+
+def _series_of_columns(cols: TimeseriesColumns) -> dict[int, dict[str, list[float]]]:
+    """:func:`_series` of a file read as columns: the same lists, the same order."""
+    sysid = cols.numeric["sysid"]
+    order = np.argsort(sysid, kind="stable")
+    ids, starts = np.unique(sysid[order], return_index=True)
+    bounds = [*starts.tolist(), len(order)]
+    values = {key: cols.floats(key)[order] for key in _SERIES_KEYS}
+    roles = cols.text.get("role")
+    follower = (
+        np.array([r == "follower" for r in roles], dtype=np.float64)[order]
+        if roles is not None
+        else np.zeros(len(order))
+    )
+    by_sysid: dict[int, dict[str, list[float]]] = {}
+    for k in np.argsort(order[starts], kind="stable").tolist():
+        lo, hi = bounds[k], bounds[k + 1]
+        s = {key: values[key][lo:hi].tolist() for key in _SERIES_KEYS}
+        s["_role_follower"] = follower[lo:hi].tolist()
+        by_sysid[int(ids[k])] = s
+    return by_sysid
+
+
+def _series(rows: Sequence[Row] | TimeseriesColumns) -> dict[int, dict[str, list[float]]]:
     """Each vehicle's :data:`_SERIES_KEYS` as float lists, and ``_role_follower`` (1.0/0.0)."""
+    if isinstance(rows, TimeseriesColumns):
+        return _series_of_columns(rows)
     by_sysid: dict[int, dict[str, list[float]]] = {}
     nan = math.nan
     for row in rows:
@@ -88,7 +117,7 @@ def _labels(series: Mapping[int, Mapping[str, list[float]]]) -> dict[int, str]:
 
 
 def write_plots(
-    rows: Sequence[Row],
+    rows: Sequence[Row] | TimeseriesColumns,
     out_dir: Path,
     *,
     slots: Mapping[int, tuple[float, float]] | None = None,

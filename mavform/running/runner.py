@@ -59,7 +59,8 @@ from mavform.link.endpoints import EndpointError, LinkEndpoint, parse_endpoint
 from mavform.link.host_channel import HostChannel
 from mavform.link.transport import DatagramTransport
 from mavform.outputs import metrics as metrics_mod
-from mavform.outputs.files import read_timeseries, write_json
+from mavform.outputs.columns import read_timeseries_columns
+from mavform.outputs.files import write_json
 from mavform.running.errors import RunError
 from mavform.running.gcs_router import GcsRouter, RouterError
 from mavform.running.options import RunOptions
@@ -982,7 +983,14 @@ def _finish_run(
     clock: HostClock,
 ) -> dict[str, Any]:
     outputs_start = clock.monotonic_s()
-    rows = read_timeseries(out_dir / "timeseries.csv")
+    # The file as columns, only those the metrics (and figures) read: at 250 UAVs a third
+    # of the memory and of the time of a dict per row (docs/scale.md).
+    names = set(metrics_mod.COLUMNS_READ)
+    if make_plots:
+        from mavform.outputs import plots as plots_mod
+
+        names.update(plots_mod.COLUMNS_READ)
+    rows = read_timeseries_columns(out_dir / "timeseries.csv", names)
     if not rows:
         raise RunError("the run produced no telemetry (did the vehicles answer?)")
     crashed = [
