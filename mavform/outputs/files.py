@@ -130,6 +130,15 @@ _FORMAT_SPEC: dict[Callable[[object], str], str] = {}
 """Each float formatter's ``%`` spec (``%.3f``), for the line formats of :func:`format_row`."""
 
 
+_NEEDS_QUOTES = re.compile(r'[,"\r\n]')
+
+
+def csv_text(text: str) -> str:
+    """A text cell as :mod:`csv` writes it: quoted, its quotes doubled, when it holds a
+    comma, a quote or a line break (a law's obstacle name, a fault's text); else as is."""
+    return '"' + text.replace('"', '""') + '"' if _NEEDS_QUOTES.search(text) else text
+
+
 def _float_formatter(decimals: int) -> Callable[[object], str]:
     """A cell formatter: ``%.<decimals>f`` for floats (same digits as ``f"{x:.nf}"``)."""
     spec = f"%.{decimals}f"
@@ -144,7 +153,7 @@ def _float_formatter(decimals: int) -> Callable[[object], str]:
             if text[0] == "-" and float(text) == 0.0:
                 text = text[1:]
             return text
-        return str(value)
+        return csv_text(str(value))
 
     _FORMAT_SPEC[cell] = spec
     return cell
@@ -172,8 +181,9 @@ def format_row(values: Sequence[object], columns: Sequence[str] = TIMESERIES_COL
     shape (the column set and each value's type): floats as ``%.<n>f``, other
     values as ``str``, None as an empty cell. A float cell that reads as minus
     zero loses its sign there (:func:`_unsigned_zeros`); a row whose text holds
-    ``nan`` or ``inf`` is made again cell by cell (:func:`format_value`'s rules),
-    so the bytes are the same either way (docs/scale.md).
+    ``nan`` or ``inf``, or a text cell :func:`csv_text` must quote, is made again
+    cell by cell (:func:`format_value`'s rules), so the bytes are the same either
+    way (docs/scale.md).
     """
     formatters = (
         _PROTECTED_FORMATTERS if tuple(columns) == PROTECTED_COLUMNS else _COLUMN_FORMATTERS
@@ -186,6 +196,13 @@ def format_row(values: Sequence[object], columns: Sequence[str] = TIMESERIES_COL
         line_format = _line_format(formatters, shape[1])
     fmt, has_none = line_format
     line = fmt % (tuple(v for v in values if v is not None) if has_none else tuple(values))
+    if (
+        line.count(",") != len(values) - 1
+        or '"' in line
+        or "\r" in line
+        or line.index("\n") != len(line) - 1
+    ):
+        return _cell_by_cell(formatters, values)  # a text cell to quote (csv_text)
     if "nan" in line or "inf" in line:
         return _cell_by_cell(formatters, values)
     if "-0.0" in line and _NEGATIVE_ZERO.search(line):

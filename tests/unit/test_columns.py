@@ -2,7 +2,8 @@
 
 The columns must hold the row reader's values exactly (type and bits, None
 for an empty cell, NaN for "nan"), on both of its paths (``str.split`` when
-the file has no quote, :mod:`csv` when a quoted text cell holds a comma) and across
+the file has no quote, :mod:`csv` when the writer quoted a text cell holding a
+comma, a quote or a line break) and across
 chunk boundaries; errors must be the row reader's, at the same line; and the
 metrics and the figures' series computed from columns must be the ones
 computed from rows.
@@ -32,10 +33,12 @@ from mavform.scenario.loader import load_scenario
 FLOAT_SPECIALS: list[object] = [None, math.nan, math.inf, -math.inf, -0.0, 0.0, 1e300, -5e-7]
 
 
-def _rows(columns: tuple[str, ...], n: int, seed: int) -> list[list[object]]:
-    """Random rows of every column type."""
+def _rows(columns: tuple[str, ...], n: int, seed: int, comma: bool = False) -> list[list[object]]:
+    """Random rows of every column type; with ``comma``, text cells that must be quoted."""
     rng = np.random.default_rng(seed)
     texts = ["leader", "follower", "", "uav-3", "OFFBOARD"]
+    if comma:
+        texts += ["a,b", 'stuck "20 deg"', "two\nlines"]
     out = []
     for k in range(n):
         row: list[object] = []
@@ -77,11 +80,14 @@ def test_the_columns_hold_the_row_readers_values(
     tmp_path: Path, columns: tuple[str, ...], comma: bool
 ) -> None:
     path = tmp_path / "timeseries.csv"
-    _write(path, columns, _rows(columns, 500, seed=7))
-    if comma:  # a quoted text cell, as csv writes one (mavform's own text has no comma)
-        path.write_text(path.read_text().replace("uav-3", '"a,b"'))
+    written = _rows(columns, 500, seed=7, comma=comma)
+    _write(path, columns, written)
     assert ('"' in path.read_text()) == comma  # both reading paths are taken
     expected = read_timeseries(path)
+    text_at = [i for i, name in enumerate(columns) if name in TEXT_COLUMNS]
+    assert [[r[i] for i in text_at] for r in written] == [
+        [list(r.values())[i] for i in text_at] for r in expected
+    ], "the text cells come back as written"
     for chunk_lines in (7, 500, 50_000):
         got = list(read_timeseries_columns(path, chunk_lines=chunk_lines).rows())
         assert len(got) == len(expected) == 500
