@@ -430,6 +430,7 @@ def _run(args: argparse.Namespace) -> int:
     finally:
         if bus is not None:
             bus.close()
+    _say_if_behind(metrics.get("ticks", {}))
     sep = metrics["min_separation_m"]
     flight = metrics.get("timing_s", {}).get("flight")
     loop = f", flight loop {flight:.2f} s" if flight else ""
@@ -443,6 +444,26 @@ def _run(args: argparse.Namespace) -> int:
 
 def _say(line: str) -> None:
     sys.stderr.write(f"mavform: {line}\n")
+
+
+LATE_SHARE_SAID = 0.05
+"""A real-time run with more of its ticks late than this (or any skipped) says so."""
+
+
+def _say_if_behind(ticks: dict[str, Any]) -> None:
+    """One line when a real-time run could not keep up (metrics.json ``ticks``)."""
+    skipped = int(ticks.get("skipped_ticks") or 0)
+    late = int(ticks.get("late_ticks") or 0)
+    flown = int(ticks.get("count") or 0)
+    if ticks.get("what") != "tick lateness" or (
+        skipped == 0 and late <= LATE_SHARE_SAID * max(1, flown)
+    ):
+        return
+    _say(
+        f"fell behind real time: {skipped} of {skipped + flown} ticks skipped, {late} of "
+        f"the {flown} flown more than 50 ms late (lateness p50 {ticks.get('p50_ms')} ms); "
+        "this machine did not carry this fleet in real time (docs/scale.md)"
+    )
 
 
 def _demo(args: argparse.Namespace) -> int:

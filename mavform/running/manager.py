@@ -191,6 +191,8 @@ class ManagerResult:
     """Lockstep: step requests out at once (2: pipelined with :meth:`Manager.two_in_flight`)."""
     rows_process: bool = False
     """timeseries.csv's rows were formatted by a child process."""
+    ticks_skipped: int = 0
+    """Real time: ticks not flown because the manager fell more than ``max_lag_s`` behind."""
 
 
 class Manager:
@@ -349,6 +351,8 @@ class Manager:
         independent simulators' clocks together, mavform.running.ardupilot_sitl)."""
         self.max_clock_spread_s = 0.0
         self.tick_wall_s: list[float] = []
+        self.ticks_skipped = 0
+        """Real time: ticks not flown, the manager more than ``max_lag_s`` behind."""
         """Per tick, wall time: in lockstep its duration (step requests out to setpoints
         out), in real time how late it started (tick_stats in metrics.json)."""
         """Vehicle clock: the largest lead of one vehicle's clock on the fleet's, s."""
@@ -633,6 +637,7 @@ class Manager:
             barrier_wakeups=self._barrier.wakeups,
             requests_in_flight=self._requests_in_flight,
             rows_process=self.timeseries.process is not None,
+            ticks_skipped=self.ticks_skipped,
         )
 
     def _write_records(self) -> None:
@@ -751,7 +756,7 @@ class Manager:
             due_s = k * self.tick_ms / 1000.0
             newest = newest_due_tick(k, clock.now_s(), self.tick_ms, self.config.max_lag_s, n_ticks)
             if newest > k:
-                self._skip_ticks(due_s, newest)
+                self._skip_ticks(due_s, k, newest)
                 k = newest
                 due_s = k * self.tick_ms / 1000.0
             # Read telemetry as it comes until the tick is due (bounded by the tick period).
@@ -784,8 +789,10 @@ class Manager:
             k += 1
         return ticks
 
-    def _skip_ticks(self, due_s: float, newest: int) -> None:
-        """Log that the ticks from ``due_s`` up to ``newest`` were skipped (too far behind)."""
+    def _skip_ticks(self, due_s: float, k: int, newest: int) -> None:
+        """Count and log the ticks ``k`` (due at ``due_s``) up to ``newest`` (not included),
+        skipped: the manager was too far behind."""
+        self.ticks_skipped += newest - k
         self._event(
             {
                 "event": "ticks_skipped",
@@ -838,7 +845,7 @@ class Manager:
                 continue
             newest = newest_due_tick(k, fleet_s, self.tick_ms, self.config.max_lag_s, n_ticks)
             if newest > k:
-                self._skip_ticks(due_s, newest)
+                self._skip_ticks(due_s, k, newest)
                 k = newest
                 due_s = k * self.tick_ms / 1000.0
             self._now_s = due_s

@@ -917,11 +917,12 @@ def channel_stats(channels: Sequence[HostChannel], ticks: int) -> dict[str, Any]
     }
 
 
-def tick_stats(tick_wall_s: Sequence[float], *, lockstep: bool) -> dict[str, Any]:
+def tick_stats(tick_wall_s: Sequence[float], *, lockstep: bool, skipped: int = 0) -> dict[str, Any]:
     """metrics.json ``ticks``: lockstep tick durations, or real-time lateness, in ms.
 
     ``late_ticks`` (real time) counts ticks that started more than 50 ms (one
-    default tick) late: the manager fell behind the wall clock.
+    default tick) late: the manager fell behind the wall clock. ``skipped_ticks``
+    (real time) those it did not fly at all, more than ``max_lag_s`` behind.
     """
     values = sorted(1000.0 * v for v in tick_wall_s)
     if not values:
@@ -939,6 +940,7 @@ def tick_stats(tick_wall_s: Sequence[float], *, lockstep: bool) -> dict[str, Any
     }
     if not lockstep:
         out["late_ticks"] = sum(1 for v in values if v > 50.0)
+        out["skipped_ticks"] = skipped
     return out
 
 
@@ -1016,7 +1018,9 @@ def _finish_run(
         if timing.layout is not None:
             metrics["layout"] = dataclasses.asdict(timing.layout)
         metrics["outputs"] = {"rows_process": timing.rows_process}
-        metrics["ticks"] = tick_stats(result.tick_wall_s, lockstep=timing.lockstep)
+        metrics["ticks"] = tick_stats(
+            result.tick_wall_s, lockstep=timing.lockstep, skipped=result.ticks_skipped
+        )
         if timing.lockstep:
             metrics["ticks"]["barrier_wakeups_per_tick"] = round(
                 timing.barrier_wakeups / max(1, result.ticks), 3

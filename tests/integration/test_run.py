@@ -251,6 +251,9 @@ def test_realtime_agrees_with_lockstep(tmp_path: Path) -> None:
     common = sorted(set(lock_rows) & set(real_rows))
     assert real["min_separation_m"]["uav_uav"] >= D_MIN_M
     assert real["avoidance"] == [] == lock["avoidance"]  # nothing within d_max in 8 s
+    # Every tick of the 8 s (0..160) was flown or counted as skipped, none twice.
+    ticks = real["ticks"]
+    assert ticks["count"] + ticks["skipped_ticks"] == round(8.0 / tick_s) + 1, ticks
     de0_max = 0.0
     for sysid in (f.sysid for f in scenario.followers):
         ticks = [k for k in common if k[1] == sysid and real_rows[k]["e_f_m"] is not None]

@@ -54,6 +54,26 @@ def test_tick_stats_in_lockstep_and_real_time() -> None:
     lock = tick_stats([0.001] * 99 + [0.030], lockstep=True)
     assert lock["what"] == "tick wall duration" and lock["count"] == 100
     assert lock["p50_ms"] == 1.0 and lock["max_ms"] == 30.0 and "late_ticks" not in lock
-    real = tick_stats([0.0, 0.002, 0.060, 0.120], lockstep=False)
+    assert "skipped_ticks" not in lock
+    real = tick_stats([0.0, 0.002, 0.060, 0.120], lockstep=False, skipped=7)
     assert real["what"] == "tick lateness" and real["late_ticks"] == 2
+    assert real["skipped_ticks"] == 7
     assert tick_stats([], lockstep=True) == {"what": "none"}
+
+
+def test_a_real_time_run_that_fell_behind_says_so_in_one_line(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from mavform.cli.main import _say_if_behind
+    from mavform.running.runner import tick_stats
+
+    on_time = tick_stats([0.001] * 400 + [0.06] * 20, lockstep=False)  # 4.8 % late
+    _say_if_behind(on_time)
+    _say_if_behind(tick_stats([0.2] * 50, lockstep=True))  # lockstep is never behind
+    assert capsys.readouterr().err == ""
+    _say_if_behind(tick_stats([0.001] * 300 + [0.2] * 100, lockstep=False, skipped=99))
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1
+    assert err[0].startswith("mavform: fell behind real time: 99 of 499 ticks skipped, 100 of")
+    _say_if_behind(tick_stats([0.001] * 90 + [0.06] * 10, lockstep=False))  # 10 % late
+    assert "0 of 100 ticks skipped, 10 of the 100 flown" in capsys.readouterr().err
