@@ -22,7 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from mavform.outputs.files import OutputError, read_timeseries
+from mavform.outputs.columns import TimeseriesColumns, read_timeseries_columns
+from mavform.outputs.files import OutputError
 from mavform.scenario.loader import Scenario, ScenarioError, list_bundled, load_scenario
 from mavform.supervision.supervisor import event_payload, scenario_json
 from mavform.web.view import FleetConfigView, config_view, event_view, fleet_frame, make_frame
@@ -42,6 +43,20 @@ _FOLLOWER_COLUMNS = (
     "v_v_mps",
     "omega_v_rps",
 )
+_COLUMNS_READ = (
+    "time_s",
+    "sysid",
+    "role",
+    "fault",
+    "mode",
+    "avoiding",
+    "armed",
+    "link_ok",
+    *_COLUMNS,
+    *_FOLLOWER_COLUMNS,
+)
+"""The time series columns the replay reads (as columns: a big run's file in a third
+of the memory of a dict per row)."""
 
 
 class ReplayError(MavformError):
@@ -230,34 +245,31 @@ def _read_events(path: Path) -> list[dict[str, Any]]:
     return out
 
 
-def _tracks(rows: list[dict[str, object]], path: Path) -> dict[int, _Track]:
-    by_sysid: dict[int, list[dict[str, object]]] = {}
-    for row in rows:
-        sid = row.get("sysid")
-        if not isinstance(sid, int):
-            raise ReplayError(f"{path}: a row without a sysid")
-        by_sysid.setdefault(sid, []).append(row)
+def _tracks(cols: TimeseriesColumns, path: Path) -> dict[int, _Track]:
+    """Each vehicle's rows, in file order, as arrays (NaN for empty cells); sysid order."""
+    sysid = cols.numeric["sysid"]
+    order = np.argsort(sysid, kind="stable")
+    ids, starts = np.unique(sysid[order], return_index=True)
+    bounds = [*starts.tolist(), len(order)]
+    roles, faults, modes = cols.text["role"], cols.text["fault"], cols.text["mode"]
+    names = ("time_s", *_COLUMNS, *_FOLLOWER_COLUMNS, "avoiding", "armed", "link_ok")
+    arrays = {name: cols.floats(name)[order] for name in names}
     tracks = {}
-    for sid, rs in sorted(by_sysid.items()):
-
-        def column(name: str, rs: list[dict[str, object]] = rs) -> np.ndarray:
-            return np.array(
-                [v if isinstance(v := r.get(name), int | float) else np.nan for r in rs],
-                dtype=float,
-            )
-
-        times = column("time_s")
+    for k, sid in enumerate(ids.tolist()):
+        lo, hi = bounds[k], bounds[k + 1]
+        rows = order[lo:hi].tolist()
+        times = arrays["time_s"][lo:hi]
         if not np.all(np.isfinite(times)) or np.any(np.diff(times) < 0):
             raise ReplayError(f"{path}: vehicle {sid}'s times are missing or not increasing")
         tracks[sid] = _Track(
-            role=str(rs[0].get("role") or "follower"),
+            role=roles[rows[0]] or "follower",
             times_s=times,
-            values={k: column(k) for k in (*_COLUMNS, *_FOLLOWER_COLUMNS)},
-            avoiding=column("avoiding"),
-            fault=[str(r.get("fault") or "") for r in rs],
-            mode=[str(r.get("mode") or "") for r in rs],
-            armed=column("armed"),
-            link_ok=column("link_ok"),
+            values={c: arrays[c][lo:hi] for c in (*_COLUMNS, *_FOLLOWER_COLUMNS)},
+            avoiding=arrays["avoiding"][lo:hi],
+            fault=[faults[i] for i in rows],
+            mode=[modes[i] for i in rows],
+            armed=arrays["armed"][lo:hi],
+            link_ok=arrays["link_ok"][lo:hi],
         )
     return tracks
 
@@ -276,12 +288,12 @@ def load_run(run_dir: str | Path, scenario: str | Path | None = None) -> RunRepl
     if not ts.is_file():
         raise ReplayError(f"{d}: no timeseries.csv (not a run directory?)")
     try:
-        rows = read_timeseries(ts)
+        cols = read_timeseries_columns(ts, _COLUMNS_READ)
     except OutputError as exc:
         raise ReplayError(str(exc)) from exc
-    if not rows:
+    if not len(cols):
         raise ReplayError(f"{ts}: no samples")
-    tracks = _tracks(rows, ts)
+    tracks = _tracks(cols, ts)
     events = _read_events(d / "events.jsonl") if (d / "events.jsonl").is_file() else []
     metrics = None
     mpath = d / "metrics.json"
