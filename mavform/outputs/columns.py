@@ -2,8 +2,8 @@
 
 :func:`mavform.outputs.files.read_timeseries` gives a dict per row, about
 1.4 kB each: at 250 UAVs a 200 s real-time run's 708,000 rows took 1.7 GB
-and 14 s to read back (12-17, docs/scale.md "Reading the time series back as
-columns"). :func:`read_timeseries_columns` reads the same file into
+and 14 s to read back (docs/scale.md, "250 UAVs in real time on the slower
+machine, and the outputs as columns"). :func:`read_timeseries_columns` reads the same file into
 :class:`TimeseriesColumns`: the numeric columns as numpy arrays (8 bytes a
 cell), the text columns as lists of shared strings, a chunk of lines at a
 time. The values are the row reader's: the same cells, the same rule for a
@@ -74,6 +74,17 @@ class TimeseriesColumns:
         if values is None:
             return np.full(len(self), math.nan)
         return values.astype(np.float64, copy=False)
+
+    def by_vehicle(self) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
+        """The rows grouped by vehicle: ``order`` (row indices, each vehicle's in file
+        order) and, per vehicle, ``(sysid, lo, hi)``: its rows are ``order[lo:hi]``. The
+        vehicles come in the order of their first row in the file."""
+        sysid = self.numeric["sysid"]
+        order = np.argsort(sysid, kind="stable")
+        ids, starts = np.unique(sysid[order], return_index=True)
+        bounds = [*starts.tolist(), len(order)]
+        first_seen = np.argsort(order[starts], kind="stable").tolist()
+        return order, [(int(ids[k]), bounds[k], bounds[k + 1]) for k in first_seen]
 
     def select(self, keep: np.ndarray) -> TimeseriesColumns:
         """The rows where the boolean ``keep`` is true."""

@@ -219,11 +219,10 @@ def _unsigned_zeros(line: str, types: tuple[type, ...]) -> str | None:
     """``line`` with the sign taken off every float cell that reads as minus zero.
 
     A float's cell formatter writes ``-0.000`` as ``0.000``; a ``str`` cell keeps its
-    text. None when a match is not a float cell, or a string cell holds a comma (the
-    row is then made cell by cell).
+    text. None when a match is not a float cell (the row is then made cell by cell).
+    ``line``'s commas are its cell boundaries: a row whose text needs quoting never
+    comes here (:func:`format_row`).
     """
-    if line.count(",") != len(types) - 1:
-        return None  # a string cell holds a comma: the commas do not count columns
     out: list[str] = []
     last = 0
     for m in _NEGATIVE_ZERO.finditer(line):

@@ -147,18 +147,13 @@ def _tracks_of_columns(
         cols = cols.select(keep)
         t, sysid = t[keep], sysid[keep]
     tracks: dict[int, _Track] = {}
-    # Each vehicle's rows in file order; the vehicles in the order they first appear.
-    order = np.argsort(sysid, kind="stable")
-    ids, starts = np.unique(sysid[order], return_index=True)
-    bounds = [*starts.tolist(), len(order)]
-    first_seen = np.argsort(order[starts], kind="stable")
+    order, vehicles = cols.by_vehicle()
     floats = {attr: cols.floats(name)[order] for attr, name in _TRACK_FLOATS.items()}
     t_sorted = t[order]
     avoiding = cols.numeric["avoiding"][order] != 0 if cols.has("avoiding") else None
     against = cols.text.get("against")
     order_list = order.tolist()
-    for k in first_seen.tolist():
-        lo, hi = bounds[k], bounds[k + 1]
+    for sid, lo, hi in vehicles:
         tr = _Track()
         tr.t = t_sorted[lo:hi].tolist()
         for attr, values in floats.items():
@@ -167,7 +162,7 @@ def _tracks_of_columns(
         tr.against = (
             [against[i] for i in order_list[lo:hi]] if against is not None else [""] * (hi - lo)
         )
-        tracks[int(ids[k])] = tr
+        tracks[sid] = tr
     by_time: dict[float, dict[int, tuple[float, float]]] = defaultdict(dict)
     north, east = cols.floats("north_m"), cols.floats("east_m")
     placed = np.isfinite(north) & np.isfinite(east)

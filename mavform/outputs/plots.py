@@ -65,10 +65,7 @@ COLUMNS_READ = (*_SERIES_KEYS, "sysid", "role")
 
 def _series_of_columns(cols: TimeseriesColumns) -> dict[int, dict[str, list[float]]]:
     """:func:`_series` of a file read as columns: the same lists, the same order."""
-    sysid = cols.numeric["sysid"]
-    order = np.argsort(sysid, kind="stable")
-    ids, starts = np.unique(sysid[order], return_index=True)
-    bounds = [*starts.tolist(), len(order)]
+    order, vehicles = cols.by_vehicle()
     values = {key: cols.floats(key)[order] for key in _SERIES_KEYS}
     roles = cols.text.get("role")
     follower = (
@@ -77,11 +74,10 @@ def _series_of_columns(cols: TimeseriesColumns) -> dict[int, dict[str, list[floa
         else np.zeros(len(order))
     )
     by_sysid: dict[int, dict[str, list[float]]] = {}
-    for k in np.argsort(order[starts], kind="stable").tolist():
-        lo, hi = bounds[k], bounds[k + 1]
+    for sid, lo, hi in vehicles:
         s = {key: values[key][lo:hi].tolist() for key in _SERIES_KEYS}
         s["_role_follower"] = follower[lo:hi].tolist()
-        by_sysid[int(ids[k])] = s
+        by_sysid[sid] = s
     return by_sysid
 
 

@@ -350,12 +350,12 @@ class Manager:
         """Vehicle clock: called every tick with the fleet clock and the sessions (keeps
         independent simulators' clocks together, mavform.running.ardupilot_sitl)."""
         self.max_clock_spread_s = 0.0
+        """Vehicle clock: the largest lead of one vehicle's clock on the fleet's, s."""
         self.tick_wall_s: list[float] = []
-        self.ticks_skipped = 0
-        """Real time: ticks not flown, the manager more than ``max_lag_s`` behind."""
         """Per tick, wall time: in lockstep its duration (step requests out to setpoints
         out), in real time how late it started (tick_stats in metrics.json)."""
-        """Vehicle clock: the largest lead of one vehicle's clock on the fleet's, s."""
+        self.ticks_skipped = 0
+        """Real time: ticks not flown, the manager more than ``max_lag_s`` behind."""
         self._gcs_commands: list[ModeCommand] = []
         if gcs_router is not None:
             self._wire_router(gcs_router)

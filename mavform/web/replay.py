@@ -247,16 +247,12 @@ def _read_events(path: Path) -> list[dict[str, Any]]:
 
 def _tracks(cols: TimeseriesColumns, path: Path) -> dict[int, _Track]:
     """Each vehicle's rows, in file order, as arrays (NaN for empty cells); sysid order."""
-    sysid = cols.numeric["sysid"]
-    order = np.argsort(sysid, kind="stable")
-    ids, starts = np.unique(sysid[order], return_index=True)
-    bounds = [*starts.tolist(), len(order)]
+    order, vehicles = cols.by_vehicle()
     roles, faults, modes = cols.text["role"], cols.text["fault"], cols.text["mode"]
     names = ("time_s", *_COLUMNS, *_FOLLOWER_COLUMNS, "avoiding", "armed", "link_ok")
     arrays = {name: cols.floats(name)[order] for name in names}
     tracks = {}
-    for k, sid in enumerate(ids.tolist()):
-        lo, hi = bounds[k], bounds[k + 1]
+    for sid, lo, hi in sorted(vehicles):
         rows = order[lo:hi].tolist()
         times = arrays["time_s"][lo:hi]
         if not np.all(np.isfinite(times)) or np.any(np.diff(times) < 0):
