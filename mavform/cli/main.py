@@ -29,7 +29,7 @@ from mavform.cli import scenario as scenario_cli
 from mavform.cli import supervision as supervision_cli
 from mavform.cli import web as web_cli
 from mavform.laws.avoidance import AVOIDANCE_LAWS
-from mavform.running.options import RunOptions
+from mavform.running.options import RunOptions, SysidListError, TlogChoice, parse_sysids
 from mavlayer.errors import MavformError
 from mavlayer.exiting import exit_now
 from mavlayer.profile import AUTOPILOT_DIALECTS
@@ -269,7 +269,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="UAVs hosted per sim-vehicle process (1: one process each; 0: all in one; "
         "default: chosen from the fleet size and the cores, and stated)",
     )
-    run.add_argument("--no-tlogs", action="store_true", help="write no vehicle-<sysid>.tlog files")
+    tlogs = run.add_mutually_exclusive_group()
+    tlogs.add_argument(
+        "--no-tlogs", action="store_true", help="write no vehicle-<sysid>.tlog files"
+    )
+    tlogs.add_argument(
+        "--tlogs",
+        metavar="SYSIDS",
+        default=None,
+        help="write vehicle-<sysid>.tlog for these vehicles only: sysids and ranges, e.g. "
+        "1,2,10-20 (default: every vehicle)",
+    )
     run.add_argument(
         "--pipeline",
         action="store_true",
@@ -317,6 +327,16 @@ def _fail(message: str) -> int:
     return 2
 
 
+def tlog_choice(args: argparse.Namespace) -> TlogChoice:
+    """``--no-tlogs`` / ``--tlogs SYSIDS`` as :data:`~mavform.running.options.TlogChoice`
+    (``--tlogs`` already checked by :func:`parse_sysids` in :func:`_run`)."""
+    if args.no_tlogs:
+        return False
+    if getattr(args, "tlogs", None) is None:
+        return True
+    return parse_sysids(args.tlogs)
+
+
 def run_options(
     args: argparse.Namespace,
     attach: tuple[tuple[int, tuple[str, int]], ...] | None = None,
@@ -343,7 +363,7 @@ def run_options(
         vehicles_per_process=args.vehicles_per_process,
         host_channel=not args.no_host_channel,
         pipeline=args.pipeline,
-        tlogs=not args.no_tlogs,
+        tlogs=tlog_choice(args),
         timeseries_rate_hz=args.timeseries_rate_hz,
         rows_process={"auto": None, "yes": True, "no": False}[args.rows_process],
         airframe=args.airframe,
@@ -402,6 +422,13 @@ def _run(args: argparse.Namespace) -> int:
         return _fail("--respawn-lost needs --vehicles-per-process 1 (one process per vehicle)")
     if args.pipeline and not args.lockstep:
         return _fail("--pipeline is for lockstep runs (the wall clock has its own link delay)")
+    if args.tlogs is not None:
+        try:
+            missing = sorted(parse_sysids(args.tlogs) - set(scenario.sysids))
+        except SysidListError as exc:
+            return _fail(f"--tlogs: {exc}")
+        if missing:
+            return _fail(f"--tlogs: no vehicle {missing} in {scenario.name}")
     rate = args.timeseries_rate_hz
     if rate is not None and not (rate > 0.0 and math.isfinite(rate)):
         return _fail("--timeseries-rate-hz must be a positive number")

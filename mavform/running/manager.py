@@ -68,6 +68,7 @@ from mavform.outputs.rows_process import ROWS_PROCESS_MIN_VEHICLES
 from mavform.running.fleet_clock import FleetClock
 from mavform.running.gcs_router import GcsRouter, ModeCommand
 from mavform.running.lockstep import StepBarrier
+from mavform.running.options import TlogChoice, wants_tlog
 from mavform.running.readiness import Readiness
 from mavform.running.recording import TickRecorder
 from mavform.scenario.loader import Scenario
@@ -135,8 +136,8 @@ class ManagerConfig:
     """Traffic not heard from for this long (simulation time) is forgotten."""
     duration_s: float | None = None
     """Stop after this much simulated time (None: the scenario's duration)."""
-    tlogs: bool = True
-    """Write vehicle-<sysid>.tlog files."""
+    tlogs: TlogChoice = True
+    """Write vehicle-<sysid>.tlog files: for every vehicle, none, or these sysids."""
     timeseries_rate_hz: float | None = None
     """Rows per second in timeseries.csv (None: every tick); rounded to a whole number of
     ticks between rows."""
@@ -260,7 +261,7 @@ class Manager:
         for sysid in scenario.sysids:
             where = vehicles[sysid]
             sink = None
-            if cfg.tlogs:
+            if wants_tlog(cfg.tlogs, sysid):
                 tlog = TlogWriter(out_dir / f"vehicle-{sysid}.tlog", epoch)
                 self.tlogs[sysid] = tlog
                 sink = tlog.write

@@ -13,6 +13,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+from mavlayer.errors import MavformError
+
+TlogChoice = bool | frozenset[int]
+"""Which vehicles get a ``vehicle-<sysid>.tlog``: True every one, False none, or these sysids."""
+
 
 @dataclass(frozen=True)
 class RunOptions:
@@ -40,8 +45,9 @@ class RunOptions:
     """Wait (bounded) this long for a bus subscriber before the vehicles start."""
     make_plots: bool = True
     """Write the plots after metrics.json."""
-    tlogs: bool = True
-    """Write a vehicle-<sysid>.tlog per vehicle (``--no-tlogs``: none)."""
+    tlogs: TlogChoice = True
+    """Write a vehicle-<sysid>.tlog per vehicle (``--no-tlogs``: none; ``--tlogs 1,5-9``:
+    these sysids only, :func:`wants_tlog`)."""
     timeseries_rate_hz: float | None = None
     """Rows per second in timeseries.csv (``--timeseries-rate-hz``; None: every tick).
     metrics.json is computed from these rows."""
@@ -94,3 +100,34 @@ class RunOptions:
     """Autopilot dialect of every vehicle (``px4``, ``ardupilot``; ``--autopilot``); None:
     each vehicle's ``autopilot`` in the scenario, else px4 for the vehicles the run starts
     and the HEARTBEAT's for vehicles it attaches to."""
+
+
+class SysidListError(MavformError, ValueError):
+    """A list of sysids that cannot be read (``--tlogs``)."""
+
+
+def parse_sysids(text: str) -> frozenset[int]:
+    """``"1,2,10-20"`` as the sysids it names (1..255; ranges inclusive, either order refused).
+
+    Raises :class:`SysidListError` with the offending item for anything else.
+    """
+    out: set[int] = set()
+    for item in text.split(","):
+        item = item.strip()
+        low_s, dash, high_s = item.partition("-")
+        try:
+            low = int(low_s)
+            high = int(high_s) if dash else low
+        except ValueError:
+            raise SysidListError(f"not a sysid or a range of sysids: {item!r}") from None
+        if not 1 <= low <= high <= 255:
+            raise SysidListError(f"sysids are 1-255, a range low to high: {item!r}")
+        out.update(range(low, high + 1))
+    return frozenset(out)
+
+
+def wants_tlog(tlogs: TlogChoice, sysid: int) -> bool:
+    """Whether vehicle ``sysid`` gets its tlog under ``tlogs`` (:data:`TlogChoice`)."""
+    if isinstance(tlogs, bool):
+        return tlogs
+    return sysid in tlogs

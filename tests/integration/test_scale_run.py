@@ -7,7 +7,8 @@ host (``--vehicles-per-process 0``; the host's log used to be named after all
 endpoint (101 ports in processes.json), every vehicle has rows, metrics.json
 has the timing split, layout and tick figures, the CSV rate option thins the
 rows and ``--no-tlogs`` writes none; the fleet figures are drawn. The rows
-formatted by a child (``--rows-process``) are the bytes the manager writes.
+formatted by a child (``--rows-process``) are the bytes the manager writes, and
+``--tlogs`` writes the listed vehicles' tlogs only, the same bytes as a run with all.
 """
 
 from __future__ import annotations
@@ -69,17 +70,24 @@ def test_101_uavs_in_one_host_fly_and_report(tmp_path: Path) -> None:
 
 
 def test_the_rows_of_a_child_are_the_managers_bytes(tmp_path: Path) -> None:
-    # paper-s1 (3 UAVs: below the threshold) with its rows forced into a child, and not.
+    # paper-s1 (3 UAVs: below the threshold) with its rows forced into a child, and not;
+    # the first with the tlogs of two vehicles only (--tlogs), the second with every one.
     outs = {}
-    for choice in ("yes", "no"):
+    for choice, tlogs in (("yes", ["--tlogs", "2-3"]), ("no", [])):
         out = tmp_path / choice
         argv = [sys.executable, "-m", "mavform.cli", "run", "paper-s1", "--no-bus", "--lockstep"]
         argv += ["--duration-s", "20", "--no-plots", "--rows-process", choice, "--out", str(out)]
+        argv += tlogs
         run = subprocess.run(argv, capture_output=True, text=True, timeout=300, check=False)
         assert run.returncode == 0, run.stderr[-2000:]
         m = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
         assert m["outputs"] == {"rows_process": choice == "yes"}
         outs[choice] = out
-    for name in ("timeseries.csv", "events.jsonl", "vehicle-2.tlog"):
+    assert sorted(p.name for p in outs["yes"].glob("*.tlog")) == [
+        "vehicle-2.tlog",
+        "vehicle-3.tlog",
+    ]
+    assert len(list(outs["no"].glob("*.tlog"))) == 3
+    for name in ("timeseries.csv", "events.jsonl", "vehicle-2.tlog", "vehicle-3.tlog"):
         assert (outs["yes"] / name).read_bytes() == (outs["no"] / name).read_bytes(), name
     assert (outs["yes"] / "timeseries.csv").read_bytes().count(b"\n") == 1 + 3 * 400

@@ -63,6 +63,32 @@ def test_run_flag_errors_are_one_line_and_exit_2(capsys: pytest.CaptureFixture[s
     assert err.count("\n") == 1, err
 
 
+@pytest.mark.parametrize(
+    ("tlogs", "message"),
+    [
+        ("2,9", "--tlogs: no vehicle [9] in paper-s1"),
+        ("two", "--tlogs: not a sysid or a range of sysids: 'two'"),
+        ("3-1", "--tlogs: sysids are 1-255, a range low to high: '3-1'"),
+        ("0", "--tlogs: sysids are 1-255"),
+        ("1,,2", "--tlogs: not a sysid or a range of sysids: ''"),
+    ],
+)
+def test_run_refuses_tlogs_of_vehicles_it_does_not_have_in_one_line(
+    tlogs: str, message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert cli_main.main(["run", "paper-s1", "--tlogs", tlogs, "--no-bus"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"mavform: error: {message}"), err
+    assert err.count("\n") == 1, err
+
+
+def test_tlogs_and_no_tlogs_are_one_choice(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        cli_main.main(["run", "paper-s1", "--tlogs", "2", "--no-tlogs", "--no-bus"])
+    assert exc.value.code == 2
+    assert "not allowed with argument" in capsys.readouterr().err
+
+
 def test_run_refuses_a_user_law_that_cannot_be_imported_before_starting_anything(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
