@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -67,12 +67,18 @@ def dead_reckon(state: VehicleState, t_s: float) -> VehicleState:
     else:
         dn = v * dt * math.cos(psi0)
         de = v * dt * math.sin(psi0)
-    return replace(
-        state,
-        time_s=t_s,
-        north_m=state.north_m + dn,
-        east_m=state.east_m + de,
-        heading_rad=float(wrap_angle_rad(psi1)),
+    # wrap_angle_rad on a float (Python's % is numpy's remainder, bit for bit), and the
+    # record built directly: dataclasses.replace cost 4.8 % of a 250-UAV manager's thread.
+    return VehicleState(
+        state.sysid,
+        t_s,
+        state.north_m + dn,
+        state.east_m + de,
+        state.down_m,
+        (psi1 + math.pi) % _TAU - math.pi,
+        v,
+        w,
+        state.bank_rad,
     )
 
 

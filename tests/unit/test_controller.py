@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
+import numpy as np
 import pytest
 
 from mavform.laws.controller import FormationController, dead_reckon
+from mavform.laws.geometry import wrap_angle_rad
 from mavform.laws.signals import Obstacle, VehicleState
 from mavform.scenario.loader import load_scenario
 
@@ -105,6 +108,35 @@ def test_dead_reckon_is_consistent_along_the_arc() -> None:
     straight = dead_reckon(VehicleState(7, 0.0, 0.0, 0.0, 0.0, math.pi / 2, 10.0, 0.0, 0.0), 3.0)
     assert (straight.north_m, straight.east_m) == pytest.approx((0.0, 30.0), abs=1e-9)
     assert dead_reckon(s, 1.0) is s
+
+
+def test_dead_reckon_wraps_as_numpy_does_bit_for_bit() -> None:
+    # The heading is wrapped on floats, with the record built directly: the same bits as
+    # dataclasses.replace with the numpy wrap (wrap_angle_rad), across the +-pi seam.
+    rng = np.random.default_rng(11)
+    headings = [-math.pi, math.pi, 0.0, -0.0, math.pi - 1e-15, -math.pi + 1e-15]
+    headings += [float(x) for x in rng.uniform(-4.0, 4.0, 200)]
+    for k, psi in enumerate(headings):
+        w = (0.0, 1e-12, -0.3, 0.05, float(rng.normal(0.0, 0.2)))[k % 5]
+        s = VehicleState(k, 1.0, 100.0 * k, -7.0, -50.0, psi, 11.0, w, 0.2)
+        t_s = 1.0 + float(rng.uniform(-0.5, 3.0))
+        got = dead_reckon(s, t_s)
+        dt = t_s - s.time_s
+        psi1 = psi + w * dt
+        if abs(w * dt) > 1e-9:
+            dn = s.speed_mps / w * (math.sin(psi1) - math.sin(psi))
+            de = s.speed_mps / w * (math.cos(psi) - math.cos(psi1))
+        else:
+            dn, de = s.speed_mps * dt * math.cos(psi), s.speed_mps * dt * math.sin(psi)
+        want = dataclasses.replace(
+            s,
+            time_s=t_s,
+            north_m=s.north_m + dn,
+            east_m=s.east_m + de,
+            heading_rad=float(wrap_angle_rad(psi1)),
+        )
+        assert got == want and type(got.heading_rad) is float
+        assert math.copysign(1.0, got.heading_rad) == math.copysign(1.0, want.heading_rad)
 
 
 def _fly(c: FormationController, s, seconds: float, t0: float = 0.0, fleet=None, traffic=()):
