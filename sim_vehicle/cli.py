@@ -52,6 +52,7 @@ from mavlayer.errors import MavformError
 from mavlayer.exiting import exit_now
 from mavlayer.geodesy import Home
 from mavlayer.keyfile import KeyFileError, load_key_file
+from mavlayer.open_files import SPARE_FILES, raise_open_files
 from mavlayer.profile import (
     ACTUATOR_NAMES,
     AUTOPILOT_DIALECTS,
@@ -793,6 +794,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
         stream=sys.stderr,
     )
+    # A socket per vehicle: the soft open-file limit raised toward the hard one if need be.
+    raise_open_files(len(launch.vehicles) + SPARE_FILES)
     try:
         host, sockets = _setup(launch)
     except UsageError as exc:

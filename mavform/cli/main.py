@@ -379,6 +379,7 @@ def run_options(
 
 def _run(args: argparse.Namespace) -> int:
     from mavform.laws.interface import LawError, load_law_class
+    from mavform.outputs.files import OutputError
     from mavform.running.runner import RunError, default_out_dir, run_scenario
     from mavform.scenario.loader import ScenarioError, load_scenario
 
@@ -449,7 +450,7 @@ def _run(args: argparse.Namespace) -> int:
             bus=bus,
             filter_factory=filter_factory,
         )
-    except (RunError, LawError) as exc:
+    except (RunError, LawError, OutputError) as exc:
         return _fail(str(exc))
     except KeyboardInterrupt:
         sys.stderr.write("mavform: interrupted; every process stopped\n")

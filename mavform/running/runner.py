@@ -63,7 +63,7 @@ from mavform.outputs.columns import read_timeseries_columns
 from mavform.outputs.files import write_json
 from mavform.running.errors import RunError
 from mavform.running.gcs_router import GcsRouter, RouterError
-from mavform.running.options import RunOptions
+from mavform.running.options import RunOptions, wants_tlog
 from mavform.running.processes import Process, RunHandle, host_name, start_processes, stop_all
 from mavform.running.vehicles import StartState, check_airframes, vehicle_config_toml
 from mavform.scenario.loader import LINEAR_AIRFRAME, Scenario
@@ -71,6 +71,7 @@ from mavform.supervision.bus import Bus
 from mavlayer.clock import SYSTEM_CLOCK, HostClock
 from mavlayer.geodesy import Home
 from mavlayer.keyfile import KeyFileError, SecretKey, load_key_file
+from mavlayer.open_files import SPARE_FILES, open_files_limit, raise_open_files
 from mavlayer.profile import TRAFFIC_SYSID
 from sim_vehicle import launch
 
@@ -342,6 +343,30 @@ def vehicle_groups(
     return groups
 
 
+def open_files_needed(scenario: Scenario, opt: RunOptions, groups: Sequence[Sequence[int]]) -> int:
+    """Descriptors the run's processes need at most: the manager's (a socket and a tlog per
+    UAV) or its largest host's (a socket per UAV), with :data:`SPARE_FILES` beside."""
+    n = len(scenario.sysids)
+    tlogs = sum(1 for s in scenario.sysids if wants_tlog(opt.tlogs, s))
+    manager = n + tlogs + 2 * len(groups)  # a pipe and a log file per host process
+    host = max((len(g) for g in groups), default=0)
+    return max(manager, host) + SPARE_FILES
+
+
+def check_open_files(scenario: Scenario, opt: RunOptions, groups: Sequence[Sequence[int]]) -> None:
+    """Raise the open-file limit to what the run needs (its processes inherit it), or refuse
+    in one line before anything starts (:mod:`mavlayer.open_files`)."""
+    wanted = open_files_needed(scenario, opt, groups)
+    got = raise_open_files(wanted)
+    if got < wanted:
+        hard = open_files_limit()[1]
+        raise RunError(
+            f"{len(scenario.sysids)} UAVs need about {wanted} open files (a socket and a tlog "
+            f"each), and the hard limit allows {hard} (ulimit -Hn): raise it, or fly fewer "
+            "UAVs or fewer tlogs (--tlogs, --no-tlogs)"
+        )
+
+
 def plan_layout(scenario: Scenario, opt: RunOptions) -> Layout:
     """The run's :class:`Layout`: ``opt.vehicles_per_process``, or chosen when None.
 
@@ -517,6 +542,7 @@ def run_scenario(
             "--respawn-lost needs --vehicles-per-process 1 (a respawn restarts one vehicle's "
             "process; a host process carries several)"
         )
+    check_open_files(scenario, opt, groups)
     attach = dict(opt.attach) if opt.attach is not None else None
     if attach is not None:
         if opt.lockstep:

@@ -16,8 +16,10 @@ from __future__ import annotations
 import csv
 import itertools
 import json
+import resource
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -91,3 +93,57 @@ def test_the_rows_of_a_child_are_the_managers_bytes(tmp_path: Path) -> None:
     for name in ("timeseries.csv", "events.jsonl", "vehicle-2.tlog", "vehicle-3.tlog"):
         assert (outs["yes"] / name).read_bytes() == (outs["no"] / name).read_bytes(), name
     assert (outs["yes"] / "timeseries.csv").read_bytes().count(b"\n") == 1 + 3 * 400
+
+
+def _limit_open_files(soft: int, hard: int | None) -> Callable[[], None]:
+    def limit() -> None:
+        top = resource.getrlimit(resource.RLIMIT_NOFILE)[1] if hard is None else hard
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, top))
+
+    return limit
+
+
+def test_a_low_open_file_limit_is_raised_or_refused_in_one_line(tmp_path: Path) -> None:
+    # 60 UAVs need about 186 descriptors in the manager (a socket and a tlog each, and
+    # spares). Soft limit 80: the run raises it toward the hard limit and flies, every tlog
+    # written; soft and hard 80: one line and exit code 2, before anything starts.
+    scenario = tmp_path / "vee-60.toml"
+    new = [sys.executable, "-m", "mavform.cli", "scenario", "new", "vee", "-n", "59"]
+    made = subprocess.run(
+        [*new, "--duration-s", "1", "--out", str(scenario)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert made.returncode == 0, made.stderr
+    argv = [sys.executable, "-m", "mavform.cli", "run", str(scenario), "--no-bus", "--lockstep"]
+    argv += ["--no-plots"]
+    raised = tmp_path / "raised"
+    run = subprocess.run(
+        [*argv, "--out", str(raised)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+        preexec_fn=_limit_open_files(80, None),
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert len(list(raised.glob("vehicle-*.tlog"))) == 60
+    refused = tmp_path / "refused"
+    run = subprocess.run(
+        [*argv, "--out", str(refused)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+        preexec_fn=_limit_open_files(80, 80),
+    )
+    assert run.returncode == 2
+    assert run.stderr.endswith(
+        "60 UAVs need about 186 open files (a socket and a tlog each), and the hard limit "
+        "allows 80 (ulimit -Hn): raise it, or fly fewer UAVs or fewer tlogs (--tlogs, "
+        "--no-tlogs)\n"
+    ), run.stderr
+    assert "Traceback" not in run.stderr and run.stderr.count("\n") == 1
+    assert not refused.exists() or not any(refused.iterdir())
