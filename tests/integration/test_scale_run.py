@@ -23,17 +23,23 @@ from collections.abc import Callable
 from pathlib import Path
 
 
-def test_101_uavs_in_one_host_fly_and_report(tmp_path: Path) -> None:
-    scenario = tmp_path / "vee-101.toml"
-    new = [sys.executable, "-m", "mavform.cli", "scenario", "new", "vee", "-n", "100"]
+def _new_vee(tmp_path: Path, followers: int, seconds: float) -> Path:
+    """A vee of ``followers`` written by ``mavform scenario new`` (its own process)."""
+    scenario = tmp_path / f"vee-{followers + 1}.toml"
+    new = [sys.executable, "-m", "mavform.cli", "scenario", "new", "vee", "-n", str(followers)]
     made = subprocess.run(
-        [*new, "--duration-s", "3", "--out", str(scenario)],
+        [*new, "--duration-s", str(seconds), "--out", str(scenario)],
         capture_output=True,
         text=True,
         timeout=60,
         check=False,
     )
     assert made.returncode == 0, made.stderr
+    return scenario
+
+
+def test_101_uavs_in_one_host_fly_and_report(tmp_path: Path) -> None:
+    scenario = _new_vee(tmp_path, 100, 3)
     out = tmp_path / "run"
     argv = [sys.executable, "-m", "mavform.cli", "run", str(scenario), "--no-bus", "--lockstep"]
     argv += ["--vehicles-per-process", "0", "--out", str(out), "--no-tlogs"]
@@ -107,38 +113,26 @@ def test_a_low_open_file_limit_is_raised_or_refused_in_one_line(tmp_path: Path) 
     # 60 UAVs need about 186 descriptors in the manager (a socket and a tlog each, and
     # spares). Soft limit 80: the run raises it toward the hard limit and flies, every tlog
     # written; soft and hard 80: one line and exit code 2, before anything starts.
-    scenario = tmp_path / "vee-60.toml"
-    new = [sys.executable, "-m", "mavform.cli", "scenario", "new", "vee", "-n", "59"]
-    made = subprocess.run(
-        [*new, "--duration-s", "1", "--out", str(scenario)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
-    assert made.returncode == 0, made.stderr
+    scenario = _new_vee(tmp_path, 59, 1)
     argv = [sys.executable, "-m", "mavform.cli", "run", str(scenario), "--no-bus", "--lockstep"]
     argv += ["--no-plots"]
+
+    def fly(out: Path, hard: int | None) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [*argv, "--out", str(out)],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=False,
+            preexec_fn=_limit_open_files(80, hard),
+        )
+
     raised = tmp_path / "raised"
-    run = subprocess.run(
-        [*argv, "--out", str(raised)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-        preexec_fn=_limit_open_files(80, None),
-    )
+    run = fly(raised, None)
     assert run.returncode == 0, run.stderr[-2000:]
     assert len(list(raised.glob("vehicle-*.tlog"))) == 60
     refused = tmp_path / "refused"
-    run = subprocess.run(
-        [*argv, "--out", str(refused)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-        preexec_fn=_limit_open_files(80, 80),
-    )
+    run = fly(refused, 80)
     assert run.returncode == 2
     assert run.stderr.endswith(
         "60 UAVs need about 186 open files (a socket and a tlog each), and the hard limit "
