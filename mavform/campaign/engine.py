@@ -45,6 +45,7 @@ from mavform.campaign.loader import CampaignError
 from mavform.campaign.spec import CampaignSpec, Mode, RunSettings, RunSpec
 from mavform.campaign.summary import build_summary
 from mavform.campaign.table import table_columns, table_row, write_table
+from mavform.running.options import RunOptions
 from mavform.scenario.loader import Scenario, parse_scenario, scenario_from_dict
 from mavlayer.clock import SYSTEM_CLOCK, MonotonicClock
 
@@ -82,10 +83,24 @@ def _one_line(text: str) -> str:
     return " ".join(text.split())[:500]
 
 
+def e2e_options(task: RunTask) -> RunOptions:
+    """The :class:`RunOptions` of an end-to-end run of a campaign: lockstep, and only what
+    its metrics need. Its directory is deleted once metrics.json is read, so no figures and
+    no tlogs are written (the tlogs were 0.2 MiB per vehicle and simulated minute, and
+    about 3 % of a paper-s1 process: 5 pairs, 12-17)."""
+    return RunOptions(
+        lockstep=True,
+        force=True,
+        make_plots=False,
+        tlogs=False,
+        orphan_timeout_s=E2E_ORPHAN_TIMEOUT_S,
+        **task.settings.run_options(),  # type: ignore[arg-type]
+    )
+
+
 def _e2e(task: RunTask, scenario: Scenario, should_stop: Callable[[], bool]) -> dict[str, Any]:
     """One end-to-end run in a temporary directory of this worker (deleted after)."""
     from mavform.link.impairment import ImpairmentConfig, make_filter_factory
-    from mavform.running.options import RunOptions
     from mavform.running.runner import run_scenario
 
     link = task.settings.link_impairment()
@@ -100,13 +115,7 @@ def _e2e(task: RunTask, scenario: Scenario, should_stop: Callable[[], bool]) -> 
             bus = FleetBus(task.fleet, BusConfig(listen=(), connect=task.bus_connect))
         except BusError as exc:
             log.warning("run %d: no bus (%s)", task.index, exc)
-    options = RunOptions(
-        lockstep=True,
-        force=True,
-        make_plots=False,
-        orphan_timeout_s=E2E_ORPHAN_TIMEOUT_S,
-        **task.settings.run_options(),  # type: ignore[arg-type]
-    )
+    options = e2e_options(task)
     tmp = Path(tempfile.mkdtemp(prefix=f"mavform-run-{task.index}-"))
     try:
         return run_scenario(

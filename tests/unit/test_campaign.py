@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from mavform.campaign.engine import RunTask, execute_run
+from mavform.campaign.engine import RunTask, e2e_options, execute_run
 from mavform.campaign.grid import draw_samples, expand, run_key
 from mavform.campaign.loader import CampaignError, parse_campaign
 from mavform.campaign.paths import PathError, dump_toml, set_path
@@ -316,6 +316,16 @@ def test_run_options_reach_the_run_settings() -> None:
     assert [r.settings.run_options()["ftc"] for r in runs[: 2 * 4 : 4]] == [True, False]
     assert runs[0].settings == RunSettings() and runs[4].settings.as_dict() == {"no_ftc": True}
     assert RunSettings().with_value("no_ftc", True).with_value("no_ftc", False) == RunSettings()
+
+
+def test_an_end_to_end_run_writes_only_what_its_metrics_need() -> None:
+    # Its directory is deleted once metrics.json is read: no figures, no tlogs; the
+    # campaign's own settings still reach it.
+    runs = expand(campaign())
+    settings = RunSettings().with_value("no_ftc", True)
+    options = e2e_options(RunTask(0, runs[0].key, "e2e", runs[0].scenario_text, settings, 60.0))
+    assert options.tlogs is False and options.make_plots is False
+    assert options.lockstep and options.ftc is False
 
 
 def test_a_user_law_that_cannot_be_imported_is_refused_before_any_run() -> None:
