@@ -328,11 +328,11 @@ def _fail(message: str) -> int:
 
 
 def tlog_choice(args: argparse.Namespace) -> TlogChoice:
-    """``--no-tlogs`` / ``--tlogs SYSIDS`` as :data:`~mavform.running.options.TlogChoice`
-    (``--tlogs`` already checked by :func:`parse_sysids` in :func:`_run`)."""
+    """``--no-tlogs`` / ``--tlogs SYSIDS`` as :data:`~mavform.running.options.TlogChoice`;
+    :class:`SysidListError` for a ``--tlogs`` that is not sysids (:func:`_run` says it)."""
     if args.no_tlogs:
         return False
-    if getattr(args, "tlogs", None) is None:
+    if args.tlogs is None:
         return True
     return parse_sysids(args.tlogs)
 
@@ -423,13 +423,13 @@ def _run(args: argparse.Namespace) -> int:
         return _fail("--respawn-lost needs --vehicles-per-process 1 (one process per vehicle)")
     if args.pipeline and not args.lockstep:
         return _fail("--pipeline is for lockstep runs (the wall clock has its own link delay)")
-    if args.tlogs is not None:
-        try:
-            missing = sorted(parse_sysids(args.tlogs) - set(scenario.sysids))
-        except SysidListError as exc:
-            return _fail(f"--tlogs: {exc}")
-        if missing:
-            return _fail(f"--tlogs: no vehicle {missing} in {scenario.name}")
+    try:
+        tlogs = tlog_choice(args)
+    except SysidListError as exc:
+        return _fail(f"--tlogs: {exc}")
+    missing = sorted(tlogs - set(scenario.sysids)) if isinstance(tlogs, frozenset) else []
+    if missing:
+        return _fail(f"--tlogs: no vehicle {missing} in {scenario.name}")
     rate = args.timeseries_rate_hz
     if rate is not None and not (rate > 0.0 and math.isfinite(rate)):
         return _fail("--timeseries-rate-hz must be a positive number")
