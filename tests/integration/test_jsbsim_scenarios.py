@@ -90,7 +90,8 @@ def test_fixed_gain_is_measurably_worse_on_the_stuck_aileron(
 
 def test_a_crash_is_reported_and_the_vehicle_stops_on_the_ground(tmp_path: Path) -> None:
     """Follower-2's elevator stuck at +15 deg (nose down): it hits the ground within
-    seconds (4.1 s alone in-process), says so, and lies still where it hit."""
+    seconds (5.6 s end to end, 4.1 s alone in-process), says so, and lies still where it
+    hit."""
     base = load_scenario("jsbsim-s2")
     scenario = dataclasses.replace(
         base,
@@ -103,7 +104,8 @@ def test_a_crash_is_reported_and_the_vehicle_stops_on_the_ground(tmp_path: Path)
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     crash = [e for e in events if e["event"] == "crashed"]
     assert len(crash) == 1 and crash[0]["sysid"] == 3, crash
-    assert 1.0 < crash[0]["time_s"] < 15.0, crash
+    # Measured 5.6 s end to end in lockstep (4.1 s alone in-process), 4.6 s after the fault.
+    assert 4.0 < crash[0]["time_s"] < 8.0, crash
     rows = [r for r in _timeseries(out) if r["sysid"] == "3" and float(r["time_s"]) > 16.0]
     assert rows
     home_height_m = 100.0  # JsbsimOptions default: down_m = 100 is the ground
