@@ -23,6 +23,7 @@ pairs; the bundled three-vehicle scenarios never reach it.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -246,3 +247,38 @@ def _exact_nearest(
             ball = (hypot(north[m] - n_i, east[m] - e_i) for m in balls[i])
             out.append(min(ball, default=math.inf))
     return out
+
+
+DENSE_PAIRS_MAX = 32
+"""Points up to which the closest pair is found by trying every pair (measured under
+load: 20 points 34-60 us a call against 85-126 us through the tree, about equal at 40,
+100 points 1.7-2.0 ms against 0.31-0.44 ms)."""
+
+
+def closest_pair_m(points: Sequence[tuple[float, float]]) -> float:
+    """The smallest distance between two of ``points`` ((north, east) m; inf for fewer than 2).
+
+    Every pair (``math.hypot``) up to :data:`DENSE_PAIRS_MAX` points; beyond, a
+    k-d tree proposes the pairs within the nearest-neighbour distance (with a
+    :data:`_SLACK` relative widening) and those are measured with the same
+    ``math.hypot``, so the value is the exhaustive one, bit for bit (tested),
+    in about O(n log n). metrics.json's UAV separation (every row) and the bus's
+    live one (every publish) both come from here.
+    """
+    n = len(points)
+    if n < 2:
+        return math.inf
+    hypot = math.hypot
+    if n <= DENSE_PAIRS_MAX:
+        return min(
+            hypot(a[0] - b[0], a[1] - b[1]) for i, a in enumerate(points) for b in points[i + 1 :]
+        )
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(np.asarray(points, dtype=float))
+    dist, _idx = tree.query(tree.data, k=2)
+    bound = float(np.min(dist[:, 1]))
+    pairs = tree.query_pairs(bound * (1.0 + _SLACK) + _SLACK, output_type="ndarray")
+    return min(
+        hypot(points[a][0] - points[b][0], points[a][1] - points[b][1]) for a, b in pairs.tolist()
+    )

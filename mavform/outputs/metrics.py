@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from mavform.laws.neighbours import closest_pair_m
 from mavform.outputs.columns import TimeseriesColumns
 from mavform.scenario.loader import Scenario
 
@@ -421,38 +422,6 @@ def fault_metrics(tracks: Mapping[int, _Track], scenario: Scenario) -> list[dict
                 entry["recovered_at_s"] = recovered
         out.append(entry)
     return out
-
-
-DENSE_PAIRS_MAX = 16
-"""Vehicles up to which the closest pair is found by trying every pair."""
-
-
-def closest_pair_m(pos: Sequence[tuple[float, float]]) -> float:
-    """The smallest distance between two of ``pos`` ((north, east) m; inf for fewer than 2).
-
-    Every pair (``math.hypot``) up to :data:`DENSE_PAIRS_MAX` points; beyond, a
-    k-d tree proposes the pairs within the nearest-neighbour distance (with a
-    1e-9 relative slack) and those are measured with the same ``math.hypot``,
-    so the value is the exhaustive one, bit for bit (tested), in about
-    O(n log n): the exhaustive loop took 20 s of a 250-UAV, 40 s run's metrics.
-    """
-    n = len(pos)
-    best = math.inf
-    if n <= DENSE_PAIRS_MAX:
-        for a in range(n):
-            for b in range(a + 1, n):
-                best = min(best, math.hypot(pos[a][0] - pos[b][0], pos[a][1] - pos[b][1]))
-        return best
-    from scipy.spatial import cKDTree
-
-    pts = np.asarray(pos, dtype=float)
-    tree = cKDTree(pts)
-    dist, _idx = tree.query(pts, k=2)
-    bound = float(np.min(dist[:, 1]))
-    pairs = tree.query_pairs(bound * (1.0 + 1e-9) + 1e-9, output_type="ndarray")
-    for a, b in pairs.tolist():
-        best = min(best, math.hypot(pos[a][0] - pos[b][0], pos[a][1] - pos[b][1]))
-    return best
 
 
 def compute_metrics(

@@ -38,6 +38,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.laws.controller import ControllerError, ControllerOutput
+from mavform.laws.neighbours import closest_pair_m
 from mavform.laws.signals import VehicleState
 from mavform.link.dialects import ModeRole, VehicleMode
 from mavform.link.local_frame import ScenarioFrame
@@ -130,21 +131,8 @@ def event_payload(event: Mapping[str, Any], held: bool = False) -> EventMsg:
 
 
 LIVE_SCALAR_MAX = 16
-"""Up to this many vehicles the live separations are plain loops (numpy's per-call cost
-exceeds them: 3 UAVs took 25 us a publish in numpy), from there numpy arrays."""
-
-
-def _closest_pair_m(points: list[tuple[float, float]]) -> float:
-    """The smallest distance between two of ``points`` (north_m, east_m), m."""
-    if len(points) <= LIVE_SCALAR_MAX:
-        hypot = math.hypot
-        return min(
-            hypot(a[0] - b[0], a[1] - b[1]) for i, a in enumerate(points) for b in points[i + 1 :]
-        )
-    p = np.array(points)
-    d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
-    d[np.diag_indices(len(p))] = math.inf
-    return float(d.min())
+"""Up to this many vehicles the distances to an obstacle are a plain loop (numpy's
+per-call cost exceeds it), from there a numpy array."""
 
 
 def _closest_to_m(points: list[tuple[float, float]], at: tuple[float, float]) -> float:
@@ -190,7 +178,7 @@ class LiveMetrics:
         self.t_s = t_s
         points = list(positions.values())
         if len(points) >= 2:
-            self.uav_uav_m = min(self.uav_uav_m, _closest_pair_m(points))
+            self.uav_uav_m = min(self.uav_uav_m, closest_pair_m(points))
         if points and self.scenario.obstacles:
             for ob in self.scenario.obstacles:
                 dist = _closest_to_m(points, ob.position_m(t_s))

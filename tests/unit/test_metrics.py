@@ -141,22 +141,3 @@ def test_empty_and_garbage_rows_do_not_crash() -> None:
     m = compute_metrics([{"time_s": "x"}, {"sysid": 2}], SCENARIO, wall_s=0.0)
     assert m["realtime_factor"] is None and m["min_separation_m"]["uav_uav"] is None
     assert m["followers"]["2"]["final_e_f_m"] is None
-
-
-def test_closest_pair_by_tree_is_the_exhaustive_one_bit_for_bit() -> None:
-    import itertools
-
-    import numpy as np
-
-    from mavform.outputs.metrics import DENSE_PAIRS_MAX, closest_pair_m
-
-    rng = np.random.default_rng(5)
-    for trial in range(30):
-        n = int(rng.integers(DENSE_PAIRS_MAX + 1, 300))
-        if trial % 3 == 0:  # an exact grid: every nearest distance tied
-            pos = [(120.0 * (k // 17), 120.0 * (k % 17)) for k in range(n)]
-        else:
-            pos = [tuple(p) for p in rng.uniform(-3000.0, 3000.0, (n, 2)).tolist()]
-        want = min(math.hypot(a[0] - b[0], a[1] - b[1]) for a, b in itertools.combinations(pos, 2))
-        assert closest_pair_m(pos) == want
-    assert closest_pair_m([(0.0, 0.0)]) == math.inf

@@ -112,3 +112,24 @@ def test_nearest_member_of_one_or_none() -> None:
     assert neighbours.nearest_member_m(np.array([]), np.array([]), []) == []
     two_n, two_e = np.array([0.0, 3.0]), np.array([0.0, 4.0])
     assert neighbours.nearest_member_m(two_n, two_e, [[1], [0]]) == [5.0, 5.0]
+
+
+@pytest.mark.parametrize("trial", range(30))
+def test_closest_pair_is_the_exhaustive_one_bit_for_bit(trial: int) -> None:
+    rng = np.random.default_rng(5 + trial)
+    # Both sides of the switch to the tree, up to the sysid space and beyond.
+    edges = [2, neighbours.DENSE_PAIRS_MAX, neighbours.DENSE_PAIRS_MAX + 1]
+    n = edges[trial] if trial < len(edges) else int(rng.integers(edges[-1], 300))
+    if trial % 3 == 0:  # an exact grid: every nearest distance tied
+        pos = [(120.0 * (k // 17), 120.0 * (k % 17)) for k in range(n)]
+    else:
+        pos = [tuple(p) for p in rng.uniform(-3000.0, 3000.0, (n, 2)).tolist()]
+    want = min(
+        math.hypot(a[0] - b[0], a[1] - b[1]) for i, a in enumerate(pos) for b in pos[i + 1 :]
+    )
+    assert neighbours.closest_pair_m(pos) == want
+
+
+def test_closest_pair_of_fewer_than_two_is_infinite() -> None:
+    assert neighbours.closest_pair_m([]) == math.inf
+    assert neighbours.closest_pair_m([(0.0, 0.0)]) == math.inf

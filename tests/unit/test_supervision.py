@@ -90,6 +90,16 @@ def test_live_metrics_track_minimum_separation_and_errors() -> None:
     assert snap["min_separation_m"]["uav_obstacle"] is not None  # paper-s1 has one
 
 
+def test_live_separation_of_a_big_fleet_is_the_closest_pair() -> None:
+    # 250 vehicles on a 120 m grid, one pair 7.5 m apart: the tree's answer, not a
+    # neighbour's spacing nor a pair missed.
+    pos = {k + 1: (120.0 * (k // 16), 120.0 * (k % 16)) for k in range(250)}
+    pos[200] = (pos[199][0] + 4.5, pos[199][1] + 6.0)
+    live = LiveMetrics(load_scenario("paper-s1"), settle_s=1.0)
+    live.update(0.0, pos, {})
+    assert live.snapshot()["min_separation_m"]["uav_uav"] == 7.5
+
+
 def test_scenario_json_round_trips_through_the_bus_encoding() -> None:
     doc = json.loads(encode_payload(scenario_json(load_scenario("paper-s2"))))
     assert doc["name"] == "paper-s2"
