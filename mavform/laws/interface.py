@@ -51,6 +51,7 @@ from mavform.laws.controller import (
     Kernel,
     dead_reckon,
 )
+from mavform.laws.neighbours import nearest_other_m
 from mavform.laws.signals import Obstacle, VehicleState, VelocityCommand
 from mavform.laws.spec import FormationSpec
 from mavlayer.errors import MavformError
@@ -265,17 +266,13 @@ class UserLawController:
             report(sysid, active)
 
     def _errors(
-        self, sysid: int, now: Mapping[int, VehicleState], traffic: Sequence[Obstacle]
+        self, sysid: int, now: Mapping[int, VehicleState], closest: float
     ) -> tuple[str, float, float, float]:
-        """Status, e_f, e_l (eq 2) and the distance to the closest other UAV or obstacle."""
+        """Status, e_f, e_l (eq 2) and ``closest``, the distance to the closest other UAV
+        or obstacle (:func:`~mavform.laws.neighbours.nearest_other_m`)."""
         own = now.get(sysid)
         if own is None:
             return "no_state", math.nan, math.nan, math.inf
-        others = [(s.north_m, s.east_m) for sid, s in now.items() if sid != sysid]
-        others += [(ob.north_m, ob.east_m) for ob in traffic]
-        closest = min(
-            (math.hypot(n - own.north_m, e - own.east_m) for n, e in others), default=math.inf
-        )
         lead = now.get(self._leader_of[sysid])
         if lead is None:
             return "no_leader", math.nan, math.nan, closest
@@ -322,10 +319,14 @@ class UserLawController:
                 )
             commands[sid] = VelocityCommand(sid, float(cmd.speed_mps), float(cmd.turn_rate_rps))
         diagnostics: dict[int, FollowerDiagnostics] = {}
+        # Every member's closest other member or traffic, once a tick (a tree beyond a few).
+        points = [(s.north_m, s.east_m) for s in now.values()]
+        points += [(ob.north_m, ob.east_m) for ob in traffic]
+        closest_of = dict(zip(now, nearest_other_m(points, len(now)), strict=True))
         for sid in self._follower_sysids:
             if sid in now and sid not in given:
                 raise LawError(f"law {self.name} at t = {t_s:.3f} s: no command for follower {sid}")
-            status, e_f, e_l, closest = self._errors(sid, now, traffic)
+            status, e_f, e_l, closest = self._errors(sid, now, closest_of.get(sid, math.inf))
             d = diags.get(sid) or LawDiagnostics()
             if not isinstance(d, LawDiagnostics):
                 raise LawError(

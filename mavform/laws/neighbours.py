@@ -282,3 +282,38 @@ def closest_pair_m(points: Sequence[tuple[float, float]]) -> float:
     return min(
         hypot(points[a][0] - points[b][0], points[a][1] - points[b][1]) for a, b in pairs.tolist()
     )
+
+
+def nearest_other_m(points: Sequence[tuple[float, float]], count: int) -> list[float]:
+    """For each of ``points[:count]``, the distance to the nearest other of ``points``, m.
+
+    ``math.hypot(other_n - own_n, other_e - own_e)`` minimised over every other
+    point (inf with none), as a loop over every pair gives it, bit for bit
+    (tested): up to :data:`DENSE_PAIRS_MAX` points that loop; beyond, when every
+    coordinate is finite, a k-d tree finds each point's nearest other and the
+    points within that distance (with :data:`_SLACK`), and only those are measured.
+    The user-law wrapper's closest distance of every follower
+    (:class:`mavform.laws.interface.UserLawController`) comes from here.
+    """
+    n = len(points)
+    hypot = math.hypot
+    if n <= DENSE_PAIRS_MAX or not np.isfinite(np.asarray(points, dtype=float)).all():
+        out: list[float] = []
+        for i in range(count):
+            own_n, own_e = points[i]
+            others = (hypot(p[0] - own_n, p[1] - own_e) for j, p in enumerate(points) if j != i)
+            out.append(min(others, default=math.inf))
+        return out
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(np.asarray(points, dtype=float))
+    queried = tree.data[:count]
+    dist, _idx = tree.query(queried, k=2)
+    radius = dist[:, 1] * (1.0 + _SLACK) + _SLACK
+    balls = tree.query_ball_point(queried, radius)
+    out = []
+    for i, ball in enumerate(balls):
+        own_n, own_e = points[i]
+        near = (hypot(points[j][0] - own_n, points[j][1] - own_e) for j in ball if j != i)
+        out.append(min(near, default=math.inf))
+    return out

@@ -133,3 +133,41 @@ def test_closest_pair_is_the_exhaustive_one_bit_for_bit(trial: int) -> None:
 def test_closest_pair_of_fewer_than_two_is_infinite() -> None:
     assert neighbours.closest_pair_m([]) == math.inf
     assert neighbours.closest_pair_m([(0.0, 0.0)]) == math.inf
+
+
+def _nearest_other_by_loop(points: list[tuple[float, float]], count: int) -> list[float]:
+    return [
+        min(
+            (
+                math.hypot(p[0] - points[i][0], p[1] - points[i][1])
+                for j, p in enumerate(points)
+                if j != i
+            ),
+            default=math.inf,
+        )
+        for i in range(count)
+    ]
+
+
+@pytest.mark.parametrize("trial", range(24))
+def test_nearest_other_is_the_loop_over_every_other_bit_for_bit(trial: int) -> None:
+    rng = np.random.default_rng(100 + trial)
+    n = int(rng.integers(neighbours.DENSE_PAIRS_MAX - 2, 300))
+    if trial % 4 == 0:  # an exact grid: ties everywhere
+        pts = [(120.0 * (k // 13), 120.0 * (k % 13)) for k in range(n)]
+    else:
+        pts = [tuple(p) for p in rng.uniform(-2000.0, 2000.0, (n, 2)).tolist()]
+    if trial % 4 == 1:  # two at one place: their nearest is 0
+        pts[3] = pts[7]
+    count = n if trial % 2 == 0 else int(rng.integers(1, n))  # the rest: traffic
+    assert neighbours.nearest_other_m(pts, count) == _nearest_other_by_loop(pts, count)
+
+
+def test_nearest_other_of_one_and_of_non_finite_points() -> None:
+    assert neighbours.nearest_other_m([(1.0, 2.0)], 1) == [math.inf]
+    assert neighbours.nearest_other_m([], 0) == []
+    pts = [(120.0 * k, 0.0) for k in range(60)]
+    pts[5] = (math.nan, 0.0)  # no tree: the loop, NaN and all
+    got = neighbours.nearest_other_m(pts, 60)
+    want = _nearest_other_by_loop(pts, 60)
+    assert [repr(x) for x in got] == [repr(x) for x in want]
