@@ -262,17 +262,19 @@ def closest_pair_m(points: Sequence[tuple[float, float]]) -> float:
     k-d tree proposes the pairs within the nearest-neighbour distance (with a
     :data:`_SLACK` relative widening) and those are measured with the same
     ``math.hypot``, so the value is the exhaustive one, bit for bit (tested),
-    in about O(n log n). metrics.json's UAV separation (every row) and the bus's
-    live one (every publish) both come from here.
+    in about O(n log n); non-finite points take the loop too. metrics.json's UAV
+    separation (every row) and the bus's live one (every publish) both come from here.
     """
     n = len(points)
     if n < 2:
         return math.inf
     hypot = math.hypot
-    if n <= DENSE_PAIRS_MAX:
+    if n <= DENSE_PAIRS_MAX or not np.isfinite(np.asarray(points, dtype=float)).all():
         return min(
             hypot(a[0] - b[0], a[1] - b[1]) for i, a in enumerate(points) for b in points[i + 1 :]
         )
+    if len(set(points)) < n:
+        return 0.0  # two at one place (the tree would propose every pair of a crowd)
     from scipy.spatial import cKDTree
 
     tree = cKDTree(np.asarray(points, dtype=float))

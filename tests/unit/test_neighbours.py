@@ -135,6 +135,19 @@ def test_closest_pair_of_fewer_than_two_is_infinite() -> None:
     assert neighbours.closest_pair_m([(0.0, 0.0)]) == math.inf
 
 
+def test_closest_pair_of_a_crowd_and_of_non_finite_points() -> None:
+    crowd = [(5.0, 5.0)] * 250  # every pair at 0 m: 0, without measuring 31,125 pairs
+    assert neighbours.closest_pair_m(crowd) == 0.0
+    signed = [(120.0 * k, 0.0) for k in range(60)] + [(-0.0, 0.0)]  # -0.0 is 0.0's place
+    assert neighbours.closest_pair_m(signed) == 0.0
+    pts = [(120.0 * k, 0.0) for k in range(60)]
+    pts[5] = (math.nan, 0.0)  # no tree: the loop's value, NaN and all
+    want = min(
+        math.hypot(a[0] - b[0], a[1] - b[1]) for i, a in enumerate(pts) for b in pts[i + 1 :]
+    )
+    assert repr(neighbours.closest_pair_m(pts)) == repr(want)
+
+
 def _nearest_other_by_loop(points: list[tuple[float, float]], count: int) -> list[float]:
     return [
         min(
