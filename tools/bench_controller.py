@@ -8,16 +8,21 @@ traffic obstacle crossing the formation so that avoidance acts. Only
 ``FormationController.step`` is timed (mavlayer.clock.wall_s around each
 call). ``paper-s1`` is the bundled scenario itself (3 vehicles). Each
 case runs with the automatic kernel choice and with each kernel forced.
+``--law-class module:Class`` times a user's law instead, through the wrapper a
+run uses (``interface.UserLawController``: dead reckoning, checks, eq 2 errors
+and each follower's closest distance), e.g. the bundled example with
+``PYTHONPATH=examples --law-class proportional_law:ProportionalLaw``.
 
 Writes tools/results/bench_controller.json and prints a table. Targets:
 <= 80 us per tick for the 3-vehicle paper formation, <= 2 ms for 100 followers.
 
-    python tools/bench_controller.py [--ticks 1000] [--sizes 3,10,100]
+    python tools/bench_controller.py [--ticks 1000] [--sizes 3,10,100] [--law-class M:C]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -30,10 +35,12 @@ from pathlib import Path
 import numpy as np
 
 from mavform.laws.controller import ControllerOutput, FormationController
+from mavform.laws.interface import OuterLoop, make_controller
 from mavform.laws.signals import Obstacle, VehicleState
 from mavform.running.inprocess import UnicycleFleet, traffic_at
 from mavform.scenario.loader import (
     FollowerConfig,
+    LawConfig,
     LeaderConfig,
     ObstacleConfig,
     Scenario,
@@ -78,7 +85,7 @@ StepFn = Callable[[float, dict[int, VehicleState], list[Obstacle]], ControllerOu
 
 
 def closed_loop(
-    scenario: Scenario, ticks: int, ctl: FormationController, step: StepFn | None = None
+    scenario: Scenario, ticks: int, ctl: OuterLoop, step: StepFn | None = None
 ) -> Iterator[ControllerOutput]:
     """Fly ``ticks`` controller ticks closed loop on the unicycle model; each tick's output.
 
@@ -114,7 +121,11 @@ def closed_loop(
 
 def measure(scenario: Scenario, ticks: int, kernel: str) -> dict[str, float]:
     """Fly ``ticks`` manager ticks closed-loop; per-tick controller cost in us."""
-    ctl = FormationController(scenario, kernel=kernel)  # type: ignore[arg-type]
+    ctl: OuterLoop
+    if scenario.law.is_paper:
+        ctl = FormationController(scenario, kernel=kernel)  # type: ignore[arg-type]
+    else:
+        ctl = make_controller(scenario)
     costs: list[float] = []
     cpu: list[float] = []
 
@@ -158,20 +169,28 @@ def main() -> None:
         default="auto,scalar,vector",
         help="the paper law's kernels to run (the protected law has one)",
     )
+    ap.add_argument(
+        "--law-class",
+        metavar="MODULE:CLASS",
+        help="a user's law (importable), timed through the run's wrapper instead",
+    )
     ap.add_argument("--out", type=Path, default=RESULTS, help="JSON file to write")
     args = ap.parse_args()
-    kernels = ("auto",) if args.law == "protected" else tuple(args.kernels.split(","))
+    user = args.law_class is not None
+    kernels = ("auto",) if args.law == "protected" or user else tuple(args.kernels.split(","))
     cases: list[tuple[str, Scenario]] = [("paper-s1", load_scenario("paper-s1"))]
     cases += [(f"grid-{n}", grid_scenario(n)) for n in map(int, args.sizes.split(","))]
     results: list[dict[str, float | int | str]] = []
     for name, sc in cases:
         sc = sc.with_law(args.law)
+        if user:
+            sc = dataclasses.replace(sc, law=LawConfig(class_path=args.law_class))
         for kernel in kernels:
             r = measure(sc, args.ticks, kernel)
             results.append({"case": name, "followers": len(sc.followers), "kernel": kernel, **r})
     payload = {
         "benchmark": "bench_controller",
-        "law": args.law,
+        "law": args.law_class if user else args.law,
         "load_1min": os.getloadavg()[0],
         "ticks": args.ticks,
         "python": platform.python_version(),
@@ -191,7 +210,7 @@ def main() -> None:
             f"{row['case']:<10} {row['followers']:>9} {row['kernel']:<7} {row['mean_us']:>9.1f} "
             f"{row['median_us']:>9.1f} {row['p99_us']:>9.1f} {row['cpu_mean_us']:>9.1f}"
         )
-    print(f"wrote {args.out} (law {args.law}, 1-min load {payload['load_1min']:.1f})")
+    print(f"wrote {args.out} (law {payload['law']}, 1-min load {payload['load_1min']:.1f})")
 
 
 if __name__ == "__main__":
