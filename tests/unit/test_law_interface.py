@@ -37,6 +37,7 @@ from mavform.scenario.loader import (
     parse_scenario,
     read_scenario_text,
 )
+from mavform.scenario.shapes import FormationSpec, scenario_toml
 
 
 class Hold:
@@ -237,3 +238,37 @@ def test_slots_go_to_the_law_or_are_refused(user_module: str) -> None:
     with pytest.raises(ControllerError, match="does not take slot changes"):
         wrapped.set_slot(2, 0.0, 0.0)
     wrapped.reset_follower(2)  # optional: nothing to reset
+
+
+def test_closest_distances_of_a_big_fleet_are_the_loop_over_members_and_traffic() -> None:
+    # 40 UAVs and 2 obstacles (beyond the loop's size: the k-d tree); one follower 3 m
+    # from an obstacle, two followers 4 m apart, one follower without a state.
+    scenario = dataclasses.replace(
+        parse_scenario(scenario_toml(FormationSpec("grid", 39))),
+        law=LawConfig(class_path="x:Hold"),
+    )
+    wrapped = UserLawController(scenario, Hold(scenario, {}), "x:Hold")
+    states = {
+        sid: VehicleState(sid, 0.0, 120.0 * (k // 8), 120.0 * (k % 8), -100.0, 0.0, 0.0, 0.0, 0.0)
+        for k, sid in enumerate(scenario.sysids)
+    }
+    a, b, c, gone = (f.sysid for f in scenario.followers[3:7])
+    states[b] = dataclasses.replace(states[a], sysid=b, north_m=states[a].north_m + 4.0)
+    del states[gone]
+    traffic = [
+        Obstacle("t1", "traffic", states[c].north_m, states[c].east_m + 3.0),
+        Obstacle("t2", "traffic", -5000.0, 0.0),
+    ]
+    out = wrapped.step(0.0, states, traffic)
+    pts = {sid: (s.north_m, s.east_m) for sid, s in states.items()}
+    for f in scenario.followers:
+        d = out.diagnostics[f.sysid]
+        if f.sysid == gone:
+            assert d.status == "no_state" and d.closest_m == math.inf
+            continue
+        own = pts[f.sysid]
+        others = [p for sid, p in pts.items() if sid != f.sysid]
+        others += [(o.north_m, o.east_m) for o in traffic]
+        assert d.closest_m == min(math.hypot(n - own[0], e - own[1]) for n, e in others)
+    assert out.diagnostics[a].closest_m == out.diagnostics[b].closest_m == 4.0
+    assert out.diagnostics[c].closest_m == 3.0
