@@ -31,7 +31,11 @@ docs/img/scale.png.
 
     python tools/bench_scale.py [--sizes 3,11,31,101,250] [--seconds 20]
         [--repeat 2] [--modes lockstep,pipelined,realtime] [--realtime-max 101] [--no-paper]
-        [--json bench_scale]
+        [--law-class MODULE:CLASS] [--json bench_scale]
+
+``--law-class`` flies every case with a user's law (a ``[law]`` table added to
+each scenario file, paper-s1's too), e.g. ``PYTHONPATH=examples ... --law-class
+proportional_law:ProportionalLaw``; the vehicle processes inherit the path.
 
 The JSON is rewritten after every round (medians of the rounds so far), so a
 long run that is stopped keeps what it measured.
@@ -50,7 +54,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from mavform.scenario.loader import load_scenario, parse_scenario
+from mavform.scenario.loader import load_scenario, parse_scenario, read_scenario_text
 from mavform.scenario.shapes import FormationSpec, scenario_toml
 from mavlayer.clock import wall_s
 
@@ -212,7 +216,9 @@ def main() -> int:
     ap.add_argument("--json", default="bench_scale", help="tools/results/<name>.json")
     ap.add_argument("--no-paper", action="store_true", help="skip paper-s1 end to end")
     ap.add_argument("--no-figure", action="store_true")
+    ap.add_argument("--law-class", metavar="MODULE:CLASS", help="fly a user's law (importable)")
     args = ap.parse_args()
+    law_table = f'\n[law]\nclass = "{args.law_class}"\n' if args.law_class else ""
     sizes = [int(x) for x in args.sizes.split(",") if x]
     modes = [m for m in args.modes.split(",") if m]
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp_name:
@@ -221,7 +227,7 @@ def main() -> int:
         for n in sizes:
             spec = FormationSpec("vee", n - 1, 120.0, duration_s=args.seconds)
             path = tmp / f"vee-{n}.toml"
-            path.write_text(scenario_toml(spec), encoding="utf-8")
+            path.write_text(scenario_toml(spec) + law_table, encoding="utf-8")
             parse_scenario(path.read_text(encoding="utf-8"))
             for mode in modes:
                 if mode == "realtime" and n > args.realtime_max:
@@ -229,8 +235,13 @@ def main() -> int:
                 cases.append({"name": f"vee-{n}", "mode": mode, "vehicles": n, "ref": str(path)})
         if not args.no_paper:
             paper = load_scenario("paper-s1")
+            paper_ref = "paper-s1"
+            if law_table:
+                paper_path = tmp / "paper-s1.toml"
+                paper_path.write_text(read_scenario_text("paper-s1")[0] + law_table, "utf-8")
+                paper_ref = str(paper_path)
             for mode in [m for m in modes if m != "realtime"]:
-                case = {"name": "paper-s1", "mode": mode, "ref": "paper-s1"}
+                case = {"name": "paper-s1", "mode": mode, "ref": paper_ref}
                 cases.append({**case, "vehicles": len(paper.sysids)})
         runs: dict[int, list[dict[str, Any]]] = {i: [] for i in range(len(cases))}
         results = RESULTS_DIR / f"{args.json}.json"
@@ -274,6 +285,7 @@ def main() -> int:
                 "machine": platform.machine(),
                 "cores": _cores(),
                 "seconds": args.seconds,
+                "law": args.law_class or "paper",
                 "rounds_done": round_ + 1,
                 "repeat": args.repeat,
                 "cases": summary,
