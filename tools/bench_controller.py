@@ -16,7 +16,7 @@ and each follower's closest distance), e.g. the bundled example with
 Writes tools/results/bench_controller.json and prints a table. Targets:
 <= 80 us per tick for the 3-vehicle paper formation, <= 2 ms for 100 followers.
 
-    python tools/bench_controller.py [--ticks 1000] [--sizes 3,10,100] [--law-class M:C]
+    python tools/bench_controller.py [--ticks 1000] [--sizes 3,10,100,249] [--law-class M:C]
 """
 
 from __future__ import annotations
@@ -157,7 +157,9 @@ def main() -> None:
     """Run the cases, write the JSON, print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=1000)
-    ap.add_argument("--sizes", default="3,10,100", help="follower counts, comma separated")
+    ap.add_argument(
+        "--sizes", default="3,10,100,249", help="follower counts, comma separated (249: 250 UAVs)"
+    )
     ap.add_argument(
         "--law",
         choices=("protected", "paper"),
