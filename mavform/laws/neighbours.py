@@ -269,7 +269,8 @@ def closest_pair_m(points: Sequence[tuple[float, float]]) -> float:
     if n < 2:
         return math.inf
     hypot = math.hypot
-    if n <= DENSE_PAIRS_MAX or not np.isfinite(np.asarray(points, dtype=float)).all():
+    pts = None if n <= DENSE_PAIRS_MAX else np.asarray(points, dtype=float)
+    if pts is None or not np.isfinite(pts).all():
         return min(
             hypot(a[0] - b[0], a[1] - b[1]) for i, a in enumerate(points) for b in points[i + 1 :]
         )
@@ -277,8 +278,8 @@ def closest_pair_m(points: Sequence[tuple[float, float]]) -> float:
         return 0.0  # two at one place (the tree would propose every pair of a crowd)
     from scipy.spatial import cKDTree
 
-    tree = cKDTree(np.asarray(points, dtype=float))
-    dist, _idx = tree.query(tree.data, k=2)
+    tree = cKDTree(pts)
+    dist, _idx = tree.query(pts, k=2)
     bound = float(np.min(dist[:, 1]))
     pairs = tree.query_pairs(bound * (1.0 + _SLACK) + _SLACK, output_type="ndarray")
     return min(
@@ -299,8 +300,9 @@ def nearest_other_m(points: Sequence[tuple[float, float]], count: int) -> list[f
     """
     n = len(points)
     hypot = math.hypot
-    if n <= DENSE_PAIRS_MAX or not np.isfinite(np.asarray(points, dtype=float)).all():
-        out: list[float] = []
+    pts = None if n <= DENSE_PAIRS_MAX else np.asarray(points, dtype=float)
+    out: list[float] = []
+    if pts is None or not np.isfinite(pts).all():
         for i in range(count):
             own_n, own_e = points[i]
             others = (hypot(p[0] - own_n, p[1] - own_e) for j, p in enumerate(points) if j != i)
@@ -308,13 +310,10 @@ def nearest_other_m(points: Sequence[tuple[float, float]], count: int) -> list[f
         return out
     from scipy.spatial import cKDTree
 
-    tree = cKDTree(np.asarray(points, dtype=float))
-    queried = tree.data[:count]
-    dist, _idx = tree.query(queried, k=2)
+    tree = cKDTree(pts)
+    dist, _idx = tree.query(pts[:count], k=2)
     radius = dist[:, 1] * (1.0 + _SLACK) + _SLACK
-    balls = tree.query_ball_point(queried, radius)
-    out = []
-    for i, ball in enumerate(balls):
+    for i, ball in enumerate(tree.query_ball_point(pts[:count], radius)):
         own_n, own_e = points[i]
         near = (hypot(points[j][0] - own_n, points[j][1] - own_e) for j in ball if j != i)
         out.append(min(near, default=math.inf))
