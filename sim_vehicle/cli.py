@@ -51,6 +51,7 @@ from mavlayer.codec import MavlinkCodec, signing_timestamp_from_seconds
 from mavlayer.errors import MavformError
 from mavlayer.exiting import exit_now
 from mavlayer.geodesy import Home
+from mavlayer.heap import frozen_setup
 from mavlayer.keyfile import KeyFileError, load_key_file
 from mavlayer.open_files import SPARE_FILES, raise_open_files
 from mavlayer.profile import (
@@ -878,31 +879,8 @@ def _serve(
         ports = ", ".join(str(sock.address[1]) for sock in sockets)
         logger.warning("--allow-remote: accepting MAVLink from any host that reaches %s", ports)
     try:
-        if launch.lockstep:
-            end_ms = None if launch.duration_s is None else round(launch.duration_s * 1000.0)
-
-            def done() -> bool:
-                return stop() or (end_ms is not None and host.time_ms >= end_ms)
-
-            run_lockstep(
-                host,
-                sockets,
-                should_stop=done,
-                wall=SystemClock(),
-                idle_timeout_s=launch.orphan_timeout_s,
-                wait_s=launch.lockstep_wait_s,
-                channel=channel,
-                traffic=traffic,
-            )
-        else:
-            run_realtime(
-                host,
-                sockets,
-                should_stop=stop,
-                clock=WallClock(),  # simulation time 0 = now
-                duration_s=launch.duration_s,
-                idle_timeout_s=launch.orphan_timeout_s,
-            )
+        with frozen_setup():
+            _fly(launch, host, sockets, stop, channel, traffic)
         if launch.orphan_timeout_s is not None and launch.duration_s is None and not stop():
             logger.warning(
                 "no GCS traffic for %.1f s: exiting (orphan timeout)", launch.orphan_timeout_s
@@ -911,6 +889,42 @@ def _serve(
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)
         return 1
     return 0
+
+
+def _fly(
+    launch: VehicleLaunch,
+    host: VehicleHost,
+    sockets: list[UdpEndpoint],
+    stop: _Stop,
+    channel: ChannelEndpoint | None,
+    traffic: HostedTraffic | None,
+) -> None:
+    """The lockstep or real-time loop, until told to stop (or the duration is flown)."""
+    if launch.lockstep:
+        end_ms = None if launch.duration_s is None else round(launch.duration_s * 1000.0)
+
+        def done() -> bool:
+            return stop() or (end_ms is not None and host.time_ms >= end_ms)
+
+        run_lockstep(
+            host,
+            sockets,
+            should_stop=done,
+            wall=SystemClock(),
+            idle_timeout_s=launch.orphan_timeout_s,
+            wait_s=launch.lockstep_wait_s,
+            channel=channel,
+            traffic=traffic,
+        )
+    else:
+        run_realtime(
+            host,
+            sockets,
+            should_stop=stop,
+            clock=WallClock(),  # simulation time 0 = now
+            duration_s=launch.duration_s,
+            idle_timeout_s=launch.orphan_timeout_s,
+        )
 
 
 def console() -> None:

@@ -33,6 +33,7 @@ from mavform.scenario.loader import Scenario
 from mavlayer.clock import SYSTEM_CLOCK, MonotonicClock
 from mavlayer.errors import MavformError
 from mavlayer.flight import coordinated_bank_rad
+from mavlayer.heap import frozen_setup
 from mavlayer.profile import ACTUATOR_NAMES
 
 FloatArray = NDArray[np.float64]
@@ -325,41 +326,42 @@ def run_inprocess(
     ev = 0
     rows: list[TimeseriesRow] = []
     start = clock.monotonic_s()
-    step_count = 0
-    delayed: tuple[np.ndarray, np.ndarray] | None = None
-    for k in range(n_ticks + 1):
-        if should_stop is not None and should_stop():
-            break
-        t = k * tick_s
-        states = _states(fleet, sysids, t)
-        out = controller.step(t, states, traffic_at(scenario, t))
-        speeds = np.array([out.commands[s].speed_mps for s in sysids])
-        turns = np.array([out.commands[s].turn_rate_rps for s in sysids])
-        if pipeline:
-            if delayed is not None:
-                fleet.command_velocity_all(*delayed)
-            delayed = (speeds, turns)
-        else:
-            fleet.command_velocity_all(speeds, turns)
-        rows.extend(_rows(out, states, fleet.fault_mask, sysids, scenario.leader.sysid))
-        if k == n_ticks:
-            break
-        for _ in range(n_inner):
-            t_inner = step_count * fleet.dt_s
-            while ev < len(events) and events[ev][0] <= t_inner + 1e-9:
-                _, is_inject, fk = events[ev]
-                f = scenario.faults[fk]
-                i = index[f.sysid]
-                if is_inject:
-                    stuck = None if f.stuck_deg is None else math.radians(f.stuck_deg)
-                    fleet.inject_fault(i, f.actuator_index, stuck)
-                    controller.report_fault(f.sysid, True)
-                else:
-                    fleet.clear_fault(i, f.actuator_index)
-                    controller.report_fault(f.sysid, bool(fleet.fault_mask[i].any()))
-                ev += 1
-            fleet.step()
-            step_count += 1
+    with frozen_setup():  # the set-up out of the collector's full passes (mavlayer.heap)
+        step_count = 0
+        delayed: tuple[np.ndarray, np.ndarray] | None = None
+        for k in range(n_ticks + 1):
+            if should_stop is not None and should_stop():
+                break
+            t = k * tick_s
+            states = _states(fleet, sysids, t)
+            out = controller.step(t, states, traffic_at(scenario, t))
+            speeds = np.array([out.commands[s].speed_mps for s in sysids])
+            turns = np.array([out.commands[s].turn_rate_rps for s in sysids])
+            if pipeline:
+                if delayed is not None:
+                    fleet.command_velocity_all(*delayed)
+                delayed = (speeds, turns)
+            else:
+                fleet.command_velocity_all(speeds, turns)
+            rows.extend(_rows(out, states, fleet.fault_mask, sysids, scenario.leader.sysid))
+            if k == n_ticks:
+                break
+            for _ in range(n_inner):
+                t_inner = step_count * fleet.dt_s
+                while ev < len(events) and events[ev][0] <= t_inner + 1e-9:
+                    _, is_inject, fk = events[ev]
+                    f = scenario.faults[fk]
+                    i = index[f.sysid]
+                    if is_inject:
+                        stuck = None if f.stuck_deg is None else math.radians(f.stuck_deg)
+                        fleet.inject_fault(i, f.actuator_index, stuck)
+                        controller.report_fault(f.sysid, True)
+                    else:
+                        fleet.clear_fault(i, f.actuator_index)
+                        controller.report_fault(f.sysid, bool(fleet.fault_mask[i].any()))
+                    ev += 1
+                fleet.step()
+                step_count += 1
     elapsed = clock.monotonic_s() - start
     metrics = compute_metrics(rows, scenario, wall_s=elapsed)
     return InProcessResult(rows=rows, metrics=metrics, wall_s=elapsed)

@@ -83,6 +83,7 @@ from mavlayer.codec import (
 )
 from mavlayer.errors import MavformError
 from mavlayer.geodesy import Home
+from mavlayer.heap import frozen_setup
 from mavlayer.keyfile import SecretKey
 from mavlayer.profile import GCS_COMPID, GCS_SYSID, TRAFFIC_SYSID, actuator_instance
 
@@ -613,12 +614,13 @@ class Manager:
         ticks = 0
         try:
             self.supervisor.start()
-            if self.config.lockstep:
-                ticks = self._run_lockstep(n_ticks, should_stop)
-            elif self.config.vehicle_clock:
-                ticks = self._run_vehicle_clock(n_ticks, should_stop)
-            else:
-                ticks = self._run_realtime(n_ticks, should_stop)
+            with frozen_setup():
+                if self.config.lockstep:
+                    ticks = self._run_lockstep(n_ticks, should_stop)
+                elif self.config.vehicle_clock:
+                    ticks = self._run_vehicle_clock(n_ticks, should_stop)
+                else:
+                    ticks = self._run_realtime(n_ticks, should_stop)
         finally:
             try:
                 if self.config.hand_back and not self.config.lockstep:
