@@ -157,6 +157,10 @@ def _one_run(
         "outside_s": wall - sum(timing.values()),
         "flight_realtime_factor": metrics.get("flight_realtime_factor"),
         "tick_p50_ms": (metrics.get("ticks") or {}).get("p50_ms"),
+        # real time (--run-args --realtime): lateness p99, ticks late, ticks skipped
+        "tick_p99_ms": (metrics.get("ticks") or {}).get("p99_ms"),
+        "late_ticks": (metrics.get("ticks") or {}).get("late_ticks"),
+        "skipped_ticks": (metrics.get("ticks") or {}).get("skipped_ticks"),
         "host_channel": metrics.get("host_channel"),
     }
 
@@ -174,6 +178,8 @@ def _summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "outside_s": _median(runs, "outside_s"),
         "timing_s": {k: statistics.median(r["timing_s"][k] for r in runs) for k in PHASES},
         "flight_realtime_factor": _median(runs, "flight_realtime_factor"),
+        "skipped_ticks_per_run": [r.get("skipped_ticks") for r in runs],
+        "late_ticks_per_run": [r.get("late_ticks") for r in runs],
     }
 
 
@@ -269,6 +275,12 @@ def main() -> int:
             f"{label:10} {s['wall_s']:8.3f} {s['cpu_s']:8.3f} {s['outside_s']:8.3f} "
             + " ".join(f"{s['timing_s'][p]:8.3f}" for p in PHASES)
         )
+    for label, s in result["configurations"].items():
+        if any(n is not None for n in s["skipped_ticks_per_run"]):  # real time
+            print(
+                f"{label:10} ticks skipped per run {s['skipped_ticks_per_run']}, "
+                f"late {s['late_ticks_per_run']}"
+            )
     if ratios["wall"]:
         r = result["this_over_baseline_median"]
         print(
