@@ -91,7 +91,7 @@ def main() -> int:
     )
     ap.add_argument("run_args", nargs=argparse.REMAINDER, help="-- then mavform run's arguments")
     args = ap.parse_args()
-    run_args = [a for a in args.run_args if a != "--"] if args.run_args[:1] == ["--"] else []
+    run_args = args.run_args[1:] if args.run_args[:1] == ["--"] else []
     out = _out_dir(run_args)
     if not run_args or out is None:
         print("gc_pauses: give mavform run's arguments after --, with --out DIR", file=sys.stderr)

@@ -29,7 +29,12 @@ import numpy as np
 
 from mavform.laws.avoidance import Avoidance, ZohFloats, impedance_step, zoh_floats
 from mavform.laws.formation import FormationLaw, max_turn_rate_rps
-from mavform.laws.geometry import formation_distances, formation_errors, wrap_angle_rad
+from mavform.laws.geometry import (
+    formation_distances,
+    formation_errors,
+    wrap_angle_rad,
+    wrap_angle_scalar_rad,
+)
 from mavform.laws.protected import AvoidanceDiagnostics, ProtectedLaw
 from mavform.laws.signals import Obstacle, VehicleState, VelocityCommand
 from mavform.laws.spec import FormationSpec
@@ -67,15 +72,14 @@ def dead_reckon(state: VehicleState, t_s: float) -> VehicleState:
     else:
         dn = v * dt * math.cos(psi0)
         de = v * dt * math.sin(psi0)
-    # wrap_angle_rad on a float (Python's % is numpy's remainder, bit for bit), and the
-    # record built directly: dataclasses.replace cost 4.8 % of a 250-UAV manager's thread.
+    # The record built directly: dataclasses.replace cost 4.8 % of a 250-UAV manager's thread.
     return VehicleState(
         state.sysid,
         t_s,
         state.north_m + dn,
         state.east_m + de,
         state.down_m,
-        (psi1 + math.pi) % _TAU - math.pi,
+        wrap_angle_scalar_rad(psi1),
         v,
         w,
         state.bank_rad,

@@ -8,6 +8,8 @@ scalars or numpy arrays of equal shape (one entry per follower).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -18,6 +20,15 @@ def wrap_angle_rad(angle_rad: ArrayLike) -> FloatArray:
     """Wrap an angle into [-pi, pi)."""
     a = np.asarray(angle_rad, dtype=float)
     return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+_TAU = 2.0 * math.pi
+
+
+def wrap_angle_scalar_rad(angle_rad: float) -> float:
+    """:func:`wrap_angle_rad` of one float, bit for bit (Python's ``%`` on floats is
+    numpy's remainder), without numpy's per-call cost."""
+    return (angle_rad + math.pi) % _TAU - math.pi
 
 
 def formation_distances(

@@ -45,6 +45,7 @@ import numpy as np
 
 from mavform.laws import neighbours, quiet
 from mavform.laws.avoidance import ZohFloats, impedance_step, impedance_zoh, zoh_floats
+from mavform.laws.geometry import wrap_angle_scalar_rad as _wrap
 from mavform.laws.safety import FilterObstacle, SafetyConfig, SafetyFilter
 from mavform.laws.screen import ObstacleTable, Screened, ScreenItem, screen
 from mavform.laws.signals import Obstacle, VehicleState, VelocityCommand
@@ -52,12 +53,6 @@ from mavform.laws.spec import FormationSpec
 from mavform.laws.traffic import MemberVelocity, TrafficInput, TrafficInputConfig
 from mavlayer.flight import coordinated_turn_rate_rps_scalar
 from mavlayer.records import fast_init
-
-_TAU = 2.0 * math.pi
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % _TAU - math.pi
 
 
 def _all_plus_zero(x: list[float]) -> bool:
