@@ -399,9 +399,12 @@ def test_mavform_run_steps_its_host_over_the_channel_beside_a_client(tmp_path: P
         e["name"]: e["pid"] for e in json.loads((out / "processes.json").read_text())["processes"]
     }
     assert pids["traffic"] == pids["vehicles-1-3-n3"], pids
-    # One datagram a tick each way (measured 1.0 and 1.0; a few sends outside ticks).
-    assert 1.0 <= hc["tx_datagrams_per_tick"] < 1.1, hc
-    assert 0.99 <= hc["rx_datagrams_per_tick"] < 1.1, hc
+    # One datagram a tick each way, and one more out outside the ticks (measured 200 out and
+    # 199 in over 199 ticks, three runs): fewer would be a tick stepped without its datagram,
+    # more a datagram per vehicle (650 blocks went out in those 199 ticks, 3.3 a tick).
+    ticks = metrics["ticks"]["count"]
+    assert ticks <= hc["tx_datagrams"] <= ticks + 2, hc
+    assert ticks - 1 <= hc["rx_datagrams"] <= ticks, hc
     assert hc["rx_malformed"] == 0 and hc["rx_unknown"] == 0
     assert metrics["followers"], metrics
 
