@@ -4,8 +4,9 @@ The manager reads one GLOBAL_POSITION_INT or ADSB_VEHICLE at a time and
 publishes one state at a time; :class:`ScenarioFrame` gives
 :class:`mavlayer.geodesy.LocalFrame`'s exact WGS-84 topocentric conversion
 around the scenario's :class:`~mavlayer.geodesy.Home` as plain floats (pyproj's
-point path, about 7 us a point; 45 us through arrays, same bits). There is no
-second geodesy on the ground side.
+point path, about 6 us a point; 30 us through arrays, same bits), and many
+points at once through the arrays (the bus's states). There is no second
+geodesy on the ground side.
 
 It replaced a written-out WGS-84 -> ECEF -> NED conversion that agreed with
 pyproj to within 5e-13 m on every position of every bundled scenario; that
@@ -19,7 +20,10 @@ from __future__ import annotations
 
 from mavlayer.geodesy import Home, LocalFrame
 
-__all__ = ["Home", "ScenarioFrame"]
+__all__ = ["GEODETIC_ARRAY_MIN", "Home", "ScenarioFrame"]
+
+GEODETIC_ARRAY_MIN = 8
+"""From this many points :meth:`ScenarioFrame.to_geodetic_many` converts them as arrays."""
 
 
 class ScenarioFrame:
@@ -38,3 +42,20 @@ class ScenarioFrame:
     ) -> tuple[float, float, float]:
         """Local NED position -> (lat_deg, lon_deg, alt_m)."""
         return self._frame.to_geodetic_point(north_m, east_m, down_m)
+
+    def to_geodetic_many(
+        self, north_m: list[float], east_m: list[float], down_m: list[float]
+    ) -> tuple[list[float], list[float], list[float]]:
+        """:meth:`to_geodetic` of many points in one conversion (the same bits each).
+
+        Through the arrays one call costs about 30 us and 0.3 us a point, so
+        past a handful of points it is the cheaper way (250 states: under
+        0.11 ms against 1.4 ms point by point); below
+        :data:`GEODETIC_ARRAY_MIN` the points go one by one.
+        """
+        if len(north_m) < GEODETIC_ARRAY_MIN:
+            triples = zip(north_m, east_m, down_m, strict=True)
+            points = [self.to_geodetic(n, e, d) for n, e, d in triples]
+            return [p[0] for p in points], [p[1] for p in points], [p[2] for p in points]
+        lat, lon, alt = self._frame.to_geodetic(north_m, east_m, down_m)
+        return lat.tolist(), lon.tolist(), alt.tolist()

@@ -7,7 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from mavlayer.geodesy import LinearisedGeodetic, LocalFrame, flat_earth_geodetic, wgs84_geodetic
+from mavlayer.geodesy import (
+    Home,
+    LinearisedGeodetic,
+    LocalFrame,
+    flat_earth_geodetic,
+    wgs84_geodetic,
+)
 
 
 def test_round_trip_to_a_millimetre() -> None:
@@ -87,3 +93,16 @@ def test_the_point_paths_are_bit_identical_to_the_array_paths() -> None:
         north, east, down = rng.uniform(-20000.0, 20000.0, 3)
         la, lo, al = frame.to_geodetic(north, east, down)
         assert frame.to_geodetic_point(north, east, down) == (float(la), float(lo), float(al))
+
+
+def test_many_points_at_once_are_the_point_paths_bits() -> None:
+    from mavform.link.local_frame import GEODETIC_ARRAY_MIN, ScenarioFrame
+
+    frame = ScenarioFrame(Home(47.397742, 8.545594, 488.0))
+    rng = np.random.default_rng(5)
+    for n in (0, 1, GEODETIC_ARRAY_MIN - 1, GEODETIC_ARRAY_MIN, 250):
+        north, east, down = (rng.uniform(-20000.0, 20000.0, n).tolist() for _ in range(3))
+        points = [frame.to_geodetic(a, b, c) for a, b, c in zip(north, east, down, strict=True)]
+        lat, lon, alt = frame.to_geodetic_many(north, east, down)
+        assert list(zip(lat, lon, alt, strict=True)) == points
+        assert all(type(v) is float for v in lat + lon + alt)
