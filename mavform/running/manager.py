@@ -598,9 +598,12 @@ class Manager:
         self._now_s = now  # events, rows and payloads carry the tick's own time
         try:
             self._recorder.record(now, output, states)
-            if self.supervisor.active and now >= self._next_publish_s - 1e-9:
-                self.supervisor.publish(output, states)
-                self._next_publish_s = now + 1.0 / self.config.publish_hz
+            if self.supervisor.active:
+                if now >= self._next_publish_s - 1e-9:
+                    self.supervisor.publish(output, states)
+                    self._next_publish_s = now + 1.0 / self.config.publish_hz
+                else:
+                    self.supervisor.publish_next()  # a big fleet's states, spread over the period
         finally:
             self._now_s = current
 

@@ -30,6 +30,7 @@ import dataclasses
 import logging
 import math
 import threading
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -234,6 +235,53 @@ def _ack_after(
     return None
 
 
+SPREAD_MIN_VEHICLES = 32
+"""From this many vehicles a publish period's states leave over its ticks
+(:meth:`Supervisor.publish`); fewer go at once, with the formation."""
+
+_StateFacts = tuple[
+    int,  # sysid
+    VehicleState | None,
+    bool,  # link ok
+    float | None,  # last rx age, s
+    int,  # rx messages
+    int,  # rejected
+    int,  # losses
+    float | None,  # MRAC gain norm
+    str,  # mode name
+    bool,  # armed
+    tuple[str, ...],  # active faults
+]
+"""What one vehicle's ``mavform.state/1`` says, taken at its period's tick."""
+
+
+def publish_parts(n_vehicles: int, ticks_per_period: int) -> int:
+    """Into how many ticks' parts one publish period's vehicle states are cut.
+
+    One below :data:`SPREAD_MIN_VEHICLES` vehicles (a small fleet's states and
+    formation leave together); else one part per tick of the period, so the
+    cost of building and putting 250 payloads is spread evenly instead of
+    falling on every other manager tick.
+    """
+    if n_vehicles < SPREAD_MIN_VEHICLES:
+        return 1
+    return max(1, min(ticks_per_period, n_vehicles))
+
+
+@dataclass
+class _Period:
+    """One publish period in progress: every message's content, taken at its first tick."""
+
+    t_s: float
+    leader: int
+    parts: deque[list[_StateFacts]]
+    """The vehicle states still to send, one list per tick."""
+    output: ControllerOutput
+    positions: dict[int, tuple[float, float]]
+    slots: dict[int, tuple[float, float]]
+    held: bool
+
+
 class Supervisor:
     """The ground loop's supervision side (publishing, queryables, operator commands).
 
@@ -287,6 +335,10 @@ class Supervisor:
             "ftc": settings.ftc,
         }
         self._ftc = settings.ftc
+        self._ticks_per_publish = max(1, math.ceil(settings.tick_hz / settings.publish_hz - 1e-9))
+        """Manager ticks in one publish period (2 at 20 and 10 Hz)."""
+        self._period: _Period | None = None
+        """The publish period whose parts are still being sent (None: none)."""
 
     # --- queryables ---------------------------------------------------------
 
@@ -333,22 +385,77 @@ class Supervisor:
     # --- publishing ---------------------------------------------------------
 
     def publish(self, output: ControllerOutput, states: Mapping[int, VehicleState]) -> None:
-        """Every vehicle's state and the formation at the loop's time (documented schemas)."""
+        """Start a publish period: every vehicle's state and the formation at the loop's time.
+
+        What the messages say is taken now (documented schemas, ``t_s`` on the
+        simulation-time grid). From :data:`SPREAD_MIN_VEHICLES` vehicles they
+        leave over the period's ticks (:func:`publish_parts`): the first part
+        now, one more at each :meth:`publish_next`, the formation with the
+        last, after every state of its time. Fewer vehicles go at once. A
+        period still owing parts is sent out first.
+        """
         bus = self.bus
         if bus is None:
             return
+        self.flush_published()
         loop = self.loop
         t_s = round(loop.now_s(), 3)
         leader = loop.scenario.leader.sysid
+        faults = loop.active_faults
+        facts: list[_StateFacts] = []
         positions: dict[int, tuple[float, float]] = {}
         for sid, link in loop.sessions.items():
             st = states.get(sid)
-            bus.publish_state(sid, self._state_msg(sid, link, st, t_s, leader).to_dict())
+            hb = link.last_heartbeat_s
+            c = link.counters
+            mode = link.mode
+            facts.append(
+                (
+                    sid,
+                    st,
+                    link.link_ok,
+                    None if hb is None else round(t_s - hb, 3),
+                    c.rx_messages,
+                    c.rx_bad + c.rx_rejected,
+                    c.losses,
+                    link.mrac_gain_norm,
+                    mode.name if mode is not None else "unknown",
+                    link.armed,
+                    tuple(sorted(faults.get(sid, ()))),
+                )
+            )
             if st is not None:
                 positions[sid] = (st.north_m, st.east_m)
+        n_parts = publish_parts(len(facts), self._ticks_per_publish)
+        size = -(-len(facts) // n_parts) if facts else 1
+        parts = deque(facts[k : k + size] for k in range(0, len(facts), size))
+        self._period = _Period(t_s, leader, parts, output, positions, self.slots, self.held)
+        self.publish_next()
+
+    def publish_next(self) -> None:
+        """The next part of the period in progress (its formation with the last); else nothing."""
+        period = self._period
+        bus = self.bus
+        if period is None or bus is None:
+            return
+        if period.parts:
+            for msg in self._state_msgs(period.parts.popleft(), period.t_s, period.leader):
+                bus.publish_state(msg.sysid, msg.to_dict())
+        if not period.parts:
+            self._period = None
+            self._publish_formation(period)
+
+    def flush_published(self) -> None:
+        """Send whatever the period in progress still owes (before a new one, at the end)."""
+        while self._period is not None:
+            self.publish_next()
+
+    def _publish_formation(self, period: _Period) -> None:
+        assert self.bus is not None
         followers = []
         errors: dict[int, tuple[float, float]] = {}
-        slots = self.slots
+        slots = period.slots
+        output = period.output
         for sid, d in output.diagnostics.items():
             fwd, lat = slots.get(sid, (math.nan, math.nan))
             followers.append(
@@ -381,59 +488,69 @@ class Supervisor:
             )
             for sid, av in sorted(output.avoidance.items())
         )
-        msg = FormationMsg(t_s, leader, tuple(followers), self.held, lookahead)
-        bus.publish_formation(msg.to_dict())
+        msg = FormationMsg(period.t_s, period.leader, tuple(followers), period.held, lookahead)
+        self.bus.publish_formation(msg.to_dict())
         with self._lock:
-            self.live.update(t_s, positions, errors)
+            self.live.update(period.t_s, period.positions, errors)
 
-    def _state_msg(
-        self,
-        sid: int,
-        link: SupervisedVehicle,
-        st: VehicleState | None,
-        t_s: float,
-        leader: int,
-    ) -> VehicleStateMsg:
-        """One vehicle's ``mavform.state/1`` (positions null until its state is known)."""
-        hb = link.last_heartbeat_s
-        c = link.counters
-        health = LinkHealth(
-            ok=link.link_ok,
-            last_rx_age_s=None if hb is None else round(t_s - hb, 3),
-            rx_messages=c.rx_messages,
-            rejected=c.rx_bad + c.rx_rejected,
-            losses=c.losses,
+    def _state_msgs(
+        self, facts: Sequence[_StateFacts], t_s: float, leader: int
+    ) -> list[VehicleStateMsg]:
+        """``mavform.state/1`` of each vehicle of ``facts`` (positions null until known).
+
+        The geodetic positions of the part are one conversion
+        (:meth:`ScenarioFrame.to_geodetic_many`, the point path's values).
+        """
+        known = [f[1] for f in facts if f[1] is not None]
+        geo = iter(
+            zip(
+                *self._frame.to_geodetic_many(
+                    [st.north_m for st in known],
+                    [st.east_m for st in known],
+                    [st.down_m for st in known],
+                ),
+                strict=True,
+            )
         )
-        mrac = MracStatus(enabled=self._ftc, gain_norm=link.mrac_gain_norm)
-        mode = link.mode.name if link.mode is not None else "unknown"
-        role = "leader" if sid == leader else "follower"
-        faults = tuple(sorted(self.loop.active_faults.get(sid, ())))
-        north = east = down = lat = lon = alt = speed = heading = bank = turn = None
-        if st is not None:
-            lat, lon, alt = self._frame.to_geodetic(st.north_m, st.east_m, st.down_m)
-            north, east, down = st.north_m, st.east_m, st.down_m
-            speed, heading, bank, turn = st.speed_mps, st.heading_rad, st.bank_rad, st.turn_rate_rps
-        return VehicleStateMsg(
-            sysid=sid,
-            t_s=t_s,
-            north_m=north,
-            east_m=east,
-            down_m=down,
-            lat_deg=lat,
-            lon_deg=lon,
-            alt_m=alt,
-            speed_mps=speed,
-            heading_rad=heading,
-            bank_rad=bank,
-            mode=mode,
-            armed=link.armed,
-            link=health,
-            # NAMED_VALUE_FLOAT MRAC_DEV (2 Hz): null until the vehicle sent one.
-            mrac=mrac,
-            role=role,
-            faults=faults,
-            turn_rate_rps=turn,
-        )
+        ftc = self._ftc
+        out = []
+        for sid, st, ok, age_s, rx, rejected, losses, gain, mode, armed, faults in facts:
+            north = east = down = lat = lon = alt = speed = heading = bank = turn = None
+            if st is not None:
+                lat, lon, alt = next(geo)
+                north, east, down = st.north_m, st.east_m, st.down_m
+                speed, heading, bank = st.speed_mps, st.heading_rad, st.bank_rad
+                turn = st.turn_rate_rps
+            out.append(
+                VehicleStateMsg(
+                    sysid=sid,
+                    t_s=t_s,
+                    north_m=north,
+                    east_m=east,
+                    down_m=down,
+                    lat_deg=lat,
+                    lon_deg=lon,
+                    alt_m=alt,
+                    speed_mps=speed,
+                    heading_rad=heading,
+                    bank_rad=bank,
+                    mode=mode,
+                    armed=armed,
+                    link=LinkHealth(
+                        ok=ok,
+                        last_rx_age_s=age_s,
+                        rx_messages=rx,
+                        rejected=rejected,
+                        losses=losses,
+                    ),
+                    # NAMED_VALUE_FLOAT MRAC_DEV (2 Hz): null until the vehicle sent one.
+                    mrac=MracStatus(enabled=ftc, gain_norm=gain),
+                    role="leader" if sid == leader else "follower",
+                    faults=faults,
+                    turn_rate_rps=turn,
+                )
+            )
+        return out
 
     # --- operator commands --------------------------------------------------
 
@@ -622,17 +739,20 @@ class Supervisor:
         return None
 
     def close(self) -> None:
-        """Answer every command still waiting (the run is over)."""
+        """Send what the last publish period owes; answer every command still waiting."""
+        self.flush_published()
         for w in self._waiting:
             self._answer(w.command, "failed", "the run ended before the vehicles confirmed")
         self._waiting = []
 
 
 __all__ = [
+    "SPREAD_MIN_VEHICLES",
     "LiveMetrics",
     "SupervisionError",
     "Supervisor",
     "event_payload",
+    "publish_parts",
     "scenario_json",
     "set_follower_slot",
 ]

@@ -24,6 +24,7 @@ import zenoh
 from bus_support import KEY, Proc, unix_endpoint
 
 from mavform.scenario.loader import load_scenario
+from mavform.scenario.shapes import FormationSpec, scenario_toml
 from mavform.supervision.bus import connecting, open_session, query_json, send_command
 from mavform.supervision.commands import make_command
 from mavform.supervision.schema import decode_payload
@@ -55,6 +56,8 @@ class Collector:
         self.state: list[dict] = []
         self.formation: list[dict] = []
         self.events: list[dict] = []
+        self.order: list[tuple[str, float]] = []
+        """(kind, t_s) of every state and formation, in arrival order."""
         self.bad = 0
         self.sub = session.declare_subscriber(f"mavform/{FLEET}/**", self._on)
 
@@ -71,8 +74,10 @@ class Collector:
         with self.lock:
             if key.endswith("/state"):
                 self.state.append(obj)
+                self.order.append(("state", obj["t_s"]))
             elif key.endswith("/formation"):
                 self.formation.append(obj)
+                self.order.append(("formation", obj["t_s"]))
             elif key.endswith("/events"):
                 self.events.append(obj)
 
@@ -99,22 +104,33 @@ def _latest_modes(c: Collector) -> dict[int, str]:
     return out
 
 
+def _grid_toml(tmp_path: Path, followers: int, duration_s: float) -> Path:
+    """A generated grid of ``followers`` + 1 UAVs, straight, under the test's fleet name."""
+    spec = FormationSpec("grid", followers, name=FLEET, duration_s=duration_s)
+    path = tmp_path / "grid.toml"
+    path.write_text(scenario_toml(spec))
+    return path
+
+
 @contextlib.contextmanager
-def manager(tmp_path: Path, duration_s: float, *extra: str) -> Iterator[tuple[Proc, str, Path]]:
+def manager(
+    tmp_path: Path, duration_s: float, *extra: str, scenario: Path | None = None
+) -> Iterator[tuple[Proc, str, Path]]:
     """`mavform run` on its own zenoh endpoint, waiting for a subscriber; stopped on exit."""
-    with unix_endpoint() as endpoint, _manager(tmp_path, duration_s, endpoint, *extra) as proc:
+    path = scenario if scenario is not None else _scenario_toml(tmp_path, duration_s)
+    with unix_endpoint() as endpoint, _manager(tmp_path, path, endpoint, *extra) as proc:
         yield proc, endpoint, tmp_path / "run"
 
 
 @contextlib.contextmanager
-def _manager(tmp_path: Path, duration_s: float, endpoint: str, *extra: str) -> Iterator[Proc]:
+def _manager(tmp_path: Path, scenario: Path, endpoint: str, *extra: str) -> Iterator[Proc]:
     out = tmp_path / "run"
     argv = [
         sys.executable,
         "-m",
         "mavform.cli",
         "run",
-        str(_scenario_toml(tmp_path, duration_s)),
+        str(scenario),
         "--out",
         str(out),
         "--no-plots",
@@ -185,6 +201,37 @@ def test_subscriber_sees_every_vehicle_and_the_formation_without_gaps(
     assert met is not None and met["schema"] == "mavform.metrics/1"
     assert set(met["followers"]) == {"2", "3"} and met["t_s"] >= 1.0
     assert (out / "metrics.json").is_file()
+
+
+def test_a_big_fleets_states_spread_over_the_period_arrive_on_the_grid(tmp_path: Path) -> None:
+    # 40 UAVs (past SPREAD_MIN_VEHICLES): half the states of each period leave one tick
+    # late, yet every vehicle's states are on the 10 Hz grid, without gaps, and every
+    # formation comes after all 40 states of its time (lockstep: lossless publishers).
+    duration_s = 2.0
+    scenario = _grid_toml(tmp_path, 39, duration_s)
+    with (
+        manager(tmp_path, duration_s, "--no-tlogs", scenario=scenario) as (proc, endpoint, _o),
+        client(endpoint) as session,
+    ):
+        c = Collector(session)
+        assert proc.p.wait(timeout=120.0) == 0, "".join(proc.stderr_lines)[-2000:]
+        c.wait(lambda c: c.formation and c.formation[-1]["t_s"] >= duration_s, WAIT_S, "the end")
+        c.sub.undeclare()
+        order = list(c.order)
+    expected = [round(k * 0.1, 3) for k in range(round(duration_s * 10) + 1)]
+    assert c.bad == 0
+    sysids = sorted({s["sysid"] for s in c.state})
+    assert sysids == list(range(1, 41))
+    for sysid in sysids:
+        times = [s["t_s"] for s in c.state if s["sysid"] == sysid]
+        assert times == expected, f"vehicle {sysid}: gaps or reordering in simulation time"
+    assert [f["t_s"] for f in c.formation] == expected
+    seen: dict[float, int] = {}
+    for kind, t_s in order:
+        if kind == "state":
+            seen[t_s] = seen.get(t_s, 0) + 1
+        else:
+            assert seen.get(t_s) == 40, f"formation {t_s} before all states of its time"
 
 
 def _write_key(tmp_path: Path) -> Path:

@@ -14,7 +14,8 @@ from mavform.laws.controller import FormationController
 from mavform.laws.signals import VehicleState
 from mavform.link.dialects import PX4, ModeRole, VehicleMode
 from mavform.link.wire import LinkCounters
-from mavform.scenario.loader import load_scenario
+from mavform.scenario.loader import load_scenario, parse_scenario
+from mavform.scenario.shapes import FormationSpec, scenario_toml
 from mavform.supervision.bus import NullBus
 from mavform.supervision.commands import CommandResult, OperatorCommand, make_command
 from mavform.supervision.ports import LoopSettings
@@ -26,10 +27,12 @@ from mavform.supervision.schema import (
     encode_payload,
 )
 from mavform.supervision.supervisor import (
+    SPREAD_MIN_VEHICLES,
     LiveMetrics,
     SupervisionError,
     Supervisor,
     event_payload,
+    publish_parts,
     scenario_json,
     set_follower_slot,
 )
@@ -231,3 +234,79 @@ def test_hold_is_sent_to_every_vehicle_and_answered_when_all_loiter() -> None:
     (answer,) = bus.answers
     assert answer.status == "done" and "[1, 2]" in answer.detail
     assert [e["event"] for e in loop.events] == ["command_accepted", "hold", "command_result"]
+
+
+class BigLoop(FakeLoop):
+    """A generated grid of 40 UAVs (39 followers): past the size a period is spread at."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.scenario = parse_scenario(scenario_toml(FormationSpec("grid", 39)))
+        self.sessions = {s: FakeVehicle() for s in self.scenario.sysids}
+        self.controller = FormationController(self.scenario)
+        self.active_faults = {}
+
+
+def _grid_states(loop: BigLoop, t_s: float) -> dict[int, VehicleState]:
+    return {
+        sid: VehicleState(sid, t_s, 120.0 * (k // 8), 120.0 * (k % 8), -100.0, 0.0, 10.0, 0.0, 0.0)
+        for k, sid in enumerate(loop.scenario.sysids)
+    }
+
+
+def test_publish_parts_spread_only_big_fleets_over_the_period() -> None:
+    assert publish_parts(3, 2) == 1  # paper-s1: states and formation leave together
+    assert publish_parts(SPREAD_MIN_VEHICLES - 1, 2) == 1
+    assert publish_parts(SPREAD_MIN_VEHICLES, 2) == 2
+    assert publish_parts(250, 2) == 2  # 20 Hz ticks, 10 Hz bus
+    assert publish_parts(250, 1) == 1  # the bus at the tick rate
+    assert publish_parts(40, 7) == 7
+
+
+def test_a_big_fleets_states_leave_over_the_period_with_what_they_were_at_its_tick() -> None:
+    loop, bus = BigLoop(), FakeBus()
+    sup = Supervisor(loop, bus, LoopSettings(tick_hz=20.0, publish_hz=10.0))
+    states = _grid_states(loop, 1.0)
+    output = loop.controller.step(1.0, states)
+    sup.publish(output, states)
+    first = [p["sysid"] for p in bus.states]
+    assert first == list(loop.scenario.sysids[:20]) and not bus.formations
+    # The next tick: the links moved on, the held state changed; the messages do not.
+    loop.t_s = 1.05
+    for link in loop.sessions.values():
+        link.counters = LinkCounters(rx_messages=43)
+        link.last_heartbeat_s = 1.0
+    sup.held = True
+    sup.publish_next()
+    assert [p["sysid"] for p in bus.states] == list(loop.scenario.sysids)
+    assert {p["t_s"] for p in bus.states} == {1.0}
+    assert {p["link"]["rx_messages"] for p in bus.states} == {40}
+    assert {p["link"]["last_rx_age_s"] for p in bus.states} == {0.1}
+    (formation,) = bus.formations
+    assert formation["t_s"] == 1.0 and formation["hold"] is False
+    assert len(formation["followers"]) == 39
+    assert sup.live.snapshot()["min_separation_m"]["uav_uav"] == 120.0
+    sup.publish_next()  # nothing owed: nothing sent
+    assert len(bus.states) == 40 and len(bus.formations) == 1
+
+
+def test_a_spread_period_is_sent_whole_before_the_next_and_at_the_end() -> None:
+    loop, bus = BigLoop(), FakeBus()
+    sup = Supervisor(loop, bus, LoopSettings(tick_hz=20.0, publish_hz=10.0))
+    states = _grid_states(loop, 1.0)
+    sup.publish(loop.controller.step(1.0, states), states)
+    loop.t_s = 1.1  # the part of 1.05 was skipped (real time fell behind)
+    sup.publish(loop.controller.step(1.1, states), states)
+    times = [p["t_s"] for p in bus.states]
+    assert times == [1.0] * 40 + [1.1] * 20
+    assert [f["t_s"] for f in bus.formations] == [1.0]
+    sup.close()
+    assert [p["t_s"] for p in bus.states][60:] == [1.1] * 20
+    assert [f["t_s"] for f in bus.formations] == [1.0, 1.1]
+    # Each formation after every state of its time, and the spread states the same
+    # payloads as a fleet published at once would carry.
+    whole = FakeBus()
+    once = Supervisor(loop, whole, LoopSettings(tick_hz=20.0, publish_hz=20.0))
+    loop.t_s = 1.1
+    once.publish(loop.controller.step(1.1, states), states)
+    assert bus.states[40:] == whole.states
