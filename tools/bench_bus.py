@@ -11,8 +11,9 @@ calls per second of run.
 ``--scenario NAME`` also flies that scenario in real time through the real
 manager (:func:`mavform.running.runner.run_scenario` with a :class:`FleetBus`): each
 payload is stamped just before it is put, and the manager's CPU time inside
-:meth:`mavform.supervision.supervisor.Supervisor.publish` (building the payloads and
-putting them) is summed. Writes ``tools/results/bench_bus.json`` and prints a
+:meth:`mavform.supervision.supervisor.Supervisor.publish` and ``publish_next``
+(building the payloads and putting them; a big fleet's period is spread over
+its ticks) is summed. Writes ``tools/results/bench_bus.json`` and prints a
 table.
 
     python tools/bench_bus.py [--seconds 5] [--vehicles 3 100] [--scenario paper-s1]
@@ -187,6 +188,7 @@ def run_with_scenario(name: str, seconds: float) -> dict:
         text=True,
     )
     original = supervision.Supervisor.publish
+    original_next = supervision.Supervisor.publish_next
     cpu = {"s": 0.0, "calls": 0}
 
     def timed(self, output, states) -> None:  # type: ignore[no-untyped-def]
@@ -195,7 +197,13 @@ def run_with_scenario(name: str, seconds: float) -> dict:
         cpu["s"] += time.process_time() - c0
         cpu["calls"] += 1
 
+    def timed_next(self) -> None:  # type: ignore[no-untyped-def]
+        c0 = time.process_time()
+        original_next(self)
+        cpu["s"] += time.process_time() - c0
+
     supervision.Supervisor.publish = timed  # type: ignore[method-assign]
+    supervision.Supervisor.publish_next = timed_next  # type: ignore[method-assign]
     try:
         assert child.stdout is not None
         assert child.stdout.readline().strip() == "ready"
@@ -213,6 +221,7 @@ def run_with_scenario(name: str, seconds: float) -> dict:
         lat = sorted(json.loads(out.strip().splitlines()[-1]))
     finally:
         supervision.Supervisor.publish = original  # type: ignore[method-assign]
+        supervision.Supervisor.publish_next = original_next  # type: ignore[method-assign]
         if child.poll() is None:
             child.kill()
             child.wait()
@@ -229,7 +238,7 @@ def run_with_scenario(name: str, seconds: float) -> dict:
         "latency_median_ms": 1e3 * statistics.median(lat) if lat else None,
         "latency_p99_ms": 1e3 * lat[min(len(lat) - 1, int(0.99 * len(lat)))] if lat else None,
         "publish_cpu_ms_per_s": 1e3 * cpu["s"] / elapsed,
-        "publish_us_per_tick": 1e6 * cpu["s"] / max(cpu["calls"], 1),
+        "publish_us_per_period": 1e6 * cpu["s"] / max(cpu["calls"], 1),
     }
 
 
@@ -270,7 +279,7 @@ def main() -> int:
             f"{r['messages_received']}/{r['messages_sent']} received, "
             f"median {r['latency_median_ms']:.3f} ms, p99 {r['latency_p99_ms']:.3f} ms, "
             f"publish {r['publish_cpu_ms_per_s']:.2f} ms CPU/s "
-            f"({r['publish_us_per_tick']:.0f} us/tick)"
+            f"({r['publish_us_per_period']:.0f} us per 10 Hz period)"
         )
     print(f"wrote {RESULTS}")
     return 0
