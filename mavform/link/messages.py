@@ -20,7 +20,7 @@ else in the package is SI. Bad values (non-finite, negative norms) raise
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -102,6 +102,12 @@ class GeodeticToLocal(Protocol):
 
     def to_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
         """One geodetic point in the local NED frame, metres."""
+        ...
+
+    def to_ned_many(
+        self, lat_deg: list[float], lon_deg: list[float], alt_m: list[float]
+    ) -> tuple[list[float], list[float], list[float]]:
+        """Many points at once, each as :meth:`to_ned` gives it."""
         ...
 
 
@@ -196,7 +202,10 @@ class VehicleTelemetry:
         self._clock_offset_s: float | None = None
         """Manager time minus vehicle time (``map_vehicle_clock``), smallest seen."""
         self.time_s = -1.0
-        self.north_m = self.east_m = self.down_m = 0.0
+        self._ned = (0.0, 0.0, 0.0)
+        """The last position in the scenario's frame (north_m, east_m, down_m), once resolved."""
+        self._geodetic: tuple[float, float, float] | None = None
+        """The last GLOBAL_POSITION_INT's (lat_deg, lon_deg, alt_m) until converted, else None."""
         self.course_rad = self.speed_mps = 0.0
         self.bank_rad = self.yaw_rad = self.pitch_rad = 0.0
         self.have_position = False
@@ -244,12 +253,18 @@ class VehicleTelemetry:
         vy_cmps: int,
         hdg_cdeg: int,
     ) -> None:
-        """GLOBAL_POSITION_INT: position, ground speed and course (heading when slow)."""
-        north, east, down = self._frame.to_ned(lat_e7 * 1e-7, lon_e7 * 1e-7, alt_mm * 1e-3)
+        """GLOBAL_POSITION_INT: position, ground speed and course (heading when slow).
+
+        The position stays in WGS-84 until it is read (:attr:`state`), so that
+        :func:`resolve_positions` converts a tick's positions of every vehicle
+        in one call. A latitude beyond +-90 deg, the only input whose
+        conversion is not finite (tested over the int32 range), is refused here.
+        """
+        lat, lon, alt = lat_e7 * 1e-7, lon_e7 * 1e-7, alt_mm * 1e-3
+        if not abs(lat) <= 90.0:
+            raise ValueError(f"latitude {lat!r} deg outside +-90")
         vn, ve = vx_cmps * 0.01, vy_cmps * 0.01
         speed = math.hypot(vn, ve)
-        if not math.isfinite(north + east + down):
-            raise ValueError("non-finite position")
         self.time_s = time_boot_ms * 1e-3
         self._saw_vehicle_ms(time_boot_ms)
         if self.fixed_offset_s is not None:
@@ -260,7 +275,8 @@ class VehicleTelemetry:
             if offset is None or sample < offset or sample > offset + self._clock_jump_s:
                 offset = self._clock_offset_s = sample  # first, faster, or a restarted clock
             self.time_s += offset
-        self.north_m, self.east_m, self.down_m, self.speed_mps = north, east, down, speed
+        self._geodetic = (lat, lon, alt)
+        self.speed_mps = speed
         if speed > 0.5:
             self.course_rad = math.atan2(ve, vn)
         elif hdg_cdeg != 65535:
@@ -298,18 +314,33 @@ class VehicleTelemetry:
             self.mrac_error_norm = value
 
     @property
+    def pending_position(self) -> bool:
+        """A GLOBAL_POSITION_INT's position is still in WGS-84 (converted when read)."""
+        return self._geodetic is not None
+
+    @property
+    def ned(self) -> tuple[float, float, float]:
+        """The last position in the scenario's frame (north_m, east_m, down_m), m."""
+        geodetic = self._geodetic
+        if geodetic is not None:
+            self._geodetic = None
+            self._ned = self._frame.to_ned(*geodetic)
+        return self._ned
+
+    @property
     def state(self) -> VehicleState | None:
         """The latest decoded state, or None before position and attitude arrived."""
         if self._state is not None:
             return self._state
         if not (self.have_position and self.have_attitude):
             return None
+        north, east, down = self.ned
         self._state = VehicleState(
             sysid=self.sysid,
             time_s=self.time_s,
-            north_m=self.north_m,
-            east_m=self.east_m,
-            down_m=self.down_m,
+            north_m=north,
+            east_m=east,
+            down_m=down,
             heading_rad=self.course_rad,
             speed_mps=self.speed_mps,
             turn_rate_rps=float(
@@ -318,6 +349,31 @@ class VehicleTelemetry:
             bank_rad=self.bank_rad,
         )
         return self._state
+
+
+def resolve_positions(telemetries: Iterable[VehicleTelemetry]) -> None:
+    """Convert the positions still in WGS-84 among ``telemetries``, each frame's in one call.
+
+    The manager's tick reads every vehicle's state; through here the 250
+    GLOBAL_POSITION_INTs of a tick cost one conversion through arrays (the
+    point path's bits, :meth:`GeodeticToLocal.to_ned_many`) instead of 250 of
+    about 6 us each. What a state says does not change, only when the
+    conversion runs.
+    """
+    by_frame: dict[int, list[VehicleTelemetry]] = {}
+    for t in telemetries:
+        if t._geodetic is not None:
+            by_frame.setdefault(id(t._frame), []).append(t)
+    for waiting in by_frame.values():
+        points = [t._geodetic for t in waiting]
+        north, east, down = waiting[0]._frame.to_ned_many(
+            [p[0] for p in points if p is not None],
+            [p[1] for p in points if p is not None],
+            [p[2] for p in points if p is not None],
+        )
+        for t, n, e, d in zip(waiting, north, east, down, strict=True):
+            t._ned = (n, e, d)
+            t._geodetic = None
 
 
 # --- writing ----------------------------------------------------------------

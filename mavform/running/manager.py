@@ -53,7 +53,7 @@ from mavform.link.dialects import Dialect
 from mavform.link.endpoints import LinkEndpoint
 from mavform.link.host_channel import ChannelTransport, HostChannel
 from mavform.link.local_frame import ScenarioFrame
-from mavform.link.messages import TrafficReport
+from mavform.link.messages import TrafficReport, resolve_positions
 from mavform.link.session import SessionConfig, VehicleSession
 from mavform.link.transport import DatagramTransport
 from mavform.link.wire import DatagramFilter
@@ -570,6 +570,7 @@ class Manager:
         self.supervisor.before_tick()  # operator commands only at tick boundaries
         held = self.supervisor.held
         obstacles = self._collect_traffic()
+        resolve_positions(link.telemetry for link in self.sessions.values())  # one conversion
         states = {sid: s for sid, link in self.sessions.items() if (s := link.state) is not None}
         output = self.controller.step(now, states, obstacles)
         self.last_output = output

@@ -106,3 +106,18 @@ def test_many_points_at_once_are_the_point_paths_bits() -> None:
         lat, lon, alt = frame.to_geodetic_many(north, east, down)
         assert list(zip(lat, lon, alt, strict=True)) == points
         assert all(type(v) is float for v in lat + lon + alt)
+
+
+def test_many_geodetic_points_to_ned_at_once_are_the_point_paths_bits() -> None:
+    from mavform.link.local_frame import GEODETIC_ARRAY_MIN, ScenarioFrame
+
+    frame = ScenarioFrame(Home(47.397742, 8.545594, 488.0))
+    rng = np.random.default_rng(6)
+    for n in (0, 1, GEODETIC_ARRAY_MIN - 1, GEODETIC_ARRAY_MIN, 250):
+        lat = (47.397742 + rng.uniform(-0.3, 0.3, n)).tolist()
+        lon = (8.545594 + rng.uniform(-0.3, 0.3, n)).tolist()
+        alt = (488.0 + rng.uniform(-300.0, 300.0, n)).tolist()
+        points = [frame.to_ned(a, b, c) for a, b, c in zip(lat, lon, alt, strict=True)]
+        north, east, down = frame.to_ned_many(lat, lon, alt)
+        assert list(zip(north, east, down, strict=True)) == points
+        assert all(type(v) is float for v in north + east + down)

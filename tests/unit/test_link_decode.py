@@ -12,6 +12,8 @@ from collections.abc import Iterator
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavform.link.local_frame import ScenarioFrame
+from mavform.link.messages import resolve_positions
 from mavform.link.session import SessionConfig, VehicleSession
 from mavlayer.codec import MavlinkCodec
 from mavlayer.geodesy import Home
@@ -90,3 +92,54 @@ def test_signing_and_departure_texts_become_events(link_and_events) -> None:
     assert [e["event"] for e in forwarded] == ["signing_refused", "departed"]
     assert "unsigned 3" in str(forwarded[0]["text"])
     assert all(e["sysid"] == 2 and e["time_s"] == 2.0 for e in forwarded)
+
+
+def test_a_ticks_positions_resolved_at_once_are_each_vehicles_own() -> None:
+    # 12 sessions sharing one frame (the manager's), each vehicle somewhere else: the
+    # states after one batched conversion are bit for bit those read one by one.
+    frame = ScenarioFrame(HOME)
+    batched = [
+        VehicleSession(SessionConfig(s, HOME), lambda _d: True, frame=frame) for s in range(2, 14)
+    ]
+    alone = [VehicleSession(SessionConfig(s, HOME), lambda _d: True) for s in range(2, 14)]
+    for k, (a, b) in enumerate(zip(batched, alone, strict=True)):
+        codec = MavlinkCodec(a.config.sysid, 1)
+        data = b"".join(
+            codec.encode(m)
+            for m in (
+                mavlink2.MAVLink_global_position_int_message(
+                    1500,
+                    473977420 + 9013 * k,
+                    85455940 - 7717 * k,
+                    588000 + 3001 * k,
+                    100000,
+                    1000 - 37 * k,
+                    -20 * k,
+                    0,
+                    9000,
+                ),
+                mavlink2.MAVLink_attitude_message(1500, 0.1, 0.02, 0.5, 0.01, 0.0, -0.01),
+            )
+        )
+        a.receive_datagram(data, 1.5)
+        b.receive_datagram(data, 1.5)
+    assert all(s.telemetry.pending_position for s in batched)
+    resolve_positions(s.telemetry for s in batched)
+    assert not any(s.telemetry.pending_position for s in batched)
+    assert [s.state for s in batched] == [s.state for s in alone]
+    assert len({s.state.north_m for s in batched if s.state is not None}) == 12
+
+
+def test_a_latitude_off_the_earth_is_refused_and_the_last_position_kept(link_and_events) -> None:
+    link, _ = link_and_events
+    codec = MavlinkCodec(2, 1)
+    link.receive_datagram(_telemetry(codec, 1500), 1.5)
+    before = link.state
+    off = mavlink2.MAVLink_global_position_int_message(1550, 900000001, 85455940, 0, 0, 0, 0, 0, 0)
+    link.receive_datagram(codec.encode(off), 1.55)
+    assert link.counters.rx_rejected == 1
+    assert link.state == before and before is not None
+    edge = mavlink2.MAVLink_global_position_int_message(1600, 900000000, 85455940, 0, 0, 0, 0, 0, 0)
+    link.receive_datagram(codec.encode(edge), 1.6)  # the pole itself converts (finite)
+    assert link.counters.rx_rejected == 1 and link.state is not None
+    assert link.state.time_s == 1.6
