@@ -258,7 +258,8 @@ class VehicleTelemetry:
         The position stays in WGS-84 until it is read (:attr:`state`), so that
         :func:`resolve_positions` converts a tick's positions of every vehicle
         in one call. A latitude beyond +-90 deg, the only input whose
-        conversion is not finite (tested over the int32 range), is refused here.
+        conversion is not finite (tests/unit/test_geodesy.py, over the int32 range), is
+        refused here.
         """
         lat, lon, alt = lat_e7 * 1e-7, lon_e7 * 1e-7, alt_mm * 1e-3
         if not abs(lat) <= 90.0:
@@ -360,18 +361,15 @@ def resolve_positions(telemetries: Iterable[VehicleTelemetry]) -> None:
     about 6 us each. What a state says does not change, only when the
     conversion runs.
     """
-    by_frame: dict[int, list[VehicleTelemetry]] = {}
+    by_frame: dict[int, list[tuple[VehicleTelemetry, tuple[float, float, float]]]] = {}
     for t in telemetries:
-        if t._geodetic is not None:
-            by_frame.setdefault(id(t._frame), []).append(t)
+        if (geodetic := t._geodetic) is not None:
+            by_frame.setdefault(id(t._frame), []).append((t, geodetic))
     for waiting in by_frame.values():
-        points = [t._geodetic for t in waiting]
-        north, east, down = waiting[0]._frame.to_ned_many(
-            [p[0] for p in points if p is not None],
-            [p[1] for p in points if p is not None],
-            [p[2] for p in points if p is not None],
+        north, east, down = waiting[0][0]._frame.to_ned_many(
+            [g[0] for _, g in waiting], [g[1] for _, g in waiting], [g[2] for _, g in waiting]
         )
-        for t, n, e, d in zip(waiting, north, east, down, strict=True):
+        for (t, _), n, e, d in zip(waiting, north, east, down, strict=True):
             t._ned = (n, e, d)
             t._geodetic = None
 

@@ -121,3 +121,18 @@ def test_many_geodetic_points_to_ned_at_once_are_the_point_paths_bits() -> None:
         north, east, down = frame.to_ned_many(lat, lon, alt)
         assert list(zip(north, east, down, strict=True)) == points
         assert all(type(v) is float for v in north + east + down)
+
+
+def test_only_a_latitude_past_the_poles_converts_to_a_non_finite_position() -> None:
+    # What VehicleTelemetry.on_position refuses up front (|lat| > 90 deg) is exactly
+    # what the conversion would make non-finite, over GLOBAL_POSITION_INT's int32 range.
+    from mavform.link.local_frame import ScenarioFrame
+
+    frame = ScenarioFrame(Home(47.397742, 8.545594, 488.0))
+    rng = np.random.default_rng(7)
+    edges = [(90.0, 8.0, 0.0), (-90.0, 8.0, 0.0), (90.0000001, 8.0, 0.0), (47.0, 214.7, 0.0)]
+    draws = rng.integers(-(2**31), 2**31, size=(3000, 3))
+    triples = edges + [(a * 1e-7, b * 1e-7, c * 1e-3) for a, b, c in draws.tolist()]
+    for lat, lon, alt in triples:
+        north, east, down = frame.to_ned(lat, lon, alt)
+        assert math.isfinite(north + east + down) == (abs(lat) <= 90.0), (lat, lon, alt)
