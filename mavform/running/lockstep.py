@@ -54,6 +54,8 @@ class StepBarrier:
         """Per sysid: its connection, the descriptor it waits on, its host channel if any."""
         self.wakeups = 0
         """Wake-ups of the wait so far (one per ``poll`` that returned)."""
+        self.blocked_s = 0.0
+        """Wall time spent blocked in ``poll`` so far (the rest of a wait is reading)."""
 
     def wait(
         self, t_ms: int, stepped: Sequence[tuple[int, VehicleConnection]], now_s: float
@@ -132,10 +134,13 @@ class StepBarrier:
             if remaining <= 0.0:
                 self._give_up(t_ms, pending, sources, now_s)
                 return
+            blocked_from = clock.monotonic_s()
             try:
                 events = poll.poll(math.ceil(remaining * 1000.0))
             except InterruptedError:
                 continue
+            finally:
+                self.blocked_s += clock.monotonic_s() - blocked_from
             self.wakeups += 1
             for fd, _mask in events:
                 source = sources[fd]

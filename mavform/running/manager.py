@@ -189,12 +189,20 @@ class ManagerResult:
     """Lockstep: each tick's wall duration; real time: each tick's lateness (s)."""
     barrier_wakeups: int = 0
     """Lockstep: the step barrier's wake-ups (poll returns) over the run."""
+    phase_wall_s: dict[str, float] = field(default_factory=dict)
+    """Lockstep: wall time in each phase of the ticks (:data:`LOCKSTEP_PHASES`), summed."""
     requests_in_flight: int = 1
     """Lockstep: step requests out at once (2: pipelined with :meth:`Manager.two_in_flight`)."""
     rows_process: bool = False
     """timeseries.csv's rows were formatted by a child process."""
     ticks_skipped: int = 0
     """Real time: ticks not flown because the manager fell more than ``max_lag_s`` behind."""
+
+
+LOCKSTEP_PHASES = ("request", "records", "wait", "tick")
+"""The parts of a lockstep tick, in the exact loop's order: the step requests out, the
+last tick's records, the barrier's wait (blocked in ``poll``, or reading and decoding
+what came), the tick (the law, the setpoints). metrics.json ``ticks.phases_ms``."""
 
 
 class Manager:
@@ -358,6 +366,9 @@ class Manager:
         out), in real time how late it started (tick_stats in metrics.json)."""
         self.ticks_skipped = 0
         """Real time: ticks not flown, the manager more than ``max_lag_s`` behind."""
+        self.phase_wall_s = dict.fromkeys(LOCKSTEP_PHASES, 0.0)
+        """Lockstep: wall time in each phase of the ticks so far, s (``blocked`` and
+        ``reading`` split the barrier's wait)."""
         self._gcs_commands: list[ModeCommand] = []
         if gcs_router is not None:
             self._wire_router(gcs_router)
@@ -642,10 +653,23 @@ class Manager:
             counters={sid: s.counters.as_dict() for sid, s in self.sessions.items()},
             tick_wall_s=list(self.tick_wall_s),
             barrier_wakeups=self._barrier.wakeups,
+            phase_wall_s=self._phases(),
             requests_in_flight=self._requests_in_flight,
             rows_process=self.timeseries.process is not None,
             ticks_skipped=self.ticks_skipped,
         )
+
+    def _phases(self) -> dict[str, float]:
+        """:attr:`phase_wall_s` with the barrier's wait split into blocked and reading."""
+        p = self.phase_wall_s
+        blocked = self._barrier.blocked_s
+        return {
+            "request": p["request"],
+            "records": p["records"],
+            "blocked": blocked,
+            "reading": max(0.0, p["wait"] - blocked),
+            "tick": p["tick"],
+        }
 
     def _write_records(self) -> None:
         """The last tick's records (:meth:`_record`), and the rows written out."""
@@ -679,16 +703,25 @@ class Manager:
         ticks = 0
         wall = self._clock.monotonic_s
         tick_wall = self.tick_wall_s
+        phases = self.phase_wall_s
         for k in range(n_ticks + 1):
             if should_stop():
                 break
             tick_start = wall()
             stepped, now_s = self._send_step(k)
+            sent = wall()
             self._now_s = now_s
             self._write_records()  # the last tick's, while the participants step
+            recorded = wall()
             self._barrier.wait(k * self.tick_ms, stepped, now_s)
+            waited = wall()
             self._tick()
-            tick_wall.append(wall() - tick_start)
+            done = wall()
+            phases["request"] += sent - tick_start
+            phases["records"] += recorded - sent
+            phases["wait"] += waited - recorded
+            phases["tick"] += done - waited
+            tick_wall.append(done - tick_start)
             ticks += 1
         self._write_records()
         return ticks
@@ -723,6 +756,7 @@ class Manager:
         ticks = 0
         wall = self._clock.monotonic_s
         tick_wall = self.tick_wall_s
+        phases = self.phase_wall_s
         early = self.two_in_flight()
         self._requests_in_flight = 2 if early else 1
         stepped_at = {0: self._send_step(0)[0]}
@@ -733,15 +767,24 @@ class Manager:
             # The request to t_(j+1) is sent at t_j: the manager's clock stays the state's.
             if early and j < n_ticks:
                 stepped_at[j + 1] = self._send_step(j + 1, at=j)[0]
+            sent = wall()
             self.lockstep_clock.advance_to_ms(j * self.tick_ms)
             now_s = self.lockstep_clock.now_s()
             self._barrier.wait(j * self.tick_ms, stepped_at.pop(j), now_s)
+            waited = wall()
             if not early and j < n_ticks:
                 stepped_at[j + 1] = self._send_step(j + 1, at=j)[0]
+            sent_late = wall()
             self._now_s = now_s
             self._write_records()  # the last tick's, while the vehicles step
+            recorded = wall()
             self._tick()
-            tick_wall.append(wall() - tick_start)
+            done = wall()
+            phases["request"] += (sent - tick_start) + (sent_late - waited)
+            phases["wait"] += waited - sent
+            phases["records"] += recorded - sent_late
+            phases["tick"] += done - recorded
+            tick_wall.append(done - tick_start)
             ticks += 1
         self._write_records()
         return ticks

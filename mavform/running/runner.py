@@ -733,6 +733,7 @@ def run_scenario(
         lockstep=opt.lockstep,
         host_channel=channel_stats(host_channels, result.ticks) if opt.lockstep else None,
         barrier_wakeups=result.barrier_wakeups,
+        phase_wall_s=result.phase_wall_s,
         pipeline=opt.pipeline and opt.lockstep,
         requests_in_flight=result.requests_in_flight,
         rows_process=result.rows_process,
@@ -913,6 +914,8 @@ class RunTiming:
     """Lockstep: what the host channels carried (:func:`channel_stats`)."""
     barrier_wakeups: int = 0
     """Lockstep: the step barrier's wake-ups over the run."""
+    phase_wall_s: dict[str, float] = dataclasses.field(default_factory=dict)
+    """Lockstep: wall time in each phase of the ticks, summed (metrics.json ``phases_ms``)."""
     pipeline: bool = False
     """Lockstep: pipelined (the setpoints flown one tick later, ``--pipeline``)."""
     requests_in_flight: int = 1
@@ -960,6 +963,7 @@ def tick_stats(tick_wall_s: Sequence[float], *, lockstep: bool, skipped: int = 0
     out: dict[str, Any] = {
         "what": "tick wall duration" if lockstep else "tick lateness",
         "count": len(values),
+        "mean_ms": round(sum(values) / len(values), 3),
         "p50_ms": pct(0.5),
         "p99_ms": pct(0.99),
         "max_ms": round(values[-1], 3),
@@ -968,6 +972,19 @@ def tick_stats(tick_wall_s: Sequence[float], *, lockstep: bool, skipped: int = 0
         out["late_ticks"] = sum(1 for v in values if v > 50.0)
         out["skipped_ticks"] = skipped
     return out
+
+
+def phases_ms(phase_wall_s: Mapping[str, float], ticks: int) -> dict[str, float]:
+    """metrics.json ``ticks.phases_ms``: the mean wall time of each part of a lockstep tick.
+
+    ``request`` (step requests out), ``records`` (the last tick's rows, tlogs and bus
+    publishing, while the vehicles step), ``blocked`` (in ``poll``, waiting for the
+    vehicles' "done"), ``reading`` (reading and decoding their telemetry), ``tick`` (the
+    law and the setpoints). They add up to the ticks' mean duration, less the few
+    clock reads between them; where the time of a tick goes (docs/scale.md).
+    """
+    per_tick = max(1, ticks)
+    return {name: round(1000.0 * s / per_tick, 3) for name, s in phase_wall_s.items()}
 
 
 def finish_run(
@@ -1051,6 +1068,7 @@ def _finish_run(
             metrics["ticks"]["barrier_wakeups_per_tick"] = round(
                 timing.barrier_wakeups / max(1, result.ticks), 3
             )
+            metrics["ticks"]["phases_ms"] = phases_ms(timing.phase_wall_s, result.ticks)
             metrics["ticks"]["pipeline"] = timing.pipeline
             metrics["ticks"]["requests_in_flight"] = timing.requests_in_flight
             metrics["host_channel"] = timing.host_channel

@@ -66,6 +66,11 @@ def test_pipelined_schedules_log_the_same_flight_and_reruns_are_identical(
     assert (two["ticks"]["pipeline"], two["ticks"]["requests_in_flight"]) == (True, 2)
     assert (one["ticks"]["pipeline"], one["ticks"]["requests_in_flight"]) == (True, 1)
     assert (plain["ticks"]["pipeline"], plain["ticks"]["requests_in_flight"]) == (False, 1)
+    for m in (two, one, plain):  # where each loop's ticks went: every part, nothing twice
+        phases = m["ticks"]["phases_ms"]
+        assert set(phases) == {"request", "records", "blocked", "reading", "tick"}
+        assert all(v >= 0.0 for v in phases.values()) and phases["tick"] > 0.0
+        assert abs(sum(phases.values()) - m["ticks"]["mean_ms"]) <= 0.005, m["ticks"]
     for name in ("timeseries.csv", "events.jsonl"):
         assert (tmp_path / "two" / name).read_bytes() == (tmp_path / "one" / name).read_bytes()
     for sysid in (1, 2, 3):
