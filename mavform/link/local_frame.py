@@ -5,8 +5,8 @@ publishes one state at a time; :class:`ScenarioFrame` gives
 :class:`mavlayer.geodesy.LocalFrame`'s exact WGS-84 topocentric conversion
 around the scenario's :class:`~mavlayer.geodesy.Home` as plain floats (pyproj's
 point path, about 6 us a point; 30 us through arrays, same bits), and many
-points at once through the arrays (a tick's positions, the bus's states). There is no second
-geodesy on the ground side.
+points at once through the arrays (a tick's positions, the bus's states).
+There is no second geodesy on the ground side.
 
 It replaced a written-out WGS-84 -> ECEF -> NED conversion that agreed with
 pyproj to within 5e-13 m on every position of every bundled scenario; that

@@ -190,7 +190,8 @@ class ManagerResult:
     barrier_wakeups: int = 0
     """Lockstep: the step barrier's wake-ups (poll returns) over the run."""
     phase_wall_s: dict[str, float] = field(default_factory=dict)
-    """Lockstep: wall time in each phase of the ticks (:data:`LOCKSTEP_PHASES`), summed."""
+    """Lockstep: wall time in each part of the ticks, summed: ``request``, ``records``,
+    ``blocked``, ``reading``, ``tick`` (:data:`LOCKSTEP_PHASES`, the wait split in two)."""
     requests_in_flight: int = 1
     """Lockstep: step requests out at once (2: pipelined with :meth:`Manager.two_in_flight`)."""
     rows_process: bool = False

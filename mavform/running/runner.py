@@ -980,8 +980,8 @@ def phases_ms(phase_wall_s: Mapping[str, float], ticks: int) -> dict[str, float]
     ``request`` (step requests out), ``records`` (the last tick's rows, tlogs and bus
     publishing, while the vehicles step), ``blocked`` (in ``poll``, waiting for the
     vehicles' "done"), ``reading`` (reading and decoding their telemetry), ``tick`` (the
-    law and the setpoints). They add up to the ticks' mean duration, less the few
-    clock reads between them; where the time of a tick goes (docs/scale.md).
+    law and the setpoints). They add up to the ticks' mean duration (each part runs
+    from one clock read to the next); where the time of a tick goes (docs/scale.md).
     """
     per_tick = max(1, ticks)
     return {name: round(1000.0 * s / per_tick, 3) for name, s in phase_wall_s.items()}

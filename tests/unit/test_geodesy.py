@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -95,32 +96,45 @@ def test_the_point_paths_are_bit_identical_to_the_array_paths() -> None:
         assert frame.to_geodetic_point(north, east, down) == (float(la), float(lo), float(al))
 
 
+_MANY_SIZES = (0, 1, 7, 8, 250)
+"""Around GEODETIC_ARRAY_MIN (8: one by one below, arrays from there) and a tick's 250."""
+
+
+def _assert_many_is_points(
+    point: Callable[[float, float, float], tuple[float, float, float]],
+    many: Callable[[list[float], list[float], list[float]], tuple[list[float], ...]],
+    a: list[float],
+    b: list[float],
+    c: list[float],
+) -> None:
+    """``many(a, b, c)`` gives, column by column, ``point`` of each triple: the same floats."""
+    points = [point(x, y, z) for x, y, z in zip(a, b, c, strict=True)]
+    x, y, z = many(a, b, c)
+    assert list(zip(x, y, z, strict=True)) == points
+    assert all(type(v) is float for v in x + y + z)
+
+
 def test_many_points_at_once_are_the_point_paths_bits() -> None:
     from mavform.link.local_frame import GEODETIC_ARRAY_MIN, ScenarioFrame
 
+    assert GEODETIC_ARRAY_MIN in _MANY_SIZES
     frame = ScenarioFrame(Home(47.397742, 8.545594, 488.0))
     rng = np.random.default_rng(5)
-    for n in (0, 1, GEODETIC_ARRAY_MIN - 1, GEODETIC_ARRAY_MIN, 250):
+    for n in _MANY_SIZES:
         north, east, down = (rng.uniform(-20000.0, 20000.0, n).tolist() for _ in range(3))
-        points = [frame.to_geodetic(a, b, c) for a, b, c in zip(north, east, down, strict=True)]
-        lat, lon, alt = frame.to_geodetic_many(north, east, down)
-        assert list(zip(lat, lon, alt, strict=True)) == points
-        assert all(type(v) is float for v in lat + lon + alt)
+        _assert_many_is_points(frame.to_geodetic, frame.to_geodetic_many, north, east, down)
 
 
 def test_many_geodetic_points_to_ned_at_once_are_the_point_paths_bits() -> None:
-    from mavform.link.local_frame import GEODETIC_ARRAY_MIN, ScenarioFrame
+    from mavform.link.local_frame import ScenarioFrame
 
     frame = ScenarioFrame(Home(47.397742, 8.545594, 488.0))
     rng = np.random.default_rng(6)
-    for n in (0, 1, GEODETIC_ARRAY_MIN - 1, GEODETIC_ARRAY_MIN, 250):
+    for n in _MANY_SIZES:
         lat = (47.397742 + rng.uniform(-0.3, 0.3, n)).tolist()
         lon = (8.545594 + rng.uniform(-0.3, 0.3, n)).tolist()
         alt = (488.0 + rng.uniform(-300.0, 300.0, n)).tolist()
-        points = [frame.to_ned(a, b, c) for a, b, c in zip(lat, lon, alt, strict=True)]
-        north, east, down = frame.to_ned_many(lat, lon, alt)
-        assert list(zip(north, east, down, strict=True)) == points
-        assert all(type(v) is float for v in north + east + down)
+        _assert_many_is_points(frame.to_ned, frame.to_ned_many, lat, lon, alt)
 
 
 def test_only_a_latitude_past_the_poles_converts_to_a_non_finite_position() -> None:
