@@ -461,8 +461,13 @@ def load_config(path: str) -> FileConfig:
     )
 
 
-class _StopRequestedError(Exception):
-    """SIGINT/SIGTERM arrived: leave the run loop at once (raised by :class:`_Stop`)."""
+class _StopRequestedError(BaseException):
+    """SIGINT/SIGTERM arrived: leave the run loop at once (raised by :class:`_Stop`).
+
+    A :class:`BaseException`, as :class:`KeyboardInterrupt` is: the signal may land
+    inside a message handler, and the dispatcher's guard against handler bugs
+    (``except Exception``) must not log it as one and carry on.
+    """
 
 
 @dataclass
