@@ -169,6 +169,10 @@ class Guided:
         ):
             self.command_for_mode(ep)
 
+    def next_check_ms(self, ep: VehicleEndpoint, now_ms: int) -> int:
+        """Every step: the circling modes are commanded at each one."""
+        return now_ms
+
     def _check_gcs_failsafe(self, ep: VehicleEndpoint, now_ms: int) -> None:
         g = ep.guided
         if ep.params.get("FS_GCS_ENABL") < 0.5 or g.last_gcs_heartbeat_ms is None:

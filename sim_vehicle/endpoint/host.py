@@ -53,7 +53,7 @@ from sim_vehicle.endpoint.mission import MissionProtocol
 from sim_vehicle.endpoint.offboard import Offboard
 from sim_vehicle.endpoint.param_protocol import ParamProtocol
 from sim_vehicle.endpoint.params import ParamTable
-from sim_vehicle.endpoint.ports import FleetLike, FlightControl
+from sim_vehicle.endpoint.ports import NEVER_MS, FleetLike, FlightControl
 from sim_vehicle.endpoint.status import StatusReports
 from sim_vehicle.endpoint.streams import Streams, default_streams
 from sim_vehicle.endpoint.telemetry import Snapshot
@@ -101,6 +101,10 @@ class VehicleHost:
         self.fleet = fleet
         self.dt_ms = round(dt_ms)
         self.time_ms = 0
+        self._checks_due_ms = -1
+        """The earliest step at which a vehicle's check can act (:meth:`_check_vehicles`)."""
+        self._telemetry_due_ms = -1
+        """The earliest step at which a vehicle's telemetry falls due (:meth:`Streams.emit_all`)."""
         self.started = False
         """True once the physics has advanced or a lockstep request was accepted."""
         if autopilot not in ("px4", "ardupilot"):
@@ -186,6 +190,9 @@ class VehicleHost:
         After the last: departures, then the signing reports that are due.
         """
         steps = 0
+        # What happened since the last call (datagrams handled, a test's hand) may have
+        # moved any vehicle's schedule: the first step looks at every vehicle.
+        self._checks_due_ms = self._telemetry_due_ms = -1
         while self.time_ms + self.dt_ms <= t_ms:
             self._step_once()
             steps += 1
@@ -200,22 +207,48 @@ class VehicleHost:
         return self.step_to_ms(math.floor(t_s * 1000.0 + 1e-6))
 
     def _step_once(self) -> None:
+        """One inner step: the vehicles' checks when one can act, the fleet, due telemetry.
+
+        Within one :meth:`step_to_ms` nothing but the step's own work changes a
+        vehicle's schedules (timed faults, housekeeping, the dialect's setpoint
+        checks, the streams), so the host keeps the earliest time at which any of
+        them can act and skips the per-vehicle loops before it: the same actions
+        at the same steps, one comparison on the steps between (four in five at
+        a 20 Hz tick).
+        """
         now = self.time_ms
-        failures, offboard, missions = self.failures, self.offboard, self.missions
+        if now >= self._checks_due_ms:
+            self._checks_due_ms = self._check_vehicles(now)
+        self.fleet.step()
+        self.time_ms = now + self.dt_ms
+        if self.time_ms >= self._telemetry_due_ms:
+            self._telemetry_due_ms = self.streams.emit_all(self.time_ms)
+
+    def _check_vehicles(self, now: int) -> int:
+        """Timed faults, housekeeping and the setpoint checks at ``now``; returns the next
+        time at which one of them can act (a lower bound, never later)."""
+        failures, flight, missions = self.failures, self.offboard, self.missions
         battery = self.battery
+        next_ms = NEVER_MS
         for ep in self.endpoints:
             if ep.faults:  # most vehicles have no timed fault: skip the call
                 failures.run_timed(ep, now)
-            if now >= ep.next_housekeeping_ms:  # one comparison on most steps
+                for fault in ep.faults:
+                    if not fault.done and fault.at_ms < next_ms:
+                        next_ms = fault.at_ms
+            if now >= ep.next_housekeeping_ms:
                 ep.next_housekeeping_ms = now + HOUSEKEEPING_MS
                 if ep.mission.upload is not None:
                     missions.check_timeouts(ep, now)
                 if now >= ep.battery.next_ms:
                     battery.update(ep, now)
-            offboard.check_setpoint_timeout(ep, now)
-        self.fleet.step()
-        self.time_ms = now + self.dt_ms
-        self.streams.emit_all(self.time_ms)
+            flight.check_setpoint_timeout(ep, now)
+            due = flight.next_check_ms(ep, now)
+            if ep.next_housekeeping_ms < due:
+                due = ep.next_housekeeping_ms
+            if due < next_ms:
+                next_ms = due
+        return next_ms
 
     def emit_initial(self) -> None:
         """Queue a first HEARTBEAT and every stream at time 0 (a GCS sees us at once)."""

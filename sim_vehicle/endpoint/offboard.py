@@ -36,7 +36,7 @@ from mavlayer.profile import (
 from mavlayer.udp import Address
 from sim_vehicle.endpoint.mission import MissionProtocol
 from sim_vehicle.endpoint.navigator import Navigator
-from sim_vehicle.endpoint.ports import ACCEPTED, DENIED, HostView
+from sim_vehicle.endpoint.ports import ACCEPTED, DENIED, NEVER_MS, HostView
 from sim_vehicle.endpoint.vehicle_endpoint import Message, Setpoint, VehicleEndpoint
 
 logger = logging.getLogger(__name__)
@@ -146,6 +146,17 @@ class Offboard:
             ep.send_text(mavlink2.MAV_SEVERITY_WARNING, "Failsafe: offboard lost, LOITER")
             ep.announce_state()
             self.command_for_mode(ep)
+
+    def next_check_ms(self, ep: VehicleEndpoint, now_ms: int) -> int:
+        """When :meth:`check_setpoint_timeout` can next act: OFFBOARD, the first step past
+        the setpoint's timeout; MISSION or RTL, the navigator's next time; else never."""
+        mode = ep.mode
+        if mode is not FlightMode.OFFBOARD:
+            if mode is FlightMode.MISSION or mode is FlightMode.RTL:
+                return ep.nav.next_ms
+            return NEVER_MS
+        last = ep.setpoint.time_ms if ep.setpoint is not None else -(10**12)
+        return last + self._timeout_ms(ep) + 1
 
     # ----------------------------------------------------------------- modes
 

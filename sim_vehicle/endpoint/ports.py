@@ -213,6 +213,10 @@ class SteppedHost(HostView, Protocol):
         ...
 
 
+NEVER_MS = 2**62
+"""Later than any simulation time, in ms: nothing scheduled (`next_check_ms`)."""
+
+
 class FlightControl(Protocol):
     """The dialect's flight-control service: PX4's Offboard, or ArduPlane's Guided.
 
@@ -234,6 +238,11 @@ class FlightControl(Protocol):
 
     def check_setpoint_timeout(self, ep: VehicleEndpoint, now_ms: int) -> None:
         """Every inner step: setpoint timeouts, failsafes, navigation."""
+        ...
+
+    def next_check_ms(self, ep: VehicleEndpoint, now_ms: int) -> int:
+        """After :meth:`check_setpoint_timeout` at ``now_ms``: the earliest step at which
+        it can act again for ``ep`` (a lower bound; ``now_ms`` itself: every step)."""
         ...
 
     def command_for_mode(self, ep: VehicleEndpoint) -> None:

@@ -268,14 +268,15 @@ class Streams:
 
     # ---------------------------------------------------------- scheduling
 
-    def emit_all(self, now_ms: int) -> None:
+    def emit_all(self, now_ms: int) -> int:
         """:meth:`emit_due` for every vehicle, reading the fleet once (:class:`FleetFrame`).
 
         First each vehicle's due messages are listed (its schedule moves on as in
         :meth:`emit_due`); with at least :data:`BATCH_MIN_VEHICLES` linear vehicles
         due a hot message, those messages are built for all of them at once
         (:mod:`~sim_vehicle.endpoint.telemetry_batch`: the same values); then each
-        vehicle's messages are queued in its order.
+        vehicle's messages are queued in its order. Returns the earliest time at
+        which a vehicle's next message falls due, as the schedules stand then.
         """
         self._frame = FleetFrame(self._host.fleet)
         try:
@@ -291,6 +292,7 @@ class Streams:
                 self._send_due(ep, ids, rows)
         finally:
             self._frame = None
+        return min(min(ep.next_heartbeat_ms, ep.next_stream_ms) for ep in self._endpoints)
 
     def emit_due(self, ep: VehicleEndpoint, now_ms: int) -> None:
         """Queue the HEARTBEAT and every stream that fell due at ``now_ms``."""
