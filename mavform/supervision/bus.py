@@ -259,6 +259,14 @@ class Bus(Protocol):
     def publish_state(self, sysid: int, payload: dict[str, Any]) -> None: ...
     def publish_formation(self, payload: dict[str, Any]) -> None: ...
     def publish_event(self, payload: dict[str, Any]) -> None: ...
+    def state_wanted(self, sysid: int) -> bool:
+        """Whether anyone subscribes to vehicle ``sysid``'s state now (else it is not built)."""
+        ...
+
+    def formation_wanted(self) -> bool:
+        """Whether anyone subscribes to the formation now (else it is not built)."""
+        ...
+
     def serve_config(self, get: Callable[[], dict[str, Any]]) -> None: ...
     def serve_metrics(self, get: Callable[[], dict[str, Any]]) -> None: ...
     def poll_commands(self) -> list[OperatorCommand]: ...
@@ -282,6 +290,15 @@ class NullBus:
 
     def publish_event(self, payload: dict[str, Any]) -> None:
         """Do nothing."""
+
+    def state_wanted(self, sysid: int) -> bool:
+        """True: it takes every payload, as if every key had a subscriber (the fakes and
+        the publishing benchmark built on it see them all)."""
+        return True
+
+    def formation_wanted(self) -> bool:
+        """True, as :meth:`state_wanted`."""
+        return True
 
     def serve_config(self, get: Callable[[], dict[str, Any]]) -> None:
         """Do nothing."""
@@ -312,6 +329,13 @@ class NullBus:
 class _Pending:
     query: zenoh.Query
     received_wall_s: float
+
+
+def _matching(pub: zenoh.Publisher) -> bool:
+    """Whether any subscriber matches ``pub``'s key expression now."""
+    # zenoh's stub types matching_status as bool; it is a MatchingStatus object.
+    status: Any = pub.matching_status
+    return bool(status.matching)
 
 
 class FleetBus:
@@ -406,19 +430,37 @@ class FleetBus:
         pub.put(data)
         self.published += 1
 
-    def publish_state(self, sysid: int, payload: dict[str, Any]) -> None:
-        """Put one vehicle's state on ``vehicle/<sysid>/state``."""
+    def _state_pub(self, sysid: int) -> zenoh.Publisher | None:
+        """Vehicle ``sysid``'s state publisher, declared on first use (None once closed)."""
         pub = self._state_pubs.get(sysid)
         if pub is None:
             if self._closed:
-                return
+                return None
             pub = self._declare_pub(f"vehicle/{int(sysid)}/state")
             self._state_pubs[sysid] = pub
-        self._put(pub, payload, SCHEMA_STATE)
+        return pub
+
+    def publish_state(self, sysid: int, payload: dict[str, Any]) -> None:
+        """Put one vehicle's state on ``vehicle/<sysid>/state``."""
+        pub = self._state_pub(sysid)
+        if pub is not None:
+            self._put(pub, payload, SCHEMA_STATE)
 
     def publish_formation(self, payload: dict[str, Any]) -> None:
         """Put the formation on ``formation``."""
         self._put(self._formation_pub, payload, SCHEMA_FORMATION)
+
+    def state_wanted(self, sysid: int) -> bool:
+        """Whether a subscriber matches ``vehicle/<sysid>/state`` now (zenoh's matching
+        status of its publisher, about 1 us; a subscriber anywhere zenoh routes to counts)."""
+        if self._closed:
+            return False
+        pub = self._state_pub(sysid)
+        return pub is not None and _matching(pub)
+
+    def formation_wanted(self) -> bool:
+        """Whether a subscriber matches ``formation`` now (as :meth:`state_wanted`)."""
+        return not self._closed and _matching(self._formation_pub)
 
     def publish_event(self, payload: dict[str, Any]) -> None:
         """Put one event on ``events``."""
@@ -527,9 +569,7 @@ class FleetBus:
         return True
 
     def _has_subscriber(self) -> bool:
-        # zenoh's stub types matching_status as bool; it is a MatchingStatus object.
-        status: Any = self._formation_pub.matching_status
-        return bool(status.matching)
+        return _matching(self._formation_pub)
 
     def answer(self, command: OperatorCommand, result: CommandResult) -> None:
         """Reply to ``command``'s operator with ``result`` (once; later calls are ignored)."""

@@ -392,7 +392,10 @@ class Supervisor:
         leave over the period's ticks (:func:`publish_parts`): the first part
         now, one more at each :meth:`publish_next`, the formation with the
         last, after every state of its time. Fewer vehicles go at once. A
-        period still owing parts is sent out first.
+        period still owing parts is sent out first. Only the messages someone
+        subscribes to are built (:meth:`Bus.state_wanted`, asked here for the
+        period; :meth:`Bus.formation_wanted`, asked when the formation is due):
+        with nobody watching, a period costs its live metrics alone.
         """
         bus = self.bus
         if bus is None:
@@ -404,8 +407,13 @@ class Supervisor:
         faults = loop.active_faults
         facts: list[_StateFacts] = []
         positions: dict[int, tuple[float, float]] = {}
+        wanted = bus.state_wanted
         for sid, link in loop.sessions.items():
             st = states.get(sid)
+            if st is not None:
+                positions[sid] = (st.north_m, st.east_m)
+            if not wanted(sid):
+                continue  # nobody subscribes to it: its message is not built
             hb = link.last_heartbeat_s
             c = link.counters
             mode = link.mode
@@ -424,8 +432,6 @@ class Supervisor:
                     tuple(sorted(faults.get(sid, ()))),
                 )
             )
-            if st is not None:
-                positions[sid] = (st.north_m, st.east_m)
         n_parts = publish_parts(len(facts), self._ticks_per_publish)
         size = -(-len(facts) // n_parts) if facts else 1
         parts = deque(facts[k : k + size] for k in range(0, len(facts), size))
@@ -452,10 +458,15 @@ class Supervisor:
 
     def _publish_formation(self, period: _Period) -> None:
         assert self.bus is not None
-        followers = []
-        errors: dict[int, tuple[float, float]] = {}
-        slots = period.slots
         output = period.output
+        if not self.bus.formation_wanted():  # the live metrics still follow the period
+            errors = {sid: (d.e_f_m, d.e_l_m) for sid, d in output.diagnostics.items()}
+            with self._lock:
+                self.live.update(period.t_s, period.positions, errors)
+            return
+        followers = []
+        errors = {}
+        slots = period.slots
         for sid, d in output.diagnostics.items():
             fwd, lat = slots.get(sid, (math.nan, math.nan))
             followers.append(

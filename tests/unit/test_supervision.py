@@ -310,3 +310,44 @@ def test_a_spread_period_is_sent_whole_before_the_next_and_at_the_end() -> None:
     loop.t_s = 1.1
     once.publish(loop.controller.step(1.1, states), states)
     assert bus.states[40:] == whole.states
+
+
+class _Watched(FakeBus):
+    """A bus on which only some keys have subscribers (``wanted`` sysids, the formation)."""
+
+    def __init__(self, wanted: set[int], formation: bool) -> None:
+        super().__init__()
+        self.wanted, self.formation = wanted, formation
+        self.asked: list[int] = []
+
+    def state_wanted(self, sysid: int) -> bool:
+        self.asked.append(sysid)
+        return sysid in self.wanted
+
+    def formation_wanted(self) -> bool:
+        return self.formation
+
+
+def test_only_the_messages_someone_subscribes_to_are_built() -> None:
+    loop, bus = BigLoop(), _Watched({5, 17, 33}, formation=False)
+    sup = Supervisor(loop, bus, LoopSettings(tick_hz=20.0, publish_hz=10.0))
+    states = _grid_states(loop, 1.0)
+    sup.publish(loop.controller.step(1.0, states), states)
+    sup.publish_next()
+    assert [p["sysid"] for p in bus.states] == [5, 17, 33]
+    assert bus.asked == list(loop.scenario.sysids)  # asked once a period, at its tick
+    assert not bus.formations
+    # Nobody reads the formation, yet the live metrics follow every vehicle.
+    assert sup.live.snapshot()["min_separation_m"]["uav_uav"] == 120.0
+    # Someone subscribes to everything: the next period is whole again, the same
+    # payloads as a bus that always had a subscriber.
+    bus.wanted, bus.formation = set(loop.scenario.sysids), True
+    loop.t_s = 1.1
+    sup.publish(loop.controller.step(1.1, states), states)
+    sup.close()
+    whole = FakeBus()
+    always = Supervisor(loop, whole, LoopSettings(tick_hz=20.0, publish_hz=10.0))
+    always.publish(loop.controller.step(1.1, states), states)
+    always.close()
+    assert bus.states[3:] == whole.states and len(whole.states) == 40
+    assert bus.formations == whole.formations
