@@ -8,10 +8,12 @@ put itself costs about 1 ms a period at 250 UAVs). Per publish period it
 times the period's first tick (:meth:`Supervisor.publish`) and the next
 (:meth:`Supervisor.publish_next`, empty for a fleet published at once), at
 the manager's 20 Hz tick and the bus's 10 Hz. The worst of the two is what
-one manager tick carries. Writes ``tools/results/bench_publish.json`` and
-prints a table.
+one manager tick carries. ``--unwatched``: no key has a subscriber, so the
+supervisor builds nothing but the live metrics (what a run with nobody
+watching costs). Writes ``tools/results/bench_publish.json`` and prints a
+table.
 
-    python tools/bench_publish.py [--sizes 3 40 250] [--periods 40]
+    python tools/bench_publish.py [--sizes 3 40 250] [--periods 40] [--unwatched]
 """
 
 from __future__ import annotations
@@ -74,11 +76,22 @@ class _Loop:
 
 
 class _EncodingBus(NullBus):
-    """Normalises and encodes every payload as FleetBus does before its put."""
+    """Normalises and encodes every payload as FleetBus does before its put.
 
-    def __init__(self) -> None:
+    ``watched`` False: nobody subscribes to any key (what a run with nobody
+    watching builds: no payloads, the live metrics only).
+    """
+
+    def __init__(self, watched: bool = True) -> None:
         super().__init__("bench")
         self.messages = 0
+        self.watched = watched
+
+    def state_wanted(self, sysid: int) -> bool:
+        return self.watched
+
+    def formation_wanted(self) -> bool:
+        return self.watched
 
     def publish_state(self, sysid: int, payload: dict[str, Any]) -> None:
         encode_payload(normalise(payload, SCHEMA_STATE))
@@ -98,11 +111,11 @@ def _states(scenario: Scenario) -> Mapping[int, VehicleState]:
     }
 
 
-def bench(n_uavs: int, periods: int) -> dict[str, Any]:
+def bench(n_uavs: int, periods: int, watched: bool = True) -> dict[str, Any]:
     """Median per-tick publishing cost of an N-UAV grid over ``periods`` periods."""
     scenario = parse_scenario(scenario_toml(FormationSpec("grid", n_uavs - 1)))
     loop = _Loop(scenario)
-    bus = _EncodingBus()
+    bus = _EncodingBus(watched)
     sup = Supervisor(loop, bus, LoopSettings(tick_hz=20.0, publish_hz=10.0))  # type: ignore[arg-type]
     states = _states(scenario)
     output = loop.controller.step(1.0, states)
@@ -123,6 +136,7 @@ def bench(n_uavs: int, periods: int) -> dict[str, Any]:
     worst = [max(a, b) for a, b in zip(first, second, strict=True)]
     return {
         "uavs": n_uavs,
+        "watched": watched,
         "periods": periods,
         "messages_per_period": bus.messages / periods,
         "messages_first_tick": on_first / periods,
@@ -139,15 +153,19 @@ def main() -> int:
     ap.add_argument("--sizes", type=int, nargs="+", default=[3, 40, 250])
     ap.add_argument("--periods", type=int, default=40)
     ap.add_argument("--json", type=Path, default=RESULTS)
+    ap.add_argument(
+        "--unwatched", action="store_true", help="no subscriber on any key (nothing is built)"
+    )
     args = ap.parse_args()
     if args.periods < 1 or args.periods > 10_000 or any(not 2 <= n <= 250 for n in args.sizes):
         ap.error("--periods is 1..10000 and each size 2..250")
     with open("/proc/loadavg") as f:
         load = f.read().split()[0]
-    rows = [bench(n, args.periods) for n in args.sizes]
+    rows = [bench(n, args.periods, watched=not args.unwatched) for n in args.sizes]
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"load": load, "results": rows}, indent=2) + "\n")
-    print(f"load {load}; medians over {args.periods} periods (20 Hz ticks, 10 Hz bus)")
+    who = "nobody subscribed" if args.unwatched else "every key subscribed"
+    print(f"load {load}; medians over {args.periods} periods (20 Hz ticks, 10 Hz bus; {who})")
     head = ("UAVs", "msgs", "1st tick ms", "2nd tick ms", "worst ms", "period ms")
     print(" ".join(f"{h:>{w}}" for h, w in zip(head, (5, 5, 12, 12, 9, 10), strict=True)))
     for r in rows:
