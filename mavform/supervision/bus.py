@@ -562,14 +562,11 @@ class FleetBus:
     def wait_subscribers(self, timeout_s: float) -> bool:
         """Wait (bounded) until someone subscribes to ``formation``; True if someone does."""
         deadline = self._clock.monotonic_s() + timeout_s
-        while not self._has_subscriber():
+        while not self.formation_wanted():
             if self._clock.monotonic_s() >= deadline:
                 return False
             self._clock.sleep_s(0.02)
         return True
-
-    def _has_subscriber(self) -> bool:
-        return _matching(self._formation_pub)
 
     def answer(self, command: OperatorCommand, result: CommandResult) -> None:
         """Reply to ``command``'s operator with ``result`` (once; later calls are ignored)."""

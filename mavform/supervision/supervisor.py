@@ -457,15 +457,19 @@ class Supervisor:
             self.publish_next()
 
     def _publish_formation(self, period: _Period) -> None:
+        """The period's formation, if anyone subscribes to it; the live metrics either way."""
         assert self.bus is not None
         output = period.output
-        if not self.bus.formation_wanted():  # the live metrics still follow the period
-            errors = {sid: (d.e_f_m, d.e_l_m) for sid, d in output.diagnostics.items()}
-            with self._lock:
-                self.live.update(period.t_s, period.positions, errors)
-            return
+        if self.bus.formation_wanted():
+            self.bus.publish_formation(self._formation_msg(period).to_dict())
+        errors = {sid: (d.e_f_m, d.e_l_m) for sid, d in output.diagnostics.items()}
+        with self._lock:
+            self.live.update(period.t_s, period.positions, errors)
+
+    def _formation_msg(self, period: _Period) -> FormationMsg:
+        """``mavform.formation/1`` of ``period`` (the controller's diagnostics, its slots)."""
+        output = period.output
         followers = []
-        errors = {}
         slots = period.slots
         for sid, d in output.diagnostics.items():
             fwd, lat = slots.get(sid, (math.nan, math.nan))
@@ -487,7 +491,6 @@ class Supervisor:
                     closest_m=d.closest_m if math.isfinite(d.closest_m) else None,
                 )
             )
-            errors[sid] = (d.e_f_m, d.e_l_m)
         lookahead = tuple(
             VehicleLookahead(
                 sysid=sid,
@@ -499,10 +502,7 @@ class Supervisor:
             )
             for sid, av in sorted(output.avoidance.items())
         )
-        msg = FormationMsg(period.t_s, period.leader, tuple(followers), period.held, lookahead)
-        self.bus.publish_formation(msg.to_dict())
-        with self._lock:
-            self.live.update(period.t_s, period.positions, errors)
+        return FormationMsg(period.t_s, period.leader, tuple(followers), period.held, lookahead)
 
     def _state_msgs(
         self, facts: Sequence[_StateFacts], t_s: float, leader: int

@@ -127,8 +127,10 @@ class Offboard:
     def on_gcs_heartbeat(self, ep: VehicleEndpoint, msg: Message) -> None:
         """PX4's offboard failsafe is the setpoint timeout only: a GCS heartbeat changes nothing."""
 
-    def _timeout_ms(self, ep: VehicleEndpoint) -> int:
-        return round(ep.params.get("COM_OF_LOSS_T") * 1000.0)
+    def _lost_at_ms(self, ep: VehicleEndpoint) -> int:
+        """The first time at which OFFBOARD's setpoint is older than COM_OF_LOSS_T."""
+        last = ep.setpoint.time_ms if ep.setpoint is not None else -(10**12)
+        return last + round(ep.params.get("COM_OF_LOSS_T") * 1000.0) + 1
 
     def check_setpoint_timeout(self, ep: VehicleEndpoint, now_ms: int) -> None:
         """OFFBOARD without a setpoint for COM_OF_LOSS_T: failsafe to LOITER; AUTO navigation."""
@@ -139,8 +141,7 @@ class Offboard:
             if navigated and self.navigator.due(ep, now_ms):
                 self.command_for_mode(ep)
             return
-        last = ep.setpoint.time_ms if ep.setpoint is not None else -(10**12)
-        if now_ms - last > self._timeout_ms(ep):
+        if now_ms >= self._lost_at_ms(ep):
             ep.counters.failsafes += 1
             ep.mode = FlightMode.LOITER
             ep.send_text(mavlink2.MAV_SEVERITY_WARNING, "Failsafe: offboard lost, LOITER")
@@ -155,8 +156,7 @@ class Offboard:
             if mode is FlightMode.MISSION or mode is FlightMode.RTL:
                 return ep.nav.next_ms
             return NEVER_MS
-        last = ep.setpoint.time_ms if ep.setpoint is not None else -(10**12)
-        return last + self._timeout_ms(ep) + 1
+        return self._lost_at_ms(ep)
 
     # ----------------------------------------------------------------- modes
 
@@ -232,9 +232,7 @@ class Offboard:
             ep.send_text(mavlink2.MAV_SEVERITY_CRITICAL, "Mission rejected: no mission")
             return DENIED
         if mode is FlightMode.OFFBOARD:
-            fresh = ep.setpoint is not None and (
-                self._host.time_ms - ep.setpoint.time_ms <= self._timeout_ms(ep)
-            )
+            fresh = ep.setpoint is not None and self._host.time_ms < self._lost_at_ms(ep)
             if not (ep.armed and fresh):
                 return DENIED
         self.set_mode(ep, mode, "commanded")
