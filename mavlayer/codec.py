@@ -63,7 +63,7 @@ def _crc16_slow(data: bytes | bytearray) -> int:
 
 
 _crc16_mcrf4xx: Callable[[bytes | bytearray], int] = (
-    _crc16_slow if mavlink2.mcrf4xx is None else lambda data: mavlink2.mcrf4xx(data, 0xFFFF)
+    _crc16_slow if mavlink2.mcrf4xx is None else mavlink2.mcrf4xx
 )
 """X.25 / MCRF4XX CRC from 0xFFFF: pymavlink's, through fastcrc (its dependency) when present."""
 
@@ -566,6 +566,28 @@ def split_frames(data: bytes) -> list[bytearray] | None:
     return frames if frames else None
 
 
+def _plain_frame_ends(data: bytes) -> list[int] | None:
+    """Where each frame of ``data`` ends, if it is only unsigned MAVLink 2 frames; else None.
+
+    The common datagram (a vehicle's telemetry, a manager's setpoints): frame
+    after frame with the MAVLink 2 marker and no incompatibility flags, the
+    last ending exactly at the datagram's end, at most
+    :data:`MAX_FRAMES_PER_DATAGRAM`. Anything else is left to
+    :func:`split_frames`.
+    """
+    n = len(data)
+    ends: list[int] = []
+    pos = 0
+    while pos < n:
+        if n - pos < 12 or data[pos] != MAVLINK2_STX or data[pos + 2]:
+            return None
+        pos += 12 + data[pos + 1]
+        ends.append(pos)
+    if not ends or pos != n or len(ends) > MAX_FRAMES_PER_DATAGRAM:
+        return None
+    return ends
+
+
 def _refuse_unsigned(_mav: object, _msgid: int) -> bool:
     return False
 
@@ -605,6 +627,10 @@ def _tuple_getter(get: Callable[[Any], Any], n: int) -> Callable[[Any], tuple[An
 def _text_of(raw: bytes | bytearray) -> str:
     """A NUL-padded MAVLink char array as text, exactly as pymavlink decodes it."""
     return bytes(raw).split(b"\0", 1)[0].decode("ascii", "replace")
+
+
+_UNSEEN_SPEC = _FieldSpec(0, b"", None, None, ())
+"""Marks a message id a :class:`FieldDecoder` has not looked up yet."""
 
 
 class FieldDecoder:
@@ -666,14 +692,65 @@ class FieldDecoder:
         datagram (readers count and swallow their own rejections).
         """
         codec = self._codec
-        frames = None if codec.signing_enabled else split_frames(bytes(datagram))
-        if frames is None:
-            # Signed frames, garbage or a truncated tail: pymavlink's checked parser.
-            self._decode_checked(bytes(datagram), handler)
-            return
-        codec.stats.datagrams += 1
-        for frame in frames:
-            self._decode_frame(frame, handler)
+        data = bytes(datagram)
+        if not codec.signing_enabled:
+            ends = _plain_frame_ends(data)
+            if ends is not None:
+                codec.stats.datagrams += 1
+                self._decode_plain_frames(data, ends, handler)
+                return
+            frames = split_frames(data)
+            if frames is not None:
+                codec.stats.datagrams += 1
+                for frame in frames:
+                    self._decode_frame(frame, handler)
+                return
+        # Signed frames, garbage or a truncated tail: pymavlink's checked parser.
+        self._decode_checked(data, handler)
+
+    def _decode_plain_frames(self, data: bytes, ends: list[int], handler: MessageHandler) -> None:
+        """Every frame of a datagram of unsigned MAVLink 2 frames (:func:`_plain_frame_ends`).
+
+        The same checks and values as :meth:`_decode_frame` frame by frame, in one
+        loop over offsets into ``data`` (no frame copied but the one handed on).
+        """
+        stats = self._codec.stats
+        specs = self._specs
+        crc16 = _crc16_mcrf4xx
+        start = 0
+        for end in ends:
+            msg_id = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
+            spec = specs.get(msg_id, _UNSEEN_SPEC)
+            if spec is _UNSEEN_SPEC:
+                spec = self._spec(msg_id)
+            if spec is None:
+                self._decode_checked(data[start:end], handler)
+                start = end
+                continue
+            if (
+                crc16(data[start + 1 : end - 2] + spec.crc_extra)
+                != data[end - 2] | data[end - 1] << 8
+            ):
+                stats.bad_crc += 1
+                start = end
+                continue
+            stats.messages += 1
+            values: tuple[Any, ...] | None = None
+            if spec.unpack is not None and spec.pick is not None:
+                payload = data[start + 10 : end - 2]
+                missing = spec.size - len(payload)
+                if missing > 0:
+                    payload += bytes(missing)
+                elif missing < 0:
+                    payload = payload[: spec.size]
+                values = spec.pick(spec.unpack(payload))
+                if spec.texts:
+                    picked = list(values)
+                    for k in spec.texts:
+                        picked[k] = _text_of(picked[k])
+                    values = tuple(picked)
+            handler(msg_id, data[start + 5], data[start + 6], values, data[start:end])
+            start = end
 
     def _decode_checked(self, data: bytes, handler: MessageHandler) -> None:
         getters = self._getters

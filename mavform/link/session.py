@@ -307,10 +307,39 @@ class VehicleSession:
         values: tuple[Any, ...] | None,
         frame: bytes | bytearray,
     ) -> None:
-        """One checked message (the decoder's handler): counted, applied, rejections counted."""
+        """One checked message (the decoder's handler) at ``_now_s``: counted, applied.
+
+        Traffic (ADSB_VEHICLE) is taken from anyone, the rest only from our
+        vehicle; a value the handler refuses is counted ``rx_rejected``.
+        """
         self.counters.rx_messages += 1
+        now_s = self._now_s
         try:
-            self._dispatch(msg_id, src_system, src_component, values, frame, self._now_s)
+            if msg_id == mavlink2.MAVLINK_MSG_ID_ADSB_VEHICLE:
+                if values is not None:
+                    report = messages.traffic_report(self.frame, now_s, *values)
+                    if report is not None:
+                        self.counters.adsb += 1
+                        self.traffic.append(report)
+                return
+            if src_system != self.config.sysid:
+                self.counters.rx_foreign += 1
+                return
+            if self._frame_sink is not None:
+                self._frame_sink(now_s, bytes(frame))
+            if src_component == AUTOPILOT_COMPID and not _lockstep_marker(msg_id, values):
+                # Liveness: any frame of the autopilot but the lockstep "done at T", which is
+                # the simulation's clock, not the link (an outage passes it:
+                # docs/reliability.md).
+                self.last_rx_s = now_s
+            if not self.ever_connected and src_component == AUTOPILOT_COMPID:
+                # First contact on any frame of the autopilot.
+                self.last_heartbeat_s = now_s
+                self._connect()
+            if values is not None:
+                handler = self._handlers.get(msg_id)
+                if handler is not None:
+                    handler(now_s, src_component, values)
         except _REJECTED:
             self.counters.rx_rejected += 1
 
@@ -320,44 +349,9 @@ class VehicleSession:
         names = HANDLED_FIELDS.get(msg_id)
         values = tuple(getattr(msg, n) for n in names) if names is not None else None
         self._now_s = now_s
-        self._dispatch(
-            msg_id, msg.get_srcSystem(), msg.get_srcComponent(), values, msg.get_msgbuf(), now_s
+        self._on_message(
+            msg_id, msg.get_srcSystem(), msg.get_srcComponent(), values, msg.get_msgbuf()
         )
-
-    def _dispatch(
-        self,
-        msg_id: int,
-        src_system: int,
-        src_component: int,
-        values: tuple[Any, ...] | None,
-        frame: bytes | bytearray,
-        now_s: float,
-    ) -> None:
-        """One checked message: traffic from anyone, the rest only from our vehicle."""
-        if msg_id == mavlink2.MAVLINK_MSG_ID_ADSB_VEHICLE:
-            if values is not None:
-                report = messages.traffic_report(self.frame, now_s, *values)
-                if report is not None:
-                    self.counters.adsb += 1
-                    self.traffic.append(report)
-            return
-        if src_system != self.config.sysid:
-            self.counters.rx_foreign += 1
-            return
-        if self._frame_sink is not None:
-            self._frame_sink(now_s, bytes(frame))
-        if src_component == AUTOPILOT_COMPID and not _lockstep_marker(msg_id, values):
-            # Liveness: any frame of the autopilot but the lockstep "done at T", which is the
-            # simulation's clock, not the link (an outage passes it: docs/reliability.md).
-            self.last_rx_s = now_s
-        if not self.ever_connected and src_component == AUTOPILOT_COMPID:
-            # First contact on any frame of the autopilot.
-            self.last_heartbeat_s = now_s
-            self._connect()
-        if values is not None:
-            handler = self._handlers.get(msg_id)
-            if handler is not None:
-                handler(now_s, src_component, values)
 
     def _on_statustext(self, _now_s: float, _component: int, values: tuple[Any, ...]) -> None:
         """Forward the vehicle's signing-refusal and departure texts as events."""

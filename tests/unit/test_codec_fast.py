@@ -150,3 +150,90 @@ def test_field_decoder_counts_bad_frames_and_takes_the_checked_path_when_signing
         (2, 7, 1, (44,))
     ]
     assert _collect(signed, unsigned) == [] and checker.stats.unsigned_rejected == 1
+
+
+def _records(decoder: FieldDecoder, data: bytes, *, per_frame: bool) -> list[tuple[object, ...]]:
+    """What ``decoder`` hands on for ``data``: by the one-loop path or frame by frame."""
+    out: list[tuple[object, ...]] = []
+
+    def handler(*record: object) -> None:
+        out.append((*record[:4], bytes(record[4])))  # type: ignore[arg-type]
+
+    if per_frame:
+        frames = split_frames(data)
+        assert frames is not None
+        for frame in frames:
+            decoder._decode_frame(frame, handler)
+    else:
+        decoder.decode(data, handler)
+    return out
+
+
+def _variant(tx: MavlinkCodec, kind: int, t_ms: int, lat: int) -> bytes:
+    """One frame of a kind the one-loop path must treat exactly as the per-frame path."""
+    if kind == 0:  # trailing zeros trimmed
+        return tx.encode(mavlink2.MAVLink_system_time_message(0, t_ms))
+    if kind == 1:
+        return tx.encode(
+            mavlink2.MAVLink_global_position_int_message(t_ms, lat, 5, 0, 0, 0, 0, 0, 9)
+        )
+    if kind == 2:  # not selected: no values
+        return tx.encode(mavlink2.MAVLink_attitude_message(t_ms, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0))
+    frame = bytearray(tx.encode(mavlink2.MAVLink_system_time_message(t_ms + 1, t_ms)))
+    if kind == 3:  # a corrupt CRC
+        frame[-1] ^= 0x5A
+        return bytes(frame)
+    if kind == 4:  # an id outside the dialect, a valid frame otherwise: the checked parser
+        frame[7:10] = (0xFFFFF0).to_bytes(3, "little")
+        return bytes(frame)
+    # A longer payload (a newer dialect's extension fields): cut to the known size.
+    payload = bytes(frame[10:-2]) + bytes([1, 2, 3])
+    body = bytes([0xFD, len(payload)]) + bytes(frame[2:10]) + payload
+    crc = mavlink2.mcrf4xx(body[1:] + bytes([mavlink2.MAVLink_system_time_message.crc_extra]))
+    return body + crc.to_bytes(2, "little")
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.lists(st.integers(0, 5), min_size=1, max_size=12),
+    st.integers(0, 2**31),
+    I32,
+)
+def test_one_loop_decode_matches_the_per_frame_path(kinds, t_ms, lat) -> None:  # type: ignore[no-untyped-def]
+    tx = MavlinkCodec(7, 1)
+    data = b"".join(_variant(tx, k, t_ms + i, lat) for i, k in enumerate(kinds))
+    fast, slow = (
+        FieldDecoder(MavlinkCodec(255, 190), FIELDS),
+        FieldDecoder(MavlinkCodec(255, 190), FIELDS),
+    )
+    assert _records(fast, data, per_frame=False) == _records(slow, data, per_frame=True)
+    a, b = fast.codec.stats, slow.codec.stats
+    assert (a.messages, a.bad_crc, a.unknown, a.bad_data) == (
+        b.messages,
+        b.bad_crc,
+        b.unknown,
+        b.bad_data,
+    )
+    assert a.messages == sum(1 for k in kinds if k in (0, 1, 2, 5))
+    assert a.bad_crc == kinds.count(3) and a.unknown == kinds.count(4)
+
+
+def test_one_loop_decode_leaves_mavlink1_and_cut_datagrams_to_the_splitter() -> None:
+    tx = MavlinkCodec(7, 1)
+    good = tx.encode(mavlink2.MAVLink_system_time_message(0, 42))
+    v1 = mavlink2.MAVLink_system_time_message(0, 7).pack(
+        mavlink2.MAVLink(None, 7, 1), force_mavlink1=True
+    )
+    assert v1[0] == 0xFE
+    rx = MavlinkCodec(255, 190)
+    decoder = FieldDecoder(rx, FIELDS)
+    assert _collect(decoder, good + good) == [(2, 7, 1, (42,)), (2, 7, 1, (42,))]
+    assert _collect(decoder, v1 + good) == [(2, 7, 1, (7,)), (2, 7, 1, (42,))]
+    assert _collect(decoder, good + good[:5]) == [(2, 7, 1, (42,))]  # the robust parser
+    assert rx.stats.bad_data == 1 and rx.stats.messages == 5
+
+
+def test_the_crc_is_mcrf4xx_from_0xffff() -> None:
+    from mavlayer.codec import _crc16_mcrf4xx
+
+    assert _crc16_mcrf4xx(b"123456789") == 0x6F91  # CRC-16/MCRF4XX's check value
