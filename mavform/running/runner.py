@@ -265,10 +265,12 @@ def host_argv(
     return launch.vehicle_argv(_with_airframes(description, scenario), command)
 
 
-AUTO_ONE_HOST_MAX = 128
-"""Fleets up to this many UAVs share one host process by default. Measured on the 2-core
-machine at load 5-6 (whole processes, interleaved): 101 UAVs ran 1.18x faster in one host
-than in two, 250 UAVs 1.5x faster in two than in one (docs/scale.md)."""
+AUTO_ONE_HOST_MAX = 64
+"""Fleets up to this many UAVs share one host process by default; larger ones get a host
+per core. Measured on the 2-core machine (12-18, whole processes in lockstep, default
+options, 4 interleaved pairs each; docs/scale.md "The layout re-measured"): two hosts
+against one gave 0.96-1.04x the flight loop's speed at 11 and 31 UAVs (and 12-15 % more
+CPU), 1.06x at 51, 1.08x at 75 and 1.28x at 101; at 250, three hosts against two 1.03x."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -29,7 +29,15 @@ def test_host_names_stay_short_and_distinct_for_any_fleet() -> None:
 
 @pytest.mark.parametrize(
     ("n", "cores", "want"),
-    [(3, 2, 0), (AUTO_ONE_HOST_MAX, 2, 0), (101, 2, 0), (250, 2, 125), (250, 1, 0), (200, 4, 50)],
+    [
+        (3, 2, 0),
+        (AUTO_ONE_HOST_MAX, 2, 0),
+        (65, 2, 33),
+        (101, 2, 51),
+        (250, 2, 125),
+        (250, 1, 0),
+        (200, 4, 50),
+    ],
 )
 def test_default_layout_from_fleet_size_and_cores(n: int, cores: int, want: int) -> None:
     assert choose_vehicles_per_process(n, cores) == want
