@@ -8,7 +8,9 @@ from mavform.running.options import RunOptions
 from mavform.running.processes import host_name
 from mavform.running.runner import (
     AUTO_ONE_HOST_MAX,
+    AUTO_ONE_HOST_MAX_PIPELINED,
     choose_vehicles_per_process,
+    cpu_cores,
     plan_layout,
     vehicle_groups,
 )
@@ -41,6 +43,14 @@ def test_host_names_stay_short_and_distinct_for_any_fleet() -> None:
 )
 def test_default_layout_from_fleet_size_and_cores(n: int, cores: int, want: int) -> None:
     assert choose_vehicles_per_process(n, cores) == want
+
+
+@pytest.mark.parametrize(("n", "want"), [(101, 0), (AUTO_ONE_HOST_MAX_PIPELINED, 0), (250, 125)])
+def test_pipelined_runs_keep_one_host_longer(n: int, want: int) -> None:
+    assert choose_vehicles_per_process(n, 2, pipeline=True) == want
+    scenario = parse_scenario(scenario_toml(FormationSpec("vee", 100)))
+    assert plan_layout(scenario, RunOptions(pipeline=True)).hosts == 1
+    assert (plan_layout(scenario, RunOptions()).hosts > 1) == (cpu_cores() > 1)
 
 
 def test_plan_layout_states_what_it_chose() -> None:
