@@ -265,18 +265,20 @@ def host_argv(
     return launch.vehicle_argv(_with_airframes(description, scenario), command)
 
 
-AUTO_ONE_HOST_MAX = 64
-"""Fleets up to this many UAVs share one host process by default in the exact lockstep loop
-and in real time; larger ones get a host per core. Measured on the 2-core machine (12-18,
-whole processes in lockstep, default options, 4 interleaved pairs each; docs/scale.md "The
-layout re-measured"): two hosts against one gave 0.96-1.04x the flight loop's speed at 11
-and 31 UAVs (and 12-15 % more CPU), 1.06x at 51, 1.08x at 75 and 1.28x at 101; at 250,
-three hosts against two 1.03x."""
+AUTO_ONE_HOST_MAX = 128
+"""Fleets up to this many UAVs share one host process by default in real time and with
+``--pipeline``; larger ones get a host per core. In real time a second host buys nothing
+and costs CPU: 101 UAVs took 29.1-30.0 % of two cores in one host, 32.5-34.5 % in two
+(12-18, 3 interleaved pairs); pipelined, the host steps beside the law and a second host
+takes the law's core: 101 UAVs flew 5.5-6.0x in one host against 4.6x in two (2 pairs)."""
 
-AUTO_ONE_HOST_MAX_PIPELINED = 128
-"""The same bound with ``--pipeline``, where the host steps while the manager's law runs
-and a second host would take the law's core: 101 UAVs flew 5.5-6.0x in one host against
-4.6x in two (12-18, 2 interleaved pairs)."""
+AUTO_ONE_HOST_MAX_EXACT = 64
+"""The same bound in the exact lockstep loop (the default run), where the hosts' step is
+in series with the manager's tick. Measured on the 2-core machine (12-18, whole processes,
+default options, 4 interleaved pairs each; docs/scale.md "The layout re-measured"): two
+hosts against one gave 0.96-1.04x the flight loop's speed at 11 and 31 UAVs (and 12-15 %
+more CPU), 1.06x at 51, 1.08x at 75 and 1.28x at 101; at 250, three hosts against two
+1.03x."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -307,17 +309,17 @@ class Layout:
         )
 
 
-def choose_vehicles_per_process(n_vehicles: int, cores: int, *, pipeline: bool = False) -> int:
+def choose_vehicles_per_process(n_vehicles: int, cores: int, *, exact_loop: bool = True) -> int:
     """The default vehicles per host for ``n_vehicles`` UAVs on ``cores`` cores.
 
-    Up to :data:`AUTO_ONE_HOST_MAX` UAVs (:data:`AUTO_ONE_HOST_MAX_PIPELINED` with
-    ``pipeline``): one host (0), the cheapest per tick (batched physics, one
-    process to wake). More: one host per core, so the hosts step in parallel
-    while the manager waits, each hosting ``ceil(n / cores)`` UAVs, and the
-    manager reads the first host's telemetry while the others still step
-    (docs/scale.md).
+    Up to :data:`AUTO_ONE_HOST_MAX_EXACT` UAVs in the exact lockstep loop
+    (``exact_loop``), :data:`AUTO_ONE_HOST_MAX` in real time or pipelined: one
+    host (0), the cheapest per tick (batched physics, one process to wake).
+    More: one host per core, each hosting ``ceil(n / cores)`` UAVs, so the
+    hosts step in parallel and the manager reads the first host's telemetry
+    while the other still steps (docs/scale.md).
     """
-    one_host_max = AUTO_ONE_HOST_MAX_PIPELINED if pipeline else AUTO_ONE_HOST_MAX
+    one_host_max = AUTO_ONE_HOST_MAX_EXACT if exact_loop else AUTO_ONE_HOST_MAX
     if n_vehicles <= one_host_max or cores <= 1:
         return 0
     return -(-n_vehicles // cores)
@@ -403,7 +405,8 @@ def run_layout(n_vehicles: int, opt: RunOptions) -> Layout:
     elif opt.respawn_lost:
         k, chosen = 1, True
     else:
-        k, chosen = choose_vehicles_per_process(n_vehicles, cores, pipeline=opt.pipeline), True
+        exact = opt.lockstep and not opt.pipeline
+        k, chosen = choose_vehicles_per_process(n_vehicles, cores, exact_loop=exact), True
     per = n_vehicles if k == 0 else max(k, 1)
     hosts = -(-n_vehicles // per) if n_vehicles else 0
     return Layout(k, hosts, n_vehicles, chosen, cores)

@@ -8,7 +8,7 @@ from mavform.running.options import RunOptions
 from mavform.running.processes import host_name
 from mavform.running.runner import (
     AUTO_ONE_HOST_MAX,
-    AUTO_ONE_HOST_MAX_PIPELINED,
+    AUTO_ONE_HOST_MAX_EXACT,
     choose_vehicles_per_process,
     cpu_cores,
     plan_layout,
@@ -33,7 +33,7 @@ def test_host_names_stay_short_and_distinct_for_any_fleet() -> None:
     ("n", "cores", "want"),
     [
         (3, 2, 0),
-        (AUTO_ONE_HOST_MAX, 2, 0),
+        (AUTO_ONE_HOST_MAX_EXACT, 2, 0),
         (65, 2, 33),
         (101, 2, 51),
         (250, 2, 125),
@@ -45,11 +45,13 @@ def test_default_layout_from_fleet_size_and_cores(n: int, cores: int, want: int)
     assert choose_vehicles_per_process(n, cores) == want
 
 
-@pytest.mark.parametrize(("n", "want"), [(101, 0), (AUTO_ONE_HOST_MAX_PIPELINED, 0), (250, 125)])
-def test_pipelined_runs_keep_one_host_longer(n: int, want: int) -> None:
-    assert choose_vehicles_per_process(n, 2, pipeline=True) == want
+@pytest.mark.parametrize("n", [101, AUTO_ONE_HOST_MAX, 250])
+def test_real_time_and_pipelined_runs_keep_one_host_longer(n: int) -> None:
+    want = 0 if n <= AUTO_ONE_HOST_MAX else 125
+    assert choose_vehicles_per_process(n, 2, exact_loop=False) == want
     scenario = parse_scenario(scenario_toml(FormationSpec("vee", 100)))
     assert plan_layout(scenario, RunOptions(pipeline=True)).hosts == 1
+    assert plan_layout(scenario, RunOptions(lockstep=False)).hosts == 1
     assert (plan_layout(scenario, RunOptions()).hosts > 1) == (cpu_cores() > 1)
 
 
