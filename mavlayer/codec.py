@@ -612,6 +612,18 @@ class _FieldSpec:
     texts: tuple[int, ...]
     """Positions (in the selected order) of char arrays, turned into ``str`` as pymavlink does."""
 
+    def values(self, payload: bytes | bytearray) -> tuple[Any, ...] | None:
+        """The selected fields of a checked payload of the full ``size``; None: not selected."""
+        if self.unpack is None or self.pick is None:
+            return None
+        values = self.pick(self.unpack(payload))
+        if self.texts:
+            picked = list(values)
+            for k in self.texts:
+                picked[k] = _text_of(picked[k])
+            values = tuple(picked)
+        return values
+
 
 def _tuple_getter(get: Callable[[Any], Any], n: int) -> Callable[[Any], tuple[Any, ...]]:
     """``get`` (an item/attr getter of ``n`` names) made to return a tuple even when n == 1."""
@@ -736,19 +748,14 @@ class FieldDecoder:
                 continue
             stats.messages += 1
             values: tuple[Any, ...] | None = None
-            if spec.unpack is not None and spec.pick is not None:
+            if spec.unpack is not None:
                 payload = data[start + 10 : end - 2]
                 missing = spec.size - len(payload)
                 if missing > 0:
                     payload += bytes(missing)
                 elif missing < 0:
                     payload = payload[: spec.size]
-                values = spec.pick(spec.unpack(payload))
-                if spec.texts:
-                    picked = list(values)
-                    for k in spec.texts:
-                        picked[k] = _text_of(picked[k])
-                    values = tuple(picked)
+                values = spec.values(payload)
             handler(msg_id, data[start + 5], data[start + 6], values, data[start:end])
             start = end
 
@@ -776,12 +783,4 @@ class FieldDecoder:
             stats.bad_crc += 1
             return
         stats.messages += 1
-        values: tuple[Any, ...] | None = None
-        if spec.unpack is not None and spec.pick is not None:
-            values = spec.pick(spec.unpack(payload))
-            if spec.texts:
-                picked = list(values)
-                for k in spec.texts:
-                    picked[k] = _text_of(picked[k])
-                values = tuple(picked)
-        handler(msg_id, frame[5], frame[6], values, frame)
+        handler(msg_id, frame[5], frame[6], spec.values(payload), frame)
