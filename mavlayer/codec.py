@@ -149,21 +149,25 @@ _PLAIN_DECODE: dict[int, _PlainDecode | None] = {}
 """Message id -> its plain layout (None: pymavlink's decode), filled on first sight."""
 
 
-def _checked_payload(frame: bytearray, crc_extra: bytes, size: int) -> bytearray | None:
-    """A whole MAVLink 2 frame's payload at the message's wire ``size``; None: bad CRC.
+def _checked_payload(
+    data: bytes | bytearray, crc_extra: bytes, size: int, start: int = 0
+) -> bytes | bytearray | None:
+    """The payload of the unsigned MAVLink 2 frame at ``start`` of ``data``, at the
+    message's wire ``size``; None: bad CRC.
 
     MAVLink 2 trims trailing zeros, so a short payload is padded with zeros and a
-    longer one (fields of a newer dialect) cut, as pymavlink does.
+    longer one (fields of a newer dialect) cut, as pymavlink does. The frame's
+    length is already checked (:func:`split_frames`, :func:`_plain_frame_ends`).
     """
-    end = 10 + frame[1]
-    if _crc16_mcrf4xx(frame[1:end] + crc_extra) != frame[end] | frame[end + 1] << 8:
+    end = start + 10 + data[start + 1]
+    if _crc16_mcrf4xx(data[start + 1 : end] + crc_extra) != data[end] | data[end + 1] << 8:
         return None
-    payload = frame[10:end]
+    payload = data[start + 10 : end]
     missing = size - len(payload)
     if missing > 0:
         payload += bytes(missing)
     elif missing < 0:
-        del payload[size:]
+        payload = payload[:size]
     return payload
 
 
@@ -728,7 +732,6 @@ class FieldDecoder:
         """
         stats = self._codec.stats
         specs = self._specs
-        crc16 = _crc16_mcrf4xx
         start = 0
         for end in ends:
             msg_id = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
@@ -739,24 +742,13 @@ class FieldDecoder:
                 self._decode_checked(data[start:end], handler)
                 start = end
                 continue
-            if (
-                crc16(data[start + 1 : end - 2] + spec.crc_extra)
-                != data[end - 2] | data[end - 1] << 8
-            ):
+            payload = _checked_payload(data, spec.crc_extra, spec.size, start)
+            if payload is None:
                 stats.bad_crc += 1
-                start = end
-                continue
-            stats.messages += 1
-            values: tuple[Any, ...] | None = None
-            if spec.unpack is not None:
-                payload = data[start + 10 : end - 2]
-                missing = spec.size - len(payload)
-                if missing > 0:
-                    payload += bytes(missing)
-                elif missing < 0:
-                    payload = payload[: spec.size]
+            else:
+                stats.messages += 1
                 values = spec.values(payload)
-            handler(msg_id, data[start + 5], data[start + 6], values, data[start:end])
+                handler(msg_id, data[start + 5], data[start + 6], values, data[start:end])
             start = end
 
     def _decode_checked(self, data: bytes, handler: MessageHandler) -> None:
