@@ -188,6 +188,9 @@ class ProtectedLaw:
         self.quiet_batch = True
         """From ``index_min_members`` members, the quiet followers' nominal commands are
         computed together (:mod:`mavform.laws.quiet`; False: one by one, the same bits)."""
+        self.clear_batch = True
+        """UAVs the screen finds clear take the filter's decision from
+        :meth:`SafetyFilter.clear_decision` (False: :meth:`SafetyFilter.step`, the same bits)."""
         self._at_rest: set[int] = set(self.sysids)
         """UAVs whose core impedance state is exactly zero (``+0.0`` throughout); kept
         while :attr:`_batching`, emptied on a tick without it."""
@@ -538,26 +541,37 @@ class ProtectedLaw:
             own = nom.own
             lo_i, hi_i, w_max = nom.lo, nom.hi, nom.w_max
             if enabled:
-                near_hint = False
+                near_hint = clear = False
                 pre = screened.get(sid)
                 if pre is not None:
-                    obs, near_hint = pre
+                    obs, near_hint, clear = pre
                 else:
                     obs = self._filter_obstacles(nom, member_obs, track_obs)
-                dec = self.safety.step(
-                    sid,
-                    own.north_m,
-                    own.east_m,
-                    own.heading_rad,
-                    own.speed_mps,
-                    nom.v_nom,
-                    nom.w_nom,
-                    (lo_i, hi_i),
-                    obs,
-                    live_keys=live,
-                    near_hint=near_hint,
-                    members_noted=True,
-                )
+                if clear and self.clear_batch:
+                    dec = self.safety.clear_decision(
+                        own.north_m,
+                        own.east_m,
+                        own.heading_rad,
+                        own.speed_mps,
+                        nom.v_nom,
+                        nom.w_nom,
+                        obs,
+                    )
+                else:
+                    dec = self.safety.step(
+                        sid,
+                        own.north_m,
+                        own.east_m,
+                        own.heading_rad,
+                        own.speed_mps,
+                        nom.v_nom,
+                        nom.w_nom,
+                        (lo_i, hi_i),
+                        obs,
+                        live_keys=live,
+                        near_hint=near_hint,
+                        members_noted=True,
+                    )
                 v_cmd, w_cmd = dec.speed_mps, dec.turn_rate_rps
                 f_active, feasible = dec.active, dec.feasible
                 cpa_m, t_cpa = dec.cpa_m, dec.t_cpa_s

@@ -20,7 +20,12 @@ a tick as numpy arrays and keeps, per UAV, only the obstacles whose exact
 
 What it leaves out can change nothing: it is not the closest approach, not
 engaged, and holds no side; whether a UAV has any near obstacle at all (which
-decides whether its held sides are reset) is returned with the list. The
+decides whether its held sides are reset) is returned with the list, and so is
+whether the UAV is clear: it holds no side and none of its obstacles could be
+engaged or is within :data:`EPS_M` of the near test. A clear UAV's decision is
+the nominal with the closest approach, and the law takes it from
+:meth:`~mavform.laws.safety.SafetyFilter.clear_decision` without the filter's
+near tests (in a formation holding its slots, every UAV is clear). The
 filter then runs its own scalar code on what is kept, in the order given, so
 its decision is the same bits as with every obstacle (numpy's ``hypot`` and
 trigonometry may differ from ``math``'s in the last bit, far below
@@ -92,9 +97,12 @@ class ScreenItem:
     """Its obstacles: rows of the tick's :class:`ObstacleTable`, in the filter's order."""
 
 
-Screened = tuple[list[FilterObstacle], bool] | None
-"""Per UAV: the obstacles kept and whether any obstacle is near; None: not screened
-(a value is not finite), the filter takes every obstacle."""
+Screened = tuple[list[FilterObstacle], bool, bool] | None
+"""Per UAV: the obstacles kept, whether any obstacle is near, and whether the UAV is
+clear (it holds no side, and no obstacle can be engaged or lies within :data:`EPS_M`
+of the near test: the filter's decision is the nominal,
+:meth:`~mavform.laws.safety.SafetyFilter.clear_decision`); None: not screened (a
+value is not finite), the filter takes every obstacle."""
 
 
 def _own_nominal(cfg: SafetyConfig, items: Sequence[ScreenItem]) -> tuple[list[int], FloatArray]:
@@ -202,11 +210,9 @@ def screen(
     starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
     d_min = np.minimum.reduceat(np.where(finite, d, np.inf), starts)
     surely_near = near_val < -EPS_M
-    keep = (
-        (d <= d_min[u] + EPS_M)
-        | (np.abs(near_val) <= EPS_M)
-        | (surely_near & ~(d_e >= cfg.d_safe_m + EPS_M))
-    )
+    may_engage = (np.abs(near_val) <= EPS_M) | (surely_near & ~(d_e >= cfg.d_safe_m + EPS_M))
+    keep = (d <= d_min[u] + EPS_M) | may_engage
+    clear = (~np.logical_or.reduceat(may_engage, starts)).tolist()
     # Every obstacle a side is held on (few: only UAVs in an encounter have any).
     if sides:
         held_by: dict[Hashable, set[Hashable]] = {}
@@ -216,6 +222,7 @@ def screen(
         for r, i in enumerate(rows):
             held = held_by.get(items[i].uav)
             if held:
+                clear[r] = False
                 lo = int(starts[r])
                 for j, row in enumerate(items[i].rows):
                     if objs[row].key in held:
@@ -229,5 +236,9 @@ def screen(
     for r, i in enumerate(rows):
         if bad[r]:
             continue  # not screened: the filter sees every obstacle
-        out[i] = ([objs[j] for j in kept_rows[bounds[r] : bounds[r + 1]]], bool(any_near[r]))
+        out[i] = (
+            [objs[j] for j in kept_rows[bounds[r] : bounds[r + 1]]],
+            bool(any_near[r]),
+            bool(clear[r]),
+        )
     return out
