@@ -189,8 +189,8 @@ class ProtectedLaw:
         """From ``index_min_members`` members, the quiet followers' nominal commands are
         computed together (:mod:`mavform.laws.quiet`; False: one by one, the same bits)."""
         self.clear_batch = True
-        """UAVs the screen finds clear take the filter's decision from
-        :meth:`SafetyFilter.clear_decision` (False: :meth:`SafetyFilter.step`, the same bits)."""
+        """UAVs the screen finds clear fly the nominal with the closest approach of
+        :meth:`SafetyFilter.clear_look_ahead` (False: :meth:`SafetyFilter.step`, the same bits)."""
         self._at_rest: set[int] = set(self.sysids)
         """UAVs whose core impedance state is exactly zero (``+0.0`` throughout); kept
         while :attr:`_batching`, emptied on a tick without it."""
@@ -548,14 +548,11 @@ class ProtectedLaw:
                 else:
                     obs = self._filter_obstacles(nom, member_obs, track_obs)
                 if clear and self.clear_batch:
-                    dec = self.safety.clear_decision(
-                        own.north_m,
-                        own.east_m,
-                        own.heading_rad,
-                        own.speed_mps,
-                        nom.v_nom,
-                        nom.w_nom,
-                        obs,
+                    # The filter's decision would be the nominal (SafetyFilter.clear_look_ahead).
+                    v_cmd, w_cmd = nom.v_nom, nom.w_nom
+                    f_active, feasible, engaged, f_against = False, True, False, None
+                    cpa_m, t_cpa = self.safety.clear_look_ahead(
+                        own.north_m, own.east_m, own.heading_rad, own.speed_mps, obs
                     )
                 else:
                     dec = self.safety.step(
@@ -572,11 +569,11 @@ class ProtectedLaw:
                         near_hint=near_hint,
                         members_noted=True,
                     )
-                v_cmd, w_cmd = dec.speed_mps, dec.turn_rate_rps
-                f_active, feasible = dec.active, dec.feasible
-                cpa_m, t_cpa = dec.cpa_m, dec.t_cpa_s
-                engaged = bool(dec.engaged)
-                f_against = dec.against if engaged else None
+                    v_cmd, w_cmd = dec.speed_mps, dec.turn_rate_rps
+                    f_active, feasible = dec.active, dec.feasible
+                    cpa_m, t_cpa = dec.cpa_m, dec.t_cpa_s
+                    engaged = bool(dec.engaged)
+                    f_against = dec.against if engaged else None
             else:
                 v_cmd, w_cmd = nom.v_nom, nom.w_nom
                 f_active, feasible, cpa_m, t_cpa = False, True, math.inf, math.nan

@@ -399,30 +399,25 @@ class SafetyFilter:
 
     # --- one tick ---------------------------------------------------------------
 
-    def clear_decision(
+    def clear_look_ahead(
         self,
         north_m: float,
         east_m: float,
         heading_rad: float,
         speed_mps: float,
-        nominal_speed_mps: float,
-        nominal_turn_rate_rps: float,
         obstacles: Sequence[FilterObstacle],
-    ) -> FilterDecision:
-        """:meth:`step`'s decision for a UAV known to be clear: the nominal, and the look-ahead.
+    ) -> tuple[float, float]:
+        """``(cpa_m, t_cpa_s)`` of :meth:`step`, for a UAV known to be clear.
 
         Clear: it holds no side, and none of ``obstacles`` can be engaged or lies
         within the near test's rounding (:func:`mavform.laws.screen.screen` decides
         it for every UAV at once). :meth:`step` would then change no state and
-        return the nominal with the closest approach at the current velocity;
-        this is that decision, the same bits, without the near tests.
+        return the nominal command, inactive and feasible, engaged with nothing,
+        with the closest approach at the current velocity: these are those two
+        values, the same bits, without the near tests.
         """
-        if not obstacles:
-            return FilterDecision(
-                nominal_speed_mps, nominal_turn_rate_rps, False, (), None, math.inf, math.nan, True
-            )
         cfg = self.config
-        cpa_m, t_cpa, j_near = look_ahead(
+        cpa_m, t_cpa, _j = look_ahead(
             north_m,
             east_m,
             speed_mps * math.cos(heading_rad),
@@ -431,16 +426,7 @@ class SafetyFilter:
             cfg.horizon_s,
             cfg.member_horizon_s,
         )
-        return FilterDecision(
-            nominal_speed_mps,
-            nominal_turn_rate_rps,
-            False,
-            (),
-            obstacles[j_near].key,
-            cpa_m,
-            t_cpa,
-            True,
-        )
+        return cpa_m, t_cpa
 
     def step(
         self,

@@ -23,8 +23,8 @@ engaged, and holds no side; whether a UAV has any near obstacle at all (which
 decides whether its held sides are reset) is returned with the list, and so is
 whether the UAV is clear: it holds no side and none of its obstacles could be
 engaged or is within :data:`EPS_M` of the near test. A clear UAV's decision is
-the nominal with the closest approach, and the law takes it from
-:meth:`~mavform.laws.safety.SafetyFilter.clear_decision` without the filter's
+the nominal with the closest approach, and the law flies it with
+:meth:`~mavform.laws.safety.SafetyFilter.clear_look_ahead`, without the filter's
 near tests (in a formation holding its slots, every UAV is clear). The
 filter then runs its own scalar code on what is kept, in the order given, so
 its decision is the same bits as with every obstacle (numpy's ``hypot`` and
@@ -101,7 +101,7 @@ Screened = tuple[list[FilterObstacle], bool, bool] | None
 """Per UAV: the obstacles kept, whether any obstacle is near, and whether the UAV is
 clear (it holds no side, and no obstacle can be engaged or lies within :data:`EPS_M`
 of the near test: the filter's decision is the nominal,
-:meth:`~mavform.laws.safety.SafetyFilter.clear_decision`); None: not screened (a
+:meth:`~mavform.laws.safety.SafetyFilter.clear_look_ahead`); None: not screened (a
 value is not finite), the filter takes every obstacle."""
 
 

@@ -1,9 +1,9 @@
-"""The filter's decision for a clear UAV (SafetyFilter.clear_decision): the same bits as step.
+"""A clear UAV's command (SafetyFilter.clear_look_ahead): the same bits as the filter's step.
 
 From ``neighbours.MEMBER_INDEX_MIN`` members the screen (mavform.laws.screen)
 marks each UAV that holds no side and has no obstacle that could be engaged;
-the protected law then takes its decision from ``clear_decision`` (the nominal
-and the closest approach) instead of the filter's whole step. These tests
+the protected law then flies its nominal with the closest approach of
+``clear_look_ahead`` instead of the filter's whole step. These tests
 require the same commands and diagnostics, bit for bit, both ways, on dense
 formations with encounters and traffic, and the same closest approach as the
 step on random geometry.
@@ -54,13 +54,9 @@ def test_the_closest_approach_is_the_steps(case: tuple[tuple[float, ...], list[F
     stepped = SafetyFilter(cfg).step(
         "u", north, east, psi, speed, v_nom, w_nom, (8.0, 25.0), obstacles
     )
-    clear = SafetyFilter(cfg).clear_decision(north, east, psi, speed, v_nom, w_nom, obstacles)
+    cpa = SafetyFilter(cfg).clear_look_ahead(north, east, psi, speed, obstacles)
     # The look-ahead at the current velocity is the step's whatever it decides.
-    assert repr((clear.cpa_m, clear.t_cpa_s)) == repr((stepped.cpa_m, stepped.t_cpa_s))
-    assert (clear.speed_mps, clear.turn_rate_rps, clear.active) == (v_nom, w_nom, False)
-    assert clear.engaged == () and clear.feasible
-    if not stepped.engaged:
-        assert repr(clear) == repr(stepped)
+    assert repr(cpa) == repr((stepped.cpa_m, stepped.t_cpa_s))
 
 
 def _fly(scenario: Scenario, clear_batch: bool, ticks: int) -> tuple[list[str], int, int]:
@@ -70,14 +66,14 @@ def _fly(scenario: Scenario, clear_batch: bool, ticks: int) -> tuple[list[str], 
     assert law is not None
     law.clear_batch = clear_batch
     taken = 0
-    inner = law.safety.clear_decision
+    inner = law.safety.clear_look_ahead
 
     def counted(*args: Any) -> Any:
         nonlocal taken
         taken += 1
         return inner(*args)
 
-    law.safety.clear_decision = counted  # type: ignore[method-assign]
+    law.safety.clear_look_ahead = counted  # type: ignore[method-assign]
     record: list[str] = []
     engaged = 0
     for out in closed_loop(scenario, ticks, ctl):
