@@ -8,7 +8,7 @@ freed, beside the run's tick figures (metrics.json ``ticks``, ``timing_s``).
 ``--no-freeze`` runs the manager's flight without :func:`mavlayer.heap.frozen_setup`
 (as before 12-17; its vehicle hosts keep theirs), for comparison in one tree.
 
-Measured with it (docs/scale.md, "The collector's full passes"): the 40 s
+Measured with it (docs/scale-history.md, "The collector's full passes"): the 40 s
 turning grid of 250 UAVs in real time::
 
     mavform scenario new grid -n 249 --turn-rate-dps 0.2 --duration-s 40 --out grid40.toml

@@ -156,7 +156,7 @@ def members_that_matter(
     distance from ``i`` to its nearest other member. The protected law chooses
     ``floor_m`` and ``reach_m`` so that a member beyond that radius can neither
     enter the look-ahead's near set, nor be the closest approach, nor be the
-    closest obstacle, nor hold a core side (docs/scale.md, "The protected
+    closest obstacle, nor hold a core side (docs/scale-history.md, "The protected
     law's neighbourhood"). ``None`` when any input is not finite: the caller
     then looks at every member, as below :data:`MEMBER_INDEX_MIN`.
     """

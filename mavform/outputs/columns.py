@@ -2,7 +2,7 @@
 
 :func:`mavform.outputs.files.read_timeseries` gives a dict per row, about
 1.4 kB each: at 250 UAVs a 200 s real-time run's 708,000 rows took 1.7 GB
-and 14 s to read back (docs/scale.md, "250 UAVs in real time on the slower
+and 14 s to read back (docs/scale-history.md, "250 UAVs in real time on the slower
 machine, and the outputs as columns"). :func:`read_timeseries_columns` reads the same file into
 :class:`TimeseriesColumns`: the numeric columns as numpy arrays (8 bytes a
 cell), the text columns as lists of shared strings, a chunk of lines at a

@@ -183,7 +183,7 @@ def format_row(values: Sequence[object], columns: Sequence[str] = TIMESERIES_COL
     zero loses its sign there (:func:`_unsigned_zeros`); a row whose text holds
     ``nan`` or ``inf``, or a text cell :func:`csv_text` must quote, is made again
     cell by cell (:func:`format_value`'s rules), so the bytes are the same either
-    way (docs/scale.md).
+    way (docs/scale-history.md).
     """
     formatters = (
         _PROTECTED_FORMATTERS if tuple(columns) == PROTECTED_COLUMNS else _COLUMN_FORMATTERS

@@ -384,7 +384,7 @@ def save_figures(pending: Sequence[tuple[Figure, Path]], *, fork: bool = True) -
 
     Drawing and PNG encoding are most of a figure's cost. With ``fork`` (and
     ``os.fork``), each figure after the first is saved by a forked child while
-    this process saves the first: the cores draw at once (docs/scale.md,
+    this process saves the first: the cores draw at once (docs/scale-history.md,
     "Outputs"). The files are the same bytes either way. A child that fails
     raises its :class:`PlotError` here; one that has not finished after
     :data:`CHILD_DEADLINE_S` is killed and its figure is saved here.

@@ -7,7 +7,7 @@ to spare. So from :data:`ROWS_PROCESS_MIN_VEHICLES` vehicles the manager sends
 each tick's rows as values (one ``marshal`` dump, one write to a pipe) to this
 process, which formats them with the same :func:`format_row` and appends them
 to the file in one write of whole lines per tick: the same bytes
-(docs/scale.md, "The rows in a process of their own").
+(docs/scale-history.md, "The rows in a process of their own").
 
 The protocol on the child's stdin: frames of a 5-byte header (one kind byte,
 ``M`` for marshal or ``P`` for pickle, then a 4-byte little-endian length) and
@@ -43,7 +43,7 @@ from mavform.outputs.files import (
 
 ROWS_PROCESS_MIN_VEHICLES = 100
 """From this many vehicles a run's rows are formatted by a :class:`RowsProcess`. Measured
-pipelined (docs/scale.md): the flight loop 0.97x at 101 UAVs and 0.96x at 250, but 1.04x at
+pipelined (docs/scale-history.md): the flight loop 0.97x at 101 UAVs and 0.96x at 250, but 1.04x at
 31, where handing the rows over costs about what formatting them does."""
 
 CLOSE_DEADLINE_S = 120.0

@@ -275,7 +275,7 @@ takes the law's core: 101 UAVs flew 5.5-6.0x in one host against 4.6x in two (2 
 AUTO_ONE_HOST_MAX_EXACT = 64
 """The same bound in the exact lockstep loop (the default run), where the hosts' step is
 in series with the manager's tick. Measured on the 2-core machine (12-18, whole processes,
-default options, 4 interleaved pairs each; docs/scale.md "The layout re-measured"): two
+default options, 4 interleaved pairs each; docs/scale-history.md "The layout re-measured"): two
 hosts against one gave 0.96-1.04x the flight loop's speed at 11 and 31 UAVs (and 12-15 %
 more CPU), 1.06x at 51, 1.08x at 75 and 1.28x at 101; at 250, three hosts against two
 1.03x."""
@@ -1043,7 +1043,7 @@ def _finish_run(
 ) -> dict[str, Any]:
     outputs_start = clock.monotonic_s()
     # The file as columns, only those the metrics (and figures) read: at 250 UAVs a third
-    # of the memory and of the time of a dict per row (docs/scale.md).
+    # of the memory and of the time of a dict per row (docs/scale-history.md).
     names = set(metrics_mod.COLUMNS_READ)
     if make_plots:
         from mavform.outputs import plots as plots_mod

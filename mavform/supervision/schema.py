@@ -93,7 +93,7 @@ def encode_payload(payload: dict[str, Any]) -> bytes:
     """Compact UTF-8 JSON of ``payload``; NaN and infinities become null.
 
     Encoded by orjson (about 0.6 us for a vehicle's state, against 12 us for
-    ``json.dumps``; docs/scale.md), which writes non-finite floats as null
+    ``json.dumps``; docs/scale-history.md), which writes non-finite floats as null
     itself; keys keep their order, non-string keys become strings and numpy
     scalars and arrays are written as numbers and lists.
     """

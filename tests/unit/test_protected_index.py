@@ -1,7 +1,7 @@
 """The protected law's neighbourhood (a k-d tree): the same commands, bit for bit, as every pair.
 
 From ``neighbours.MEMBER_INDEX_MIN`` members each UAV looks only at the members
-that can change its command (docs/scale.md, "The protected law's
+that can change its command (docs/scale-history.md, "The protected law's
 neighbourhood"). These tests fly dense formations closed loop, with members
 inside each other's d_max and d_safe and traffic crossing, once with the index
 and once with every pair, and require every command and every diagnostic to be
