@@ -4,11 +4,12 @@ Flies SCENARIO in-process once (``run_inprocess``, the law the file names),
 records every tick's inputs to ``ProtectedLaw.step`` (time, step, the states
 carried to now, the states as received, the traffic), then replays them
 through a fresh ``ProtectedLaw`` ``--repeat`` times, timing the CPU of each
-replay (``time.process_time``): the law's own cost per tick, with no vehicles,
-no sockets and no outputs around it. It also prints a digest of every
-replayed command and diagnostic (``repr``), so two trees that must give the
-same bits can be compared: run this file with ``PYTHONPATH=OTHER_TREE`` for
-the other side, the two interleaved.
+replay (``time.process_time``; each step's output dropped as it comes): the
+law's own cost per tick, with no vehicles, no sockets and no outputs around
+it. It also prints a digest of every replayed command and diagnostic
+(``repr``, from an untimed replay after each timed one), so two trees that
+must give the same bits can be compared: run this file with
+``PYTHONPATH=OTHER_TREE`` for the other side, the two interleaved.
 
 The paper's law is timed the same way for comparison (``FormationController``
 with ``[avoidance] law = "paper"``, replayed on the same states).
@@ -55,17 +56,33 @@ def _record(scenario_name: str) -> tuple[Any, list[tuple[Any, ...]]]:
     return scenario, inputs
 
 
-def _replay(scenario: Any, inputs: list[tuple[Any, ...]]) -> tuple[float, str]:
+def _replay(scenario: Any, inputs: list[tuple[Any, ...]]) -> float:
+    """The CPU of one replay through a fresh law, its outputs dropped as they come.
+
+    Kept, a big fleet's outputs (a command, a follower tuple and a diagnostic
+    per UAV and tick) grow the heap the collector walks, and the figure with it
+    (main's law at 250 UAVs on 12-18: 8.2-15.3 ms a tick in three runs kept,
+    8.1-8.2 ms in two dropped)."""
+    from mavform.laws.protected import ProtectedLaw
+
+    law = ProtectedLaw(scenario)
+    step = law.step
+    t0 = time.process_time()
+    for x in inputs:
+        step(*x)
+    return time.process_time() - t0
+
+
+def _digest(scenario: Any, inputs: list[tuple[Any, ...]]) -> str:
+    """A digest of every command and diagnostic of one replay (not timed)."""
     from mavform.laws.protected import ProtectedLaw
 
     law = ProtectedLaw(scenario)
     digest = hashlib.sha256()
-    t0 = time.process_time()
-    outputs = [law.step(*x) for x in inputs]
-    cpu_s = time.process_time() - t0
-    for out in outputs:
+    for x in inputs:
+        out = law.step(*x)
         digest.update(repr((out.commands, out.followers, out.avoidance)).encode())
-    return cpu_s, digest.hexdigest()[:16]
+    return digest.hexdigest()[:16]
 
 
 def _replay_paper(scenario: Any, inputs: list[tuple[Any, ...]]) -> float:
@@ -91,9 +108,8 @@ def main() -> int:
     paper_s: list[float] = []
     digests: set[str] = set()
     for _ in range(max(1, args.repeat)):
-        cpu_s, digest = _replay(scenario, inputs)
-        protected_s.append(cpu_s)
-        digests.add(digest)
+        protected_s.append(_replay(scenario, inputs))
+        digests.add(_digest(scenario, inputs))
         paper_s.append(_replay_paper(scenario, inputs))
     result: dict[str, Any] = {
         "scenario": args.scenario,
