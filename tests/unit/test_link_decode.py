@@ -7,6 +7,7 @@ signing/departure texts reach the session's state and events.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 
 import pytest
@@ -62,6 +63,8 @@ def test_fast_path_matches_pymavlink_path(link_and_events) -> None:
     assert slow.mrac_gain_norm == pytest.approx(0.31)
     assert link.mrac_error_norm == pytest.approx(0.02)
     assert link.counters.rx_messages == 7 and link.counters.rx_bad == 0
+    # The pymavlink path counts each message as the fast one does (it sees no datagram).
+    assert dataclasses.replace(slow.counters, rx_datagrams=1) == link.counters
 
 
 def test_bad_crc_and_garbage_are_counted_not_applied(link_and_events) -> None:

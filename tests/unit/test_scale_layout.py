@@ -49,6 +49,9 @@ def test_default_layout_from_fleet_size_and_cores(n: int, cores: int, want: int)
 def test_real_time_and_pipelined_runs_keep_one_host_longer(n: int) -> None:
     want = 0 if n <= AUTO_ONE_HOST_MAX else 125
     assert choose_vehicles_per_process(n, 2, exact_loop=False) == want
+
+
+def test_a_run_of_101_chooses_its_hosts_by_its_loop() -> None:
     scenario = parse_scenario(scenario_toml(FormationSpec("vee", 100)))
     assert plan_layout(scenario, RunOptions(pipeline=True)).hosts == 1
     assert plan_layout(scenario, RunOptions(lockstep=False)).hosts == 1
