@@ -141,39 +141,6 @@ class FilterDecision:
     """False when no candidate keeps d_safe from every engaged obstacle (best effort flown)."""
 
 
-def look_ahead(
-    north_m: float,
-    east_m: float,
-    north_mps: float,
-    east_mps: float,
-    obstacles: Sequence[FilterObstacle],
-    horizon_s: float,
-    member_horizon_s: float,
-) -> tuple[float, float, int]:
-    """The closest approach of ``obstacles`` to a UAV flying on at its current velocity.
-
-    Per obstacle (its horizon ``member_horizon_s`` for a member, else
-    ``horizon_s``): the distance at the time of closest approach of the relative
-    track, that time clipped to ``[0, horizon]``. Returned: the smallest
-    distance, its time and the index of the first obstacle that has it (``inf``,
-    ``nan``, 0 with none): the filter's ``cpa_m``, ``t_cpa_s`` and ``against``.
-    :meth:`SafetyFilter.step` computes the same, inline, in its near-test loop
-    (the same operations in the same order; tests/unit/test_safety_clear.py).
-    """
-    hypot = math.hypot
-    cpa_m, t_cpa, j_near = math.inf, math.nan, 0
-    for j, o in enumerate(obstacles):
-        rn, re = o.north_m - north_m, o.east_m - east_m
-        wn, we = o.north_mps - north_mps, o.east_mps - east_mps
-        ww = wn * wn + we * we
-        t = max(-(rn * wn + re * we) / ww, 0.0) if ww > 1e-12 else 0.0
-        th = min(t, member_horizon_s if o.member else horizon_s)
-        d = hypot(rn + wn * th, re + we * th)
-        if d < cpa_m:
-            cpa_m, t_cpa, j_near = d, th, j
-    return cpa_m, t_cpa, j_near
-
-
 class _Geometry:
     """One tick's obstacles relative to one UAV, as lists (arrays made when needed)."""
 
@@ -413,19 +380,28 @@ class SafetyFilter:
         within the near test's rounding (:func:`mavform.laws.screen.screen` decides
         it for every UAV at once). :meth:`step` would then change no state and
         return the nominal command, inactive and feasible, engaged with nothing,
-        with the closest approach at the current velocity: these are those two
-        values, the same bits, without the near tests.
+        with the closest approach at the current velocity: per obstacle (its
+        horizon ``member_horizon_s`` for a member, else ``horizon_s``) the distance
+        at the time of closest approach of the relative track, that time clipped
+        to ``[0, horizon]``; the smallest of them (``inf``, ``nan`` with none) and
+        its time. :meth:`step` computes the same, inline, in its near-test loop (the
+        same operations in the same order; tests/unit/test_safety_clear.py).
         """
         cfg = self.config
-        cpa_m, t_cpa, _j = look_ahead(
-            north_m,
-            east_m,
-            speed_mps * math.cos(heading_rad),
-            speed_mps * math.sin(heading_rad),
-            obstacles,
-            cfg.horizon_s,
-            cfg.member_horizon_s,
-        )
+        h_t, h_m = cfg.horizon_s, cfg.member_horizon_s
+        vn0 = speed_mps * math.cos(heading_rad)
+        ve0 = speed_mps * math.sin(heading_rad)
+        hypot = math.hypot
+        cpa_m, t_cpa = math.inf, math.nan
+        for o in obstacles:
+            rn, re = o.north_m - north_m, o.east_m - east_m
+            wn, we = o.north_mps - vn0, o.east_mps - ve0
+            ww = wn * wn + we * we
+            t = max(-(rn * wn + re * we) / ww, 0.0) if ww > 1e-12 else 0.0
+            th = min(t, h_m if o.member else h_t)
+            d = hypot(rn + wn * th, re + we * th)
+            if d < cpa_m:
+                cpa_m, t_cpa = d, th
         return cpa_m, t_cpa
 
     def step(
@@ -506,8 +482,8 @@ class SafetyFilter:
             rn, re = o.north_m - north_m, o.east_m - east_m
             on, oe = o.north_mps, o.east_mps
             hz = h_m if o.member else h_t
-            # The closest approach at the current velocity: look_ahead's arithmetic, inline
-            # here beside the near test (a call per UAV is 3 % of a small fleet's law).
+            # The closest approach at the current velocity: clear_look_ahead's arithmetic,
+            # inline here beside the near test (a call per UAV is 3 % of a small fleet's law).
             wn, we = on - vn0, oe - ve0
             ww = wn * wn + we * we
             t = max(-(rn * wn + re * we) / ww, 0.0) if ww > 1e-12 else 0.0
