@@ -477,6 +477,27 @@ class MavlinkCodec:
             self._classify(msg, out)
         return out
 
+    def message_of(self, frame: bytes | bytearray) -> MAVLinkMessage | None:
+        """The message object of one frame a :class:`FieldDecoder` of this codec already
+        checked and counted (with signing off); nothing is counted again. None: the frame
+        does not decode (it cannot, after the decoder's checks, but never raises).
+
+        For a reader that takes most messages as fields and a few, rarely, as objects.
+        """
+        buf = bytearray(frame)
+        if buf[0] == MAVLINK2_STX and not buf[2] and self._mav.signing.secret_key is None:
+            msg_id = buf[7] | buf[8] << 8 | buf[9] << 16
+            layout = _PLAIN_DECODE.get(msg_id, _UNSEEN)
+            if layout is _UNSEEN:
+                layout = _PLAIN_DECODE[msg_id] = _PlainDecode.of(msg_id)
+            if layout is not None:
+                return _decode_plain(buf, msg_id, layout)
+        try:
+            return self._mav.decode(buf)
+        except Exception as exc:  # pymavlink may raise on hostile input
+            logger.debug("parser error: %s", exc)
+            return None
+
     def _classify(self, msg: MAVLinkMessage, out: list[MAVLinkMessage]) -> None:
         msg_type = msg.get_type()
         if msg_type == "BAD_DATA":

@@ -8,13 +8,24 @@ the handler of their type (:func:`message_handlers`), or are counted
 what it refuses, and a handler bug is logged and counted rather than
 killing the vehicle. Frames refused by signing trigger the (rate-limited)
 report of :class:`~sim_vehicle.endpoint.status.StatusReports`.
+
+The messages of every tick (:data:`FIELD_VIEWS`: the setpoint and the lockstep
+step request) are read as their fields by the codec's
+:class:`~mavlayer.codec.FieldDecoder` and handed on as named tuples, while
+signing is off; every other message, and every message with signing on, is
+pymavlink's object. Both give a handler the same field values.
 """
 
 from __future__ import annotations
 
 import logging
+from collections import namedtuple
 from collections.abc import Mapping, Sequence
+from typing import Any, NamedTuple
 
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mavlayer.codec import FieldDecoder, MavlinkCodec
 from mavlayer.profile import VEHICLE_COMPID
 from mavlayer.udp import Address
 from sim_vehicle.endpoint.commands import Commands
@@ -27,6 +38,39 @@ from sim_vehicle.endpoint.streams import Streams
 from sim_vehicle.endpoint.vehicle_endpoint import Message, VehicleEndpoint
 
 logger = logging.getLogger(__name__)
+
+
+class FieldView(NamedTuple):
+    """How one message of every tick reaches its handler: as a named tuple of its fields."""
+
+    name: str
+    """The message's type name (its handler's key)."""
+    names: tuple[str, ...]
+    """Its fields' names, in pymavlink's constructor order."""
+    fields: type[tuple[Any, ...]]
+    """The named tuple of its fields, in pymavlink's constructor order and names."""
+    addressed: bool
+    """Whether it has a target system and component (checked as for any message)."""
+
+    @classmethod
+    def of(cls, msg_class: type[Any]) -> FieldView:
+        """The view of pymavlink's ``msg_class``."""
+        names = tuple(msg_class.fieldnames)
+        fields = namedtuple(msg_class.__name__ + "_fields", names)  # type: ignore[misc]
+        addressed = {"target_system", "target_component"} <= set(names)
+        return cls(msg_class.msgname, names, fields, addressed)
+
+
+FIELD_VIEWS: dict[int, FieldView] = {
+    msg_class.id: FieldView.of(msg_class)
+    for msg_class in (
+        mavlink2.MAVLink_set_position_target_local_ned_message,
+        mavlink2.MAVLink_system_time_message,
+    )
+}
+"""The messages a vehicle reads every tick (the setpoint, the lockstep step request), by id.
+Their handlers read only their fields, which the named tuple has by the same names as
+pymavlink's object. A datagram of both: 10.9 -> 6.6 us (tools/bench_receive.py)."""
 
 
 def message_handlers(
@@ -64,6 +108,10 @@ def message_handlers(
 class Dispatcher:
     """Decodes each vehicle's datagrams and hands every valid message to its handler."""
 
+    read_fields = True
+    """Read the messages of :data:`FIELD_VIEWS` as their fields while signing is off;
+    False: every message as pymavlink's object (the same outcome, tested)."""
+
     def __init__(
         self,
         endpoints: Sequence[VehicleEndpoint],
@@ -75,13 +123,21 @@ class Dispatcher:
         self._handlers = dict(handlers)
         self._status = status
         self._flight = flight
+        self._decoders: dict[int, FieldDecoder] = {}
+        self._ep = endpoints[0] if endpoints else None
+        self._addr: Address = ("", 0)
 
     def handle_datagram(self, data: bytes, addr: Address, vehicle: int = 0) -> None:
         """Decode one datagram for ``endpoints[vehicle]`` and act on every valid message."""
         ep = self._endpoints[vehicle]
-        stats = ep.codec.stats
+        codec = ep.codec
+        stats = codec.stats
+        if self.read_fields and not codec.signing_enabled:
+            self._ep, self._addr = ep, addr
+            self._decoder(vehicle, codec).decode(data, self._on_fields)
+            return
         refused = stats.signature_rejected
-        msgs = ep.codec.decode(data)
+        msgs = codec.decode(data)
         if stats.signature_rejected != refused:
             ep.signing_report_due = True
             self._status.report_signing(ep)
@@ -91,6 +147,59 @@ class Dispatcher:
             except Exception:  # a handler bug must not kill the vehicle
                 logger.exception("error handling %s", msg.get_type())
                 ep.counters.ignored_messages += 1
+
+    def _decoder(self, vehicle: int, codec: MavlinkCodec) -> FieldDecoder:
+        decoder = self._decoders.get(vehicle)
+        if decoder is None or decoder.codec is not codec:
+            fields = {msg_id: view.names for msg_id, view in FIELD_VIEWS.items()}
+            decoder = self._decoders[vehicle] = FieldDecoder(codec, fields)
+        return decoder
+
+    def _on_fields(
+        self,
+        msg_id: int,
+        _src_system: int,
+        _src_component: int,
+        values: tuple[Any, ...] | None,
+        frame: bytes | bytearray,
+    ) -> None:
+        """One message of the datagram :meth:`handle_datagram` is decoding (its fields for
+        the ids of :data:`FIELD_VIEWS`, else its frame); must not raise."""
+        ep, addr = self._ep, self._addr
+        assert ep is not None
+        if values is None:
+            msg = ep.codec.message_of(frame)
+            if msg is None:
+                return
+            name = msg.get_type()
+            view = None
+        else:
+            view = FIELD_VIEWS[msg_id]
+            name = view.name
+            msg = tuple.__new__(view.fields, values)
+        try:
+            if view is None:
+                self._handle_message(ep, msg, addr)
+            else:
+                self._handle_fields(ep, view, msg, addr)
+        except Exception:  # a handler bug must not kill the vehicle
+            logger.exception("error handling %s", name)
+            ep.counters.ignored_messages += 1
+
+    def _handle_fields(self, ep: VehicleEndpoint, view: FieldView, msg: Any, addr: Address) -> None:
+        """:meth:`_handle_message` for a message of :data:`FIELD_VIEWS` (none a HEARTBEAT)."""
+        if view.addressed and (
+            msg.target_system not in (0, ep.sysid)
+            or msg.target_component not in (0, VEHICLE_COMPID)
+        ):
+            ep.counters.not_for_us += 1
+            return
+        ep.add_peer(addr)
+        handler = self._handlers.get(view.name)
+        if handler is None:
+            ep.counters.ignored_messages += 1
+            return
+        handler(ep, msg, addr)
 
     def _handle_message(self, ep: VehicleEndpoint, msg: Message, addr: Address) -> None:
         msg_type = msg.get_type()

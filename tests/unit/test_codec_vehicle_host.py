@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from hypothesis import given, settings
@@ -201,3 +202,68 @@ def test_departure_is_announced_once_and_clears_control_health_bits() -> None:
     assert not last.onboard_control_sensors_health & telemetry.DEPARTED_UNHEALTHY
     assert last.onboard_control_sensors_present & telemetry.DEPARTED_UNHEALTHY
     assert status[0].onboard_control_sensors_health & telemetry.DEPARTED_UNHEALTHY
+
+
+def _endpoint_outcome(host: VehicleHost) -> tuple[object, ...]:
+    """What a datagram can change in a host of one vehicle."""
+    ep = host.endpoints[0]
+    f = host.fleet
+    return (
+        dataclasses.astuple(ep.counters),
+        dataclasses.astuple(ep.codec.stats),
+        ep.setpoint,
+        ep.mode,
+        ep.armed,
+        ep.lockstep_target_ms,
+        list(ep.lockstep_replies),
+        list(ep.peers),
+        [frame for frame, _addr in ep.outbox],
+        f._r_cmd.tobytes(),
+        f._r_cmd_in.tobytes(),
+    )
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from([84, 2, 0, 21, 76]),
+            FIELDS,
+            FIELDS,
+            st.integers(0, 4095),
+            st.sampled_from([0, 10, 11]),  # target system: all, this vehicle, another
+            st.booleans(),  # a payload byte flipped: bad CRC
+        ),
+        max_size=10,
+    ),
+)
+def test_fields_and_objects_give_the_same_vehicle(ops) -> None:  # type: ignore[no-untyped-def]
+    """The messages of every tick read as their fields (dispatch.FIELD_VIEWS) leave a
+    vehicle exactly as pymavlink's objects do: counters, codec stats, setpoint, mode,
+    lockstep request, peers, replies queued and the fleet's command."""
+    hosts = [_host(), _host()]
+    hosts[1].dispatcher.read_fields = False
+    gcs = [MavlinkCodec(255, 190), MavlinkCodec(255, 190)]
+    for kind, a, b, mask, target, corrupt in ops:
+        frames = []
+        for codec in gcs:
+            mav = codec.mav
+            if kind == 84:
+                msg = mav.set_position_target_local_ned_encode(
+                    0, target, 1, (1, 8, 12)[mask % 3], mask, 0, 0, a, a, b, 0, 0, 0, 0, 0, b
+                )
+            elif kind == 2:
+                msg = mav.system_time_encode(0 if mask % 2 else mask, mask)
+            elif kind == 0:
+                msg = mav.heartbeat_encode(6, 8, 0, 0, 0)
+            elif kind == 21:
+                msg = mav.param_request_list_encode(target, 1)
+            else:
+                msg = mav.command_long_encode(target, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)
+            frame = bytearray(codec.encode(msg))
+            if corrupt:
+                frame[-3] ^= 0x5A
+            frames.append(bytes(frame) + codec.encode(mav.system_time_encode(0, 50)))
+        for host, data in zip(hosts, frames, strict=True):
+            host.handle_datagram(data, ADDR)
+        assert _endpoint_outcome(hosts[0]) == _endpoint_outcome(hosts[1])

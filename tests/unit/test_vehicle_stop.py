@@ -33,8 +33,9 @@ def _host() -> VehicleHost:
     )
 
 
+@pytest.mark.parametrize("read_as", ["fields", "object"])
 def test_stop_inside_a_handler_leaves_the_dispatcher_unlogged(
-    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+    read_as: str, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     host = _host()
     stop = cli._Stop()
@@ -43,8 +44,12 @@ def test_stop_inside_a_handler_leaves_the_dispatcher_unlogged(
         stop.handle(signal.SIGTERM, None)  # what the signal does mid-handler
 
     monkeypatch.setattr(Dispatcher, "_handle_message", handler_hit_by_sigterm)
+    monkeypatch.setattr(Dispatcher, "_handle_fields", handler_hit_by_sigterm)
     gcs = MavlinkCodec(255, 190)
-    datagram = gcs.encode(gcs.mav.system_time_encode(0, 50))
+    if read_as == "fields":  # a message of every tick: its fields (dispatch.FIELD_VIEWS)
+        datagram = gcs.encode(gcs.mav.system_time_encode(0, 50))
+    else:
+        datagram = gcs.encode(gcs.mav.param_request_list_encode(7, 1))
     with caplog.at_level(logging.DEBUG), pytest.raises(cli._StopRequestedError):
         host.handle_datagram(datagram, ADDR)
     assert stop.requested
