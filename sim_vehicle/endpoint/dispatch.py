@@ -167,39 +167,25 @@ class Dispatcher:
         the ids of :data:`FIELD_VIEWS`, else its frame); must not raise."""
         ep, addr = self._ep, self._addr
         assert ep is not None
-        if values is None:
-            msg = ep.codec.message_of(frame)
-            if msg is None:
-                return
-            name = msg.get_type()
-            view = None
-        else:
-            view = FIELD_VIEWS[msg_id]
-            name = view.name
-            msg = tuple.__new__(view.fields, values)
         try:
-            if view is None:
-                self._handle_message(ep, msg, addr)
+            if values is None:
+                msg = ep.codec.message_of(frame)
+                if msg is not None:
+                    self._handle_message(ep, msg, addr)
             else:
-                self._handle_fields(ep, view, msg, addr)
+                view = FIELD_VIEWS[msg_id]
+                self._handle_fields(ep, view, tuple.__new__(view.fields, values), addr)
         except Exception:  # a handler bug must not kill the vehicle
-            logger.exception("error handling %s", name)
+            msg_class = mavlink2.mavlink_map.get(msg_id)
+            logger.exception("error handling %s", getattr(msg_class, "msgname", msg_id))
             ep.counters.ignored_messages += 1
 
     def _handle_fields(self, ep: VehicleEndpoint, view: FieldView, msg: Any, addr: Address) -> None:
         """:meth:`_handle_message` for a message of :data:`FIELD_VIEWS` (none a HEARTBEAT)."""
-        if view.addressed and (
-            msg.target_system not in (0, ep.sysid)
-            or msg.target_component not in (0, VEHICLE_COMPID)
-        ):
-            ep.counters.not_for_us += 1
-            return
-        ep.add_peer(addr)
-        handler = self._handlers.get(view.name)
-        if handler is None:
-            ep.counters.ignored_messages += 1
-            return
-        handler(ep, msg, addr)
+        for_us = not view.addressed or (
+            msg.target_system in (0, ep.sysid) and msg.target_component in (0, VEHICLE_COMPID)
+        )
+        self._route(ep, view.name, msg, addr, for_us)
 
     def _handle_message(self, ep: VehicleEndpoint, msg: Message, addr: Address) -> None:
         msg_type = msg.get_type()
@@ -209,15 +195,20 @@ class Dispatcher:
                 self._flight.on_gcs_heartbeat(ep, msg)
             return
         target_sys = getattr(msg, "target_system", None)
-        if target_sys is not None and target_sys not in (0, ep.sysid):
-            ep.counters.not_for_us += 1
-            return
         target_comp = getattr(msg, "target_component", None)
-        if target_comp is not None and target_comp not in (0, VEHICLE_COMPID):
+        for_us = (target_sys is None or target_sys in (0, ep.sysid)) and (
+            target_comp is None or target_comp in (0, VEHICLE_COMPID)
+        )
+        self._route(ep, msg_type, msg, addr, for_us)
+
+    def _route(self, ep: VehicleEndpoint, name: str, msg: Any, addr: Address, for_us: bool) -> None:
+        """A message addressed to ``ep`` (``for_us``) makes its sender a peer and goes to the
+        handler of its type ``name``; one for someone else is only counted."""
+        if not for_us:
             ep.counters.not_for_us += 1
             return
         ep.add_peer(addr)
-        handler = self._handlers.get(msg_type)
+        handler = self._handlers.get(name)
         if handler is None:
             ep.counters.ignored_messages += 1
             return

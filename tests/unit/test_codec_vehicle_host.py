@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -267,3 +269,29 @@ def test_fields_and_objects_give_the_same_vehicle(ops) -> None:  # type: ignore[
         for host, data in zip(hosts, frames, strict=True):
             host.handle_datagram(data, ADDR)
         assert _endpoint_outcome(hosts[0]) == _endpoint_outcome(hosts[1])
+
+
+@pytest.mark.parametrize("read_fields", [True, False])
+def test_a_handler_bug_is_counted_and_the_datagram_goes_on(
+    read_fields: bool, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A handler that raises (here the lockstep's, on a step request read as fields or as
+    an object) is logged and counted; the setpoint after it in the datagram still lands."""
+    host = _host()
+    host.dispatcher.read_fields = read_fields
+
+    def broken(*_args: object) -> None:
+        raise RuntimeError("a handler bug")
+
+    host.dispatcher._handlers["SYSTEM_TIME"] = broken
+    gcs = MavlinkCodec(255, 190)
+    setpoint = gcs.mav.set_position_target_local_ned_encode(
+        0, 10, 1, 8, 0b0000010111000111, 0, 0, 0, 14.0, 0, 0, 0, 0, 0, 0, 0.01
+    )
+    data = gcs.encode(gcs.mav.system_time_encode(0, 50)) + gcs.encode(setpoint)
+    with caplog.at_level(logging.ERROR):
+        host.handle_datagram(data, ADDR)
+    ep = host.endpoints[0]
+    assert ep.counters.ignored_messages == 1
+    assert ep.counters.setpoints_accepted == 1 and ep.setpoint is not None
+    assert [r.getMessage() for r in caplog.records] == ["error handling SYSTEM_TIME"]
