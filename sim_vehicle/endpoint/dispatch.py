@@ -70,7 +70,8 @@ FIELD_VIEWS: dict[int, FieldView] = {
 }
 """The messages a vehicle reads every tick (the setpoint, the lockstep step request), by id.
 Their handlers read only their fields, which the named tuple has by the same names as
-pymavlink's object. A datagram of both: 10.9 -> 6.6 us (tools/bench_receive.py)."""
+pymavlink's object. A host of 125 taking a tick's datagrams: 3.01 -> 2.08 ms
+(``tools/bench_receive.py --side vehicle``, docs/scale-history.md)."""
 
 
 def message_handlers(
