@@ -411,6 +411,10 @@ class MavlinkCodec:
         dropped (and counted), never glued to the next datagram.
         """
         self.stats.datagrams += 1
+        return self._parse(data)
+
+    def _parse(self, data: bytes) -> list[MAVLinkMessage]:
+        """:meth:`decode` without counting a datagram (a part of one already counted)."""
         frames = split_frames(data)
         if frames is not None:
             return self._decode_frames(frames)
@@ -743,7 +747,7 @@ class FieldDecoder:
                     self._decode_frame(frame, handler)
                 return
         # Signed frames, garbage or a truncated tail: pymavlink's checked parser.
-        self._decode_checked(data, handler)
+        self._decode_checked(data, handler, whole=True)
 
     def _decode_plain_frames(self, data: bytes, ends: list[int], handler: MessageHandler) -> None:
         """Every frame of a datagram of unsigned MAVLink 2 frames (:func:`_plain_frame_ends`).
@@ -772,9 +776,12 @@ class FieldDecoder:
                 handler(msg_id, data[start + 5], data[start + 6], values, data[start:end])
             start = end
 
-    def _decode_checked(self, data: bytes, handler: MessageHandler) -> None:
+    def _decode_checked(self, data: bytes, handler: MessageHandler, whole: bool = False) -> None:
+        """pymavlink's checked parser on ``data``: a ``whole`` datagram (counted), else a
+        frame of one already counted."""
         getters = self._getters
-        for msg in self._codec.decode(data):
+        codec = self._codec
+        for msg in codec.decode(data) if whole else codec._parse(data):
             msg_id = msg.get_msgId()
             getter = getters.get(msg_id)
             values = getter(msg) if getter is not None else None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from hypothesis import HealthCheck, given, settings
@@ -237,3 +238,37 @@ def test_the_crc_is_mcrf4xx_from_0xffff() -> None:
     from mavlayer.codec import _crc16_mcrf4xx
 
     assert _crc16_mcrf4xx(b"123456789") == 0x6F91  # CRC-16/MCRF4XX's check value
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.lists(st.integers(0, 6), min_size=1, max_size=8),
+    st.sampled_from(["clean", "junk before", "cut tail"]),
+    st.integers(0, 2**31),
+    I32,
+)
+def test_field_decoder_counts_what_the_codec_counts(kinds, wrap, t_ms, lat) -> None:  # type: ignore[no-untyped-def]
+    """Every counter, the datagrams too, as MavlinkCodec.decode counts the same datagram:
+    MAVLink 1 frames (kind 6), ids outside the dialect and garbage take the checked
+    parser inside a datagram the decoder already counted, and are not counted twice."""
+    tx = MavlinkCodec(7, 1)
+    frames = []
+    for i, k in enumerate(kinds):
+        if k == 6:
+            frames.append(
+                mavlink2.MAVLink_system_time_message(0, t_ms + i).pack(
+                    mavlink2.MAVLink(None, 7, 1), force_mavlink1=True
+                )
+            )
+        else:
+            frames.append(_variant(tx, k, t_ms + i, lat))
+    data = b"".join(frames)
+    if wrap == "junk before":
+        data = b"junk" + data
+    elif wrap == "cut tail":
+        data = data + data[:5]
+    fast, slow = MavlinkCodec(255, 190), MavlinkCodec(255, 190)
+    FieldDecoder(fast, FIELDS).decode(data, lambda *_record: None)
+    slow.decode(data)
+    assert dataclasses.astuple(fast.stats) == dataclasses.astuple(slow.stats)
+    assert fast.stats.datagrams == 1

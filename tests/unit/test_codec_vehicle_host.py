@@ -235,6 +235,7 @@ def _endpoint_outcome(host: VehicleHost) -> tuple[object, ...]:
             st.integers(0, 4095),
             st.sampled_from([0, 10, 11]),  # target system: all, this vehicle, another
             st.booleans(),  # a payload byte flipped: bad CRC
+            st.sampled_from(["clean", "junk before", "cut tail"]),
         ),
         max_size=10,
     ),
@@ -246,7 +247,7 @@ def test_fields_and_objects_give_the_same_vehicle(ops) -> None:  # type: ignore[
     hosts = [_host(), _host()]
     hosts[1].dispatcher.read_fields = False
     gcs = [MavlinkCodec(255, 190), MavlinkCodec(255, 190)]
-    for kind, a, b, mask, target, corrupt in ops:
+    for kind, a, b, mask, target, corrupt, wrap in ops:
         frames = []
         for codec in gcs:
             mav = codec.mav
@@ -265,7 +266,12 @@ def test_fields_and_objects_give_the_same_vehicle(ops) -> None:  # type: ignore[
             frame = bytearray(codec.encode(msg))
             if corrupt:
                 frame[-3] ^= 0x5A
-            frames.append(bytes(frame) + codec.encode(mav.system_time_encode(0, 50)))
+            data = bytes(frame) + codec.encode(mav.system_time_encode(0, 50))
+            if wrap == "junk before":  # the checked parser, inside the decoder's datagram
+                data = b"junk" + data
+            elif wrap == "cut tail":
+                data += data[:7]
+            frames.append(data)
         for host, data in zip(hosts, frames, strict=True):
             host.handle_datagram(data, ADDR)
         assert _endpoint_outcome(hosts[0]) == _endpoint_outcome(hosts[1])
