@@ -193,10 +193,10 @@ def main(argv: list[str] | None = None) -> int:
     args.out.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
     head = f"{args.side} side, {args.vehicles} UAVs, {args.pairs} interleaved processes each"
     print(f"{head}, load {load[0]:.1f} -> {load[1]:.1f}")
-    print(f"{'config':<10} {'ms/tick':>8}  processes")
+    print(f"{'config':<10} {'median ms/tick':>14}  each process's ms/tick")
     for label, s in summary.items():
         spread = " ".join(f"{x:.2f}" for x in s["processes_ms"])
-        print(f"{label:<10} {s['ms_per_tick']:>8.2f}  {spread}")
+        print(f"{label:<10} {s['ms_per_tick']:>14.2f}  {spread}")
     print(f"-> {args.out}")
     return 0
 
