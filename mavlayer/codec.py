@@ -733,21 +733,20 @@ class FieldDecoder:
         datagram (readers count and swallow their own rejections).
         """
         codec = self._codec
+        codec.stats.datagrams += 1
         data = bytes(datagram)
         if not codec.signing_enabled:
             ends = _plain_frame_ends(data)
             if ends is not None:
-                codec.stats.datagrams += 1
                 self._decode_plain_frames(data, ends, handler)
                 return
             frames = split_frames(data)
             if frames is not None:
-                codec.stats.datagrams += 1
                 for frame in frames:
                     self._decode_frame(frame, handler)
                 return
         # Signed frames, garbage or a truncated tail: pymavlink's checked parser.
-        self._decode_checked(data, handler, whole=True)
+        self._decode_checked(data, handler)
 
     def _decode_plain_frames(self, data: bytes, ends: list[int], handler: MessageHandler) -> None:
         """Every frame of a datagram of unsigned MAVLink 2 frames (:func:`_plain_frame_ends`).
@@ -776,12 +775,11 @@ class FieldDecoder:
                 handler(msg_id, data[start + 5], data[start + 6], values, data[start:end])
             start = end
 
-    def _decode_checked(self, data: bytes, handler: MessageHandler, whole: bool = False) -> None:
-        """pymavlink's checked parser on ``data``: a ``whole`` datagram (counted), else a
-        frame of one already counted."""
+    def _decode_checked(self, data: bytes, handler: MessageHandler) -> None:
+        """pymavlink's checked parser on ``data``, a datagram or a frame of one (counted by
+        :meth:`decode`)."""
         getters = self._getters
-        codec = self._codec
-        for msg in codec.decode(data) if whole else codec._parse(data):
+        for msg in self._codec._parse(data):
             msg_id = msg.get_msgId()
             getter = getters.get(msg_id)
             values = getter(msg) if getter is not None else None

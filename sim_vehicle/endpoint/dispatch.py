@@ -132,11 +132,11 @@ class Dispatcher:
         """Decode one datagram for ``endpoints[vehicle]`` and act on every valid message."""
         ep = self._endpoints[vehicle]
         codec = ep.codec
-        stats = codec.stats
         if self.read_fields and not codec.signing_enabled:
             self._ep, self._addr = ep, addr
             self._decoder(vehicle, codec).decode(data, self._on_fields)
             return
+        stats = codec.stats
         refused = stats.signature_rejected
         msgs = codec.decode(data)
         if stats.signature_rejected != refused:
