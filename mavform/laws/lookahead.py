@@ -59,16 +59,23 @@ def approach(
     re = np.asarray(rel_east_m, dtype=float)
     wn = np.asarray(rel_north_mps, dtype=float)
     we = np.asarray(rel_east_mps, dtype=float)
-    ww = wn * wn + we * we
-    rw = rn * wn + re * we
-    moving = ww > STILL_MPS2
-    t = np.where(moving, -rw / np.where(moving, ww, 1.0), 0.0)
-    t = np.maximum(t, 0.0)
+    t, side = approach_time_side(rn, re, wn, we)
     d = np.hypot(rn + wn * t, re + we * t)
     th = np.minimum(t, horizon_s)
     dh = np.hypot(rn + wn * th, re + we * th)
-    side = np.sign(rn * we - re * wn)
     return Approach(t_cpa_s=t, d_cpa_m=d, d_horizon_m=dh, side=side)
+
+
+def approach_time_side(
+    rn: FloatArray, re: FloatArray, wn: FloatArray, we: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`approach`'s ``t_cpa_s`` and ``side`` alone, on float arrays (no distances):
+    the safety filter's candidate grid needs only these."""
+    ww = wn * wn + we * we
+    rw = rn * wn + re * we
+    moving = ww > STILL_MPS2
+    t = np.maximum(np.where(moving, -rw / np.where(moving, ww, 1.0), 0.0), 0.0)
+    return t, np.sign(rn * we - re * wn)
 
 
 def velocity_ned(speed_mps: ArrayLike, heading_rad: ArrayLike) -> tuple[FloatArray, FloatArray]:

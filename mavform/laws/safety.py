@@ -49,13 +49,18 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from mavform.laws.lookahead import approach
+from mavform.laws.lookahead import approach_time_side
 from mavlayer.flight import coordinated_turn_rate_rps_scalar
 from mavlayer.records import fast_init
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
+
+SEARCH_FIRST = 128
+"""Candidates predicted first in an engaged search, cheapest bound first (then twice as
+many, and so on: :meth:`SafetyFilter._search`). Of the 724 of a 2 deg grid at four speeds,
+paper-s1's 331 searches needed 59-123 (p50 87) and threat-crossing's 838 needed up to 105."""
 
 BOUND_EPS_M = 1e-6
 """Margin (m) above d_safe at which the look-ahead's lower bound leaves an obstacle out
@@ -190,6 +195,8 @@ class SafetyFilter:
         n = math.floor(math.pi / config.heading_step_rad)
         offsets = np.arange(-n, n + 1) * config.heading_step_rad
         self._offsets = offsets[np.abs(offsets) < math.pi + 1e-12]
+        self._turn_fractions = np.linspace(0.0, 1.0, max(1, config.turn_samples) + 1)
+        """Where along the turn its separation is sampled (0 to 1, ``turn_samples`` + 1)."""
 
     def note_members(self, keys: Iterable[Hashable]) -> None:
         """Record these obstacle keys as formation members (once a tick, before :meth:`step`)."""
@@ -258,9 +265,8 @@ class SafetyFilter:
         t1 = t_r + t_turn  # end of the turn
         turn_dir = np.sign(delta)
         c0, s0 = math.cos(psi), math.sin(psi)
-        k = max(1, cfg.turn_samples)
-        frac = np.linspace(0.0, 1.0, k + 1)
-        ts = t_r + t_turn[:, None] * frac[None, :]  # (C, k+1), from the end of the reaction
+        # (C, k+1) times, from the end of the reaction
+        ts = t_r + t_turn[:, None] * self._turn_fractions[None, :]
         tt = ts - t_r
         w = turn_dir[:, None] * w_max
         small = np.abs(w) < 1e-12
@@ -281,16 +287,19 @@ class SafetyFilter:
         wn = g_on[None, :] - (speed * np.cos(heading))[:, None]
         we = g_oe[None, :] - (speed * np.sin(heading))[:, None]
         rest = np.maximum(g_resolve[None, :] - t1[:, None], 0.0)
-        ap = approach(r2n, r2e, wn, we)
-        t2 = np.minimum(ap.t_cpa_s, rest)
+        t_cpa, cpa_side = approach_time_side(r2n, r2e, wn, we)  # after the turn
+        closing = t_cpa > 0.0
+        t2 = np.minimum(t_cpa, rest)
         d2 = np.hypot(r2n + wn * t2, r2e + we * t2)
-        side = np.where(ap.t_cpa_s > 0.0, ap.side, 0.0)
-        cn, ce = r2n + wn * ap.t_cpa_s, r2e + we * ap.t_cpa_s
+        side = np.where(closing, cpa_side, 0.0)
+        cn, ce = r2n + wn * t_cpa, r2e + we * t_cpa
         along = cn * np.cos(heading)[:, None] + ce * np.sin(heading)[:, None]
         astern = np.where(
-            ap.t_cpa_s > 0.0, np.clip(-along / np.maximum(np.hypot(cn, ce), 1.0), 0.0, 1.0), 0.0
+            closing,
+            np.minimum(np.maximum(-along / np.maximum(np.hypot(cn, ce), 1.0), 0.0), 1.0),
+            0.0,
         )
-        t_pass = np.where(ap.t_cpa_s > 0.0, t1[:, None] + ap.t_cpa_s, 0.0)
+        t_pass = np.where(closing, t1[:, None] + t_cpa, 0.0)
         return np.minimum(d_phase1, d2), side, astern, t_pass
 
     def _separation_one(
@@ -363,6 +372,101 @@ class SafetyFilter:
         safe = d >= self.config.d_safe_m
         on_side = (held[None, :] == 0.0) | (side == 0.0) | (side == held[None, :])
         return np.asarray(np.all(safe & on_side, axis=1))
+
+    def _candidates(
+        self,
+        preview: float,
+        v_nom: float,
+        speed_band_mps: tuple[float, float],
+        speed_mps: float,
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The candidate commands ``(delta, speed)`` and each one's cost lower bound.
+
+        Headings ``preview`` plus the grid's offsets, each at the band's ends, the
+        nominal and the current speed (clipped to the band, duplicates once); the
+        bound is the cost's terms that need no prediction (heading and speed
+        change, the right bias): :meth:`_costs` adds the others.
+        """
+        cfg = self.config
+        v_lo, v_hi = speed_band_mps
+        speeds = np.unique(np.clip(np.array([v_nom, v_lo, v_hi, speed_mps]), v_lo, v_hi))
+        delta_h = preview + self._offsets
+        delta = np.repeat(delta_h, speeds.size)
+        cand_v = np.tile(speeds, delta_h.size)
+        lower: FloatArray = (
+            np.abs(delta - preview)
+            + cfg.speed_weight_rad_per_mps * np.maximum(cand_v - v_nom, 0.0)
+            + cfg.slow_weight_rad_per_mps * np.maximum(v_nom - cand_v, 0.0)
+            + cfg.right_bias_rad * (delta < preview)
+        )
+        return delta, cand_v, lower
+
+    def _costs(self, lower: FloatArray, astern: FloatArray, t_pass: FloatArray) -> FloatArray:
+        """Each candidate's cost: ``lower`` (heading and speed change, the right bias) plus
+        passing ahead of obstacles and the time until they have passed."""
+        cfg = self.config
+        cost: FloatArray = (
+            lower
+            + cfg.stern_weight_rad * astern.sum(axis=1)
+            + cfg.duration_weight_rad_per_s * np.minimum(t_pass, 3.0 * cfg.horizon_s).max(axis=1)
+        )
+        return cost
+
+    def _search(
+        self,
+        g: _Geometry,
+        psi: float,
+        speed_now: float,
+        delta: FloatArray,
+        cand_v: FloatArray,
+        w_max: float,
+        lower: FloatArray,
+        held: FloatArray,
+    ) -> tuple[int, bool, FloatArray]:
+        """The candidate flown: ``(index, feasible, its pass sides)``.
+
+        The cheapest admissible candidate (the first of equals), else the cheapest
+        of those with the largest predicted separation. A candidate's cost is at
+        least ``lower`` (the other terms are not negative, and adding them rounds
+        no lower), so candidates are predicted cheapest bound first, from
+        :data:`SEARCH_FIRST` up, doubling: once an admissible one costs less than
+        every bound left out, those cannot be chosen. Each candidate's prediction
+        is elementwise, the same bits whichever others share its call
+        (tests/unit/test_safety_search.py), so the choice is the one the whole
+        grid gives; without an admissible candidate, or with a cost that is not
+        a number, the whole grid is predicted.
+        """
+        n = lower.size
+        order = np.argsort(lower, kind="stable")
+        size = min(SEARCH_FIRST, n)
+        for _ in range(n):
+            if size >= n:
+                break
+            sub = np.sort(order[:size])
+            d_c, side, astern, t_pass = self._separation(
+                g, psi, speed_now, delta[sub], cand_v[sub], w_max
+            )
+            cost = self._costs(lower[sub], astern, t_pass)
+            ok = self._admissible(d_c, side, held)
+            if ok.any():
+                cost_ok = cost[ok]
+                least = cost_ok.min()
+                if np.isfinite(cost_ok).all() and lower[order[size]] > least:
+                    best = int(np.flatnonzero(ok & (cost == least))[0])
+                    return int(sub[best]), True, side[best]
+            size *= 2
+        d_c, side, astern, t_pass = self._separation(g, psi, speed_now, delta, cand_v, w_max)
+        cost = self._costs(lower, astern, t_pass)
+        ok = self._admissible(d_c, side, held)
+        feasible = bool(ok.any())
+        if feasible:
+            best = int(np.argmin(np.where(ok, cost, np.inf)))
+        else:
+            # Best effort: the largest predicted separation, then the cheapest.
+            worst = d_c.min(axis=1)
+            top = worst >= worst.max() - 1.0
+            best = int(np.argmin(np.where(top, cost, np.inf)))
+        return best, feasible, side[best]
 
     # --- one tick ---------------------------------------------------------------
 
@@ -570,32 +674,12 @@ class SafetyFilter:
             )
         ge = g.take(engaged)
         held_a = np.array(held, dtype=float)
-        speeds = np.unique(np.clip(np.array([v_nom, v_lo, v_hi, speed_mps]), v_lo, v_hi))
-        delta_h = preview + self._offsets
-        delta = np.repeat(delta_h, speeds.size)
-        cand_v = np.tile(speeds, delta_h.size)
-        d_c, side, astern, t_pass = self._separation(
-            ge, heading_rad, speed_mps, delta, cand_v, w_max
+        delta, cand_v, lower = self._candidates(preview, v_nom, (v_lo, v_hi), speed_mps)
+        best, feasible, chosen = self._search(
+            ge, heading_rad, speed_mps, delta, cand_v, w_max, lower, held_a
         )
-        cost = (
-            np.abs(delta - preview)
-            + cfg.speed_weight_rad_per_mps * np.maximum(cand_v - v_nom, 0.0)
-            + cfg.slow_weight_rad_per_mps * np.maximum(v_nom - cand_v, 0.0)
-            + cfg.right_bias_rad * (delta < preview)
-            + cfg.stern_weight_rad * astern.sum(axis=1)
-            + cfg.duration_weight_rad_per_s * np.minimum(t_pass, 3.0 * cfg.horizon_s).max(axis=1)
-        )
-        ok = self._admissible(d_c, side, held_a)
-        feasible = bool(ok.any())
-        if feasible:
-            best = int(np.argmin(np.where(ok, cost, np.inf)))
-        else:
-            # Best effort: the largest predicted separation, then the cheapest.
-            worst = d_c.min(axis=1)
-            top = worst >= worst.max() - 1.0
-            best = int(np.argmin(np.where(top, cost, np.inf)))
         psi_c, v_c = float(delta[best]), float(cand_v[best])
-        chosen_side = side[best].tolist()
+        chosen_side = chosen.tolist()
         if feasible and psi_c != preview:
             # Refine toward the nominal: the admissible boundary between grid points.
             toward = preview - psi_c
