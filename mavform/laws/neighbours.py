@@ -243,9 +243,16 @@ def _exact_nearest(
         n_i, e_i = north[i], east[i]
         if alone and j != i:
             out.append(hypot(north[j] - n_i, east[j] - e_i))
-        else:
-            ball = (hypot(north[m] - n_i, east[m] - e_i) for m in balls[i])
-            out.append(min(ball, default=math.inf))
+            continue
+        # min() of the ball's distances, as a loop (half the cost of a generator): the
+        # first, then each that is smaller, which is how min() compares.
+        ball = balls[i]
+        best = hypot(north[ball[0]] - n_i, east[ball[0]] - e_i) if ball else math.inf
+        for m in ball[1:]:
+            d = hypot(north[m] - n_i, east[m] - e_i)
+            if d < best:
+                best = d
+        out.append(best)
     return out
 
 
