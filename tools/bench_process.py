@@ -35,7 +35,9 @@ run ever finds them, while a user's second run does. ``--compile LABEL``
 (repeatable, or ``all``) byte-compiles the packages that configuration
 imports (``python -m compileall``, as ``pip install`` of a wheel does) before
 its warm-up; the JSON records, per configuration, whether it was compiled and
-the variable's value.
+the variable's value. It uses the ``python`` beside the configuration's
+program (a virtual environment's ``mavform``): a program without one, or a
+``python`` that cannot import the packages, is one line on stderr and exit 1.
 
 Writes tools/results/bench_process.json (``bench_process_<D>s.json`` with
 ``--duration-s D``; ``--out`` names another file) and prints a table.
@@ -113,11 +115,22 @@ def _compile(config: Config) -> list[str]:
         env["PYTHONPATH"] = str(baseline)
     program = shutil.which(command[0]) or command[0]
     python = str(Path(program).with_name("python"))
+    if not Path(python).is_file():
+        raise SystemExit(
+            f"bench_process: --compile: no python beside {program} (name a virtual "
+            "environment's mavform, with --baseline DIR for another tree)"
+        )
     probe = "import importlib, os; print('\\n'.join(os.path.dirname(importlib.import_module(p)"
     probe += f".__file__) for p in {PACKAGES!r}))"
-    dirs = subprocess.run(
-        [python, "-c", probe], env=env, capture_output=True, text=True, check=True, cwd="/"
-    ).stdout.split()
+    found = subprocess.run(
+        [python, "-c", probe], env=env, capture_output=True, text=True, check=False, cwd="/"
+    )
+    if found.returncode != 0:
+        raise SystemExit(
+            f"bench_process: --compile: {python} cannot import {', '.join(PACKAGES)} "
+            "(activate the virtual environment that has them, or name its mavform)"
+        )
+    dirs = found.stdout.split()
     subprocess.run([python, "-m", "compileall", "-q", *dirs], env=env, check=True, cwd="/")
     return dirs
 
