@@ -242,7 +242,8 @@ class TrafficTrack:
 DEFAULT_TRAFFIC_RATE_HZ = 5.0
 """ADSB_VEHICLE reports per second of each obstacle."""
 DEFAULT_TRAFFIC_IDLE_TIMEOUT_S = 30.0
-"""A lockstep traffic source ends after this much wall time without a datagram, s."""
+"""A lockstep traffic source ends after this much wall time without a datagram unless told
+otherwise, s (a real-time one runs on unless given an idle timeout)."""
 
 
 @dataclass(frozen=True)
@@ -259,8 +260,10 @@ class TrafficLaunch:
     """ADSB_VEHICLE rate per obstacle, Hz."""
     lockstep: bool = False
     """Advance only on SYSTEM_TIME step requests."""
-    idle_timeout_s: float = DEFAULT_TRAFFIC_IDLE_TIMEOUT_S
-    """Lockstep: end after this much wall time without a datagram, s."""
+    idle_timeout_s: float | None = None
+    """End after this much wall time without a datagram, s (a manager that started it and
+    died leaves no source behind); None: 30 s in lockstep (DEFAULT_TRAFFIC_IDLE_TIMEOUT_S),
+    never in real time."""
     duration_s: float | None = None
     """Real time: stop after this long, s (None: run until stopped)."""
     signing_key_file: Path | None = None
@@ -287,7 +290,7 @@ def traffic_argv(launch: TrafficLaunch, command: Sequence[str] | None = None) ->
         argv.append(f"--rate-hz={_float(launch.rate_hz)}")
     if launch.lockstep:
         argv.append("--lockstep")
-    if launch.idle_timeout_s != DEFAULT_TRAFFIC_IDLE_TIMEOUT_S:
+    if launch.idle_timeout_s is not None:
         argv.append(f"--idle-timeout-s={_float(launch.idle_timeout_s)}")
     if launch.duration_s is not None:
         argv.append(f"--duration-s={_float(launch.duration_s)}")

@@ -334,12 +334,26 @@ class TrafficSource:
         self._broadcast(self.codec.mav.system_time_encode(LOCKSTEP_UNIX_USEC, t_ms))
         return True
 
-    def run_realtime(self, clock: Clock, duration_s: float | None = None) -> None:
-        """Send at ``clock``'s pace (a WallClock), for ``duration_s`` or forever."""
+    def run_realtime(
+        self, clock: Clock, duration_s: float | None = None, idle_timeout_s: float | None = None
+    ) -> None:
+        """Send at ``clock``'s pace (a WallClock), for ``duration_s`` or forever.
+
+        ``idle_timeout_s``: end once that long (on ``clock``) passed without a
+        datagram, counted from the start until the first (None: never). The
+        run's manager heartbeats it every second, so a source whose manager was
+        killed ends as its orphaned vehicles do (``--orphan-timeout``).
+        """
+        last_rx_s = clock.now_s()
         while duration_s is None or clock.now_s() < duration_s:
             for data, _addr in self.endpoint.receive(timeout_s=self.step_ms * 1e-3):
+                last_rx_s = clock.now_s()
                 self.handle(data)
-            self.advance_to_ms(int(clock.now_s() * 1000.0))
+            now_s = clock.now_s()
+            if idle_timeout_s is not None and now_s - last_rx_s > idle_timeout_s:
+                log.info("no datagram for %.1f s: exiting (idle timeout)", idle_timeout_s)
+                return
+            self.advance_to_ms(int(now_s * 1000.0))
 
 
 class _Parser(argparse.ArgumentParser):
@@ -368,7 +382,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--rate-hz", type=float, default=DEFAULT_TRAFFIC_RATE_HZ, help="ADSB_VEHICLE rate"
     )
     parser.add_argument("--lockstep", action="store_true", help="advance only on SYSTEM_TIME")
-    parser.add_argument("--idle-timeout-s", type=float, default=DEFAULT_TRAFFIC_IDLE_TIMEOUT_S)
+    parser.add_argument(
+        "--idle-timeout-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help=f"end after S s of wall time without a datagram (default: "
+        f"{DEFAULT_TRAFFIC_IDLE_TIMEOUT_S:g} in lockstep, never in real time)",
+    )
     parser.add_argument("--duration-s", type=float, default=None)
     parser.add_argument(
         "--signing-key-file",
@@ -390,6 +411,9 @@ def parse_launch(argv: Sequence[str] | None = None) -> TrafficLaunch:
         listen = parse_host_port(args.listen)
     except UdpError as exc:
         raise TrafficError(str(exc)) from None
+    idle = args.idle_timeout_s
+    if idle is not None and not (math.isfinite(idle) and idle > 0.0):
+        raise TrafficError(f"--idle-timeout-s must be a positive number of seconds, got {idle}")
     return TrafficLaunch(
         tracks=tracks,
         home=home,
@@ -436,9 +460,10 @@ def _serve(launch: TrafficLaunch) -> int:
             wall=SystemClock(),
         )
         if launch.lockstep:
-            source.run_lockstep(launch.idle_timeout_s)
+            idle = launch.idle_timeout_s
+            source.run_lockstep(DEFAULT_TRAFFIC_IDLE_TIMEOUT_S if idle is None else idle)
         else:
-            source.run_realtime(WallClock(), launch.duration_s)
+            source.run_realtime(WallClock(), launch.duration_s, launch.idle_timeout_s)
     return 0
 
 

@@ -434,14 +434,23 @@ def traffic_tracks(scenario: Scenario) -> tuple[launch.TrafficTrack, ...]:
 
 
 def traffic_argv(
-    scenario: Scenario, lockstep: bool, signing_key_file: Path | None = None
+    scenario: Scenario,
+    lockstep: bool,
+    signing_key_file: Path | None = None,
+    idle_timeout_s: float | None = None,
 ) -> list[str]:
-    """The traffic source's command line for the scenario's obstacles."""
+    """The traffic source's command line for the scenario's obstacles.
+
+    ``idle_timeout_s``: the run's orphan timeout, so that a source whose manager
+    died ends as its vehicles do (None: the source's default, 30 s in lockstep and
+    never in real time).
+    """
     description = launch.TrafficLaunch(
         tracks=traffic_tracks(scenario),
         home=_home(scenario),
         listen=("127.0.0.1", 0),
         lockstep=lockstep,
+        idle_timeout_s=idle_timeout_s,
         signing_key_file=signing_key_file,
     )
     return launch.traffic_argv(description)
@@ -634,7 +643,7 @@ def run_scenario(
                     commands.append((name, argv))
                 counts.append(len(group))
         if scenario.obstacles and traffic_host is None:
-            argv = traffic_argv(scenario, opt.lockstep, opt.signing_key_file)
+            argv = traffic_argv(scenario, opt.lockstep, opt.signing_key_file, opt.orphan_timeout_s)
             commands.append(("traffic", argv))
             counts.append(1)
             channel_flags.append(False)

@@ -317,8 +317,31 @@ def test_kill_9_of_mavform_run_leaves_whole_files_and_orphans_exit(
             timeout=60,
         )
         assert dump.returncode == 0 and b"HEARTBEAT" in dump.stdout
-    # orphans exit by themselves (--orphan-timeout 3 s of silence)
-    deadline = wall_s() + 15.0
-    while wall_s() < deadline and any(_alive(p["pid"]) for p in procs if p["sysid"]):
+    # orphans exit by themselves (--orphan-timeout 3 s of silence), the traffic's host too
+    _assert_orphans_exit(procs, 15.0)
+
+
+def _assert_orphans_exit(procs: list[dict], deadline_s: float) -> None:
+    """Every process of processes.json (vehicles and traffic) ends within ``deadline_s``."""
+    deadline = wall_s() + deadline_s
+    while wall_s() < deadline and any(_alive(p["pid"]) for p in procs):
         wall_sleep_s(0.1)
-    assert not [p["pid"] for p in procs if p["sysid"] and _alive(p["pid"])]
+    assert not [(p["name"], p["pid"]) for p in procs if _alive(p["pid"])]
+
+
+def test_kill_9_of_a_real_time_run_leaves_no_process_behind(tmp_path: Path, cleanup: list) -> None:
+    # Real time: the obstacles fly in a traffic source of their own, which ends after the
+    # run's orphan timeout without its manager's heartbeats, as the vehicles do.
+    out = tmp_path / "run"
+    run = _start_run(out, "--realtime", "--orphan-timeout-s", "2", "--duration-s", "60")
+    cleanup += [run, out]
+    _wait_csv_time(out, 2.0, run, 60.0)
+    procs = _processes(out)
+    traffic = [p for p in procs if p["name"] == "traffic"]
+    assert traffic and all(p["pid"] not in (q["pid"] for q in procs if q["sysid"]) for p in traffic)
+    # 4 s of flight more than the 2 s orphan timeout: the manager's heartbeats keep them
+    _wait_csv_time(out, 6.0, run, 60.0)
+    assert all(_alive(p["pid"]) for p in procs), "a source with its manager must not end"
+    run.kill()
+    run.wait(timeout=10)
+    _assert_orphans_exit(procs, 15.0)

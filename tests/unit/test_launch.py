@@ -171,11 +171,25 @@ def test_the_runner_traffic_argv_parses_to_the_scenario_obstacles() -> None:
         )
         assert track.icao_address == ob.icao_address
     assert launch.lockstep
+    assert launch.idle_timeout_s is None  # the source's own default: 30 s in lockstep
+
+
+def test_the_runner_gives_a_real_time_traffic_source_its_orphan_timeout() -> None:
+    scenario = load_scenario("threat-obstacle")
+    launch = traffic.parse_launch(runner.traffic_argv(scenario, False, None, 7.5)[3:])
+    assert not launch.lockstep and launch.idle_timeout_s == 7.5
 
 
 @pytest.mark.parametrize(
     "argv",
-    [["--obstacle", "1,2"], ["--home", "91,0,0"], ["--rate-hz", "fast"], ["--listen", "nowhere"]],
+    [
+        ["--obstacle", "1,2"],
+        ["--home", "91,0,0"],
+        ["--rate-hz", "fast"],
+        ["--listen", "nowhere"],
+        ["--idle-timeout-s", "0"],
+        ["--idle-timeout-s", "nan"],
+    ],
 )
 def test_traffic_main_reports_one_line_and_exit_code_2(
     argv: list[str], capsys: pytest.CaptureFixture[str]

@@ -88,3 +88,54 @@ def test_a_track_reported_late_is_silent_until_its_first_report_time() -> None:
     assert source.sent == 0  # reports due every 200 ms, none before 40 s
     source.advance_to_ms(40_400)
     assert source.sent == 3  # 40.0, 40.2, 40.4 s
+
+
+class _QuietWire(_Wire):
+    """A socket that hears ``heard`` datagrams, one per receive, then nothing; each
+    receive moves the hand clock by its timeout (the wait it stands for)."""
+
+    def __init__(self, clock: _WallHand, heard: int) -> None:
+        super().__init__()
+        self.clock, self.heard, self.receives = clock, heard, 0
+
+    def receive(self, timeout_s: float) -> list[tuple[bytes, Any]]:
+        self.receives += 1
+        self.clock.t_s += timeout_s
+        if self.heard > 0:
+            self.heard -= 1
+            return [(b"\xfd", ("127.0.0.1", 1))]  # not a frame: counted, ignored
+        return []
+
+
+class _WallHand:
+    """A WallClock moved by the wire."""
+
+    def __init__(self) -> None:
+        self.t_s = 0.0
+
+    def now_s(self) -> float:
+        return self.t_s
+
+
+@pytest.mark.parametrize("heard", [0, 30])
+def test_a_real_time_source_ends_after_its_idle_timeout_without_datagrams(heard: int) -> None:
+    clock = _WallHand()
+    wire = _QuietWire(clock, heard)
+    track = TrafficTrack(2070.0, 368.0, -20.0, -5.0)
+    home = Home(47.397742, 8.545594, 488.0)
+    source = TrafficSource([track], home, cast(UdpEndpoint, wire), wall=_HandClock())
+    source.run_realtime(clock, duration_s=100.0, idle_timeout_s=2.0)
+    step_s = source.step_ms * 1e-3
+    # the last datagram at heard steps, then just over 2 s of silence (not the 100 s)
+    assert clock.t_s == pytest.approx(heard * step_s + 2.0, abs=2.0 * step_s)
+    assert wire.sent  # it reported while it ran
+
+
+def test_a_real_time_source_without_an_idle_timeout_runs_its_duration() -> None:
+    clock = _WallHand()
+    wire = _QuietWire(clock, 0)
+    track = TrafficTrack(2070.0, 368.0, -20.0, -5.0)
+    home = Home(47.397742, 8.545594, 488.0)
+    source = TrafficSource([track], home, cast(UdpEndpoint, wire), wall=_HandClock())
+    source.run_realtime(clock, duration_s=10.0)
+    assert clock.t_s >= 10.0
