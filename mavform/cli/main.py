@@ -28,6 +28,7 @@ from mavform.cli import campaign as campaign_cli
 from mavform.cli import scenario as scenario_cli
 from mavform.cli import supervision as supervision_cli
 from mavform.cli import web as web_cli
+from mavform.cli.terminate import interrupted, raise_on_sigterm
 from mavform.laws.avoidance import AVOIDANCE_LAWS
 from mavform.running.options import RunOptions, SysidListError, TlogChoice, parse_sysids
 from mavlayer.errors import MavformError
@@ -452,9 +453,10 @@ def _run(args: argparse.Namespace) -> int:
         )
     except (RunError, LawError, OutputError) as exc:
         return _fail(str(exc))
-    except KeyboardInterrupt:
-        sys.stderr.write("mavform: interrupted; every process stopped\n")
-        return 130
+    except KeyboardInterrupt as exc:
+        what, code = interrupted(exc)
+        sys.stderr.write(f"mavform: {what}; every process stopped\n")
+        return code
     finally:
         if bus is not None:
             bus.close()
@@ -512,9 +514,10 @@ def _demo(args: argparse.Namespace) -> int:
         result = run_demo(args.runs, run=fly)
     except (_BusFlagError, RunError) as exc:
         return _fail(str(exc))
-    except KeyboardInterrupt:
-        sys.stderr.write("mavform: interrupted; every process stopped\n")
-        return 130
+    except KeyboardInterrupt as exc:
+        what, code = interrupted(exc)
+        sys.stderr.write(f"mavform: {what}; every process stopped\n")
+        return code
     print(format_table(result.rows))
     print("\nThe paper's law alone beside the default (in-process):")
     print(format_law_table(result.laws))
@@ -537,10 +540,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    if args.command == "run":
-        return _run(args)
-    if args.command == "demo":
-        return _demo(args)
+    if args.command in ("run", "demo"):
+        # SIGTERM stops them as Ctrl-C does: every process they started, what is logged kept.
+        raise_on_sigterm()
+        try:
+            return _run(args) if args.command == "run" else _demo(args)
+        except KeyboardInterrupt as exc:  # before anything was started
+            what, code = interrupted(exc)
+            sys.stderr.write(f"mavform: {what}\n")
+            return code
     if getattr(args, "func", None) is not None:
         # watch, router, bridge, command, campaign: their errors are one line and exit 1
         return supervision_cli.dispatch(args)

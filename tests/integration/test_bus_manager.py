@@ -144,8 +144,8 @@ def _manager(tmp_path: Path, scenario: Path, endpoint: str, *extra: str) -> Iter
     try:
         yield proc
     finally:
-        if proc.p.poll() is None:
-            proc.p.send_signal(signal.SIGINT)
+        if proc.p.poll() is None:  # SIGTERM: a background job ignores SIGINT
+            proc.p.send_signal(signal.SIGTERM)
         proc.stop(timeout_s=10.0)
 
 

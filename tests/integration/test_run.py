@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -345,6 +346,14 @@ def _children(pid: int) -> set[int]:
     return out
 
 
+def _kill_alive(pids: set[int]) -> None:
+    """SIGKILL what a failed assertion left running (the run's children)."""
+    for pid in pids:
+        if _alive(pid):
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.kill(pid, signal.SIGKILL)
+
+
 def _alive(pid: int) -> bool:
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
@@ -378,8 +387,8 @@ def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
         )
     finally:
         signal.signal(signal.SIGINT, inherited)
+    kids: set[int] = set()
     try:
-        kids: set[int] = set()
         deadline = wall_s() + 30.0
         while wall_s() < deadline and len(kids) < 4:  # 3 vehicles + traffic
             kids |= _children(proc.pid)
@@ -402,5 +411,65 @@ def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGKILL)
             proc.wait(timeout=5)
+        _kill_alive(kids)
     rows = read_timeseries(tmp_path / "o" / "timeseries.csv")
     assert rows  # what was flown before Ctrl-C is on disk and readable
+
+
+def test_sigterm_stops_every_process_even_with_sigint_ignored(tmp_path: Path) -> None:
+    # As a supervisor, a CI job's timeout or a test's terminate() stops it; started with
+    # SIGINT ignored, as a background job of a script is (Ctrl-C cannot reach it).
+    inherited = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "mavform.cli",
+                "run",
+                "paper-s1",
+                "--out",
+                str(tmp_path / "o"),
+                "--no-bus",
+                "--vehicles-per-process",
+                "1",  # a process per vehicle and the traffic source's own
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+    finally:
+        signal.signal(signal.SIGINT, inherited)
+    kids: set[int] = set()
+    try:
+        deadline = wall_s() + 30.0
+        while wall_s() < deadline and len(kids) < 4:  # 3 vehicles + traffic
+            kids |= _children(proc.pid)
+            wall_sleep_s(0.05)
+        assert len(kids) >= 4, "children did not start"
+        csv_path = tmp_path / "o" / "timeseries.csv"
+        deadline = wall_s() + 30.0
+        while wall_s() < deadline and (
+            not csv_path.exists() or len(csv_path.read_bytes().splitlines()) < 4
+        ):
+            wall_sleep_s(0.05)  # until the manager loop has flown a little
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(timeout=20)
+        assert proc.stderr is not None
+        err = proc.stderr.read()
+        assert rc == 143, err
+        assert err.strip().splitlines()[-1] == "mavform: terminated; every process stopped"
+        assert "Traceback" not in err
+        deadline = wall_s() + 5.0  # stopped by the run (SIGTERM, 3 s, SIGKILL), not orphaned
+        while wall_s() < deadline and any(_alive(k) for k in kids):
+            wall_sleep_s(0.05)
+        assert not any(_alive(k) for k in kids)
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
+        _kill_alive(kids)
+        if proc.stderr is not None:
+            proc.stderr.close()
+    rows = read_timeseries(tmp_path / "o" / "timeseries.csv")
+    assert rows  # what was flown before SIGTERM is on disk and readable

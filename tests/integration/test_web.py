@@ -107,8 +107,8 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
         manager = Proc(argv, stdin=False)
 
         def stop_manager() -> None:
-            if manager.p.poll() is None:
-                manager.p.send_signal(signal.SIGINT)
+            if manager.p.poll() is None:  # SIGTERM: a background job ignores SIGINT
+                manager.p.send_signal(signal.SIGTERM)
             manager.stop(timeout_s=15.0)
 
         stack.callback(stop_manager)
