@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from mavform.cli.terminate import interrupted
 from mavlayer.clock import SYSTEM_CLOCK
 from mavlayer.errors import MavformError
 
@@ -141,10 +142,11 @@ def run(args: argparse.Namespace) -> int:
     except MavformError as exc:
         bar.stop()
         return _fail(str(exc))
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         bar.stop()
-        sys.stderr.write("mavform: interrupted; runs cancelled, results so far kept (--resume)\n")
-        return 130
+        what, code = interrupted(exc)
+        sys.stderr.write(f"mavform: {what}; runs cancelled, results so far kept (--resume)\n")
+        return code
     bar.stop()
     s = outcome.summary
     wall = SYSTEM_CLOCK.monotonic_s() - start

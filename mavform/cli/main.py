@@ -549,6 +549,8 @@ def main(argv: list[str] | None = None) -> int:
             what, code = interrupted(exc)
             sys.stderr.write(f"mavform: {what}\n")
             return code
+    if args.command == "campaign":
+        raise_on_sigterm()  # its runs cancelled and the results so far kept, as on Ctrl-C
     if getattr(args, "func", None) is not None:
         # watch, router, bridge, command, campaign: their errors are one line and exit 1
         return supervision_cli.dispatch(args)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import textwrap
@@ -387,3 +388,70 @@ def test_impaired_end_to_end_campaign_gives_the_same_table_with_one_and_two_work
     assert sorted({r["run.link_loss"] for r in rows}) == ["0.1", "0.3"]
     # two different links give two different flights (the impairment is on)
     assert len({r["followers.2.final_e_l_m"] for r in rows}) == 2
+
+
+def _children(pid: int) -> set[int]:
+    out: set[int] = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            with contextlib.suppress(OSError, IndexError, ValueError):
+                if int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                    out.add(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return (Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]) != "Z"
+    except OSError:
+        return False
+
+
+def test_sigterm_cancels_the_runs_keeps_the_results_and_resume_finishes(
+    reference: str, tmp_path: Path
+) -> None:
+    # As a supervisor or a CI timeout stops it, with SIGINT ignored (a background job):
+    # the embedded cluster's workers stopped, the results so far kept for --resume.
+    campaign = tmp_path / "campaign.toml"
+    campaign.write_text(textwrap.dedent(CAMPAIGN))
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "mavform", "campaign", str(campaign), "--out", str(out)]
+    argv += ["--workers", "2", "--no-progress"]
+    inherited = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        runner = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    finally:
+        signal.signal(signal.SIGINT, inherited)
+    kids: set[int] = set()
+    try:
+
+        def started() -> bool:
+            kids.update(_children(runner.pid))
+            return runner.poll() is not None or any((out / "results").glob("*.json"))
+
+        wait_for(started, 120.0, "a first result")
+        assert runner.poll() is None, "the campaign ended before the signal"
+        runner.send_signal(signal.SIGTERM)
+        _, err = runner.communicate(timeout=60)
+        assert runner.returncode == 143, err
+        assert err.strip().splitlines()[-1] == (
+            "mavform: terminated; runs cancelled, results so far kept (--resume)"
+        )
+        assert "Traceback" not in err
+        wait_for(lambda: not any(_alive(k) for k in kids), 15.0, "the workers stopped")
+    finally:
+        if runner.poll() is None:
+            runner.kill()
+            runner.communicate(timeout=10)
+        for k in kids:
+            if _alive(k):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(k, signal.SIGKILL)
+    kept = len(list((out / "results").glob("*.json")))
+    assert 1 <= kept < RUNS
+    again = subprocess.run([*argv, "--resume"], capture_output=True, text=True, timeout=240)
+    assert again.returncode == 0, again.stderr
+    # what was kept is not flown again (the crashed runs' rows are: they are retried)
+    done = int(again.stdout.split(" already done")[0].rsplit(" ", 1)[1])
+    assert done <= kept
+    assert (out / "runs.csv").read_text() == reference
