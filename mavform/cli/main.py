@@ -540,17 +540,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    if args.command in ("run", "demo"):
-        # SIGTERM stops them as Ctrl-C does: every process they started, what is logged kept.
+    if args.command in ("run", "demo", "campaign"):
+        # SIGTERM stops them as Ctrl-C does: every process they started stopped (a campaign's
+        # runs cancelled), what is logged kept.
         raise_on_sigterm()
+    if args.command in ("run", "demo"):
         try:
             return _run(args) if args.command == "run" else _demo(args)
         except KeyboardInterrupt as exc:  # before anything was started
             what, code = interrupted(exc)
             sys.stderr.write(f"mavform: {what}\n")
             return code
-    if args.command == "campaign":
-        raise_on_sigterm()  # its runs cancelled and the results so far kept, as on Ctrl-C
     if getattr(args, "func", None) is not None:
         # watch, router, bridge, command, campaign: their errors are one line and exit 1
         return supervision_cli.dispatch(args)

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import pytest
 from dask_support import DaskProcesses, wait_for
+from process_support import alive, children, kill_alive
 
 from mavform.campaign.engine import RunTask, execute_run, open_client, run_campaign
 from mavform.campaign.grid import expand
@@ -390,23 +391,6 @@ def test_impaired_end_to_end_campaign_gives_the_same_table_with_one_and_two_work
     assert len({r["followers.2.final_e_l_m"] for r in rows}) == 2
 
 
-def _children(pid: int) -> set[int]:
-    out: set[int] = set()
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            with contextlib.suppress(OSError, IndexError, ValueError):
-                if int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
-                    out.add(int(entry.name))
-    return out
-
-
-def _alive(pid: int) -> bool:
-    try:
-        return (Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]) != "Z"
-    except OSError:
-        return False
-
-
 def test_sigterm_cancels_the_runs_keeps_the_results_and_resume_finishes(
     reference: str, tmp_path: Path
 ) -> None:
@@ -426,7 +410,7 @@ def test_sigterm_cancels_the_runs_keeps_the_results_and_resume_finishes(
     try:
 
         def started() -> bool:
-            kids.update(_children(runner.pid))
+            kids.update(children(runner.pid))
             return runner.poll() is not None or any((out / "results").glob("*.json"))
 
         wait_for(started, 120.0, "a first result")
@@ -438,15 +422,12 @@ def test_sigterm_cancels_the_runs_keeps_the_results_and_resume_finishes(
             "mavform: terminated; runs cancelled, results so far kept (--resume)"
         )
         assert "Traceback" not in err
-        wait_for(lambda: not any(_alive(k) for k in kids), 15.0, "the workers stopped")
+        wait_for(lambda: not any(alive(k) for k in kids), 15.0, "the workers stopped")
     finally:
         if runner.poll() is None:
             runner.kill()
             runner.communicate(timeout=10)
-        for k in kids:
-            if _alive(k):
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(k, signal.SIGKILL)
+        kill_alive(kids)
     kept = len(list((out / "results").glob("*.json")))
     assert 1 <= kept < RUNS
     again = subprocess.run([*argv, "--resume"], capture_output=True, text=True, timeout=240)

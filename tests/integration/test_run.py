@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
@@ -10,8 +9,10 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
+from process_support import alive, children, kill_alive
 from pymavlink import mavutil
 
 from mavform.laws.formation import OuterLoopConfig
@@ -331,42 +332,11 @@ def test_unknown_key_exits_2_naming_the_key(tmp_path: Path) -> None:
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
 
 
-def _children(pid: int) -> set[int]:
-    out: set[int] = set()
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-        except OSError:
-            continue
-        ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        if ppid == pid:
-            out.add(int(entry.name))
-    return out
-
-
-def _kill_alive(pids: set[int]) -> None:
-    """SIGKILL what a failed assertion left running (the run's children)."""
-    for pid in pids:
-        if _alive(pid):
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.kill(pid, signal.SIGKILL)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
-
-
-def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
-    # A child inherits an ignored SIGINT (this suite started as a background job of a
-    # script ignores it, and so would its `mavform run`), not a handler: with the
-    # default one here, the run gets Python's KeyboardInterrupt, as at a terminal.
-    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+def _signal_mid_flight(tmp_path: Path, sigint: Any, signum: int) -> tuple[int, str, set[int]]:
+    """Start paper-s1 (a process per vehicle and the traffic's own) with SIGINT set to
+    ``sigint`` in the child, send ``signum`` once it has flown a little; returns its exit
+    code, its stderr and its children, each waited for (bounded) to be gone."""
+    inherited = signal.signal(signal.SIGINT, sigint)
     try:
         proc = subprocess.Popen(
             [
@@ -391,7 +361,7 @@ def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
     try:
         deadline = wall_s() + 30.0
         while wall_s() < deadline and len(kids) < 4:  # 3 vehicles + traffic
-            kids |= _children(proc.pid)
+            kids |= children(proc.pid)
             wall_sleep_s(0.05)
         assert len(kids) >= 4, "children did not start"
         csv_path = tmp_path / "o" / "timeseries.csv"
@@ -400,18 +370,30 @@ def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
             not csv_path.exists() or len(csv_path.read_bytes().splitlines()) < 4
         ):
             wall_sleep_s(0.05)  # until the manager loop has flown a little
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signum)
         rc = proc.wait(timeout=20)
-        assert rc == 130
-        deadline = wall_s() + 5.0
-        while wall_s() < deadline and any(_alive(k) for k in kids):
+        assert proc.stderr is not None
+        err = proc.stderr.read()
+        deadline = wall_s() + 5.0  # stopped by the run (SIGTERM, 3 s, SIGKILL), not orphaned
+        while wall_s() < deadline and any(alive(k) for k in kids):
             wall_sleep_s(0.05)
-        assert not any(_alive(k) for k in kids)
+        return rc, err, kids
     finally:
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGKILL)
             proc.wait(timeout=5)
-        _kill_alive(kids)
+        if proc.stderr is not None:
+            proc.stderr.close()
+        kill_alive(kids)
+
+
+def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
+    # A child inherits an ignored SIGINT (this suite started as a background job of a
+    # script ignores it, and so would its `mavform run`), not a handler: with the
+    # default one here, the run gets Python's KeyboardInterrupt, as at a terminal.
+    rc, _err, kids = _signal_mid_flight(tmp_path, signal.default_int_handler, signal.SIGINT)
+    assert rc == 130
+    assert not any(alive(k) for k in kids)
     rows = read_timeseries(tmp_path / "o" / "timeseries.csv")
     assert rows  # what was flown before Ctrl-C is on disk and readable
 
@@ -419,57 +401,10 @@ def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
 def test_sigterm_stops_every_process_even_with_sigint_ignored(tmp_path: Path) -> None:
     # As a supervisor, a CI job's timeout or a test's terminate() stops it; started with
     # SIGINT ignored, as a background job of a script is (Ctrl-C cannot reach it).
-    inherited = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "mavform.cli",
-                "run",
-                "paper-s1",
-                "--out",
-                str(tmp_path / "o"),
-                "--no-bus",
-                "--vehicles-per-process",
-                "1",  # a process per vehicle and the traffic source's own
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-    finally:
-        signal.signal(signal.SIGINT, inherited)
-    kids: set[int] = set()
-    try:
-        deadline = wall_s() + 30.0
-        while wall_s() < deadline and len(kids) < 4:  # 3 vehicles + traffic
-            kids |= _children(proc.pid)
-            wall_sleep_s(0.05)
-        assert len(kids) >= 4, "children did not start"
-        csv_path = tmp_path / "o" / "timeseries.csv"
-        deadline = wall_s() + 30.0
-        while wall_s() < deadline and (
-            not csv_path.exists() or len(csv_path.read_bytes().splitlines()) < 4
-        ):
-            wall_sleep_s(0.05)  # until the manager loop has flown a little
-        proc.send_signal(signal.SIGTERM)
-        rc = proc.wait(timeout=20)
-        assert proc.stderr is not None
-        err = proc.stderr.read()
-        assert rc == 143, err
-        assert err.strip().splitlines()[-1] == "mavform: terminated; every process stopped"
-        assert "Traceback" not in err
-        deadline = wall_s() + 5.0  # stopped by the run (SIGTERM, 3 s, SIGKILL), not orphaned
-        while wall_s() < deadline and any(_alive(k) for k in kids):
-            wall_sleep_s(0.05)
-        assert not any(_alive(k) for k in kids)
-    finally:
-        if proc.poll() is None:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=5)
-        _kill_alive(kids)
-        if proc.stderr is not None:
-            proc.stderr.close()
+    rc, err, kids = _signal_mid_flight(tmp_path, signal.SIG_IGN, signal.SIGTERM)
+    assert rc == 143, err
+    assert err.strip().splitlines()[-1] == "mavform: terminated; every process stopped"
+    assert "Traceback" not in err
+    assert not any(alive(k) for k in kids)
     rows = read_timeseries(tmp_path / "o" / "timeseries.csv")
     assert rows  # what was flown before SIGTERM is on disk and readable
