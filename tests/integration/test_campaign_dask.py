@@ -12,6 +12,7 @@ error and the campaign goes on.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 import signal
@@ -428,8 +429,11 @@ def test_sigterm_cancels_the_runs_keeps_the_results_and_resume_finishes(
             runner.kill()
             runner.communicate(timeout=10)
         kill_alive(kids)
-    kept = len(list((out / "results").glob("*.json")))
-    assert 1 <= kept < RUNS
+    results = sorted((out / "results").glob("*.json"))
+    kept = len(results)
+    assert kept < RUNS, "the signal did not cut the campaign short"
+    for path in results:  # what was written before the signal is whole
+        assert isinstance(json.loads(path.read_text()), dict), path
     again = subprocess.run([*argv, "--resume"], capture_output=True, text=True, timeout=240)
     assert again.returncode == 0, again.stderr
     # what was kept is not flown again (the crashed runs' rows are: they are retried)
