@@ -540,10 +540,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    if args.command in ("run", "demo", "campaign"):
-        # SIGTERM stops them as Ctrl-C does: every process they started stopped (a campaign's
-        # runs cancelled), what is logged kept.
-        raise_on_sigterm()
+    # SIGTERM stops every command as Ctrl-C does: run and demo stop every process they started
+    # and campaign cancels its runs, what is logged kept (exit 143); web, watch, router, bridge
+    # and command close their bus session and end as on Ctrl-C (exit 0, as uvicorn does).
+    raise_on_sigterm()
     if args.command in ("run", "demo"):
         try:
             return _run(args) if args.command == "run" else _demo(args)

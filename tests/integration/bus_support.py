@@ -16,6 +16,7 @@ import json
 import os
 import queue
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -112,10 +113,16 @@ def recv_until(
     raise AssertionError(f"the awaited datagram never came; got {len(got)}: {got[:4]}")
 
 
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class Proc:
     """A child process whose stdout lines are read on a thread into a queue."""
 
-    def __init__(self, argv: list[str], stdin: bool = True) -> None:
+    def __init__(self, argv: list[str], stdin: bool = True, *, ignore_sigint: bool = False) -> None:
+        """``ignore_sigint``: start the child with SIGINT ignored, as a background job of a
+        script starts (CI's): only SIGTERM can stop it then."""
         self.argv = argv
         self.p = subprocess.Popen(
             argv,
@@ -124,6 +131,7 @@ class Proc:
             stderr=subprocess.PIPE,
             text=True,
             env=env(),
+            preexec_fn=_ignore_sigint if ignore_sigint else None,
         )
         self.lines: queue.Queue[str] = queue.Queue()
         self.stderr_lines: list[str] = []

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import re
+import signal
 import subprocess
 import sys
 import uuid
@@ -65,6 +67,29 @@ def test_watch_renders_fleet_live_and_exits_zero_on_ctrl_c() -> None:
             later = _screen_until(sock, lambda s: max(_times(s, fleet) or [0.0]) >= t0 + 0.5)
             assert "follower" in later and "leader" in later
             _tmux(sock, "send-keys", "-t", "w", "C-c")
+            done = _screen_until(sock, lambda s: "WATCH-EXIT=" in s)
+            assert "WATCH-EXIT=0" in done, done
+            assert "Traceback" not in done
+        finally:
+            _tmux(sock, "kill-server")
+
+
+def test_watch_started_with_sigint_ignored_exits_zero_on_sigterm() -> None:
+    # A background job of a script (``sh -c "... &"``, as CI starts things) ignores SIGINT:
+    # SIGTERM (kill, systemd, a CI timeout) must end it as Ctrl-C does, not kill it (-15).
+    fleet = "termfleet"
+    sock = f"mavform-test-{uuid.uuid4().hex[:8]}"
+    with publisher(fleet, "--forever") as (_pub, endpoint):
+        cmd = (
+            f"COLUMNS=200 LINES=60 {sys.executable} -m mavform.cli watch "
+            f"--fleet {fleet} --connect {endpoint} --refresh-hz 10 & "
+            "echo WATCH-PID=$!; wait $!; echo WATCH-EXIT=$?; sleep 30"
+        )
+        try:
+            _tmux(sock, "new-session", "-d", "-s", "w", "-x", "200", "-y", "60", cmd)
+            screen = _screen_until(sock, lambda s: "WATCH-PID=" in s and "3 vehicles" in s)
+            pid = int(re.search(r"WATCH-PID=(\d+)", screen).group(1))  # type: ignore[union-attr]
+            os.kill(pid, signal.SIGTERM)
             done = _screen_until(sock, lambda s: "WATCH-EXIT=" in s)
             assert "WATCH-EXIT=0" in done, done
             assert "Traceback" not in done
