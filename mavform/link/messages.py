@@ -202,6 +202,8 @@ class VehicleTelemetry:
         self._clock_offset_s: float | None = None
         """Manager time minus vehicle time (``map_vehicle_clock``), smallest seen."""
         self.time_s = -1.0
+        self._position_ms: int | None = None
+        """The last GLOBAL_POSITION_INT's ``time_boot_ms`` (the vehicle's clock), if any."""
         self._ned = (0.0, 0.0, 0.0)
         """The last position in the scenario's frame (north_m, east_m, down_m), once resolved."""
         self._geodetic: tuple[float, float, float] | None = None
@@ -228,8 +230,17 @@ class VehicleTelemetry:
         self._clock_offset_s = None
 
     def set_fleet_offset(self, offset_s: float) -> None:
-        """From now on state times are ``time_boot_ms`` minus ``offset_s`` (the fleet's clock)."""
+        """From now on state times are ``time_boot_ms`` minus ``offset_s`` (the fleet's clock).
+
+        The position already received is re-timed too: until the next
+        GLOBAL_POSITION_INT the state read is that one, and with its time left on
+        the vehicle's clock (minutes of boot time) the first tick dead-reckoned it
+        minutes back along its arc (on ArduPlane SITL: heading 130 deg off, a leader
+        under the protected law turning to that heading for 10 s).
+        """
         self.fixed_offset_s = offset_s
+        if self._position_ms is not None:
+            self.time_s = self._position_ms * 1e-3 - offset_s
         self._state = None
 
     def _saw_vehicle_ms(self, time_boot_ms: int) -> None:
@@ -267,6 +278,7 @@ class VehicleTelemetry:
         vn, ve = vx_cmps * 0.01, vy_cmps * 0.01
         speed = math.hypot(vn, ve)
         self.time_s = time_boot_ms * 1e-3
+        self._position_ms = int(time_boot_ms)
         self._saw_vehicle_ms(time_boot_ms)
         if self.fixed_offset_s is not None:
             self.time_s -= self.fixed_offset_s

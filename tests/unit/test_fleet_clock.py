@@ -67,6 +67,36 @@ def test_fleet_time_is_the_slowest_vehicles_and_a_dead_one_is_dropped() -> None:
     assert clock.stalled()  # nobody's clock moved for 10 s of wall time
 
 
+def _position(session: VehicleSession, codec: MavlinkCodec, ms: int, vx_cmps: int) -> None:
+    lat, lon = round(HOME.lat_deg * 1e7), round(HOME.lon_deg * 1e7)
+    gpos = mavlink2.MAVLink_global_position_int_message(
+        ms, lat, lon, 684_000, 100_000, vx_cmps, 0, 0, 0
+    )
+    attitude = mavlink2.MAVLink_attitude_message(ms, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0)
+    session.receive_datagram(codec.encode(gpos) + codec.encode(attitude), 0.0)
+
+
+def test_a_position_received_before_the_sync_is_timed_on_the_fleet_clock() -> None:
+    # ArduPlane SITL is handed over minutes after its boot: the state the first tick reads
+    # (no GLOBAL_POSITION_INT since the sync) must be "now" on the fleet clock, not minutes
+    # ago, or the manager dead-reckons it minutes back along its arc (a heading 130 deg
+    # off, and the protected law's leader turned to it: docs/porting.md).
+    wall = Wall()
+    sessions, codecs = _sessions()
+    clock = FleetClock(sessions, wall)
+    for sid, session in sessions.items():
+        _position(session, codecs[sid], 264_950, 2200)
+        _time(session, codecs[sid], 265_000)
+    clock.sync()
+    for sid, session in sessions.items():
+        state = session.telemetry.state
+        assert state is not None
+        assert math.isclose(state.time_s, -0.05, abs_tol=1e-9), (sid, state.time_s)
+        _position(session, codecs[sid], 265_100, 2200)  # and the next one as before
+        state = session.telemetry.state
+        assert state is not None and math.isclose(state.time_s, 0.1, abs_tol=1e-9)
+
+
 def test_governor_slows_the_instance_that_runs_ahead() -> None:
     wall = Wall()
     sessions, codecs = _sessions()
