@@ -3,20 +3,24 @@
 ArduPilot's own ArduPlane SITL (``../shared/ardupilot/arduplane`` beside the
 repository, with its ``plane.parm``; missing is a failure, not a skip) flies
 ``ardupilot-s1`` (the paper's geometry scaled to 22 m/s) without its
-obstacle: one instance per UAV, each taken off and brought to GUIDED by the
-runner (at SITL speedup 10), then led by the manager through the ArduPlane
-dialect (roll-only SET_ATTITUDE_TARGET and GUIDED_CHANGE_SPEED) on the
-vehicles' own clocks, once at speedup 2 and once at speedup 5. Both must
+obstacle (and, in the last test, with it): one instance per UAV, each taken
+off and brought to GUIDED by the runner (at SITL speedup 10), then led by the
+manager through the ArduPlane dialect (roll-only SET_ATTITUDE_TARGET and
+GUIDED_CHANGE_SPEED) on the vehicles' own clocks, once at speedup 2 and once
+at speedup 5. Both must
 hold their slots after settling, equally well (the manager paces itself by
 SYSTEM_TIME, not by the wall clock); every instance is stopped and its
 directory removed. (Speedup 1 flew here until 2026-12-17, 100 s of the suite's
 15 minutes; `python -m pytest ... -k 'holds_its_slots'` with (1.0, 90.0) in the
 parameters flies it again.)
 
-Measured (2026-12-16, shared 2-core machine, load ~8): at speedup 5 the
-settled error norm's RMS over the last 50 s was 0.5-1.7 m per follower
-(max |e_f|, |e_l| after 30 s within 3 m); our own vehicles on the same
-scenario 0.05-0.3 m. The bounds are about 3 times the worst seen.
+The default (protected) avoidance law flies, as a user's run does (the paper's
+law until 2026-12-18, when a clock bug swung the followers under the default:
+docs/porting.md). Measured 2026-12-18 under it: the settled error norm's RMS
+over the last 50 s 2.5 and 1.6 m at speedup 2, 0.7 and 0.5 m at speedup 5
+(max |e_f|, |e_l| after 30 s 4.4 and 4.7 m); our own vehicles on the same
+scenario 0.05-0.4 m. The bounds are 2-3 times the worst seen. A third test flies
+the whole scenario, obstacle included, at speedup 10 and holds d_min.
 """
 
 from __future__ import annotations
@@ -51,20 +55,20 @@ def sitl_binary() -> Path:
     pytest.fail(f"ArduPlane SITL not found at {ROOT.parent / 'shared' / 'ardupilot'}")
 
 
-def _fly(speedup: float, duration_s: float, out: Path) -> dict[str, Any]:
-    scenario = dataclasses.replace(load_scenario("ardupilot-s1"), obstacles=())
+def _fly(speedup: float, duration_s: float, out: Path, *, obstacle: bool = False) -> dict[str, Any]:
+    scenario = load_scenario("ardupilot-s1")
+    if not obstacle:
+        scenario = dataclasses.replace(scenario, obstacles=())
     options = RunOptions(
         duration_s=duration_s,
         make_plots=False,
         ardupilot_sitl=sitl_binary(),
         sitl_speedup=speedup,
         sitl_preflight_speedup=10.0,
-        # The paper's law, as measured below: the default protected law's margins are not
-        # scaled to ardupilot-s1's 22 m/s and 2.2x geometry and swing the followers up to
-        # 200 m sideways on ArduPlane (docs/porting.md; re-measured 2026-12-16 under the
-        # default: speedup 1 RMS 8.3 / 31.5 m, speedup 5 an 11.3 m error after settling);
-        # this test is about the port.
-        avoidance_law="paper",
+        # The default (protected) law, as a user flies it. It flew the paper's law until
+        # 2026-12-18: the first tick read the state received before the fleet clock's sync
+        # timed minutes back, and the protected law's leader turned to a heading 130 deg off
+        # for 10 s, swinging the followers up to 200 m (docs/porting.md).
     )
     return run_scenario(scenario, out, options)
 
@@ -95,3 +99,27 @@ def test_arduplane_sitl_formation_holds_its_slots(
     for p in procs:
         with pytest.raises(ProcessLookupError):
             os.kill(p["pid"], 0)
+
+
+D_MIN_M = 110.0
+"""ardupilot-s1's d_min (the paper's 50 m scaled by 2.2)."""
+ENCOUNTER_RMS_BOUND_M = 2.5
+"""Settled error norm RMS (last 50 s) per follower after the encounter (0.64-0.80 m measured)."""
+ENCOUNTER_FINAL_BOUND_M = 3.0
+"""Final error norm per follower after the encounter (0.2-0.7 m measured)."""
+
+
+def test_arduplane_sitl_keeps_d_min_from_the_obstacle_under_the_default_law(
+    tmp_path: Path,
+) -> None:
+    # The whole scenario, its obstacle included, at speedup 10 (200 s in about 30 s of
+    # wall time). Measured 2026-12-18 at speedup 1, 5 and 10: 123-125 m from the obstacle,
+    # 312 m between UAVs (tools/porting_figures.py); the paper's law came to 78 m.
+    m = _fly(10.0, 200.0, tmp_path / "run", obstacle=True)
+    assert m["vehicles_lost"] == []
+    sep = m["min_separation_m"]
+    assert sep["uav_obstacle"] >= D_MIN_M, sep
+    assert sep["uav_uav"] >= D_MIN_M, sep
+    for sysid, f in m["followers"].items():
+        assert f["rms_e_last_50s_m"] < ENCOUNTER_RMS_BOUND_M, (sysid, f)
+        assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < ENCOUNTER_FINAL_BOUND_M, (sysid, f)
