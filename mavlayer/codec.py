@@ -149,6 +149,14 @@ _PLAIN_DECODE: dict[int, _PlainDecode | None] = {}
 """Message id -> its plain layout (None: pymavlink's decode), filled on first sight."""
 
 
+def _plain_layout(msg_id: int) -> _PlainDecode | None:
+    """``msg_id``'s plain layout from :data:`_PLAIN_DECODE`, looked up on first sight."""
+    layout = _PLAIN_DECODE.get(msg_id, _UNSEEN)
+    if layout is _UNSEEN:
+        layout = _PLAIN_DECODE[msg_id] = _PlainDecode.of(msg_id)
+    return layout
+
+
 def _checked_payload(
     data: bytes | bytearray, crc_extra: bytes, size: int, start: int = 0
 ) -> bytes | bytearray | None:
@@ -445,16 +453,13 @@ class MavlinkCodec:
         decode = self._mav.decode
         stats = self.stats
         plain = self._mav.signing.secret_key is None
-        layouts = _PLAIN_DECODE
         for frame in frames:
             if frame[0] == MAVLINK2_STX and frame[2] & ~mavlink2.MAVLINK_IFLAG_SIGNED:
                 stats.bad_data += 1  # incompatible flags we cannot honour
                 continue
             if plain and frame[0] == MAVLINK2_STX and not frame[2]:
                 msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
-                layout = layouts.get(msg_id, _UNSEEN)
-                if layout is _UNSEEN:
-                    layout = layouts[msg_id] = _PlainDecode.of(msg_id)
+                layout = _plain_layout(msg_id)
                 if layout is not None:
                     msg = _decode_plain(frame, msg_id, layout)
                     if msg is None:
@@ -491,9 +496,7 @@ class MavlinkCodec:
         buf = bytearray(frame)
         if buf[0] == MAVLINK2_STX and not buf[2] and self._mav.signing.secret_key is None:
             msg_id = buf[7] | buf[8] << 8 | buf[9] << 16
-            layout = _PLAIN_DECODE.get(msg_id, _UNSEEN)
-            if layout is _UNSEEN:
-                layout = _PLAIN_DECODE[msg_id] = _PlainDecode.of(msg_id)
+            layout = _plain_layout(msg_id)
             if layout is not None:
                 return _decode_plain(buf, msg_id, layout)
         try:
