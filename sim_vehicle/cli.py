@@ -22,9 +22,9 @@ stdout is always ``sim-vehicle <sysid> listening on HOST:PORT``. With
 repeated ``--vehicle SYSID:NORTH,EAST,HEADING_DEG[,SPEED][@AIRFRAME]`` one process hosts
 several vehicles on one batched fleet, each with its own socket, params,
 mode and failsafe; one "listening" line per vehicle comes first, in order.
-``--lockstep --channel`` also opens the host channel for the run's manager
-(docs/lockstep.md): its line, ``sim-vehicle channel listening on HOST:PORT``,
-comes after the vehicles'.
+``--channel`` also opens the host channel for the run's manager
+(docs/lockstep.md; in lockstep and in real time): its line, ``sim-vehicle
+channel listening on HOST:PORT``, comes after the vehicles'.
 Bad arguments give one line on stderr and exit code 2; SIGINT/SIGTERM end it
 cleanly with exit code 0.
 """
@@ -181,9 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--channel",
         action="store_true",
-        help="with --lockstep: also open the host channel (127.0.0.1, a free port, reported "
-        "as 'sim-vehicle channel listening on HOST:PORT'), one datagram a tick for every "
-        "hosted vehicle, for the manager that started this host",
+        help="also open the host channel (127.0.0.1, a free port, reported as 'sim-vehicle "
+        "channel listening on HOST:PORT') for the manager that started this host: in lockstep "
+        "one datagram a tick for every hosted vehicle, in real time one per step",
     )
     p.add_argument(
         "--traffic",
@@ -563,9 +563,7 @@ def parse_launch(argv: Sequence[str] | None = None) -> VehicleLaunch:
         raise UsageError("--orphan-timeout must be a positive number of seconds")
     if not (math.isfinite(args.lockstep_wait) and args.lockstep_wait > 0.0):
         raise UsageError("--lockstep-wait must be a positive number of seconds")
-    if args.channel and not args.lockstep:
-        raise UsageError("--channel needs --lockstep")
-    if args.traffic and not args.channel:
+    if args.traffic and not (args.channel and args.lockstep):
         raise UsageError("--traffic needs --lockstep --channel")
     try:
         traffic = tuple(parse_track(t) for t in args.traffic)
@@ -929,6 +927,7 @@ def _fly(
             clock=WallClock(),  # simulation time 0 = now
             duration_s=launch.duration_s,
             idle_timeout_s=launch.orphan_timeout_s,
+            channel=channel,
         )
 
 

@@ -127,8 +127,8 @@ class VehicleLaunch:
     autopilot: str = "px4"
     """The autopilot dialect every hosted vehicle speaks (``px4``, ``ardupilot``)."""
     channel: bool = False
-    """Lockstep: also open the host channel for the run's manager (``--channel``; one
-    datagram a tick for every hosted vehicle, docs/lockstep.md)."""
+    """Also open the host channel for the run's manager (``--channel``; in lockstep one
+    datagram a tick for every hosted vehicle, in real time one a step, docs/lockstep.md)."""
     traffic: tuple[TrafficTrack, ...] = ()
     """With the channel: also fly these obstacles as the traffic source (sysid 254) in this
     process, stepped over the channel (``--traffic``,

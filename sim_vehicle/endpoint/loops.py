@@ -146,6 +146,7 @@ def run_realtime(
     duration_s: float | None = None,
     max_catch_up_steps: int = 200,
     idle_timeout_s: float | None = None,
+    channel: ChannelEndpoint | None = None,
 ) -> None:
     """Step ``host`` on ``clock`` (a :class:`~mavlayer.clock.WallClock`) at its inner rate.
 
@@ -153,11 +154,14 @@ def run_realtime(
     ``poll`` (bounded by the next step time), so a datagram is handled
     within one inner step of its arrival. ``idle_timeout_s`` ends the loop
     after that long (on ``clock``) without any datagram received, None =
-    never (``sim-vehicle --orphan-timeout``).
+    never (``sim-vehicle --orphan-timeout``). ``channel``: the host channel
+    (:mod:`sim_vehicle.endpoint.channel`): what the run's manager sends comes
+    as its blocks, and what every vehicle owes the manager after a step leaves
+    as one channel datagram instead of a datagram per vehicle.
     """
-    ready = _Readiness(sockets)
+    ready = _Readiness(sockets, channel)
     host.emit_initial()
-    flush(host, sockets)
+    flush(host, sockets, channel)
     end_ms = None if duration_s is None else round(duration_s * 1000.0)
     last_rx_s = clock.now_s()
     while not should_stop():
@@ -171,13 +175,13 @@ def run_realtime(
         else:
             host.step_to_ms(target_ms)
         host.discard_lockstep()
-        flush(host, sockets)
+        flush(host, sockets, channel)
         if end_ms is not None and host.time_ms + host.dt_ms > end_ms:
             break
         wait_s = (host.time_ms + host.dt_ms) / 1000.0 - clock.now_s()
         if ready.receive(host, min(max(wait_s, 0.0), 0.1)):
             last_rx_s = clock.now_s()
-        flush(host, sockets)
+        flush(host, sockets, channel)
 
 
 def run_lockstep(

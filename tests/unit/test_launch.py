@@ -212,18 +212,11 @@ def test_the_vehicle_program_is_this_environments_not_the_first_on_path(
     assert Path(argv[0]).parent == Path(sys.executable).parent
 
 
-def test_a_channel_without_lockstep_is_one_line_and_exit_2(
-    capsys: pytest.CaptureFixture[str],
-) -> None:
-    assert cli.main(["--sysid", "1", "--channel"]) == 2
-    err = capsys.readouterr().err
-    assert err == "sim-vehicle: error: --channel needs --lockstep\n"
-
-
 @pytest.mark.parametrize(
     ("argv", "line"),
     [
         (["--lockstep", "--traffic=1,2,3,4"], "--traffic needs --lockstep --channel"),
+        (["--channel", "--traffic=1,2,3,4"], "--traffic needs --lockstep --channel"),
         (
             ["--lockstep", "--channel", "--traffic=1,2,x,4"],
             "--traffic: bad obstacle '1,2,x,4': expected N,E,VN,VE numbers",
