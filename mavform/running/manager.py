@@ -11,7 +11,9 @@ Vehicles of one host may share its host channel (their transports are
 :class:`mavform.link.host_channel.ChannelTransport`): the send loop then keeps
 each host's datagrams and sends them as one right after that host's last
 step request (docs/lockstep.md, "The host channel").
-Real time: the same tick on :class:`mavlayer.clock.WallClock`. Vehicle clock
+Real time: the same tick on :class:`mavlayer.clock.WallClock`; a host channel is
+waited on once and read whole, and each host's setpoints of a tick go as one
+datagram. Vehicle clock
 (``vehicle_clock``, for autopilots without external lockstep that may run
 faster than real time, ArduPilot SITL with ``--speedup``): the same tick on
 the fleet's time, the slowest live vehicle's own clock
@@ -88,6 +90,11 @@ from mavlayer.keyfile import SecretKey
 from mavlayer.profile import GCS_COMPID, GCS_SYSID, TRAFFIC_SYSID, actuator_instance
 
 log = logging.getLogger(__name__)
+
+
+MAX_CHANNEL_DATAGRAMS_PER_READ = 64
+"""Channel datagrams read at one wake-up of the real-time loop at most (a host sends one a
+step, 5 a tick at 20 Hz): what is left waits for the next wake-up, which comes at once."""
 
 
 def newest_due_tick(k: int, now_s: float, tick_ms: int, max_lag_s: float, n_ticks: int) -> int:
@@ -790,16 +797,46 @@ class Manager:
         self._write_records()
         return ticks
 
+    def _realtime_sources(self) -> tuple[list[Any], dict[int, VehicleConnection]]:
+        """What the real-time loop waits on: each connection on a socket of its own, each host
+        channel once (its vehicles' connections by sysid beside), the GCS router."""
+        sources: list[Any] = []
+        on_channels: dict[int, VehicleConnection] = {}
+        channels: dict[int, HostChannel] = {}
+        for sid, conn in self._plist:
+            transport = conn.transport
+            if isinstance(transport, ChannelTransport):
+                on_channels[sid] = conn
+                channels.setdefault(id(transport.channel), transport.channel)
+            else:
+                sources.append(conn)
+        sources += channels.values()
+        if self.gcs_router is not None:
+            sources.append(self.gcs_router)
+        return sources, on_channels
+
+    def _read_channel(
+        self, channel: HostChannel, on_channels: Mapping[int, VehicleConnection], now_s: float
+    ) -> None:
+        """Every channel datagram waiting (bounded), then each vehicle's blocks, in order."""
+        for _ in range(MAX_CHANNEL_DATAGRAMS_PER_READ):
+            if channel.pump() is None:
+                break
+        for sid in channel.sysids:
+            queued = channel.queued(sid)
+            conn = on_channels.get(sid)
+            if queued and conn is not None:
+                conn.receive(now_s, max_datagrams=queued)
+
     def _run_realtime(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
         clock = WallClock(self._clock.monotonic_s)
         self.wall_clock = clock
         ticks = 0
         tick_wall = self.tick_wall_s
-        fds: list[Any] = [conn for _sid, conn in self._plist]
+        sources, on_channels = self._realtime_sources()
+        channels = [c for c in sources if isinstance(c, HostChannel)]
         router = self.gcs_router
-        if router is not None:
-            fds.append(router)
-        ready = Readiness(fds)
+        ready = Readiness(sources)
         k = 0
         while k <= n_ticks:
             if should_stop():
@@ -818,23 +855,32 @@ class Manager:
                     break
                 readable = ready.wait(remaining)
                 self._now_s = clock.now_s()
-                for conn in readable:
-                    if conn is router:
+                for source in readable:
+                    if source is router:
+                        assert router is not None
                         router.poll()  # routed now; mode commands wait for the tick
-                        continue
-                    conn.receive(self._now_s)
+                    elif isinstance(source, HostChannel):
+                        self._read_channel(source, on_channels, self._now_s)
+                    else:
+                        source.receive(self._now_s)
             self._now_s = due_s
             tick_wall.append(clock.now_s() - due_s)  # lateness of the tick
             for _sid, conn in self._plist:
                 conn.session.poll_filters(self._now_s)
-            for conn in ready.wait(0.0):  # what came since the last wake-up
-                if conn is not router:
-                    conn.receive(self._now_s)
+            for source in ready.wait(0.0):  # what came since the last wake-up
+                if isinstance(source, HostChannel):
+                    self._read_channel(source, on_channels, self._now_s)
+                elif source is not router:
+                    source.receive(self._now_s)
             if self.traffic_session is not None:
                 self.traffic_session.update(self._now_s)
             self._tick()
+            for channel in channels:
+                channel.begin_batch()  # a host's vehicles' setpoints go as one datagram
             for _sid, conn in self._plist:
                 conn.session.flush()
+            for channel in channels:
+                channel.flush()
             self._write_records()
             ticks += 1
             k += 1

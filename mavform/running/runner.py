@@ -6,10 +6,11 @@ hosting K vehicles on one batched fleet (``sim-vehicle --vehicle ...``, one
 port line per vehicle), a traffic source when the scenario has obstacles
 (:mod:`mavform.running.processes`), then runs
 :class:`mavform.running.manager.Manager` and writes metrics.json and the plots.
-In lockstep a host of several UAVs is started with ``--channel`` and stepped
-over its host channel (:mod:`mavform.link.host_channel`, one datagram a tick
-each way; ``host_channel`` False, ``respawn_lost`` or ``attach``: over each
-UAV's own socket), docs/lockstep.md.
+A host of several UAVs is started with ``--channel`` and talked to over its
+host channel (:mod:`mavform.link.host_channel`; in lockstep one datagram a tick
+each way, in real time one a tick to it and one a step from it;
+``host_channel`` False, ``respawn_lost`` or ``attach``: over each UAV's own
+socket), docs/lockstep.md.
 How it runs is one :class:`mavform.running.options.RunOptions`. With a ``bus``
 (:class:`mavform.supervision.bus.Bus`) the manager publishes the fleet at
 ``publish_hz`` and obeys operator commands; ``bus_wait_s`` waits (bounded)
@@ -605,13 +606,15 @@ def run_scenario(
             autopilot=dialects[sysid],
         )
 
-    # Hosts of several UAVs that the run starts are stepped over their host channel
-    # (docs/lockstep.md): one datagram a tick each way instead of one per UAV socket.
-    use_channel = opt.lockstep and opt.host_channel and attach is None and not opt.respawn_lost
-    # The obstacles fly in the first host stepped over a channel, if any (one process and
-    # a datagram each way per traffic step fewer); else in a traffic source of their own.
+    # Hosts of several UAVs that the run starts talk to it over their host channel
+    # (docs/lockstep.md): in lockstep one datagram a tick each way instead of one per UAV
+    # socket, in real time one a step from the host and one a tick to it.
+    use_channel = opt.host_channel and attach is None and not opt.respawn_lost
+    # In lockstep the obstacles fly in the first host stepped over a channel, if any (one
+    # process and a datagram each way per traffic step fewer); else in a traffic source of
+    # their own (in real time always: it keeps the wall clock itself).
     traffic_host: int | None = None
-    if scenario.obstacles and use_channel and attach is None:
+    if scenario.obstacles and use_channel and opt.lockstep:
         traffic_host = next((k for k, g in enumerate(groups) if len(g) > 1), None)
     host_channels: list[HostChannel] = []
     try:
@@ -754,7 +757,7 @@ def run_scenario(
         stop_s=end - stop_start,
         layout=layout,
         lockstep=opt.lockstep,
-        host_channel=channel_stats(host_channels, result.ticks) if opt.lockstep else None,
+        host_channel=channel_stats(host_channels, result.ticks),
         barrier_wakeups=result.barrier_wakeups,
         phase_wall_s=result.phase_wall_s,
         pipeline=opt.pipeline and opt.lockstep,
@@ -1094,7 +1097,7 @@ def _finish_run(
             metrics["ticks"]["phases_ms"] = phases_ms(timing.phase_wall_s, result.ticks)
             metrics["ticks"]["pipeline"] = timing.pipeline
             metrics["ticks"]["requests_in_flight"] = timing.requests_in_flight
-            metrics["host_channel"] = timing.host_channel
+        metrics["host_channel"] = timing.host_channel
     write_json(out_dir / "metrics.json", metrics)
     if make_plots:
         plots_start = clock.monotonic_s()

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import select
 import subprocess
@@ -407,6 +408,31 @@ def test_mavform_run_steps_its_host_over_the_channel_beside_a_client(tmp_path: P
     assert ticks - 1 <= hc["rx_datagrams"] <= ticks, hc
     assert hc["rx_malformed"] == 0 and hc["rx_unknown"] == 0
     assert metrics["followers"], metrics
+
+
+def test_a_real_time_run_talks_to_its_host_over_the_channel(tmp_path: Path) -> None:
+    # In real time too the manager and a host of several UAVs share one channel: a datagram
+    # a tick to the host with every vehicle's setpoints, one a step (when telemetry falls
+    # due) from it with every vehicle's telemetry, instead of a datagram per vehicle each
+    # way (until 12-18 real time used the vehicles' own sockets only). Counters, not times.
+    out = tmp_path / "run"
+    options = RunOptions(
+        lockstep=False, make_plots=False, tlogs=False, duration_s=10.0, vehicles_per_process=0
+    )
+    metrics = run_scenario(load_scenario("paper-s1"), out, options)
+    hc = metrics["host_channel"]
+    assert hc["hosts"] == 1 and hc["vehicles"] == 3, hc
+    assert hc["traffic"] is False, hc  # the obstacle keeps the wall clock in its own process
+    ticks = metrics["ticks"]["count"]
+    # Measured: 200 datagrams out over 201 ticks, 221 in carrying 663 blocks (3 a datagram).
+    assert ticks - 2 <= hc["tx_datagrams"] <= ticks + 2, hc
+    assert hc["tx_blocks"] >= 3 * hc["tx_datagrams"] - 6, hc  # every vehicle's in one
+    assert hc["rx_datagrams"] <= 2 * ticks, hc
+    assert hc["rx_blocks"] >= 2 * hc["rx_datagrams"], hc  # batched, not one per vehicle
+    assert hc["rx_malformed"] == 0 and hc["rx_unknown"] == 0 and hc["tx_refused"] == 0, hc
+    assert metrics["vehicles_lost"] == []
+    for sysid, f in metrics["followers"].items():  # flown: 0.75 and 0.96 m at 10 s, measured
+        assert math.hypot(f["final_e_f_m"], f["final_e_l_m"]) < 2.0, (sysid, f)
 
 
 def test_the_traffic_flown_in_the_host_logs_the_same_run_as_its_own_process(
