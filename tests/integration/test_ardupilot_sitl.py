@@ -18,7 +18,7 @@ The default (protected) avoidance law flies, as a user's run does (the paper's
 law until 2026-12-18, when a clock bug swung the followers under the default:
 docs/porting.md). Measured 2026-12-18 under it: the settled error norm's RMS
 over the last 50 s 2.5 and 1.6 m at speedup 2, 0.7 and 0.5 m at speedup 5
-(max |e_f|, |e_l| after 30 s 4.4 and 4.7 m); our own vehicles on the same
+(max |e_f|, |e_l| after 50 s 1.9-3.7 m in 4 runs); our own vehicles on the same
 scenario 0.05-0.4 m. The bounds are 2-3 times the worst seen. A third test flies
 the whole scenario, obstacle included, at speedup 10 and holds d_min.
 """
@@ -43,7 +43,11 @@ ROOT = Path(__file__).resolve().parents[2]
 RMS_BOUND_M = 5.0
 """Settled error norm RMS (last 50 s) bound per follower."""
 MAX_BOUND_M = 10.0
-"""Largest |e_f| or |e_l| after settling (30 s) per follower."""
+"""Largest |e_f| or |e_l| after settling (:data:`SETTLED_S`) per follower."""
+SETTLED_S = 50.0
+"""When a follower has regained its slot from where the pre-flight left it (up to 160 m
+off). The default law took up to 45 s (a CI run of 12-18: 12.0 m at 30 s, 10.6 m at
+40 s, 3.3 m after 50 s), the paper's law under 30 s; after 50 s 1.9-3.7 m in 4 runs."""
 
 
 def sitl_binary() -> Path:
@@ -85,11 +89,16 @@ def test_arduplane_sitl_formation_holds_its_slots(
     assert {e["sysid"] for e in events if e["event"] == "guided"} == {1, 2, 3}
     handed = {e["sysid"]: e["result"] for e in events if e["event"] == "handed_back"}
     assert handed == {1: 0, 2: 0, 3: 0}  # left in LOITER, accepted
+    rows = read_timeseries(out / "timeseries.csv")
     for sysid, f in m["followers"].items():
         assert f["rms_e_last_50s_m"] < RMS_BOUND_M, (sysid, f)
-        assert max(f["max_abs_e_f_m"], f["max_abs_e_l_m"]) < MAX_BOUND_M, (sysid, f)
+        settled = [
+            max(abs(float(r["e_f_m"])), abs(float(r["e_l_m"])))  # type: ignore[arg-type]
+            for r in rows
+            if r["sysid"] == int(sysid) and float(r["time_s"]) >= SETTLED_S  # type: ignore[arg-type]
+        ]
+        assert settled and max(settled) < MAX_BOUND_M, (sysid, max(settled, default=None), f)
     # Real ArduPlane state in the time series: airspeed near the commands, banks it chose.
-    rows = read_timeseries(out / "timeseries.csv")
     leader = [r for r in rows if r["sysid"] == 1 and r["time_s"] > 30.0]
     assert all(15.0 < r["speed_mps"] < 29.0 for r in leader)
     assert max(abs(r["bank_rad"]) for r in leader) < math.radians(30.0)
