@@ -818,15 +818,27 @@ class Manager:
     def _read_channel(
         self, channel: HostChannel, on_channels: Mapping[int, VehicleConnection], now_s: float
     ) -> None:
-        """Every channel datagram waiting (bounded), then each vehicle's blocks, in order."""
+        """Every channel datagram waiting (bounded), then the blocks of each vehicle they
+        carried, in order (the vehicles ``pump`` names, not every vehicle of the host)."""
+        got: dict[int, None] = {}
         for _ in range(MAX_CHANNEL_DATAGRAMS_PER_READ):
-            if channel.pump() is None:
+            sids = channel.pump()
+            if sids is None:
                 break
-        for sid in channel.sysids:
-            queued = channel.queued(sid)
+            got.update(dict.fromkeys(sids))
+        for sid in got:
             conn = on_channels.get(sid)
-            if queued and conn is not None:
-                conn.receive(now_s, max_datagrams=queued)
+            if conn is not None:
+                conn.receive(now_s, max_datagrams=channel.queued(sid))
+
+    def _receive_from(
+        self, source: Any, on_channels: Mapping[int, VehicleConnection], now_s: float
+    ) -> None:
+        """Read a ready source of the real-time loop: a host channel whole, or a connection."""
+        if isinstance(source, HostChannel):
+            self._read_channel(source, on_channels, now_s)
+        else:
+            source.receive(now_s)
 
     def _run_realtime(self, n_ticks: int, should_stop: Callable[[], bool]) -> int:
         clock = WallClock(self._clock.monotonic_s)
@@ -859,19 +871,15 @@ class Manager:
                     if source is router:
                         assert router is not None
                         router.poll()  # routed now; mode commands wait for the tick
-                    elif isinstance(source, HostChannel):
-                        self._read_channel(source, on_channels, self._now_s)
                     else:
-                        source.receive(self._now_s)
+                        self._receive_from(source, on_channels, self._now_s)
             self._now_s = due_s
             tick_wall.append(clock.now_s() - due_s)  # lateness of the tick
             for _sid, conn in self._plist:
                 conn.session.poll_filters(self._now_s)
             for source in ready.wait(0.0):  # what came since the last wake-up
-                if isinstance(source, HostChannel):
-                    self._read_channel(source, on_channels, self._now_s)
-                elif source is not router:
-                    source.receive(self._now_s)
+                if source is not router:
+                    self._receive_from(source, on_channels, self._now_s)
             if self.traffic_session is not None:
                 self.traffic_session.update(self._now_s)
             self._tick()
