@@ -73,7 +73,7 @@ from mavlayer.clock import SYSTEM_CLOCK, HostClock
 from mavlayer.geodesy import Home
 from mavlayer.keyfile import KeyFileError, SecretKey, load_key_file
 from mavlayer.open_files import SPARE_FILES, open_files_limit, raise_open_files
-from mavlayer.profile import TRAFFIC_SYSID
+from mavlayer.profile import MAX_VEHICLE_SYSID, TRAFFIC_SYSID
 from sim_vehicle import launch
 
 if TYPE_CHECKING:
@@ -266,12 +266,15 @@ def host_argv(
     return launch.vehicle_argv(_with_airframes(description, scenario), command)
 
 
-AUTO_ONE_HOST_MAX = 128
+AUTO_ONE_HOST_MAX = MAX_VEHICLE_SYSID
 """Fleets up to this many UAVs share one host process by default in real time and with
-``--pipeline``; larger ones get a host per core. In real time a second host buys nothing
-and costs CPU: 101 UAVs took 29.1-30.0 % of two cores in one host, 32.5-34.5 % in two
-(12-18, 3 interleaved pairs); pipelined, the host steps beside the law and a second host
-takes the law's core: 101 UAVs flew 5.5-6.0x in one host against 4.6x in two (2 pairs)."""
+``--pipeline``: every fleet MAVLink's sysids allow. Measured on the 2-core machine (12-18,
+whole processes, 3 interleaved pairs each, docs/scale-history.md "The layout re-measured"): in
+real time a second host buys nothing and costs CPU (101 UAVs 29.1-30.0 % of two cores in one
+host, 32.5-34.5 % in two; over the host channel 250 UAVs 28.6-30.5 CPU seconds in a 34 s run
+in one host against 30.3-32.1 s in two, no tick late in either); pipelined, the host steps
+beside the law and a second host takes the law's core (101 UAVs 5.5-6.0x in one host against
+4.6x in two; 250 UAVs 2.89x against 2.33x). Until 12-18 afternoon the bound was 128."""
 
 AUTO_ONE_HOST_MAX_EXACT = 64
 """The same bound in the exact lockstep loop (the default run), where the hosts' step is

@@ -45,10 +45,11 @@ def test_default_layout_from_fleet_size_and_cores(n: int, cores: int, want: int)
     assert choose_vehicles_per_process(n, cores) == want
 
 
-@pytest.mark.parametrize("n", [101, AUTO_ONE_HOST_MAX, 250])
-def test_real_time_and_pipelined_runs_keep_one_host_longer(n: int) -> None:
-    want = 0 if n <= AUTO_ONE_HOST_MAX else 125
-    assert choose_vehicles_per_process(n, 2, exact_loop=False) == want
+@pytest.mark.parametrize("n", [65, 101, 250])
+def test_real_time_and_pipelined_runs_keep_every_fleet_in_one_host(n: int) -> None:
+    assert AUTO_ONE_HOST_MAX == 250  # MAVLink's vehicle sysids: every fleet
+    assert choose_vehicles_per_process(n, 2, exact_loop=False) == 0
+    assert choose_vehicles_per_process(n, 2, exact_loop=True) == (0 if n <= 64 else -(-n // 2))
 
 
 def test_a_run_of_101_chooses_its_hosts_by_its_loop() -> None:
