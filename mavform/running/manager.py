@@ -205,6 +205,9 @@ class ManagerResult:
     """timeseries.csv's rows were formatted by a child process."""
     ticks_skipped: int = 0
     """Real time: ticks not flown because the manager fell more than ``max_lag_s`` behind."""
+    state_age_s: list[float] = field(default_factory=list)
+    """Real time: per tick, the age of the oldest state the law flew on, over the vehicles
+    whose link is up (the tick's time minus the state's, s; negative when the tick ran late)."""
 
 
 LOCKSTEP_PHASES = ("request", "records", "wait", "tick")
@@ -374,6 +377,8 @@ class Manager:
         out), in real time how late it started (tick_stats in metrics.json)."""
         self.ticks_skipped = 0
         """Real time: ticks not flown, the manager more than ``max_lag_s`` behind."""
+        self.state_age_s: list[float] = []
+        """Real time: per tick, the oldest live state's age (:attr:`ManagerResult.state_age_s`)."""
         self.phase_wall_s = dict.fromkeys(LOCKSTEP_PHASES, 0.0)
         """Lockstep: wall time in each phase of the ticks so far, s (``blocked`` and
         ``reading`` split the barrier's wait)."""
@@ -665,6 +670,7 @@ class Manager:
             requests_in_flight=self._requests_in_flight,
             rows_process=self.timeseries.process is not None,
             ticks_skipped=self.ticks_skipped,
+            state_age_s=list(self.state_age_s),
         )
 
     def _phases(self) -> dict[str, float]:
@@ -879,10 +885,17 @@ class Manager:
                 conn.session.poll_filters(self._now_s)
             for source in ready.wait(0.0):  # what came since the last wake-up
                 if source is not router:
-                    self._receive_from(source, on_channels, self._now_s)
+                    # Stamped when read, not at the tick's due time: a late tick reads
+                    # telemetry that came after it was due, and a receive time earlier
+                    # than the arrival would pull the vehicle-clock offset (the smallest
+                    # receive - vehicle time seen, VehicleTelemetry) below the true one
+                    # for the rest of the run: every later state stamped that much early
+                    # and dead-reckoned that much too far.
+                    self._receive_from(source, on_channels, clock.now_s())
             if self.traffic_session is not None:
                 self.traffic_session.update(self._now_s)
             self._tick()
+            self._note_state_age(due_s)
             for channel in channels:
                 channel.begin_batch()  # a host's vehicles' setpoints go as one datagram
             for _sid, conn in self._plist:
@@ -893,6 +906,15 @@ class Manager:
             ticks += 1
             k += 1
         return ticks
+
+    def _note_state_age(self, due_s: float) -> None:
+        """The age at ``due_s`` of the oldest state the tick flew on, live links only."""
+        if self._to_record is None:
+            return
+        sessions = self.sessions
+        ages = [due_s - s.time_s for sid, s in self._to_record[2].items() if sessions[sid].link_ok]
+        if ages:
+            self.state_age_s.append(max(ages))
 
     def _skip_ticks(self, due_s: float, k: int, newest: int) -> None:
         """Count and log the ticks ``k`` (due at ``due_s``) up to ``newest`` (not included),

@@ -1003,6 +1003,20 @@ def tick_stats(tick_wall_s: Sequence[float], *, lockstep: bool, skipped: int = 0
     return out
 
 
+def state_age_stats(state_age_s: Sequence[float]) -> dict[str, float]:
+    """metrics.json ``ticks.state_age_ms`` (real time): how old the oldest live state a tick
+    flew on was, at the tick's time, in ms: p50, p99, max. Telemetry at 20 Hz makes it 0 to
+    about 50 ms plus the link's latency; more is stale telemetry, or vehicle clocks mapped
+    wrong (docs/lockstep.md)."""
+    values = sorted(1000.0 * v for v in state_age_s)
+    n = len(values)
+    return {
+        "p50": round(values[(n - 1) // 2], 3),
+        "p99": round(values[min(n - 1, int(0.99 * (n - 1)))], 3),
+        "max": round(values[-1], 3),
+    }
+
+
 def phases_ms(phase_wall_s: Mapping[str, float], ticks: int) -> dict[str, float]:
     """metrics.json ``ticks.phases_ms``: the mean wall time of each part of a lockstep tick.
 
@@ -1093,6 +1107,8 @@ def _finish_run(
         metrics["ticks"] = tick_stats(
             result.tick_wall_s, lockstep=timing.lockstep, skipped=result.ticks_skipped
         )
+        if result.state_age_s:
+            metrics["ticks"]["state_age_ms"] = state_age_stats(result.state_age_s)
         if timing.lockstep:
             metrics["ticks"]["barrier_wakeups_per_tick"] = round(
                 timing.barrier_wakeups / max(1, result.ticks), 3

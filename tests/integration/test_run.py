@@ -289,6 +289,45 @@ def test_realtime_agrees_with_lockstep(tmp_path: Path) -> None:
     assert turns[1] == pytest.approx(turns[0], abs=0.003)
 
 
+def test_a_late_tick_leaves_the_vehicle_clocks_where_they_were(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """After a tick that ran late, states are not stamped early for the rest of the run.
+
+    Real time maps each vehicle's clock to the manager's by the smallest receive
+    time minus vehicle time seen. The law stalls once for 0.4 s at t = 2 s (a
+    manager descheduled); the next ticks run late and read the telemetry that came
+    meanwhile. Until 12-18 those reads were stamped with the tick's due time,
+    earlier than the arrival, and the offset fell by about the stall: every later
+    state was 0.25-0.35 s "old" at its tick (state_age p50 250 ms after a 0.3 s
+    stall, measured) and dead-reckoned that far. Now it is 0.4 ms (p50) and at most
+    50.4 ms, one telemetry period, as without a stall.
+    """
+    from mavform.laws import controller as controller_mod
+
+    step = controller_mod.FormationController.step
+    stalled: list[float] = []
+
+    def stalling_step(self: Any, t_s: float, *args: Any, **kwargs: Any) -> Any:
+        if t_s >= 2.0 and not stalled:
+            stalled.append(t_s)
+            wall_sleep_s(0.4)
+        return step(self, t_s, *args, **kwargs)
+
+    monkeypatch.setattr(controller_mod.FormationController, "step", stalling_step)
+    metrics = run_scenario(
+        load_scenario("paper-s1"),
+        tmp_path / "rt",
+        RunOptions(lockstep=False, duration_s=6.0, make_plots=False),
+    )
+    ticks = metrics["ticks"]
+    assert stalled and ticks["late_ticks"] >= 1, ticks  # the stall made ticks late
+    assert ticks["skipped_ticks"] == 0, ticks  # 0.4 s is within max_lag_s: none skipped
+    age = ticks["state_age_ms"]
+    assert age["p50"] < 60.0, age  # two thirds of the run come after the stall
+    assert metrics["vehicles_lost"] == []
+
+
 def test_refuses_non_empty_out_dir(tmp_path: Path) -> None:
     (tmp_path / "old.txt").write_text("earlier run")
     with pytest.raises(RunError, match="not empty"):
