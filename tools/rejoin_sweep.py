@@ -1,7 +1,7 @@
 """How a follower far from its slot rejoins, by the heading it starts on and the rejoin turn rate.
 
 In-process (Fleet physics), paper-s1 without its obstacle (the leader at
-10 m/s turning 0.5 deg/s), with Follower-3 started 110 m behind its slot
+10 m/s turning 0.5 deg/s), with Follower-2 (sysid 3) started 110 m behind its slot
 (north -210 m, east 100 m) on a heading ``HEADINGS_DEG`` off the leader's.
 Flown under the paper's law and under the protected law (the default) with
 ``[avoidance] rejoin_turn_rate_dps`` at each of ``RATES_DPS`` (10 is the
@@ -40,7 +40,7 @@ SCENARIO = """
 [scenario]
 name = "rejoin"
 duration_s = {duration}
-description = "paper-s1 without its obstacle, Follower-3 110 m behind its slot"
+description = "paper-s1 without its obstacle, Follower-2 (sysid 3) 110 m behind its slot"
 
 [avoidance]
 rejoin_turn_rate_dps = {rate}
@@ -66,7 +66,7 @@ slot = {{ forward_m = -100.0, lateral_m = 100.0 }}
 
 
 def fly(heading_deg: float, law: str, rate_dps: float) -> dict[str, Any]:
-    """One flight: Follower-3's rejoin figures."""
+    """One flight: Follower-2's (sysid 3) rejoin figures."""
     text = SCENARIO.format(duration=DURATION_S, rate=rate_dps, heading=float(heading_deg))
     result = run_inprocess(parse_scenario(text, "<rejoin>"), law=law)
     rows = [r for r in result.rows if r.sysid == FOLLOWER]
