@@ -985,16 +985,12 @@ def tick_stats(tick_wall_s: Sequence[float], *, lockstep: bool, skipped: int = 0
     values = sorted(1000.0 * v for v in tick_wall_s)
     if not values:
         return {"what": "none"}
-
-    def pct(q: float) -> float:
-        return round(values[min(len(values) - 1, int(q * (len(values) - 1)))], 3)
-
     out: dict[str, Any] = {
         "what": "tick wall duration" if lockstep else "tick lateness",
         "count": len(values),
         "mean_ms": round(sum(values) / len(values), 3),
-        "p50_ms": pct(0.5),
-        "p99_ms": pct(0.99),
+        "p50_ms": _percentile(values, 0.5),
+        "p99_ms": _percentile(values, 0.99),
         "max_ms": round(values[-1], 3),
     }
     if not lockstep:
@@ -1009,12 +1005,16 @@ def state_age_stats(state_age_s: Sequence[float]) -> dict[str, float]:
     about 50 ms plus the link's latency; more is stale telemetry, or vehicle clocks mapped
     wrong (docs/lockstep.md)."""
     values = sorted(1000.0 * v for v in state_age_s)
-    n = len(values)
     return {
-        "p50": round(values[(n - 1) // 2], 3),
-        "p99": round(values[min(n - 1, int(0.99 * (n - 1)))], 3),
+        "p50": _percentile(values, 0.5),
+        "p99": _percentile(values, 0.99),
         "max": round(values[-1], 3),
     }
+
+
+def _percentile(values: Sequence[float], q: float) -> float:
+    """The ``q`` quantile of sorted ``values`` (the lower of two neighbours), 3 decimals."""
+    return round(values[min(len(values) - 1, int(q * (len(values) - 1)))], 3)
 
 
 def phases_ms(phase_wall_s: Mapping[str, float], ticks: int) -> dict[str, float]:
