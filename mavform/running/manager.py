@@ -852,7 +852,6 @@ class Manager:
         ticks = 0
         tick_wall = self.tick_wall_s
         sources, on_channels = self._realtime_sources()
-        channels = [c for c in sources if isinstance(c, HostChannel)]
         router = self.gcs_router
         ready = Readiness(sources)
         k = 0
@@ -896,12 +895,7 @@ class Manager:
                 self.traffic_session.update(self._now_s)
             self._tick()
             self._note_state_age(due_s)
-            for channel in channels:
-                channel.begin_batch()  # a host's vehicles' setpoints go as one datagram
-            for _sid, conn in self._plist:
-                conn.session.flush()
-            for channel in channels:
-                channel.flush()
+            self._flush_sessions()
             self._write_records()
             ticks += 1
             k += 1
@@ -989,8 +983,7 @@ class Manager:
             self.max_clock_spread_s = max(self.max_clock_spread_s, fleet.spread_s())
             if self.clock_governor is not None:
                 self.clock_governor(fleet, self.sessions)
-            for _sid, conn in self._plist:
-                conn.session.flush()
+            self._flush_sessions()
             self._write_records()
             ticks += 1
             k += 1
@@ -1027,12 +1020,9 @@ class Manager:
             mode = link.dialect.hand_back_role.value if link.dialect is not None else "hold"
             self._event({"event": "handed_back", "sysid": sid, "to": mode, "result": result})
 
-    def close(self) -> None:
-        """Close links and outputs (idempotent)."""
-        self._flush_link_events()
-        if not self.timeseries.closed:
-            self._write_records()
-        self.supervisor.close()
+    def _flush_sessions(self) -> None:
+        """Every participant's queued frames out: over a host channel, a host's as one
+        datagram (its vehicles' setpoints of a tick); over a socket of its own, each."""
         channels, _plan = self._send_plans[id(self._plist)]
         for channel in channels:
             channel.begin_batch()
@@ -1040,6 +1030,14 @@ class Manager:
             conn.session.flush()
         for channel in channels:
             channel.flush()
+
+    def close(self) -> None:
+        """Close links and outputs (idempotent)."""
+        self._flush_link_events()
+        if not self.timeseries.closed:
+            self._write_records()
+        self.supervisor.close()
+        self._flush_sessions()
         for _sid, conn in self._plist:
             conn.close()
         if self.gcs_router is not None:
