@@ -12,6 +12,10 @@ a vehicle owes that peer leaves as blocks of one channel datagram
 (:func:`sim_vehicle.endpoint.loops.flush`). The vehicles' own sockets stay
 open for any other client (docs/lockstep.md, "The host channel").
 
+A block for :data:`~mavlayer.host_step.HOST_SYSID` is the host's own (a
+lockstep step for every vehicle it carries, :mod:`mavlayer.host_step`): it is
+handed on as vehicle index :data:`HOST_BLOCK`.
+
 The first sender becomes the channel's peer; datagrams from any other
 address, malformed datagrams and blocks for a sysid the host does not carry
 are counted and dropped.
@@ -26,9 +30,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from mavlayer.channel import pack_blocks, unpack_blocks
+from mavlayer.host_step import HOST_SYSID
 from mavlayer.udp import MAX_DATAGRAM_BYTES, Address, UdpError
 
 logger = logging.getLogger(__name__)
+
+HOST_BLOCK = -1
+"""The vehicle index :meth:`ChannelEndpoint.receive_ready` gives the host's own block."""
 
 RCVBUF_BYTES = 1 << 20
 """Receive buffer asked for (capped by the OS)."""
@@ -55,7 +63,10 @@ class ChannelEndpoint:
     """The host channel's socket: blocks in by vehicle index, blocks out to the one peer."""
 
     def __init__(self, sysids: Sequence[int], host: str = "127.0.0.1", port: int = 0) -> None:
+        if HOST_SYSID in sysids:
+            raise UdpError(f"sysid {HOST_SYSID} is the host channel's own, not a vehicle's")
         self._index = {sysid: i for i, sysid in enumerate(sysids)}
+        self._index[HOST_SYSID] = HOST_BLOCK
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
@@ -81,9 +92,10 @@ class ChannelEndpoint:
     def receive_ready(self, max_datagrams: int = 1) -> list[tuple[int, bytes]]:
         """The blocks of up to ``max_datagrams`` waiting datagrams, as (vehicle index, datagram).
 
-        In arrival order. One by default: a tick is one datagram, and after a
-        ``poll`` said readable that costs one system call (a second datagram
-        waiting makes the next ``poll`` return at once).
+        In arrival order; the host's own block as index :data:`HOST_BLOCK`. One
+        by default: a tick is one datagram, and after a ``poll`` said readable
+        that costs one system call (a second datagram waiting makes the next
+        ``poll`` return at once).
         """
         out: list[tuple[int, bytes]] = []
         recvfrom = self._sock.recvfrom

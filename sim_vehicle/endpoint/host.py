@@ -40,6 +40,7 @@ from dataclasses import replace
 
 from mavlayer.codec import MavlinkCodec
 from mavlayer.geodesy import GeodeticFn, LinearisedGeodetic, wgs84_geodetic
+from mavlayer.host_step import HOST_COMPID, HOST_SYSID, HostStepCodec
 from mavlayer.profile import MAX_VEHICLE_SYSID, VEHICLE_COMPID
 from mavlayer.udp import Address
 from sim_vehicle.endpoint.battery import BatteryConfig, BatteryMonitor
@@ -142,6 +143,9 @@ class VehicleHost:
             max_bank_rad=max_bank_rad,
         )
         self.lockstep = Lockstep(self, self.endpoints, adopt_first=adopt_first_lockstep)
+        self._host_step = HostStepCodec(HOST_SYSID, HOST_COMPID)
+        self.host_step_refused = 0
+        """Host channel blocks of the host's own (sysid 0) without a lockstep request."""
         self.status = StatusReports(self, self.endpoints, self.streams)
         if guided is not None:
             table = ardupilot_command_table(guided, self.failures, self.streams, self.missions)
@@ -295,6 +299,28 @@ class VehicleHost:
         here; :meth:`finish_lockstep` steps and answers it.
         """
         self.dispatcher.handle_datagram(data, addr, vehicle)
+
+    def handle_host_step(self, data: bytes, peer: Address) -> bool:
+        """The host channel's own block from ``peer``: a step request for every hosted vehicle.
+
+        Each vehicle notes it as if it had come in its own block (the peer
+        becomes its telemetry peer); :meth:`take_host_done` gives the one
+        "done at T" owed for it. A block without a lockstep ``SYSTEM_TIME``
+        is counted in ``host_step_refused`` and ignored; returns whether one was.
+        """
+        target = self._host_step.decode(data)
+        if target is None:
+            self.host_step_refused += 1
+            return False
+        for ep in self.endpoints:
+            ep.add_peer(peer)
+        self.lockstep.on_host_step(target)
+        return True
+
+    def take_host_done(self) -> bytes | None:
+        """The frame of the host-wide "done at T" owed since the last call, or None."""
+        done_ms = self.lockstep.take_host_done()
+        return None if done_ms is None else self._host_step.encode(done_ms)
 
     # ------------------------------------------------------------ lockstep
 

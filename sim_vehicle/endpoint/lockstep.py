@@ -9,8 +9,10 @@ moves, and then answers each vehicle, on its own link, with the same
 message meaning "done at T". A request more than
 :data:`mavlayer.clock.LOCKSTEP_MAX_JUMP_MS` ahead is refused (forged or
 corrupt); a fresh participant may adopt its first request as its start (a
-restarted vehicle rejoins its run). Pure: the run loop decides when a wall
-wait has passed (``force``).
+restarted vehicle rejoins its run). Over the host channel one request in the
+channel's own block stands for every hosted vehicle's, and is answered by one
+"done at T" block for the host (:mod:`mavlayer.host_step`). Pure: the run loop
+decides when a wall wait has passed (``force``).
 """
 
 from __future__ import annotations
@@ -26,6 +28,10 @@ from sim_vehicle.endpoint.ports import SteppedHost
 from sim_vehicle.endpoint.vehicle_endpoint import Message, VehicleEndpoint
 
 logger = logging.getLogger(__name__)
+
+HOST_STEP_PEER: Address = ("host channel block", 0)
+"""Where a request from the host channel's own block is answered: the host's one "done at T"
+block (:meth:`Lockstep.take_host_done`), not a vehicle's link."""
 
 LOCKSTEP_ADOPT_MAX_MS = 2**31
 """Largest first lockstep time a fresh participant adopts as its start (~24.8 days).
@@ -47,6 +53,7 @@ class Lockstep:
         self._host = host
         self._endpoints = endpoints
         self.adopt_first = adopt_first
+        self._host_done_ms: int | None = None
         """Join a running lockstep simulation: the first request's T becomes our start
         (no physics for the gap); later requests keep the 10 s jump limit. ``sim-vehicle``
         turns it on, so a restarted vehicle process rejoins its run."""
@@ -56,8 +63,26 @@ class Lockstep:
         if int(msg.time_unix_usec) != LOCKSTEP_UNIX_USEC:
             ep.counters.ignored_messages += 1  # an ordinary GCS time message
             return
+        self.request(ep, int(msg.time_boot_ms), addr)
+
+    def on_host_step(self, target: int) -> None:
+        """The host channel's own block asked every hosted vehicle to step to ``target``.
+
+        Each vehicle notes it as its own request (:meth:`request`), answered by
+        one "done at T" for the whole host (:meth:`take_host_done`), not one per
+        vehicle (:mod:`mavlayer.host_step`).
+        """
+        for ep in self._endpoints:
+            self.request(ep, target, HOST_STEP_PEER)
+
+    def take_host_done(self) -> int | None:
+        """The host-wide "done at T" owed since the last call (the latest T), if any."""
+        done, self._host_done_ms = self._host_done_ms, None
+        return done
+
+    def request(self, ep: VehicleEndpoint, target: int, addr: Address) -> None:
+        """A step request to ``target`` for ``ep``, answered to ``addr``: noted, or refused."""
         host = self._host
-        target = int(msg.time_boot_ms)
         if self.adopt_first and not host.started and host.time_ms < target <= LOCKSTEP_ADOPT_MAX_MS:
             # A participant started into a running simulation (a restarted vehicle):
             # its first step request is where it joins, not a gap to fly through.
@@ -143,7 +168,11 @@ class Lockstep:
             done_ms = max(target, host.time_ms)
             ep.lockstep_target_ms = None
             for addr in ep.lockstep_replies:
-                ep.send_fields(telemetry.system_time_done_fields(done_ms), addr)
+                if addr == HOST_STEP_PEER:
+                    if self._host_done_ms is None or done_ms > self._host_done_ms:
+                        self._host_done_ms = done_ms
+                else:
+                    ep.send_fields(telemetry.system_time_done_fields(done_ms), addr)
                 ep.counters.lockstep_steps += 1
             ep.lockstep_replies.clear()
             answered = done_ms if answered is None else max(answered, done_ms)

@@ -15,9 +15,10 @@ import select
 from collections.abc import Callable, Sequence
 
 from mavlayer.clock import Clock, MonotonicClock
+from mavlayer.host_step import HOST_SYSID
 from mavlayer.profile import LOCKSTEP_WAIT_S
 from mavlayer.udp import UdpEndpoint
-from sim_vehicle.endpoint.channel import ChannelEndpoint
+from sim_vehicle.endpoint.channel import HOST_BLOCK, ChannelEndpoint
 from sim_vehicle.endpoint.host import VehicleHost
 from sim_vehicle.endpoint.hosted_traffic import HostedTraffic
 
@@ -35,7 +36,8 @@ def flush(
     order (:meth:`~sim_vehicle.endpoint.vehicle_endpoint.VehicleEndpoint.take_datagrams`).
     The datagrams for the host channel's peer (``channel``) go instead as
     blocks of one channel datagram (or as few as fit) after every vehicle's,
-    and the hosted traffic's (``traffic``) after those.
+    and the hosted traffic's (``traffic``) after those, then the host's own
+    "done at T" block if a request came in one (:mod:`mavlayer.host_step`).
     """
     sent = 0
     peer = channel.peer if channel is not None else None
@@ -49,6 +51,9 @@ def flush(
                     sent += int(sock.send_to(datagram, addr))
     if traffic is not None:
         blocks += traffic.take_blocks()
+    done = host.take_host_done()
+    if done is not None:  # after every vehicle's telemetry of the step
+        blocks.append((HOST_SYSID, done))
     if blocks:
         assert channel is not None
         sent += channel.send_blocks(blocks)
@@ -127,6 +132,8 @@ class _Readiness:
                     if vehicle == n:
                         assert traffic is not None
                         traffic.handle_channel(data)
+                    elif vehicle == HOST_BLOCK:
+                        host.handle_host_step(data, peer)
                     else:
                         handle(data, peer, vehicle=vehicle)
                 handled += len(blocks) or 1  # a malformed datagram still counts as traffic
