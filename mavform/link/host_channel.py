@@ -13,10 +13,13 @@ Sending: between :meth:`HostChannel.begin_batch` and :meth:`HostChannel.flush`
 (the manager's send loop of a lockstep tick) the vehicles' datagrams are kept
 and go as one channel datagram (or as few as fit under
 :data:`mavlayer.channel.CHANNEL_DATAGRAM_BYTES`); outside that a send goes at
-once as a one-block datagram. Receiving: :meth:`HostChannel.pump` reads one
-channel datagram and queues its blocks by sysid; a vehicle's transport
-returns its queued blocks in order. A malformed channel datagram, or a block
-for a vehicle the channel does not carry, is counted and dropped.
+once as a one-block datagram. With :attr:`HostChannel.host_step` a lockstep
+step is one block of the channel's own for the whole host, and so is the
+host's "done at T" (:mod:`mavlayer.host_step`). Receiving:
+:meth:`HostChannel.pump` reads one channel datagram and queues its blocks by
+sysid; a vehicle's transport returns its queued blocks in order. A malformed
+channel datagram, or a block for a vehicle the channel does not carry, is
+counted and dropped.
 """
 
 from __future__ import annotations
@@ -26,6 +29,8 @@ from dataclasses import dataclass
 
 from mavform.link.transport import TransportError, connected_udp_socket
 from mavlayer.channel import MAX_BLOCK_BYTES, pack_blocks, unpack_blocks
+from mavlayer.host_step import HOST_SYSID, HostStepCodec
+from mavlayer.profile import GCS_COMPID, GCS_SYSID
 from mavlayer.udp import MAX_DATAGRAM_BYTES
 
 RCVBUF_BYTES = 1 << 22
@@ -67,6 +72,13 @@ class HostChannel:
         self._queues: dict[int, deque[bytes]] = {s: deque() for s in sysids}
         self._out: list[tuple[int, bytes]] = []
         self._batching = False
+        self.host_step = False
+        """Lockstep steps the host's vehicles by one block of the channel's own
+        (:meth:`queue_step`, :mod:`mavlayer.host_step`), not a SYSTEM_TIME pair per
+        vehicle; the manager sets it for links that are neither signed nor impaired."""
+        self.done_ms: int | None = None
+        """The latest host-wide "done at T" received (with :attr:`host_step`)."""
+        self._host_step_codec = HostStepCodec(GCS_SYSID, GCS_COMPID)
         self._open = len(sysids)
         self._closed = False
 
@@ -94,6 +106,13 @@ class HostChannel:
         if not self._batching:
             return self._send_out()
         return True
+
+    def queue_step(self, t_ms: int) -> None:
+        """The host's own block: "every vehicle you carry: step to ``t_ms``" (:attr:`host_step`).
+
+        Queued after the vehicles' blocks of the batch; :meth:`flush` sends them.
+        """
+        self._out.append((HOST_SYSID, self._host_step_codec.encode(t_ms)))
 
     def flush(self) -> bool:
         """Send the kept datagrams (one channel datagram, or as few as fit); end the batch."""
@@ -147,6 +166,9 @@ class HostChannel:
         for sysid, block in blocks:
             queue = queues.get(sysid)
             if queue is None:
+                if sysid == HOST_SYSID and self.host_step:
+                    self._on_host_done(block)
+                    continue
                 counters.rx_unknown += 1
                 continue
             if not got or got[-1] != sysid:
@@ -154,6 +176,13 @@ class HostChannel:
             queue.append(block)
             counters.rx_blocks += 1
         return got
+
+    def _on_host_done(self, block: bytes) -> None:
+        done_ms = self._host_step_codec.decode(block)
+        if done_ms is None:
+            self.counters.rx_malformed += 1
+        elif self.done_ms is None or done_ms > self.done_ms:
+            self.done_ms = done_ms
 
     def queued(self, sysid: int) -> int:
         """Blocks read for ``sysid`` and not yet taken."""

@@ -343,6 +343,19 @@ class VehicleSession:
         except _REJECTED:
             self.counters.rx_rejected += 1
 
+    def on_host_done(self, done_ms: int, now_s: float) -> None:
+        """The vehicle's host said "done at ``done_ms``" for all its vehicles (its channel's block).
+
+        What the vehicle's own "done at T" from its autopilot would do, at
+        ``now_s``: first contact if the link never came up, then the lockstep
+        time (:mod:`mavlayer.host_step`). Not liveness, as the vehicle's own is not.
+        """
+        self.counters.rx_messages += 1
+        if not self.ever_connected:
+            self.last_heartbeat_s = now_s
+            self._connect()
+        self.telemetry.on_system_time(LOCKSTEP_UNIX_USEC, done_ms)
+
     def handle_message(self, msg: MAVLinkMessage, now_s: float) -> None:
         """Apply one decoded (pymavlink) message to the session's view of the vehicle."""
         msg_id = msg.get_msgId()

@@ -8,7 +8,9 @@ vehicle of that host, :mod:`mavform.link.host_channel`), registered once
 per tick, not rebuilt per wake-up: a ready socket is read once, a ready
 channel once, its blocks handed to the vehicles they are for; blocks already
 read for a vehicle (by an earlier read of its channel) are taken first,
-without waiting. No polling loop, no sleeps. The wait is bounded in wall
+without waiting. A channel that steps its host by its own block
+(:attr:`HostChannel.host_step`) answers for every vehicle at once with one
+"done at T" block after their telemetry. No polling loop, no sleeps. The wait is bounded in wall
 time: a participant that misses a step is reported once and from then on
 waited for only ``lagging_timeout_s``; a participant whose link is declared
 lost is not waited for at all until it is back. The wall clock is the one
@@ -29,6 +31,32 @@ from mavlayer.clock import MonotonicClock
 
 MissedStep = Callable[[int, int], None]
 """Told (sysid, t_ms) the first time a participant misses a step in a row."""
+
+
+def _channel_of(conn: VehicleConnection) -> HostChannel | None:
+    """The host channel ``conn`` is carried on, if any."""
+    channel = getattr(conn.transport, "channel", None)
+    return channel if isinstance(channel, HostChannel) else None
+
+
+def _done_ms(conn: VehicleConnection, channel: HostChannel | None, now_s: float) -> int:
+    """The latest "done at T" of ``conn`` (-1: none yet), its host's block's applied first.
+
+    With :attr:`HostChannel.host_step` the host answers for all its vehicles
+    in one block; a vehicle whose blocks of the step are all read takes it as
+    its own (:meth:`~mavform.link.session.VehicleSession.on_host_done`).
+    """
+    session = conn.session
+    if channel is not None and channel.host_step:
+        host_done = channel.done_ms
+        if (
+            host_done is not None
+            and (session.done_ms is None or host_done > session.done_ms)
+            and not channel.queued(session.sysid)
+        ):
+            session.on_host_done(host_done, now_s)
+    done = session.done_ms
+    return -1 if done is None else done
 
 
 class StepBarrier:
@@ -67,27 +95,29 @@ class StepBarrier:
         sources: dict[int, HostChannel | VehicleConnection] = {}
         queued: list[tuple[int, VehicleConnection]] = []
         fds: dict[int, int] = {}  # sysid -> descriptor
+        channels: dict[int, HostChannel] = {}  # sysid -> its host channel, if on one
         where = self._where
         n_lagging = 0
         for sid, conn in stepped:
-            if (conn.session.done_ms or -1) >= t_ms:
+            known = where.get(sid)
+            if known is None or known[0] is not conn:
+                known = (conn, conn.fileno(), _channel_of(conn))
+                if isinstance(conn.transport, UdpTransport | ChannelTransport):
+                    where[sid] = known  # a socket of its own for life (a stream may redial)
+            _conn, fd, channel = known
+            if _done_ms(conn, channel, now_s) >= t_ms:
                 lagging.discard(sid)
                 continue
             pending[sid] = conn
             if sid in lagging:
                 n_lagging += 1
-            known = where.get(sid)
-            if known is None or known[0] is not conn:
-                known = (conn, conn.fileno(), getattr(conn.transport, "channel", None))
-                if isinstance(conn.transport, UdpTransport | ChannelTransport):
-                    where[sid] = known  # a socket of its own for life (a stream may redial)
-            _conn, fd, channel = known
             fds[sid] = fd
             waiting[fd] = waiting.get(fd, 0) + 1
             if channel is None:
                 sources[fd] = conn
             else:
                 sources[fd] = channel
+                channels[sid] = channel
                 if channel.queued(sid):
                     queued.append((sid, conn))
         if not pending:
@@ -105,8 +135,7 @@ class StepBarrier:
         def read(sid: int, conn: VehicleConnection, count: int) -> None:
             nonlocal n_lagging
             conn.receive(now_s, max_datagrams=count)
-            done_ms = conn.session.done_ms
-            if done_ms is None or done_ms < t_ms:
+            if _done_ms(conn, channels.get(sid), now_s) < t_ms:
                 return
             del pending[sid]
             if sid in lagging:
@@ -149,6 +178,11 @@ class StepBarrier:
                         waiter = pending.get(sid)
                         if waiter is not None:
                             read(sid, waiter, source.queued(sid))
+                    done_ms = source.done_ms
+                    if source.host_step and done_ms is not None and done_ms >= t_ms:
+                        # The host's one "done at T", after every vehicle's blocks of the step.
+                        for sid in [s for s in pending if fds[s] == fd]:
+                            read(sid, pending[sid], source.queued(sid))
                 else:
                     sid = source.session.sysid
                     if sid in pending:
@@ -176,7 +210,8 @@ class StepBarrier:
             fd = conn.fileno()
             if isinstance(sources.get(fd), HostChannel) or fd in ready:
                 conn.receive(now_s)
-        for conn in [c for c in pending.values() if (c.session.done_ms or -1) < t_ms]:
+        late = [c for c in pending.values() if _done_ms(c, _channel_of(c), now_s) < t_ms]
+        for conn in late:
             sid = conn.session.sysid
             self.missed_steps[sid] = self.missed_steps.get(sid, 0) + 1
             if sid not in self._lagging:

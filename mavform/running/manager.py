@@ -360,6 +360,13 @@ class Manager:
         self._plist = list(self._vehicle_plist)
         if traffic_conn is not None:
             self._plist.append((TRAFFIC_SYSID, traffic_conn))
+        if cfg.lockstep and filter_factory is None and signing_key is None:
+            # Unsigned, unimpaired vehicles on a host channel: one step block per host a tick,
+            # not a SYSTEM_TIME pair per vehicle (mavlayer.host_step, docs/lockstep.md).
+            for _sid, conn in self._vehicle_plist:
+                channel = getattr(conn.transport, "channel", None)
+                if isinstance(channel, HostChannel):
+                    channel.host_step = True
         self._send_plans = {
             id(plist): _send_plan(plist) for plist in (self._plist, self._vehicle_plist)
         }
@@ -705,9 +712,14 @@ class Manager:
         channels, plan = self._send_plans[id(stepped)]
         for channel in channels:
             channel.begin_batch()  # a host's vehicles' datagrams go as one
-        for conn, flush_after in plan:
-            conn.session.send_system_time(t_ms, sent_ms)
+        for conn, by_host_block, flush_after in plan:
+            if by_host_block:
+                conn.session.flush()  # the tick's frames; the step is the host's block
+            else:
+                conn.session.send_system_time(t_ms, sent_ms)
             for channel in flush_after:
+                if channel.host_step:
+                    channel.queue_step(t_ms)
                 channel.flush()
         return stepped, now_s
 
@@ -1048,9 +1060,10 @@ class Manager:
         self.events.close()
 
 
-SendPlan = tuple[list[HostChannel], list[tuple[VehicleConnection, tuple[HostChannel, ...]]]]
-"""The host channels of a tick's participants, and each participant with the channels to
-flush right after its step request."""
+SendPlan = tuple[list[HostChannel], list[tuple[VehicleConnection, bool, tuple[HostChannel, ...]]]]
+"""The host channels of a tick's participants, and each participant with whether its host
+channel's own block steps it (:attr:`HostChannel.host_step`: no SYSTEM_TIME of its own) and
+the channels to flush right after its step request."""
 
 
 def _send_plan(plist: list[tuple[int, VehicleConnection]]) -> SendPlan:
@@ -1066,8 +1079,17 @@ def _send_plan(plist: list[tuple[int, VehicleConnection]]) -> SendPlan:
     after: dict[int, list[HostChannel]] = {}
     for channel in channels:
         after.setdefault(last[id(channel)], []).append(channel)
-    plan = [(conn, tuple(after.get(k, ()))) for k, (_sid, conn) in enumerate(plist)]
+    plan = [
+        (conn, _by_host_block(sid, conn), tuple(after.get(k, ())))
+        for k, (sid, conn) in enumerate(plist)
+    ]
     return channels, plan
+
+
+def _by_host_block(sysid: int, conn: VehicleConnection) -> bool:
+    """A vehicle (not the traffic) on a host channel that steps its vehicles by its own block."""
+    channel = getattr(conn.transport, "channel", None)
+    return sysid != TRAFFIC_SYSID and isinstance(channel, HostChannel) and channel.host_step
 
 
 def _dialect_of(session: VehicleSession) -> Callable[[], Dialect | None]:

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.link.connection import VehicleConnection
@@ -44,12 +45,14 @@ from mavlayer.channel import pack_blocks, unpack_blocks
 from mavlayer.clock import SYSTEM_CLOCK, wall_s
 from mavlayer.codec import MavlinkCodec
 from mavlayer.geodesy import Home
+from mavlayer.host_step import HOST_SYSID, HostStepCodec
 from mavlayer.udp import Address, UdpEndpoint
 
 SYSIDS = (1, 2, 3)
 START_S = 20.0
 STEP_S = 5.0
 TICK_MS = 50
+STATE_MESSAGES = ("ATTITUDE", "GLOBAL_POSITION_INT")
 
 
 class Host:
@@ -209,6 +212,86 @@ def test_a_host_behind_its_channel_answers_with_each_vehicles_own_bytes(
     finally:
         for sock in [*plain_socks, chan, gcs]:
             sock.close()
+
+
+def _telemetry(datagrams: list[bytes]) -> list[tuple[str, dict[str, Any]]]:
+    """Every message but the lockstep SYSTEM_TIME, by type and fields (no sequence numbers)."""
+    decoder = MavlinkCodec(255, 190)
+    out = []
+    for datagram in datagrams:
+        for m in decoder.decode(datagram):
+            if m.get_type() == "SYSTEM_TIME" and m.time_unix_usec == 0:
+                continue
+            fields = {k: v for k, v in m.to_dict().items() if k != "mavpackettype"}
+            out.append((m.get_type(), fields))
+    return out
+
+
+def test_a_host_behind_its_channel_steps_every_vehicle_on_one_block_of_its_own(
+    hosts: tuple[Host, Host],
+) -> None:
+    """One SYSTEM_TIME(0, T) in the channel's own block (sysid 0) steps all three vehicles.
+
+    The host answers with one "done at T" block after every vehicle's blocks
+    of the step, and no vehicle block carries a SYSTEM_TIME; each vehicle's
+    telemetry is, message for message, what an identical host stepped by
+    each vehicle's own request on its own socket sends.
+    """
+    plain, channel = hosts
+    assert channel.channel is not None
+    plain_socks = [UdpEndpoint("127.0.0.1", 0) for _ in SYSIDS]
+    chan = UdpEndpoint("127.0.0.1", 0)
+    step, reply = HostStepCodec(255, 190), HostStepCodec(255, 190)
+    try:
+        plain_codecs = {s: MavlinkCodec(255, 190) for s in SYSIDS}
+        chan_codecs = {s: MavlinkCodec(255, 190) for s in SYSIDS}
+        seen: dict[int, list[dict[str, Any]]] = {s: [] for s in SYSIDS}
+        for t_ms in range(TICK_MS, 1000 + TICK_MS, TICK_MS):
+            a = _step_plain(plain, plain_socks, _tick_datagrams(plain_codecs, t_ms), t_ms)
+            radio = {
+                sysid: frames
+                for sysid, frames in _tick_heartbeats(chan_codecs, t_ms).items()
+                if frames
+            }
+            blocks = [*radio.items(), (HOST_SYSID, step.encode(t_ms))]
+            chan.send_to(pack_blocks(blocks)[0], channel.channel)
+            got: dict[int, list[bytes]] = {s: [] for s in SYSIDS}
+            done = None
+            deadline = wall_s() + STEP_S
+            while done is None and wall_s() < deadline:
+                for data, _addr in chan.receive(0.05):
+                    unpacked = unpack_blocks(data)
+                    assert unpacked is not None
+                    for k, (sysid, block) in enumerate(unpacked):
+                        if sysid == HOST_SYSID:
+                            assert k == len(unpacked) - 1, "the host's block comes last"
+                            done = reply.decode(block)
+                        else:
+                            got[sysid].append(block)
+            assert done == t_ms, f"no host done at {t_ms}"
+            for sysid in SYSIDS:
+                assert not _is_done(MavlinkCodec(255, 190), b"".join(got[sysid]), 0)
+                assert _telemetry(got[sysid]) == _telemetry(a[sysid]), (sysid, t_ms)
+            for sysid in SYSIDS:
+                states = [m[1] for m in _telemetry(got[sysid]) if m[0] in STATE_MESSAGES]
+                # What the answer carries is the state of the step just taken.
+                assert all(t_ms - TICK_MS < m["time_boot_ms"] <= t_ms for m in states), states
+                seen[sysid] += states
+        assert all(len(seen[sysid]) >= 10 for sysid in SYSIDS), seen
+    finally:
+        for sock in [*plain_socks, chan]:
+            sock.close()
+
+
+def _tick_heartbeats(codecs: dict[int, MavlinkCodec], t_ms: int) -> dict[int, bytes]:
+    """:func:`_tick_datagrams` without the per-vehicle step request (the host block has it)."""
+    out: dict[int, bytes] = {}
+    for sysid, codec in codecs.items():
+        frames = b""
+        if t_ms % 1000 == TICK_MS:
+            frames += codec.encode(codec.mav.heartbeat_encode(6, 8, 0, 0, 4))
+        out[sysid] = frames
+    return out
 
 
 def test_a_host_behind_its_channel_steps_two_queued_requests_one_at_a_time() -> None:
@@ -439,13 +522,20 @@ def test_the_traffic_flown_in_the_host_logs_the_same_run_as_its_own_process(
     tmp_path: Path,
 ) -> None:
     """paper-s1's obstacle, stepped in its host's channel datagrams or as a process of its
-    own (``--no-host-channel``): the same timeseries.csv and events.jsonl, byte for byte."""
+    own (``--no-host-channel``): the same timeseries.csv and events.jsonl, byte for byte.
+
+    Over the channel the host is stepped by its own block: vehicle 2's tlog
+    holds no lockstep SYSTEM_TIME, and otherwise the same messages as over
+    its own socket, where it holds the request and the "done" of every tick."""
     s = load_scenario("paper-s1")
     s = dataclasses.replace(s, info=dataclasses.replace(s.info, duration_s=40.0))
     runs = {}
     for name, channel in (("hosted", True), ("own", False)):
         options = RunOptions(
-            make_plots=False, tlogs=False, vehicles_per_process=0, host_channel=channel
+            make_plots=False,
+            tlogs=frozenset({2}),
+            vehicles_per_process=0,
+            host_channel=channel,
         )
         runs[name] = run_scenario(s, tmp_path / name, options)
         entries = json.loads((tmp_path / name / "processes.json").read_text())["processes"]
@@ -456,6 +546,24 @@ def test_the_traffic_flown_in_the_host_logs_the_same_run_as_its_own_process(
     for name in ("timeseries.csv", "events.jsonl"):
         hosted, own = (tmp_path / d / name for d in ("hosted", "own"))
         assert hosted.read_bytes() == own.read_bytes(), name
+    steps = {}
+    radio = {}
+    for name in ("hosted", "own"):
+        log = mavutil.mavlink_connection(str(tmp_path / name / "vehicle-2.tlog"))
+        messages = []
+        while (m := log.recv_match()) is not None:
+            messages.append(m)
+        log.close()
+        lockstep = [m for m in messages if m.get_type() == "SYSTEM_TIME" and m.time_unix_usec == 0]
+        steps[name] = len(lockstep)
+        radio[name] = [
+            (m.get_type(), m.get_srcSystem(), m.get_payload())
+            for m in messages
+            if m.get_type() not in ("SYSTEM_TIME", "BAD_DATA")
+        ]
+    assert steps["hosted"] == 0 and steps["own"] >= 2 * 800, steps
+    assert len(radio["hosted"]) > 1000
+    assert radio["hosted"] == radio["own"]
     # The obstacle was seen (it comes within d_max of the formation before 40 s).
     assert runs["hosted"]["min_separation_m"]["uav_obstacle"] < 1000.0, runs["hosted"]
 
@@ -511,6 +619,71 @@ def test_the_barrier_takes_blocks_already_read_before_it_waits() -> None:
         barrier.wait(200, conns, 0.2)
         assert missed == [(1, 150), (2, 150)]
         assert barrier.missed_steps == {1: 2, 2: 2}
+    finally:
+        for _sysid, conn in conns:
+            conn.close()
+        host.close()
+
+
+def test_the_barrier_takes_the_hosts_one_done_for_every_vehicle() -> None:
+    """A channel stepping its host by its own block (``host_step``): the host's one "done".
+
+    Tick 50: only the host's "done at 50" comes, no vehicle block: both
+    vehicles are done and first contacted (as by their own "done"). Tick 100:
+    the vehicles' telemetry and the host's "done at 100" were read before the
+    wait (by an earlier read of the channel): the wait takes them without
+    waking, the telemetry handed to each vehicle. Tick 150: vehicle blocks
+    without the host's "done": each vehicle is reported once.
+    """
+    host = UdpEndpoint("127.0.0.1", 0)
+    channel = HostChannel(*host.address, (1, 2))
+    channel.host_step = True
+    missed: list[tuple[int, int]] = []
+    conns: list[tuple[int, VehicleConnection]] = []
+    try:
+        home = Home(47.397742, 8.545594, 488.0)
+        for sysid in (1, 2):
+            transport = channel.transport(sysid)
+            session = VehicleSession(SessionConfig(sysid, home), transport.send)
+            conns.append((sysid, VehicleConnection(session, transport)))
+        channel.begin_batch()
+        channel.queue_step(50)
+        assert channel.flush()
+        deadline = wall_s() + STEP_S
+        got: list[tuple[bytes, Address]] = []
+        while not got and wall_s() < deadline:
+            got = host.receive(0.05)
+        manager = got[0][1]
+        blocks = unpack_blocks(got[0][0])
+        assert blocks is not None and [s for s, _b in blocks] == [HOST_SYSID]
+        assert HostStepCodec(0, 0).decode(blocks[0][1]) == 50
+        hoststep = HostStepCodec(HOST_SYSID, 0)
+        v1, v2 = MavlinkCodec(1, 1), MavlinkCodec(2, 1)
+        barrier = StepBarrier(0.3, 0.02, SYSTEM_CLOCK, lambda s, t: missed.append((s, t)))
+        host.send_to(pack_blocks([(HOST_SYSID, hoststep.encode(50))])[0], manager)
+        barrier.wait(50, conns, 0.05)
+        assert [c.session.done_ms for _s, c in conns] == [50, 50]
+        assert all(c.session.ever_connected for _s, c in conns)
+        assert missed == []
+
+        def attitude(codec: MavlinkCodec, t_ms: int) -> bytes:
+            return codec.encode(codec.mav.attitude_encode(t_ms, 0.1, 0.0, 0.2, 0.0, 0.0, 0.0))
+
+        tick = [(1, attitude(v1, 100)), (2, attitude(v2, 100)), (HOST_SYSID, hoststep.encode(100))]
+        host.send_to(pack_blocks(tick)[0], manager)
+        deadline = wall_s() + STEP_S
+        while channel.pump() is None and wall_s() < deadline:
+            select.select([channel.fileno()], [], [], 0.05)
+        assert channel.done_ms == 100 and channel.queued(1) == channel.queued(2) == 1
+        woken = barrier.wakeups
+        barrier.wait(100, conns, 0.1)
+        assert barrier.wakeups == woken
+        assert [c.session.done_ms for _s, c in conns] == [100, 100]
+        assert channel.queued(1) == channel.queued(2) == 0
+        assert all(c.session.telemetry.have_attitude for _s, c in conns)
+        host.send_to(pack_blocks([(1, attitude(v1, 150)), (2, attitude(v2, 150))])[0], manager)
+        barrier.wait(150, conns, 0.15)
+        assert missed == [(1, 150), (2, 150)]
     finally:
         for _sysid, conn in conns:
             conn.close()
