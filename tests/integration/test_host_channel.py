@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavform.link.connection import VehicleConnection
@@ -41,6 +40,7 @@ from mavform.running.options import RunOptions
 from mavform.running.runner import run_scenario
 from mavform.scenario.loader import load_scenario
 from mavform.testing.client import MavClient
+from mavform.testing.tlog import is_lockstep_frame, radio_records, tlog_records
 from mavlayer.channel import pack_blocks, unpack_blocks
 from mavlayer.clock import SYSTEM_CLOCK, wall_s
 from mavlayer.codec import MavlinkCodec
@@ -546,24 +546,15 @@ def test_the_traffic_flown_in_the_host_logs_the_same_run_as_its_own_process(
     for name in ("timeseries.csv", "events.jsonl"):
         hosted, own = (tmp_path / d / name for d in ("hosted", "own"))
         assert hosted.read_bytes() == own.read_bytes(), name
-    steps = {}
-    radio = {}
-    for name in ("hosted", "own"):
-        log = mavutil.mavlink_connection(str(tmp_path / name / "vehicle-2.tlog"))
-        messages = []
-        while (m := log.recv_match()) is not None:
-            messages.append(m)
-        log.close()
-        lockstep = [m for m in messages if m.get_type() == "SYSTEM_TIME" and m.time_unix_usec == 0]
-        steps[name] = len(lockstep)
-        radio[name] = [
-            (m.get_type(), m.get_srcSystem(), m.get_payload())
-            for m in messages
-            if m.get_type() not in ("SYSTEM_TIME", "BAD_DATA")
-        ]
+    hosted, own = (tmp_path / d / "vehicle-2.tlog" for d in ("hosted", "own"))
+    steps = {
+        name: sum(is_lockstep_frame(f) for _t, f in tlog_records(path))
+        for name, path in (("hosted", hosted), ("own", own))
+    }
     assert steps["hosted"] == 0 and steps["own"] >= 2 * 800, steps
-    assert len(radio["hosted"]) > 1000
-    assert radio["hosted"] == radio["own"]
+    radio = radio_records(hosted)
+    assert len(radio) > 1000
+    assert radio == radio_records(own)
     # The obstacle was seen (it comes within d_max of the formation before 40 s).
     assert runs["hosted"]["min_separation_m"]["uav_obstacle"] < 1000.0, runs["hosted"]
 

@@ -5,8 +5,9 @@
   out before the last "done" (two in flight); over the vehicles' own sockets
   it goes out after it (one in flight). Both schedules carry the same
   requests with the same setpoints: the same timeseries.csv and events.jsonl
-  byte for byte, and tlogs with the same records at the same times (only
-  the order of a tick's sent and received records differs), in time order.
+  byte for byte, and tlogs with the same radio records at the same times
+  (only the order of a tick's sent and received records differs; over the
+  channel without the lockstep pair), in time order.
 - Reruns are byte-identical; a scheduled fault still takes effect, and is
   logged, at its time; the delay changes the flight, by little.
 """
@@ -16,12 +17,12 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
-import struct
 from pathlib import Path
 
 from mavform.running.options import RunOptions
 from mavform.running.runner import run_scenario
 from mavform.scenario.loader import Scenario, load_scenario
+from mavform.testing.tlog import radio_records, tlog_records
 
 DURATION_S = 70.0
 """paper-s2 to 10 s after its stuck aileron (t = 60 s)."""
@@ -37,19 +38,6 @@ def _run(out: Path, **options: object) -> dict:
     run_scenario(_scenario(), out, opts)
     metrics: dict = json.loads((out / "metrics.json").read_text())
     return metrics
-
-
-def _tlog(path: Path) -> list[tuple[int, bytes]]:
-    """A tlog's records: (time in us, the frame)."""
-    data, i, out = path.read_bytes(), 0, []
-    while i < len(data):
-        (t_us,) = struct.unpack(">Q", data[i : i + 8])
-        length, flags = data[i + 9], data[i + 10]
-        size = 12 + length + (13 if flags & 1 else 0)
-        out.append((t_us, data[i + 8 : i + 8 + size]))
-        i += 8 + size
-    assert i == len(data)
-    return out
 
 
 def _events(out: Path) -> list[dict]:
@@ -75,9 +63,12 @@ def test_pipelined_schedules_log_the_same_flight_and_reruns_are_identical(
         assert (tmp_path / "two" / name).read_bytes() == (tmp_path / "one" / name).read_bytes()
     for sysid in (1, 2, 3):
         name = f"vehicle-{sysid}.tlog"
-        a, b = _tlog(tmp_path / "two" / name), _tlog(tmp_path / "one" / name)
+        a, b = tlog_records(tmp_path / "two" / name), tlog_records(tmp_path / "one" / name)
         assert (tmp_path / "again" / name).read_bytes() == (tmp_path / "two" / name).read_bytes()
-        assert sorted(a) == sorted(b), name
+        # The same radio records (over the channel without the lockstep pair: docs/lockstep.md).
+        radio = radio_records(tmp_path / "two" / name)
+        assert len(radio) > 1000
+        assert sorted(radio) == sorted(radio_records(tmp_path / "one" / name)), name
         assert all(x[0] <= y[0] for x, y in itertools.pairwise(a)), name
         assert all(x[0] <= y[0] for x, y in itertools.pairwise(b)), name
     # The stuck aileron takes effect, and is logged, at 60 s either way.

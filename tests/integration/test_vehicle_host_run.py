@@ -23,6 +23,7 @@ from mavform.outputs.files import read_timeseries
 from mavform.running.options import RunOptions
 from mavform.running.runner import RunError, run_scenario
 from mavform.scenario.loader import load_scenario
+from mavform.testing.tlog import is_lockstep_frame, radio_records, tlog_records
 
 D_MIN_M = 50.0
 
@@ -61,10 +62,17 @@ def test_hosted_run_gives_the_same_bytes_as_one_process_per_vehicle(
     a = (one / "timeseries.csv").read_bytes()
     assert len(a) > 100_000
     assert a == (hosted / "timeseries.csv").read_bytes()
+    assert (one / "events.jsonl").read_bytes() == (hosted / "events.jsonl").read_bytes()
+    # The same radio traffic; only the lockstep pair of every tick is gone from the tlogs
+    # of the vehicles on the host channel (its own block steps the host: docs/lockstep.md).
     for sysid in (1, 2, 3):
         name = f"vehicle-{sysid}.tlog"
-        assert (one / name).read_bytes() == (hosted / name).read_bytes(), name
-    assert (one / "events.jsonl").read_bytes() == (hosted / "events.jsonl").read_bytes()
+        radio = radio_records(one / name)
+        assert len(radio) > 8000
+        assert radio == radio_records(hosted / name), name
+        pairs = [f for _t, f in tlog_records(one / name) if is_lockstep_frame(f)]
+        assert len(pairs) >= 2 * 4000, len(pairs)
+        assert not any(is_lockstep_frame(f) for _t, f in tlog_records(hosted / name)), name
 
 
 def test_processes_json_maps_every_vehicle_to_the_host(runs: dict[int, tuple[Path, dict]]) -> None:

@@ -6,13 +6,17 @@
   with one "done at T" for the host, and queues no SYSTEM_TIME of its own
   for any vehicle; the per-vehicle request it replaces gives the same
   physics; a block without a request is counted and steps nothing.
+- The tests' tlog helper tells the lockstep frames from the radio's.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavform.testing.tlog import is_lockstep_frame, radio_records, tlog_records
 from mavlayer.codec import MavlinkCodec
 from mavlayer.host_step import HOST_COMPID, HOST_SYSID, HostStepCodec
 from mavlayer.profile import GCS_COMPID, GCS_SYSID
@@ -100,3 +104,24 @@ def test_a_block_without_a_request_is_counted_and_steps_nothing() -> None:
     assert host.pending_lockstep_ms() is None
     assert host.finish_lockstep() is None and host.time_ms == 0
     assert host.take_host_done() is None
+
+
+def test_the_tlog_helper_knows_a_lockstep_frame_and_keeps_the_radio(tmp_path: Path) -> None:
+    """mavform.testing.tlog: lockstep SYSTEM_TIME frames out (T = 0 too), the rest kept."""
+    gcs = MavlinkCodec(GCS_SYSID, GCS_COMPID)
+    frames = [
+        gcs.encode(gcs.mav.system_time_encode(0, 0)),
+        gcs.encode(gcs.mav.heartbeat_encode(6, 8, 0, 0, 4)),
+        gcs.encode(gcs.mav.system_time_encode(0, 50)),
+        gcs.encode(gcs.mav.system_time_encode(1_700_000_000_000_000, 50)),
+    ]
+    assert [is_lockstep_frame(f) for f in frames] == [True, False, True, False]
+    path = tmp_path / "v.tlog"
+    path.write_bytes(b"".join(k.to_bytes(8, "big") + f for k, f in enumerate(frames)))
+    assert [r[0] for r in tlog_records(path)] == [0, 1, 2, 3]
+    radio = radio_records(path)
+    assert [(t, msg_id) for t, _s, _c, msg_id, _p in radio] == [(1, 0), (3, 2)]
+    assert all(s == GCS_SYSID and c == GCS_COMPID for _t, s, c, _m, _p in radio)
+    path.write_bytes(path.read_bytes()[:-3])
+    with pytest.raises(ValueError):
+        tlog_records(path)
