@@ -563,6 +563,29 @@ def _done(codec: MavlinkCodec, t_ms: int) -> bytes:
     return codec.encode(codec.mav.system_time_encode(0, t_ms))
 
 
+def _sessions_on(
+    channel: HostChannel, sysids: tuple[int, ...]
+) -> list[tuple[int, VehicleConnection]]:
+    """A manager's session per vehicle of ``channel``, on the channel's transports."""
+    home = Home(47.397742, 8.545594, 488.0)
+    conns = []
+    for sysid in sysids:
+        transport = channel.transport(sysid)
+        session = VehicleSession(SessionConfig(sysid, home), transport.send)
+        conns.append((sysid, VehicleConnection(session, transport)))
+    return conns
+
+
+def _first_datagram(sock: UdpEndpoint) -> tuple[bytes, Address]:
+    """The first datagram ``sock`` receives (bounded wait)."""
+    deadline = wall_s() + STEP_S
+    got: list[tuple[bytes, Address]] = []
+    while not got and wall_s() < deadline:
+        got = sock.receive(0.05)
+    assert got, "nothing came"
+    return got[0]
+
+
 def test_the_barrier_takes_blocks_already_read_before_it_waits() -> None:
     """A block read for a vehicle no longer waited for is handed over at the next wait.
 
@@ -575,19 +598,10 @@ def test_the_barrier_takes_blocks_already_read_before_it_waits() -> None:
     host = UdpEndpoint("127.0.0.1", 0)
     channel = HostChannel(*host.address, (1, 2))
     missed: list[tuple[int, int]] = []
-    conns: list[tuple[int, VehicleConnection]] = []
+    conns = _sessions_on(channel, (1, 2))
     try:
-        home = Home(47.397742, 8.545594, 488.0)
-        for sysid in (1, 2):
-            transport = channel.transport(sysid)
-            session = VehicleSession(SessionConfig(sysid, home), transport.send)
-            conns.append((sysid, VehicleConnection(session, transport)))
         assert channel.transport(1).send(b"hi")  # the host learns the manager's address
-        deadline = wall_s() + STEP_S
-        got: list[tuple[bytes, Address]] = []
-        while not got and wall_s() < deadline:
-            got = host.receive(0.05)
-        manager = got[0][1]
+        manager = _first_datagram(host)[1]
         v1, v2 = MavlinkCodec(1, 1), MavlinkCodec(2, 1)
         barrier = StepBarrier(0.3, 0.02, SYSTEM_CLOCK, lambda s, t: missed.append((s, t)))
         host.send_to(pack_blocks([(1, _done(v1, 50))])[0], manager)
@@ -630,22 +644,13 @@ def test_the_barrier_takes_the_hosts_one_done_for_every_vehicle() -> None:
     channel = HostChannel(*host.address, (1, 2))
     channel.host_step = True
     missed: list[tuple[int, int]] = []
-    conns: list[tuple[int, VehicleConnection]] = []
+    conns = _sessions_on(channel, (1, 2))
     try:
-        home = Home(47.397742, 8.545594, 488.0)
-        for sysid in (1, 2):
-            transport = channel.transport(sysid)
-            session = VehicleSession(SessionConfig(sysid, home), transport.send)
-            conns.append((sysid, VehicleConnection(session, transport)))
         channel.begin_batch()
         channel.queue_step(50)
         assert channel.flush()
-        deadline = wall_s() + STEP_S
-        got: list[tuple[bytes, Address]] = []
-        while not got and wall_s() < deadline:
-            got = host.receive(0.05)
-        manager = got[0][1]
-        blocks = unpack_blocks(got[0][0])
+        data, manager = _first_datagram(host)
+        blocks = unpack_blocks(data)
         assert blocks is not None and [s for s, _b in blocks] == [HOST_SYSID]
         assert HostStepCodec(0, 0).decode(blocks[0][1]) == 50
         hoststep = HostStepCodec(HOST_SYSID, 0)
