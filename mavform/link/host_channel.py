@@ -241,3 +241,8 @@ class ChannelTransport:
         if not self._closed:
             self._closed = True
             self.channel.release()
+
+
+def channel_of(transport: object) -> HostChannel | None:
+    """The host channel a vehicle's transport is carried on; None for any other transport."""
+    return transport.channel if isinstance(transport, ChannelTransport) else None

@@ -25,18 +25,12 @@ import select
 from collections.abc import Callable, Sequence
 
 from mavform.link.connection import VehicleConnection
-from mavform.link.host_channel import ChannelTransport, HostChannel
+from mavform.link.host_channel import ChannelTransport, HostChannel, channel_of
 from mavform.link.transport import UdpTransport
 from mavlayer.clock import MonotonicClock
 
 MissedStep = Callable[[int, int], None]
 """Told (sysid, t_ms) the first time a participant misses a step in a row."""
-
-
-def _channel_of(conn: VehicleConnection) -> HostChannel | None:
-    """The host channel ``conn`` is carried on, if any."""
-    channel = getattr(conn.transport, "channel", None)
-    return channel if isinstance(channel, HostChannel) else None
 
 
 def _done_ms(conn: VehicleConnection, channel: HostChannel | None, now_s: float) -> int:
@@ -101,7 +95,7 @@ class StepBarrier:
         for sid, conn in stepped:
             known = where.get(sid)
             if known is None or known[0] is not conn:
-                known = (conn, conn.fileno(), _channel_of(conn))
+                known = (conn, conn.fileno(), channel_of(conn.transport))
                 if isinstance(conn.transport, UdpTransport | ChannelTransport):
                     where[sid] = known  # a socket of its own for life (a stream may redial)
             _conn, fd, channel = known
@@ -210,7 +204,7 @@ class StepBarrier:
             fd = conn.fileno()
             if isinstance(sources.get(fd), HostChannel) or fd in ready:
                 conn.receive(now_s)
-        late = [c for c in pending.values() if _done_ms(c, _channel_of(c), now_s) < t_ms]
+        late = [c for c in pending.values() if _done_ms(c, channel_of(c.transport), now_s) < t_ms]
         for conn in late:
             sid = conn.session.sysid
             self.missed_steps[sid] = self.missed_steps.get(sid, 0) + 1

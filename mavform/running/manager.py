@@ -53,7 +53,7 @@ from mavform.laws.signals import Obstacle, VehicleState
 from mavform.link.connection import VehicleConnection, open_connection, open_udp_connection
 from mavform.link.dialects import Dialect
 from mavform.link.endpoints import LinkEndpoint
-from mavform.link.host_channel import ChannelTransport, HostChannel
+from mavform.link.host_channel import ChannelTransport, HostChannel, channel_of
 from mavform.link.local_frame import ScenarioFrame
 from mavform.link.messages import TrafficReport, resolve_positions
 from mavform.link.session import SessionConfig, VehicleSession
@@ -364,8 +364,8 @@ class Manager:
             # Unsigned, unimpaired vehicles on a host channel: one step block per host a tick,
             # not a SYSTEM_TIME pair per vehicle (mavlayer.host_step, docs/lockstep.md).
             for _sid, conn in self._vehicle_plist:
-                channel = getattr(conn.transport, "channel", None)
-                if isinstance(channel, HostChannel):
+                channel = channel_of(conn.transport)
+                if channel is not None:
                     channel.host_step = True
         self._send_plans = {
             id(plist): _send_plan(plist) for plist in (self._plist, self._vehicle_plist)
@@ -1071,8 +1071,8 @@ def _send_plan(plist: list[tuple[int, VehicleConnection]]) -> SendPlan:
     last: dict[int, int] = {}
     channels: list[HostChannel] = []
     for k, (_sid, conn) in enumerate(plist):
-        channel = getattr(conn.transport, "channel", None)
-        if isinstance(channel, HostChannel):
+        channel = channel_of(conn.transport)
+        if channel is not None:
             if id(channel) not in last:
                 channels.append(channel)
             last[id(channel)] = k
@@ -1088,8 +1088,8 @@ def _send_plan(plist: list[tuple[int, VehicleConnection]]) -> SendPlan:
 
 def _by_host_block(sysid: int, conn: VehicleConnection) -> bool:
     """A vehicle (not the traffic) on a host channel that steps its vehicles by its own block."""
-    channel = getattr(conn.transport, "channel", None)
-    return sysid != TRAFFIC_SYSID and isinstance(channel, HostChannel) and channel.host_step
+    channel = channel_of(conn.transport)
+    return sysid != TRAFFIC_SYSID and channel is not None and channel.host_step
 
 
 def _dialect_of(session: VehicleSession) -> Callable[[], Dialect | None]:

@@ -121,14 +121,18 @@ def hosts() -> Iterator[tuple[Host, Host]]:
         assert (plain_code, channel_code) == (0, 0)
 
 
-def _tick_datagrams(codecs: dict[int, MavlinkCodec], t_ms: int) -> dict[int, bytes]:
-    """What the manager sends each vehicle at a tick: a HEARTBEAT once a second, the step."""
+def _tick_datagrams(
+    codecs: dict[int, MavlinkCodec], t_ms: int, *, step: bool = True
+) -> dict[int, bytes]:
+    """What the manager sends each vehicle at a tick: a HEARTBEAT once a second, the step
+    (``step`` False: not, the host's own block carries it)."""
     out: dict[int, bytes] = {}
     for sysid, codec in codecs.items():
         frames = b""
         if t_ms % 1000 == TICK_MS:
             frames += codec.encode(codec.mav.heartbeat_encode(6, 8, 0, 0, 4))
-        frames += codec.encode(codec.mav.system_time_encode(0, t_ms))
+        if step:
+            frames += codec.encode(codec.mav.system_time_encode(0, t_ms))
         out[sysid] = frames
     return out
 
@@ -250,7 +254,7 @@ def test_a_host_behind_its_channel_steps_every_vehicle_on_one_block_of_its_own(
             a = _step_plain(plain, plain_socks, _tick_datagrams(plain_codecs, t_ms), t_ms)
             radio = {
                 sysid: frames
-                for sysid, frames in _tick_heartbeats(chan_codecs, t_ms).items()
+                for sysid, frames in _tick_datagrams(chan_codecs, t_ms, step=False).items()
                 if frames
             }
             blocks = [*radio.items(), (HOST_SYSID, step.encode(t_ms))]
@@ -281,17 +285,6 @@ def test_a_host_behind_its_channel_steps_every_vehicle_on_one_block_of_its_own(
     finally:
         for sock in [*plain_socks, chan]:
             sock.close()
-
-
-def _tick_heartbeats(codecs: dict[int, MavlinkCodec], t_ms: int) -> dict[int, bytes]:
-    """:func:`_tick_datagrams` without the per-vehicle step request (the host block has it)."""
-    out: dict[int, bytes] = {}
-    for sysid, codec in codecs.items():
-        frames = b""
-        if t_ms % 1000 == TICK_MS:
-            frames += codec.encode(codec.mav.heartbeat_encode(6, 8, 0, 0, 4))
-        out[sysid] = frames
-    return out
 
 
 def test_a_host_behind_its_channel_steps_two_queued_requests_one_at_a_time() -> None:
