@@ -62,6 +62,7 @@ from mavlayer.profile import (
     TRAFFIC_SYSID,
     VEHICLE_COMPID,
 )
+from mavlayer.spin import SpinGuard, SpinWait, usable_cores
 from mavlayer.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
 from sim_vehicle import __version__
 from sim_vehicle.dynamics.airframe import (
@@ -158,6 +159,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=LOCKSTEP_WAIT_S,
         metavar="S",
         help="hosting several: step without a vehicle whose GCS is silent this long (wall s)",
+    )
+    p.add_argument(
+        "--spin-us",
+        type=float,
+        default=0.0,
+        metavar="US",
+        help="lockstep: spin up to US microseconds before blocking while waiting for the next "
+        "datagram, while the machine has a core free (default 0: block; docs/lockstep.md)",
     )
     p.add_argument(
         "--config",
@@ -563,6 +572,10 @@ def parse_launch(argv: Sequence[str] | None = None) -> VehicleLaunch:
         raise UsageError("--orphan-timeout must be a positive number of seconds")
     if not (math.isfinite(args.lockstep_wait) and args.lockstep_wait > 0.0):
         raise UsageError("--lockstep-wait must be a positive number of seconds")
+    if not (math.isfinite(args.spin_us) and args.spin_us >= 0.0):
+        raise UsageError("--spin-us must be a number of microseconds >= 0")
+    if args.spin_us > 0.0 and not args.lockstep:
+        raise UsageError("--spin-us is for --lockstep (real time waits on its own clock)")
     if args.traffic and not (args.channel and args.lockstep):
         raise UsageError("--traffic needs --lockstep --channel")
     try:
@@ -592,6 +605,7 @@ def parse_launch(argv: Sequence[str] | None = None) -> VehicleLaunch:
         signing_key_file=Path(args.signing_key_file) if args.signing_key_file else None,
         faults=faults,
         lockstep_wait_s=args.lockstep_wait,
+        spin_us=args.spin_us,
         config_file=Path(args.config) if args.config else None,
         duration_s=args.duration,
         orphan_timeout_s=orphan,
@@ -909,16 +923,31 @@ def _fly(
         def done() -> bool:
             return stop() or (end_ms is not None and host.time_ms >= end_ms)
 
+        wall = SystemClock()
+        spin = None
+        if launch.spin_us > 0.0:
+            spin = SpinWait(launch.spin_us * 1e-6, SpinGuard(usable_cores()), wall.monotonic_s)
         run_lockstep(
             host,
             sockets,
             should_stop=done,
-            wall=SystemClock(),
+            wall=wall,
             idle_timeout_s=launch.orphan_timeout_s,
             wait_s=launch.lockstep_wait_s,
             channel=channel,
             traffic=traffic,
+            spin=spin,
         )
+        if spin is not None:
+            c, guard = spin.counters, spin.guard
+            logger.info(
+                "lockstep waits: %d, spun %d, caught %d; busy looks %d of %d",
+                c.waits,
+                c.spun,
+                c.caught,
+                guard.busy_looks,
+                guard.looks,
+            )
     else:
         run_realtime(
             host,

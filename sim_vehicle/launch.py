@@ -113,6 +113,9 @@ class VehicleLaunch:
     """Timed faults (``--fault``)."""
     lockstep_wait_s: float = LOCKSTEP_WAIT_S
     """Hosting several: wall time to wait for a silent vehicle's step request, s."""
+    spin_us: float = 0.0
+    """Lockstep: spin up to this long before blocking while waiting for the next datagram,
+    while the machine has a core free (``--spin-us``, :mod:`mavlayer.spin`); 0: block."""
     config_file: Path | None = None
     """A ``--config`` TOML file ([vehicle], [params], [[fault]])."""
     duration_s: float | None = None
@@ -199,6 +202,8 @@ def vehicle_argv(launch: VehicleLaunch, command: Sequence[str] | None = None) ->
     argv += [f"--fault={fault_arg(f)}" for f in launch.faults]
     if launch.lockstep_wait_s != LOCKSTEP_WAIT_S:
         argv.append(f"--lockstep-wait={_float(launch.lockstep_wait_s)}")
+    if launch.spin_us > 0.0:
+        argv.append(f"--spin-us={_float(launch.spin_us)}")
     if launch.duration_s is not None:
         argv.append(f"--duration={_float(launch.duration_s)}")
     argv += ["-v"] * launch.verbose

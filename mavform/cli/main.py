@@ -288,6 +288,14 @@ def build_parser() -> argparse.ArgumentParser:
         "tick later (one tick of uplink delay; docs/lockstep.md)",
     )
     run.add_argument(
+        "--lockstep-spin",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="lockstep: the manager and the hosts spin before blocking while they wait for "
+        "each other, while the machine has a core free: auto (default) when the run's "
+        "processes fit the cores, on, or off (docs/lockstep.md)",
+    )
+    run.add_argument(
         "--no-host-channel",
         action="store_true",
         help="lockstep: step each hosted UAV over its own socket, not one datagram a tick per "
@@ -364,6 +372,7 @@ def run_options(
         vehicles_per_process=args.vehicles_per_process,
         host_channel=not args.no_host_channel,
         pipeline=args.pipeline,
+        lockstep_spin=args.lockstep_spin,
         tlogs=tlog_choice(args),
         timeseries_rate_hz=args.timeseries_rate_hz,
         rows_process={"auto": None, "yes": True, "no": False}[args.rows_process],
@@ -424,6 +433,8 @@ def _run(args: argparse.Namespace) -> int:
         return _fail("--respawn-lost needs --vehicles-per-process 1 (one process per vehicle)")
     if args.pipeline and not args.lockstep:
         return _fail("--pipeline is for lockstep runs (the wall clock has its own link delay)")
+    if args.lockstep_spin == "on" and not args.lockstep:
+        return _fail("--lockstep-spin is for lockstep runs (real time waits on the wall clock)")
     try:
         tlogs = tlog_choice(args)
     except SysidListError as exc:

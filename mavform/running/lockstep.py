@@ -10,7 +10,9 @@ channel once, its blocks handed to the vehicles they are for; blocks already
 read for a vehicle (by an earlier read of its channel) are taken first,
 without waiting. A channel that steps its host by its own block
 (:attr:`HostChannel.host_step`) answers for every vehicle at once with one
-"done at T" block after their telemetry. No polling loop, no sleeps. The wait is bounded in wall
+"done at T" block after their telemetry. No sleeps; with a :class:`~mavlayer.spin.SpinWait`
+each ``poll`` first spins for a bounded while (zero timeouts) when the machine has
+a core free, then blocks as without it. The wait is bounded in wall
 time: a participant that misses a step is reported once and from then on
 waited for only ``lagging_timeout_s``; a participant whose link is declared
 lost is not waited for at all until it is back. The wall clock is the one
@@ -28,6 +30,7 @@ from mavform.link.connection import VehicleConnection
 from mavform.link.host_channel import ChannelTransport, HostChannel, channel_of
 from mavform.link.transport import UdpTransport
 from mavlayer.clock import MonotonicClock
+from mavlayer.spin import SpinWait
 
 MissedStep = Callable[[int, int], None]
 """Told (sysid, t_ms) the first time a participant misses a step in a row."""
@@ -62,6 +65,7 @@ class StepBarrier:
         lagging_timeout_s: float,
         clock: MonotonicClock,
         on_missed: MissedStep,
+        spin: SpinWait | None = None,
     ) -> None:
         self.step_timeout_s = step_timeout_s
         self.lagging_timeout_s = lagging_timeout_s
@@ -77,7 +81,10 @@ class StepBarrier:
         self.wakeups = 0
         """Wake-ups of the wait so far (one per ``poll`` that returned)."""
         self.blocked_s = 0.0
-        """Wall time spent blocked in ``poll`` so far (the rest of a wait is reading)."""
+        """Wall time spent waiting in ``poll`` so far, spinning included (the rest of a wait
+        is reading)."""
+        self.spin = spin
+        """Spin before blocking (:mod:`mavlayer.spin`), or None: block at once."""
 
     def wait(
         self, t_ms: int, stepped: Sequence[tuple[int, VehicleConnection]], now_s: float
@@ -159,7 +166,9 @@ class StepBarrier:
                 return
             blocked_from = clock.monotonic_s()
             try:
-                events = poll.poll(math.ceil(remaining * 1000.0))
+                timeout_ms = math.ceil(remaining * 1000.0)
+                spin = self.spin
+                events = poll.poll(timeout_ms) if spin is None else spin.poll(poll, timeout_ms)
             except InterruptedError:
                 continue
             finally:

@@ -88,6 +88,7 @@ from mavlayer.geodesy import Home
 from mavlayer.heap import frozen_setup
 from mavlayer.keyfile import SecretKey
 from mavlayer.profile import GCS_COMPID, GCS_SYSID, TRAFFIC_SYSID, actuator_instance
+from mavlayer.spin import SpinGuard, SpinWait, usable_cores
 
 log = logging.getLogger(__name__)
 
@@ -171,6 +172,9 @@ class ManagerConfig:
     computed from the state at ``t_j`` go out with the step request to ``t_(j+2)``, so they
     are flown from ``t_(j+1)``: one tick of uplink delay, as a radio link has, instead of
     none (docs/lockstep.md, "Pipelined lockstep"). Deterministic like the default."""
+    spin_s: float = 0.0
+    """Lockstep: spin up to this long before blocking in the step barrier's ``poll``, while
+    the machine has a core free (:mod:`mavlayer.spin`); 0: block at once."""
     traffic_step_ms: int = 200
     """Lockstep: step the traffic source only at multiples of this (0: every tick).
 
@@ -208,6 +212,9 @@ class ManagerResult:
     state_age_s: list[float] = field(default_factory=list)
     """Real time: per tick, the age of the oldest state the law flew on, over the vehicles
     whose link is up (the tick's time minus the state's, s; negative when the tick ran late)."""
+    spin: dict[str, int] | None = None
+    """Lockstep with ``spin_s``: the barrier's waits, spins, spins that caught the datagram,
+    and the guard's looks at the machine (busy ones apart); None: it blocked at once."""
 
 
 LOCKSTEP_PHASES = ("request", "records", "wait", "tick")
@@ -355,6 +362,11 @@ class Manager:
             cfg.lagging_timeout_s,
             clock,
             lambda sid, t_ms: self._event({"event": "missed_step", "sysid": sid, "t_ms": t_ms}),
+            spin=(
+                SpinWait(cfg.spin_s, SpinGuard(usable_cores()), clock.monotonic_s)
+                if cfg.lockstep and cfg.spin_s > 0.0
+                else None
+            ),
         )
         self._vehicle_plist: list[tuple[int, VehicleConnection]] = list(connections.items())
         self._plist = list(self._vehicle_plist)
@@ -678,7 +690,18 @@ class Manager:
             rows_process=self.timeseries.process is not None,
             ticks_skipped=self.ticks_skipped,
             state_age_s=list(self.state_age_s),
+            spin=self._spin_counters(),
         )
+
+    def _spin_counters(self) -> dict[str, int] | None:
+        spin = self._barrier.spin
+        if spin is None:
+            return None
+        return {
+            **spin.counters.as_dict(),
+            "looks": spin.guard.looks,
+            "busy_looks": spin.guard.busy_looks,
+        }
 
     def _phases(self) -> dict[str, float]:
         """:attr:`phase_wall_s` with the barrier's wait split into blocked and reading."""

@@ -74,6 +74,11 @@ class RunOptions:
     pipeline: bool = False
     """Lockstep: run the law while the vehicles step, the setpoints flown one tick later
     (``--pipeline``; mavform.running.manager.ManagerConfig.pipeline)."""
+    lockstep_spin: Literal["auto", "on", "off"] = "auto"
+    """Lockstep: the manager and the hosts spin before blocking while they wait for each other
+    (``--lockstep-spin``): ``auto`` when the run's busy processes fit the cores
+    (mavform.running.runner.choose_spin), ``on`` always, ``off`` never; either way only
+    while the machine has a core free (:mod:`mavlayer.spin`)."""
     vehicles_per_process: int | None = None
     """UAVs hosted per ``sim-vehicle`` process (0: all in one; None: chosen from the
     fleet size and the cores, mavform.running.runner.choose_vehicles_per_process)."""

@@ -50,7 +50,6 @@ from __future__ import annotations
 import dataclasses
 import gc
 import logging
-import os
 import re
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -62,6 +61,7 @@ from mavform.link.transport import DatagramTransport
 from mavform.outputs import metrics as metrics_mod
 from mavform.outputs.columns import read_timeseries_columns
 from mavform.outputs.files import write_json
+from mavform.outputs.rows_process import ROWS_PROCESS_MIN_VEHICLES
 from mavform.running.errors import RunError
 from mavform.running.gcs_router import GcsRouter, RouterError
 from mavform.running.options import RunOptions, wants_tlog
@@ -74,6 +74,8 @@ from mavlayer.geodesy import Home
 from mavlayer.keyfile import KeyFileError, SecretKey, load_key_file
 from mavlayer.open_files import SPARE_FILES, open_files_limit, raise_open_files
 from mavlayer.profile import MAX_VEHICLE_SYSID, TRAFFIC_SYSID
+from mavlayer.spin import SPIN_BUDGET_S
+from mavlayer.spin import usable_cores as cpu_cores
 from sim_vehicle import launch
 
 if TYPE_CHECKING:
@@ -155,6 +157,7 @@ def _vehicle_flags(
     orphan_timeout_s: float | None,
     config_file: Path | None,
     autopilot: str = "px4",
+    spin_us: float = 0.0,
 ) -> launch.VehicleLaunch:
     """The launch settings every ``sim-vehicle`` of a run gets, hosted or not.
 
@@ -168,6 +171,7 @@ def _vehicle_flags(
         orphan_timeout_s=None if orphan_timeout_s is None else float(orphan_timeout_s),
         config_file=config_file,
         autopilot=autopilot,
+        spin_us=spin_us,
     )
 
 
@@ -209,6 +213,7 @@ def vehicle_argv(
     orphan_timeout_s: float | None = None,
     config_file: Path | None = None,
     autopilot: str = "px4",
+    spin_us: float = 0.0,
 ) -> list[str]:
     """The ``sim-vehicle`` command line of vehicle ``sysid`` (``command``: the program).
 
@@ -225,7 +230,9 @@ def vehicle_argv(
         )
     )
     description = dataclasses.replace(
-        _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file, autopilot),
+        _vehicle_flags(
+            lockstep, ftc, signing_key_file, orphan_timeout_s, config_file, autopilot, spin_us
+        ),
         vehicles=(vehicle,),
         home=_home(scenario),
         listen=(("127.0.0.1", int(port)),),
@@ -246,6 +253,7 @@ def host_argv(
     autopilot: str = "px4",
     channel: bool = False,
     traffic: bool = False,
+    spin_us: float = 0.0,
 ) -> list[str]:
     """One ``sim-vehicle`` hosting ``sysids`` (``--vehicle SYSID:N,E,HDG,SPEED`` each).
 
@@ -256,7 +264,9 @@ def host_argv(
     its traffic line before the channel's.
     """
     description = dataclasses.replace(
-        _vehicle_flags(lockstep, ftc, signing_key_file, orphan_timeout_s, config_file, autopilot),
+        _vehicle_flags(
+            lockstep, ftc, signing_key_file, orphan_timeout_s, config_file, autopilot, spin_us
+        ),
         vehicles=tuple(_start(scenario, sysid) for sysid in sysids),
         home=_home(scenario),
         listen=(("127.0.0.1", 0),),
@@ -329,12 +339,77 @@ def choose_vehicles_per_process(n_vehicles: int, cores: int, *, exact_loop: bool
     return -(-n_vehicles // cores)
 
 
-def cpu_cores() -> int:
-    """Cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
+@dataclasses.dataclass(frozen=True)
+class SpinChoice:
+    """How a lockstep run's manager and hosts wait for each other (:mod:`mavlayer.spin`)."""
+
+    spin: bool
+    """Spin before blocking (each side's guard still blocks while the machine is busy)."""
+    mode: str
+    """``--lockstep-spin``: auto, on or off."""
+    processes: int
+    """The run's own busy processes: the manager, the hosts, a traffic source, a rows child."""
+    cores: int
+    """Cores the run may use."""
+
+    @property
+    def budget_s(self) -> float:
+        """How long a wait spins before it blocks (0: it blocks at once)."""
+        return SPIN_BUDGET_S if self.spin else 0.0
+
+    def describe(self) -> str:
+        """One line: how the waits go, and why."""
+        how = "spin, then block, while a core is free" if self.spin else "block"
+        why = (
+            f"{self.processes} process(es) on {self.cores} cores"
+            if self.mode == "auto"
+            else f"--lockstep-spin {self.mode}"
+        )
+        return f"lockstep waits: {how} ({why})"
+
+    def as_metrics(self, counters: dict[str, int] | None) -> dict[str, Any]:
+        """metrics.json ``ticks.spin``: the choice, and the manager's counters when it spun."""
+        return {
+            "spin": self.spin,
+            "mode": self.mode,
+            "processes": self.processes,
+            "cores": self.cores,
+            "budget_us": round(self.budget_s * 1e6, 1),
+            **(counters or {}),
+        }
+
+
+def run_processes(
+    scenario: Scenario, opt: RunOptions, groups: Sequence[Sequence[int]], traffic_host: int | None
+) -> int:
+    """The busy processes of a run: the manager, one per vehicle group, the traffic source
+    unless a host flies it, and the rows child (:data:`ROWS_PROCESS_MIN_VEHICLES`)."""
+    rows = (
+        opt.rows_process
+        if opt.rows_process is not None
+        else len(scenario.sysids) >= ROWS_PROCESS_MIN_VEHICLES
+    )
+    traffic = bool(scenario.obstacles) and traffic_host is None
+    return 1 + len(groups) + int(traffic) + int(rows)
+
+
+def choose_spin(opt: RunOptions, processes: int, cores: int) -> SpinChoice:
+    """Whether the run's lockstep waits spin before blocking (``opt.lockstep_spin``).
+
+    ``auto`` (the default) spins when the run's busy processes fit the cores: then
+    each side, while it waits, holds a core nobody of the run needs. Beyond (two
+    hosts and the manager on two cores, 65 UAVs and more by default) a spinner
+    would hold the core a host steps on, so the waits block. Real time never
+    spins (it waits on its own clock).
+    """
+    mode = opt.lockstep_spin
+    if not opt.lockstep or mode == "off":
+        spin = False
+    elif mode == "on":
+        spin = True
+    else:
+        spin = processes <= cores
+    return SpinChoice(spin, mode, processes, cores)
 
 
 def vehicle_groups(
@@ -594,6 +669,25 @@ def run_scenario(
     config_file = out_dir / "vehicle-config.toml"
     config_file.write_text(vehicle_config_toml(scenario), encoding="utf-8")
 
+    # Hosts of several UAVs that the run starts talk to it over their host channel
+    # (docs/lockstep.md): in lockstep one datagram a tick each way instead of one per UAV
+    # socket, in real time one a step from the host and one a tick to it.
+    use_channel = opt.host_channel and attach is None and not opt.respawn_lost
+    # In lockstep the obstacles fly in the first host stepped over a channel, if any (one
+    # process and a datagram each way per traffic step fewer); else in a traffic source of
+    # their own (in real time always: it keeps the wall clock itself).
+    traffic_host: int | None = None
+    if scenario.obstacles and use_channel and opt.lockstep:
+        traffic_host = next((k for k, g in enumerate(groups) if len(g) > 1), None)
+    spin = choose_spin(
+        opt,
+        processes=run_processes(scenario, opt, groups, traffic_host) if attach is None else 1,
+        cores=cpu_cores(),
+    )
+    if announce is not None and attach is None and started and opt.lockstep:
+        announce(spin.describe())
+    spin_us = spin.budget_s * 1e6
+
     def argv_for(sysid: int, port: int = 0, start: StartState | None = None) -> list[str]:
         return vehicle_argv(
             scenario,
@@ -607,18 +701,9 @@ def run_scenario(
             orphan_timeout_s=opt.orphan_timeout_s,
             config_file=config_file,
             autopilot=dialects[sysid],
+            spin_us=spin_us,
         )
 
-    # Hosts of several UAVs that the run starts talk to it over their host channel
-    # (docs/lockstep.md): in lockstep one datagram a tick each way instead of one per UAV
-    # socket, in real time one a step from the host and one a tick to it.
-    use_channel = opt.host_channel and attach is None and not opt.respawn_lost
-    # In lockstep the obstacles fly in the first host stepped over a channel, if any (one
-    # process and a datagram each way per traffic step fewer); else in a traffic source of
-    # their own (in real time always: it keeps the wall clock itself).
-    traffic_host: int | None = None
-    if scenario.obstacles and use_channel and opt.lockstep:
-        traffic_host = next((k for k, g in enumerate(groups) if len(g) > 1), None)
     host_channels: list[HostChannel] = []
     try:
         commands: list[tuple[str, Sequence[str]]] = []
@@ -645,6 +730,7 @@ def run_scenario(
                         autopilot=dialects[group[0]],
                         channel=channel_flags[-1],
                         traffic=traffic_flags[-1],
+                        spin_us=spin_us,
                     )
                     commands.append((name, argv))
                 counts.append(len(group))
@@ -727,6 +813,7 @@ def run_scenario(
                 tlogs=opt.tlogs,
                 timeseries_rate_hz=opt.timeseries_rate_hz,
                 rows_process=opt.rows_process,
+                spin_s=spin.budget_s,
             ),
             bus=bus,
             filter_factory=filter_factory,
@@ -766,6 +853,7 @@ def run_scenario(
         pipeline=opt.pipeline and opt.lockstep,
         requests_in_flight=result.requests_in_flight,
         rows_process=result.rows_process,
+        spin=spin.as_metrics(result.spin) if opt.lockstep else None,
     )
     return finish_run(
         scenario,
@@ -951,6 +1039,8 @@ class RunTiming:
     """Lockstep: step requests out at once."""
     rows_process: bool = False
     """timeseries.csv's rows were formatted by a child process (metrics.json ``outputs``)."""
+    spin: dict[str, Any] | None = None
+    """Lockstep: how the waits went (metrics.json ``ticks.spin``, :meth:`SpinChoice.as_metrics`)."""
 
 
 def channel_stats(channels: Sequence[HostChannel], ticks: int) -> dict[str, Any]:
@@ -1116,6 +1206,8 @@ def _finish_run(
             metrics["ticks"]["phases_ms"] = phases_ms(timing.phase_wall_s, result.ticks)
             metrics["ticks"]["pipeline"] = timing.pipeline
             metrics["ticks"]["requests_in_flight"] = timing.requests_in_flight
+            if timing.spin is not None:
+                metrics["ticks"]["spin"] = timing.spin
         metrics["host_channel"] = timing.host_channel
     write_json(out_dir / "metrics.json", metrics)
     if make_plots:

@@ -17,6 +17,7 @@ from collections.abc import Callable, Sequence
 from mavlayer.clock import Clock, MonotonicClock
 from mavlayer.host_step import HOST_SYSID
 from mavlayer.profile import LOCKSTEP_WAIT_S
+from mavlayer.spin import SpinWait
 from mavlayer.udp import UdpEndpoint
 from sim_vehicle.endpoint.channel import HOST_BLOCK, ChannelEndpoint
 from sim_vehicle.endpoint.host import VehicleHost
@@ -67,7 +68,9 @@ class _Readiness:
     hundred vehicles per host most wake-ups find one or two): no descriptor
     list is rebuilt per wait and no empty socket is read. ``poll`` has no
     descriptor limit (``select``'s is 1024). Its timeout is whole
-    milliseconds, rounded up, so a wait ends at most 1 ms after it asked.
+    milliseconds, rounded up, so a wait ends at most 1 ms after it asked. With
+    ``spin`` (lockstep only) each wait first spins for a bounded while when the
+    machine has a core free (:mod:`mavlayer.spin`).
     """
 
     def __init__(
@@ -75,8 +78,10 @@ class _Readiness:
         sockets: Sequence[UdpEndpoint],
         channel: ChannelEndpoint | None = None,
         traffic: HostedTraffic | None = None,
+        spin: SpinWait | None = None,
     ) -> None:
         self._sockets = sockets
+        self._spin = spin
         self._channel = channel
         self._traffic = traffic
         self._poll = select.poll()
@@ -95,8 +100,12 @@ class _Readiness:
 
     def wait(self, timeout_s: float) -> list[int]:
         """Indices of the sockets with data (ascending), after up to ``timeout_s`` of waiting."""
+        timeout_ms = max(0.0, timeout_s) * 1000.0
         try:
-            events = self._poll.poll(max(0.0, timeout_s) * 1000.0)
+            spin = self._spin
+            events = (
+                self._poll.poll(timeout_ms) if spin is None else spin.poll(self._poll, timeout_ms)
+            )
         except InterruptedError:
             return []
         index = self._index
@@ -202,6 +211,7 @@ def run_lockstep(
     wait_s: float = LOCKSTEP_WAIT_S,
     channel: ChannelEndpoint | None = None,
     traffic: HostedTraffic | None = None,
+    spin: SpinWait | None = None,
 ) -> None:
     """Advance only on SYSTEM_TIME(time_unix_usec = 0) requests (docs/lockstep.md).
 
@@ -225,14 +235,15 @@ def run_lockstep(
     owes that peer goes as blocks; the vehicle sockets serve everyone else.
     ``traffic``: the obstacles flown in this host
     (:mod:`sim_vehicle.endpoint.hosted_traffic`), stepped by their channel
-    blocks or on their own socket, answered as each request comes.
+    blocks or on their own socket, answered as each request comes. ``spin``:
+    spin before blocking in each wait (:mod:`mavlayer.spin`), or None: block.
 
     Each wake-up asks :meth:`VehicleHost.lockstep_ready` (and maybe
     ``pending_lockstep_ms``), each a pass over every hosted vehicle: over
     per-vehicle sockets that is O(vehicles) a wake-up and up to one wake-up
     per vehicle a tick; over the channel one wake-up a tick.
     """
-    ready = _Readiness(sockets, channel, traffic)
+    ready = _Readiness(sockets, channel, traffic, spin)
     host.emit_initial()
     flush(host, sockets, channel, traffic)
     last_rx_s = wall.monotonic_s()

@@ -14,6 +14,7 @@ import pytest
 from mavform.cli import main as cli_main
 from mavform.cli import supervision as supervision_cli
 from mavform.supervision.bridge import BridgeError, open_bridge
+from sim_vehicle import cli as vehicle_cli
 
 
 @pytest.mark.parametrize(
@@ -135,3 +136,28 @@ def test_watch_refresh_rate_is_checked_before_any_session(
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--refresh-hz" in err
+
+
+def test_lockstep_spin_errors_are_one_line_and_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli_main.main(["run", "paper-s1", "--lockstep-spin", "on", "--realtime"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mavform: error: --lockstep-spin is for lockstep runs"), err
+    assert err.count("\n") == 1, err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--lockstep", "--spin-us", "-1"], "--spin-us must be a number of microseconds >= 0"),
+        (["--lockstep", "--spin-us", "nan"], "--spin-us must be a number of microseconds >= 0"),
+        (["--spin-us", "100"], "--spin-us is for --lockstep"),
+    ],
+)
+def test_sim_vehicle_spin_errors_are_one_line_and_exit_2(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert vehicle_cli.main(["--sysid", "1", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err == f"sim-vehicle: error: {message}" + (
+        " (real time waits on its own clock)\n" if "is for" in message else "\n"
+    )

@@ -51,6 +51,7 @@ EVERYTHING = VehicleLaunch(
     signing_key_file=Path("/tmp/some dir/key.hex"),
     faults=(FaultSpec(2, 20.0, 60.0, 1), FaultSpec(0, math.nan, 0.5, 2)),
     lockstep_wait_s=0.2,
+    spin_us=2000.0,
     config_file=Path("/tmp/vehicle-config.toml"),
     duration_s=30.0,
     orphan_timeout_s=5.0,
@@ -128,6 +129,9 @@ def test_the_runner_argv_parses_to_the_scenario(tmp_path: Path) -> None:
     assert (launch.signing_key_file, launch.orphan_timeout_s) == (key, 3.0)
     hosted = cli.parse_launch(runner.host_argv(scenario, scenario.sysids, False, []))
     assert [v.sysid for v in hosted.vehicles] == list(scenario.sysids)
+    assert hosted.spin_us == 0.0  # a host spins only when told (--lockstep-spin)
+    spinning = cli.parse_launch(runner.host_argv(scenario, scenario.sysids, True, [], spin_us=2e3))
+    assert spinning.spin_us == 2000.0
 
 
 TRAFFIC = TrafficLaunch(
