@@ -100,7 +100,15 @@ def _parse_config(text: str) -> tuple[str, Config]:
     if "--" in words:
         k = words.index("--")
         words, flags = words[:k], words[k + 1 :]
-    return label, (None, words, flags)
+    if not words:
+        raise SystemExit(f"--config {text!r}: expected LABEL=COMMAND [-- FLAGS]")
+    # The runs start in a scratch directory: a relative path is taken from here, now.
+    program = words[0]
+    if "/" in program:
+        program = str(Path(program).resolve())
+    if shutil.which(program) is None:
+        raise SystemExit(f"bench_process: --config {label}: no program {words[0]!r}")
+    return label, (None, [program, *words[1:]], flags)
 
 
 PACKAGES = ("mavform", "mavlayer", "sim_vehicle")

@@ -61,3 +61,19 @@ def test_compile_with_a_python_that_lacks_the_packages_is_refused_in_one_line(
         f"bench_process: --compile: {python} cannot import mavform, mavlayer, "
         "sim_vehicle (activate the virtual environment that has them, or name its mavform)"
     ]
+
+
+def test_a_program_that_does_not_exist_is_refused_in_one_line(tmp_path: Path) -> None:
+    # The runs start in a scratch directory; a relative path is resolved from the caller's.
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "tools" / "bench_process.py"), "--config", "a=nope/mavform"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    assert proc.returncode != 0
+    assert proc.stderr.strip().splitlines() == [
+        "bench_process: --config a: no program 'nope/mavform'"
+    ]
