@@ -25,7 +25,10 @@ alone, e.g. ``--config this=.venv/bin/mavform --config
 nochannel='.venv/bin/mavform -- --no-host-channel' --config
 main=/work/main/.venv/bin/mavform``; the ratios are the first configuration's
 over the last's, pair by pair. ``--run-args`` adds flags to every
-configuration (e.g. ``--no-plots --no-tlogs``).
+configuration (e.g. ``--no-plots --no-tlogs``). ``--busy N`` runs everything
+beside N busy programs (a Python loop each, as another user's job would be):
+how a configuration fares on a loaded machine (the spinning waits' guard,
+docs/lockstep.md).
 
 Bytecode: a process imports this tree's modules from their ``.pyc`` files
 when they exist and are current, and compiles them from source (about 0.3 s
@@ -45,12 +48,13 @@ Writes tools/results/bench_process.json (``bench_process_<D>s.json`` with
 Usage: python tools/bench_process.py [--scenario paper-s1] [--duration-s 10]
        [--pairs 8] [--baseline DIR] [--out FILE.json]
        [--config LABEL=COMMAND [-- FLAGS] ...] [--run-args "FLAGS"]
-       [--compile LABEL|all ...]
+       [--compile LABEL|all ...] [--busy N]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
@@ -59,7 +63,9 @@ import shlex
 import shutil
 import statistics
 import subprocess
+import sys
 import tempfile
+from collections.abc import Iterator
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -204,6 +210,26 @@ def _summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+BUSY_MAX_S = 3600.0
+"""A busy program ends by itself after this long, should its benchmark die first."""
+
+
+@contextlib.contextmanager
+def _busy_programs(n: int) -> Iterator[list[subprocess.Popen[bytes]]]:
+    """``n`` busy loops beside the runs (the load of another program), stopped on leaving."""
+    code = (
+        f"import time\nend = time.monotonic() + {BUSY_MAX_S}\nwhile time.monotonic() < end: pass\n"
+    )
+    procs = [subprocess.Popen([sys.executable, "-c", code]) for _ in range(n)]
+    try:
+        yield procs
+    finally:
+        for proc in procs:
+            proc.kill()
+        for proc in procs:
+            proc.wait(timeout=10)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--scenario", default="paper-s1")
@@ -223,7 +249,17 @@ def main() -> int:
         metavar="LABEL",
         help="byte-compile this configuration's packages first (repeatable; 'all')",
     )
+    parser.add_argument(
+        "--busy",
+        type=int,
+        default=0,
+        metavar="N",
+        help="run beside N busy programs (a Python loop each, started before the warm-ups, "
+        f"stopped after the last run, and never alive longer than {BUSY_MAX_S:.0f} s)",
+    )
     args = parser.parse_args()
+    if not 0 <= args.busy <= 16:
+        raise SystemExit("bench_process: --busy takes 0 to 16 programs")
     configs: list[tuple[str, Config]] = [("this", (None, ["mavform"], []))]
     if args.baseline is not None:
         configs.append(("baseline", (args.baseline.resolve(), ["mavform"], [])))
@@ -242,7 +278,7 @@ def main() -> int:
     load_before = os.getloadavg()
     runs: dict[str, list[dict[str, Any]]] = {label: [] for label, _ in configs}
     ratios: dict[str, list[float]] = {"wall": [], "cpu": []}
-    with tempfile.TemporaryDirectory() as tmp_name:
+    with tempfile.TemporaryDirectory() as tmp_name, _busy_programs(args.busy):
         tmp = Path(tmp_name)
         scenario = _scenario_file(args.scenario, args.duration_s, tmp)
         for label, config in configs:  # one warm-up each
@@ -270,6 +306,7 @@ def main() -> int:
         "PYTHONDONTWRITEBYTECODE": os.environ.get("PYTHONDONTWRITEBYTECODE"),
         "run_args": run_args,
         "bus": args.bus,
+        "busy_programs": args.busy,
         "duration_s": args.duration_s,
         "pairs": args.pairs,
         "cpus": os.cpu_count(),
@@ -287,6 +324,7 @@ def main() -> int:
     print(
         f"{args.scenario} (duration {args.duration_s or 'as bundled'} s), {args.pairs} pairs, "
         f"load {load_before[0]:.1f} -> {os.getloadavg()[0]:.1f}"
+        + (f", beside {args.busy} busy program(s)" if args.busy else "")
     )
     print(
         f"{'':10} {'wall s':>8} {'cpu s':>8} {'outside':>8} " + " ".join(f"{p:>8}" for p in PHASES)

@@ -77,3 +77,25 @@ def test_a_program_that_does_not_exist_is_refused_in_one_line(tmp_path: Path) ->
     assert proc.stderr.strip().splitlines() == [
         "bench_process: --config a: no program 'nope/mavform'"
     ]
+
+
+def test_busy_programs_run_beside_and_are_stopped_on_leaving() -> None:
+    from tools.bench_process import _busy_programs
+
+    with _busy_programs(2) as procs:
+        assert len(procs) == 2
+        assert all(p.poll() is None for p in procs)  # running while the block runs
+    assert all(p.returncode is not None for p in procs)  # killed and waited for
+
+
+def test_busy_takes_a_sane_count_in_one_line(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "tools" / "bench_process.py"), "--busy", "99"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    assert proc.returncode != 0
+    assert proc.stderr.strip().splitlines() == ["bench_process: --busy takes 0 to 16 programs"]
