@@ -46,6 +46,13 @@ ROWS_PROCESS_MIN_VEHICLES = 100
 pipelined (docs/scale-history.md): the flight loop 0.97x at 101 UAVs and 0.96x at 250, but 1.04x at
 31, where handing the rows over costs about what formatting them does."""
 
+
+def wants_rows_process(choice: bool | None, n_vehicles: int) -> bool:
+    """Whether a run's rows go to a :class:`RowsProcess`: ``choice`` (``--rows-process``),
+    or None: from :data:`ROWS_PROCESS_MIN_VEHICLES` vehicles."""
+    return choice if choice is not None else n_vehicles >= ROWS_PROCESS_MIN_VEHICLES
+
+
 CLOSE_DEADLINE_S = 120.0
 """How long :meth:`RowsProcess.close` waits for the child to write the rows it was sent."""
 

@@ -66,7 +66,7 @@ from mavform.outputs.files import (
     TlogWriter,
     timeseries_columns,
 )
-from mavform.outputs.rows_process import ROWS_PROCESS_MIN_VEHICLES
+from mavform.outputs.rows_process import wants_rows_process
 from mavform.running.fleet_clock import FleetClock
 from mavform.running.gcs_router import GcsRouter, ModeCommand
 from mavform.running.lockstep import StepBarrier
@@ -272,9 +272,7 @@ class Manager:
         # The protected law's look-ahead columns follow the contract's (the paper's law
         # and a user's law write the contract's columns alone).
         law = scenario.avoidance.law if scenario.law.is_paper else "paper"
-        rows_process = cfg.rows_process
-        if rows_process is None:
-            rows_process = len(scenario.sysids) >= ROWS_PROCESS_MIN_VEHICLES
+        rows_process = wants_rows_process(cfg.rows_process, len(scenario.sysids))
         self.timeseries = TimeseriesWriter(
             out_dir / "timeseries.csv", columns=timeseries_columns(law), process=rows_process
         )

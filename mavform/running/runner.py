@@ -61,7 +61,7 @@ from mavform.link.transport import DatagramTransport
 from mavform.outputs import metrics as metrics_mod
 from mavform.outputs.columns import read_timeseries_columns
 from mavform.outputs.files import write_json
-from mavform.outputs.rows_process import ROWS_PROCESS_MIN_VEHICLES
+from mavform.outputs.rows_process import wants_rows_process
 from mavform.running.errors import RunError
 from mavform.running.gcs_router import GcsRouter, RouterError
 from mavform.running.options import RunOptions, wants_tlog
@@ -383,12 +383,9 @@ def run_processes(
     scenario: Scenario, opt: RunOptions, groups: Sequence[Sequence[int]], traffic_host: int | None
 ) -> int:
     """The busy processes of a run: the manager, one per vehicle group, the traffic source
-    unless a host flies it, and the rows child (:data:`ROWS_PROCESS_MIN_VEHICLES`)."""
-    rows = (
-        opt.rows_process
-        if opt.rows_process is not None
-        else len(scenario.sysids) >= ROWS_PROCESS_MIN_VEHICLES
-    )
+    unless a host flies it, and the rows child
+    (:func:`~mavform.outputs.rows_process.wants_rows_process`)."""
+    rows = wants_rows_process(opt.rows_process, len(scenario.sysids))
     traffic = bool(scenario.obstacles) and traffic_host is None
     return 1 + len(groups) + int(traffic) + int(rows)
 
