@@ -43,8 +43,15 @@ def start_offboard(system: Any, speed_mps: float, turn_dps: float) -> tuple[Any,
     telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
     assert wait_until(lambda: math.isfinite(telemetry.position().latitude_deg), 15.0)
     assert abs(telemetry.position().latitude_deg - HOME_LAT_DEG) < 0.01
-    attitude = telemetry.attitude_euler()
-    assert math.isfinite(attitude.roll_deg) and math.isfinite(attitude.yaw_deg)
+    # ATTITUDE is a stream of its own: its first sample may arrive after the position's
+    # (seen once through two bridges and a router), so it is waited for, bounded, too.
+    assert wait_until(
+        lambda: (
+            math.isfinite(telemetry.attitude_euler().roll_deg)
+            and math.isfinite(telemetry.attitude_euler().yaw_deg)
+        ),
+        15.0,
+    )
     action.arm()
     assert wait_until(lambda: telemetry.armed(), 10.0)
     offboard.set_velocity_body(VelocityBodyYawspeed(speed_mps, 0.0, 0.0, turn_dps))
