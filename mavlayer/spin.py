@@ -164,6 +164,14 @@ class SpinWait:
         self._now_s = now_s
         self.counters = SpinCounters()
 
+    def report(self) -> dict[str, int]:
+        """The counters and the guard's looks (metrics.json ``ticks.spin``, a host's log)."""
+        return {
+            **self.counters.as_dict(),
+            "looks": self.guard.looks,
+            "busy_looks": self.guard.busy_looks,
+        }
+
     def poll(self, poller: Poller, timeout_ms: float) -> Events:
         """Ready descriptors of ``poller`` after up to ``timeout_ms`` ms, as
         ``poller.poll(timeout_ms)``: spinning first for up to the budget while the
@@ -196,3 +204,9 @@ class SpinWait:
             if t >= end:
                 break
         return poller.poll(max(0.0, timeout_ms - (t - start) * 1000.0))
+
+
+def spin_wait(budget_s: float, now_s: Callable[[], float]) -> SpinWait | None:
+    """A lockstep side's wait: spinning up to ``budget_s`` on this process's cores, guarded
+    by the machine's runnable count; None (block at once) for a budget of 0."""
+    return SpinWait(budget_s, SpinGuard(usable_cores()), now_s) if budget_s > 0.0 else None

@@ -62,7 +62,7 @@ from mavlayer.profile import (
     TRAFFIC_SYSID,
     VEHICLE_COMPID,
 )
-from mavlayer.spin import SpinGuard, SpinWait, usable_cores
+from mavlayer.spin import spin_wait
 from mavlayer.udp import Address, UdpEndpoint, UdpError, is_loopback, parse_host_port
 from sim_vehicle import __version__
 from sim_vehicle.dynamics.airframe import (
@@ -924,9 +924,7 @@ def _fly(
             return stop() or (end_ms is not None and host.time_ms >= end_ms)
 
         wall = SystemClock()
-        spin = None
-        if launch.spin_us > 0.0:
-            spin = SpinWait(launch.spin_us * 1e-6, SpinGuard(usable_cores()), wall.monotonic_s)
+        spin = spin_wait(launch.spin_us * 1e-6, wall.monotonic_s)
         run_lockstep(
             host,
             sockets,
@@ -939,14 +937,14 @@ def _fly(
             spin=spin,
         )
         if spin is not None:
-            c, guard = spin.counters, spin.guard
+            r = spin.report()
             logger.info(
                 "lockstep waits: %d, spun %d, caught %d; busy looks %d of %d",
-                c.waits,
-                c.spun,
-                c.caught,
-                guard.busy_looks,
-                guard.looks,
+                r["waits"],
+                r["spun"],
+                r["caught"],
+                r["busy_looks"],
+                r["looks"],
             )
     else:
         run_realtime(

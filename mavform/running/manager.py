@@ -88,7 +88,7 @@ from mavlayer.geodesy import Home
 from mavlayer.heap import frozen_setup
 from mavlayer.keyfile import SecretKey
 from mavlayer.profile import GCS_COMPID, GCS_SYSID, TRAFFIC_SYSID, actuator_instance
-from mavlayer.spin import SpinGuard, SpinWait, usable_cores
+from mavlayer.spin import spin_wait
 
 log = logging.getLogger(__name__)
 
@@ -360,11 +360,7 @@ class Manager:
             cfg.lagging_timeout_s,
             clock,
             lambda sid, t_ms: self._event({"event": "missed_step", "sysid": sid, "t_ms": t_ms}),
-            spin=(
-                SpinWait(cfg.spin_s, SpinGuard(usable_cores()), clock.monotonic_s)
-                if cfg.lockstep and cfg.spin_s > 0.0
-                else None
-            ),
+            spin=spin_wait(cfg.spin_s if cfg.lockstep else 0.0, clock.monotonic_s),
         )
         self._vehicle_plist: list[tuple[int, VehicleConnection]] = list(connections.items())
         self._plist = list(self._vehicle_plist)
@@ -688,18 +684,8 @@ class Manager:
             rows_process=self.timeseries.process is not None,
             ticks_skipped=self.ticks_skipped,
             state_age_s=list(self.state_age_s),
-            spin=self._spin_counters(),
+            spin=None if self._barrier.spin is None else self._barrier.spin.report(),
         )
-
-    def _spin_counters(self) -> dict[str, int] | None:
-        spin = self._barrier.spin
-        if spin is None:
-            return None
-        return {
-            **spin.counters.as_dict(),
-            "looks": spin.guard.looks,
-            "busy_looks": spin.guard.busy_looks,
-        }
 
     def _phases(self) -> dict[str, float]:
         """:attr:`phase_wall_s` with the barrier's wait split into blocked and reading."""

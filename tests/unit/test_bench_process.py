@@ -10,25 +10,21 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _compile_all(program: Path, cwd: Path) -> subprocess.CompletedProcess[str]:
-    """``bench_process.py --compile all`` with one configuration, ``program``."""
+def _bench(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    """``bench_process.py ARGS`` run from ``cwd``."""
     return subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "tools" / "bench_process.py"),
-            "--pairs",
-            "1",
-            "--compile",
-            "all",
-            "--config",
-            f"a={program}",
-        ],
+        [sys.executable, str(ROOT / "tools" / "bench_process.py"), *args],
         capture_output=True,
         text=True,
         timeout=60,
         cwd=cwd,
         env={**os.environ, "PYTHONPATH": str(ROOT)},
     )
+
+
+def _compile_all(program: Path, cwd: Path) -> subprocess.CompletedProcess[str]:
+    """``bench_process.py --compile all`` with one configuration, ``program``."""
+    return _bench(cwd, "--pairs", "1", "--compile", "all", "--config", f"a={program}")
 
 
 def _script(path: Path, body: str) -> Path:
@@ -65,14 +61,7 @@ def test_compile_with_a_python_that_lacks_the_packages_is_refused_in_one_line(
 
 def test_a_program_that_does_not_exist_is_refused_in_one_line(tmp_path: Path) -> None:
     # The runs start in a scratch directory; a relative path is resolved from the caller's.
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "tools" / "bench_process.py"), "--config", "a=nope/mavform"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        cwd=tmp_path,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
-    )
+    proc = _bench(tmp_path, "--config", "a=nope/mavform")
     assert proc.returncode != 0
     assert proc.stderr.strip().splitlines() == [
         "bench_process: --config a: no program 'nope/mavform'"
@@ -89,13 +78,6 @@ def test_busy_programs_run_beside_and_are_stopped_on_leaving() -> None:
 
 
 def test_busy_takes_a_sane_count_in_one_line(tmp_path: Path) -> None:
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "tools" / "bench_process.py"), "--busy", "99"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        cwd=tmp_path,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
-    )
+    proc = _bench(tmp_path, "--busy", "99")
     assert proc.returncode != 0
     assert proc.stderr.strip().splitlines() == ["bench_process: --busy takes 0 to 16 programs"]
